@@ -1,0 +1,5 @@
+"""Allow ``python -m mocapd``."""
+
+from mocapd.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,60 @@
+"""The ``mocapd`` command: one sub-command per module, each with ``configure`` and ``main``.
+
+Each sub-command module exposes ``HELP`` (one line), ``configure(parser)`` to add its arguments
+and ``main(args) -> int`` returning the exit status. Keeping the table here, and the commands in
+the part of the package they belong to, lets ``emulate`` live beside the drivers while ``run``
+lives in the daemon.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+from types import ModuleType
+
+from mocapd import __version__
+
+COMMANDS: dict[str, str] = {
+    "run": "mocapd.daemon.cmd_run",
+    "replay": "mocapd.daemon.cmd_replay",
+    "record": "mocapd.daemon.cmd_record",
+    "check-config": "mocapd.daemon.cmd_check_config",
+    "plot": "mocapd.daemon.cmd_plot",
+    "demo": "mocapd.daemon.cmd_demo",
+    "emulate": "mocapd.drivers.emulator.cmd",
+}
+
+
+def _load(name: str) -> ModuleType:
+    return importlib.import_module(COMMANDS[name])
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mocapd",
+        description="Magnetic motion-tracker daemon with real-time gap filling.",
+    )
+    parser.add_argument("--version", action="version", version=f"mocapd {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMANDS:
+        module = _load(name)
+        p = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        module.configure(p)
+        p.set_defaults(_main=module.main)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        status: int = args._main(args)
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:
+        # stdout closed early (e.g. piped into `head`): a normal end for a Unix filter.
+        sys.stderr.close()
+        return 141
+    return status

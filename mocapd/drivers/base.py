@@ -1,0 +1,139 @@
+"""The types every tracker driver shares: records, decoder events, set-up steps, settings.
+
+Drivers are sans-I/O (as h11 and wsproto are): a :class:`Decoder` takes bytes and returns
+records and events; an encoder turns records into the exact bytes the device sends; the set-up
+conversation is a list of :class:`SetupStep` that the daemon plays on the real port. No driver
+opens a port, reads a clock or touches asyncio, so the same code runs live, in replay and in the
+fuzzer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class Record:
+    """One station's measurement, exactly as the device sent it.
+
+    Values are not converted: ``position`` is in the unit on the wire (Polhemus: the unit the
+    device was set to, see :attr:`DeviceSettings.units`; Flock: inches), angles in degrees,
+    the quaternion ``(w, x, y, z)`` as the device orders it. Fields the output list did not
+    carry are ``None``, so the daemon can tell "not sent" from zero.
+    """
+
+    station: int
+    """Station number as the device numbers it (1-based; Flock: the FBB address)."""
+    position: Vec3 | None = None
+    euler: Vec3 | None = None
+    """Azimuth, elevation, roll in degrees, R = Rz(az) Ry(el) Rx(roll)."""
+    quaternion: Quat | None = None
+    """Sensor-to-transmitter rotation, w first."""
+    timestamp_ms: int | None = None
+    """Device clock (Polhemus output item 8), milliseconds, wraps at 2**32."""
+    frame_count: int | None = None
+    """Device frame counter (Polhemus output item 9), wraps at 2**32."""
+    error: int = 0
+    """Device error / status code for this record; 0 means none (see the driver for meanings)."""
+    distortion: int | None = None
+    """Polhemus distortion level (item 11) where sent."""
+
+
+@dataclass(frozen=True, slots=True)
+class Resync:
+    """The decoder lost framing and skipped ``skipped`` bytes to find the next record start."""
+
+    skipped: int
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class Rejected:
+    """A candidate record of ``nbytes`` bytes failed a check (terminator, phase bit, range...)."""
+
+    nbytes: int
+    reason: str
+    station: int | None = None
+    """The station the bytes claimed to be, when the header was readable (a corrupt record)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Reply:
+    """A non-measurement message from the device (status, WhoAmI, active-station map...)."""
+
+    kind: str
+    data: bytes
+
+
+Event = Record | Resync | Rejected | Reply
+
+
+class Decoder(Protocol):
+    """Bytes in, records and events out, in stream order. Never raises on any input."""
+
+    def feed(self, data: bytes) -> list[Event]: ...
+
+    @property
+    def pending(self) -> int:
+        """Bytes held back waiting for the rest of a record."""
+        ...
+
+
+class Encoder(Protocol):
+    """Records in, the exact bytes the device would put on the wire out."""
+
+    def encode(self, record: Record) -> bytes: ...
+
+
+@dataclass(frozen=True, slots=True)
+class SetupStep:
+    """One command of the set-up conversation, played by the daemon on the port.
+
+    ``expect`` is the reply check: ``None`` when the device sends nothing back; otherwise a
+    :class:`ReplyCheck` that the daemon feeds the bytes received after ``send`` until it
+    answers. ``settle_s`` is how long the device needs before the next command (e.g. after a
+    reset).
+    """
+
+    send: bytes
+    description: str
+    expect: ReplyCheck | None = None
+    timeout_s: float = 1.0
+    settle_s: float = 0.0
+
+
+class ReplyCheck(Protocol):
+    """Decides whether the bytes received so far are the expected reply.
+
+    Returns the number of bytes the reply used once it is complete and valid, ``None`` while
+    more bytes are needed, and raises :class:`UnexpectedReply` when the bytes cannot be it.
+    """
+
+    description: str
+
+    def __call__(self, received: bytes) -> int | None: ...
+
+
+class UnexpectedReply(Exception):
+    """The device answered a set-up command with something else than expected."""
+
+
+@dataclass(frozen=True, slots=True)
+class DeviceSettings:
+    """What the daemon's configuration tells a driver about the device.
+
+    One type for all families: each driver reads the fields that apply to it and ignores the
+    rest (``output`` is Polhemus-only, ``record`` / ``full_scale_in`` Flock-only).
+    """
+
+    stations: tuple[int, ...] = (1,)
+    units: Literal["cm", "in"] = "cm"
+    output: tuple[int, ...] = (2, 4, 1)
+    record: Literal["pos_ang", "pos_quat"] = "pos_ang"
+    full_scale_in: Literal[36, 72, 144] = 36
+    model: str | None = None
+    """Device model within the family (e.g. ``liberty``, ``patriot``, ``latus``), when it matters."""

@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# The project's test command (the README names it; .ci/run calls it).
+# Creates .venv if needed, installs mocapd with its dev extras, then runs
+# ruff, mypy --strict and the test suite. Extra arguments go to pytest.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+if [ ! -x .venv/bin/python ]; then
+    "$PY" -m venv .venv
+fi
+.venv/bin/python -m pip install -q --disable-pip-version-check -e '.[dev]'
+.venv/bin/ruff check mocapd tests bench
+.venv/bin/mypy
+.venv/bin/python -m pytest "$@"
