@@ -31,7 +31,12 @@ def _load(name: str) -> ModuleType:
     return importlib.import_module(COMMANDS[name])
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The full parser, or (``only``) one whose single configured command is ``only``.
+
+    Running a command imports just its module, so ``mocapd emulate`` starts without loading
+    MQTT or matplotlib, and a listing (``mocapd --help``) imports them all for their ``HELP``.
+    """
     parser = argparse.ArgumentParser(
         prog="mocapd",
         description="Magnetic motion-tracker daemon with real-time gap filling.",
@@ -39,6 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"mocapd {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMANDS:
+        if only is not None and name != only:
+            continue
         module = _load(name)
         p = sub.add_parser(name, help=module.HELP, description=module.HELP)
         module.configure(p)
@@ -47,7 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    only = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(only if only in COMMANDS else None)
     args = parser.parse_args(argv)
     try:
         status: int = args._main(args)
