@@ -1,0 +1,217 @@
+"""Publishing to an MQTT broker with aiomqtt 2.x, without ever holding up acquisition.
+
+One writer task owns the connection and drains a :class:`DropOldestQueue`; the reader only
+appends to it. aiomqtt 2.x does not reconnect by itself (its maintainer: "exit the context
+manager and enter it again"), so :meth:`MqttSink.run` is the reconnect loop, with a fresh
+``Client`` per attempt to stay clear of the "reusable but not reentrant" state bugs reported
+against 2.0.x.
+
+Topics, below ``<base_topic>/<tracker name>``:
+
+- ``frames``: one message per frame or correction (the pipeline's payload), QoS from config.
+- ``status``: retained ``online`` / ``offline``. The Last Will is ``offline``; ``online`` is
+  published after every (re)connect (a restarted broker without persistence forgets retained
+  messages); ``offline`` is published before a clean disconnect, since the broker sends the Will
+  only when a connection is lost.
+- ``device``: retained JSON state of the serial side (``streaming``, ``reconnecting`` ...).
+- ``stats``: periodic JSON counters.
+
+A frame that was taken from the queue but not confirmed (the connection broke under it) is put
+back at the front, so with QoS 1 every frame is either delivered or counted as dropped. With
+QoS 0 the frames written into the socket just before the broker vanished cannot be known.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import socket
+import ssl
+import time
+from dataclasses import dataclass
+
+import aiomqtt
+
+from mocapd.daemon.outqueue import DropOldestQueue
+
+log = logging.getLogger(__name__)
+
+_MAX_LATENCIES = 100_000
+"""Latency samples kept between two statistics messages (bounds memory if nobody asks)."""
+
+
+@dataclass(frozen=True, slots=True)
+class MqttOptions:
+    """Everything the sink needs to know about the broker (resolved from the configuration)."""
+
+    host: str
+    port: int = 1883
+    base_topic: str = "mocap"
+    qos: int = 0
+    username: str | None = None
+    password: str | None = None
+    tls: ssl.SSLContext | None = None
+    client_id: str | None = None
+    keepalive_s: int = 30
+    queue_size: int = 10_000
+    reconnect_min_s: float = 0.5
+    reconnect_max_s: float = 30.0
+
+
+@dataclass(frozen=True, slots=True)
+class _Outgoing:
+    topic: str
+    payload: bytes
+    qos: int
+    retain: bool
+    t_received: float | None
+    """Host receive time of the bytes that made this frame (for the latency statistics)."""
+
+
+class MqttSink:
+    """Frames, status, device state and statistics for one tracker on one broker."""
+
+    def __init__(self, options: MqttOptions, tracker_name: str) -> None:
+        self.options = options
+        prefix = f"{options.base_topic.rstrip('/')}/{tracker_name}"
+        self.frames_topic = f"{prefix}/frames"
+        self.status_topic = f"{prefix}/status"
+        self.device_topic = f"{prefix}/device"
+        self.stats_topic = f"{prefix}/stats"
+        self._queue: DropOldestQueue[_Outgoing] = DropOldestQueue(options.queue_size)
+        self._device_state: bytes | None = None
+        self._stop_event = asyncio.Event()
+        self._connected = False
+        self.sent = 0
+        """Messages the broker accepted (QoS 0: written to the socket)."""
+        self.connects = 0
+        self.last_error: str | None = None
+        self._latencies: list[float] = []
+
+    # -- called by the reader: never blocks -------------------------------------------------
+
+    def publish_frame(self, payload: bytes, t_received: float | None = None) -> None:
+        """Queue one frame or correction payload."""
+        self._queue.put(_Outgoing(self.frames_topic, payload, self.options.qos, False, t_received))
+
+    def publish_stats(self, payload: bytes) -> None:
+        """Queue a statistics message (QoS 0, not retained)."""
+        self._queue.put(_Outgoing(self.stats_topic, payload, 0, False, None))
+
+    def publish_device_state(self, payload: bytes) -> None:
+        """Queue the serial side's state; kept, and re-sent retained after every reconnect."""
+        self._device_state = payload
+        self._queue.put(_Outgoing(self.device_topic, payload, 1, True, None))
+
+    # -- counters ---------------------------------------------------------------------------
+
+    @property
+    def connected(self) -> bool:
+        return self._connected
+
+    @property
+    def queue_dropped(self) -> int:
+        """Messages evicted from the full queue (broker down or too slow)."""
+        return self._queue.dropped
+
+    @property
+    def queued(self) -> int:
+        return len(self._queue)
+
+    def take_latencies(self) -> list[float]:
+        """Seconds from host receive time to hand-over to the broker, since the last call."""
+        lat, self._latencies = self._latencies, []
+        return lat
+
+    def stats(self) -> dict[str, int | float | bool]:
+        """The sink's counters for the ``stats`` topic."""
+        return {
+            "connected": self._connected,
+            "connects": self.connects,
+            "sent": self.sent,
+            "queued": len(self._queue),
+            "queue_peak": self._queue.peak,
+            "queue_dropped": self._queue.dropped,
+        }
+
+    # -- the writer task --------------------------------------------------------------------
+
+    def stop(self) -> None:
+        """Ask :meth:`run` to flush, publish ``offline`` and disconnect."""
+        self._stop_event.set()
+        self._queue.wake()
+
+    async def run(self) -> None:
+        """Connect, publish, reconnect with backoff on any broker error, until :meth:`stop`."""
+        delay = self.options.reconnect_min_s
+        while True:
+            try:
+                async with self._client() as client:
+                    self._connected = True
+                    self.connects += 1
+                    self.last_error = None
+                    delay = self.options.reconnect_min_s
+                    log.info("MQTT connected to %s:%d", self.options.host, self.options.port)
+                    await self._announce(client)
+                    await self._pump(client)
+                    await client.publish(self.status_topic, b"offline", qos=1, retain=True)
+                    self._connected = False
+                    return
+            except aiomqtt.MqttError as exc:
+                self._connected = False
+                if self.last_error != str(exc):
+                    log.warning(
+                        "MQTT %s:%d: %s (retrying)", self.options.host, self.options.port, exc
+                    )
+                self.last_error = str(exc)
+            if self._stop_event.is_set():
+                return
+            await self._sleep_unless_stopped(delay)
+            if self._stop_event.is_set():
+                return
+            delay = min(delay * 2, self.options.reconnect_max_s)
+
+    def _client(self) -> aiomqtt.Client:
+        o = self.options
+        return aiomqtt.Client(
+            o.host,
+            o.port,
+            username=o.username,
+            password=o.password,
+            identifier=o.client_id,
+            tls_context=o.tls,
+            keepalive=o.keepalive_s,
+            will=aiomqtt.Will(self.status_topic, b"offline", qos=1, retain=True),
+            # Small frames at hundreds per second: Nagle's algorithm would hold each one back
+            # until the previous is acknowledged.
+            socket_options=[(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)],
+        )
+
+    async def _announce(self, client: aiomqtt.Client) -> None:
+        """Retained state after every connect: a restarted broker may have lost it."""
+        await client.publish(self.status_topic, b"online", qos=1, retain=True)
+        if self._device_state is not None:
+            await client.publish(self.device_topic, self._device_state, qos=1, retain=True)
+
+    async def _pump(self, client: aiomqtt.Client) -> None:
+        """Send queued messages in order until stopped; on a broker error, keep what is unsent."""
+        while True:
+            await self._queue.wait()
+            batch = self._queue.take_all()
+            for i, item in enumerate(batch):
+                try:
+                    await client.publish(item.topic, item.payload, qos=item.qos, retain=item.retain)
+                except aiomqtt.MqttError:
+                    for unsent in reversed(batch[i:]):
+                        self._queue.put_back(unsent)
+                    raise
+                self.sent += 1
+                if item.t_received is not None and len(self._latencies) < _MAX_LATENCIES:
+                    self._latencies.append(time.monotonic() - item.t_received)
+            if self._stop_event.is_set() and not len(self._queue):
+                return
+
+    async def _sleep_unless_stopped(self, seconds: float) -> None:
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._stop_event.wait(), timeout=seconds)

@@ -1,0 +1,245 @@
+"""Helpers for the daemon's live tests: a Mosquitto of our own, a subscriber, processes, ptys.
+
+The system Mosquitto on 1883 belongs to the machine, so each test starts its own broker on a
+free loopback port, with persistence on, so that a subscriber's session (and the QoS 1 frames
+queued for it) survives the broker being stopped and started again, the way a real deployment
+with ``persistence true`` behaves. The subscriber is paho in its own thread: the tests stay
+plain synchronous pytest, and the daemon under test runs as a real ``mocapd`` subprocess.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import getpass
+import json
+import os
+import select
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import paho.mqtt.client as mqtt
+import pytest
+
+MOSQUITTO = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
+REPO = Path(__file__).resolve().parents[2]
+
+
+def free_port() -> int:
+    """A TCP port nobody listens on right now (the kernel's choice)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_for(predicate: Callable[[], bool], timeout: float, what: str) -> None:
+    """Poll ``predicate`` until true; fail the test naming ``what`` after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(0.01)
+
+
+class Broker:
+    """One Mosquitto process on a fixed port, which a test may kill and start again."""
+
+    def __init__(self, workdir: Path) -> None:
+        self.port = free_port()
+        self.workdir = workdir
+        self.conf = workdir / "mosquitto.conf"
+        self.conf.write_text(
+            f"listener {self.port} 127.0.0.1\n"
+            "allow_anonymous true\n"
+            "persistence true\n"
+            f"persistence_location {workdir}/\n"
+            "max_queued_messages 100000\n"
+            "log_dest stderr\n"
+            # Started as root, Mosquitto would switch to its own user, which cannot write here.
+            f"user {getpass.getuser()}\n"
+        )
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    def start(self) -> None:
+        log = (self.workdir / "mosquitto.log").open("ab")
+        self.proc = subprocess.Popen(
+            [MOSQUITTO, "-c", str(self.conf)], stdout=log, stderr=log, cwd=self.workdir
+        )
+        wait_for(self._accepts, 10, f"mosquitto on port {self.port}")
+
+    def _accepts(self) -> bool:
+        assert self.proc is not None
+        if self.proc.poll() is not None:
+            pytest.fail(f"mosquitto exited with {self.proc.returncode}: see {self.workdir}")
+        with socket.socket() as s:
+            return s.connect_ex(("127.0.0.1", self.port)) == 0
+
+    def stop(self, sig: int = signal.SIGTERM) -> None:
+        """Stop the broker (SIGTERM: it saves its sessions first; SIGKILL: it does not)."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            self.proc.wait(10)
+        self.proc = None
+
+
+@dataclass
+class Received:
+    topic: str
+    payload: bytes
+    retain: bool
+    t: float
+    """``time.monotonic()`` when paho handed the message over."""
+
+    def json(self) -> Any:
+        return json.loads(self.payload)
+
+
+@dataclass
+class Subscriber:
+    """A paho client in a thread that records every message it gets, in order."""
+
+    port: int
+    topics: list[str]
+    qos: int = 0
+    client_id: str | None = None
+    messages: list[Received] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def __post_init__(self) -> None:
+        persistent = self.client_id is not None
+        self.client = mqtt.Client(
+            mqtt.CallbackAPIVersion.VERSION2,
+            client_id=self.client_id or "",
+            clean_session=not persistent,
+        )
+        self.client.reconnect_delay_set(min_delay=1, max_delay=1)
+        self.client.on_connect = self._on_connect
+        self.client.on_message = self._on_message
+        self._subscribed = threading.Event()
+
+    def _on_connect(self, client: mqtt.Client, _u: Any, _f: Any, rc: Any, _p: Any) -> None:
+        # Subscribe on every connect: after a broker restart without the session, nothing is.
+        client.subscribe([(t, self.qos) for t in self.topics])
+        self._subscribed.set()
+
+    def _on_message(self, _c: mqtt.Client, _u: Any, msg: mqtt.MQTTMessage) -> None:
+        r = Received(msg.topic, bytes(msg.payload), bool(msg.retain), time.monotonic())
+        with self.lock:
+            self.messages.append(r)
+
+    def start(self) -> Subscriber:
+        self.client.connect("127.0.0.1", self.port, keepalive=10)
+        self.client.loop_start()
+        if not self._subscribed.wait(10):
+            pytest.fail("subscriber did not connect")
+        time.sleep(0.1)  # SUBACK round trip
+        return self
+
+    def stop(self) -> None:
+        self.client.disconnect()
+        self.client.loop_stop()
+
+    def on(self, suffix: str) -> list[Received]:
+        """Messages whose topic ends with ``suffix``, in arrival order."""
+        with self.lock:
+            return [m for m in self.messages if m.topic.endswith(suffix)]
+
+    def payloads(self, suffix: str) -> list[bytes]:
+        return [m.payload for m in self.on(suffix)]
+
+
+def mocapd_cmd(*args: str) -> list[str]:
+    """The real command line, run with the test's interpreter (the venv's)."""
+    return [sys.executable, "-m", "mocapd", *args]
+
+
+class Proc:
+    """A ``mocapd`` subprocess whose stdout lines and stderr are collected by a thread."""
+
+    def __init__(self, args: list[str], env: dict[str, str] | None = None) -> None:
+        self.args = args
+        self.proc = subprocess.Popen(
+            args,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
+        )
+        self.lines: list[str] = []
+        self.stderr_chunks: list[bytes] = []
+        self._threads = [
+            threading.Thread(target=self._read_stdout, daemon=True),
+            threading.Thread(target=self._read_stderr, daemon=True),
+        ]
+        for t in self._threads:
+            t.start()
+
+    def _read_stdout(self) -> None:
+        assert self.proc.stdout is not None
+        for raw in self.proc.stdout:
+            self.lines.append(raw.decode(errors="replace").rstrip("\n"))
+
+    def _read_stderr(self) -> None:
+        assert self.proc.stderr is not None
+        while chunk := self.proc.stderr.read1(65536):
+            self.stderr_chunks.append(chunk)
+
+    @property
+    def stderr(self) -> str:
+        return b"".join(self.stderr_chunks).decode(errors="replace")
+
+    def signal(self, sig: int) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+
+    def wait(self, timeout: float = 20) -> int:
+        try:
+            rc = self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            pytest.fail(f"{self.args[3:]} did not exit within {timeout} s; stderr:\n{self.stderr}")
+        for t in self._threads:
+            t.join(5)
+        return rc
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(10)
+        for t in self._threads:
+            t.join(5)
+
+
+@contextlib.contextmanager
+def bare_pty() -> Iterator[tuple[int, str]]:
+    """A pty pair with nothing behind it: the master fd and the slave's path."""
+    master, slave = os.openpty()
+    path = os.ttyname(slave)
+    try:
+        yield master, path
+    finally:
+        os.close(slave)
+        os.close(master)
+
+
+def drain(fd: int, timeout: float) -> bytes:
+    """Everything readable on ``fd`` within ``timeout`` s (what a daemon sent to a device)."""
+    out = b""
+    deadline = time.monotonic() + timeout
+    while (left := deadline - time.monotonic()) > 0:
+        r, _, _ = select.select([fd], [], [], left)
+        if not r:
+            break
+        try:
+            out += os.read(fd, 4096)
+        except OSError:
+            break
+    return out
