@@ -1,0 +1,136 @@
+"""Fill settings: the paper's a, gamma and weights, each explicit or ``auto``, and how end
+velocities are estimated. The ``auto`` formulas live here, next to the settings they resolve;
+``docs/interp.md`` derives them."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+Curve = Literal["quadratic", "cubic"]
+Auto = Literal["auto"]
+
+GAMMA_RANGE = (0.25, 4.0)
+"""auto gamma is clipped to this range: beyond it one end of the arc would crawl."""
+
+
+@dataclass(frozen=True)
+class FillSettings:
+    curve: Curve = "cubic"
+    """Direction curve of segments and root orientations: ``quadratic`` (great circle, eq. 1-3)
+    or ``cubic`` ((theta, phi) rational cubic, eq. 4). Root positions always use the cubic."""
+    a: float | Auto = "auto"
+    """Cubic control-point distance: P1 = P0 + a v0 (v0 per frame; the paper's P0 - P0').
+    ``auto``: (n+1)/3 * w0/w1 at the start, (n+1)/3 * w3/w2 at the end: velocity continuity."""
+    gamma: float | Auto = "auto"
+    """Speed ratio of the quadratic arc (direction with ``curve="quadratic"``, and every twist).
+    ``auto``: sqrt(speed before / speed after), measured along the arc."""
+    weights: tuple[float, float, float, float] | Auto = "auto"
+    """Cubic weights w0..w3. ``auto``: all 1 (a = auto then makes the curve a cubic Hermite)."""
+    context_frames: int = 4
+    """Measured frames before the gap used for the start velocity."""
+    lookahead_frames: int | None = None
+    """Measured frames after the gap used for the end velocity (``None``: context_frames)."""
+    velocity_degree: int = 2
+    """Degree of the polynomial fitted to the context frames for the end velocities."""
+    max_gap_frames: int | None = None
+    """Runs of more missing frames than this are not filled (left NaN). ``None``: no limit."""
+
+    def __post_init__(self) -> None:
+        problems = _problems(self)
+        if problems:
+            raise ValueError("; ".join(problems))
+
+    @property
+    def after_frames(self) -> int:
+        return self.context_frames if self.lookahead_frames is None else self.lookahead_frames
+
+    @classmethod
+    def from_mapping(cls, m: Mapping[str, object]) -> FillSettings:
+        """Settings from a config mapping; raises ValueError("<key>: <problem>")."""
+        known = {f.name for f in fields(cls)}
+        kwargs: dict[str, object] = {}
+        for key, value in m.items():
+            if key not in known:
+                raise ValueError(f"{key}: unknown setting (known: {', '.join(sorted(known))})")
+            if key == "weights" and isinstance(value, list | tuple):
+                value = tuple(value)
+            kwargs[key] = value
+        try:
+            return cls(**kwargs)  # type: ignore[arg-type]
+        except ValueError as e:
+            raise ValueError(str(e)) from None
+
+    def cubic_weights(self) -> FloatArray:
+        """(4,) the weights w0..w3 in use."""
+        return np.ones(4) if self.weights == "auto" else np.asarray(self.weights, dtype=np.float64)
+
+    def control_distances(self, steps: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """a at the start and at the end, per gap of ``steps`` = n + 1 frame steps (G,).
+
+        The cubic leaves P0 with velocity 3 (w1/w0)(P1 - P0) per unit t, i.e. 3 (w1/w0) a v0 / (n+1)
+        per frame; equal to v0 when a = (n+1)/3 * w0/w1 (and symmetrically at the end)."""
+        if self.a != "auto":
+            a = np.full_like(steps, float(self.a), dtype=np.float64)
+            return a, a
+        w = self.cubic_weights()
+        return steps / 3 * w[0] / w[1], steps / 3 * w[3] / w[2]
+
+    def arc_gamma(
+        self,
+        speed_start: FloatArray,
+        speed_end: FloatArray,
+        mean_speed: FloatArray,
+        known: NDArray[np.bool_],
+    ) -> FloatArray:
+        """gamma per gap from the signed speeds along the arc just before and after the gap.
+
+        The arc's speed ratio end/start is 1/gamma^2, so gamma = sqrt(v_start / v_end). Speeds are
+        floored at a tenth of the mean speed the gap needs (so a pause at one end does not drive
+        gamma to its limit) and gamma is clipped to GAMMA_RANGE; gaps with no measured
+        neighbours get 1."""
+        if self.gamma != "auto":
+            return np.full_like(speed_start, float(self.gamma), dtype=np.float64)
+        floor = np.maximum(0.1 * mean_speed, 1e-12)
+        g = np.sqrt(np.maximum(speed_start, floor) / np.maximum(speed_end, floor))
+        return np.where(known, np.clip(g, *GAMMA_RANGE), 1.0)
+
+
+def _problems(s: FillSettings) -> list[str]:
+    out: list[str] = []
+    if s.curve not in ("quadratic", "cubic"):
+        out.append(f"curve: {s.curve!r} is not 'quadratic' or 'cubic'")
+    for key in ("a", "gamma"):
+        v = getattr(s, key)
+        if v != "auto" and not (_is_number(v) and float(v) > 0):
+            out.append(f"{key}: {v!r} is not 'auto' or a positive number")
+    if s.weights != "auto" and not (
+        isinstance(s.weights, tuple)
+        and len(s.weights) == 4
+        and all(_is_number(w) and float(w) > 0 for w in s.weights)
+    ):
+        out.append(f"weights: {s.weights!r} is not 'auto' or four positive numbers")
+    if not (_is_int(s.context_frames) and s.context_frames >= 1):
+        out.append(f"context_frames: {s.context_frames!r} is not an integer >= 1")
+    if s.lookahead_frames is not None and not (
+        _is_int(s.lookahead_frames) and s.lookahead_frames >= 0
+    ):
+        out.append(f"lookahead_frames: {s.lookahead_frames!r} is not an integer >= 0 or null")
+    if not (_is_int(s.velocity_degree) and 1 <= s.velocity_degree <= 3):
+        out.append(f"velocity_degree: {s.velocity_degree!r} is not 1, 2 or 3")
+    if s.max_gap_frames is not None and not (_is_int(s.max_gap_frames) and s.max_gap_frames >= 1):
+        out.append(f"max_gap_frames: {s.max_gap_frames!r} is not an integer >= 1 or null")
+    return out
+
+
+def _is_number(v: object) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and bool(np.isfinite(v))
+
+
+def _is_int(v: object) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)

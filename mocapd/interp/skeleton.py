@@ -1,0 +1,55 @@
+"""The tree of stations a fill works on: which sensor hangs on which."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+class SkeletonError(ValueError):
+    """The parent map does not describe a tree of the given stations."""
+
+
+@dataclass(frozen=True)
+class Skeleton:
+    stations: tuple[int, ...]
+    parent_index: NDArray[np.intp]
+    """(S,) index of each station's parent in ``stations``, -1 for roots."""
+    levels: tuple[NDArray[np.intp], ...]
+    """Station indexes grouped by depth (roots first): a level's parents are all filled before
+    it, and all of one level's gaps are filled in one vectorised pass."""
+
+    @classmethod
+    def from_parents(cls, stations: Sequence[int], parents: Mapping[int, int]) -> Skeleton:
+        """Build from station ids and a child -> parent map (roots omitted)."""
+        ids = tuple(int(s) for s in stations)
+        if len(set(ids)) != len(ids):
+            raise SkeletonError(f"station listed twice in {list(ids)}")
+        index = {s: i for i, s in enumerate(ids)}
+        parent_index = np.full(len(ids), -1, dtype=np.intp)
+        for child, parent in parents.items():
+            if child not in index:
+                raise SkeletonError(f"unknown station {child} (stations are {list(ids)})")
+            if parent not in index:
+                raise SkeletonError(f"station {child}: unknown parent {parent}")
+            if child == parent:
+                raise SkeletonError(f"station {child} is its own parent")
+            parent_index[index[child]] = index[parent]
+        depth = np.full(len(ids), -1, dtype=np.intp)
+        for i in range(len(ids)):
+            chain = [i]
+            while parent_index[chain[-1]] >= 0 and depth[chain[-1]] < 0:
+                nxt = int(parent_index[chain[-1]])
+                if nxt in chain:
+                    cycle = " -> ".join(str(ids[c]) for c in [*chain[chain.index(nxt) :], nxt])
+                    raise SkeletonError(f"cycle in parents: {cycle}")
+                chain.append(nxt)
+            base = depth[chain[-1]] if depth[chain[-1]] >= 0 else 0
+            for k, c in enumerate(reversed(chain)):
+                if depth[c] < 0:
+                    depth[c] = base + k
+        levels = tuple(np.flatnonzero(depth == d) for d in range(int(depth.max(initial=-1)) + 1))
+        return cls(ids, parent_index, levels)
