@@ -1,0 +1,547 @@
+"""From decoder events to frames: grouping station records, numbering frames, noticing drops.
+
+A frame is one record per configured station. Records of one frame arrive in increasing station
+order, so a frame ends when its last configured station arrives, when the station sequence wraps
+(a station not above the previous one) or when the device frame counter changes. What the
+device never sent is found in this order of trust:
+
+1. the device frame counter (Polhemus item 9, wraps at 2**32): a jump of k means k-1 frames
+   lost;
+2. the device timestamp (item 8, ms): a step of k nominal periods means k-1 frames lost;
+3. otherwise a timing model of the nominal rate (:class:`TimingModel`).
+
+Each entry is then ``measured`` or missing (:attr:`State.LOST` until the gap policy fills it)
+with a :class:`Reason`: ``dropped`` (never arrived), ``corrupt`` (the decoder rejected a record
+that named this station), ``stale`` (bit-identical to the station's previous record: the device
+re-sent old values), ``glitch`` (an implausible jump, when enabled) or ``device_error`` (the
+driver's :meth:`record_fault`).
+
+Work is done per decoder chunk on numpy arrays, not per record, because a replay pushes an hour
+of a 16-station LIBERTY (14 million records) through here.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from enum import IntEnum
+from itertools import chain
+from operator import attrgetter
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mocapd.drivers.base import Event, Record, Rejected, Reply, Resync
+from mocapd.interp import euler_to_matrix, matrix_to_euler, matrix_to_quat, quat_to_matrix
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+WRAP = 2**32
+"""Frame counters and timestamps are 32-bit on the wire."""
+TIMING_CREEP = 1e-3
+"""How fast (s per s) the timing model's minimum-latency estimate may rise: above the clock
+mismatch of a tracker and a PC (tens of ppm), far below the growth of a queue of delayed
+frames, which therefore never pushes the estimate up and hides a drop."""
+
+
+class State(IntEnum):
+    """What a published entry is."""
+
+    MEASURED = 0
+    FILLED = 1
+    PREDICTED = 2
+    LOST = 3
+
+
+class Reason(IntEnum):
+    """Why an entry is not measured."""
+
+    NONE = 0
+    DROPPED = 1
+    CORRUPT = 2
+    STALE = 3
+    GLITCH = 4
+    DEVICE_ERROR = 5
+
+
+@dataclass
+class Block:
+    """Consecutive frames (``seq`` increasing by one), as arrays over frames and stations.
+
+    ``restart`` says the block does not continue the previous one (the device counter jumped
+    back or far ahead): no fill may use frames across that boundary.
+    """
+
+    seq: IntArray  # (N,)
+    time: FloatArray  # (N,)
+    arrival: FloatArray  # (N,) host time the frame was complete
+    state: NDArray[np.int8]  # (N, S)
+    reason: NDArray[np.int8]  # (N, S)
+    pos: FloatArray  # (N, S, 3)
+    euler: FloatArray  # (N, S, 3)
+    quat: FloatArray  # (N, S, 4)
+    error: IntArray  # (N, S)
+    restart: bool = False
+
+    @property
+    def n(self) -> int:
+        return int(self.seq.shape[0])
+
+
+@dataclass(frozen=True)
+class AssemblerSettings:
+    """What the assembler needs to know of the configuration (kept small for tests)."""
+
+    stations: tuple[int, ...]
+    rate_hz: float
+    position_scale: float = 1.0
+    """Published unit per device unit (e.g. 10 for cm on the wire, mm published)."""
+    jitter_s: float = 0.005
+    stale: bool = True
+    max_jump_frames: int = 1 << 20
+    """A counter jump beyond this is a restart, not a gap to publish as lost frames."""
+    max_speed: float = math.inf
+    """Glitch threshold in published units per second (inf: off)."""
+    max_angular_speed_deg_s: float = math.inf
+
+
+class TimingModel:
+    """Counts frames the device sent but the host never got, from arrival times alone.
+
+    The device sends a frame every period P; the host receives it after a latency that is never
+    below some minimum and often above it (a USB-serial adapter delivers several frames in one
+    chunk). With frames numbered k, ``arrival - k P`` is that latency plus a constant; its lower
+    envelope ``lead`` (allowed to creep up by :data:`TIMING_CREEP` to follow clock drift) is
+    the minimum. At each delivered chunk, the excess of the newest frame's arrival over
+    ``lead + k P`` is its extra latency if nothing was lost; beyond the jitter allowance J each
+    further period is a frame that never came. Only the newest frame of a chunk is judged: the
+    earlier ones in a burst are late by construction.
+
+    The frames are counted exactly, but where they fell within a burst cannot be seen from
+    timing: they are placed before the chunk's first frame (exact when frames arrive one by one,
+    as from the emulator). A drop shorter than J above the latency is absorbed silently; devices
+    with a frame counter or timestamp do not need this model.
+    """
+
+    def __init__(self, period_s: float, jitter_s: float) -> None:
+        self.period = period_s
+        self.jitter = jitter_s
+        self.lead: float | None = None
+        self.last_t = 0.0
+        self.index = -1
+        """Index of the newest frame seen."""
+
+    def missing_before(self, t: float, n_new: int) -> int:
+        """``n_new`` frames completed at host time ``t``: how many were lost before them."""
+        p = self.period
+        if self.lead is None:
+            self.lead = t - (n_new - 1) * p
+            self.index = n_new - 1
+            self.last_t = t
+            return 0
+        lead = self.lead + TIMING_CREEP * max(0.0, t - self.last_t)
+        newest = self.index + n_new
+        excess = t - lead - newest * p
+        lost = 0 if excess <= self.jitter else int((excess - self.jitter) // p) + 1
+        newest += lost
+        self.lead = min(lead, t - newest * p)
+        self.index = newest
+        self.last_t = t
+        return lost
+
+
+_ERROR = attrgetter("error")
+
+
+class FrameAssembler:
+    """Decoder events in, :class:`Block` s of complete frames out (see the module docstring)."""
+
+    def __init__(
+        self,
+        settings: AssemblerSettings,
+        record_fault: Callable[[Record], str | None] = lambda r: None,
+    ) -> None:
+        self.s = settings
+        self.record_fault = record_fault
+        self.n_st = len(settings.stations)
+        self.col = np.full(max(settings.stations) + 2, -1, dtype=np.int64)
+        self.col[list(settings.stations)] = np.arange(self.n_st)
+        self.last_station = max(settings.stations)
+        self.period = 1.0 / settings.rate_hz
+        self.started = False
+        """A stream was seen before: a later restart is counted."""
+        self.stats: dict[str, int] = {
+            "records": 0,
+            "frames": 0,
+            "rejected_records": 0,
+            "rejected_bytes": 0,
+            "resyncs": 0,
+            "resync_bytes": 0,
+            "replies": 0,
+            "unexpected_station": 0,
+            "restarts": 0,
+            "stale": 0,
+            "glitch": 0,
+            "device_error": 0,
+            "corrupt": 0,
+            "dropped": 0,
+        }
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the stream (the port was reopened): the next frame starts afresh."""
+        self.pending: list[Record | None] = []
+        """Records of the frame not yet complete (None: a corrupt record of that station)."""
+        self.pending_station: list[int] = []
+        self.pending_since = 0.0
+        self.next_seq: int | None = None
+        self.last_time: float | None = None
+        self.last_fc: int | None = None
+        self.last_ts: int | None = None
+        self.ts_epoch = 0
+        """Multiples of 2**32 ms the device clock has wrapped."""
+        self.anchor_time = 0.0
+        self.anchor_seq = 0
+        self.timing = TimingModel(self.period, self.s.jitter_s)
+        self.last_raw = np.full((self.n_st, 10), np.nan)
+        """Each station's previous record (pos, euler, quat as sent) for stale detection."""
+        self.last_good_pos = np.full((self.n_st, 3), np.nan)
+        self.last_good_quat = np.full((self.n_st, 4), np.nan)
+        self.last_good_seq = np.zeros(self.n_st, dtype=np.int64)
+
+    # --- events ----------------------------------------------------------------------------
+
+    def feed(self, events: Sequence[Event], t: float) -> list[Block]:
+        """Add the decoder events of one chunk received at host time ``t``."""
+        if not events:
+            return []
+        frames: list[list[Record | None]] = []
+        stations: list[list[int]] = []
+        cur, cur_st = self.pending, self.pending_station
+        last = cur_st[-1] if cur_st else 0
+        stats = self.stats
+        col = self.col
+        top = col.shape[0]
+        for ev in events:
+            rec: Record | None
+            if type(ev) is Record:
+                st, rec = ev.station, ev
+            elif isinstance(ev, Rejected):
+                stats["rejected_records"] += 1
+                stats["rejected_bytes"] += ev.nbytes
+                if ev.station is None:
+                    continue
+                st, rec = ev.station, None
+            elif isinstance(ev, Resync):
+                stats["resyncs"] += 1
+                stats["resync_bytes"] += ev.skipped
+                continue
+            else:
+                assert isinstance(ev, Reply)
+                stats["replies"] += 1
+                continue
+            if st >= top or col[st] < 0:
+                stats["unexpected_station"] += 1
+                continue
+            if st <= last or (
+                rec is not None
+                and cur
+                and rec.frame_count is not None
+                and _frame_count(cur) not in (None, rec.frame_count)
+            ):
+                frames.append(cur)
+                stations.append(cur_st)
+                cur, cur_st = [], []
+            cur.append(rec)
+            cur_st.append(st)
+            last = st
+            if st == self.last_station:
+                frames.append(cur)
+                stations.append(cur_st)
+                cur, cur_st, last = [], [], 0
+        if cur and not self.pending:
+            self.pending_since = t
+        self.pending, self.pending_station = cur, cur_st
+        return self._blocks(frames, stations, t)
+
+    def flush(self, t: float) -> list[Block]:
+        """Close the frame under construction (its missing stations will not come)."""
+        if not self.pending:
+            return []
+        frames, stations = [self.pending], [self.pending_station]
+        self.pending, self.pending_station = [], []
+        return self._blocks(frames, stations, t)
+
+    def overdue(self, t: float) -> bool:
+        """A partial frame has waited a full period: its missing stations are not coming."""
+        return bool(self.pending) and t - self.pending_since > self.period + self.s.jitter_s
+
+    # --- frames ----------------------------------------------------------------------------
+
+    def _blocks(
+        self, frames: list[list[Record | None]], stations: list[list[int]], t: float
+    ) -> list[Block]:
+        if not frames:
+            return []
+        n_f = len(frames)
+        flat = list(chain.from_iterable(frames))
+        st_flat = np.fromiter(chain.from_iterable(stations), dtype=np.int64, count=len(flat))
+        fidx = np.repeat(np.arange(n_f), [len(f) for f in frames])
+        recs = [r for r in flat if r is not None]
+        if len(recs) == len(flat):
+            good = np.ones(len(flat), dtype=bool)
+        else:
+            good = np.array([r is not None for r in flat], dtype=bool)
+        self.stats["records"] += len(recs)
+        cols = self.col[st_flat]
+        g_f, g_c = fidx[good], cols[good]
+
+        state = np.full((n_f, self.n_st), State.LOST, dtype=np.int8)
+        reason = np.full((n_f, self.n_st), Reason.DROPPED, dtype=np.int8)
+        state[g_f, g_c] = State.MEASURED
+        reason[g_f, g_c] = Reason.NONE
+        reason[fidx[~good], cols[~good]] = Reason.CORRUPT
+        rawf = np.full((n_f, self.n_st, 10), np.nan)
+        rawf[g_f, g_c] = _values(recs)
+        error = np.zeros((n_f, self.n_st), dtype=np.int64)
+        errs = np.fromiter(map(_ERROR, recs), dtype=np.int64, count=len(recs))
+        for i in np.flatnonzero(errs):
+            if self.record_fault(recs[i]) is not None:
+                error[g_f[i], g_c[i]] = errs[i]
+                state[g_f[i], g_c[i]] = State.LOST
+                reason[g_f[i], g_c[i]] = Reason.DEVICE_ERROR
+        if self.s.stale:
+            self._mark_stale(rawf, state, reason)
+        else:
+            self._remember(rawf)
+        pos, euler, quat = self._convert(rawf)
+
+        heads = [next((r for r in f if r is not None), None) for f in frames]
+        fc = _column(heads, "frame_count")
+        ts = _column(heads, "timestamp_ms")
+        seq, time, restart = self._sequence(fc, ts, t)
+        blocks: list[Block] = []
+        cuts = [*np.flatnonzero(restart), n_f]
+        if cuts[0] != 0:
+            cuts.insert(0, 0)
+        for a, b in itertools.pairwise(cuts):
+            fresh = bool(restart[a])
+            start = int(seq[a]) if fresh else self.next_seq
+            assert start is not None
+            rows = seq[a:b] - start
+            blk = _empty_block(start, int(rows[-1]) + 1, self.n_st, t)
+            blk.restart = fresh
+            blk.state[rows], blk.reason[rows], blk.error[rows] = state[a:b], reason[a:b], error[a:b]
+            blk.pos[rows], blk.euler[rows], blk.quat[rows] = pos[a:b], euler[a:b], quat[a:b]
+            if fresh or self.last_time is None:
+                xp, fp = seq[a:b], time[a:b]
+            else:  # frames lost before the first one lie between it and the previous frame
+                xp = np.concatenate([[start - 1], seq[a:b]])
+                fp = np.concatenate([[self.last_time], time[a:b]])
+            blk.time[:] = np.interp(blk.seq, xp, fp)
+            self.next_seq = start + blk.n
+            self.last_time = float(blk.time[-1])
+            if fresh:
+                self.stats["restarts"] += int(self.started)
+                self.started = True
+            blocks.append(blk)
+        if math.isfinite(self.s.max_speed) or math.isfinite(self.s.max_angular_speed_deg_s):
+            for blk in blocks:
+                self._mark_glitches(blk)
+        for blk in blocks:
+            self._count(blk)
+        return blocks
+
+    def _sequence(
+        self, fc: IntArray, ts: IntArray, t: float
+    ) -> tuple[IntArray, FloatArray, BoolArray]:
+        """Each received frame's ``seq``, ``time`` and whether it restarts the numbering.
+
+        ``fc`` / ``ts``: the frame's device counter / timestamp, -1 where not sent.
+        """
+        n_f = fc.shape[0]
+        restart = np.zeros(n_f, dtype=bool)
+        dev_time: FloatArray | None = None
+        if (ts >= 0).any():
+            ts = _fill_unknown(ts, self.last_ts, 0)
+            prev = np.concatenate([[self.last_ts if self.last_ts is not None else -1], ts[:-1]])
+            d = (ts - prev) % WRAP
+            epoch = self.ts_epoch + np.cumsum((ts < prev) & (prev >= 0)) * WRAP
+            dev_time = (epoch + ts) / 1000.0
+            self.ts_epoch = int(epoch[-1])
+            self.last_ts = int(ts[-1])
+            ts_step = np.maximum(1, np.rint(d / (self.period * 1000.0)).astype(np.int64))
+            ts_restart = (d > WRAP // 2) | (ts_step > self.s.max_jump_frames)
+        if (fc >= 0).any():
+            fc = _fill_unknown(fc, self.last_fc, 1)
+            prev = np.concatenate([[self.last_fc if self.last_fc is not None else -1], fc[:-1]])
+            step = (fc - prev) % WRAP
+            restart = (step == 0) | (step > self.s.max_jump_frames)
+            self.last_fc = int(fc[-1])
+            base = fc  # seq is the device count
+        elif dev_time is not None:
+            step, restart, base = ts_step, ts_restart, None
+        else:
+            step = np.ones(n_f, dtype=np.int64)
+            step[0] += self.timing.missing_before(t, n_f)
+            base = None
+        if self.next_seq is None:
+            restart[0] = True
+        seq = np.empty(n_f, dtype=np.int64)
+        cuts = [*np.flatnonzero(restart), n_f]
+        if cuts[0] != 0:
+            cuts.insert(0, 0)
+        for a, b in itertools.pairwise(cuts):
+            if restart[a]:
+                first = int(base[a]) if base is not None else int(self.next_seq or 0)
+            else:
+                first = int(self.next_seq or 0) - 1 + int(step[a])
+            seq[a] = first
+            seq[a + 1 : b] = first + np.cumsum(step[a + 1 : b])
+            if restart[a]:
+                self.anchor_seq, self.anchor_time = first, t
+        if dev_time is None:
+            dev_time = np.asarray(
+                (seq - self.anchor_seq) * self.period + self.anchor_time, dtype=np.float64
+            )
+        return seq, np.asarray(dev_time, dtype=np.float64), np.asarray(restart, dtype=bool)
+
+    def _remember(self, rawf: FloatArray) -> None:
+        """Keep each station's newest record values for the next stale check."""
+        have = ~np.isnan(rawf[:, :, 0])
+        for j in np.flatnonzero(have.any(axis=0)):
+            self.last_raw[j] = rawf[np.flatnonzero(have[:, j])[-1], j]
+
+    def _mark_stale(
+        self, rawf: FloatArray, state: NDArray[np.int8], reason: NDArray[np.int8]
+    ) -> None:
+        """A record bit-identical to the station's previous record is a repeat of old values."""
+        have = ~np.isnan(rawf[:, :, 0])
+        for j in np.flatnonzero(have.any(axis=0)):
+            rows = np.flatnonzero(have[:, j])
+            vals = rawf[rows, j]
+            prev = np.concatenate([self.last_raw[j : j + 1], vals[:-1]])
+            same = np.all((vals == prev) | (np.isnan(vals) & np.isnan(prev)), axis=1)
+            same &= ~np.isnan(prev[:, 0])
+            hit = rows[same & (state[rows, j] == State.MEASURED)]
+            state[hit, j] = State.LOST
+            reason[hit, j] = Reason.STALE
+            self.last_raw[j] = vals[-1]
+
+    def _convert(self, rawf: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Positions to the published unit; each of Euler and quaternion from the other when the
+        device sent only one."""
+        pos = rawf[:, :, 0:3] * self.s.position_scale
+        euler = np.array(rawf[:, :, 3:6])
+        quat = np.array(rawf[:, :, 6:10])
+        have = ~np.isnan(rawf[:, :, 0])
+        need_q = have & ~np.isnan(euler[..., 0]) & np.isnan(quat[..., 0])
+        need_e = have & ~np.isnan(quat[..., 0]) & np.isnan(euler[..., 0])
+        if need_q.any():
+            quat[need_q] = matrix_to_quat(euler_to_matrix(euler[need_q]))
+        if need_e.any():
+            euler[need_e] = matrix_to_euler(quat_to_matrix(quat[need_e]))
+        return pos, euler, quat
+
+    def _mark_glitches(self, b: Block) -> None:
+        """Entries whose jump from the station's last accepted entry is implausibly fast."""
+        max_v, max_w = self.s.max_speed, self.s.max_angular_speed_deg_s
+        for i in range(b.n):
+            for j in np.flatnonzero(b.state[i] == State.MEASURED):
+                last_seq = self.last_good_seq[j]
+                p, q = b.pos[i, j], b.quat[i, j]
+                if not np.isnan(self.last_good_pos[j, 0]):
+                    dt = max(1, int(b.seq[i]) - int(last_seq)) * self.period
+                    v = float(np.linalg.norm(p - self.last_good_pos[j])) / dt
+                    dot = min(1.0, abs(float(np.dot(q, self.last_good_quat[j]))))
+                    w = math.degrees(2 * math.acos(dot)) / dt
+                    if v > max_v or w > max_w:
+                        b.state[i, j], b.reason[i, j] = State.LOST, Reason.GLITCH
+                        continue
+                self.last_good_pos[j], self.last_good_quat[j] = p, q
+                self.last_good_seq[j] = b.seq[i]
+
+    def _count(self, b: Block) -> None:
+        self.stats["frames"] += b.n
+        lost = b.state == State.LOST
+        for r, name in (
+            (Reason.DROPPED, "dropped"),
+            (Reason.CORRUPT, "corrupt"),
+            (Reason.STALE, "stale"),
+            (Reason.GLITCH, "glitch"),
+            (Reason.DEVICE_ERROR, "device_error"),
+        ):
+            self.stats[name] += int(np.count_nonzero(lost & (b.reason == r)))
+
+
+def _column(heads: list[Record | None], name: str) -> IntArray:
+    """A per-frame integer field of the frames' first intact records, -1 where not sent."""
+    get = attrgetter(name)
+    vals = [get(r) if r is not None else None for r in heads]
+    return np.array([-1 if v is None else v for v in vals], dtype=np.int64)
+
+
+def _fill_unknown(x: IntArray, last: int | None, step: int) -> IntArray:
+    """Counter values of frames that had none (all records corrupt): the previous one + step."""
+    unknown = np.flatnonzero(x < 0)
+    if unknown.size == 0:
+        return x
+    x = x.copy()
+    for i in unknown:
+        before = x[i - 1] if i else last
+        x[i] = (int(before) + step) % WRAP if before is not None and before >= 0 else 0
+    return x
+
+
+def _frame_count(frame: list[Record | None]) -> int | None:
+    for r in frame:
+        if r is not None:
+            return r.frame_count
+    return None
+
+
+_NAN3 = (math.nan, math.nan, math.nan)
+_NAN4 = (math.nan, math.nan, math.nan, math.nan)
+
+
+def _values(recs: list[Record]) -> FloatArray:
+    """(R, 10) position, Euler, quaternion of each record; NaN for what it does not carry."""
+    n = len(recs)
+    out = np.empty((n, 10))
+    for lo, hi, name, nan in (
+        (0, 3, "position", _NAN3),
+        (3, 6, "euler", _NAN3),
+        (6, 10, "quaternion", _NAN4),
+    ):
+        get = attrgetter(name)
+        try:
+            flat = np.fromiter(
+                chain.from_iterable(map(get, recs)), dtype=np.float64, count=n * (hi - lo)
+            )
+        except TypeError:  # some records lack the field
+            flat = np.fromiter(
+                chain.from_iterable(v if v is not None else nan for v in map(get, recs)),
+                dtype=np.float64,
+                count=n * (hi - lo),
+            )
+        out[:, lo:hi] = flat.reshape(n, hi - lo)
+    return out
+
+
+def _empty_block(start: int, n: int, n_st: int, t: float) -> Block:
+    """``n`` frames from ``start``, every entry dropped until filled in."""
+    return Block(
+        seq=np.arange(start, start + n, dtype=np.int64),
+        time=np.zeros(n),
+        arrival=np.full(n, t),
+        state=np.full((n, n_st), State.LOST, dtype=np.int8),
+        reason=np.full((n, n_st), Reason.DROPPED, dtype=np.int8),
+        pos=np.full((n, n_st, 3), np.nan),
+        euler=np.full((n, n_st, 3), np.nan),
+        quat=np.full((n, n_st, 4), np.nan),
+        error=np.zeros((n, n_st), dtype=np.int64),
+    )

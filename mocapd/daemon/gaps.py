@@ -1,0 +1,417 @@
+"""When frames go out and what their missing entries become: the ``hold`` and ``predict`` modes.
+
+Both keep recent frames in a :class:`FrameStore` (a ring of numpy arrays indexed by ``seq``, so
+no array is rebuilt per frame) and ask the interpolator for fills on a window of measured
+context around each gap: ``context`` frames before it, ``lookahead`` after its closing frame.
+
+``hold`` (default): frames go out in ``seq`` order as soon as they are complete while nothing is
+missing. A missing entry holds its frame and every later one until its gap closes and the
+look-ahead frames have arrived; then the fill and the held frames go out. A gap longer than
+``max_gap_frames`` is never filled in part: its entries go out ``lost``. No frame is held longer
+than ``max_delay_s`` (checked on every call, including :meth:`poll`): at the deadline a closed gap
+is filled with the context there is and an open one goes out ``lost`` to its end.
+
+``predict``: no frame waits. A missing entry goes out at once as ``predicted`` (extrapolated from
+the frames before); when its gap closes, the fill of the same entries goes out as a correction
+(the whole frame again, marked ``correction``). A gap that outgrows ``max_gap_frames`` goes on
+``lost``, and its predicted frames are corrected to ``lost``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mocapd.daemon.frames import Block, Reason, State
+from mocapd.daemon.wire import Batch
+from mocapd.interp import (
+    FillResult,
+    FillSettings,
+    Skeleton,
+    extrapolate,
+    fill_gaps,
+    matrix_to_euler,
+    matrix_to_quat,
+    quat_to_matrix,
+)
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+Interp = Callable[[FloatArray, FloatArray, NDArray[np.bool_], Skeleton, FillSettings], FillResult]
+
+
+def missing(state: NDArray[np.int8]) -> NDArray[np.bool_]:
+    """Entries without a measurement (or fill) to use: lost, or only predicted so far."""
+    return state >= State.PREDICTED
+
+
+class FrameStore:
+    """The last ``capacity`` frames, by ``seq``, as preallocated arrays (a ring)."""
+
+    def __init__(self, n_stations: int, capacity: int) -> None:
+        self.cap = capacity
+        c, s = capacity, n_stations
+        self.seq = np.zeros(c, dtype=np.int64)
+        self.time = np.zeros(c)
+        self.arrival = np.zeros(c)
+        self.state = np.zeros((c, s), dtype=np.int8)
+        self.reason = np.zeros((c, s), dtype=np.int8)
+        self.pos = np.zeros((c, s, 3))
+        self.euler = np.zeros((c, s, 3))
+        self.quat = np.zeros((c, s, 4))
+        self.error = np.zeros((c, s), dtype=np.int64)
+        self.decided = np.zeros((c, s), dtype=bool)
+        """Missing entries whose fate is settled (lost for good, or filled / predicted)."""
+        self.start = 0
+        """Oldest seq a fill may use: the first frame after the last restart."""
+        self.end = 0
+        """Next seq to be written."""
+
+    def restart(self, seq: int) -> None:
+        self.start = self.end = seq
+
+    def rows(self, a: int, b: int) -> IntArray:
+        return np.arange(a, b, dtype=np.int64) % self.cap
+
+    def append(self, blk: Block) -> None:
+        assert blk.n <= self.cap and int(blk.seq[0]) == self.end
+        r = self.rows(self.end, self.end + blk.n)
+        self.seq[r], self.time[r], self.arrival[r] = blk.seq, blk.time, blk.arrival
+        self.state[r], self.reason[r], self.error[r] = blk.state, blk.reason, blk.error
+        self.pos[r], self.euler[r], self.quat[r] = blk.pos, blk.euler, blk.quat
+        self.decided[r] = False
+        self.end += blk.n
+
+    def batch(self, a: int, b: int) -> Batch:
+        """Frames ``a..b-1`` for the encoder (contiguous slices when the ring does not wrap)."""
+        i, j = a % self.cap, (b - 1) % self.cap + 1
+        if i < j:
+            sl: slice | IntArray = slice(i, j)
+        else:
+            sl = self.rows(a, b)
+        return Batch(
+            seq=self.seq[sl],
+            time=self.time[sl],
+            state=self.state[sl],
+            reason=self.reason[sl],
+            pos=self.pos[sl],
+            euler=self.euler[sl],
+            quat=self.quat[sl],
+            error=self.error[sl],
+        )
+
+
+@dataclass(frozen=True)
+class Run:
+    """Missing entries ``lo..hi-1`` of station column ``j``; ``closed``: seq ``hi`` is measured."""
+
+    j: int
+    lo: int
+    hi: int
+    closed: bool
+
+
+@dataclass(frozen=True)
+class GapSettings:
+    skeleton: Skeleton
+    interp: FillSettings
+    max_gap_frames: int
+    lookahead_frames: int
+    context_frames: int
+    max_delay_s: float
+
+
+@dataclass(frozen=True)
+class Release:
+    """Frames ``a..b-1`` are due to go out (``correction``: again, corrected)."""
+
+    a: int
+    b: int
+    correction: bool = False
+
+
+class GapPolicy:
+    """What the two modes share: finding runs of missing entries and filling them."""
+
+    def __init__(self, store: FrameStore, settings: GapSettings) -> None:
+        self.store = store
+        self.s = settings
+        self.sent = store.end
+        """Next seq to publish."""
+        self.lost_open = np.zeros(store.state.shape[1], dtype=bool)
+        """Per station: a run declared lost is still open; its later entries are lost too."""
+        self.stats: dict[str, float] = {
+            "filled": 0,
+            "predicted": 0,
+            "lost": 0,
+            "corrections": 0,
+            "held_frames": 0,
+            "deadline_releases": 0,
+            "max_hold_s": 0.0,
+        }
+
+    def restart(self) -> None:
+        self.sent = self.store.end
+        self.lost_open[:] = False
+
+    # --- runs --------------------------------------------------------------------------------
+
+    def open_runs(self, a: int, b: int) -> list[Run]:
+        """Undecided missing runs that touch frames ``a..b-1``, each extended to its full extent
+        in the store (back to its first missing frame, forward to its closing frame)."""
+        st = self.store
+        rows = st.rows(a, b)
+        undecided = missing(st.state[rows]) & ~st.decided[rows]
+        runs: list[Run] = []
+        for j in np.flatnonzero(undecided.any(axis=0)):
+            seqs = a + np.flatnonzero(undecided[:, j])
+            k = 0
+            while k < seqs.size:
+                lo = int(seqs[k])
+                hi, closed = self._run_end(int(j), lo)
+                runs.append(Run(int(j), self._run_start(int(j), lo), hi, closed))
+                k = int(np.searchsorted(seqs, hi))
+        return runs
+
+    def _run_start(self, j: int, lo: int) -> int:
+        st = self.store
+        while lo > st.start and st.state[(lo - 1) % st.cap, j] >= State.PREDICTED:
+            lo -= 1
+        return lo
+
+    def _run_end(self, j: int, lo: int) -> tuple[int, bool]:
+        st = self.store
+        rows = st.rows(lo, st.end)
+        measured = np.flatnonzero(~missing(st.state[rows, j]))
+        if measured.size:
+            return lo + int(measured[0]), True
+        return st.end, False
+
+    def fillable(self, run: Run) -> bool:
+        """Not too long, and a measured frame before it to start from."""
+        return run.hi - run.lo <= self.s.max_gap_frames and run.lo > self.store.start
+
+    def settle_lost(self, run: Run) -> None:
+        """Every entry of ``run`` goes out lost; if it is still open, so do its later entries."""
+        st = self.store
+        r = st.rows(run.lo, run.hi)
+        st.decided[r, run.j] = True
+        if not run.closed:
+            self.lost_open[run.j] = True
+
+    def apply_lost_open(self, a: int, b: int) -> None:
+        """New frames ``a..b-1`` continue runs declared lost: settle their entries."""
+        st = self.store
+        for j in np.flatnonzero(self.lost_open):
+            rows = st.rows(a, b)
+            measured = np.flatnonzero(~missing(st.state[rows, j]))
+            upto = b if measured.size == 0 else a + int(measured[0])
+            st.decided[st.rows(a, upto), j] = True
+            if measured.size:
+                self.lost_open[j] = False
+
+    def window(self, runs: list[Run], upto: int) -> tuple[int, int]:
+        lo = max(self.store.start, min(r.lo for r in runs) - self.s.context_frames)
+        lo = max(lo, self.store.end - self.store.cap)
+        return lo, upto
+
+    def interpolate(self, runs: list[Run], upto: int, fn: Interp, state: State) -> None:
+        """Fill (or predict) exactly the entries of ``runs`` from the window around them."""
+        st = self.store
+        a, b = self.window(runs, upto)
+        rows = st.rows(a, b)
+        gap = missing(st.state[rows])
+        rot = quat_to_matrix(np.where(gap[..., None], 1.0, st.quat[rows]))
+        pos = np.where(gap[..., None], np.nan, st.pos[rows])
+        res = fn(pos, rot, gap, self.s.skeleton, self.s.interp)
+        for run in runs:
+            k = np.arange(run.lo - a, min(run.hi, b) - a)
+            r = rows[k]
+            ok = res.filled[k, run.j] & np.isfinite(res.positions[k, run.j]).all(axis=1)
+            st.decided[r, run.j] = True
+            good = r[ok]
+            st.state[good, run.j] = state
+            st.pos[good, run.j] = res.positions[k[ok], run.j]
+            R = res.rotations[k[ok], run.j]
+            st.euler[good, run.j] = matrix_to_euler(R)
+            st.quat[good, run.j] = matrix_to_quat(R)
+
+    def count(self, a: int, b: int) -> None:
+        """Count what frames ``a..b-1`` carry as they go out."""
+        s = self.store.state[self.store.rows(a, b)]
+        self.stats["filled"] += int(np.count_nonzero(s == State.FILLED))
+        self.stats["predicted"] += int(np.count_nonzero(s == State.PREDICTED))
+        self.stats["lost"] += int(np.count_nonzero(s == State.LOST))
+
+    # --- the interface both modes implement ---------------------------------------------------
+
+    def step(self, t: float) -> list[Release]:
+        raise NotImplementedError
+
+    def finish(self, t: float) -> list[Release]:
+        raise NotImplementedError
+
+
+class HoldPolicy(GapPolicy):
+    """Hold later frames until a gap is filled (see the module docstring)."""
+
+    def step(self, t: float) -> list[Release]:
+        st = self.store
+        out: list[Release] = []
+        self.apply_lost_open(self.sent, st.end)
+        while self.sent < st.end:
+            a = self.sent
+            rows = st.rows(a, st.end)
+            blocked = (missing(st.state[rows]) & ~st.decided[rows]).any(axis=1)
+            if not blocked.any():
+                out.append(self._release(a, st.end, t))
+                break
+            first = a + int(np.argmax(blocked))
+            if first > a:
+                out.append(self._release(a, first, t))
+            if not self._resolve(first, t):
+                break
+        return out
+
+    def _resolve(self, f: int, t: float, final: bool = False) -> bool:
+        """Settle the runs holding frame ``f``; False while they must wait."""
+        st = self.store
+        overdue = final or t - st.arrival[f % st.cap] > self.s.max_delay_s
+        ready: list[Run] = []
+        waiting = False
+        for run in self.open_runs(f, f + 1):
+            if not self.fillable(run) or (not run.closed and overdue):
+                self.settle_lost(run)
+            elif run.closed and (overdue or run.hi + self.s.lookahead_frames <= st.end):
+                ready.append(run)
+            else:
+                waiting = True
+        if ready:
+            upto = min(st.end, max(r.hi for r in ready) + self.s.lookahead_frames)
+            self.interpolate(ready, upto, fill_gaps, State.FILLED)
+        if overdue and not final:
+            self.stats["deadline_releases"] += 1
+        return not waiting
+
+    def _release(self, a: int, b: int, t: float) -> Release:
+        st = self.store
+        held = t - st.arrival[st.rows(a, b)]
+        self.stats["max_hold_s"] = max(self.stats["max_hold_s"], float(held.max()))
+        self.stats["held_frames"] += int(np.count_nonzero(held > 0))
+        self.count(a, b)
+        self.sent = b
+        return Release(a, b)
+
+    def finish(self, t: float) -> list[Release]:
+        """End of input: fill closed gaps with the context there is; open ones are lost."""
+        out: list[Release] = []
+        st = self.store
+        while self.sent < st.end:
+            out.extend(self.step(t))
+            if self.sent < st.end:
+                self._resolve(self.sent, t, final=True)
+        return out
+
+
+class PredictPolicy(GapPolicy):
+    """Never hold; predict missing entries, correct them when the gap closes."""
+
+    def __init__(self, store: FrameStore, settings: GapSettings) -> None:
+        super().__init__(store, settings)
+        self.predicted = np.zeros_like(store.decided)
+        """Entries published as predicted whose correction is still to come."""
+
+    def step(self, t: float, final: bool = False) -> list[Release]:
+        st = self.store
+        out: list[Release] = []
+        self.apply_lost_open(self.sent, st.end)
+        a, b = self.sent, st.end
+        if a < b:
+            for run in self.open_runs(a, b):
+                if not self.fillable(run):
+                    self.settle_lost(run)  # its predictions are corrected to lost below
+                    continue
+                # Each run from its own past only (the window ends where it does).
+                self.interpolate([run], min(run.hi, b), extrapolate, State.PREDICTED)
+                r = st.rows(run.lo, min(run.hi, b))
+                self.predicted[r, run.j] = st.state[r, run.j] == State.PREDICTED
+            self.count(a, b)
+            self.sent = b
+            out.append(Release(a, b))
+        lo = max(st.start, st.end - st.cap + 1)
+        pending = np.flatnonzero(self.predicted[st.rows(lo, self.sent)].any(axis=1))
+        if pending.size:
+            out.extend(self._correct(lo + int(pending[0]), final))
+        return out
+
+    def _correct(self, first: int, final: bool) -> list[Release]:
+        st = self.store
+        a = first
+        rows = st.rows(a, self.sent)
+        runs: list[Run] = []
+        for j in np.flatnonzero(self.predicted[rows].any(axis=0)):
+            seqs = a + np.flatnonzero(self.predicted[rows, j])
+            k = 0
+            while k < seqs.size:
+                lo = int(seqs[k])
+                hi, closed = self._run_end(int(j), lo)
+                runs.append(Run(int(j), self._run_start(int(j), lo), hi, closed))
+                k = int(np.searchsorted(seqs, hi))
+        done: list[Run] = []
+        for run in runs:
+            if run.hi - run.lo > self.s.max_gap_frames or (final and not run.closed):
+                self._unpredict(run)
+                self.settle_lost(run)
+                done.append(run)
+            elif run.closed and (final or run.hi + self.s.lookahead_frames <= st.end):
+                self._unpredict(run)
+                upto = min(st.end, run.hi + self.s.lookahead_frames)
+                self.interpolate([run], upto, fill_gaps, State.FILLED)
+                done.append(run)
+        out: list[Release] = []
+        for run in done:
+            r = st.rows(run.lo, min(run.hi, self.sent))
+            self.predicted[r, run.j] = False
+            self.stats["filled"] += int(np.count_nonzero(st.state[r, run.j] == State.FILLED))
+            out.append(Release(run.lo, min(run.hi, self.sent), correction=True))
+        merged = _merge(out)
+        self.stats["corrections"] += sum(m.b - m.a for m in merged)
+        return merged
+
+    def _unpredict(self, run: Run) -> None:
+        """Predictions that will never be confirmed: corrected to lost."""
+        st = self.store
+        r = st.rows(run.lo, run.hi)
+        st.state[r, run.j] = State.LOST
+
+    def finish(self, t: float) -> list[Release]:
+        return self.step(t, final=True)
+
+
+def _merge(releases: list[Release]) -> list[Release]:
+    """One correction per frame: overlapping ranges of several stations merged."""
+    if not releases:
+        return []
+    spans = sorted((r.a, r.b) for r in releases)
+    merged = [list(spans[0])]
+    for a, b in spans[1:]:
+        if a <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], b)
+        else:
+            merged.append([a, b])
+    return [Release(a, b, correction=True) for a, b in merged]
+
+
+def store_capacity(settings: GapSettings, rate_hz: float) -> int:
+    """Room for the longest hold plus the context a fill reads, as a power of two."""
+    held = math.ceil(settings.max_delay_s * rate_hz) + settings.max_gap_frames
+    need = held + 2 * (settings.context_frames + settings.lookahead_frames) + 64
+    return 1 << max(8, (need * 2 - 1).bit_length())
+
+
+__all__ = ["FrameStore", "GapPolicy", "HoldPolicy", "PredictPolicy", "Reason", "Release"]

@@ -1,0 +1,190 @@
+"""Bytes in, published messages out: decoder -> frames -> gaps -> wire, with no I/O of its own.
+
+The live daemon, ``replay`` and the tests all drive the same :class:`Pipeline`, so what a test
+checks is what the daemon does. Time is passed in (host receive time, monotonic seconds), never
+read here, which keeps the pipeline deterministic and replayable.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from mocapd.daemon.config import CM_PER_UNIT, Config
+from mocapd.daemon.frames import AssemblerSettings, Block, FrameAssembler
+from mocapd.daemon.gaps import (
+    FrameStore,
+    GapPolicy,
+    GapSettings,
+    HoldPolicy,
+    PredictPolicy,
+    Release,
+    store_capacity,
+)
+from mocapd.daemon.wire import Encoder
+from mocapd.drivers.base import Decoder, Record
+from mocapd.interp import FillSettings, Skeleton
+
+
+@dataclass(frozen=True, slots=True)
+class Message:
+    """One published message: ``payload`` is compact JSON without a newline."""
+
+    seq: int
+    kind: Literal["frame", "correction"]
+    payload: bytes
+
+
+class Pipeline:
+    """One tracker's processing chain (see ``docs/architecture.md``)."""
+
+    def __init__(self, config: Config) -> None:
+        from mocapd.drivers.registry import get_driver
+
+        self.config = config
+        t = config.tracker
+        self.driver = get_driver(t.driver)
+        self.device_settings = t.device_settings()
+        self.decoder: Decoder = self.driver.decoder(self.device_settings)
+        device_unit = self.driver.position_unit(self.device_settings)
+        cm_per = CM_PER_UNIT[t.units]
+        glitch = config.fill.glitch
+        self.assembler = FrameAssembler(
+            AssemblerSettings(
+                stations=t.stations,
+                rate_hz=t.rate_hz,
+                position_scale=CM_PER_UNIT[device_unit] / cm_per,
+                jitter_s=t.jitter_s,
+                stale=config.fill.stale,
+                max_jump_frames=max(
+                    config.fill.max_gap_frames + 1, round(t.silence_timeout_s * t.rate_hz)
+                ),
+                max_speed=(glitch.max_speed_m_s * 100.0 / cm_per) if glitch else float("inf"),
+                max_angular_speed_deg_s=glitch.max_angular_speed_deg_s if glitch else float("inf"),
+            ),
+            record_fault=self._record_fault,
+        )
+        interp = fill_settings(config)
+        self.gap_settings = GapSettings(
+            skeleton=Skeleton.from_parents(t.stations, config.skeleton),
+            interp=interp,
+            max_gap_frames=config.fill.max_gap_frames,
+            lookahead_frames=config.fill.lookahead_frames,
+            context_frames=interp.context_frames,
+            max_delay_s=config.fill.max_delay_s,
+        )
+        self.store = FrameStore(len(t.stations), store_capacity(self.gap_settings, t.rate_hz))
+        policy = HoldPolicy if config.fill.mode == "hold" else PredictPolicy
+        self.policy: GapPolicy = policy(self.store, self.gap_settings)
+        self.encoder = Encoder(t.stations, t.units)
+        self._reset_pending = False
+        self._out = {"messages": 0, "frames_out": 0, "corrections_out": 0, "device_resets": 0}
+
+    def _record_fault(self, record: Record) -> str | None:
+        return self.driver.record_fault(record)
+
+    # --- the contract ------------------------------------------------------------------------
+
+    def feed(self, data: bytes, t: float) -> list[Message]:
+        """Bytes received at host time ``t``: the messages now due."""
+        out = self._after_reset(t)
+        out += self._process(self.assembler.feed(self.decoder.feed(data), t), t)
+        return out
+
+    def poll(self, t: float) -> list[Message]:
+        """Timers: a partial frame whose last stations are overdue, the hold deadline."""
+        out = self._after_reset(t)
+        if self.assembler.overdue(t):
+            out += self._process(self.assembler.flush(t), t)
+        out += self._encode(self.policy.step(t))
+        return out
+
+    def finish(self, t: float) -> list[Message]:
+        """End of input: everything still held goes out (open gaps as lost)."""
+        out = self._process(self.assembler.flush(t), t)
+        out += self._encode(self.policy.finish(t))
+        return out
+
+    def device_reset(self) -> None:
+        """The port was reopened: partial records and frames are dropped, numbering restarts.
+
+        Frames held for a gap go out (the gap as lost) with the next :meth:`feed` or
+        :meth:`poll`, since this call returns nothing.
+        """
+        self.decoder = self.driver.decoder(self.device_settings)
+        self.assembler.reset()
+        self._reset_pending = True
+        self._out["device_resets"] += 1
+
+    @property
+    def stats(self) -> dict[str, int | float]:
+        """Counters for ``.../stats`` and systemd's STATUS= (monotonic since start)."""
+        s: dict[str, int | float] = {}
+        s.update(self.assembler.stats)
+        s.update(self.policy.stats)
+        s.update(self._out)
+        s["held_now"] = self.store.end - self.policy.sent
+        s["decoder_pending_bytes"] = self.decoder.pending
+        return s
+
+    # --- internals ---------------------------------------------------------------------------
+
+    def _after_reset(self, t: float) -> list[Message]:
+        if not self._reset_pending:
+            return []
+        self._reset_pending = False
+        out = self._encode(self.policy.finish(t))
+        self.store.restart(self.store.end)
+        self.policy.restart()
+        return out
+
+    def _process(self, blocks: list[Block], t: float) -> list[Message]:
+        out: list[Message] = []
+        piece = self.store.cap // 4
+        for blk in blocks:
+            if blk.restart:
+                out += self._encode(self.policy.finish(t))
+                self.store.restart(int(blk.seq[0]))
+                self.policy.restart()
+            for a in range(0, blk.n, piece):
+                part = _slice(blk, a, a + piece) if blk.n > piece else blk
+                room = self.store.cap - piece - (self.store.end - self.policy.sent)
+                if room < part.n:  # never overwrite held frames: give up holding them
+                    out += self._encode(self.policy.finish(t))
+                self.store.append(part)
+                out += self._encode(self.policy.step(t))
+        return out
+
+    def _encode(self, releases: list[Release]) -> list[Message]:
+        out: list[Message] = []
+        for r in releases:
+            payloads = self.encoder.encode(self.store.batch(r.a, r.b), correction=r.correction)
+            kind: Literal["frame", "correction"] = "correction" if r.correction else "frame"
+            out += [Message(s, kind, p) for s, p in zip(range(r.a, r.b), payloads, strict=True)]
+            self._out["corrections_out" if r.correction else "frames_out"] += r.b - r.a
+        self._out["messages"] += len(out)
+        return out
+
+
+def fill_settings(config: Config) -> FillSettings:
+    """The interpolator's settings: the file's interp keys, with the daemon's look-ahead and gap
+    limit so the interpolator reads exactly the frames the daemon waits for."""
+    m = dict(config.fill.interp)
+    m.setdefault("lookahead_frames", config.fill.lookahead_frames)
+    m.setdefault("max_gap_frames", config.fill.max_gap_frames)
+    return FillSettings.from_mapping(m)
+
+
+def _slice(b: Block, lo: int, hi: int) -> Block:
+    return Block(
+        seq=b.seq[lo:hi],
+        time=b.time[lo:hi],
+        arrival=b.arrival[lo:hi],
+        state=b.state[lo:hi],
+        reason=b.reason[lo:hi],
+        pos=b.pos[lo:hi],
+        euler=b.euler[lo:hi],
+        quat=b.quat[lo:hi],
+        error=b.error[lo:hi],
+        restart=b.restart and lo == 0,
+    )

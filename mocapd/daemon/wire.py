@@ -1,0 +1,274 @@
+"""The published frame format (version 1): the one module that knows the JSON field names.
+
+One JSON object per frame (see ``docs/wire-format.md``)::
+
+    {"v":1,"seq":1234,"time":5.141667,"stations":[
+      {"id":1,"state":"measured","pos":[x,y,z],"euler":[az,el,roll],"quat":[w,x,y,z]},
+      {"id":2,"state":"filled","reason":"dropped","pos":[...],"euler":[...],"quat":[...]},
+      {"id":3,"state":"lost","reason":"dropped"}]}
+
+Encoding runs for every frame (240 Hz x 16 stations live; an hour of that in a replay), so it
+is vectorised: numbers are printed with digit tables into a byte matrix for a whole batch of
+frames at once, one row per frame, with the byte 0 as padding that is squeezed out in one pass
+(0 never occurs in JSON text). Per frame, Python only prints the short header.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mocapd.daemon.frames import Reason, State
+
+VERSION = 1
+"""Bumped on any change a subscriber could notice; additions of optional fields keep it."""
+
+STATE_NAMES: dict[int, str] = {
+    State.MEASURED: "measured",
+    State.FILLED: "filled",
+    State.PREDICTED: "predicted",
+    State.LOST: "lost",
+}
+REASON_NAMES: dict[int, str] = {
+    Reason.DROPPED: "dropped",
+    Reason.CORRUPT: "corrupt",
+    Reason.STALE: "stale",
+    Reason.GLITCH: "glitch",
+    Reason.DEVICE_ERROR: "device_error",
+}
+POSITION_DECIMALS: dict[str, int] = {"cm": 4, "in": 4, "mm": 3, "m": 6}
+"""1 micrometre (1/25 000 inch) in every unit: below any magnetic tracker's resolution."""
+EULER_DECIMALS = 4
+"""0.0001 degree, ten times finer than the LIBERTY's 0.0012 degree resolution."""
+QUAT_DECIMALS = 6
+"""1e-6 per component, about 0.0001 degree."""
+TIME_DECIMALS = 6
+"""Microseconds."""
+
+_INT_DIGITS = 5
+"""Integer digits a number may have (|v| < 100000: 100 m in mm); beyond that an entry is lost."""
+_MAX_DEC = 6
+_NUM_WIDTH = 1 + _INT_DIGITS + 1 + _MAX_DEC
+"""Sign, integer digits, point, fraction digits: the fixed column width of one number."""
+_LIMIT = 10.0**_INT_DIGITS
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+U8 = NDArray[np.uint8]
+
+
+def _digit_table(n: int, width: int, zero_pad: bool) -> U8:
+    """(n, width) ASCII of 0..n-1, right-aligned; left padding is '0' or the squeeze byte 0."""
+    text = [(f"{i:0{width}d}" if zero_pad else f"{i:>{width}d}") for i in range(n)]
+    table = np.frombuffer("".join(text).encode(), dtype=np.uint8).reshape(n, width).copy()
+    if not zero_pad:
+        table[table == ord(" ")] = 0
+    return table
+
+
+_INT_TABLE = _digit_table(10**_INT_DIGITS, _INT_DIGITS, zero_pad=False)
+_FRAC_HI = _digit_table(100, 2, zero_pad=True)
+_FRAC_LO = _digit_table(10_000, 4, zero_pad=True)
+
+
+def format_numbers(values: FloatArray, decimals: NDArray[np.int64]) -> U8:
+    """(..., K) numbers -> (..., K, _NUM_WIDTH) ASCII with 0 padding; ``decimals`` (K,) per column.
+
+    Rounds half away from zero at ``decimals``; no sign on a number that rounds to 0. Values must
+    be finite and below ``_LIMIT`` in magnitude (the caller checks).
+    """
+    scale = 10.0 ** decimals.astype(np.float64)
+    x = np.rint(np.abs(values) * scale).astype(np.int64)
+    unit = (10**decimals).astype(np.int64)
+    ip = x // unit
+    fp = (x - ip * unit) * (10 ** (_MAX_DEC - decimals)).astype(np.int64)
+    out = np.empty((*values.shape, _NUM_WIDTH), dtype=np.uint8)
+    out[..., 0] = np.where((values < 0) & (x != 0), ord("-"), 0)
+    out[..., 1 : 1 + _INT_DIGITS] = _INT_TABLE[ip]
+    out[..., 1 + _INT_DIGITS] = ord(".")
+    hi = fp // 10_000
+    out[..., 2 + _INT_DIGITS : 4 + _INT_DIGITS] = _FRAC_HI[hi]
+    out[..., 4 + _INT_DIGITS :] = _FRAC_LO[fp - hi * 10_000]
+    # Fraction digits past each column's precision are padding.
+    out[..., 2 + _INT_DIGITS :] *= _frac_keep(decimals)
+    return out
+
+
+def _frac_keep(decimals: NDArray[np.int64]) -> U8:
+    """(K, _MAX_DEC) 1 where a fraction digit is printed, 0 where it is padding."""
+    return (np.arange(_MAX_DEC)[None, :] < decimals[:, None]).astype(np.uint8)
+
+
+def _ascii(s: str) -> U8:
+    return np.frombuffer(s.encode(), dtype=np.uint8)
+
+
+@dataclass(frozen=True)
+class Batch:
+    """Frames to encode, as arrays: N frames of S stations (the configured order).
+
+    ``state``/``reason`` hold :class:`State`/:class:`Reason` codes; numbers of ``lost`` entries
+    are ignored. ``error`` is the device's error code per entry (0: none).
+    """
+
+    seq: IntArray  # (N,)
+    time: FloatArray  # (N,)
+    state: NDArray[np.int8]  # (N, S)
+    reason: NDArray[np.int8]  # (N, S)
+    pos: FloatArray  # (N, S, 3), published unit
+    euler: FloatArray  # (N, S, 3), degrees
+    quat: FloatArray  # (N, S, 4), w first
+    error: IntArray  # (N, S)
+
+
+class Encoder:
+    """Turns :class:`Batch` es into payloads; built once per configuration (tables per station)."""
+
+    def __init__(self, stations: Sequence[int], units: str) -> None:
+        self.stations = tuple(stations)
+        n_s = len(self.stations)
+        self._decimals = np.array(
+            [POSITION_DECIMALS[units]] * 3 + [EULER_DECIMALS] * 3 + [QUAT_DECIMALS] * 4,
+            dtype=np.int64,
+        )
+        # Entry prefix per (station, state, reason): '{"id":2,"state":"filled","reason":"stale"'
+        # with the separating comma for every station but the first, padded with 0.
+        prefixes: list[list[bytes]] = []
+        for j, sid in enumerate(self.stations):
+            row = []
+            for code in range(len(State) * len(Reason)):
+                st, rs = divmod(code, len(Reason))
+                text = ("," if j else "") + f'{{"id":{sid},"state":"{STATE_NAMES[st]}"'
+                if rs != Reason.NONE:
+                    text += f',"reason":"{REASON_NAMES[rs]}"'
+                row.append(text.encode())
+            prefixes.append(row)
+        width = max(len(p) for row in prefixes for p in row)
+        self._prefix = np.zeros((n_s, len(State) * len(Reason), width), dtype=np.uint8)
+        for j, row in enumerate(prefixes):
+            for code, p in enumerate(row):
+                self._prefix[j, code, : len(p)] = np.frombuffer(p, dtype=np.uint8)
+        # The rest of an entry: labels and numbers, then the optional error field, then '}'.
+        labels = ['"pos":[', ",", ",", '],"euler":[', ",", ",", '],"quat":[', ",", ",", ","]
+        body: list[U8] = []
+        self._num_cols: list[int] = []
+        for lab in labels:
+            body.append(_ascii("," + lab if lab.startswith('"') else lab))
+            self._num_cols.append(sum(len(b) for b in body))
+            body.append(np.zeros(_NUM_WIDTH, dtype=np.uint8))
+        body.append(_ascii("]"))
+        self._body_template = np.concatenate(body)
+        self._err_label = _ascii(',"error":')
+        self._tail = _ascii("}")
+
+    def encode(self, b: Batch, correction: bool = False) -> list[bytes]:
+        """One compact JSON payload (no newline) per frame of ``b``."""
+        n, n_s = b.state.shape
+        if n == 0:
+            return []
+        nums = np.concatenate([b.pos, b.euler, b.quat], axis=2)  # (N, S, 10)
+        state = b.state.copy()
+        bad = ~(np.abs(nums) < _LIMIT).all(axis=2) & (state != State.LOST)
+        if bad.any():
+            # Not finite or not printable: never invent a number, say the entry is lost.
+            state[bad] = State.LOST
+        nums = np.where((state == State.LOST)[..., None], 0.0, nums)
+        digits = format_numbers(nums, self._decimals)  # (N, S, 10, W)
+        body = np.broadcast_to(self._body_template, (n, n_s, self._body_template.size)).copy()
+        for k, col in enumerate(self._num_cols):
+            body[:, :, col : col + _NUM_WIDTH] = digits[:, :, k]
+        body[state == State.LOST] = 0
+        code = state.astype(np.int64) * len(Reason) + b.reason
+        prefix = self._prefix[np.arange(n_s)[None, :], code]  # (N, S, P)
+        err = self._error_field(b.error)
+        tail = np.broadcast_to(self._tail, (n, n_s, 1))
+        entries = np.concatenate([prefix, body, err, tail], axis=2).reshape(n, -1)
+        rows = np.concatenate([entries, np.broadcast_to(_ascii("]}\n"), (n, 3))], axis=1).ravel()
+        squeezed = rows[rows != 0].tobytes().split(b"\n")
+        corr = ',"correction":true' if correction else ""
+        head = '{"v":%d,"seq":%d,"time":%.*f%s,"stations":['
+        out: list[bytes] = []
+        for seq, t, body_bytes in zip(b.seq.tolist(), b.time.tolist(), squeezed, strict=False):
+            out.append((head % (VERSION, seq, TIME_DECIMALS, t, corr)).encode() + body_bytes)
+        return out
+
+    def _error_field(self, error: IntArray) -> U8:
+        """(N, S, L) ',"error":N' where the device flagged the entry, padding elsewhere."""
+        n, n_s = error.shape
+        flagged = error != 0
+        if not flagged.any():
+            return np.zeros((n, n_s, 0), dtype=np.uint8)
+        lab = self._err_label
+        out = np.empty((n, n_s, lab.size + _INT_DIGITS), dtype=np.uint8)
+        out[..., : lab.size] = lab
+        # Device error codes are a byte or a 16-bit status word: five digits hold them.
+        out[..., lab.size :] = _INT_TABLE[np.clip(error, 0, 10**_INT_DIGITS - 1)]
+        out[~flagged] = 0
+        return out
+
+
+# --- reading frames back (plot, tests, goldens) ---------------------------------------------
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One station of a decoded frame; numbers are ``None`` for a lost entry."""
+
+    id: int
+    state: str
+    reason: str | None
+    pos: tuple[float, ...] | None
+    euler: tuple[float, ...] | None
+    quat: tuple[float, ...] | None
+    error: int
+
+
+@dataclass(frozen=True)
+class Frame:
+    """A decoded message."""
+
+    seq: int
+    time: float
+    correction: bool
+    stations: tuple[Entry, ...]
+
+
+class WireError(ValueError):
+    """A line is not a frame of a version this module reads."""
+
+
+def decode(payload: bytes | str) -> Frame:
+    """Parse one message; raises :class:`WireError` naming the problem."""
+    try:
+        obj = json.loads(payload)
+        if obj.get("v") != VERSION:
+            raise WireError(f"unsupported version {obj.get('v')!r} (this reads {VERSION})")
+        entries = tuple(
+            Entry(
+                id=int(e["id"]),
+                state=str(e["state"]),
+                reason=e.get("reason"),
+                pos=_tuple(e.get("pos")),
+                euler=_tuple(e.get("euler")),
+                quat=_tuple(e.get("quat")),
+                error=int(e.get("error", 0)),
+            )
+            for e in obj["stations"]
+        )
+        return Frame(int(obj["seq"]), float(obj["time"]), bool(obj.get("correction")), entries)
+    except (ValueError, KeyError, TypeError, AttributeError) as e:
+        if isinstance(e, WireError):
+            raise
+        raise WireError(f"not a frame: {e}") from None
+
+
+def _tuple(v: object) -> tuple[float, ...] | None:
+    if v is None:
+        return None
+    if not isinstance(v, list):
+        raise TypeError(f"expected a list of numbers, not {v!r}")
+    return tuple(float(x) for x in v)
