@@ -10,37 +10,41 @@ fuzzer.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal, Protocol
+from typing import Literal, NamedTuple, Protocol
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
 
-@dataclass(frozen=True, slots=True)
-class Record:
+class Record(NamedTuple):
     """One station's measurement, exactly as the device sent it.
 
     Values are not converted: ``position`` is in the unit on the wire (Polhemus: the unit the
     device was set to, see :attr:`DeviceSettings.units`; Flock: inches), angles in degrees,
     the quaternion ``(w, x, y, z)`` as the device orders it. Fields the output list did not
     carry are ``None``, so the daemon can tell "not sent" from zero.
+
+    A ``NamedTuple`` rather than a frozen dataclass: it is just as immutable, but a frozen
+    dataclass costs about 2.4 us to build (``object.__setattr__`` per field) against 0.4 us for
+    a tuple, and the decoders must build over a million of these per second. Use
+    ``record._replace(...)`` where ``dataclasses.replace`` would have been used.
+
+    Fields: ``station`` (as the device numbers it, 1-based; Flock: the FBB address),
+    ``position``, ``euler`` (azimuth, elevation, roll in degrees, R = Rz(az) Ry(el) Rx(roll)),
+    ``quaternion`` (sensor-to-transmitter, w first), ``timestamp_ms`` (device clock, Polhemus
+    item 8, wraps at 2**32), ``frame_count`` (Polhemus item 9, wraps at 2**32), ``error``
+    (the device's error / status code for this record, 0 means none; the driver's
+    ``record_fault`` says what other values mean), ``distortion`` (Polhemus item 11).
     """
 
     station: int
-    """Station number as the device numbers it (1-based; Flock: the FBB address)."""
     position: Vec3 | None = None
     euler: Vec3 | None = None
-    """Azimuth, elevation, roll in degrees, R = Rz(az) Ry(el) Rx(roll)."""
     quaternion: Quat | None = None
-    """Sensor-to-transmitter rotation, w first."""
     timestamp_ms: int | None = None
-    """Device clock (Polhemus output item 8), milliseconds, wraps at 2**32."""
     frame_count: int | None = None
-    """Device frame counter (Polhemus output item 9), wraps at 2**32."""
     error: int = 0
-    """Device error / status code for this record; 0 means none (see the driver for meanings)."""
     distortion: int | None = None
-    """Polhemus distortion level (item 11) where sent."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,7 +122,7 @@ class ReplyCheck(Protocol):
     def __call__(self, received: bytes) -> int | None: ...
 
 
-class UnexpectedReply(Exception):
+class UnexpectedReply(Exception):  # noqa: N818 (the contract names it so)
     """The device answered a set-up command with something else than expected."""
 
 
@@ -136,4 +140,4 @@ class DeviceSettings:
     record: Literal["pos_ang", "pos_quat"] = "pos_ang"
     full_scale_in: Literal[36, 72, 144] = 36
     model: str | None = None
-    """Device model within the family (e.g. ``liberty``, ``patriot``, ``latus``), when it matters."""
+    """Device model within the family (``liberty``, ``latus``, ``patriot``...), where it matters."""

@@ -1,0 +1,123 @@
+"""What every emulated device shares: the motion it plays, its measurement clock, its frames.
+
+A device model is sans-I/O, like the drivers: :meth:`DeviceModel.receive` takes the command
+bytes the host wrote and the time, and returns the bytes the device answers; while streaming,
+:meth:`DeviceModel.frame` is called at each measurement cycle and returns that cycle's station
+records. Faults are applied to those records afterwards (``faults.py``), and only the pty
+runner touches a file descriptor or a clock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mocapd.drivers.motion import Motion
+from mocapd.interp import matrix_to_quat
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass
+class StationRecord:
+    """One station's record bytes in a frame, kept apart so faults can hit one station."""
+
+    station: int
+    data: bytes
+
+
+@dataclass
+class Frame:
+    """One measurement cycle's output.
+
+    ``index`` counts the frames sent since streaming started (what ``drop_frames=100-104``
+    refers to), ``device_frame`` is the device's own frame counter (Polhemus item 9),
+    ``motion_frame`` the sample of the motion source played.
+    """
+
+    index: int
+    device_frame: int
+    motion_frame: int
+    t: float
+    records: list[StationRecord] = field(default_factory=list)
+
+
+class DeviceModel(Protocol):
+    """A sans-I/O tracker: commands in, replies out; frames on the measurement clock."""
+
+    rate_hz: float
+    streaming: bool
+    stations: tuple[int, ...]
+    stream_index: int
+    """The index the next streamed frame will have."""
+
+    def receive(self, data: bytes, now: float) -> bytes:
+        """Bytes the host wrote; returns the device's immediate answer (may be empty)."""
+        ...
+
+    def frame(self, now: float, out_of_range: frozenset[int]) -> Frame | None:
+        """The frame of the cycle due at ``now`` (``None`` when the motion has ended).
+
+        Stations in ``out_of_range`` carry the device's out-of-range indication.
+        """
+        ...
+
+    def next_due(self) -> float | None:
+        """When the next streamed frame is due (``None`` while not streaming)."""
+        ...
+
+    def skip(self, now: float) -> int:
+        """Let the cycles due by ``now`` pass unsent; return how many."""
+        ...
+
+
+class MotionSamples:
+    """The motion, resampled on the device clock, for the emulated stations.
+
+    Device station ``stations[i]`` plays motion station ``i``. Euler angles and quaternions
+    are computed once for the whole motion, so a frame costs only an index.
+    """
+
+    def __init__(self, motion: Motion, stations: tuple[int, ...], loop: bool) -> None:
+        n = len(stations)
+        if n > len(motion.stations):
+            raise ValueError(
+                f"{len(stations)} stations asked for, the motion {motion.source or ''} has "
+                f"{len(motion.stations)}"
+            )
+        self.rate_hz = motion.rate_hz
+        self.loop = loop
+        self.n_frames = motion.n_frames
+        self.positions_cm: FloatArray = np.ascontiguousarray(motion.positions[:, :n])
+        self.euler_deg: FloatArray = np.ascontiguousarray(motion.euler_deg()[:, :n])
+        self.quaternions: FloatArray = np.ascontiguousarray(matrix_to_quat(motion.rotations[:, :n]))
+
+    def index_at(self, t: float) -> int | None:
+        """The motion sample shown at device time ``t`` (s), or ``None`` past the end."""
+        i = math.floor(t * self.rate_hz + 1e-9)
+        if self.loop:
+            return i % self.n_frames
+        return i if i < self.n_frames else None
+
+
+class MeasurementClock:
+    """A device's cycle counter: cycle ``k`` is due at ``t0 + k / rate``.
+
+    Streaming starts with the next cycle after the command, so frame timing is that of the
+    device's own clock, not of when the host asked.
+    """
+
+    def __init__(self, rate_hz: float, t0: float) -> None:
+        self.rate_hz = rate_hz
+        self.t0 = t0
+        self.next_cycle = 0
+
+    def cycle_after(self, now: float) -> int:
+        return math.floor((now - self.t0) * self.rate_hz) + 1
+
+    def due(self, cycle: int) -> float:
+        return self.t0 + cycle / self.rate_hz

@@ -1,0 +1,172 @@
+"""Corrupted streams with known ground truth, for the fuzz tests and the long run in ``bench/``.
+
+A stream is a seeded mix of intact records and corruptions (garbage bursts, records cut short,
+records with a flipped framing bit). The checker feeds it to a decoder in arbitrary chunks and
+verifies the decoder's promises: it never raises, every intact record comes out bit for bit and
+in order, nothing else comes out as a record, and the bytes it reports as skipped or rejected
+are exactly the corrupted ones.
+
+Bit flips are aimed at the bytes the family's framing covers (preamble, command, reserved, size
+and terminator; for the Flock every bit 7, the phasing bits). A flip in a float's mantissa
+makes a different but equally plausible record: no decoder of a format without a checksum can
+see it, so it is not part of the promise.
+"""
+
+from __future__ import annotations
+
+import random
+import struct
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from itertools import pairwise
+
+from mocapd.drivers.base import DeviceSettings, Record, Rejected, Reply, Resync
+from mocapd.drivers.registry import Driver, get_driver
+
+RecordMaker = Callable[[random.Random], Record]
+
+
+def f32(x: float) -> float:
+    """``x`` rounded to float32, as a decoded record holds it."""
+    value: float = struct.unpack("<f", struct.pack("<f", x))[0]
+    return value
+
+
+def _vec(rng: random.Random, n: int, lo: float, hi: float) -> tuple[float, ...]:
+    return tuple(f32(rng.uniform(lo, hi)) for _ in range(n))
+
+
+def polhemus_record(settings: DeviceSettings, rng: random.Random, *, raw_error: bool) -> Record:
+    """A plausible record for a Polhemus output list (fields it does not carry stay None)."""
+    fields: dict[str, object] = {}
+    for code in settings.output:
+        if code in (2, 3):
+            fields["position"] = _vec(rng, 3, -150.0, 150.0)
+        elif code in (4, 5):
+            fields["euler"] = _vec(rng, 3, -180.0, 180.0)
+        elif code == 8:
+            fields["timestamp_ms"] = rng.getrandbits(32)
+        elif code == 9:
+            fields["frame_count"] = rng.getrandbits(32)
+    quat_code = 7 if raw_error else 11
+    if quat_code in settings.output:
+        fields["quaternion"] = _vec(rng, 4, -1.0, 1.0)
+    if raw_error and 11 in settings.output:
+        fields["distortion"] = rng.randint(-(2**31), 2**31 - 1)
+    error = rng.choice((0, 0, 0, 0x20, 49)) if raw_error else 0
+    return Record(rng.choice(settings.stations), error=error, **fields)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class FuzzTarget:
+    """A driver and settings to fuzz, and what its framing covers."""
+
+    driver: Driver
+    settings: DeviceSettings
+    make_record: RecordMaker
+    framing_offsets: Callable[[bytes], Sequence[tuple[int, int]]]
+    """(byte offset, bit mask) pairs of a record whose flip its framing must catch."""
+
+
+def liberty_framing(settings: DeviceSettings) -> Callable[[bytes], Sequence[tuple[int, int]]]:
+    literal_at: list[int] = []
+    offset = 8
+    from mocapd.drivers.liberty import ITEMS
+
+    for code in settings.output:
+        item = ITEMS[code]
+        if item.literal:
+            literal_at.extend(range(offset, offset + item.size))
+        offset += item.size
+
+    def offsets(record: bytes) -> Sequence[tuple[int, int]]:
+        return [(i, 0xFF) for i in (0, 1, 3, 5, 6, 7, *literal_at)]
+
+    return offsets
+
+
+def liberty_target(settings: DeviceSettings, name: str = "liberty") -> FuzzTarget:
+    return FuzzTarget(
+        get_driver(name),
+        settings,
+        lambda rng: polhemus_record(settings, rng, raw_error=True),
+        liberty_framing(settings),
+    )
+
+
+@dataclass
+class Stream:
+    """A corrupted stream and its ground truth."""
+
+    data: bytes = b""
+    intact: list[Record] = field(default_factory=list)
+    corrupted_bytes: int = 0
+    corruptions: int = 0
+
+
+def build_stream(
+    target: FuzzTarget, rng: random.Random, n_records: int, p_corrupt: float
+) -> Stream:
+    """``n_records`` intact records with a corruption after each with probability ``p_corrupt``.
+
+    Corruptions: a garbage burst (1..64 random bytes), a record cut short (then the next intact
+    record follows at once), or a record with one framing bit flipped.
+    """
+    encoder = target.driver.encoder(target.settings)
+    parts: list[bytes] = []
+    stream = Stream()
+    for _ in range(n_records):
+        record = target.make_record(rng)
+        parts.append(encoder.encode(record))
+        stream.intact.append(record)
+        if rng.random() >= p_corrupt:
+            continue
+        stream.corruptions += 1
+        kind = rng.randrange(3)
+        victim = encoder.encode(target.make_record(rng))
+        if kind == 0:
+            bad = rng.randbytes(rng.randint(1, 64))
+        elif kind == 1:
+            bad = victim[: rng.randrange(1, len(victim))]
+        else:
+            offset, mask = rng.choice(list(target.framing_offsets(victim)))
+            bits = [b for b in range(8) if mask >> b & 1]
+            flipped = bytearray(victim)
+            flipped[offset] ^= 1 << rng.choice(bits)
+            bad = bytes(flipped)
+        parts.append(bad)
+        stream.corrupted_bytes += len(bad)
+    stream.data = b"".join(parts)
+    return stream
+
+
+def check_decode(target: FuzzTarget, stream: Stream, cuts: Sequence[int]) -> list[str]:
+    """Decode ``stream`` fed in pieces split at ``cuts``; the broken promises (empty: none)."""
+    decoder = target.driver.decoder(target.settings)
+    records: list[Record] = []
+    lost = 0
+    bounds = [0, *sorted(c for c in cuts if 0 < c < len(stream.data)), len(stream.data)]
+    for a, b in pairwise(bounds):
+        for event in decoder.feed(stream.data[a:b]):
+            if isinstance(event, Record):
+                records.append(event)
+            elif isinstance(event, Resync):
+                lost += event.skipped
+            elif isinstance(event, Rejected):
+                lost += event.nbytes
+            elif isinstance(event, Reply):
+                lost += len(event.data)
+    problems: list[str] = []
+    if records != stream.intact:
+        extra = [r for r in records if r not in stream.intact]
+        missing = [r for r in stream.intact if r not in records]
+        problems.append(
+            f"records differ: {len(records)} out, {len(stream.intact)} sent intact; "
+            f"not sent: {extra[:2]}; missing: {missing[:2]}"
+        )
+    if lost + decoder.pending != stream.corrupted_bytes:
+        problems.append(
+            f"{lost} bytes reported lost + {decoder.pending} pending, "
+            f"{stream.corrupted_bytes} corrupted"
+        )
+    return problems

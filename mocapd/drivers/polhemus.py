@@ -1,0 +1,228 @@
+"""Polhemus output lists: the item table and the compiled per-list record layout.
+
+FASTRAK (IEEE binary) and the Liberty class (LIBERTY, PATRIOT, LATUS) share the idea: a small
+header, then the items of the output list in order, floats as little-endian float32. They
+differ in the header and in what some item codes mean (item 11 is the quaternion on a FASTRAK
+and the distortion level on a LIBERTY), so each family passes its own header and item table
+to :func:`compile_layout`, and everything else (struct formats, the run regex, the record
+builder, the encoder and the diagnosis of a bad record) is built here once.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from itertools import repeat
+from typing import Any, Literal
+
+from mocapd.drivers.base import Record
+from mocapd.drivers.framing import float_top_byte_class
+
+RecordField = Literal[
+    "position", "euler", "quaternion", "timestamp_ms", "frame_count", "distortion"
+]
+
+
+@dataclass(frozen=True)
+class Item:
+    """One output-list item: its bytes, the :class:`Record` field it fills, its sanity bound.
+
+    ``literal`` items (space, CR LF) carry no value and must be those exact bytes; float items
+    must be finite and below ``2**limit_exp`` in magnitude (see :func:`float_top_byte_class`).
+    """
+
+    code: int
+    name: str
+    count: int = 0
+    fmt: str = ""
+    field: RecordField | None = None
+    literal: bytes = b""
+    limit_exp: int = 0
+
+    @property
+    def size(self) -> int:
+        return len(self.literal) or struct.calcsize("<" + self.count * self.fmt)
+
+    @property
+    def pattern(self) -> bytes:
+        """The regex that the item's bytes must match."""
+        if self.literal:
+            return b"".join(b"\\x%02x" % b for b in self.literal)
+        if self.fmt == "f":
+            return (b"..." + float_top_byte_class(self.limit_exp)) * self.count
+        return b"." * self.size
+
+
+def space() -> Item:
+    return Item(0, "space", literal=b" ")
+
+
+def crlf() -> Item:
+    return Item(1, "CR LF", literal=b"\r\n")
+
+
+POSITION_LIMIT_EXP = 11
+"""Positions must be below 2048 (cm or in): far beyond any magnetic tracker's range, yet it
+rejects the huge values a flipped exponent bit makes."""
+ANGLE_LIMIT_EXP = 9
+"""Euler angles must be below 512 degrees (devices send -180..180)."""
+UNIT_LIMIT_EXP = 1
+"""Quaternion components must be below 2 (devices send unit quaternions)."""
+
+
+def vector(code: int, name: str, field: RecordField, count: int, limit_exp: int) -> Item:
+    return Item(code, name, count, "f", field, limit_exp=limit_exp)
+
+
+def integer(code: int, name: str, field: RecordField, fmt: str) -> Item:
+    return Item(code, name, 1, fmt, field)
+
+
+@dataclass(frozen=True)
+class Header:
+    """A family's record header as the layout compiler needs it.
+
+    ``unpack_fmt`` returns only the header values the record needs (pad bytes ``x`` for the
+    rest), which ``station_expr`` and ``error_expr`` turn into the record's station and error
+    (Python expressions over ``h0``, ``h1``...); ``pack_fmt`` is the full header for encoding.
+    """
+
+    unpack_fmt: str
+    pack_fmt: str
+    station_expr: str
+    error_expr: str
+
+
+@dataclass(frozen=True)
+class Layout:
+    """A compiled output list: sizes, formats, the regexes and the fast record builder."""
+
+    items: tuple[Item, ...]
+    header: Header
+    header_size: int
+    payload_size: int
+    pack: struct.Struct
+    payload_pattern: bytes
+    build: Callable[[memoryview | bytes], list[Record]]
+    """Records from a buffer of whole records, back to back (checked beforehand)."""
+
+    @property
+    def size(self) -> int:
+        return self.header_size + self.payload_size
+
+    def item_values(self, record: Record) -> list[Any]:
+        """The values the items of this list take from ``record``, in pack order."""
+        values: list[Any] = []
+        for item in self.items:
+            if item.literal:
+                values.append(item.literal)
+                continue
+            assert item.field is not None
+            value = getattr(record, item.field)
+            if value is None:
+                raise ValueError(
+                    f"output item {item.code} ({item.name}): record has no {item.field}"
+                )
+            if item.count == 1:
+                values.append(value)
+            else:
+                values.extend(value)
+        return values
+
+    def diagnose(self, payload: bytes) -> str:
+        """Why ``payload`` (the bytes after the header) fails the list's checks."""
+        offset = 0
+        for item in self.items:
+            chunk = payload[offset : offset + item.size]
+            if item.literal and chunk != item.literal:
+                want = item.literal.hex(" ")
+                return f"item {item.code} ({item.name}) is {chunk.hex(' ')}, not {want}"
+            if item.fmt == "f":
+                limit = 2.0**item.limit_exp
+                for v in struct.unpack(f"<{item.count}f", chunk):
+                    if not math.isfinite(v) or abs(v) >= limit:
+                        return f"item {item.code} ({item.name}) value {v!r} is implausible"
+            offset += item.size
+        return "payload does not match the output list"
+
+
+_FIELD_ORDER: tuple[str, ...] = Record._fields
+
+
+def compile_layout(header: Header, items: Sequence[Item]) -> Layout:
+    """Compile an output list into struct formats, a payload regex and a record builder.
+
+    The builder is generated source (as :func:`collections.namedtuple` does) because it is
+    the decoder's inner loop: one ``struct.iter_unpack`` over a run of records, and per record
+    one tuple display, with no per-field branching or attribute lookups. That is what makes
+    over a million records a second possible in pure Python.
+    """
+    items = tuple(items)
+    unpack_parts = [header.unpack_fmt]
+    pack_parts = [header.pack_fmt]
+    header_struct = struct.Struct("<" + header.unpack_fmt)
+    n_header = len(header_struct.unpack(bytes(header_struct.size)))
+    names = [f"h{i}" for i in range(n_header)]
+    exprs: dict[str, str] = {"station": header.station_expr, "error": header.error_expr}
+    for k, item in enumerate(items):
+        if item.literal:
+            unpack_parts.append(f"{len(item.literal)}x")
+            pack_parts.append(f"{len(item.literal)}s")
+            continue
+        unpack_parts.append(f"{item.count}{item.fmt}")
+        pack_parts.append(f"{item.count}{item.fmt}")
+        vals = [f"v{k}_{j}" for j in range(item.count)]
+        names.extend(vals)
+        assert item.field is not None
+        exprs[item.field] = vals[0] if item.count == 1 else "(" + ", ".join(vals) + ")"
+    unpack = struct.Struct("<" + "".join(unpack_parts))
+    pack = struct.Struct("<" + "".join(pack_parts))
+    header_size = struct.calcsize("<" + header.pack_fmt)
+    defaults = {"error": "0"}
+    fields = ", ".join(exprs.get(f, defaults.get(f, "None")) for f in _FIELD_ORDER)
+    src = (
+        "def build(data):\n"
+        f"    return list(_map(_new, _repeat(_Record), [({fields},) for {', '.join(names)},"
+        " in _iter(data)]))\n"
+    )
+    namespace: dict[str, Any] = {
+        "_map": map,
+        "_new": tuple.__new__,
+        "_repeat": repeat,
+        "_Record": Record,
+        "_iter": unpack.iter_unpack,
+    }
+    exec(compile(src, f"<layout {header.pack_fmt} {[i.code for i in items]}>", "exec"), namespace)
+    return Layout(
+        items=items,
+        header=header,
+        header_size=header_size,
+        payload_size=pack.size - header_size,
+        pack=pack,
+        payload_pattern=b"".join(item.pattern for item in items),
+        build=namespace["build"],
+    )
+
+
+def resolve_items(output: Sequence[int], table: Mapping[int, Item]) -> tuple[list[Item], list[str]]:
+    """The items of an output list, and its problems (unknown codes, two items for one field)."""
+    problems: list[str] = []
+    items: list[Item] = []
+    seen: dict[str, int] = {}
+    for code in output:
+        item = table.get(code)
+        if item is None:
+            problems.append(f"output: item {code} unknown or not supported")
+            continue
+        if item.field is not None:
+            if item.field in seen:
+                problems.append(
+                    f"output: items {seen[item.field]} and {code} both give {item.field}"
+                )
+            seen[item.field] = code
+        items.append(item)
+    if not output:
+        problems.append("output: the list is empty")
+    return items, problems

@@ -1,0 +1,55 @@
+"""Drivers by name: the one place that knows which families exist.
+
+A :class:`Driver` bundles what the daemon needs of a tracker family: its sans-I/O decoder and
+encoder, the set-up and stop conversations, the unit of positions and the meaning of the
+device's error byte. The daemon never imports a family module; it asks :func:`get_driver`.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, Protocol
+
+from mocapd.drivers.base import Decoder, DeviceSettings, Encoder, Record, SetupStep
+from mocapd.drivers.liberty import LibertyDriver
+
+
+class Driver(Protocol):
+    """A tracker family (see ``docs/architecture.md``)."""
+
+    name: str
+    models: tuple[str, ...]
+    """The device models this driver speaks to (``DeviceSettings.model``); the first is the
+    default."""
+    default_baud: int
+    default_rate_hz: float
+    has_frame_count: bool
+
+    def decoder(self, settings: DeviceSettings) -> Decoder: ...
+    def encoder(self, settings: DeviceSettings) -> Encoder: ...
+    def setup(self, settings: DeviceSettings) -> list[SetupStep]: ...
+    def stop(self, settings: DeviceSettings) -> list[SetupStep]: ...
+    def position_unit(self, settings: DeviceSettings) -> Literal["cm", "in"]: ...
+    def record_fault(self, record: Record) -> str | None: ...
+    def validate(self, settings: DeviceSettings) -> list[str]: ...
+
+
+_DRIVERS: dict[str, Driver] = {
+    d.name: d
+    for d in (
+        LibertyDriver("liberty", ("liberty", "latus")),
+        LibertyDriver("patriot", ("patriot",)),
+    )
+}
+
+
+def driver_names() -> list[str]:
+    """The registered driver names, sorted."""
+    return sorted(_DRIVERS)
+
+
+def get_driver(name: str) -> Driver:
+    """The driver called ``name``; ``KeyError`` naming the known ones otherwise."""
+    try:
+        return _DRIVERS[name]
+    except KeyError:
+        raise KeyError(f"unknown driver {name!r}; known: {', '.join(driver_names())}") from None

@@ -1,0 +1,295 @@
+"""The emulated Liberty-class device (sans-I/O), its faults, and ``mocapd emulate`` on a pty."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from itertools import pairwise
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import serial
+
+from mocapd.drivers.base import DeviceSettings, Record, SetupStep, UnexpectedReply
+from mocapd.drivers.emulator.device import MotionSamples
+from mocapd.drivers.emulator.faults import FaultInjector, parse_faults
+from mocapd.drivers.emulator.models import make_device
+from mocapd.drivers.emulator.runner import Emulation
+from mocapd.drivers.fuzzing import f32
+from mocapd.drivers.motion import generated_arm
+from mocapd.drivers.registry import get_driver
+
+LIBERTY = get_driver("liberty")
+STATIONS = (1, 2, 3)
+SETTINGS = DeviceSettings(stations=STATIONS, units="cm", output=(2, 4, 7, 8, 9, 0))
+MOTION = generated_arm(seconds=2.0, rate_hz=240.0, n_stations=3, seed=4)
+
+
+def _device(driver: str = "liberty", model: str | None = None) -> Any:
+    return make_device(driver, model, STATIONS, MotionSamples(MOTION, STATIONS, loop=True), 0.0)
+
+
+def play(device: Any, steps: Sequence[SetupStep], now: float = 0.0) -> None:
+    for step in steps:
+        reply = device.receive(step.send, now)
+        if step.expect is not None:
+            assert step.expect(reply) is not None, step.description
+
+
+def test_power_up_state_is_ascii_inches_polled() -> None:
+    device = _device()
+    assert device.next_due() is None
+    reply = device.receive(b"P", 0.5)
+    assert not reply.startswith(b"LY")
+    assert reply.count(b"\r\n") == 3  # one ASCII line per station, list 2,4,1
+
+
+def test_setup_conversation_configures_the_device_and_starts_streaming() -> None:
+    device = _device()
+    play(device, LIBERTY.setup(SETTINGS), now=0.1)
+    assert device.binary and device.units == "cm" and device.output == SETTINGS.output
+    due = device.next_due()
+    assert due is not None and due > 0.1
+    decoder = LIBERTY.decoder(SETTINGS)
+    frames = []
+    for _ in range(5):
+        frame = device.frame(device.next_due())
+        frames.append(frame)
+        records = decoder.feed(b"".join(r.data for r in frame.records))
+        assert [r.station for r in records] == list(STATIONS)
+        m = frame.motion_frame
+        for i, rec in enumerate(records):
+            assert isinstance(rec, Record)
+            assert rec.position == tuple(f32(v) for v in MOTION.positions[m, i])
+            assert rec.frame_count == frame.device_frame
+    # Frames come on the device's own clock: one cycle apart.
+    dues = [f.t for f in frames]
+    assert np.allclose(np.diff(dues), 1 / 240.0)
+
+
+def test_a_daemon_that_forgets_binary_mode_is_caught() -> None:
+    device = _device()
+    steps = [s for s in LIBERTY.setup(SETTINGS) if s.send != b"F1\r"]
+    with pytest.raises(UnexpectedReply):
+        play(device, steps)
+
+
+def test_inches_when_asked() -> None:
+    device = _device()
+    settings = DeviceSettings(stations=STATIONS, units="in", output=(2, 0))
+    play(device, LIBERTY.setup(settings)[:-1])
+    (first, *_) = LIBERTY.decoder(settings).feed(device.receive(b"P", 0.5))
+    assert isinstance(first, Record) and first.position is not None
+    m = MotionSamples(MOTION, STATIONS, loop=True).index_at(0.5)
+    assert first.position[0] == pytest.approx(MOTION.positions[m, 0, 0] / 2.54, rel=1e-6)
+
+
+def test_unknown_station_in_setup_is_reported_by_the_station_check() -> None:
+    device = _device()
+    settings = DeviceSettings(stations=(1, 2, 3, 4), output=(2, 0))
+    with pytest.raises(UnexpectedReply, match="station 4 not detected"):
+        play(device, LIBERTY.setup(settings))
+
+
+def test_patriot_frames_carry_the_pa_preamble_and_reset_prints_its_banner() -> None:
+    device = _device("patriot")
+    settings = DeviceSettings(stations=STATIONS, output=(2, 0))
+    play(device, get_driver("patriot").setup(settings)[:-1])
+    assert device.receive(b"P", 0.5).startswith(b"PA\x01P")
+    assert device.receive(b"\x19", 0.6) == b"Patriot Ready!\n\n"
+    assert not device.binary
+    with pytest.raises(ValueError, match="not a patriot model"):
+        _device("patriot", "latus")
+
+
+def _emulation(faults: list[str], seed: int = 1) -> tuple[Emulation, list[dict[str, Any]]]:
+    log: list[dict[str, Any]] = []
+    emu = Emulation(_device(), FaultInjector(parse_faults(faults), seed, log.append))
+    play(emu.device, LIBERTY.setup(SETTINGS))
+    return emu, log
+
+
+def _run(emu: Emulation, n: int) -> Iterator[bytes]:
+    for _ in range(n):
+        due = emu.next_due()
+        assert due is not None
+        out = emu.tick(due)
+        assert out is not None
+        yield out.data
+
+
+def test_scheduled_drops_are_exact_and_logged() -> None:
+    emu, log = _emulation(["drop_frames=3-4", "drop_records=6:2+3"])
+    decoder = LIBERTY.decoder(SETTINGS)
+    records = [r for data in _run(emu, 8) for r in decoder.feed(data)]
+    counts = [r.frame_count for r in records if isinstance(r, Record)]
+    first = counts[0]
+    got = {(r.frame_count - first, r.station) for r in records if isinstance(r, Record)}
+    want = {(f, s) for f in range(8) for s in STATIONS} - {
+        (3, 1),
+        (3, 2),
+        (3, 3),
+        (4, 1),
+        (4, 2),
+        (4, 3),
+        (6, 2),
+        (6, 3),
+    }
+    assert got == want
+    assert [(e["fault"], e["frame"], e["stations"]) for e in log] == [
+        ("drop_frame", 3, [1, 2, 3]),
+        ("drop_frame", 4, [1, 2, 3]),
+        ("drop_record", 6, [2, 3]),
+    ]
+    assert log[0]["device_frame"] == first + 3
+
+
+def test_seeded_rates_replay_exactly() -> None:
+    faults = ["drop_record=0.1", "truncate=0.05", "garbage=0.1", "bitflip=0.05"]
+    a = b"".join(_run(_emulation(faults, seed=7)[0], 50))
+    b = b"".join(_run(_emulation(faults, seed=7)[0], 50))
+    c = b"".join(_run(_emulation(faults, seed=8)[0], 50))
+    assert a == b and a != c
+
+
+def test_damage_is_reported_by_the_decoder_as_logged() -> None:
+    emu, log = _emulation(["truncate=0.05", "garbage=0.1"], seed=3)
+    decoder = LIBERTY.decoder(SETTINGS)
+    events = [e for data in _run(emu, 100) for e in decoder.feed(data)]
+    truncated = sum(e["kept_bytes"] for e in log if e["fault"] == "truncate")
+    garbage = sum(e["bytes"] for e in log if e["fault"] == "garbage")
+    lost = sum(getattr(e, "skipped", 0) + getattr(e, "nbytes", 0) for e in events)
+    assert truncated and garbage
+    assert lost + decoder.pending == truncated + garbage
+    n_records = sum(isinstance(e, Record) for e in events)
+    n_truncated = sum(e["fault"] == "truncate" for e in log)
+    assert n_records == 100 * len(STATIONS) - n_truncated
+
+
+def test_out_of_range_spell_sets_the_error_byte() -> None:
+    emu, log = _emulation(["out_of_ranges=2:3", "out_of_range_frames=3"])
+    decoder = LIBERTY.decoder(SETTINGS)
+    errors = [
+        (i, r.station)
+        for i, data in enumerate(_run(emu, 8))
+        for r in decoder.feed(data)
+        if isinstance(r, Record) and LIBERTY.record_fault(r)
+    ]
+    assert errors == [(2, 3), (3, 3), (4, 3)]
+    assert log == [{"fault": "out_of_range", "frame": 2, "stations": [3], "frames": 3}]
+
+
+def test_fault_options_are_checked() -> None:
+    with pytest.raises(ValueError, match="unknown kind"):
+        parse_faults(["dorp_frame=0.1"])
+    with pytest.raises(ValueError, match="between 0 and 1"):
+        parse_faults(["drop_frame=2"])
+    with pytest.raises(ValueError, match="bad frame range"):
+        parse_faults(["drop_frames=5-3"])
+
+
+# -- on a real pseudo-terminal ----------------------------------------------------------------
+
+
+def _start(tmp_path: Path, *extra: str) -> tuple[subprocess.Popen[str], Path]:
+    link = tmp_path / "tracker"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "mocapd",
+            "emulate",
+            "--driver",
+            "liberty",
+            "--stations",
+            "1,2,3",
+            "--link",
+            str(link),
+            "--fault-log",
+            str(tmp_path / "faults.jsonl"),
+            "--duration",
+            "10",
+            *extra,
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout is not None
+    first = proc.stdout.readline().strip()
+    assert first.startswith("/dev/pts/"), first
+    assert os.path.realpath(link) == first
+    return proc, link
+
+
+def _setup_over_serial(port: serial.Serial, steps: Sequence[SetupStep]) -> None:
+    for step in steps:
+        port.reset_input_buffer()
+        port.write(step.send)
+        if step.expect is not None:
+            got = b""
+            deadline = time.monotonic() + step.timeout_s
+            while (used := step.expect(got)) is None:
+                assert time.monotonic() < deadline, (step.description, got)
+                got += port.read(max(1, port.in_waiting))
+            assert used > 0
+        time.sleep(step.settle_s)
+
+
+def _stop(proc: subprocess.Popen[str]) -> None:
+    proc.terminate()
+    proc.wait(timeout=5)
+
+
+@pytest.mark.timeout(20)
+def test_pty_emulator_is_silent_until_set_up_then_streams_with_exact_gaps(tmp_path: Path) -> None:
+    proc, link = _start(tmp_path, "--fault", "drop_frames=10-12")
+    try:
+        with serial.Serial(str(link), 115200, timeout=0.2) as port:
+            assert port.read(1000) == b""  # powered up polled: nothing before it is asked
+            _setup_over_serial(port, LIBERTY.setup(SETTINGS))
+            decoder = LIBERTY.decoder(SETTINGS)
+            records: list[Record] = []
+            while len(records) < 3 * 30:
+                records += [e for e in decoder.feed(port.read(4096)) if isinstance(e, Record)]
+    finally:
+        _stop(proc)
+    log = [json.loads(line) for line in (tmp_path / "faults.jsonl").read_text().splitlines()]
+    dropped = {e["device_frame"] for e in log if e["fault"] == "drop_frame"}
+    counts = sorted({r.frame_count for r in records if r.frame_count is not None})
+    assert len(dropped) == 3
+    assert dropped.isdisjoint(counts)
+    assert set(range(counts[0], counts[-1] + 1)) - set(counts) == dropped
+    stamps = sorted({(r.frame_count, r.timestamp_ms) for r in records})
+    steps = [b[1] - a[1] for a, b in pairwise(stamps) if b[0] == a[0] + 1]
+    assert all(s in (4, 5) for s in steps)  # 240 Hz on the device clock: 4.17 ms
+
+
+@pytest.mark.timeout(20)
+def test_unplug_closes_the_pty_and_reopens_at_the_same_link(tmp_path: Path) -> None:
+    proc, link = _start(tmp_path, "--fault", "unplug=@5", "--reopen-after", "0.3")
+    try:
+        with serial.Serial(str(link), 115200, timeout=0.2) as port:
+            _setup_over_serial(port, LIBERTY.setup(SETTINGS))
+            with pytest.raises(serial.SerialException):
+                for _ in range(50):
+                    port.read(4096)
+        assert proc.stdout is not None
+        second = proc.stdout.readline().strip()
+        assert second.startswith("/dev/pts/")
+        assert os.path.realpath(link) == second
+        with serial.Serial(str(link), 115200, timeout=0.3) as port:
+            # The tracker kept its state across the unplug: still streaming binary frames.
+            decoder = LIBERTY.decoder(SETTINGS)
+            got: list[Record] = []
+            while len(got) < 6:
+                got += [e for e in decoder.feed(port.read(4096)) if isinstance(e, Record)]
+    finally:
+        _stop(proc)
+    log = [json.loads(line) for line in (tmp_path / "faults.jsonl").read_text().splitlines()]
+    assert [e["fault"] for e in log][:2] == ["unplug", "unplugged_frames"]
