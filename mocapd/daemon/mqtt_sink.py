@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import aiomqtt
 
+from mocapd.daemon.config import MqttConfig, TlsConfig
 from mocapd.daemon.outqueue import DropOldestQueue
 
 log = logging.getLogger(__name__)
@@ -57,6 +58,38 @@ class MqttOptions:
     queue_size: int = 10_000
     reconnect_min_s: float = 0.5
     reconnect_max_s: float = 30.0
+
+    @classmethod
+    def from_config(cls, m: MqttConfig) -> MqttOptions:
+        """Resolve the ``mqtt`` section: read the password, build the TLS context.
+
+        Raises :class:`OSError` / :class:`KeyError` / :class:`ssl.SSLError` naming what is
+        missing, so that ``run`` can refuse to start instead of failing at every reconnect.
+        """
+        return cls(
+            host=m.host,
+            port=m.port,
+            base_topic=m.base_topic,
+            qos=m.qos,
+            username=m.username,
+            password=m.password(),
+            tls=_tls_context(m.tls) if m.tls is not None else None,
+            client_id=m.client_id or None,
+            keepalive_s=m.keepalive,
+            queue_size=m.queue_size,
+            reconnect_min_s=m.reconnect_backoff_s[0],
+            reconnect_max_s=m.reconnect_backoff_s[1],
+        )
+
+
+def _tls_context(t: TlsConfig) -> ssl.SSLContext:
+    """Certificate checks on (the system CAs unless ``ca_file``), a client certificate if given."""
+    ctx = ssl.create_default_context(cafile=t.ca_file)
+    if t.cert_file is not None:
+        ctx.load_cert_chain(t.cert_file, t.key_file)
+    if t.insecure:
+        ctx.check_hostname = False
+    return ctx
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,0 +1,287 @@
+"""The running daemon: serial input into the pipeline, the pipeline's messages out to the sinks.
+
+Everything happens on one asyncio loop. The port's read callback feeds the pipeline and hands
+the resulting messages to every sink's queue in the same callback, so a frame is on its way out
+as soon as the bytes that complete it have been read. Timers do the rest: ``pipeline.poll`` for
+hold deadlines and predicted entries when no bytes arrive, statistics for the ``stats`` topic
+and systemd's ``STATUS=``. SIGTERM and SIGINT end the run cleanly: the device is told to stop
+streaming, the pipeline's open gaps go out (as ``lost``), the sinks flush and MQTT says
+``offline``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import signal
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+
+from mocapd.daemon.config import DEFAULT_STATS_INTERVAL_S, Config, ConfigError
+from mocapd.daemon.pipeline import Message, Pipeline
+from mocapd.daemon.sdnotify import Notifier
+from mocapd.daemon.serial_input import DeviceState, PortSettings, SerialError, SerialInput
+from mocapd.daemon.sinks import Sink
+from mocapd.drivers.base import SetupStep
+from mocapd.drivers.registry import get_driver
+
+log = logging.getLogger(__name__)
+
+STATS_VERSION = 1
+
+
+@dataclass(frozen=True, slots=True)
+class ServiceSettings:
+    """The live-I/O part of the configuration, resolved (see :mod:`mocapd.daemon.cmd_run`)."""
+
+    name: str
+    port: PortSettings
+    setup: Sequence[SetupStep]
+    stop: Sequence[SetupStep]
+    rate_hz: float
+    silence_timeout_s: float
+    reopen_backoff_s: tuple[float, float]
+    stats_interval_s: float
+    duration_s: float | None = None
+    """Stop by itself after this long (the demo, benchmarks); ``None`` runs until a signal."""
+
+    @classmethod
+    def from_config(cls, config: Config, duration_s: float | None = None) -> ServiceSettings:
+        """The live-I/O settings of ``config`` (whose ``tracker.port`` must be set)."""
+        t = config.tracker
+        driver = get_driver(t.driver)
+        device = t.device_settings()
+        if t.port is None:
+            raise ConfigError(config.source, "tracker.port", "is required to read a device")
+
+        def timed(steps: Sequence[SetupStep]) -> list[SetupStep]:
+            # The configured set-up timeout applies to every step that waits for a reply.
+            return [
+                replace(s, timeout_s=max(s.timeout_s, t.setup_timeout_s)) if s.expect else s
+                for s in steps
+            ]
+
+        return cls(
+            name=t.name,
+            port=PortSettings(t.port, t.baud or driver.default_baud),
+            setup=timed(driver.setup(device)),
+            stop=timed(driver.stop(device)),
+            rate_hz=t.rate_hz,
+            silence_timeout_s=t.silence_timeout_s,
+            reopen_backoff_s=t.reopen_backoff_s,
+            stats_interval_s=(
+                config.mqtt.stats_interval_s if config.mqtt else DEFAULT_STATS_INTERVAL_S
+            ),
+            duration_s=duration_s,
+        )
+
+
+def stop_event() -> asyncio.Event:
+    """An event that SIGTERM and SIGINT set: the clean-stop request of every live command."""
+    event = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, event.set)
+    return event
+
+
+class Service:
+    """One tracker, one pipeline, any number of sinks."""
+
+    def __init__(
+        self,
+        settings: ServiceSettings,
+        pipeline: Pipeline,
+        sinks: Sequence[Sink],
+        notifier: Notifier | None = None,
+        on_message: Callable[[Message], None] | None = None,
+    ) -> None:
+        self.settings = settings
+        self.pipeline = pipeline
+        self.sinks = list(sinks)
+        self.notifier = notifier or Notifier()
+        self._on_message = on_message
+        self.frames = 0
+        self.corrections = 0
+        self.device_state: DeviceState = "starting"
+        self._stop: asyncio.Event | None = None
+        self._started = time.monotonic()
+        self._last_stats = (self._started, 0)
+        # One poll per frame period: enough to release a held frame or a predicted entry
+        # within a frame of its due time, without a busy timer.
+        self._poll_period = 1.0 / settings.rate_hz
+        self.input = SerialInput(
+            settings.port,
+            settings.setup,
+            settings.stop,
+            on_chunk=self._chunk,
+            on_state=self._device_state_changed,
+            on_reset=pipeline.device_reset,
+            silence_timeout_s=settings.silence_timeout_s,
+            backoff_s=settings.reopen_backoff_s,
+            notifier=self.notifier,
+        )
+
+    # -- data path --------------------------------------------------------------------------
+
+    def _chunk(self, data: bytes, t: float) -> None:
+        self._dispatch(self.pipeline.feed(data, t), t)
+
+    def _dispatch(self, messages: list[Message], t: float | None) -> None:
+        for m in messages:
+            if m.kind == "frame":
+                self.frames += 1
+            else:
+                self.corrections += 1
+            for sink in self.sinks:
+                sink.publish_frame(m.payload, t)
+            if self._on_message is not None:
+                self._on_message(m)
+
+    def _device_state_changed(self, state: DeviceState, detail: str) -> None:
+        self.device_state = state
+        payload = json.dumps(
+            {
+                "state": state,
+                "detail": detail,
+                "port": self.settings.port.path,
+                "reopens": self.input.reopens,
+            },
+            separators=(",", ":"),
+        ).encode()
+        for sink in self.sinks:
+            sink.publish_device_state(payload)
+        if state == "reconnecting":
+            self.notifier.status(f"device lost, reconnecting: {detail}")
+
+    # -- the run ----------------------------------------------------------------------------
+
+    def request_stop(self) -> None:
+        """End the run cleanly, as SIGTERM and SIGINT do."""
+        if self._stop is not None:
+            self._stop.set()
+
+    async def run(self) -> int:
+        """Run until a signal (or ``duration_s``); the exit status: 0 clean, 1 device failure."""
+        self._stop = stop_event()
+        sink_tasks = [
+            asyncio.create_task(s.run(), name=f"sink-{i}") for i, s in enumerate(self.sinks)
+        ]
+        try:
+            await self.input.start()
+        except SerialError as exc:
+            log.error("%s", exc)
+            self.notifier.stopping(f"failed: {exc}")
+            await self._stop_sinks(sink_tasks)
+            return 1
+        self._started = time.monotonic()
+        self.notifier.ready(f"streaming from {self.settings.port.path}")
+        workers = [
+            asyncio.create_task(self.input.run(), name="serial"),
+            asyncio.create_task(self._poll_loop(), name="poll"),
+            asyncio.create_task(self._stats_loop(), name="stats"),
+        ]
+        stopper = asyncio.create_task(self._wait_stop(), name="stop")
+        done, _ = await asyncio.wait([*workers, stopper], return_when=asyncio.FIRST_COMPLETED)
+        status = 0
+        for task in done:
+            if task is not stopper and task.exception() is not None:
+                log.error("internal error in %s", task.get_name(), exc_info=task.exception())
+                status = 70  # EX_SOFTWARE: a bug, which systemd's Restart=on-failure handles
+        self.notifier.stopping("stopping")
+        await self.input.stop()
+        for task in workers:
+            task.cancel()
+        await asyncio.gather(*workers, return_exceptions=True)
+        stopper.cancel()
+        self._dispatch(self.pipeline.finish(time.monotonic()), None)
+        self._publish_stats()
+        await self._stop_sinks(sink_tasks)
+        return status
+
+    async def _wait_stop(self) -> None:
+        assert self._stop is not None
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._stop.wait(), timeout=self.settings.duration_s)
+
+    async def _stop_sinks(self, tasks: list[asyncio.Task[None]]) -> None:
+        for sink in self.sinks:
+            sink.stop()
+        _, pending = await asyncio.wait(tasks, timeout=5) if tasks else (set(), set())
+        for task in pending:
+            log.warning("%s did not finish in time; dropping what it still held", task.get_name())
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+
+    async def _poll_loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        next_t = loop.time()
+        while True:
+            next_t += self._poll_period
+            await asyncio.sleep(max(0.0, next_t - loop.time()))
+            self._dispatch(self.pipeline.poll(time.monotonic()), None)
+
+    async def _stats_loop(self) -> None:
+        while True:
+            await asyncio.sleep(self.settings.stats_interval_s)
+            self._publish_stats()
+
+    # -- statistics -------------------------------------------------------------------------
+
+    def stats(self) -> dict[str, object]:
+        """One ``stats`` message: rates, the pipeline's counters, the link, the sinks."""
+        now = time.monotonic()
+        t0, frames0 = self._last_stats
+        self._last_stats = (now, self.frames)
+        latencies = [x for sink in self.sinks for x in sink.take_latencies()]
+        return {
+            "v": STATS_VERSION,
+            "tracker": self.settings.name,
+            "uptime_s": round(now - self._started, 3),
+            "device": {
+                "state": self.device_state,
+                "port": self.settings.port.path,
+                "reopens": self.input.reopens,
+                "losses": dict(self.input.losses),
+                "bytes": self.input.total_bytes(),
+            },
+            "frames": self.frames,
+            "corrections": self.corrections,
+            "frame_rate_hz": round((self.frames - frames0) / (now - t0), 2) if now > t0 else 0.0,
+            "pipeline": dict(self.pipeline.stats),
+            "latency_ms": _percentiles_ms(latencies),
+            "sinks": [s.stats() for s in self.sinks],
+        }
+
+    def _publish_stats(self) -> None:
+        stats = self.stats()
+        payload = json.dumps(stats, separators=(",", ":")).encode()
+        for sink in self.sinks:
+            sink.publish_stats(payload)
+        self.notifier.status(self.status_line(stats))
+
+    def status_line(self, stats: dict[str, object]) -> str:
+        """The ``STATUS=`` line: what an operator wants to see in ``systemctl status``."""
+        pipe = stats["pipeline"]
+        assert isinstance(pipe, dict)
+        counters = " ".join(
+            f"{k}={pipe[k]}" for k in ("filled", "predicted", "lost", "resyncs") if k in pipe
+        )
+        return (
+            f"{self.device_state} {self.settings.port.path}: {self.frames} frames "
+            f"({stats['frame_rate_hz']} Hz) {counters}".rstrip()
+        )
+
+
+def _percentiles_ms(samples: list[float]) -> dict[str, float | int]:
+    if not samples:
+        return {"n": 0}
+    s = sorted(samples)
+
+    def at(q: float) -> float:
+        return round(s[min(len(s) - 1, int(q * len(s)))] * 1e3, 3)
+
+    return {"n": len(s), "p50": at(0.5), "p99": at(0.99), "max": round(s[-1] * 1e3, 3)}
