@@ -250,6 +250,10 @@ class GapPolicy:
 
     # --- the interface both modes implement ---------------------------------------------------
 
+    def idle(self) -> bool:
+        """Nothing held and nothing to correct: timers have nothing to do."""
+        return self.sent == self.store.end
+
     def step(self, t: float) -> list[Release]:
         raise NotImplementedError
 
@@ -382,6 +386,15 @@ class PredictPolicy(GapPolicy):
         merged = _merge(out)
         self.stats["corrections"] += sum(m.b - m.a for m in merged)
         return merged
+
+    def idle(self) -> bool:
+        return self.sent == self.store.end and not self.open_predictions
+
+    @property
+    def open_predictions(self) -> bool:
+        st = self.store
+        lo = max(st.start, st.end - st.cap + 1)
+        return bool(self.predicted[st.rows(lo, self.sent)].any())
 
     def _unpredict(self, run: Run) -> None:
         """Predictions that will never be confirmed: corrected to lost."""

@@ -93,6 +93,8 @@ class Pipeline:
 
     def poll(self, t: float) -> list[Message]:
         """Timers: a partial frame whose last stations are overdue, the hold deadline."""
+        if not self._reset_pending and not self.assembler.pending and self.policy.idle():
+            return []
         out = self._after_reset(t)
         if self.assembler.overdue(t):
             out += self._process(self.assembler.flush(t), t)

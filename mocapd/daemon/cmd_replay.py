@@ -1,0 +1,250 @@
+"""``mocapd replay CAPTURE -c CONFIG [-o OUT.jsonl|-] [--realtime]``: the daemon's pipeline on a
+recorded capture (the project's format, with host receive times) or a raw byte file.
+
+As fast as possible by default, with the capture's own times driving the pipeline's clock, so a
+replay makes the same decisions (hold deadlines, timing-model drops) as the live daemon did;
+``--realtime`` also waits for them. Output: JSONL to ``-o`` (``-``: stdout), else MQTT when the
+configuration has an ``mqtt`` section, else stdout. ``replay`` never opens ``tracker.port``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+import time
+from typing import TextIO
+
+from mocapd.daemon.config import Config, ConfigError, load_config
+from mocapd.daemon.jsonl import JsonlWriter
+from mocapd.daemon.pipeline import Message, Pipeline
+from mocapd.drivers.base import Record
+
+HELP = "run the pipeline on a recorded capture or raw byte file"
+
+PROGRESS_INTERVAL_S = 0.5
+"""Wall time between progress lines: readable, and no cost to speak of."""
+MQTT_CONNECT_TIMEOUT_S = 10.0
+"""How long a replay to MQTT waits for the broker before giving up (exit 1)."""
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("capture", metavar="CAPTURE", help="capture file (or raw bytes)")
+    parser.add_argument("-c", "--config", required=True, metavar="CONFIG", help="YAML file")
+    parser.add_argument(
+        "-o", "--output", metavar="OUT", help="JSONL file to write, '-' for standard output"
+    )
+    parser.add_argument("--realtime", action="store_true", help="pace the replay at capture time")
+    parser.add_argument(
+        "--progress", action="store_true", help="show progress on stderr even if not a terminal"
+    )
+    parser.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr")
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        config = load_config(args.config)
+    except ConfigError as e:
+        return _fail(f"{e}", 2)
+    try:
+        run = ReplayRun.open(args.capture, config)
+    except (OSError, ValueError) as e:
+        return _fail(f"{args.capture}: {e}" if str(args.capture) not in str(e) else str(e), 1)
+    progress = Progress(run.n_chunks, sys.stderr, enabled=args.progress or sys.stderr.isatty())
+    output = args.output
+    if output is None and config.mqtt is None:
+        output = "-"
+    try:
+        if output is not None:
+            _to_jsonl(run, output, args.realtime, progress)
+        else:
+            status = asyncio.run(_to_mqtt(run, config, args.realtime, progress))
+            if status:
+                return status
+    except OSError as e:
+        if isinstance(e, BrokenPipeError):
+            raise
+        return _fail(f"{output or 'mqtt'}: {e.strerror or e}", 1)
+    progress.done()
+    if not args.quiet:
+        print(run.summary(), file=sys.stderr)
+    return 0
+
+
+def _fail(message: str, status: int) -> int:
+    print(f"mocapd replay: {message}", file=sys.stderr)
+    return status
+
+
+class ReplayRun:
+    """A capture and a pipeline, stepped one chunk at a time by whoever writes the output."""
+
+    def __init__(self, pipeline: Pipeline, chunks: list[tuple[float, int, bytes]]) -> None:
+        self.pipeline = pipeline
+        self.chunks = chunks
+        self.t0 = chunks[0][0] if chunks else 0.0
+
+    @classmethod
+    def open(cls, path: str, config: Config) -> ReplayRun:
+        from mocapd.drivers.capture import open_capture
+
+        pipeline = Pipeline(config)
+        capture = open_capture(
+            path,
+            raw_rate_hz=config.tracker.rate_hz,
+            raw_frame_bytes=frame_bytes(pipeline),
+        )
+        return cls(pipeline, capture.chunks)
+
+    @property
+    def n_chunks(self) -> int:
+        return len(self.chunks)
+
+    def step(self, i: int) -> list[Message]:
+        """Feed chunk ``i``: first the timers up to its time, as the live loop would fire them."""
+        from mocapd.drivers.capture import FROM_DEVICE, MARKER
+
+        t, kind, data = self.chunks[i]
+        out = self.pipeline.poll(t)
+        if kind == FROM_DEVICE:
+            out += self.pipeline.feed(data, t)
+        elif kind == MARKER and data.startswith(b"reopen"):
+            self.pipeline.device_reset()
+        return out
+
+    def finish(self) -> list[Message]:
+        t_end = self.chunks[-1][0] if self.chunks else 0.0
+        return self.pipeline.finish(t_end + self.pipeline.config.fill.max_delay_s)
+
+    def summary(self) -> str:
+        s = self.pipeline.stats
+        return (
+            f"replay: {s['frames_out']} frames, {s['records']} records, "
+            f"{s['filled']} entries filled, {s['predicted']} predicted, {s['lost']} lost "
+            f"(dropped {s['dropped']}, corrupt {s['corrupt']}, stale {s['stale']}, "
+            f"glitch {s['glitch']}, device error {s['device_error']}), "
+            f"{s['corrections_out']} corrections, {s['resyncs']} resyncs, "
+            f"{s['rejected_bytes'] + s['resync_bytes']} bytes rejected"
+        )
+
+
+def frame_bytes(pipeline: Pipeline) -> int:
+    """Bytes of one device frame of the configured stations (chunks of a raw capture)."""
+    enc = pipeline.driver.encoder(pipeline.device_settings)
+    total = 0
+    for s in pipeline.config.tracker.stations:
+        # Every field set: the encoder writes the ones the output list names.
+        record = Record(
+            station=s,
+            position=(0.0, 0.0, 0.0),
+            euler=(0.0, 0.0, 0.0),
+            quaternion=(1.0, 0.0, 0.0, 0.0),
+            timestamp_ms=0,
+            frame_count=0,
+            distortion=0,
+        )
+        total += len(enc.encode(record))
+    return total
+
+
+class Progress:
+    """``replay: 42% ...`` on one line of stderr, rewritten at most every half second."""
+
+    def __init__(self, total: int, stream: TextIO, enabled: bool) -> None:
+        self.total = max(1, total)
+        self.stream = stream
+        self.enabled = enabled
+        self.start = time.monotonic()
+        self.last = self.start
+        self.shown = False
+
+    def update(self, i: int, t_capture: float) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if now - self.last < PROGRESS_INTERVAL_S:
+            return
+        self.last = now
+        speed = t_capture / max(now - self.start, 1e-9)
+        self.stream.write(
+            f"\rreplay: {100 * i / self.total:5.1f}%  capture {t_capture:8.1f} s"
+            f"  {speed:6.1f}x real time"
+        )
+        self.stream.flush()
+        self.shown = True
+
+    def done(self) -> None:
+        if self.shown:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _pace(realtime: bool, t_rel: float, start: float) -> float:
+    """Seconds to wait before capture time ``t_rel`` (0 unless ``--realtime``)."""
+    return max(0.0, t_rel - (time.monotonic() - start)) if realtime else 0.0
+
+
+def _to_jsonl(run: ReplayRun, target: str, realtime: bool, progress: Progress) -> None:
+    out = JsonlWriter(target)
+    start = time.monotonic()
+
+    def emit(msgs: list[Message]) -> None:
+        out.write([m.payload for m in msgs])
+
+    try:
+        for i in range(run.n_chunks):
+            t_rel = run.chunks[i][0] - run.t0
+            wait = _pace(realtime, t_rel, start)
+            if wait:
+                out.flush()
+                time.sleep(wait)
+            emit(run.step(i))
+            progress.update(i, t_rel)
+        emit(run.finish())
+    finally:
+        out.close()
+
+
+async def _to_mqtt(run: ReplayRun, config: Config, realtime: bool, progress: Progress) -> int:
+    """Publish through the daemon's MQTT sink, never faster than the broker takes it."""
+    from mocapd.daemon.mqtt_sink import MqttOptions, MqttSink
+
+    assert config.mqtt is not None
+    try:
+        options = MqttOptions.from_config(config.mqtt)
+    except (OSError, KeyError, ValueError) as e:
+        return _fail(f"{config.source}: mqtt: {e}", 2)
+    sink = MqttSink(options, config.tracker.name)
+    task = asyncio.create_task(sink.run())
+    deadline = time.monotonic() + MQTT_CONNECT_TIMEOUT_S
+    while not sink.connected:
+        if time.monotonic() > deadline or task.done():
+            sink.stop()
+            await asyncio.wait_for(task, timeout=5.0)
+            return _fail(
+                f"cannot reach the MQTT broker {options.host}:{options.port}"
+                f" ({sink.last_error or 'no answer'})",
+                1,
+            )
+        await asyncio.sleep(0.05)
+    high_water = max(1, options.queue_size // 2)
+    start = time.monotonic()
+
+    async def emit(msgs: list[Message]) -> None:
+        for m in msgs:
+            while sink.queued >= high_water:  # a replay must not outrun the broker and drop
+                await asyncio.sleep(0.001)
+            sink.publish_frame(m.payload)
+        await asyncio.sleep(0)
+
+    for i in range(run.n_chunks):
+        t_rel = run.chunks[i][0] - run.t0
+        wait = _pace(realtime, t_rel, start)
+        if wait:
+            await asyncio.sleep(wait)
+        await emit(run.step(i))
+        progress.update(i, t_rel)
+    await emit(run.finish())
+    sink.stop()
+    await task
+    return 0
