@@ -26,8 +26,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import paho.mqtt.client as mqtt
 import pytest
+from numpy.typing import NDArray
+
+from mocapd.daemon.wire import Frame, decode
+from mocapd.drivers.motion import generated_arm
+from mocapd.interp import FillSettings, Skeleton, euler_to_matrix, fill_gaps, matrix_to_euler
 
 MOSQUITTO = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
 REPO = Path(__file__).resolve().parents[2]
@@ -46,7 +52,7 @@ def wait_for(predicate: Callable[[], bool], timeout: float, what: str) -> None:
     while not predicate():
         if time.monotonic() > deadline:
             pytest.fail(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(0.01)
+        time.sleep(0.02)
 
 
 class Broker:
@@ -243,3 +249,160 @@ def drain(fd: int, timeout: float) -> bytes:
         except OSError:
             break
     return out
+
+
+class Emulator:
+    """``mocapd emulate`` as a subprocess, behind a stable ``--link`` path (survives unplug)."""
+
+    def __init__(
+        self,
+        workdir: Path,
+        *args: str,
+        stations: str = "1,2,3",
+        seed: int = 3,
+        duration: float = 6.0,
+        rate: float = 240.0,
+    ) -> None:
+        self.link = workdir / "tracker"
+        self.fault_log = workdir / "faults.jsonl"
+        self.duration = duration
+        self.rate = rate
+        self.seed = seed
+        self.stations = tuple(int(s) for s in stations.split(","))
+        self.proc = Proc(
+            mocapd_cmd(
+                "emulate", "--driver", "liberty", "--motion", "generated",
+                "--stations", stations, "--rate", f"{rate:g}", "--seed", str(seed),
+                "--duration", f"{duration:g}", "--link", str(self.link),
+                "--fault-log", str(self.fault_log), *args,
+            )
+        )  # fmt: skip
+        wait_for(
+            lambda: bool(self.proc.lines) or self.proc.proc.poll() is not None,
+            20,
+            "the emulator's pty path",
+        )
+        if not self.proc.lines:
+            pytest.fail(f"emulator did not start: {self.proc.stderr}")
+        self.path = self.proc.lines[0]
+
+    def faults(self) -> list[dict[str, Any]]:
+        if not self.fault_log.exists():
+            return []
+        return [json.loads(line) for line in self.fault_log.read_text().splitlines()]
+
+    def close(self) -> None:
+        self.proc.signal(signal.SIGTERM)
+        self.proc.wait(10)
+
+
+def write_config(
+    path: Path,
+    port: str | Path,
+    *,
+    broker_port: int | None = None,
+    name: str = "e2e",
+    mode: str = "hold",
+    extra_tracker: str = "",
+    extra_mqtt: str = "",
+    stations: str = "[1, 2, 3]",
+) -> Path:
+    """A daemon configuration for the emulated LIBERTY (with frame counter: seq = its count)."""
+    text = (
+        "tracker:\n"
+        f"  name: {name}\n  driver: liberty\n  port: {port}\n  rate_hz: 240\n"
+        f"  units: cm\n  output: [2, 4, 8, 9, 1]\n  stations: {stations}\n"
+        "  silence_timeout_s: 0.5\n  reopen_backoff_s: [0.1, 0.5]\n"
+        f"{extra_tracker}"
+        "skeleton: {2: 1, 3: 2}\n"
+        f"fill: {{mode: {mode}, max_gap_frames: 30}}\n"
+    )
+    if broker_port is not None:
+        text += (
+            f"mqtt:\n  host: 127.0.0.1\n  port: {broker_port}\n  base_topic: mocap\n"
+            f"  stats_interval_s: 0.5\n  reconnect_backoff_s: [0.1, 0.5]\n{extra_mqtt}"
+        )
+    path.write_text(text)
+    return path
+
+
+def frames_of(sub: Subscriber) -> list[Frame]:
+    """The decoded messages on the frames topic, in arrival order."""
+    return [decode(p) for p in sub.payloads("/frames")]
+
+
+def dropped_entries(faults: list[dict[str, Any]]) -> set[tuple[int, int]]:
+    """(device frame, station) of every record the emulator did not send."""
+    return {
+        (f["device_frame"], s)
+        for f in faults
+        if f["fault"] in ("drop_frame", "drop_record")
+        for s in f["stations"]
+    }
+
+
+def gap_runs(entries: set[tuple[int, int]]) -> list[list[tuple[int, int]]]:
+    """The missing entries as runs of consecutive frames of one station."""
+    runs: list[list[tuple[int, int]]] = []
+    for seq, station in sorted(entries, key=lambda k: (k[1], k[0])):
+        if runs and runs[-1][-1] == (seq - 1, station):
+            runs[-1].append((seq, station))
+        else:
+            runs.append([(seq, station)])
+    return runs
+
+
+def expected_fills(
+    emu: Emulator,
+    missing: set[tuple[int, int]],
+    seqs: list[int],
+    parents: dict[int, int],
+    lookahead: int = 4,
+) -> dict[tuple[int, int], tuple[NDArray[np.float64], NDArray[np.float64]]]:
+    """What the interpolator makes of exactly the data the emulated device sent.
+
+    The emulator plays ``generated_arm`` with its seed; the device sends the motion's values
+    as float32, and the fault log says which motion sample each dropped frame was, so the
+    test rebuilds the daemon's input bit for bit and calls ``fill_gaps`` on it itself: for
+    each gap, on the frames the daemon has when it fills in real time, ``context_frames``
+    before the gap and ``lookahead`` after it. Returns (position cm, euler deg) per filled
+    (seq, station).
+    """
+    faults = [f for f in emu.faults() if "device_frame" in f]
+    offsets = {f["motion_frame"] - f["device_frame"] for f in faults}
+    assert len(offsets) == 1, f"motion sample and device frame not in step: {offsets}"
+    offset = offsets.pop()
+    motion = generated_arm(
+        seconds=emu.duration + 1.0, rate_hz=emu.rate, n_stations=len(emu.stations), seed=emu.seed
+    )
+    settings = FillSettings(lookahead_frames=lookahead, max_gap_frames=30)
+    skeleton = Skeleton.from_parents(emu.stations, parents)
+    col = {s: j for j, s in enumerate(emu.stations)}
+    out = {}
+    for gap in _overlapping(gap_runs({k for k in missing if seqs[0] <= k[0] <= seqs[-1]})):
+        lo = min(k[0] for k in gap) - settings.context_frames
+        hi = max(k[0] for k in gap) + 1 + lookahead
+        idx = np.arange(lo, hi) + offset
+        pos = motion.positions[idx].astype(np.float32).astype(np.float64)
+        euler = motion.euler_deg()[idx].astype(np.float32).astype(np.float64)
+        mask = np.zeros(pos.shape[:2], dtype=bool)
+        for seq, s in missing:
+            if lo <= seq < hi:
+                mask[seq - lo, col[s]] = True
+        result = fill_gaps(pos, euler_to_matrix(euler), mask, skeleton, settings)
+        for seq, s in gap:
+            i, j = seq - lo, col[s]
+            if result.filled[i, j]:
+                out[(seq, s)] = (result.positions[i, j], matrix_to_euler(result.rotations[i, j]))
+    return out
+
+
+def _overlapping(runs: list[list[tuple[int, int]]]) -> list[list[tuple[int, int]]]:
+    """Runs of different stations that share frames, merged: the daemon fills them together."""
+    merged: list[list[tuple[int, int]]] = []
+    for run in sorted(runs, key=lambda r: r[0][0]):
+        if merged and run[0][0] <= max(k[0] for k in merged[-1]):
+            merged[-1].extend(run)
+        else:
+            merged.append(list(run))
+    return merged

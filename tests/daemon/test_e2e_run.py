@@ -1,0 +1,161 @@
+"""``mocapd run`` end to end: the emulator on a real pty, the daemon as a subprocess reading it
+through pyserial, our own Mosquitto, a paho subscriber.
+
+The emulator's fault log says exactly which records it did not send; the checks are that the
+daemon publishes every frame once and in order, marks exactly those entries (``filled``, or
+``lost`` past ``max_gap_frames``), and that its fills are the interpolator's on the very data
+the device sent (rebuilt by the test from the seeded motion, see ``livekit.expected_fills``).
+"""
+
+from __future__ import annotations
+
+import signal
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from livekit import (
+    Broker,
+    Emulator,
+    Proc,
+    Subscriber,
+    dropped_entries,
+    expected_fills,
+    frames_of,
+    gap_runs,
+    wait_for,
+    write_config,
+)
+
+from mocapd.daemon.wire import decode
+
+PARENTS = {2: 1, 3: 2}
+MAX_GAP = 30
+HALF_UNIT = 0.5e-4
+"""Half the last published decimal of positions (cm) and angles (deg), see wire.py: the
+daemon's value rounded for the wire is within this of the interpolator's (plus float noise)."""
+
+# Frame indices since streaming started; the daemon sees device frame counts (index + offset).
+HOLD_FAULTS = (
+    "--fault", "drop_frames=150-152,420",
+    "--fault", "drop_records=250:2", "--fault", "drop_records=300-304:3",
+    "--fault", "drop_records=500:1",
+    "--fault", "drop_frames=600-639",  # 40 > max_gap_frames: lost, never filled in part
+)  # fmt: skip
+
+
+def _run_until(
+    spawn: Callable[..., Proc], cfg: Path, sub: Subscriber, last_seq: Callable[[], int | None]
+) -> Proc:
+    daemon = spawn("run", "-c", str(cfg))
+    wait_for(lambda: sub.payloads("/status")[-1:] == [b"online"], 20, "status online")
+
+    def done() -> bool:
+        target = last_seq()
+        last = sub.payloads("/frames")[-1:]
+        return target is not None and bool(last) and decode(last[0]).seq >= target
+
+    wait_for(done, 30, "the frames after the last fault")
+    return daemon
+
+
+def test_hold_mode_end_to_end(
+    tmp_path: Path, broker: Broker, subscribe: Callable[..., Subscriber],
+    spawn: Callable[..., Proc],
+) -> None:  # fmt: skip
+    sub = subscribe(["mocap/e2e/#"])
+    emu = Emulator(tmp_path, *HOLD_FAULTS, duration=5.0)
+    cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port)
+
+    def last_fault_seq() -> int | None:
+        faults = [f for f in emu.faults() if f["fault"] == "drop_frame"]
+        return max(f["device_frame"] for f in faults) + 40 if len(faults) == 44 else None
+
+    daemon = _run_until(spawn, cfg, sub, last_fault_seq)
+    daemon.signal(signal.SIGTERM)
+    assert daemon.wait() == 0, daemon.stderr
+    wait_for(lambda: sub.payloads("/status")[-1:] == [b"offline"], 10, "status offline")
+    emu.close()
+
+    frames = frames_of(sub)
+    assert not any(f.correction for f in frames), "hold mode never sends corrections"
+    seqs = [f.seq for f in frames]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "not every seq once, in order"
+
+    dropped = dropped_entries(emu.faults())
+    marked = {(f.seq, e.id): e for f in frames for e in f.stations if e.state != "measured"}
+    in_range = {k for k in dropped if seqs[0] <= k[0] <= seqs[-1]}
+    assert set(marked) == in_range, "the daemon marked other entries than those dropped"
+    assert {e.reason for e in marked.values()} == {"dropped"}
+    long_runs = [r for r in gap_runs(in_range) if len(r) > MAX_GAP]
+    lost = {k for k, e in marked.items() if e.state == "lost"}
+    assert lost == {k for r in long_runs for k in r} and len(long_runs) == 3
+    assert all(e.pos is None and e.euler is None for k, e in marked.items() if k in lost)
+
+    expected = expected_fills(emu, in_range, seqs, PARENTS)
+    filled = {k: e for k, e in marked.items() if e.state == "filled"}
+    assert set(filled) == set(in_range) - lost
+    for key, entry in filled.items():
+        pos, euler = expected[key]
+        assert entry.pos is not None and entry.euler is not None
+        assert np.abs(np.subtract(entry.pos, pos)).max() <= HALF_UNIT + 1e-9, key
+        d_angle = (np.subtract(entry.euler, euler) + 180.0) % 360.0 - 180.0
+        assert np.abs(d_angle).max() <= HALF_UNIT + 1e-9, key
+
+    status = sub.payloads("/status")
+    assert status[0] == b"online" and status[-1] == b"offline"
+
+
+def test_last_will_on_kill(
+    tmp_path: Path, broker: Broker, subscribe: Callable[..., Subscriber],
+    spawn: Callable[..., Proc],
+) -> None:  # fmt: skip
+    sub = subscribe(["mocap/e2e/status", "mocap/e2e/frames"])
+    emu = Emulator(tmp_path, duration=20.0)
+    cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port,
+                       extra_mqtt="  keepalive: 1\n")  # fmt: skip
+    daemon = spawn("run", "-c", str(cfg))
+    wait_for(lambda: len(sub.payloads("/frames")) > 100, 20, "frames")
+    daemon.signal(signal.SIGKILL)
+    assert daemon.wait() == -signal.SIGKILL
+    # No DISCONNECT was sent: the broker publishes the Will when the socket closes.
+    wait_for(lambda: sub.payloads("/status")[-1:] == [b"offline"], 10, "the Last Will")
+    emu.close()
+
+
+def test_predict_mode_predicts_then_corrects(
+    tmp_path: Path, broker: Broker, subscribe: Callable[..., Subscriber],
+    spawn: Callable[..., Proc],
+) -> None:  # fmt: skip
+    sub = subscribe(["mocap/e2e/#"])
+    emu = Emulator(tmp_path, "--fault", "drop_frames=150-152", "--fault",
+                   "drop_records=300-305:3", duration=5.0)  # fmt: skip
+    cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port, mode="predict")
+
+    def after_faults() -> int | None:
+        faults = [f for f in emu.faults() if f["fault"] == "drop_record"]
+        return max(f["device_frame"] for f in faults) + 20 if len(faults) >= 6 else None
+
+    daemon = _run_until(spawn, cfg, sub, after_faults)
+    daemon.signal(signal.SIGTERM)
+    assert daemon.wait() == 0, daemon.stderr
+    emu.close()
+
+    messages = frames_of(sub)
+    frames = [m for m in messages if not m.correction]
+    seqs = [f.seq for f in frames]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "frames not each once, in order"
+    dropped = {k for k in dropped_entries(emu.faults()) if seqs[0] <= k[0] <= seqs[-1]}
+    predicted = {(f.seq, e.id) for f in frames for e in f.stations if e.state != "measured"}
+    assert predicted == dropped
+    assert {e.state for f in frames for e in f.stations if e.state != "measured"} == {"predicted"}
+    position = {(m.seq, m.correction): i for i, m in enumerate(messages)}
+    for run in gap_runs(dropped):
+        after = run[-1][0] + 1  # the first measured frame of that station after the gap
+        for seq, station in run:
+            corr = [m for m in messages if m.correction and m.seq == seq]
+            assert len(corr) == 1, f"not one correction for seq {seq}"
+            entry = next(e for e in corr[0].stations if e.id == station)
+            assert entry.state == "filled" and entry.reason == "dropped"
+            # No frame waited for the fill: the frame after the gap went out before it.
+            assert position[(seq, False)] < position[(after, False)] < position[(seq, True)]
