@@ -141,3 +141,16 @@ class DeviceSettings:
     full_scale_in: Literal[36, 72, 144] = 36
     model: str | None = None
     """Device model within the family (``liberty``, ``latus``, ``patriot``...), where it matters."""
+
+
+def station_problems(stations: tuple[int, ...], first: int, last: int, device: str) -> list[str]:
+    """What is wrong with a station list for a device numbering its stations first..last."""
+    problems = [] if stations else ["stations: none given"]
+    problems += [
+        f"stations: {s} is outside {first}..{last} ({device})"
+        for s in stations
+        if not first <= s <= last
+    ]
+    if len(set(stations)) != len(stations):
+        problems.append("stations: a station is listed twice")
+    return problems

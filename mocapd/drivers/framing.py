@@ -48,8 +48,9 @@ class Framing(Protocol):
         """Append the records of the clean run starting at ``pos``; return where it ended."""
         ...
 
-    def examine(self, buf: bytes, pos: int) -> Examined:
-        """Decide what the bytes at ``pos`` are."""
+    def examine(self, buf: bytes, pos: int, final: bool) -> Examined:
+        """Decide what the bytes at ``pos`` are; ``final``: no more bytes will come, so the
+        answer must not be ``None``."""
         ...
 
     def next_start(self, buf: bytes, pos: int) -> int:
@@ -72,6 +73,14 @@ class FramedDecoder:
 
     def feed(self, data: bytes) -> list[Event]:
         """Decode ``data`` after what was held back; never raises on any input."""
+        return self._decode(data, final=False)
+
+    def flush(self) -> list[Event]:
+        """End of input (a replay reached the end of its capture): decide on the bytes held
+        back, which then come out as records or as rejected or skipped bytes."""
+        return self._decode(b"", final=True)
+
+    def _decode(self, data: bytes, final: bool) -> list[Event]:
         buf = self._buf + data if self._buf else bytes(data)
         framing = self._framing
         out: list[Event] = []
@@ -81,7 +90,7 @@ class FramedDecoder:
             pos = framing.run(buf, pos, out)
             if pos >= end:
                 break
-            verdict = framing.examine(buf, pos)
+            verdict = framing.examine(buf, pos, final)
             if verdict is None:
                 break
             if isinstance(verdict, Accepted):

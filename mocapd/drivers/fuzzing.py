@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 from itertools import pairwise
 
 from mocapd.drivers.base import DeviceSettings, Record, Rejected, Reply, Resync
+from mocapd.drivers.framing import FramedDecoder
+from mocapd.drivers.polhemus import Layout
 from mocapd.drivers.registry import Driver, get_driver
 
 RecordMaker = Callable[[random.Random], Record]
@@ -68,29 +70,42 @@ class FuzzTarget:
     """(byte offset, bit mask) pairs of a record whose flip its framing must catch."""
 
 
-def liberty_framing(settings: DeviceSettings) -> Callable[[bytes], Sequence[tuple[int, int]]]:
-    literal_at: list[int] = []
-    offset = 8
-    from mocapd.drivers.liberty import ITEMS
-
-    for code in settings.output:
-        item = ITEMS[code]
+def _polhemus_offsets(
+    layout: Layout, header_offsets: tuple[int, ...]
+) -> Callable[[bytes], Sequence[tuple[int, int]]]:
+    """Header bytes the framing pins down, and every byte of the literal items."""
+    at = list(header_offsets)
+    offset = layout.header_size
+    for item in layout.items:
         if item.literal:
-            literal_at.extend(range(offset, offset + item.size))
+            at.extend(range(offset, offset + item.size))
         offset += item.size
-
-    def offsets(record: bytes) -> Sequence[tuple[int, int]]:
-        return [(i, 0xFF) for i in (0, 1, 3, 5, 6, 7, *literal_at)]
-
-    return offsets
+    pairs = [(i, 0xFF) for i in at]
+    return lambda record: pairs
 
 
 def liberty_target(settings: DeviceSettings, name: str = "liberty") -> FuzzTarget:
+    """Flips hit the preamble, command, reserved byte, size field and literal items (a flip
+    of the station byte can make another configured station, which no framing can see)."""
+    from mocapd.drivers.liberty import layout_for
+
     return FuzzTarget(
         get_driver(name),
         settings,
         lambda rng: polhemus_record(settings, rng, raw_error=True),
-        liberty_framing(settings),
+        _polhemus_offsets(layout_for(settings), (0, 1, 3, 5, 6, 7)),
+    )
+
+
+def fastrak_target(settings: DeviceSettings) -> FuzzTarget:
+    """Flips hit the record start ``'0'``, the status space and the literal items."""
+    from mocapd.drivers.fastrak import layout_for
+
+    return FuzzTarget(
+        get_driver("fastrak"),
+        settings,
+        lambda rng: polhemus_record(settings, rng, raw_error=False),
+        _polhemus_offsets(layout_for(settings), (0, 2)),
     )
 
 
@@ -141,21 +156,23 @@ def build_stream(
 
 
 def check_decode(target: FuzzTarget, stream: Stream, cuts: Sequence[int]) -> list[str]:
-    """Decode ``stream`` fed in pieces split at ``cuts``; the broken promises (empty: none)."""
+    """Decode ``stream`` fed in pieces split at ``cuts``, then flushed (end of input); the
+    broken promises (empty: none)."""
     decoder = target.driver.decoder(target.settings)
+    assert isinstance(decoder, FramedDecoder)
     records: list[Record] = []
     lost = 0
     bounds = [0, *sorted(c for c in cuts if 0 < c < len(stream.data)), len(stream.data)]
-    for a, b in pairwise(bounds):
-        for event in decoder.feed(stream.data[a:b]):
-            if isinstance(event, Record):
-                records.append(event)
-            elif isinstance(event, Resync):
-                lost += event.skipped
-            elif isinstance(event, Rejected):
-                lost += event.nbytes
-            elif isinstance(event, Reply):
-                lost += len(event.data)
+    pieces = [decoder.feed(stream.data[a:b]) for a, b in pairwise(bounds)]
+    for event in (e for events in [*pieces, decoder.flush()] for e in events):
+        if isinstance(event, Record):
+            records.append(event)
+        elif isinstance(event, Resync):
+            lost += event.skipped
+        elif isinstance(event, Rejected):
+            lost += event.nbytes
+        elif isinstance(event, Reply):
+            lost += len(event.data)
     problems: list[str] = []
     if records != stream.intact:
         extra = [r for r in records if r not in stream.intact]
@@ -164,9 +181,8 @@ def check_decode(target: FuzzTarget, stream: Stream, cuts: Sequence[int]) -> lis
             f"records differ: {len(records)} out, {len(stream.intact)} sent intact; "
             f"not sent: {extra[:2]}; missing: {missing[:2]}"
         )
-    if lost + decoder.pending != stream.corrupted_bytes:
-        problems.append(
-            f"{lost} bytes reported lost + {decoder.pending} pending, "
-            f"{stream.corrupted_bytes} corrupted"
-        )
+    if decoder.pending:
+        problems.append(f"{decoder.pending} bytes still pending after flush()")
+    if lost != stream.corrupted_bytes:
+        problems.append(f"{lost} bytes reported lost, {stream.corrupted_bytes} corrupted")
     return problems

@@ -27,17 +27,18 @@ from typing import Literal
 
 from mocapd.drivers.base import (
     DeviceSettings,
-    Event,
     Record,
     Reply,
     SetupStep,
     UnexpectedReply,
+    station_problems,
 )
 from mocapd.drivers.framing import Accepted, Examined, Failed, FramedDecoder, byte_class
 from mocapd.drivers.polhemus import (
     ANGLE_LIMIT_EXP,
     POSITION_LIMIT_EXP,
     UNIT_LIMIT_EXP,
+    FixedRecordFraming,
     Header,
     Item,
     Layout,
@@ -60,8 +61,6 @@ CMD_ACTIVE_STATIONS = 0x15
 HEADER = struct.Struct("<2sBBBBH")
 HEADER_SIZE = HEADER.size
 ACTIVE_STATIONS = struct.Struct("<HH")
-UNDECIDED = -1
-""":meth:`LibertyFraming._inner_header`: a preamble is there but its header is not complete."""
 
 ITEMS: dict[int, Item] = {
     0: space(),
@@ -126,67 +125,35 @@ def layout_for(settings: DeviceSettings) -> Layout:
     return compile_layout(LIBERTY_HEADER, items)
 
 
-class LibertyFraming:
-    """Liberty-class framing: preamble, station, command, reserved 0, size, list, terminator.
+class LibertyFraming(FixedRecordFraming):
+    """Liberty-class framing: preamble, configured station, command ``C``/``P``, reserved 0,
+    the size the output list gives, then the list (see :class:`FixedRecordFraming`).
 
-    A record is accepted only when all of these hold, its floats are finite and plausible, and
-    no other valid header starts inside it (which catches a record cut short and followed by
-    the next one, the one corruption the terminator alone can miss).
+    The ^U active-station reply is recognised too (command 0x15, size 4) and comes out as a
+    :class:`Reply`.
     """
 
     def __init__(self, model: Model, settings: DeviceSettings) -> None:
-        self._pre = model.preamble
+        layout = layout_for(settings)
         self._stations = frozenset(settings.stations)
-        self._layout = layout = layout_for(settings)
-        self._size = layout.size
         self._payload = layout.payload_size
-        record = (
-            re.escape(self._pre)
+        header = (
+            re.escape(model.preamble)
             + byte_class(self._stations)
             + b"[CP].\\x00"
             + re.escape(struct.pack("<H", self._payload))
-            + layout.payload_pattern
         )
-        self._one = re.compile(record, re.DOTALL)
-        self._run = re.compile(b"(?:" + record + b")+", re.DOTALL)
+        super().__init__(layout, model.preamble, header)
 
-    def run(self, buf: bytes, pos: int, out: list[Event]) -> int:
-        m = self._run.match(buf, pos)
-        if m is None:
-            return pos
-        size = self._size
-        end = m.end()
-        n = (end - pos) // size
-        if buf.count(self._pre, pos, end) != n or self._inner_header(buf, end - size) is not None:
-            # A preamble inside some record: accept the records up to the first one that may
-            # hold a whole valid header, and let examine() judge that one.
-            k = 0
-            while k < n and self._inner_header(buf, pos + k * size) is None:
-                k += 1
-            end = pos + k * size
-        if end > pos:
-            out.extend(self._layout.build(memoryview(buf)[pos:end]))
-        return end
-
-    def examine(self, buf: bytes, pos: int) -> Examined:
-        avail = len(buf) - pos
-        pre = self._pre
-        if avail < 2:
-            return None if pre.startswith(buf[pos:]) else Failed(f"no {pre.decode()} preamble")
-        if buf[pos : pos + 2] != pre:
-            return Failed(f"no {pre.decode()} preamble")
-        if avail < HEADER_SIZE:
-            return None
+    def check_header(self, buf: bytes, pos: int, final: bool) -> Examined | int:
         _, station, cmd, _err, reserved, size = HEADER.unpack_from(buf, pos)
         if cmd == CMD_ACTIVE_STATIONS:
             if size != ACTIVE_STATIONS.size or reserved != 0:
                 return Failed(f"active-station reply with size {size}", True)
-            if avail < HEADER_SIZE + size:
-                return None
-            return Accepted(
-                Reply("active_stations", bytes(buf[pos : pos + HEADER_SIZE + size])),
-                HEADER_SIZE + size,
-            )
+            if len(buf) - pos < HEADER_SIZE + size:
+                return Failed("input ended inside a reply", True) if final else None
+            n = HEADER_SIZE + size
+            return Accepted(Reply("active_stations", bytes(buf[pos : pos + n])), n)
         if cmd not in (CMD_CONTINUOUS, CMD_SINGLE):
             return Failed(f"initiating command 0x{cmd:02x} unknown", True)
         if station not in self._stations:
@@ -197,48 +164,18 @@ class LibertyFraming:
             return Failed(
                 f"size field {size}, the output list gives {self._payload}", True, station
             )
-        if avail < self._size:
+        return int(station)
+
+    def header_ok(self, buf: bytes, pos: int) -> bool | None:
+        if len(buf) - pos < HEADER_SIZE:
             return None
-        if self._one.match(buf, pos) is None:
-            reason = self._layout.diagnose(buf[pos + HEADER_SIZE : pos + self._size])
-            return Failed(reason, True, station)
-        inner = self._inner_header(buf, pos)
-        if inner == UNDECIDED:
-            return None
-        if inner is not None:
-            return Failed(f"record cut short: a header starts at +{inner}", True, station)
-        return Accepted(self._layout.build(buf[pos : pos + self._size])[0], self._size)
-
-    def next_start(self, buf: bytes, pos: int) -> int:
-        i = buf.find(self._pre, pos)
-        if i >= 0:
-            return i
-        end = len(buf)
-        return end - 1 if end > pos and buf[-1] == self._pre[0] else end
-
-    def _inner_header(self, buf: bytes, pos: int) -> int | None:
-        """Offset of a valid P&O header inside the record at ``pos``, if any.
-
-        The search runs one byte past the record, so a preamble that starts in its last byte
-        counts too. A preamble whose header is cut off by the end of ``buf`` gives
-        ``UNDECIDED``: the record waits for more bytes rather than be judged blind.
-        """
-        pre = self._pre
-        stop = pos + self._size + 1
-        i = buf.find(pre, pos + 1, stop)
-        while i >= 0:
-            if len(buf) - i < HEADER_SIZE:
-                return UNDECIDED
-            _, station, cmd, _err, reserved, size = HEADER.unpack_from(buf, i)
-            if (
-                station in self._stations
-                and cmd in (CMD_CONTINUOUS, CMD_SINGLE)
-                and reserved == 0
-                and size == self._payload
-            ):
-                return i - pos
-            i = buf.find(pre, i + 1, stop)
-        return None
+        _, station, cmd, _err, reserved, size = HEADER.unpack_from(buf, pos)
+        return (
+            station in self._stations
+            and cmd in (CMD_CONTINUOUS, CMD_SINGLE)
+            and reserved == 0
+            and size == self._payload
+        )
 
 
 class LibertyEncoder:
@@ -372,11 +309,4 @@ class LibertyDriver:
         except ValueError as exc:
             return [str(exc)]
         problems.extend(resolve_items(settings.output, ITEMS)[1])
-        if not settings.stations:
-            problems.append("stations: none given")
-        for s in settings.stations:
-            if not 1 <= s <= model.max_stations:
-                problems.append(f"stations: {s} is outside 1..{model.max_stations} ({model.name})")
-        if len(set(settings.stations)) != len(settings.stations):
-            problems.append("stations: listed twice")
-        return problems
+        return problems + station_problems(settings.stations, 1, model.max_stations, model.name)

@@ -11,14 +11,16 @@ builder, the encoder and the diagnosis of a bad record) is built here once.
 from __future__ import annotations
 
 import math
+import re
 import struct
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from itertools import repeat
 from typing import Any, Literal
 
-from mocapd.drivers.base import Record
-from mocapd.drivers.framing import float_top_byte_class
+from mocapd.drivers.base import Event, Record
+from mocapd.drivers.framing import Accepted, Examined, Failed, float_top_byte_class
 
 RecordField = Literal[
     "position", "euler", "quaternion", "timestamp_ms", "frame_count", "distortion"
@@ -226,3 +228,109 @@ def resolve_items(output: Sequence[int], table: Mapping[int, Item]) -> tuple[lis
     if not output:
         problems.append("output: the list is empty")
     return items, problems
+
+
+UNDECIDED = -1
+""":meth:`FixedRecordFraming.inner_record`: a record may start inside, its bytes are not all in."""
+
+
+class FixedRecordFraming(ABC):
+    """The framing Polhemus binary records share: a known start, a short header, then a fixed
+    length set by the output list, with no checksum (see :class:`~mocapd.drivers.framing.Framing`).
+
+    A record is accepted when its bytes match the compiled pattern (header fields, literal
+    terminators, plausible floats) and no other whole valid record starts inside it: that
+    last check catches a record cut short and followed at once by the next, whose bytes can
+    pass every other check. Families supply the start bytes, the header pattern and two
+    hooks: :meth:`check_header` (examine one header, say why it is wrong) and
+    :meth:`header_ok` (could a header start here).
+    """
+
+    def __init__(self, layout: Layout, start: bytes, header_pattern: bytes) -> None:
+        self.layout = layout
+        self._start = start
+        self._build = layout.build
+        self._size = layout.size
+        pattern = header_pattern + layout.payload_pattern
+        self._one = re.compile(pattern, re.DOTALL)
+        self._run = re.compile(b"(?:" + pattern + b")+", re.DOTALL)
+
+    @abstractmethod
+    def check_header(self, buf: bytes, pos: int, final: bool) -> Examined | int:
+        """A verdict on the whole header at ``pos``, or the station it names when it is good
+        (``final``: no more bytes will come)."""
+
+    @abstractmethod
+    def header_ok(self, buf: bytes, pos: int) -> bool | None:
+        """Whether a valid header starts at ``pos`` (``None``: its bytes are not all in)."""
+
+    def run(self, buf: bytes, pos: int, out: list[Event]) -> int:
+        m = self._run.match(buf, pos)
+        if m is None:
+            return pos
+        end = m.end()
+        # A record cut short and followed by the next one can pass every byte check only as
+        # the last record of a run: the regex then goes on at a position inside the next
+        # record, where no valid header is. So only the last record needs the inner-record
+        # check; examine() judges it alone.
+        if self.inner_record(buf, end - self._size) is not None:
+            end -= self._size
+        if end > pos:
+            out.extend(self._build(memoryview(buf)[pos:end]))
+        return end
+
+    def examine(self, buf: bytes, pos: int, final: bool = False) -> Examined:
+        start = self._start
+        head = buf[pos : pos + len(start)]
+        if not start.startswith(head) or not head:
+            return Failed(f"no {start.decode()!r} record start")
+        cut_short = Failed("input ended inside a record", True)
+        if len(head) < len(start) or len(buf) - pos < self.layout.header_size:
+            return cut_short if final else None
+        verdict = self.check_header(buf, pos, final)
+        if not isinstance(verdict, int):
+            return verdict
+        station = verdict
+        if len(buf) - pos < self._size:
+            return cut_short._replace(station=station) if final else None
+        if self._one.match(buf, pos) is None:
+            payload = buf[pos + self.layout.header_size : pos + self._size]
+            return Failed(self.layout.diagnose(payload), True, station)
+        inner = self.inner_record(buf, pos)
+        if inner == UNDECIDED and not final:
+            return None
+        if inner is not None and inner != UNDECIDED:
+            return Failed(f"record cut short: the next one starts at +{inner}", True, station)
+        return Accepted(self._build(buf[pos : pos + self._size])[0], self._size)
+
+    def next_start(self, buf: bytes, pos: int) -> int:
+        start = self._start
+        i = buf.find(start, pos)
+        if i >= 0:
+            return i
+        # A start cut off by the end of the buffer: keep it for the next feed.
+        for keep in range(min(len(start) - 1, len(buf) - pos), 0, -1):
+            if start.startswith(buf[len(buf) - keep :]):
+                return len(buf) - keep
+        return len(buf)
+
+    def inner_record(self, buf: bytes, pos: int) -> int | None:
+        """Offset of a whole valid record starting inside the record at ``pos``, if any.
+
+        The search runs up to the record's last byte, so a start cut by its end counts too.
+        ``UNDECIDED`` when a valid header starts inside but the rest is not in ``buf`` yet.
+        """
+        start = self._start
+        stop = pos + self._size + len(start) - 1
+        i = buf.find(start, pos + 1, stop)
+        while i >= 0:
+            ok = self.header_ok(buf, i)
+            if ok is None:
+                return UNDECIDED
+            if ok:
+                if len(buf) - i < self._size:
+                    return UNDECIDED
+                if self._one.match(buf, i):
+                    return i - pos
+            i = buf.find(start, i + 1, stop)
+        return None

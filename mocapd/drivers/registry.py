@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Literal, Protocol
 
 from mocapd.drivers.base import Decoder, DeviceSettings, Encoder, Record, SetupStep
+from mocapd.drivers.fastrak import FastrakDriver
 from mocapd.drivers.liberty import LibertyDriver
 
 
@@ -38,6 +39,7 @@ _DRIVERS: dict[str, Driver] = {
     for d in (
         LibertyDriver("liberty", ("liberty", "latus")),
         LibertyDriver("patriot", ("patriot",)),
+        FastrakDriver(),
     )
 }
 

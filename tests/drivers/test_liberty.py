@@ -91,7 +91,7 @@ def _accounted(events: list[object]) -> tuple[list[Record], int]:
 
 def test_garbage_before_a_record_is_one_resync_of_its_length() -> None:
     events = LIBERTY.decoder(L1_SETTINGS).feed(b"\x00garbage!" + L1)
-    assert events == [Resync(9, "no LY preamble"), L1_RECORD]
+    assert events == [Resync(9, "no 'LY' record start"), L1_RECORD]
 
 
 def test_record_cut_short_then_the_next_one_is_recovered() -> None:
@@ -113,7 +113,7 @@ def test_cut_record_that_passes_every_byte_check_is_caught_by_the_inner_header()
     assert LIBERTY.decoder(L1_SETTINGS)._framing._one.match(data)  # type: ignore[attr-defined]
     events = LIBERTY.decoder(L1_SETTINGS).feed(data)
     assert events == [
-        Rejected(keep, "record cut short: a header starts at +36", 1),
+        Rejected(keep, "record cut short: the next one starts at +36", 1),
         record,
     ]
 

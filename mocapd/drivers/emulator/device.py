@@ -10,12 +10,14 @@ runner touches a file descriptor or a clock.
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Literal, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
+from mocapd.drivers.base import Record
 from mocapd.drivers.motion import Motion
 from mocapd.interp import matrix_to_quat
 
@@ -121,3 +123,102 @@ class MeasurementClock:
 
     def due(self, cycle: int) -> float:
         return self.t0 + cycle / self.rate_hz
+
+
+CM_PER_IN = 2.54
+
+
+class StreamingDevice(ABC):
+    """What every emulated tracker does the same way: a measurement clock, a stream of
+    frames of one record per station, the motion played in the device's units.
+
+    Families implement :meth:`receive` (their command set), :meth:`encode` (their record
+    bytes) and :meth:`out_of_range_error` (their error indication).
+    """
+
+    def __init__(
+        self, stations: tuple[int, ...], samples: MotionSamples, rate_hz: float, now: float
+    ) -> None:
+        self.stations = stations
+        self.rate_hz = rate_hz
+        self._samples = samples
+        self.units: Literal["cm", "in"] = "in"
+        self.streaming = False
+        self.stream_index = 0
+        self.clock = MeasurementClock(rate_hz, now)
+
+    @abstractmethod
+    def receive(self, data: bytes, now: float) -> bytes: ...
+
+    @abstractmethod
+    def encode(self, record: Record, single: bool) -> bytes:
+        """The bytes of one record in the current output format (``single``: polled)."""
+
+    @abstractmethod
+    def out_of_range_error(self, record: Record) -> Record:
+        """``record`` as the device sends it for a sensor out of range."""
+
+    def start_streaming(self, now: float) -> None:
+        self.streaming = True
+        self.stream_index = 0
+        self.clock.next_cycle = self.clock.cycle_after(now)
+
+    def reset_clock(self, now: float) -> None:
+        self.clock = MeasurementClock(self.rate_hz, now)
+        if self.streaming:
+            self.clock.next_cycle = self.clock.cycle_after(now)
+
+    def next_due(self) -> float | None:
+        return self.clock.due(self.clock.next_cycle) if self.streaming else None
+
+    def frame(self, now: float, out_of_range: frozenset[int] = frozenset()) -> Frame | None:
+        cycle = self.clock.next_cycle
+        self.clock.next_cycle = cycle + 1
+        frame = self.build_frame(cycle, out_of_range, single=False)
+        if frame is not None:
+            frame.index = self.stream_index
+            self.stream_index += 1
+        return frame
+
+    def skip(self, now: float) -> int:
+        if not self.streaming:
+            return 0
+        n = max(0, self.clock.cycle_after(now) - self.clock.next_cycle)
+        self.clock.next_cycle += n
+        self.stream_index += n
+        return n
+
+    def single_frame(self, now: float) -> bytes:
+        """The answer to a poll: the records of the latest cycle."""
+        frame = self.build_frame(self.clock.cycle_after(now) - 1, frozenset(), single=True)
+        return b"".join(r.data for r in frame.records) if frame else b""
+
+    def build_frame(self, cycle: int, out_of_range: frozenset[int], single: bool) -> Frame | None:
+        t = cycle / self.rate_hz
+        m = self._samples.index_at(t)
+        if m is None:
+            return None
+        scale = 1.0 if self.units == "cm" else 1.0 / CM_PER_IN
+        pos = self._samples.positions_cm[m] * scale
+        eul = self._samples.euler_deg[m]
+        quat = self._samples.quaternions[m]
+        frame = Frame(0, cycle, m, self.clock.due(cycle))
+        for i, station in enumerate(self.stations):
+            record = Record(
+                station,
+                position=(float(pos[i, 0]), float(pos[i, 1]), float(pos[i, 2])),
+                euler=(float(eul[i, 0]), float(eul[i, 1]), float(eul[i, 2])),
+                quaternion=(
+                    float(quat[i, 0]),
+                    float(quat[i, 1]),
+                    float(quat[i, 2]),
+                    float(quat[i, 3]),
+                ),
+                timestamp_ms=round(t * 1000.0) & 0xFFFFFFFF,
+                frame_count=cycle & 0xFFFFFFFF,
+                distortion=0,
+            )
+            if station in out_of_range:
+                record = self.out_of_range_error(record)
+            frame.records.append(StationRecord(station, self.encode(record, single)))
+        return frame

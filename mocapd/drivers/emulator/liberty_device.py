@@ -18,7 +18,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 from mocapd.drivers.base import DeviceSettings, Record
-from mocapd.drivers.emulator.device import Frame, MeasurementClock, MotionSamples, StationRecord
+from mocapd.drivers.emulator.device import MotionSamples, StreamingDevice
 from mocapd.drivers.liberty import (
     CMD_CONTINUOUS,
     CMD_SINGLE,
@@ -33,12 +33,11 @@ from mocapd.drivers.liberty import (
 )
 
 POWER_UP = DeviceSettings(stations=(1,), units="in", output=(2, 4, 1))
-CM_PER_IN = 2.54
 ERR_INVALID_COMMAND = 1
 ERR_INVALID_PARAMETER = 3
 
 
-class LibertyDevice:
+class LibertyDevice(StreamingDevice):
     """A Liberty-class device with ``stations`` plugged in, playing ``samples``."""
 
     def __init__(
@@ -49,10 +48,8 @@ class LibertyDevice:
         now: float,
         rate_hz: float | None = None,
     ) -> None:
+        super().__init__(stations, samples, rate_hz or model.rate_hz, now)
         self.model = model
-        self.stations = stations
-        self.rate_hz = rate_hz or model.rate_hz
-        self._samples = samples
         self._pending = b""
         self.power_up(now)
 
@@ -62,8 +59,7 @@ class LibertyDevice:
         self.units = POWER_UP.units
         self.output = POWER_UP.output
         self.streaming = False
-        self.clock = MeasurementClock(self.rate_hz, now)
-        self.stream_index = 0
+        self.reset_clock(now)
         self._encoder = self._make_encoder()
 
     def _make_encoder(self) -> LibertyEncoder:
@@ -80,7 +76,7 @@ class LibertyDevice:
             if first in b"Pp":
                 self._pending = self._pending[1:]
                 self.streaming = False
-                out.append(self._frame_bytes(now, CMD_SINGLE))
+                out.append(self.single_frame(now))
                 continue
             if first == 0x16:  # ^V WhoAmI
                 self._pending = self._pending[1:]
@@ -110,17 +106,15 @@ class LibertyDevice:
         elif letter == b"U" and arg in (b"0", b"1"):
             self.units = "cm" if arg == b"1" else "in"
         elif letter == b"C" and not arg:
-            self.streaming = True
-            self.stream_index = 0
-            self.clock.next_cycle = self.clock.cycle_after(now)
+            self.start_streaming(now)
         elif letter == b"Q":
-            self.clock = MeasurementClock(self.rate_hz, now)
+            self.reset_clock(now)
         elif letter == b"O":
             return self._set_output(arg)
         elif letter == b"\x15":
             return self._active_stations()
         else:
-            return self._error(letter[0] if letter else 0, ERR_INVALID_COMMAND)
+            return self._error(letter[0], ERR_INVALID_COMMAND)
         return b""
 
     def _set_output(self, arg: bytes) -> bytes:
@@ -157,65 +151,15 @@ class LibertyDevice:
             return HEADER.pack(self.model.preamble, 1, cmd, code, 0, 0)
         return b"\r\n%c error %d\r\n" % (cmd, code)
 
-    # -- frames ---------------------------------------------------------------------------
+    # -- records --------------------------------------------------------------------------
 
-    def next_due(self) -> float | None:
-        return self.clock.due(self.clock.next_cycle) if self.streaming else None
+    def out_of_range_error(self, record: Record) -> Record:
+        return record._replace(error=OUT_OF_MAP)
 
-    def frame(self, now: float, out_of_range: frozenset[int] = frozenset()) -> Frame | None:
-        cycle = self.clock.next_cycle
-        self.clock.next_cycle = cycle + 1
-        frame = self._build(cycle, CMD_CONTINUOUS, out_of_range)
-        if frame is not None:
-            frame.index = self.stream_index
-            self.stream_index += 1
-        return frame
-
-    def skip(self, now: float) -> int:
-        """Advance past the cycles due by ``now`` without output (the port was unplugged);
-        returns how many frames went into the void."""
-        if not self.streaming:
-            return 0
-        n = max(0, self.clock.cycle_after(now) - self.clock.next_cycle)
-        self.clock.next_cycle += n
-        self.stream_index += n
-        return n
-
-    def _frame_bytes(self, now: float, cmd: int) -> bytes:
-        frame = self._build(self.clock.cycle_after(now) - 1, cmd, frozenset())
-        return b"".join(r.data for r in frame.records) if frame else b""
-
-    def _build(self, cycle: int, cmd: int, out_of_range: frozenset[int]) -> Frame | None:
-        t = cycle / self.rate_hz
-        m = self._samples.index_at(t)
-        if m is None:
-            return None
-        scale = 1.0 if self.units == "cm" else 1.0 / CM_PER_IN
-        pos = self._samples.positions_cm[m] * scale
-        eul = self._samples.euler_deg[m]
-        quat = self._samples.quaternions[m]
-        frame = Frame(0, cycle, m, self.clock.due(cycle))
-        for i, station in enumerate(self.stations):
-            record = Record(
-                station,
-                position=(float(pos[i, 0]), float(pos[i, 1]), float(pos[i, 2])),
-                euler=(float(eul[i, 0]), float(eul[i, 1]), float(eul[i, 2])),
-                quaternion=(
-                    float(quat[i, 0]),
-                    float(quat[i, 1]),
-                    float(quat[i, 2]),
-                    float(quat[i, 3]),
-                ),
-                timestamp_ms=round(t * 1000.0) & 0xFFFFFFFF,
-                frame_count=cycle & 0xFFFFFFFF,
-                error=OUT_OF_MAP if station in out_of_range else 0,
-                distortion=0,
-            )
-            data = self._encoder.encode(record, cmd) if self.binary else self._ascii(record, cmd)
-            frame.records.append(StationRecord(station, data))
-        return frame
-
-    def _ascii(self, record: Record, cmd: int) -> bytes:
+    def encode(self, record: Record, single: bool) -> bytes:
+        cmd = CMD_SINGLE if single else CMD_CONTINUOUS
+        if self.binary:
+            return self._encoder.encode(record, cmd)
         err = b"u" if record.error == OUT_OF_MAP else b" "
         parts = [b"%2d%c%s" % (record.station, cmd, err)]
         for code in self.output:

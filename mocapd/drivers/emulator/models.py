@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from mocapd.drivers.emulator.device import DeviceModel, MotionSamples
+from mocapd.drivers.emulator.fastrak_device import FastrakDevice
 from mocapd.drivers.emulator.liberty_device import LibertyDevice
 from mocapd.drivers.liberty import MODELS as LIBERTY_MODELS
 from mocapd.drivers.registry import get_driver
@@ -18,7 +19,17 @@ def _liberty(
     return LibertyDevice(LIBERTY_MODELS[model], stations, samples, now, rate)
 
 
-FACTORIES: dict[str, DeviceFactory] = {"liberty": _liberty, "patriot": _liberty}
+def _fastrak(
+    model: str, stations: tuple[int, ...], samples: MotionSamples, now: float, rate: float | None
+) -> DeviceModel:
+    return FastrakDevice(stations, samples, now, rate)
+
+
+FACTORIES: dict[str, DeviceFactory] = {
+    "liberty": _liberty,
+    "patriot": _liberty,
+    "fastrak": _fastrak,
+}
 
 
 def emulated_drivers() -> list[str]:
