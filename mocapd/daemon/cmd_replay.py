@@ -13,6 +13,7 @@ import argparse
 import asyncio
 import sys
 import time
+from collections.abc import Iterator
 from typing import TextIO
 
 from mocapd.daemon.config import Config, ConfigError, load_config
@@ -22,6 +23,9 @@ from mocapd.drivers.base import Record
 
 HELP = "run the pipeline on a recorded capture or raw byte file"
 
+BATCH_BYTES = 1 << 18
+"""Bytes fed to the pipeline per call when not pacing: large enough that per-call costs
+vanish, small enough for smooth progress and bounded memory."""
 PROGRESS_INTERVAL_S = 0.5
 """Wall time between progress lines: readable, and no cost to speak of."""
 MQTT_CONNECT_TIMEOUT_S = 10.0
@@ -112,6 +116,29 @@ class ReplayRun:
             self.pipeline.device_reset()
         return out
 
+    def batches(self) -> Iterator[tuple[int, list[Message]]]:
+        """Feed everything in batches of about :data:`BATCH_BYTES`; yields (chunks done,
+        messages). A port-reopen marker ends a batch, as the reset it stands for."""
+        from mocapd.drivers.capture import FROM_DEVICE, MARKER
+
+        batch: list[tuple[float, bytes]] = []
+        size = 0
+        for i, (t, kind, data) in enumerate(self.chunks):
+            if kind == FROM_DEVICE:
+                batch.append((t, data))
+                size += len(data)
+                if size < BATCH_BYTES:
+                    continue
+            elif not (kind == MARKER and data.startswith(b"reopen")):
+                continue
+            out = self.pipeline.feed_many(batch)
+            batch, size = [], 0
+            if kind == MARKER:
+                out += self.pipeline.poll(t)
+                self.pipeline.device_reset()
+            yield i + 1, out
+        yield self.n_chunks, self.pipeline.feed_many(batch)
+
     def finish(self) -> list[Message]:
         t_end = self.chunks[-1][0] if self.chunks else 0.0
         return self.pipeline.finish(t_end + self.pipeline.config.fill.max_delay_s)
@@ -192,14 +219,19 @@ def _to_jsonl(run: ReplayRun, target: str, realtime: bool, progress: Progress) -
         out.write([m.payload for m in msgs])
 
     try:
-        for i in range(run.n_chunks):
-            t_rel = run.chunks[i][0] - run.t0
-            wait = _pace(realtime, t_rel, start)
-            if wait:
-                out.flush()
-                time.sleep(wait)
-            emit(run.step(i))
-            progress.update(i, t_rel)
+        if realtime:
+            for i in range(run.n_chunks):
+                t_rel = run.chunks[i][0] - run.t0
+                wait = _pace(realtime, t_rel, start)
+                if wait:
+                    out.flush()
+                    time.sleep(wait)
+                emit(run.step(i))
+                progress.update(i, t_rel)
+        else:
+            for done, msgs in run.batches():
+                emit(msgs)
+                progress.update(done, run.chunks[done - 1][0] - run.t0 if done else 0.0)
         emit(run.finish())
     finally:
         out.close()

@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mocapd.drivers.base import Event, Record, Rejected, Reply, Resync
-from mocapd.interp import euler_to_matrix, matrix_to_euler, matrix_to_quat, quat_to_matrix
+from mocapd.interp import matrix_to_euler, quat_to_matrix
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -155,6 +155,14 @@ class TimingModel:
 
 
 _ERROR = attrgetter("error")
+_STATION = attrgetter("station")
+_REASON_STAT = {
+    Reason.DROPPED: "dropped",
+    Reason.CORRUPT: "corrupt",
+    Reason.STALE: "stale",
+    Reason.GLITCH: "glitch",
+    Reason.DEVICE_ERROR: "device_error",
+}
 
 
 class FrameAssembler:
@@ -195,9 +203,10 @@ class FrameAssembler:
     def reset(self) -> None:
         """Forget the stream (the port was reopened): the next frame starts afresh."""
         self.pending: list[Record | None] = []
-        """Records of the frame not yet complete (None: a corrupt record of that station)."""
-        self.pending_station: list[int] = []
-        self.pending_since = 0.0
+        """Items of the frame not yet complete (None: a corrupt record of that station)."""
+        self.pending_st = np.zeros(0, dtype=np.int64)
+        self.pending_bad = np.zeros(0, dtype=bool)
+        self.pending_t = np.zeros(0)
         self.next_seq: int | None = None
         self.last_time: float | None = None
         self.last_fc: int | None = None
@@ -208,96 +217,120 @@ class FrameAssembler:
         self.anchor_seq = 0
         self.timing = TimingModel(self.period, self.s.jitter_s)
         self.last_raw = np.full((self.n_st, 10), np.nan)
-        """Each station's previous record (pos, euler, quat as sent) for stale detection."""
+        """Each station's record in the previous frame (pos, euler, quat as sent; NaN: none)."""
         self.last_good_pos = np.full((self.n_st, 3), np.nan)
         self.last_good_quat = np.full((self.n_st, 4), np.nan)
         self.last_good_seq = np.zeros(self.n_st, dtype=np.int64)
 
     # --- events ----------------------------------------------------------------------------
 
-    def feed(self, events: Sequence[Event], t: float) -> list[Block]:
-        """Add the decoder events of one chunk received at host time ``t``."""
-        if not events:
+    def feed(self, events: Sequence[Event], t: float | FloatArray) -> list[Block]:
+        """Add decoder events received at host time ``t`` (one time, or one per event)."""
+        n = len(events)
+        if n == 0:
             return []
-        frames: list[list[Record | None]] = []
-        stations: list[list[int]] = []
-        cur, cur_st = self.pending, self.pending_station
-        last = cur_st[-1] if cur_st else 0
-        stats = self.stats
-        col = self.col
-        top = col.shape[0]
-        for ev in events:
-            rec: Record | None
-            if type(ev) is Record:
-                st, rec = ev.station, ev
-            elif isinstance(ev, Rejected):
-                stats["rejected_records"] += 1
-                stats["rejected_bytes"] += ev.nbytes
-                if ev.station is None:
-                    continue
-                st, rec = ev.station, None
-            elif isinstance(ev, Resync):
-                stats["resyncs"] += 1
-                stats["resync_bytes"] += ev.skipped
-                continue
-            else:
-                assert isinstance(ev, Reply)
-                stats["replies"] += 1
-                continue
-            if st >= top or col[st] < 0:
-                stats["unexpected_station"] += 1
-                continue
-            if st <= last or (
-                rec is not None
-                and cur
-                and rec.frame_count is not None
-                and _frame_count(cur) not in (None, rec.frame_count)
-            ):
-                frames.append(cur)
-                stations.append(cur_st)
-                cur, cur_st = [], []
-            cur.append(rec)
-            cur_st.append(st)
-            last = st
-            if st == self.last_station:
-                frames.append(cur)
-                stations.append(cur_st)
-                cur, cur_st, last = [], [], 0
-        if cur and not self.pending:
-            self.pending_since = t
-        self.pending, self.pending_station = cur, cur_st
-        return self._blocks(frames, stations, t)
+        times = np.broadcast_to(np.asarray(t, dtype=np.float64), (n,))
+        if set(map(type, events)) == {Record}:  # the common case, without a Python loop
+            items: list[Record | None] = list(events)  # type: ignore[arg-type]
+            st = np.fromiter(map(_STATION, events), dtype=np.int64, count=n)
+            bad = np.zeros(n, dtype=bool)
+        else:
+            items, stations, keep = [], [], []
+            stats = self.stats
+            for i, ev in enumerate(events):
+                if type(ev) is Record:
+                    items.append(ev)
+                    stations.append(ev.station)
+                    keep.append(i)
+                elif isinstance(ev, Rejected):
+                    stats["rejected_records"] += 1
+                    stats["rejected_bytes"] += ev.nbytes
+                    if ev.station is not None:
+                        items.append(None)
+                        stations.append(ev.station)
+                        keep.append(i)
+                elif isinstance(ev, Resync):
+                    stats["resyncs"] += 1
+                    stats["resync_bytes"] += ev.skipped
+                else:
+                    assert isinstance(ev, Reply)
+                    stats["replies"] += 1
+            st = np.array(stations, dtype=np.int64)
+            times = times[np.array(keep, dtype=np.int64)]
+            bad = np.array([r is None for r in items], dtype=bool)
+        return self._group(items, st, bad, np.asarray(times, dtype=np.float64))
 
     def flush(self, t: float) -> list[Block]:
         """Close the frame under construction (its missing stations will not come)."""
         if not self.pending:
             return []
-        frames, stations = [self.pending], [self.pending_station]
-        self.pending, self.pending_station = [], []
-        return self._blocks(frames, stations, t)
+        items, st, bad = self.pending, self.pending_st, self.pending_bad
+        self.pending, self.pending_st, self.pending_t = [], st[:0], self.pending_t[:0]
+        self.pending_bad = bad[:0]
+        fidx = np.zeros(len(items), np.int64)
+        return self._blocks(items, self.col[st], bad, fidx, np.array([t]))
 
     def overdue(self, t: float) -> bool:
         """A partial frame has waited a full period: its missing stations are not coming."""
-        return bool(self.pending) and t - self.pending_since > self.period + self.s.jitter_s
+        return bool(self.pending) and t - self.pending_t[0] > self.period + self.s.jitter_s
+
+    def _group(
+        self, items: list[Record | None], st: IntArray, bad: BoolArray, tt: FloatArray
+    ) -> list[Block]:
+        """Cut the item stream into frames (station order wraps, counter changes, last station)
+        and keep the unfinished last frame for the next call. ``bad``: corrupt items (None)."""
+        if self.pending:
+            items = self.pending + items
+            st = np.concatenate([self.pending_st, st])
+            bad = np.concatenate([self.pending_bad, bad])
+            tt = np.concatenate([self.pending_t, tt])
+        col = np.where(st < self.col.shape[0], self.col[np.minimum(st, self.col.shape[0] - 1)], -1)
+        known = col >= 0
+        if not known.all():
+            self.stats["unexpected_station"] += int(np.count_nonzero(~known))
+            idx = np.flatnonzero(known)
+            items = [items[i] for i in idx]
+            st, bad, tt, col = st[idx], bad[idx], tt[idx], col[idx]
+        n = st.shape[0]
+        if n == 0:
+            self.pending, self.pending_st, self.pending_bad, self.pending_t = [], st, bad, tt
+            return []
+        new = np.empty(n, dtype=bool)
+        new[0] = True
+        new[1:] = (st[1:] <= st[:-1]) | (st[:-1] == self.last_station)
+        fc = _frame_counts(items, bad)
+        if fc is not None:
+            new[1:] |= (fc[1:] != fc[:-1]) & (fc[1:] >= 0) & (fc[:-1] >= 0)
+        starts = np.flatnonzero(new)
+        complete = st[-1] == self.last_station
+        n_done = starts.size if complete else starts.size - 1
+        cut = n if complete else int(starts[-1])
+        self.pending = items[cut:]
+        self.pending_st, self.pending_bad, self.pending_t = st[cut:], bad[cut:], tt[cut:]
+        if n_done == 0:
+            return []
+        # A frame is known complete at its last station, or when the next frame starts.
+        ends = np.append(starts[1:], n)[:n_done] - 1
+        closer = np.where(st[ends] == self.last_station, ends, np.minimum(ends + 1, n - 1))
+        fidx = np.cumsum(new[:cut]) - 1
+        return self._blocks(items[:cut], col[:cut], bad[:cut], fidx, tt[closer])
 
     # --- frames ----------------------------------------------------------------------------
 
     def _blocks(
-        self, frames: list[list[Record | None]], stations: list[list[int]], t: float
+        self,
+        items: list[Record | None],
+        cols: IntArray,
+        bad: BoolArray,
+        fidx: IntArray,
+        arrival: FloatArray,
     ) -> list[Block]:
-        if not frames:
-            return []
-        n_f = len(frames)
-        flat = list(chain.from_iterable(frames))
-        st_flat = np.fromiter(chain.from_iterable(stations), dtype=np.int64, count=len(flat))
-        fidx = np.repeat(np.arange(n_f), [len(f) for f in frames])
-        recs = [r for r in flat if r is not None]
-        if len(recs) == len(flat):
-            good = np.ones(len(flat), dtype=bool)
-        else:
-            good = np.array([r is not None for r in flat], dtype=bool)
+        n_f = arrival.shape[0]
+        good = ~bad
+        recs: list[Record] = (
+            [r for r in items if r is not None] if bad.any() else items  # type: ignore[assignment]
+        )
         self.stats["records"] += len(recs)
-        cols = self.col[st_flat]
         g_f, g_c = fidx[good], cols[good]
 
         state = np.full((n_f, self.n_st), State.LOST, dtype=np.int8)
@@ -314,16 +347,16 @@ class FrameAssembler:
                 error[g_f[i], g_c[i]] = errs[i]
                 state[g_f[i], g_c[i]] = State.LOST
                 reason[g_f[i], g_c[i]] = Reason.DEVICE_ERROR
-        if self.s.stale:
-            self._mark_stale(rawf, state, reason)
-        else:
-            self._remember(rawf)
+        self._mark_stale(rawf, state, reason)
         pos, euler, quat = self._convert(rawf)
 
-        heads = [next((r for r in f if r is not None), None) for f in frames]
+        first = np.full(n_f, -1, dtype=np.int64)
+        have = np.flatnonzero(good)
+        first[fidx[have[::-1]]] = have[::-1]  # the first intact item of each frame
+        heads = [items[i] if i >= 0 else None for i in first.tolist()]
         fc = _column(heads, "frame_count")
         ts = _column(heads, "timestamp_ms")
-        seq, time, restart = self._sequence(fc, ts, t)
+        seq, time, restart = self._sequence(fc, ts, arrival)
         blocks: list[Block] = []
         cuts = [*np.flatnonzero(restart), n_f]
         if cuts[0] != 0:
@@ -333,10 +366,12 @@ class FrameAssembler:
             start = int(seq[a]) if fresh else self.next_seq
             assert start is not None
             rows = seq[a:b] - start
-            blk = _empty_block(start, int(rows[-1]) + 1, self.n_st, t)
+            blk = _empty_block(start, int(rows[-1]) + 1, self.n_st)
             blk.restart = fresh
             blk.state[rows], blk.reason[rows], blk.error[rows] = state[a:b], reason[a:b], error[a:b]
             blk.pos[rows], blk.euler[rows], blk.quat[rows] = pos[a:b], euler[a:b], quat[a:b]
+            # A frame that never came is noticed when the next one arrives.
+            blk.arrival[:] = arrival[a:b][np.searchsorted(rows, np.arange(blk.n))]
             if fresh or self.last_time is None:
                 xp, fp = seq[a:b], time[a:b]
             else:  # frames lost before the first one lie between it and the previous frame
@@ -357,7 +392,7 @@ class FrameAssembler:
         return blocks
 
     def _sequence(
-        self, fc: IntArray, ts: IntArray, t: float
+        self, fc: IntArray, ts: IntArray, arrival: FloatArray
     ) -> tuple[IntArray, FloatArray, BoolArray]:
         """Each received frame's ``seq``, ``time`` and whether it restarts the numbering.
 
@@ -387,7 +422,11 @@ class FrameAssembler:
             step, restart, base = ts_step, ts_restart, None
         else:
             step = np.ones(n_f, dtype=np.int64)
-            step[0] += self.timing.missing_before(t, n_f)
+            # The timing model judges each delivery (frames completed at one host time).
+            firsts = np.flatnonzero(np.append(True, arrival[1:] != arrival[:-1]))
+            sizes = np.diff(np.append(firsts, n_f))
+            for i, k in zip(firsts.tolist(), sizes.tolist(), strict=True):
+                step[i] += self.timing.missing_before(float(arrival[i]), k)
             base = None
         if self.next_seq is None:
             restart[0] = True
@@ -403,34 +442,26 @@ class FrameAssembler:
             seq[a] = first
             seq[a + 1 : b] = first + np.cumsum(step[a + 1 : b])
             if restart[a]:
-                self.anchor_seq, self.anchor_time = first, t
+                self.anchor_seq, self.anchor_time = first, float(arrival[a])
         if dev_time is None:
             dev_time = np.asarray(
                 (seq - self.anchor_seq) * self.period + self.anchor_time, dtype=np.float64
             )
         return seq, np.asarray(dev_time, dtype=np.float64), np.asarray(restart, dtype=bool)
 
-    def _remember(self, rawf: FloatArray) -> None:
-        """Keep each station's newest record values for the next stale check."""
-        have = ~np.isnan(rawf[:, :, 0])
-        for j in np.flatnonzero(have.any(axis=0)):
-            self.last_raw[j] = rawf[np.flatnonzero(have[:, j])[-1], j]
-
     def _mark_stale(
         self, rawf: FloatArray, state: NDArray[np.int8], reason: NDArray[np.int8]
     ) -> None:
-        """A record bit-identical to the station's previous record is a repeat of old values."""
-        have = ~np.isnan(rawf[:, :, 0])
-        for j in np.flatnonzero(have.any(axis=0)):
-            rows = np.flatnonzero(have[:, j])
-            vals = rawf[rows, j]
-            prev = np.concatenate([self.last_raw[j : j + 1], vals[:-1]])
-            same = np.all((vals == prev) | (np.isnan(vals) & np.isnan(prev)), axis=1)
-            same &= ~np.isnan(prev[:, 0])
-            hit = rows[same & (state[rows, j] == State.MEASURED)]
-            state[hit, j] = State.LOST
-            reason[hit, j] = Reason.STALE
-            self.last_raw[j] = vals[-1]
+        """A record bit-identical to the same station's record in the previous frame is the
+        device re-sending old values (compared as bits: NaN for a field not sent matches)."""
+        prev = np.concatenate([self.last_raw[None], rawf[:-1]])
+        self.last_raw = rawf[-1].copy()
+        if not self.s.stale:
+            return
+        same = (rawf.view(np.int64) == prev.view(np.int64)).all(axis=2)
+        same &= ~np.isnan(prev[:, :, 0]) & (state == State.MEASURED)
+        state[same] = State.LOST
+        reason[same] = Reason.STALE
 
     def _convert(self, rawf: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Positions to the published unit; each of Euler and quaternion from the other when the
@@ -442,7 +473,7 @@ class FrameAssembler:
         need_q = have & ~np.isnan(euler[..., 0]) & np.isnan(quat[..., 0])
         need_e = have & ~np.isnan(quat[..., 0]) & np.isnan(euler[..., 0])
         if need_q.any():
-            quat[need_q] = matrix_to_quat(euler_to_matrix(euler[need_q]))
+            quat[need_q] = euler_to_quat(euler[need_q])
         if need_e.any():
             euler[need_e] = matrix_to_euler(quat_to_matrix(quat[need_e]))
         return pos, euler, quat
@@ -467,15 +498,10 @@ class FrameAssembler:
 
     def _count(self, b: Block) -> None:
         self.stats["frames"] += b.n
-        lost = b.state == State.LOST
-        for r, name in (
-            (Reason.DROPPED, "dropped"),
-            (Reason.CORRUPT, "corrupt"),
-            (Reason.STALE, "stale"),
-            (Reason.GLITCH, "glitch"),
-            (Reason.DEVICE_ERROR, "device_error"),
-        ):
-            self.stats[name] += int(np.count_nonzero(lost & (b.reason == r)))
+        counts = np.bincount(b.reason[b.state == State.LOST], minlength=len(Reason)).tolist()
+        for r in Reason:
+            if r != Reason.NONE:
+                self.stats[_REASON_STAT[r]] += counts[r]
 
 
 def _column(heads: list[Record | None], name: str) -> IntArray:
@@ -497,11 +523,23 @@ def _fill_unknown(x: IntArray, last: int | None, step: int) -> IntArray:
     return x
 
 
-def _frame_count(frame: list[Record | None]) -> int | None:
-    for r in frame:
-        if r is not None:
-            return r.frame_count
-    return None
+def _frame_counts(items: list[Record | None], bad: BoolArray) -> IntArray | None:
+    """Each item's device frame counter (-1 for a corrupt one), or None if records carry none."""
+    first = next((r for r in items if r is not None), None)
+    if first is None or first.frame_count is None:
+        return None
+    if not bad.any():
+        try:
+            return np.fromiter(map(_FRAME_COUNT, items), dtype=np.int64, count=len(items))
+        except TypeError:  # some records without a counter
+            pass
+    return np.array(
+        [-1 if r is None or r.frame_count is None else r.frame_count for r in items],
+        dtype=np.int64,
+    )
+
+
+_FRAME_COUNT = attrgetter("frame_count")
 
 
 _NAN3 = (math.nan, math.nan, math.nan)
@@ -511,13 +549,17 @@ _NAN4 = (math.nan, math.nan, math.nan, math.nan)
 def _values(recs: list[Record]) -> FloatArray:
     """(R, 10) position, Euler, quaternion of each record; NaN for what it does not carry."""
     n = len(recs)
-    out = np.empty((n, 10))
+    out = np.full((n, 10), np.nan)
+    if n == 0:
+        return out
     for lo, hi, name, nan in (
         (0, 3, "position", _NAN3),
         (3, 6, "euler", _NAN3),
         (6, 10, "quaternion", _NAN4),
     ):
         get = attrgetter(name)
+        if get(recs[0]) is None and not any(map(get, recs)):
+            continue  # not in the output list
         try:
             flat = np.fromiter(
                 chain.from_iterable(map(get, recs)), dtype=np.float64, count=n * (hi - lo)
@@ -532,12 +574,34 @@ def _values(recs: list[Record]) -> FloatArray:
     return out
 
 
-def _empty_block(start: int, n: int, n_st: int, t: float) -> Block:
+def euler_to_quat(euler_deg: FloatArray) -> FloatArray:
+    """(..., 3) azimuth, elevation, roll -> (..., 4) w-first quaternion of Rz Ry Rx, w >= 0.
+
+    The product of three axis quaternions: the same rotation as
+    ``matrix_to_quat(euler_to_matrix(e))`` at a fraction of the cost, for every record.
+    """
+    h = np.deg2rad(euler_deg) * 0.5
+    c, s = np.cos(h), np.sin(h)
+    ca, cb, cc = c[..., 0], c[..., 1], c[..., 2]
+    sa, sb, sc = s[..., 0], s[..., 1], s[..., 2]
+    q = np.stack(
+        [
+            ca * cb * cc + sa * sb * sc,
+            ca * cb * sc - sa * sb * cc,
+            ca * sb * cc + sa * cb * sc,
+            sa * cb * cc - ca * sb * sc,
+        ],
+        axis=-1,
+    )
+    return np.where(q[..., :1] < 0, -q, q)
+
+
+def _empty_block(start: int, n: int, n_st: int) -> Block:
     """``n`` frames from ``start``, every entry dropped until filled in."""
     return Block(
         seq=np.arange(start, start + n, dtype=np.int64),
         time=np.zeros(n),
-        arrival=np.full(n, t),
+        arrival=np.zeros(n),
         state=np.full((n, n_st), State.LOST, dtype=np.int8),
         reason=np.full((n, n_st), Reason.DROPPED, dtype=np.int8),
         pos=np.full((n, n_st, 3), np.nan),

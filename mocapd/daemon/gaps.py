@@ -220,14 +220,25 @@ class GapPolicy:
         lo = max(lo, self.store.end - self.store.cap)
         return lo, upto
 
-    def interpolate(self, runs: list[Run], upto: int, fn: Interp, state: State) -> None:
-        """Fill (or predict) exactly the entries of ``runs`` from the window around them."""
+    def interpolate(
+        self, runs: list[Run], upto: int, fn: Interp, state: State, hide_after: bool = False
+    ) -> None:
+        """Fill (or predict) exactly the entries of ``runs`` from one window around them all.
+
+        The interpolator reads only the context and look-ahead frames next to each gap, so one
+        call for many gaps gives each the values its own window would. ``hide_after``: treat
+        each run's station as missing after the run too, so its prediction uses only the past.
+        """
         st = self.store
         a, b = self.window(runs, upto)
         rows = st.rows(a, b)
         gap = missing(st.state[rows])
-        rot = quat_to_matrix(np.where(gap[..., None], 1.0, st.quat[rows]))
-        pos = np.where(gap[..., None], np.nan, st.pos[rows])
+        known = ~gap
+        if hide_after:
+            for run in runs:
+                gap[run.lo - a :, run.j] = True
+        rot = quat_to_matrix(np.where(known[..., None], st.quat[rows], 1.0))
+        pos = np.where(known[..., None], st.pos[rows], np.nan)
         res = fn(pos, rot, gap, self.s.skeleton, self.s.interp)
         for run in runs:
             k = np.arange(run.lo - a, min(run.hi, b) - a)
@@ -254,7 +265,9 @@ class GapPolicy:
         """Nothing held and nothing to correct: timers have nothing to do."""
         return self.sent == self.store.end
 
-    def step(self, t: float) -> list[Release]:
+    def step(self, t: float, final: bool = False) -> list[Release]:
+        """Settle what can be settled at host time ``t`` (``final``: end of input) and say
+        which frames go out."""
         raise NotImplementedError
 
     def finish(self, t: float) -> list[Release]:
@@ -262,9 +275,16 @@ class GapPolicy:
 
 
 class HoldPolicy(GapPolicy):
-    """Hold later frames until a gap is filled (see the module docstring)."""
+    """Hold later frames until a gap is filled (see the module docstring).
 
-    def step(self, t: float) -> list[Release]:
+    Decisions depend on arrival times, not on when :meth:`step` runs: a gap is filled when its
+    look-ahead frames arrived within ``max_delay_s`` of its first frame; otherwise, once that
+    deadline has passed, it is filled from the frames that had arrived by then (if its closing
+    frame had) or goes out lost. So a replay fed in large batches decides as the live daemon
+    fed chunk by chunk did.
+    """
+
+    def step(self, t: float, final: bool = False) -> list[Release]:
         st = self.store
         out: list[Release] = []
         self.apply_lost_open(self.sent, st.end)
@@ -278,29 +298,48 @@ class HoldPolicy(GapPolicy):
             first = a + int(np.argmax(blocked))
             if first > a:
                 out.append(self._release(a, first, t))
-            if not self._resolve(first, t):
-                break
+            self._resolve(first, t, final)
+            rows = st.rows(first, first + 1)
+            if (missing(st.state[rows]) & ~st.decided[rows]).any():
+                break  # its gap must wait
         return out
 
-    def _resolve(self, f: int, t: float, final: bool = False) -> bool:
-        """Settle the runs holding frame ``f``; False while they must wait."""
+    def _resolve(self, f: int, t: float, final: bool) -> None:
+        """Settle every run from frame ``f`` on that can be settled now."""
         st = self.store
-        overdue = final or t - st.arrival[f % st.cap] > self.s.max_delay_s
-        ready: list[Run] = []
-        waiting = False
-        for run in self.open_runs(f, f + 1):
-            if not self.fillable(run) or (not run.closed and overdue):
+        full: list[Run] = []
+        """Gaps whose look-ahead came in time: filled together, in one call."""
+        cut: dict[int, list[Run]] = {}
+        """Gaps filled at a deadline or at the end, by the end of what they may read."""
+        for run in self.open_runs(f, st.end):
+            if not self.fillable(run):
                 self.settle_lost(run)
-            elif run.closed and (overdue or run.hi + self.s.lookahead_frames <= st.end):
-                ready.append(run)
-            else:
-                waiting = True
-        if ready:
-            upto = min(st.end, max(r.hi for r in ready) + self.s.lookahead_frames)
-            self.interpolate(ready, upto, fill_gaps, State.FILLED)
-        if overdue and not final:
-            self.stats["deadline_releases"] += 1
-        return not waiting
+                continue
+            deadline = float(st.arrival[run.lo % st.cap]) + self.s.max_delay_s
+            late = final or t > deadline
+            if run.closed:
+                ready = run.hi + self.s.lookahead_frames
+                if ready <= st.end and st.arrival[(ready - 1) % st.cap] <= deadline:
+                    full.append(run)
+                elif final:
+                    cut.setdefault(st.end, []).append(run)
+                elif late and st.arrival[run.hi % st.cap] <= deadline:
+                    # At the deadline the gap had closed: fill from what had arrived by then.
+                    came = st.arrival[st.rows(run.hi, st.end)] <= deadline
+                    upto = run.hi + int(np.argmin(came)) if not came.all() else st.end
+                    cut.setdefault(upto, []).append(run)
+                    self.stats["deadline_releases"] += 1
+                elif late:
+                    self.settle_lost(run)
+                    self.stats["deadline_releases"] += 1
+            elif late:
+                self.settle_lost(run)
+                self.stats["deadline_releases"] += int(not final)
+        if full:
+            upto = max(r.hi for r in full) + self.s.lookahead_frames
+            self.interpolate(full, upto, fill_gaps, State.FILLED)
+        for upto, runs in cut.items():
+            self.interpolate(runs, upto, fill_gaps, State.FILLED)
 
     def _release(self, a: int, b: int, t: float) -> Release:
         st = self.store
@@ -313,13 +352,7 @@ class HoldPolicy(GapPolicy):
 
     def finish(self, t: float) -> list[Release]:
         """End of input: fill closed gaps with the context there is; open ones are lost."""
-        out: list[Release] = []
-        st = self.store
-        while self.sent < st.end:
-            out.extend(self.step(t))
-            if self.sent < st.end:
-                self._resolve(self.sent, t, final=True)
-        return out
+        return self.step(t, final=True)
 
 
 class PredictPolicy(GapPolicy):
@@ -336,56 +369,33 @@ class PredictPolicy(GapPolicy):
         self.apply_lost_open(self.sent, st.end)
         a, b = self.sent, st.end
         if a < b:
+            todo: list[Run] = []
             for run in self.open_runs(a, b):
-                if not self.fillable(run):
+                if self.fillable(run):
+                    todo.append(run)
+                else:
                     self.settle_lost(run)  # its predictions are corrected to lost below
-                    continue
-                # Each run from its own past only (the window ends where it does).
-                self.interpolate([run], min(run.hi, b), extrapolate, State.PREDICTED)
-                r = st.rows(run.lo, min(run.hi, b))
-                self.predicted[r, run.j] = st.state[r, run.j] == State.PREDICTED
+            # Each run predicted from its own past only: one run per station per call.
+            while todo:
+                batch: dict[int, Run] = {}
+                rest: list[Run] = []
+                for run in todo:
+                    if run.j in batch:
+                        rest.append(run)
+                    else:
+                        batch[run.j] = run
+                runs = list(batch.values())
+                self.interpolate(runs, b, extrapolate, State.PREDICTED, hide_after=True)
+                for run in runs:
+                    r = st.rows(run.lo, min(run.hi, b))
+                    self.predicted[r, run.j] = st.state[r, run.j] == State.PREDICTED
+                todo = rest
             self.count(a, b)
             self.sent = b
             out.append(Release(a, b))
-        lo = max(st.start, st.end - st.cap + 1)
-        pending = np.flatnonzero(self.predicted[st.rows(lo, self.sent)].any(axis=1))
-        if pending.size:
-            out.extend(self._correct(lo + int(pending[0]), final))
+        if self.open_predictions:
+            out.extend(self._correct(final))
         return out
-
-    def _correct(self, first: int, final: bool) -> list[Release]:
-        st = self.store
-        a = first
-        rows = st.rows(a, self.sent)
-        runs: list[Run] = []
-        for j in np.flatnonzero(self.predicted[rows].any(axis=0)):
-            seqs = a + np.flatnonzero(self.predicted[rows, j])
-            k = 0
-            while k < seqs.size:
-                lo = int(seqs[k])
-                hi, closed = self._run_end(int(j), lo)
-                runs.append(Run(int(j), self._run_start(int(j), lo), hi, closed))
-                k = int(np.searchsorted(seqs, hi))
-        done: list[Run] = []
-        for run in runs:
-            if run.hi - run.lo > self.s.max_gap_frames or (final and not run.closed):
-                self._unpredict(run)
-                self.settle_lost(run)
-                done.append(run)
-            elif run.closed and (final or run.hi + self.s.lookahead_frames <= st.end):
-                self._unpredict(run)
-                upto = min(st.end, run.hi + self.s.lookahead_frames)
-                self.interpolate([run], upto, fill_gaps, State.FILLED)
-                done.append(run)
-        out: list[Release] = []
-        for run in done:
-            r = st.rows(run.lo, min(run.hi, self.sent))
-            self.predicted[r, run.j] = False
-            self.stats["filled"] += int(np.count_nonzero(st.state[r, run.j] == State.FILLED))
-            out.append(Release(run.lo, min(run.hi, self.sent), correction=True))
-        merged = _merge(out)
-        self.stats["corrections"] += sum(m.b - m.a for m in merged)
-        return merged
 
     def idle(self) -> bool:
         return self.sent == self.store.end and not self.open_predictions
@@ -396,11 +406,43 @@ class PredictPolicy(GapPolicy):
         lo = max(st.start, st.end - st.cap + 1)
         return bool(self.predicted[st.rows(lo, self.sent)].any())
 
-    def _unpredict(self, run: Run) -> None:
-        """Predictions that will never be confirmed: corrected to lost."""
+    def _correct(self, final: bool) -> list[Release]:
+        """Corrections for predicted runs that closed (with their look-ahead) or outgrew the
+        limit; at the end of input, for all of them."""
         st = self.store
-        r = st.rows(run.lo, run.hi)
-        st.state[r, run.j] = State.LOST
+        lo = max(st.start, st.end - st.cap + 1)
+        rows = st.rows(lo, self.sent)
+        runs: list[Run] = []
+        for j in np.flatnonzero(self.predicted[rows].any(axis=0)):
+            seqs = lo + np.flatnonzero(self.predicted[rows, j])
+            k = 0
+            while k < seqs.size:
+                hi, closed = self._run_end(int(j), int(seqs[k]))
+                runs.append(Run(int(j), self._run_start(int(j), int(seqs[k])), hi, closed))
+                k = int(np.searchsorted(seqs, hi))
+        lost: list[Run] = []
+        fills: list[Run] = []
+        for run in runs:
+            if run.hi - run.lo > self.s.max_gap_frames or (final and not run.closed):
+                lost.append(run)
+            elif run.closed and (final or run.hi + self.s.lookahead_frames <= st.end):
+                fills.append(run)
+        for run in lost + fills:  # predictions are never context for the fill
+            st.state[st.rows(run.lo, run.hi), run.j] = State.LOST
+        for run in lost:
+            self.settle_lost(run)
+        if fills:
+            upto = min(st.end, max(r.hi for r in fills) + self.s.lookahead_frames)
+            self.interpolate(fills, upto, fill_gaps, State.FILLED)
+        out: list[Release] = []
+        for run in lost + fills:
+            r = st.rows(run.lo, min(run.hi, self.sent))
+            self.predicted[r, run.j] = False
+            self.stats["filled"] += int(np.count_nonzero(st.state[r, run.j] == State.FILLED))
+            out.append(Release(run.lo, min(run.hi, self.sent), correction=True))
+        merged = _merge(out)
+        self.stats["corrections"] += sum(m.b - m.a for m in merged)
+        return merged
 
     def finish(self, t: float) -> list[Release]:
         return self.step(t, final=True)
@@ -424,7 +466,8 @@ def store_capacity(settings: GapSettings, rate_hz: float) -> int:
     """Room for the longest hold plus the context a fill reads, as a power of two."""
     held = math.ceil(settings.max_delay_s * rate_hz) + settings.max_gap_frames
     need = held + 2 * (settings.context_frames + settings.lookahead_frames) + 64
-    return 1 << max(8, (need * 2 - 1).bit_length())
+    # At least 4096 frames (a few MB for 16 stations): replays append in large batches.
+    return 1 << max(12, (need * 2 - 1).bit_length())
 
 
 __all__ = ["FrameStore", "GapPolicy", "HoldPolicy", "PredictPolicy", "Reason", "Release"]

@@ -7,8 +7,11 @@ read here, which keeps the pipeline deterministic and replayable.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
+
+import numpy as np
 
 from mocapd.daemon.config import CM_PER_UNIT, Config
 from mocapd.daemon.frames import AssemblerSettings, Block, FrameAssembler
@@ -22,7 +25,7 @@ from mocapd.daemon.gaps import (
     store_capacity,
 )
 from mocapd.daemon.wire import Encoder
-from mocapd.drivers.base import Decoder, Record
+from mocapd.drivers.base import Decoder, Event, Record
 from mocapd.interp import FillSettings, Skeleton
 
 
@@ -89,6 +92,25 @@ class Pipeline:
         """Bytes received at host time ``t``: the messages now due."""
         out = self._after_reset(t)
         out += self._process(self.assembler.feed(self.decoder.feed(data), t), t)
+        return out
+
+    def feed_many(self, chunks: Sequence[tuple[float, bytes]]) -> list[Message]:
+        """Several chunks ``(t, data)`` at once, for replay: the frames, their values and the
+        hold decisions are those of feeding them one by one (decisions go by each frame's
+        arrival time), for a fraction of the per-call cost. Corrections and held frames may
+        come out later in the list than one-by-one feeding would give them."""
+        if not chunks:
+            return []
+        events: list[Event] = []
+        counts: list[int] = []
+        for _, data in chunks:
+            ev = self.decoder.feed(data)
+            events += ev
+            counts.append(len(ev))
+        t = chunks[-1][0]
+        times = np.repeat(np.array([c[0] for c in chunks], dtype=np.float64), counts)
+        out = self._after_reset(t)
+        out += self._process(self.assembler.feed(events, times), t)
         return out
 
     def poll(self, t: float) -> list[Message]:

@@ -52,55 +52,60 @@ TIME_DECIMALS = 6
 _INT_DIGITS = 5
 """Integer digits a number may have (|v| < 100000: 100 m in mm); beyond that an entry is lost."""
 _MAX_DEC = 6
-_NUM_WIDTH = 1 + _INT_DIGITS + 1 + _MAX_DEC
-"""Sign, integer digits, point, fraction digits: the fixed column width of one number."""
 _LIMIT = 10.0**_INT_DIGITS
+_CELL = 16
+"""Bytes per printed number: two little-endian words, ``[sign 0 0 i i i i i][. f f f f f f 0]``
+(integer digits right-aligned, the 0 padding squeezed out later)."""
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 U8 = NDArray[np.uint8]
+U64 = NDArray[np.uint64]
 
 
-def _digit_table(n: int, width: int, zero_pad: bool) -> U8:
-    """(n, width) ASCII of 0..n-1, right-aligned; left padding is '0' or the squeeze byte 0."""
-    text = [(f"{i:0{width}d}" if zero_pad else f"{i:>{width}d}") for i in range(n)]
-    table = np.frombuffer("".join(text).encode(), dtype=np.uint8).reshape(n, width).copy()
-    if not zero_pad:
-        table[table == ord(" ")] = 0
-    return table
+def _word_table(texts: list[str], offset: int) -> U64:
+    """Each text (spaces = padding) placed at byte ``offset`` of a little-endian 64-bit word."""
+    raw = np.zeros((len(texts), 8), dtype=np.uint8)
+    for i, t in enumerate(texts):
+        raw[i, offset : offset + len(t)] = np.frombuffer(t.replace(" ", "\0").encode(), np.uint8)
+    return raw.view("<u8")[:, 0].copy()
 
 
-_INT_TABLE = _digit_table(10**_INT_DIGITS, _INT_DIGITS, zero_pad=False)
-_FRAC_HI = _digit_table(100, 2, zero_pad=True)
-_FRAC_LO = _digit_table(10_000, 4, zero_pad=True)
+_INT_WORD = _word_table([f"{i:>{_INT_DIGITS}d}" for i in range(10**_INT_DIGITS)], 3)
+_FRAC_HI = _word_table([f".{i:02d}" for i in range(100)], 0)
+_FRAC_LO = _word_table([f"{i:04d}" for i in range(10_000)], 3)
+_MINUS = np.uint64(ord("-"))
+
+
+def _frac_mask(decimals: NDArray[np.int64]) -> U64:
+    """(K,) word masks keeping the point and each column's fraction digits."""
+    raw = np.zeros((decimals.size, 8), dtype=np.uint8)
+    for k, d in enumerate(decimals.tolist()):
+        raw[k, : 1 + d] = 0xFF
+    return raw.view("<u8")[:, 0].copy()
 
 
 def format_numbers(values: FloatArray, decimals: NDArray[np.int64]) -> U8:
-    """(..., K) numbers -> (..., K, _NUM_WIDTH) ASCII with 0 padding; ``decimals`` (K,) per column.
+    """(..., K) numbers -> (..., K, 16) ASCII with 0 padding; ``decimals`` (K,) per column.
 
-    Rounds half away from zero at ``decimals``; no sign on a number that rounds to 0. Values must
-    be finite and below ``_LIMIT`` in magnitude (the caller checks).
+    Rounds half to even at ``decimals`` (of the binary value scaled); no sign on a number that
+    rounds to 0. Values must be finite and below ``_LIMIT`` in magnitude (the caller checks).
+    All arithmetic is on floats (exact on integers below 2**53), the digits come from tables.
     """
     scale = 10.0 ** decimals.astype(np.float64)
-    x = np.rint(np.abs(values) * scale).astype(np.int64)
-    unit = (10**decimals).astype(np.int64)
-    ip = x // unit
-    fp = (x - ip * unit) * (10 ** (_MAX_DEC - decimals)).astype(np.int64)
-    out = np.empty((*values.shape, _NUM_WIDTH), dtype=np.uint8)
-    out[..., 0] = np.where((values < 0) & (x != 0), ord("-"), 0)
-    out[..., 1 : 1 + _INT_DIGITS] = _INT_TABLE[ip]
-    out[..., 1 + _INT_DIGITS] = ord(".")
-    hi = fp // 10_000
-    out[..., 2 + _INT_DIGITS : 4 + _INT_DIGITS] = _FRAC_HI[hi]
-    out[..., 4 + _INT_DIGITS :] = _FRAC_LO[fp - hi * 10_000]
-    # Fraction digits past each column's precision are padding.
-    out[..., 2 + _INT_DIGITS :] *= _frac_keep(decimals)
-    return out
-
-
-def _frac_keep(decimals: NDArray[np.int64]) -> U8:
-    """(K, _MAX_DEC) 1 where a fraction digit is printed, 0 where it is padding."""
-    return (np.arange(_MAX_DEC)[None, :] < decimals[:, None]).astype(np.uint8)
+    x = np.rint(np.abs(values) * scale)
+    ip = np.floor(x / scale)
+    frac = (x - ip * scale) * (10.0 ** (_MAX_DEC - decimals))
+    hi = np.floor(frac * 1e-4)
+    lo = frac - hi * 1e4
+    out = np.empty((*values.shape, 2), dtype="<u8")
+    w0 = _INT_WORD[ip.astype(np.intp)]
+    w0[(values < 0) & (x != 0)] |= _MINUS
+    out[..., 0] = w0
+    out[..., 1] = (_FRAC_HI[hi.astype(np.intp)] | _FRAC_LO[lo.astype(np.intp)]) & _frac_mask(
+        decimals
+    )
+    return out.view(np.uint8).reshape(*values.shape, _CELL)
 
 
 def _ascii(s: str) -> U8:
@@ -152,18 +157,14 @@ class Encoder:
         for j, row in enumerate(prefixes):
             for code, p in enumerate(row):
                 self._prefix[j, code, : len(p)] = np.frombuffer(p, dtype=np.uint8)
-        # The rest of an entry: labels and numbers, then the optional error field, then '}'.
-        labels = ['"pos":[', ",", ",", '],"euler":[', ",", ",", '],"quat":[', ",", ",", ","]
-        body: list[U8] = []
-        self._num_cols: list[int] = []
-        for lab in labels:
-            body.append(_ascii("," + lab if lab.startswith('"') else lab))
-            self._num_cols.append(sum(len(b) for b in body))
-            body.append(np.zeros(_NUM_WIDTH, dtype=np.uint8))
-        body.append(_ascii("]"))
-        self._body_template = np.concatenate(body)
+        # The rest of an entry: a label before each number, then the error field, then '}'.
+        labels = [',"pos":[', ",", ",", '],"euler":[', ",", ",", '],"quat":[', ",", ",", ","]
+        self._labels = [_ascii(lab) for lab in labels]
+        self._body_len = sum(lab.size for lab in self._labels) + _CELL * len(labels) + 1
         self._err_label = _ascii(',"error":')
+        self._close = _ascii("]")
         self._tail = _ascii("}")
+        self._frame_end = _ascii("]}\n")
 
     def encode(self, b: Batch, correction: bool = False) -> list[bytes]:
         """One compact JSON payload (no newline) per frame of ``b``."""
@@ -176,18 +177,26 @@ class Encoder:
         if bad.any():
             # Not finite or not printable: never invent a number, say the entry is lost.
             state[bad] = State.LOST
-        nums = np.where((state == State.LOST)[..., None], 0.0, nums)
-        digits = format_numbers(nums, self._decimals)  # (N, S, 10, W)
-        body = np.broadcast_to(self._body_template, (n, n_s, self._body_template.size)).copy()
-        for k, col in enumerate(self._num_cols):
-            body[:, :, col : col + _NUM_WIDTH] = digits[:, :, k]
-        body[state == State.LOST] = 0
+        nums = np.where((state == State.LOST)[..., None], 0.0, nums)  # printable placeholders
+        cells = format_numbers(nums, self._decimals)  # (N, S, 10, 16)
         code = state.astype(np.int64) * len(Reason) + b.reason
         prefix = self._prefix[np.arange(n_s)[None, :], code]  # (N, S, P)
-        err = self._error_field(b.error)
-        tail = np.broadcast_to(self._tail, (n, n_s, 1))
-        entries = np.concatenate([prefix, body, err, tail], axis=2).reshape(n, -1)
-        rows = np.concatenate([entries, np.broadcast_to(_ascii("]}\n"), (n, 3))], axis=1).ravel()
+        shape = (n, n_s)
+        pieces: list[U8] = [prefix]
+        for k, lab in enumerate(self._labels):
+            pieces.append(np.broadcast_to(lab, (*shape, lab.size)))
+            pieces.append(cells[:, :, k])
+        pieces.append(np.broadcast_to(self._close, (*shape, 1)))
+        pieces.append(self._error_field(b.error))
+        pieces.append(np.broadcast_to(self._tail, (*shape, 1)))
+        entries = np.concatenate(pieces, axis=2)
+        lost = state == State.LOST
+        if lost.any():  # a lost entry carries no numbers
+            p = prefix.shape[2]
+            entries[lost, p : p + self._body_len] = 0
+        rows = np.concatenate(
+            [entries.reshape(n, -1), np.broadcast_to(self._frame_end, (n, 3))], axis=1
+        ).ravel()
         squeezed = rows[rows != 0].tobytes().split(b"\n")
         corr = ',"correction":true' if correction else ""
         head = '{"v":%d,"seq":%d,"time":%.*f%s,"stations":['
@@ -203,10 +212,11 @@ class Encoder:
         if not flagged.any():
             return np.zeros((n, n_s, 0), dtype=np.uint8)
         lab = self._err_label
-        out = np.empty((n, n_s, lab.size + _INT_DIGITS), dtype=np.uint8)
+        out = np.empty((n, n_s, lab.size + 8), dtype=np.uint8)
         out[..., : lab.size] = lab
         # Device error codes are a byte or a 16-bit status word: five digits hold them.
-        out[..., lab.size :] = _INT_TABLE[np.clip(error, 0, 10**_INT_DIGITS - 1)]
+        digits = _INT_WORD[np.clip(error, 0, 10**_INT_DIGITS - 1)]
+        out[..., lab.size :] = digits.astype("<u8").view(np.uint8).reshape(n, n_s, 8)
         out[~flagged] = 0
         return out
 

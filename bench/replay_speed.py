@@ -1,0 +1,158 @@
+"""Replay speed: one hour of a 16-station LIBERTY at 240 Hz, generated, replayed.
+
+Goal (issue 4): under 20 s for the hour on one core. Prints the capture size, the time spent in
+the decoder alone, the whole pipeline (decoder -> frames -> gaps -> wire), and the ``mocapd
+replay`` command writing JSONL, so the share of each stage is visible.
+
+    .venv/bin/python bench/replay_speed.py [--seconds 3600] [--stations 16] [--keep]
+
+The capture is generated with the drivers' encoder from ``generated_arm`` (a 60 s motion
+looped, counters and timestamps running on) with 0.1 % of station records dropped, and is
+written once to ``$TMPDIR/mocapd-bench-<seconds>s-<stations>st.mcap`` (kept with ``--keep``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mocapd.daemon.cmd_replay import BATCH_BYTES
+from mocapd.daemon.config import parse_config
+from mocapd.daemon.pipeline import Pipeline
+from mocapd.drivers.base import Record
+from mocapd.drivers.capture import CaptureWriter, open_capture
+from mocapd.drivers.motion import generated_arm
+from mocapd.drivers.registry import get_driver
+
+RATE = 240.0
+CHUNK_FRAMES = 4
+"""Frames per capture chunk: a USB-serial adapter delivers a few frames per read."""
+
+
+def config_text(stations: int) -> str:
+    ids = list(range(1, stations + 1))
+    return (
+        f"tracker: {{driver: liberty, rate_hz: {RATE:g}, units: cm,"
+        f" output: [2, 4, 8, 9, 1], stations: {ids}}}\n"
+        "fill: {mode: hold, max_gap_frames: 30}\n"
+    )
+
+
+def make_capture(path: Path, seconds: float, stations: int) -> None:
+    config = parse_config(config_text(stations))
+    enc = get_driver("liberty").encoder(config.tracker.device_settings())
+    motion = generated_arm(seconds=60.0, rate_hz=RATE, n_stations=stations, seed=1)
+    pos = motion.positions.tolist()
+    eul = motion.euler_deg().tolist()
+    n = int(seconds * RATE)
+    rng = np.random.default_rng(7)
+    drop = rng.random((n, stations)) < 0.001
+    with CaptureWriter(path, {"driver": "liberty", "source": "bench/replay_speed.py"}) as w:
+        buf: list[bytes] = []
+        for f in range(n):
+            m = f % motion.n_frames
+            ts = int(f * 1000 / RATE)
+            for j in range(stations):
+                if not drop[f, j]:
+                    buf.append(
+                        enc.encode(
+                            Record(
+                                station=j + 1,
+                                position=tuple(pos[m][j]),
+                                euler=tuple(eul[m][j]),
+                                timestamp_ms=ts,
+                                frame_count=f,
+                            )
+                        )
+                    )
+            if f % CHUNK_FRAMES == CHUNK_FRAMES - 1:
+                w.write(f / RATE, b"".join(buf))
+                buf = []
+        if buf:
+            w.write(n / RATE, b"".join(buf))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=3600.0)
+    ap.add_argument("--stations", type=int, default=16)
+    ap.add_argument("--keep", action="store_true", help="keep the generated capture")
+    args = ap.parse_args()
+    tmp = Path(os.environ.get("TMPDIR", tempfile.gettempdir()))
+    cap = tmp / f"mocapd-bench-{args.seconds:g}s-{args.stations}st.mcap"
+    cfg = tmp / f"mocapd-bench-{args.stations}st.yaml"
+    cfg.write_text(config_text(args.stations))
+    if not cap.exists():
+        t = time.perf_counter()
+        make_capture(cap, args.seconds, args.stations)
+        print(f"generated {cap} in {time.perf_counter() - t:.1f} s")
+    capture = open_capture(cap, raw_rate_hz=RATE, raw_frame_bytes=1)
+    chunks = list(capture)
+    n_bytes = sum(len(d) for _, d in chunks)
+    print(
+        f"capture: {args.seconds:g} s, {args.stations} stations, {len(chunks)} chunks,"
+        f" {n_bytes / 1e6:.1f} MB"
+    )
+
+    config = parse_config(config_text(args.stations))
+    dec = get_driver("liberty").decoder(config.tracker.device_settings())
+    t = time.perf_counter()
+    n_rec = sum(len(dec.feed(d)) for _, d in chunks)
+    t_dec = time.perf_counter() - t
+    print(f"decoder alone: {t_dec:.2f} s, {n_rec} records, {n_rec / t_dec / 1e6:.2f} M records/s")
+
+    pipe = Pipeline(config)
+    t = time.perf_counter()
+    n_msg = 0
+    per_batch = max(1, BATCH_BYTES // max(1, n_bytes // len(chunks)))
+    for i in range(0, len(chunks), per_batch):
+        n_msg += len(pipe.feed_many(chunks[i : i + per_batch]))
+    n_msg += len(pipe.finish(chunks[-1][0] + 1.0))
+    t_pipe = time.perf_counter() - t
+    print(
+        f"pipeline.feed_many (in process, as replay feeds it): {t_pipe:.2f} s, {n_msg} messages,"
+        f" {n_rec / t_pipe / 1e6:.2f} M records/s; after the decoder: {t_pipe - t_dec:.2f} s"
+    )
+
+    pipe = Pipeline(config)
+    some = chunks[: len(chunks) // 10]
+    t = time.perf_counter()
+    for tc, d in some:
+        pipe.poll(tc)
+        pipe.feed(d, tc)
+    t_live = time.perf_counter() - t
+    print(
+        f"pipeline.feed one chunk at a time (as the live daemon), first 10 %: {t_live:.2f} s,"
+        f" {t_live / (len(some) * CHUNK_FRAMES) * 1e6:.0f} us per frame,"
+        f" {t_live / (args.seconds / 10) * 100:.1f} % of a core at {RATE:g} Hz"
+    )
+    s = pipe.stats
+    print(f"  frames {s['frames']}, dropped {s['dropped']}, filled {s['filled']}, lost {s['lost']}")
+
+    out = tmp / "mocapd-bench-out.jsonl"
+    t = time.perf_counter()
+    subprocess.run(
+        [sys.executable, "-m", "mocapd", "replay", str(cap), "-c", str(cfg), "-o", str(out), "-q"],
+        check=True,
+    )
+    t_cmd = time.perf_counter() - t
+    size = out.stat().st_size
+    out.unlink()
+    print(
+        f"mocapd replay -o FILE: {t_cmd:.2f} s wall ({size / 1e6:.0f} MB of JSONL);"
+        f" goal for one hour of 16 x 240 Hz: < 20 s"
+    )
+    if not args.keep:
+        cap.unlink()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
