@@ -17,8 +17,9 @@ Topics, below ``<base_topic>/<tracker name>``:
 - ``stats``: periodic JSON counters.
 
 A frame that was taken from the queue but not confirmed (the connection broke under it) is put
-back at the front, so with QoS 1 every frame is either delivered or counted as dropped. With
-QoS 0 the frames written into the socket just before the broker vanished cannot be known.
+back at the front and counted as ``unconfirmed``; so with QoS 1 every frame is either delivered
+or counted as dropped, and only the one frame in flight when the broker vanished may be both.
+With QoS 0 the frames written into the socket just before the broker vanished cannot be known.
 """
 
 from __future__ import annotations
@@ -94,10 +95,7 @@ def _tls_context(t: TlsConfig) -> ssl.SSLContext:
 
 @dataclass(frozen=True, slots=True)
 class _Outgoing:
-    topic: str
     payload: bytes
-    qos: int
-    retain: bool
     t_received: float | None
     """Host receive time of the bytes that made this frame (for the latency statistics)."""
 
@@ -114,11 +112,17 @@ class MqttSink:
         self.stats_topic = f"{prefix}/stats"
         self._queue: DropOldestQueue[_Outgoing] = DropOldestQueue(options.queue_size)
         self._device_state: bytes | None = None
+        self._device_dirty = False
+        self._stats: bytes | None = None
         self._stop_event = asyncio.Event()
         self._connected = False
         self.sent = 0
         """Messages the broker accepted (QoS 0: written to the socket)."""
         self.connects = 0
+        self.unconfirmed = 0
+        """Frames whose publish failed with the connection (at most one per outage): the broker
+        may or may not have them. They are sent again, so QoS 1 may deliver them twice, and if
+        the queue overflows before they go out they count as dropped too."""
         self.last_error: str | None = None
         self._latencies: list[float] = []
 
@@ -126,16 +130,22 @@ class MqttSink:
 
     def publish_frame(self, payload: bytes, t_received: float | None = None) -> None:
         """Queue one frame or correction payload."""
-        self._queue.put(_Outgoing(self.frames_topic, payload, self.options.qos, False, t_received))
+        self._queue.put(_Outgoing(payload, t_received))
 
     def publish_stats(self, payload: bytes) -> None:
-        """Queue a statistics message (QoS 0, not retained)."""
-        self._queue.put(_Outgoing(self.stats_topic, payload, 0, False, None))
+        """Send a statistics message (QoS 0, not retained) at the next chance.
+
+        Only the newest is kept: an old count is worth nothing, and keeping statistics out of
+        the frame queue keeps ``queue_dropped`` a count of frames.
+        """
+        self._stats = payload
+        self._queue.wake()
 
     def publish_device_state(self, payload: bytes) -> None:
-        """Queue the serial side's state; kept, and re-sent retained after every reconnect."""
+        """The serial side's state; kept, and re-sent retained after every reconnect."""
         self._device_state = payload
-        self._queue.put(_Outgoing(self.device_topic, payload, 1, True, None))
+        self._device_dirty = True
+        self._queue.wake()
 
     # -- counters ---------------------------------------------------------------------------
 
@@ -145,7 +155,7 @@ class MqttSink:
 
     @property
     def queue_dropped(self) -> int:
-        """Messages evicted from the full queue (broker down or too slow)."""
+        """Frames evicted from the full queue (broker down or too slow)."""
         return self._queue.dropped
 
     @property
@@ -166,6 +176,7 @@ class MqttSink:
             "queued": len(self._queue),
             "queue_peak": self._queue.peak,
             "queue_dropped": self._queue.dropped,
+            "unconfirmed": self.unconfirmed,
         }
 
     # -- the writer task --------------------------------------------------------------------
@@ -224,18 +235,28 @@ class MqttSink:
     async def _announce(self, client: aiomqtt.Client) -> None:
         """Retained state after every connect: a restarted broker may have lost it."""
         await client.publish(self.status_topic, b"online", qos=1, retain=True)
-        if self._device_state is not None:
+        self._device_dirty = self._device_state is not None
+
+    async def _send_state(self, client: aiomqtt.Client) -> None:
+        """The device state if it changed (or after a connect), the newest statistics."""
+        if self._device_dirty and self._device_state is not None:
             await client.publish(self.device_topic, self._device_state, qos=1, retain=True)
+            self._device_dirty = False
+        if self._stats is not None:
+            await client.publish(self.stats_topic, self._stats, qos=0)
+            self._stats = None
 
     async def _pump(self, client: aiomqtt.Client) -> None:
         """Send queued messages in order until stopped; on a broker error, keep what is unsent."""
         while True:
             await self._queue.wait()
+            await self._send_state(client)
             batch = self._queue.take_all()
             for i, item in enumerate(batch):
                 try:
-                    await client.publish(item.topic, item.payload, qos=item.qos, retain=item.retain)
+                    await client.publish(self.frames_topic, item.payload, qos=self.options.qos)
                 except aiomqtt.MqttError:
+                    self.unconfirmed += 1
                     for unsent in reversed(batch[i:]):
                         self._queue.put_back(unsent)
                     raise
@@ -243,6 +264,7 @@ class MqttSink:
                 if item.t_received is not None and len(self._latencies) < _MAX_LATENCIES:
                     self._latencies.append(time.monotonic() - item.t_received)
             if self._stop_event.is_set() and not len(self._queue):
+                await self._send_state(client)
                 return
 
     async def _sleep_unless_stopped(self, seconds: float) -> None:
