@@ -14,6 +14,7 @@ see it, so it is not part of the promise.
 
 from __future__ import annotations
 
+import math
 import random
 import struct
 from collections.abc import Callable, Sequence
@@ -109,6 +110,44 @@ def fastrak_target(settings: DeviceSettings) -> FuzzTarget:
     )
 
 
+def flock_record(settings: DeviceSettings, rng: random.Random) -> Record:
+    """A record whose values are exactly what its words decode to (14-bit multiples)."""
+    from mocapd.drivers.flock import WORD_MAX, WORD_MIN, shape_for
+
+    shape = shape_for(settings)
+
+    def word(lo: int, hi: int) -> int:
+        return rng.randrange(lo, hi + 1) & ~3
+
+    def value(w: int, scale: float) -> float:
+        return w * scale / 32768.0
+
+    fs = shape.full_scale_in
+    position = tuple(value(word(WORD_MIN + 4, WORD_MAX - 4), fs) for _ in range(3))
+    station = rng.choice(settings.stations) if shape.group else settings.stations[0]
+    if shape.kind == "pos_ang":
+        euler = (
+            value(word(-32768, 32767), 180.0),
+            value(word(-16384, 16384), 180.0),
+            value(word(-32768, 32767), 180.0),
+        )
+        return Record(station, position=position, euler=euler)  # type: ignore[arg-type]
+    q = [rng.gauss(0.0, 1.0) for _ in range(4)]
+    norm = math.sqrt(sum(c * c for c in q)) or 1.0
+    w, x, y, z = (value(min(32764, round(c / norm * 32768.0)) & ~3, 1.0) for c in q)
+    return Record(station, position=position, quaternion=(w, -x, -y, -z))  # type: ignore[arg-type]
+
+
+def flock_target(settings: DeviceSettings) -> FuzzTarget:
+    """Flips hit bit 7 of any byte: the phasing bit framing is built on."""
+    from mocapd.drivers.flock import shape_for
+
+    pairs = [(i, 0x80) for i in range(shape_for(settings).size)]
+    return FuzzTarget(
+        get_driver("flock"), settings, lambda rng: flock_record(settings, rng), lambda r: pairs
+    )
+
+
 @dataclass
 class Stream:
     """A corrupted stream and its ground truth."""
@@ -140,7 +179,7 @@ def build_stream(
         kind = rng.randrange(3)
         victim = encoder.encode(target.make_record(rng))
         if kind == 0:
-            bad = rng.randbytes(rng.randint(1, 64))
+            bad = _garbage(target, rng)
         elif kind == 1:
             bad = victim[: rng.randrange(1, len(victim))]
         else:
@@ -153,6 +192,21 @@ def build_stream(
         stream.corrupted_bytes += len(bad)
     stream.data = b"".join(parts)
     return stream
+
+
+def _garbage(target: FuzzTarget, rng: random.Random) -> bytes:
+    """1..64 random bytes that do not by themselves hold a valid record.
+
+    Bytes identical to a valid record are a record to any decoder (a Flock record at the origin
+    is a phasing byte and eleven zeros): that is not corruption a framing could find.
+    """
+    while True:
+        bad = rng.randbytes(rng.randint(1, 64))
+        decoder = target.driver.decoder(target.settings)
+        assert isinstance(decoder, FramedDecoder)
+        events = decoder.feed(bad) + decoder.flush()
+        if not any(isinstance(e, Record) for e in events):
+            return bad
 
 
 def check_decode(target: FuzzTarget, stream: Stream, cuts: Sequence[int]) -> list[str]:

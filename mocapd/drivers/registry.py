@@ -11,6 +11,7 @@ from typing import Literal, Protocol
 
 from mocapd.drivers.base import Decoder, DeviceSettings, Encoder, Record, SetupStep
 from mocapd.drivers.fastrak import FastrakDriver
+from mocapd.drivers.flock import FlockDriver
 from mocapd.drivers.liberty import LibertyDriver
 
 
@@ -40,6 +41,7 @@ _DRIVERS: dict[str, Driver] = {
         LibertyDriver("liberty", ("liberty", "latus")),
         LibertyDriver("patriot", ("patriot",)),
         FastrakDriver(),
+        FlockDriver(),
     )
 }
 

@@ -6,6 +6,7 @@ from collections.abc import Callable
 
 from mocapd.drivers.emulator.device import DeviceModel, MotionSamples
 from mocapd.drivers.emulator.fastrak_device import FastrakDevice
+from mocapd.drivers.emulator.flock_device import FlockDevice
 from mocapd.drivers.emulator.liberty_device import LibertyDevice
 from mocapd.drivers.liberty import MODELS as LIBERTY_MODELS
 from mocapd.drivers.registry import get_driver
@@ -25,10 +26,17 @@ def _fastrak(
     return FastrakDevice(stations, samples, now, rate)
 
 
+def _flock(
+    model: str, stations: tuple[int, ...], samples: MotionSamples, now: float, rate: float | None
+) -> DeviceModel:
+    return FlockDevice(model, stations, samples, now, rate)
+
+
 FACTORIES: dict[str, DeviceFactory] = {
     "liberty": _liberty,
     "patriot": _liberty,
     "fastrak": _fastrak,
+    "flock": _flock,
 }
 
 
