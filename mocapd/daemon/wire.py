@@ -65,9 +65,10 @@ U64 = NDArray[np.uint64]
 
 def _word_table(texts: list[str], offset: int) -> U64:
     """Each text (spaces = padding) placed at byte ``offset`` of a little-endian 64-bit word."""
+    width = len(texts[0])
+    chars = np.frombuffer("".join(texts).replace(" ", "\0").encode(), np.uint8)
     raw = np.zeros((len(texts), 8), dtype=np.uint8)
-    for i, t in enumerate(texts):
-        raw[i, offset : offset + len(t)] = np.frombuffer(t.replace(" ", "\0").encode(), np.uint8)
+    raw[:, offset : offset + width] = chars.reshape(len(texts), width)
     return raw.view("<u8")[:, 0].copy()
 
 

@@ -1,0 +1,280 @@
+"""Frame assembly and drop detection: by frame counter, by timestamp, by timing (with bursts),
+corrupt records, stale repeats (generated and the real FASTRAK recordings), device errors,
+glitches."""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mocapd.daemon.frames import (
+    AssemblerSettings,
+    Block,
+    FrameAssembler,
+    Reason,
+    State,
+    euler_to_quat,
+)
+from mocapd.drivers.base import Event, Record, Rejected, Resync
+from mocapd.interp import euler_to_matrix, matrix_to_euler, matrix_to_quat
+
+RATE = 240.0
+STATIONS = (1, 2, 3)
+
+
+def record(f: int, st: int, *, fc: bool = True, ts: bool = False, base_fc: int = 0) -> Record:
+    """A record whose values are unique to (frame, station), so nothing looks stale."""
+    return Record(
+        station=st,
+        position=(f * 0.1 + st, 2.0 * st, -float(f)),
+        euler=(f * 0.01, 10.0 + st, -5.0),
+        frame_count=(base_fc + f) % 2**32 if fc else None,
+        timestamp_ms=round(f * 1000 / RATE) if ts else None,
+    )
+
+
+def frames_of(n: int, drop: Iterable[tuple[int, int]] = (), **kw: object) -> list[list[Record]]:
+    gone = set(drop)
+    return [
+        [record(f, s, **kw) for s in STATIONS if (f, s) not in gone]  # type: ignore[arg-type]
+        for f in range(n)
+    ]
+
+
+def assembler(**kw: object) -> FrameAssembler:
+    return FrameAssembler(AssemblerSettings(stations=STATIONS, rate_hz=RATE, **kw))  # type: ignore[arg-type]
+
+
+def join(blocks: list[Block]) -> Block:
+    """The blocks as one, checking that they continue each other."""
+    for a, b in itertools.pairwise(blocks):
+        assert int(b.seq[0]) == int(a.seq[-1]) + 1 and not b.restart
+    cat = {
+        k: np.concatenate([getattr(b, k) for b in blocks])
+        for k in ("seq", "time", "arrival", "state", "reason", "pos", "euler", "quat", "error")
+    }
+    return Block(**cat)
+
+
+def feed_frames(
+    asm: FrameAssembler,
+    frames: list[list[Record]],
+    per_chunk: int = 1,
+    times: list[float] | None = None,
+) -> Block:
+    blocks: list[Block] = []
+    for i in range(0, len(frames), per_chunk):
+        events = [r for f in frames[i : i + per_chunk] for r in f]
+        t = times[i // per_chunk] if times else (i + per_chunk - 1) / RATE
+        blocks += asm.feed(events, t)
+    blocks += asm.flush(len(frames) / RATE + 1)
+    return join(blocks)
+
+
+def lost_entries(b: Block, reason: Reason) -> set[tuple[int, int]]:
+    rows, cols = np.nonzero((b.state == State.LOST) & (b.reason == reason))
+    return {(int(b.seq[r]), STATIONS[c]) for r, c in zip(rows, cols, strict=True)}
+
+
+def test_frame_counter_finds_dropped_frames_and_station_records() -> None:
+    drop = {(5, 1), (5, 2), (5, 3), (8, 2), (9, 3), (10, 1)}
+    b = feed_frames(assembler(), frames_of(20, drop))
+    assert b.seq.tolist() == list(range(20))
+    assert lost_entries(b, Reason.DROPPED) == drop
+    measured = b.state == State.MEASURED
+    assert measured.sum() == 20 * 3 - len(drop)
+    r, c = 12, 1
+    assert b.pos[r, c].tolist() == list(record(12, 2).position)  # type: ignore[arg-type]
+
+
+def test_frame_counter_wraps_at_2_32_without_a_gap() -> None:
+    asm = assembler()
+    b = feed_frames(asm, frames_of(10, base_fc=2**32 - 4))
+    assert b.seq.tolist() == list(range(2**32 - 4, 2**32 + 6))
+    assert (b.state == State.MEASURED).all()
+    assert asm.stats["restarts"] == 0 and asm.stats["dropped"] == 0
+
+
+def test_a_counter_jump_back_is_a_restart_not_a_gap() -> None:
+    asm = assembler()
+    first = asm.feed([r for f in frames_of(5) for r in f], 0.0)
+    again = asm.feed([r for f in frames_of(3) for r in f], 1.0)
+    assert first[0].restart and again[0].restart
+    assert again[0].seq.tolist()[:1] == [0] and asm.stats["restarts"] == 1
+
+
+def test_timestamps_find_dropped_frames_when_there_is_no_counter() -> None:
+    drop = {(4, s) for s in STATIONS} | {(5, s) for s in STATIONS} | {(11, 2)}
+    b = feed_frames(assembler(), frames_of(16, drop, fc=False, ts=True))
+    assert b.seq.tolist() == list(range(16))
+    assert lost_entries(b, Reason.DROPPED) == drop
+    np.testing.assert_allclose(
+        b.time, [round(f * 1000 / RATE) / 1000 for f in range(16)], atol=1e-3
+    )
+
+
+def test_timing_model_finds_a_drop_in_evenly_delivered_frames() -> None:
+    rng = np.random.default_rng(3)
+    frames = frames_of(300, fc=False)
+    kept = [f for i, f in enumerate(frames) if i not in (100, 101, 200)]
+    times = [
+        i / RATE + 0.002 + rng.uniform(0, 0.003) for i in range(300) if i not in (100, 101, 200)
+    ]
+    b = feed_frames(assembler(jitter_s=0.005), kept, times=times)
+    assert b.n == 300
+    assert lost_entries(b, Reason.DROPPED) == {(f, s) for f in (100, 101, 200) for s in STATIONS}
+
+
+def test_timing_model_is_not_fooled_by_bursty_delivery() -> None:
+    """A USB-serial adapter hands over 4 frames at a time, late by up to a few ms: no drop."""
+    rng = np.random.default_rng(4)
+    frames = frames_of(2000, fc=False)
+    times = [(i + 3) / RATE + 0.001 + rng.uniform(0, 0.004) for i in range(0, 2000, 4)]
+    asm = assembler(jitter_s=0.005)
+    b = feed_frames(asm, frames, per_chunk=4, times=times)
+    assert b.n == 2000 and (b.state == State.MEASURED).all()
+    assert asm.stats["dropped"] == 0
+
+
+def burst_with_loss(jitter_s: float, late_s: float) -> tuple[FrameAssembler, Block]:
+    """400 frames in bursts of 4, late by up to ``late_s``; the burst at 200 lost 3 frames."""
+    rng = np.random.default_rng(5)
+    frames = frames_of(400, fc=False)
+    asm = assembler(jitter_s=jitter_s)
+    blocks: list[Block] = []
+    for i in range(0, 400, 4):
+        keep = [f for k, f in enumerate(frames[i : i + 4]) if not (i == 200 and k < 3)]
+        t = (i + 3) / RATE + 0.001 + rng.uniform(0, late_s)
+        blocks += asm.feed([r for f in keep for r in f], t)
+    return asm, join(blocks)
+
+
+def test_timing_model_counts_frames_lost_inside_a_burst() -> None:
+    # Jitter allowance below one period: the count is exact at the burst that shows the loss.
+    asm, b = burst_with_loss(jitter_s=0.003, late_s=0.002)
+    assert b.n == 400
+    assert lost_entries(b, Reason.DROPPED) == {(f, s) for f in (200, 201, 202) for s in STATIONS}
+    # Allowance above a period (USB-serial): the total stays exact, the loss may be seen over
+    # the next burst as well, never a frame more (an invented frame could not be taken back).
+    asm, b = burst_with_loss(jitter_s=0.005, late_s=0.004)
+    assert b.n == 400 and asm.stats["dropped"] == 3 * len(STATIONS)
+    assert {f for f, _ in lost_entries(b, Reason.DROPPED)} <= set(range(200, 208))
+
+
+def test_records_split_across_reads_give_the_same_frames() -> None:
+    events = [r for f in frames_of(12, {(3, 2)}) for r in f]
+    whole = feed_frames(assembler(), [events], per_chunk=1, times=[0.0])
+    asm = assembler()
+    blocks: list[Block] = []
+    for i in range(0, len(events), 5):  # reads cut through frames
+        blocks += asm.feed(events[i : i + 5], i / 100)
+    blocks += asm.flush(1.0)
+    split = join(blocks)
+    assert split.seq.tolist() == whole.seq.tolist()
+    np.testing.assert_array_equal(split.state, whole.state)
+    np.testing.assert_array_equal(np.nan_to_num(split.pos), np.nan_to_num(whole.pos))
+
+
+def test_rejected_record_marks_its_station_corrupt_and_resyncs_are_counted() -> None:
+    frames = frames_of(6)
+    events: list[Event] = []
+    for f, recs in enumerate(frames):
+        for r in recs:
+            if (f, r.station) == (2, 2):
+                events += [Resync(7, "garbage"), Rejected(40, "bad terminator", station=2)]
+            elif (f, r.station) == (4, 1):
+                events.append(Rejected(40, "bad terminator", station=None))
+            else:
+                events.append(r)
+    asm = assembler()
+    b = join(asm.feed(events, 0.0) + asm.flush(1.0))
+    assert lost_entries(b, Reason.CORRUPT) == {(2, 2)}
+    assert lost_entries(b, Reason.DROPPED) == {(4, 1)}
+    assert asm.stats["resyncs"] == 1 and asm.stats["resync_bytes"] == 7
+    assert asm.stats["rejected_records"] == 2 and asm.stats["rejected_bytes"] == 80
+
+
+def test_bit_identical_repeat_is_stale_unless_disabled() -> None:
+    frames = frames_of(10)
+    # Station 1 re-sends frame 5's values (with the running frame count), twice.
+    frames[6] = [frames[5][0]._replace(frame_count=6), *frames[6][1:]]
+    frames[7] = [frames[5][0]._replace(frame_count=7), *frames[7][1:]]
+    b = feed_frames(assembler(), frames)
+    assert lost_entries(b, Reason.STALE) == {(6, 1), (7, 1)}
+    b = feed_frames(assembler(stale=False), frames)
+    assert (b.state == State.MEASURED).all()
+
+
+def test_stale_repeats_in_real_fastrak_recordings(shared_data: Path) -> None:
+    from mocapd.drivers.motion import load_motion
+
+    # Repeats cluster in some recordings (up to half of a file, none in others): take files of
+    # both kinds; the oracle is the file's own exact repeats.
+    folder = shared_data / "fastrak-wrist" / "pick_and_place"
+    files = [folder / n for n in ("user1_toolbox3.traj", "user1_cup0.traj", "user1_cup2.traj")]
+    seen = 0
+    for path in files:
+        m = load_motion(path)
+        pos, rot = m.positions[:, 0], m.rotations[:, 0]
+        euler = matrix_to_euler(rot)
+        repeat = np.zeros(m.n_frames, dtype=bool)
+        repeat[1:] = (pos[1:] == pos[:-1]).all(axis=1) & (rot[1:] == rot[:-1]).all(axis=(1, 2))
+        seen += int(repeat.sum())
+        recs = [
+            Record(station=1, position=tuple(pos[f]), euler=tuple(euler[f]))  # type: ignore[arg-type]
+            for f in range(m.n_frames)
+        ]
+        asm = FrameAssembler(AssemblerSettings(stations=(1,), rate_hz=m.rate_hz))
+        blocks: list[Block] = []
+        for f, r in enumerate(recs):  # one frame per read, at the nominal rate
+            blocks += asm.feed([r], f / m.rate_hz + 0.001)
+        b = join(blocks)
+        assert b.n == m.n_frames
+        np.testing.assert_array_equal(b.reason[:, 0] == Reason.STALE, repeat)
+        assert asm.stats["stale"] == int(repeat.sum()) and asm.stats["dropped"] == 0
+    assert seen > 100  # the recordings do repeat (user1_toolbox3: about half its samples)
+
+
+def test_device_error_from_the_driver_marks_the_entry() -> None:
+    frames = frames_of(5)
+    bad = Record(
+        station=2, position=(0.0, 0.0, 0.0), euler=(0.0, 0.0, 0.0), frame_count=3, error=49
+    )
+    frames[3] = [frames[3][0], bad, frames[3][2]]
+    asm = FrameAssembler(
+        AssemblerSettings(stations=STATIONS, rate_hz=RATE),
+        record_fault=lambda r: "out of range" if r.error == 49 else None,
+    )
+    b = feed_frames(asm, frames)
+    assert lost_entries(b, Reason.DEVICE_ERROR) == {(3, 2)}
+    assert b.error[3, 1] == 49 and int(b.error.sum()) == 49
+    assert asm.stats["device_error"] == 1
+
+
+def test_glitch_detection_is_counted_when_enabled() -> None:
+    frames = frames_of(10)
+    spike = Record(station=1, position=(500.0, 0.0, 0.0), euler=(0.0, 0.0, 0.0), frame_count=6)
+    frames[6] = [spike, *frames[6][1:]]
+    b = feed_frames(assembler(), frames)
+    assert (b.state == State.MEASURED).all()  # off by default
+    asm = assembler(max_speed=1000.0)  # cm/s
+    b = feed_frames(asm, frames)
+    assert lost_entries(b, Reason.GLITCH) == {(6, 1)} and asm.stats["glitch"] == 1
+
+
+def test_a_frame_missing_its_last_station_closes_when_overdue() -> None:
+    asm = assembler()
+    assert asm.feed([record(0, 1), record(0, 2)], 0.0) == []
+    assert not asm.overdue(0.001) and asm.overdue(0.02)
+    b = join(asm.flush(0.02))
+    assert lost_entries(b, Reason.DROPPED) == {(0, 3)}
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_euler_to_quat_matches_the_matrix_route(seed: int) -> None:
+    e = np.random.default_rng(seed).uniform([-180, -90, -180], [180, 90, 180], size=(500, 3))
+    np.testing.assert_allclose(euler_to_quat(e), matrix_to_quat(euler_to_matrix(e)), atol=1e-12)
