@@ -169,13 +169,13 @@ def _read_bvh(text: str, name: str) -> Motion:
     lines = motion_part.strip().splitlines()
     n_frames = int(lines[0].split(":")[1])
     frame_time = float(lines[1].split(":")[1])
+    names = {j.name: i for i, j in enumerate(joints)}
+    missing = [n for n in dict.fromkeys(BVH_ARM_JOINTS + BVH_ARM_ROTATIONS) if n not in names]
+    if missing:
+        raise MotionError(f"{name}: no joint(s) {', '.join(missing)}")
     data = np.array([[float(v) for v in ln.split()] for ln in lines[2 : 2 + n_frames]])
     if data.shape != (n_frames, n_channels):
         raise MotionError(f"{name}: motion data {data.shape}, expected ({n_frames}, {n_channels})")
-    names = {j.name: i for i, j in enumerate(joints)}
-    missing = [n for n in BVH_ARM_JOINTS + BVH_ARM_ROTATIONS if n not in names]
-    if missing:
-        raise MotionError(f"{name}: no joint(s) {', '.join(missing)}")
     glob_R: dict[int, FloatArray] = {}
     glob_p: dict[int, FloatArray] = {}
 
@@ -279,7 +279,7 @@ def _assemble(
                 raise MotionError(f"{name}: frame {f} has no station {s}")
     vals = np.array([[rows[(f, s)] for s in stations] for f in frames])
     rot = euler_to_matrix(vals[..., 3:6]) if euler else quat_to_matrix(vals[..., 3:7])
-    unknown = sorted(set(parents) | set(parents.values()) - set(stations))
+    unknown = sorted((set(parents) | set(parents.values())) - set(stations))
     if unknown:
         raise MotionError(f"{name}: parents name unknown station(s) {unknown}")
     return Motion(rate, stations, parents, vals[..., :3], rot, name)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from mocapd.interp.rotations import perpendicular, unit
+from mocapd.interp.rotations import cross, dot, fallback, perpendicular, unit
 
 FloatArray = NDArray[np.float64]
 
@@ -51,14 +51,22 @@ def arc_plane(
 ) -> tuple[FloatArray, FloatArray]:
     """Angle psi (G,) between unit P0 and P2 and the unit vector e2 (G, 3) perpendicular to P0 in
     the arc's plane, towards P2. ``normal_hint`` picks the plane when P2 = +-P0."""
-    cos_psi = np.clip(np.sum(P0 * P2, axis=-1), -1.0, 1.0)
-    psi = np.arctan2(np.linalg.norm(np.cross(P0, P2), axis=-1), cos_psi)
+    cos_psi = np.clip(dot(P0, P2), -1.0, 1.0)
     e2 = P2 - cos_psi[:, None] * P0
-    e2n = np.linalg.norm(e2, axis=-1)
-    hinted = unit(np.cross(normal_hint, P0))
-    fallback = np.where((np.linalg.norm(hinted, axis=-1) > 0.5)[:, None], hinted, perpendicular(P0))
-    ok = (e2n > 1e-9)[:, None]
-    return psi, np.where(ok, e2 / np.where(e2n > 1e-9, e2n, 1.0)[:, None], fallback)
+    e2n = np.sqrt(dot(e2, e2))
+    psi = np.arctan2(e2n, cos_psi)
+    # the plane is P2's own unless P2 = P0 exactly or P2 is within 1e-9 rad of -P0 (then the
+    # plane, undefined or all noise, comes from the hint)
+    ok = (e2n > 1e-9) | ((cos_psi > 0) & (e2n > 0))
+
+    def plane_from_hint() -> FloatArray:
+        hinted = unit(cross(normal_hint, P0))
+        good = np.sqrt(dot(hinted, hinted)) > 0.5
+        return fallback(good, hinted, lambda: perpendicular(P0))
+
+    e2 = fallback(ok, e2 / np.where(ok, e2n, 1.0)[:, None], plane_from_hint)
+    # second Gram-Schmidt pass: near psi = 180 degrees P2 - cos(psi) P0 cancels to a few digits
+    return psi, unit(e2 - dot(e2, P0)[:, None] * P0)
 
 
 def great_circle(

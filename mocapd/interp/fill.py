@@ -1,12 +1,13 @@
 """The entry points the daemon calls: :func:`fill_gaps` (closed gaps) and :func:`extrapolate`
 (open gaps, predict mode).
 
-Work goes down the skeleton one depth level at a time (paper step 4: parents first), and within
-a level every gap of every station is filled in one vectorised pass. A child whose parent pose
-(measured or already filled) exists at every frame from the gap's start to its end frame is
-filled in the parent's frame (paper steps 1-3) and connected to that parent pose frame by frame;
-any other gap (roots, or a child whose parent is itself lost there) is filled on its own: the
-position with the Cartesian cubic, the orientation with direction + twist of its own axes.
+A gap of a child whose parent has a pose at the gap's start and end frames is filled in the
+parent's frame (paper steps 1-3) and connected to the parent's pose (measured, or filled first)
+at every frame (step 4); any other gap (roots, or a child whose parent is lost there too) is
+filled on its own: position with the Cartesian cubic, orientation with direction + twist of its
+own axes. All gaps are interpolated in one vectorised batch and connected down the tree; only
+when a child's gap starts or ends where its parent is itself missing must the parent go first,
+and then the skeleton is worked level by level.
 """
 
 from __future__ import annotations
@@ -16,17 +17,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from mocapd.interp.rotations import rotation_exp, unit
-from mocapd.interp.segment import (
-    Side,
-    _angular_velocity,
-    cubic_curve,
-    end_velocities,
-    interpolate_direction,
-    interpolate_twist,
-)
+from mocapd.interp.rotations import rotation_exp, rotation_log
+from mocapd.interp.segment import GapSamples, interpolate
 from mocapd.interp.settings import FillSettings
 from mocapd.interp.skeleton import Skeleton
+from mocapd.interp.velocity import candidates, end_velocities
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -43,34 +38,6 @@ class FillResult:
     """(F, S): the entries this call filled."""
 
 
-@dataclass(frozen=True)
-class _Runs:
-    """A batch of G runs of missing frames: station ``j``, the measured frames ``start`` before
-    and ``end`` after (``end`` = F for an open run), and the gap frames (G, T) padded by
-    repeating the last one (``real`` marks the real ones)."""
-
-    j: IntArray
-    start: IntArray
-    end: IntArray
-    frames: IntArray
-    real: BoolArray
-
-    @property
-    def steps(self) -> FloatArray:
-        """n + 1: frame steps from the start frame to the end frame."""
-        return (self.end - self.start).astype(np.float64)
-
-    @property
-    def t(self) -> FloatArray:
-        """Bézier parameter of each gap frame: equal steps of 1 / (n + 1)."""
-        return (self.frames - self.start[:, None]) / self.steps[:, None]
-
-    def select(self, keep: BoolArray) -> _Runs:
-        return _Runs(
-            self.j[keep], self.start[keep], self.end[keep], self.frames[keep], self.real[keep]
-        )
-
-
 def fill_gaps(
     positions: FloatArray,
     rotations: FloatArray,
@@ -82,14 +49,22 @@ def fill_gaps(
 
     ``positions`` (F, S, 3), ``rotations`` (F, S, 3, 3), ``missing`` (F, S); frames consecutive at
     the nominal rate. Values of missing entries are ignored; measured entries never change.
+    Runs longer than ``settings.max_gap_frames`` are left NaN.
     """
     settings = settings or FillSettings()
     work = _Work.start(positions, rotations, missing, skeleton)
-    for level in skeleton.levels:
-        runs = work.runs(level, settings, closed=True)
-        local = work.parent_available(runs)
-        work.fill_local(runs.select(local), settings)
-        work.fill_alone(runs.select(~local), settings)
+    runs = work.runs(settings, closed=True)
+    parent = skeleton.parent_index[runs.j]
+    p = np.maximum(parent, 0)
+    waits = (parent >= 0) & (work.missing[runs.start, p] | work.missing[runs.end, p])
+    batches = (
+        [runs] if not waits.any() else [runs.select(np.isin(runs.j, lv)) for lv in skeleton.levels]
+    )
+    for batch in batches:
+        if batch.j.size:
+            local = work.parent_has_pose(batch)
+            vec, rot = interpolate(work.samples(batch, local, settings), settings)
+            work.store(batch, vec, rot, local)
     return work.result()
 
 
@@ -100,17 +75,53 @@ def extrapolate(
     skeleton: Skeleton,
     settings: FillSettings | None = None,
 ) -> FillResult:
-    """Predict the entries of open runs (missing up to the window's last frame) from the frames
-    before them: constant velocity of the root position, constant angular velocity of each local
-    pose, so segment lengths stay exact. Closed runs are left to :func:`fill_gaps` (NaN here)."""
+    """Predict the entries of open runs (missing up to the window's last frame, with a measured
+    frame before) from the frames before them: constant velocity of a root's position, constant
+    angular velocity of each pose (a child's in its parent's frame, so its segment length stays
+    exact). Closed runs are left to :func:`fill_gaps` (NaN here)."""
     settings = settings or FillSettings()
     work = _Work.start(positions, rotations, missing, skeleton)
+    runs = work.runs(settings, closed=False)
     for level in skeleton.levels:
-        runs = work.runs(level, settings, closed=False)
-        local = work.parent_available(runs)
-        work.predict(runs.select(local), settings, local=True)
-        work.predict(runs.select(~local), settings, local=False)
+        batch = runs.select(np.isin(runs.j, level))
+        if batch.j.size:
+            local = work.parent_has_pose(batch)
+            vec, rot = _predict(work.samples(batch, local, settings), batch, settings)
+            work.store(batch, vec, rot, local)
     return work.result()
+
+
+def _predict(s: GapSamples, runs: _Runs, settings: FillSettings) -> tuple[FloatArray, FloatArray]:
+    rel = rotation_log(s.A[:, 0] @ np.swapaxes(s.A[:, 0, :1], -1, -2))
+    Y = np.concatenate([rel, s.V[:, 0]], axis=-1)
+    fits = candidates(settings.context_frames, settings.velocity_degree)
+    v, _ = end_velocities(
+        Y, s.valid[:, 0], -np.ones(len(Y)), fits, (3, 3), settings.velocity_degree == "auto"
+    )
+    k = (runs.frames - runs.start[:, None]).astype(np.float64)[..., None]
+    turn = rotation_exp(k * v[:, None, :3])
+    rot = turn @ s.A[:, :1, 0]
+    turned = np.einsum("gtij,gj->gti", turn, s.V[:, 0, 0])
+    moved = s.V[:, :1, 0] + k * v[:, None, 3:]
+    return np.where(s.local[:, None, None], turned, moved), rot
+
+
+@dataclass(frozen=True)
+class _Runs:
+    """G runs of missing frames: station index ``j``, the measured frames ``start`` before and
+    ``end`` after (``end`` = F for an open run), and the gap frames (G, T) padded by repeating
+    the last one (``real`` marks the real ones)."""
+
+    j: IntArray
+    start: IntArray
+    end: IntArray
+    frames: IntArray
+    real: BoolArray
+
+    def select(self, keep: BoolArray) -> _Runs:
+        return _Runs(
+            self.j[keep], self.start[keep], self.end[keep], self.frames[keep], self.real[keep]
+        )
 
 
 @dataclass
@@ -128,14 +139,15 @@ class _Work:
         P = np.array(positions, dtype=np.float64)
         R = np.array(rotations, dtype=np.float64)
         miss = np.asarray(missing, dtype=bool)
-        F, S = miss.shape
-        if P.shape != (F, S, 3) or R.shape != (F, S, 3, 3):
+        if miss.ndim != 2 or P.shape != (*miss.shape, 3) or R.shape != (*miss.shape, 3, 3):
             raise ValueError(
                 f"shapes: positions {P.shape}, rotations {R.shape}, missing {miss.shape} "
                 "do not agree (want (F, S, 3), (F, S, 3, 3), (F, S))"
             )
-        if len(skeleton.stations) != S:
-            raise ValueError(f"skeleton has {len(skeleton.stations)} stations, data has {S}")
+        if len(skeleton.stations) != miss.shape[1]:
+            raise ValueError(
+                f"skeleton has {len(skeleton.stations)} stations, data has {miss.shape[1]}"
+            )
         P[miss] = np.nan
         R[miss] = np.nan
         return cls(P, R, miss, np.zeros_like(miss), skeleton)
@@ -143,150 +155,89 @@ class _Work:
     def result(self) -> FillResult:
         return FillResult(self.P, self.R, self.filled)
 
-    def runs(self, level: IntArray, settings: FillSettings, *, closed: bool) -> _Runs:
+    def runs(self, settings: FillSettings, *, closed: bool) -> _Runs:
         F = self.missing.shape[0]
-        m = self.missing[:, level].T.astype(np.int8)
-        edges = np.diff(np.pad(m, ((0, 0), (1, 1))), axis=1)
-        col, first = np.nonzero(edges == 1)
-        _, after = np.nonzero(edges == -1)
-        start, end = first - 1, after
+        edges = np.diff(np.pad(self.missing.T.astype(np.int8), ((0, 0), (1, 1))), axis=1)
+        j, first = np.nonzero(edges == 1)
+        _, end = np.nonzero(edges == -1)
+        start = first - 1
         keep = (start >= 0) & ((end < F) if closed else (end == F))
         if settings.max_gap_frames is not None:
             keep &= end - start - 1 <= settings.max_gap_frames
-        col, start, end = col[keep], start[keep], end[keep]
+        j, start, end = j[keep], start[keep], end[keep]
         n = end - start - 1
         k = np.arange(int(n.max(initial=1)))
         frames = start[:, None] + 1 + np.minimum(k[None, :], n[:, None] - 1)
-        return _Runs(level[col], start, end, frames, k[None, :] < n[:, None])
+        return _Runs(j, start, end, frames, k[None, :] < n[:, None])
 
-    def parent_available(self, runs: _Runs) -> BoolArray:
-        """Whether each run's parent has a pose at every frame from start to end (inclusive;
-        end clipped to the window for open runs)."""
+    def parent_has_pose(self, runs: _Runs) -> BoolArray:
+        """Whether each run's parent has a pose (measured or filled) at its start and end frames
+        (the last frame of the window for an open run), so the run can be filled locally."""
         parent = self.skeleton.parent_index[runs.j]
-        has = parent >= 0
-        F = self.P.shape[0]
-        bad = np.concatenate(
-            [
-                np.zeros((1, self.P.shape[1]), np.intp),
-                np.cumsum(~np.isfinite(self.P[..., 0]), axis=0),
-            ]
-        )
-        p = np.where(has, parent, 0)
-        stop = np.minimum(runs.end, F - 1)
-        return np.asarray(has & (bad[stop + 1, p] - bad[runs.start, p] == 0), dtype=bool)
+        p = np.maximum(parent, 0)
+        end = np.minimum(runs.end, self.P.shape[0] - 1)
+        ok = np.isfinite(self.P[runs.start, p, 0]) & np.isfinite(self.P[end, p, 0])
+        return np.asarray((parent >= 0) & ok, dtype=bool)
 
-    def _side(
-        self, runs: _Runs, settings: FillSettings, direction: int, local: bool
-    ) -> tuple[IntArray, BoolArray]:
-        """Frames (G, K+1) of one side's context and which are usable: measured for the station,
-        contiguous with the gap, and (local) with a parent pose."""
+    def samples(self, runs: _Runs, local: BoolArray, settings: FillSettings) -> GapSamples:
+        """The context of each run on both sides: measured for the station, contiguous with the
+        gap and, for local runs, with a parent pose; invalid samples repeat the end sample."""
         F = self.P.shape[0]
-        K = settings.context_frames if direction < 0 else settings.after_frames
-        origin = runs.start if direction < 0 else runs.end
-        idx = origin[:, None] + direction * np.arange(K + 1)[None, :]
-        inside = (idx >= 0) & (idx < F)
+        K = max(settings.context_frames, settings.after_frames)
+        i = np.arange(K + 1)
+        idx = np.stack([runs.start[:, None] - i, runs.end[:, None] + i], axis=1)  # (G, 2, K+1)
+        limit = np.array([settings.context_frames, settings.after_frames])[None, :, None]
+        ok = (idx >= 0) & (idx < F) & (i <= limit)
         idx = np.clip(idx, 0, F - 1)
-        ok = inside & ~self.missing[idx, runs.j[:, None]]
-        if local:
-            parent = self.skeleton.parent_index[runs.j]
-            ok &= np.isfinite(self.P[idx, parent[:, None], 0])
-        ok = np.logical_and.accumulate(ok, axis=1)
-        return np.where(ok, idx, idx[:, :1]), ok
+        S = self.P.shape[1]
+        P, R = self.P.reshape(-1, 3), self.R.reshape(-1, 3, 3)
+        at = idx * S + runs.j[:, None, None]
+        ok &= ~self.missing.reshape(-1)[at]
+        parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
+        at_p = idx * S + parent[:, None, None]
+        ok &= ~local[:, None, None] | np.isfinite(P[at_p, 0])
+        ok = np.logical_and.accumulate(ok, axis=2)
+        ok[:, 1, 0] = True  # an open run's end sample is a stand-in (never used as data)
+        at, at_p = np.where(ok, at, at[:, :, :1]), np.where(ok, at_p, at_p[:, :, :1])
+        Pc, Rc = P[at], R[at]
+        if local.any():
+            loc = local[:, None, None]
+            Rp = np.where(loc[..., None, None], R[at_p], np.eye(3))
+            Pp = np.where(loc[..., None], P[at_p], 0.0)
+            RpT = np.swapaxes(Rp, -1, -2)
+            Pc = (RpT @ (Pc - Pp)[..., None])[..., 0]
+            Rc = RpT @ Rc
+        steps = (runs.end - runs.start).astype(np.float64)
+        t = (runs.frames - runs.start[:, None]) / steps[:, None]
+        ends = at_p[:, :, 0]
+        trusted = ~self.missing.reshape(-1)[ends]
+        return GapSamples(Pc, Rc, ok, local, trusted, steps, t)
 
-    def _local_pose(self, idx: IntArray, j: IntArray) -> tuple[FloatArray, FloatArray]:
-        """Segment vector and rotation of station j in its parent's frame at frames idx."""
-        parent = self.skeleton.parent_index[j]
-        jj = np.broadcast_to(j[:, None], idx.shape)
-        pp = np.broadcast_to(parent[:, None], idx.shape)
-        Rp_T = np.swapaxes(self.R[idx, pp], -1, -2)
-        V = np.einsum("gkij,gkj->gki", Rp_T, self.P[idx, jj] - self.P[idx, pp])
-        return V, Rp_T @ self.R[idx, jj]
-
-    def _world_pose(self, idx: IntArray, j: IntArray) -> tuple[FloatArray, FloatArray]:
-        jj = np.broadcast_to(j[:, None], idx.shape)
-        return self.P[idx, jj], self.R[idx, jj]
-
-    def _store(self, runs: _Runs, pos: FloatArray, rot: FloatArray, local: bool) -> None:
-        """Write the real gap frames; local poses are connected to the parent's pose there."""
-        f = runs.frames[runs.real]
-        j = np.broadcast_to(runs.j[:, None], runs.frames.shape)[runs.real]
-        pos, rot = pos[runs.real], rot[runs.real]
-        if local:
-            parent = self.skeleton.parent_index[j]
-            Rp = self.R[f, parent]
-            pos = self.P[f, parent] + np.einsum("nij,nj->ni", Rp, pos)
-            rot = Rp @ rot
-        self.P[f, j] = pos
-        self.R[f, j] = rot
-        self.filled[f, j] = True
-
-    def fill_local(self, runs: _Runs, settings: FillSettings) -> None:
-        if runs.j.size == 0:
-            return
-        (ib, okb), (ia, oka) = (
-            self._side(runs, settings, -1, True),
-            self._side(runs, settings, 1, True),
-        )
-        Vb, Ab = self._local_pose(ib, runs.j)
-        Va, Aa = self._local_pose(ia, runs.j)
-        steps, t = runs.steps, runs.t
-        r0, r1 = np.linalg.norm(Vb[:, 0], axis=-1), np.linalg.norm(Va[:, 0], axis=-1)
-        before, after = Side(unit(Vb), okb, -1), Side(unit(Va), oka, 1)
-        d, normal = interpolate_direction(before, after, steps, t, settings)
-        length = r0[:, None] + t * (r1 - r0)[:, None]
-        A = interpolate_twist(
-            Side(Ab, okb, -1),
-            Side(Aa, oka, 1),
-            before.values[:, 0],
-            after.values[:, 0],
-            d,
-            normal,
-            steps,
-            t,
-            settings,
-        )
-        self._store(runs, length[..., None] * d, A, local=True)
-
-    def fill_alone(self, runs: _Runs, settings: FillSettings) -> None:
-        if runs.j.size == 0:
-            return
-        (ib, okb), (ia, oka) = (
-            self._side(runs, settings, -1, False),
-            self._side(runs, settings, 1, False),
-        )
-        Pb, Rb = self._world_pose(ib, runs.j)
-        Pa, Ra = self._world_pose(ia, runs.j)
-        steps, t = runs.steps, runs.t
-        v0, v1, _ = end_velocities(Side(Pb, okb, -1), Side(Pa, oka, 1), steps, settings)
-        pos = cubic_curve(Pb[:, 0], v0, Pa[:, 0], v1, steps, t, settings)
-        before, after = Side(Rb[..., 0], okb, -1), Side(Ra[..., 0], oka, 1)
-        d, normal = interpolate_direction(before, after, steps, t, settings)
-        rot = interpolate_twist(
-            Side(Rb, okb, -1),
-            Side(Ra, oka, 1),
-            before.values[:, 0],
-            after.values[:, 0],
-            d,
-            normal,
-            steps,
-            t,
-            settings,
-        )
-        self._store(runs, pos, rot, local=False)
-
-    def predict(self, runs: _Runs, settings: FillSettings, *, local: bool) -> None:
-        if runs.j.size == 0:
-            return
-        ib, okb = self._side(runs, settings, -1, local)
-        pose = self._local_pose if local else self._world_pose
-        Pb, Rb = pose(ib, runs.j)
-        omega, _ = _angular_velocity(Side(Rb, okb, -1), settings)
-        k = (runs.frames - runs.start[:, None]).astype(np.float64)
-        turn = rotation_exp(k[..., None] * omega[:, None])
-        rot = turn @ Rb[:, :1]
-        if local:
-            pos = np.einsum("gtij,gj->gti", turn, Pb[:, 0])
-        else:
-            v, _ = Side(Pb, okb, -1).velocity(settings)
-            pos = Pb[:, :1] + k[..., None] * v[:, None]
-        self._store(runs, pos, rot, local=local)
+    def store(self, runs: _Runs, vec: FloatArray, rot: FloatArray, local: BoolArray) -> None:
+        """Write the real gap frames: runs on their own first, then local runs connected to
+        their parent's pose, down the tree (a parent filled in this batch is written before)."""
+        real = runs.real
+        f = runs.frames[real]
+        j = np.broadcast_to(runs.j[:, None], real.shape)[real]
+        v, r = vec[real], rot[real]
+        order = np.where(local[:, None], self.skeleton.depth[runs.j][:, None] + 1, 0)
+        order = np.broadcast_to(order, real.shape)[real]
+        S = self.P.shape[1]
+        P, R, filled = self.P.reshape(-1, 3), self.R.reshape(-1, 3, 3), self.filled.reshape(-1)
+        for d in range(int(order.max(initial=0)) + 1):
+            sel = order == d
+            if not sel.any():
+                continue
+            fs, js, vs, rs = f[sel], j[sel], v[sel], r[sel]
+            if d > 0:
+                at = fs * S + self.skeleton.parent_index[js]  # the parent's entries
+                Rp = R[at]
+                vs = P[at] + (Rp @ vs[..., None])[..., 0]
+                rs = Rp @ rs
+            good = np.isfinite(vs[:, 0]) & np.isfinite(rs[:, 0, 0])
+            if not good.all():
+                fs, js, vs, rs = fs[good], js[good], vs[good], rs[good]
+            at = fs * S + js
+            P[at] = vs
+            R[at] = rs
+            filled[at] = True

@@ -8,6 +8,8 @@ fill can work on every gap of a frame window at once.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -52,11 +54,10 @@ def matrix_to_euler(R: FloatArray) -> FloatArray:
         np.arctan2(R[..., 1, 0], R[..., 0, 0]),
     )
     ca, sa = np.cos(az), np.sin(az)
-    # rows of Rz(az)^T R
-    r0 = ca[..., None] * R[..., 0, :] + sa[..., None] * R[..., 1, :]
+    # rows 1 and 2 of Rz(az)^T R (row 0 starts with cos(el) = h)
     r1 = -sa[..., None] * R[..., 0, :] + ca[..., None] * R[..., 1, :]
     r2 = R[..., 2, :]
-    el = np.arctan2(-r2[..., 0], r0[..., 0])
+    el = np.arctan2(-r2[..., 0], h)  # h = r0[..., 0] >= 0 off the lock: stays within +-90
     roll = np.arctan2(-r1[..., 2], r1[..., 1])
     out = np.rad2deg(np.stack([az, el, roll], axis=-1))
     return np.asarray(np.where(out <= -180.0, out + 360.0, out), dtype=np.float64)
@@ -132,6 +133,18 @@ def _skew(k: FloatArray) -> FloatArray:
     return K
 
 
+def cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """a x b along the last axis (broadcasting); np.cross costs twice as much on small arrays."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def dot(a: FloatArray, b: FloatArray) -> FloatArray:
+    """a . b along the last axis (broadcasting)."""
+    return np.asarray(np.einsum("...i,...i->...", a, b), dtype=np.float64)
+
+
 def unit(v: FloatArray) -> FloatArray:
     """v / |v| along the last axis; zero vectors stay zero (callers supply a fallback)."""
     n = np.linalg.norm(v, axis=-1, keepdims=True)
@@ -141,31 +154,63 @@ def unit(v: FloatArray) -> FloatArray:
 def perpendicular(v: FloatArray) -> FloatArray:
     """Some unit vector perpendicular to unit ``v``: crossed with the axis least aligned with it."""
     ax = np.eye(3)[np.argmin(np.abs(v), axis=-1)]
-    return unit(np.cross(v, ax))
+    return unit(cross(v, ax))
+
+
+def fallback(
+    ok: NDArray[np.bool_], value: FloatArray, make: Callable[[], FloatArray]
+) -> FloatArray:
+    """``value`` where ``ok``, else ``make()``; ``make`` runs only when some entry needs it (the
+    degenerate cases are rare and their remedies cost as much as the main path)."""
+    if ok.all():
+        return value
+    return np.asarray(np.where(ok[..., None], value, make()), dtype=np.float64)
 
 
 def min_rotation(a: FloatArray, b: FloatArray, hint_axis: FloatArray) -> FloatArray:
     """The smallest rotation taking unit ``a`` to unit ``b`` (..., 3) -> (..., 3, 3).
 
-    When ``b`` is (nearly) opposite to ``a`` the axis is undefined; ``hint_axis`` (perpendicular
-    to ``a``, e.g. the normal of the path the direction moved on) decides it.
+    No trigonometry (Rodrigues in terms of a x b and a . b). When ``b`` is within ~0.08 degrees
+    of -a the axis is (numerically) undefined: then the hint (perpendicular to ``a``, e.g. the
+    normal of the path the direction moved on) decides it, as a half turn about it followed by
+    the tiny rotation from -a to b.
     """
-    cross = np.cross(a, b)
-    s = np.linalg.norm(cross, axis=-1)
-    c = np.sum(a * b, axis=-1)
-    axis = np.where((s > 1e-9)[..., None], cross / np.where(s > 1e-9, s, 1.0)[..., None], hint_axis)
-    return axis_angle_matrix(axis, np.arctan2(s, c))
+    R = _rodrigues_between(a, b)
+    opposite = dot(a, b) < -1 + 1e-6
+    if opposite.any():
+        # half turn about the hint (a -> -a), then the small rotation from -a to b
+        n = unit(hint_axis - dot(hint_axis, a)[..., None] * a)
+        half = 2 * n[..., :, None] * n[..., None, :] - np.eye(3)
+        R = np.where(opposite[..., None, None], _rodrigues_between(-a, b) @ half, R)
+    return np.asarray(R, dtype=np.float64)
+
+
+def _rodrigues_between(a: FloatArray, b: FloatArray) -> FloatArray:
+    """I + [v]x + [v]x^2 / (1 + c), v = a x b, c = a . b: exact for c > -1; callers keep
+    1 + c above 1e-6, where rounding costs at most ~1e-10."""
+    K = _skew(cross(a, b))
+    c = dot(a, b)
+    return np.asarray(
+        np.eye(3) + K + (K @ K) / np.maximum(1 + c, 1e-300)[..., None, None], dtype=np.float64
+    )
 
 
 def rotation_log(R: FloatArray) -> FloatArray:
-    """(..., 3, 3) -> (..., 3) rotation vector (axis * angle), via the quaternion (no branch cut
-    trouble below 180 degrees, which is all the fill asks of it)."""
-    q = matrix_to_quat(R)
-    v = q[..., 1:]
-    s = np.linalg.norm(v, axis=-1)
-    angle = 2 * np.arctan2(s, q[..., 0])
-    scale = np.where(s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 2.0)
-    return np.asarray(v * scale[..., None], dtype=np.float64)
+    """(..., 3, 3) -> (..., 3) rotation vector (axis * angle) of rotations below ~170 degrees,
+    from the skew part (no quaternion round trip: this runs on every context frame). The fill
+    asks it only for rotations over a few frames, or the small residual of a loose strap."""
+    w = (
+        np.stack(
+            [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]],
+            axis=-1,
+        )
+        / 2
+    )
+    s = np.linalg.norm(w, axis=-1)
+    c = (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1) / 2
+    angle = np.arctan2(s, c)
+    scale = np.where(s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 1.0)
+    return np.asarray(w * scale[..., None], dtype=np.float64)
 
 
 def rotation_exp(r: FloatArray) -> FloatArray:

@@ -1,9 +1,11 @@
-"""One segment's pose across a gap, in its parent's frame (paper steps 2 and 3), batched over
-gaps: the direction of the segment vector, its length, and the twist of the child sensor.
+"""Segment poses across gaps (paper steps 2 and 3), batched over every gap of a fill.
 
-Inputs per side are the end sample plus the context frames beyond it: ``(G, K+1, ...)`` arrays
-whose index 0 is the gap's start (before) or end (after) frame, with ``valid`` masks. The same
-code turns a root sensor's Ax (and its twist about Ax) across a gap.
+A batch holds G gaps. For each, the samples around it: (G, 2, K+1, ...) arrays, side 0 the
+frames before the gap (index 0 = its start frame, index i = i frames earlier), side 1 the frames
+after it (index 0 = its end frame). A *local* gap (a child whose parent has a pose) carries the
+segment vector and rotation in the parent's frame; the others carry the world position and
+rotation, and their direction is the sensor axis Ax (paper: a root's orientation with the same
+direction + twist scheme on its own axes).
 """
 
 from __future__ import annotations
@@ -13,35 +15,131 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from mocapd.interp.bezier import arc_plane, great_circle, rational_cubic
-from mocapd.interp.rotations import (
-    matrix_to_quat,
-    min_rotation,
-    quat_to_matrix,
-    rotation_log,
-    unit,
-)
+from mocapd.interp.bezier import great_circle, rational_cubic
+from mocapd.interp.rotations import cross, dot, min_rotation, rotation_exp, rotation_log, unit
 from mocapd.interp.settings import FillSettings
 from mocapd.interp.sphere import from_spherical, gap_frame, to_spherical
-from mocapd.interp.velocity import end_velocity
+from mocapd.interp.velocity import candidates, end_velocities
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
+# channels of the velocity estimate: (theta, phi) of the direction, twist about it, vector
+_GROUPS = (2, 1, 3)
+_TP, _TWIST, _VEC = slice(0, 2), slice(2, 3), slice(3, 6)
+
 
 @dataclass(frozen=True)
-class Side:
-    """One side of a batch of gaps: samples (G, K+1, ...) and which are usable (G, K+1)."""
-
-    values: FloatArray
+class GapSamples:
+    V: FloatArray
+    """(G, 2, K+1, 3) segment vector in the parent frame (local) or world position."""
+    A: FloatArray
+    """(G, 2, K+1, 3, 3) rotation in the parent frame (local) or world rotation."""
     valid: BoolArray
-    direction: int
-    """-1: the frames before the gap (index k = k frames earlier); +1: after it."""
+    """(G, 2, K+1) measured and contiguous with the gap (index 0 always)."""
+    local: BoolArray
+    """(G,) whether the gap is a child in its parent's frame."""
+    trusted: BoolArray
+    """(G, 2) whether the segment length at the start / end frame is a measurement (the parent
+    is measured there too, not filled)."""
+    steps: FloatArray
+    """(G,) n + 1 frame steps from start frame to end frame."""
+    t: FloatArray
+    """(G, T) Bézier parameter of each gap frame, k / (n + 1)."""
 
-    def velocity(self, settings: FillSettings) -> tuple[FloatArray, BoolArray]:
-        flat = self.values.reshape(*self.values.shape[:2], -1)
-        v, known = end_velocity(flat, self.valid, self.direction, settings.velocity_degree)
-        return v.reshape(self.values.shape[:1] + self.values.shape[2:]), known
+
+@dataclass(frozen=True)
+class Velocities:
+    """Per-frame velocities at both ends (G, 2, 6) of every channel, and where measured (G, 2)."""
+
+    v: FloatArray
+    known: BoolArray
+
+
+def velocities(
+    Y: FloatArray, valid: BoolArray, settings: FillSettings, groups: tuple[int, ...] = _GROUPS
+) -> Velocities:
+    """Velocities of samples Y (G, 2, K+1, D) at both ends of each gap (forward time)."""
+    G, _, K1, D = Y.shape
+    direction = np.tile(np.array([-1.0, 1.0]), G)
+    context = max(settings.context_frames, settings.after_frames)
+    fits = candidates(context, settings.velocity_degree)
+    v, known = end_velocities(
+        Y.reshape(2 * G, K1, D),
+        valid.reshape(2 * G, K1),
+        direction,
+        fits,
+        groups,
+        settings.velocity_degree == "auto",
+    )
+    return Velocities(v.reshape(G, 2, D), known.reshape(G, 2))
+
+
+def interpolate(s: GapSamples, settings: FillSettings) -> tuple[FloatArray, FloatArray]:
+    """Vector (G, T, 3) (local: segment vector; else position) and rotation (G, T, 3, 3) at the
+    gap frames."""
+    G = s.V.shape[0]
+    d = np.where(s.local[:, None, None, None], unit(s.V), s.A[..., 0])
+    d0, d1 = d[:, 0, 0], d[:, 1, 0]
+    frame = gap_frame(d0, d1, (d0 - d[:, 0, 1]) + (d[:, 1, 1] - d1))
+    psi = to_spherical(d1[:, None], frame)[:, 0, 1]
+    phi_ref = np.stack([np.zeros(G), psi], axis=1)[:, :, None]
+    tp = to_spherical(d, frame, phi_ref)
+    # twist samples: rotation since the end frame, about the end's direction (d0 or d1)
+    rel = rotation_log(s.A @ np.swapaxes(s.A[:, :, :1], -1, -2))
+    twist = dot(rel, np.stack([d0, d1], axis=1)[:, :, None])[..., None]
+    vel = velocities(np.concatenate([tp, twist, s.V], axis=-1), s.valid, settings)
+    both = np.asarray(vel.known.all(axis=1), dtype=bool)
+    tw = Twist.start(s.A[:, 0, 0], s.A[:, 1, 0], d0, d1, frame.pole)
+    # a turn of more than 180 degrees in the gap: the short way round contradicts the measured
+    # velocities; the cubic then goes the long way (angles one full turn apart)
+    phi_end = _way_round(psi, vel.v[:, :, 1], s.steps, both)
+    total = _way_round(tw.total, vel.v[:, :, 2], s.steps, both)
+    tp[:, 1, :, 1] += (phi_end - psi)[:, None]
+    # one eq.-4 batch for the cubic channels: (theta, phi), twist angle, free position
+    ends = np.concatenate(
+        [tp[:, :, 0], np.stack([np.zeros(G), total], 1)[..., None], s.V[:, :, 0]], axis=-1
+    )  # (G, 2, 6)
+    secant = (ends[:, 1] - ends[:, 0]) / s.steps[:, None]
+    ends_vel = np.where(vel.known[..., None], vel.v, secant[:, None])
+    curves = cubic_curve(
+        ends[:, 0], ends_vel[:, 0], ends[:, 1], ends_vel[:, 1], s.steps, s.t, settings
+    )
+    if settings.curve == "cubic":
+        dt = from_spherical(curves[..., :2], frame)
+    else:
+        # at the equator of the gap frame the speed along the arc is d(phi)/d(frame)
+        gamma = settings.arc_gamma(ends_vel[:, 0, 1], ends_vel[:, 1, 1], psi / s.steps, both)
+        dt = great_circle(d0, d1, gamma, s.t, frame.pole)
+    if settings.twist_curve == "cubic":
+        angle = curves[..., 2]
+    else:
+        sense = np.where(tw.total < 0, -1.0, 1.0)[:, None]
+        gamma = settings.arc_gamma(
+            sense[:, 0] * ends_vel[:, 0, 2],
+            sense[:, 0] * ends_vel[:, 1, 2],
+            np.abs(tw.total) / s.steps,
+            both,
+        )
+        angle = sense * great_circle_angle(np.abs(tw.total), gamma, s.t)
+    rot = tw.rotations(angle, dt, s.t)
+    r = np.sqrt(dot(s.V[:, :, 0], s.V[:, :, 0]))  # (G, 2)
+    # a length seen against a filled parent is an estimate: the measured end's length wins
+    r = np.where(s.trusted == s.trusted[:, ::-1], r, np.where(s.trusted, r, r[:, ::-1]))
+    r0, r1 = r[:, 0], r[:, 1]
+    along = (r0[:, None] + s.t * (r1 - r0)[:, None])[..., None] * dt
+    return np.where(s.local[:, None, None], along, curves[..., 3:]), rot
+
+
+def _way_round(
+    short: FloatArray, rates: FloatArray, steps: FloatArray, known: BoolArray
+) -> FloatArray:
+    """The angle (G,) from start to end: ``short`` (within 180 degrees) or one full turn the
+    other way, whichever is nearer what the measured end rates (G, 2) integrate to."""
+    expected = (rates[:, 0] + rates[:, 1]) / 2 * steps
+    other = short - np.copysign(2 * np.pi, short)
+    better = known & (np.abs(other - expected) < np.abs(short - expected))
+    return np.where(better, other, short)
 
 
 def cubic_curve(
@@ -59,123 +157,82 @@ def cubic_curve(
     return rational_cubic(p0, p0 + a0[:, None] * v0, p3 - a3[:, None] * v3, p3, w, t)
 
 
-def end_velocities(
-    before: Side, after: Side, steps: FloatArray, settings: FillSettings
-) -> tuple[FloatArray, FloatArray, BoolArray]:
-    """Velocities at both ends; where a side has no measured neighbour, the secant
-    (end - start) / (n+1) stands in, so the curve degrades to a straight, even fill."""
-    v0, k0 = before.velocity(settings)
-    v1, k1 = after.velocity(settings)
-    secant = (after.values[:, 0] - before.values[:, 0]) / steps.reshape(
-        (-1,) + (1,) * (v0.ndim - 1)
-    )
-    mask0 = k0.reshape((-1,) + (1,) * (v0.ndim - 1))
-    mask1 = k1.reshape((-1,) + (1,) * (v0.ndim - 1))
-    return np.where(mask0, v0, secant), np.where(mask1, v1, secant), k0 & k1
+def great_circle_angle(psi: FloatArray, gamma: FloatArray, t: FloatArray) -> FloatArray:
+    """Angle (G, T) travelled from P0 by the quadratic arc of angle psi (G,), as evaluated by
+    :func:`great_circle` in the plane of the arc."""
+    e1 = np.broadcast_to(np.array([1.0, 0.0, 0.0]), (psi.shape[0], 3))
+    p2 = np.stack([np.cos(psi), np.sin(psi), np.zeros_like(psi)], axis=-1)
+    normal = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (psi.shape[0], 3))
+    xy = great_circle(e1, p2, gamma, t, normal)
+    return np.asarray(np.arctan2(xy[..., 1], xy[..., 0]), dtype=np.float64)
 
 
-def interpolate_direction(
-    before: Side, after: Side, steps: FloatArray, t: FloatArray, settings: FillSettings
-) -> tuple[FloatArray, FloatArray]:
-    """Unit directions (G, T, 3) across the gaps, and each gap's path normal (G, 3) (used to
-    resolve the twist alignment when the direction turns by ~180 degrees)."""
-    d0, d1 = before.values[:, 0], after.values[:, 0]
-    v0, v1, known = end_velocities(before, after, steps, settings)
-    if settings.curve == "quadratic":
-        hint = unit(np.cross(d0, v0 + v1))
-        psi, e2 = arc_plane(d0, d1, hint)
-        tangent_end = np.cos(psi)[:, None] * e2 - np.sin(psi)[:, None] * d0
-        gamma = settings.arc_gamma(
-            np.sum(v0 * e2, axis=-1), np.sum(v1 * tangent_end, axis=-1), psi / steps, known
-        )
-        return great_circle(d0, d1, gamma, t, hint), np.cross(d0, e2)
-    frame = gap_frame(d0, d1, v0 + v1)
-    zero = np.zeros((d0.shape[0], 1))
-    tp_before = to_spherical(before.values, frame, zero)
-    psi = to_spherical(d1[:, None], frame, zero)[:, 0, 1]
-    tp_after = to_spherical(after.values, frame, psi[:, None])
-    w0, w1, _ = end_velocities(
-        Side(tp_before, before.valid, -1), Side(tp_after, after.valid, 1), steps, settings
-    )
-    tp = cubic_curve(tp_before[:, 0], w0, tp_after[:, 0], w1, steps, t, settings)
-    return from_spherical(tp, frame), frame.pole
+@dataclass(frozen=True)
+class Twist:
+    """Paper section 4, the twist of a sensor about its segment across a gap.
 
-
-def interpolate_twist(
-    before: Side,
-    after: Side,
-    d0: FloatArray,
-    d1: FloatArray,
-    d: FloatArray,
-    normal: FloatArray,
-    steps: FloatArray,
-    t: FloatArray,
-    settings: FillSettings,
-) -> FloatArray:
-    """Rotations (G, T, 3, 3) whose axis along the segment follows ``d`` (paper section 4).
-
-    ``before.values`` / ``after.values`` are rotations (G, K+1, 3, 3); d0 / d1 the directions at
-    the ends (Ax for a root, the segment direction for a child). The end rotation is turned by
-    the smallest rotation taking d1 to d0, so both ends share that axis; a sensor axis across it
-    (the one least aligned with d0: Ay when Ax is the segment) is interpolated on the circle
-    around d0 with the quadratic arc (gamma = twist speed); each frame is then turned by the
-    smallest rotation from d0 to its d. A sensor not exactly along its segment (noise, a loose
-    strap) leaves a small residual rotation between the two aligned ends: it is spread evenly
-    (SLERP) so both end rotations are met exactly.
+    The end rotation A1 is turned by the smallest rotation taking d1 to d0, so both ends share
+    that axis; a sensor axis across it (the one least aligned with d0: Ay when Ax is the
+    segment) then differs between the ends by a turn ``total`` about d0, which is interpolated
+    (``twist_curve="quadratic"``: the paper's quadratic arc, speed set by gamma, always one way
+    round; ``"cubic"``: the angle on eq. 4 with the twist rates measured at both ends, so a
+    twist that reverses inside the gap is followed); each frame is then turned by the smallest
+    rotation from d0 to its direction d. A sensor not exactly along its segment (noise, a loose
+    strap) leaves a small residual rotation between the two aligned ends; it is spread evenly
+    so both end rotations are met exactly.
     """
-    A0, A1 = before.values[:, 0], after.values[:, 0]
-    A1a = min_rotation(d1, d0, normal) @ A1
-    col = np.argmin(np.abs(np.einsum("gij,gi->gj", A0, d0)), axis=-1)
-    pick = col[:, None, None]
 
-    def across(A: FloatArray) -> FloatArray:
-        y = np.take_along_axis(A, np.broadcast_to(pick, (A.shape[0], 3, 1)), axis=2)[..., 0]
-        return unit(y - np.sum(y * d0, axis=-1)[:, None] * d0)
+    F0: FloatArray
+    """(G, 3, 3) columns d0, y0 (the across axis at the start), d0 x y0."""
+    B0: FloatArray
+    """(G, 3, 3) the start rotation in F0's frame."""
+    residual: FloatArray | None
+    """(G, 3) rotation vector of the residual, None when every sensor is rigid on its segment."""
+    total: FloatArray
+    """(G,) signed twist angle about d0 from the start to the aligned end, radians."""
+    d0: FloatArray
+    normal: FloatArray
 
-    y0, y1 = across(A0), across(A1a)
-    # twist speeds: local angular velocity about the segment, measured on each side
-    omega0, k0 = _angular_velocity(before, settings)
-    omega1, k1 = _angular_velocity(after, settings)
-    psi, e2 = arc_plane(y0, y1, d0)
-    sense = np.sign(np.sum(np.cross(y0, e2) * d0, axis=-1))
-    gamma = settings.arc_gamma(
-        sense * np.sum(omega0 * d0, axis=-1),
-        sense * np.sum(omega1 * d1, axis=-1),
-        psi / steps,
-        k0 & k1,
-    )
-    y = great_circle(y0, y1, gamma, t, d0)
-    F = _frame(np.broadcast_to(d0[:, None], y.shape), y)
-    F0, F1 = _frame(d0, y0), _frame(d0, y1)
-    B0 = np.swapaxes(F0, -1, -2) @ A0
-    B1 = np.swapaxes(F1, -1, -2) @ A1a
-    B = _slerp(matrix_to_quat(B0), matrix_to_quat(B1), t)
-    S = min_rotation(
-        np.broadcast_to(d0[:, None], d.shape), d, np.broadcast_to(normal[:, None], d.shape)
-    )
-    return np.asarray(S @ F @ quat_to_matrix(B), dtype=np.float64)
+    @classmethod
+    def start(
+        cls, A0: FloatArray, A1: FloatArray, d0: FloatArray, d1: FloatArray, normal: FloatArray
+    ) -> Twist:
+        A1a = min_rotation(d1, d0, normal) @ A1
+        g = np.arange(A0.shape[0])
+        col = np.argmin(np.abs(np.einsum("gij,gi->gj", A0, d0)), axis=-1)
+        y0, y1 = _across(A0[g, :, col], d0), _across(A1a[g, :, col], d0)
+        z0 = cross(d0, y0)
+        F0 = np.stack([d0, y0, z0], axis=-1)
+        total = np.arctan2(dot(y1, z0), dot(y1, y0))
+        B0 = np.swapaxes(F0, -1, -2) @ A0
+        B1 = _rot_x(-total) @ np.swapaxes(F0, -1, -2) @ A1a
+        residual = rotation_log(B1 @ np.swapaxes(B0, -1, -2))
+        rigid = np.abs(residual).max(initial=0.0) < 1e-12
+        return cls(F0, B0, None if rigid else residual, total, d0, normal)
 
-
-def _frame(x: FloatArray, y: FloatArray) -> FloatArray:
-    """Rotation with columns x, y, x cross y (x, y unit and perpendicular)."""
-    return np.stack([x, y, np.cross(x, y)], axis=-1)
-
-
-def _angular_velocity(side: Side, settings: FillSettings) -> tuple[FloatArray, BoolArray]:
-    """Angular velocity (G, 3) per frame at the gap end, from rotation vectors relative to the
-    end rotation (small over a few frames, so a polynomial fit of them is well posed)."""
-    rel = side.values @ np.swapaxes(side.values[:, :1], -1, -2)
-    return Side(rotation_log(rel), side.valid, side.direction).velocity(settings)
+    def rotations(self, angle: FloatArray, d: FloatArray, t: FloatArray) -> FloatArray:
+        """(G, T, 3, 3) for twist angles (G, T) about d0 and directions d (G, T, 3)."""
+        B = self.B0[:, None]
+        if self.residual is not None:
+            B = rotation_exp(t[..., None] * self.residual[:, None]) @ B
+        S = min_rotation(
+            np.broadcast_to(self.d0[:, None], d.shape),
+            d,
+            np.broadcast_to(self.normal[:, None], d.shape),
+        )
+        return np.asarray(S @ (self.F0[:, None] @ (_rot_x(angle) @ B)), dtype=np.float64)
 
 
-def _slerp(q0: FloatArray, q1: FloatArray, t: FloatArray) -> FloatArray:
-    """Quaternion SLERP, (G, 4) x (G, T) -> (G, T, 4), along the shorter way."""
-    dot = np.sum(q0 * q1, axis=-1)
-    q1 = np.where((dot < 0)[:, None], -q1, q1)
-    angle = np.arccos(np.clip(np.abs(dot), -1.0, 1.0))[:, None]
-    small = angle < 1e-9
-    sa = np.where(small, 1.0, np.sin(angle))
-    c0 = np.where(small, 1 - t, np.sin((1 - t) * angle) / sa)
-    c1 = np.where(small, t, np.sin(t * angle) / sa)
-    q = c0[..., None] * q0[:, None] + c1[..., None] * q1[:, None]
-    return unit(q)
+def _rot_x(angle: FloatArray) -> FloatArray:
+    """Rotations (..., 3, 3) about the first axis."""
+    c, s = np.cos(angle), np.sin(angle)
+    R = np.zeros((*np.shape(angle), 3, 3))
+    R[..., 0, 0] = 1.0
+    R[..., 1, 1], R[..., 1, 2] = c, -s
+    R[..., 2, 1], R[..., 2, 2] = s, c
+    return R
+
+
+def _across(y: FloatArray, d0: FloatArray) -> FloatArray:
+    """The part of y perpendicular to d0, as a unit vector."""
+    return unit(y - dot(y, d0)[:, None] * d0)

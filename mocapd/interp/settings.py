@@ -24,20 +24,25 @@ class FillSettings:
     curve: Curve = "cubic"
     """Direction curve of segments and root orientations: ``quadratic`` (great circle, eq. 1-3)
     or ``cubic`` ((theta, phi) rational cubic, eq. 4). Root positions always use the cubic."""
+    twist_curve: Curve = "cubic"
+    """Twist about the segment (section 4): ``quadratic`` (the paper: Ay on the quadratic arc,
+    speed set by gamma) or ``cubic`` (the twist angle on eq. 4 with the measured twist rates)."""
     a: float | Auto = "auto"
     """Cubic control-point distance: P1 = P0 + a v0 (v0 per frame; the paper's P0 - P0').
     ``auto``: (n+1)/3 * w0/w1 at the start, (n+1)/3 * w3/w2 at the end: velocity continuity."""
     gamma: float | Auto = "auto"
-    """Speed ratio of the quadratic arc (direction with ``curve="quadratic"``, and every twist).
+    """Speed ratio of the quadratic arc (``curve`` / ``twist_curve`` = ``quadratic``).
     ``auto``: sqrt(speed before / speed after), measured along the arc."""
     weights: tuple[float, float, float, float] | Auto = "auto"
     """Cubic weights w0..w3. ``auto``: all 1 (a = auto then makes the curve a cubic Hermite)."""
-    context_frames: int = 4
-    """Measured frames before the gap used for the start velocity."""
+    context_frames: int = 10
+    """Measured frames before the gap looked at for the start velocity."""
     lookahead_frames: int | None = None
     """Measured frames after the gap used for the end velocity (``None``: context_frames)."""
-    velocity_degree: int = 2
-    """Degree of the polynomial fitted to the context frames for the end velocities."""
+    velocity_degree: int | Auto = "auto"
+    """Degree of the polynomial fitted to the context frames for the end velocities; ``auto``:
+    window (2, 4 or 8 frames) and degree (1 or 2) chosen per gap end by one-step prediction
+    (see :mod:`mocapd.interp.velocity`)."""
     max_gap_frames: int | None = None
     """Runs of more missing frames than this are not filled (left NaN). ``None``: no limit."""
 
@@ -103,8 +108,9 @@ class FillSettings:
 
 def _problems(s: FillSettings) -> list[str]:
     out: list[str] = []
-    if s.curve not in ("quadratic", "cubic"):
-        out.append(f"curve: {s.curve!r} is not 'quadratic' or 'cubic'")
+    for key in ("curve", "twist_curve"):
+        if getattr(s, key) not in ("quadratic", "cubic"):
+            out.append(f"{key}: {getattr(s, key)!r} is not 'quadratic' or 'cubic'")
     for key in ("a", "gamma"):
         v = getattr(s, key)
         if v != "auto" and not (_is_number(v) and float(v) > 0):
@@ -121,8 +127,10 @@ def _problems(s: FillSettings) -> list[str]:
         _is_int(s.lookahead_frames) and s.lookahead_frames >= 0
     ):
         out.append(f"lookahead_frames: {s.lookahead_frames!r} is not an integer >= 0 or null")
-    if not (_is_int(s.velocity_degree) and 1 <= s.velocity_degree <= 3):
-        out.append(f"velocity_degree: {s.velocity_degree!r} is not 1, 2 or 3")
+    if s.velocity_degree != "auto" and not (
+        _is_int(s.velocity_degree) and 1 <= int(s.velocity_degree) <= 2
+    ):
+        out.append(f"velocity_degree: {s.velocity_degree!r} is not 'auto', 1 or 2")
     if s.max_gap_frames is not None and not (_is_int(s.max_gap_frames) and s.max_gap_frames >= 1):
         out.append(f"max_gap_frames: {s.max_gap_frames!r} is not an integer >= 1 or null")
     return out

@@ -18,9 +18,10 @@ class Skeleton:
     stations: tuple[int, ...]
     parent_index: NDArray[np.intp]
     """(S,) index of each station's parent in ``stations``, -1 for roots."""
+    depth: NDArray[np.intp]
+    """(S,) depth of each station in its tree, 0 for roots."""
     levels: tuple[NDArray[np.intp], ...]
-    """Station indexes grouped by depth (roots first): a level's parents are all filled before
-    it, and all of one level's gaps are filled in one vectorised pass."""
+    """Station indexes grouped by depth (roots first), for work that must go parents first."""
 
     @classmethod
     def from_parents(cls, stations: Sequence[int], parents: Mapping[int, int]) -> Skeleton:
@@ -52,4 +53,4 @@ class Skeleton:
                 if depth[c] < 0:
                     depth[c] = base + k
         levels = tuple(np.flatnonzero(depth == d) for d in range(int(depth.max(initial=-1)) + 1))
-        return cls(ids, parent_index, levels)
+        return cls(ids, parent_index, depth, levels)

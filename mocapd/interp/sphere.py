@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from mocapd.interp.rotations import perpendicular, unit
+from mocapd.interp.rotations import cross, dot, fallback, perpendicular, unit
 
 FloatArray = NDArray[np.float64]
 
@@ -31,13 +31,22 @@ def gap_frame(d0: FloatArray, d1: FloatArray, motion_hint: FloatArray) -> Sphere
     """Frame for unit end directions d0, d1 (G, 3). When they are (nearly) equal or opposite the
     great circle is undefined; ``motion_hint`` (the measured direction velocity) picks it, and
     failing that any circle through d0 does."""
-    n = np.cross(d0, d1)
-    hint = unit(np.cross(d0, motion_hint))
-    fallback = np.where((np.linalg.norm(hint, axis=-1) > 0.5)[:, None], hint, perpendicular(d0))
-    nn = np.linalg.norm(n, axis=-1)
-    pole = np.where((nn > 1e-9)[:, None], n / np.where(nn > 1e-9, nn, 1.0)[:, None], fallback)
-    e1 = unit(d0 - np.sum(d0 * pole, axis=-1)[:, None] * pole)
-    return SphereFrame(e1, np.cross(pole, e1), pole)
+    n = cross(d0, d1)
+    nn = np.sqrt(dot(n, n))
+    ok = nn > 1e-9
+
+    def from_hint() -> FloatArray:
+        hint = unit(cross(d0, motion_hint))
+        return fallback(np.sqrt(dot(hint, hint)) > 0.5, hint, lambda: perpendicular(d0))
+
+    pole = fallback(ok, n / np.where(ok, nn, 1.0)[:, None], from_hint)
+    e1 = unit(d0 - dot(d0, pole)[:, None] * pole)
+    return SphereFrame(e1, cross(pole, e1), pole)
+
+
+def _basis(frame: SphereFrame) -> FloatArray:
+    """(G, 3, 3) with columns e1, e2, pole."""
+    return np.stack([frame.e1, frame.e2, frame.pole], axis=-1)
 
 
 def to_spherical(
@@ -45,12 +54,10 @@ def to_spherical(
 ) -> FloatArray:
     """Directions (G, ..., 3) -> (theta, phi) (G, ..., 2) in radians. With ``phi_ref`` (G, ...)
     phi is unwrapped to lie within 180 degrees of it."""
-    shape = (-1,) + (1,) * (v.ndim - 2) + (3,)
-    x = np.sum(v * frame.e1.reshape(shape), axis=-1)
-    y = np.sum(v * frame.e2.reshape(shape), axis=-1)
-    z = np.sum(v * frame.pole.reshape(shape), axis=-1)
-    theta = np.arctan2(np.hypot(x, y), z)
-    phi = np.arctan2(y, x)
+    flat = v.reshape(v.shape[0], -1, 3)
+    xyz = (flat @ _basis(frame)).reshape(v.shape)
+    theta = np.arctan2(np.hypot(xyz[..., 0], xyz[..., 1]), xyz[..., 2])
+    phi = np.arctan2(xyz[..., 1], xyz[..., 0])
     if phi_ref is not None:
         phi = phi_ref + (phi - phi_ref + np.pi) % (2 * np.pi) - np.pi
     return np.stack([theta, phi], axis=-1)
@@ -58,11 +65,7 @@ def to_spherical(
 
 def from_spherical(tp: FloatArray, frame: SphereFrame) -> FloatArray:
     """(theta, phi) (G, ..., 2) -> unit directions (G, ..., 3)."""
-    shape = (-1,) + (1,) * (tp.ndim - 2) + (3,)
-    st = np.sin(tp[..., 0])[..., None]
-    return np.asarray(
-        st * np.cos(tp[..., 1])[..., None] * frame.e1.reshape(shape)
-        + st * np.sin(tp[..., 1])[..., None] * frame.e2.reshape(shape)
-        + np.cos(tp[..., 0])[..., None] * frame.pole.reshape(shape),
-        dtype=np.float64,
-    )
+    st = np.sin(tp[..., 0])
+    xyz = np.stack([st * np.cos(tp[..., 1]), st * np.sin(tp[..., 1]), np.cos(tp[..., 0])], -1)
+    flat = xyz.reshape(xyz.shape[0], -1, 3) @ np.swapaxes(_basis(frame), -1, -2)
+    return np.asarray(flat.reshape(xyz.shape), dtype=np.float64)

@@ -1,0 +1,73 @@
+"""Speed of one fill as the daemon calls it: a 30-frame gap of every station of a 16-station
+tree, with 10 measured frames each side (the default context), on one core.
+
+Usage (from the repository root):
+    .venv/bin/python bench/interp_speed.py [--gap 30] [--stations 16] [--repeat 30]
+
+Prints the best and the median time per call over ``--repeat`` rounds of 50 calls each (the
+best is the machine's capability, the median what it gives under the load at the time), for
+the default settings and the paper's own choices (quadratic arcs, one-frame tangents). Run it
+with the machine otherwise idle, and pin it to one core (``taskset -c 0``) for the one-core
+figure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import timeit
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from mocapd.drivers.motion import generated_arm
+from mocapd.interp import FillSettings, Skeleton, extrapolate, fill_gaps
+
+CASES = {
+    "default (cubic, auto)": FillSettings(),
+    "paper (quadratic arcs, 1-frame tangents)": FillSettings(
+        curve="quadratic", twist_curve="quadratic", context_frames=1, velocity_degree=1
+    ),
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--gap", type=int, default=30)
+    ap.add_argument("--stations", type=int, default=16)
+    ap.add_argument("--repeat", type=int, default=30)
+    args = ap.parse_args()
+    context = 10
+    m = generated_arm(seconds=2.0, n_stations=args.stations)
+    sk = Skeleton.from_parents(m.stations, m.parents)
+    F = args.gap + 2 * context
+    P, R = m.positions[:F], m.rotations[:F]
+    miss = np.zeros((F, args.stations), bool)
+    miss[context : context + args.gap] = True
+    print(f"{args.gap}-frame gap x {args.stations} stations, {context} context frames each side")
+    print("| call | settings | best (ms) | median (ms) |")
+    print("|---|---|---:|---:|")
+    calls = {
+        "fill_gaps": lambda s: fill_gaps(P, R, miss, sk, s),
+        "extrapolate": lambda s: extrapolate(
+            P[: context + args.gap], R[: context + args.gap], miss[: context + args.gap], sk, s
+        ),
+    }
+    for call, fn in calls.items():
+        for name, settings in CASES.items():
+            fn(settings)
+            n = 50
+            times = timeit.repeat(
+                lambda fn=fn, settings=settings: fn(settings), number=n, repeat=args.repeat
+            )
+            best, med = min(times) / n * 1e3, statistics.median(times) / n * 1e3
+            print(f"| {call} | {name} | {best:.3f} | {med:.3f} |")
+
+
+if __name__ == "__main__":
+    main()

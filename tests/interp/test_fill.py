@@ -1,0 +1,305 @@
+"""fill_gaps / extrapolate on whole skeletons: what they fill, what they keep, and that a
+filled segment keeps its length."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mocapd.drivers.motion import Motion, generated_arm
+from mocapd.interp import (
+    FillSettings,
+    Skeleton,
+    euler_to_matrix,
+    extrapolate,
+    fill_gaps,
+)
+from mocapd.interp.rotations import axis_angle_matrix
+
+ARM = generated_arm(seconds=4.0, rate_hz=120.0, n_stations=6, seed=3)
+SKELETON = Skeleton.from_parents(ARM.stations, ARM.parents)
+CURVES = [
+    FillSettings(),
+    FillSettings(curve="quadratic", twist_curve="quadratic"),
+    FillSettings(context_frames=1, velocity_degree=1, a=10.0),
+]
+
+
+def _bones(m: Motion) -> list[tuple[int, int]]:
+    return [(m.stations.index(c), m.stations.index(p)) for c, p in m.parents.items()]
+
+
+def _lengths(P: np.ndarray, child: int, parent: int) -> np.ndarray:
+    return np.linalg.norm(P[:, child] - P[:, parent], axis=-1)
+
+
+gaps = st.lists(
+    st.tuples(st.integers(1, 440), st.integers(1, 40), st.sets(st.integers(0, 5), min_size=1)),
+    min_size=1,
+    max_size=6,
+)
+
+
+def _mask(spec: list[tuple[int, int, set[int]]]) -> np.ndarray:
+    miss = np.zeros(ARM.positions.shape[:2], bool)
+    for start, length, stations in spec:
+        miss[start : start + length, sorted(stations)] = True
+    return miss
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(spec=gaps, which=st.integers(0, len(CURVES) - 1))
+def test_fills_exactly_the_closed_gaps_and_keeps_measured(
+    spec: list[tuple[int, int, set[int]]], which: int
+) -> None:
+    miss = _mask(spec)
+    r = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, CURVES[which])
+    # measured entries unchanged, bit for bit
+    np.testing.assert_array_equal(r.positions[~miss], ARM.positions[~miss])
+    np.testing.assert_array_equal(r.rotations[~miss], ARM.rotations[~miss])
+    # every missing entry with a measured frame before and after it (same station) is filled
+    F = miss.shape[0]
+    for s in range(miss.shape[1]):
+        measured = np.flatnonzero(~miss[:, s])
+        for f in np.flatnonzero(miss[:, s]):
+            closed = measured.size and measured[0] < f < measured[-1]
+            assert r.filled[f, s] == bool(closed), (f, s)
+    assert not (r.filled & ~miss).any()
+    assert np.isfinite(r.positions[r.filled]).all() and np.isfinite(r.rotations[r.filled]).all()
+    assert np.isnan(r.positions[miss & ~r.filled]).all()
+    # rotations orthonormal with determinant 1
+    R = r.rotations[r.filled]
+    np.testing.assert_allclose(
+        np.swapaxes(R, -1, -2) @ R, np.broadcast_to(np.eye(3), R.shape), atol=1e-9
+    )
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-9)
+    assert ARM.n_frames == F
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(spec=gaps, which=st.integers(0, len(CURVES) - 1))
+def test_filled_child_keeps_its_segment_length(
+    spec: list[tuple[int, int, set[int]]], which: int
+) -> None:
+    miss = _mask(spec)
+    r = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, CURVES[which])
+    for child, parent in _bones(ARM):
+        L = _lengths(ARM.positions[:1], child, parent)[0]
+        # the guarantee: a filled child whose gap starts and ends where its parent is measured
+        measured_ends = ~miss[:, parent]
+        for f in np.flatnonzero(r.filled[:, child]):
+            before = np.flatnonzero(~miss[:f, child])[-1]
+            after = f + np.flatnonzero(~miss[f:, child])[0]
+            if measured_ends[before] and measured_ends[after]:
+                got = np.linalg.norm(r.positions[f, child] - r.positions[f, parent])
+                assert abs(got / L - 1) < 1e-9, (f, child)
+
+
+def test_child_missing_with_parent_measured_is_connected_to_the_measured_parent() -> None:
+    miss = np.zeros(ARM.positions.shape[:2], bool)
+    miss[100:130, 2] = True  # the wrist; the elbow (1) is measured throughout
+    r = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON)
+    f = np.arange(100, 130)
+    # the local pose of the fill, seen from the measured parent, has the segment's length and the
+    # sensor axis along the segment, as generated_arm straps it
+    local = np.einsum("fji,fj->fi", ARM.rotations[f, 1], r.positions[f, 2] - ARM.positions[f, 1])
+    L = np.linalg.norm(ARM.positions[0, 2] - ARM.positions[0, 1])
+    np.testing.assert_allclose(np.linalg.norm(local, axis=-1), L, rtol=1e-12)
+    along = np.einsum("fi,fi->f", r.rotations[f, 2, :, 0], r.positions[f, 2] - ARM.positions[f, 1])
+    np.testing.assert_allclose(along, L, rtol=1e-9)
+    # and the fill is close to the truth (a smooth 240 Hz motion, 30 frames)
+    err = np.linalg.norm(r.positions[f, 2] - ARM.positions[f, 2], axis=-1)
+    assert err.max() < 1.0  # cm
+
+
+def test_child_only_gap_beats_filling_the_child_on_its_own() -> None:
+    rng = np.random.default_rng(0)
+    local_err, alone_err = [], []
+    roots = Skeleton.from_parents(ARM.stations, {})
+    for start in rng.integers(20, 400, size=10):
+        miss = np.zeros(ARM.positions.shape[:2], bool)
+        miss[start : start + 20, 2] = True
+        for sk, out in ((SKELETON, local_err), (roots, alone_err)):
+            r = fill_gaps(ARM.positions, ARM.rotations, miss, sk)
+            out.append(np.linalg.norm(r.positions[miss] - ARM.positions[miss], axis=-1))
+    assert np.sqrt(np.mean(np.square(local_err))) < np.sqrt(np.mean(np.square(alone_err)))
+
+
+def test_parent_and_child_missing_parent_first() -> None:
+    miss = np.zeros(ARM.positions.shape[:2], bool)
+    assert ARM.parents[3] == 2 and ARM.parents[6] == 2  # stations 3 and 6 hang on station 2
+    miss[200:225, 1:3] = True  # elbow (station 2) and wrist (3) together
+    miss[195:230, 2] = (
+        True  # the wrist's gap is longer: starts and ends where the elbow is measured
+    )
+    miss[210:240, 5] = True  # station 6 on the elbow, overlapping the elbow's gap
+    r = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON)
+    assert r.filled[miss].all()
+    for child in (2, 5):
+        L = _lengths(ARM.positions[:1], child, 1)[0]
+        filled = r.filled[:, child]
+        np.testing.assert_allclose(_lengths(r.positions[filled], child, 1), L, rtol=1e-9)
+
+
+def test_gap_starting_inside_the_parents_gap_waits_for_the_parent() -> None:
+    miss = np.zeros(ARM.positions.shape[:2], bool)
+    miss[300:320, 1] = True
+    miss[310:335, 2] = True  # starts where its parent is missing
+    r = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON)
+    assert r.filled[miss].all()
+    # connected to the parent's fill, with the length measured at the end frame (at the start
+    # frame the parent is itself a fill, so the length seen there is only an estimate)
+    L = _lengths(ARM.positions[:1], 2, 1)[0]
+    np.testing.assert_allclose(_lengths(r.positions, 2, 1)[310:335], L, rtol=1e-9)
+
+
+def test_open_and_leading_gaps_are_not_invented() -> None:
+    miss = np.zeros(ARM.positions.shape[:2], bool)
+    miss[:10, 0] = True
+    miss[-15:, 3] = True
+    r = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON)
+    assert not r.filled.any()
+    assert np.isnan(r.positions[miss]).all() and np.isnan(r.rotations[miss]).all()
+
+
+def test_max_gap_frames_leaves_long_gaps_alone() -> None:
+    miss = np.zeros(ARM.positions.shape[:2], bool)
+    miss[50:60, 0] = True
+    miss[100:131, 0] = True
+    r = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(max_gap_frames=30))
+    assert r.filled[50:60, 0].all()
+    assert not r.filled[100:131, 0].any()
+
+
+def test_values_of_missing_entries_are_ignored() -> None:
+    miss = np.zeros(ARM.positions.shape[:2], bool)
+    miss[40:55, [0, 2]] = True
+    P, R = ARM.positions.copy(), ARM.rotations.copy()
+    a = fill_gaps(P, R, miss, SKELETON)
+    P[miss], R[miss] = np.nan, 1e9
+    b = fill_gaps(P, R, miss, SKELETON)
+    np.testing.assert_array_equal(a.positions, b.positions)
+    np.testing.assert_array_equal(a.rotations, b.rotations)
+
+
+def _rigid_motion(n: int, psi_total: float, axis: np.ndarray, offset: np.ndarray) -> Motion:
+    """Root fixed; the child turns about ``axis`` at constant speed (psi_total over n frames)
+    in the root's frame, its sensor Ax along the segment."""
+    root_R = euler_to_matrix(np.array([20.0, -30.0, 40.0]))
+    turn = axis_angle_matrix(np.broadcast_to(axis, (n, 3)), np.linspace(0, psi_total, n))
+    local_R = turn @ euler_to_matrix(offset)
+    P = np.zeros((n, 2, 3))
+    R = np.zeros((n, 2, 3, 3))
+    P[:, 0] = [10.0, 20.0, 30.0]
+    R[:, 0] = root_R
+    R[:, 1] = root_R @ local_R
+    P[:, 1] = P[:, 0] + R[:, 1, :, 0] * 28.0
+    return Motion(100.0, (1, 2), {2: 1}, P, R)
+
+
+@pytest.mark.parametrize("fill_settings", CURVES)
+@pytest.mark.parametrize(
+    ("psi_total", "axis", "offset"),
+    [
+        (1e-9, [0, 0, 1.0], [0, 0, 0]),  # no motion at all
+        (0.0, [0, 0, 1.0], [10, 20, 30]),  # exactly still
+        (np.pi * 40 / 30, [0, 0, 1.0], [0, 0, 0]),  # the gap spans exactly 180 degrees
+        (np.pi * 40 / 30 * 0.9999, [0, 0, 1.0], [0, 0, 0]),  # just under
+        (2.0, [1.0, 0, 0], [0, 89.9999, 0]),  # segment at the parent's pole, twisting about it
+        (2.0, [0, 1.0, 0], [0, 0, 0]),  # segment sweeping over the parent's poles
+        (1.0, [0.6, 0, 0.8], [170, 0, 0]),  # phi crossing +-180 degrees
+    ],
+)
+def test_no_nan_in_degenerate_geometry(
+    fill_settings: FillSettings, psi_total: float, axis: list[float], offset: list[float]
+) -> None:
+    m = _rigid_motion(40, psi_total, np.asarray(axis), np.asarray(offset))
+    miss = np.zeros((40, 2), bool)
+    miss[5:35, 1] = True  # 30 frames missing: ends 31 steps apart
+    sk = Skeleton.from_parents(m.stations, m.parents)
+    r = fill_gaps(m.positions, m.rotations, miss, sk, fill_settings)
+    assert r.filled[miss].all()
+    assert np.isfinite(r.positions).all() and np.isfinite(r.rotations).all()
+    np.testing.assert_allclose(_lengths(r.positions, 1, 0), 28.0, rtol=1e-9)
+    Rf = r.rotations[miss]
+    np.testing.assert_allclose(
+        np.swapaxes(Rf, -1, -2) @ Rf, np.broadcast_to(np.eye(3), Rf.shape), atol=1e-9
+    )
+    if fill_settings.curve == "cubic":
+        # uniform rotation about a fixed axis is followed, the half turn included (the
+        # quadratic keeps to the great circle, and to the short way round: not asserted here)
+        err = np.linalg.norm(r.positions[miss] - m.positions[miss], axis=-1)
+        assert err.max() < 0.5, err.max()
+
+
+def test_cubic_root_reproduces_quadratic_motion_exactly() -> None:
+    # with exact end velocities (degree-2 fits of a parabola) and a = (n+1)/3 the root's cubic is
+    # the parabola itself, so the velocity at both gap edges is the measured one
+    n = 60
+    f = np.arange(n, dtype=np.float64)[:, None]
+    P = (np.array([1.0, 2.0, 3.0]) + f * [0.5, -0.2, 0.1] + f**2 * [0.01, 0.003, -0.02])[:, None]
+    R = np.broadcast_to(np.eye(3), (n, 1, 3, 3)).copy()
+    miss = np.zeros((n, 1), bool)
+    miss[20:40] = True
+    sk = Skeleton.from_parents((1,), {})
+    for s in (FillSettings(), FillSettings(velocity_degree=2)):
+        r = fill_gaps(P, R, miss, sk, s)
+        np.testing.assert_allclose(r.positions, P, atol=1e-9)
+
+
+def test_auto_a_keeps_velocity_at_the_edges() -> None:
+    miss = np.zeros(ARM.positions.shape[:2], bool)
+    miss[150:180, 0] = True
+    P = ARM.positions[:, 0]
+    for s, bound in (
+        (FillSettings(), 0.002),
+        (FillSettings(a=3.0), None),
+        (FillSettings(a=30.0), None),
+    ):
+        r = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, s)
+        Q = r.positions[:, 0]
+        for edge, step in ((149, 1), (180, -1)):
+            # the fill's first step into the gap against the motion's own step there
+            filled_step = Q[edge + step] - Q[edge]
+            true_step = P[edge + step] - P[edge]
+            rel = np.linalg.norm(filled_step - true_step) / np.linalg.norm(true_step)
+            if bound is not None:
+                assert rel < bound  # continuous velocity
+            else:
+                assert rel > 0.3  # a fixed a far from (n+1)/3 = 31/3 breaks it
+
+
+def test_extrapolate_predicts_open_runs_only_and_keeps_lengths() -> None:
+    miss = np.zeros(ARM.positions.shape[:2], bool)
+    miss[-12:, [0, 1, 2]] = True  # open: the last 12 frames of the root and a chain
+    miss[100:110, 3] = True  # closed: for fill_gaps, not extrapolate
+    r = extrapolate(ARM.positions, ARM.rotations, miss, SKELETON)
+    assert r.filled[-12:, :3].all() and not r.filled[100:110].any()
+    assert np.isnan(r.positions[100:110, 3]).all()
+    np.testing.assert_array_equal(r.positions[~miss], ARM.positions[~miss])
+    for child, parent in _bones(ARM):
+        L = _lengths(ARM.positions[:1], child, parent)[0]
+        ok = r.filled[:, child] & np.isfinite(r.positions[:, parent, 0])
+        np.testing.assert_allclose(_lengths(r.positions[ok], child, parent), L, rtol=1e-9)
+    err = np.linalg.norm(r.positions[-12:, 0] - ARM.positions[-12:, 0], axis=-1)
+    assert err[0] < 0.05 and err.max() < 2.0  # cm, 12 frames at 120 Hz
+
+
+def test_extrapolate_continues_constant_motion_exactly() -> None:
+    m = _rigid_motion(40, 1.5, np.array([0.0, 0.6, 0.8]), np.array([0.0, 0.0, 0.0]))
+    miss = np.zeros((40, 2), bool)
+    miss[30:, 1] = True
+    r = extrapolate(m.positions, m.rotations, miss, Skeleton.from_parents(m.stations, m.parents))
+    np.testing.assert_allclose(r.positions[30:], m.positions[30:], atol=1e-9)
+    np.testing.assert_allclose(r.rotations[30:], m.rotations[30:], atol=1e-9)
+
+
+def test_shape_errors_are_reported() -> None:
+    with pytest.raises(ValueError, match="shapes"):
+        fill_gaps(ARM.positions[:, :2], ARM.rotations, np.zeros((ARM.n_frames, 6), bool), SKELETON)
+    with pytest.raises(ValueError, match="skeleton has 6 stations"):
+        fill_gaps(
+            ARM.positions[:, :2], ARM.rotations[:, :2], np.zeros((ARM.n_frames, 2), bool), SKELETON
+        )
