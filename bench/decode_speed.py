@@ -35,7 +35,11 @@ def speed(data: bytes, chunk: int, repeat: int, target_records: int) -> float:
             feed(piece)
         best = min(best, time.perf_counter() - t0)
     decoder = target.driver.decoder(SETTINGS)
-    n = sum(type(e) is Record for i in range(0, len(data), chunk) for e in decoder.feed(data[i : i + chunk]))
+    n = sum(
+        type(e) is Record
+        for i in range(0, len(data), chunk)
+        for e in decoder.feed(data[i : i + chunk])
+    )
     assert n == target_records, (n, target_records)
     return target_records / best
 

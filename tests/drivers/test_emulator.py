@@ -293,3 +293,91 @@ def test_unplug_closes_the_pty_and_reopens_at_the_same_link(tmp_path: Path) -> N
         _stop(proc)
     log = [json.loads(line) for line in (tmp_path / "faults.jsonl").read_text().splitlines()]
     assert [e["fault"] for e in log][:2] == ["unplug", "unplugged_frames"]
+
+
+@pytest.mark.timeout(20)
+@pytest.mark.parametrize(
+    ("driver", "stations", "settings"),
+    [
+        ("patriot", "1,2", DeviceSettings(stations=(1, 2), output=(2, 7, 8, 9, 0))),
+        ("fastrak", "1,2,3,4", DeviceSettings(stations=(1, 2, 3, 4), output=(2, 11, 0))),
+        ("flock", "1,2,3", DeviceSettings(stations=(1, 2, 3), record="pos_quat")),
+    ],
+)
+def test_every_family_sets_up_and_streams_on_a_pty(
+    tmp_path: Path, driver: str, stations: str, settings: DeviceSettings
+) -> None:
+    link = tmp_path / "tty"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "mocapd",
+            "emulate",
+            "--driver",
+            driver,
+            "--stations",
+            stations,
+            "--link",
+            str(link),
+            "--duration",
+            "10",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().startswith("/dev/pts/")
+        d = get_driver(driver)
+        with serial.Serial(str(link), d.default_baud, timeout=0.2) as port:
+            _setup_over_serial(port, d.setup(settings))
+            decoder = d.decoder(settings)
+            records: list[Record] = []
+            while len(records) < 4 * len(settings.stations):
+                records += [e for e in decoder.feed(port.read(4096)) if isinstance(e, Record)]
+            _setup_over_serial(port, d.stop(settings))
+            port.reset_input_buffer()
+            assert port.read(4096) == b""  # stopped: silent again
+    finally:
+        _stop(proc)
+    assert {r.station for r in records} == set(settings.stations)
+
+
+@pytest.mark.timeout(20)
+def test_stall_holds_the_output_then_sends_it_in_one_burst(tmp_path: Path) -> None:
+    proc, link = _start(tmp_path, "--fault", "stall=@20", "--fault", "stall_s=0.4")
+    try:
+        with serial.Serial(str(link), 115200, timeout=0.05) as port:
+            _setup_over_serial(port, LIBERTY.setup(SETTINGS))
+            decoder = LIBERTY.decoder(SETTINGS)
+            arrivals: list[tuple[float, int]] = []
+            while len(arrivals) < 3 * 150:
+                data = port.read(65536)
+                now = time.monotonic()
+                arrivals += [
+                    (now, e.frame_count)
+                    for e in decoder.feed(data)
+                    if isinstance(e, Record) and e.frame_count is not None
+                ]
+    finally:
+        _stop(proc)
+    counts = [c for _, c in arrivals]
+    assert sorted(set(counts)) == list(range(counts[0], counts[-1] + 1))  # nothing lost
+    gaps = [b[0] - a[0] for a, b in pairwise(arrivals)]
+    assert max(gaps) > 0.3  # the stall: 0.4 s without a byte
+    burst_at = gaps.index(max(gaps)) + 1
+    burst = [c for t, c in arrivals if abs(t - arrivals[burst_at][0]) < 0.01]
+    assert len(set(burst)) > 50  # the frames held back (0.4 s at 240 Hz) came together
+
+
+def test_shared_bvh_plays_as_a_liberty(shared_data: Path) -> None:
+    from mocapd.drivers.motion import load_motion
+
+    motion = load_motion(shared_data / "cmu-bvh" / "131_01.bvh")
+    device = make_device("liberty", None, STATIONS, MotionSamples(motion, STATIONS, False), 0.0)
+    play(device, LIBERTY.setup(SETTINGS))
+    frame = device.frame(device.next_due())
+    records = LIBERTY.decoder(SETTINGS).feed(b"".join(r.data for r in frame.records))
+    for i, rec in enumerate(records):
+        assert isinstance(rec, Record)
+        assert rec.position == tuple(f32(v) for v in motion.positions[frame.motion_frame, i])

@@ -14,31 +14,9 @@ from hypothesis import strategies as st
 
 from mocapd.drivers.base import DeviceSettings, Record, Rejected, Reply, Resync
 from mocapd.drivers.framing import FramedDecoder
-from mocapd.drivers.fuzzing import (
-    FuzzTarget,
-    build_stream,
-    check_decode,
-    fastrak_target,
-    flock_target,
-    liberty_target,
-)
+from mocapd.drivers.fuzzing import build_stream, check_decode, standard_targets
 
-TARGETS: dict[str, FuzzTarget] = {
-    "liberty-16": liberty_target(
-        DeviceSettings(stations=tuple(range(1, 17)), output=(2, 7, 8, 9, 0))
-    ),
-    "liberty-no-terminator": liberty_target(
-        DeviceSettings(stations=(1, 2, 3), output=(8, 9, 11, 3, 7))
-    ),
-    "patriot": liberty_target(DeviceSettings(stations=(1, 2), output=(2, 4, 1)), "patriot"),
-    "latus": liberty_target(DeviceSettings(stations=(1, 5), output=(2, 7, 0), model="latus")),
-    "fastrak": fastrak_target(DeviceSettings(stations=(1, 2, 3, 4), output=(2, 11, 0))),
-    "fastrak-no-terminator": fastrak_target(DeviceSettings(stations=(1, 2), output=(2, 4, 11))),
-    "flock-group": flock_target(DeviceSettings(stations=(1, 2, 3))),
-    "flock-standalone-quat": flock_target(
-        DeviceSettings(stations=(1,), record="pos_quat", full_scale_in=144)
-    ),
-}
+TARGETS = standard_targets()
 FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
@@ -83,11 +61,10 @@ def test_arbitrary_bytes_never_raise_and_are_all_accounted_for(
     assert decoder.pending == 0
 
 
-f32 = st.floats(width=32, allow_nan=False, allow_infinity=False)
-
-
 def _vec(n: int, bound: float) -> st.SearchStrategy[tuple[float, ...]]:
-    return st.tuples(*[f32.filter(lambda v: abs(v) < bound)] * n)
+    """float32 values inside the plausibility bound (which the decoder enforces)."""
+    f32 = st.floats(-bound, bound, width=32, exclude_min=True, exclude_max=True)
+    return st.tuples(*[f32] * n)
 
 
 @FUZZ

@@ -199,23 +199,20 @@ class StreamingDevice(ABC):
         if m is None:
             return None
         scale = 1.0 if self.units == "cm" else 1.0 / CM_PER_IN
-        pos = self._samples.positions_cm[m] * scale
-        eul = self._samples.euler_deg[m]
-        quat = self._samples.quaternions[m]
+        pos = (self._samples.positions_cm[m] * scale).tolist()
+        eul = self._samples.euler_deg[m].tolist()
+        quat = self._samples.quaternions[m].tolist()
         frame = Frame(0, cycle, m, self.clock.due(cycle))
+        stamp = round(t * 1000.0) & 0xFFFFFFFF
+        count = cycle & 0xFFFFFFFF
         for i, station in enumerate(self.stations):
             record = Record(
                 station,
-                position=(float(pos[i, 0]), float(pos[i, 1]), float(pos[i, 2])),
-                euler=(float(eul[i, 0]), float(eul[i, 1]), float(eul[i, 2])),
-                quaternion=(
-                    float(quat[i, 0]),
-                    float(quat[i, 1]),
-                    float(quat[i, 2]),
-                    float(quat[i, 3]),
-                ),
-                timestamp_ms=round(t * 1000.0) & 0xFFFFFFFF,
-                frame_count=cycle & 0xFFFFFFFF,
+                position=tuple(pos[i]),
+                euler=tuple(eul[i]),
+                quaternion=tuple(quat[i]),
+                timestamp_ms=stamp,
+                frame_count=count,
                 distortion=0,
             )
             if station in out_of_range:

@@ -3,8 +3,10 @@
 :class:`Emulation` ties a sans-I/O device to the fault injector; :func:`run_pty` plays it on a
 pty. Each frame goes out with one ``os.write`` at its due time (the loop sleeps in ``select``
 until the next deadline, so a 16-station 240 Hz stream costs a few per cent of one core).
-Writes are non-blocking: when the host does not read and the pty buffer is full, the bytes are
-lost, as on a real serial line, and the loss is logged as an ``overflow`` fault.
+Writes are non-blocking: what the pty does not take at once waits in a queue (a burst after a
+stall, a host that reads slowly) and goes out as the pty drains; only when the host stops
+reading altogether and the queue passes :data:`MAX_QUEUE` are bytes lost, as on a serial line
+whose host never reads, and the loss is logged as an ``overflow`` fault.
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ from typing import IO, Any
 
 from mocapd.drivers.emulator.device import DeviceModel
 from mocapd.drivers.emulator.faults import FaultInjector, Output
+
+MAX_QUEUE = 1 << 20
 
 
 class Emulation:
@@ -114,26 +118,29 @@ def run_pty(
         stop = True
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
-    held: list[bytes] = []
+    queue = bytearray()
+    """Bytes not yet taken by the pty (a burst after a stall, a host that reads slowly)."""
     hold_until = 0.0
     end = t0 + duration_s if duration_s is not None else None
 
-    def send(data: bytes, now: float) -> None:
-        if not data:
+    def send(data: bytes) -> None:
+        if len(queue) + len(data) > MAX_QUEUE:
+            log({"fault": "overflow", "bytes": len(data)})
             return
-        if now < hold_until:
-            held.append(data)
+        queue.extend(data)
+
+    def drain(now: float) -> None:
+        if not queue or now < hold_until:
             return
         try:
-            written = os.write(pty.master, data)
+            written = os.write(pty.master, queue)
         except BlockingIOError:
-            written = 0
+            return
         except OSError as exc:
             if exc.errno != errno.EIO:
                 raise
-            written = 0
-        if written < len(data):
-            log({"fault": "overflow", "bytes": len(data) - written})
+            return
+        del queue[:written]
 
     try:
         while not stop:
@@ -141,44 +148,41 @@ def run_pty(
             if end is not None and now >= end:
                 break
             deadlines = [d for d in (emu.next_due(), end) if d is not None]
-            if held:
+            if queue and now < hold_until:
                 deadlines.append(hold_until)
             timeout = max(0.0, min(deadlines) - now) if deadlines else 0.5
+            writing = [pty.master] if queue and now >= hold_until else []
             try:
-                ready, _, _ = select.select([pty.master], [], [], min(timeout, 0.5))
+                ready, _, _ = select.select([pty.master], writing, [], min(timeout, 0.5))
             except InterruptedError:
                 continue
             now = time.monotonic()
             if ready:
                 try:
                     data = os.read(pty.master, 4096)
-                except (BlockingIOError, OSError):
+                except OSError:
                     data = b""
-                send(emu.receive(data, now), now)
-            if held and now >= hold_until:
-                blob = b"".join(held)
-                held.clear()
-                send(blob, now)
+                send(emu.receive(data, now))
             due = emu.next_due()
-            if due is None or now < due:
-                continue
-            out = emu.tick(now)
-            if out is None:
-                break
-            send(out.data, now)
-            if out.stall_s > 0:
-                hold_until = now + out.stall_s
-            if out.unplug:
-                close_pty(pty)
-                held.clear()
-                if reopen_after_s is None:
-                    return 0
-                time.sleep(reopen_after_s)
-                lost = emu.device.skip(time.monotonic())
-                if lost:
-                    log({"fault": "unplugged_frames", "frames": lost})
-                pty = open_pty(link)
-                print(pty.path, file=stdout, flush=True)
+            if due is not None and now >= due:
+                out = emu.tick(now)
+                if out is None:
+                    break
+                send(out.data)
+                if out.stall_s > 0:
+                    hold_until = now + out.stall_s
+                if out.unplug:
+                    close_pty(pty)
+                    queue.clear()
+                    if reopen_after_s is None:
+                        return 0
+                    time.sleep(reopen_after_s)
+                    lost = emu.device.skip(time.monotonic())
+                    if lost:
+                        log({"fault": "unplugged_frames", "frames": lost})
+                    pty = open_pty(link)
+                    print(pty.path, file=stdout, flush=True)
+            drain(now)
     finally:
         close_pty(pty)
         for s, handler in old.items():
