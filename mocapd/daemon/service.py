@@ -31,6 +31,8 @@ from mocapd.drivers.registry import get_driver
 log = logging.getLogger(__name__)
 
 STATS_VERSION = 1
+_IDLE_POLL_S = 0.1
+"""Poll period while the device is silent for longer than the silence timeout."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,9 +112,15 @@ class Service:
         self._stop: asyncio.Event | None = None
         self._started = time.monotonic()
         self._last_stats = (self._started, 0)
-        # One poll per frame period: enough to release a held frame or a predicted entry
-        # within a frame of its due time, without a busy timer.
+        # pipeline.poll matters only when bytes stop coming (a hold deadline, a predicted
+        # entry's due time, a partial frame): while they flow, feed() does it all. So the poll
+        # timer is pushed back by every chunk and fires only after half a frame of silence,
+        # then once a frame period while the silence lasts; a fixed 240 Hz timer would cost
+        # more CPU than reading the port.
         self._poll_period = 1.0 / settings.rate_hz
+        self._poll_after = 1.5 * self._poll_period
+        self._poll_timer: asyncio.TimerHandle | None = None
+        self._last_chunk = 0.0
         self.input = SerialInput(
             settings.port,
             settings.setup,
@@ -129,6 +137,21 @@ class Service:
 
     def _chunk(self, data: bytes, t: float) -> None:
         self._dispatch(self.pipeline.feed(data, t), t)
+        self._last_chunk = t
+        self._arm_poll(t + self._poll_after)
+
+    def _arm_poll(self, when: float) -> None:
+        # loop.time() is time.monotonic(), the clock of the receive times.
+        if self._poll_timer is not None:
+            self._poll_timer.cancel()
+        self._poll_timer = asyncio.get_running_loop().call_at(when, self._poll)
+
+    def _poll(self) -> None:
+        now = time.monotonic()
+        self._dispatch(self.pipeline.poll(now), None)
+        # Past the silence timeout the link is being reopened: nothing is due at frame rate.
+        quiet = now - self._last_chunk > self.settings.silence_timeout_s
+        self._arm_poll(now + (_IDLE_POLL_S if quiet else self._poll_period))
 
     def _dispatch(self, messages: list[Message], t: float | None) -> None:
         for m in messages:
@@ -181,7 +204,6 @@ class Service:
         self.notifier.ready(f"streaming from {self.settings.port.path}")
         workers = [
             asyncio.create_task(self.input.run(), name="serial"),
-            asyncio.create_task(self._poll_loop(), name="poll"),
             asyncio.create_task(self._stats_loop(), name="stats"),
         ]
         stopper = asyncio.create_task(self._wait_stop(), name="stop")
@@ -193,6 +215,8 @@ class Service:
                 status = 70  # EX_SOFTWARE: a bug, which systemd's Restart=on-failure handles
         self.notifier.stopping("stopping")
         await self.input.stop()
+        if self._poll_timer is not None:
+            self._poll_timer.cancel()
         for task in workers:
             task.cancel()
         await asyncio.gather(*workers, return_exceptions=True)
@@ -215,14 +239,6 @@ class Service:
             log.warning("%s did not finish in time; dropping what it still held", task.get_name())
             task.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)
-
-    async def _poll_loop(self) -> None:
-        loop = asyncio.get_running_loop()
-        next_t = loop.time()
-        while True:
-            next_t += self._poll_period
-            await asyncio.sleep(max(0.0, next_t - loop.time()))
-            self._dispatch(self.pipeline.poll(time.monotonic()), None)
 
     async def _stats_loop(self) -> None:
         while True:

@@ -15,6 +15,9 @@ from typing import BinaryIO, Protocol
 
 from mocapd.daemon.outqueue import DropOldestQueue
 
+_BATCH_S = 0.02
+"""How long the line writer waits for more frames before a write."""
+
 
 class Sink(Protocol):
     """A destination for the pipeline's messages and the daemon's state."""
@@ -82,6 +85,10 @@ class LineSink:
         loop = asyncio.get_running_loop()
         while True:
             await self._queue.wait()
+            # Gather a few frames per write: a hand-over to the worker thread per frame would
+            # cost more than the frame itself, and 20 ms is nothing for a file or a pipe.
+            if not self._stopping.is_set():
+                await asyncio.sleep(_BATCH_S)
             batch = self._queue.take_all()
             if batch:
                 data = b"".join(self.render(p) for p in batch)
