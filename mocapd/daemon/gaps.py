@@ -220,23 +220,17 @@ class GapPolicy:
         lo = max(lo, self.store.end - self.store.cap)
         return lo, upto
 
-    def interpolate(
-        self, runs: list[Run], upto: int, fn: Interp, state: State, hide_after: bool = False
-    ) -> None:
+    def interpolate(self, runs: list[Run], upto: int, fn: Interp, state: State) -> None:
         """Fill (or predict) exactly the entries of ``runs`` from one window around them all.
 
         The interpolator reads only the context and look-ahead frames next to each gap, so one
-        call for many gaps gives each the values its own window would. ``hide_after``: treat
-        each run's station as missing after the run too, so its prediction uses only the past.
+        call for many gaps gives each the values its own window would.
         """
         st = self.store
         a, b = self.window(runs, upto)
         rows = st.rows(a, b)
         gap = missing(st.state[rows])
         known = ~gap
-        if hide_after:
-            for run in runs:
-                gap[run.lo - a :, run.j] = True
         rot = quat_to_matrix(np.where(known[..., None], st.quat[rows], 1.0))
         pos = np.where(known[..., None], st.pos[rows], np.nan)
         res = fn(pos, rot, gap, self.s.skeleton, self.s.interp)
@@ -270,8 +264,10 @@ class GapPolicy:
         which frames go out."""
         raise NotImplementedError
 
-    def finish(self, t: float) -> list[Release]:
-        raise NotImplementedError
+    def corrections(self, final: bool = False) -> list[Release]:
+        """Frames to send again, corrected; called after the frames of :meth:`step` were
+        encoded, since correcting changes the stored entries."""
+        return []
 
 
 class HoldPolicy(GapPolicy):
@@ -350,10 +346,6 @@ class HoldPolicy(GapPolicy):
         self.sent = b
         return Release(a, b)
 
-    def finish(self, t: float) -> list[Release]:
-        """End of input: fill closed gaps with the context there is; open ones are lost."""
-        return self.step(t, final=True)
-
 
 class PredictPolicy(GapPolicy):
     """Never hold; predict missing entries, correct them when the gap closes."""
@@ -373,29 +365,25 @@ class PredictPolicy(GapPolicy):
             for run in self.open_runs(a, b):
                 if self.fillable(run):
                     todo.append(run)
-                else:
-                    self.settle_lost(run)  # its predictions are corrected to lost below
-            # Each run predicted from its own past only: one run per station per call.
-            while todo:
-                batch: dict[int, Run] = {}
-                rest: list[Run] = []
-                for run in todo:
-                    if run.j in batch:
-                        rest.append(run)
-                    else:
-                        batch[run.j] = run
-                runs = list(batch.values())
-                self.interpolate(runs, b, extrapolate, State.PREDICTED, hide_after=True)
-                for run in runs:
-                    r = st.rows(run.lo, min(run.hi, b))
-                    self.predicted[r, run.j] = st.state[r, run.j] == State.PREDICTED
-                todo = rest
+                    continue
+                if run.lo > st.start and run.lo + self.s.max_gap_frames > a:
+                    # Live, its first max_gap_frames entries went out predicted before it was
+                    # known to be too long (corrected to lost below): the same here.
+                    todo.append(Run(run.j, run.lo, run.lo + self.s.max_gap_frames, False))
+                self.settle_lost(run)
+            # Each run predicted from its own past only: its window ends where the run does (so
+            # it is open there), as it was when its frames went out one by one.
+            for run in todo:
+                self.interpolate([run], min(run.hi, b), extrapolate, State.PREDICTED)
+                r = st.rows(run.lo, min(run.hi, b))
+                self.predicted[r, run.j] = st.state[r, run.j] == State.PREDICTED
             self.count(a, b)
             self.sent = b
             out.append(Release(a, b))
-        if self.open_predictions:
-            out.extend(self._correct(final))
         return out
+
+    def corrections(self, final: bool = False) -> list[Release]:
+        return self._correct(final) if self.open_predictions else []
 
     def idle(self) -> bool:
         return self.sent == self.store.end and not self.open_predictions
@@ -443,9 +431,6 @@ class PredictPolicy(GapPolicy):
         merged = _merge(out)
         self.stats["corrections"] += sum(m.b - m.a for m in merged)
         return merged
-
-    def finish(self, t: float) -> list[Release]:
-        return self.step(t, final=True)
 
 
 def _merge(releases: list[Release]) -> list[Release]:

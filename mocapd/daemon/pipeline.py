@@ -120,13 +120,13 @@ class Pipeline:
         out = self._after_reset(t)
         if self.assembler.overdue(t):
             out += self._process(self.assembler.flush(t), t)
-        out += self._encode(self.policy.step(t))
+        out += self._step(t)
         return out
 
     def finish(self, t: float) -> list[Message]:
         """End of input: everything still held goes out (open gaps as lost)."""
         out = self._process(self.assembler.flush(t), t)
-        out += self._encode(self.policy.finish(t))
+        out += self._step(t, final=True)
         return out
 
     def device_reset(self) -> None:
@@ -157,7 +157,7 @@ class Pipeline:
         if not self._reset_pending:
             return []
         self._reset_pending = False
-        out = self._encode(self.policy.finish(t))
+        out = self._step(t, final=True)
         self.store.restart(self.store.end)
         self.policy.restart()
         return out
@@ -167,16 +167,21 @@ class Pipeline:
         piece = self.store.cap // 4
         for blk in blocks:
             if blk.restart:
-                out += self._encode(self.policy.finish(t))
+                out += self._step(t, final=True)
                 self.store.restart(int(blk.seq[0]))
                 self.policy.restart()
             for a in range(0, blk.n, piece):
                 part = _slice(blk, a, a + piece) if blk.n > piece else blk
                 room = self.store.cap - piece - (self.store.end - self.policy.sent)
                 if room < part.n:  # never overwrite held frames: give up holding them
-                    out += self._encode(self.policy.finish(t))
+                    out += self._step(t, final=True)
                 self.store.append(part)
-                out += self._encode(self.policy.step(t))
+                out += self._step(t)
+        return out
+
+    def _step(self, t: float, final: bool = False) -> list[Message]:
+        out = self._encode(self.policy.step(t, final))
+        out += self._encode(self.policy.corrections(final))
         return out
 
     def _encode(self, releases: list[Release]) -> list[Message]:

@@ -14,6 +14,7 @@ from mocapd.daemon.gaps import (
     GapSettings,
     HoldPolicy,
     PredictPolicy,
+    Release,
     store_capacity,
 )
 from mocapd.drivers.motion import generated_arm
@@ -84,23 +85,26 @@ class Harness:
         return self.step(t)
 
     def step(self, t: float, final: bool = False) -> list[Out]:
-        new: list[Out] = []
-        st = self.store
-        for r in self.policy.step(t, final=final):
-            for s in range(r.a, r.b):
-                k = s % st.cap
-                new.append(
-                    Out(
-                        "correction" if r.correction else "frame",
-                        s,
-                        st.state[k].copy(),
-                        st.reason[k].copy(),
-                        st.pos[k].copy(),
-                        st.quat[k].copy(),
-                    )
-                )
+        # As the pipeline does: a step's frames are taken before corrections change the store.
+        new = self._copy(self.policy.step(t, final=final))
+        new += self._copy(self.policy.corrections(final))
         self.out += new
         return new
+
+    def _copy(self, releases: list[Release]) -> list[Out]:
+        st = self.store
+        return [
+            Out(
+                "correction" if r.correction else "frame",
+                s,
+                st.state[s % st.cap].copy(),
+                st.reason[s % st.cap].copy(),
+                st.pos[s % st.cap].copy(),
+                st.quat[s % st.cap].copy(),
+            )
+            for r in releases
+            for s in range(r.a, r.b)
+        ]
 
     def run(self, per_push: int = 1) -> None:
         while self.fed < self.missing.shape[0]:

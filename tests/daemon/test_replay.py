@@ -1,0 +1,174 @@
+"""Golden replays (as gpsd's gpsfake .chk files) and the replay / check-config / plot commands."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+GOLDEN = REPO / "tests" / "golden"
+TOLERANCE = 1e-6
+"""Numbers may differ by float noise only; a real change of output regenerates the goldens."""
+
+
+def _goldens() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("make_goldens", GOLDEN / "make_goldens.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["make_goldens"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+G = _goldens()
+CASES = {c.name: c for c in G.CASES}
+
+
+def mocapd(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "mocapd", *args],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        timeout=120,
+    )
+
+
+def same(got: Any, want: Any, where: str) -> None:
+    """Equal JSON values, numbers to TOLERANCE."""
+    if isinstance(want, float) or isinstance(got, float):
+        assert isinstance(got, int | float) and abs(got - want) <= TOLERANCE, (where, got, want)
+    elif isinstance(want, dict):
+        assert isinstance(got, dict) and got.keys() == want.keys(), (where, got, want)
+        for k in want:
+            same(got[k], want[k], f"{where}.{k}")
+    elif isinstance(want, list):
+        assert isinstance(got, list) and len(got) == len(want), (where, got, want)
+        for i, (g, w) in enumerate(zip(got, want, strict=True)):
+            same(g, w, f"{where}[{i}]")
+    else:
+        assert got == want, (where, got, want)
+
+
+def compare(lines: list[bytes], golden: Path) -> None:
+    want = golden.read_bytes().splitlines()
+    assert len(lines) == len(want), f"{golden.name}: {len(lines)} messages, golden {len(want)}"
+    for n, (g, w) in enumerate(zip(lines, want, strict=True), 1):
+        same(json.loads(g), json.loads(w), f"{golden.name}:{n}")
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_golden_replay_matches(name: str) -> None:
+    case = CASES[name]
+    lines = G.expected_output(G.capture_path(case), case.config)
+    compare(lines, GOLDEN / f"{name}.jsonl")
+
+
+def test_golden_replay_through_the_command() -> None:
+    case = CASES["liberty-3st-hold"]
+    r = mocapd(
+        "replay", str(G.capture_path(case)), "-c", str(GOLDEN / f"{case.name}.yaml"), "-o", "-"
+    )
+    assert r.returncode == 0, r.stderr
+    compare(r.stdout.encode().splitlines(), GOLDEN / f"{case.name}.jsonl")
+    assert "replay: 384 frames" in r.stderr  # the summary, on stderr
+
+
+def final_entries(path: Path) -> dict[tuple[int, int], dict[str, Any]]:
+    """(seq, station) -> entry, each frame as last published (corrections applied)."""
+    out: dict[tuple[int, int], dict[str, Any]] = {}
+    for line in path.read_bytes().splitlines():
+        frame = json.loads(line)
+        for e in frame["stations"]:
+            out[frame["seq"], e["id"]] = e
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_goldens_contain_exactly_the_faults_their_captures_were_made_with(name: str) -> None:
+    """An oracle independent of the pipeline: the faults written into the bytes."""
+    case = CASES[name]
+    f = case.faults
+    expect = {k: "dropped" for k in f.drop} | {k: "corrupt" for k in f.corrupt}
+    expect |= {k: "device_error" for k in f.device_error}
+    if "stale: false" not in case.config:
+        expect |= {k: "stale" for k in f.stale}
+    entries = final_entries(GOLDEN / f"{name}.jsonl")
+    odd = {k: (e["state"], e.get("reason")) for k, e in entries.items() if e["state"] != "measured"}
+    assert {k: r for k, (_, r) in odd.items()} == expect
+    max_gap = 30 if "max_gap_frames: 30" in case.config else 20
+    for (seq, st), reason in expect.items():
+        run = sum(1 for k in range(seq - 60, seq + 60) if (k, st) in expect)
+        state = entries[seq, st]["state"]
+        assert state == ("lost" if run > max_gap else "filled"), (seq, st, reason, state)
+
+
+def test_predict_golden_predicts_then_corrects() -> None:
+    lines = (GOLDEN / "liberty-3st-predict.jsonl").read_bytes().splitlines()
+    seen: dict[int, str] = {}
+    for line in lines:
+        frame = json.loads(line)
+        states = {e["state"] for e in frame["stations"]}
+        if frame.get("correction"):
+            assert seen[frame["seq"]] == "frame" and "predicted" not in states
+            seen[frame["seq"]] = "corrected"
+        else:
+            assert frame["seq"] not in seen  # every frame once, before its correction
+            seen[frame["seq"]] = "frame"
+    predicted = {json.loads(x)["seq"] for x in lines if b'"predicted"' in x}
+    corrected = {s for s, v in seen.items() if v == "corrected"}
+    assert predicted and predicted <= corrected
+
+
+def test_check_config_ok_and_errors(tmp_path: Path) -> None:
+    r = mocapd("check-config", "-c", str(GOLDEN / "liberty-3st-hold.yaml"))
+    assert r.returncode == 0 and "ok" in r.stdout and "liberty" in r.stdout
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("tracker: {driver: liberty, rate_hz: 0}\n")
+    r = mocapd("check-config", "-c", str(bad))
+    assert r.returncode == 2 and f"{bad}: tracker.rate_hz: must be positive" in r.stderr
+    missing_secret = tmp_path / "secret.yaml"
+    missing_secret.write_text(
+        "tracker: {driver: liberty}\nmqtt: {username: u, password_file: /nonexistent/pw}\n"
+    )
+    r = mocapd("check-config", "-c", str(missing_secret))
+    assert r.returncode == 2 and "mqtt.password_file" in r.stderr
+
+
+def test_replay_exit_codes(tmp_path: Path) -> None:
+    cfg = str(GOLDEN / "liberty-3st-hold.yaml")
+    r = mocapd("replay", str(tmp_path / "absent.mcap"), "-c", cfg, "-o", "-")
+    assert r.returncode == 1 and "absent.mcap" in r.stderr
+    r = mocapd(
+        "replay",
+        str(G.capture_path(CASES["liberty-3st-hold"])),
+        "-c",
+        str(tmp_path / "absent.yaml"),
+    )
+    assert r.returncode == 2 and "absent.yaml" in r.stderr
+    r = mocapd("replay")
+    assert r.returncode == 2  # argparse usage error
+
+
+def test_plot_draws_a_png_and_marks_spans(tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    import numpy as np
+
+    from mocapd.daemon.cmd_plot import spans
+
+    out = tmp_path / "run.png"
+    r = mocapd("plot", str(GOLDEN / "liberty-3st-predict.jsonl"), "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    states = np.array(["measured", "filled", "filled", "measured", "lost", "filled"])
+    assert spans(states, "filled") == [(1, 3), (5, 6)]
+    assert spans(states, "lost") == [(4, 5)]
+    r = mocapd("plot", str(tmp_path / "none.jsonl"), "-o", str(out))
+    assert r.returncode == 1
