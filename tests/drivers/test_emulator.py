@@ -381,3 +381,23 @@ def test_shared_bvh_plays_as_a_liberty(shared_data: Path) -> None:
     for i, rec in enumerate(records):
         assert isinstance(rec, Record)
         assert rec.position == tuple(f32(v) for v in motion.positions[frame.motion_frame, i])
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--driver", "patriot", "--stations", "1,2,3"], "--stations: 3 is outside 1..2"),
+        (["--driver", "liberty", "--fault", "stall=x"], "--fault stall=x:"),
+        (["--driver", "liberty", "--model", "patriot"], "not a liberty model"),
+        (["--driver", "flock", "--motion", "missing.bvh"], "missing.bvh"),
+    ],
+)
+def test_bad_emulate_options_fail_before_a_pty_is_made(
+    argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from mocapd.cli import main
+
+    assert main(["emulate", *argv]) == 2
+    out, err = capsys.readouterr()
+    assert out == ""
+    assert message in err

@@ -9,6 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
+from mocapd.drivers.base import DeviceSettings
 from mocapd.drivers.emulator.device import MotionSamples
 from mocapd.drivers.emulator.faults import FaultInjector, parse_faults
 from mocapd.drivers.emulator.models import emulated_drivers, make_device
@@ -68,6 +69,10 @@ def main(args: argparse.Namespace) -> int:
         stations = _stations(args.stations)
         spec = parse_faults(args.fault)
         driver = get_driver(args.driver)
+        settings = DeviceSettings(stations=stations, model=args.model)
+        for problem in driver.validate(settings):
+            if problem.startswith("stations"):
+                raise ValueError(f"--{problem}")
         rate = args.rate or driver.default_rate_hz
         if args.motion == "generated":
             seconds = args.duration or GENERATED_SECONDS
