@@ -1,0 +1,40 @@
+"""The driver registry: names, lookup errors, the Driver protocol's promises for each driver."""
+
+from __future__ import annotations
+
+import pytest
+
+from mocapd.drivers.base import DeviceSettings
+from mocapd.drivers.registry import driver_names, get_driver
+
+DEFAULTS = {
+    "liberty": DeviceSettings(stations=(1, 2), output=(2, 7, 8, 9, 0)),
+    "patriot": DeviceSettings(stations=(1, 2), output=(2, 4, 1)),
+    "fastrak": DeviceSettings(stations=(1, 2), output=(2, 11, 0)),
+    "flock": DeviceSettings(stations=(1, 2)),
+}
+
+
+def test_names() -> None:
+    assert driver_names() == ["fastrak", "flock", "liberty", "patriot"]
+
+
+def test_unknown_driver_names_the_known_ones() -> None:
+    with pytest.raises(KeyError, match="known: fastrak, flock, liberty, patriot"):
+        get_driver("isotrak")
+
+
+@pytest.mark.parametrize("name", sorted(DEFAULTS))
+def test_each_driver_is_consistent(name: str) -> None:
+    driver = get_driver(name)
+    settings = DEFAULTS[name]
+    assert driver.name == name
+    assert driver.validate(settings) == []
+    assert driver.models and driver.default_baud > 0 and driver.default_rate_hz > 0
+    steps = driver.setup(settings)
+    assert steps[-1].expect is None  # the start command; nothing to wait for
+    assert any(s.expect is not None for s in steps)  # the set-up is verified
+    assert driver.stop(settings)
+    assert driver.position_unit(settings) in ("cm", "in")
+    assert driver.has_frame_count == (name in ("liberty", "patriot"))
+    assert driver.validate(DeviceSettings(stations=()))[-1] == "stations: none given"
