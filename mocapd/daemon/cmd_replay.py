@@ -29,7 +29,7 @@ vanish, small enough for smooth progress and bounded memory."""
 PROGRESS_INTERVAL_S = 0.5
 """Wall time between progress lines: readable, and no cost to speak of."""
 MQTT_CONNECT_TIMEOUT_S = 10.0
-"""How long a replay to MQTT waits for the broker before giving up (exit 1)."""
+"""How long a replay to MQTT waits for the broker's answer before giving up (exit 1)."""
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -250,7 +250,8 @@ async def _to_mqtt(run: ReplayRun, config: Config, realtime: bool, progress: Pro
     task = asyncio.create_task(sink.run())
     deadline = time.monotonic() + MQTT_CONNECT_TIMEOUT_S
     while not sink.connected:
-        if time.monotonic() > deadline or task.done():
+        # A replay is a batch job: a broker that refuses the first connection is an error.
+        if time.monotonic() > deadline or task.done() or sink.last_error is not None:
             sink.stop()
             await asyncio.wait_for(task, timeout=5.0)
             return _fail(
@@ -269,13 +270,18 @@ async def _to_mqtt(run: ReplayRun, config: Config, realtime: bool, progress: Pro
             sink.publish_frame(m.payload)
         await asyncio.sleep(0)
 
-    for i in range(run.n_chunks):
-        t_rel = run.chunks[i][0] - run.t0
-        wait = _pace(realtime, t_rel, start)
-        if wait:
-            await asyncio.sleep(wait)
-        await emit(run.step(i))
-        progress.update(i, t_rel)
+    if realtime:
+        for i in range(run.n_chunks):
+            t_rel = run.chunks[i][0] - run.t0
+            wait = _pace(realtime, t_rel, start)
+            if wait:
+                await asyncio.sleep(wait)
+            await emit(run.step(i))
+            progress.update(i, t_rel)
+    else:
+        for done, msgs in run.batches():
+            await emit(msgs)
+            progress.update(done, run.chunks[done - 1][0] - run.t0 if done else 0.0)
     await emit(run.finish())
     sink.stop()
     await task

@@ -6,6 +6,7 @@ import importlib.util
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -79,6 +80,35 @@ def test_golden_replay_through_the_command() -> None:
     assert r.returncode == 0, r.stderr
     compare(r.stdout.encode().splitlines(), GOLDEN / f"{case.name}.jsonl")
     assert "replay: 384 frames" in r.stderr  # the summary, on stderr
+
+
+def test_replay_to_mqtt_when_the_config_has_a_broker_and_no_output(
+    tmp_path: Path, broker: Any, subscribe: Any
+) -> None:
+    case = CASES["liberty-3st-hold"]
+    cfg = tmp_path / "mqtt.yaml"
+    cfg.write_text(case.config + f"mqtt: {{host: 127.0.0.1, port: {broker.port}}}\n")
+    sub = subscribe(["mocap/golden/#"])
+    r = mocapd("replay", str(G.capture_path(case)), "-c", str(cfg), "-q")
+    assert r.returncode == 0, r.stderr
+    want = (GOLDEN / f"{case.name}.jsonl").read_bytes().splitlines()
+    deadline = time.monotonic() + 10
+    while len(sub.payloads("/frames")) < len(want) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    compare(sub.payloads("/frames"), GOLDEN / f"{case.name}.jsonl")
+
+
+def test_replay_to_an_absent_broker_fails_with_exit_1(tmp_path: Path) -> None:
+    import socket
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    case = CASES["fastrak-2st-raw"]
+    cfg = tmp_path / "mqtt.yaml"
+    cfg.write_text(case.config + f"mqtt: {{host: 127.0.0.1, port: {port}}}\n")
+    r = mocapd("replay", str(G.capture_path(case)), "-c", str(cfg), "-q")
+    assert r.returncode == 1 and "MQTT broker" in r.stderr
 
 
 def final_entries(path: Path) -> dict[tuple[int, int], dict[str, Any]]:
