@@ -36,7 +36,11 @@ class Broker:
     def __init__(self, workdir: Path) -> None:
         self.port = free_port()
         self.conf = workdir / "mosquitto.conf"
-        self.conf.write_text(f"listener {self.port} 127.0.0.1\nallow_anonymous true\n")
+        # Without set_tcp_nodelay, Nagle on the broker side meets the subscriber's delayed ACKs
+        # and frames wait tens of milliseconds: the setting a low-latency deployment wants.
+        self.conf.write_text(
+            f"listener {self.port} 127.0.0.1\nallow_anonymous true\nset_tcp_nodelay true\n"
+        )
         self.proc: subprocess.Popen[bytes] | None = None
 
     def start(self) -> None:
@@ -64,7 +68,9 @@ def mocapd(*args: str, **kw: object) -> subprocess.Popen[bytes]:
     return subprocess.Popen([sys.executable, "-m", "mocapd", *args], **kw)  # type: ignore[call-overload,no-any-return]
 
 
-def start_emulator(stations: int, rate: float, seed: int = 0) -> tuple[subprocess.Popen[bytes], str]:
+def start_emulator(
+    stations: int, rate: float, seed: int = 0
+) -> tuple[subprocess.Popen[bytes], str]:
     """A looping emulated LIBERTY with ``stations`` sensors; returns it and its pty path."""
     proc = mocapd(
         "emulate", "--driver", "liberty", "--motion", "generated", "--loop",
