@@ -190,15 +190,17 @@ class Encoder:
         pieces.append(np.broadcast_to(self._close, (*shape, 1)))
         pieces.append(self._error_field(b.error))
         pieces.append(np.broadcast_to(self._tail, (*shape, 1)))
-        entries = np.concatenate(pieces, axis=2)
+        width = sum(piece.shape[2] for piece in pieces)
+        rows = np.empty((n, n_s * width + self._frame_end.size), dtype=np.uint8)
+        rows[:, n_s * width :] = self._frame_end
+        entries = rows[:, : n_s * width].reshape(n, n_s, width)
+        np.concatenate(pieces, axis=2, out=entries)
         lost = state == State.LOST
         if lost.any():  # a lost entry carries no numbers
             p = prefix.shape[2]
             entries[lost, p : p + self._body_len] = 0
-        rows = np.concatenate(
-            [entries.reshape(n, -1), np.broadcast_to(self._frame_end, (n, 3))], axis=1
-        ).ravel()
-        squeezed = rows[rows != 0].tobytes().split(b"\n")
+        # bytes.translate deletes the padding in one C pass, faster than a boolean mask.
+        squeezed = rows.tobytes().translate(None, b"\0").split(b"\n")
         corr = ',"correction":true' if correction else ""
         head = '{"v":%d,"seq":%d,"time":%.*f%s,"stations":['
         out: list[bytes] = []
