@@ -81,6 +81,7 @@ class Pipeline:
         self.policy: GapPolicy = policy(self.store, self.gap_settings)
         self.encoder = Encoder(t.stations, t.units)
         self._reset_pending = False
+        self._before_reset: list[Block] = []
         self._out = {"messages": 0, "frames_out": 0, "corrections_out": 0, "device_resets": 0}
 
     def _record_fault(self, record: Record) -> str | None:
@@ -130,13 +131,16 @@ class Pipeline:
         return out
 
     def device_reset(self) -> None:
-        """The port was reopened: partial records and frames are dropped, numbering restarts.
+        """The port was reopened: bytes of a partial record are dropped, numbering restarts.
 
-        Frames held for a gap go out (the gap as lost) with the next :meth:`feed` or
-        :meth:`poll`, since this call returns nothing.
+        Frames held for a gap, and a frame missing only its last stations, go out (the gap as
+        lost) with the next :meth:`feed` or :meth:`poll`, since this call returns nothing.
         """
         self.decoder = self.driver.decoder(self.device_settings)
-        self.assembler.reset()
+        a = self.assembler
+        # A frame missing only its last stations is kept: they will not come after a reset.
+        self._before_reset = a.flush(float(a.pending_t[-1])) if a.pending else []
+        a.reset()
         self._reset_pending = True
         self._out["device_resets"] += 1
 
@@ -157,7 +161,9 @@ class Pipeline:
         if not self._reset_pending:
             return []
         self._reset_pending = False
-        out = self._step(t, final=True)
+        out = self._process(self._before_reset, t)
+        self._before_reset = []
+        out += self._step(t, final=True)
         self.store.restart(self.store.end)
         self.policy.restart()
         return out
