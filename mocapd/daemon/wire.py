@@ -158,13 +158,26 @@ class Encoder:
         for j, row in enumerate(prefixes):
             for code, p in enumerate(row):
                 self._prefix[j, code, : len(p)] = np.frombuffer(p, dtype=np.uint8)
-        # The rest of an entry: a label before each number, then the error field, then '}'.
+        # An entry: the prefix, a label before each number cell, ']', room for the error
+        # field, '}'. The constant bytes live in one template row; cells go in by index.
         labels = [',"pos":[', ",", ",", '],"euler":[', ",", ",", '],"quat":[', ",", ",", ","]
-        self._labels = [_ascii(lab) for lab in labels]
-        self._body_len = sum(lab.size for lab in self._labels) + _CELL * len(labels) + 1
+        parts: list[U8] = [np.zeros(width, dtype=np.uint8)]
+        cell_idx: list[NDArray[np.intp]] = []
+        pos = width
+        for lab in labels:
+            parts.append(_ascii(lab))
+            pos += len(lab)
+            cell_idx.append(np.arange(pos, pos + _CELL))
+            parts.append(np.zeros(_CELL, dtype=np.uint8))
+            pos += _CELL
+        parts.append(_ascii("]"))
+        self._body = slice(width, pos + 1)
         self._err_label = _ascii(',"error":')
-        self._close = _ascii("]")
-        self._tail = _ascii("}")
+        self._err = slice(pos + 1, pos + 1 + self._err_label.size + 8)
+        parts += [np.zeros(self._err.stop - self._err.start, dtype=np.uint8), _ascii("}")]
+        self._template = np.concatenate(parts)
+        self._cells = np.concatenate(cell_idx)
+        self._columns = np.arange(n_s)[None, :]
         self._frame_end = _ascii("]}\n")
 
     def encode(self, b: Batch, correction: bool = False) -> list[bytes]:
@@ -173,32 +186,28 @@ class Encoder:
         if n == 0:
             return []
         nums = np.concatenate([b.pos, b.euler, b.quat], axis=2)  # (N, S, 10)
-        state = b.state.copy()
-        bad = ~(np.abs(nums) < _LIMIT).all(axis=2) & (state != State.LOST)
-        if bad.any():
-            # Not finite or not printable: never invent a number, say the entry is lost.
-            state[bad] = State.LOST
-        nums = np.where((state == State.LOST)[..., None], 0.0, nums)  # printable placeholders
-        cells = format_numbers(nums, self._decimals)  # (N, S, 10, 16)
-        code = state.astype(np.int64) * len(Reason) + b.reason
-        prefix = self._prefix[np.arange(n_s)[None, :], code]  # (N, S, P)
-        shape = (n, n_s)
-        pieces: list[U8] = [prefix]
-        for k, lab in enumerate(self._labels):
-            pieces.append(np.broadcast_to(lab, (*shape, lab.size)))
-            pieces.append(cells[:, :, k])
-        pieces.append(np.broadcast_to(self._close, (*shape, 1)))
-        pieces.append(self._error_field(b.error))
-        pieces.append(np.broadcast_to(self._tail, (*shape, 1)))
-        width = sum(piece.shape[2] for piece in pieces)
-        rows = np.empty((n, n_s * width + self._frame_end.size), dtype=np.uint8)
-        rows[:, n_s * width :] = self._frame_end
-        entries = rows[:, : n_s * width].reshape(n, n_s, width)
-        np.concatenate(pieces, axis=2, out=entries)
-        lost = state == State.LOST
+        lost = (b.state == _LOST) | ~(np.abs(nums) < _LIMIT).all(axis=2)
+        # Not finite or not printable: never invent a number, the entry goes out lost.
+        state = np.where(lost, np.int8(_LOST), b.state)
+        nums[lost] = 0.0  # printable placeholders, blanked below
+        w = self._template.size
+        rows = np.empty((n, n_s * w + self._frame_end.size), dtype=np.uint8)
+        rows[:, n_s * w :] = self._frame_end
+        ent = rows[:, : n_s * w].reshape(n, n_s, w)
+        ent[:] = self._template
+        ent[..., : self._body.start] = self._prefix[self._columns, state * _N_REASONS + b.reason]
+        ent[..., self._cells] = format_numbers(nums, self._decimals).reshape(n, n_s, -1)
         if lost.any():  # a lost entry carries no numbers
-            p = prefix.shape[2]
-            entries[lost, p : p + self._body_len] = 0
+            ent[lost, self._body] = 0
+        flagged = b.error != 0
+        if flagged.any():
+            lab = self._err_label.size
+            field = np.empty((int(flagged.sum()), lab + 8), dtype=np.uint8)
+            field[:, :lab] = self._err_label
+            # Device error codes are a byte or a 16-bit status word: five digits hold them.
+            digits = _INT_WORD[np.clip(b.error[flagged], 0, 10**_INT_DIGITS - 1)]
+            field[:, lab:] = digits.astype("<u8").view(np.uint8).reshape(-1, 8)
+            ent[flagged, self._err] = field
         # bytes.translate deletes the padding in one C pass, faster than a boolean mask.
         squeezed = rows.tobytes().translate(None, b"\0").split(b"\n")
         corr = ',"correction":true' if correction else ""
@@ -208,20 +217,9 @@ class Encoder:
             out.append((head % (VERSION, seq, TIME_DECIMALS, t, corr)).encode() + body_bytes)
         return out
 
-    def _error_field(self, error: IntArray) -> U8:
-        """(N, S, L) ',"error":N' where the device flagged the entry, padding elsewhere."""
-        n, n_s = error.shape
-        flagged = error != 0
-        if not flagged.any():
-            return np.zeros((n, n_s, 0), dtype=np.uint8)
-        lab = self._err_label
-        out = np.empty((n, n_s, lab.size + 8), dtype=np.uint8)
-        out[..., : lab.size] = lab
-        # Device error codes are a byte or a 16-bit status word: five digits hold them.
-        digits = _INT_WORD[np.clip(error, 0, 10**_INT_DIGITS - 1)]
-        out[..., lab.size :] = digits.astype("<u8").view(np.uint8).reshape(n, n_s, 8)
-        out[~flagged] = 0
-        return out
+
+_LOST = int(State.LOST)
+_N_REASONS = len(Reason)
 
 
 # --- reading frames back (plot, tests, goldens) ---------------------------------------------
