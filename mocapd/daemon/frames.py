@@ -157,12 +157,16 @@ class TimingModel:
 _ERROR = attrgetter("error")
 _STATION = attrgetter("station")
 _REASON_STAT = {
-    Reason.DROPPED: "dropped",
-    Reason.CORRUPT: "corrupt",
-    Reason.STALE: "stale",
-    Reason.GLITCH: "glitch",
-    Reason.DEVICE_ERROR: "device_error",
+    int(Reason.DROPPED): "dropped",
+    int(Reason.CORRUPT): "corrupt",
+    int(Reason.STALE): "stale",
+    int(Reason.GLITCH): "glitch",
+    int(Reason.DEVICE_ERROR): "device_error",
 }
+# Plain ints for the per-batch code: an enum member lookup costs microseconds in 3.11.
+_MEASURED, _LOST = int(State.MEASURED), int(State.LOST)
+_NONE, _DROPPED, _CORRUPT = int(Reason.NONE), int(Reason.DROPPED), int(Reason.CORRUPT)
+_STALE, _DEVICE_ERROR = int(Reason.STALE), int(Reason.DEVICE_ERROR)
 
 
 class FrameAssembler:
@@ -333,11 +337,12 @@ class FrameAssembler:
         self.stats["records"] += len(recs)
         g_f, g_c = fidx[good], cols[good]
 
-        state = np.full((n_f, self.n_st), State.LOST, dtype=np.int8)
-        reason = np.full((n_f, self.n_st), Reason.DROPPED, dtype=np.int8)
-        state[g_f, g_c] = State.MEASURED
-        reason[g_f, g_c] = Reason.NONE
-        reason[fidx[~good], cols[~good]] = Reason.CORRUPT
+        state = np.full((n_f, self.n_st), _LOST, dtype=np.int8)
+        reason = np.full((n_f, self.n_st), _DROPPED, dtype=np.int8)
+        state[g_f, g_c] = _MEASURED
+        reason[g_f, g_c] = _NONE
+        if not good.all():
+            reason[fidx[~good], cols[~good]] = _CORRUPT
         rawf = np.full((n_f, self.n_st, 10), np.nan)
         rawf[g_f, g_c] = _values(recs)
         error = np.zeros((n_f, self.n_st), dtype=np.int64)
@@ -345,8 +350,8 @@ class FrameAssembler:
         for i in np.flatnonzero(errs):
             if self.record_fault(recs[i]) is not None:
                 error[g_f[i], g_c[i]] = errs[i]
-                state[g_f[i], g_c[i]] = State.LOST
-                reason[g_f[i], g_c[i]] = Reason.DEVICE_ERROR
+                state[g_f[i], g_c[i]] = _LOST
+                reason[g_f[i], g_c[i]] = _DEVICE_ERROR
         self._mark_stale(rawf, state, reason)
         pos, euler, quat = self._convert(rawf)
 
@@ -430,10 +435,14 @@ class FrameAssembler:
             base = None
         if self.next_seq is None:
             restart[0] = True
-        seq = np.empty(n_f, dtype=np.int64)
-        cuts = [*np.flatnonzero(restart), n_f]
-        if cuts[0] != 0:
-            cuts.insert(0, 0)
+        if not restart.any():  # the steady state: no per-segment work
+            seq = int(self.next_seq or 0) - 1 + np.cumsum(step)
+            cuts = []
+        else:
+            seq = np.empty(n_f, dtype=np.int64)
+            cuts = [*np.flatnonzero(restart), n_f]
+            if cuts[0] != 0:
+                cuts.insert(0, 0)
         for a, b in itertools.pairwise(cuts):
             if restart[a]:
                 first = int(base[a]) if base is not None else int(self.next_seq or 0)
@@ -459,9 +468,10 @@ class FrameAssembler:
         if not self.s.stale:
             return
         same = (rawf.view(np.int64) == prev.view(np.int64)).all(axis=2)
-        same &= ~np.isnan(prev[:, :, 0]) & (state == State.MEASURED)
-        state[same] = State.LOST
-        reason[same] = Reason.STALE
+        same &= ~np.isnan(prev[:, :, 0]) & (state == _MEASURED)
+        if same.any():
+            state[same] = _LOST
+            reason[same] = _STALE
 
     def _convert(self, rawf: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Positions to the published unit; each of Euler and quaternion from the other when the
@@ -498,10 +508,11 @@ class FrameAssembler:
 
     def _count(self, b: Block) -> None:
         self.stats["frames"] += b.n
-        counts = np.bincount(b.reason[b.state == State.LOST], minlength=len(Reason)).tolist()
-        for r in Reason:
-            if r != Reason.NONE:
-                self.stats[_REASON_STAT[r]] += counts[r]
+        lost = b.state == _LOST
+        if lost.any():
+            counts = np.bincount(b.reason[lost], minlength=len(Reason)).tolist()
+            for r, name in _REASON_STAT.items():
+                self.stats[name] += counts[r]
 
 
 def _column(heads: list[Record | None], name: str) -> IntArray:
@@ -602,8 +613,8 @@ def _empty_block(start: int, n: int, n_st: int) -> Block:
         seq=np.arange(start, start + n, dtype=np.int64),
         time=np.zeros(n),
         arrival=np.zeros(n),
-        state=np.full((n, n_st), State.LOST, dtype=np.int8),
-        reason=np.full((n, n_st), Reason.DROPPED, dtype=np.int8),
+        state=np.full((n, n_st), _LOST, dtype=np.int8),
+        reason=np.full((n, n_st), _DROPPED, dtype=np.int8),
         pos=np.full((n, n_st, 3), np.nan),
         euler=np.full((n, n_st, 3), np.nan),
         quat=np.full((n, n_st, 4), np.nan),
