@@ -148,7 +148,9 @@ def _per_station(c: Case) -> Iterator[tuple[int, NDArray[np.intp], NDArray[np.in
         known = np.flatnonzero(~c.missing[:, s])
         before = known[known < gap[0]][-SPLINE_FRAMES:]
         after = known[known > gap[-1]][:SPLINE_FRAMES]
-        yield s, np.concatenate([before, after]), np.flatnonzero(c.missing[:, s])
+        missing = np.flatnonzero(c.missing[:, s])
+        inside = missing[(missing > before[0]) & (missing < after[-1])]
+        yield s, np.concatenate([before, after]), inside
 
 
 def linear_slerp(c: Case) -> tuple[FloatArray, FloatArray | None]:
@@ -196,10 +198,19 @@ class Score:
     pos_sq: list[float] = field(default_factory=list)
     ang: list[float] = field(default_factory=list)
     bone: list[float] = field(default_factory=list)
+    bone_any: list[float] = field(default_factory=list)
     jump: list[float] = field(default_factory=list)
+    unfilled: int = 0
+    scored: int = 0
+
+    def coverage(self) -> float:
+        return 1 - self.unfilled / max(self.scored, 1)
 
     def add(self, c: Case, P: FloatArray, R: FloatArray | None) -> None:
-        m = c.scored
+        # scored entries a method left unfilled count in "filled", not in the errors
+        m = c.scored & np.isfinite(P[..., 0])
+        self.scored += int(c.scored.sum())
+        self.unfilled += int((c.scored & ~m).sum())
         err = np.linalg.norm(P - c.positions, axis=-1)[m] * 10  # mm
         self.pos_sq.extend((err**2).tolist())
         if R is not None:
@@ -208,10 +219,13 @@ class Score:
             self.ang.extend(np.degrees(np.arccos(cos)).tolist())
         for child, parent in c.motion.parents.items():
             ci, pi = c.motion.stations.index(child), c.motion.stations.index(parent)
-            touched = m[:, ci] | m[:, pi]
             L = np.linalg.norm(P[:, ci] - P[:, pi], axis=-1)
             L_true = np.linalg.norm(c.positions[:, ci] - c.positions[:, pi], axis=-1)
-            self.bone.extend((np.abs(L - L_true)[touched] * 10).tolist())
+            err = np.abs(L - L_true) * 10
+            # the child filled: its own segment; and every bone touching a filled entry (also a
+            # measured child's segment to a filled parent, which no method here constrains)
+            self.bone.extend(err[m[:, ci]].tolist())
+            self.bone_any.extend(err[m[:, ci] | m[:, pi]].tolist())
         rate = c.motion.rate_hz
         for s in range(m.shape[1]):
             gap = np.flatnonzero(m[:, s])
@@ -222,11 +236,17 @@ class Score:
                     dv = (P[edge + 1, s] - 2 * P[edge, s] + P[edge - 1, s]) * rate * 10
                     self.jump.append(float(np.linalg.norm(dv)))
 
-    def row(self) -> tuple[float, float, float, float]:
+    def row(self) -> tuple[float, float, float, float, float]:
+        """Position RMSE (mm), mean orientation error (deg), max bone-length error of filled
+        children (mm), RMS bone-length error of every bone touching a fill (mm), mean edge
+        velocity jump (mm/s)."""
         pos = float(np.sqrt(np.mean(self.pos_sq)))
         ang = float(np.mean(self.ang)) if self.ang else float("nan")
-        bone = float(np.sqrt(np.mean(np.square(self.bone)))) if self.bone else float("nan")
-        return pos, ang, bone, float(np.mean(self.jump))
+        bone = float(np.nanmax(self.bone)) if self.bone else float("nan")
+        bone_any = (
+            float(np.sqrt(np.nanmean(np.square(self.bone_any)))) if self.bone_any else float("nan")
+        )
+        return pos, ang, bone, bone_any, float(np.mean(self.jump))
 
 
 def evaluate(
@@ -255,22 +275,25 @@ def _truth(c: Case) -> tuple[FloatArray, FloatArray | None]:
 
 
 def _fmt(v: float) -> str:
-    return "n/a" if not np.isfinite(v) else (f"{v:.2e}" if 0 < abs(v) < 0.01 else f"{v:.2f}")
+    if not np.isfinite(v):
+        return "n/a"
+    return f"{v:.1e}" if 0 < abs(v) < 0.01 else f"{v:.2f}"
 
 
 def full_table(scores: dict[tuple[str, int, str], Score]) -> str:
     lines = [
         "| case | gap | method | position RMSE (mm) | orientation error (deg) "
-        "| bone-length error (mm) | edge velocity jump (mm/s) |",
-        "|---|---:|---|---:|---:|---:|---:|",
+        "| filled-child bone error, max (mm) | bone error near fills, RMS (mm) "
+        "| edge velocity jump (mm/s) | filled |",
+        "|---|---:|---|---:|---:|---:|---:|---:|---:|",
     ]
     for (scenario, n_gap, name), sc in scores.items():
-        pos, ang, bone, jump = sc.row()
+        pos, ang, bone, bone_any, jump = sc.row()
         if name == TRUTH:
-            pos = ang = bone = float("nan")
+            pos = ang = bone = bone_any = float("nan")
         lines.append(
             f"| {scenario} | {n_gap} | {name} | {_fmt(pos)} | {_fmt(ang)} "
-            f"| {_fmt(bone)} | {_fmt(jump)} |"
+            f"| {_fmt(bone)} | {_fmt(bone_any)} | {_fmt(jump)} | {sc.coverage():.0%} |"
         )
     return "\n".join(lines)
 
@@ -290,6 +313,7 @@ def summary_table(scores: dict[tuple[str, int, str], Score], metric: int, title:
 
 SWEEP: dict[str, FillSettings] = {
     "default": FillSettings(),
+    "anchor_frame=parent (paper)": FillSettings(anchor_frame="parent"),
     "paper: quadratic, 1-frame tangents": FillSettings(
         curve="quadratic", twist_curve="quadratic", context_frames=1, velocity_degree=1
     ),
@@ -323,9 +347,9 @@ def plot(path: Path, seed: int) -> None:
     for k, ax in enumerate(axes):
         ax.plot(frames, case.positions[:, 2, k], "k-", lw=2.5, alpha=0.35, label="measured (truth)")
         ax.plot(frames[~gap], case.positions[~gap, 2, k], "k.", ms=4)
-        for name, method in methods.items():
-            P, _ = method(case)
-            ax.plot(frames[gap], P[gap, 2, k], "-", lw=1.4, label=name)
+        for (name, method), style in zip(methods.items(), ("-", "-", "-", ":"), strict=True):
+            P, _ = method(case)  # gapfill dotted: it lies on the spline
+            ax.plot(frames[gap], P[gap, 2, k], style, lw=1.6, label=name)
         ax.axvspan(frames[gap][0] - 0.5, frames[gap][-1] + 0.5, color="0.9", zorder=-1)
         ax.set_title(f"wrist {'xyz'[k]} (cm)")
         ax.set_xlabel("frame (120 Hz)")

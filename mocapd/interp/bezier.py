@@ -55,9 +55,9 @@ def arc_plane(
     e2 = P2 - cos_psi[:, None] * P0
     e2n = np.sqrt(dot(e2, e2))
     psi = np.arctan2(e2n, cos_psi)
-    # the plane is P2's own unless P2 = P0 exactly or P2 is within 1e-9 rad of -P0 (then the
-    # plane, undefined or all noise, comes from the hint)
-    ok = (e2n > 1e-9) | ((cos_psi > 0) & (e2n > 0))
+    # the plane is P2's own (near -P0 it is set by P2's last digits, but it does reach P2)
+    # unless P2 = P0 exactly or P2 = -P0 to rounding: then the hint gives it
+    ok = (e2n > 1e-14) | ((cos_psi > 0) & (e2n > 0))
 
     def plane_from_hint() -> FloatArray:
         hinted = unit(cross(normal_hint, P0))

@@ -13,6 +13,7 @@ and then the skeleton is worked level by level.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 from numpy.typing import NDArray
@@ -51,21 +52,7 @@ def fill_gaps(
     the nominal rate. Values of missing entries are ignored; measured entries never change.
     Runs longer than ``settings.max_gap_frames`` are left NaN.
     """
-    settings = settings or FillSettings()
-    work = _Work.start(positions, rotations, missing, skeleton)
-    runs = work.runs(settings, closed=True)
-    parent = skeleton.parent_index[runs.j]
-    p = np.maximum(parent, 0)
-    waits = (parent >= 0) & (work.missing[runs.start, p] | work.missing[runs.end, p])
-    batches = (
-        [runs] if not waits.any() else [runs.select(np.isin(runs.j, lv)) for lv in skeleton.levels]
-    )
-    for batch in batches:
-        if batch.j.size:
-            local = work.parent_has_pose(batch)
-            vec, rot = interpolate(work.samples(batch, local, settings), settings)
-            work.store(batch, vec, rot, local)
-    return work.result()
+    return _fill(positions, rotations, missing, skeleton, settings or FillSettings(), closed=True)
 
 
 def extrapolate(
@@ -77,17 +64,43 @@ def extrapolate(
 ) -> FillResult:
     """Predict the entries of open runs (missing up to the window's last frame, with a measured
     frame before) from the frames before them: constant velocity of a root's position, constant
-    angular velocity of each pose (a child's in its parent's frame, so its segment length stays
-    exact). Closed runs are left to :func:`fill_gaps` (NaN here)."""
-    settings = settings or FillSettings()
+    angular velocity of each pose (a child's relative to its parent, in the frame
+    ``settings.anchor_frame`` picks, so its segment length stays exact). Closed runs are left to
+    :func:`fill_gaps` (NaN here)."""
+    return _fill(positions, rotations, missing, skeleton, settings or FillSettings(), closed=False)
+
+
+def _fill(
+    positions: FloatArray,
+    rotations: FloatArray,
+    missing: BoolArray,
+    skeleton: Skeleton,
+    settings: FillSettings,
+    *,
+    closed: bool,
+) -> FillResult:
+    """All runs in one batch, unless a child's run starts (or, closed, ends) where its parent is
+    missing: then its parent must be filled first, and the work goes level by level."""
     work = _Work.start(positions, rotations, missing, skeleton)
-    runs = work.runs(settings, closed=False)
-    for level in skeleton.levels:
-        batch = runs.select(np.isin(runs.j, level))
+    runs = work.runs(settings, closed=closed)
+    parent = skeleton.parent_index[runs.j]
+    p = np.maximum(parent, 0)
+    waits = work.missing[runs.start, p]
+    if closed:
+        waits |= work.missing[runs.end, p]
+    batches = [runs]
+    if ((parent >= 0) & waits).any():
+        batches = [runs.select(np.isin(runs.j, level)) for level in skeleton.levels]
+    for batch in batches:
         if batch.j.size:
-            local = work.parent_has_pose(batch)
-            vec, rot = _predict(work.samples(batch, local, settings), batch, settings)
-            work.store(batch, vec, rot, local)
+            local = work.parent_has_pose(batch, closed=closed)
+            oriented = work.parent_oriented(batch, local, settings)
+            samples = work.samples(batch, local, oriented, settings)
+            if closed:
+                vec, rot = interpolate(samples, settings)
+            else:
+                vec, rot = _predict(samples, batch, settings)
+            work.store(batch, vec, rot, local, oriented)
     return work.result()
 
 
@@ -170,16 +183,29 @@ class _Work:
         frames = start[:, None] + 1 + np.minimum(k[None, :], n[:, None] - 1)
         return _Runs(j, start, end, frames, k[None, :] < n[:, None])
 
-    def parent_has_pose(self, runs: _Runs) -> BoolArray:
-        """Whether each run's parent has a pose (measured or filled) at its start and end frames
-        (the last frame of the window for an open run), so the run can be filled locally."""
+    def parent_has_pose(self, runs: _Runs, *, closed: bool) -> BoolArray:
+        """Whether each run's parent has a pose (measured or filled) at its start frame and, for
+        a closed run, its end frame, so the run can be filled locally (an open run's parent is
+        predicted in the same batch or earlier)."""
         parent = self.skeleton.parent_index[runs.j]
         p = np.maximum(parent, 0)
-        end = np.minimum(runs.end, self.P.shape[0] - 1)
-        ok = np.isfinite(self.P[runs.start, p, 0]) & np.isfinite(self.P[end, p, 0])
+        ok = np.isfinite(self.P[runs.start, p, 0])
+        if closed:
+            ok &= np.isfinite(self.P[runs.end, p, 0])
         return np.asarray((parent >= 0) & ok, dtype=bool)
 
-    def samples(self, runs: _Runs, local: BoolArray, settings: FillSettings) -> GapSamples:
+    def parent_oriented(self, runs: _Runs, local: BoolArray, settings: FillSettings) -> BoolArray:
+        """Which local runs use the parent's orientation (the paper's parent frame): all of them,
+        or with ``anchor_frame="world"`` only those whose parent is measured across the gap."""
+        if settings.anchor_frame == "parent":
+            return local
+        parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
+        lost = (self.missing[runs.frames, parent[:, None]] & runs.real).any(axis=1)
+        return np.asarray(local & ~lost, dtype=bool)
+
+    def samples(
+        self, runs: _Runs, local: BoolArray, oriented: BoolArray, settings: FillSettings
+    ) -> GapSamples:
         """The context of each run on both sides: measured for the station, contiguous with the
         gap and, for local runs, with a parent pose; invalid samples repeat the end sample."""
         F = self.P.shape[0]
@@ -202,7 +228,7 @@ class _Work:
         Pc, Rc = P[at], R[at]
         if local.any():
             loc = local[:, None, None]
-            Rp = np.where(loc[..., None, None], R[at_p], np.eye(3))
+            Rp = np.where(oriented[:, None, None, None, None], R[at_p], np.eye(3))
             Pp = np.where(loc[..., None], P[at_p], 0.0)
             RpT = np.swapaxes(Rp, -1, -2)
             Pc = (RpT @ (Pc - Pp)[..., None])[..., 0]
@@ -213,25 +239,30 @@ class _Work:
         trusted = ~self.missing.reshape(-1)[ends]
         return GapSamples(Pc, Rc, ok, local, trusted, steps, t)
 
-    def store(self, runs: _Runs, vec: FloatArray, rot: FloatArray, local: BoolArray) -> None:
+    def store(
+        self, runs: _Runs, vec: FloatArray, rot: FloatArray, local: BoolArray, oriented: BoolArray
+    ) -> None:
         """Write the real gap frames: runs on their own first, then local runs connected to
         their parent's pose, down the tree (a parent filled in this batch is written before)."""
         real = runs.real
-        f = runs.frames[real]
-        j = np.broadcast_to(runs.j[:, None], real.shape)[real]
-        v, r = vec[real], rot[real]
-        order = np.where(local[:, None], self.skeleton.depth[runs.j][:, None] + 1, 0)
-        order = np.broadcast_to(order, real.shape)[real]
+        order = np.where(local, self.skeleton.depth[runs.j] + 1, 0)
+        by_order = np.argsort(order, kind="stable")
+        real = real[by_order]
+        f = runs.frames[by_order][real]
+        j = np.broadcast_to(runs.j[by_order][:, None], real.shape)[real]
+        v, r = vec[by_order][real], rot[by_order][real]
+        turned = np.broadcast_to(oriented[by_order][:, None], real.shape)[real]
+        level = np.broadcast_to(order[by_order][:, None], real.shape)[real]
+        bounds = np.searchsorted(level, np.arange(int(level.max(initial=0)) + 2))
         S = self.P.shape[1]
         P, R, filled = self.P.reshape(-1, 3), self.R.reshape(-1, 3, 3), self.filled.reshape(-1)
-        for d in range(int(order.max(initial=0)) + 1):
-            sel = order == d
-            if not sel.any():
+        for d, (lo, hi) in enumerate(pairwise(bounds)):
+            if lo == hi:
                 continue
-            fs, js, vs, rs = f[sel], j[sel], v[sel], r[sel]
+            fs, js, vs, rs = f[lo:hi], j[lo:hi], v[lo:hi], r[lo:hi]
             if d > 0:
                 at = fs * S + self.skeleton.parent_index[js]  # the parent's entries
-                Rp = R[at]
+                Rp = np.where(turned[lo:hi, None, None], R[at], np.eye(3))
                 vs = P[at] + (Rp @ vs[..., None])[..., 0]
                 rs = Rp @ rs
             good = np.isfinite(vs[:, 0]) & np.isfinite(rs[:, 0, 0])

@@ -27,6 +27,11 @@ class FillSettings:
     twist_curve: Curve = "cubic"
     """Twist about the segment (section 4): ``quadratic`` (the paper: Ay on the quadratic arc,
     speed set by gamma) or ``cubic`` (the twist angle on eq. 4 with the measured twist rates)."""
+    anchor_frame: Literal["parent", "world"] = "world"
+    """Frame of a child whose parent is itself filled somewhere in the child's gap: ``parent``
+    (the paper: the parent sensor's frame, so the parent's orientation error carries into the
+    child) or ``world`` (the transmitter's axes, anchored at the parent's position). Either way
+    the segment keeps its length; a parent measured across the gap always gives its frame."""
     a: float | Auto = "auto"
     """Cubic control-point distance: P1 = P0 + a v0 (v0 per frame; the paper's P0 - P0').
     ``auto``: (n+1)/3 * w0/w1 at the start, (n+1)/3 * w3/w2 at the end: velocity continuity."""
@@ -111,6 +116,8 @@ def _problems(s: FillSettings) -> list[str]:
     for key in ("curve", "twist_curve"):
         if getattr(s, key) not in ("quadratic", "cubic"):
             out.append(f"{key}: {getattr(s, key)!r} is not 'quadratic' or 'cubic'")
+    if s.anchor_frame not in ("parent", "world"):
+        out.append(f"anchor_frame: {s.anchor_frame!r} is not 'parent' or 'world'")
     for key in ("a", "gamma"):
         v = getattr(s, key)
         if v != "auto" and not (_is_number(v) and float(v) > 0):

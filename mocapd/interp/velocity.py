@@ -7,8 +7,8 @@ the measured frames beyond the end; c1 (with the sign of time) is the velocity. 
 and degree 1 this is the paper's difference. Which window and degree suit depends on the device
 (a noise-free 120 Hz capture wants two frames and a parabola, a jittery 100 Hz FASTRAK eight
 frames and a line), so ``auto`` picks them per gap end and per quantity by how well each
-candidate predicts the next measured frame towards the gap from the frames behind it (two
-one-step predictions, anchored one and two frames out).
+candidate predicts the next measured frame towards the gap from the frames behind it (one-step
+predictions anchored one to four frames out, averaged).
 
 The fits are linear in the samples, and the usable samples are always a contiguous run from the
 end, so each (window, degree, number of usable samples) has a fixed filter: the filters are
@@ -31,7 +31,7 @@ BoolArray = NDArray[np.bool_]
 
 AUTO_CANDIDATES = ((2, 2), (4, 1), (8, 1))
 """(window, degree) candidates of ``velocity_degree="auto"``, in order of preference on ties."""
-_SCORE_SHIFTS = (1, 2)
+_SCORE_SHIFTS = (1, 2, 3, 4)
 
 
 def candidates(context_frames: int, degree: int | str) -> tuple[tuple[int, int], ...]:

@@ -22,7 +22,7 @@ ARM = generated_arm(seconds=4.0, rate_hz=120.0, n_stations=6, seed=3)
 SKELETON = Skeleton.from_parents(ARM.stations, ARM.parents)
 CURVES = [
     FillSettings(),
-    FillSettings(curve="quadratic", twist_curve="quadratic"),
+    FillSettings(curve="quadratic", twist_curve="quadratic", anchor_frame="parent"),
     FillSettings(context_frames=1, velocity_degree=1, a=10.0),
 ]
 

@@ -45,6 +45,7 @@ def test_from_mapping_reads_a_config_section() -> None:
         ({"curv": "cubic"}, "curv: unknown setting"),
         ({"curve": "linear"}, "curve: 'linear' is not"),
         ({"twist_curve": 3}, "twist_curve: 3 is not"),
+        ({"anchor_frame": "sensor"}, "anchor_frame: 'sensor' is not 'parent' or 'world'"),
         ({"a": 0}, "a: 0 is not 'auto' or a positive number"),
         ({"a": "fast"}, "a: 'fast' is not"),
         ({"gamma": -1.0}, "gamma: -1.0 is not"),
