@@ -159,15 +159,15 @@ class Encoder:
             for code, p in enumerate(row):
                 self._prefix[j, code, : len(p)] = np.frombuffer(p, dtype=np.uint8)
         # An entry: the prefix, a label before each number cell, ']', room for the error
-        # field, '}'. The constant bytes live in one template row; cells go in by index.
+        # field, '}'. The constant bytes live in one template row; cells are copied in.
         labels = [',"pos":[', ",", ",", '],"euler":[', ",", ",", '],"quat":[', ",", ",", ","]
         parts: list[U8] = [np.zeros(width, dtype=np.uint8)]
-        cell_idx: list[NDArray[np.intp]] = []
+        self._cell_slices: list[slice] = []
         pos = width
         for lab in labels:
             parts.append(_ascii(lab))
             pos += len(lab)
-            cell_idx.append(np.arange(pos, pos + _CELL))
+            self._cell_slices.append(slice(pos, pos + _CELL))
             parts.append(np.zeros(_CELL, dtype=np.uint8))
             pos += _CELL
         parts.append(_ascii("]"))
@@ -176,7 +176,6 @@ class Encoder:
         self._err = slice(pos + 1, pos + 1 + self._err_label.size + 8)
         parts += [np.zeros(self._err.stop - self._err.start, dtype=np.uint8), _ascii("}")]
         self._template = np.concatenate(parts)
-        self._cells = np.concatenate(cell_idx)
         self._columns = np.arange(n_s)[None, :]
         self._frame_end = _ascii("]}\n")
 
@@ -196,7 +195,9 @@ class Encoder:
         ent = rows[:, : n_s * w].reshape(n, n_s, w)
         ent[:] = self._template
         ent[..., : self._body.start] = self._prefix[self._columns, state * _N_REASONS + b.reason]
-        ent[..., self._cells] = format_numbers(nums, self._decimals).reshape(n, n_s, -1)
+        cells = format_numbers(nums, self._decimals)
+        for k, sl in enumerate(self._cell_slices):  # strided copies, not a fancy-index scatter
+            ent[..., sl] = cells[:, :, k]
         if lost.any():  # a lost entry carries no numbers
             ent[lost, self._body] = 0
         flagged = b.error != 0
