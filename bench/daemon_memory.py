@@ -71,9 +71,13 @@ def main() -> None:
         "rss_mb": {
             "peak": round(max(s[1] for s in samples), 2),
             "first_tenth_mean": mean(steady[:n]),
+            "before_outage_mean": mean([s for s in steady if s[2] == "up"][-n:]),
             "last_tenth_mean": mean(steady[-n:]),
             "broker_down_mean": mean([s for s in steady if s[2] == "down"]),
             "broker_down_max": round(max((s[1] for s in steady if s[2] == "down"), default=0), 2),
+            "after_outage_max": round(
+                max((s[1] for s in steady if s[2] == "up again"), default=0), 2
+            ),
         },
         "goal": "peak < 100 MB, flat",
     }, indent=2))  # fmt: skip

@@ -18,7 +18,7 @@ Topics, below ``<base_topic>/<tracker name>``:
 
 A frame that was taken from the queue but not confirmed (the connection broke under it) is put
 back at the front and counted as ``unconfirmed``; so with QoS 1 every frame is either delivered
-or counted as dropped, and only the one frame in flight when the broker vanished may be both.
+or counted as dropped, and only the frames in flight when the broker vanished may be both.
 With QoS 0 the frames written into the socket just before the broker vanished cannot be known.
 """
 
@@ -39,6 +39,8 @@ from mocapd.daemon.outqueue import DropOldestQueue
 
 log = logging.getLogger(__name__)
 
+IN_FLIGHT = 20
+"""Frames published at once (paho's default ``max_inflight_messages`` for QoS 1 and 2)."""
 _MAX_LATENCIES = 100_000
 """Latency samples kept between two statistics messages (bounds memory if nobody asks)."""
 
@@ -120,9 +122,9 @@ class MqttSink:
         """Messages the broker accepted (QoS 0: written to the socket)."""
         self.connects = 0
         self.unconfirmed = 0
-        """Frames whose publish failed with the connection (at most one per outage): the broker
-        may or may not have them. They are sent again, so QoS 1 may deliver them twice, and if
-        the queue overflows before they go out they count as dropped too."""
+        """Frames whose publish failed with the connection (at most the frames in flight, 20):
+        the broker may or may not have them. They are sent again, so QoS 1 may deliver them
+        twice, and if the queue overflows before they go out they count as dropped too."""
         self.last_error: str | None = None
         self._latencies: list[float] = []
 
@@ -247,25 +249,56 @@ class MqttSink:
             self._stats = None
 
     async def _pump(self, client: aiomqtt.Client) -> None:
-        """Send queued messages in order until stopped; on a broker error, keep what is unsent."""
+        """Send queued frames in order until stopped; on a broker error, keep what is unsent."""
         while True:
             await self._queue.wait()
             await self._send_state(client)
             batch = self._queue.take_all()
-            for i, item in enumerate(batch):
-                try:
-                    await client.publish(self.frames_topic, item.payload, qos=self.options.qos)
-                except aiomqtt.MqttError:
-                    self.unconfirmed += 1
-                    for unsent in reversed(batch[i:]):
-                        self._queue.put_back(unsent)
-                    raise
-                self.sent += 1
-                if item.t_received is not None and len(self._latencies) < _MAX_LATENCIES:
-                    self._latencies.append(time.monotonic() - item.t_received)
+            for start in range(0, len(batch), IN_FLIGHT):
+                await self._publish_window(client, batch[start : start + IN_FLIGHT])
+                if len(batch) > start + IN_FLIGHT:
+                    await self._send_state(client)
             if self._stop_event.is_set() and not len(self._queue):
                 await self._send_state(client)
                 return
+
+    async def _publish_window(self, client: aiomqtt.Client, items: list[_Outgoing]) -> None:
+        """Publish ``items`` with all of them in flight at once, in order.
+
+        One at a time, QoS 1 would need a broker round trip per frame: 4 ms at 240 Hz, which
+        a remote broker does not make. paho sends in the order of the calls, so the frames
+        still arrive in order. On failure, everything from the first unconfirmed frame on
+        goes back to the queue (a frame confirmed after it is sent twice: QoS 1 allows it).
+        """
+        qos = self.options.qos
+        if len(items) == 1:
+            results: list[BaseException | None] = [None]
+            try:
+                await client.publish(self.frames_topic, items[0].payload, qos=qos)
+            except aiomqtt.MqttError as exc:
+                results = [exc]
+        else:
+            results = await asyncio.gather(
+                *(client.publish(self.frames_topic, it.payload, qos=qos) for it in items),
+                return_exceptions=True,
+            )
+        failed = [i for i, r in enumerate(results) if r is not None]
+        done = failed[0] if failed else len(items)
+        now = time.monotonic()
+        for item in items[:done]:
+            self.sent += 1
+            if item.t_received is not None and len(self._latencies) < _MAX_LATENCIES:
+                self._latencies.append(now - item.t_received)
+        if not failed:
+            return
+        error = results[done]
+        assert error is not None
+        if not isinstance(error, aiomqtt.MqttError):
+            raise error
+        self.unconfirmed += len(failed)
+        for unsent in reversed(items[done:]):
+            self._queue.put_back(unsent)
+        raise error
 
     async def _sleep_unless_stopped(self, seconds: float) -> None:
         with contextlib.suppress(TimeoutError):

@@ -24,6 +24,8 @@ from livekit import (
     write_config,
 )
 
+from mocapd.daemon.mqtt_sink import IN_FLIGHT
+
 
 def _last_stats(sub: Subscriber) -> dict[str, object]:
     stats = sub.payloads("/stats")
@@ -39,7 +41,7 @@ def test_broker_restart_while_streaming(
     # QoS 1 and a persistent subscriber: the broker keeps the subscriber's session over its
     # restart, so what the daemon delivers arrives, and what is missing is what it dropped.
     sub = subscribe(["mocap/e2e/#"], qos=1, client_id="e2e-outage")
-    emu = Emulator(tmp_path, duration=8.0)
+    emu = Emulator(tmp_path, duration=30.0)
     cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port,
                        extra_mqtt="  qos: 1\n  queue_size: 100\n")  # fmt: skip
     daemon = spawn("run", "-c", str(cfg))
@@ -62,10 +64,10 @@ def test_broker_restart_while_streaming(
     sinks = stats["sinks"]
     assert isinstance(sinks, list)
     mqtt = sinks[0]
-    # Exact, up to the one frame in flight when the broker went away (sent again; it may
+    # Exact, up to the frames in flight when the broker went away (sent again; they may
     # have reached the broker before it died and still be counted as dropped).
     assert mqtt["queue_dropped"] - mqtt["unconfirmed"] <= len(missing) <= mqtt["queue_dropped"]
-    assert mqtt["unconfirmed"] <= 1 and len(missing) > 0
+    assert mqtt["unconfirmed"] <= IN_FLIGHT and len(missing) > 0
     # Drop-oldest: one run of consecutive frames, from the outage; reading never paused, so
     # the frames queued during the outage (the newest 100) came after it.
     assert missing == list(range(missing[0], missing[0] + len(missing)))

@@ -14,7 +14,7 @@ from collections.abc import Callable
 
 from livekit import Broker, Subscriber, wait_for
 
-from mocapd.daemon.mqtt_sink import MqttOptions, MqttSink
+from mocapd.daemon.mqtt_sink import IN_FLIGHT, MqttOptions, MqttSink
 
 
 def _frame(seq: int) -> bytes:
@@ -77,9 +77,9 @@ def test_outage_drops_oldest_counted_and_resumes(
     got = list(dict.fromkeys(_seqs(sub)))  # QoS 1 may deliver twice: keep first arrivals
     assert got == sorted(got), "frames arrived out of order"
     missing = sorted(set(range(500)) - set(got))
-    # Exact but for the frame in flight when the broker went (sent again, counted in both).
+    # Exact but for the frames in flight when the broker went (sent again, counted in both).
     assert sink.queue_dropped - sink.unconfirmed <= len(missing) <= sink.queue_dropped
-    assert sink.unconfirmed <= 1
+    assert sink.unconfirmed <= IN_FLIGHT
     # Drop-oldest: what is lost is one run of consecutive frames from the outage.
     assert missing == list(range(missing[0], missing[0] + len(missing)))
     assert sink.connects == 2
