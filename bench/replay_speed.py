@@ -102,20 +102,24 @@ def main() -> int:
     )
 
     config = parse_config(config_text(args.stations))
+    print(
+        f"load average before: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs"
+        " (times below are CPU seconds of this process; a busy machine inflates them)"
+    )
     dec = get_driver("liberty").decoder(config.tracker.device_settings())
-    t = time.perf_counter()
+    t = time.process_time()
     n_rec = sum(len(dec.feed(d)) for _, d in chunks)
-    t_dec = time.perf_counter() - t
+    t_dec = time.process_time() - t
     print(f"decoder alone: {t_dec:.2f} s, {n_rec} records, {n_rec / t_dec / 1e6:.2f} M records/s")
 
     pipe = Pipeline(config)
-    t = time.perf_counter()
+    t = time.process_time()
     n_msg = 0
     per_batch = max(1, BATCH_BYTES // max(1, n_bytes // len(chunks)))
     for i in range(0, len(chunks), per_batch):
         n_msg += len(pipe.feed_many(chunks[i : i + per_batch]))
     n_msg += len(pipe.finish(chunks[-1][0] + 1.0))
-    t_pipe = time.perf_counter() - t
+    t_pipe = time.process_time() - t
     print(
         f"pipeline.feed_many (in process, as replay feeds it): {t_pipe:.2f} s, {n_msg} messages,"
         f" {n_rec / t_pipe / 1e6:.2f} M records/s; after the decoder: {t_pipe - t_dec:.2f} s"
@@ -123,11 +127,11 @@ def main() -> int:
 
     pipe = Pipeline(config)
     some = chunks[: len(chunks) // 10]
-    t = time.perf_counter()
+    t = time.process_time()
     for tc, d in some:
         pipe.poll(tc)
         pipe.feed(d, tc)
-    t_live = time.perf_counter() - t
+    t_live = time.process_time() - t
     print(
         f"pipeline.feed one chunk at a time (as the live daemon), first 10 %: {t_live:.2f} s,"
         f" {t_live / (len(some) * CHUNK_FRAMES) * 1e6:.0f} us per frame,"
@@ -138,15 +142,21 @@ def main() -> int:
 
     out = tmp / "mocapd-bench-out.jsonl"
     t = time.perf_counter()
+    before = os.times()
     subprocess.run(
         [sys.executable, "-m", "mocapd", "replay", str(cap), "-c", str(cfg), "-o", str(out), "-q"],
         check=True,
     )
+    after = os.times()
     t_cmd = time.perf_counter() - t
+    cpu_cmd = (after.children_user - before.children_user) + (
+        after.children_system - before.children_system
+    )
     size = out.stat().st_size
     out.unlink()
     print(
-        f"mocapd replay -o FILE: {t_cmd:.2f} s wall ({size / 1e6:.0f} MB of JSONL);"
+        f"mocapd replay -o FILE: {t_cmd:.2f} s wall, {cpu_cmd:.2f} s CPU"
+        f" ({size / 1e6:.0f} MB of JSONL);"
         f" goal for one hour of 16 x 240 Hz: < 20 s"
     )
     if not args.keep:
