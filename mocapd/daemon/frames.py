@@ -12,12 +12,13 @@ device never sent is found in this order of trust:
 
 Each entry is then ``measured`` or missing (:attr:`State.LOST` until the gap policy fills it)
 with a :class:`Reason`: ``dropped`` (never arrived), ``corrupt`` (the decoder rejected a record
-that named this station), ``stale`` (bit-identical to the station's previous record: the device
-re-sent old values), ``glitch`` (an implausible jump, when enabled) or ``device_error`` (the
-driver's :meth:`record_fault`).
+that named this station), ``stale`` (bit-identical to the station's record in the previous
+frame: the device re-sent old values), ``glitch`` (an implausible jump, when enabled) or
+``device_error`` (the driver's ``record_fault``).
 
-Work is done per decoder chunk on numpy arrays, not per record, because a replay pushes an hour
-of a 16-station LIBERTY (14 million records) through here.
+Work is done per call on numpy arrays over all the records of the call, not per record, because
+a replay pushes an hour of a 16-station LIBERTY (14 million records) through here; Python runs
+per record only to read the fields out of the decoder's records.
 """
 
 from __future__ import annotations
