@@ -81,6 +81,11 @@ class Decoder(Protocol):
 
     def feed(self, data: bytes) -> list[Event]: ...
 
+    def flush(self) -> list[Event]:
+        """End of input (a capture ended): decide on the bytes held back, so that every byte
+        comes out as a record or as rejected or skipped bytes."""
+        ...
+
     @property
     def pending(self) -> int:
         """Bytes held back waiting for the rest of a record."""

@@ -2,8 +2,9 @@
 
 A record is ``'0'``, the station as an ASCII digit, a status byte (space when all is well, a
 letter otherwise), then the items of the output list (``O<st>,...``): no length field and no
-checksum, so framing rests on the header, the fixed length, the literal items (space, CR LF)
-and plausible values (see :class:`~mocapd.drivers.polhemus.FixedRecordFraming`).
+checksum, so framing rests on the header, the fixed length, the terminator item the list must
+end with (space or CR LF) and plausible values (see
+:class:`~mocapd.drivers.polhemus.FixedRecordFraming`).
 
 Readings chosen where the sources disagree (``tracker-protocols.md`` 1.4, 1.5, 6):
 
@@ -72,12 +73,25 @@ FASTRAK_HEADER = Header(
 HEADER_SIZE = 3
 
 
+def output_problems(output: tuple[int, ...]) -> list[str]:
+    """What is wrong with a FASTRAK output list.
+
+    The list must end with item 0 (space) or 1 (CR LF), as VRPN, Vrui and Gobbi force: with no
+    length field and a 3-byte header, the terminator is what tells a whole record from one cut
+    short whose successor's bytes happen to look like a record.
+    """
+    problems = resolve_items(output, ITEMS)[1]
+    if output and output[-1] not in (0, 1):
+        problems.append("output: a FASTRAK list must end with item 0 (space) or 1 (CR LF)")
+    return problems
+
+
 def layout_for(settings: DeviceSettings) -> Layout:
     """The compiled record layout of ``settings.output`` (raises ValueError on a bad list)."""
-    items, problems = resolve_items(settings.output, ITEMS)
+    problems = output_problems(settings.output)
     if problems:
         raise ValueError("; ".join(problems))
-    return compile_layout(FASTRAK_HEADER, items)
+    return compile_layout(FASTRAK_HEADER, resolve_items(settings.output, ITEMS)[0])
 
 
 class FastrakFraming(FixedRecordFraming):
@@ -194,7 +208,7 @@ class FastrakDriver:
         return f"status {letter!r}"
 
     def validate(self, settings: DeviceSettings) -> list[str]:
-        problems = list(resolve_items(settings.output, ITEMS)[1])
+        problems = output_problems(settings.output)
         if settings.model not in (None, *self.models):
             problems.append(f"model: {settings.model!r} is not one of {', '.join(self.models)}")
         return problems + station_problems(settings.stations, 1, MAX_STATIONS, self.name)

@@ -244,7 +244,7 @@ def check_decode(target: FuzzTarget, stream: Stream, cuts: Sequence[int]) -> lis
 
 def standard_targets() -> dict[str, FuzzTarget]:
     """The configurations the fuzz tests and the long run in ``bench/`` cover: each family,
-    with and without a terminator item, group and standalone Flock."""
+    Liberty with and without a terminator item, group and standalone Flock."""
     return {
         "liberty-16": liberty_target(
             DeviceSettings(stations=tuple(range(1, 17)), output=(2, 7, 8, 9, 0))
@@ -255,7 +255,7 @@ def standard_targets() -> dict[str, FuzzTarget]:
         "patriot": liberty_target(DeviceSettings(stations=(1, 2), output=(2, 4, 1)), "patriot"),
         "latus": liberty_target(DeviceSettings(stations=(1, 5), output=(2, 7, 0), model="latus")),
         "fastrak": fastrak_target(DeviceSettings(stations=(1, 2, 3, 4), output=(2, 11, 0))),
-        "fastrak-no-terminator": fastrak_target(DeviceSettings(stations=(1, 2), output=(2, 4, 11))),
+        "fastrak-crlf": fastrak_target(DeviceSettings(stations=(1, 2), output=(2, 4, 11, 1))),
         "flock-group": flock_target(DeviceSettings(stations=(1, 2, 3))),
         "flock-standalone-quat": flock_target(
             DeviceSettings(stations=(1,), record="pos_quat", full_scale_in=144)

@@ -300,8 +300,25 @@ class FixedRecordFraming(ABC):
         if inner == UNDECIDED and not final:
             return None
         if inner is not None and inner != UNDECIDED:
-            return Failed(f"record cut short: the next one starts at +{inner}", True, station)
+            # Two readings overlap: this record, or a record cut short with the next one
+            # starting inside it. The bytes after this one decide: a record follows it (or the
+            # input ends there) only if it is whole.
+            follows = self.record_at(buf, pos + self._size, final)
+            if follows is None:
+                return None
+            if not follows:
+                return Failed(f"record cut short: the next one starts at +{inner}", True, station)
         return Accepted(self._build(buf[pos : pos + self._size])[0], self._size)
+
+    def record_at(self, buf: bytes, pos: int, final: bool) -> bool | None:
+        """Whether a whole valid record starts at ``pos`` (``True`` also at the very end of
+        the input); ``None`` while its bytes are not all in."""
+        if pos >= len(buf):
+            return True if final else None
+        ok = self.header_ok(buf, pos)
+        if ok is None or (ok and len(buf) - pos < self._size):
+            return True if final else None
+        return bool(ok) and self._one.match(buf, pos) is not None
 
     def next_start(self, buf: bytes, pos: int) -> int:
         start = self._start

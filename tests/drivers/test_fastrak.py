@@ -66,8 +66,8 @@ def test_bad_status_byte_and_garbage_are_reported() -> None:
     assert events[-1] == F1_RECORD
 
 
-def test_cut_record_without_terminator_is_caught_by_the_next_record_inside() -> None:
-    settings = DeviceSettings(stations=(1, 2), output=(2, 4, 11))
+def test_cut_record_is_caught_by_the_next_record_inside() -> None:
+    settings = DeviceSettings(stations=(1, 2), output=(2, 4, 11, 0))
     enc = FASTRAK.encoder(settings)
     a = Record(1, position=(1.0, 2.0, 3.0), euler=(4.0, 5.0, 6.0), quaternion=(1.0, 0, 0, 0))
     b = a._replace(station=2)
@@ -76,6 +76,30 @@ def test_cut_record_without_terminator_is_caught_by_the_next_record_inside() -> 
         events = FASTRAK.decoder(settings).feed(full_a[:keep] + full_b + full_a)
         records = [e for e in events if isinstance(e, Record)]
         assert records == [b, a], keep
+
+
+def test_a_list_without_terminator_is_refused() -> None:
+    # A 3-byte header and no length field: without a terminator, an intact record whose bytes
+    # hold a pseudo-header cannot be told from a record cut short (the long fuzz run found one).
+    problem = "output: a FASTRAK list must end with item 0 (space) or 1 (CR LF)"
+    assert FASTRAK.validate(DeviceSettings(output=(2, 4, 11))) == [problem]
+    with pytest.raises(ValueError, match="must end with item 0"):
+        FASTRAK.decoder(DeviceSettings(output=(2, 4, 11)))
+
+
+def test_a_record_holding_a_pseudo_header_is_kept_when_the_next_record_confirms_it() -> None:
+    # x = float32 with bytes 88 30 31 20: "0", station "1", status " " inside the payload.
+    import struct
+
+    settings = DeviceSettings(stations=(1, 2), output=(2, 4, 11, 1))
+    (x,) = struct.unpack("<f", bytes.fromhex("88 30 31 20"))
+    rec = Record(1, position=(x, 2.0, 3.0), euler=(4.0, 5.0, 6.0), quaternion=(1.0, 0, 0, 0))
+    data = FASTRAK.encoder(settings).encode(rec) * 3
+    decoder = FASTRAK.decoder(settings)
+    assert decoder.feed(data) == [rec] * 2
+    # The last one waits: its pseudo-header's record would end past the bytes received.
+    assert decoder.pending == len(data) // 3
+    assert decoder.flush() == [rec]
 
 
 def test_flush_decides_on_what_is_held_back() -> None:
