@@ -43,6 +43,9 @@ BoolArray = NDArray[np.bool_]
 
 WRAP = 2**32
 """Frame counters and timestamps are 32-bit on the wire."""
+STEADY_MAX_FRAMES = 8
+"""Largest read the steady-state path takes (a few frames, as a live port delivers them);
+replays feed thousands of frames per call and gain nothing from it."""
 TIMING_CREEP = 1e-3
 """How fast (s per s) the timing model's minimum-latency estimate may rise: above the clock
 mismatch of a tracker and a PC (tens of ppm), far below the growth of a queue of delayed
@@ -184,6 +187,11 @@ class FrameAssembler:
         self.col = np.full(max(settings.stations) + 2, -1, dtype=np.int64)
         self.col[list(settings.stations)] = np.arange(self.n_st)
         self.last_station = max(settings.stations)
+        self.pattern = list(settings.stations) * STEADY_MAX_FRAMES
+        """Station numbers of whole frames in order, for the steady-state check."""
+        self.glitch_on = math.isfinite(settings.max_speed) or math.isfinite(
+            settings.max_angular_speed_deg_s
+        )
         self.period = 1.0 / settings.rate_hz
         self.started = False
         """A stream was seen before: a later restart is counted."""
@@ -236,6 +244,9 @@ class FrameAssembler:
             return []
         times = np.broadcast_to(np.asarray(t, dtype=np.float64), (n,))
         if set(map(type, events)) == {Record}:  # the common case, without a Python loop
+            steady = self._steady(events, times)  # type: ignore[arg-type]
+            if steady is not None:
+                return steady
             items: list[Record | None] = list(events)  # type: ignore[arg-type]
             st = np.fromiter(map(_STATION, events), dtype=np.int64, count=n)
             bad = np.zeros(n, dtype=bool)
@@ -264,6 +275,73 @@ class FrameAssembler:
             times = times[np.array(keep, dtype=np.int64)]
             bad = np.array([r is None for r in items], dtype=bool)
         return self._group(items, st, bad, np.asarray(times, dtype=np.float64))
+
+    def _steady(self, recs: list[Record], times: FloatArray) -> list[Block] | None:
+        """The live steady state in few array operations: whole frames in station order, the
+        counter stepping by one, no device error, nothing pending. None: take the general
+        path, which gives the same result for these frames (``test_pipeline`` checks it)."""
+        n, n_st = len(recs), self.n_st
+        k = n // n_st
+        if (
+            self.pending
+            or self.next_seq is None
+            or self.last_fc is None
+            or k * n_st != n
+            or k > STEADY_MAX_FRAMES
+            or self.glitch_on
+            or list(map(_STATION, recs)) != self.pattern[:n]
+            or any(map(_ERROR, recs))
+        ):
+            return None
+        fc = self.last_fc
+        if list(map(_FRAME_COUNT, recs)) != [
+            (fc + 1 + i) % WRAP for i in range(k) for _ in range(n_st)
+        ]:
+            return None
+        heads = recs[::n_st]
+        ts = [r.timestamp_ms for r in heads]
+        p_ms = self.period * 1000.0
+        if self.last_ts is not None:
+            if None in ts:
+                return None
+            prev, epoch, dev = self.last_ts, self.ts_epoch, []
+            for c in ts:
+                assert c is not None
+                if round(((c - prev) % WRAP) / p_ms) != 1:
+                    return None
+                if c < prev:
+                    epoch += WRAP
+                dev.append((epoch + c) / 1000.0)
+                prev = c
+            self.last_ts, self.ts_epoch = prev, epoch
+            time = np.array(dev)
+        elif ts[0] is not None:
+            return None
+        else:
+            time = (np.arange(k) + (self.next_seq - self.anchor_seq)) * self.period
+            time += self.anchor_time
+        rawf = _values(recs).reshape(k, n_st, 10)
+        state = np.zeros((k, n_st), dtype=np.int8)
+        reason = np.zeros((k, n_st), dtype=np.int8)
+        self._mark_stale(rawf, state, reason)
+        pos, euler, quat = self._convert(rawf)
+        blk = Block(
+            seq=np.arange(self.next_seq, self.next_seq + k, dtype=np.int64),
+            time=time,
+            arrival=np.ascontiguousarray(times[n_st - 1 :: n_st]),
+            state=state,
+            reason=reason,
+            pos=pos,
+            euler=euler,
+            quat=quat,
+            error=np.zeros((k, n_st), dtype=np.int64),
+        )
+        self.next_seq += k
+        self.last_fc = (fc + k) % WRAP
+        self.last_time = float(time[-1])
+        self.stats["records"] += n
+        self._count(blk)
+        return [blk]
 
     def flush(self, t: float) -> list[Block]:
         """Close the frame under construction (its missing stations will not come)."""
@@ -390,7 +468,7 @@ class FrameAssembler:
                 self.stats["restarts"] += int(self.started)
                 self.started = True
             blocks.append(blk)
-        if math.isfinite(self.s.max_speed) or math.isfinite(self.s.max_angular_speed_deg_s):
+        if self.glitch_on:
             for blk in blocks:
                 self._mark_glitches(blk)
         for blk in blocks:

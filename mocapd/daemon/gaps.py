@@ -259,6 +259,20 @@ class GapPolicy:
         """Nothing held and nothing to correct: timers have nothing to do."""
         return self.sent == self.store.end
 
+    def idle_after(self, blk: Block) -> bool:
+        """``blk``, just appended, can go out as it is: the policy was idle before it and every
+        entry is measured (so :meth:`step` would release it unchanged, counting nothing)."""
+        return (
+            self.sent == self.store.end - blk.n
+            and not self.lost_open.any()
+            and not (blk.state != State.MEASURED).any()
+            and self.idle_before()
+        )
+
+    def idle_before(self) -> bool:
+        """Mode-specific part of :meth:`idle_after` (predict: no correction pending)."""
+        return True
+
     def step(self, t: float, final: bool = False) -> list[Release]:
         """Settle what can be settled at host time ``t`` (``final``: end of input) and say
         which frames go out."""
@@ -387,6 +401,9 @@ class PredictPolicy(GapPolicy):
 
     def idle(self) -> bool:
         return self.sent == self.store.end and not self.open_predictions
+
+    def idle_before(self) -> bool:
+        return not self.open_predictions
 
     @property
     def open_predictions(self) -> bool:

@@ -24,7 +24,7 @@ from mocapd.daemon.gaps import (
     Release,
     store_capacity,
 )
-from mocapd.daemon.wire import Encoder
+from mocapd.daemon.wire import Batch, Encoder
 from mocapd.drivers.base import Decoder, Event, Record
 from mocapd.interp import FillSettings, Skeleton
 
@@ -182,8 +182,21 @@ class Pipeline:
                 if room < part.n:  # never overwrite held frames: give up holding them
                     out += self._step(t, final=True)
                 self.store.append(part)
-                out += self._step(t)
+                if self.policy.idle_after(part):
+                    out += self._encode_block(part)  # the steady state: straight out
+                else:
+                    out += self._step(t)
         return out
+
+    def _encode_block(self, b: Block) -> list[Message]:
+        """Frames that need no policy (all measured, nothing held): encoded from the block."""
+        self.policy.sent = self.store.end
+        payloads = self.encoder.encode(
+            Batch(b.seq, b.time, b.state, b.reason, b.pos, b.euler, b.quat, b.error)
+        )
+        self._out["frames_out"] += b.n
+        self._out["messages"] += b.n
+        return [Message(s, "frame", p) for s, p in zip(b.seq.tolist(), payloads, strict=True)]
 
     def _step(self, t: float, final: bool = False) -> list[Message]:
         out = self._encode(self.policy.step(t, final))

@@ -86,12 +86,13 @@ def _frac_mask(decimals: NDArray[np.int64]) -> U64:
     return raw.view("<u8")[:, 0].copy()
 
 
-def format_numbers(values: FloatArray, decimals: NDArray[np.int64]) -> U8:
+def format_numbers(values: FloatArray, decimals: NDArray[np.int64], mask: U64 | None = None) -> U8:
     """(..., K) numbers -> (..., K, 16) ASCII with 0 padding; ``decimals`` (K,) per column.
 
     Rounds half to even at ``decimals`` (of the binary value scaled); no sign on a number that
     rounds to 0. Values must be finite and below ``_LIMIT`` in magnitude (the caller checks).
     All arithmetic is on floats (exact on integers below 2**53), the digits come from tables.
+    ``mask``: :func:`_frac_mask` of ``decimals``, when the caller keeps it.
     """
     scale = 10.0 ** decimals.astype(np.float64)
     x = np.rint(np.abs(values) * scale)
@@ -103,9 +104,9 @@ def format_numbers(values: FloatArray, decimals: NDArray[np.int64]) -> U8:
     w0 = _INT_WORD[ip.astype(np.intp)]
     w0[(values < 0) & (x != 0)] |= _MINUS
     out[..., 0] = w0
-    out[..., 1] = (_FRAC_HI[hi.astype(np.intp)] | _FRAC_LO[lo.astype(np.intp)]) & _frac_mask(
-        decimals
-    )
+    if mask is None:
+        mask = _frac_mask(decimals)
+    out[..., 1] = (_FRAC_HI[hi.astype(np.intp)] | _FRAC_LO[lo.astype(np.intp)]) & mask
     return out.view(np.uint8).reshape(*values.shape, _CELL)
 
 
@@ -141,6 +142,7 @@ class Encoder:
             [POSITION_DECIMALS[units]] * 3 + [EULER_DECIMALS] * 3 + [QUAT_DECIMALS] * 4,
             dtype=np.int64,
         )
+        self._mask = _frac_mask(self._decimals)
         # Entry prefix per (station, state, reason): '{"id":2,"state":"filled","reason":"stale"'
         # with the separating comma for every station but the first, padded with 0.
         prefixes: list[list[bytes]] = []
@@ -195,7 +197,7 @@ class Encoder:
         ent = rows[:, : n_s * w].reshape(n, n_s, w)
         ent[:] = self._template
         ent[..., : self._body.start] = self._prefix[self._columns, state * _N_REASONS + b.reason]
-        cells = format_numbers(nums, self._decimals)
+        cells = format_numbers(nums, self._decimals, self._mask)
         for k, sl in enumerate(self._cell_slices):  # strided copies, not a fancy-index scatter
             ent[..., sl] = cells[:, :, k]
         if lost.any():  # a lost entry carries no numbers
