@@ -79,6 +79,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 class FrameView(LineSink):
     """The demo's readable lines: one per frame, ``seq``, time and each station's state."""
 
+    name = "view"
+
     def __init__(self, out: IO[bytes], every: int) -> None:
         super().__init__(out)  # type: ignore[arg-type]
         self._every = every

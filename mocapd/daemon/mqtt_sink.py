@@ -105,6 +105,8 @@ class _Outgoing:
 class MqttSink:
     """Frames, status, device state and statistics for one tracker on one broker."""
 
+    name = "mqtt"
+
     def __init__(self, options: MqttOptions, tracker_name: str) -> None:
         self.options = options
         prefix = f"{options.base_topic.rstrip('/')}/{tracker_name}"

@@ -269,7 +269,7 @@ class Service:
             "frame_rate_hz": round((self.frames - frames0) / (now - t0), 2) if now > t0 else 0.0,
             "pipeline": dict(self.pipeline.stats),
             "latency_ms": _percentiles_ms(latencies),
-            "sinks": [s.stats() for s in self.sinks],
+            "sinks": {s.name: s.stats() for s in self.sinks},
         }
 
     def _publish_stats(self) -> None:

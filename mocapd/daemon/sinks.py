@@ -22,6 +22,9 @@ _BATCH_S = 0.02
 class Sink(Protocol):
     """A destination for the pipeline's messages and the daemon's state."""
 
+    name: str
+    """Its key in the ``sinks`` part of the statistics."""
+
     def publish_frame(self, payload: bytes, t_received: float | None = None) -> None: ...
 
     def publish_stats(self, payload: bytes) -> None: ...
@@ -45,6 +48,8 @@ class LineSink:
     Statistics and device state are not frames and do not go into the file: a JSONL output is
     what ``replay -o`` also writes, one Message payload per line.
     """
+
+    name = "jsonl"
 
     def __init__(self, out: BinaryIO, *, owned: bool = False, queue_size: int = 100_000) -> None:
         self._out = out

@@ -315,7 +315,8 @@ def write_config(
         "  silence_timeout_s: 0.5\n  reopen_backoff_s: [0.1, 0.5]\n"
         f"{extra_tracker}"
         "skeleton: {2: 1, 3: 2}\n"
-        f"fill: {{mode: {mode}, max_gap_frames: 30}}\n"
+        # A generous hold bound: on a loaded CI machine a late fill must not turn into "lost".
+        f"fill: {{mode: {mode}, max_gap_frames: 30, max_delay_s: 2.0}}\n"
     )
     if broker_port is not None:
         text += (

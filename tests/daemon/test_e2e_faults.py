@@ -62,8 +62,8 @@ def test_broker_restart_while_streaming(
     missing = sorted(set(range(seqs[0], seqs[-1] + 1)) - set(seqs))
     stats = _last_stats(sub)
     sinks = stats["sinks"]
-    assert isinstance(sinks, list)
-    mqtt = sinks[0]
+    assert isinstance(sinks, dict)
+    mqtt = sinks["mqtt"]
     # Exact, up to the frames in flight when the broker went away (sent again; they may
     # have reached the broker before it died and still be counted as dropped).
     assert mqtt["queue_dropped"] - mqtt["unconfirmed"] <= len(missing) <= mqtt["queue_dropped"]
