@@ -157,6 +157,29 @@ def test_predict_golden_predicts_then_corrects() -> None:
     assert predicted and predicted <= corrected
 
 
+def test_realtime_replay_publishes_what_the_fast_one_does(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from mocapd.drivers.capture import CaptureWriter
+
+    case = replace(CASES["fastrak-2st-timing"], name="short", seconds=0.4)
+    cfg = G.parse_config(case.config)
+    chunks = G.capture_bytes(
+        case, cfg.tracker.stations, cfg.tracker.driver, cfg.tracker.device_settings()
+    )
+    cap = tmp_path / "short.mcap"
+    with CaptureWriter(cap, {"case": "short"}) as w:
+        for t, data in chunks:
+            w.write(t, data)
+    yaml = tmp_path / "short.yaml"
+    yaml.write_text(case.config)
+    fast = mocapd("replay", str(cap), "-c", str(yaml), "-o", "-", "-q")
+    slow = mocapd("replay", str(cap), "-c", str(yaml), "-o", "-", "-q", "--realtime")
+    assert fast.returncode == slow.returncode == 0, slow.stderr
+    assert fast.stdout.count("\n") == 48 and '"filled"' in fast.stdout
+    assert slow.stdout == fast.stdout
+
+
 def test_check_config_ok_and_errors(tmp_path: Path) -> None:
     r = mocapd("check-config", "-c", str(GOLDEN / "liberty-3st-hold.yaml"))
     assert r.returncode == 0 and "ok" in r.stdout and "liberty" in r.stdout
