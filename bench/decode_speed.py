@@ -3,7 +3,8 @@
 A clean 16-station capture (output list 2,7,8,9,0: position, quaternion, timestamp, frame
 count, space; 45 bytes a record) and the same stream with 1 % of the records corrupted (a
 garbage burst, a record cut short or a framing bit flipped, as ``mocapd.drivers.fuzzing``
-makes them), fed in 4096-byte reads as a serial port delivers them, and in one piece.
+makes them), fed in 4096-byte reads as a serial port delivers them, and in 64 KiB pieces as
+a replay does.
 Targets: 1,000,000 records/s clean, 300,000 records/s with 1 % corrupted.
 
     .venv/bin/python bench/decode_speed.py [--frames N] [--repeat R]
@@ -54,7 +55,7 @@ def main() -> None:
     for label, p in (("clean", 0.0), ("1% corrupted", 0.01)):
         stream = build_stream(target, random.Random(1), n, p)
         assert not check_decode(target, stream, range(0, len(stream.data), 4096))
-        for chunk in (4096, len(stream.data)):
+        for chunk in (4096, 65536):
             rate = speed(stream.data, chunk, args.repeat, len(stream.intact))
             print(
                 f"{label:>13}: {len(stream.intact):,} records ({stream.corruptions:,} corruptions, "
