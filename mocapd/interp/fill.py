@@ -170,7 +170,9 @@ class _Work:
 
     def runs(self, settings: FillSettings, *, closed: bool) -> _Runs:
         F = self.missing.shape[0]
-        edges = np.diff(np.pad(self.missing.T.astype(np.int8), ((0, 0), (1, 1))), axis=1)
+        padded = np.zeros((self.missing.shape[1], F + 2), np.int8)  # np.pad costs 10x more
+        padded[:, 1:-1] = self.missing.T
+        edges = np.diff(padded, axis=1)
         j, first = np.nonzero(edges == 1)
         _, end = np.nonzero(edges == -1)
         start = first - 1

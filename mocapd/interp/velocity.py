@@ -96,8 +96,9 @@ def end_velocities(
     shifts = np.array(_SCORE_SHIFTS)
     S = len(shifts)
     pad = np.concatenate([Y, np.repeat(Y[:, -1:], S, axis=1)], axis=1)
-    dY = np.stack([pad[:, s + 1 : s + 1 + K] - pad[:, s : s + 1] for s in shifts])  # (S, R, K, D)
-    target = np.stack([pad[:, s - 1] - pad[:, s] for s in shifts])  # (S, R, D)
+    ahead = shifts[:, None] + np.arange(1, K + 1)  # (S, K): the samples behind each anchor
+    dY = (pad[:, ahead] - pad[:, shifts][:, :, None]).transpose(1, 0, 2, 3)  # (S, R, K, D)
+    target = (pad[:, shifts - 1] - pad[:, shifts]).transpose(1, 0, 2)  # (S, R, D)
     m = np.maximum(count[None] - shifts[:, None], 0)  # (S, R)
     usable = (count[None, None] >= shifts[None, :, None]) & (
         np.minimum(m[None], windows[:, :, None]) >= degrees[:, :, None]

@@ -303,3 +303,18 @@ def test_shape_errors_are_reported() -> None:
         fill_gaps(
             ARM.positions[:, :2], ARM.rotations[:, :2], np.zeros((ARM.n_frames, 2), bool), SKELETON
         )
+
+
+def test_anchor_frame_only_matters_when_the_parent_is_filled_too() -> None:
+    miss = np.zeros(ARM.positions.shape[:2], bool)
+    miss[60:80, 2] = True  # wrist alone: the elbow is measured, its frame is used either way
+    miss[200:220, 1:3] = True  # elbow and wrist together
+    world = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON)
+    parent = fill_gaps(
+        ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(anchor_frame="parent")
+    )
+    np.testing.assert_allclose(world.positions[60:80], parent.positions[60:80], atol=1e-12)
+    assert np.abs(world.positions[200:220, 2] - parent.positions[200:220, 2]).max() > 1e-6
+    L = _lengths(ARM.positions[:1], 2, 1)[0]
+    for r in (world, parent):
+        np.testing.assert_allclose(_lengths(r.positions[200:220], 2, 1), L, rtol=1e-9)
