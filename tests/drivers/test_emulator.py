@@ -259,6 +259,7 @@ def test_pty_emulator_is_silent_until_set_up_then_streams_with_exact_gaps(tmp_pa
                 records += [e for e in decoder.feed(port.read(4096)) if isinstance(e, Record)]
     finally:
         _stop(proc)
+    assert not link.exists()  # gone with the emulator, so nothing opens a dead pty
     log = [json.loads(line) for line in (tmp_path / "faults.jsonl").read_text().splitlines()]
     dropped = {e["device_frame"] for e in log if e["fault"] == "drop_frame"}
     counts = sorted({r.frame_count for r in records if r.frame_count is not None})

@@ -185,6 +185,8 @@ def run_pty(
             drain(now)
     finally:
         close_pty(pty)
+        if link is not None and os.path.realpath(link) == pty.path:
+            link.unlink()  # a dangling link would look like a tracker that is there
         for s, handler in old.items():
             signal.signal(s, handler)
     return 0
