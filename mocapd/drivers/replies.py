@@ -25,24 +25,20 @@ class SingleFrameCheck:
     def __call__(self, received: bytes) -> int | None:
         decoder = self._make_decoder()
         seen: list[int] = []
-        used = 0
         for event in decoder.feed(received):
-            if isinstance(event, Record):
-                seen.append(event.station)
-                if len(seen) == len(self._stations):
-                    break
-            elif isinstance(event, Resync | Rejected):
+            if isinstance(event, Resync | Rejected):
                 raise UnexpectedReply(
                     f"{self.description}: got {received[:48]!r}...: {event.reason}"
                 )
-        else:
+            if isinstance(event, Record):
+                seen.append(event.station)
+        if len(seen) < len(self._stations):
             return None
-        if tuple(sorted(seen)) != tuple(sorted(self._stations)):
+        if sorted(seen) != sorted(self._stations):
             raise UnexpectedReply(
                 f"{self.description}: stations {seen} answered, configured {list(self._stations)}"
             )
-        used = len(received) - decoder.pending
-        return used
+        return len(received) - decoder.pending
 
 
 class ReplyEventCheck:
