@@ -109,6 +109,35 @@ def test_unplug_and_reopen(
     assert sub.payloads("/status") == [b"online", b"offline"], "the broker link never broke"
 
 
+def test_silent_device_is_set_up_again(
+    tmp_path: Path, broker: Broker, subscribe: Callable[..., Subscriber],
+    spawn: Callable[..., Proc],
+) -> None:  # fmt: skip
+    # A stall longer than tracker.silence_timeout_s (0.5 s here) looks like a device that
+    # reset to its power-up state: the daemon reopens the port and plays the set-up again.
+    sub = subscribe(["mocap/e2e/#"])
+    emu = Emulator(tmp_path, "--fault", "stall=@300", "--fault", "stall_s=1.5", duration=20.0)
+    cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port)
+    daemon = spawn("run", "-c", str(cfg))
+
+    def details() -> list[tuple[str, str]]:
+        return [(d["state"], d["detail"]) for d in map(json.loads, sub.payloads("/device"))]
+
+    wait_for(lambda: [s for s, _ in details()].count("streaming") >= 2, 20, "streaming again")
+    before = len(frames_of(sub))
+    wait_for(lambda: len(frames_of(sub)) > before + 100, 20, "frames after the set-up")
+    daemon.signal(signal.SIGTERM)
+    assert daemon.wait() == 0, daemon.stderr
+    emu.close()
+    lost = [d for s, d in details() if s == "reconnecting"]
+    assert lost and lost[0].startswith("silence: no data for"), details()
+    device = _last_stats(sub)["device"]
+    assert isinstance(device, dict)
+    assert device["reopens"] == 1 and device["losses"] == {"silence": 1}
+    seqs = [f.seq for f in frames_of(sub)]
+    assert seqs == sorted(set(seqs)), "frames out of order or repeated across the reopen"
+
+
 # A LIBERTY record with output list 2,4,8,9,1: 8 header bytes, position and Euler (float32),
 # timestamp and frame count (uint32), CR LF.
 HEADER = range(0, 8)
