@@ -26,8 +26,9 @@ from livekit import (
     wait_for,
     write_config,
 )
+from numpy.typing import NDArray
 
-from mocapd.daemon.wire import decode
+from mocapd.daemon.wire import Entry, decode
 
 PARENTS = {2: 1, 3: 2}
 MAX_GAP = 30
@@ -42,6 +43,15 @@ HOLD_FAULTS = (
     "--fault", "drop_records=500:1",
     "--fault", "drop_frames=600-639",  # 40 > max_gap_frames: lost, never filled in part
 )  # fmt: skip
+
+
+def _assert_close(entry: Entry, pos: NDArray[np.float64], euler: NDArray[np.float64],
+                  key: object) -> None:  # fmt: skip
+    """Published value = the interpolator's, to the last decimal the wire carries."""
+    assert entry.pos is not None and entry.euler is not None
+    assert np.abs(np.subtract(entry.pos, pos)).max() <= HALF_UNIT + 1e-9, key
+    d_angle = (np.subtract(entry.euler, euler) + 180.0) % 360.0 - 180.0
+    assert np.abs(d_angle).max() <= HALF_UNIT + 1e-9, key
 
 
 def _run_until(
@@ -96,11 +106,7 @@ def test_hold_mode_end_to_end(
     filled = {k: e for k, e in marked.items() if e.state == "filled"}
     assert set(filled) == set(in_range) - lost
     for key, entry in filled.items():
-        pos, euler = expected[key]
-        assert entry.pos is not None and entry.euler is not None
-        assert np.abs(np.subtract(entry.pos, pos)).max() <= HALF_UNIT + 1e-9, key
-        d_angle = (np.subtract(entry.euler, euler) + 180.0) % 360.0 - 180.0
-        assert np.abs(d_angle).max() <= HALF_UNIT + 1e-9, key
+        _assert_close(entry, *expected[key], key)
 
     status = sub.payloads("/status")
     assert status[0] == b"online" and status[-1] == b"offline"
@@ -159,3 +165,12 @@ def test_predict_mode_predicts_then_corrects(
             assert entry.state == "filled" and entry.reason == "dropped"
             # No frame waited for the fill: the frame after the gap went out before it.
             assert position[(seq, False)] < position[(after, False)] < position[(seq, True)]
+    # The corrections are the interpolator's fill, as in hold mode.
+    expected = expected_fills(emu, dropped, seqs, PARENTS)
+    corrections = {
+        (m.seq, e.id): e for m in messages if m.correction for e in m.stations
+        if e.state == "filled"
+    }  # fmt: skip
+    assert set(corrections) == dropped
+    for key, entry in corrections.items():
+        _assert_close(entry, *expected[key], key)
