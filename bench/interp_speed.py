@@ -28,6 +28,7 @@ from mocapd.interp import FillSettings, Skeleton, extrapolate, fill_gaps
 
 CASES = {
     "default (cubic, auto)": FillSettings(),
+    "cubic, fixed fit (context 4, degree 2)": FillSettings(context_frames=4, velocity_degree=2),
     "paper (quadratic arcs, 1-frame tangents)": FillSettings(
         curve="quadratic", twist_curve="quadratic", context_frames=1, velocity_degree=1
     ),
@@ -50,6 +51,11 @@ def main() -> None:
     miss = np.zeros((F, args.stations), bool)
     miss[context : context + args.gap] = True
     print(f"{args.gap}-frame gap x {args.stations} stations, {context} context frames each side")
+    # how fast this machine runs one small numpy operation right now (load from other processes
+    # shows here first): a fill is a few hundred of them
+    a = np.ones(1000)
+    ref = min(timeit.repeat(lambda: a + a, number=20000, repeat=5)) / 20000 * 1e6
+    print(f"reference: one 1000-element numpy add takes {ref:.2f} us here")
     print("| call | settings | best (ms) | median (ms) |")
     print("|---|---|---:|---:|")
     calls = {

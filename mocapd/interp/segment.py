@@ -56,10 +56,8 @@ class Velocities:
     known: BoolArray
 
 
-def velocities(
-    Y: FloatArray, valid: BoolArray, settings: FillSettings, groups: tuple[int, ...] = _GROUPS
-) -> Velocities:
-    """Velocities of samples Y (G, 2, K+1, D) at both ends of each gap (forward time)."""
+def velocities(Y: FloatArray, valid: BoolArray, settings: FillSettings) -> Velocities:
+    """Velocities of the channels Y (G, 2, K+1, 6) at both ends of each gap (forward time)."""
     G, _, K1, D = Y.shape
     direction = np.tile(np.array([-1.0, 1.0]), G)
     context = max(settings.context_frames, settings.after_frames)
@@ -69,7 +67,7 @@ def velocities(
         valid.reshape(2 * G, K1),
         direction,
         fits,
-        groups,
+        _GROUPS,
         settings.velocity_degree == "auto",
     )
     return Velocities(v.reshape(G, 2, D), known.reshape(G, 2))

@@ -107,9 +107,9 @@ def test_no_nan_near_zero_and_half_turn(
     assert np.isfinite(R).all()
     np.testing.assert_allclose(np.linalg.norm(R, axis=-1), 1.0, rtol=1e-12)
     np.testing.assert_allclose(R[0, -1], P2, atol=1e-9)
-    if flip:
-        # a half turn goes round the plane the hint picks, through the middle of it
-        assert abs(R[0, 20] @ P0) < 1e-3 or gamma != 1.0
+    if flip and gamma == 1.0:
+        # a half turn at even speed is a quarter turn from both ends half way
+        assert abs(R[0, 20] @ P0) < 1e-3
 
 
 def test_cubic_endpoints_and_polynomial_case() -> None:

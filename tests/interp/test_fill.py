@@ -3,12 +3,14 @@ filled segment keeps its length."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mocapd.drivers.motion import Motion, generated_arm
+from mocapd.drivers.motion import Motion, generated_arm, load_motion
 from mocapd.interp import (
     FillSettings,
     Skeleton,
@@ -60,7 +62,6 @@ def test_fills_exactly_the_closed_gaps_and_keeps_measured(
     np.testing.assert_array_equal(r.positions[~miss], ARM.positions[~miss])
     np.testing.assert_array_equal(r.rotations[~miss], ARM.rotations[~miss])
     # every missing entry with a measured frame before and after it (same station) is filled
-    F = miss.shape[0]
     for s in range(miss.shape[1]):
         measured = np.flatnonzero(~miss[:, s])
         for f in np.flatnonzero(miss[:, s]):
@@ -75,7 +76,6 @@ def test_fills_exactly_the_closed_gaps_and_keeps_measured(
         np.swapaxes(R, -1, -2) @ R, np.broadcast_to(np.eye(3), R.shape), atol=1e-9
     )
     np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-9)
-    assert ARM.n_frames == F
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -318,3 +318,20 @@ def test_anchor_frame_only_matters_when_the_parent_is_filled_too() -> None:
     L = _lengths(ARM.positions[:1], 2, 1)[0]
     for r in (world, parent):
         np.testing.assert_allclose(_lengths(r.positions[200:220], 2, 1), L, rtol=1e-9)
+
+
+def test_cmu_arm_child_gaps_keep_bones_and_beat_per_station_fills(shared_data: Path) -> None:
+    m = load_motion(shared_data / "cmu-bvh" / "131_01.bvh")
+    sk = Skeleton.from_parents(m.stations, m.parents)
+    rng = np.random.default_rng(7)
+    miss = np.zeros(m.positions.shape[:2], bool)
+    for start in rng.choice(np.arange(20, 950, 45), size=12, replace=False):
+        miss[start : start + 20, 2] = True  # the wrist, the elbow measured
+    r = fill_gaps(m.positions, m.rotations, miss, sk)
+    alone = fill_gaps(m.positions, m.rotations, miss, Skeleton.from_parents(m.stations, {}))
+    assert r.filled[miss].all()
+    L = _lengths(m.positions[:1], 2, 1)[0]
+    np.testing.assert_allclose(_lengths(r.positions[miss[:, 2]], 2, 1), L, rtol=1e-9)
+    err = np.linalg.norm(r.positions[miss] - m.positions[miss], axis=-1)
+    err_alone = np.linalg.norm(alone.positions[miss] - m.positions[miss], axis=-1)
+    assert np.sqrt(np.mean(err**2)) < np.sqrt(np.mean(err_alone**2))
