@@ -107,6 +107,7 @@ def rational_cubic(
 ) -> FloatArray:
     """Eq. 4: B(t) = sum_i w_i b_i(t) P_i / sum_i w_i b_i(t), b_i the cubic Bernstein basis."""
     tau = 1 - t
-    b = np.stack([tau**3, 3 * t * tau**2, 3 * t**2 * tau, t**3], axis=-1) * w[:, None, :]
-    num = sum(b[..., i, None] * P[:, None] for i, P in enumerate((P0, P1, P2, P3)))
-    return np.asarray(num / b.sum(axis=-1)[..., None], dtype=np.float64)
+    tt, ttau = t * t, tau * tau
+    b = np.stack([ttau * tau, 3 * t * ttau, 3 * tt * tau, tt * t], axis=-1)  # (G, T, 4)
+    num = b @ (w[:, :, None] * np.stack([P0, P1, P2, P3], axis=1))  # (G, T, D)
+    return np.asarray(num / (b @ w[:, :, None]), dtype=np.float64)
