@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mocapd.daemon.cmd_replay import BATCH_BYTES
+from mocapd.daemon.cmd_replay import BATCH_BYTES, frame_bytes
 from mocapd.daemon.config import parse_config
 from mocapd.daemon.pipeline import Pipeline
 from mocapd.drivers.base import Record
@@ -112,7 +112,7 @@ def main() -> int:
     t_dec = time.process_time() - t
     print(f"decoder alone: {t_dec:.2f} s, {n_rec} records, {n_rec / t_dec / 1e6:.2f} M records/s")
 
-    pipe = Pipeline(config)
+    pipe = Pipeline(config, batch_frames=BATCH_BYTES // frame_bytes(config) + 1)
     t = time.process_time()
     n_msg = 0
     per_batch = max(1, BATCH_BYTES // max(1, n_bytes // len(chunks)))
@@ -140,7 +140,7 @@ def main() -> int:
     s = pipe.stats
     print(f"  frames {s['frames']}, dropped {s['dropped']}, filled {s['filled']}, lost {s['lost']}")
 
-    out = tmp / "mocapd-bench-out.jsonl"
+    out = tmp / f"mocapd-bench-out-{os.getpid()}.jsonl"
     t = time.perf_counter()
     before = os.times()
     subprocess.run(

@@ -23,7 +23,7 @@ from mocapd.drivers.base import Record
 
 HELP = "run the pipeline on a recorded capture or raw byte file"
 
-BATCH_BYTES = 1 << 18
+BATCH_BYTES = 1 << 20
 """Bytes fed to the pipeline per call when not pacing: large enough that per-call costs
 vanish, small enough for smooth progress and bounded memory."""
 PROGRESS_INTERVAL_S = 0.5
@@ -92,12 +92,9 @@ class ReplayRun:
     def open(cls, path: str, config: Config) -> ReplayRun:
         from mocapd.drivers.capture import open_capture
 
-        pipeline = Pipeline(config)
-        capture = open_capture(
-            path,
-            raw_rate_hz=config.tracker.rate_hz,
-            raw_frame_bytes=frame_bytes(pipeline),
-        )
+        size = frame_bytes(config)
+        pipeline = Pipeline(config, batch_frames=BATCH_BYTES // size + 1)
+        capture = open_capture(path, raw_rate_hz=config.tracker.rate_hz, raw_frame_bytes=size)
         return cls(pipeline, capture.chunks)
 
     @property
@@ -155,11 +152,13 @@ class ReplayRun:
         )
 
 
-def frame_bytes(pipeline: Pipeline) -> int:
+def frame_bytes(config: Config) -> int:
     """Bytes of one device frame of the configured stations (chunks of a raw capture)."""
-    enc = pipeline.driver.encoder(pipeline.device_settings)
+    from mocapd.drivers.registry import get_driver
+
+    enc = get_driver(config.tracker.driver).encoder(config.tracker.device_settings())
     total = 0
-    for s in pipeline.config.tracker.stations:
+    for s in config.tracker.stations:
         # Every field set: the encoder writes the ones the output list names.
         record = Record(
             station=s,

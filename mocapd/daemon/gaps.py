@@ -234,17 +234,17 @@ class GapPolicy:
         rot = quat_to_matrix(np.where(known[..., None], st.quat[rows], 1.0))
         pos = np.where(known[..., None], st.pos[rows], np.nan)
         res = fn(pos, rot, gap, self.s.skeleton, self.s.interp)
-        for run in runs:
-            k = np.arange(run.lo - a, min(run.hi, b) - a)
-            r = rows[k]
-            ok = res.filled[k, run.j] & np.isfinite(res.positions[k, run.j]).all(axis=1)
-            st.decided[r, run.j] = True
-            good = r[ok]
-            st.state[good, run.j] = state
-            st.pos[good, run.j] = res.positions[k[ok], run.j]
-            R = res.rotations[k[ok], run.j]
-            st.euler[good, run.j] = matrix_to_euler(R)
-            st.quat[good, run.j] = matrix_to_quat(R)
+        k = np.concatenate([np.arange(r.lo - a, min(r.hi, b) - a) for r in runs])
+        j = np.concatenate([np.full(min(r.hi, b) - r.lo, r.j) for r in runs])
+        st.decided[rows[k], j] = True
+        ok = res.filled[k, j] & np.isfinite(res.positions[k, j]).all(axis=1)
+        k, j = k[ok], j[ok]
+        r = rows[k]
+        st.state[r, j] = state
+        st.pos[r, j] = res.positions[k, j]
+        R = res.rotations[k, j]  # converted once for all runs: the conversions cost per call
+        st.euler[r, j] = matrix_to_euler(R)
+        st.quat[r, j] = matrix_to_quat(R)
 
     def count(self, a: int, b: int) -> None:
         """Count what frames ``a..b-1`` carry as they go out."""
@@ -464,11 +464,13 @@ def _merge(releases: list[Release]) -> list[Release]:
     return [Release(a, b, correction=True) for a, b in merged]
 
 
-def store_capacity(settings: GapSettings, rate_hz: float) -> int:
-    """Room for the longest hold plus the context a fill reads, as a power of two."""
+def store_capacity(settings: GapSettings, rate_hz: float, batch_frames: int = 0) -> int:
+    """Room for the longest hold plus the context a fill reads, and four times the frames one
+    call appends (``batch_frames``, replay), as a power of two of at least 4096 frames (a few
+    MB for 16 stations)."""
     held = math.ceil(settings.max_delay_s * rate_hz) + settings.max_gap_frames
     need = held + 2 * (settings.context_frames + settings.lookahead_frames) + 64
-    # At least 4096 frames (a few MB for 16 stations): replays append in large batches.
+    need = max(need, 4 * batch_frames)
     return 1 << max(12, (need * 2 - 1).bit_length())
 
 

@@ -41,7 +41,9 @@ class Message:
 class Pipeline:
     """One tracker's processing chain (see ``docs/architecture.md``)."""
 
-    def __init__(self, config: Config) -> None:
+    def __init__(self, config: Config, *, batch_frames: int = 0) -> None:
+        """``batch_frames``: frames one :meth:`feed_many` call brings at most (replay), so the
+        frame store has room for them and a batch needs one fill call, not several."""
         from mocapd.drivers.registry import get_driver
 
         self.config = config
@@ -76,7 +78,8 @@ class Pipeline:
             context_frames=interp.context_frames,
             max_delay_s=config.fill.max_delay_s,
         )
-        self.store = FrameStore(len(t.stations), store_capacity(self.gap_settings, t.rate_hz))
+        capacity = store_capacity(self.gap_settings, t.rate_hz, batch_frames)
+        self.store = FrameStore(len(t.stations), capacity)
         policy = HoldPolicy if config.fill.mode == "hold" else PredictPolicy
         self.policy: GapPolicy = policy(self.store, self.gap_settings)
         self.encoder = Encoder(t.stations, t.units)
