@@ -126,7 +126,7 @@ def main() -> int:
     )
 
     pipe = Pipeline(config)
-    some = chunks[: len(chunks) // 10]
+    some = chunks[: len(chunks) // 10]  # 4 frames per read, as a USB-serial adapter delivers
     t = time.process_time()
     for tc, d in some:
         pipe.poll(tc)
@@ -139,6 +139,22 @@ def main() -> int:
     )
     s = pipe.stats
     print(f"  frames {s['frames']}, dropped {s['dropped']}, filled {s['filled']}, lost {s['lost']}")
+
+    pipe = Pipeline(config)
+    size = frame_bytes(config)
+    t = time.process_time()
+    reads = 0
+    for tc, d in some:  # one frame's worth of bytes per read: a pty fed frame by frame
+        for k in range(0, len(d), size):
+            pipe.poll(tc)
+            pipe.feed(d[k : k + size], tc)
+            reads += 1
+    t_one = time.process_time() - t
+    print(
+        f"pipeline.feed one frame's bytes per read, first 10 %: {t_one:.2f} s,"
+        f" {t_one / reads * 1e6:.0f} us per read,"
+        f" {t_one / (args.seconds / 10) * 100:.1f} % of a core at {RATE:g} Hz"
+    )
 
     out = tmp / f"mocapd-bench-out-{os.getpid()}.jsonl"
     t = time.perf_counter()
