@@ -209,16 +209,27 @@ class Twist:
         return cls(F0, B0, None if rigid else residual, total, d0, normal)
 
     def rotations(self, angle: FloatArray, d: FloatArray, t: FloatArray) -> FloatArray:
-        """(G, T, 3, 3) for twist angles (G, T) about d0 and directions d (G, T, 3)."""
+        """(G, T, 3, 3) for twist angles (G, T) about d0 and directions d (G, T, 3).
+
+        The across axis, twisted about d0, is carried to each d by the smallest rotation from d0
+        (Rodrigues on the vector: y + v x y + v x (v x y) / (1 + c), v = d0 x d, c = d0 . d);
+        the frame is then [d, y, d x y], and the sensor's rotation in that frame is B."""
         B = self.B0[:, None]
         if self.residual is not None:
             B = rotation_exp(t[..., None] * self.residual[:, None]) @ B
-        S = min_rotation(
-            np.broadcast_to(self.d0[:, None], d.shape),
-            d,
-            np.broadcast_to(self.normal[:, None], d.shape),
-        )
-        return np.asarray(S @ (self.F0[:, None] @ (_rot_x(angle) @ B)), dtype=np.float64)
+        c, s = np.cos(angle)[..., None], np.sin(angle)[..., None]
+        y = c * self.F0[:, None, :, 1] + s * self.F0[:, None, :, 2]
+        d0 = np.broadcast_to(self.d0[:, None], d.shape)
+        cos_turn = dot(d0, d)
+        if (cos_turn < -1 + 1e-6).any():  # d (nearly) opposite d0: the axis comes from the hint
+            S = min_rotation(d0, d, np.broadcast_to(self.normal[:, None], d.shape))
+            y = (S @ y[..., None])[..., 0]
+        else:
+            v = cross(d0, d)
+            vy = cross(v, y)
+            y = y + vy + cross(v, vy) / (1 + cos_turn)[..., None]
+        F = np.stack([d, y, cross(d, y)], axis=-1)
+        return np.asarray(F @ B, dtype=np.float64)
 
 
 def _rot_x(angle: FloatArray) -> FloatArray:
