@@ -21,7 +21,6 @@ away from the gap), D channels, with channel groups choosing their fit together.
 from __future__ import annotations
 
 from functools import lru_cache
-from itertools import pairwise
 
 import numpy as np
 from numpy.typing import NDArray
@@ -87,7 +86,9 @@ def end_velocities(
     degrees = np.array([d for _, d in fits])[:, None]
     count = valid[:, 1:].sum(axis=1)
     ok_all = np.minimum(count, windows) >= degrees  # (C, R)
-    vel_all = direction[:, None] * (slope[:, count][:, :, None, :] @ (Y[:, 1:] - Y[:, :1]))[:, :, 0]
+    # one (C, K) @ (K, D) product per row: the C fits' filters against the row's differences
+    per_row = slope[:, count].transpose(1, 0, 2) @ (Y[:, 1:] - Y[:, :1])  # (R, C, D)
+    vel_all = direction[None, :, None] * per_row.transpose(1, 0, 2)  # (C, R, D)
     known = ok_all.any(axis=0)
     first_ok = np.argmax(ok_all, axis=0)
     if not select:
@@ -103,13 +104,13 @@ def end_velocities(
     usable = (count[None, None] >= shifts[None, :, None]) & (
         np.minimum(m[None], windows[:, :, None]) >= degrees[:, :, None]
     )  # (C, S, R)
-    pred = (predict[:, m][:, :, :, None, :] @ dY[None])[:, :, :, 0]  # (C, S, R, D)
-    sq = np.where(usable[..., None], (target[None] - pred) ** 2, 0.0).sum(axis=1)
-    n = usable.sum(axis=1)
-    err = np.where((n > 0)[..., None], sq / np.maximum(n, 1)[..., None], np.inf)  # (C, R, D)
-    bounds = np.cumsum((0, *groups))
-    gerr = np.stack([err[..., a:b].sum(-1) for a, b in pairwise(bounds)], -1)
-    gerr = np.where(ok_all[..., None], gerr, np.inf)
+    pred = predict[:, m].transpose(1, 2, 0, 3) @ dY  # (S, R, C, D)
+    miss = np.where(usable.transpose(1, 2, 0)[..., None], target[:, :, None] - pred, 0.0)
+    sq = (miss * miss).sum(axis=0)  # (R, C, D)
+    member = np.repeat(np.eye(len(groups)), groups, axis=0)  # (D, n_groups)
+    n = usable.sum(axis=1).T  # (R, C)
+    gsq = (sq @ member).transpose(1, 0, 2)  # (C, R, n_groups)
+    gerr = np.where((ok_all & (n.T > 0))[..., None], gsq / np.maximum(n.T, 1)[..., None], np.inf)
     scorable = np.isfinite(gerr).any(axis=0)  # (R, n_groups)
     best = np.where(scorable, np.argmin(gerr, axis=0), first_ok[:, None])
     choice = np.repeat(best, groups, axis=1)  # (R, D)
