@@ -15,6 +15,8 @@ from typing import Any
 import numpy as np
 import pytest
 import serial
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mocapd.drivers.base import DeviceSettings, Record, SetupStep, UnexpectedReply
 from mocapd.drivers.emulator.device import MotionSamples
@@ -402,3 +404,38 @@ def test_bad_emulate_options_fail_before_a_pty_is_made(
     out, err = capsys.readouterr()
     assert out == ""
     assert message in err
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**32),
+    drop_frame=st.floats(0, 0.3),
+    drop_record=st.floats(0, 0.3),
+    truncate=st.floats(0, 0.3),
+    garbage=st.floats(0, 0.5),
+)
+def test_what_the_decoder_recovers_is_exactly_what_the_fault_log_did_not_take(
+    seed: int, drop_frame: float, drop_record: float, truncate: float, garbage: float
+) -> None:
+    faults = [
+        f"drop_frame={drop_frame}",
+        f"drop_record={drop_record}",
+        f"truncate={truncate}",
+        f"garbage={garbage}",
+    ]
+    emu, log = _emulation(faults, seed=seed)
+    decoder = LIBERTY.decoder(SETTINGS)
+    events = [e for data in _run(emu, 60) for e in decoder.feed(data)] + decoder.flush()
+    got = {(r.frame_count, r.station) for r in events if isinstance(r, Record)}
+    first = min(e["device_frame"] for e in log) - min(e["frame"] for e in log) if log else None
+    if first is None:
+        assert len(got) == 60 * len(STATIONS)
+        return
+    sent = {(first + f, s) for f in range(60) for s in STATIONS}
+    lost = {
+        (e["device_frame"], s)
+        for e in log
+        if e["fault"] in ("drop_frame", "drop_record", "truncate")
+        for s in e["stations"]
+    }
+    assert got == sent - lost
