@@ -95,14 +95,17 @@ def format_numbers(values: FloatArray, decimals: NDArray[np.int64], mask: U64 | 
     ``mask``: :func:`_frac_mask` of ``decimals``, when the caller keeps it.
     """
     scale = 10.0 ** decimals.astype(np.float64)
-    x = np.rint(np.abs(values) * scale)
-    ip = np.floor(x / scale)
-    frac = (x - ip * scale) * (10.0 ** (_MAX_DEC - decimals))
-    hi = np.floor(frac * 1e-4)
-    lo = frac - hi * 1e4
+    x = np.abs(values)  # in place from here: these arrays are large in a replay
+    x *= scale
+    np.rint(x, out=x)
+    ip, frac = np.divmod(x, scale)  # exact on integer-valued floats
+    frac *= 10.0 ** (_MAX_DEC - decimals)
+    hi, lo = np.divmod(frac, 1e4)
     out = np.empty((*values.shape, 2), dtype="<u8")
     w0 = _INT_WORD[ip.astype(np.intp)]
-    w0[(values < 0) & (x != 0)] |= _MINUS
+    neg = values < 0
+    neg &= x != 0
+    w0[neg] |= _MINUS
     out[..., 0] = w0
     if mask is None:
         mask = _frac_mask(decimals)
