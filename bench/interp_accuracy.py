@@ -378,7 +378,7 @@ def main() -> None:
     print(summary_table(scores, 1, "orientation error (deg)"), end="\n\n")
     print(full_table(scores))
     plot(args.plot, args.seed)
-    print(f"\nplot: {args.plot.relative_to(REPO)}")
+    print(f"\nplot: {args.plot}")
 
 
 if __name__ == "__main__":
