@@ -4,11 +4,11 @@ tree, with 10 measured frames each side (the default context), on one core.
 Usage (from the repository root):
     .venv/bin/python bench/interp_speed.py [--gap 30] [--stations 16] [--repeat 30]
 
-Prints the best and the median time per call over ``--repeat`` rounds of 50 calls each (the
-best is the machine's capability, the median what it gives under the load at the time), for
-the default settings and the paper's own choices (quadratic arcs, one-frame tangents). Run it
-with the machine otherwise idle, and pin it to one core (``taskset -c 0``) for the one-core
-figure.
+Prints the best and the median CPU time per call over ``--repeat`` rounds of 50 calls each,
+and the best wall-clock time, for the default settings, a fixed end-velocity fit, and the
+paper's own choices (quadratic arcs, one-frame tangents). Pin it to one core
+(``taskset -c 0``) for the one-core figure; other load on the machine still slows it (caches,
+memory), which the reference line shows.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
+import time
 import timeit
 from pathlib import Path
 
@@ -56,8 +57,8 @@ def main() -> None:
     a = np.ones(1000)
     ref = min(timeit.repeat(lambda: a + a, number=20000, repeat=5)) / 20000 * 1e6
     print(f"reference: one 1000-element numpy add takes {ref:.2f} us here")
-    print("| call | settings | best (ms) | median (ms) |")
-    print("|---|---|---:|---:|")
+    print("| call | settings | CPU best (ms) | CPU median (ms) | wall best (ms) |")
+    print("|---|---|---:|---:|---:|")
     calls = {
         "fill_gaps": lambda s: fill_gaps(P, R, miss, sk, s),
         "extrapolate": lambda s: extrapolate(
@@ -68,11 +69,19 @@ def main() -> None:
         for name, settings in CASES.items():
             fn(settings)
             n = 50
+            # CPU time of this process: on a shared machine, waiting for a core is not the
+            # fill's cost (wall-clock time is printed in the last column for comparison)
             times = timeit.repeat(
+                lambda fn=fn, settings=settings: fn(settings),
+                number=n,
+                repeat=args.repeat,
+                timer=time.process_time,
+            )
+            wall = timeit.repeat(
                 lambda fn=fn, settings=settings: fn(settings), number=n, repeat=args.repeat
             )
             best, med = min(times) / n * 1e3, statistics.median(times) / n * 1e3
-            print(f"| {call} | {name} | {best:.3f} | {med:.3f} |")
+            print(f"| {call} | {name} | {best:.3f} | {med:.3f} | {min(wall) / n * 1e3:.3f} |")
 
 
 if __name__ == "__main__":
