@@ -264,10 +264,13 @@ class _Work:
             fs, js, vs, rs = f[lo:hi], j[lo:hi], v[lo:hi], r[lo:hi]
             if d > 0:
                 at = fs * S + self.skeleton.parent_index[js]  # the parent's entries
-                Rp = np.where(turned[lo:hi, None, None], R[at], np.eye(3))
-                vs = P[at] + (Rp @ vs[..., None])[..., 0]
-                rs = Rp @ rs
-            good = np.isfinite(vs[:, 0]) & np.isfinite(rs[:, 0, 0])
+                turn = turned[lo:hi]
+                if turn.any():  # in the parent's frame (else world-anchored: no rotation)
+                    Rp = R[at] if turn.all() else np.where(turn[:, None, None], R[at], np.eye(3))
+                    vs = (Rp @ vs[..., None])[..., 0]
+                    rs = Rp @ rs
+                vs = P[at] + vs
+            good = np.isfinite(vs[:, 0] + rs[:, 0, 0])
             if not good.all():
                 fs, js, vs, rs = fs[good], js[good], vs[good], rs[good]
             at = fs * S + js
