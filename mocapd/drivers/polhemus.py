@@ -14,7 +14,7 @@ import math
 import re
 import struct
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from itertools import repeat
 from typing import Any, Literal
@@ -231,7 +231,7 @@ def resolve_items(output: Sequence[int], table: Mapping[int, Item]) -> tuple[lis
 
 
 UNDECIDED = -1
-""":meth:`FixedRecordFraming.inner_record`: a record may start inside, its bytes are not all in."""
+""":meth:`FixedRecordFraming.inner_records`: a record may start inside, its bytes are not all in."""
 
 
 class FixedRecordFraming(ABC):
@@ -273,7 +273,7 @@ class FixedRecordFraming(ABC):
         # the last record of a run: the regex then goes on at a position inside the next
         # record, where no valid header is. So only the last record needs the inner-record
         # check; examine() judges it alone.
-        if self.inner_record(buf, end - self._size) is not None:
+        if next(self.inner_records(buf, end - self._size), None) is not None:
             end -= self._size
         if end > pos:
             out.extend(self._build(memoryview(buf)[pos:end]))
@@ -296,19 +296,52 @@ class FixedRecordFraming(ABC):
         if self._one.match(buf, pos) is None:
             payload = buf[pos + self.layout.header_size : pos + self._size]
             return Failed(self.layout.diagnose(payload), True, station)
-        inner = self.inner_record(buf, pos)
-        if inner == UNDECIDED and not final:
+        verdict = self.overlap_verdict(buf, pos, final)
+        if verdict is None:
             return None
-        if inner is not None and inner != UNDECIDED:
-            # Two readings overlap: this record, or a record cut short with the next one
-            # starting inside it. The bytes after this one decide: a record follows it (or the
-            # input ends there) only if it is whole.
-            follows = self.record_at(buf, pos + self._size, final)
-            if follows is None:
-                return None
-            if not follows:
-                return Failed(f"record cut short: the next one starts at +{inner}", True, station)
+        if verdict:
+            return Failed(f"record cut short: the next one starts at +{verdict}", True, station)
         return Accepted(self._build(buf[pos : pos + self._size])[0], self._size)
+
+    def overlap_verdict(self, buf: bytes, pos: int, final: bool) -> int | None:
+        """0 when the valid record at ``pos`` is whole; the offset of the record inside it
+        when it is a record cut short; ``None`` while the bytes to decide are not all in.
+
+        Two readings overlap when a valid record starts inside this one: this record is
+        whole, or it was cut short and the next one starts inside it. The bytes that follow
+        decide. If a valid record follows this one (or the input ends there), it is whole:
+        a record cut short is followed by the middle of the next. If not, it was cut short,
+        unless the inner record itself has a record inside it that the bytes after confirm
+        (then the inner one is the coincidence: this record is whole and garbage follows it).
+        """
+        follows: bool | None = None
+        for inner in self.inner_records(buf, pos):
+            if inner == UNDECIDED:
+                return 0 if final else None
+            if follows is None:
+                follows = self.record_at(buf, pos + self._size, final)
+                if follows is None:
+                    return None
+            if follows:
+                return 0
+            viable = self._not_confirmed_inside(buf, pos + inner, final)
+            if viable is None:
+                return None
+            if viable:
+                return inner
+        return 0
+
+    def _not_confirmed_inside(self, buf: bytes, pos: int, final: bool) -> bool | None:
+        """Whether no record inside the record at ``pos`` is followed by a valid record."""
+        for inner in self.inner_records(buf, pos):
+            if inner == UNDECIDED:
+                return True if final else None
+            confirmed = self.record_at(buf, pos + inner + self._size, final)
+            if confirmed is None:
+                return None
+            if confirmed:
+                return False
+        return True
 
     def record_at(self, buf: bytes, pos: int, final: bool) -> bool | None:
         """Whether a whole valid record starts at ``pos`` (``True`` also at the very end of
@@ -331,23 +364,21 @@ class FixedRecordFraming(ABC):
                 return len(buf) - keep
         return len(buf)
 
-    def inner_record(self, buf: bytes, pos: int) -> int | None:
-        """Offset of a whole valid record starting inside the record at ``pos``, if any.
+    def inner_records(self, buf: bytes, pos: int) -> Iterator[int]:
+        """Offsets of the whole valid records starting inside the record at ``pos``.
 
         The search runs up to the record's last byte, so a start cut by its end counts too.
-        ``UNDECIDED`` when a valid header starts inside but the rest is not in ``buf`` yet.
+        Ends with ``UNDECIDED`` when a valid header starts inside but the rest of its record
+        is not in ``buf`` yet.
         """
         start = self._start
         stop = pos + self._size + len(start) - 1
         i = buf.find(start, pos + 1, stop)
         while i >= 0:
             ok = self.header_ok(buf, i)
-            if ok is None:
-                return UNDECIDED
-            if ok:
-                if len(buf) - i < self._size:
-                    return UNDECIDED
-                if self._one.match(buf, i):
-                    return i - pos
+            if ok is None or (ok and len(buf) - i < self._size):
+                yield UNDECIDED
+                return
+            if ok and self._one.match(buf, i):
+                yield i - pos
             i = buf.find(start, i + 1, stop)
-        return None
