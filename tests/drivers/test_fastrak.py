@@ -140,3 +140,22 @@ def test_setup_notices_a_station_without_a_receiver() -> None:
             reply = device.receive(step.send, 0.2)
             if step.expect is not None:
                 step.expect(reply)
+
+
+def test_long_fuzz_case_intact_record_with_a_pseudo_record_then_garbage() -> None:
+    # Found by bench/fuzz_long.py (fastrak, stream seed 496433279277218161): 4 garbage bytes,
+    # a station-4 record whose bytes at +8 read "0", "4", "B" and make a valid record that ends
+    # on a 0x20, 5 garbage bytes, then a station-3 and a station-1 record. The pseudo-record
+    # at +8 holds the station-3 record, which the next one confirms, so it is the coincidence
+    # and the station-4 record is whole.
+    data = bytes.fromhex(
+        "2167d983303420a4026c427230344281e1ee427b129c3ef4aa63bf269c46bf264b41bf20bf56070655"
+        "3033205e32dc3fff5311c3404022c225092bbeb3b9273dce58b33e611793be20"
+        "3031206806b040d57f8ec21090f142aa238b3e54f3553eb23f133d847671bf20"
+    )
+    settings = DeviceSettings(stations=(1, 2, 3, 4), output=(2, 11, 0))
+    decoder = FASTRAK.decoder(settings)
+    events = decoder.feed(data) + decoder.flush()
+    assert [type(e).__name__ for e in events] == ["Resync", "Record", "Resync", "Record", "Record"]
+    assert [e.station for e in events if isinstance(e, Record)] == [4, 3, 1]
+    assert [e.skipped for e in events if isinstance(e, Resync)] == [4, 5]
