@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import random
+import sys
 import time
 
 from mocapd.drivers.base import DeviceSettings, Record
@@ -52,6 +53,7 @@ def main() -> None:
     args = parser.parse_args()
     n = args.frames * len(SETTINGS.stations)
     target = liberty_target(SETTINGS)
+    print(f"command: {' '.join(sys.argv)}  (best of {args.repeat} runs each)")
     for label, p in (("clean", 0.0), ("1% corrupted", 0.01)):
         stream = build_stream(target, random.Random(1), n, p)
         assert not check_decode(target, stream, range(0, len(stream.data), 4096))
