@@ -6,7 +6,9 @@ order, so a frame ends when its last configured station arrives, when the statio
 device never sent is found in this order of trust:
 
 1. the device frame counter (Polhemus item 9, wraps at 2**32): a jump of k means k-1 frames
-   lost;
+   lost; a jump beyond ``max_jump_frames`` (or back) is a restart only when the next record
+   continues from it, else the jumping record is corrupt (a line error in the counter, which
+   no LIBERTY check sees; timestamps are judged the same way);
 2. the device timestamp (item 8, ms): a step of k nominal periods means k-1 frames lost;
 3. otherwise a timing model of the nominal rate (:class:`TimingModel`).
 
@@ -210,6 +212,7 @@ class FrameAssembler:
             "device_error": 0,
             "corrupt": 0,
             "dropped": 0,
+            "implausible_counter": 0,
         }
         self.reset()
 
@@ -347,21 +350,27 @@ class FrameAssembler:
         """Close the frame under construction (its missing stations will not come)."""
         if not self.pending:
             return []
-        items, st, bad = self.pending, self.pending_st, self.pending_bad
-        self.pending, self.pending_st, self.pending_t = [], st[:0], self.pending_t[:0]
+        items, st, bad, tt = self.pending, self.pending_st, self.pending_bad, self.pending_t
+        self.pending, self.pending_st, self.pending_t = [], st[:0], tt[:0]
         self.pending_bad = bad[:0]
-        fidx = np.zeros(len(items), np.int64)
-        return self._blocks(items, self.col[st], bad, fidx, np.array([t]))
+        return self._group(items, st, bad.copy(), np.full(tt.shape, t), final=True)
 
     def overdue(self, t: float) -> bool:
         """A partial frame has waited a full period: its missing stations are not coming."""
         return bool(self.pending) and t - self.pending_t[0] > self.period + self.s.jitter_s
 
     def _group(
-        self, items: list[Record | None], st: IntArray, bad: BoolArray, tt: FloatArray
+        self,
+        items: list[Record | None],
+        st: IntArray,
+        bad: BoolArray,
+        tt: FloatArray,
+        final: bool = False,
     ) -> list[Block]:
         """Cut the item stream into frames (station order wraps, counter changes, last station)
-        and keep the unfinished last frame for the next call. ``bad``: corrupt items (None)."""
+        and keep the unfinished last frame for the next call. ``bad``: corrupt items (None),
+        changed in place where a counter is implausible. ``final``: nothing more will come,
+        so every frame is closed and no counter jump can wait for its confirmation."""
         if self.pending:
             items = self.pending + items
             st = np.concatenate([self.pending_st, st])
@@ -378,16 +387,21 @@ class FrameAssembler:
         if n == 0:
             self.pending, self.pending_st, self.pending_bad, self.pending_t = [], st, bad, tt
             return []
-        new = np.empty(n, dtype=bool)
-        new[0] = True
-        new[1:] = (st[1:] <= st[:-1]) | (st[:-1] == self.last_station)
-        fc = _frame_counts(items, bad)
+        fc, hold = self._judge_counters(items, bad, final)
+        by_order = np.empty(n, dtype=bool)
+        by_order[0] = True
+        by_order[1:] = (st[1:] <= st[:-1]) | (st[:-1] == self.last_station)
+        new = by_order.copy()
         if fc is not None:
             new[1:] |= (fc[1:] != fc[:-1]) & (fc[1:] >= 0) & (fc[:-1] >= 0)
         starts = np.flatnonzero(new)
-        complete = st[-1] == self.last_station
-        n_done = starts.size if complete else starts.size - 1
-        cut = n if complete else int(starts[-1])
+        if hold is not None:  # the frame of a jump the next record must confirm waits for it
+            # (its frame by station order: taken as corrupt, the record joins its neighbours)
+            first = np.flatnonzero(by_order[: hold + 1])[-1]
+            n_done = int(np.searchsorted(starts, first))
+        else:
+            n_done = starts.size if final or st[-1] == self.last_station else starts.size - 1
+        cut = n if n_done == starts.size else int(starts[n_done])
         self.pending = items[cut:]
         self.pending_st, self.pending_bad, self.pending_t = st[cut:], bad[cut:], tt[cut:]
         if n_done == 0:
@@ -397,6 +411,39 @@ class FrameAssembler:
         closer = np.where(st[ends] == self.last_station, ends, np.minimum(ends + 1, n - 1))
         fidx = np.cumsum(new[:cut]) - 1
         return self._blocks(items[:cut], col[:cut], bad[:cut], fidx, tt[closer])
+
+    def _judge_counters(
+        self, items: list[Record | None], bad: BoolArray, final: bool
+    ) -> tuple[IntArray | None, int | None]:
+        """Records whose frame counter or timestamp jumps implausibly far become corrupt.
+
+        A flipped bit in a counter's high byte would otherwise start a new numbering 2**24 or
+        more ahead. A jump beyond ``max_jump_frames`` is believed (a device restart) only when
+        the next record continues from it; when the next record continues from before it, the
+        jumping record is corrupt. With no next record yet, the index of the jumping one is
+        returned so that its frame waits (``final``: it is taken as corrupt). Returns the
+        items' counters (-1 where unknown; None if records carry none) and that index.
+        """
+        hold: int | None = None
+        fc = _item_ints(items, bad, "frame_count")
+        p_ms = self.period * 1000.0
+        ts = _item_ints(items, bad, "timestamp_ms")
+        for x, last, max_step in (
+            (fc, self.last_fc, self.s.max_jump_frames),
+            (ts, self.last_ts, math.ceil(self.s.max_jump_frames * p_ms) + 1),
+        ):
+            if x is None:
+                continue
+            outliers, undecided = _implausible(x, last, max_step, final)
+            if undecided is not None:
+                hold = undecided if hold is None else min(hold, undecided)
+            for i in outliers:
+                if items[i] is not None:
+                    items[i], bad[i] = None, True
+                    self.stats["implausible_counter"] += 1
+        if fc is not None and bad.any():
+            fc[bad] = -1
+        return fc, hold
 
     # --- frames ----------------------------------------------------------------------------
 
@@ -613,20 +660,57 @@ def _fill_unknown(x: IntArray, last: int | None, step: int) -> IntArray:
     return x
 
 
-def _frame_counts(items: list[Record | None], bad: BoolArray) -> IntArray | None:
-    """Each item's device frame counter (-1 for a corrupt one), or None if records carry none."""
+def _item_ints(items: list[Record | None], bad: BoolArray, name: str) -> IntArray | None:
+    """Each item's integer field ``name`` (-1 for a corrupt item or one without it), or None
+    if the records do not carry it."""
+    get = attrgetter(name)
     first = next((r for r in items if r is not None), None)
-    if first is None or first.frame_count is None:
+    if first is None or get(first) is None:
         return None
     if not bad.any():
         try:
-            return np.fromiter(map(_FRAME_COUNT, items), dtype=np.int64, count=len(items))
-        except TypeError:  # some records without a counter
+            return np.fromiter(map(get, items), dtype=np.int64, count=len(items))
+        except TypeError:  # some records without the field
             pass
     return np.array(
-        [-1 if r is None or r.frame_count is None else r.frame_count for r in items],
+        [-1 if r is None or get(r) is None else get(r) for r in items],
         dtype=np.int64,
     )
+
+
+def _implausible(
+    x: IntArray, last: int | None, max_step: int, final: bool
+) -> tuple[list[int], int | None]:
+    """Indices of values (32-bit counters, -1: unknown) that jump more than ``max_step`` ahead
+    of the accepted value before them (or back) and that the next known value does not
+    confirm; and the index of a jump still waiting for a next value (None if there is none,
+    or if ``final``, which takes it as an outlier). Vectorised between jumps, which are rare."""
+    known = np.flatnonzero(x >= 0)
+    v = x[known]
+    outliers: list[int] = []
+    ref = -1 if last is None else last  # the accepted value before v[i]
+    i = 0
+    while i < v.size:
+        seg = v[i:]
+        prev = np.concatenate([[ref], seg[:-1]])
+        jumps = np.flatnonzero((prev >= 0) & ((seg - prev) % WRAP > max_step))
+        if jumps.size == 0:
+            break
+        k = i + int(jumps[0])
+        before = ref if k == i else int(v[k - 1])
+        if k + 1 == v.size:
+            if not final:
+                return outliers, int(known[k])
+            outliers.append(int(known[k]))
+            break
+        nxt = int(v[k + 1])
+        if (nxt - before) % WRAP > max_step and (nxt - int(v[k])) % WRAP <= max_step:
+            ref = int(v[k])  # confirmed: a restart, for _sequence to number afresh
+        else:
+            outliers.append(int(known[k]))
+            ref = before
+        i = k + 1
+    return outliers, None
 
 
 _FRAME_COUNT = attrgetter("frame_count")

@@ -278,3 +278,77 @@ def test_a_frame_missing_its_last_station_closes_when_overdue() -> None:
 def test_euler_to_quat_matches_the_matrix_route(seed: int) -> None:
     e = np.random.default_rng(seed).uniform([-180, -90, -180], [180, 90, 180], size=(500, 3))
     np.testing.assert_allclose(euler_to_quat(e), matrix_to_quat(euler_to_matrix(e)), atol=1e-12)
+
+
+def flipped(r: Record, *, fc_bit: int | None = None, ts_bit: int | None = None) -> Record:
+    """The record with one bit of its frame counter or timestamp flipped (a line error the
+    LIBERTY's framing cannot see)."""
+    if fc_bit is not None:
+        assert r.frame_count is not None
+        r = r._replace(frame_count=r.frame_count ^ (1 << fc_bit))
+    if ts_bit is not None:
+        assert r.timestamp_ms is not None
+        r = r._replace(timestamp_ms=r.timestamp_ms ^ (1 << ts_bit))
+    return r
+
+
+@pytest.mark.parametrize("station", STATIONS)
+@pytest.mark.parametrize("per_chunk", [1, 4, 40])
+@pytest.mark.parametrize("bit", [24, 31, 12])
+def test_a_flipped_counter_bit_is_a_corrupt_record_not_a_new_numbering(
+    station: int, per_chunk: int, bit: int
+) -> None:
+    frames = frames_of(40)
+    i = STATIONS.index(station)
+    frames[17][i] = flipped(frames[17][i], fc_bit=bit)
+    asm = assembler(max_jump_frames=31)
+    b = feed_frames(asm, frames, per_chunk)
+    assert b.seq.tolist() == list(range(40))
+    assert lost_entries(b, Reason.CORRUPT) == {(17, station)}
+    assert (b.state == State.MEASURED).sum() == 40 * 3 - 1
+    assert asm.stats["implausible_counter"] == 1 and asm.stats["restarts"] == 0
+
+
+@pytest.mark.parametrize("per_chunk", [1, 3])
+def test_a_lone_station_with_a_flipped_counter_waits_for_the_next_record(per_chunk: int) -> None:
+    asm = FrameAssembler(AssemblerSettings(stations=(1,), rate_hz=RATE, max_jump_frames=31))
+    recs = [record(f, 1) for f in range(12)]
+    recs[6] = flipped(recs[6], fc_bit=27)
+    first = asm.feed(recs[:7], 0.0)
+    assert sum(blk.n for blk in first) == 6, "the jumping record's frame must wait"
+    rest = [blk for a in range(7, 12, per_chunk) for blk in asm.feed(recs[a : a + per_chunk], 1.0)]
+    b = join(first + rest + asm.flush(2.0))
+    assert b.seq.tolist() == list(range(12))
+    assert lost_entries(b, Reason.CORRUPT) == {(6, 1)}
+
+
+def test_an_unconfirmed_jump_at_the_end_of_input_is_corrupt() -> None:
+    asm = assembler(max_jump_frames=31)
+    frames = frames_of(5)
+    frames[4][2] = flipped(frames[4][2], fc_bit=30)
+    b = feed_frames(asm, frames)
+    assert b.seq.tolist() == list(range(5))
+    assert lost_entries(b, Reason.CORRUPT) == {(4, 3)}
+
+
+def test_a_jump_far_ahead_confirmed_by_the_next_records_is_a_restart() -> None:
+    asm = assembler(max_jump_frames=31)
+    before = [r for f in frames_of(5) for r in f]
+    after = [r for f in frames_of(5, base_fc=5 + 2**24) for r in f]
+    blocks = asm.feed(before + after[:3], 0.0) + asm.feed(after[3:], 1.0) + asm.flush(2.0)
+    assert [blk.restart for blk in blocks] == [True, True, False]
+    assert join(blocks[1:]).seq.tolist() == list(range(5 + 2**24, 10 + 2**24))
+    assert asm.stats["restarts"] == 1 and asm.stats["implausible_counter"] == 0
+    assert all((blk.state == State.MEASURED).all() for blk in blocks)
+
+
+def test_a_flipped_timestamp_bit_leaves_time_and_numbering_alone() -> None:
+    frames = frames_of(30, ts=True)
+    frames[11][0] = flipped(frames[11][0], ts_bit=29)
+    asm = assembler(max_jump_frames=31)
+    b = feed_frames(asm, frames, 2)
+    assert b.seq.tolist() == list(range(30))
+    assert lost_entries(b, Reason.CORRUPT) == {(11, 1)}
+    np.testing.assert_allclose(
+        b.time, [round(f * 1000 / RATE) / 1000 for f in range(30)], atol=1e-3
+    )
