@@ -97,6 +97,21 @@ class Block:
     def n(self) -> int:
         return int(self.seq.shape[0])
 
+    def slice(self, lo: int, hi: int) -> Block:
+        """Frames ``lo..hi-1`` (views); only a slice from 0 keeps ``restart``."""
+        return Block(
+            seq=self.seq[lo:hi],
+            time=self.time[lo:hi],
+            arrival=self.arrival[lo:hi],
+            state=self.state[lo:hi],
+            reason=self.reason[lo:hi],
+            pos=self.pos[lo:hi],
+            euler=self.euler[lo:hi],
+            quat=self.quat[lo:hi],
+            error=self.error[lo:hi],
+            restart=self.restart and lo == 0,
+        )
+
 
 @dataclass(frozen=True)
 class AssemblerSettings:
@@ -497,7 +512,7 @@ class FrameAssembler:
             start = int(seq[a]) if fresh else self.next_seq
             assert start is not None
             rows = seq[a:b] - start
-            blk = _empty_block(start, int(rows[-1]) + 1, self.n_st)
+            blk = empty_block(start, int(rows[-1]) + 1, self.n_st)
             blk.restart = fresh
             blk.state[rows], blk.reason[rows], blk.error[rows] = state[a:b], reason[a:b], error[a:b]
             blk.pos[rows], blk.euler[rows], blk.quat[rows] = pos[a:b], euler[a:b], quat[a:b]
@@ -770,7 +785,7 @@ def euler_to_quat(euler_deg: FloatArray) -> FloatArray:
     return np.where(q[..., :1] < 0, -q, q)
 
 
-def _empty_block(start: int, n: int, n_st: int) -> Block:
+def empty_block(start: int, n: int, n_st: int) -> Block:
     """``n`` frames from ``start``, every entry dropped until filled in."""
     return Block(
         seq=np.arange(start, start + n, dtype=np.int64),

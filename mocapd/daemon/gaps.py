@@ -14,7 +14,10 @@ is filled with the context there is and an open one goes out ``lost`` to its end
 ``predict``: no frame waits. A missing entry goes out at once as ``predicted`` (extrapolated from
 the frames before); when its gap closes, the fill of the same entries goes out as a correction
 (the whole frame again, marked ``correction``). A gap that outgrows ``max_gap_frames`` goes on
-``lost``, and its predicted frames are corrected to ``lost``.
+``lost``, and its predicted frames are corrected to ``lost``. A frame of which nothing came is
+published predicted when it is overdue (:class:`DueClock`, driven by ``Pipeline.poll``), not
+one period later when the next frame shows it missing; if its records then come after all, they
+go out as that frame's correction (``measured`` entries), so no ``seq`` is published twice.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from mocapd.daemon.frames import Block, Reason, State
+from mocapd.daemon.frames import TIMING_CREEP, Block, Reason, State
 from mocapd.daemon.wire import Batch
 from mocapd.interp import (
     FillResult,
@@ -104,6 +107,59 @@ class FrameStore:
             quat=self.quat[sl],
             error=self.error[sl],
         )
+
+
+class DueClock:
+    """When a frame that has not come is overdue (predict mode's timer).
+
+    Frame ``k`` is expected by ``lead + k P``, the lower envelope of ``arrival - k P`` over the
+    received frames (as :class:`mocapd.daemon.frames.TimingModel` keeps it, creeping up by
+    ``TIMING_CREEP`` to follow clock drift), plus the largest extra latency a received frame
+    had in the last second or two (a USB-serial adapter that delivers four frames per read
+    makes the first of them three periods late, every time: that is no drop) plus the jitter
+    allowance. So a frame is predicted only when it is later than any recent frame was.
+    """
+
+    WINDOW_S = 1.0
+    """The slack is the largest extra latency of the current and the previous window."""
+
+    def __init__(self, period_s: float, jitter_s: float) -> None:
+        self.period, self.jitter = period_s, jitter_s
+        self.restart()
+
+    def restart(self) -> None:
+        self.base: int | None = None
+        """A seq of the current numbering, so that ``seq - base`` is small."""
+        self.lead = 0.0
+        self.last_t = 0.0
+        self.slack = [0.0, 0.0]
+        self.window_end = 0.0
+
+    def observe(self, seq: IntArray, arrival: FloatArray) -> None:
+        """Frames ``seq`` (received, at least in part) completed at host times ``arrival``."""
+        if seq.size == 0:
+            return
+        if self.base is None:
+            self.base = int(seq[0])
+            self.lead = float(arrival[0])
+            self.last_t = self.window_end = float(arrival[0])
+        k = (seq - self.base).astype(np.float64) * self.period
+        t = float(arrival[-1])
+        self.lead = min(
+            self.lead + TIMING_CREEP * max(0.0, t - self.last_t), float(np.min(arrival - k))
+        )
+        self.last_t = t
+        if t > self.window_end:
+            self.slack = [self.slack[1], 0.0] if t < self.window_end + self.WINDOW_S else [0.0, 0.0]
+            self.window_end = t + self.WINDOW_S
+        self.slack[1] = max(self.slack[1], float(np.max(arrival - k)) - self.lead)
+
+    def due(self, seq: int) -> float:
+        """Host time after which frame ``seq`` is overdue (inf before any frame was seen)."""
+        if self.base is None:
+            return math.inf
+        late = self.jitter + max(self.slack)
+        return self.lead + (seq - self.base) * self.period + late
 
 
 @dataclass(frozen=True)
@@ -368,6 +424,35 @@ class PredictPolicy(GapPolicy):
         super().__init__(store, settings)
         self.predicted = np.zeros_like(store.decided)
         """Entries published as predicted whose correction is still to come."""
+        self.late: list[Release] = []
+        """Frames published at their due time whose records came after: corrections due."""
+        self.stats["late_frames"] = 0
+        self.stats["due_predicted_frames"] = 0
+
+    def absorb(self, blk: Block) -> Block | None:
+        """``blk`` begins with frames already published at their due time (predicted, nothing
+        of them had come). Its measured entries replace those predictions and the frames go
+        out again as corrections; its other entries stay predicted, with the reason the
+        frame shows (corrupt, stale, ...). Returns the part of ``blk`` not yet stored."""
+        st = self.store
+        a = int(blk.seq[0])
+        k = min(blk.n, st.end - a)
+        rows = st.rows(a, a + k)
+        came = blk.state[:k] == State.MEASURED
+        f, j = np.nonzero(came)
+        r = rows[f]
+        st.state[r, j] = State.MEASURED
+        st.pos[r, j], st.euler[r, j], st.quat[r, j] = blk.pos[f, j], blk.euler[f, j], blk.quat[f, j]
+        self.predicted[r, j] = False
+        st.reason[rows] = np.where(came, Reason.NONE, blk.reason[:k])
+        st.error[rows] = blk.error[:k]
+        st.time[rows] = blk.time[:k]  # the device's, or interpolated between received frames
+        arrived = came.any(axis=1)
+        if arrived.any():
+            lo, hi = a + int(np.argmax(arrived)), a + k - int(np.argmax(arrived[::-1]))
+            self.late.append(Release(lo, hi, correction=True))
+            self.stats["late_frames"] += int(np.count_nonzero(arrived))
+        return blk.slice(k, blk.n) if k < blk.n else None
 
     def step(self, t: float, final: bool = False) -> list[Release]:
         st = self.store
@@ -397,13 +482,17 @@ class PredictPolicy(GapPolicy):
         return out
 
     def corrections(self, final: bool = False) -> list[Release]:
-        return self._correct(final) if self.open_predictions else []
+        out = self._correct(final) if self.open_predictions else []
+        merged = _merge(out + self.late)
+        self.late = []
+        self.stats["corrections"] += sum(m.b - m.a for m in merged)
+        return merged
 
     def idle(self) -> bool:
-        return self.sent == self.store.end and not self.open_predictions
+        return self.sent == self.store.end and not self.open_predictions and not self.late
 
     def idle_before(self) -> bool:
-        return not self.open_predictions
+        return not self.open_predictions and not self.late
 
     @property
     def open_predictions(self) -> bool:
@@ -445,9 +534,7 @@ class PredictPolicy(GapPolicy):
             self.predicted[r, run.j] = False
             self.stats["filled"] += int(np.count_nonzero(st.state[r, run.j] == State.FILLED))
             out.append(Release(run.lo, min(run.hi, self.sent), correction=True))
-        merged = _merge(out)
-        self.stats["corrections"] += sum(m.b - m.a for m in merged)
-        return merged
+        return out
 
 
 def _merge(releases: list[Release]) -> list[Release]:

@@ -14,8 +14,9 @@ from typing import Literal
 import numpy as np
 
 from mocapd.daemon.config import CM_PER_UNIT, Config
-from mocapd.daemon.frames import AssemblerSettings, Block, FrameAssembler
+from mocapd.daemon.frames import AssemblerSettings, Block, FrameAssembler, Reason, empty_block
 from mocapd.daemon.gaps import (
+    DueClock,
     FrameStore,
     GapPolicy,
     GapSettings,
@@ -80,8 +81,18 @@ class Pipeline:
         )
         capacity = store_capacity(self.gap_settings, t.rate_hz, batch_frames)
         self.store = FrameStore(len(t.stations), capacity)
-        policy = HoldPolicy if config.fill.mode == "hold" else PredictPolicy
-        self.policy: GapPolicy = policy(self.store, self.gap_settings)
+        self.policy: GapPolicy
+        self.due: DueClock | None = None
+        """Predict mode: when a frame that has not come is overdue (published predicted)."""
+        if config.fill.mode == "hold":
+            self.policy = HoldPolicy(self.store, self.gap_settings)
+        else:
+            self.policy = PredictPolicy(self.store, self.gap_settings)
+            self.due = DueClock(1.0 / t.rate_hz, t.jitter_s)
+        self._received_end = 0
+        """seq after the newest frame that came (frames from there on were only predicted)."""
+        self._next_due = float("inf")
+        """Host time at which the next frame not yet stored is overdue (predict mode)."""
         self.encoder = Encoder(t.stations, t.units)
         self._reset_pending = False
         self._before_reset: list[Block] = []
@@ -118,12 +129,20 @@ class Pipeline:
         return out
 
     def poll(self, t: float) -> list[Message]:
-        """Timers: a partial frame whose last stations are overdue, the hold deadline."""
-        if not self._reset_pending and not self.assembler.pending and self.policy.idle():
+        """Timers: a partial frame whose last stations are overdue, the hold deadline, and in
+        predict mode frames that are overdue with nothing of them come (published predicted)."""
+        if (
+            not self._reset_pending
+            and not self.assembler.pending
+            and self.policy.idle()
+            and t < self._next_due
+        ):
             return []
         out = self._after_reset(t)
         if self.assembler.overdue(t):
             out += self._process(self.assembler.flush(t), t)
+        elif not self.assembler.pending and t >= self._next_due:
+            out += self._predict_overdue(t)
         out += self._step(t)
         return out
 
@@ -169,7 +188,43 @@ class Pipeline:
         out += self._step(t, final=True)
         self.store.restart(self.store.end)
         self.policy.restart()
+        if self.due is not None:  # nothing is due until frames come again
+            self.due.restart()
+            self._next_due = float("inf")
         return out
+
+    def _predict_overdue(self, t: float) -> list[Message]:
+        """Frames overdue at ``t`` of which nothing came go out now, predicted (as frames
+        all of whose entries were dropped), at most ``max_gap_frames`` after the newest frame
+        that came: past that a gap is lost anyway, and a silent device gets no invented
+        frames. Records of such a frame that come later replace the prediction, published as
+        a correction (:meth:`PredictPolicy.absorb`)."""
+        assert self.due is not None
+        st = self.store
+        limit = self._received_end + self.gap_settings.max_gap_frames
+        n = 0
+        while st.end + n < limit and self.due.due(st.end + n) <= t:
+            n += 1
+        if n == 0:
+            return []
+        blk = empty_block(st.end, n, len(self.config.tracker.stations))
+        last = (self._received_end - 1) % st.cap
+        blk.time[:] = (
+            st.time[last] + (blk.seq - (self._received_end - 1)) / self.config.tracker.rate_hz
+        )
+        blk.arrival[:] = t
+        st.append(blk)
+        self.policy.stats["due_predicted_frames"] += n
+        self._arm_due()
+        return self._step(t)
+
+    def _arm_due(self) -> None:
+        if self.due is None:
+            return
+        if self.store.end < self._received_end + self.gap_settings.max_gap_frames:
+            self._next_due = self.due.due(self.store.end)
+        else:
+            self._next_due = float("inf")
 
     def _process(self, blocks: list[Block], t: float) -> list[Message]:
         out: list[Message] = []
@@ -179,8 +234,21 @@ class Pipeline:
                 out += self._step(t, final=True)
                 self.store.restart(int(blk.seq[0]))
                 self.policy.restart()
+                if self.due is not None:
+                    self.due.restart()
+            if self.due is not None:
+                self._received_end = int(blk.seq[-1]) + 1
+                came = (blk.reason != Reason.DROPPED).any(axis=1)
+                self.due.observe(blk.seq[came], blk.arrival[came])
+            if int(blk.seq[0]) < self.store.end:  # frames published at their due time
+                assert isinstance(self.policy, PredictPolicy)
+                rest = self.policy.absorb(blk)
+                if rest is None:
+                    out += self._step(t)
+                    continue
+                blk = rest
             for a in range(0, blk.n, piece):
-                part = _slice(blk, a, a + piece) if blk.n > piece else blk
+                part = blk.slice(a, a + piece) if blk.n > piece else blk
                 room = self.store.cap - piece - (self.store.end - self.policy.sent)
                 if room < part.n:  # never overwrite held frames: give up holding them
                     out += self._step(t, final=True)
@@ -189,6 +257,7 @@ class Pipeline:
                     out += self._encode_block(part)  # the steady state: straight out
                 else:
                     out += self._step(t)
+        self._arm_due()
         return out
 
     def _encode_block(self, b: Block) -> list[Message]:
@@ -224,18 +293,3 @@ def fill_settings(config: Config) -> FillSettings:
     m.setdefault("lookahead_frames", config.fill.lookahead_frames)
     m.setdefault("max_gap_frames", config.fill.max_gap_frames)
     return FillSettings.from_mapping(m)
-
-
-def _slice(b: Block, lo: int, hi: int) -> Block:
-    return Block(
-        seq=b.seq[lo:hi],
-        time=b.time[lo:hi],
-        arrival=b.arrival[lo:hi],
-        state=b.state[lo:hi],
-        reason=b.reason[lo:hi],
-        pos=b.pos[lo:hi],
-        euler=b.euler[lo:hi],
-        quat=b.quat[lo:hi],
-        error=b.error[lo:hi],
-        restart=b.restart and lo == 0,
-    )

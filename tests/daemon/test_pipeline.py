@@ -107,3 +107,83 @@ def test_feed_many_publishes_what_feeding_chunk_by_chunk_does() -> None:
     many = Pipeline(parse_config(CONFIG))
     b = many.feed_many(chunks[:77]) + many.feed_many(chunks[77:]) + many.finish(2.0)
     assert [m.payload for m in a] == [m.payload for m in b]
+
+
+PREDICT = CONFIG.replace("mode: hold", "mode: predict")
+P = 1 / 240
+
+
+def live(p: Pipeline, chunks: list[tuple[float, bytes]], until: float) -> list[Message]:
+    """The service's loop: each chunk fed at its time, polls every half period in between."""
+    out: list[Message] = []
+    polls = [k * P / 2 for k in range(int(until / (P / 2)) + 1)]
+    events = sorted([(t, 1, d) for t, d in chunks] + [(t, 0, b"") for t in polls])
+    for t, kind, d in events:
+        out += p.feed(d, t) if kind else p.poll(t)
+    return out
+
+
+def by_kind(msgs: list[Message], kind: str) -> dict[int, list[dict[str, Any]]]:
+    got: dict[int, list[dict[str, Any]]] = {}
+    for m in msgs:
+        if m.kind == kind:
+            got.setdefault(m.seq, []).append(json.loads(m.payload))
+    return got
+
+
+def states(frame: dict[str, Any]) -> list[str]:
+    return [e["state"] for e in frame["stations"]]
+
+
+def test_predict_publishes_a_frame_dropped_whole_at_its_due_time() -> None:
+    p = Pipeline(parse_config(PREDICT))
+    gone = (30, 31, 32)
+    chunks = [(f * P + 0.001, frame_bytes(p, f)) for f in range(60) if f not in gone]
+    before = live(p, chunks[:30], 33 * P)  # until just before frame 33 comes
+    assert [m.seq for m in before] == list(range(32)), "30 and 31 are overdue, 32 is not yet"
+    assert [states(by_kind(before, "frame")[s][0]) for s in (30, 31)] == [["predicted"] * 2] * 2
+    out = before + live(p, chunks[30:], 60 * P) + p.finish(1.0)
+    frames_ = by_kind(out, "frame")
+    assert sorted(frames_) == list(range(60)) and all(len(v) == 1 for v in frames_.values())
+    assert states(frames_[32][0]) == ["predicted"] * 2
+    fixed = by_kind(out, "correction")
+    assert sorted(fixed) == list(gone)
+    assert all(states(v[-1]) == ["filled"] * 2 for v in fixed.values())
+    assert p.stats["due_predicted_frames"] == 2 and p.stats["late_frames"] == 0
+
+
+def test_predict_sends_a_late_frame_as_the_correction_of_its_prediction() -> None:
+    p = Pipeline(parse_config(PREDICT))
+    chunks = [(f * P + 0.001, frame_bytes(p, f)) for f in range(60) if f not in (30, 31)]
+    chunks[30] = (chunks[30][0], b"".join(frame_bytes(p, f) for f in (30, 31, 32)))
+    out = live(p, chunks, 60 * P) + p.finish(1.0)  # 30 came two periods late, with 31, 32
+    frames_ = by_kind(out, "frame")
+    assert sorted(frames_) == list(range(60)) and all(len(v) == 1 for v in frames_.values())
+    assert states(frames_[30][0]) == ["predicted"] * 2
+    assert states(frames_[31][0]) == ["measured"] * 2
+    fixed = by_kind(out, "correction")
+    assert list(fixed) == [30] and states(fixed[30][0]) == ["measured"] * 2
+    np.testing.assert_allclose(
+        fixed[30][0]["stations"][0]["pos"], MOTION.positions[30, 0] * 10, atol=1e-3
+    )
+    assert fixed[30][0]["time"] == round(30 * 1000 / 240) / 1000
+    assert p.stats["late_frames"] == 1 and p.stats["corrections_out"] == 1
+
+
+def test_predict_is_not_fooled_by_four_frames_per_read() -> None:
+    p = Pipeline(parse_config(PREDICT))
+    chunks = [
+        (f * P + 3 * P + 0.001, b"".join(frame_bytes(p, g) for g in range(f, f + 4)))
+        for f in range(0, 200, 4)
+    ]
+    out = live(p, chunks, 200 * P)
+    assert [m.seq for m in out] == list(range(200)) and {m.kind for m in out} == {"frame"}
+    assert p.stats["predicted"] == 0
+
+
+def test_predict_invents_no_more_than_max_gap_frames_for_a_silent_device() -> None:
+    p = Pipeline(parse_config(PREDICT))
+    chunks = [(f * P + 0.001, frame_bytes(p, f)) for f in range(20)]
+    out = live(p, chunks, 1.0)
+    assert [m.seq for m in out if m.kind == "frame"] == list(range(20 + 10))
+    assert p.stats["due_predicted_frames"] == 10 and p.poll(2.0) == []
