@@ -98,19 +98,36 @@ def format_numbers(values: FloatArray, decimals: NDArray[np.int64], mask: U64 | 
     x = np.abs(values)  # in place from here: these arrays are large in a replay
     x *= scale
     np.rint(x, out=x)
-    ip, frac = np.divmod(x, scale)  # exact on integer-valued floats
+    # Integer parts by a floored quotient, exact here (x < 2**53 is an integer, and the
+    # quotient's rounding error, below ip * 2**-52, is far less than 1 / scale): four times
+    # cheaper than np.divmod on floats.
+    ip = _floor_div(x, scale)
+    frac = x - ip * scale
     frac *= 10.0 ** (_MAX_DEC - decimals)
-    hi, lo = np.divmod(frac, 1e4)
+    hi = _floor_div(frac, 1e4)
+    lo = frac - hi * 1e4
     out = np.empty((*values.shape, 2), dtype="<u8")
-    w0 = _INT_WORD[ip.astype(np.intp)]
+    # np.take with mode="clip" skips the bounds checks of fancy indexing (the indices are in
+    # range by construction), and the sign is or-ed in arithmetically, not by a mask.
+    w0 = np.take(_INT_WORD, ip.astype(np.intp), mode="clip")
     neg = values < 0
     neg &= x != 0
-    w0[neg] |= _MINUS
+    w0 |= neg * _MINUS
     out[..., 0] = w0
     if mask is None:
         mask = _frac_mask(decimals)
-    out[..., 1] = (_FRAC_HI[hi.astype(np.intp)] | _FRAC_LO[lo.astype(np.intp)]) & mask
+    w1 = np.take(_FRAC_HI, hi.astype(np.intp), mode="clip")
+    w1 |= np.take(_FRAC_LO, lo.astype(np.intp), mode="clip")
+    w1 &= mask
+    out[..., 1] = w1
     return out.view(np.uint8).reshape(*values.shape, _CELL)
+
+
+def _floor_div(x: FloatArray, d: FloatArray | float) -> FloatArray:
+    """``floor(x / d)`` for integer-valued ``x`` and powers of ten ``d`` as in the callers."""
+    q = x / d
+    np.floor(q, out=q)
+    return q
 
 
 def _ascii(s: str) -> U8:
