@@ -311,8 +311,8 @@ class FixedRecordFraming(ABC):
         whole, or it was cut short and the next one starts inside it. The bytes that follow
         decide. If a valid record follows this one (or the input ends there), it is whole:
         a record cut short is followed by the middle of the next. If not, it was cut short,
-        unless the inner record itself has a record inside it that the bytes after confirm
-        (then the inner one is the coincidence: this record is whole and garbage follows it).
+        unless the inner record is no better reading (see :meth:`_viable`): then the inner
+        one is the coincidence, this record is whole and something damaged follows it.
         """
         follows: bool | None = None
         for inner in self.inner_records(buf, pos):
@@ -324,18 +324,23 @@ class FixedRecordFraming(ABC):
                     return None
             if follows:
                 return 0
-            viable = self._not_confirmed_inside(buf, pos + inner, final)
+            viable = self._viable(buf, pos + inner, pos + self._size, final)
             if viable is None:
                 return None
             if viable:
                 return inner
         return 0
 
-    def _not_confirmed_inside(self, buf: bytes, pos: int, final: bool) -> bool | None:
-        """Whether no record inside the record at ``pos`` is followed by a valid record."""
+    def _viable(self, buf: bytes, pos: int, outer_end: int, final: bool) -> bool | None:
+        """Whether the inner record at ``pos`` can be the record that cut the outer one
+        (ending at ``outer_end``) short: not if a record inside it starts past the outer
+        one (outer + that one explain more bytes than it alone) or is confirmed by the
+        record after it."""
         for inner in self.inner_records(buf, pos):
             if inner == UNDECIDED:
                 return True if final else None
+            if pos + inner >= outer_end:
+                return False
             confirmed = self.record_at(buf, pos + inner + self._size, final)
             if confirmed is None:
                 return None

@@ -159,3 +159,23 @@ def test_long_fuzz_case_intact_record_with_a_pseudo_record_then_garbage() -> Non
     assert [type(e).__name__ for e in events] == ["Resync", "Record", "Resync", "Record", "Record"]
     assert [e.station for e in events if isinstance(e, Record)] == [4, 3, 1]
     assert [e.skipped for e in events if isinstance(e, Resync)] == [4, 5]
+
+
+def test_long_fuzz_case_pseudo_record_overlapping_a_cut_record_and_the_next() -> None:
+    # Found by bench/fuzz_long.py (fastrak, stream seed 2114776376202330206): a station-2
+    # record whose bytes at +8 make a valid station-1 pseudo-record, then a station-1 record
+    # cut after 5 bytes, a station-3 record, and a record whose '0' was flipped. The pseudo-
+    # record overlaps the station-3 record, which starts after the station-2 one ends, so the
+    # reading "station 2 whole, the 5 bytes cut short, station 3 whole" wins.
+    data = bytes.fromhex(
+        "30322097f1eb42423031425cfb5dc28177da3d4efa6dbeae20f2bec18138bf20"
+        "3031201697"
+        "303320ee1310c39d5e7a42fe7d4041731f7cbe32d177bfe52dce3ef4a45f3d20"
+        "20332014061cc2a138a6412cbabc429f9210bf3b146e3ebe29203e3e6228bf20"
+    )
+    settings = DeviceSettings(stations=(1, 2, 3, 4), output=(2, 11, 0))
+    decoder = FASTRAK.decoder(settings)
+    events = decoder.feed(data) + decoder.flush()
+    assert [e.station for e in events if isinstance(e, Record)] == [2, 3]
+    assert [e.nbytes for e in events if isinstance(e, Rejected)] == [5]
+    assert [e.skipped for e in events if isinstance(e, Resync)] == [32]
