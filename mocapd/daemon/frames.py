@@ -618,14 +618,18 @@ class FrameAssembler:
         """Positions to the published unit; each of Euler and quaternion from the other when the
         device sent only one."""
         pos = rawf[:, :, 0:3] * self.s.position_scale
-        euler = np.array(rawf[:, :, 3:6])
-        quat = np.array(rawf[:, :, 6:10])
+        euler = rawf[:, :, 3:6]  # views: ``rawf`` is this call's own array
+        quat = rawf[:, :, 6:10]
         have = ~np.isnan(rawf[:, :, 0])
         need_q = have & ~np.isnan(euler[..., 0]) & np.isnan(quat[..., 0])
         need_e = have & ~np.isnan(quat[..., 0]) & np.isnan(euler[..., 0])
-        if need_q.any():
+        if need_q.all():  # every entry measured, the list without quaternions: no masks
+            quat[...] = euler_to_quat(euler)
+        elif need_q.any():
             quat[need_q] = euler_to_quat(euler[need_q])
-        if need_e.any():
+        if need_e.all():
+            euler[...] = matrix_to_euler(quat_to_matrix(quat))
+        elif need_e.any():
             euler[need_e] = matrix_to_euler(quat_to_matrix(quat[need_e]))
         return pos, euler, quat
 
@@ -770,19 +774,23 @@ def euler_to_quat(euler_deg: FloatArray) -> FloatArray:
     ``matrix_to_quat(euler_to_matrix(e))`` at a fraction of the cost, for every record.
     """
     h = np.deg2rad(euler_deg) * 0.5
-    c, s = np.cos(h), np.sin(h)
-    ca, cb, cc = c[..., 0], c[..., 1], c[..., 2]
-    sa, sb, sc = s[..., 0], s[..., 1], s[..., 2]
-    q = np.stack(
-        [
-            ca * cb * cc + sa * sb * sc,
-            ca * cb * sc - sa * sb * cc,
-            ca * sb * cc + sa * cb * sc,
-            sa * cb * cc - ca * sb * sc,
-        ],
-        axis=-1,
-    )
-    return np.where(q[..., :1] < 0, -q, q)
+    cs = np.stack([np.cos(h), np.sin(h)], axis=-1)  # (..., 3 angles, cos | sin)
+    # The eight products of one factor per angle, then the signed sums that make each
+    # component, as one small matrix product: a dozen numpy calls in all, which matters live,
+    # where this runs on a few frames per call and each call costs a microsecond.
+    terms = cs[..., 0, :, None, None] * cs[..., 1, None, :, None] * cs[..., 2, None, None, :]
+    q = terms.reshape(*h.shape[:-1], 8) @ _EULER_QUAT_SIGNS
+    q *= np.where(q[..., :1] < 0, -1.0, 1.0)
+    return q
+
+
+_EULER_QUAT_SIGNS = np.zeros((8, 4))
+"""Row 4i + 2j + k: the product of (cos, sin)[i] of half the azimuth, [j] of the elevation and
+[k] of the roll; its sign in each of w, x, y, z of Rz Ry Rx."""
+for _row, _col, _sign in ((0, 0, 1), (7, 0, 1), (1, 1, 1), (6, 1, -1)):
+    _EULER_QUAT_SIGNS[_row, _col] = _sign
+for _row, _col, _sign in ((2, 2, 1), (5, 2, 1), (4, 3, 1), (3, 3, -1)):
+    _EULER_QUAT_SIGNS[_row, _col] = _sign
 
 
 def empty_block(start: int, n: int, n_st: int) -> Block:

@@ -81,9 +81,14 @@ class FrameStore:
     def rows(self, a: int, b: int) -> IntArray:
         return np.arange(a, b, dtype=np.int64) % self.cap
 
+    def span(self, a: int, b: int) -> slice | IntArray:
+        """Rows of frames ``a..b-1``: a slice (cheap views and copies) unless the ring wraps."""
+        i, j = a % self.cap, (b - 1) % self.cap + 1
+        return slice(i, j) if i < j else self.rows(a, b)
+
     def append(self, blk: Block) -> None:
         assert blk.n <= self.cap and int(blk.seq[0]) == self.end
-        r = self.rows(self.end, self.end + blk.n)
+        r = self.span(self.end, self.end + blk.n)
         self.seq[r], self.time[r], self.arrival[r] = blk.seq, blk.time, blk.arrival
         self.state[r], self.reason[r], self.error[r] = blk.state, blk.reason, blk.error
         self.pos[r], self.euler[r], self.quat[r] = blk.pos, blk.euler, blk.quat
@@ -92,11 +97,7 @@ class FrameStore:
 
     def batch(self, a: int, b: int) -> Batch:
         """Frames ``a..b-1`` for the encoder (contiguous slices when the ring does not wrap)."""
-        i, j = a % self.cap, (b - 1) % self.cap + 1
-        if i < j:
-            sl: slice | IntArray = slice(i, j)
-        else:
-            sl = self.rows(a, b)
+        sl = self.span(a, b)
         return Batch(
             seq=self.seq[sl],
             time=self.time[sl],
