@@ -779,7 +779,7 @@ def euler_to_quat(euler_deg: FloatArray) -> FloatArray:
     # component, as one small matrix product: a dozen numpy calls in all, which matters live,
     # where this runs on a few frames per call and each call costs a microsecond.
     terms = cs[..., 0, :, None, None] * cs[..., 1, None, :, None] * cs[..., 2, None, None, :]
-    q = terms.reshape(*h.shape[:-1], 8) @ _EULER_QUAT_SIGNS
+    q: FloatArray = np.matmul(terms.reshape(*h.shape[:-1], 8), _EULER_QUAT_SIGNS)
     q *= np.where(q[..., :1] < 0, -1.0, 1.0)
     return q
 
