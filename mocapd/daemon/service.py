@@ -121,6 +121,9 @@ class Service:
         self._poll_after = 1.5 * self._poll_period
         self._poll_timer: asyncio.TimerHandle | None = None
         self._last_chunk = 0.0
+        self._stopping = False
+        """Set once a stop began: the device is told to stop, so no frame is overdue any more
+        and polling would only predict frames that will never come."""
         self.input = SerialInput(
             settings.port,
             settings.setup,
@@ -144,6 +147,8 @@ class Service:
         # loop.time() is time.monotonic(), the clock of the receive times.
         if self._poll_timer is not None:
             self._poll_timer.cancel()
+        if self._stopping:
+            return
         self._poll_timer = asyncio.get_running_loop().call_at(when, self._poll)
 
     def _poll(self) -> None:
@@ -214,9 +219,9 @@ class Service:
                 log.error("internal error in %s", task.get_name(), exc_info=task.exception())
                 status = 70  # EX_SOFTWARE: a bug, which systemd's Restart=on-failure handles
         self.notifier.stopping("stopping")
+        self._stopping = True
+        self._arm_poll(0.0)  # cancels the pending poll
         await self.input.stop()
-        if self._poll_timer is not None:
-            self._poll_timer.cancel()
         for task in workers:
             task.cancel()
         await asyncio.gather(*workers, return_exceptions=True)

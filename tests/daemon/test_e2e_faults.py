@@ -12,7 +12,6 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import pytest
 from livekit import (
     Broker,
     Emulator,
@@ -199,15 +198,11 @@ def test_garbage_and_bit_flips_resync_and_are_counted(
     assert pipeline["dropped"] == reasons.count("dropped"), pipeline
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="daemon-core: a record whose frame counter has a flipped high bit is published as "
-    "a frame with a bogus seq (2**24 and more ahead) instead of being taken as corrupt",
-)
 def test_bit_flip_in_frame_counter(
     tmp_path: Path, broker: Broker, subscribe: Callable[..., Subscriber],
     spawn: Callable[..., Proc],
 ) -> None:  # fmt: skip
+    # A flipped high bit of the frame counter must not become a frame 2**24 ahead.
     sub = subscribe(["mocap/e2e/#"])
     # Seed 9 flips a bit of byte 39: the frame counter's most significant byte.
     emu = Emulator(tmp_path, "--fault", "bitflip=@150", seed=9, duration=3.0)

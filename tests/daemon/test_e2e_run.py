@@ -153,8 +153,14 @@ def test_predict_mode_predicts_then_corrects(
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "frames not each once, in order"
     dropped = {k for k in dropped_entries(emu.faults()) if seqs[0] <= k[0] <= seqs[-1]}
     predicted = {(f.seq, e.id) for f in frames for e in f.stations if e.state != "measured"}
-    assert predicted == dropped
+    # Every dropped entry went out predicted. On a loaded machine a frame may also be late
+    # enough to be predicted: it then comes back as a correction with what was measured.
+    assert dropped <= predicted
     assert {e.state for f in frames for e in f.stations if e.state != "measured"} == {"predicted"}
+    late = predicted - dropped
+    for seq, station in late:
+        corr = [e for m in messages if m.correction and m.seq == seq for e in m.stations]
+        assert [e.state for e in corr if e.id == station] == ["measured"], (seq, station)
     position = {(m.seq, m.correction): i for i, m in enumerate(messages)}
     for run in gap_runs(dropped):
         after = run[-1][0] + 1  # the first measured frame of that station after the gap
