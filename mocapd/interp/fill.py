@@ -13,12 +13,11 @@ and then the skeleton is worked level by level.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from itertools import pairwise
 
 import numpy as np
 from numpy.typing import NDArray
 
-from mocapd.interp.rotations import rotation_exp, rotation_log
+from mocapd.interp.rotations import rotation_exp, rotation_log, times_shared
 from mocapd.interp.segment import GapSamples, interpolate
 from mocapd.interp.settings import FillSettings
 from mocapd.interp.skeleton import Skeleton
@@ -113,7 +112,7 @@ def _predict(s: GapSamples, runs: _Runs, settings: FillSettings) -> tuple[FloatA
     )
     k = (runs.frames - runs.start[:, None]).astype(np.float64)[..., None]
     turn = rotation_exp(k * v[:, None, :3])
-    rot = turn @ s.A[:, :1, 0]
+    rot = times_shared(turn, s.A[:, 0, 0])
     turned = np.einsum("gtij,gj->gti", turn, s.V[:, 0, 0])
     moved = s.V[:, :1, 0] + k * v[:, None, 3:]
     return np.where(s.local[:, None, None], turned, moved), rot
@@ -149,8 +148,8 @@ class _Work:
     def start(
         cls, positions: FloatArray, rotations: FloatArray, missing: BoolArray, skeleton: Skeleton
     ) -> _Work:
-        P = np.array(positions, dtype=np.float64)
-        R = np.array(rotations, dtype=np.float64)
+        P = np.asarray(positions, dtype=np.float64)
+        R = np.asarray(rotations, dtype=np.float64)
         miss = np.asarray(missing, dtype=bool)
         if miss.ndim != 2 or P.shape != (*miss.shape, 3) or R.shape != (*miss.shape, 3, 3):
             raise ValueError(
@@ -161,8 +160,9 @@ class _Work:
             raise ValueError(
                 f"skeleton has {len(skeleton.stations)} stations, data has {miss.shape[1]}"
             )
-        P[miss] = np.nan
-        R[miss] = np.nan
+        # copies with the missing entries blanked (the caller's arrays are never written)
+        P = np.where(miss[..., None], np.nan, P)
+        R = np.where(miss[..., None, None], np.nan, R)
         return cls(P, R, miss, np.zeros_like(miss), skeleton)
 
     def result(self) -> FillResult:
@@ -229,12 +229,14 @@ class _Work:
         at, at_p = np.where(ok, at, at[:, :, :1]), np.where(ok, at_p, at_p[:, :, :1])
         Pc, Rc = P[at], R[at]
         if local.any():
-            loc = local[:, None, None]
-            Rp = np.where(oriented[:, None, None, None, None], R[at_p], np.eye(3))
-            Pp = np.where(loc[..., None], P[at_p], 0.0)
-            RpT = np.swapaxes(Rp, -1, -2)
-            Pc = (RpT @ (Pc - Pp)[..., None])[..., 0]
-            Rc = RpT @ Rc
+            Pc = Pc - np.where(local[:, None, None, None], P[at_p], 0.0)
+            if oriented.any():  # world-anchored runs keep the transmitter's axes
+                Rp = R[at_p]
+                if not oriented.all():
+                    Rp = np.where(oriented[:, None, None, None, None], Rp, np.eye(3))
+                RpT = np.swapaxes(Rp, -1, -2)
+                Pc = (RpT @ Pc[..., None])[..., 0]
+                Rc = RpT @ Rc
         steps = (runs.end - runs.start).astype(np.float64)
         t = (runs.frames - runs.start[:, None]) / steps[:, None]
         ends = at_p[:, :, 0]
@@ -244,36 +246,69 @@ class _Work:
     def store(
         self, runs: _Runs, vec: FloatArray, rot: FloatArray, local: BoolArray, oriented: BoolArray
     ) -> None:
-        """Write the real gap frames: runs on their own first, then local runs connected to
-        their parent's pose, down the tree (a parent filled in this batch is written before)."""
-        real = runs.real
-        order = np.where(local, self.skeleton.depth[runs.j] + 1, 0)
-        by_order = np.argsort(order, kind="stable")
-        real = real[by_order]
-        f = runs.frames[by_order][real]
-        j = np.broadcast_to(runs.j[by_order][:, None], real.shape)[real]
-        v, r = vec[by_order][real], rot[by_order][real]
-        turned = np.broadcast_to(oriented[by_order][:, None], real.shape)[real]
-        level = np.broadcast_to(order[by_order][:, None], real.shape)[real]
-        bounds = np.searchsorted(level, np.arange(int(level.max(initial=0)) + 2))
+        """Write the real gap frames: runs on their own as they are, local runs connected to
+        their parent's pose at each frame.
+
+        A parent entry measured (or filled by an earlier batch) connects at once. A parent entry
+        filled in this same batch is itself connected only here, so those entries are composed
+        along their chains of such parents: one pass over all of them per link of the longest
+        chain (not per tree level, and not station by station). Padded gap frames repeat the
+        last real frame's values and are written like it; entries left NaN (a parent with
+        nothing to connect to) are not written."""
         S = self.P.shape[1]
         P, R, filled = self.P.reshape(-1, 3), self.R.reshape(-1, 3, 3), self.filled.reshape(-1)
-        for d, (lo, hi) in enumerate(pairwise(bounds)):
-            if lo == hi:
-                continue
-            fs, js, vs, rs = f[lo:hi], j[lo:hi], v[lo:hi], r[lo:hi]
-            if d > 0:
-                at = fs * S + self.skeleton.parent_index[js]  # the parent's entries
-                turn = turned[lo:hi]
-                if turn.any():  # in the parent's frame (else world-anchored: no rotation)
-                    Rp = R[at] if turn.all() else np.where(turn[:, None, None], R[at], np.eye(3))
-                    vs = (Rp @ vs[..., None])[..., 0]
-                    rs = Rp @ rs
-                vs = P[at] + vs
-            good = np.isfinite(vs[:, 0] + rs[:, 0, 0])
-            if not good.all():
-                fs, js, vs, rs = fs[good], js[good], vs[good], rs[good]
-            at = fs * S + js
-            P[at] = vs
-            R[at] = rs
-            filled[at] = True
+        at = runs.frames * S + runs.j[:, None]  # (G, T)
+        pos, orient = vec, rot
+        if local.any():
+            parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
+            at_p = runs.frames * S + parent[:, None]
+            loc, turn = local[:, None, None], oriented[:, None, None, None]
+            offset = vec
+            if oriented.any():  # in the parent's frame (else world-anchored: no rotation)
+                Rp = R[at_p]
+                offset = np.where(turn[..., 0], (Rp @ vec[..., None])[..., 0], vec)
+                orient = np.where(turn, Rp @ rot, rot)
+            pos = np.where(loc, P[at_p] + offset, vec)
+            slot = np.full(P.shape[0], -1)
+            slot[at] = np.arange(at.size).reshape(at.shape)
+            link = np.where(local[:, None], slot[at_p], -1)
+            linked = link >= 0
+            if linked.any():
+                self._compose(pos, orient, linked, link, runs, vec, rot, oriented)
+        good = runs.real & np.isfinite(pos[..., 0] + orient[..., 0, 0])
+        at = at[good]
+        P[at] = pos[good]
+        R[at] = orient[good]
+        filled[at] = True
+
+    def _compose(
+        self,
+        pos: FloatArray,
+        orient: FloatArray,
+        linked: BoolArray,
+        link: IntArray,
+        runs: _Runs,
+        local_vec: FloatArray,
+        local_rot: FloatArray,
+        oriented: BoolArray,
+    ) -> None:
+        """Connect, in place, the entries (``linked``) whose parent entry is ``link`` in this
+        batch (flat index into the (G, T) entries): Jacobi passes from each entry's own local
+        pose, as many as the longest chain (bounded by the depths the linked stations span)."""
+        entries = np.flatnonzero(linked)
+        depth = self.skeleton.depth[runs.j[entries // linked.shape[1]]]
+        passes = int(depth.max() - depth.min()) + 1
+        idx = link.reshape(-1)[entries]
+        turn = oriented[entries // linked.shape[1]]
+        v = local_vec.reshape(-1, 3)[entries]
+        flat_pos, flat_rot = pos.reshape(-1, 3), orient.reshape(-1, 3, 3)
+        if not turn.any():  # world-anchored: the parent's position only
+            for _ in range(passes):
+                flat_pos[entries] = flat_pos[idx] + v
+            return
+        r = local_rot.reshape(-1, 3, 3)[entries]
+        turn = turn[:, None]
+        for _ in range(passes):
+            Rp = flat_rot[idx]
+            flat_pos[entries] = flat_pos[idx] + np.where(turn, (Rp @ v[..., None])[..., 0], v)
+            flat_rot[entries] = np.where(turn[..., None], Rp @ r, r)

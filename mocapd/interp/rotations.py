@@ -137,7 +137,18 @@ def cross(a: FloatArray, b: FloatArray) -> FloatArray:
     """a x b along the last axis (broadcasting); np.cross costs twice as much on small arrays."""
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))  # np.stack costs more than the math
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
+
+
+def times_shared(A: FloatArray, B: FloatArray) -> FloatArray:
+    """A @ B for stacks A (N, ..., 3, 3) that share one right factor B (N, 3, 3) per leading
+    index: one (rows x 3) @ (3 x 3) product per N, not one per 3 x 3 matrix (numpy hands every
+    stacked matrix product to BLAS separately, which costs far more than its arithmetic)."""
+    return np.asarray((A.reshape(A.shape[0], -1, 3) @ B).reshape(A.shape), dtype=np.float64)
 
 
 def dot(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -206,7 +217,7 @@ def rotation_log(R: FloatArray) -> FloatArray:
         )
         / 2
     )
-    s = np.linalg.norm(w, axis=-1)
+    s = np.sqrt(dot(w, w))
     c = (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1) / 2
     angle = np.arctan2(s, c)
     scale = np.where(s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 1.0)
@@ -215,7 +226,7 @@ def rotation_log(R: FloatArray) -> FloatArray:
 
 def rotation_exp(r: FloatArray) -> FloatArray:
     """(..., 3) rotation vector -> (..., 3, 3)."""
-    angle = np.linalg.norm(r, axis=-1)
+    angle = np.sqrt(dot(r, r))
     axis = np.where(
         (angle > 1e-15)[..., None],
         r / np.where(angle > 1e-15, angle, 1.0)[..., None],

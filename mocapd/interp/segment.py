@@ -16,9 +16,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mocapd.interp.bezier import great_circle, rational_cubic
-from mocapd.interp.rotations import cross, dot, min_rotation, rotation_exp, rotation_log, unit
+from mocapd.interp.rotations import (
+    cross,
+    dot,
+    min_rotation,
+    rotation_exp,
+    rotation_log,
+    times_shared,
+    unit,
+)
 from mocapd.interp.settings import FillSettings
-from mocapd.interp.sphere import from_spherical, gap_frame, to_spherical
+from mocapd.interp.sphere import from_spherical, gap_frame, to_spherical, unwrap_phi
 from mocapd.interp.velocity import candidates, end_velocities
 
 FloatArray = NDArray[np.float64]
@@ -80,11 +88,13 @@ def interpolate(s: GapSamples, settings: FillSettings) -> tuple[FloatArray, Floa
     d = np.where(s.local[:, None, None, None], unit(s.V), s.A[..., 0])
     d0, d1 = d[:, 0, 0], d[:, 1, 0]
     frame = gap_frame(d0, d1, (d0 - d[:, 0, 1]) + (d[:, 1, 1] - d1))
-    psi = to_spherical(d1[:, None], frame)[:, 0, 1]
-    phi_ref = np.stack([np.zeros(G), psi], axis=1)[:, :, None]
-    tp = to_spherical(d, frame, phi_ref)
+    tp = to_spherical(d, frame)
+    psi = tp[:, 1, 0, 1].copy()  # the end direction's angle from the start (0..180 degrees)
+    unwrap_phi(tp, np.stack([np.zeros(G), psi], axis=1)[:, :, None])
     # twist samples: rotation since the end frame, about the end's direction (d0 or d1)
-    rel = rotation_log(s.A @ np.swapaxes(s.A[:, :, :1], -1, -2))
+    sides = s.A.reshape(2 * G, *s.A.shape[2:])  # each side against its end rotation
+    since_end = times_shared(sides, np.swapaxes(sides[:, 0], -1, -2)).reshape(s.A.shape)
+    rel = rotation_log(since_end)
     twist = dot(rel, np.stack([d0, d1], axis=1)[:, :, None])[..., None]
     vel = velocities(np.concatenate([tp, twist, s.V], axis=-1), s.valid, settings)
     both = np.asarray(vel.known.all(axis=1), dtype=bool)
@@ -214,9 +224,6 @@ class Twist:
         The across axis, twisted about d0, is carried to each d by the smallest rotation from d0
         (Rodrigues on the vector: y + v x y + v x (v x y) / (1 + c), v = d0 x d, c = d0 . d);
         the frame is then [d, y, d x y], and the sensor's rotation in that frame is B."""
-        B = self.B0[:, None]
-        if self.residual is not None:
-            B = rotation_exp(t[..., None] * self.residual[:, None]) @ B
         c, s = np.cos(angle)[..., None], np.sin(angle)[..., None]
         y = c * self.F0[:, None, :, 1] + s * self.F0[:, None, :, 2]
         d0 = np.broadcast_to(self.d0[:, None], d.shape)
@@ -229,7 +236,12 @@ class Twist:
             vy = cross(v, y)
             y = y + vy + cross(v, vy) / (1 + cos_turn)[..., None]
         F = np.stack([d, y, cross(d, y)], axis=-1)
-        return np.asarray(F @ B, dtype=np.float64)
+        if self.residual is None:
+            return times_shared(F, self.B0)
+        return np.asarray(
+            F @ (rotation_exp(t[..., None] * self.residual[:, None]) @ self.B0[:, None]),
+            dtype=np.float64,
+        )
 
 
 def _rot_x(angle: FloatArray) -> FloatArray:

@@ -49,18 +49,20 @@ def _basis(frame: SphereFrame) -> FloatArray:
     return np.stack([frame.e1, frame.e2, frame.pole], axis=-1)
 
 
-def to_spherical(
-    v: FloatArray, frame: SphereFrame, phi_ref: FloatArray | None = None
-) -> FloatArray:
-    """Directions (G, ..., 3) -> (theta, phi) (G, ..., 2) in radians. With ``phi_ref`` (G, ...)
-    phi is unwrapped to lie within 180 degrees of it."""
+def to_spherical(v: FloatArray, frame: SphereFrame) -> FloatArray:
+    """Directions (G, ..., 3) -> (theta, phi) (G, ..., 2) in radians, phi in [-180, 180] degrees
+    (:func:`unwrap_phi` moves it next to a reference)."""
     flat = v.reshape(v.shape[0], -1, 3)
     xyz = (flat @ _basis(frame)).reshape(v.shape)
     theta = np.arctan2(np.hypot(xyz[..., 0], xyz[..., 1]), xyz[..., 2])
     phi = np.arctan2(xyz[..., 1], xyz[..., 0])
-    if phi_ref is not None:
-        phi = phi_ref + (phi - phi_ref + np.pi) % (2 * np.pi) - np.pi
     return np.stack([theta, phi], axis=-1)
+
+
+def unwrap_phi(tp: FloatArray, phi_ref: FloatArray) -> None:
+    """Move phi of (theta, phi) angles (G, ..., 2), in place, to within 180 degrees of
+    ``phi_ref`` (broadcasting against (G, ...))."""
+    tp[..., 1] = phi_ref + (tp[..., 1] - phi_ref + np.pi) % (2 * np.pi) - np.pi
 
 
 def from_spherical(tp: FloatArray, frame: SphereFrame) -> FloatArray:

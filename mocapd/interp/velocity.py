@@ -11,8 +11,10 @@ candidate predicts the next measured frame towards the gap from the frames behin
 predictions anchored one to four frames out, averaged).
 
 The fits are linear in the samples, and the usable samples are always a contiguous run from the
-end, so each (window, degree, number of usable samples) has a fixed filter: the filters are
-computed once and a batch of fits is a few small matrix products.
+end, so each (window, degree, number of usable samples) has a fixed filter, and so has each
+one-step prediction miss used to score it: the filters are computed once, and a batch of fits
+and their scores is one small matrix product per row (numpy's cost per call, not arithmetic,
+is what a fill pays for).
 
 Shapes: R rows (gap ends), K+1 samples per row (index 0 = the end frame, index i = i frames
 away from the gap), D channels, with channel groups choosing their fit together.
@@ -20,6 +22,7 @@ away from the gap), D channels, with channel groups choosing their fit together.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -41,26 +44,91 @@ def candidates(context_frames: int, degree: int | str) -> tuple[tuple[int, int],
     return tuple((context_frames, d) for d in range(int(degree), 0, -1))
 
 
+@dataclass(frozen=True)
+class _Bank:
+    """Everything about a set of fits that depends only on how many samples a row has
+    (m = 0..K usable beyond the end sample), computed once per (fits, K).
+
+    ``filters`` (K+1, C + C*S, K): applied to the differences y_u - y_0 (u = 1..K) of a row with
+    m usable samples, the first C rows give each fit's slope c1, the next C*S its one-step
+    prediction misses (target minus prediction) at the S score anchors, zero where that anchor
+    is not usable. The other arrays are per m: ``scored`` (K+1, C) how many anchors a fit was
+    scored at (at least 1, a divisor), ``scorable`` (K+1, C) whether the fit has enough samples
+    and was scored at all, ``first_ok`` (K+1,) the first fit with enough samples (the choice
+    without scores), ``any_scorable`` (K+1,) whether any fit was scored, ``known`` (K+1,)
+    whether any fit has enough samples."""
+
+    filters: FloatArray
+    scored: FloatArray
+    scorable: BoolArray
+    first_ok: NDArray[np.intp]
+    any_scorable: BoolArray
+    known: BoolArray
+
+
 @lru_cache(maxsize=64)
-def _filters(fits: tuple[tuple[int, int], ...], K: int) -> tuple[FloatArray, FloatArray]:
-    """For each fit (C of them) and m = 0..K usable samples (u = 1..min(m, window)): the filter
-    giving c1 (slope in u) and the one giving the prediction at u = -1, both (C, K+1, K),
-    applied to y_u - y_0. Rows with too few samples for the degree are zero (the caller marks
-    those fits infeasible)."""
-    slope = np.zeros((len(fits), K + 1, K))
-    predict = np.zeros((len(fits), K + 1, K))
-    for c, (window, degree) in enumerate(fits):
-        for m in range(K + 1):
-            n = min(m, window)
-            if n < degree:
+def _bank(fits: tuple[tuple[int, int], ...], K: int) -> _Bank:
+    """The filters of :class:`_Bank`. Fit c with n = min(m, window) >= degree samples has the
+    least-squares filter pinv of u^1..u^degree (u = 1..n); its slope filter is pinv's first row,
+    its prediction at u = -1 is sum_k (-1)^k pinv_k. A miss at anchor s (samples s+1.. behind it,
+    m - s of them) is y_{s-1} - y_s - sum_u p_u (y_{s+u} - y_s), written on y_u - y_0."""
+    C, S = len(fits), len(_SCORE_SHIFTS)
+    filters = np.zeros((K + 1, C * (1 + S), K + 1))  # over y_0..y_K; y_0's column dropped below
+    usable = np.zeros((K + 1, C), bool)
+    scored = np.zeros((K + 1, C))
+
+    def fit(m: int, window: int, degree: int) -> tuple[FloatArray, FloatArray] | None:
+        n = min(m, window)
+        if n < degree:
+            return None
+        u = np.arange(1, n + 1, dtype=np.float64)
+        pinv = np.linalg.pinv(u[:, None] ** np.arange(1, degree + 1))  # (degree, n)
+        return pinv[0], ((-1.0) ** np.arange(1, degree + 1)) @ pinv
+
+    for m in range(K + 1):
+        for c, (window, degree) in enumerate(fits):
+            own = fit(m, window, degree)
+            if own is None:
                 continue
-            u = np.arange(1, n + 1, dtype=np.float64)
-            pinv = np.linalg.pinv(u[:, None] ** np.arange(1, degree + 1))  # (degree, n)
-            slope[c, m, :n] = pinv[0]
-            predict[c, m, :n] = ((-1.0) ** np.arange(1, degree + 1)) @ pinv
-    slope.setflags(write=False)
-    predict.setflags(write=False)
-    return slope, predict
+            usable[m, c] = True
+            filters[m, c, 1 : len(own[0]) + 1] = own[0]
+            for k, s in enumerate(_SCORE_SHIFTS):
+                behind = fit(m - s, window, degree) if m >= s else None
+                if behind is None:
+                    continue
+                p = behind[1]
+                row = filters[m, C + c * S + k]
+                row[s - 1] += 1.0
+                row[s] -= 1.0 - p.sum()
+                row[s + 1 : s + 1 + len(p)] -= p
+                scored[m, c] += 1
+    scorable = usable & (scored > 0)
+    bank = _Bank(
+        filters[:, :, 1:].copy(),
+        np.maximum(scored, 1.0),
+        scorable,
+        np.argmax(usable, axis=1),
+        np.asarray(scorable.any(axis=1), dtype=bool),
+        np.asarray(usable.any(axis=1), dtype=bool),
+    )
+    for a in (
+        bank.filters,
+        bank.scored,
+        bank.scorable,
+        bank.first_ok,
+        bank.any_scorable,
+        bank.known,
+    ):
+        a.setflags(write=False)
+    return bank
+
+
+@lru_cache(maxsize=64)
+def _members(groups: tuple[int, ...], shifts: int) -> FloatArray:
+    """(shifts * D, n_groups): sums squared misses over the anchors and the channels of a group."""
+    member = np.tile(np.repeat(np.eye(len(groups)), groups, axis=0), (shifts, 1))
+    member.setflags(write=False)
+    return member
 
 
 def end_velocities(
@@ -80,39 +148,22 @@ def end_velocities(
     one-step prediction error wins; without, the first fit with enough samples.
     """
     R, K1, _ = Y.shape
-    K = K1 - 1
-    slope, predict = _filters(fits, K)
-    windows = np.array([w for w, _ in fits])[:, None]
-    degrees = np.array([d for _, d in fits])[:, None]
+    bank = _bank(fits, K1 - 1)
+    C = len(fits)
     count = valid[:, 1:].sum(axis=1)
-    ok_all = np.minimum(count, windows) >= degrees  # (C, R)
-    # one (C, K) @ (K, D) product per row: the C fits' filters against the row's differences
-    per_row = slope[:, count].transpose(1, 0, 2) @ (Y[:, 1:] - Y[:, :1])  # (R, C, D)
-    vel_all = direction[None, :, None] * per_row.transpose(1, 0, 2)  # (C, R, D)
-    known = ok_all.any(axis=0)
-    first_ok = np.argmax(ok_all, axis=0)
+    rows = np.arange(R)
+    # one product per row: every fit's slope and every score anchor's miss at once
+    out = bank.filters[count] @ (Y[:, 1:] - Y[:, :1])  # (R, C + C*S, D)
+    known = bank.known[count]
     if not select:
-        v = vel_all[first_ok, np.arange(R)]
+        v = out[rows, bank.first_ok[count]] * direction[:, None]
         return np.where(known[:, None], v, 0.0), known
-    shifts = np.array(_SCORE_SHIFTS)
-    S = len(shifts)
-    pad = np.concatenate([Y, np.repeat(Y[:, -1:], S, axis=1)], axis=1)
-    ahead = shifts[:, None] + np.arange(1, K + 1)  # (S, K): the samples behind each anchor
-    dY = (pad[:, ahead] - pad[:, shifts][:, :, None]).transpose(1, 0, 2, 3)  # (S, R, K, D)
-    target = (pad[:, shifts - 1] - pad[:, shifts]).transpose(1, 0, 2)  # (S, R, D)
-    m = np.maximum(count[None] - shifts[:, None], 0)  # (S, R)
-    usable = (count[None, None] >= shifts[None, :, None]) & (
-        np.minimum(m[None], windows[:, :, None]) >= degrees[:, :, None]
-    )  # (C, S, R)
-    pred = predict[:, m].transpose(1, 2, 0, 3) @ dY  # (S, R, C, D)
-    miss = np.where(usable.transpose(1, 2, 0)[..., None], target[:, :, None] - pred, 0.0)
-    sq = (miss * miss).sum(axis=0)  # (R, C, D)
-    member = np.repeat(np.eye(len(groups)), groups, axis=0)  # (D, n_groups)
-    n = usable.sum(axis=1).T  # (R, C)
-    gsq = (sq @ member).transpose(1, 0, 2)  # (C, R, n_groups)
-    gerr = np.where((ok_all & (n.T > 0))[..., None], gsq / np.maximum(n.T, 1)[..., None], np.inf)
-    scorable = np.isfinite(gerr).any(axis=0)  # (R, n_groups)
-    best = np.where(scorable, np.argmin(gerr, axis=0), first_ok[:, None])
+    miss = out[:, C:].reshape(R, C, -1)  # (R, C, S*D)
+    gerr = ((miss * miss) @ _members(groups, len(_SCORE_SHIFTS))) / bank.scored[count][..., None]
+    gerr = np.where(bank.scorable[count][..., None], gerr, np.inf)  # (R, C, n_groups)
+    best = np.where(
+        bank.any_scorable[count][:, None], np.argmin(gerr, axis=1), bank.first_ok[count][:, None]
+    )
     choice = np.repeat(best, groups, axis=1)  # (R, D)
-    v = np.take_along_axis(vel_all, choice[None], axis=0)[0]
+    v = np.take_along_axis(out, choice[:, None], axis=1)[:, 0] * direction[:, None]
     return np.where(known[:, None], v, 0.0), known
