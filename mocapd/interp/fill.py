@@ -13,6 +13,7 @@ and then the skeleton is worked level by level.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -118,6 +119,17 @@ def _predict(s: GapSamples, runs: _Runs, settings: FillSettings) -> tuple[FloatA
     return np.where(s.local[:, None, None], turned, moved), rot
 
 
+@lru_cache(maxsize=16)
+def _context(before: int, after: int) -> tuple[IntArray, BoolArray]:
+    """Frame offsets (2, K+1) of the context samples from a gap's start and end frames (side 0
+    counts back, side 1 forward), and which of them the settings ask for."""
+    i = np.arange(max(before, after) + 1)
+    offsets, wanted = np.stack([-i, i]), i <= np.array([[before], [after]])
+    offsets.setflags(write=False)
+    wanted.setflags(write=False)
+    return offsets, wanted
+
+
 @dataclass(frozen=True)
 class _Runs:
     """G runs of missing frames: station index ``j``, the measured frames ``start`` before and
@@ -211,11 +223,9 @@ class _Work:
         """The context of each run on both sides: measured for the station, contiguous with the
         gap and, for local runs, with a parent pose; invalid samples repeat the end sample."""
         F = self.P.shape[0]
-        K = max(settings.context_frames, settings.after_frames)
-        i = np.arange(K + 1)
-        idx = np.stack([runs.start[:, None] - i, runs.end[:, None] + i], axis=1)  # (G, 2, K+1)
-        limit = np.array([settings.context_frames, settings.after_frames])[None, :, None]
-        ok = (idx >= 0) & (idx < F) & (i <= limit)
+        offsets, wanted = _context(settings.context_frames, settings.after_frames)
+        idx = np.stack([runs.start, runs.end], axis=1)[:, :, None] + offsets  # (G, 2, K+1)
+        ok = (idx >= 0) & (idx < F) & wanted
         idx = np.clip(idx, 0, F - 1)
         S = self.P.shape[1]
         P, R = self.P.reshape(-1, 3), self.R.reshape(-1, 3, 3)

@@ -95,14 +95,15 @@ def interpolate(s: GapSamples, settings: FillSettings) -> tuple[FloatArray, Floa
     sides = s.A.reshape(2 * G, *s.A.shape[2:])  # each side against its end rotation
     since_end = times_shared(sides, np.swapaxes(sides[:, 0], -1, -2)).reshape(s.A.shape)
     rel = rotation_log(since_end)
-    twist = dot(rel, np.stack([d0, d1], axis=1)[:, :, None])[..., None]
+    twist = dot(rel, d[:, :, :1])[..., None]
     vel = velocities(np.concatenate([tp, twist, s.V], axis=-1), s.valid, settings)
     both = np.asarray(vel.known.all(axis=1), dtype=bool)
     tw = Twist.start(s.A[:, 0, 0], s.A[:, 1, 0], d0, d1, frame.pole)
     # a turn of more than 180 degrees in the gap: the short way round contradicts the measured
     # velocities; the cubic then goes the long way (angles one full turn apart)
-    phi_end = _way_round(psi, vel.v[:, :, 1], s.steps, both)
-    total = _way_round(tw.total, vel.v[:, :, 2], s.steps, both)
+    phi_end, total = _way_round(
+        np.stack([psi, tw.total], axis=1), vel.v[:, :, 1:3], s.steps[:, None], both[:, None]
+    ).T
     tp[:, 1, :, 1] += (phi_end - psi)[:, None]
     # one eq.-4 batch for the cubic channels: (theta, phi), twist angle, free position
     ends = np.concatenate(
@@ -142,8 +143,9 @@ def interpolate(s: GapSamples, settings: FillSettings) -> tuple[FloatArray, Floa
 def _way_round(
     short: FloatArray, rates: FloatArray, steps: FloatArray, known: BoolArray
 ) -> FloatArray:
-    """The angle (G,) from start to end: ``short`` (within 180 degrees) or one full turn the
-    other way, whichever is nearer what the measured end rates (G, 2) integrate to."""
+    """The angles (G, A) from start to end: ``short`` (within 180 degrees) or one full turn the
+    other way, whichever is nearer what the measured end rates (G, 2, A) integrate to
+    (``steps`` and ``known`` broadcast against (G, A))."""
     expected = (rates[:, 0] + rates[:, 1]) / 2 * steps
     other = short - np.copysign(2 * np.pi, short)
     better = known & (np.abs(other - expected) < np.abs(short - expected))
@@ -212,8 +214,11 @@ class Twist:
         z0 = cross(d0, y0)
         F0 = np.stack([d0, y0, z0], axis=-1)
         total = np.arctan2(dot(y1, z0), dot(y1, y0))
-        B0 = np.swapaxes(F0, -1, -2) @ A0
-        B1 = _rot_x(-total) @ np.swapaxes(F0, -1, -2) @ A1a
+        # both ends in their frames: F0 at the start, F0 turned by the total twist at the end
+        c, s = np.cos(total)[:, None], np.sin(total)[:, None]
+        frames = np.stack([F0, np.stack([d0, c * y0 + s * z0, c * z0 - s * y0], axis=-1)], 1)
+        B = np.swapaxes(frames, -1, -2) @ np.stack([A0, A1a], 1)
+        B0, B1 = B[:, 0], B[:, 1]
         residual = rotation_log(B1 @ np.swapaxes(B0, -1, -2))
         rigid = np.abs(residual).max(initial=0.0) < 1e-12
         return cls(F0, B0, None if rigid else residual, total, d0, normal)
@@ -226,10 +231,10 @@ class Twist:
         the frame is then [d, y, d x y], and the sensor's rotation in that frame is B."""
         c, s = np.cos(angle)[..., None], np.sin(angle)[..., None]
         y = c * self.F0[:, None, :, 1] + s * self.F0[:, None, :, 2]
-        d0 = np.broadcast_to(self.d0[:, None], d.shape)
+        d0 = self.d0[:, None]
         cos_turn = dot(d0, d)
         if (cos_turn < -1 + 1e-6).any():  # d (nearly) opposite d0: the axis comes from the hint
-            S = min_rotation(d0, d, np.broadcast_to(self.normal[:, None], d.shape))
+            S = min_rotation(np.broadcast_to(d0, d.shape), d, self.normal[:, None])
             y = (S @ y[..., None])[..., 0]
         else:
             v = cross(d0, d)
@@ -242,16 +247,6 @@ class Twist:
             F @ (rotation_exp(t[..., None] * self.residual[:, None]) @ self.B0[:, None]),
             dtype=np.float64,
         )
-
-
-def _rot_x(angle: FloatArray) -> FloatArray:
-    """Rotations (..., 3, 3) about the first axis."""
-    c, s = np.cos(angle), np.sin(angle)
-    R = np.zeros((*np.shape(angle), 3, 3))
-    R[..., 0, 0] = 1.0
-    R[..., 1, 1], R[..., 1, 2] = c, -s
-    R[..., 2, 1], R[..., 2, 2] = s, c
-    return R
 
 
 def _across(y: FloatArray, d0: FloatArray) -> FloatArray:
