@@ -6,6 +6,7 @@ import json
 from typing import Any
 
 import numpy as np
+import pytest
 
 from mocapd.daemon.config import parse_config
 from mocapd.daemon.pipeline import Message, Pipeline
@@ -117,7 +118,8 @@ def live(p: Pipeline, chunks: list[tuple[float, bytes]], until: float) -> list[M
     """The service's loop: each chunk fed at its time, polls every half period in between."""
     out: list[Message] = []
     polls = [k * P / 2 for k in range(int(until / (P / 2)) + 1)]
-    events = sorted([(t, 1, d) for t, d in chunks] + [(t, 0, b"") for t in polls])
+    events = [(t, 1, d) for t, d in chunks] + [(t, 0, b"") for t in polls]
+    events.sort(key=lambda e: e[:2])  # stable: chunks of one time keep their order
     for t, kind, d in events:
         out += p.feed(d, t) if kind else p.poll(t)
     return out
@@ -187,3 +189,29 @@ def test_predict_invents_no_more_than_max_gap_frames_for_a_silent_device() -> No
     out = live(p, chunks, 1.0)
     assert [m.seq for m in out if m.kind == "frame"] == list(range(20 + 10))
     assert p.stats["due_predicted_frames"] == 10 and p.poll(2.0) == []
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 5])  # each reaches the timer; 2, 3, 5 late frames
+def test_predict_publishes_each_seq_once_and_corrects_every_prediction(seed: int) -> None:
+    """Runs of frames dropped whole, stations dropped, now and then a delivery several periods
+    late: every seq goes out once as a frame, and every predicted entry is corrected."""
+    rng = np.random.default_rng(seed)
+    p = Pipeline(parse_config(PREDICT))
+    gone: set[int] = set()
+    for f in np.flatnonzero(rng.random(200) < 0.03).tolist():
+        gone.update(range(f, f + int(rng.integers(1, 5))))
+    gone -= {0, 199}
+    chunks: list[tuple[float, bytes]] = []
+    for f in sorted(set(range(200)) - gone):
+        late = rng.uniform(2, 4) * P if rng.random() < 0.03 else rng.uniform(0, 0.0005)
+        t = max(f * P + 0.001 + late, chunks[-1][0] if chunks else 0.0)
+        chunks.append((t, frame_bytes(p, f, (2,) if rng.random() < 0.05 else ())))
+    out = live(p, chunks, chunks[-1][0]) + p.finish(chunks[-1][0] + 1.0)
+    frames_ = by_kind(out, "frame")
+    assert sorted(frames_) == list(range(200)) and all(len(v) == 1 for v in frames_.values())
+    fixed = by_kind(out, "correction")
+    for seq, (frame,) in frames_.items():
+        if "predicted" in states(frame):
+            assert seq in fixed, seq
+            assert "predicted" not in states(fixed[seq][-1]), (seq, fixed[seq])
+    assert p.stats["due_predicted_frames"] > 0, "the scenario no longer reaches the timer"
