@@ -200,6 +200,15 @@ class Encoder:
         self._template = np.concatenate(parts)
         self._columns = np.arange(n_s)[None, :]
         self._frame_end = _ascii("]}\n")
+        # Each frame's header by one bytes %-format (half the cost of str formatting + encode).
+        self._heads = {
+            corr: (
+                f'{{"v":{VERSION},"seq":%d,"time":%.{TIME_DECIMALS}f'
+                + (',"correction":true' if corr else "")
+                + ',"stations":['
+            ).encode()
+            for corr in (False, True)
+        }
 
     def encode(self, b: Batch, correction: bool = False) -> list[bytes]:
         """One compact JSON payload (no newline) per frame of ``b``."""
@@ -233,12 +242,11 @@ class Encoder:
             ent[flagged, self._err] = field
         # bytes.translate deletes the padding in one C pass, faster than a boolean mask.
         squeezed = rows.tobytes().translate(None, b"\0").split(b"\n")
-        corr = ',"correction":true' if correction else ""
-        head = '{"v":%d,"seq":%d,"time":%.*f%s,"stations":['
-        out: list[bytes] = []
-        for seq, t, body_bytes in zip(b.seq.tolist(), b.time.tolist(), squeezed, strict=False):
-            out.append((head % (VERSION, seq, TIME_DECIMALS, t, corr)).encode() + body_bytes)
-        return out
+        head = self._heads[correction]
+        return [
+            head % (seq, t) + body_bytes
+            for seq, t, body_bytes in zip(b.seq.tolist(), b.time.tolist(), squeezed, strict=False)
+        ]
 
 
 _LOST = int(State.LOST)
