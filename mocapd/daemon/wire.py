@@ -218,8 +218,10 @@ class Encoder:
         nums = np.concatenate([b.pos, b.euler, b.quat], axis=2)  # (N, S, 10)
         lost = (b.state == _LOST) | ~(np.abs(nums) < _LIMIT).all(axis=2)
         # Not finite or not printable: never invent a number, the entry goes out lost.
-        state = np.where(lost, np.int8(_LOST), b.state)
-        nums[lost] = 0.0  # printable placeholders, blanked below
+        any_lost = bool(lost.any())  # mostly not: skip the masked work (live calls are small)
+        state = np.where(lost, np.int8(_LOST), b.state) if any_lost else b.state
+        if any_lost:
+            nums[lost] = 0.0  # printable placeholders, blanked below
         w = self._template.size
         rows = np.empty((n, n_s * w + self._frame_end.size), dtype=np.uint8)
         rows[:, n_s * w :] = self._frame_end
@@ -229,7 +231,7 @@ class Encoder:
         cells = format_numbers(nums, self._decimals, self._mask)
         for k, sl in enumerate(self._cell_slices):  # strided copies, not a fancy-index scatter
             ent[..., sl] = cells[:, :, k]
-        if lost.any():  # a lost entry carries no numbers
+        if any_lost:  # a lost entry carries no numbers
             ent[lost, self._body] = 0
         flagged = b.error != 0
         if flagged.any():
