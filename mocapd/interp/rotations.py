@@ -137,8 +137,9 @@ def cross(a: FloatArray, b: FloatArray) -> FloatArray:
     """a x b along the last axis (broadcasting); np.cross costs twice as much on small arrays."""
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))  # np.stack costs more than the math
-    out[..., 0] = a1 * b2 - a2 * b1
+    x = a1 * b2 - a2 * b1
+    out = np.empty((*x.shape, 3))  # filled in place: np.stack costs more than the arithmetic
+    out[..., 0] = x
     out[..., 1] = a2 * b0 - a0 * b2
     out[..., 2] = a0 * b1 - a1 * b0
     return out
@@ -158,7 +159,8 @@ def dot(a: FloatArray, b: FloatArray) -> FloatArray:
 
 def unit(v: FloatArray) -> FloatArray:
     """v / |v| along the last axis; zero vectors stay zero (callers supply a fallback)."""
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    # np.linalg.norm's own arithmetic, without its Python-level dispatch
+    n = np.sqrt(np.add.reduce(v * v, axis=-1, keepdims=True))
     return np.asarray(v / np.where(n > _EPS, n, 1.0), dtype=np.float64)
 
 

@@ -210,7 +210,7 @@ class Twist:
         A1a = min_rotation(d1, d0, normal) @ A1
         g = np.arange(A0.shape[0])
         col = np.argmin(np.abs(np.einsum("gij,gi->gj", A0, d0)), axis=-1)
-        y0, y1 = _across(A0[g, :, col], d0), _across(A1a[g, :, col], d0)
+        y0, y1 = _across(np.stack([A0[g, :, col], A1a[g, :, col]], axis=1), d0).transpose(1, 0, 2)
         z0 = cross(d0, y0)
         F0 = np.stack([d0, y0, z0], axis=-1)
         total = np.arctan2(dot(y1, z0), dot(y1, y0))
@@ -250,5 +250,5 @@ class Twist:
 
 
 def _across(y: FloatArray, d0: FloatArray) -> FloatArray:
-    """The part of y perpendicular to d0, as a unit vector."""
-    return unit(y - dot(y, d0)[:, None] * d0)
+    """The parts of y (G, E, 3) perpendicular to d0 (G, 3), as unit vectors."""
+    return unit(y - dot(y, d0[:, None])[..., None] * d0[:, None])
