@@ -335,3 +335,18 @@ def test_cmu_arm_child_gaps_keep_bones_and_beat_per_station_fills(shared_data: P
     err = np.linalg.norm(r.positions[miss] - m.positions[miss], axis=-1)
     err_alone = np.linalg.norm(alone.positions[miss] - m.positions[miss], axis=-1)
     assert np.sqrt(np.mean(err**2)) < np.sqrt(np.mean(err_alone**2))
+
+
+@pytest.mark.parametrize("anchor", ["world", "parent"])
+def test_whole_deep_tree_missing_at_once_is_connected_down_every_chain(anchor: str) -> None:
+    # every station of a 4-level tree missing over the same frames: each child is connected to
+    # its parent's fill of the same batch, along chains of up to three links
+    m = generated_arm(seconds=1.0, rate_hz=120.0, n_stations=16, seed=2)
+    sk = Skeleton.from_parents(m.stations, m.parents)
+    miss = np.zeros(m.positions.shape[:2], bool)
+    miss[20:50] = True
+    r = fill_gaps(m.positions, m.rotations, miss, sk, FillSettings(anchor_frame=anchor))
+    assert r.filled[20:50].all() and int(sk.depth.max()) == 3
+    for child, parent in _bones(m):
+        L = _lengths(m.positions[:1], child, parent)[0]
+        np.testing.assert_allclose(_lengths(r.positions[20:50], child, parent), L, rtol=1e-9)
