@@ -4,6 +4,7 @@ filled segment keeps its length."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import pytest
@@ -338,7 +339,9 @@ def test_cmu_arm_child_gaps_keep_bones_and_beat_per_station_fills(shared_data: P
 
 
 @pytest.mark.parametrize("anchor", ["world", "parent"])
-def test_whole_deep_tree_missing_at_once_is_connected_down_every_chain(anchor: str) -> None:
+def test_whole_deep_tree_missing_at_once_is_connected_down_every_chain(
+    anchor: Literal["parent", "world"],
+) -> None:
     # every station of a 4-level tree missing over the same frames: each child is connected to
     # its parent's fill of the same batch, along chains of up to three links
     m = generated_arm(seconds=1.0, rate_hz=120.0, n_stations=16, seed=2)
