@@ -147,8 +147,12 @@ class Pipeline:
         return out
 
     def finish(self, t: float) -> list[Message]:
-        """End of input: everything still held goes out (open gaps as lost)."""
-        out = self._process(self.assembler.flush(t), t)
+        """End of input: everything still held goes out (open gaps as lost).
+
+        The decoder decides first on the bytes it held back, so a record cut short at the end
+        of a capture is counted as rejected rather than silently forgotten."""
+        out = self._process(self.assembler.feed(self.decoder.flush(), t), t)
+        out += self._process(self.assembler.flush(t), t)
         out += self._step(t, final=True)
         return out
 

@@ -215,3 +215,13 @@ def test_predict_publishes_each_seq_once_and_corrects_every_prediction(seed: int
             assert seq in fixed, seq
             assert "predicted" not in states(fixed[seq][-1]), (seq, fixed[seq])
     assert p.stats["due_predicted_frames"] > 0, "the scenario no longer reaches the timer"
+
+
+def test_a_record_cut_short_at_the_end_of_input_is_counted_as_rejected() -> None:
+    p = Pipeline(parse_config(CONFIG))
+    data = b"".join(frame_bytes(p, f) for f in range(20))
+    cut = frame_bytes(p, 20)[:30]  # station 1's record of frame 20, cut inside its payload
+    p.feed(data + cut, 0.1)
+    assert p.stats["rejected_bytes"] + p.stats["resync_bytes"] == 0  # still held back
+    p.finish(0.2)
+    assert p.stats["rejected_bytes"] + p.stats["resync_bytes"] == len(cut)
