@@ -272,6 +272,13 @@ class GapPolicy:
             if measured.size:
                 self.lost_open[j] = False
 
+    def ready_end(self, run: Run) -> int:
+        """End (exclusive) of the frames a closed run's fill reads: its closing frame ``hi``
+        and ``lookahead_frames`` more, exactly the frames after the gap the interpolator
+        looks at (its ``lookahead_frames`` is the same number), so a window reaching this far
+        gives the same fill however many later frames a burst brought with it."""
+        return run.hi + 1 + self.s.lookahead_frames
+
     def window(self, runs: list[Run], upto: int) -> tuple[int, int]:
         lo = max(self.store.start, min(r.lo for r in runs) - self.s.context_frames)
         lo = max(lo, self.store.end - self.store.cap)
@@ -385,7 +392,7 @@ class HoldPolicy(GapPolicy):
             deadline = float(st.arrival[run.lo % st.cap]) + self.s.max_delay_s
             late = final or t > deadline
             if run.closed:
-                ready = run.hi + self.s.lookahead_frames
+                ready = self.ready_end(run)
                 if ready <= st.end and st.arrival[(ready - 1) % st.cap] <= deadline:
                     full.append(run)
                 elif final:
@@ -403,7 +410,7 @@ class HoldPolicy(GapPolicy):
                 self.settle_lost(run)
                 self.stats["deadline_releases"] += int(not final)
         if full:
-            upto = max(r.hi for r in full) + self.s.lookahead_frames
+            upto = max(self.ready_end(r) for r in full)
             self.interpolate(full, upto, fill_gaps, State.FILLED)
         for upto, runs in cut.items():
             self.interpolate(runs, upto, fill_gaps, State.FILLED)
@@ -520,14 +527,14 @@ class PredictPolicy(GapPolicy):
         for run in runs:
             if run.hi - run.lo > self.s.max_gap_frames or (final and not run.closed):
                 lost.append(run)
-            elif run.closed and (final or run.hi + self.s.lookahead_frames <= st.end):
+            elif run.closed and (final or self.ready_end(run) <= st.end):
                 fills.append(run)
         for run in lost + fills:  # predictions are never context for the fill
             st.state[st.rows(run.lo, run.hi), run.j] = State.LOST
         for run in lost:
             self.settle_lost(run)
         if fills:
-            upto = min(st.end, max(r.hi for r in fills) + self.s.lookahead_frames)
+            upto = min(st.end, max(self.ready_end(r) for r in fills))
             self.interpolate(fills, upto, fill_gaps, State.FILLED)
         out: list[Release] = []
         for run in lost + fills:

@@ -382,7 +382,7 @@ def expected_fills(
     out = {}
     for gap in _overlapping(gap_runs({k for k in missing if seqs[0] <= k[0] <= seqs[-1]})):
         lo = min(k[0] for k in gap) - settings.context_frames
-        hi = max(k[0] for k in gap) + 1 + lookahead
+        hi = max(k[0] for k in gap) + 2 + lookahead  # closing frame, then the look-ahead
         idx = np.arange(lo, hi) + offset
         pos = motion.positions[idx].astype(np.float32).astype(np.float64)
         euler = motion.euler_deg()[idx].astype(np.float32).astype(np.float64)

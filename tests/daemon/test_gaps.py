@@ -125,7 +125,7 @@ def mask(n: int, *gaps: tuple[int, int, tuple[int, ...]]) -> np.ndarray:
 def expected_fill(m: np.ndarray, lo: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
     """fill_gaps on the window the daemon reads for a gap lo..hi-1: the context before it, the
     look-ahead after it; inputs as the store holds them (rotations via the quaternion)."""
-    a, b = lo - CONTEXT, hi + LOOKAHEAD
+    a, b = lo - CONTEXT, hi + 1 + LOOKAHEAD  # the closing frame hi, then the look-ahead
     w = m[a:b]
     pos = np.where(w[..., None], np.nan, MOTION.positions[a:b])
     rot = quat_to_matrix(np.where(w[..., None], 1.0, QUAT[a:b]))
@@ -164,10 +164,11 @@ def test_hold_waits_for_the_gap_to_close_and_its_look_ahead() -> None:
     h = Harness("hold", m)
     for _ in range(100):
         assert len(h.push(1)) == 1  # nothing missing: out at once, no delay
-    waited = [len(h.push(1)) for _ in range(5 + LOOKAHEAD - 1)]
-    assert waited == [0] * (5 + LOOKAHEAD - 1)  # the gap, its closing frame, the look-ahead
+    # The gap (5), its closing frame, and the look-ahead after it, of which the last releases.
+    waited = [len(h.push(1)) for _ in range(5 + 1 + LOOKAHEAD - 1)]
+    assert waited == [0] * (5 + 1 + LOOKAHEAD - 1)
     released = h.push(1)
-    assert [o.seq for o in released] == list(range(100, 105 + LOOKAHEAD))
+    assert [o.seq for o in released] == list(range(100, 105 + 1 + LOOKAHEAD))
     assert all(o.state[1] == State.FILLED for o in released[:5])
 
 
