@@ -77,7 +77,16 @@ DEFAULT_RECONNECT_BACKOFF_S = (0.5, 30.0)
 
 _UNITS = ("cm", "in", "mm", "m")
 _MODES = ("hold", "predict")
-_INTERP_KEYS = ("a", "gamma", "weights", "curve", "context_frames", "velocity_degree")
+_INTERP_KEYS = (
+    "a",
+    "gamma",
+    "weights",
+    "curve",
+    "twist_curve",
+    "anchor_frame",
+    "context_frames",
+    "velocity_degree",
+)
 
 
 class ConfigError(ValueError):
