@@ -16,6 +16,12 @@ Topics, below ``<base_topic>/<tracker name>``:
 - ``device``: retained JSON state of the serial side (``streaming``, ``reconnecting`` ...).
 - ``stats``: periodic JSON counters.
 
+QoS 0 frames normally skip the queue and the writer task: :meth:`MqttSink.publish_frames`
+writes them from the read callback itself (see :func:`_write_qos0`), all frames of one read
+in one go. They take the queue instead whenever it holds anything, the writer is sending, or
+paho has bytes left to write (a slow broker, a status message on its way): so the order never
+changes and what waits for the broker stays in the bounded queue.
+
 A frame that was taken from the queue but not confirmed (the connection broke under it) is put
 back at the front and counted as ``unconfirmed``; so with QoS 1 every frame is either delivered
 or counted as dropped, and only the frames in flight when the broker vanished may be both.
@@ -30,9 +36,11 @@ import logging
 import socket
 import ssl
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import aiomqtt
+import paho.mqtt.client as paho
 
 from mocapd.daemon.config import MqttConfig, TlsConfig
 from mocapd.daemon.outqueue import DropOldestQueue
@@ -120,8 +128,13 @@ class MqttSink:
         self._stats: bytes | None = None
         self._stop_event = asyncio.Event()
         self._connected = False
+        self._direct: paho.Client | None = None
+        """aiomqtt's paho client while connected with QoS 0 frames: the queue-less path."""
+        self._sending = False
+        """The writer task holds frames it took from the queue and has not yet handed over."""
         self.sent = 0
-        """Messages the broker accepted (QoS 0: written to the socket)."""
+        """Messages the broker accepted (QoS 0: written to the socket, or to paho's buffer when
+        the socket took only part)."""
         self.connects = 0
         self.unconfirmed = 0
         """Frames whose publish failed with the connection (at most the frames in flight, 20):
@@ -133,8 +146,27 @@ class MqttSink:
     # -- called by the reader: never blocks -------------------------------------------------
 
     def publish_frame(self, payload: bytes, t_received: float | None = None) -> None:
-        """Queue one frame or correction payload."""
-        self._queue.put(_Outgoing(payload, t_received))
+        """Publish one frame or correction payload (``replay`` hands them over one by one)."""
+        self.publish_frames((payload,), t_received)
+
+    def publish_frames(self, payloads: Sequence[bytes], t_received: float | None = None) -> None:
+        """Publish the payloads of one read, in order: to paho at once if it can take them.
+
+        Otherwise (QoS 1, not connected, frames already waiting, paho's socket backed up) they
+        go into the bounded queue for the writer task.
+        """
+        direct = self._direct
+        if direct is not None and not self._sending and not self._queue and not direct.want_write():
+            taken = _write_qos0(direct, self.frames_topic, payloads)
+            self._count_sent(taken, t_received)
+            if taken == len(payloads):
+                return
+            # The connection is gone: the rest wait in the queue, and the writer's next
+            # publish raises, which starts the reconnect loop.
+            self._direct = None
+            payloads = payloads[taken:]
+        for payload in payloads:
+            self._queue.put(_Outgoing(payload, t_received))
 
     def publish_stats(self, payload: bytes) -> None:
         """Send a statistics message (QoS 0, not retained) at the next chance.
@@ -202,7 +234,14 @@ class MqttSink:
                     delay = self.options.reconnect_min_s
                     log.info("MQTT connected to %s:%d", self.options.host, self.options.port)
                     await self._announce(client)
-                    await self._pump(client)
+                    # aiomqtt has no public accessor for its paho client: ``_client`` (the
+                    # paho client since aiomqtt 1.0; why it is used: _write_qos0).
+                    paho_client: paho.Client = client._client
+                    self._direct = paho_client if self.options.qos == 0 else None
+                    try:
+                        await self._pump(client)
+                    finally:
+                        self._direct = None
                     await client.publish(self.status_topic, b"offline", qos=1, retain=True)
                     self._connected = False
                     return
@@ -256,10 +295,14 @@ class MqttSink:
             await self._queue.wait()
             await self._send_state(client)
             batch = self._queue.take_all()
-            for start in range(0, len(batch), IN_FLIGHT):
-                await self._publish_window(client, batch[start : start + IN_FLIGHT])
-                if len(batch) > start + IN_FLIGHT:
-                    await self._send_state(client)
+            self._sending = True
+            try:
+                for start in range(0, len(batch), IN_FLIGHT):
+                    await self._publish_window(client, batch[start : start + IN_FLIGHT])
+                    if len(batch) > start + IN_FLIGHT:
+                        await self._send_state(client)
+            finally:
+                self._sending = False
             if self._stop_event.is_set() and not len(self._queue):
                 await self._send_state(client)
                 return
@@ -286,11 +329,8 @@ class MqttSink:
             )
         failed = [i for i, r in enumerate(results) if r is not None]
         done = failed[0] if failed else len(items)
-        now = time.monotonic()
         for item in items[:done]:
-            self.sent += 1
-            if item.t_received is not None and len(self._latencies) < _MAX_LATENCIES:
-                self._latencies.append(now - item.t_received)
+            self._count_sent(1, item.t_received)
         if not failed:
             return
         error = results[done]
@@ -302,6 +342,49 @@ class MqttSink:
             self._queue.put_back(unsent)
         raise error
 
+    def _count_sent(self, n: int, t_received: float | None) -> None:
+        """``n`` frames handed over now, made from bytes received at ``t_received``."""
+        self.sent += n
+        if t_received is not None and len(self._latencies) < _MAX_LATENCIES:
+            self._latencies.extend([time.monotonic() - t_received] * n)
+
     async def _sleep_unless_stopped(self, seconds: float) -> None:
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(self._stop_event.wait(), timeout=seconds)
+
+
+def _write_qos0(paho_client: paho.Client, topic: str, payloads: Sequence[bytes]) -> int:
+    """Publish ``payloads`` at QoS 0 through aiomqtt's paho client, written now; how many it took.
+
+    aiomqtt 2.5.1's ``publish`` awaits paho's ``on_publish`` even at QoS 0 (an ``Event``, a
+    ``wait_for`` task, a deferred writer registration, three loop iterations per message),
+    and paho builds a ``Properties`` and a ``ReasonCode`` for every ``on_publish`` call
+    (43 us). Nothing waits for these frames, so for this one synchronous call paho runs
+    without aiomqtt's ``on_publish`` and write-registration callbacks (public paho
+    attributes), and with no write callback paho writes each packet as it is published
+    (``loop_write`` after the loop makes sure of it). The caller makes sure paho holds
+    nothing else to write, so no aiomqtt message loses its confirmation. If the socket takes
+    only part, aiomqtt's writer is registered for the rest, as paho itself would have.
+    Connection, will and reconnects stay aiomqtt's.
+
+    Fewer than ``len(payloads)`` means the connection is gone: paho refuses frames once it has
+    closed the socket (a failed write closes it, so the next call tells).
+    """
+    on_publish = paho_client.on_publish
+    on_register = paho_client.on_socket_register_write
+    paho_client.on_publish = None
+    paho_client.on_socket_register_write = None
+    taken = 0
+    try:
+        for payload in payloads:
+            if paho_client.publish(topic, payload, 0).rc != paho.MQTT_ERR_SUCCESS:
+                break
+            taken += 1
+        paho_client.loop_write()
+    finally:
+        paho_client.on_publish = on_publish
+        paho_client.on_socket_register_write = on_register
+    sock = paho_client.socket()
+    if paho_client.want_write() and on_register is not None and sock is not None:
+        on_register(paho_client, paho_client.user_data_get(), sock)
+    return taken

@@ -159,14 +159,18 @@ class Service:
         self._arm_poll(now + (_IDLE_POLL_S if quiet else self._poll_period))
 
     def _dispatch(self, messages: list[Message], t: float | None) -> None:
-        for m in messages:
-            if m.kind == "frame":
-                self.frames += 1
-            else:
-                self.corrections += 1
-            for sink in self.sinks:
-                sink.publish_frame(m.payload, t)
-            if self._on_message is not None:
+        # Called for every read: a read that completed no frame costs one test, and the
+        # messages of one read go to each sink in one call (MQTT writes them in one go).
+        if not messages:
+            return
+        payloads = [m.payload for m in messages]
+        corrections = sum(m.kind == "correction" for m in messages)
+        self.corrections += corrections
+        self.frames += len(messages) - corrections
+        for sink in self.sinks:
+            sink.publish_frames(payloads, t)
+        if self._on_message is not None:
+            for m in messages:
                 self._on_message(m)
 
     def _device_state_changed(self, state: DeviceState, detail: str) -> None:

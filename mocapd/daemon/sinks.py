@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import BinaryIO, Protocol
 
@@ -25,7 +26,9 @@ class Sink(Protocol):
     name: str
     """Its key in the ``sinks`` part of the statistics."""
 
-    def publish_frame(self, payload: bytes, t_received: float | None = None) -> None: ...
+    def publish_frames(self, payloads: Sequence[bytes], t_received: float | None = None) -> None:
+        """The messages of one read (or poll), in order: one call, not one per message."""
+        ...
 
     def publish_stats(self, payload: bytes) -> None: ...
 
@@ -62,8 +65,9 @@ class LineSink:
         """The bytes written for one frame payload (a JSONL line here)."""
         return payload + b"\n"
 
-    def publish_frame(self, payload: bytes, t_received: float | None = None) -> None:
-        self._queue.put(payload)
+    def publish_frames(self, payloads: Sequence[bytes], t_received: float | None = None) -> None:
+        for payload in payloads:
+            self._queue.put(payload)
 
     def publish_stats(self, payload: bytes) -> None:
         """Not part of the frame stream."""

@@ -85,3 +85,53 @@ def test_outage_drops_oldest_counted_and_resumes(
     assert sink.connects == 2
     status = sub.payloads("/status")
     assert status.count(b"online") >= 2 and status[-1] == b"offline"
+
+
+def test_qos0_outage_resumes_in_order(broker: Broker, subscribe: Callable[..., Subscriber]) -> None:
+    # QoS 0 frames are written from the producer's call itself while the queue is empty; when
+    # the broker goes they must take the bounded queue (oldest dropped, counted), the sink must
+    # reconnect, and after it the frames must arrive again, in order and never twice.
+    sub = subscribe(["mocap/lab/#"])
+
+    async def scenario() -> tuple[MqttSink, int]:
+        sink = MqttSink(
+            MqttOptions(
+                "127.0.0.1",
+                broker.port,
+                "mocap",
+                qos=0,
+                queue_size=50,
+                reconnect_min_s=0.05,
+                reconnect_max_s=0.2,
+            ),
+            "lab",
+        )
+        writer = asyncio.create_task(sink.run())
+        loop = asyncio.get_running_loop()
+        await loop.run_in_executor(None, wait_for, lambda: sink.connected, 10, "a connection")
+        seq = await _produce(sink, 0, 100)
+        await loop.run_in_executor(
+            None, wait_for, lambda: len(_seqs(sub)) == 100, 10, "the first 100 frames"
+        )
+        assert sink.queue_dropped == 0 and sink.sent == 100
+        stopping = loop.run_in_executor(None, broker.stop, signal.SIGTERM)
+        seq = await _produce(sink, seq, 300)
+        await stopping
+        assert sink.queue_dropped > 0
+        await loop.run_in_executor(None, broker.start)
+        # QoS 0 is not kept for anyone: go on until the subscriber, reconnected, gets frames.
+        while not any(s >= 400 for s in _seqs(sub)) and seq < 3000:
+            seq = await _produce(sink, seq, 20)
+        seq = await _produce(sink, seq, 100)
+        sink.stop()
+        await asyncio.wait_for(writer, 20)
+        return sink, seq
+
+    sink, total = asyncio.run(scenario())
+    wait_for(lambda: total - 1 in _seqs(sub), 15, "the last frame after the restart")
+    got = _seqs(sub)
+    assert got == sorted(set(got)), "frames arrived out of order or twice"
+    assert sink.connects == 2
+    # Every frame was handed to paho or dropped from the full queue (counted), exactly once.
+    assert sink.sent + sink.queue_dropped == total
+    assert len(got) <= sink.sent
