@@ -358,7 +358,6 @@ def expected_fills(
     missing: set[tuple[int, int]],
     seqs: list[int],
     parents: dict[int, int],
-    lookahead: int = 4,
 ) -> dict[tuple[int, int], tuple[NDArray[np.float64], NDArray[np.float64]]]:
     """What the interpolator makes of exactly the data the emulated device sent.
 
@@ -366,8 +365,9 @@ def expected_fills(
     as float32, and the fault log says which motion sample each dropped frame was, so the
     test rebuilds the daemon's input bit for bit and calls ``fill_gaps`` on it itself: for
     each gap, on the frames the daemon has when it fills in real time, ``context_frames``
-    before the gap and ``lookahead`` after it. Returns (position cm, euler deg) per filled
-    (seq, station).
+    before the gap and, after its closing frame, the look-ahead the daemon waits for (the
+    interpolator's ``context_frames``: ``write_config`` leaves the default). Returns (position
+    cm, euler deg) per filled (seq, station).
     """
     faults = [f for f in emu.faults() if "device_frame" in f]
     offsets = {f["motion_frame"] - f["device_frame"] for f in faults}
@@ -376,7 +376,9 @@ def expected_fills(
     motion = generated_arm(
         seconds=emu.duration + 1.0, rate_hz=emu.rate, n_stations=len(emu.stations), seed=emu.seed
     )
-    settings = FillSettings(lookahead_frames=lookahead, max_gap_frames=30)
+    # The daemon's defaults: the look-ahead is the interpolator's own (its context_frames).
+    settings = FillSettings(max_gap_frames=30)
+    lookahead = settings.after_frames
     skeleton = Skeleton.from_parents(emu.stations, parents)
     col = {s: j for j, s in enumerate(emu.stations)}
     out = {}
