@@ -69,6 +69,10 @@ class MqttOptions:
     queue_size: int = 10_000
     reconnect_min_s: float = 0.5
     reconnect_max_s: float = 30.0
+    timeout_s: float = 5.0
+    """How long a connect or a QoS 1 acknowledgement may take before the link counts as broken.
+    aiomqtt's default is 10 s: a broker that dies between accepting the TCP connection and its
+    CONNACK would hold the sink that long before the reconnect loop tries again."""
 
     @classmethod
     def from_config(cls, m: MqttConfig) -> MqttOptions:
@@ -269,6 +273,7 @@ class MqttSink:
             identifier=o.client_id,
             tls_context=o.tls,
             keepalive=o.keepalive_s,
+            timeout=o.timeout_s,
             will=aiomqtt.Will(self.status_topic, b"offline", qos=1, retain=True),
             # Small frames at hundreds per second: Nagle's algorithm would hold each one back
             # until the previous is acknowledged.

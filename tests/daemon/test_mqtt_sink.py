@@ -50,6 +50,7 @@ def test_outage_drops_oldest_counted_and_resumes(
                 queue_size=queue_size,
                 reconnect_min_s=0.05,
                 reconnect_max_s=0.2,
+                timeout_s=2.0,
             ),
             "lab",
         )
@@ -65,7 +66,13 @@ def test_outage_drops_oldest_counted_and_resumes(
         await stopping
         assert sink.queue_dropped > 0
         await loop.run_in_executor(None, broker.start)
-        seq = await _produce(sink, seq, 100)
+        seq = await _produce(sink, seq, 50)
+        # A stop while the sink is still reconnecting would rightly not wait for the broker;
+        # here the sink must come back by itself, and the frames after it must all arrive.
+        await loop.run_in_executor(
+            None, wait_for, lambda: sink.connects == 2 and sink.connected, 20, "the reconnect"
+        )
+        seq = await _produce(sink, seq, 50)
         sink.stop()
         await asyncio.wait_for(writer, 20)
         return sink
@@ -103,6 +110,7 @@ def test_qos0_outage_resumes_in_order(broker: Broker, subscribe: Callable[..., S
                 queue_size=50,
                 reconnect_min_s=0.05,
                 reconnect_max_s=0.2,
+                timeout_s=2.0,
             ),
             "lab",
         )
