@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
@@ -22,6 +23,35 @@ from mocapd.drivers.motion import Motion
 from mocapd.interp import matrix_to_quat
 
 FloatArray = NDArray[np.float64]
+
+MAX_COMMAND_LINE = 256
+"""Bytes of an unterminated command line kept before they are taken as noise and dropped."""
+
+
+def run_ascii_commands(
+    pending: bytes,
+    immediate: Callable[[int], bytes | None],
+    command: Callable[[bytes], bytes],
+) -> tuple[bytes, bytes]:
+    """Answer the Polhemus-style commands in ``pending``: single-byte ones at once, the rest
+    when their CR arrives. ``immediate(byte)`` answers a single-byte command or returns None
+    for the first byte of a line; ``command(line)`` gets the line without CR, LF or spaces.
+    Returns the answers and the bytes still waiting for their CR."""
+    out: list[bytes] = []
+    while pending:
+        answer = immediate(pending[0])
+        if answer is not None:
+            pending = pending[1:]
+            out.append(answer)
+            continue
+        end = pending.find(b"\r")
+        if end < 0:
+            if len(pending) > MAX_COMMAND_LINE:
+                pending = b""
+            break
+        line, pending = pending[:end], pending[end + 1 :]
+        out.append(command(line.strip(b"\n ")))
+    return b"".join(out), pending
 
 
 @dataclass

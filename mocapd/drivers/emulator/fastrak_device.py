@@ -15,7 +15,7 @@ with the emulator's name, since its contents are not documented in the sources.
 from __future__ import annotations
 
 from mocapd.drivers.base import DeviceSettings, Record
-from mocapd.drivers.emulator.device import MotionSamples, StreamingDevice
+from mocapd.drivers.emulator.device import MotionSamples, StreamingDevice, run_ascii_commands
 from mocapd.drivers.fastrak import (
     ITEMS,
     OUT_OF_RANGE_STATUS,
@@ -56,22 +56,12 @@ class FastrakDevice(StreamingDevice):
         return FastrakEncoder(DeviceSettings(stations=(station,), output=self.outputs[station]))
 
     def receive(self, data: bytes, now: float) -> bytes:
-        self._pending += data
-        out: list[bytes] = []
-        while self._pending:
-            first = self._pending[0]
-            if first in IMMEDIATE or first == 0x19:
-                self._pending = self._pending[1:]
-                out.append(self._immediate(first, now))
-                continue
-            end = self._pending.find(b"\r")
-            if end < 0:
-                if len(self._pending) > 256:
-                    self._pending = b""
-                break
-            line, self._pending = self._pending[:end], self._pending[end + 1 :]
-            out.append(self._command(line.strip(b"\n "), now))
-        return b"".join(out)
+        out, self._pending = run_ascii_commands(
+            self._pending + data,
+            lambda b: self._immediate(b, now) if b in IMMEDIATE or b == 0x19 else None,
+            lambda line: self._command(line, now),
+        )
+        return out
 
     def _immediate(self, cmd: int, now: float) -> bytes:
         if cmd == 0x19:

@@ -18,7 +18,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 from mocapd.drivers.base import DeviceSettings, Record
-from mocapd.drivers.emulator.device import MotionSamples, StreamingDevice
+from mocapd.drivers.emulator.device import MotionSamples, StreamingDevice, run_ascii_commands
 from mocapd.drivers.liberty import (
     CMD_CONTINUOUS,
     CMD_SINGLE,
@@ -69,35 +69,26 @@ class LibertyDevice(StreamingDevice):
     # -- commands -------------------------------------------------------------------------
 
     def receive(self, data: bytes, now: float) -> bytes:
-        self._pending += data
-        out: list[bytes] = []
-        while self._pending:
-            first = self._pending[0]
-            if first in b"Pp":
-                self._pending = self._pending[1:]
-                self.streaming = False
-                out.append(self.single_frame(now))
-                continue
-            if first == 0x16:  # ^V WhoAmI
-                self._pending = self._pending[1:]
-                out.append(self._whoami())
-                continue
-            if first == 0x19:  # ^Y re-initialise
-                self._pending = self._pending[1:]
-                self.power_up(now)
-                out.append(self.model.banner)
-                continue
-            end = self._pending.find(b"\r")
-            if end < 0:
-                if len(self._pending) > 256:
-                    self._pending = b""
-                break
-            line, self._pending = self._pending[:end], self._pending[end + 1 :]
-            out.append(self._command(line, now))
-        return b"".join(out)
+        out, self._pending = run_ascii_commands(
+            self._pending + data,
+            lambda b: self._immediate(b, now),
+            lambda line: self._command(line, now),
+        )
+        return out
+
+    def _immediate(self, cmd: int, now: float) -> bytes | None:
+        """The single-byte commands (``P`` needs no CR); None for the start of a line."""
+        if cmd in b"Pp":
+            self.streaming = False
+            return self.single_frame(now)
+        if cmd == 0x16:  # ^V WhoAmI
+            return self._whoami()
+        if cmd == 0x19:  # ^Y re-initialise
+            self.power_up(now)
+            return self.model.banner
+        return None
 
     def _command(self, line: bytes, now: float) -> bytes:
-        line = line.strip(b"\n ")
         if not line:
             return b""
         letter, arg = line[:1].upper(), line[1:]
