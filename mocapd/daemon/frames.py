@@ -27,11 +27,12 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 from itertools import chain
-from operator import attrgetter
+from operator import attrgetter, itemgetter
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -297,14 +298,16 @@ class FrameAssembler:
 
     def _steady(self, recs: list[Record], times: FloatArray) -> list[Block] | None:
         """The live steady state in few array operations: whole frames in station order, the
-        counter stepping by one, no device error, nothing pending. None: take the general
-        path, which gives the same result for these frames (``test_pipeline`` checks it)."""
+        counter stepping by one, no device error, nothing pending, every record carrying the
+        same fields. None: take the general path, which gives the same result for these
+        frames (``test_frames`` checks it on streams with repeats, drops and errors)."""
         n, n_st = len(recs), self.n_st
         k = n // n_st
+        fc = self.last_fc
         if (
             self.pending
             or self.next_seq is None
-            or self.last_fc is None
+            or fc is None
             or k * n_st != n
             or k > STEADY_MAX_FRAMES
             or self.glitch_on
@@ -312,42 +315,40 @@ class FrameAssembler:
             or any(map(_ERROR, recs))
         ):
             return None
-        fc = self.last_fc
-        if list(map(_FRAME_COUNT, recs)) != [
-            (fc + 1 + i) % WRAP for i in range(k) for _ in range(n_st)
-        ]:
-            return None
-        heads = recs[::n_st]
-        ts = [r.timestamp_ms for r in heads]
-        p_ms = self.period * 1000.0
-        if self.last_ts is not None:
-            if None in ts:
+        counts = list(map(_FRAME_COUNT, recs))
+        if k == 1:
+            if counts != [(fc + 1) % WRAP] * n_st:
                 return None
-            prev, epoch, dev = self.last_ts, self.ts_epoch, []
-            for c in ts:
-                assert c is not None
-                if round(((c - prev) % WRAP) / p_ms) != 1:
-                    return None
-                if c < prev:
-                    epoch += WRAP
-                dev.append((epoch + c) / 1000.0)
-                prev = c
-            self.last_ts, self.ts_epoch = prev, epoch
-            time = np.array(dev)
-        elif ts[0] is not None:
+        elif counts != [(fc + 1 + i) % WRAP for i in range(k) for _ in range(n_st)]:
             return None
-        else:
-            time = (np.arange(k) + (self.next_seq - self.anchor_seq)) * self.period
-            time += self.anchor_time
-        rawf = _values(recs).reshape(k, n_st, 10)
+        times_of = self._steady_times(recs[::n_st], k)
+        fields = _Fields.of(recs[0])
+        if times_of is None or fields.width == 0:
+            return None
+        try:
+            flat = np.fromiter(fields.get(recs), dtype=np.float64, count=n * fields.width)
+        except TypeError:  # a record without a field the first one has
+            return None
+        time, self.last_ts, self.ts_epoch = times_of
+        cur = flat.reshape(k, n_st, fields.width)
+        # Stale: bit-identical to the station's previous record. The decoder passes only
+        # finite values, so a NaN (station not seen) in the previous record never matches.
+        prev = self.last_raw[:, fields.columns]
+        if k > 1:
+            prev = np.concatenate([prev[None], cur[:-1]])
+        same = (cur.view(np.int64) == prev.view(np.int64)).all(axis=-1)
+        self.last_raw[:, fields.columns] = cur[-1]
         state = np.zeros((k, n_st), dtype=np.int8)
         reason = np.zeros((k, n_st), dtype=np.int8)
-        self._mark_stale(rawf, state, reason)
-        pos, euler, quat = self._convert(rawf)
+        if self.s.stale and same.any():
+            state[same] = _LOST
+            reason[same] = _STALE
+            self.stats["stale"] += int(np.count_nonzero(same))
+        pos, euler, quat = fields.convert(cur, self.s.position_scale)
         blk = Block(
             seq=np.arange(self.next_seq, self.next_seq + k, dtype=np.int64),
             time=time,
-            arrival=np.ascontiguousarray(times[n_st - 1 :: n_st]),
+            arrival=times[n_st - 1 :: n_st].copy(),
             state=state,
             reason=reason,
             pos=pos,
@@ -359,8 +360,36 @@ class FrameAssembler:
         self.last_fc = (fc + k) % WRAP
         self.last_time = float(time[-1])
         self.stats["records"] += n
-        self._count(blk)
+        self.stats["frames"] += k
         return [blk]
+
+    def _steady_times(
+        self, heads: list[Record], k: int
+    ) -> tuple[FloatArray, int | None, int] | None:
+        """The steady frames' times from the device timestamps (each one period after the
+        last), or from the numbering when the records carry none, with the new timestamp
+        state (last value, wrap epoch) to keep; None if a step is off."""
+        ts = [r.timestamp_ms for r in heads]
+        if self.last_ts is None:
+            if ts[0] is not None:
+                return None
+            time = np.arange(k, dtype=np.float64) + ((self.next_seq or 0) - self.anchor_seq)
+            time *= self.period
+            time += self.anchor_time
+            return time, None, self.ts_epoch
+        if None in ts:
+            return None
+        p_ms = self.period * 1000.0
+        prev, epoch, dev = self.last_ts, self.ts_epoch, []
+        for c in ts:
+            assert c is not None
+            if round(((c - prev) % WRAP) / p_ms) != 1:
+                return None
+            if c < prev:
+                epoch += WRAP
+            dev.append((epoch + c) / 1000.0)
+            prev = c
+        return np.array(dev), prev, epoch
 
     def flush(self, t: float) -> list[Block]:
         """Close the frame under construction (its missing stations will not come)."""
@@ -774,15 +803,24 @@ def euler_to_quat(euler_deg: FloatArray) -> FloatArray:
     The product of three axis quaternions: the same rotation as
     ``matrix_to_quat(euler_to_matrix(e))`` at a fraction of the cost, for every record.
     """
-    h = np.deg2rad(euler_deg) * 0.5
-    cs = np.stack([np.cos(h), np.sin(h)], axis=-1)  # (..., 3 angles, cos | sin)
+    shape = euler_deg.shape[:-1]
+    h = np.deg2rad(euler_deg.reshape(-1, 3))
+    h *= 0.5
+    m = h.shape[0]
+    cs = np.empty((m, 3, 2))  # (entry, angle, cos | sin)
+    np.cos(h, out=cs[:, :, 0])
+    np.sin(h, out=cs[:, :, 1])
     # The eight products of one factor per angle, then the signed sums that make each
-    # component, as one small matrix product: a dozen numpy calls in all, which matters live,
-    # where this runs on a few frames per call and each call costs a microsecond.
-    terms = cs[..., 0, :, None, None] * cs[..., 1, None, :, None] * cs[..., 2, None, None, :]
-    q: FloatArray = np.matmul(terms.reshape(*h.shape[:-1], 8), _EULER_QUAT_SIGNS)
-    q *= np.where(q[..., :1] < 0, -1.0, 1.0)
-    return q
+    # component, as one small matrix product: a dozen numpy calls on 2-D arrays in all (each
+    # ``...`` or ``None`` index costs a microsecond), which matters live, where this runs on
+    # one frame per call.
+    ab = cs[:, 0, :, None] * cs[:, 1, None, :]
+    terms = ab.reshape(m, 4, 1) * cs[:, 2, None, :]
+    q: FloatArray = terms.reshape(m, 8) @ _EULER_QUAT_SIGNS
+    neg = q[:, 0] < 0
+    if neg.any():
+        q[neg] *= -1.0
+    return q.reshape(*shape, 4)
 
 
 _EULER_QUAT_SIGNS = np.zeros((8, 4))
@@ -792,6 +830,77 @@ for _row, _col, _sign in ((0, 0, 1), (7, 0, 1), (1, 1, 1), (6, 1, -1)):
     _EULER_QUAT_SIGNS[_row, _col] = _sign
 for _row, _col, _sign in ((2, 2, 1), (5, 2, 1), (4, 3, 1), (3, 3, -1)):
     _EULER_QUAT_SIGNS[_row, _col] = _sign
+
+
+class _Fields:
+    """The values the records of a stream carry (the output list sets them: the same in every
+    record), for the steady path: where they sit in the 10 raw columns (position, Euler,
+    quaternion) and how the missing orientation form is derived, as :meth:`_convert` does."""
+
+    _known: ClassVar[dict[tuple[bool, bool, bool], _Fields]] = {}
+
+    def __init__(self, present: tuple[bool, bool, bool]) -> None:
+        self.present = present
+        spans = [(lo, hi) for (lo, hi), p in zip(_RAW_SPANS, present, strict=True) if p]
+        cols = [c for lo, hi in spans for c in range(lo, hi)]
+        self.width = len(cols)
+        contiguous = bool(cols) and cols == list(range(cols[0], cols[-1] + 1))
+        self.columns: slice | IntArray = (
+            slice(cols[0], cols[-1] + 1) if contiguous else np.array(cols, dtype=np.int64)
+        )
+        # Where each present field starts in a record's flat values.
+        self.offset: dict[int, int] = {}
+        at = 0
+        for f, p in enumerate(present):
+            if p:
+                self.offset[f] = at
+                at += _RAW_SPANS[f][1] - _RAW_SPANS[f][0]
+        fields = [1 + f for f, p in enumerate(present) if p]  # Record: station, position, ...
+        self._get = itemgetter(*fields) if fields else None
+        self._nested = len(fields) > 1
+
+    @classmethod
+    def of(cls, record: Record) -> _Fields:
+        key = (record.position is not None, record.euler is not None, record.quaternion is not None)
+        known = cls._known.get(key)
+        if known is None:
+            known = cls._known[key] = cls(key)
+        return known
+
+    def get(self, recs: list[Record]) -> Iterator[float]:
+        """The records' present values, one after the other (a record missing one raises
+        TypeError when consumed)."""
+        assert self._get is not None
+        it = map(self._get, recs)
+        return chain.from_iterable(chain.from_iterable(it) if self._nested else it)
+
+    def convert(self, cur: FloatArray, scale: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(K, S, width) values -> positions in the published unit, Euler, quaternion."""
+        shape = cur.shape[:-1]
+
+        def part(f: int) -> FloatArray | None:
+            if f not in self.offset:
+                return None
+            a = self.offset[f]
+            return cur[..., a : a + _RAW_SPANS[f][1] - _RAW_SPANS[f][0]]
+
+        pos, euler, quat = part(0), part(1), part(2)
+        if pos is None:  # as _convert: without a position no orientation form is derived
+            return (np.full((*shape, 3), np.nan), _or_nan(euler, (*shape, 3)),
+                    _or_nan(quat, (*shape, 4)))  # fmt: skip
+        if quat is None and euler is not None:
+            quat = euler_to_quat(euler)
+        elif euler is None and quat is not None:
+            euler = matrix_to_euler(quat_to_matrix(quat))
+        return pos * scale, _or_nan(euler, (*shape, 3)), _or_nan(quat, (*shape, 4))
+
+
+_RAW_SPANS = ((0, 3), (3, 6), (6, 10))
+"""Raw columns of position, Euler and quaternion."""
+
+
+def _or_nan(a: FloatArray | None, shape: tuple[int, ...]) -> FloatArray:
+    return np.full(shape, np.nan) if a is None else a
 
 
 def empty_block(start: int, n: int, n_st: int) -> Block:

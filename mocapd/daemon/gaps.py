@@ -326,10 +326,10 @@ class GapPolicy:
     def idle_after(self, blk: Block) -> bool:
         """``blk``, just appended, can go out as it is: the policy was idle before it and every
         entry is measured (so :meth:`step` would release it unchanged, counting nothing)."""
-        return (
+        return (  # cheapest test first; MEASURED is 0, so any nonzero state is not measured
             self.sent == self.store.end - blk.n
+            and not blk.state.any()
             and not self.lost_open.any()
-            and not (blk.state != State.MEASURED).any()
             and self.idle_before()
         )
 
