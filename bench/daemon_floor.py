@@ -10,7 +10,8 @@ window:
 - ``asyncio-read``: a Python asyncio loop with ``add_reader`` and ``os.read``, nothing else:
   the least a Python daemon on an event loop pays per wake-up;
 - ``asyncio-publish``: the same, plus one paho-mqtt QoS 0 publish of a frame-sized payload per
-  read to a Mosquitto of its own (as ``mocapd run``'s publish path does).
+  read to a Mosquitto of its own, written inside ``publish`` (as ``mocapd run``'s direct
+  path has paho do).
 
 ``mocapd run``'s own figure (``daemon_cpu.py``) minus ``asyncio-publish`` is what the
 pipeline itself costs.
@@ -41,7 +42,8 @@ READER = textwrap.dedent(
         import paho.mqtt.client as mqtt
         client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2)
         client.connect("127.0.0.1", port)
-        client.loop_start()
+        # No network thread: with neither a thread nor a write callback, paho writes each
+        # packet inside publish(), as mocapd's direct QoS 0 path has it do.
     payload = b"x" * payload_size
 
     def readable():

@@ -37,7 +37,7 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from mocapd.drivers.base import Event, Record, Rejected, Reply, Resync
+from mocapd.drivers.base import Event, Record, RecordRun, Rejected, Reply, Resync
 from mocapd.interp import matrix_to_euler, quat_to_matrix
 
 FloatArray = NDArray[np.float64]
@@ -207,6 +207,9 @@ class FrameAssembler:
         self.last_station = max(settings.stations)
         self.pattern = list(settings.stations) * STEADY_MAX_FRAMES
         """Station numbers of whole frames in order, for the steady-state check."""
+        self.pattern_array = np.array(self.pattern, dtype=np.int64)
+        self.steps = np.repeat(np.arange(1, STEADY_MAX_FRAMES + 1), self.n_st)
+        """Each record's frame-counter step from the last frame, in whole frames in order."""
         self.glitch_on = math.isfinite(settings.max_speed) or math.isfinite(
             settings.max_angular_speed_deg_s
         )
@@ -261,6 +264,13 @@ class FrameAssembler:
         n = len(events)
         if n == 0:
             return []
+        if not isinstance(t, np.ndarray) and n == 1 and type(events[0]) is RecordRun:
+            steady = self._steady_run(events[0], t)  # a live read of whole frames
+            if steady is not None:
+                return steady
+        if any(type(ev) is RecordRun for ev in events):
+            events, t = _expand_runs(events, t)
+            n = len(events)
         # np.full, not broadcast_to: a quarter of the cost, on every live call.
         times = np.asarray(t, dtype=np.float64) if isinstance(t, np.ndarray) else np.full(n, t)
         if set(map(type, events)) == {Record}:  # the common case, without a Python loop
@@ -296,38 +306,84 @@ class FrameAssembler:
             bad = np.array([r is None for r in items], dtype=bool)
         return self._group(items, st, bad, np.asarray(times, dtype=np.float64))
 
-    def _steady(self, recs: list[Record], times: FloatArray) -> list[Block] | None:
-        """The live steady state in few array operations: whole frames in station order, the
-        counter stepping by one, no device error, nothing pending, every record carrying the
-        same fields. None: take the general path, which gives the same result for these
-        frames (``test_frames`` checks it on streams with repeats, drops and errors)."""
-        n, n_st = len(recs), self.n_st
-        k = n // n_st
-        fc = self.last_fc
+    def _steady_ready(self, n: int) -> int:
+        """Frames in ``n`` records if the steady path may take them (nothing pending, whole
+        frames, a counter to follow, no glitch check), else 0."""
+        k = n // self.n_st
         if (
             self.pending
             or self.next_seq is None
-            or fc is None
-            or k * n_st != n
+            or self.last_fc is None
+            or k * self.n_st != n
             or k > STEADY_MAX_FRAMES
             or self.glitch_on
-            or list(map(_STATION, recs)) != self.pattern[:n]
-            or any(map(_ERROR, recs))
         ):
+            return 0
+        return k
+
+    def _steady(self, recs: list[Record], times: FloatArray) -> list[Block] | None:
+        """The live steady state from records: whole frames in station order, the counter
+        stepping by one, no device error, every record carrying the same fields. None: take
+        the general path, which gives the same result for these frames (``test_frames``
+        checks it on streams with repeats, drops and errors)."""
+        n = len(recs)
+        k = self._steady_ready(n)
+        if not k or list(map(_STATION, recs)) != self.pattern[:n] or any(map(_ERROR, recs)):
             return None
+        fc = self.last_fc
+        assert fc is not None
         counts = list(map(_FRAME_COUNT, recs))
         if k == 1:
-            if counts != [(fc + 1) % WRAP] * n_st:
+            if counts != [(fc + 1) % WRAP] * self.n_st:
                 return None
-        elif counts != [(fc + 1 + i) % WRAP for i in range(k) for _ in range(n_st)]:
+        elif counts != [(fc + 1 + i) % WRAP for i in range(k) for _ in range(self.n_st)]:
             return None
-        times_of = self._steady_times(recs[::n_st], k)
         fields = _Fields.of(recs[0])
-        if times_of is None or fields.width == 0:
+        if fields.width == 0:
             return None
         try:
             flat = np.fromiter(fields.get(recs), dtype=np.float64, count=n * fields.width)
         except TypeError:  # a record without a field the first one has
+            return None
+        stamps = [r.timestamp_ms for r in recs[:: self.n_st]]
+        return self._steady_block(flat, fields, stamps, times[self.n_st - 1 :: self.n_st])
+
+    def _steady_run(self, run: RecordRun, t: float) -> list[Block] | None:
+        """The live steady state from a :class:`RecordRun` read at host time ``t``: the same
+        frames as :meth:`_steady` gives for its records, from a few array operations."""
+        n_st = self.n_st
+        k = self._steady_ready(run.n)
+        if not k:
+            return None
+        a = run.arrays()
+        fc = self.last_fc
+        assert fc is not None
+        if (
+            a.frame_count is None
+            or not a.ok.all()
+            or not (a.station == self.pattern_array[: run.n]).all()
+            or not (a.frame_count == (fc + self.steps[: run.n]) % WRAP).all()
+        ):
+            return None
+        fields = _Fields.known(a.present)
+        if fields.width == 0:
+            return None
+        ts = a.timestamp_ms
+        stamps: list[int | None] = [None] * k if ts is None else ts[::n_st].tolist()
+        return self._steady_block(a.values, fields, stamps, np.full(k, t))
+
+    def _steady_block(
+        self,
+        flat: FloatArray,
+        fields: _Fields,
+        stamps: list[int | None],
+        arrival: FloatArray,
+    ) -> list[Block] | None:
+        """The steady frames from their records' values and timestamps (the counters are
+        checked): stale entries marked, orientation completed, numbering advanced."""
+        k, n_st = arrival.shape[0], self.n_st
+        times_of = self._steady_times(stamps, k)
+        if times_of is None:
             return None
         time, self.last_ts, self.ts_epoch = times_of
         cur = flat.reshape(k, n_st, fields.width)
@@ -345,10 +401,11 @@ class FrameAssembler:
             reason[same] = _STALE
             self.stats["stale"] += int(np.count_nonzero(same))
         pos, euler, quat = fields.convert(cur, self.s.position_scale)
+        assert self.next_seq is not None and self.last_fc is not None
         blk = Block(
             seq=np.arange(self.next_seq, self.next_seq + k, dtype=np.int64),
             time=time,
-            arrival=times[n_st - 1 :: n_st].copy(),
+            arrival=np.ascontiguousarray(arrival),
             state=state,
             reason=reason,
             pos=pos,
@@ -357,19 +414,18 @@ class FrameAssembler:
             error=np.zeros((k, n_st), dtype=np.int64),
         )
         self.next_seq += k
-        self.last_fc = (fc + k) % WRAP
+        self.last_fc = (self.last_fc + k) % WRAP
         self.last_time = float(time[-1])
-        self.stats["records"] += n
+        self.stats["records"] += k * n_st
         self.stats["frames"] += k
         return [blk]
 
     def _steady_times(
-        self, heads: list[Record], k: int
+        self, ts: list[int | None], k: int
     ) -> tuple[FloatArray, int | None, int] | None:
-        """The steady frames' times from the device timestamps (each one period after the
-        last), or from the numbering when the records carry none, with the new timestamp
+        """The steady frames' times from their device timestamps ``ts`` (each one period after
+        the last), or from the numbering when the records carry none, with the new timestamp
         state (last value, wrap epoch) to keep; None if a step is off."""
-        ts = [r.timestamp_ms for r in heads]
         if self.last_ts is None:
             if ts[0] is not None:
                 return None
@@ -690,6 +746,25 @@ class FrameAssembler:
                 self.stats[name] += counts[r]
 
 
+def _expand_runs(
+    events: Sequence[Event], t: float | FloatArray
+) -> tuple[list[Event], float | FloatArray]:
+    """Events with every :class:`RecordRun` replaced by its records (and their times)."""
+    out: list[Event] = []
+    counts: list[int] = []
+    for ev in events:
+        if type(ev) is RecordRun:
+            recs = ev.records()
+            out += recs
+            counts.append(len(recs))
+        else:
+            out.append(ev)
+            counts.append(1)
+    if isinstance(t, np.ndarray):
+        t = np.repeat(t, counts)
+    return out, t
+
+
 def _column(heads: list[Record | None], name: str) -> IntArray:
     """A per-frame integer field of the frames' first intact records, -1 where not sent."""
     get = attrgetter(name)
@@ -861,11 +936,16 @@ class _Fields:
 
     @classmethod
     def of(cls, record: Record) -> _Fields:
-        key = (record.position is not None, record.euler is not None, record.quaternion is not None)
-        known = cls._known.get(key)
-        if known is None:
-            known = cls._known[key] = cls(key)
-        return known
+        return cls.known(
+            (record.position is not None, record.euler is not None, record.quaternion is not None)
+        )
+
+    @classmethod
+    def known(cls, present: tuple[bool, bool, bool]) -> _Fields:
+        fields = cls._known.get(present)
+        if fields is None:
+            fields = cls._known[present] = cls(present)
+        return fields
 
     def get(self, recs: list[Record]) -> Iterator[float]:
         """The records' present values, one after the other (a record missing one raises

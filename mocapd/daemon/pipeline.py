@@ -51,7 +51,7 @@ class Pipeline:
         t = config.tracker
         self.driver = get_driver(t.driver)
         self.device_settings = t.device_settings()
-        self.decoder: Decoder = self.driver.decoder(self.device_settings)
+        self.decoder: Decoder = self.driver.decoder(self.device_settings, runs=True)
         device_unit = self.driver.position_unit(self.device_settings)
         cm_per = CM_PER_UNIT[t.units]
         glitch = config.fill.glitch
@@ -162,7 +162,7 @@ class Pipeline:
         Frames held for a gap, and a frame missing only its last stations, go out (the gap as
         lost) with the next :meth:`feed` or :meth:`poll`, since this call returns nothing.
         """
-        self.decoder = self.driver.decoder(self.device_settings)
+        self.decoder = self.driver.decoder(self.device_settings, runs=True)
         a = self.assembler
         # A frame missing only its last stations is kept: they will not come after a reset.
         self._before_reset = a.flush(float(a.pending_t[-1])) if a.pending else []

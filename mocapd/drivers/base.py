@@ -12,6 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal, NamedTuple, Protocol
 
+import numpy as np
+from numpy.typing import NDArray
+
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
@@ -73,7 +76,51 @@ class Reply:
     data: bytes
 
 
-Event = Record | Resync | Rejected | Reply
+class RunArrays(NamedTuple):
+    """The fields of a :class:`RecordRun` as arrays, one row per record."""
+
+    station: NDArray[np.int64]
+    ok: NDArray[np.bool_]
+    """No device error (``Record.error == 0``)."""
+    values: NDArray[np.float64]
+    """(n, width): the fields of ``present`` among position, Euler, quaternion, in that order,
+    exactly the floats the records hold."""
+    present: tuple[bool, bool, bool]
+    """Whether position, Euler and quaternion are in the output list."""
+    timestamp_ms: NDArray[np.int64] | None
+    frame_count: NDArray[np.int64] | None
+
+
+class RunLayout(Protocol):
+    """Reads the bytes of a :class:`RecordRun` (one per output list)."""
+
+    def records(self, data: bytes) -> list[Record]: ...
+
+    def arrays(self, data: bytes) -> RunArrays: ...
+
+
+class RecordRun(NamedTuple):
+    """Whole records back to back, each of which passed every check that makes a
+    :class:`Record`, kept as their bytes.
+
+    Decoders of fixed-size binary records built with ``runs=True`` emit these for such spans,
+    so that the daemon reads a frame's records as a few arrays rather than as one Python
+    object per record (which is most of the cost of a live frame). :meth:`records` gives
+    exactly the records a decoder without runs emits for the same bytes.
+    """
+
+    data: bytes
+    n: int
+    layout: RunLayout
+
+    def records(self) -> list[Record]:
+        return self.layout.records(self.data)
+
+    def arrays(self) -> RunArrays:
+        return self.layout.arrays(self.data)
+
+
+Event = Record | Resync | Rejected | Reply | RecordRun
 
 
 class Decoder(Protocol):

@@ -69,6 +69,7 @@ FASTRAK_HEADER = Header(
     pack_fmt="BBB",
     station_expr="h0 - 48",
     error_expr=f"0 if h1 == {STATUS_OK} else h1",
+    ok_expr=f"(h1 == {STATUS_OK}) | (h1 == 0)",
 )
 HEADER_SIZE = 3
 
@@ -157,8 +158,10 @@ class FastrakDriver:
     default_rate_hz = RATE_HZ
     has_frame_count = False
 
-    def decoder(self, settings: DeviceSettings) -> FramedDecoder:
-        return FramedDecoder(FastrakFraming(settings))
+    def decoder(self, settings: DeviceSettings, *, runs: bool = False) -> FramedDecoder:
+        framing = FastrakFraming(settings)
+        framing.emit_runs = runs
+        return FramedDecoder(framing)
 
     def encoder(self, settings: DeviceSettings) -> FastrakEncoder:
         return FastrakEncoder(settings)

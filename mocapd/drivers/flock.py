@@ -267,7 +267,10 @@ class FlockDriver:
     default_rate_hz = 100.0
     has_frame_count = False
 
-    def decoder(self, settings: DeviceSettings) -> FramedDecoder:
+    def decoder(self, settings: DeviceSettings, *, runs: bool = False) -> FramedDecoder:
+        """``runs`` is accepted and has no effect: Flock words are decoded record by record
+        (their phasing bits make no fixed-size runs)."""
+        del runs
         return FramedDecoder(FlockFraming(settings))
 
     def encoder(self, settings: DeviceSettings) -> FlockEncoder:

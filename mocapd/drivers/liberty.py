@@ -92,7 +92,11 @@ REALTIME_ERRORS: dict[int, str] = {
 }
 
 LIBERTY_HEADER = Header(
-    unpack_fmt="2xBxBxxx", pack_fmt="2sBBBBH", station_expr="h0", error_expr="h1"
+    unpack_fmt="2xBxBxxx",
+    pack_fmt="2sBBBBH",
+    station_expr="h0",
+    error_expr="h1",
+    ok_expr="h1 == 0",
 )
 
 
@@ -234,8 +238,10 @@ class LibertyDriver:
             raise ValueError(f"model: {name!r} is not one of {', '.join(self.models)}")
         return MODELS[name]
 
-    def decoder(self, settings: DeviceSettings) -> FramedDecoder:
-        return FramedDecoder(LibertyFraming(self.model(settings), settings))
+    def decoder(self, settings: DeviceSettings, *, runs: bool = False) -> FramedDecoder:
+        framing = LibertyFraming(self.model(settings), settings)
+        framing.emit_runs = runs
+        return FramedDecoder(framing)
 
     def encoder(self, settings: DeviceSettings) -> LibertyEncoder:
         return LibertyEncoder(self.model(settings), settings)

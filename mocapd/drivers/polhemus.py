@@ -19,7 +19,10 @@ from dataclasses import dataclass
 from itertools import repeat
 from typing import Any, Literal
 
-from mocapd.drivers.base import Event, Record
+import numpy as np
+from numpy.typing import NDArray
+
+from mocapd.drivers.base import Event, Record, RecordRun, RunArrays
 from mocapd.drivers.framing import Accepted, Examined, Failed, float_top_byte_class
 
 RecordField = Literal[
@@ -95,6 +98,8 @@ class Header:
     pack_fmt: str
     station_expr: str
     error_expr: str
+    ok_expr: str
+    """True where the record carries no error (``error_expr`` is 0), over arrays of ``h0``..."""
 
 
 @dataclass(frozen=True)
@@ -109,6 +114,8 @@ class Layout:
     payload_pattern: bytes
     build: Callable[[memoryview | bytes], list[Record]]
     """Records from a buffer of whole records, back to back (checked beforehand)."""
+    runs: RunReader
+    """The same buffer read as arrays (:class:`~mocapd.drivers.base.RecordRun`)."""
 
     @property
     def size(self) -> int:
@@ -197,6 +204,7 @@ def compile_layout(header: Header, items: Sequence[Item]) -> Layout:
         "_iter": unpack.iter_unpack,
     }
     exec(compile(src, f"<layout {header.pack_fmt} {[i.code for i in items]}>", "exec"), namespace)
+    build = namespace["build"]
     return Layout(
         items=items,
         header=header,
@@ -204,8 +212,101 @@ def compile_layout(header: Header, items: Sequence[Item]) -> Layout:
         payload_size=pack.size - header_size,
         pack=pack,
         payload_pattern=b"".join(item.pattern for item in items),
-        build=namespace["build"],
+        build=build,
+        runs=RunReader(header, items, pack.size, build),
     )
+
+
+_NUMPY_CODE = {"B": "u1", "H": "<u2", "I": "<u4", "i": "<i4", "f": "<f4"}
+_VALUE_FIELDS = ("position", "euler", "quaternion")
+
+
+class RunReader:
+    """Reads whole records of one layout as arrays (the :class:`~mocapd.drivers.base.RunLayout`
+    of a run): the bytes as a (records, size) matrix, each field a column slice viewed as its
+    type, the header's station and error expressions evaluated on whole columns.
+
+    Plain slices, not a structured dtype: a structured field access costs a microsecond or
+    more, and this runs on every live read."""
+
+    def __init__(
+        self,
+        header: Header,
+        items: tuple[Item, ...],
+        size: int,
+        build: Callable[[memoryview | bytes], list[Record]],
+    ) -> None:
+        self.records = build
+        self.size = size
+        self._heads: list[tuple[int, str]] = []
+        at = 0
+        for count, code in re.findall(r"(\d*)([xBHIifs])", header.unpack_fmt):
+            if code == "x":
+                at += int(count or 1)
+                continue
+            self._heads.append((at, _NUMPY_CODE[code]))
+            at += struct.calcsize("<" + code)
+        at = struct.calcsize("<" + header.pack_fmt)
+        where: dict[str, tuple[int, Item]] = {}
+        for item in items:
+            if item.field is not None and not item.literal:
+                where[item.field] = (at, item)
+            at += item.size
+        assert at == size
+        # The header expressions are the layout's own source text, as for the record builder.
+        args = ", ".join(f"h{i}" for i in range(len(self._heads)))
+        self._station = eval(f"lambda {args}: {header.station_expr}")
+        self._ok = eval(f"lambda {args}: {header.ok_expr}")
+        self.present: tuple[bool, bool, bool] = (
+            "position" in where,
+            "euler" in where,
+            "quaternion" in where,
+        )
+        # Byte spans of the float values in the order position, Euler, quaternion, merged
+        # where they are adjacent (position then Euler, in most output lists: one span).
+        spans: list[list[int]] = []
+        for f in _VALUE_FIELDS:
+            if f in where:
+                off, item = where[f]
+                if spans and spans[-1][1] == off:
+                    spans[-1][1] = off + item.size
+                else:
+                    spans.append([off, off + item.size])
+        self._spans = [(a, b) for a, b in spans]
+        self._width = sum((b - a) // 4 for a, b in self._spans)
+        self._ints = [
+            (where[f][0], _NUMPY_CODE[where[f][1].fmt]) if f in where else None
+            for f in ("timestamp_ms", "frame_count")
+        ]
+
+    def arrays(self, data: bytes) -> RunArrays:
+        raw = np.frombuffer(data, dtype=np.uint8).reshape(-1, self.size)
+        heads = [_column(raw, off, code) for off, code in self._heads]
+        if len(self._spans) == 1:
+            a, b = self._spans[0]
+            values = raw[:, a:b].view("<f4").astype(np.float64)
+        else:
+            values = np.empty((raw.shape[0], self._width))
+            col = 0
+            for a, b in self._spans:
+                w = (b - a) // 4
+                values[:, col : col + w] = raw[:, a:b].view("<f4")
+                col += w
+        ts, fc = (None if c is None else _column(raw, *c) for c in self._ints)
+        return RunArrays(
+            station=np.asarray(self._station(*heads), dtype=np.int64),
+            ok=np.asarray(self._ok(*heads), dtype=bool),
+            values=values,
+            present=self.present,
+            timestamp_ms=ts,
+            frame_count=fc,
+        )
+
+
+def _column(raw: NDArray[np.uint8], offset: int, code: str) -> NDArray[np.int64]:
+    """One integer field of every record, as int64."""
+    width = np.dtype(code).itemsize
+    return raw[:, offset : offset + width].view(code)[:, 0].astype(np.int64)
 
 
 def resolve_items(output: Sequence[int], table: Mapping[int, Item]) -> tuple[list[Item], list[str]]:
@@ -254,6 +355,9 @@ class FixedRecordFraming(ABC):
         pattern = header_pattern + layout.payload_pattern
         self._one = re.compile(pattern, re.DOTALL)
         self._run = re.compile(b"(?:" + pattern + b")+", re.DOTALL)
+        self.emit_runs = False
+        """Runs of whole records come out as one :class:`RecordRun` each (the daemon's
+        batch form) instead of as records."""
 
     @abstractmethod
     def check_header(self, buf: bytes, pos: int, final: bool) -> Examined | int:
@@ -276,7 +380,11 @@ class FixedRecordFraming(ABC):
         if next(self.inner_records(buf, end - self._size), None) is not None:
             end -= self._size
         if end > pos:
-            out.extend(self._build(memoryview(buf)[pos:end]))
+            if self.emit_runs:
+                data = buf if pos == 0 and end == len(buf) else buf[pos:end]
+                out.append(RecordRun(data, (end - pos) // self._size, self.layout.runs))
+            else:
+                out.extend(self._build(memoryview(buf)[pos:end]))
         return end
 
     def examine(self, buf: bytes, pos: int, final: bool = False) -> Examined:

@@ -1,0 +1,90 @@
+"""Decoders built with ``runs=True``: the same records as without, and the arrays hold them.
+
+The daemon's live and batch paths read :class:`RecordRun` s as arrays; everything else reads
+records. Both must see the same stream, whatever the corruption and however the bytes were
+cut into reads.
+"""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from mocapd.drivers.base import Event, Record, RecordRun
+from mocapd.drivers.fuzzing import build_stream, standard_targets
+
+TARGETS = {k: v for k, v in standard_targets().items() if not k.startswith("flock")}
+FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def expand(events: list[Event]) -> list[Event]:
+    out: list[Event] = []
+    for ev in events:
+        out += ev.records() if isinstance(ev, RecordRun) else [ev]
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(TARGETS))
+@FUZZ
+@given(
+    seed=st.integers(0, 2**32),
+    n_records=st.integers(1, 40),
+    p_corrupt=st.floats(0.0, 1.0),
+    cuts=st.lists(st.integers(0, 3000), max_size=12),
+)
+def test_runs_hold_exactly_the_records_of_a_decoder_without_them(
+    name: str, seed: int, n_records: int, p_corrupt: float, cuts: list[int]
+) -> None:
+    target = TARGETS[name]
+    data = build_stream(target, random.Random(seed), n_records, p_corrupt).data
+    plain = target.driver.decoder(target.settings)
+    batched = target.driver.decoder(target.settings, runs=True)
+    want: list[Event] = []
+    got: list[Event] = []
+    runs: list[RecordRun] = []
+    bounds = sorted({0, len(data), *(c for c in cuts if c < len(data))})
+    for a, b in zip(bounds, bounds[1:], strict=False):
+        want += plain.feed(data[a:b])
+        events = batched.feed(data[a:b])
+        runs += [ev for ev in events if isinstance(ev, RecordRun)]
+        got += expand(events)
+    want += plain.flush()
+    got += expand(batched.flush())
+    assert got == want
+    assert plain.pending == batched.pending == 0
+    for run in runs:
+        check_arrays(run)
+
+
+def check_arrays(run: RecordRun) -> None:
+    """A run's arrays are its records' fields, bit for bit."""
+    recs = run.records()
+    a = run.arrays()
+    assert len(recs) == run.n == a.station.shape[0]
+    assert a.station.tolist() == [r.station for r in recs]
+    assert a.ok.tolist() == [r.error == 0 for r in recs]
+    for name, col in (("timestamp_ms", a.timestamp_ms), ("frame_count", a.frame_count)):
+        values = [getattr(r, name) for r in recs]
+        assert (col is None) == (values[0] is None)
+        if col is not None:
+            assert col.tolist() == values
+    fields = [f for f, p in zip(("position", "euler", "quaternion"), a.present, strict=True) if p]
+    assert fields == [f for f in ("position", "euler", "quaternion") if getattr(recs[0], f)]
+    flat = [v for r in recs for f in fields for v in getattr(r, f)]
+    np.testing.assert_array_equal(a.values.ravel(), np.array(flat))
+
+
+def test_a_clean_read_of_whole_records_is_one_run() -> None:
+    target = TARGETS["liberty-16"]
+    enc = target.driver.encoder(target.settings)
+    rng = random.Random(3)
+    recs: list[Record] = [target.make_record(rng) for _ in range(32)]
+    events = target.driver.decoder(target.settings, runs=True).feed(
+        b"".join(enc.encode(r) for r in recs)
+    )
+    assert [type(e) for e in events] == [RecordRun]
+    assert events[0].n == 32
