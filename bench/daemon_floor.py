@@ -64,7 +64,7 @@ READER = textwrap.dedent(
 
 
 def measure(cmd: list[str], warmup: float, seconds: float, shell: bool = False) -> float:
-    proc = subprocess.Popen(cmd, shell=shell, stdin=subprocess.DEVNULL)  # noqa: S603
+    proc = subprocess.Popen(cmd, shell=shell, stdin=subprocess.DEVNULL)
     try:
         time.sleep(warmup)
         if proc.poll() is not None:
@@ -95,7 +95,10 @@ def main() -> None:
                 try:
                     if name == "cat":
                         # The emulator streams only once told: F1, C, as the daemon sets it up.
-                        cmd = f"stty -F {pty} raw -echo && printf 'F1\\rC\\r' > {pty} && exec cat {pty} > /dev/null"
+                        cmd = (
+                            f"stty -F {pty} raw -echo && printf 'F1\\rC\\r' > {pty}"
+                            f" && exec cat {pty} > /dev/null"
+                        )
                         result[name] = measure([cmd], args.warmup, args.seconds, shell=True)
                     else:
                         port = broker.port if name == "asyncio-publish" else 0

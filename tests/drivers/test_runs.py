@@ -8,6 +8,7 @@ cut into reads.
 from __future__ import annotations
 
 import random
+from itertools import pairwise
 
 import numpy as np
 import pytest
@@ -47,7 +48,7 @@ def test_runs_hold_exactly_the_records_of_a_decoder_without_them(
     got: list[Event] = []
     runs: list[RecordRun] = []
     bounds = sorted({0, len(data), *(c for c in cuts if c < len(data))})
-    for a, b in zip(bounds, bounds[1:], strict=False):
+    for a, b in pairwise(bounds):
         want += plain.feed(data[a:b])
         events = batched.feed(data[a:b])
         runs += [ev for ev in events if isinstance(ev, RecordRun)]
