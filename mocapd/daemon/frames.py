@@ -27,17 +27,17 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 from itertools import chain
 from operator import attrgetter, itemgetter
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from mocapd.drivers.base import Event, Record, RecordRun, Rejected, Reply, Resync
+from mocapd.drivers.base import Event, Record, RecordRun, Rejected, Reply, Resync, RunArrays
 from mocapd.interp import matrix_to_euler, quat_to_matrix
 
 FloatArray = NDArray[np.float64]
@@ -237,11 +237,8 @@ class FrameAssembler:
 
     def reset(self) -> None:
         """Forget the stream (the port was reopened): the next frame starts afresh."""
-        self.pending: list[Record | None] = []
-        """Items of the frame not yet complete (None: a corrupt record of that station)."""
-        self.pending_st = np.zeros(0, dtype=np.int64)
-        self.pending_bad = np.zeros(0, dtype=bool)
-        self.pending_t = np.zeros(0)
+        self.pending = _Items.empty()
+        """Items of the frame not yet complete."""
         self.next_seq: int | None = None
         self.last_time: float | None = None
         self.last_fc: int | None = None
@@ -261,50 +258,62 @@ class FrameAssembler:
 
     def feed(self, events: Sequence[Event], t: float | FloatArray) -> list[Block]:
         """Add decoder events received at host time ``t`` (one time, or one per event)."""
-        n = len(events)
-        if n == 0:
+        if not events:
             return []
-        if not isinstance(t, np.ndarray) and n == 1 and type(events[0]) is RecordRun:
+        if not isinstance(t, np.ndarray) and len(events) == 1 and type(events[0]) is RecordRun:
             steady = self._steady_run(events[0], t)  # a live read of whole frames
             if steady is not None:
                 return steady
-        if any(type(ev) is RecordRun for ev in events):
-            events, t = _expand_runs(events, t)
-            n = len(events)
-        # np.full, not broadcast_to: a quarter of the cost, on every live call.
-        times = np.asarray(t, dtype=np.float64) if isinstance(t, np.ndarray) else np.full(n, t)
-        if set(map(type, events)) == {Record}:  # the common case, without a Python loop
-            steady = self._steady(events, times)  # type: ignore[arg-type]
-            if steady is not None:
-                return steady
-            items: list[Record | None] = list(events)  # type: ignore[arg-type]
-            st = np.fromiter(map(_STATION, events), dtype=np.int64, count=n)
-            bad = np.zeros(n, dtype=bool)
-        else:
-            items, stations, keep = [], [], []
-            stats = self.stats
-            for i, ev in enumerate(events):
-                if type(ev) is Record:
-                    items.append(ev)
-                    stations.append(ev.station)
-                    keep.append(i)
-                elif isinstance(ev, Rejected):
-                    stats["rejected_records"] += 1
-                    stats["rejected_bytes"] += ev.nbytes
-                    if ev.station is not None:
-                        items.append(None)
-                        stations.append(ev.station)
-                        keep.append(i)
-                elif isinstance(ev, Resync):
-                    stats["resyncs"] += 1
-                    stats["resync_bytes"] += ev.skipped
-                else:
-                    assert isinstance(ev, Reply)
-                    stats["replies"] += 1
-            st = np.array(stations, dtype=np.int64)
-            times = times[np.array(keep, dtype=np.int64)]
-            bad = np.array([r is None for r in items], dtype=bool)
-        return self._group(items, st, bad, np.asarray(times, dtype=np.float64))
+        return self._group(self._items(events, t))
+
+    def _items(self, events: Sequence[Event], t: float | FloatArray) -> _Items:
+        """The events' records and corrupt records as columns; the rest counted. Consecutive
+        runs are read as one (a replay's batch is mostly runs), consecutive records too."""
+        times = t if isinstance(t, np.ndarray) else np.full(len(events), t)
+        parts: list[_Items] = []
+        runs: list[RecordRun] = []
+        recs: list[Record] = []
+        at: list[int] = []  # event index of each run or record waiting in ``runs`` / ``recs``
+
+        def take_waiting() -> None:
+            if runs:
+                counts = [r.n for r in runs]
+                data = runs[0].data if len(runs) == 1 else b"".join(r.data for r in runs)
+                arrays = runs[0].layout.arrays(data)
+                parts.append(_Items.of_run(arrays, np.repeat(times[at], counts)))
+                runs.clear()
+            elif recs:
+                parts.append(_Items.of_records(recs, times[at]))
+                recs.clear()
+            at.clear()
+
+        stats = self.stats
+        for i, ev in enumerate(events):
+            kind = type(ev)
+            if kind is RecordRun:
+                if recs:
+                    take_waiting()
+                runs.append(ev)  # type: ignore[arg-type]
+                at.append(i)
+            elif kind is Record:
+                if runs:
+                    take_waiting()
+                recs.append(ev)  # type: ignore[arg-type]
+                at.append(i)
+            elif isinstance(ev, Rejected):
+                stats["rejected_records"] += 1
+                stats["rejected_bytes"] += ev.nbytes
+                if ev.station is not None:
+                    take_waiting()
+                    parts.append(_Items.corrupt(ev.station, float(times[i])))
+            elif isinstance(ev, Resync):
+                stats["resyncs"] += 1
+                stats["resync_bytes"] += ev.skipped
+            else:
+                assert isinstance(ev, Reply)
+                stats["replies"] += 1
+        take_waiting()
+        return _Items.concat(parts)
 
     def _steady_ready(self, n: int) -> int:
         """Frames in ``n`` records if the steady path may take them (nothing pending, whole
@@ -321,33 +330,6 @@ class FrameAssembler:
             return 0
         return k
 
-    def _steady(self, recs: list[Record], times: FloatArray) -> list[Block] | None:
-        """The live steady state from records: whole frames in station order, the counter
-        stepping by one, no device error, every record carrying the same fields. None: take
-        the general path, which gives the same result for these frames (``test_frames``
-        checks it on streams with repeats, drops and errors)."""
-        n = len(recs)
-        k = self._steady_ready(n)
-        if not k or list(map(_STATION, recs)) != self.pattern[:n] or any(map(_ERROR, recs)):
-            return None
-        fc = self.last_fc
-        assert fc is not None
-        counts = list(map(_FRAME_COUNT, recs))
-        if k == 1:
-            if counts != [(fc + 1) % WRAP] * self.n_st:
-                return None
-        elif counts != [(fc + 1 + i) % WRAP for i in range(k) for _ in range(self.n_st)]:
-            return None
-        fields = _Fields.of(recs[0])
-        if fields.width == 0:
-            return None
-        try:
-            flat = np.fromiter(fields.get(recs), dtype=np.float64, count=n * fields.width)
-        except TypeError:  # a record without a field the first one has
-            return None
-        stamps = [r.timestamp_ms for r in recs[:: self.n_st]]
-        return self._steady_block(flat, fields, stamps, times[self.n_st - 1 :: self.n_st])
-
     def _steady_run(self, run: RecordRun, t: float) -> list[Block] | None:
         """The live steady state from a :class:`RecordRun` read at host time ``t``: the same
         frames as :meth:`_steady` gives for its records, from a few array operations."""
@@ -360,7 +342,7 @@ class FrameAssembler:
         assert fc is not None
         if (
             a.frame_count is None
-            or not a.ok.all()
+            or a.error.any()
             or not (a.station == self.pattern_array[: run.n]).all()
             or not (a.frame_count == (fc + self.steps[: run.n]) % WRAP).all()
         ):
@@ -451,44 +433,36 @@ class FrameAssembler:
         """Close the frame under construction (its missing stations will not come)."""
         if not self.pending:
             return []
-        items, st, bad, tt = self.pending, self.pending_st, self.pending_bad, self.pending_t
-        self.pending, self.pending_st, self.pending_t = [], st[:0], tt[:0]
-        self.pending_bad = bad[:0]
-        return self._group(items, st, bad.copy(), np.full(tt.shape, t), final=True)
+        items = self.pending
+        self.pending = _Items.empty()
+        items.bad = items.bad.copy()
+        items.t = np.full(len(items), t)
+        return self._group(items, final=True)
 
     def overdue(self, t: float) -> bool:
         """A partial frame has waited a full period: its missing stations are not coming."""
-        return bool(self.pending) and t - self.pending_t[0] > self.period + self.s.jitter_s
+        return bool(self.pending) and t - self.pending.t[0] > self.period + self.s.jitter_s
 
-    def _group(
-        self,
-        items: list[Record | None],
-        st: IntArray,
-        bad: BoolArray,
-        tt: FloatArray,
-        final: bool = False,
-    ) -> list[Block]:
+    def _group(self, it: _Items, final: bool = False) -> list[Block]:
         """Cut the item stream into frames (station order wraps, counter changes, last station)
-        and keep the unfinished last frame for the next call. ``bad``: corrupt items (None),
+        and keep the unfinished last frame for the next call. ``it.bad`` (corrupt items) is
         changed in place where a counter is implausible. ``final``: nothing more will come,
         so every frame is closed and no counter jump can wait for its confirmation."""
         if self.pending:
-            items = self.pending + items
-            st = np.concatenate([self.pending_st, st])
-            bad = np.concatenate([self.pending_bad, bad])
-            tt = np.concatenate([self.pending_t, tt])
+            it = _Items.concat([self.pending, it])
+        st = it.st
         col = np.where(st < self.col.shape[0], self.col[np.minimum(st, self.col.shape[0] - 1)], -1)
         known = col >= 0
         if not known.all():
             self.stats["unexpected_station"] += int(np.count_nonzero(~known))
             idx = np.flatnonzero(known)
-            items = [items[i] for i in idx]
-            st, bad, tt, col = st[idx], bad[idx], tt[idx], col[idx]
-        n = st.shape[0]
+            it, col = it.take(idx), col[idx]
+            st = it.st
+        n = len(it)
         if n == 0:
-            self.pending, self.pending_st, self.pending_bad, self.pending_t = [], st, bad, tt
+            self.pending = it
             return []
-        fc, hold = self._judge_counters(items, bad, final)
+        fc, hold = self._judge_counters(it, final)
         by_order = np.empty(n, dtype=bool)
         by_order[0] = True
         by_order[1:] = (st[1:] <= st[:-1]) | (st[:-1] == self.last_station)
@@ -503,19 +477,16 @@ class FrameAssembler:
         else:
             n_done = starts.size if final or st[-1] == self.last_station else starts.size - 1
         cut = n if n_done == starts.size else int(starts[n_done])
-        self.pending = items[cut:]
-        self.pending_st, self.pending_bad, self.pending_t = st[cut:], bad[cut:], tt[cut:]
+        self.pending = it.take(slice(cut, None))
         if n_done == 0:
             return []
         # A frame is known complete at its last station, or when the next frame starts.
         ends = np.append(starts[1:], n)[:n_done] - 1
         closer = np.where(st[ends] == self.last_station, ends, np.minimum(ends + 1, n - 1))
         fidx = np.cumsum(new[:cut]) - 1
-        return self._blocks(items[:cut], col[:cut], bad[:cut], fidx, tt[closer])
+        return self._blocks(it.take(slice(0, cut)), col[:cut], fidx, it.t[closer])
 
-    def _judge_counters(
-        self, items: list[Record | None], bad: BoolArray, final: bool
-    ) -> tuple[IntArray | None, int | None]:
+    def _judge_counters(self, it: _Items, final: bool) -> tuple[IntArray | None, int | None]:
         """Records whose frame counter or timestamp jumps implausibly far become corrupt.
 
         A flipped bit in a counter's high byte would otherwise start a new numbering 2**24 or
@@ -526,9 +497,9 @@ class FrameAssembler:
         items' counters (-1 where unknown; None if records carry none) and that index.
         """
         hold: int | None = None
-        fc = _item_ints(items, bad, "frame_count")
+        fc = it.intact(it.fc)
         p_ms = self.period * 1000.0
-        ts = _item_ints(items, bad, "timestamp_ms")
+        ts = it.intact(it.ts)
         for x, last, max_step in (
             (fc, self.last_fc, self.s.max_jump_frames),
             (ts, self.last_ts, math.ceil(self.s.max_jump_frames * p_ms) + 1),
@@ -539,43 +510,36 @@ class FrameAssembler:
             if undecided is not None:
                 hold = undecided if hold is None else min(hold, undecided)
             for i in outliers:
-                if items[i] is not None:
-                    items[i], bad[i] = None, True
+                if not it.bad[i]:
+                    it.bad[i] = True
                     self.stats["implausible_counter"] += 1
-        if fc is not None and bad.any():
-            fc[bad] = -1
+        if fc is not None and it.bad.any():
+            fc[it.bad] = -1
         return fc, hold
 
     # --- frames ----------------------------------------------------------------------------
 
     def _blocks(
-        self,
-        items: list[Record | None],
-        cols: IntArray,
-        bad: BoolArray,
-        fidx: IntArray,
-        arrival: FloatArray,
+        self, it: _Items, cols: IntArray, fidx: IntArray, arrival: FloatArray
     ) -> list[Block]:
         n_f = arrival.shape[0]
-        good = ~bad
-        recs: list[Record] = (
-            [r for r in items if r is not None] if bad.any() else items  # type: ignore[assignment]
-        )
-        self.stats["records"] += len(recs)
-        g_f, g_c = fidx[good], cols[good]
+        good = ~it.bad
+        have = np.flatnonzero(good)
+        self.stats["records"] += have.size
+        g_f, g_c = fidx[have], cols[have]
 
         state = np.full((n_f, self.n_st), _LOST, dtype=np.int8)
         reason = np.full((n_f, self.n_st), _DROPPED, dtype=np.int8)
         state[g_f, g_c] = _MEASURED
         reason[g_f, g_c] = _NONE
-        if not good.all():
+        if have.size < good.size:
             reason[fidx[~good], cols[~good]] = _CORRUPT
         rawf = np.full((n_f, self.n_st, 10), np.nan)
-        rawf[g_f, g_c] = _values(recs)
+        rawf[g_f, g_c] = it.raw[have]
         error = np.zeros((n_f, self.n_st), dtype=np.int64)
-        errs = np.fromiter(map(_ERROR, recs), dtype=np.int64, count=len(recs))
+        errs = it.err[have]
         for i in np.flatnonzero(errs):
-            if self.record_fault(recs[i]) is not None:
+            if self.record_fault(it.record(int(have[i]))) is not None:
                 error[g_f[i], g_c[i]] = errs[i]
                 state[g_f[i], g_c[i]] = _LOST
                 reason[g_f[i], g_c[i]] = _DEVICE_ERROR
@@ -583,11 +547,9 @@ class FrameAssembler:
         pos, euler, quat = self._convert(rawf)
 
         first = np.full(n_f, -1, dtype=np.int64)
-        have = np.flatnonzero(good)
         first[fidx[have[::-1]]] = have[::-1]  # the first intact item of each frame
-        heads = [items[i] if i >= 0 else None for i in first.tolist()]
-        fc = _column(heads, "frame_count")
-        ts = _column(heads, "timestamp_ms")
+        fc = np.where(first >= 0, it.fc[first], -1)
+        ts = np.where(first >= 0, it.ts[first], -1)
         seq, time, restart = self._sequence(fc, ts, arrival)
         blocks: list[Block] = []
         cuts = [*np.flatnonzero(restart), n_f]
@@ -746,30 +708,134 @@ class FrameAssembler:
                 self.stats[name] += counts[r]
 
 
-def _expand_runs(
-    events: Sequence[Event], t: float | FloatArray
-) -> tuple[list[Event], float | FloatArray]:
-    """Events with every :class:`RecordRun` replaced by its records (and their times)."""
-    out: list[Event] = []
-    counts: list[int] = []
-    for ev in events:
-        if type(ev) is RecordRun:
-            recs = ev.records()
-            out += recs
-            counts.append(len(recs))
-        else:
-            out.append(ev)
-            counts.append(1)
-    if isinstance(t, np.ndarray):
-        t = np.repeat(t, counts)
-    return out, t
+@dataclass
+class _Items:
+    """Records and corrupt records not yet grouped into frames, as columns, one row each: what
+    the general path works on, whether they came as records or as runs.
+
+    A corrupt row (a rejected record that named its station, or one whose counter is
+    implausible) has ``bad`` set; its other columns are not used.
+    """
+
+    st: IntArray
+    bad: BoolArray
+    t: FloatArray
+    """Host time the item was received."""
+    raw: FloatArray
+    """(n, 10): position, Euler, quaternion as sent; NaN for what the record does not carry."""
+    fc: IntArray
+    """Frame counter, -1 where not sent."""
+    ts: IntArray
+    """Device timestamp (ms), -1 where not sent."""
+    err: IntArray
+
+    def __len__(self) -> int:
+        return int(self.st.shape[0])
+
+    @classmethod
+    def empty(cls) -> _Items:
+        return cls.corrupt(0, 0.0).take(slice(0, 0))
+
+    @classmethod
+    def corrupt(cls, station: int, t: float) -> _Items:
+        return cls(
+            st=np.array([station], dtype=np.int64),
+            bad=np.ones(1, dtype=bool),
+            t=np.array([t]),
+            raw=np.full((1, 10), np.nan),
+            fc=np.full(1, -1, dtype=np.int64),
+            ts=np.full(1, -1, dtype=np.int64),
+            err=np.zeros(1, dtype=np.int64),
+        )
+
+    @classmethod
+    def of_records(cls, recs: list[Record], t: FloatArray) -> _Items:
+        n = len(recs)
+        return cls(
+            st=np.fromiter(map(_STATION, recs), dtype=np.int64, count=n),
+            bad=np.zeros(n, dtype=bool),
+            t=t,
+            raw=_values(recs),
+            fc=_ints(recs, _FRAME_COUNT),
+            ts=_ints(recs, _TIMESTAMP),
+            err=np.fromiter(map(_ERROR, recs), dtype=np.int64, count=n),
+        )
+
+    @classmethod
+    def of_run(cls, a: RunArrays, t: FloatArray) -> _Items:
+        n = a.station.shape[0]
+        raw = np.full((n, 10), np.nan)
+        col = 0
+        for (lo, hi), present in zip(_RAW_SPANS, a.present, strict=True):
+            if present:
+                raw[:, lo:hi] = a.values[:, col : col + hi - lo]
+                col += hi - lo
+        none = np.full(n, -1, dtype=np.int64)
+        return cls(
+            st=a.station,
+            bad=np.zeros(n, dtype=bool),
+            t=t,
+            raw=raw,
+            fc=none if a.frame_count is None else a.frame_count,
+            ts=none if a.timestamp_ms is None else a.timestamp_ms,
+            err=a.error,
+        )
+
+    @classmethod
+    def concat(cls, parts: list[_Items]) -> _Items:
+        if len(parts) == 1:
+            return parts[0]
+        if not parts:
+            return cls.empty()
+        return cls(
+            *(np.concatenate(cols) for cols in zip(*(_columns(p) for p in parts), strict=True))
+        )
+
+    def take(self, idx: slice | IntArray) -> _Items:
+        """Rows ``idx`` (views for a slice)."""
+        return _Items(*(col[idx] for col in _columns(self)))
+
+    def intact(self, col: IntArray) -> IntArray | None:
+        """A counter column with -1 for corrupt rows, or None if the records do not carry it
+        (judged by the first intact one, as the output list is the same for all)."""
+        good = np.flatnonzero(~self.bad)
+        if good.size == 0 or col[good[0]] < 0:
+            return None
+        return np.where(self.bad, -1, col)
+
+    def record(self, i: int) -> Record:
+        """Row ``i`` as a :class:`Record` (for the driver's ``record_fault``; no distortion)."""
+        raw = self.raw[i]
+
+        def vec(lo: int, hi: int) -> Any:
+            return None if np.isnan(raw[lo]) else tuple(raw[lo:hi].tolist())
+
+        fc, ts = int(self.fc[i]), int(self.ts[i])
+        return Record(
+            station=int(self.st[i]),
+            position=vec(0, 3),
+            euler=vec(3, 6),
+            quaternion=vec(6, 10),
+            timestamp_ms=ts if ts >= 0 else None,
+            frame_count=fc if fc >= 0 else None,
+            error=int(self.err[i]),
+        )
 
 
-def _column(heads: list[Record | None], name: str) -> IntArray:
-    """A per-frame integer field of the frames' first intact records, -1 where not sent."""
-    get = attrgetter(name)
-    vals = [get(r) if r is not None else None for r in heads]
-    return np.array([-1 if v is None else v for v in vals], dtype=np.int64)
+def _columns(it: _Items) -> tuple[Any, ...]:
+    """The columns of ``it`` in field order (``dataclasses.astuple`` would copy arrays)."""
+    return (it.st, it.bad, it.t, it.raw, it.fc, it.ts, it.err)
+
+
+def _ints(recs: list[Record], get: Callable[[Record], int | None]) -> IntArray:
+    """An integer field of every record, -1 where a record does not carry it."""
+    try:
+        return np.fromiter(map(get, recs), dtype=np.int64, count=len(recs))
+    except TypeError:  # some (or all) records without it
+        return np.array([-1 if v is None else v for v in map(get, recs)], dtype=np.int64)
+
+
+_TIMESTAMP = attrgetter("timestamp_ms")
 
 
 def _fill_unknown(x: IntArray, last: int | None, step: int) -> IntArray:
@@ -782,24 +848,6 @@ def _fill_unknown(x: IntArray, last: int | None, step: int) -> IntArray:
         before = x[i - 1] if i else last
         x[i] = (int(before) + step) % WRAP if before is not None and before >= 0 else 0
     return x
-
-
-def _item_ints(items: list[Record | None], bad: BoolArray, name: str) -> IntArray | None:
-    """Each item's integer field ``name`` (-1 for a corrupt item or one without it), or None
-    if the records do not carry it."""
-    get = attrgetter(name)
-    first = next((r for r in items if r is not None), None)
-    if first is None or get(first) is None:
-        return None
-    if not bad.any():
-        try:
-            return np.fromiter(map(get, items), dtype=np.int64, count=len(items))
-        except TypeError:  # some records without the field
-            pass
-    return np.array(
-        [-1 if r is None or get(r) is None else get(r) for r in items],
-        dtype=np.int64,
-    )
 
 
 def _implausible(
@@ -935,24 +983,11 @@ class _Fields:
         self._nested = len(fields) > 1
 
     @classmethod
-    def of(cls, record: Record) -> _Fields:
-        return cls.known(
-            (record.position is not None, record.euler is not None, record.quaternion is not None)
-        )
-
-    @classmethod
     def known(cls, present: tuple[bool, bool, bool]) -> _Fields:
         fields = cls._known.get(present)
         if fields is None:
             fields = cls._known[present] = cls(present)
         return fields
-
-    def get(self, recs: list[Record]) -> Iterator[float]:
-        """The records' present values, one after the other (a record missing one raises
-        TypeError when consumed)."""
-        assert self._get is not None
-        it = map(self._get, recs)
-        return chain.from_iterable(chain.from_iterable(it) if self._nested else it)
 
     def convert(self, cur: FloatArray, scale: float) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(K, S, width) values -> positions in the published unit, Euler, quaternion."""

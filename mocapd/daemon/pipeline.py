@@ -165,7 +165,7 @@ class Pipeline:
         self.decoder = self.driver.decoder(self.device_settings, runs=True)
         a = self.assembler
         # A frame missing only its last stations is kept: they will not come after a reset.
-        self._before_reset = a.flush(float(a.pending_t[-1])) if a.pending else []
+        self._before_reset = a.flush(float(a.pending.t[-1])) if a.pending else []
         a.reset()
         self._reset_pending = True
         self._out["device_resets"] += 1

@@ -80,8 +80,7 @@ class RunArrays(NamedTuple):
     """The fields of a :class:`RecordRun` as arrays, one row per record."""
 
     station: NDArray[np.int64]
-    ok: NDArray[np.bool_]
-    """No device error (``Record.error == 0``)."""
+    error: NDArray[np.int64]
     values: NDArray[np.float64]
     """(n, width): the fields of ``present`` among position, Euler, quaternion, in that order,
     exactly the floats the records hold."""

@@ -68,8 +68,7 @@ FASTRAK_HEADER = Header(
     unpack_fmt="xBB",
     pack_fmt="BBB",
     station_expr="h0 - 48",
-    error_expr=f"0 if h1 == {STATUS_OK} else h1",
-    ok_expr=f"(h1 == {STATUS_OK}) | (h1 == 0)",
+    error_expr=f"h1 * (h1 != {STATUS_OK})",  # 0 for "no error"; works on columns too
 )
 HEADER_SIZE = 3
 

@@ -96,7 +96,6 @@ LIBERTY_HEADER = Header(
     pack_fmt="2sBBBBH",
     station_expr="h0",
     error_expr="h1",
-    ok_expr="h1 == 0",
 )
 
 

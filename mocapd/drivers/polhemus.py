@@ -98,8 +98,8 @@ class Header:
     pack_fmt: str
     station_expr: str
     error_expr: str
-    ok_expr: str
-    """True where the record carries no error (``error_expr`` is 0), over arrays of ``h0``..."""
+    """Evaluated on single values (the record builder) and on whole columns (:class:`RunReader`),
+    so it must be arithmetic, not a conditional expression."""
 
 
 @dataclass(frozen=True)
@@ -256,7 +256,7 @@ class RunReader:
         # The header expressions are the layout's own source text, as for the record builder.
         args = ", ".join(f"h{i}" for i in range(len(self._heads)))
         self._station = eval(f"lambda {args}: {header.station_expr}")
-        self._ok = eval(f"lambda {args}: {header.ok_expr}")
+        self._error = eval(f"lambda {args}: {header.error_expr}")
         self.present: tuple[bool, bool, bool] = (
             "position" in where,
             "euler" in where,
@@ -295,7 +295,7 @@ class RunReader:
         ts, fc = (None if c is None else _column(raw, *c) for c in self._ints)
         return RunArrays(
             station=np.asarray(self._station(*heads), dtype=np.int64),
-            ok=np.asarray(self._ok(*heads), dtype=bool),
+            error=np.asarray(self._error(*heads), dtype=np.int64),
             values=values,
             present=self.present,
             timestamp_ms=ts,

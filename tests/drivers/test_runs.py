@@ -67,7 +67,7 @@ def check_arrays(run: RecordRun) -> None:
     a = run.arrays()
     assert len(recs) == run.n == a.station.shape[0]
     assert a.station.tolist() == [r.station for r in recs]
-    assert a.ok.tolist() == [r.error == 0 for r in recs]
+    assert a.error.tolist() == [r.error for r in recs]
     for name, col in (("timestamp_ms", a.timestamp_ms), ("frame_count", a.frame_count)):
         values = [getattr(r, name) for r in recs]
         assert (col is None) == (values[0] is None)
