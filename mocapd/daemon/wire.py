@@ -7,10 +7,12 @@ One JSON object per frame (see ``docs/wire-format.md``)::
       {"id":2,"state":"filled","reason":"dropped","pos":[...],"euler":[...],"quat":[...]},
       {"id":3,"state":"lost","reason":"dropped"}]}
 
-Encoding runs for every frame (240 Hz x 16 stations live; an hour of that in a replay), so it
-is vectorised: numbers are printed with digit tables into a byte matrix for a whole batch of
-frames at once, one row per frame, with the byte 0 as padding that is squeezed out in one pass
-(0 never occurs in JSON text). Per frame, Python only prints the short header.
+Encoding runs for every frame (240 Hz x 16 stations live, one frame a call; an hour of that in
+a replay, thousands a call), so it is vectorised: numbers are printed with digit tables into
+rows of 64-bit words for a whole batch of frames at once, one row per frame, with the byte 0 as
+padding that is squeezed out in one pass (0 never occurs in JSON text). Per frame, Python only
+prints the short header. Live and replay run the same code: a replay publishes byte for byte
+what the live daemon did.
 """
 
 from __future__ import annotations
@@ -50,16 +52,21 @@ TIME_DECIMALS = 6
 """Microseconds."""
 
 _INT_DIGITS = 5
-"""Integer digits a number may have (|v| < 100000: 100 m in mm); beyond that an entry is lost."""
-_MAX_DEC = 6
-_LIMIT = 10.0**_INT_DIGITS
-_CELL = 16
-"""Bytes per printed number: two little-endian words, ``[sign 0 0 i i i i i][. f f f f f f 0]``
-(integer digits right-aligned, the 0 padding squeezed out later)."""
+"""Integer digits a number may have (100 m in mm): an entry with a number that rounds to 100000
+or more in magnitude goes out lost."""
+_FIXED = 6
+"""Numbers are handled as integer counts of 1e-6 of their unit, whatever their decimals: exact
+in floats and in int64 (below 10**11 < 2**53), and one digit split serves every column."""
+_LIMIT = 10.0 ** (_INT_DIGITS + _FIXED)
+_GROUP = 1000
+"""The six fraction digits come from two tables of three digits each (cache-resident, where one
+table of six digits would be 8 MB)."""
+_CHUNK = 256
+"""Frames encoded per pass of a large batch (a replay): the working arrays stay in the CPU cache
+(one pass over 4096 frames would stream them through memory again and again)."""
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-U8 = NDArray[np.uint8]
 U64 = NDArray[np.uint64]
 
 
@@ -72,66 +79,48 @@ def _word_table(texts: list[str], offset: int) -> U64:
     return raw.view("<u8")[:, 0].copy()
 
 
-_INT_WORD = _word_table([f"{i:>{_INT_DIGITS}d}" for i in range(10**_INT_DIGITS)], 3)
-_FRAC_HI = _word_table([f".{i:02d}" for i in range(100)], 0)
-_FRAC_LO = _word_table([f"{i:04d}" for i in range(10_000)], 3)
-_MINUS = np.uint64(ord("-"))
+def _text_words(text: str, words: int) -> U64:
+    """``text`` as ``words`` little-endian 64-bit words, padded with 0 bytes."""
+    raw = np.zeros(8 * words, dtype=np.uint8)
+    raw[: len(text)] = np.frombuffer(text.encode(), np.uint8)
+    return raw.view("<u8").copy()
 
 
-def _frac_mask(decimals: NDArray[np.int64]) -> U64:
-    """(K,) word masks keeping the point and each column's fraction digits."""
-    raw = np.zeros((decimals.size, 8), dtype=np.uint8)
-    for k, d in enumerate(decimals.tolist()):
-        raw[k, : 1 + d] = 0xFF
-    return raw.view("<u8")[:, 0].copy()
+def _n_words(text: str) -> int:
+    return -(-len(text) // 8)
 
 
-def format_numbers(values: FloatArray, decimals: NDArray[np.int64], mask: U64 | None = None) -> U8:
-    """(..., K) numbers -> (..., K, 16) ASCII with 0 padding; ``decimals`` (K,) per column.
-
-    Rounds half to even at ``decimals`` (of the binary value scaled); no sign on a number that
-    rounds to 0. Values must be finite and below ``_LIMIT`` in magnitude (the caller checks).
-    All arithmetic is on floats (exact on integers below 2**53), the digits come from tables.
-    ``mask``: :func:`_frac_mask` of ``decimals``, when the caller keeps it.
-    """
-    scale = 10.0 ** decimals.astype(np.float64)
-    x = np.abs(values)  # in place from here: these arrays are large in a replay
-    x *= scale
-    np.rint(x, out=x)
-    # Integer parts by a floored quotient, exact here (x < 2**53 is an integer, and the
-    # quotient's rounding error, below ip * 2**-52, is far less than 1 / scale): four times
-    # cheaper than np.divmod on floats.
-    ip = _floor_div(x, scale)
-    frac = x - ip * scale
-    frac *= 10.0 ** (_MAX_DEC - decimals)
-    hi = _floor_div(frac, 1e4)
-    lo = frac - hi * 1e4
-    out = np.empty((*values.shape, 2), dtype="<u8")
-    # np.take with mode="clip" skips the bounds checks of fancy indexing (the indices are in
-    # range by construction), and the sign is or-ed in arithmetically, not by a mask.
-    w0 = np.take(_INT_WORD, ip.astype(np.intp), mode="clip")
-    neg = values < 0
-    neg &= x != 0
-    w0 |= neg * _MINUS
-    out[..., 0] = w0
-    if mask is None:
-        mask = _frac_mask(decimals)
-    w1 = np.take(_FRAC_HI, hi.astype(np.intp), mode="clip")
-    w1 |= np.take(_FRAC_LO, lo.astype(np.intp), mode="clip")
-    w1 &= mask
-    out[..., 1] = w1
-    return out.view(np.uint8).reshape(*values.shape, _CELL)
-
-
-def _floor_div(x: FloatArray, d: FloatArray | float) -> FloatArray:
-    """``floor(x / d)`` for integer-valued ``x`` and powers of ten ``d`` as in the callers."""
-    q = x / d
-    np.floor(q, out=q)
-    return q
-
-
-def _ascii(s: str) -> U8:
-    return np.frombuffer(s.encode(), dtype=np.uint8)
+# A number is printed into a cell of two words, [0 0 sign i i i i i][. f f f g g g close]: sign
+# and integer digits (right-aligned) from _INT (a section per sign), the first three fraction
+# digits from _HI, the others and the character after the number (',' or ']' or none) from a
+# section of _LO chosen per column by its decimals (3 to 6) and its place in its list. The second
+# word is _HI ^ _LO: their bytes do not overlap.
+_MIN_DEC = 3
+_CLOSE = " ,]"
+_INT_PLAIN = _word_table([f"{i:>{_INT_DIGITS}d}" for i in range(10**_INT_DIGITS)], 3)
+_HI = _word_table([f".{i:03d}" for i in range(_GROUP)], 0)
+# The labels between the lists fill two cells of their own, [],"euler][":[] and [],"quat"][:[]:
+# numbers whose value points past the two sign sections of _INT at these words (and whose
+# second word cancels _HI[0] by the xor), so that all 12 cells of an entry share one stride.
+_LABEL_WORDS = [_text_words(t, 2) for t in ('],"euler":[', '],"quat":[')]
+_INT = np.concatenate(
+    [_INT_PLAIN, _INT_PLAIN | np.uint64(ord("-") << 16), [w[0] for w in _LABEL_WORDS]]
+)
+_LO = np.concatenate(
+    [
+        _word_table([f"{f'{i:03d}'[: d - _MIN_DEC]:<3}{close}" for i in range(_GROUP)], 4)
+        for d in range(_MIN_DEC, _FIXED + 1)
+        for close in _CLOSE
+    ]
+    + [np.array([w[1] ^ _HI[0] for w in _LABEL_WORDS])]
+)
+_NEGATIVE = 10.0**_INT_DIGITS * 10**_FIXED
+"""Added to a negative number's magnitude: its integer digits then come from the minus section."""
+_COLON = np.uint64(ord(":"))
+_ERROR_LABEL = _text_words(',"error"', 1)[0]
+_CELLS = 12
+"""Cells per entry: position (3), the euler label, euler (3), the quat label, quaternion (4)."""
+_LABEL_CELLS = (3, 7)
 
 
 @dataclass(frozen=True)
@@ -153,53 +142,72 @@ class Batch:
 
 
 class Encoder:
-    """Turns :class:`Batch` es into payloads; built once per configuration (tables per station)."""
+    """Turns :class:`Batch` es into payloads; built once per configuration (tables per station).
+
+    Each frame is one row of 64-bit words with the byte 0 as padding, one block per station: the
+    prefix (``},{"id":2,"state":"filled","reason":"stale","pos":[``, from a table per station,
+    state and reason), 12 cells, and two words for the error code when the batch has any. Every
+    row ends in a newline; one ``bytes.translate`` pass deletes the padding (0 never occurs in
+    JSON text) and a split cuts the frames apart. Per frame, Python only prints the header.
+
+    A batch costs a fixed number of numpy calls whatever its size: a live frame pays their
+    overhead, a replay their per-element cost. For both, every call works on contiguous arrays
+    of one shape, kept from call to call (``[:n]`` of 256 frames, which a replay's batches are
+    cut into): no allocation, no broadcasting, and the arrays stay in the CPU cache. So an
+    encoder is not reentrant (the pipeline owns one).
+    """
 
     def __init__(self, stations: Sequence[int], units: str) -> None:
         self.stations = tuple(stations)
         n_s = len(self.stations)
-        self._decimals = np.array(
-            [POSITION_DECIMALS[units]] * 3 + [EULER_DECIMALS] * 3 + [QUAT_DECIMALS] * 4,
-            dtype=np.int64,
-        )
-        self._mask = _frac_mask(self._decimals)
-        # Entry prefix per (station, state, reason): '{"id":2,"state":"filled","reason":"stale"'
-        # with the separating comma for every station but the first, padded with 0.
-        prefixes: list[list[bytes]] = []
-        for j, sid in enumerate(self.stations):
-            row = []
-            for code in range(len(State) * len(Reason)):
-                st, rs = divmod(code, len(Reason))
-                text = ("," if j else "") + f'{{"id":{sid},"state":"{STATE_NAMES[st]}"'
-                if rs != Reason.NONE:
-                    text += f',"reason":"{REASON_NAMES[rs]}"'
-                row.append(text.encode())
-            prefixes.append(row)
-        width = max(len(p) for row in prefixes for p in row)
-        self._prefix = np.zeros((n_s, len(State) * len(Reason), width), dtype=np.uint8)
-        for j, row in enumerate(prefixes):
-            for code, p in enumerate(row):
-                self._prefix[j, code, : len(p)] = np.frombuffer(p, dtype=np.uint8)
-        # An entry: the prefix, a label before each number cell, ']', room for the error
-        # field, '}'. The constant bytes live in one template row; cells are copied in.
-        labels = [',"pos":[', ",", ",", '],"euler":[', ",", ",", '],"quat":[', ",", ",", ","]
-        parts: list[U8] = [np.zeros(width, dtype=np.uint8)]
-        self._cell_slices: list[slice] = []
-        pos = width
-        for lab in labels:
-            parts.append(_ascii(lab))
-            pos += len(lab)
-            self._cell_slices.append(slice(pos, pos + _CELL))
-            parts.append(np.zeros(_CELL, dtype=np.uint8))
-            pos += _CELL
-        parts.append(_ascii("]"))
-        self._body = slice(width, pos + 1)
-        self._err_label = _ascii(',"error":')
-        self._err = slice(pos + 1, pos + 1 + self._err_label.size + 8)
-        parts += [np.zeros(self._err.stop - self._err.start, dtype=np.uint8), _ascii("}")]
-        self._template = np.concatenate(parts)
-        self._columns = np.arange(n_s)[None, :]
-        self._frame_end = _ascii("]}\n")
+        decimals = [POSITION_DECIMALS[units]] * 3 + [EULER_DECIMALS] * 3 + [QUAT_DECIMALS] * 4
+        assert all(_MIN_DEC <= d <= _FIXED for d in decimals)
+        close = [1, 1, 0, 1, 1, 0, 1, 1, 1, 2]  # index into _CLOSE: ',' or none or ']'
+        numbers = [c for c in range(_CELLS) if c not in _LABEL_CELLS]
+        scale, up, limit = np.ones(_CELLS), np.ones(_CELLS), np.full(_CELLS, np.inf)
+        scale[numbers] = 10.0 ** np.array(decimals)
+        up[numbers] = 10.0 ** (_FIXED - np.array(decimals))
+        limit[numbers] = _LIMIT
+        # Cell values of an entry that goes out lost; those of the label cells point at the
+        # label words (scale 1, no limit).
+        self._blank = np.zeros(_CELLS)
+        lo_offset = np.zeros(_CELLS, dtype=np.int64)
+        for c, d, cl in zip(numbers, decimals, close, strict=True):
+            lo_offset[c] = ((d - _MIN_DEC) * len(_CLOSE) + cl) * _GROUP
+        for k, c in enumerate(_LABEL_CELLS):
+            self._blank[c] = (2 * 10**_INT_DIGITS + k) * 10.0**_FIXED
+            lo_offset[c] = _LO.size - len(_LABEL_CELLS) + k
+        shape = (_CHUNK, n_s, _CELLS)
+        self._scale = np.broadcast_to(scale, shape).copy()
+        self._up = np.broadcast_to(up, shape).copy()
+        self._limit = np.broadcast_to(limit, shape).copy()
+        self._lo_offset = np.broadcast_to(lo_offset, shape).copy()
+        labels = np.broadcast_to(self._blank[list(_LABEL_CELLS)], (_CHUNK, n_s, 2))
+        self._euler_label, self._quat_label = labels[:, :, :1].copy(), labels[:, :, 1:].copy()
+        self._work: dict[int, _Work] = {}
+        self._sign = np.empty(shape)
+        self._int = np.empty(shape, dtype=np.int64)
+        self._hi = np.empty(shape, dtype=np.int64)
+        self._lo = np.empty(shape, dtype=np.int64)
+        # Prefixes per (station, state * len(Reason) + reason); '},' closes the entry before.
+        texts = [
+            [_prefix_text(j, sid, code) for code in range(len(State) * len(Reason))]
+            for j, sid in enumerate(self.stations)
+        ]
+        self._p_any = max((_n_words(t) for row in texts for t in row), default=0)
+        self._prefix = np.array(
+            [[_text_words(t, self._p_any) for t in row] for row in texts], dtype=np.uint64
+        ).reshape(n_s, len(State) * len(Reason), self._p_any)
+        self._station_index = np.arange(n_s)[None, :]
+        self._end = _text_words(("}" if n_s else "") + "]}\n", 1)[0]
+        # All measured and no error codes (the steady state): a narrower prefix (fewer padding
+        # bytes to delete), and rows kept with their prefixes and ends in place.
+        self._p_steady = max((_n_words(row[0]) for row in texts), default=0)
+        width = self._p_steady + 2 * _CELLS
+        self._steady = np.empty((_CHUNK, n_s * width + 1), dtype=np.uint64)
+        self._steady[:, -1] = self._end
+        steady_ent = self._steady[:, :-1].reshape(_CHUNK, n_s, width)
+        steady_ent[:, :, : self._p_steady] = self._prefix[:, 0, : self._p_steady]
         # Each frame's header by one bytes %-format (half the cost of str formatting + encode).
         self._heads = {
             corr: (
@@ -212,43 +220,154 @@ class Encoder:
 
     def encode(self, b: Batch, correction: bool = False) -> list[bytes]:
         """One compact JSON payload (no newline) per frame of ``b``."""
-        n, n_s = b.state.shape
+        n = b.state.shape[0]
+        if n <= _CHUNK:
+            return self._encode(b, correction)
+        out: list[bytes] = []
+        for a in range(0, n, _CHUNK):
+            z = slice(a, a + _CHUNK)
+            part = Batch(
+                b.seq[z],
+                b.time[z],
+                b.state[z],
+                b.reason[z],
+                b.pos[z],
+                b.euler[z],
+                b.quat[z],
+                b.error[z],
+            )
+            out += self._encode(part, correction)
+        return out
+
+    def _encode(self, b: Batch, correction: bool) -> list[bytes]:
+        n = b.state.shape[0]
         if n == 0:
             return []
-        nums = np.concatenate([b.pos, b.euler, b.quat], axis=2)  # (N, S, 10)
-        lost = (b.state == _LOST) | ~(np.abs(nums) < _LIMIT).all(axis=2)
-        # Not finite or not printable: never invent a number, the entry goes out lost.
-        any_lost = bool(lost.any())  # mostly not: skip the masked work (live calls are small)
-        state = np.where(lost, np.int8(_LOST), b.state) if any_lost else b.state
-        if any_lost:
-            nums[lost] = 0.0  # printable placeholders, blanked below
-        w = self._template.size
-        rows = np.empty((n, n_s * w + self._frame_end.size), dtype=np.uint8)
-        rows[:, n_s * w :] = self._frame_end
-        ent = rows[:, : n_s * w].reshape(n, n_s, w)
-        ent[:] = self._template
-        ent[..., : self._body.start] = self._prefix[self._columns, state * _N_REASONS + b.reason]
-        cells = format_numbers(nums, self._decimals, self._mask)
-        for k, sl in enumerate(self._cell_slices):  # strided copies, not a fancy-index scatter
-            ent[..., sl] = cells[:, :, k]
-        if any_lost:  # a lost entry carries no numbers
-            ent[lost, self._body] = 0
-        flagged = b.error != 0
-        if flagged.any():
-            lab = self._err_label.size
-            field = np.empty((int(flagged.sum()), lab + 8), dtype=np.uint8)
-            field[:, :lab] = self._err_label
-            # Device error codes are a byte or a 16-bit status word: five digits hold them.
-            digits = _INT_WORD[np.clip(b.error[flagged], 0, 10**_INT_DIGITS - 1)]
-            field[:, lab:] = digits.astype("<u8").view(np.uint8).reshape(-1, 8)
-            ent[flagged, self._err] = field
+        w = self._work.get(n) or self._make_work(n)
+        y = np.concatenate((b.pos, w.euler_label, b.euler, w.quat_label, b.quat), axis=2)
+        # Rounding: half to even of the binary value scaled (np.rint), then exact integers.
+        np.multiply(y, w.scale, out=y)
+        np.rint(y, out=y)
+        neg = y < 0  # not -0.0: a number that rounds to 0 is printed without a sign
+        np.abs(y, out=y)
+        np.multiply(y, w.up, out=y)
+        ok = y < w.limit
+        bad: NDArray[np.bool_] | None = None
+        if np.count_nonzero(ok) != ok.size:
+            # Not finite or not printable: never invent a number, the entry goes out lost.
+            bad = ~np.all(ok, axis=2)
+            y[bad] = self._blank
+            neg[bad] = False
+        np.multiply(neg, _NEGATIVE, out=w.sign)  # cheaper than np.add(..., where=neg)
+        y += w.sign
+        # Table indices: integer digits (with the sign), then the fraction digits by three.
+        ip, hi, lo = w.ip, w.hi, w.lo
+        lo[...] = y  # exact: integers below 2**53
+        np.floor_divide(lo, _GROUP * _GROUP, out=ip)
+        np.floor_divide(lo, _GROUP, out=hi)
+        np.remainder(hi, _GROUP, out=hi)
+        np.remainder(lo, _GROUP, out=lo)
+        lo += w.lo_offset
+        if bad is None and not (
+            np.count_nonzero(b.state) or np.count_nonzero(b.reason) or np.count_nonzero(b.error)
+        ):
+            rows, first, second = w.rows, w.first, w.second
+            dead = None
+        else:
+            rows, first, second, dead = self._general_rows(b, bad)
+        # ndarray.take with mode="clip": no bounds checks (the indices are in range by
+        # construction) and none of np.take's Python-level dispatch.
+        _INT.take(ip, out=first, mode="clip")
+        cell = _HI.take(hi, mode="clip")
+        cell ^= _LO.take(lo, mode="clip")
+        second[...] = cell
+        if dead is not None:  # a lost entry carries no numbers
+            p = self._p_any
+            rows[:, :-1].reshape(*dead.shape, -1)[:, :, p : p + 2 * _CELLS][dead] = 0
         # bytes.translate deletes the padding in one C pass, faster than a boolean mask.
-        squeezed = rows.tobytes().translate(None, b"\0").split(b"\n")
+        bodies = rows.tobytes().translate(None, b"\0").split(b"\n")
         head = self._heads[correction]
         return [
             head % (seq, t) + body_bytes
-            for seq, t, body_bytes in zip(b.seq.tolist(), b.time.tolist(), squeezed, strict=False)
+            for seq, t, body_bytes in zip(b.seq.tolist(), b.time.tolist(), bodies, strict=False)
         ]
+
+    def _general_rows(
+        self, b: Batch, bad: NDArray[np.bool_] | None
+    ) -> tuple[U64, U64, U64, NDArray[np.bool_]]:
+        """Rows for frames with other states or error codes: prefixes per entry, the error
+        fields when any; the cell views, and the entries that go out lost."""
+        n, n_s = b.state.shape
+        dead = b.state == _LOST
+        if bad is not None:
+            dead |= bad
+        flagged = b.error != 0
+        has_error = bool(np.count_nonzero(flagged))
+        p = self._p_any
+        width = p + 2 * _CELLS + (2 if has_error else 0)
+        rows = np.empty((n, n_s * width + 1), dtype=np.uint64)
+        rows[:, -1] = self._end
+        ent = rows[:, :-1].reshape(n, n_s, width)
+        code = np.where(dead, np.int8(_LOST), b.state) * np.int8(_N_REASONS) + b.reason
+        ent[:, :, :p] = self._prefix[self._station_index, code]
+        if has_error:
+            # Device error codes are a byte or a 16-bit status word: five digits hold them.
+            digits = _INT.take(np.clip(b.error, 0, 10**_INT_DIGITS - 1), mode="clip")
+            ent[:, :, -2] = np.where(flagged, _ERROR_LABEL, 0)
+            ent[:, :, -1] = np.where(flagged, digits | _COLON, 0)
+        body = ent[:, :, p : p + 2 * _CELLS]
+        return rows, body[:, :, 0::2], body[:, :, 1::2], dead
+
+    def _make_work(self, n: int) -> _Work:
+        """The views of the kept arrays for batches of ``n`` frames (made once per ``n``)."""
+        p = self._p_steady
+        rows = self._steady[:n]
+        body = rows[:, :-1].reshape(n, len(self.stations), p + 2 * _CELLS)[:, :, p:]
+        w = _Work(
+            self._euler_label[:n],
+            self._quat_label[:n],
+            self._scale[:n],
+            self._up[:n],
+            self._limit[:n],
+            self._sign[:n],
+            self._int[:n],
+            self._hi[:n],
+            self._lo[:n],
+            self._lo_offset[:n],
+            rows,
+            body[:, :, 0::2],
+            body[:, :, 1::2],
+        )
+        self._work[n] = w
+        return w
+
+
+@dataclass(frozen=True)
+class _Work:
+    """Views of an encoder's kept arrays for one batch size (slicing them anew costs more)."""
+
+    euler_label: FloatArray
+    quat_label: FloatArray
+    scale: FloatArray
+    up: FloatArray
+    limit: FloatArray
+    sign: FloatArray
+    ip: IntArray
+    hi: IntArray
+    lo: IntArray
+    lo_offset: IntArray
+    rows: U64
+    first: U64
+    second: U64
+
+
+def _prefix_text(j: int, sid: int, code: int) -> str:
+    """The text before the numbers of station ``sid`` (the ``j``-th) for a (state, reason)."""
+    st, rs = divmod(code, len(Reason))
+    text = ("}," if j else "") + f'{{"id":{sid},"state":"{STATE_NAMES[st]}"'
+    if rs != Reason.NONE:
+        text += f',"reason":"{REASON_NAMES[rs]}"'
+    return text + (',"pos":[' if st != State.LOST else "")
 
 
 _LOST = int(State.LOST)
