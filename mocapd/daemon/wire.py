@@ -189,6 +189,7 @@ class Encoder:
         self._int = np.empty(shape, dtype=np.int64)
         self._hi = np.empty(shape, dtype=np.int64)
         self._lo = np.empty(shape, dtype=np.int64)
+        self._tmp = np.empty(shape, dtype=np.int64)
         # Prefixes per (station, state * len(Reason) + reason); '},' closes the entry before.
         texts = [
             [_prefix_text(j, sid, code) for code in range(len(State) * len(Reason))]
@@ -263,11 +264,16 @@ class Encoder:
         # Table indices: integer digits (with the sign), then the fraction digits by three.
         ip, hi, lo = w.ip, w.hi, w.lo
         lo[...] = y  # exact: integers below 2**53
+        # x - (x // d) * d, not x % d: numpy's int64 remainder has no fast path for a scalar
+        # divisor (floor_divide has), four times the cost in a replay.
+        tmp = w.tmp
         np.floor_divide(lo, _GROUP * _GROUP, out=ip)
         np.floor_divide(lo, _GROUP, out=hi)
-        np.remainder(hi, _GROUP, out=hi)
-        np.remainder(lo, _GROUP, out=lo)
+        np.multiply(hi, _GROUP, out=tmp)
+        lo -= tmp
         lo += w.lo_offset
+        np.multiply(ip, _GROUP, out=tmp)
+        hi -= tmp
         if bad is None and not (
             np.count_nonzero(b.state) or np.count_nonzero(b.reason) or np.count_nonzero(b.error)
         ):
@@ -285,8 +291,11 @@ class Encoder:
             p = self._p_any
             rows[:, :-1].reshape(*dead.shape, -1)[:, :, p : p + 2 * _CELLS][dead] = 0
         # bytes.translate deletes the padding in one C pass, faster than a boolean mask.
-        bodies = rows.tobytes().translate(None, b"\0").split(b"\n")
+        squeezed = rows.tobytes().translate(None, b"\0")
         head = self._heads[correction]
+        if n == 1:  # live: no split (a scan of the whole text), one copy for the payload
+            return [head % (b.seq.item(), b.time.item()) + memoryview(squeezed)[:-1]]
+        bodies = squeezed.split(b"\n")
         return [
             head % (seq, t) + body_bytes
             for seq, t, body_bytes in zip(b.seq.tolist(), b.time.tolist(), bodies, strict=False)
@@ -333,6 +342,7 @@ class Encoder:
             self._int[:n],
             self._hi[:n],
             self._lo[:n],
+            self._tmp[:n],
             self._lo_offset[:n],
             rows,
             body[:, :, 0::2],
@@ -355,6 +365,7 @@ class _Work:
     ip: IntArray
     hi: IntArray
     lo: IntArray
+    tmp: IntArray
     lo_offset: IntArray
     rows: U64
     first: U64
