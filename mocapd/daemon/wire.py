@@ -61,9 +61,10 @@ _LIMIT = 10.0 ** (_INT_DIGITS + _FIXED)
 _GROUP = 1000
 """The six fraction digits come from two tables of three digits each (cache-resident, where one
 table of six digits would be 8 MB)."""
-_CHUNK = 256
-"""Frames encoded per pass of a large batch (a replay): the working arrays stay in the CPU cache
-(one pass over 4096 frames would stream them through memory again and again)."""
+_CHUNK = 128
+"""Frames encoded per pass of a large batch (a replay): the working arrays (about 2 MB for 16
+stations) stay in the CPU cache; one pass over 4096 frames would stream them through memory
+again and again. 64 to 256 encode a replay equally fast."""
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -152,7 +153,7 @@ class Encoder:
 
     A batch costs a fixed number of numpy calls whatever its size: a live frame pays their
     overhead, a replay their per-element cost. For both, every call works on contiguous arrays
-    of one shape, kept from call to call (``[:n]`` of 256 frames, which a replay's batches are
+    of one shape, kept from call to call (``[:n]`` of 128 frames, which a replay's batches are
     cut into): no allocation, no broadcasting, and the arrays stay in the CPU cache. So an
     encoder is not reentrant (the pipeline owns one).
     """
@@ -190,7 +191,7 @@ class Encoder:
         self._hi = np.empty(shape, dtype=np.int64)
         self._lo = np.empty(shape, dtype=np.int64)
         self._tmp = np.empty(shape, dtype=np.int64)
-        # Prefixes per (station, state * len(Reason) + reason); '},' closes the entry before.
+        # Prefixes per (station, state, reason); '},' closes the entry before.
         texts = [
             [_prefix_text(j, sid, code) for code in range(len(State) * len(Reason))]
             for j, sid in enumerate(self.stations)
@@ -198,7 +199,7 @@ class Encoder:
         self._p_any = max((_n_words(t) for row in texts for t in row), default=0)
         self._prefix = np.array(
             [[_text_words(t, self._p_any) for t in row] for row in texts], dtype=np.uint64
-        ).reshape(n_s, len(State) * len(Reason), self._p_any)
+        ).reshape(n_s, len(State), len(Reason), self._p_any)
         self._station_index = np.arange(n_s)[None, :]
         self._end = _text_words(("}" if n_s else "") + "]}\n", 1)[0]
         # All measured and no error codes (the steady state): a narrower prefix (fewer padding
@@ -208,7 +209,7 @@ class Encoder:
         self._steady = np.empty((_CHUNK, n_s * width + 1), dtype=np.uint64)
         self._steady[:, -1] = self._end
         steady_ent = self._steady[:, :-1].reshape(_CHUNK, n_s, width)
-        steady_ent[:, :, : self._p_steady] = self._prefix[:, 0, : self._p_steady]
+        steady_ent[:, :, : self._p_steady] = self._prefix[:, 0, 0, : self._p_steady]
         # Each frame's header by one bytes %-format (half the cost of str formatting + encode).
         self._heads = {
             corr: (
@@ -317,8 +318,8 @@ class Encoder:
         rows = np.empty((n, n_s * width + 1), dtype=np.uint64)
         rows[:, -1] = self._end
         ent = rows[:, :-1].reshape(n, n_s, width)
-        code = np.where(dead, np.int8(_LOST), b.state) * np.int8(_N_REASONS) + b.reason
-        ent[:, :, :p] = self._prefix[self._station_index, code]
+        state = b.state if bad is None else np.where(dead, np.int8(_LOST), b.state)
+        ent[:, :, :p] = self._prefix[self._station_index, state, b.reason]
         if has_error:
             # Device error codes are a byte or a 16-bit status word: five digits hold them.
             digits = _INT.take(np.clip(b.error, 0, 10**_INT_DIGITS - 1), mode="clip")
@@ -382,7 +383,6 @@ def _prefix_text(j: int, sid: int, code: int) -> str:
 
 
 _LOST = int(State.LOST)
-_N_REASONS = len(Reason)
 
 
 # --- reading frames back (plot, tests, goldens) ---------------------------------------------
