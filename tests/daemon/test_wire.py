@@ -218,7 +218,7 @@ def awkward_batch(n: int, stations: int, rng: np.random.Generator, kind: int) ->
         pos=pos,
         euler=euler,
         quat=quat,
-        error=np.where(rng.random(shape) < 0.2, rng.integers(-5, 70000, shape), 0) * (kind > 0),
+        error=np.where(rng.random(shape) < 0.2, rng.integers(-5, 200000, shape), 0) * (kind > 0),
     )
 
 
@@ -230,14 +230,14 @@ def frame(b: Batch, i: int) -> Batch:
 
 
 @pytest.mark.parametrize("units", ["cm", "mm", "m"])
-@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 8, 300, 700])
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 6, 7, 8, 300, 700])
 def test_a_batch_encodes_as_its_frames_one_by_one_and_as_the_rules_say(units: str, n: int) -> None:
     """A replay (large batches) must publish byte for byte what the live daemon (one frame, or a
     few, a call) published, and both what the documented rules print."""
     rng = np.random.default_rng(n)
     for kind in (0, 1, 2):
         stations = int(rng.choice([1, 3, 16]))
-        ids = tuple(int(i) for i in rng.choice(np.arange(1, 300), stations, replace=False))
+        ids = tuple(int(i) for i in rng.choice([*range(1, 300), 12345], stations, replace=False))
         enc = Encoder(ids, units)
         b = awkward_batch(n, stations, rng, kind)
         for corr in (False, True):
