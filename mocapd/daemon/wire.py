@@ -100,9 +100,10 @@ _MIN_DEC = 3
 _CLOSE = " ,]"
 _INT_PLAIN = _word_table([f"{i:>{_INT_DIGITS}d}" for i in range(10**_INT_DIGITS)], 3)
 _HI = _word_table([f".{i:03d}" for i in range(_GROUP)], 0)
-# The labels between the lists fill two cells of their own, [],"euler][":[] and [],"quat"][:[]:
-# numbers whose value points past the two sign sections of _INT at these words (and whose
-# second word cancels _HI[0] by the xor), so that all 12 cells of an entry share one stride.
+# The labels between the lists, '],"euler":[' and '],"quat":[', fill two cells of their own,
+# printed like numbers: their value points past the two sign sections of _INT at the label's
+# first word, and their _LO entry is the second word xor _HI[0]. So all 12 cells of an entry
+# share one stride and are written by the same calls.
 _LABEL_WORDS = [_text_words(t, 2) for t in ('],"euler":[', '],"quat":[')]
 _INT = np.concatenate(
     [_INT_PLAIN, _INT_PLAIN | np.uint64(ord("-") << 16), [w[0] for w in _LABEL_WORDS]]
