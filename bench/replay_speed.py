@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -168,11 +169,12 @@ def main() -> int:
     cpu_cmd = (after.children_user - before.children_user) + (
         after.children_system - before.children_system
     )
+    peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # kB on Linux
     size = out.stat().st_size
     out.unlink()
     print(
-        f"mocapd replay -o FILE: {t_cmd:.2f} s wall, {cpu_cmd:.2f} s CPU"
-        f" ({size / 1e6:.0f} MB of JSONL);"
+        f"mocapd replay -o FILE: {t_cmd:.2f} s wall, {cpu_cmd:.2f} s CPU,"
+        f" peak RSS {peak_kb / 1024:.0f} MB ({size / 1e6:.0f} MB of JSONL);"
         f" goal for one hour of 16 x 240 Hz: < 20 s"
     )
     if not args.keep:
