@@ -20,6 +20,14 @@ from mocapd.daemon.config import Config, ConfigError, load_config
 from mocapd.daemon.jsonl import JsonlWriter
 from mocapd.daemon.pipeline import Message, Pipeline
 from mocapd.drivers.base import Record
+from mocapd.drivers.capture import (
+    FROM_DEVICE,
+    MARKER,
+    Capture,
+    CaptureError,
+    ChunkReader,
+    open_capture,
+)
 
 HELP = "run the pipeline on a recorded capture or raw byte file"
 
@@ -54,7 +62,7 @@ def main(args: argparse.Namespace) -> int:
         run = ReplayRun.open(args.capture, config)
     except (OSError, ValueError) as e:
         return _fail(f"{args.capture}: {e}" if str(args.capture) not in str(e) else str(e), 1)
-    progress = Progress(run.n_chunks, sys.stderr, enabled=args.progress or sys.stderr.isatty())
+    progress = Progress(sys.stderr, enabled=args.progress or sys.stderr.isatty())
     output = args.output
     if output is None and config.mqtt is None:
         output = "-"
@@ -65,6 +73,11 @@ def main(args: argparse.Namespace) -> int:
             status = asyncio.run(_to_mqtt(run, config, args.realtime, progress))
             if status:
                 return status
+    except CaptureError as e:  # damage found halfway: the output has the frames before it
+        progress.done()
+        if not args.quiet:
+            print(run.summary(), file=sys.stderr)
+        return _fail(str(e), 1)
     except OSError as e:
         if isinstance(e, BrokenPipeError):
             raise
@@ -81,31 +94,58 @@ def _fail(message: str, status: int) -> int:
 
 
 class ReplayRun:
-    """A capture and a pipeline, stepped one chunk at a time by whoever writes the output."""
+    """A capture and a pipeline, stepped by whoever writes the output: one pass over the
+    capture's chunks, read from the file as they are fed (memory does not grow with the
+    capture's length). :attr:`t0`, :attr:`t_last`, :attr:`done` and :attr:`fraction` follow
+    the pass."""
 
-    def __init__(self, pipeline: Pipeline, chunks: list[tuple[float, int, bytes]]) -> None:
+    def __init__(self, pipeline: Pipeline, capture: Capture) -> None:
         self.pipeline = pipeline
-        self.chunks = chunks
-        self.t0 = chunks[0][0] if chunks else 0.0
+        self.capture = capture
+        self.t0 = 0.0
+        """Time of the capture's first chunk (0 until it is read)."""
+        self.t_last = 0.0
+        """Time of the last chunk read."""
+        self.done = 0
+        """Chunks read so far."""
+        self._reader: ChunkReader | None = None
 
     @classmethod
     def open(cls, path: str, config: Config) -> ReplayRun:
-        from mocapd.drivers.capture import open_capture
-
+        """The header is read and checked now (:class:`CaptureError`), the chunks later."""
         size = frame_bytes(config)
         pipeline = Pipeline(config, batch_frames=BATCH_BYTES // size + 1)
         capture = open_capture(path, raw_rate_hz=config.tracker.rate_hz, raw_frame_bytes=size)
-        return cls(pipeline, capture.chunks)
+        return cls(pipeline, capture)
 
     @property
-    def n_chunks(self) -> int:
-        return len(self.chunks)
+    def fraction(self) -> float:
+        """How much of the capture file is read, 0 to 1 (bytes read out of the file size)."""
+        r = self._reader
+        if r is None:
+            return 0.0
+        if r.finished or r.size <= 0:
+            return 1.0 if r.finished else 0.0
+        return min(1.0, r.position / r.size)
 
-    def step(self, i: int) -> list[Message]:
-        """Feed chunk ``i``: first the timers up to its time, as the live loop would fire them."""
-        from mocapd.drivers.capture import FROM_DEVICE, MARKER
+    def chunks(self) -> Iterator[tuple[float, int, bytes]]:
+        """The capture's chunks ``(t, kind, data)`` in file order, read as consumed (one pass:
+        a second call starts at the first chunk again, for a pipeline already fed). A damaged
+        chunk raises :class:`CaptureError` after the chunks before it."""
+        with self.capture.read() as reader:
+            self._reader = reader
+            first = True
+            for chunk in reader:
+                t = chunk[0]
+                if first:
+                    self.t0 = t
+                    first = False
+                self.t_last = t
+                self.done += 1
+                yield chunk
 
-        t, kind, data = self.chunks[i]
+    def step(self, t: float, kind: int, data: bytes) -> list[Message]:
+        """Feed one chunk: first the timers up to its time, as the live loop would fire them."""
         out = self.pipeline.poll(t)
         if kind == FROM_DEVICE:
             out += self.pipeline.feed(data, t)
@@ -115,30 +155,38 @@ class ReplayRun:
 
     def batches(self) -> Iterator[tuple[int, list[Message]]]:
         """Feed everything in batches of about :data:`BATCH_BYTES`; yields (chunks done,
-        messages). A port-reopen marker ends a batch, as the reset it stands for."""
-        from mocapd.drivers.capture import FROM_DEVICE, MARKER
-
+        messages). A port-reopen marker ends a batch, as the reset it stands for. A capture
+        damaged halfway raises :class:`CaptureError` after the batch of the chunks before the
+        damage has been yielded (:meth:`finish` still gives the frames held back)."""
         batch: list[tuple[float, bytes]] = []
         size = 0
-        for i, (t, kind, data) in enumerate(self.chunks):
-            if kind == FROM_DEVICE:
-                batch.append((t, data))
-                size += len(data)
-                if size < BATCH_BYTES:
+        try:
+            for t, kind, data in self.chunks():
+                if kind == FROM_DEVICE:
+                    batch.append((t, data))
+                    size += len(data)
+                    if size < BATCH_BYTES:
+                        continue
+                elif not (kind == MARKER and data.startswith(b"reopen")):
                     continue
-            elif not (kind == MARKER and data.startswith(b"reopen")):
-                continue
-            out = self.pipeline.feed_many(batch)
-            batch, size = [], 0
-            if kind == MARKER:
-                out += self.pipeline.poll(t)
-                self.pipeline.device_reset()
-            yield i + 1, out
-        yield self.n_chunks, self.pipeline.feed_many(batch)
+                out = self.pipeline.feed_many(batch)
+                batch, size = [], 0
+                if kind == MARKER:
+                    out += self.pipeline.poll(t)
+                    self.pipeline.device_reset()
+                yield self.done, out
+        except CaptureError:
+            yield self.done, self.pipeline.feed_many(batch)  # the chunks before the damage
+            raise
+        yield self.done, self.pipeline.feed_many(batch)
 
     def finish(self) -> list[Message]:
-        t_end = self.chunks[-1][0] if self.chunks else 0.0
-        return self.pipeline.finish(t_end + self.pipeline.config.fill.max_delay_s)
+        return self.pipeline.finish(self.t_last + self.pipeline.config.fill.max_delay_s)
+
+    @property
+    def truncated(self) -> bool:
+        """The pass found the file ending inside a chunk (the recorder stopped mid-write)."""
+        return self._reader is not None and self._reader.truncated
 
     def summary(self) -> str:
         s = self.pipeline.stats
@@ -174,17 +222,17 @@ def frame_bytes(config: Config) -> int:
 
 
 class Progress:
-    """``replay: 42% ...`` on one line of stderr, rewritten at most every half second."""
+    """``replay: 42% ...`` on one line of stderr, rewritten at most every half second; the
+    share is of the capture file's bytes read."""
 
-    def __init__(self, total: int, stream: TextIO, enabled: bool) -> None:
-        self.total = max(1, total)
+    def __init__(self, stream: TextIO, enabled: bool) -> None:
         self.stream = stream
         self.enabled = enabled
         self.start = time.monotonic()
         self.last = self.start
         self.shown = False
 
-    def update(self, i: int, t_capture: float) -> None:
+    def update(self, fraction: float, t_capture: float) -> None:
         if not self.enabled:
             return
         now = time.monotonic()
@@ -193,8 +241,7 @@ class Progress:
         self.last = now
         speed = t_capture / max(now - self.start, 1e-9)
         self.stream.write(
-            f"\rreplay: {100 * i / self.total:5.1f}%  capture {t_capture:8.1f} s"
-            f"  {speed:6.1f}x real time"
+            f"\rreplay: {100 * fraction:5.1f}%  capture {t_capture:8.1f} s  {speed:6.1f}x real time"
         )
         self.stream.flush()
         self.shown = True
@@ -217,23 +264,29 @@ def _to_jsonl(run: ReplayRun, target: str, realtime: bool, progress: Progress) -
     def emit(msgs: list[Message]) -> None:
         out.write([m.payload for m in msgs])
 
+    damage: CaptureError | None = None
     try:
-        if realtime:
-            for i in range(run.n_chunks):
-                t_rel = run.chunks[i][0] - run.t0
-                wait = _pace(realtime, t_rel, start)
-                if wait:
-                    out.flush()
-                    time.sleep(wait)
-                emit(run.step(i))
-                progress.update(i, t_rel)
-        else:
-            for done, msgs in run.batches():
-                emit(msgs)
-                progress.update(done, run.chunks[done - 1][0] - run.t0 if done else 0.0)
+        try:
+            if realtime:
+                for t, kind, data in run.chunks():
+                    t_rel = t - run.t0
+                    wait = _pace(realtime, t_rel, start)
+                    if wait:
+                        out.flush()
+                        time.sleep(wait)
+                    emit(run.step(t, kind, data))
+                    progress.update(run.fraction, t_rel)
+            else:
+                for _, msgs in run.batches():
+                    emit(msgs)
+                    progress.update(run.fraction, run.t_last - run.t0)
+        except CaptureError as e:  # damaged halfway: the frames before it go out, then the error
+            damage = e
         emit(run.finish())
     finally:
         out.close()
+    if damage is not None:
+        raise damage
 
 
 async def _to_mqtt(run: ReplayRun, config: Config, realtime: bool, progress: Progress) -> int:
@@ -269,19 +322,27 @@ async def _to_mqtt(run: ReplayRun, config: Config, realtime: bool, progress: Pro
             sink.publish_frame(m.payload)
         await asyncio.sleep(0)
 
-    if realtime:
-        for i in range(run.n_chunks):
-            t_rel = run.chunks[i][0] - run.t0
-            wait = _pace(realtime, t_rel, start)
-            if wait:
-                await asyncio.sleep(wait)
-            await emit(run.step(i))
-            progress.update(i, t_rel)
-    else:
-        for done, msgs in run.batches():
-            await emit(msgs)
-            progress.update(done, run.chunks[done - 1][0] - run.t0 if done else 0.0)
-    await emit(run.finish())
-    sink.stop()
-    await task
+    damage: CaptureError | None = None
+    try:
+        try:
+            if realtime:
+                for t, kind, data in run.chunks():
+                    t_rel = t - run.t0
+                    wait = _pace(realtime, t_rel, start)
+                    if wait:
+                        await asyncio.sleep(wait)
+                    await emit(run.step(t, kind, data))
+                    progress.update(run.fraction, t_rel)
+            else:
+                for _, msgs in run.batches():
+                    await emit(msgs)
+                    progress.update(run.fraction, run.t_last - run.t0)
+        except CaptureError as e:  # damaged halfway: the frames before it go out, then the error
+            damage = e
+        await emit(run.finish())
+    finally:
+        sink.stop()
+        await task
+    if damage is not None:
+        raise damage
     return 0

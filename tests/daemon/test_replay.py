@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import subprocess
 import sys
 import time
@@ -225,3 +226,139 @@ def test_plot_draws_a_png_and_marks_spans(tmp_path: Path) -> None:
     assert spans(states, "lost") == [(4, 5)]
     r = mocapd("plot", str(tmp_path / "none.jsonl"), "-o", str(out))
     assert r.returncode == 1
+
+
+# --- Streaming replay: bounded memory, damage halfway, truncated files, progress -------------
+
+LONG_CONFIG = (
+    "tracker: {driver: liberty, rate_hz: 240, units: cm, output: [2, 4, 1],"
+    " stations: [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16]}\n"
+    "fill: {mode: hold, max_gap_frames: 30}\n"
+)
+
+
+def long_capture(path: Path, seconds: float, period: int = 480, per_chunk: int = 4) -> None:
+    """A 16-station LIBERTY capture, fast to write: ``period`` frames encoded once (one record
+    dropped in each: a gap to fill), repeated, four frames per chunk at the nominal times."""
+    from mocapd.daemon.config import parse_config
+    from mocapd.drivers.base import Record
+    from mocapd.drivers.capture import CaptureWriter
+    from mocapd.drivers.registry import get_driver
+
+    tracker = parse_config(LONG_CONFIG).tracker
+    enc = get_driver(tracker.driver).encoder(tracker.device_settings())
+    frames = [
+        b"".join(
+            enc.encode(Record(station=s, position=(10.0 + f / 100, j, 5.0), euler=(f / 10, 2, 3)))
+            for j, s in enumerate(tracker.stations)
+            if not (f == period // 3 and j == 4)
+        )
+        for f in range(period)
+    ]
+    n = int(seconds * tracker.rate_hz)
+    with CaptureWriter(path, {"driver": tracker.driver}) as w:
+        for f in range(0, n, per_chunk):
+            last = min(n, f + per_chunk)
+            w.write(f / tracker.rate_hz, b"".join(frames[k % period] for k in range(f, last)))
+
+
+def replay_peak_rss(capture: Path, config: Path, *extra: str) -> tuple[int, str]:
+    """(peak RSS in bytes, stderr) of ``mocapd replay`` (its own rusage, from wait4)."""
+    err = capture.with_suffix(".stderr")
+    with err.open("wb") as stderr:
+        p = subprocess.Popen(
+            [sys.executable, "-m", "mocapd", "replay", str(capture), "-c", str(config), *extra],
+            stdout=subprocess.DEVNULL,
+            stderr=stderr,
+            cwd=REPO,
+        )
+        _, status, usage = os.wait4(p.pid, 0)
+        p.returncode = os.waitstatus_to_exitcode(status)
+    assert p.returncode == 0, err.read_text()
+    return usage.ru_maxrss * 1024, err.read_text()  # ru_maxrss is in kB on Linux
+
+
+def test_replay_memory_does_not_grow_with_the_capture(tmp_path: Path) -> None:
+    """Peak RSS of ``mocapd replay`` on 2 and 8 minutes of 16 stations (16 and 63 MB).
+
+    Honest: the whole-file reader this replaced peaked ~46 MB higher on the longer capture
+    (144 -> 190 MB); streaming, the two differ by about 1 MB. (Below ~2 minutes the pipeline's
+    own working set is still settling, so the short capture is not shorter.)"""
+    cfg = tmp_path / "long.yaml"
+    cfg.write_text(LONG_CONFIG)
+    peaks = {}
+    for seconds in (120, 480):
+        cap = tmp_path / f"long-{seconds}.mcap"
+        long_capture(cap, seconds)
+        peaks[seconds], stderr = replay_peak_rss(cap, cfg, "-o", os.devnull, "--progress")
+        assert f"replay: {seconds * 240} frames" in stderr
+        # Progress is the share of the file read: increasing, at most 100 %.
+        shown = [float(x.split("%")[0]) for x in stderr.split("replay: ")[1:] if "%" in x[:7]]
+        assert shown == sorted(shown) and all(0 <= x <= 100 for x in shown), stderr
+    extra_file = (tmp_path / "long-480.mcap").stat().st_size - (
+        tmp_path / "long-120.mcap"
+    ).stat().st_size  # 47 MB
+    growth = peaks[480] - peaks[120]
+    assert growth < 8 << 20, (peaks, extra_file)
+
+
+def test_replay_of_a_capture_damaged_halfway_gives_the_frames_before_it_then_exit_1(
+    tmp_path: Path,
+) -> None:
+    from mocapd.drivers.capture import CHUNK
+
+    case = CASES["liberty-3st-hold"]
+    golden = G.capture_path(case)
+    blob = golden.read_bytes()
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(blob + CHUNK.pack(99.0, 5, 10) + b"0123456789" + blob[-500:])
+    cfg = str(GOLDEN / f"{case.name}.yaml")
+    r = mocapd("replay", str(damaged), "-c", cfg, "-o", "-")
+    assert r.returncode == 1
+    assert f"mocapd replay: {damaged}: chunk at byte {len(blob)} has kind 5, length 10" in (
+        r.stderr
+    )
+    assert "replay: 384 frames" in r.stderr  # the summary of what was replayed
+    compare(r.stdout.encode().splitlines(), GOLDEN / f"{case.name}.jsonl")
+
+
+def test_replay_of_a_truncated_capture_is_that_of_its_whole_chunks(tmp_path: Path) -> None:
+    from mocapd.drivers.capture import open_capture
+
+    case = CASES["liberty-3st-hold"]
+    golden = G.capture_path(case)
+    blob = golden.read_bytes()
+    last = open_capture(golden, raw_rate_hz=1, raw_frame_bytes=1).chunks[-1]
+    whole = tmp_path / "whole.mcap"
+    whole.write_bytes(blob[: len(blob) - len(last[2]) - 13])  # without its last chunk
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(blob[:-3])  # the recorder stopped inside the last chunk
+    assert open_capture(cut, raw_rate_hz=1, raw_frame_bytes=1).truncated
+    cfg = str(GOLDEN / f"{case.name}.yaml")
+    want = mocapd("replay", str(whole), "-c", cfg, "-o", "-", "-q")
+    got = mocapd("replay", str(cut), "-c", cfg, "-o", "-", "-q")
+    assert want.returncode == got.returncode == 0, got.stderr
+    assert got.stdout == want.stdout and got.stdout.count("\n") > 300
+
+
+@pytest.mark.parametrize("name", ["liberty-3st-hold", "fastrak-2st-raw"])
+def test_replay_progress_follows_the_file_and_batches_stay_bounded(
+    name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from mocapd.daemon import cmd_replay
+    from mocapd.drivers.capture import open_capture
+
+    case = CASES[name]
+    path = G.capture_path(case)
+    monkeypatch.setattr(cmd_replay, "BATCH_BYTES", 2000)
+    config = G.parse_config(case.config)
+    run = cmd_replay.ReplayRun.open(str(path), config)
+    assert run.fraction == 0.0
+    fractions, dones = [], []
+    for done, _ in run.batches():
+        fractions.append(run.fraction)
+        dones.append(done)
+    assert len(dones) > 5 and dones == sorted(dones) and fractions == sorted(fractions)
+    size = cmd_replay.frame_bytes(config)
+    n_chunks = len(open_capture(path, raw_rate_hz=1, raw_frame_bytes=size).chunks)
+    assert dones[-1] == run.done == n_chunks and fractions[-1] == 1.0

@@ -1,17 +1,24 @@
-"""The capture format: write, read back, truncated files, raw captures, gzip."""
+"""The capture format: write, read back, truncated files, raw captures, gzip; reading streams
+(the same chunks as a whole-file read, memory that does not grow with the file)."""
 
 from __future__ import annotations
 
+import gzip
 import io
+import random
+import tracemalloc
 from pathlib import Path
 
 import pytest
 
+from mocapd.drivers import capture as capture_module
 from mocapd.drivers.capture import (
     CHUNK,
     FROM_DEVICE,
+    KINDS,
     MAGIC,
     MARKER,
+    MAX_CHUNK,
     TO_DEVICE,
     CaptureError,
     CaptureWriter,
@@ -80,9 +87,19 @@ def test_corrupt_header_and_chunk_are_errors_naming_the_file(tmp_path: Path) -> 
     path.write_bytes(MAGIC + b"{not json\n")
     with pytest.raises(CaptureError, match=r"bad\.mocap: header is not JSON"):
         open_capture(path, raw_rate_hz=1, raw_frame_bytes=1)
-    path.write_bytes(MAGIC + b"{}\n" + CHUNK.pack(0.0, 9, 1) + b"x")
-    with pytest.raises(CaptureError, match="kind 9"):
+    path.write_bytes(MAGIC + b"[1]\n")
+    with pytest.raises(CaptureError, match=r"bad\.mocap: header is not a JSON object"):
         open_capture(path, raw_rate_hz=1, raw_frame_bytes=1)
+    path.write_bytes(MAGIC + b'{"no": "end of line"}')
+    with pytest.raises(CaptureError, match=r"bad\.mocap: header line is not terminated"):
+        open_capture(path, raw_rate_hz=1, raw_frame_bytes=1)
+    # A damaged chunk is found when a pass reaches it (the header alone is read at open).
+    path.write_bytes(MAGIC + b"{}\n" + CHUNK.pack(0.0, 9, 1) + b"x")
+    with pytest.raises(CaptureError, match=r"bad\.mocap: chunk at byte 20 has kind 9"):
+        _ = open_capture(path, raw_rate_hz=1, raw_frame_bytes=1).chunks
+    path.write_bytes(MAGIC + b"{}\n" + CHUNK.pack(0.0, 0, MAX_CHUNK + 1))
+    with pytest.raises(CaptureError, match=rf"bad\.mocap: chunk at byte 20 .* {MAX_CHUNK + 1}"):
+        _ = open_capture(path, raw_rate_hz=1, raw_frame_bytes=1).chunks
     with pytest.raises(CaptureError, match="missing"):
         open_capture(tmp_path / "missing", raw_rate_hz=1, raw_frame_bytes=1)
 
@@ -95,3 +112,176 @@ def test_writer_to_an_open_file_leaves_it_open() -> None:
     assert not buf.closed
     assert buf.getvalue().startswith(MAGIC)
     assert buf.getvalue().endswith(CHUNK.pack(1.5, FROM_DEVICE, 3) + b"abc")
+
+
+# --- Streaming: the same chunks as reading the whole file, bounded memory ---------------------
+
+
+def _whole(blob: bytes, path: Path) -> tuple[list[tuple[float, int, bytes]], bool]:
+    """The reference: the whole-file parser ``open_capture`` was before it streamed.
+
+    Returns (chunks, truncated); raises CaptureError with the message the old reader gave."""
+    assert blob.startswith(MAGIC)
+    pos = blob.index(b"\n", len(MAGIC)) + 1
+    chunks: list[tuple[float, int, bytes]] = []
+    while pos < len(blob):
+        if len(blob) - pos < CHUNK.size:
+            return chunks, True
+        t, kind, length = CHUNK.unpack_from(blob, pos)
+        if kind not in KINDS or length > MAX_CHUNK:
+            raise CaptureError(f"{path}: chunk at byte {pos} has kind {kind}, length {length}")
+        if len(blob) - pos - CHUNK.size < length:
+            return chunks, True
+        chunks.append((t, kind, blob[pos + CHUNK.size : pos + CHUNK.size + length]))
+        pos += CHUNK.size + length
+    return chunks, False
+
+
+def _random_capture(rng: random.Random, n: int, long_every: int = 0) -> bytes:
+    buf = io.BytesIO()
+    with CaptureWriter(buf, {"driver": "liberty", "n": n}) as w:
+        for i in range(n):
+            size = rng.choice((0, 1, 12, 13, 14, 41, 200))
+            if long_every and i % long_every == long_every - 1:
+                size = 3000  # longer than the blocks read in these tests
+            w.write(i * 0.004 + rng.random() * 1e-3, rng.randbytes(size), rng.choice(KINDS))
+    return buf.getvalue()
+
+
+BLOCKS = [3, 13, 64, 1000, capture_module.READ_BYTES]
+"""Block sizes the reader is run with: smaller than a chunk head, odd, and the real one."""
+
+
+@pytest.mark.parametrize("block", BLOCKS)
+def test_streaming_reads_what_a_whole_file_read_gives_at_every_cut(
+    tmp_path: Path, block: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(capture_module, "READ_BYTES", block)
+    blob = _random_capture(random.Random(block), 30, long_every=11)
+    path = tmp_path / "cut.mcap"
+    start = blob.index(b"\n", len(MAGIC)) + 1
+    cuts = sorted({*range(start, len(blob) + 1, 7), *range(len(blob) - 40, len(blob) + 1)})
+    for cut in cuts:
+        path.write_bytes(blob[:cut])
+        want, truncated = _whole(blob[:cut], path)
+        cap = open_capture(path, raw_rate_hz=240, raw_frame_bytes=41)
+        assert cap.truncated == truncated, cut  # asked first: found by a pass of its own
+        with cap.read() as reader:
+            got = list(reader)
+            assert reader.finished and reader.truncated == truncated
+            assert reader.position == reader.size == cut
+        assert got == want, cut
+        assert list(cap) == [(t, d) for t, k, d in want if k == FROM_DEVICE]
+
+
+@pytest.mark.parametrize("block", [13, 1000, capture_module.READ_BYTES])
+def test_gzip_captures_stream_the_same_chunks(
+    tmp_path: Path, block: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(capture_module, "READ_BYTES", block)
+    blob = _random_capture(random.Random(7), 200, long_every=50)
+    path = tmp_path / "cap.mcap.gz"
+    for cut in (len(blob), len(blob) - 1, len(blob) - 3001, len(blob) - 3010):
+        path.write_bytes(gzip.compress(blob[:cut]))  # a gzip file whose content was cut
+        want, truncated = _whole(blob[:cut], path)
+        cap = open_capture(path, raw_rate_hz=240, raw_frame_bytes=41)
+        assert cap.header["n"] == 200
+        with cap.read() as reader:
+            assert list(reader) == want
+            assert reader.truncated == truncated == cap.truncated
+            assert reader.position == reader.size == path.stat().st_size  # compressed bytes
+
+
+@pytest.mark.parametrize("block", [1, 40, 41, 100, capture_module.READ_BYTES])
+@pytest.mark.parametrize("name", ["tty.bin", "tty.bin.gz"])
+def test_raw_captures_stream_the_same_chunks(
+    tmp_path: Path, block: int, name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(capture_module, "READ_BYTES", block)
+    rng = random.Random(block)
+    path = tmp_path / name
+    for n in (0, 1, 40, 41, 42, 41 * 25, 41 * 25 + 3):
+        blob = rng.randbytes(n).replace(MAGIC[:1], b"?")
+        path.write_bytes(gzip.compress(blob) if name.endswith(".gz") else blob)
+        cap = open_capture(path, raw_rate_hz=240.0, raw_frame_bytes=41)
+        want = [(i / 240.0, FROM_DEVICE, blob[o : o + 41]) for i, o in enumerate(range(0, n, 41))]
+        assert cap.chunks == want, n
+        assert cap.data == blob and not cap.truncated
+
+
+@pytest.mark.parametrize("block", [5, 64, capture_module.READ_BYTES])
+def test_a_damaged_chunk_halfway_comes_after_the_chunks_before_it(
+    tmp_path: Path, block: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(capture_module, "READ_BYTES", block)
+    good = _random_capture(random.Random(3), 20)
+    path = tmp_path / "damaged.mcap"
+    path.write_bytes(good + CHUNK.pack(1.0, 7, 3) + b"abc" + good[-100:])
+    want, _ = _whole(good, path)
+    with pytest.raises(CaptureError) as err:
+        _whole(path.read_bytes(), path)
+    got = []
+    with (
+        pytest.raises(CaptureError, match=rf"damaged\.mcap: chunk at byte {len(good)} has kind 7"),
+        open_capture(path, raw_rate_hz=1, raw_frame_bytes=1).read() as reader,
+    ):
+        for chunk in reader:
+            got.append(chunk)
+    assert got == want
+    assert str(err.value) == f"{path}: chunk at byte {len(good)} has kind 7, length 3"
+
+
+def test_read_errors_become_capture_errors_naming_the_file(tmp_path: Path) -> None:
+    blob = _random_capture(random.Random(5), 2000)
+    path = tmp_path / "cut.mcap.gz"
+    path.write_bytes(gzip.compress(blob)[:-5000])  # the compressed stream itself cut short
+    cap = open_capture(path, raw_rate_hz=1, raw_frame_bytes=1)
+    with pytest.raises(CaptureError, match=r"cut\.mcap\.gz: .*ended"):
+        _ = cap.chunks
+    path = tmp_path / "plain.mcap.gz"
+    path.write_bytes(blob)  # not gzip at all
+    with pytest.raises(CaptureError, match=r"plain\.mcap\.gz: Not a gzipped file"):
+        open_capture(path, raw_rate_hz=1, raw_frame_bytes=1)
+    path = tmp_path / "gone.mcap"
+    path.write_bytes(blob)
+    cap = open_capture(path, raw_rate_hz=1, raw_frame_bytes=1)
+    path.unlink()
+    with pytest.raises(CaptureError, match=r"gone\.mcap: .*No such file"):
+        _ = cap.chunks
+
+
+def _peak_while_reading(path: Path) -> tuple[int, int]:
+    """(chunks, peak bytes allocated) of one pass that keeps nothing."""
+    cap = open_capture(path, raw_rate_hz=240, raw_frame_bytes=720)
+    tracemalloc.start()
+    try:
+        n = 0
+        with cap.read() as reader:
+            for _ in reader:
+                n += 1
+        return n, tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+@pytest.mark.parametrize("name", ["long.mcap", "long.mcap.gz", "long.raw"])
+def test_memory_while_reading_does_not_grow_with_the_capture(
+    tmp_path: Path, name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Honest: a reader that kept the file, or a list of its chunks, fails this."""
+    monkeypatch.setattr(capture_module, "READ_BYTES", 1 << 16)
+    chunk = bytes(range(256)) * 11 + bytes(64)  # 2880 bytes: 4 frames of 16 LIBERTY records
+    peaks = {}
+    for n in (2000, 8000):
+        path = tmp_path / f"{n}-{name}"
+        if name.endswith(".raw"):
+            path.write_bytes(chunk * n)
+        else:
+            with CaptureWriter(path, {"n": n}) as w:
+                for i in range(n):
+                    w.write(i / 60, chunk)
+        got, peaks[n] = _peak_while_reading(path)
+        assert got == (n * len(chunk) // 720 if name.endswith(".raw") else n)
+    file_4n = 8000 * len(chunk)  # 23 MB
+    assert peaks[8000] < 1.25 * peaks[2000] + (64 << 10), peaks
+    assert peaks[8000] < file_4n / 20, peaks
