@@ -2,7 +2,8 @@
 
 Goal (issue 4): under 20 s for the hour on one core. Prints the capture size, the time spent in
 the decoder alone, the whole pipeline (decoder -> frames -> gaps -> wire), and the ``mocapd
-replay`` command writing JSONL, so the share of each stage is visible.
+replay`` command writing JSONL (wall and CPU time, peak RSS), so the share of each stage is
+visible.
 
     .venv/bin/python bench/replay_speed.py [--seconds 3600] [--stations 16] [--keep]
 
@@ -15,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -33,6 +33,13 @@ from mocapd.drivers.motion import generated_arm
 from mocapd.drivers.registry import get_driver
 
 RATE = 240.0
+LAUNCHER = (
+    "import resource, subprocess, sys; subprocess.run(sys.argv[1:], check=True);"
+    " print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)"
+)
+"""Runs the command and prints its peak RSS (kB). Linux keeps a process's RSS high-water mark
+across exec, so a child forked from this bench (which holds the whole capture) would report at
+least the bench's own size: the command is started from a small interpreter instead."""
 CHUNK_FRAMES = 4
 """Frames per capture chunk: a USB-serial adapter delivers a few frames per read."""
 
@@ -160,16 +167,19 @@ def main() -> int:
     out = tmp / f"mocapd-bench-out-{os.getpid()}.jsonl"
     t = time.perf_counter()
     before = os.times()
-    subprocess.run(
-        [sys.executable, "-m", "mocapd", "replay", str(cap), "-c", str(cfg), "-o", str(out), "-q"],
+    replay = [sys.executable, "-m", "mocapd", "replay", str(cap), "-c", str(cfg), "-o", str(out)]
+    launched = subprocess.run(
+        [sys.executable, "-c", LAUNCHER, *replay, "-q"],
         check=True,
+        stdout=subprocess.PIPE,
+        text=True,
     )
     after = os.times()
     t_cmd = time.perf_counter() - t
     cpu_cmd = (after.children_user - before.children_user) + (
         after.children_system - before.children_system
     )
-    peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # kB on Linux
+    peak_kb = int(launched.stdout.split()[-1])
     size = out.stat().st_size
     out.unlink()
     print(
