@@ -295,6 +295,7 @@ def test_replay_memory_does_not_grow_with_the_capture(tmp_path: Path) -> None:
         # Progress is the share of the file read: increasing, at most 100 %.
         shown = [float(x.split("%")[0]) for x in stderr.split("replay: ")[1:] if "%" in x[:7]]
         assert shown == sorted(shown) and all(0 <= x <= 100 for x in shown), stderr
+        assert shown or seconds < 480, stderr  # seconds of work: a line every half second
     extra_file = (tmp_path / "long-480.mcap").stat().st_size - (
         tmp_path / "long-120.mcap"
     ).stat().st_size  # 47 MB
