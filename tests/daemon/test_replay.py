@@ -323,6 +323,27 @@ def test_replay_of_a_capture_damaged_halfway_gives_the_frames_before_it_then_exi
     compare(r.stdout.encode().splitlines(), GOLDEN / f"{case.name}.jsonl")
 
 
+def test_replay_to_mqtt_of_a_damaged_capture_publishes_the_frames_before_it_then_exit_1(
+    tmp_path: Path, broker: Any, subscribe: Any
+) -> None:
+    from mocapd.drivers.capture import CHUNK
+
+    case = CASES["liberty-3st-hold"]
+    blob = G.capture_path(case).read_bytes()
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(blob + CHUNK.pack(99.0, 0, (1 << 24) + 1))
+    cfg = tmp_path / "mqtt.yaml"
+    cfg.write_text(case.config + f"mqtt: {{host: 127.0.0.1, port: {broker.port}}}\n")
+    sub = subscribe(["mocap/golden/#"])
+    r = mocapd("replay", str(damaged), "-c", str(cfg), "-q")
+    assert r.returncode == 1 and f"{damaged}: chunk at byte {len(blob)}" in r.stderr
+    want = (GOLDEN / f"{case.name}.jsonl").read_bytes().splitlines()
+    deadline = time.monotonic() + 10
+    while len(sub.payloads("/frames")) < len(want) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    compare(sub.payloads("/frames"), GOLDEN / f"{case.name}.jsonl")
+
+
 def test_replay_of_a_truncated_capture_is_that_of_its_whole_chunks(tmp_path: Path) -> None:
     from mocapd.drivers.capture import open_capture
 
