@@ -927,8 +927,7 @@ def euler_to_quat(euler_deg: FloatArray) -> FloatArray:
     ``matrix_to_quat(euler_to_matrix(e))`` at a fraction of the cost, for every record.
     """
     shape = euler_deg.shape[:-1]
-    h = np.deg2rad(euler_deg.reshape(-1, 3))
-    h *= 0.5
+    h = euler_deg.reshape(-1, 3) * _HALF_RADIAN  # bit for bit np.deg2rad(e) * 0.5, one call
     m = h.shape[0]
     cs = np.empty((m, 3, 2))  # (entry, angle, cos | sin)
     np.cos(h, out=cs[:, :, 0])
@@ -946,6 +945,9 @@ def euler_to_quat(euler_deg: FloatArray) -> FloatArray:
     return q.reshape(*shape, 4)
 
 
+_HALF_RADIAN = math.pi / 360.0
+"""Half of a degree in radians: the halving is exact, so ``e * (pi / 360)`` rounds as
+``(e * (pi / 180)) * 0.5`` does."""
 _EULER_QUAT_SIGNS = np.zeros((8, 4))
 """Row 4i + 2j + k: the product of (cos, sin)[i] of half the azimuth, [j] of the elevation and
 [k] of the roll; its sign in each of w, x, y, z of Rz Ry Rx."""
