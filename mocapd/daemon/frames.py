@@ -340,11 +340,16 @@ class FrameAssembler:
         a = run.arrays()
         fc = self.last_fc
         assert fc is not None
+        counts = a.frame_count
         if (
-            a.frame_count is None
+            counts is None
             or a.error.any()
             or not (a.station == self.pattern_array[: run.n]).all()
-            or not (a.frame_count == (fc + self.steps[: run.n]) % WRAP).all()
+            or not (
+                (counts == (fc + 1) % WRAP).all()  # one frame: a read of a pty
+                if k == 1
+                else (counts == (fc + self.steps[: run.n]) % WRAP).all()
+            )
         ):
             return None
         fields = _Fields.known(a.present)
@@ -772,13 +777,13 @@ class _Items:
                 col += hi - lo
         none = np.full(n, -1, dtype=np.int64)
         return cls(
-            st=a.station,
+            st=a.station.astype(np.int64),
             bad=np.zeros(n, dtype=bool),
             t=t,
             raw=raw,
-            fc=none if a.frame_count is None else a.frame_count,
-            ts=none if a.timestamp_ms is None else a.timestamp_ms,
-            err=a.error,
+            fc=none if a.frame_count is None else a.frame_count.astype(np.int64),
+            ts=none if a.timestamp_ms is None else a.timestamp_ms.astype(np.int64),
+            err=a.error.astype(np.int64),
         )
 
     @classmethod

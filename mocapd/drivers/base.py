@@ -10,7 +10,7 @@ fuzzer.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal, NamedTuple, Protocol
+from typing import Any, Literal, NamedTuple, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -76,18 +76,22 @@ class Reply:
     data: bytes
 
 
-class RunArrays(NamedTuple):
-    """The fields of a :class:`RecordRun` as arrays, one row per record."""
+IntColumn = NDArray[np.integer[Any]]
 
-    station: NDArray[np.int64]
-    error: NDArray[np.int64]
+
+class RunArrays(NamedTuple):
+    """The fields of a :class:`RecordRun` as arrays, one row per record: integer fields as
+    views of the bytes in the wire's own types (no copy), values as float64."""
+
+    station: IntColumn
+    error: IntColumn
     values: NDArray[np.float64]
     """(n, width): the fields of ``present`` among position, Euler, quaternion, in that order,
     exactly the floats the records hold."""
     present: tuple[bool, bool, bool]
     """Whether position, Euler and quaternion are in the output list."""
-    timestamp_ms: NDArray[np.int64] | None
-    frame_count: NDArray[np.int64] | None
+    timestamp_ms: IntColumn | None
+    frame_count: IntColumn | None
 
 
 class RunLayout(Protocol):

@@ -22,7 +22,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from mocapd.drivers.base import Event, Record, RecordRun, RunArrays
+from mocapd.drivers.base import Event, IntColumn, Record, RecordRun, RunArrays
 from mocapd.drivers.framing import Accepted, Examined, Failed, float_top_byte_class
 
 RecordField = Literal[
@@ -294,8 +294,8 @@ class RunReader:
                 col += w
         ts, fc = (None if c is None else _column(raw, *c) for c in self._ints)
         return RunArrays(
-            station=np.asarray(self._station(*heads), dtype=np.int64),
-            error=np.asarray(self._error(*heads), dtype=np.int64),
+            station=self._station(*heads),
+            error=self._error(*heads),
             values=values,
             present=self.present,
             timestamp_ms=ts,
@@ -303,10 +303,14 @@ class RunReader:
         )
 
 
-def _column(raw: NDArray[np.uint8], offset: int, code: str) -> NDArray[np.int64]:
-    """One integer field of every record, as int64."""
-    width = np.dtype(code).itemsize
-    return raw[:, offset : offset + width].view(code)[:, 0].astype(np.int64)
+def _column(raw: NDArray[np.uint8], offset: int, code: str) -> IntColumn:
+    """One integer field of every record: a strided view of the bytes, not a copy (the live
+    path reads a frame's run once and compares a few columns)."""
+    if code == "u1":
+        return raw[:, offset]
+    width = int(code[-1])
+    column: IntColumn = raw[:, offset : offset + width].view(code)[:, 0]
+    return column
 
 
 def resolve_items(output: Sequence[int], table: Mapping[int, Item]) -> tuple[list[Item], list[str]]:
