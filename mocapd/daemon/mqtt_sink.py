@@ -17,10 +17,11 @@ Topics, below ``<base_topic>/<tracker name>``:
 - ``stats``: periodic JSON counters.
 
 QoS 0 frames normally skip the queue and the writer task: :meth:`MqttSink.publish_frames`
-writes them from the read callback itself (see :func:`_write_qos0`), all frames of one read
-in one go. They take the queue instead whenever it holds anything, the writer is sending, or
-paho has bytes left to write (a slow broker, a status message on its way): so the order never
-changes and what waits for the broker stays in the bounded queue.
+writes them from the read callback itself, all frames of one read in one ``send`` of
+PUBLISH packets built here (see :class:`_DirectQos0`; over TLS paho builds and writes them,
+:func:`_write_qos0`). They take the queue instead whenever it holds anything, the writer is
+sending, or paho has bytes left to write (a slow broker, a status message on its way): so the
+order never changes and what waits for the broker stays in the bounded queue.
 
 A frame that was taken from the queue but not confirmed (the connection broke under it) is put
 back at the front and counted as ``unconfirmed``; so with QoS 1 every frame is either delivered
@@ -134,6 +135,8 @@ class MqttSink:
         self._connected = False
         self._direct: paho.Client | None = None
         """aiomqtt's paho client while connected with QoS 0 frames: the queue-less path."""
+        self._fast: _DirectQos0 | None = None
+        """That path's packets built here and written in one ``send`` (plain TCP), else paho's."""
         self._sending = False
         """The writer task holds frames it took from the queue and has not yet handed over."""
         self.sent = 0
@@ -161,13 +164,17 @@ class MqttSink:
         """
         direct = self._direct
         if direct is not None and not self._sending and not self._queue and not direct.want_write():
-            taken = _write_qos0(direct, self.frames_topic, payloads)
+            fast = self._fast
+            if fast is not None:
+                taken = fast.write(payloads)
+            else:
+                taken = _write_qos0(direct, self.frames_topic, payloads)
             self._count_sent(taken, t_received)
             if taken == len(payloads):
                 return
             # The connection is gone: the rest wait in the queue, and the writer's next
             # publish raises, which starts the reconnect loop.
-            self._direct = None
+            self._direct = self._fast = None
             payloads = payloads[taken:]
         for payload in payloads:
             self._queue.put(_Outgoing(payload, t_received))
@@ -241,11 +248,13 @@ class MqttSink:
                     # aiomqtt has no public accessor for its paho client: ``_client`` (the
                     # paho client since aiomqtt 1.0; why it is used: _write_qos0).
                     paho_client: paho.Client = client._client
-                    self._direct = paho_client if self.options.qos == 0 else None
+                    if self.options.qos == 0:
+                        self._fast = _DirectQos0.attach(paho_client, self.frames_topic)
+                        self._direct = paho_client
                     try:
                         await self._pump(client)
                     finally:
-                        self._direct = None
+                        self._direct = self._fast = None
                     await client.publish(self.status_topic, b"offline", qos=1, retain=True)
                     self._connected = False
                     return
@@ -358,8 +367,157 @@ class MqttSink:
             await asyncio.wait_for(self._stop_event.wait(), timeout=seconds)
 
 
+_PUBLISH_QOS0 = 0x30
+"""Fixed header byte 1 of a PUBLISH at QoS 0, neither DUP nor RETAIN (MQTT 3.1.1 and 5.0,
+section 3.3.1)."""
+_MAX_REMAINING = 268_435_455
+"""The largest remaining length (four varint bytes; MQTT 3.1.1 2.2.3, 5.0 1.5.5)."""
+_RAW = 0
+"""``command`` of the entry the direct path leaves in paho's ``_out_packet``: not a packet type
+paho does anything for once it is written (PUBLISH would call ``on_publish`` with a message id
+aiomqtt never gave out, and needs an ``info``; DISCONNECT closes the socket)."""
+
+
+def _publish_head(topic: str, protocol: int) -> bytes:
+    """What follows the fixed header in every QoS 0 PUBLISH on ``topic``.
+
+    The topic name as an MQTT string (2-byte length, UTF-8; 3.3.2.1), no packet identifier
+    (QoS 0), and for MQTT 5 a property length of 0 (3.3.2.3). Byte for byte what paho's
+    ``_send_publish`` writes (``tests/daemon/test_mqtt_sink.py`` compares the two).
+    """
+    t = topic.encode()
+    if not t or len(t) > 0xFFFF or b"+" in t or b"#" in t:
+        raise ValueError(f"not a topic one can publish on: {topic!r}")
+    head = len(t).to_bytes(2, "big") + t
+    return head + b"\x00" if protocol == paho.MQTTv5 else head
+
+
+def _fixed_header(remaining: int) -> bytes:
+    """PUBLISH QoS 0 and the remaining length as MQTT's varint (7 bits a byte, low first)."""
+    if remaining < 0x80:
+        return bytes((_PUBLISH_QOS0, remaining))
+    if remaining < 0x4000:  # a frame (~2.4 kB)
+        return bytes((_PUBLISH_QOS0, remaining & 0x7F | 0x80, remaining >> 7))
+    if remaining > _MAX_REMAINING:
+        raise ValueError(f"MQTT packet too large: {remaining} bytes")
+    out = bytearray((_PUBLISH_QOS0,))
+    while remaining >= 0x80:
+        out.append(remaining & 0x7F | 0x80)
+        remaining >>= 7
+    out.append(remaining)
+    return bytes(out)
+
+
+def publish_packets(head: bytes, payloads: Sequence[bytes]) -> bytes:
+    """The QoS 0 PUBLISH packets of ``payloads``, one after the other (``head``:
+    :func:`_publish_head`)."""
+    n = len(head)
+    if len(payloads) == 1:
+        p = payloads[0]
+        return b"".join((_fixed_header(n + len(p)), head, p))
+    parts: list[bytes] = []
+    for p in payloads:
+        parts += (_fixed_header(n + len(p)), head, p)
+    return b"".join(parts)
+
+
+class _DirectQos0:
+    """QoS 0 frames written into aiomqtt's socket with one ``send`` per read.
+
+    paho's ``publish`` costs ~100 us of Python per message here (message info, logging, a
+    byte to its wake-up socket pair that nothing reads, which fails with ``BlockingIOError``
+    once that buffer is full, the write loop): the packet is a few bytes of header before the
+    payload, and the only thing paho must know of it is when the socket did not take it all.
+    The caller makes sure paho holds nothing to write (``want_write()`` false), so these
+    bytes come after everything paho wrote. If the socket takes only part (or fails), the rest
+    becomes the first entry of paho's ``_out_packet`` and ``loop_write`` goes on from there:
+    paho then registers aiomqtt's writer for it, or finds the connection broken and reports it
+    the way it does for its own packets (socket closed, aiomqtt told), and whatever paho
+    publishes later goes after it.
+
+    paho internals this relies on (paho-mqtt 2.2; aiomqtt<3 pins paho 2.x; each one is
+    checked by a test in ``tests/daemon/test_mqtt_sink.py`` that fails if paho changes it):
+
+    - ``socket()`` is the plain socket paho writes to, non-blocking, ``None`` once paho
+      closed the connection; ``protocol`` says whether MQTT 5's property length is needed;
+    - ``want_write()`` is true exactly when ``_out_packet`` holds something;
+    - ``_out_packet`` is a deque of dicts ``command, mid, qos, pos, to_process, packet,
+      info``; ``_packet_write`` (``loop_write``) sends ``packet[pos:]`` of the first entry,
+      advances ``pos`` and lowers ``to_process`` by what the socket took, keeps the entry
+      first until ``to_process`` is 0, and for a ``command`` of 0 does nothing more;
+    - a ``loop_write`` whose send fails with an ``OSError`` other than ``BlockingIOError``
+      closes the socket and calls ``on_disconnect``;
+    - paho's PUBLISH bytes are those of :func:`publish_packets` (MQTT 3.1.1 and 5).
+
+    Not kept up to date: paho's ``_last_msg_out`` (when it last wrote), so paho sends a
+    PINGREQ every keep-alive period, 30 s, even while frames flow. The broker needs none
+    (frames keep the connection alive on its side); it answers them, which costs nothing.
+    """
+
+    __slots__ = ("client", "deferred", "head", "sock")
+
+    def __init__(self, client: paho.Client, sock: socket.socket, topic: str) -> None:
+        self.client = client
+        self.sock = sock
+        self.head = _publish_head(topic, client.protocol)
+        self.deferred = 0
+        """Writes the socket did not take whole: paho wrote the rest (a slow broker)."""
+
+    @classmethod
+    def attach(cls, client: paho.Client, topic: str) -> _DirectQos0 | None:
+        """For a connected client on a plain non-blocking TCP socket; ``None`` for anything
+        else (TLS, websockets), which paho writes itself (:func:`_write_qos0`)."""
+        sock = client.socket()
+        if type(sock) is not socket.socket or sock.gettimeout() != 0.0:
+            return None
+        return cls(client, sock, topic)
+
+    def write(self, payloads: Sequence[bytes]) -> int:
+        """Write the packets of ``payloads``; how many are on their way (all, unless the
+        connection turned out to be gone)."""
+        data = publish_packets(self.head, payloads)
+        try:
+            n = self.sock.send(data)
+        except OSError:  # full (BlockingIOError), or broken: paho retries, and tells
+            n = 0
+        if n == len(data):
+            return len(payloads)
+        return self._hand_over(data, n, payloads)
+
+    def _hand_over(self, data: bytes, n: int, payloads: Sequence[bytes]) -> int:
+        """The socket took only ``n`` bytes of ``data``: paho writes the rest, before anything
+        it is given later."""
+        c = self.client
+        entry: paho._OutPacket = {
+            "command": _RAW,
+            "mid": 0,
+            "qos": 0,
+            "pos": n,
+            "to_process": len(data) - n,
+            "packet": data,
+            "info": None,
+        }
+        c._out_packet.append(entry)
+        c.loop_write()
+        if c.socket() is not None:
+            self.deferred += 1
+            return len(payloads)
+        # paho found the connection broken (and closed it, told aiomqtt): the frames the
+        # socket took whole count as sent, the caller queues the rest for the next connection.
+        written, end, taken = entry["pos"], 0, 0
+        for p in payloads:
+            end += len(_fixed_header(len(self.head) + len(p))) + len(self.head) + len(p)
+            if end > written:
+                break
+            taken += 1
+        return taken
+
+
 def _write_qos0(paho_client: paho.Client, topic: str, payloads: Sequence[bytes]) -> int:
     """Publish ``payloads`` at QoS 0 through aiomqtt's paho client, written now; how many it took.
+
+    The direct path's fallback for sockets that are not plain TCP (TLS: paho's ``_sock_send``
+    handles its want-read/want-write cases).
 
     aiomqtt 2.5.1's ``publish`` awaits paho's ``on_publish`` even at QoS 0 (an ``Event``, a
     ``wait_for`` task, a deferred writer registration, three loop iterations per message),
