@@ -15,6 +15,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import math
 import signal
 import time
 from collections.abc import Callable, Sequence
@@ -113,13 +114,21 @@ class Service:
         self._started = time.monotonic()
         self._last_stats = (self._started, 0)
         # pipeline.poll matters only when bytes stop coming (a hold deadline, a predicted
-        # entry's due time, a partial frame): while they flow, feed() does it all. So the poll
-        # timer is pushed back by every chunk and fires only after half a frame of silence,
-        # then once a frame period while the silence lasts; a fixed 240 Hz timer would cost
-        # more CPU than reading the port.
+        # frame's due time, a partial frame): while they flow, feed() does it all. So the poll
+        # timer runs only while the pipeline has something a timer can settle (see
+        # _next_poll): half a frame of silence after the newest chunk, then once a frame
+        # period while the silence lasts, and in predict mode also at the next frame's due
+        # time. A fixed 240 Hz timer would cost more CPU than reading the port; so would
+        # moving one for every chunk (a cancel and a call_at, ~3 us) when nothing is held.
         self._poll_period = 1.0 / settings.rate_hz
         self._poll_after = 1.5 * self._poll_period
+        self._poll_slack = 0.25 * self._poll_period
+        """A timer armed up to this much before the time wanted is left alone (it polls a
+        little early, which costs one call that finds nothing to do): a frame that comes in
+        several reads then moves it once, not per read."""
         self._poll_timer: asyncio.TimerHandle | None = None
+        self._poll_at = math.inf
+        """When the armed poll timer fires (inf: none armed)."""
         self._last_chunk = 0.0
         self._stopping = False
         """Set once a stop began: the device is told to stop, so no frame is overdue any more
@@ -130,7 +139,7 @@ class Service:
             settings.stop,
             on_chunk=self._chunk,
             on_state=self._device_state_changed,
-            on_reset=pipeline.device_reset,
+            on_reset=self._device_reset,
             silence_timeout_s=settings.silence_timeout_s,
             backoff_s=settings.reopen_backoff_s,
             notifier=self.notifier,
@@ -141,22 +150,61 @@ class Service:
     def _chunk(self, data: bytes, t: float) -> None:
         self._dispatch(self.pipeline.feed(data, t), t)
         self._last_chunk = t
-        self._arm_poll(t + self._poll_after)
+        when = self._next_poll(t, t + self._poll_after)
+        if when is None:
+            if self._poll_timer is not None:  # what it was armed for is settled
+                self._arm_poll(math.inf)
+        elif not when - self._poll_slack <= self._poll_at <= when:
+            self._arm_poll(when)
+
+    def _next_poll(self, now: float, fallback: float) -> float | None:
+        """When ``pipeline.poll`` may next have something to do; ``None``: nothing before
+        more bytes come, whose feed() settles it (the pipeline holds nothing, no partial frame,
+        in predict mode no frame due; ``poll`` would return ``[]`` at any time).
+
+        ``fallback``: when to poll if something is held or partial (the hold deadline, a
+        partial frame's last stations overdue), as always: after half a frame of silence,
+        then once a frame period. In predict mode the next frame is overdue at
+        ``due.due(store.end)`` (what ``Pipeline._arm_due`` keeps as its deadline, unless
+        ``max_gap_frames`` frames were predicted already: then that time has passed and it
+        is ignored), which may come before the fallback: a predicted frame goes out at its
+        due time, not at the next poll after it.
+        """
+        p = self.pipeline
+        when = fallback if p.assembler.pending or not p.policy.idle() else math.inf
+        if p.due is not None:
+            due = p.due.due(p.store.end)
+            if now < due < when:
+                when = due
+        return when if when < math.inf else None
 
     def _arm_poll(self, when: float) -> None:
+        """(Re)arm the poll timer for ``when``; ``inf`` (or a stop begun): none."""
         # loop.time() is time.monotonic(), the clock of the receive times.
         if self._poll_timer is not None:
             self._poll_timer.cancel()
-        if self._stopping:
+            self._poll_timer = None
+        self._poll_at = math.inf
+        if self._stopping or when == math.inf:
             return
         self._poll_timer = asyncio.get_running_loop().call_at(when, self._poll)
+        self._poll_at = when
 
     def _poll(self) -> None:
+        self._poll_timer, self._poll_at = None, math.inf
         now = time.monotonic()
         self._dispatch(self.pipeline.poll(now), None)
         # Past the silence timeout the link is being reopened: nothing is due at frame rate.
         quiet = now - self._last_chunk > self.settings.silence_timeout_s
-        self._arm_poll(now + (_IDLE_POLL_S if quiet else self._poll_period))
+        when = self._next_poll(now, now + (_IDLE_POLL_S if quiet else self._poll_period))
+        if when is not None:
+            self._arm_poll(when)
+
+    def _device_reset(self) -> None:
+        # A reset makes what was held or partial go out with the next feed or poll, whatever
+        # the pipeline looked like before: poll soon in case no bytes come.
+        self.pipeline.device_reset()
+        self._arm_poll(time.monotonic() + self._poll_after)
 
     def _dispatch(self, messages: list[Message], t: float | None) -> None:
         # Called for every read: a read that completed no frame costs one test, and the
