@@ -246,7 +246,7 @@ class MqttSink:
                     log.info("MQTT connected to %s:%d", self.options.host, self.options.port)
                     await self._announce(client)
                     # aiomqtt has no public accessor for its paho client: ``_client`` (the
-                    # paho client since aiomqtt 1.0; why it is used: _write_qos0).
+                    # paho client since aiomqtt 1.0; why it is used: _DirectQos0, _write_qos0).
                     paho_client: paho.Client = client._client
                     if self.options.qos == 0:
                         self._fast = _DirectQos0.attach(paho_client, self.frames_topic)
@@ -424,10 +424,11 @@ def publish_packets(head: bytes, payloads: Sequence[bytes]) -> bytes:
 class _DirectQos0:
     """QoS 0 frames written into aiomqtt's socket with one ``send`` per read.
 
-    paho's ``publish`` costs ~100 us of Python per message here (message info, logging, a
-    byte to its wake-up socket pair that nothing reads, which fails with ``BlockingIOError``
-    once that buffer is full, the write loop): the packet is a few bytes of header before the
-    payload, and the only thing paho must know of it is when the socket did not take it all.
+    paho's ``publish`` costs 60-110 us of Python per message here on top of the ``send``
+    (``bench/mqtt_publish.py``: message info, logging, a byte to its wake-up socket pair that
+    nothing reads, which fails with ``BlockingIOError`` once that buffer is full, the write
+    loop, twice): the packet is a few bytes of header before the payload, and the only thing
+    paho must know of it is when the socket did not take it all.
     The caller makes sure paho holds nothing to write (``want_write()`` false), so these
     bytes come after everything paho wrote. If the socket takes only part (or fails), the rest
     becomes the first entry of paho's ``_out_packet`` and ``loop_write`` goes on from there:
@@ -435,8 +436,9 @@ class _DirectQos0:
     the way it does for its own packets (socket closed, aiomqtt told), and whatever paho
     publishes later goes after it.
 
-    paho internals this relies on (paho-mqtt 2.2; aiomqtt<3 pins paho 2.x; each one is
-    checked by a test in ``tests/daemon/test_mqtt_sink.py`` that fails if paho changes it):
+    paho internals this relies on (paho-mqtt 2.2.0; aiomqtt<3 wants paho-mqtt>=2.1,<3; each
+    one is checked by a test in ``tests/daemon/test_mqtt_sink.py`` that fails if paho changes
+    it):
 
     - ``socket()`` is the plain socket paho writes to, non-blocking, ``None`` once paho
       closed the connection; ``protocol`` says whether MQTT 5's property length is needed;
