@@ -163,13 +163,17 @@ class MqttSink:
         go into the bounded queue for the writer task.
         """
         direct = self._direct
-        if direct is not None and not self._sending and not self._queue and not direct.want_write():
+        # ``_out_packet``: paho's want_write() (see _DirectQos0). This runs once a frame after
+        # ~4 ms idle, when every Python call costs microseconds of cache misses: kept flat.
+        if direct is not None and not self._sending and not direct._out_packet and not self._queue:
             fast = self._fast
             if fast is not None:
                 taken = fast.write(payloads)
             else:
                 taken = _write_qos0(direct, self.frames_topic, payloads)
-            self._count_sent(taken, t_received)
+            self.sent += taken
+            if t_received is not None and len(self._latencies) < _MAX_LATENCIES:
+                self._latencies.extend([time.monotonic() - t_received] * taken)
             if taken == len(payloads):
                 return
             # The connection is gone: the rest wait in the queue, and the writer's next
@@ -477,7 +481,12 @@ class _DirectQos0:
     def write(self, payloads: Sequence[bytes]) -> int:
         """Write the packets of ``payloads``; how many are on their way (all, unless the
         connection turned out to be gone)."""
-        data = publish_packets(self.head, payloads)
+        head = self.head
+        if len(payloads) == 1 and 0x80 <= (r := len(head) + len(payloads[0])) < 0x4000:
+            # One frame (~2.4 kB): publish_packets, inlined.
+            data = b"".join((bytes((_PUBLISH_QOS0, r & 0x7F | 0x80, r >> 7)), head, payloads[0]))
+        else:
+            data = publish_packets(head, payloads)
         try:
             n = self.sock.send(data)
         except OSError:  # full (BlockingIOError), or broken: paho retries, and tells

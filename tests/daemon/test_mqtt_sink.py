@@ -183,6 +183,15 @@ def _recv_exactly(conn: socket.socket, n: int) -> bytes:
     return bytes(out)
 
 
+def _recv_writing(conn: socket.socket, client: paho.Client, n: int) -> bytes:
+    """``n`` bytes, with paho writing what the socket did not take at once (a big packet)."""
+    out = bytearray()
+    while len(out) < n:
+        client.loop_write()
+        out += conn.recv(min(n - len(out), 1 << 20))
+    return bytes(out)
+
+
 def _read_packet(conn: socket.socket) -> bytes:
     """One MQTT packet, whole (fixed header, varint remaining length, the rest)."""
     head = _recv_exactly(conn, 1)
@@ -237,16 +246,22 @@ def test_direct_packets_are_byte_identical_to_pahos(protocol: int) -> None:
     payloads = [_payload(r, protocol) for r in remainings]
     head = _publish_head(TOPIC, protocol)
     with _paho_on_a_socket(protocol) as (client, conn):
+        direct = _DirectQos0.attach(client, TOPIC)
+        assert direct is not None
         for p in payloads:
             assert client.publish(TOPIC, p, 0).rc == paho.MQTT_ERR_SUCCESS
-            ours = publish_packets(head, [p])
-            assert _recv_exactly(conn, len(ours)) == ours, len(p)
+            pahos = publish_packets(head, [p])
+            assert _recv_exactly(conn, len(pahos)) == pahos, len(p)
+            assert direct.write([p]) == 1  # what the sink sends (one frame: its own branch)
+            assert _recv_writing(conn, client, len(pahos)) == pahos, len(p)
         # One read's frames in one buffer: paho's packets one after the other.
         batch = payloads[1:4]
         for p in batch:
             client.publish(TOPIC, p, 0)
-        ours = publish_packets(head, batch)
-        assert _recv_exactly(conn, len(ours)) == ours
+        pahos = publish_packets(head, batch)
+        assert _recv_exactly(conn, len(pahos)) == pahos
+        assert direct.write(batch) == 3
+        assert _recv_writing(conn, client, len(pahos)) == pahos
 
 
 def test_aiomqtt_speaks_mqtt_311_and_paho_still_has_what_the_direct_path_reads() -> None:
