@@ -150,6 +150,7 @@ def test_qos0_outage_resumes_in_order(broker: Broker, subscribe: Callable[..., S
         # QoS 0 is not kept for anyone: go on until the subscriber, reconnected, gets frames.
         while not any(s >= 400 for s in _seqs(sub)) and seq < 3000:
             seq = await _produce(sink, seq, 20)
+        assert sink._fast is not None  # the new connection has the direct path again
         seq = await _produce(sink, seq, 100)
         sink.stop()
         await asyncio.wait_for(writer, 20)
