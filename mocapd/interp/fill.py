@@ -226,7 +226,7 @@ class _Work:
         offsets, wanted = _context(settings.context_frames, settings.after_frames)
         idx = np.stack([runs.start, runs.end], axis=1)[:, :, None] + offsets  # (G, 2, K+1)
         ok = (idx >= 0) & (idx < F) & wanted
-        idx = np.clip(idx, 0, F - 1)
+        idx = np.maximum(np.minimum(idx, F - 1), 0)
         S = self.P.shape[1]
         P, R = self.P.reshape(-1, 3), self.R.reshape(-1, 3, 3)
         at = idx * S + runs.j[:, None, None]
@@ -237,11 +237,12 @@ class _Work:
         ok = np.logical_and.accumulate(ok, axis=2)
         ok[:, 1, 0] = True  # an open run's end sample is a stand-in (never used as data)
         at, at_p = np.where(ok, at, at[:, :, :1]), np.where(ok, at_p, at_p[:, :, :1])
-        Pc, Rc = P[at], R[at]
+        # np.take: the same gather as P[at], at a third of the cost on these small arrays
+        Pc, Rc = np.take(P, at, axis=0), np.take(R, at, axis=0)
         if local.any():
-            Pc = Pc - np.where(local[:, None, None, None], P[at_p], 0.0)
+            Pc = Pc - np.where(local[:, None, None, None], np.take(P, at_p, axis=0), 0.0)
             if oriented.any():  # world-anchored runs keep the transmitter's axes
-                Rp = R[at_p]
+                Rp = np.take(R, at_p, axis=0)
                 if not oriented.all():
                     Rp = np.where(oriented[:, None, None, None, None], Rp, np.eye(3))
                 RpT = np.swapaxes(Rp, -1, -2)
@@ -275,20 +276,20 @@ class _Work:
             loc, turn = local[:, None, None], oriented[:, None, None, None]
             offset = vec
             if oriented.any():  # in the parent's frame (else world-anchored: no rotation)
-                Rp = R[at_p]
+                Rp = np.take(R, at_p, axis=0)
                 offset = np.where(turn[..., 0], (Rp @ vec[..., None])[..., 0], vec)
                 orient = np.where(turn, Rp @ rot, rot)
-            pos = np.where(loc, P[at_p] + offset, vec)
+            pos = np.where(loc, np.take(P, at_p, axis=0) + offset, vec)
             slot = np.full(P.shape[0], -1)
             slot[at] = np.arange(at.size).reshape(at.shape)
             link = np.where(local[:, None], slot[at_p], -1)
             linked = link >= 0
             if linked.any():
                 self._compose(pos, orient, linked, link, runs, vec, rot, oriented)
-        good = runs.real & np.isfinite(pos[..., 0] + orient[..., 0, 0])
-        at = at[good]
-        P[at] = pos[good]
-        R[at] = orient[good]
+        good = np.flatnonzero(runs.real & np.isfinite(pos[..., 0] + orient[..., 0, 0]))
+        at = np.take(at, good)
+        P[at] = np.take(pos.reshape(-1, 3), good, axis=0)
+        R[at] = np.take(orient.reshape(-1, 3, 3), good, axis=0)
         filled[at] = True
 
     def _compose(
@@ -314,11 +315,13 @@ class _Work:
         flat_pos, flat_rot = pos.reshape(-1, 3), orient.reshape(-1, 3, 3)
         if not turn.any():  # world-anchored: the parent's position only
             for _ in range(passes):
-                flat_pos[entries] = flat_pos[idx] + v
+                flat_pos[entries] = np.take(flat_pos, idx, axis=0) + v
             return
         r = local_rot.reshape(-1, 3, 3)[entries]
         turn = turn[:, None]
         for _ in range(passes):
-            Rp = flat_rot[idx]
-            flat_pos[entries] = flat_pos[idx] + np.where(turn, (Rp @ v[..., None])[..., 0], v)
+            Rp = np.take(flat_rot, idx, axis=0)
+            flat_pos[entries] = np.take(flat_pos, idx, axis=0) + np.where(
+                turn, (Rp @ v[..., None])[..., 0], v
+            )
             flat_rot[entries] = np.where(turn[..., None], Rp @ r, r)

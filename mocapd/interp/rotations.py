@@ -120,17 +120,18 @@ def axis_angle_matrix(axis: FloatArray, angle: FloatArray) -> FloatArray:
     """Rodrigues: rotation by ``angle`` (rad, (...,)) about unit ``axis`` (..., 3)."""
     k = np.asarray(axis, dtype=np.float64)
     c, s = np.cos(angle)[..., None, None], np.sin(angle)[..., None, None]
-    K = _skew(k)
     outer = k[..., :, None] * k[..., None, :]
-    return c * np.eye(3) + s * K + (1 - c) * outer
+    return np.asarray(c * np.eye(3) + s * _skew(k) + (1 - c) * outer, dtype=np.float64)
+
+
+# [k]x as one gather and one product: entry (i, j) is _SKEW_SIGN[i, j] * k[_SKEW_INDEX[i, j]]
+_SKEW_INDEX = np.array([[0, 2, 1], [2, 0, 0], [1, 0, 0]])
+_SKEW_SIGN = np.array([[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]])
 
 
 def _skew(k: FloatArray) -> FloatArray:
-    K = np.zeros((*k.shape[:-1], 3, 3))
-    K[..., 0, 1], K[..., 0, 2] = -k[..., 2], k[..., 1]
-    K[..., 1, 0], K[..., 1, 2] = k[..., 2], -k[..., 0]
-    K[..., 2, 0], K[..., 2, 1] = -k[..., 1], k[..., 0]
-    return K
+    """(..., 3) -> (..., 3, 3) cross-product matrix (two numpy calls, not nine assignments)."""
+    return np.asarray(k[..., _SKEW_INDEX] * _SKEW_SIGN, dtype=np.float64)
 
 
 def cross(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -152,15 +153,21 @@ def times_shared(A: FloatArray, B: FloatArray) -> FloatArray:
     return np.asarray((A.reshape(A.shape[0], -1, 3) @ B).reshape(A.shape), dtype=np.float64)
 
 
+# numpy >= 2 has the dot product along the last axis as a ufunc (half the call cost of einsum's
+# Python wrapper, which a fill pays a dozen times); numpy 1.26 falls back to einsum
+_vecdot: Callable[[FloatArray, FloatArray], FloatArray] | None = getattr(np, "vecdot", None)
+
+
 def dot(a: FloatArray, b: FloatArray) -> FloatArray:
     """a . b along the last axis (broadcasting)."""
+    if _vecdot is not None:
+        return np.asarray(_vecdot(a, b), dtype=np.float64)
     return np.asarray(np.einsum("...i,...i->...", a, b), dtype=np.float64)
 
 
 def unit(v: FloatArray) -> FloatArray:
     """v / |v| along the last axis; zero vectors stay zero (callers supply a fallback)."""
-    # np.linalg.norm's own arithmetic, without its Python-level dispatch
-    n = np.sqrt(np.add.reduce(v * v, axis=-1, keepdims=True))
+    n = np.sqrt(dot(v, v))[..., None]
     return np.asarray(v / np.where(n > _EPS, n, 1.0), dtype=np.float64)
 
 
@@ -199,12 +206,14 @@ def min_rotation(a: FloatArray, b: FloatArray, hint_axis: FloatArray) -> FloatAr
 
 
 def _rodrigues_between(a: FloatArray, b: FloatArray) -> FloatArray:
-    """I + [v]x + [v]x^2 / (1 + c), v = a x b, c = a . b: exact for c > -1; callers keep
-    1 + c above 1e-6, where rounding costs at most ~1e-10."""
-    K = _skew(cross(a, b))
-    c = dot(a, b)
+    """c I + [v]x + v v^T / (1 + c), v = a x b, c = a . b (= I + [v]x + [v]x^2 / (1 + c), as
+    [v]x^2 = v v^T - |v|^2 I and |v|^2 = 1 - c^2): exact for c > -1; callers keep 1 + c above
+    1e-6, where rounding costs at most ~1e-10."""
+    v = cross(a, b)
+    c = dot(a, b)[..., None, None]
+    outer = v[..., :, None] * v[..., None, :]
     return np.asarray(
-        np.eye(3) + K + (K @ K) / np.maximum(1 + c, 1e-300)[..., None, None], dtype=np.float64
+        c * np.eye(3) + _skew(v) + outer / np.maximum(1 + c, 1e-300), dtype=np.float64
     )
 
 
@@ -212,18 +221,20 @@ def rotation_log(R: FloatArray) -> FloatArray:
     """(..., 3, 3) -> (..., 3) rotation vector (axis * angle) of rotations below ~170 degrees,
     from the skew part (no quaternion round trip: this runs on every context frame). The fill
     asks it only for rotations over a few frames, or the small residual of a loose strap."""
-    w = (
-        np.stack(
-            [R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]],
-            axis=-1,
-        )
-        / 2
-    )
+    flat = R.reshape(*R.shape[:-2], 9)
+    w = (flat[..., _LOG_PLUS] - flat[..., _LOG_MINUS]) / 2  # (R21 - R12, R02 - R20, R10 - R01)/2
     s = np.sqrt(dot(w, w))
-    c = (R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2] - 1) / 2
-    angle = np.arctan2(s, c)
-    scale = np.where(s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 1.0)
+    c = (flat[..., 0] + flat[..., 4] + flat[..., 8] - 1) / 2
+    small = s <= 1e-12
+    scale = np.arctan2(s, c) / np.where(small, 1.0, s)
+    if small.any():
+        scale = np.where(small, 1.0, scale)
     return np.asarray(w * scale[..., None], dtype=np.float64)
+
+
+# flat indexes (row * 3 + column) of the skew part's terms R21 - R12, R02 - R20, R10 - R01
+_LOG_PLUS = np.array([7, 2, 3])
+_LOG_MINUS = np.array([5, 6, 1])
 
 
 def rotation_exp(r: FloatArray) -> FloatArray:

@@ -34,7 +34,8 @@ BoolArray = NDArray[np.bool_]
 
 # channels of the velocity estimate: (theta, phi) of the direction, twist about it, vector
 _GROUPS = (2, 1, 3)
-_TP, _TWIST, _VEC = slice(0, 2), slice(2, 3), slice(3, 6)
+_SIDE_SIGN = np.array([-1.0, 1.0])
+"""Sign of time going away from the gap: side 0 (before) counts back, side 1 forward."""
 
 
 @dataclass(frozen=True)
@@ -67,7 +68,7 @@ class Velocities:
 def velocities(Y: FloatArray, valid: BoolArray, settings: FillSettings) -> Velocities:
     """Velocities of the channels Y (G, 2, K+1, 6) at both ends of each gap (forward time)."""
     G, _, K1, D = Y.shape
-    direction = np.tile(np.array([-1.0, 1.0]), G)
+    direction = np.broadcast_to(_SIDE_SIGN, (G, 2)).reshape(-1)
     context = max(settings.context_frames, settings.after_frames)
     fits = candidates(context, settings.velocity_degree)
     v, known = end_velocities(

@@ -20,11 +20,15 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class SphereFrame:
-    """Per-gap orthonormal frame: ``e1`` (phi = 0), ``e2`` (phi = 90 deg), ``pole`` (theta = 0)."""
+    """Per-gap orthonormal frame, ``basis`` (G, 3, 3) with columns e1 (phi = 0), e2
+    (phi = 90 deg) and the pole (theta = 0): kept as one array because both conversions are
+    a product with it."""
 
-    e1: FloatArray
-    e2: FloatArray
-    pole: FloatArray
+    basis: FloatArray
+
+    @property
+    def pole(self) -> FloatArray:
+        return self.basis[..., 2]
 
 
 def gap_frame(d0: FloatArray, d1: FloatArray, motion_hint: FloatArray) -> SphereFrame:
@@ -40,23 +44,21 @@ def gap_frame(d0: FloatArray, d1: FloatArray, motion_hint: FloatArray) -> Sphere
         return fallback(np.sqrt(dot(hint, hint)) > 0.5, hint, lambda: perpendicular(d0))
 
     pole = fallback(ok, n / np.where(ok, nn, 1.0)[:, None], from_hint)
-    e1 = unit(d0 - dot(d0, pole)[:, None] * pole)
-    return SphereFrame(e1, cross(pole, e1), pole)
-
-
-def _basis(frame: SphereFrame) -> FloatArray:
-    """(G, 3, 3) with columns e1, e2, pole."""
-    return np.stack([frame.e1, frame.e2, frame.pole], axis=-1)
+    basis = np.empty((d0.shape[0], 3, 3))
+    basis[..., 0] = e1 = unit(d0 - dot(d0, pole)[:, None] * pole)
+    basis[..., 1] = cross(pole, e1)
+    basis[..., 2] = pole
+    return SphereFrame(basis)
 
 
 def to_spherical(v: FloatArray, frame: SphereFrame) -> FloatArray:
     """Directions (G, ..., 3) -> (theta, phi) (G, ..., 2) in radians, phi in [-180, 180] degrees
     (:func:`unwrap_phi` moves it next to a reference)."""
-    flat = v.reshape(v.shape[0], -1, 3)
-    xyz = (flat @ _basis(frame)).reshape(v.shape)
-    theta = np.arctan2(np.hypot(xyz[..., 0], xyz[..., 1]), xyz[..., 2])
-    phi = np.arctan2(xyz[..., 1], xyz[..., 0])
-    return np.stack([theta, phi], axis=-1)
+    xyz = (v.reshape(v.shape[0], -1, 3) @ frame.basis).reshape(v.shape)
+    tp = np.empty((*v.shape[:-1], 2))  # filled in place: np.stack costs more than the arithmetic
+    tp[..., 0] = np.arctan2(np.hypot(xyz[..., 0], xyz[..., 1]), xyz[..., 2])
+    tp[..., 1] = np.arctan2(xyz[..., 1], xyz[..., 0])
+    return tp
 
 
 def unwrap_phi(tp: FloatArray, phi_ref: FloatArray) -> None:
@@ -68,6 +70,9 @@ def unwrap_phi(tp: FloatArray, phi_ref: FloatArray) -> None:
 def from_spherical(tp: FloatArray, frame: SphereFrame) -> FloatArray:
     """(theta, phi) (G, ..., 2) -> unit directions (G, ..., 3)."""
     st = np.sin(tp[..., 0])
-    xyz = np.stack([st * np.cos(tp[..., 1]), st * np.sin(tp[..., 1]), np.cos(tp[..., 0])], -1)
-    flat = xyz.reshape(xyz.shape[0], -1, 3) @ np.swapaxes(_basis(frame), -1, -2)
+    xyz = np.empty((*tp.shape[:-1], 3))
+    xyz[..., 0] = st * np.cos(tp[..., 1])
+    xyz[..., 1] = st * np.sin(tp[..., 1])
+    xyz[..., 2] = np.cos(tp[..., 0])
+    flat = xyz.reshape(xyz.shape[0], -1, 3) @ np.swapaxes(frame.basis, -1, -2)
     return np.asarray(flat.reshape(xyz.shape), dtype=np.float64)

@@ -165,5 +165,8 @@ def end_velocities(
         bank.any_scorable[count][:, None], np.argmin(gerr, axis=1), bank.first_ok[count][:, None]
     )
     choice = np.repeat(best, groups, axis=1)  # (R, D)
-    v = np.take_along_axis(out, choice[:, None], axis=1)[:, 0] * direction[:, None]
+    # out[r, choice[r, d], d] as one flat gather (take_along_axis builds index grids in Python)
+    D = out.shape[2]
+    flat = (rows[:, None] * out.shape[1] + choice) * D + np.arange(D)
+    v = np.take(out, flat) * direction[:, None]
     return np.where(known[:, None], v, 0.0), known
