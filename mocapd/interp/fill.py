@@ -258,70 +258,72 @@ class _Work:
         self, runs: _Runs, vec: FloatArray, rot: FloatArray, local: BoolArray, oriented: BoolArray
     ) -> None:
         """Write the real gap frames: runs on their own as they are, local runs connected to
-        their parent's pose at each frame.
-
-        A parent entry measured (or filled by an earlier batch) connects at once. A parent entry
-        filled in this same batch is itself connected only here, so those entries are composed
-        along their chains of such parents: one pass over all of them per link of the longest
-        chain (not per tree level, and not station by station). Padded gap frames repeat the
-        last real frame's values and are written like it; entries left NaN (a parent with
-        nothing to connect to) are not written."""
+        their parent's pose at each frame. Padded gap frames repeat the last real frame's values
+        and are written like it; entries left NaN (a parent with nothing to connect to) are not
+        written."""
         S = self.P.shape[1]
         P, R, filled = self.P.reshape(-1, 3), self.R.reshape(-1, 3, 3), self.filled.reshape(-1)
         at = runs.frames * S + runs.j[:, None]  # (G, T)
-        pos, orient = vec, rot
+        pos, orient = vec.reshape(-1, 3), rot.reshape(-1, 3, 3)
         if local.any():
-            parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
-            at_p = runs.frames * S + parent[:, None]
-            loc, turn = local[:, None, None], oriented[:, None, None, None]
-            offset = vec
-            if oriented.any():  # in the parent's frame (else world-anchored: no rotation)
-                Rp = np.take(R, at_p, axis=0)
-                offset = np.where(turn[..., 0], (Rp @ vec[..., None])[..., 0], vec)
-                orient = np.where(turn, Rp @ rot, rot)
-            pos = np.where(loc, np.take(P, at_p, axis=0) + offset, vec)
-            slot = np.full(P.shape[0], -1)
-            slot[at] = np.arange(at.size).reshape(at.shape)
-            link = np.where(local[:, None], slot[at_p], -1)
-            linked = link >= 0
-            if linked.any():
-                self._compose(pos, orient, linked, link, runs, vec, rot, oriented)
-        good = np.flatnonzero(runs.real & np.isfinite(pos[..., 0] + orient[..., 0, 0]))
+            pos, orient = self._connect(runs, at, pos, orient, local, oriented)
+        good = np.flatnonzero(runs.real.reshape(-1) & np.isfinite(pos[:, 0] + orient[:, 0, 0]))
         at = np.take(at, good)
-        P[at] = np.take(pos.reshape(-1, 3), good, axis=0)
-        R[at] = np.take(orient.reshape(-1, 3, 3), good, axis=0)
+        P[at] = np.take(pos, good, axis=0)
+        R[at] = np.take(orient, good, axis=0)
         filled[at] = True
 
-    def _compose(
+    def _connect(
         self,
-        pos: FloatArray,
-        orient: FloatArray,
-        linked: BoolArray,
-        link: IntArray,
         runs: _Runs,
-        local_vec: FloatArray,
-        local_rot: FloatArray,
+        at: IntArray,
+        vec: FloatArray,
+        rot: FloatArray,
+        local: BoolArray,
         oriented: BoolArray,
-    ) -> None:
-        """Connect, in place, the entries (``linked``) whose parent entry is ``link`` in this
-        batch (flat index into the (G, T) entries): Jacobi passes from each entry's own local
-        pose, as many as the longest chain (bounded by the depths the linked stations span)."""
-        entries = np.flatnonzero(linked)
-        depth = self.skeleton.depth[runs.j[entries // linked.shape[1]]]
-        passes = int(depth.max() - depth.min()) + 1
-        idx = link.reshape(-1)[entries]
-        turn = oriented[entries // linked.shape[1]]
-        v = local_vec.reshape(-1, 3)[entries]
-        flat_pos, flat_rot = pos.reshape(-1, 3), orient.reshape(-1, 3, 3)
-        if not turn.any():  # world-anchored: the parent's position only
+    ) -> tuple[FloatArray, FloatArray]:
+        """Poses (N, 3), (N, 3, 3) of the N = G x T entries from their local ones (``vec``,
+        ``rot``): ``p = p_parent + R_parent v``, ``R = R_parent A`` (world-anchored: ``p_parent +
+        v``, ``A``; roots: ``v``, ``A``).
+
+        Every entry reads its parent's pose from one table: this batch's own entries first (a
+        parent filled in the same batch), then the parents' poses from the data (measured or
+        filled by an earlier batch), then the origin and the identity (for roots, and the
+        rotation of world-anchored entries). An entry whose parent is in this batch reads it
+        before that parent is connected, so the table is refreshed and read again, once per
+        link of the longest such chain (bounded by the depths the linked stations span): a
+        handful of whole-array passes, not per tree level or station by station."""
+        G, T = at.shape
+        N = G * T
+        S = self.P.shape[1]
+        parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
+        at_p = (runs.frames * S + parent[:, None]).reshape(-1)
+        slot = np.full(self.missing.size, -1)
+        slot[at.reshape(-1)] = np.arange(N)
+        entry = np.arange(N)
+        loc = np.repeat(local, T)
+        link = np.where(loc, np.take(slot, at_p), -1)  # the parent's entry in this batch
+        linked = link >= 0
+        # row of each entry's parent position in the table: own entries, parents' data, origin
+        src = np.where(linked, link, np.where(loc, N + entry, 2 * N))
+        table_p = np.empty((2 * N + 1, 3))
+        table_p[N : 2 * N] = np.take(self.P.reshape(-1, 3), at_p, axis=0)
+        table_p[2 * N] = 0.0
+        passes = 1
+        if linked.any():
+            depth = self.skeleton.depth[np.repeat(runs.j, T)[linked]]
+            passes += int(depth.max() - depth.min()) + 1
+        if not oriented.any():  # world-anchored or roots only: positions add up
             for _ in range(passes):
-                flat_pos[entries] = np.take(flat_pos, idx, axis=0) + v
-            return
-        r = local_rot.reshape(-1, 3, 3)[entries]
-        turn = turn[:, None]
+                table_p[:N] = np.take(table_p, src, axis=0) + vec
+            return table_p[:N], rot
+        turn = np.repeat(oriented, T)
+        src_r = np.where(turn, src, 2 * N)
+        table_r = np.empty((2 * N + 1, 3, 3))
+        table_r[N : 2 * N] = np.take(self.R.reshape(-1, 3, 3), at_p, axis=0)
+        table_r[2 * N] = np.eye(3)
         for _ in range(passes):
-            Rp = np.take(flat_rot, idx, axis=0)
-            flat_pos[entries] = np.take(flat_pos, idx, axis=0) + np.where(
-                turn, (Rp @ v[..., None])[..., 0], v
-            )
-            flat_rot[entries] = np.where(turn[..., None], Rp @ r, r)
+            Rp = np.take(table_r, src_r, axis=0)
+            table_p[:N] = np.take(table_p, src, axis=0) + (Rp @ vec[..., None])[..., 0]
+            table_r[:N] = Rp @ rot
+        return table_p[:N], table_r[:N]
