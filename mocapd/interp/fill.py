@@ -12,14 +12,21 @@ and then the skeleton is worked level by level.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
 
-from mocapd.interp.rotations import rotation_exp, rotation_log, times_shared
-from mocapd.interp.segment import GapSamples, interpolate
+from mocapd.interp.rotations import (
+    dot,
+    rotation_exp,
+    rotation_log,
+    times_shared,
+    unit,
+)
+from mocapd.interp.segment import GapSamples, Interpolated, interpolate
 from mocapd.interp.settings import FillSettings
 from mocapd.interp.skeleton import Skeleton
 from mocapd.interp.velocity import candidates, end_velocities
@@ -96,11 +103,17 @@ def _fill(
             local = work.parent_has_pose(batch, closed=closed)
             oriented = work.parent_oriented(batch, local, settings)
             samples = work.samples(batch, local, oriented, settings)
+            aim: _Aim | None = None
+            rot: FloatArray | None
             if closed:
-                vec, rot = interpolate(samples, settings)
+                got = interpolate(samples, settings)
+                vec = got.vec
+                aim = _Aim.of(batch, local, oriented, got, settings)
+                # aimed entries get their rotations once their direction is known
+                rot = got.rotations() if aim is None else None
             else:
                 vec, rot = _predict(samples, batch, settings)
-            work.store(batch, vec, rot, local, oriented)
+            work.store(batch, vec, rot, local, oriented, aim)
     return work.result()
 
 
@@ -146,6 +159,68 @@ class _Runs:
         return _Runs(
             self.j[keep], self.start[keep], self.end[keep], self.frames[keep], self.real[keep]
         )
+
+
+@dataclass(frozen=True)
+class _Aim:
+    """Where world-anchored children of long gaps turn their segment: towards their own position
+    curve ``free`` (N, 3) (the station's world position on the Cartesian cubic, as a root's would
+    be filled), by the weight ``w`` (N, 1) (0 = the interpolated direction ``along``, 1 = fully
+    towards the curve; 0 for entries not aimed). See ``FillSettings.aim_frames``. ``offset``
+    records each entry's direction in ``direction``; the rotations are then made along it
+    (``got.rotations``), so the sensor stays on its segment as it was."""
+
+    got: Interpolated
+    free: FloatArray
+    w: FloatArray
+    along: FloatArray
+    length: FloatArray
+    direction: FloatArray
+
+    @classmethod
+    def of(
+        cls,
+        runs: _Runs,
+        local: BoolArray,
+        oriented: BoolArray,
+        got: Interpolated,
+        settings: FillSettings,
+    ) -> _Aim | None:
+        w = np.where(local & ~oriented, settings.aim_weight(runs.end - runs.start - 1), 0.0)
+        if not (w > 0).any():
+            return None
+        T = runs.frames.shape[1]
+        flat = got.vec.reshape(-1, 3)
+        length = np.sqrt(dot(flat, flat))[:, None]
+        along = got.direction.reshape(-1, 3)
+        return cls(got, got.free.reshape(-1, 3), np.repeat(w, T)[:, None], along, length, along)
+
+    def ordered(self, order: IntArray) -> _Aim:
+        """The same entries in the order ``order`` (with a fresh ``direction``)."""
+        along = np.take(self.along, order, axis=0)
+        return _Aim(
+            self.got,
+            np.take(self.free, order, axis=0),
+            np.take(self.w, order, axis=0),
+            along,
+            np.take(self.length, order, axis=0),
+            along.copy(),
+        )
+
+    def offset(self, lo: int, hi: int, v: FloatArray, Pp: FloatArray) -> FloatArray:
+        """The offsets (hi - lo, 3) of the entries lo:hi from their parents' positions ``Pp``:
+        ``v`` for the entries not aimed, the others turned towards their curve."""
+        w = self.w[lo:hi]
+        if not (w > 0).any():
+            return v
+        along = self.along[lo:hi]
+        toward = unit(self.free[lo:hi] - Pp)
+        if (w < 1).any():
+            mixed = unit((1 - w) * along + w * toward)  # zero only if toward = -along
+            toward = np.where(dot(mixed, mixed)[:, None] > 0.5, mixed, along)
+        aimed = w > 0
+        self.direction[lo:hi] = np.where(aimed, toward, along)
+        return np.asarray(np.where(aimed, toward * self.length[lo:hi], v), dtype=np.float64)
 
 
 @dataclass
@@ -239,6 +314,7 @@ class _Work:
         at, at_p = np.where(ok, at, at[:, :, :1]), np.where(ok, at_p, at_p[:, :, :1])
         # np.take: the same gather as P[at], at a third of the cost on these small arrays
         Pc, Rc = np.take(P, at, axis=0), np.take(R, at, axis=0)
+        W = Pc
         if local.any():
             Pc = Pc - np.where(local[:, None, None, None], np.take(P, at_p, axis=0), 0.0)
             if oriented.any():  # world-anchored runs keep the transmitter's axes
@@ -252,26 +328,78 @@ class _Work:
         t = (runs.frames - runs.start[:, None]) / steps[:, None]
         ends = at_p[:, :, 0]
         trusted = ~self.missing.reshape(-1)[ends]
-        return GapSamples(Pc, Rc, ok, local, trusted, steps, t)
+        return GapSamples(Pc, W, Rc, ok, local, trusted, steps, t)
 
     def store(
-        self, runs: _Runs, vec: FloatArray, rot: FloatArray, local: BoolArray, oriented: BoolArray
+        self,
+        runs: _Runs,
+        vec: FloatArray,
+        rot: FloatArray | None,
+        local: BoolArray,
+        oriented: BoolArray,
+        aim: _Aim | None,
     ) -> None:
         """Write the real gap frames: runs on their own as they are, local runs connected to
-        their parent's pose at each frame. Padded gap frames repeat the last real frame's values
+        their parent's pose at each frame. ``rot`` is None only with ``aim`` (the rotations
+        are made along the aimed directions). Padded gap frames repeat the last real frame's values
         and are written like it; entries left NaN (a parent with nothing to connect to) are not
         written."""
         S = self.P.shape[1]
         P, R, filled = self.P.reshape(-1, 3), self.R.reshape(-1, 3, 3), self.filled.reshape(-1)
         at = runs.frames * S + runs.j[:, None]  # (G, T)
-        pos, orient = vec.reshape(-1, 3), rot.reshape(-1, 3, 3)
-        if local.any():
-            pos, orient = self._connect(runs, at, pos, orient, local, oriented)
+        pos = vec.reshape(-1, 3)
+        if aim is not None:
+            pos, orient = self._connect_aimed(runs, at, pos, local, oriented, aim)
+        else:
+            assert rot is not None
+            orient = rot.reshape(-1, 3, 3)
+            if local.any():
+                pos, orient = self._connect(runs, at, pos, orient, local, oriented)
         good = np.flatnonzero(runs.real.reshape(-1) & np.isfinite(pos[:, 0] + orient[:, 0, 0]))
         at = np.take(at, good)
         P[at] = np.take(pos, good, axis=0)
         R[at] = np.take(orient, good, axis=0)
         filled[at] = True
+
+    def _links(
+        self, runs: _Runs, at: IntArray, local: BoolArray
+    ) -> tuple[IntArray, IntArray, list[int], IntArray, FloatArray]:
+        """How the N = G x T entries read their parents' poses: the order in which they can be
+        connected (``order``, its inverse ``rank``; ``cuts`` bound the slices of that order
+        that one pass each connects), each entry's row ``src`` (in that order) in the position
+        table (this batch's own entries in that order, then the parents' positions from the
+        data, then the origin for roots), and that table with its data rows (``table``,
+        (2N + 1, 3)).
+
+        Those whose parent is not in this batch come first, then the others by the depth of
+        their station, so a handful of array operations per tree depth connects them all."""
+        G, T = at.shape
+        N = G * T
+        S = self.P.shape[1]
+        parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
+        at_p = (runs.frames * S + parent[:, None]).reshape(-1)
+        slot = np.full(self.missing.size, -1)
+        slot[at.reshape(-1)] = np.arange(N)
+        loc = np.repeat(local, T)
+        link = np.where(loc, np.take(slot, at_p), -1)  # the parent's entry in this batch
+        depth = np.where(link >= 0, self.skeleton.depth[np.repeat(runs.j, T)], -1)
+        order = np.argsort(depth, kind="stable")
+        rank = np.empty(N, np.intp)
+        rank[order] = np.arange(N)
+        cuts = [0, *(np.flatnonzero(np.diff(np.take(depth, order))) + 1).tolist(), N]
+        src = np.where(link >= 0, np.take(rank, np.maximum(link, 0)), N + np.arange(N))
+        src = np.take(np.where(loc, src, 2 * N), order)
+        table = np.empty((2 * N + 1, 3))
+        table[N : 2 * N] = np.take(self.P.reshape(-1, 3), at_p, axis=0)
+        table[2 * N] = 0.0
+        return order, rank, cuts, src, table
+
+    def _parent_rotations(self, runs: _Runs) -> FloatArray:
+        """(N, 3, 3) the parents' rotations in the data at each entry's frame."""
+        S = self.P.shape[1]
+        parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
+        at_p = (runs.frames * S + parent[:, None]).reshape(-1)
+        return np.asarray(np.take(self.R.reshape(-1, 3, 3), at_p, axis=0), dtype=np.float64)
 
     def _connect(
         self,
@@ -284,46 +412,56 @@ class _Work:
     ) -> tuple[FloatArray, FloatArray]:
         """Poses (N, 3), (N, 3, 3) of the N = G x T entries from their local ones (``vec``,
         ``rot``): ``p = p_parent + R_parent v``, ``R = R_parent A`` (world-anchored: ``p_parent +
-        v``, ``A``; roots: ``v``, ``A``).
+        v``, ``A``; roots: ``v``, ``A``), parents' poses read from one table (see
+        :meth:`_links`; the rotation table ends with the identity, for roots and the rotation
+        of world-anchored entries)."""
+        N = at.size
+        order, rank, cuts, src, table_p = self._links(runs, at, local)
+        vec, rot = np.take(vec, order, axis=0), np.take(rot, order, axis=0)
+        turned = bool(oriented.any())
+        if turned:
+            src_r = np.where(np.take(np.repeat(oriented, at.shape[1]), order), src, 2 * N)
+            table_r = np.empty((2 * N + 1, 3, 3))
+            table_r[N : 2 * N] = self._parent_rotations(runs)
+            table_r[2 * N] = np.eye(3)
+        for lo, hi in itertools.pairwise(cuts):
+            Pp = np.take(table_p, src[lo:hi], axis=0)
+            v = vec[lo:hi]
+            if turned:
+                Rp = np.take(table_r, src_r[lo:hi], axis=0)
+                v = (Rp @ v[..., None])[..., 0]
+                table_r[lo:hi] = Rp @ rot[lo:hi]
+            table_p[lo:hi] = Pp + v
+        orient = table_r[:N] if turned else rot
+        return np.take(table_p, rank, axis=0), np.take(orient, rank, axis=0)
 
-        Every entry reads its parent's pose from one table: this batch's own entries first (a
-        parent filled in the same batch), then the parents' poses from the data (measured or
-        filled by an earlier batch), then the origin and the identity (for roots, and the
-        rotation of world-anchored entries). An entry whose parent is in this batch reads it
-        before that parent is connected, so the table is refreshed and read again, once per
-        link of the longest such chain (bounded by the depths the linked stations span): a
-        handful of whole-array passes, not per tree level or station by station."""
+    def _connect_aimed(
+        self,
+        runs: _Runs,
+        at: IntArray,
+        vec: FloatArray,
+        local: BoolArray,
+        oriented: BoolArray,
+        aim: _Aim,
+    ) -> tuple[FloatArray, FloatArray]:
+        """As :meth:`_connect`, with aimed entries. Those are world-anchored, so
+        ``anchor_frame`` is "world", where an oriented entry's parent is measured across its
+        gap: no entry's rotation depends on another's from this batch. So the positions are
+        connected first (aimed entries turned towards their curves from their parents'
+        connected positions), then the rotations are made along the final directions."""
         G, T = at.shape
-        N = G * T
-        S = self.P.shape[1]
-        parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
-        at_p = (runs.frames * S + parent[:, None]).reshape(-1)
-        slot = np.full(self.missing.size, -1)
-        slot[at.reshape(-1)] = np.arange(N)
-        entry = np.arange(N)
-        loc = np.repeat(local, T)
-        link = np.where(loc, np.take(slot, at_p), -1)  # the parent's entry in this batch
-        linked = link >= 0
-        # row of each entry's parent position in the table: own entries, parents' data, origin
-        src = np.where(linked, link, np.where(loc, N + entry, 2 * N))
-        table_p = np.empty((2 * N + 1, 3))
-        table_p[N : 2 * N] = np.take(self.P.reshape(-1, 3), at_p, axis=0)
-        table_p[2 * N] = 0.0
-        passes = 1
-        if linked.any():
-            depth = self.skeleton.depth[np.repeat(runs.j, T)[linked]]
-            passes += int(depth.max() - depth.min()) + 1
-        if not oriented.any():  # world-anchored or roots only: positions add up
-            for _ in range(passes):
-                table_p[:N] = np.take(table_p, src, axis=0) + vec
-            return table_p[:N], rot
-        turn = np.repeat(oriented, T)
-        src_r = np.where(turn, src, 2 * N)
-        table_r = np.empty((2 * N + 1, 3, 3))
-        table_r[N : 2 * N] = np.take(self.R.reshape(-1, 3, 3), at_p, axis=0)
-        table_r[2 * N] = np.eye(3)
-        for _ in range(passes):
-            Rp = np.take(table_r, src_r, axis=0)
-            table_p[:N] = np.take(table_p, src, axis=0) + (Rp @ vec[..., None])[..., 0]
-            table_r[:N] = Rp @ rot
-        return table_p[:N], table_r[:N]
+        order, rank, cuts, src, table_p = self._links(runs, at, local)
+        turn = np.repeat(oriented, T)[:, None]
+        Rp = self._parent_rotations(runs) if oriented.any() else None
+        if Rp is not None:
+            vec = np.where(turn, (Rp @ vec[..., None])[..., 0], vec)
+        vec = np.take(vec, order, axis=0)
+        ordered = aim.ordered(order)
+        for lo, hi in itertools.pairwise(cuts):
+            Pp = np.take(table_p, src[lo:hi], axis=0)
+            table_p[lo:hi] = Pp + ordered.offset(lo, hi, vec[lo:hi], Pp)
+        direction = np.take(ordered.direction, rank, axis=0).reshape(G, T, 3)
+        rot = aim.got.rotations(direction).reshape(G * T, 3, 3)
+        if Rp is not None:
+            rot = np.where(turn[..., None], Rp @ rot, rot)
+        return np.take(table_p, rank, axis=0), rot

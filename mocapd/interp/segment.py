@@ -42,6 +42,8 @@ _SIDE_SIGN = np.array([-1.0, 1.0])
 class GapSamples:
     V: FloatArray
     """(G, 2, K+1, 3) segment vector in the parent frame (local) or world position."""
+    W: FloatArray
+    """(G, 2, K+1, 3) world position of the station itself (= V for gaps that are not local)."""
     A: FloatArray
     """(G, 2, K+1, 3, 3) rotation in the parent frame (local) or world rotation."""
     valid: BoolArray
@@ -82,9 +84,29 @@ def velocities(Y: FloatArray, valid: BoolArray, settings: FillSettings) -> Veloc
     return Velocities(v.reshape(G, 2, D), known.reshape(G, 2))
 
 
-def interpolate(s: GapSamples, settings: FillSettings) -> tuple[FloatArray, FloatArray]:
-    """Vector (G, T, 3) (local: segment vector; else position) and rotation (G, T, 3, 3) at the
-    gap frames."""
+@dataclass(frozen=True)
+class Interpolated:
+    """The gap frames of a batch: ``vec`` (G, T, 3) (local: segment vector; else position),
+    ``free`` (G, T, 3) the station's own position curve (its world position on the Cartesian
+    cubic, as if it had no parent; = ``vec`` for gaps that are not local), ``direction``
+    (G, T, 3) the interpolated direction, and the rotations, made on request for these or other
+    directions (a child whose segment is turned after connection turns its sensor with it)."""
+
+    vec: FloatArray
+    free: FloatArray
+    direction: FloatArray
+    twist: Twist
+    angle: FloatArray
+    t: FloatArray
+
+    def rotations(self, direction: FloatArray | None = None) -> FloatArray:
+        """(G, T, 3, 3) along ``direction`` (G, T, 3) (default: the interpolated one)."""
+        d = self.direction if direction is None else direction
+        return self.twist.rotations(self.angle, d, self.t)
+
+
+def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
+    """The batch's gap frames (see :class:`Interpolated`)."""
     G = s.V.shape[0]
     d = np.where(s.local[:, None, None, None], unit(s.V), s.A[..., 0])
     d0, d1 = d[:, 0, 0], d[:, 1, 0]
@@ -97,7 +119,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> tuple[FloatArray, Floa
     since_end = times_shared(sides, np.swapaxes(sides[:, 0], -1, -2)).reshape(s.A.shape)
     rel = rotation_log(since_end)
     twist = dot(rel, d[:, :, :1])[..., None]
-    vel = velocities(np.concatenate([tp, twist, s.V], axis=-1), s.valid, settings)
+    vel = velocities(np.concatenate([tp, twist, s.W], axis=-1), s.valid, settings)
     both = np.asarray(vel.known.all(axis=1), dtype=bool)
     tw = Twist.start(s.A[:, 0, 0], s.A[:, 1, 0], d0, d1, frame.pole)
     # a turn of more than 180 degrees in the gap: the short way round contradicts the measured
@@ -108,7 +130,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> tuple[FloatArray, Floa
     tp[:, 1, :, 1] += (phi_end - psi)[:, None]
     # one eq.-4 batch for the cubic channels: (theta, phi), twist angle, free position
     ends = np.concatenate(
-        [tp[:, :, 0], np.stack([np.zeros(G), total], 1)[..., None], s.V[:, :, 0]], axis=-1
+        [tp[:, :, 0], np.stack([np.zeros(G), total], 1)[..., None], s.W[:, :, 0]], axis=-1
     )  # (G, 2, 6)
     secant = (ends[:, 1] - ends[:, 0]) / s.steps[:, None]
     ends_vel = np.where(vel.known[..., None], vel.v, secant[:, None])
@@ -132,13 +154,13 @@ def interpolate(s: GapSamples, settings: FillSettings) -> tuple[FloatArray, Floa
             both,
         )
         angle = sense * great_circle_angle(np.abs(tw.total), gamma, s.t)
-    rot = tw.rotations(angle, dt, s.t)
     r = np.sqrt(dot(s.V[:, :, 0], s.V[:, :, 0]))  # (G, 2)
     # a length seen against a filled parent is an estimate: the measured end's length wins
     r = np.where(s.trusted == s.trusted[:, ::-1], r, np.where(s.trusted, r, r[:, ::-1]))
     r0, r1 = r[:, 0], r[:, 1]
     along = (r0[:, None] + s.t * (r1 - r0)[:, None])[..., None] * dt
-    return np.where(s.local[:, None, None], along, curves[..., 3:]), rot
+    free = curves[..., 3:]
+    return Interpolated(np.where(s.local[:, None, None], along, free), free, dt, tw, angle, s.t)
 
 
 def _way_round(

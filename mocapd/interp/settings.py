@@ -48,6 +48,13 @@ class FillSettings:
     """Degree of the polynomial fitted to the context frames for the end velocities; ``auto``:
     window (2, 4 or 8 frames) and degree (1 or 2) chosen per gap end by one-step prediction
     (see :mod:`mocapd.interp.velocity`)."""
+    aim_frames: int | None = 20
+    """Children whose parent is itself filled in the same gap (world-anchored): in gaps of at
+    least this many frames the segment points from the parent's filled position towards the
+    child's own position curve (the Cartesian cubic a root would get), its length still exact;
+    from half this length the direction turns towards it gradually. Errors along a chain of
+    filled segments then no longer add up, which measures better from ~15 frames on; shorter
+    gaps keep the interpolated direction (better there). ``None``: never."""
     max_gap_frames: int | None = None
     """Runs of more missing frames than this are not filled (left NaN). ``None``: no limit."""
 
@@ -75,6 +82,14 @@ class FillSettings:
             return cls(**kwargs)  # type: ignore[arg-type]
         except ValueError as e:
             raise ValueError(str(e)) from None
+
+    def aim_weight(self, n: NDArray[np.intp]) -> FloatArray:
+        """Weight (G,) of the aim for gaps of ``n`` missing frames: 0 up to aim_frames / 2,
+        rising linearly to 1 at aim_frames (see ``aim_frames``)."""
+        if self.aim_frames is None:
+            return np.zeros(n.shape)
+        half = self.aim_frames / 2
+        return np.asarray(np.clip((n - half) / half, 0.0, 1.0), dtype=np.float64)
 
     def cubic_weights(self) -> FloatArray:
         """(4,) the weights w0..w3 in use."""
@@ -138,6 +153,8 @@ def _problems(s: FillSettings) -> list[str]:
         _is_int(s.velocity_degree) and 1 <= int(s.velocity_degree) <= 2
     ):
         out.append(f"velocity_degree: {s.velocity_degree!r} is not 'auto', 1 or 2")
+    if s.aim_frames is not None and not (_is_int(s.aim_frames) and s.aim_frames >= 2):
+        out.append(f"aim_frames: {s.aim_frames!r} is not an integer >= 2 or null")
     if s.max_gap_frames is not None and not (_is_int(s.max_gap_frames) and s.max_gap_frames >= 1):
         out.append(f"max_gap_frames: {s.max_gap_frames!r} is not an integer >= 1 or null")
     return out
