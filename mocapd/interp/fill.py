@@ -305,13 +305,14 @@ class _Work:
         S = self.P.shape[1]
         P, R = self.P.reshape(-1, 3), self.R.reshape(-1, 3, 3)
         at = idx * S + runs.j[:, None, None]
-        ok &= ~self.missing.reshape(-1)[at]
+        ok &= ~np.take(self.missing, at)
         parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
         at_p = idx * S + parent[:, None, None]
         ok &= ~local[:, None, None] | np.isfinite(P[at_p, 0])
         ok = np.logical_and.accumulate(ok, axis=2)
         ok[:, 1, 0] = True  # an open run's end sample is a stand-in (never used as data)
-        at, at_p = np.where(ok, at, at[:, :, :1]), np.where(ok, at_p, at_p[:, :, :1])
+        idx = np.where(ok, idx, idx[:, :, :1]) * S
+        at, at_p = idx + runs.j[:, None, None], idx + parent[:, None, None]
         # np.take: the same gather as P[at], at a third of the cost on these small arrays
         Pc, Rc = np.take(P, at, axis=0), np.take(R, at, axis=0)
         W = Pc
@@ -327,7 +328,7 @@ class _Work:
         steps = (runs.end - runs.start).astype(np.float64)
         t = (runs.frames - runs.start[:, None]) / steps[:, None]
         ends = at_p[:, :, 0]
-        trusted = ~self.missing.reshape(-1)[ends]
+        trusted = ~np.take(self.missing, ends)
         return GapSamples(Pc, W, Rc, ok, local, trusted, steps, t)
 
     def store(

@@ -250,7 +250,8 @@ class Twist:
         """(G, T, 3, 3) for twist angles (G, T) about d0 and directions d (G, T, 3).
 
         The across axis, twisted about d0, is carried to each d by the smallest rotation from d0
-        (Rodrigues on the vector: y + v x y + v x (v x y) / (1 + c), v = d0 x d, c = d0 . d);
+        (Rodrigues on the vector, y - (d . y) (d0 + d) / (1 + c) for y perpendicular to d0,
+        c = d0 . d);
         the frame is then [d, y, d x y], and the sensor's rotation in that frame is B."""
         c, s = np.cos(angle)[..., None], np.sin(angle)[..., None]
         y = c * self.F0[:, None, :, 1] + s * self.F0[:, None, :, 2]
@@ -260,10 +261,13 @@ class Twist:
             S = min_rotation(np.broadcast_to(d0, d.shape), d, self.normal[:, None])
             y = (S @ y[..., None])[..., 0]
         else:
-            v = cross(d0, d)
-            vy = cross(v, y)
-            y = y + vy + cross(v, vy) / (1 + cos_turn)[..., None]
-        F = np.stack([d, y, cross(d, y)], axis=-1)
+            # Rodrigues y + v x y + v x (v x y) / (1 + c) with v = d0 x d reduces, for y
+            # perpendicular to d0, to y - (d . y) (d0 + d) / (1 + c): no cross products
+            y = y - (dot(d, y) / (1 + cos_turn))[..., None] * (d0 + d)
+        F = np.empty((*d.shape, 3))  # columns d, y, d x y (np.stack costs more)
+        F[..., 0] = d
+        F[..., 1] = y
+        F[..., 2] = cross(d, y)
         if self.residual is None:
             return times_shared(F, self.B0)
         return np.asarray(
