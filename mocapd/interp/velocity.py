@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-AUTO_CANDIDATES = ((2, 2), (4, 1), (8, 1))
+AUTO_CANDIDATES = ((2, 2), (4, 2), (4, 1), (8, 1))
 """(window, degree) candidates of ``velocity_degree="auto"``, in order of preference on ties."""
 _SCORE_SHIFTS = (1, 2, 3, 4)
 
