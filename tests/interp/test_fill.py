@@ -353,3 +353,35 @@ def test_whole_deep_tree_missing_at_once_is_connected_down_every_chain(
     for child, parent in _bones(m):
         L = _lengths(m.positions[:1], child, parent)[0]
         np.testing.assert_allclose(_lengths(r.positions[20:50], child, parent), L, rtol=1e-9)
+
+
+@pytest.mark.parametrize("n", [15, 30])
+def test_aimed_children_keep_length_and_sensor_on_the_segment(n: int) -> None:
+    # elbow and wrist missing together for a long gap: the wrist is world-anchored and aims at
+    # its own position curve; its length stays exact and its sensor axis Ax (along the
+    # segment in this motion) turns with the segment
+    miss = np.zeros(ARM.positions.shape[:2], bool)
+    miss[100 : 100 + n, 1:3] = True
+    r = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON)
+    plain = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(aim_frames=None))
+    gap = slice(100, 100 + n)
+    assert r.filled[gap, 1:3].all()
+    assert np.abs(r.positions[gap, 2] - plain.positions[gap, 2]).max() > 1e-6  # aimed
+    np.testing.assert_allclose(r.positions[gap, 1], plain.positions[gap, 1], atol=1e-12)
+    L = _lengths(ARM.positions[:1], 2, 1)[0]
+    np.testing.assert_allclose(_lengths(r.positions[gap], 2, 1), L, rtol=1e-9)
+    segment = (r.positions[gap, 2] - r.positions[gap, 1]) / L
+    np.testing.assert_allclose(r.rotations[gap, 2, :, 0], segment, atol=1e-9)
+    Rg = r.rotations[gap, 2]
+    np.testing.assert_allclose(
+        Rg @ np.swapaxes(Rg, -1, -2), np.broadcast_to(np.eye(3), Rg.shape), atol=1e-12
+    )
+
+
+def test_short_gaps_are_not_aimed() -> None:
+    miss = np.zeros(ARM.positions.shape[:2], bool)
+    miss[100:110, 1:3] = True  # 10 frames: half of aim_frames, weight 0
+    r = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON)
+    plain = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(aim_frames=None))
+    np.testing.assert_array_equal(r.positions, plain.positions)
+    np.testing.assert_array_equal(r.rotations, plain.rotations)

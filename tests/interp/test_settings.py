@@ -57,6 +57,9 @@ def test_from_mapping_reads_a_config_section() -> None:
         ({"lookahead_frames": -1}, "lookahead_frames: -1"),
         ({"velocity_degree": 3}, "velocity_degree: 3 is not 'auto', 1 or 2"),
         ({"max_gap_frames": 0}, "max_gap_frames: 0"),
+        ({"aim_frames": 1}, "aim_frames: 1 is not an integer >= 2 or null"),
+        ({"aim_frames": 20.0}, "aim_frames: 20.0 is not"),
+        ({"aim_frames": True}, "aim_frames: True is not"),
     ],
 )
 def test_from_mapping_names_key_and_problem(mapping: dict[str, object], message: str) -> None:
@@ -116,3 +119,10 @@ def test_skeleton_errors(stations: list[int], parents: dict[int, int], message: 
     with pytest.raises(SkeletonError, match=message):
         Skeleton.from_parents(stations, parents)
     assert issubclass(SkeletonError, ValueError)
+
+
+def test_aim_weight_ramps_from_half_to_full_aim_frames() -> None:
+    n = np.array([2, 10, 15, 20, 40])
+    np.testing.assert_allclose(FillSettings().aim_weight(n), [0, 0, 0.5, 1, 1])
+    np.testing.assert_allclose(FillSettings(aim_frames=None).aim_weight(n), 0.0)
+    assert FillSettings.from_mapping({"aim_frames": None}).aim_frames is None
