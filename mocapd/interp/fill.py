@@ -145,9 +145,10 @@ def _context(before: int, after: int) -> tuple[IntArray, BoolArray]:
 
 @dataclass(frozen=True)
 class _Runs:
-    """G runs of missing frames: station index ``j``, the measured frames ``start`` before and
-    ``end`` after (``end`` = F for an open run), and the gap frames (G, T) padded by repeating
-    the last one (``real`` marks the real ones)."""
+    """G runs of missing frames, ordered by the depth of their station (roots first): station
+    index ``j``, the measured frames ``start`` before and ``end`` after (``end`` = F for an open
+    run), and the gap frames (G, T) padded by repeating the last one (``real`` marks the real
+    ones)."""
 
     j: IntArray
     start: IntArray
@@ -193,18 +194,8 @@ class _Aim:
         flat = got.vec.reshape(-1, 3)
         length = np.sqrt(dot(flat, flat))[:, None]
         along = got.direction.reshape(-1, 3)
-        return cls(got, got.free.reshape(-1, 3), np.repeat(w, T)[:, None], along, length, along)
-
-    def ordered(self, order: IntArray) -> _Aim:
-        """The same entries in the order ``order`` (with a fresh ``direction``)."""
-        along = np.take(self.along, order, axis=0)
-        return _Aim(
-            self.got,
-            np.take(self.free, order, axis=0),
-            np.take(self.w, order, axis=0),
-            along,
-            np.take(self.length, order, axis=0),
-            along.copy(),
+        return cls(
+            got, got.free.reshape(-1, 3), np.repeat(w, T)[:, None], along, length, along.copy()
         )
 
     def offset(self, lo: int, hi: int, v: FloatArray, Pp: FloatArray) -> FloatArray:
@@ -266,6 +257,9 @@ class _Work:
         keep = (start >= 0) & ((end < F) if closed else (end == F))
         if settings.max_gap_frames is not None:
             keep &= end - start - 1 <= settings.max_gap_frames
+        # parents' runs first (by the depth of the station): the order the connection needs
+        keep = np.flatnonzero(keep)
+        keep = keep[np.argsort(self.skeleton.depth[j[keep]], kind="stable")]
         j, start, end = j[keep], start[keep], end[keep]
         n = end - start - 1
         k = np.arange(int(n.max(initial=1)))
@@ -364,16 +358,16 @@ class _Work:
 
     def _links(
         self, runs: _Runs, at: IntArray, local: BoolArray
-    ) -> tuple[IntArray, IntArray, list[int], IntArray, FloatArray]:
-        """How the N = G x T entries read their parents' poses: the order in which they can be
-        connected (``order``, its inverse ``rank``; ``cuts`` bound the slices of that order
-        that one pass each connects), each entry's row ``src`` (in that order) in the position
-        table (this batch's own entries in that order, then the parents' positions from the
-        data, then the origin for roots), and that table with its data rows (``table``,
-        (2N + 1, 3)).
+    ) -> tuple[list[int], IntArray, FloatArray]:
+        """How the N = G x T entries read their parents' positions: each entry's row ``src``
+        in a table (``table``, (2N + 1, 3)) of this batch's own entries, then the parents'
+        positions in the data (measured or filled by an earlier batch), then the origin (for
+        roots); ``cuts`` bound the slices of entries that one pass each connects.
 
-        Those whose parent is not in this batch come first, then the others by the depth of
-        their station, so a handful of array operations per tree depth connects them all."""
+        The runs come ordered by the depth of their station, so an entry whose parent is in
+        this batch comes after it, in an earlier slice when each slice holds one depth: a
+        handful of array operations per tree depth connects them all (one slice when no entry
+        reads another)."""
         G, T = at.shape
         N = G * T
         S = self.P.shape[1]
@@ -383,17 +377,15 @@ class _Work:
         slot[at.reshape(-1)] = np.arange(N)
         loc = np.repeat(local, T)
         link = np.where(loc, np.take(slot, at_p), -1)  # the parent's entry in this batch
-        depth = np.where(link >= 0, self.skeleton.depth[np.repeat(runs.j, T)], -1)
-        order = np.argsort(depth, kind="stable")
-        rank = np.empty(N, np.intp)
-        rank[order] = np.arange(N)
-        cuts = [0, *(np.flatnonzero(np.diff(np.take(depth, order))) + 1).tolist(), N]
-        src = np.where(link >= 0, np.take(rank, np.maximum(link, 0)), N + np.arange(N))
-        src = np.take(np.where(loc, src, 2 * N), order)
+        src = np.where(link >= 0, link, np.where(loc, N + np.arange(N), 2 * N))
+        cuts = [0, N]
+        if (link >= 0).any():
+            depth = self.skeleton.depth[runs.j]
+            cuts = [0, *((np.flatnonzero(np.diff(depth)) + 1) * T).tolist(), N]
         table = np.empty((2 * N + 1, 3))
         table[N : 2 * N] = np.take(self.P.reshape(-1, 3), at_p, axis=0)
         table[2 * N] = 0.0
-        return order, rank, cuts, src, table
+        return cuts, src, table
 
     def _parent_rotations(self, runs: _Runs) -> FloatArray:
         """(N, 3, 3) the parents' rotations in the data at each entry's frame."""
@@ -417,11 +409,10 @@ class _Work:
         :meth:`_links`; the rotation table ends with the identity, for roots and the rotation
         of world-anchored entries)."""
         N = at.size
-        order, rank, cuts, src, table_p = self._links(runs, at, local)
-        vec, rot = np.take(vec, order, axis=0), np.take(rot, order, axis=0)
+        cuts, src, table_p = self._links(runs, at, local)
         turned = bool(oriented.any())
         if turned:
-            src_r = np.where(np.take(np.repeat(oriented, at.shape[1]), order), src, 2 * N)
+            src_r = np.where(np.repeat(oriented, at.shape[1]), src, 2 * N)
             table_r = np.empty((2 * N + 1, 3, 3))
             table_r[N : 2 * N] = self._parent_rotations(runs)
             table_r[2 * N] = np.eye(3)
@@ -433,8 +424,7 @@ class _Work:
                 v = (Rp @ v[..., None])[..., 0]
                 table_r[lo:hi] = Rp @ rot[lo:hi]
             table_p[lo:hi] = Pp + v
-        orient = table_r[:N] if turned else rot
-        return np.take(table_p, rank, axis=0), np.take(orient, rank, axis=0)
+        return table_p[:N], table_r[:N] if turned else rot
 
     def _connect_aimed(
         self,
@@ -451,18 +441,15 @@ class _Work:
         connected first (aimed entries turned towards their curves from their parents'
         connected positions), then the rotations are made along the final directions."""
         G, T = at.shape
-        order, rank, cuts, src, table_p = self._links(runs, at, local)
+        cuts, src, table_p = self._links(runs, at, local)
         turn = np.repeat(oriented, T)[:, None]
         Rp = self._parent_rotations(runs) if oriented.any() else None
         if Rp is not None:
             vec = np.where(turn, (Rp @ vec[..., None])[..., 0], vec)
-        vec = np.take(vec, order, axis=0)
-        ordered = aim.ordered(order)
         for lo, hi in itertools.pairwise(cuts):
             Pp = np.take(table_p, src[lo:hi], axis=0)
-            table_p[lo:hi] = Pp + ordered.offset(lo, hi, vec[lo:hi], Pp)
-        direction = np.take(ordered.direction, rank, axis=0).reshape(G, T, 3)
-        rot = aim.got.rotations(direction).reshape(G * T, 3, 3)
+            table_p[lo:hi] = Pp + aim.offset(lo, hi, vec[lo:hi], Pp)
+        rot = aim.got.rotations(aim.direction.reshape(G, T, 3)).reshape(G * T, 3, 3)
         if Rp is not None:
             rot = np.where(turn[..., None], Rp @ rot, rot)
-        return np.take(table_p, rank, axis=0), rot
+        return table_p[: G * T], rot
