@@ -313,6 +313,7 @@ def summary_table(scores: dict[tuple[str, int, str], Score], metric: int, title:
 
 SWEEP: dict[str, FillSettings] = {
     "default": FillSettings(),
+    "aim_frames=null": FillSettings(aim_frames=None),
     "anchor_frame=parent (paper)": FillSettings(anchor_frame="parent"),
     "paper: quadratic, 1-frame tangents": FillSettings(
         curve="quadratic", twist_curve="quadratic", context_frames=1, velocity_degree=1
