@@ -1,7 +1,8 @@
 """Rational Bézier evaluators of the paper (eq. 1-4), vectorised over gaps and parameters.
 
 Shapes: G gaps (segments) at once, T parameter values per gap, D dimensions. Control points
-are (G, D), weights (G,) or (G, 4), parameters ``t`` (G, T) in [0, 1]; results (G, T, D).
+are (G, D), weights (G,) or (G, 4) (or (1, 4), shared by all gaps), parameters ``t`` (G, T) in
+[0, 1]; results (G, T, D).
 """
 
 from __future__ import annotations

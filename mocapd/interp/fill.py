@@ -293,7 +293,9 @@ class _Work:
         gap and, for local runs, with a parent pose; invalid samples repeat the end sample."""
         F = self.P.shape[0]
         offsets, wanted = _context(settings.context_frames, settings.after_frames)
-        idx = np.stack([runs.start, runs.end], axis=1)[:, :, None] + offsets  # (G, 2, K+1)
+        edge = np.empty((len(runs.j), 2, 1), np.intp)  # start and end frame of each run
+        edge[:, 0, 0], edge[:, 1, 0] = runs.start, runs.end
+        idx = edge + offsets  # (G, 2, K+1)
         ok = (idx >= 0) & (idx < F) & wanted
         idx = np.maximum(np.minimum(idx, F - 1), 0)
         S = self.P.shape[1]

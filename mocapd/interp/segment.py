@@ -70,7 +70,7 @@ class Velocities:
 def velocities(Y: FloatArray, valid: BoolArray, settings: FillSettings) -> Velocities:
     """Velocities of the channels Y (G, 2, K+1, 6) at both ends of each gap (forward time)."""
     G, _, K1, D = Y.shape
-    direction = np.broadcast_to(_SIDE_SIGN, (G, 2)).reshape(-1)
+    direction = np.repeat(_SIDE_SIGN[None], G, axis=0).reshape(-1)  # broadcast_to is slower
     context = max(settings.context_frames, settings.after_frames)
     fits = candidates(context, settings.velocity_degree)
     v, known = end_velocities(
@@ -113,7 +113,9 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     frame = gap_frame(d0, d1, (d0 - d[:, 0, 1]) + (d[:, 1, 1] - d1))
     tp = to_spherical(d, frame)
     psi = tp[:, 1, 0, 1].copy()  # the end direction's angle from the start (0..180 degrees)
-    unwrap_phi(tp, np.stack([np.zeros(G), psi], axis=1)[:, :, None])
+    ref = np.zeros((G, 2, 1))  # phi of the start (0) and end (psi) directions
+    ref[:, 1, 0] = psi
+    unwrap_phi(tp, ref)
     # twist samples: rotation since the end frame, about the end's direction (d0 or d1)
     sides = s.A.reshape(2 * G, *s.A.shape[2:])  # each side against its end rotation
     since_end = times_shared(sides, np.swapaxes(sides[:, 0], -1, -2)).reshape(s.A.shape)
@@ -124,14 +126,15 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     tw = Twist.start(s.A[:, 0, 0], s.A[:, 1, 0], d0, d1, frame.pole)
     # a turn of more than 180 degrees in the gap: the short way round contradicts the measured
     # velocities; the cubic then goes the long way (angles one full turn apart)
-    phi_end, total = _way_round(
-        np.stack([psi, tw.total], axis=1), vel.v[:, :, 1:3], s.steps[:, None], both[:, None]
-    ).T
+    short = np.empty((G, 2))
+    short[:, 0], short[:, 1] = psi, tw.total
+    phi_end, total = _way_round(short, vel.v[:, :, 1:3], s.steps[:, None], both[:, None]).T
     tp[:, 1, :, 1] += (phi_end - psi)[:, None]
     # one eq.-4 batch for the cubic channels: (theta, phi), twist angle, free position
-    ends = np.concatenate(
-        [tp[:, :, 0], np.stack([np.zeros(G), total], 1)[..., None], s.W[:, :, 0]], axis=-1
-    )  # (G, 2, 6)
+    ends = np.empty((G, 2, 6))
+    ends[..., :2] = tp[:, :, 0]
+    ends[:, 0, 2], ends[:, 1, 2] = 0.0, total
+    ends[..., 3:] = s.W[:, :, 0]
     secant = (ends[:, 1] - ends[:, 0]) / s.steps[:, None]
     ends_vel = np.where(vel.known[..., None], vel.v, secant[:, None])
     curves = cubic_curve(
@@ -186,7 +189,7 @@ def cubic_curve(
 ) -> FloatArray:
     """Eq. 4 from end points and per-frame end velocities (G, D): P1 = P0 + a v0, P2 = P3 - a v3."""
     a0, a3 = settings.control_distances(steps)
-    w = np.broadcast_to(settings.cubic_weights(), (p0.shape[0], 4))
+    w = settings.cubic_weights()[None]  # (1, 4): broadcasts against the G gaps
     return rational_cubic(p0, p0 + a0[:, None] * v0, p3 - a3[:, None] * v3, p3, w, t)
 
 
@@ -230,17 +233,24 @@ class Twist:
     def start(
         cls, A0: FloatArray, A1: FloatArray, d0: FloatArray, d1: FloatArray, normal: FloatArray
     ) -> Twist:
-        A1a = min_rotation(d1, d0, normal) @ A1
-        g = np.arange(A0.shape[0])
+        G = A0.shape[0]
+        # arrays filled in place below: np.stack costs more than the arithmetic here
+        ends = np.empty((G, 2, 3, 3))
+        ends[:, 0] = A0
+        ends[:, 1] = min_rotation(d1, d0, normal) @ A1  # A1 aligned: its direction is d0
+        g = np.arange(G)
         col = np.argmin(np.abs(np.einsum("gij,gi->gj", A0, d0)), axis=-1)
-        y0, y1 = _across(np.stack([A0[g, :, col], A1a[g, :, col]], axis=1), d0).transpose(1, 0, 2)
+        y0, y1 = _across(ends[g, :, :, col], d0).transpose(1, 0, 2)
         z0 = cross(d0, y0)
-        F0 = np.stack([d0, y0, z0], axis=-1)
         total = np.arctan2(dot(y1, z0), dot(y1, y0))
         # both ends in their frames: F0 at the start, F0 turned by the total twist at the end
         c, s = np.cos(total)[:, None], np.sin(total)[:, None]
-        frames = np.stack([F0, np.stack([d0, c * y0 + s * z0, c * z0 - s * y0], axis=-1)], 1)
-        B = np.swapaxes(frames, -1, -2) @ np.stack([A0, A1a], 1)
+        frames = np.empty((G, 2, 3, 3))
+        frames[..., 0] = d0[:, None]
+        frames[:, 0, :, 1], frames[:, 0, :, 2] = y0, z0
+        frames[:, 1, :, 1], frames[:, 1, :, 2] = c * y0 + s * z0, c * z0 - s * y0
+        F0 = frames[:, 0]
+        B = np.swapaxes(frames, -1, -2) @ ends
         B0, B1 = B[:, 0], B[:, 1]
         residual = rotation_log(B1 @ np.swapaxes(B0, -1, -2))
         rigid = np.abs(residual).max(initial=0.0) < 1e-12
