@@ -109,6 +109,10 @@ def rational_cubic(
     """Eq. 4: B(t) = sum_i w_i b_i(t) P_i / sum_i w_i b_i(t), b_i the cubic Bernstein basis."""
     tau = 1 - t
     tt, ttau = t * t, tau * tau
-    b = np.stack([ttau * tau, 3 * t * ttau, 3 * tt * tau, tt * t], axis=-1)  # (G, T, 4)
-    num = b @ (w[:, :, None] * np.stack([P0, P1, P2, P3], axis=1))  # (G, T, D)
+    b = np.empty((*t.shape, 4))  # (G, T, 4), filled in place (np.stack costs more)
+    b[..., 0], b[..., 1] = ttau * tau, 3 * t * ttau
+    b[..., 2], b[..., 3] = 3 * tt * tau, tt * t
+    P = np.empty((P0.shape[0], 4, P0.shape[-1]))
+    P[:, 0], P[:, 1], P[:, 2], P[:, 3] = P0, P1, P2, P3
+    num = b @ (w[:, :, None] * P)  # (G, T, D)
     return np.asarray(num / (b @ w[:, :, None]), dtype=np.float64)

@@ -250,7 +250,7 @@ class _Work:
         F = self.missing.shape[0]
         padded = np.zeros((self.missing.shape[1], F + 2), np.int8)  # np.pad costs 10x more
         padded[:, 1:-1] = self.missing.T
-        edges = np.diff(padded, axis=1)
+        edges = padded[:, 1:] - padded[:, :-1]  # np.diff, without its Python-level wrapper
         j, first = np.nonzero(edges == 1)
         _, end = np.nonzero(edges == -1)
         start = first - 1

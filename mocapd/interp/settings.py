@@ -89,7 +89,7 @@ class FillSettings:
         if self.aim_frames is None:
             return np.zeros(n.shape)
         half = self.aim_frames / 2
-        return np.asarray(np.clip((n - half) / half, 0.0, 1.0), dtype=np.float64)
+        return np.asarray(np.minimum(np.maximum((n - half) / half, 0.0), 1.0), dtype=np.float64)
 
     def cubic_weights(self) -> FloatArray:
         """(4,) the weights w0..w3 in use."""
