@@ -118,7 +118,7 @@ def _fill(
 
 
 def _predict(s: GapSamples, runs: _Runs, settings: FillSettings) -> tuple[FloatArray, FloatArray]:
-    rel = rotation_log(s.A[:, 0] @ np.swapaxes(s.A[:, 0, :1], -1, -2))
+    rel = rotation_log(s.A[:, 0] @ s.A[:, 0, :1].swapaxes(-1, -2))
     Y = np.concatenate([rel, s.V[:, 0]], axis=-1)
     fits = candidates(settings.context_frames, settings.velocity_degree)
     v, _ = end_velocities(
@@ -194,9 +194,7 @@ class _Aim:
         flat = got.vec.reshape(-1, 3)
         length = np.sqrt(dot(flat, flat))[:, None]
         along = got.direction.reshape(-1, 3)
-        return cls(
-            got, got.free.reshape(-1, 3), np.repeat(w, T)[:, None], along, length, along.copy()
-        )
+        return cls(got, got.free.reshape(-1, 3), w.repeat(T)[:, None], along, length, along.copy())
 
     def offset(self, lo: int, hi: int, v: FloatArray, Pp: FloatArray) -> FloatArray:
         """The offsets (hi - lo, 3) of the entries lo:hi from their parents' positions ``Pp``:
@@ -258,7 +256,7 @@ class _Work:
         if settings.max_gap_frames is not None:
             keep &= end - start - 1 <= settings.max_gap_frames
         # parents' runs first (by the depth of the station): the order the connection needs
-        keep = np.flatnonzero(keep)
+        keep = keep.nonzero()[0]
         keep = keep[np.argsort(self.skeleton.depth[j[keep]], kind="stable")]
         j, start, end = j[keep], start[keep], end[keep]
         n = end - start - 1
@@ -301,7 +299,7 @@ class _Work:
         S = self.P.shape[1]
         P, R = self.P.reshape(-1, 3), self.R.reshape(-1, 3, 3)
         at = idx * S + runs.j[:, None, None]
-        ok &= ~np.take(self.missing, at)
+        ok &= ~self.missing.take(at)
         parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
         at_p = idx * S + parent[:, None, None]
         ok &= ~local[:, None, None] | np.isfinite(P[at_p, 0])
@@ -309,22 +307,22 @@ class _Work:
         ok[:, 1, 0] = True  # an open run's end sample is a stand-in (never used as data)
         idx = np.where(ok, idx, idx[:, :, :1]) * S
         at, at_p = idx + runs.j[:, None, None], idx + parent[:, None, None]
-        # np.take: the same gather as P[at], at a third of the cost on these small arrays
-        Pc, Rc = np.take(P, at, axis=0), np.take(R, at, axis=0)
+        # take: the same gather as P[at], at a third of the cost on these small arrays
+        Pc, Rc = P.take(at, axis=0), R.take(at, axis=0)
         W = Pc
         if local.any():
-            Pc = Pc - np.where(local[:, None, None, None], np.take(P, at_p, axis=0), 0.0)
+            Pc = Pc - np.where(local[:, None, None, None], P.take(at_p, axis=0), 0.0)
             if oriented.any():  # world-anchored runs keep the transmitter's axes
-                Rp = np.take(R, at_p, axis=0)
+                Rp = R.take(at_p, axis=0)
                 if not oriented.all():
                     Rp = np.where(oriented[:, None, None, None, None], Rp, np.eye(3))
-                RpT = np.swapaxes(Rp, -1, -2)
+                RpT = Rp.swapaxes(-1, -2)
                 Pc = (RpT @ Pc[..., None])[..., 0]
                 Rc = RpT @ Rc
         steps = (runs.end - runs.start).astype(np.float64)
         t = (runs.frames - runs.start[:, None]) / steps[:, None]
         ends = at_p[:, :, 0]
-        trusted = ~np.take(self.missing, ends)
+        trusted = ~self.missing.take(ends)
         return GapSamples(Pc, W, Rc, ok, local, trusted, steps, t)
 
     def store(
@@ -352,10 +350,10 @@ class _Work:
             orient = rot.reshape(-1, 3, 3)
             if local.any():
                 pos, orient = self._connect(runs, at, pos, orient, local, oriented)
-        good = np.flatnonzero(runs.real.reshape(-1) & np.isfinite(pos[:, 0] + orient[:, 0, 0]))
-        at = np.take(at, good)
-        P[at] = np.take(pos, good, axis=0)
-        R[at] = np.take(orient, good, axis=0)
+        good = (runs.real.reshape(-1) & np.isfinite(pos[:, 0] + orient[:, 0, 0])).nonzero()[0]
+        at = at.take(good)
+        P[at] = pos.take(good, axis=0)
+        R[at] = orient.take(good, axis=0)
         filled[at] = True
 
     def _links(
@@ -377,15 +375,15 @@ class _Work:
         at_p = (runs.frames * S + parent[:, None]).reshape(-1)
         slot = np.full(self.missing.size, -1)
         slot[at.reshape(-1)] = np.arange(N)
-        loc = np.repeat(local, T)
-        link = np.where(loc, np.take(slot, at_p), -1)  # the parent's entry in this batch
+        loc = local.repeat(T)
+        link = np.where(loc, slot.take(at_p), -1)  # the parent's entry in this batch
         src = np.where(link >= 0, link, np.where(loc, N + np.arange(N), 2 * N))
         cuts = [0, N]
         if (link >= 0).any():
             depth = self.skeleton.depth[runs.j]
-            cuts = [0, *((np.flatnonzero(np.diff(depth)) + 1) * T).tolist(), N]
+            cuts = [0, *((((depth[1:] - depth[:-1]) != 0).nonzero()[0] + 1) * T).tolist(), N]
         table = np.empty((2 * N + 1, 3))
-        table[N : 2 * N] = np.take(self.P.reshape(-1, 3), at_p, axis=0)
+        table[N : 2 * N] = self.P.reshape(-1, 3).take(at_p, axis=0)
         table[2 * N] = 0.0
         return cuts, src, table
 
@@ -394,7 +392,7 @@ class _Work:
         S = self.P.shape[1]
         parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
         at_p = (runs.frames * S + parent[:, None]).reshape(-1)
-        return np.asarray(np.take(self.R.reshape(-1, 3, 3), at_p, axis=0), dtype=np.float64)
+        return np.asarray(self.R.reshape(-1, 3, 3).take(at_p, axis=0), dtype=np.float64)
 
     def _connect(
         self,
@@ -414,15 +412,15 @@ class _Work:
         cuts, src, table_p = self._links(runs, at, local)
         turned = bool(oriented.any())
         if turned:
-            src_r = np.where(np.repeat(oriented, at.shape[1]), src, 2 * N)
+            src_r = np.where(oriented.repeat(at.shape[1]), src, 2 * N)
             table_r = np.empty((2 * N + 1, 3, 3))
             table_r[N : 2 * N] = self._parent_rotations(runs)
             table_r[2 * N] = np.eye(3)
         for lo, hi in itertools.pairwise(cuts):
-            Pp = np.take(table_p, src[lo:hi], axis=0)
+            Pp = table_p.take(src[lo:hi], axis=0)
             v = vec[lo:hi]
             if turned:
-                Rp = np.take(table_r, src_r[lo:hi], axis=0)
+                Rp = table_r.take(src_r[lo:hi], axis=0)
                 v = (Rp @ v[..., None])[..., 0]
                 table_r[lo:hi] = Rp @ rot[lo:hi]
             table_p[lo:hi] = Pp + v
@@ -444,12 +442,12 @@ class _Work:
         connected positions), then the rotations are made along the final directions."""
         G, T = at.shape
         cuts, src, table_p = self._links(runs, at, local)
-        turn = np.repeat(oriented, T)[:, None]
+        turn = oriented.repeat(T)[:, None]
         Rp = self._parent_rotations(runs) if oriented.any() else None
         if Rp is not None:
             vec = np.where(turn, (Rp @ vec[..., None])[..., 0], vec)
         for lo, hi in itertools.pairwise(cuts):
-            Pp = np.take(table_p, src[lo:hi], axis=0)
+            Pp = table_p.take(src[lo:hi], axis=0)
             table_p[lo:hi] = Pp + aim.offset(lo, hi, vec[lo:hi], Pp)
         rot = aim.got.rotations(aim.direction.reshape(G, T, 3)).reshape(G * T, 3, 3)
         if Rp is not None:

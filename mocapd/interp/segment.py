@@ -70,7 +70,7 @@ class Velocities:
 def velocities(Y: FloatArray, valid: BoolArray, settings: FillSettings) -> Velocities:
     """Velocities of the channels Y (G, 2, K+1, 6) at both ends of each gap (forward time)."""
     G, _, K1, D = Y.shape
-    direction = np.repeat(_SIDE_SIGN[None], G, axis=0).reshape(-1)  # broadcast_to is slower
+    direction = _SIDE_SIGN[None].repeat(G, axis=0).reshape(-1)  # broadcast_to is slower
     context = max(settings.context_frames, settings.after_frames)
     fits = candidates(context, settings.velocity_degree)
     v, known = end_velocities(
@@ -118,7 +118,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     unwrap_phi(tp, ref)
     # twist samples: rotation since the end frame, about the end's direction (d0 or d1)
     sides = s.A.reshape(2 * G, *s.A.shape[2:])  # each side against its end rotation
-    since_end = times_shared(sides, np.swapaxes(sides[:, 0], -1, -2)).reshape(s.A.shape)
+    since_end = times_shared(sides, sides[:, 0].swapaxes(-1, -2)).reshape(s.A.shape)
     rel = rotation_log(since_end)
     twist = dot(rel, d[:, :, :1])[..., None]
     vel = velocities(np.concatenate([tp, twist, s.W], axis=-1), s.valid, settings)
@@ -239,7 +239,7 @@ class Twist:
         ends[:, 0] = A0
         ends[:, 1] = min_rotation(d1, d0, normal) @ A1  # A1 aligned: its direction is d0
         g = np.arange(G)
-        col = np.argmin(np.abs(np.einsum("gij,gi->gj", A0, d0)), axis=-1)
+        col = np.abs(np.einsum("gij,gi->gj", A0, d0)).argmin(axis=-1)
         y0, y1 = _across(ends[g, :, :, col], d0).transpose(1, 0, 2)
         z0 = cross(d0, y0)
         total = np.arctan2(dot(y1, z0), dot(y1, y0))
@@ -250,9 +250,9 @@ class Twist:
         frames[:, 0, :, 1], frames[:, 0, :, 2] = y0, z0
         frames[:, 1, :, 1], frames[:, 1, :, 2] = c * y0 + s * z0, c * z0 - s * y0
         F0 = frames[:, 0]
-        B = np.swapaxes(frames, -1, -2) @ ends
+        B = frames.swapaxes(-1, -2) @ ends
         B0, B1 = B[:, 0], B[:, 1]
-        residual = rotation_log(B1 @ np.swapaxes(B0, -1, -2))
+        residual = rotation_log(B1 @ B0.swapaxes(-1, -2))
         rigid = np.abs(residual).max(initial=0.0) < 1e-12
         return cls(F0, B0, None if rigid else residual, total, d0, normal)
 

@@ -162,11 +162,11 @@ def end_velocities(
     gerr = ((miss * miss) @ _members(groups, len(_SCORE_SHIFTS))) / bank.scored[count][..., None]
     gerr = np.where(bank.scorable[count][..., None], gerr, np.inf)  # (R, C, n_groups)
     best = np.where(
-        bank.any_scorable[count][:, None], np.argmin(gerr, axis=1), bank.first_ok[count][:, None]
+        bank.any_scorable[count][:, None], gerr.argmin(axis=1), bank.first_ok[count][:, None]
     )
     choice = np.repeat(best, groups, axis=1)  # (R, D)
     # out[r, choice[r, d], d] as one flat gather (take_along_axis builds index grids in Python)
     D = out.shape[2]
     flat = (rows[:, None] * out.shape[1] + choice) * D + np.arange(D)
-    v = np.take(out, flat) * direction[:, None]
+    v = out.take(flat) * direction[:, None]
     return np.where(known[:, None], v, 0.0), known
