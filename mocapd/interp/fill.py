@@ -239,7 +239,7 @@ class _Work:
         # copies with the missing entries blanked (the caller's arrays are never written)
         P = np.where(miss[..., None], np.nan, P)
         R = np.where(miss[..., None, None], np.nan, R)
-        return cls(P, R, miss, np.zeros_like(miss), skeleton)
+        return cls(P, R, miss, np.zeros(miss.shape, bool), skeleton)
 
     def result(self) -> FillResult:
         return FillResult(self.P, self.R, self.filled)
@@ -257,7 +257,7 @@ class _Work:
             keep &= end - start - 1 <= settings.max_gap_frames
         # parents' runs first (by the depth of the station): the order the connection needs
         keep = keep.nonzero()[0]
-        keep = keep[np.argsort(self.skeleton.depth[j[keep]], kind="stable")]
+        keep = keep[self.skeleton.depth[j[keep]].argsort(kind="stable")]
         j, start, end = j[keep], start[keep], end[keep]
         n = end - start - 1
         k = np.arange(int(n.max(initial=1)))
@@ -373,7 +373,8 @@ class _Work:
         S = self.P.shape[1]
         parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
         at_p = (runs.frames * S + parent[:, None]).reshape(-1)
-        slot = np.full(self.missing.size, -1)
+        slot = np.empty(self.missing.size, np.intp)
+        slot.fill(-1)
         slot[at.reshape(-1)] = np.arange(N)
         loc = local.repeat(T)
         link = np.where(loc, slot.take(at_p), -1)  # the parent's entry in this batch
