@@ -12,14 +12,21 @@ and then the skeleton is worked level by level.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
 
-from mocapd.interp.rotations import rotation_exp, rotation_log, times_shared
-from mocapd.interp.segment import GapSamples, interpolate
+from mocapd.interp.rotations import (
+    dot,
+    rotation_exp,
+    rotation_log,
+    times_shared,
+    unit,
+)
+from mocapd.interp.segment import GapSamples, Interpolated, interpolate
 from mocapd.interp.settings import FillSettings
 from mocapd.interp.skeleton import Skeleton
 from mocapd.interp.velocity import candidates, end_velocities
@@ -96,16 +103,22 @@ def _fill(
             local = work.parent_has_pose(batch, closed=closed)
             oriented = work.parent_oriented(batch, local, settings)
             samples = work.samples(batch, local, oriented, settings)
+            aim: _Aim | None = None
+            rot: FloatArray | None
             if closed:
-                vec, rot = interpolate(samples, settings)
+                got = interpolate(samples, settings)
+                vec = got.vec
+                aim = _Aim.of(batch, local, oriented, got, settings)
+                # aimed entries get their rotations once their direction is known
+                rot = got.rotations() if aim is None else None
             else:
                 vec, rot = _predict(samples, batch, settings)
-            work.store(batch, vec, rot, local, oriented)
+            work.store(batch, vec, rot, local, oriented, aim)
     return work.result()
 
 
 def _predict(s: GapSamples, runs: _Runs, settings: FillSettings) -> tuple[FloatArray, FloatArray]:
-    rel = rotation_log(s.A[:, 0] @ np.swapaxes(s.A[:, 0, :1], -1, -2))
+    rel = rotation_log(s.A[:, 0] @ s.A[:, 0, :1].swapaxes(-1, -2))
     Y = np.concatenate([rel, s.V[:, 0]], axis=-1)
     fits = candidates(settings.context_frames, settings.velocity_degree)
     v, _ = end_velocities(
@@ -132,9 +145,10 @@ def _context(before: int, after: int) -> tuple[IntArray, BoolArray]:
 
 @dataclass(frozen=True)
 class _Runs:
-    """G runs of missing frames: station index ``j``, the measured frames ``start`` before and
-    ``end`` after (``end`` = F for an open run), and the gap frames (G, T) padded by repeating
-    the last one (``real`` marks the real ones)."""
+    """G runs of missing frames, ordered by the depth of their station (roots first): station
+    index ``j``, the measured frames ``start`` before and ``end`` after (``end`` = F for an open
+    run), and the gap frames (G, T) padded by repeating the last one (``real`` marks the real
+    ones)."""
 
     j: IntArray
     start: IntArray
@@ -146,6 +160,56 @@ class _Runs:
         return _Runs(
             self.j[keep], self.start[keep], self.end[keep], self.frames[keep], self.real[keep]
         )
+
+
+@dataclass(frozen=True)
+class _Aim:
+    """Where world-anchored children of long gaps turn their segment: towards their own position
+    curve ``free`` (N, 3) (the station's world position on the Cartesian cubic, as a root's would
+    be filled), by the weight ``w`` (N, 1) (0 = the interpolated direction ``along``, 1 = fully
+    towards the curve; 0 for entries not aimed). See ``FillSettings.aim_frames``. ``offset``
+    records each entry's direction in ``direction``; the rotations are then made along it
+    (``got.rotations``), so the sensor stays on its segment as it was."""
+
+    got: Interpolated
+    free: FloatArray
+    w: FloatArray
+    along: FloatArray
+    length: FloatArray
+    direction: FloatArray
+
+    @classmethod
+    def of(
+        cls,
+        runs: _Runs,
+        local: BoolArray,
+        oriented: BoolArray,
+        got: Interpolated,
+        settings: FillSettings,
+    ) -> _Aim | None:
+        w = np.where(local & ~oriented, settings.aim_weight(runs.end - runs.start - 1), 0.0)
+        if not (w > 0).any():
+            return None
+        T = runs.frames.shape[1]
+        flat = got.vec.reshape(-1, 3)
+        length = np.sqrt(dot(flat, flat))[:, None]
+        along = got.direction.reshape(-1, 3)
+        return cls(got, got.free.reshape(-1, 3), w.repeat(T)[:, None], along, length, along.copy())
+
+    def offset(self, lo: int, hi: int, v: FloatArray, Pp: FloatArray) -> FloatArray:
+        """The offsets (hi - lo, 3) of the entries lo:hi from their parents' positions ``Pp``:
+        ``v`` for the entries not aimed, the others turned towards their curve."""
+        w = self.w[lo:hi]
+        if not (w > 0).any():
+            return v
+        along = self.along[lo:hi]
+        toward = unit(self.free[lo:hi] - Pp)
+        if (w < 1).any():
+            mixed = unit((1 - w) * along + w * toward)  # zero only if toward = -along
+            toward = np.where(dot(mixed, mixed)[:, None] > 0.5, mixed, along)
+        aimed = w > 0
+        self.direction[lo:hi] = np.where(aimed, toward, along)
+        return np.asarray(np.where(aimed, toward * self.length[lo:hi], v), dtype=np.float64)
 
 
 @dataclass
@@ -175,7 +239,7 @@ class _Work:
         # copies with the missing entries blanked (the caller's arrays are never written)
         P = np.where(miss[..., None], np.nan, P)
         R = np.where(miss[..., None, None], np.nan, R)
-        return cls(P, R, miss, np.zeros_like(miss), skeleton)
+        return cls(P, R, miss, np.zeros(miss.shape, bool), skeleton)
 
     def result(self) -> FillResult:
         return FillResult(self.P, self.R, self.filled)
@@ -184,13 +248,16 @@ class _Work:
         F = self.missing.shape[0]
         padded = np.zeros((self.missing.shape[1], F + 2), np.int8)  # np.pad costs 10x more
         padded[:, 1:-1] = self.missing.T
-        edges = np.diff(padded, axis=1)
+        edges = padded[:, 1:] - padded[:, :-1]  # np.diff, without its Python-level wrapper
         j, first = np.nonzero(edges == 1)
         _, end = np.nonzero(edges == -1)
         start = first - 1
         keep = (start >= 0) & ((end < F) if closed else (end == F))
         if settings.max_gap_frames is not None:
             keep &= end - start - 1 <= settings.max_gap_frames
+        # parents' runs first (by the depth of the station): the order the connection needs
+        keep = keep.nonzero()[0]
+        keep = keep[self.skeleton.depth[j[keep]].argsort(kind="stable")]
         j, start, end = j[keep], start[keep], end[keep]
         n = end - start - 1
         k = np.arange(int(n.max(initial=1)))
@@ -224,101 +291,166 @@ class _Work:
         gap and, for local runs, with a parent pose; invalid samples repeat the end sample."""
         F = self.P.shape[0]
         offsets, wanted = _context(settings.context_frames, settings.after_frames)
-        idx = np.stack([runs.start, runs.end], axis=1)[:, :, None] + offsets  # (G, 2, K+1)
+        edge = np.empty((len(runs.j), 2, 1), np.intp)  # start and end frame of each run
+        edge[:, 0, 0], edge[:, 1, 0] = runs.start, runs.end
+        idx = edge + offsets  # (G, 2, K+1)
         ok = (idx >= 0) & (idx < F) & wanted
-        idx = np.clip(idx, 0, F - 1)
+        idx = np.maximum(np.minimum(idx, F - 1), 0)
         S = self.P.shape[1]
         P, R = self.P.reshape(-1, 3), self.R.reshape(-1, 3, 3)
         at = idx * S + runs.j[:, None, None]
-        ok &= ~self.missing.reshape(-1)[at]
+        ok &= ~self.missing.take(at)
         parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
         at_p = idx * S + parent[:, None, None]
         ok &= ~local[:, None, None] | np.isfinite(P[at_p, 0])
         ok = np.logical_and.accumulate(ok, axis=2)
         ok[:, 1, 0] = True  # an open run's end sample is a stand-in (never used as data)
-        at, at_p = np.where(ok, at, at[:, :, :1]), np.where(ok, at_p, at_p[:, :, :1])
-        Pc, Rc = P[at], R[at]
+        idx = np.where(ok, idx, idx[:, :, :1]) * S
+        at, at_p = idx + runs.j[:, None, None], idx + parent[:, None, None]
+        # take: the same gather as P[at], at a third of the cost on these small arrays
+        Pc, Rc = P.take(at, axis=0), R.take(at, axis=0)
+        W = Pc
         if local.any():
-            Pc = Pc - np.where(local[:, None, None, None], P[at_p], 0.0)
+            Pc = Pc - np.where(local[:, None, None, None], P.take(at_p, axis=0), 0.0)
             if oriented.any():  # world-anchored runs keep the transmitter's axes
-                Rp = R[at_p]
+                Rp = R.take(at_p, axis=0)
                 if not oriented.all():
                     Rp = np.where(oriented[:, None, None, None, None], Rp, np.eye(3))
-                RpT = np.swapaxes(Rp, -1, -2)
+                RpT = Rp.swapaxes(-1, -2)
                 Pc = (RpT @ Pc[..., None])[..., 0]
                 Rc = RpT @ Rc
         steps = (runs.end - runs.start).astype(np.float64)
         t = (runs.frames - runs.start[:, None]) / steps[:, None]
         ends = at_p[:, :, 0]
-        trusted = ~self.missing.reshape(-1)[ends]
-        return GapSamples(Pc, Rc, ok, local, trusted, steps, t)
+        trusted = ~self.missing.take(ends)
+        return GapSamples(Pc, W, Rc, ok, local, trusted, steps, t)
 
     def store(
-        self, runs: _Runs, vec: FloatArray, rot: FloatArray, local: BoolArray, oriented: BoolArray
+        self,
+        runs: _Runs,
+        vec: FloatArray,
+        rot: FloatArray | None,
+        local: BoolArray,
+        oriented: BoolArray,
+        aim: _Aim | None,
     ) -> None:
         """Write the real gap frames: runs on their own as they are, local runs connected to
-        their parent's pose at each frame.
-
-        A parent entry measured (or filled by an earlier batch) connects at once. A parent entry
-        filled in this same batch is itself connected only here, so those entries are composed
-        along their chains of such parents: one pass over all of them per link of the longest
-        chain (not per tree level, and not station by station). Padded gap frames repeat the
-        last real frame's values and are written like it; entries left NaN (a parent with
-        nothing to connect to) are not written."""
+        their parent's pose at each frame. ``rot`` is None only with ``aim`` (the rotations
+        are made along the aimed directions). Padded gap frames repeat the last real frame's values
+        and are written like it; entries left NaN (a parent with nothing to connect to) are not
+        written."""
         S = self.P.shape[1]
         P, R, filled = self.P.reshape(-1, 3), self.R.reshape(-1, 3, 3), self.filled.reshape(-1)
         at = runs.frames * S + runs.j[:, None]  # (G, T)
-        pos, orient = vec, rot
-        if local.any():
-            parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
-            at_p = runs.frames * S + parent[:, None]
-            loc, turn = local[:, None, None], oriented[:, None, None, None]
-            offset = vec
-            if oriented.any():  # in the parent's frame (else world-anchored: no rotation)
-                Rp = R[at_p]
-                offset = np.where(turn[..., 0], (Rp @ vec[..., None])[..., 0], vec)
-                orient = np.where(turn, Rp @ rot, rot)
-            pos = np.where(loc, P[at_p] + offset, vec)
-            slot = np.full(P.shape[0], -1)
-            slot[at] = np.arange(at.size).reshape(at.shape)
-            link = np.where(local[:, None], slot[at_p], -1)
-            linked = link >= 0
-            if linked.any():
-                self._compose(pos, orient, linked, link, runs, vec, rot, oriented)
-        good = runs.real & np.isfinite(pos[..., 0] + orient[..., 0, 0])
-        at = at[good]
-        P[at] = pos[good]
-        R[at] = orient[good]
+        pos = vec.reshape(-1, 3)
+        if aim is not None:
+            pos, orient = self._connect_aimed(runs, at, pos, local, oriented, aim)
+        else:
+            assert rot is not None
+            orient = rot.reshape(-1, 3, 3)
+            if local.any():
+                pos, orient = self._connect(runs, at, pos, orient, local, oriented)
+        good = (runs.real.reshape(-1) & np.isfinite(pos[:, 0] + orient[:, 0, 0])).nonzero()[0]
+        at = at.take(good)
+        P[at] = pos.take(good, axis=0)
+        R[at] = orient.take(good, axis=0)
         filled[at] = True
 
-    def _compose(
+    def _links(
+        self, runs: _Runs, at: IntArray, local: BoolArray
+    ) -> tuple[list[int], IntArray, FloatArray]:
+        """How the N = G x T entries read their parents' positions: each entry's row ``src``
+        in a table (``table``, (2N + 1, 3)) of this batch's own entries, then the parents'
+        positions in the data (measured or filled by an earlier batch), then the origin (for
+        roots); ``cuts`` bound the slices of entries that one pass each connects.
+
+        The runs come ordered by the depth of their station, so an entry whose parent is in
+        this batch comes after it, in an earlier slice when each slice holds one depth: a
+        handful of array operations per tree depth connects them all (one slice when no entry
+        reads another)."""
+        G, T = at.shape
+        N = G * T
+        S = self.P.shape[1]
+        parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
+        at_p = (runs.frames * S + parent[:, None]).reshape(-1)
+        slot = np.empty(self.missing.size, np.intp)
+        slot.fill(-1)
+        slot[at.reshape(-1)] = np.arange(N)
+        loc = local.repeat(T)
+        link = np.where(loc, slot.take(at_p), -1)  # the parent's entry in this batch
+        src = np.where(link >= 0, link, np.where(loc, N + np.arange(N), 2 * N))
+        cuts = [0, N]
+        if (link >= 0).any():
+            depth = self.skeleton.depth[runs.j]
+            cuts = [0, *((((depth[1:] - depth[:-1]) != 0).nonzero()[0] + 1) * T).tolist(), N]
+        table = np.empty((2 * N + 1, 3))
+        table[N : 2 * N] = self.P.reshape(-1, 3).take(at_p, axis=0)
+        table[2 * N] = 0.0
+        return cuts, src, table
+
+    def _parent_rotations(self, runs: _Runs) -> FloatArray:
+        """(N, 3, 3) the parents' rotations in the data at each entry's frame."""
+        S = self.P.shape[1]
+        parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
+        at_p = (runs.frames * S + parent[:, None]).reshape(-1)
+        return np.asarray(self.R.reshape(-1, 3, 3).take(at_p, axis=0), dtype=np.float64)
+
+    def _connect(
         self,
-        pos: FloatArray,
-        orient: FloatArray,
-        linked: BoolArray,
-        link: IntArray,
         runs: _Runs,
-        local_vec: FloatArray,
-        local_rot: FloatArray,
+        at: IntArray,
+        vec: FloatArray,
+        rot: FloatArray,
+        local: BoolArray,
         oriented: BoolArray,
-    ) -> None:
-        """Connect, in place, the entries (``linked``) whose parent entry is ``link`` in this
-        batch (flat index into the (G, T) entries): Jacobi passes from each entry's own local
-        pose, as many as the longest chain (bounded by the depths the linked stations span)."""
-        entries = np.flatnonzero(linked)
-        depth = self.skeleton.depth[runs.j[entries // linked.shape[1]]]
-        passes = int(depth.max() - depth.min()) + 1
-        idx = link.reshape(-1)[entries]
-        turn = oriented[entries // linked.shape[1]]
-        v = local_vec.reshape(-1, 3)[entries]
-        flat_pos, flat_rot = pos.reshape(-1, 3), orient.reshape(-1, 3, 3)
-        if not turn.any():  # world-anchored: the parent's position only
-            for _ in range(passes):
-                flat_pos[entries] = flat_pos[idx] + v
-            return
-        r = local_rot.reshape(-1, 3, 3)[entries]
-        turn = turn[:, None]
-        for _ in range(passes):
-            Rp = flat_rot[idx]
-            flat_pos[entries] = flat_pos[idx] + np.where(turn, (Rp @ v[..., None])[..., 0], v)
-            flat_rot[entries] = np.where(turn[..., None], Rp @ r, r)
+    ) -> tuple[FloatArray, FloatArray]:
+        """Poses (N, 3), (N, 3, 3) of the N = G x T entries from their local ones (``vec``,
+        ``rot``): ``p = p_parent + R_parent v``, ``R = R_parent A`` (world-anchored: ``p_parent +
+        v``, ``A``; roots: ``v``, ``A``), parents' poses read from one table (see
+        :meth:`_links`; the rotation table ends with the identity, for roots and the rotation
+        of world-anchored entries)."""
+        N = at.size
+        cuts, src, table_p = self._links(runs, at, local)
+        turned = bool(oriented.any())
+        if turned:
+            src_r = np.where(oriented.repeat(at.shape[1]), src, 2 * N)
+            table_r = np.empty((2 * N + 1, 3, 3))
+            table_r[N : 2 * N] = self._parent_rotations(runs)
+            table_r[2 * N] = np.eye(3)
+        for lo, hi in itertools.pairwise(cuts):
+            Pp = table_p.take(src[lo:hi], axis=0)
+            v = vec[lo:hi]
+            if turned:
+                Rp = table_r.take(src_r[lo:hi], axis=0)
+                v = (Rp @ v[..., None])[..., 0]
+                table_r[lo:hi] = Rp @ rot[lo:hi]
+            table_p[lo:hi] = Pp + v
+        return table_p[:N], table_r[:N] if turned else rot
+
+    def _connect_aimed(
+        self,
+        runs: _Runs,
+        at: IntArray,
+        vec: FloatArray,
+        local: BoolArray,
+        oriented: BoolArray,
+        aim: _Aim,
+    ) -> tuple[FloatArray, FloatArray]:
+        """As :meth:`_connect`, with aimed entries. Those are world-anchored, so
+        ``anchor_frame`` is "world", where an oriented entry's parent is measured across its
+        gap: no entry's rotation depends on another's from this batch. So the positions are
+        connected first (aimed entries turned towards their curves from their parents'
+        connected positions), then the rotations are made along the final directions."""
+        G, T = at.shape
+        cuts, src, table_p = self._links(runs, at, local)
+        turn = oriented.repeat(T)[:, None]
+        Rp = self._parent_rotations(runs) if oriented.any() else None
+        if Rp is not None:
+            vec = np.where(turn, (Rp @ vec[..., None])[..., 0], vec)
+        for lo, hi in itertools.pairwise(cuts):
+            Pp = table_p.take(src[lo:hi], axis=0)
+            table_p[lo:hi] = Pp + aim.offset(lo, hi, vec[lo:hi], Pp)
+        rot = aim.got.rotations(aim.direction.reshape(G, T, 3)).reshape(G * T, 3, 3)
+        if Rp is not None:
+            rot = np.where(turn[..., None], Rp @ rot, rot)
+        return table_p[: G * T], rot

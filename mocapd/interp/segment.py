@@ -34,13 +34,16 @@ BoolArray = NDArray[np.bool_]
 
 # channels of the velocity estimate: (theta, phi) of the direction, twist about it, vector
 _GROUPS = (2, 1, 3)
-_TP, _TWIST, _VEC = slice(0, 2), slice(2, 3), slice(3, 6)
+_SIDE_SIGN = np.array([-1.0, 1.0])
+"""Sign of time going away from the gap: side 0 (before) counts back, side 1 forward."""
 
 
 @dataclass(frozen=True)
 class GapSamples:
     V: FloatArray
     """(G, 2, K+1, 3) segment vector in the parent frame (local) or world position."""
+    W: FloatArray
+    """(G, 2, K+1, 3) world position of the station itself (= V for gaps that are not local)."""
     A: FloatArray
     """(G, 2, K+1, 3, 3) rotation in the parent frame (local) or world rotation."""
     valid: BoolArray
@@ -67,7 +70,7 @@ class Velocities:
 def velocities(Y: FloatArray, valid: BoolArray, settings: FillSettings) -> Velocities:
     """Velocities of the channels Y (G, 2, K+1, 6) at both ends of each gap (forward time)."""
     G, _, K1, D = Y.shape
-    direction = np.tile(np.array([-1.0, 1.0]), G)
+    direction = _SIDE_SIGN[None].repeat(G, axis=0).reshape(-1)  # broadcast_to is slower
     context = max(settings.context_frames, settings.after_frames)
     fits = candidates(context, settings.velocity_degree)
     v, known = end_velocities(
@@ -81,34 +84,57 @@ def velocities(Y: FloatArray, valid: BoolArray, settings: FillSettings) -> Veloc
     return Velocities(v.reshape(G, 2, D), known.reshape(G, 2))
 
 
-def interpolate(s: GapSamples, settings: FillSettings) -> tuple[FloatArray, FloatArray]:
-    """Vector (G, T, 3) (local: segment vector; else position) and rotation (G, T, 3, 3) at the
-    gap frames."""
+@dataclass(frozen=True)
+class Interpolated:
+    """The gap frames of a batch: ``vec`` (G, T, 3) (local: segment vector; else position),
+    ``free`` (G, T, 3) the station's own position curve (its world position on the Cartesian
+    cubic, as if it had no parent; = ``vec`` for gaps that are not local), ``direction``
+    (G, T, 3) the interpolated direction, and the rotations, made on request for these or other
+    directions (a child whose segment is turned after connection turns its sensor with it)."""
+
+    vec: FloatArray
+    free: FloatArray
+    direction: FloatArray
+    twist: Twist
+    angle: FloatArray
+    t: FloatArray
+
+    def rotations(self, direction: FloatArray | None = None) -> FloatArray:
+        """(G, T, 3, 3) along ``direction`` (G, T, 3) (default: the interpolated one)."""
+        d = self.direction if direction is None else direction
+        return self.twist.rotations(self.angle, d, self.t)
+
+
+def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
+    """The batch's gap frames (see :class:`Interpolated`)."""
     G = s.V.shape[0]
     d = np.where(s.local[:, None, None, None], unit(s.V), s.A[..., 0])
     d0, d1 = d[:, 0, 0], d[:, 1, 0]
     frame = gap_frame(d0, d1, (d0 - d[:, 0, 1]) + (d[:, 1, 1] - d1))
     tp = to_spherical(d, frame)
     psi = tp[:, 1, 0, 1].copy()  # the end direction's angle from the start (0..180 degrees)
-    unwrap_phi(tp, np.stack([np.zeros(G), psi], axis=1)[:, :, None])
+    ref = np.zeros((G, 2, 1))  # phi of the start (0) and end (psi) directions
+    ref[:, 1, 0] = psi
+    unwrap_phi(tp, ref)
     # twist samples: rotation since the end frame, about the end's direction (d0 or d1)
     sides = s.A.reshape(2 * G, *s.A.shape[2:])  # each side against its end rotation
-    since_end = times_shared(sides, np.swapaxes(sides[:, 0], -1, -2)).reshape(s.A.shape)
+    since_end = times_shared(sides, sides[:, 0].swapaxes(-1, -2)).reshape(s.A.shape)
     rel = rotation_log(since_end)
     twist = dot(rel, d[:, :, :1])[..., None]
-    vel = velocities(np.concatenate([tp, twist, s.V], axis=-1), s.valid, settings)
+    vel = velocities(np.concatenate([tp, twist, s.W], axis=-1), s.valid, settings)
     both = np.asarray(vel.known.all(axis=1), dtype=bool)
     tw = Twist.start(s.A[:, 0, 0], s.A[:, 1, 0], d0, d1, frame.pole)
     # a turn of more than 180 degrees in the gap: the short way round contradicts the measured
     # velocities; the cubic then goes the long way (angles one full turn apart)
-    phi_end, total = _way_round(
-        np.stack([psi, tw.total], axis=1), vel.v[:, :, 1:3], s.steps[:, None], both[:, None]
-    ).T
+    short = np.empty((G, 2))
+    short[:, 0], short[:, 1] = psi, tw.total
+    phi_end, total = _way_round(short, vel.v[:, :, 1:3], s.steps[:, None], both[:, None]).T
     tp[:, 1, :, 1] += (phi_end - psi)[:, None]
     # one eq.-4 batch for the cubic channels: (theta, phi), twist angle, free position
-    ends = np.concatenate(
-        [tp[:, :, 0], np.stack([np.zeros(G), total], 1)[..., None], s.V[:, :, 0]], axis=-1
-    )  # (G, 2, 6)
+    ends = np.empty((G, 2, 6))
+    ends[..., :2] = tp[:, :, 0]
+    ends[:, 0, 2], ends[:, 1, 2] = 0.0, total
+    ends[..., 3:] = s.W[:, :, 0]
     secant = (ends[:, 1] - ends[:, 0]) / s.steps[:, None]
     ends_vel = np.where(vel.known[..., None], vel.v, secant[:, None])
     curves = cubic_curve(
@@ -131,13 +157,13 @@ def interpolate(s: GapSamples, settings: FillSettings) -> tuple[FloatArray, Floa
             both,
         )
         angle = sense * great_circle_angle(np.abs(tw.total), gamma, s.t)
-    rot = tw.rotations(angle, dt, s.t)
     r = np.sqrt(dot(s.V[:, :, 0], s.V[:, :, 0]))  # (G, 2)
     # a length seen against a filled parent is an estimate: the measured end's length wins
     r = np.where(s.trusted == s.trusted[:, ::-1], r, np.where(s.trusted, r, r[:, ::-1]))
     r0, r1 = r[:, 0], r[:, 1]
     along = (r0[:, None] + s.t * (r1 - r0)[:, None])[..., None] * dt
-    return np.where(s.local[:, None, None], along, curves[..., 3:]), rot
+    free = curves[..., 3:]
+    return Interpolated(np.where(s.local[:, None, None], along, free), free, dt, tw, angle, s.t)
 
 
 def _way_round(
@@ -163,7 +189,7 @@ def cubic_curve(
 ) -> FloatArray:
     """Eq. 4 from end points and per-frame end velocities (G, D): P1 = P0 + a v0, P2 = P3 - a v3."""
     a0, a3 = settings.control_distances(steps)
-    w = np.broadcast_to(settings.cubic_weights(), (p0.shape[0], 4))
+    w = settings.cubic_weights()[None]  # (1, 4): broadcasts against the G gaps
     return rational_cubic(p0, p0 + a0[:, None] * v0, p3 - a3[:, None] * v3, p3, w, t)
 
 
@@ -207,19 +233,26 @@ class Twist:
     def start(
         cls, A0: FloatArray, A1: FloatArray, d0: FloatArray, d1: FloatArray, normal: FloatArray
     ) -> Twist:
-        A1a = min_rotation(d1, d0, normal) @ A1
-        g = np.arange(A0.shape[0])
-        col = np.argmin(np.abs(np.einsum("gij,gi->gj", A0, d0)), axis=-1)
-        y0, y1 = _across(np.stack([A0[g, :, col], A1a[g, :, col]], axis=1), d0).transpose(1, 0, 2)
+        G = A0.shape[0]
+        # arrays filled in place below: np.stack costs more than the arithmetic here
+        ends = np.empty((G, 2, 3, 3))
+        ends[:, 0] = A0
+        ends[:, 1] = min_rotation(d1, d0, normal) @ A1  # A1 aligned: its direction is d0
+        g = np.arange(G)
+        col = np.abs(np.einsum("gij,gi->gj", A0, d0)).argmin(axis=-1)
+        y0, y1 = _across(ends[g, :, :, col], d0).transpose(1, 0, 2)
         z0 = cross(d0, y0)
-        F0 = np.stack([d0, y0, z0], axis=-1)
         total = np.arctan2(dot(y1, z0), dot(y1, y0))
         # both ends in their frames: F0 at the start, F0 turned by the total twist at the end
         c, s = np.cos(total)[:, None], np.sin(total)[:, None]
-        frames = np.stack([F0, np.stack([d0, c * y0 + s * z0, c * z0 - s * y0], axis=-1)], 1)
-        B = np.swapaxes(frames, -1, -2) @ np.stack([A0, A1a], 1)
+        frames = np.empty((G, 2, 3, 3))
+        frames[..., 0] = d0[:, None]
+        frames[:, 0, :, 1], frames[:, 0, :, 2] = y0, z0
+        frames[:, 1, :, 1], frames[:, 1, :, 2] = c * y0 + s * z0, c * z0 - s * y0
+        F0 = frames[:, 0]
+        B = frames.swapaxes(-1, -2) @ ends
         B0, B1 = B[:, 0], B[:, 1]
-        residual = rotation_log(B1 @ np.swapaxes(B0, -1, -2))
+        residual = rotation_log(B1 @ B0.swapaxes(-1, -2))
         rigid = np.abs(residual).max(initial=0.0) < 1e-12
         return cls(F0, B0, None if rigid else residual, total, d0, normal)
 
@@ -227,7 +260,8 @@ class Twist:
         """(G, T, 3, 3) for twist angles (G, T) about d0 and directions d (G, T, 3).
 
         The across axis, twisted about d0, is carried to each d by the smallest rotation from d0
-        (Rodrigues on the vector: y + v x y + v x (v x y) / (1 + c), v = d0 x d, c = d0 . d);
+        (Rodrigues on the vector, y - (d . y) (d0 + d) / (1 + c) for y perpendicular to d0,
+        c = d0 . d);
         the frame is then [d, y, d x y], and the sensor's rotation in that frame is B."""
         c, s = np.cos(angle)[..., None], np.sin(angle)[..., None]
         y = c * self.F0[:, None, :, 1] + s * self.F0[:, None, :, 2]
@@ -237,10 +271,13 @@ class Twist:
             S = min_rotation(np.broadcast_to(d0, d.shape), d, self.normal[:, None])
             y = (S @ y[..., None])[..., 0]
         else:
-            v = cross(d0, d)
-            vy = cross(v, y)
-            y = y + vy + cross(v, vy) / (1 + cos_turn)[..., None]
-        F = np.stack([d, y, cross(d, y)], axis=-1)
+            # Rodrigues y + v x y + v x (v x y) / (1 + c) with v = d0 x d reduces, for y
+            # perpendicular to d0, to y - (d . y) (d0 + d) / (1 + c): no cross products
+            y = y - (dot(d, y) / (1 + cos_turn))[..., None] * (d0 + d)
+        F = np.empty((*d.shape, 3))  # columns d, y, d x y (np.stack costs more)
+        F[..., 0] = d
+        F[..., 1] = y
+        F[..., 2] = cross(d, y)
         if self.residual is None:
             return times_shared(F, self.B0)
         return np.asarray(

@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-AUTO_CANDIDATES = ((2, 2), (4, 1), (8, 1))
+AUTO_CANDIDATES = ((2, 2), (4, 2), (4, 1), (8, 1))
 """(window, degree) candidates of ``velocity_degree="auto"``, in order of preference on ties."""
 _SCORE_SHIFTS = (1, 2, 3, 4)
 
@@ -162,8 +162,11 @@ def end_velocities(
     gerr = ((miss * miss) @ _members(groups, len(_SCORE_SHIFTS))) / bank.scored[count][..., None]
     gerr = np.where(bank.scorable[count][..., None], gerr, np.inf)  # (R, C, n_groups)
     best = np.where(
-        bank.any_scorable[count][:, None], np.argmin(gerr, axis=1), bank.first_ok[count][:, None]
+        bank.any_scorable[count][:, None], gerr.argmin(axis=1), bank.first_ok[count][:, None]
     )
     choice = np.repeat(best, groups, axis=1)  # (R, D)
-    v = np.take_along_axis(out, choice[:, None], axis=1)[:, 0] * direction[:, None]
+    # out[r, choice[r, d], d] as one flat gather (take_along_axis builds index grids in Python)
+    D = out.shape[2]
+    flat = (rows[:, None] * out.shape[1] + choice) * D + np.arange(D)
+    v = out.take(flat) * direction[:, None]
     return np.where(known[:, None], v, 0.0), known
