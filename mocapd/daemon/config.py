@@ -86,6 +86,7 @@ _INTERP_KEYS = (
     "anchor_frame",
     "context_frames",
     "velocity_degree",
+    "aim_frames",
 )
 
 

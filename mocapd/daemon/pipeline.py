@@ -7,6 +7,7 @@ read here, which keeps the pipeline deterministic and replayable.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -145,6 +146,22 @@ class Pipeline:
             out += self._predict_overdue(t)
         out += self._step(t)
         return out
+
+    def next_deadline(self, now: float, fallback: float) -> float | None:
+        """When :meth:`poll` may next have something to do, for a caller that polls only
+        then; ``None``: nothing before more bytes come (whose :meth:`feed` settles it).
+
+        ``fallback`` is the caller's cadence while a frame is partial or frames are held (the
+        hold deadline, a partial frame's last stations overdue). In predict mode the next
+        frame is overdue at a known time, which may come sooner: a predicted frame then goes
+        out at its due time, not at the next poll after it. A due time already past (the
+        prediction limit reached, the device silent) is no reason to poll at once again.
+        """
+        busy = self._reset_pending or self.assembler.pending or not self.policy.idle()
+        when = fallback if busy else math.inf
+        if now < self._next_due < when:
+            when = self._next_due
+        return when if when < math.inf else None
 
     def finish(self, t: float) -> list[Message]:
         """End of input: everything still held goes out (open gaps as lost).

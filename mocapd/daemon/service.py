@@ -116,9 +116,9 @@ class Service:
         # pipeline.poll matters only when bytes stop coming (a hold deadline, a predicted
         # frame's due time, a partial frame): while they flow, feed() does it all. So the poll
         # timer runs only while the pipeline has something a timer can settle (see
-        # _next_poll): half a frame of silence after the newest chunk, then once a frame
-        # period while the silence lasts, and in predict mode also at the next frame's due
-        # time. A fixed 240 Hz timer would cost more CPU than reading the port; so would
+        # Pipeline.next_deadline): half a frame of silence after the newest chunk, then once a
+        # frame period while the silence lasts, and in predict mode also at the next frame's
+        # due time. A fixed 240 Hz timer would cost more CPU than reading the port; so would
         # moving one for every chunk (a cancel and a call_at, ~3 us) when nothing is held.
         self._poll_period = 1.0 / settings.rate_hz
         self._poll_after = 1.5 * self._poll_period
@@ -150,33 +150,12 @@ class Service:
     def _chunk(self, data: bytes, t: float) -> None:
         self._dispatch(self.pipeline.feed(data, t), t)
         self._last_chunk = t
-        when = self._next_poll(t, t + self._poll_after)
+        when = self.pipeline.next_deadline(t, t + self._poll_after)
         if when is None:
             if self._poll_timer is not None:  # what it was armed for is settled
                 self._arm_poll(math.inf)
         elif not when - self._poll_slack <= self._poll_at <= when:
             self._arm_poll(when)
-
-    def _next_poll(self, now: float, fallback: float) -> float | None:
-        """When ``pipeline.poll`` may next have something to do; ``None``: nothing before
-        more bytes come, whose feed() settles it (the pipeline holds nothing, no partial frame,
-        in predict mode no frame due; ``poll`` would return ``[]`` at any time).
-
-        ``fallback``: when to poll if something is held or partial (the hold deadline, a
-        partial frame's last stations overdue), as always: after half a frame of silence,
-        then once a frame period. In predict mode the next frame is overdue at
-        ``due.due(store.end)`` (what ``Pipeline._arm_due`` keeps as its deadline, unless
-        ``max_gap_frames`` frames were predicted already: then that time has passed and it
-        is ignored), which may come before the fallback: a predicted frame goes out at its
-        due time, not at the next poll after it.
-        """
-        p = self.pipeline
-        when = fallback if p.assembler.pending or not p.policy.idle() else math.inf
-        if p.due is not None:
-            due = p.due.due(p.store.end)
-            if now < due < when:
-                when = due
-        return when if when < math.inf else None
 
     def _arm_poll(self, when: float) -> None:
         """(Re)arm the poll timer for ``when``; ``inf`` (or a stop begun): none."""
@@ -196,7 +175,9 @@ class Service:
         self._dispatch(self.pipeline.poll(now), None)
         # Past the silence timeout the link is being reopened: nothing is due at frame rate.
         quiet = now - self._last_chunk > self.settings.silence_timeout_s
-        when = self._next_poll(now, now + (_IDLE_POLL_S if quiet else self._poll_period))
+        when = self.pipeline.next_deadline(
+            now, now + (_IDLE_POLL_S if quiet else self._poll_period)
+        )
         if when is not None:
             self._arm_poll(when)
 

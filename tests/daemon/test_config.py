@@ -156,7 +156,7 @@ def test_interp_settings_pass_through_and_their_errors_name_the_fill_key(tmp_pat
             BASE.replace(
                 "max_gap_frames: 30",
                 "max_gap_frames: 30, gamma: 1.5, curve: quadratic, twist_curve: quadratic,"
-                " anchor_frame: parent",
+                " anchor_frame: parent, aim_frames: null",
             ),
         )
     )
@@ -165,12 +165,15 @@ def test_interp_settings_pass_through_and_their_errors_name_the_fill_key(tmp_pat
         "curve": "quadratic",
         "twist_curve": "quadratic",
         "anchor_frame": "parent",
+        "aim_frames": None,
     }
     e = error_of(BASE.replace("max_gap_frames: 30", "max_gap_frames: 30, curve: spline"), tmp_path)
     assert e.key == "fill.curve"
     bad = BASE.replace("max_gap_frames: 30", "max_gap_frames: 30, anchor_frame: up")
     e = error_of(bad, tmp_path)
     assert e.key == "fill.anchor_frame"
+    e = error_of(BASE.replace("max_gap_frames: 30", "max_gap_frames: 30, aim_frames: -3"), tmp_path)
+    assert e.key == "fill.aim_frames"
 
 
 def test_glitch_detection_is_off_by_default_and_needs_a_threshold(tmp_path: Path) -> None:
