@@ -6,7 +6,9 @@ what a subscriber would have seen (corrections included, in the order they were 
 
 from __future__ import annotations
 
+import queue
 import sys
+import threading
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import BinaryIO
@@ -14,7 +16,9 @@ from typing import BinaryIO
 from mocapd.daemon import wire
 
 FLUSH_LINES = 4096
-"""Lines gathered before one write: few system calls in a replay, a small delay live."""
+"""Lines gathered before one write: few system calls in a replay."""
+WRITES_AHEAD = 2
+"""Blocks of lines that may wait for the writer thread (about 10 MB each at 16 stations)."""
 
 
 class JsonlError(ValueError):
@@ -22,7 +26,15 @@ class JsonlError(ValueError):
 
 
 class JsonlWriter:
-    """Buffered writer of payload lines to a path (truncated) or ``-`` (standard output)."""
+    """Buffered writer of payload lines to a path (truncated) or ``-`` (standard output).
+
+    The writes run on a thread of their own: the system call releases the GIL, so the kernel's
+    copying of a replay's lines (two gigabytes for an hour of 16 stations) overlaps the
+    encoding of the next ones on the other core. At most :data:`WRITES_AHEAD` blocks of lines
+    wait for it, so memory stays bounded. An error of the writer (disk full, a closed pipe)
+    is raised by the next :meth:`write`, :meth:`flush` or :meth:`close`, and nothing after
+    it is written.
+    """
 
     def __init__(self, target: str) -> None:
         self.target = target
@@ -32,24 +44,57 @@ class JsonlWriter:
         )
         self._lines: list[bytes] = []
         self.written = 0
+        """Lines handed to the writer thread."""
+        self._blocks: queue.Queue[bytes | None] = queue.Queue(maxsize=WRITES_AHEAD)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._drain, name="jsonl-writer", daemon=True)
+        self._thread.start()
 
     def write(self, payloads: Iterable[bytes]) -> None:
         self._lines.extend(payloads)
         if len(self._lines) >= FLUSH_LINES:
-            self.flush()
+            self._hand_over()
 
     def flush(self) -> None:
-        if self._lines:
-            self._lines.append(b"")
-            self._out.write(b"\n".join(self._lines))
-            self.written += len(self._lines) - 1
-            self._lines = []
+        """Everything given so far is written (and flushed) when this returns."""
+        self._hand_over()
+        self._blocks.join()
+        self._raise()
         self._out.flush()
 
     def close(self) -> None:
-        self.flush()
-        if self.target != "-":
-            self._out.close()
+        try:
+            self.flush()
+        finally:
+            self._blocks.put(None)
+            self._thread.join()
+            if self.target != "-":
+                self._out.close()
+
+    def _hand_over(self) -> None:
+        self._raise()
+        if self._lines:
+            self._lines.append(b"")
+            self._blocks.put(b"\n".join(self._lines))
+            self.written += len(self._lines) - 1
+            self._lines = []
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            raise self._error
+
+    def _drain(self) -> None:
+        while True:
+            block = self._blocks.get()
+            try:
+                if block is None:
+                    return
+                if self._error is None:
+                    self._out.write(block)
+            except BaseException as e:  # kept for the caller's thread, which raises it
+                self._error = e
+            finally:
+                self._blocks.task_done()
 
 
 def read_frames(path: str | Path) -> Iterator[wire.Frame]:

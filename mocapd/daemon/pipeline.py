@@ -9,8 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 
@@ -31,9 +30,9 @@ from mocapd.drivers.base import Decoder, Event, Record
 from mocapd.interp import FillSettings, Skeleton
 
 
-@dataclass(frozen=True, slots=True)
-class Message:
-    """One published message: ``payload`` is compact JSON without a newline."""
+class Message(NamedTuple):
+    """One published message: ``payload`` is compact JSON without a newline (a NamedTuple:
+    a replay makes one per frame, 864,000 an hour, at a third of a dataclass's cost)."""
 
     seq: int
     kind: Literal["frame", "correction"]
