@@ -15,10 +15,11 @@ from typing import BinaryIO
 
 from mocapd.daemon import wire
 
-FLUSH_LINES = 4096
-"""Lines gathered before one write: few system calls in a replay."""
-WRITES_AHEAD = 2
-"""Blocks of lines that may wait for the writer thread (about 10 MB each at 16 stations)."""
+FLUSH_LINES = 1024
+"""Lines gathered before one write: few system calls in a replay (800 an hour at 240 Hz)."""
+WRITES_AHEAD = 1
+"""Blocks of lines that may wait for the writer thread (2.5 MB each at 16 stations): with the
+one being written and the one being gathered, a replay's memory varies by under 8 MB."""
 
 
 class JsonlError(ValueError):
