@@ -19,8 +19,9 @@ frame: the device re-sent old values), ``glitch`` (an implausible jump, when ena
 ``device_error`` (the driver's ``record_fault``).
 
 Work is done per call on numpy arrays over all the records of the call, not per record, because
-a replay pushes an hour of a 16-station LIBERTY (14 million records) through here; Python runs
-per record only to read the fields out of the decoder's records.
+a replay pushes an hour of a 16-station LIBERTY (14 million records) through here and the live
+daemon does it 240 times a second: runs of records (:class:`~mocapd.drivers.base.RecordRun`)
+are read as columns, and Python runs per record only for decoders that emit records (Flock).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 from itertools import chain
-from operator import attrgetter, itemgetter
+from operator import attrgetter
 from typing import Any, ClassVar
 
 import numpy as np
@@ -205,9 +206,8 @@ class FrameAssembler:
         self.col = np.full(max(settings.stations) + 2, -1, dtype=np.int64)
         self.col[list(settings.stations)] = np.arange(self.n_st)
         self.last_station = max(settings.stations)
-        self.pattern = list(settings.stations) * STEADY_MAX_FRAMES
+        self.pattern = np.array(list(settings.stations) * STEADY_MAX_FRAMES, dtype=np.int64)
         """Station numbers of whole frames in order, for the steady-state check."""
-        self.pattern_array = np.array(self.pattern, dtype=np.int64)
         self.steps = np.repeat(np.arange(1, STEADY_MAX_FRAMES + 1), self.n_st)
         """Each record's frame-counter step from the last frame, in whole frames in order."""
         self.glitch_on = math.isfinite(settings.max_speed) or math.isfinite(
@@ -344,7 +344,7 @@ class FrameAssembler:
         if (
             counts is None
             or a.error.any()
-            or not (a.station == self.pattern_array[: run.n]).all()
+            or not (a.station == self.pattern[: run.n]).all()
             or not (
                 (counts == (fc + 1) % WRAP).all()  # one frame: a read of a pty
                 if k == 1
@@ -963,9 +963,9 @@ for _row, _col, _sign in ((2, 2, 1), (5, 2, 1), (4, 3, 1), (3, 3, -1)):
 
 
 class _Fields:
-    """The values the records of a stream carry (the output list sets them: the same in every
-    record), for the steady path: where they sit in the 10 raw columns (position, Euler,
-    quaternion) and how the missing orientation form is derived, as :meth:`_convert` does."""
+    """The values a run's records carry (the output list sets them: the same in every record),
+    for the steady path: where they sit in the 10 raw columns (position, Euler, quaternion) and
+    how the missing orientation form is derived, as :meth:`FrameAssembler._convert` does."""
 
     _known: ClassVar[dict[tuple[bool, bool, bool], _Fields]] = {}
 
@@ -985,9 +985,6 @@ class _Fields:
             if p:
                 self.offset[f] = at
                 at += _RAW_SPANS[f][1] - _RAW_SPANS[f][0]
-        fields = [1 + f for f, p in enumerate(present) if p]  # Record: station, position, ...
-        self._get = itemgetter(*fields) if fields else None
-        self._nested = len(fields) > 1
 
     @classmethod
     def known(cls, present: tuple[bool, bool, bool]) -> _Fields:

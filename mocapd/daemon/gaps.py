@@ -280,7 +280,11 @@ class GapPolicy:
         return run.hi + 1 + self.s.lookahead_frames
 
     def window(self, runs: list[Run], upto: int) -> tuple[int, int]:
-        lo = max(self.store.start, min(r.lo for r in runs) - self.s.context_frames)
+        """Frames a fill of ``runs`` reads: from ``context_frames`` before each run's last
+        measured frame (``lo - 1``, which the interpolator counts back from) to ``upto``. One
+        frame less and a fill alone in its call would see less than the same fill in a larger
+        call (a replay's batch) does."""
+        lo = max(self.store.start, min(r.lo for r in runs) - 1 - self.s.context_frames)
         lo = max(lo, self.store.end - self.store.cap)
         return lo, upto
 
@@ -293,7 +297,10 @@ class GapPolicy:
         st = self.store
         a, b = self.window(runs, upto)
         rows = st.rows(a, b)
-        gap = missing(st.state[rows])
+        # Only measured entries are data: an entry filled by an earlier call is missing here
+        # too, so a gap reads the same context whether its neighbour gap was filled before it
+        # (live, one gap at a time) or in the same call (a replay's batch).
+        gap = st.state[rows] != State.MEASURED
         known = ~gap
         rot = quat_to_matrix(np.where(known[..., None], st.quat[rows], 1.0))
         pos = np.where(known[..., None], st.pos[rows], np.nan)

@@ -225,3 +225,64 @@ def test_a_record_cut_short_at_the_end_of_input_is_counted_as_rejected() -> None
     assert p.stats["rejected_bytes"] + p.stats["resync_bytes"] == 0  # still held back
     p.finish(0.2)
     assert p.stats["rejected_bytes"] + p.stats["resync_bytes"] == len(cut)
+
+
+ROOTS = CONFIG.replace("skeleton: {2: 1}\n", "")
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_one_read_per_frame_publishes_what_one_batch_does_with_repeats_and_errors(
+    seed: int, config: str = ROOTS
+) -> None:
+    """The live steady path (one run per read, read as arrays) against the general path (the
+    whole stream as one batch) on the same bytes: stale repeats, device errors, dropped
+    records, a frame cut across two reads, and corrupted bytes."""
+    rng = np.random.default_rng(seed)
+    probe = Pipeline(parse_config(config))
+    enc = probe.driver.encoder(probe.device_settings)
+    values = {s: (MOTION.positions[0, s - 1], EULER[0, s - 1]) for s in (1, 2)}
+    chunks: list[tuple[float, bytes]] = []
+    for f in range(200):
+        data = b""
+        for s in (1, 2):
+            if rng.random() < 0.1:  # a stale repeat: last frame's values again
+                pos, eul = values[s]
+            else:
+                pos, eul = MOTION.positions[f, s - 1], EULER[f, s - 1]
+                values[s] = (pos, eul)
+            if rng.random() < 0.03:
+                continue  # dropped
+            error = int(rng.choice([1, 3])) if rng.random() < 0.03 else 0
+            data += enc.encode(
+                Record(station=s, position=tuple(pos), euler=tuple(eul),  # type: ignore[arg-type]
+                       timestamp_ms=round(f * 1000 / 240), frame_count=f, error=error)
+            )  # fmt: skip
+        if rng.random() < 0.02:
+            data = data[:5] + bytes([data[5] ^ 0x40]) + data[6:]  # a corrupted header
+        t = f / 240 + 0.001
+        if rng.random() < 0.05 and len(data) > 10:  # one frame in two reads
+            chunks += [(t, data[:7]), (t + 1e-4, data[7:])]
+        else:
+            chunks.append((t, data))
+    one = Pipeline(parse_config(config))
+    a: list[Message] = []
+    for t, d in chunks:
+        a += one.poll(t) + one.feed(d, t)
+    a += one.finish(2.0)
+    many = Pipeline(parse_config(config))
+    b = many.feed_many(chunks) + many.finish(2.0)
+    assert [m.payload for m in a] == [m.payload for m in b]
+    states_seen = {e["state"] for f in frames(a) for e in f["stations"]}
+    assert {"measured", "filled"} <= states_seen
+    assert one.stats["stale"] > 0 and one.stats["stale"] == many.stats["stale"]
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known divergence (NOTES.md, session 2): a child's fill reads its parent's poses in"
+    " its context frames, and a parent gap there is filled from frames the child's fill does"
+    " not wait for; live (one gap per call) and a replay's batch then differ in the last digits",
+)
+@pytest.mark.parametrize("seed", [0])
+def test_the_same_with_a_skeleton(seed: int) -> None:
+    test_one_read_per_frame_publishes_what_one_batch_does_with_repeats_and_errors(seed, CONFIG)
