@@ -273,18 +273,44 @@ class GapPolicy:
                 self.lost_open[j] = False
 
     def ready_end(self, run: Run) -> int:
-        """End (exclusive) of the frames a closed run's fill reads: its closing frame ``hi``
-        and ``lookahead_frames`` more, exactly the frames after the gap the interpolator
-        looks at (its ``lookahead_frames`` is the same number), so a window reaching this far
-        gives the same fill however many later frames a burst brought with it."""
-        return run.hi + 1 + self.s.lookahead_frames
+        """End (exclusive) of the frames a closed run's fill reads (:meth:`reads`), so a
+        window reaching this far gives the same fill however many later frames a burst
+        brought with it; beyond ``store.end`` while a gap it depends on is still open."""
+        return self.reads(run)[1]
+
+    def reads(self, run: Run) -> tuple[int, int]:
+        """Frames ``lo..end-1`` the fill of ``run`` reads: ``context_frames`` before its last
+        measured frame (``lo - 1``, which the interpolator counts back from) to
+        ``lookahead_frames`` after its closing frame ``hi``; and for a child, what the fills
+        of its ancestors' gaps read where the child uses their pose (its two end frames and
+        its gap: a pose the same call fills), since those fills are made with it."""
+        st = self.store
+        c, la = self.s.context_frames, self.s.lookahead_frames
+        lo, end = run.lo - 1 - c, run.hi + 1 + la
+        parent = self.s.skeleton.parent_index
+        j, a, b = run.j, max(run.lo - 1, st.start), min(run.hi, st.end - 1)
+        while parent[j] >= 0 and a <= b:
+            j = int(parent[j])
+            gap = np.flatnonzero(st.state[st.rows(a, b + 1), j] != State.MEASURED)
+            if gap.size == 0:
+                break
+            first, last = a + int(gap[0]), a + int(gap[-1])
+            while first > st.start and st.state[(first - 1) % st.cap, j] != State.MEASURED:
+                first -= 1
+            after = np.flatnonzero(st.state[st.rows(last, st.end), j] == State.MEASURED)
+            if after.size == 0:  # the ancestor's gap is still open: not ready
+                return min(lo, first - 1 - c), max(end, st.end + 1)
+            hi = last + int(after[0])
+            lo, end = min(lo, first - 1 - c), max(end, hi + 1 + la)
+            a, b = max(first - 1, st.start), hi
+        return lo, end
 
     def window(self, runs: list[Run], upto: int) -> tuple[int, int]:
-        """Frames a fill of ``runs`` reads: from ``context_frames`` before each run's last
-        measured frame (``lo - 1``, which the interpolator counts back from) to ``upto``. One
-        frame less and a fill alone in its call would see less than the same fill in a larger
-        call (a replay's batch) does."""
-        lo = max(self.store.start, min(r.lo for r in runs) - 1 - self.s.context_frames)
+        """Frames a fill of ``runs`` reads (:meth:`reads`), up to ``upto``. One frame less
+        before a gap, or an ancestor's gap cut short, and a fill alone in its call (live)
+        would see less than the same fill in a larger call (a replay's batch) does."""
+        lo = min(self.reads(r)[0] if r.closed else r.lo - 1 - self.s.context_frames for r in runs)
+        lo = max(self.store.start, lo)
         lo = max(lo, self.store.end - self.store.cap)
         return lo, upto
 

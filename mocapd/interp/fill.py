@@ -302,7 +302,12 @@ class _Work:
         ok &= ~self.missing.take(at)
         parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
         at_p = idx * S + parent[:, None, None]
-        ok &= ~local[:, None, None] | np.isfinite(P[at_p, 0])
+        # A local run's context needs its parent's pose, and only a measured one beyond the
+        # end sample: a pose filled in this call would tie the fill to the parent's gap and so
+        # to frames after this gap's look-ahead (which the daemon does not wait for).
+        parent_ok = np.isfinite(P[at_p, 0])
+        parent_ok[:, :, 1:] &= ~self.missing.take(at_p[:, :, 1:])
+        ok &= ~local[:, None, None] | parent_ok
         ok = np.logical_and.accumulate(ok, axis=2)
         ok[:, 1, 0] = True  # an open run's end sample is a stand-in (never used as data)
         idx = np.where(ok, idx, idx[:, :, :1]) * S

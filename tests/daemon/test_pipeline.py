@@ -230,13 +230,16 @@ def test_a_record_cut_short_at_the_end_of_input_is_counted_as_rejected() -> None
 ROOTS = CONFIG.replace("skeleton: {2: 1}\n", "")
 
 
+@pytest.mark.parametrize("config", [CONFIG, ROOTS], ids=["child-of-root", "two-roots"])
 @pytest.mark.parametrize("seed", range(6))
 def test_one_read_per_frame_publishes_what_one_batch_does_with_repeats_and_errors(
-    seed: int, config: str = ROOTS
+    seed: int, config: str
 ) -> None:
     """The live steady path (one run per read, read as arrays) against the general path (the
     whole stream as one batch) on the same bytes: stale repeats, device errors, dropped
-    records, a frame cut across two reads, and corrupted bytes."""
+    records, a frame cut across two reads, and corrupted bytes. Gaps come close together
+    (one entry in ten is a repeat), so a fill's context and its parent's gaps overlap: the
+    live fill, made alone as soon as it can be, must read what the batch's does."""
     rng = np.random.default_rng(seed)
     probe = Pipeline(parse_config(config))
     enc = probe.driver.encoder(probe.device_settings)
@@ -275,14 +278,3 @@ def test_one_read_per_frame_publishes_what_one_batch_does_with_repeats_and_error
     states_seen = {e["state"] for f in frames(a) for e in f["stations"]}
     assert {"measured", "filled"} <= states_seen
     assert one.stats["stale"] > 0 and one.stats["stale"] == many.stats["stale"]
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="known divergence (NOTES.md, session 2): a child's fill reads its parent's poses in"
-    " its context frames, and a parent gap there is filled from frames the child's fill does"
-    " not wait for; live (one gap per call) and a replay's batch then differ in the last digits",
-)
-@pytest.mark.parametrize("seed", [0])
-def test_the_same_with_a_skeleton(seed: int) -> None:
-    test_one_read_per_frame_publishes_what_one_batch_does_with_repeats_and_errors(seed, CONFIG)
