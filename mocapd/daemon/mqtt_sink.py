@@ -137,6 +137,8 @@ class MqttSink:
         """aiomqtt's paho client while connected with QoS 0 frames: the queue-less path."""
         self._fast: _DirectQos0 | None = None
         """That path's packets built here and written in one ``send`` (plain TCP), else paho's."""
+        self._partial_writes = 0
+        """Writes of that path the socket took only in part, on connections gone before."""
         self._sending = False
         """The writer task holds frames it took from the queue and has not yet handed over."""
         self.sent = 0
@@ -178,7 +180,7 @@ class MqttSink:
                 return
             # The connection is gone: the rest wait in the queue, and the writer's next
             # publish raises, which starts the reconnect loop.
-            self._direct = self._fast = None
+            self._detach()
             payloads = payloads[taken:]
         for payload in payloads:
             self._queue.put(_Outgoing(payload, t_received))
@@ -228,7 +230,20 @@ class MqttSink:
             "queue_peak": self._queue.peak,
             "queue_dropped": self._queue.dropped,
             "unconfirmed": self.unconfirmed,
+            "partial_writes": self.partial_writes,
         }
+
+    @property
+    def partial_writes(self) -> int:
+        """Frame writes the socket took only in part (paho wrote the rest): a broker or network
+        slower than the frames, before it comes to queueing or dropping."""
+        return self._partial_writes + (self._fast.deferred if self._fast is not None else 0)
+
+    def _detach(self) -> None:
+        """The direct path's connection is gone: keep its count, drop the path."""
+        if self._fast is not None:
+            self._partial_writes += self._fast.deferred
+        self._direct = self._fast = None
 
     # -- the writer task --------------------------------------------------------------------
 
@@ -258,7 +273,7 @@ class MqttSink:
                     try:
                         await self._pump(client)
                     finally:
-                        self._direct = self._fast = None
+                        self._detach()
                     await client.publish(self.status_topic, b"offline", qos=1, retain=True)
                     self._connected = False
                     return

@@ -454,6 +454,8 @@ def test_a_broker_that_stops_reading_gets_every_frame_in_order_when_it_reads_aga
     got = [json.loads(p)["seq"] for p in sub.payloads("/frames")]
     assert got == list(range(total))
     assert sink.connects == 1 and sink.sent == total and sink.queue_dropped == 0
+    # The stall's partial write (and any after the broker read again) outlives the connection:
+    assert sink._fast is None and sink.stats()["partial_writes"] >= 1
 
 
 async def _produce_big(sink: MqttSink, start: int, count: int, period: float = 0.004) -> int:
