@@ -600,7 +600,9 @@ class FrameAssembler:
         n_f = fc.shape[0]
         restart = np.zeros(n_f, dtype=bool)
         dev_time: FloatArray | None = None
-        if (ts >= 0).any():
+        # A call whose frames are all corrupt carries no counter or timestamp: in a stream
+        # that has them, the frames continue the last ones (as they would in a larger call).
+        if (ts >= 0).any() or self.last_ts is not None:
             ts = _fill_unknown(ts, self.last_ts, 0)
             prev = np.concatenate([[self.last_ts if self.last_ts is not None else -1], ts[:-1]])
             d = (ts - prev) % WRAP
@@ -610,7 +612,7 @@ class FrameAssembler:
             self.last_ts = int(ts[-1])
             ts_step = np.maximum(1, np.rint(d / (self.period * 1000.0)).astype(np.int64))
             ts_restart = (d > WRAP // 2) | (ts_step > self.s.max_jump_frames)
-        if (fc >= 0).any():
+        if (fc >= 0).any() or self.last_fc is not None:
             fc = _fill_unknown(fc, self.last_fc, 1)
             prev = np.concatenate([[self.last_fc if self.last_fc is not None else -1], fc[:-1]])
             step = (fc - prev) % WRAP

@@ -298,9 +298,11 @@ class GapPolicy:
             while first > st.start and st.state[(first - 1) % st.cap, j] != State.MEASURED:
                 first -= 1
             after = np.flatnonzero(st.state[st.rows(last, st.end), j] == State.MEASURED)
+            hi = last + int(after[0]) if after.size else st.end
+            if hi - first > self.s.max_gap_frames:  # never filled (lost): nothing to wait for
+                break
             if after.size == 0:  # the ancestor's gap is still open: not ready
                 return min(lo, first - 1 - c), max(end, st.end + 1)
-            hi = last + int(after[0])
             lo, end = min(lo, first - 1 - c), max(end, hi + 1 + la)
             a, b = max(first - 1, st.start), hi
         return lo, end

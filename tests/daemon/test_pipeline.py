@@ -253,8 +253,8 @@ def test_one_read_per_frame_publishes_what_one_batch_does_with_repeats_and_error
             else:
                 pos, eul = MOTION.positions[f, s - 1], EULER[f, s - 1]
                 values[s] = (pos, eul)
-            if rng.random() < 0.03:
-                continue  # dropped
+            if rng.random() < 0.03 or (s == 1 and 100 <= f < 100 + seed * 3):
+                continue  # dropped (the root, for up to 15 frames: past max_gap_frames, lost)
             error = int(rng.choice([1, 3])) if rng.random() < 0.03 else 0
             data += enc.encode(
                 Record(station=s, position=tuple(pos), euler=tuple(eul),  # type: ignore[arg-type]
