@@ -14,7 +14,7 @@ import asyncio
 import sys
 import time
 from collections.abc import Iterator
-from typing import TextIO
+from typing import NamedTuple, TextIO
 
 from mocapd.daemon.config import Config, ConfigError, load_config
 from mocapd.daemon.jsonl import JsonlWriter
@@ -252,41 +252,49 @@ class Progress:
             self.stream.flush()
 
 
-def _pace(realtime: bool, t_rel: float, start: float) -> float:
-    """Seconds to wait before capture time ``t_rel`` (0 unless ``--realtime``)."""
-    return max(0.0, t_rel - (time.monotonic() - start)) if realtime else 0.0
+class _Step(NamedTuple):
+    """One step of a replay: wait ``wait`` seconds, publish ``messages``, then report progress
+    at capture time ``t_rel`` (None: the end of input, which has none to report)."""
+
+    wait: float
+    messages: list[Message]
+    t_rel: float | None
+
+
+def _steps(run: ReplayRun, realtime: bool) -> Iterator[_Step]:
+    """What a replay publishes, in order, for either output: chunk by chunk at capture pace
+    with ``realtime``, else in batches. A capture damaged halfway gives the steps before the
+    damage and the end of input, then raises its :class:`CaptureError`."""
+    start = time.monotonic()
+    damage: CaptureError | None = None
+    try:
+        if realtime:
+            for t, kind, data in run.chunks():
+                t_rel = t - run.t0
+                wait = max(0.0, t_rel - (time.monotonic() - start))
+                yield _Step(wait, run.step(t, kind, data), t_rel)
+        else:
+            for _, msgs in run.batches():
+                yield _Step(0.0, msgs, run.t_last - run.t0)
+    except CaptureError as e:  # damaged halfway: the frames before it go out, then the error
+        damage = e
+    yield _Step(0.0, run.finish(), None)
+    if damage is not None:
+        raise damage
 
 
 def _to_jsonl(run: ReplayRun, target: str, realtime: bool, progress: Progress) -> None:
     out = JsonlWriter(target)
-    start = time.monotonic()
-
-    def emit(msgs: list[Message]) -> None:
-        out.write([m.payload for m in msgs])
-
-    damage: CaptureError | None = None
     try:
-        try:
-            if realtime:
-                for t, kind, data in run.chunks():
-                    t_rel = t - run.t0
-                    wait = _pace(realtime, t_rel, start)
-                    if wait:
-                        out.flush()
-                        time.sleep(wait)
-                    emit(run.step(t, kind, data))
-                    progress.update(run.fraction, t_rel)
-            else:
-                for _, msgs in run.batches():
-                    emit(msgs)
-                    progress.update(run.fraction, run.t_last - run.t0)
-        except CaptureError as e:  # damaged halfway: the frames before it go out, then the error
-            damage = e
-        emit(run.finish())
+        for step in _steps(run, realtime):
+            if step.wait:
+                out.flush()
+                time.sleep(step.wait)
+            out.write([m.payload for m in step.messages])
+            if step.t_rel is not None:
+                progress.update(run.fraction, step.t_rel)
     finally:
         out.close()
-    if damage is not None:
-        raise damage
 
 
 async def _to_mqtt(run: ReplayRun, config: Config, realtime: bool, progress: Progress) -> int:
@@ -313,36 +321,18 @@ async def _to_mqtt(run: ReplayRun, config: Config, realtime: bool, progress: Pro
             )
         await asyncio.sleep(0.05)
     high_water = max(1, options.queue_size // 2)
-    start = time.monotonic()
-
-    async def emit(msgs: list[Message]) -> None:
-        for m in msgs:
-            while sink.queued >= high_water:  # a replay must not outrun the broker and drop
-                await asyncio.sleep(0.001)
-            sink.publish_frame(m.payload)
-        await asyncio.sleep(0)
-
-    damage: CaptureError | None = None
     try:
-        try:
-            if realtime:
-                for t, kind, data in run.chunks():
-                    t_rel = t - run.t0
-                    wait = _pace(realtime, t_rel, start)
-                    if wait:
-                        await asyncio.sleep(wait)
-                    await emit(run.step(t, kind, data))
-                    progress.update(run.fraction, t_rel)
-            else:
-                for _, msgs in run.batches():
-                    await emit(msgs)
-                    progress.update(run.fraction, run.t_last - run.t0)
-        except CaptureError as e:  # damaged halfway: the frames before it go out, then the error
-            damage = e
-        await emit(run.finish())
-    finally:
+        for step in _steps(run, realtime):
+            if step.wait:
+                await asyncio.sleep(step.wait)
+            for m in step.messages:
+                while sink.queued >= high_water:  # a replay must not outrun the broker and drop
+                    await asyncio.sleep(0.001)
+                sink.publish_frame(m.payload)
+            await asyncio.sleep(0)
+            if step.t_rel is not None:
+                progress.update(run.fraction, step.t_rel)
+    finally:  # a damaged capture's error comes out of _steps after its frames went
         sink.stop()
         await task
-    if damage is not None:
-        raise damage
     return 0
