@@ -94,19 +94,33 @@ def test_device_reset_releases_held_frames_and_restarts_numbering() -> None:
     assert [m.seq for m in after] == [0] and p.stats["device_resets"] == 1
 
 
+def read_by_read(config: str, chunks: list[tuple[float, bytes]]) -> tuple[Pipeline, list[Message]]:
+    """The chunks fed one by one at their times, each after a poll (as the live daemon)."""
+    p = Pipeline(parse_config(config))
+    out: list[Message] = []
+    for t, d in chunks:
+        out += p.poll(t) + p.feed(d, t)
+    return p, out + p.finish(2.0)
+
+
+def in_batches(
+    config: str, chunks: list[tuple[float, bytes]], cut: int | None = None
+) -> tuple[Pipeline, list[Message]]:
+    """The chunks fed as one batch, or two cut at ``cut`` (as a replay)."""
+    p = Pipeline(parse_config(config))
+    parts = [chunks] if cut is None else [chunks[:cut], chunks[cut:]]
+    out = [m for part in parts for m in p.feed_many(part)]
+    return p, out + p.finish(2.0)
+
+
 def test_feed_many_publishes_what_feeding_chunk_by_chunk_does() -> None:
     chunks = []
     probe = Pipeline(parse_config(CONFIG))
     for f in range(200):
         skip = (2,) if 50 <= f < 53 else (1, 2) if f in (120, 121) else ()
         chunks.append((f / 240 + 0.001, frame_bytes(probe, f, skip)))
-    one = Pipeline(parse_config(CONFIG))
-    a: list[Message] = []
-    for t, d in chunks:
-        a += one.poll(t) + one.feed(d, t)
-    a += one.finish(2.0)
-    many = Pipeline(parse_config(CONFIG))
-    b = many.feed_many(chunks[:77]) + many.feed_many(chunks[77:]) + many.finish(2.0)
+    _, a = read_by_read(CONFIG, chunks)
+    _, b = in_batches(CONFIG, chunks, cut=77)
     assert [m.payload for m in a] == [m.payload for m in b]
 
 
@@ -267,13 +281,8 @@ def test_one_read_per_frame_publishes_what_one_batch_does_with_repeats_and_error
             chunks += [(t, data[:7]), (t + 1e-4, data[7:])]
         else:
             chunks.append((t, data))
-    one = Pipeline(parse_config(config))
-    a: list[Message] = []
-    for t, d in chunks:
-        a += one.poll(t) + one.feed(d, t)
-    a += one.finish(2.0)
-    many = Pipeline(parse_config(config))
-    b = many.feed_many(chunks) + many.finish(2.0)
+    one, a = read_by_read(config, chunks)
+    many, b = in_batches(config, chunks)
     assert [m.payload for m in a] == [m.payload for m in b]
     states_seen = {e["state"] for f in frames(a) for e in f["stations"]}
     assert {"measured", "filled"} <= states_seen

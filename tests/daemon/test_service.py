@@ -9,12 +9,11 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import pytest
+from test_pipeline import frame_bytes  # the same generated arm, as the device sends it
 
 from mocapd.daemon.config import parse_config
 from mocapd.daemon.pipeline import Pipeline
 from mocapd.daemon.service import Service, ServiceSettings
-from mocapd.drivers.base import Record
-from mocapd.drivers.motion import generated_arm
 
 # -- the service's poll timer ------------------------------------------------------------------
 #
@@ -59,29 +58,10 @@ def _service(config: str) -> tuple[Service, _Catch]:
     return Service(ServiceSettings.from_config(cfg), Pipeline(cfg), [sink]), sink
 
 
-def _record_bytes(p: Pipeline, f: int, stations: tuple[int, ...] = (1, 2)) -> bytes:
-    enc = p.driver.encoder(p.device_settings)
-    motion = generated_arm(seconds=1.0, n_stations=2, seed=4)
-    euler = motion.euler_deg()
-    return b"".join(
-        enc.encode(
-            Record(
-                station=s,
-                position=tuple(motion.positions[f, s - 1]),  # type: ignore[arg-type]
-                euler=tuple(euler[f, s - 1]),  # type: ignore[arg-type]
-                timestamp_ms=round(f * 1000 / 240),
-                frame_count=f,
-            )
-        )
-        for s in stations
-    )
-
-
 async def _stream(svc: Service, frames: range, skip: Callable[[int], tuple[int, ...]]) -> None:
     """Frames at 240 Hz, each in one chunk stamped with its receive time."""
     for f in frames:
-        stations = tuple(s for s in (1, 2) if s not in skip(f))
-        svc._chunk(_record_bytes(svc.pipeline, f, stations), time.monotonic())
+        svc._chunk(frame_bytes(svc.pipeline, f, skip(f)), time.monotonic())
         await asyncio.sleep(PERIOD)
 
 
@@ -94,7 +74,7 @@ def test_no_poll_timer_while_nothing_is_held_and_a_partial_frame_goes_out_overdu
         # a period plus the jitter allowance, and nothing but the timer can say so; then
         # the frame is held for the gap (hold mode) until its deadline, and goes out.
         t = time.monotonic()
-        svc._chunk(_record_bytes(svc.pipeline, 10, (1,)), t)
+        svc._chunk(frame_bytes(svc.pipeline, 10, skip=(2,)), t)
         assert svc._poll_at == pytest.approx(t + 1.5 * PERIOD)
         overdue = t + PERIOD + svc.pipeline.config.tracker.jitter_s
         await asyncio.sleep(overdue + PERIOD + 0.005 - time.monotonic())
