@@ -772,11 +772,7 @@ class _Items:
     def of_run(cls, a: RunArrays, t: FloatArray) -> _Items:
         n = a.station.shape[0]
         raw = np.full((n, 10), np.nan)
-        col = 0
-        for (lo, hi), present in zip(_RAW_SPANS, a.present, strict=True):
-            if present:
-                raw[:, lo:hi] = a.values[:, col : col + hi - lo]
-                col += hi - lo
+        raw[:, _Fields.known(a.present).columns] = a.values
         none = np.full(n, -1, dtype=np.int64)
         return cls(
             st=a.station.astype(np.int64),
@@ -972,7 +968,6 @@ class _Fields:
     _known: ClassVar[dict[tuple[bool, bool, bool], _Fields]] = {}
 
     def __init__(self, present: tuple[bool, bool, bool]) -> None:
-        self.present = present
         spans = [(lo, hi) for (lo, hi), p in zip(_RAW_SPANS, present, strict=True) if p]
         cols = [c for lo, hi in spans for c in range(lo, hi)]
         self.width = len(cols)
