@@ -13,7 +13,6 @@ the daemon made of it.
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 import logging
 import subprocess
@@ -23,7 +22,7 @@ from collections import Counter
 from pathlib import Path
 from typing import IO
 
-from mocapd.daemon import wire
+from mocapd.daemon import eventloop, wire
 from mocapd.daemon.cmd_run import setup_logging
 from mocapd.daemon.config import parse_config
 from mocapd.daemon.mqtt_sink import MqttOptions, MqttSink
@@ -171,7 +170,7 @@ def main(args: argparse.Namespace) -> int:
                 f"generated arm motion, faults: {'; '.join(FAULTS)}",
                 file=sys.stderr,
             )
-            status, tally, pipeline = asyncio.run(_run(args, port))
+            status, tally, pipeline = eventloop.run(_run(args, port))
         finally:
             emulator.terminate()
             emulator.wait(10)

@@ -18,6 +18,7 @@ import time
 from typing import Any
 
 from mocapd import __version__
+from mocapd.daemon import eventloop
 from mocapd.daemon.cmd_run import EXIT_CONFIG, EXIT_DEVICE, setup_logging
 from mocapd.daemon.config import Config, ConfigError, load_config
 from mocapd.daemon.sdnotify import Notifier
@@ -75,7 +76,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"mocapd record: {args.output}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_CONFIG
     with writer:
-        return asyncio.run(_record(settings, writer))
+        return eventloop.run(_record(settings, writer))
 
 
 async def _record(settings: ServiceSettings, writer: CaptureWriter) -> int:

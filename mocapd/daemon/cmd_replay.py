@@ -16,6 +16,7 @@ import time
 from collections.abc import Iterator
 from typing import NamedTuple, TextIO
 
+from mocapd.daemon import eventloop
 from mocapd.daemon.config import Config, ConfigError, load_config
 from mocapd.daemon.jsonl import JsonlWriter
 from mocapd.daemon.pipeline import Message, Pipeline
@@ -70,7 +71,7 @@ def main(args: argparse.Namespace) -> int:
         if output is not None:
             _to_jsonl(run, output, args.realtime, progress)
         else:
-            status = asyncio.run(_to_mqtt(run, config, args.realtime, progress))
+            status = eventloop.run(_to_mqtt(run, config, args.realtime, progress))
             if status:
                 return status
     except CaptureError as e:  # damage found halfway: the output has the frames before it

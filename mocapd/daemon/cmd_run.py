@@ -12,11 +12,11 @@ not answer its set-up, 2 for a configuration error (the message names file, key 
 from __future__ import annotations
 
 import argparse
-import asyncio
 import logging
 import ssl
 import sys
 
+from mocapd.daemon import eventloop
 from mocapd.daemon.config import Config, ConfigError, load_config
 from mocapd.daemon.mqtt_sink import MqttOptions, MqttSink
 from mocapd.daemon.pipeline import Pipeline
@@ -94,4 +94,4 @@ def main(args: argparse.Namespace) -> int:
         service = Service(settings, Pipeline(config), sinks, Notifier())
         return await service.run()
 
-    return asyncio.run(run())
+    return eventloop.run(run())

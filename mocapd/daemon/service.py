@@ -22,6 +22,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 from mocapd.daemon.config import DEFAULT_STATS_INTERVAL_S, Config, ConfigError
+from mocapd.daemon.eventloop import call_at_monotonic
 from mocapd.daemon.pipeline import Message, Pipeline
 from mocapd.daemon.sdnotify import Notifier
 from mocapd.daemon.serial_input import DeviceState, PortSettings, SerialError, SerialInput
@@ -159,14 +160,13 @@ class Service:
 
     def _arm_poll(self, when: float) -> None:
         """(Re)arm the poll timer for ``when``; ``inf`` (or a stop begun): none."""
-        # loop.time() is time.monotonic(), the clock of the receive times.
         if self._poll_timer is not None:
             self._poll_timer.cancel()
             self._poll_timer = None
         self._poll_at = math.inf
         if self._stopping or when == math.inf:
             return
-        self._poll_timer = asyncio.get_running_loop().call_at(when, self._poll)
+        self._poll_timer = call_at_monotonic(when, self._poll)
         self._poll_at = when
 
     def _poll(self) -> None:
