@@ -372,7 +372,7 @@ class FrameAssembler:
         times_of = self._steady_times(stamps, k)
         if times_of is None:
             return None
-        time, self.last_ts, self.ts_epoch = times_of
+        time, last_ts, ts_epoch = times_of
         cur = flat.reshape(k, n_st, fields.width)
         # Stale: bit-identical to the station's previous record. The decoder passes only
         # finite values, so a NaN (station not seen) in the previous record never matches.
@@ -388,7 +388,7 @@ class FrameAssembler:
             reason[same] = _STALE
             self.stats["stale"] += int(np.count_nonzero(same))
         pos, euler, quat = fields.convert(cur, self.s.position_scale)
-        assert self.next_seq is not None and self.last_fc is not None
+        assert self.next_seq is not None
         blk = Block(
             seq=np.arange(self.next_seq, self.next_seq + k, dtype=np.int64),
             time=time,
@@ -400,12 +400,19 @@ class FrameAssembler:
             quat=quat,
             error=np.zeros((k, n_st), dtype=np.int64),
         )
+        self.steady_advance(k, last_ts, ts_epoch, float(time[-1]))
+        return [blk]
+
+    def steady_advance(self, k: int, last_ts: int | None, ts_epoch: int, last_time: float) -> None:
+        """Number past ``k`` steady frames and count them in: the steady path's bookkeeping,
+        which the steady lane (``lane.py``) shares."""
+        assert self.next_seq is not None and self.last_fc is not None
         self.next_seq += k
         self.last_fc = (self.last_fc + k) % WRAP
-        self.last_time = float(time[-1])
-        self.stats["records"] += k * n_st
+        self.last_time = last_time
+        self.last_ts, self.ts_epoch = last_ts, ts_epoch
+        self.stats["records"] += k * self.n_st
         self.stats["frames"] += k
-        return [blk]
 
     def _steady_times(
         self, ts: list[int | None], k: int

@@ -13,6 +13,7 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
+from mocapd.daemon import lane
 from mocapd.daemon.config import CM_PER_UNIT, Config
 from mocapd.daemon.frames import AssemblerSettings, Block, FrameAssembler, Reason, empty_block
 from mocapd.daemon.gaps import (
@@ -25,8 +26,9 @@ from mocapd.daemon.gaps import (
     Release,
     store_capacity,
 )
+from mocapd.daemon.lane import SteadyLane
 from mocapd.daemon.wire import Batch, Encoder
-from mocapd.drivers.base import Decoder, Event, Record
+from mocapd.drivers.base import Decoder, Event, Record, RecordRun
 from mocapd.interp import FillSettings, Skeleton
 
 
@@ -42,9 +44,11 @@ class Message(NamedTuple):
 class Pipeline:
     """One tracker's processing chain (see ``docs/architecture.md``)."""
 
-    def __init__(self, config: Config, *, batch_frames: int = 0) -> None:
+    def __init__(self, config: Config, *, batch_frames: int = 0, steady_lane: bool = True) -> None:
         """``batch_frames``: frames one :meth:`feed_many` call brings at most (replay), so the
-        frame store has room for them and a batch needs one fill call, not several."""
+        frame store has room for them and a batch needs one fill call, not several.
+        ``steady_lane``: :meth:`feed` may hand steady reads to the C lane (``lane.py``; hold
+        mode only, and only where it was built), which gives the same messages."""
         from mocapd.drivers.registry import get_driver
 
         self.config = config
@@ -96,6 +100,9 @@ class Pipeline:
         self.encoder = Encoder(t.stations, t.units)
         self._reset_pending = False
         self._before_reset: list[Block] = []
+        self._lane: SteadyLane | None = None
+        self._lane_on = steady_lane and self.due is None and lane.wanted()
+        """The lane may be used; it is built at the first run of records (their layout)."""
         self._out = {"messages": 0, "frames_out": 0, "corrections_out": 0, "device_resets": 0}
 
     def _record_fault(self, record: Record) -> str | None:
@@ -105,9 +112,35 @@ class Pipeline:
 
     def feed(self, data: bytes, t: float) -> list[Message]:
         """Bytes received at host time ``t``: the messages now due."""
+        events = self.decoder.feed(data)
+        if self._lane_on and len(events) == 1 and type(events[0]) is RecordRun:
+            steady = self._steady_lane(events[0], t)
+            if steady is not None:
+                return steady
         out = self._after_reset(t)
-        out += self._process(self.assembler.feed(self.decoder.feed(data), t), t)
+        out += self._process(self.assembler.feed(events, t), t)
         return out
+
+    def _steady_lane(self, run: RecordRun, t: float) -> list[Message] | None:
+        """The messages of ``run`` if the steady lane takes it (see ``lane.py``)."""
+        steady = self._lane
+        if steady is None:
+            steady = self._lane = SteadyLane.build(
+                run, self.assembler, self.store, self.policy, self.encoder
+            )
+            if steady is None:
+                self._lane_on = False
+                return None
+        if self._reset_pending:
+            return None
+        taken = steady.feed(run, t)
+        if taken is None:
+            return None
+        seq, payloads = taken
+        k = len(payloads)
+        self._out["frames_out"] += k
+        self._out["messages"] += k
+        return [Message(seq + i, "frame", p) for i, p in enumerate(payloads)]
 
     def feed_many(self, chunks: Sequence[tuple[float, bytes]]) -> list[Message]:
         """Several chunks ``(t, data)`` at once, for replay: the frames, their values and the

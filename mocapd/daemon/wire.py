@@ -104,7 +104,8 @@ _HI = _word_table([f".{i:03d}" for i in range(_GROUP)], 0)
 # printed like numbers: their value points past the two sign sections of _INT at the label's
 # first word, and their _LO entry is the second word xor _HI[0]. So all 12 cells of an entry
 # share one stride and are written by the same calls.
-_LABEL_WORDS = [_text_words(t, 2) for t in ('],"euler":[', '],"quat":[')]
+_LABELS = ('],"euler":[', '],"quat":[')
+_LABEL_WORDS = [_text_words(t, 2) for t in _LABELS]
 _INT = np.concatenate(
     [_INT_PLAIN, _INT_PLAIN | np.uint64(ord("-") << 16), [w[0] for w in _LABEL_WORDS]]
 )
@@ -162,7 +163,9 @@ class Encoder:
     def __init__(self, stations: Sequence[int], units: str) -> None:
         self.stations = tuple(stations)
         n_s = len(self.stations)
-        decimals = [POSITION_DECIMALS[units]] * 3 + [EULER_DECIMALS] * 3 + [QUAT_DECIMALS] * 4
+        self.decimals = (POSITION_DECIMALS[units], EULER_DECIMALS, QUAT_DECIMALS)
+        """Decimals of positions, Euler angles, quaternions."""
+        decimals = [self.decimals[0]] * 3 + [EULER_DECIMALS] * 3 + [QUAT_DECIMALS] * 4
         assert all(_MIN_DEC <= d <= _FIXED for d in decimals)
         close = [1, 1, 0, 1, 1, 0, 1, 1, 1, 2]  # index into _CLOSE: ',' or none or ']'
         numbers = [c for c in range(_CELLS) if c not in _LABEL_CELLS]
@@ -202,7 +205,8 @@ class Encoder:
             [[_text_words(t, self._p_any) for t in row] for row in texts], dtype=np.uint64
         ).reshape(n_s, len(State), len(Reason), self._p_any)
         self._station_index = np.arange(n_s)[None, :]
-        self._end = _text_words(("}" if n_s else "") + "]}\n", 1)[0]
+        self._end_text = ("}" if n_s else "") + "]}"
+        self._end = _text_words(self._end_text + "\n", 1)[0]
         # All measured and no error codes (the steady state): a narrower prefix (fewer padding
         # bytes to delete), and rows kept with their prefixes and ends in place.
         self._p_steady = max((_n_words(row[0]) for row in texts), default=0)
@@ -220,6 +224,19 @@ class Encoder:
             ).encode()
             for corr in (False, True)
         }
+
+    def steady_texts(self) -> tuple[bytes, ...]:
+        """The texts of a frame with every entry measured and no error code, for code that
+        prints such frames itself (the steady lane, ``mocapd/daemon/lane.py``): the header
+        before the seq, between seq and time, after the time; the Euler and quaternion labels;
+        the end; then each station's prefix. Numbers go between them as :meth:`encode` prints
+        them (see ``docs/wire-format.md``)."""
+        head = self._heads[False]
+        before_seq, rest = head.split(b"%d")
+        before_time, after_time = rest.split(b"%%.%df" % TIME_DECIMALS)
+        prefixes = [_prefix_text(j, sid, 0).encode() for j, sid in enumerate(self.stations)]
+        labels = [t.encode() for t in _LABELS]
+        return (before_seq, before_time, after_time, *labels, self._end_text.encode(), *prefixes)
 
     def encode(self, b: Batch, correction: bool = False) -> list[bytes]:
         """One compact JSON payload (no newline) per frame of ``b``."""

@@ -17,7 +17,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from itertools import repeat
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -221,6 +221,23 @@ _NUMPY_CODE = {"B": "u1", "H": "<u2", "I": "<u4", "i": "<i4", "f": "<f4"}
 _VALUE_FIELDS = ("position", "euler", "quaternion")
 
 
+class RecordOffsets(NamedTuple):
+    """Where the fields of a layout's records sit, for code that reads the bytes itself (the
+    daemon's steady lane, ``mocapd/daemon/lane.py``)."""
+
+    size: int
+    header_size: int
+    """The header's bytes, which alone give a record's station and error."""
+    spans: tuple[tuple[int, int], ...]
+    """(byte offset, float32 count) of the values: position, Euler, quaternion, as present,
+    in that order, adjacent fields merged (:attr:`RunArrays.values` reads them so)."""
+    present: tuple[bool, bool, bool]
+    timestamp: tuple[int, int] | None
+    """(byte offset, width) of the timestamp, little-endian unsigned; ``None``: not sent (or
+    not unsigned). The same for :attr:`frame_count`."""
+    frame_count: tuple[int, int] | None
+
+
 class RunReader:
     """Reads whole records of one layout as arrays (the :class:`~mocapd.drivers.base.RunLayout`
     of a run): the bytes as a (records, size) matrix, each field a column slice viewed as its
@@ -278,6 +295,17 @@ class RunReader:
             (where[f][0], _NUMPY_CODE[where[f][1].fmt]) if f in where else None
             for f in ("timestamp_ms", "frame_count")
         ]
+        ts, fc = (
+            None if c is None or "u" not in c[1] else (c[0], int(c[1][-1])) for c in self._ints
+        )
+        self.offsets = RecordOffsets(
+            size,
+            struct.calcsize("<" + header.pack_fmt),
+            tuple((a, (b - a) // 4) for a, b in self._spans),
+            self.present,
+            ts,
+            fc,
+        )
 
     def arrays(self, data: bytes) -> RunArrays:
         raw = np.frombuffer(data, dtype=np.uint8).reshape(-1, self.size)

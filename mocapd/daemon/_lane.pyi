@@ -1,0 +1,40 @@
+"""Types of the compiled steady lane (``_lane.c``); see ``lane.py``."""
+
+class Lane:
+    def __init__(
+        self,
+        *,
+        size: int,
+        header_size: int,
+        stations: int,
+        spans: tuple[tuple[int, int], ...],
+        columns: tuple[int, ...],
+        euler_at: int,
+        quat_at: int,
+        timestamp: int,
+        timestamp_width: int,
+        frame_count: int,
+        frame_count_width: int,
+        stale: bool,
+        scale: float,
+        period: float,
+        position_decimals: int,
+        euler_decimals: int,
+        quat_decimals: int,
+        texts: tuple[bytes, ...],
+        arrays: tuple[object, ...],  # writable C-contiguous buffers (numpy arrays)
+    ) -> None: ...
+    def learn(self, frame: bytes, /) -> None: ...
+    def feed(
+        self,
+        data: bytes,
+        t: float,
+        next_seq: int,
+        last_fc: int,
+        last_ts: int,
+        ts_epoch: int,
+        anchor_time: float,
+        anchor_seq: int,
+        last_raw: object,  # a writable (stations, 10) float64 buffer
+        /,
+    ) -> tuple[list[bytes], int, int, float] | bool | None: ...

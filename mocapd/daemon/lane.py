@@ -1,0 +1,160 @@
+"""The steady lane: a live read of whole, all-measured frames, handled in C from bytes to payload.
+
+At a LIBERTY's full rate (16 stations, 240 Hz) nearly every read of the port is one such
+frame, and nothing is held. The Python path for it, decoder run -> frame assembler -> frame
+store -> encoder, costs about 0.7 M instructions a frame, mostly numpy's fixed cost per call on
+arrays of 16 rows; at 240 reads a second that alone was several times issue 4's CPU goal of 2 %
+of a core. The lane does the same work in one C call (``_lane.c``): it checks the read as
+``FrameAssembler._steady_run`` does, writes the frames into the :class:`FrameStore` as
+``FrameStore.append`` does, and prints the payloads as ``Encoder.encode`` does, every float
+operation as numpy does it, so its frames, stored values and payloads are the Python path's to
+the bit (``tests/daemon/test_lane.py`` feeds both the same streams and compares everything).
+
+It takes a read only when the Python path would take it the same way with nothing to decide:
+a hold-mode pipeline with nothing held, no frame partly assembled, no gap declared lost still
+open, no glitch check; whole frames (1 to ``STEADY_MAX_FRAMES``) of the configured stations in
+order, each record's header bytes those of the last frame checked in Python (station and error
+are functions of the header alone), each frame's counter one after the last, timestamps one
+period apart, no stale repeat, every number printable. Anything else it declines without
+changing anything, and the read goes the Python way, which remains the reference: it handles
+every case, and it is what runs where the extension could not be built.
+"""
+
+from __future__ import annotations
+
+import os
+
+from mocapd.daemon.frames import FrameAssembler
+from mocapd.daemon.gaps import FrameStore, GapPolicy
+from mocapd.daemon.wire import Encoder
+from mocapd.drivers.base import RecordRun
+from mocapd.drivers.polhemus import RecordOffsets, RunReader
+
+try:
+    from mocapd.daemon._lane import Lane
+except ImportError:  # not built (no C compiler at install): the Python path does it all
+    Lane = None  # type: ignore[assignment,misc]
+
+_RAW_COLUMNS = ((0, 1, 2), (3, 4, 5), (6, 7, 8, 9))
+"""Raw columns of position, Euler and quaternion (frames.FrameAssembler.last_raw)."""
+
+
+ENV = "MOCAPD_STEADY_LANE"
+"""``MOCAPD_STEADY_LANE=off`` in the environment runs the Python path only (to compare them)."""
+
+
+def wanted() -> bool:
+    """Whether pipelines use the lane: the extension was built, and the environment does not
+    turn it off."""
+    return Lane is not None and os.environ.get(ENV, "").strip().lower() != "off"
+
+
+class SteadyLane:
+    """The lane of one pipeline: its C half and the Python bookkeeping around it."""
+
+    def __init__(
+        self,
+        c: Lane,
+        assembler: FrameAssembler,
+        store: FrameStore,
+        policy: GapPolicy,
+    ) -> None:
+        self._c = c
+        self._asm = assembler
+        self._store = store
+        self._policy = policy
+        self._n_st = assembler.n_st
+
+    @classmethod
+    def build(
+        cls,
+        run: RecordRun,
+        assembler: FrameAssembler,
+        store: FrameStore,
+        policy: GapPolicy,
+        encoder: Encoder,
+    ) -> SteadyLane | None:
+        """The lane for the records of ``run``'s layout, or ``None`` where it cannot serve:
+        the extension missing, a glitch check on, or records it cannot read (no frame
+        counter, no position or Euler angles: every LIBERTY and PATRIOT output list with
+        items 2, 4 and 9 can)."""
+        if Lane is None or assembler.glitch_on or not isinstance(run.layout, RunReader):
+            return None
+        o: RecordOffsets = run.layout.offsets
+        has_pos, has_euler, has_quat = o.present
+        if o.frame_count is None or not (has_pos and has_euler):
+            return None
+        columns = tuple(c for cols, p in zip(_RAW_COLUMNS, o.present, strict=True) if p
+                        for c in cols)  # fmt: skip
+        texts = encoder.steady_texts()
+        pos_dec, euler_dec, quat_dec = encoder.decimals
+        ts_off, ts_width = o.timestamp or (0, 0)
+        c = Lane(
+            size=o.size,
+            header_size=o.header_size,
+            stations=assembler.n_st,
+            spans=o.spans,
+            columns=columns,
+            euler_at=3,
+            quat_at=6 if has_quat else -1,
+            timestamp=ts_off,
+            timestamp_width=ts_width,
+            frame_count=o.frame_count[0],
+            frame_count_width=o.frame_count[1],
+            stale=assembler.s.stale,
+            scale=assembler.s.position_scale,
+            period=assembler.period,
+            position_decimals=pos_dec,
+            euler_decimals=euler_dec,
+            quat_decimals=quat_dec,
+            texts=texts,
+            arrays=(store.seq, store.time, store.arrival, store.state, store.reason, store.pos,
+                    store.euler, store.quat, store.error, store.decided, policy.lost_open),
+        )  # fmt: skip
+        return cls(c, assembler, store, policy)
+
+    def feed(self, run: RecordRun, t: float) -> tuple[int, list[bytes]] | None:
+        """The first seq and the payloads of ``run`` read at ``t``, if the lane takes it
+        (the frames are then stored, numbered and counted); ``None``: the Python path's."""
+        asm, store = self._asm, self._store
+        if (
+            asm.pending
+            or asm.next_seq is None
+            or asm.last_fc is None
+            or asm.next_seq != store.end
+            or self._policy.sent != store.end
+        ):
+            return None
+        got = self._c.feed(
+            run.data,
+            t,
+            asm.next_seq,
+            asm.last_fc,
+            -1 if asm.last_ts is None else asm.last_ts,
+            asm.ts_epoch,
+            asm.anchor_time,
+            asm.anchor_seq,
+            asm.last_raw,
+        )
+        if got is None:
+            return None
+        if got is False:
+            self._learn(run)
+            return None
+        assert not isinstance(got, bool)
+        payloads, last_ts, ts_epoch, last_time = got
+        k, seq = len(payloads), asm.next_seq
+        asm.steady_advance(k, None if last_ts < 0 else last_ts, ts_epoch, last_time)
+        store.end += k
+        self._policy.sent = store.end
+        return seq, payloads
+
+    def _learn(self, run: RecordRun) -> None:
+        """Learn the header bytes from ``run`` if its first frame is one the steady path
+        takes: the configured stations in order, no device error."""
+        n_st = self._n_st
+        if run.n < n_st:
+            return
+        a = run.arrays()
+        if (a.station[:n_st] == self._asm.pattern[:n_st]).all() and not a.error[:n_st].any():
+            self._c.learn(run.data)
