@@ -103,7 +103,13 @@ class Pipeline:
         self._lane: SteadyLane | None = None
         self._lane_on = steady_lane and self.due is None and lane.wanted()
         """The lane may be used; it is built at the first run of records (their layout)."""
-        self._out = {"messages": 0, "frames_out": 0, "corrections_out": 0, "device_resets": 0}
+        self._out = {
+            "messages": 0,
+            "frames_out": 0,
+            "corrections_out": 0,
+            "device_resets": 0,
+            "steady_lane_frames": 0,
+        }
 
     def _record_fault(self, record: Record) -> str | None:
         return self.driver.record_fault(record)
@@ -140,6 +146,7 @@ class Pipeline:
         k = len(payloads)
         self._out["frames_out"] += k
         self._out["messages"] += k
+        self._out["steady_lane_frames"] += k
         return [Message(seq + i, "frame", p) for i, p in enumerate(payloads)]
 
     def feed_many(self, chunks: Sequence[tuple[float, bytes]]) -> list[Message]:
