@@ -8,10 +8,13 @@ not: this script runs the live pipeline on generated LIBERTY frames, one frame's
 ``Pipeline.feed`` as the daemon reads a pty, under callgrind, once without and once with the
 measured loop, and prints the difference per frame for each stage:
 
-- ``decode+assemble``: the decoder and the frame assembler (``Pipeline.decoder`` and
-  ``Pipeline.assembler``);
-- ``encode``: the wire encoder on one stored frame;
-- ``feed``: all of ``Pipeline.feed`` (decode, assemble, store, gap policy, encode).
+- ``decode``: the decoder alone (``Pipeline.decoder``);
+- ``feed``: all of ``Pipeline.feed``: decode, then the steady lane (``mocapd/daemon/lane.py``,
+  where the extension is built), which checks, stores and prints the frame in C;
+- ``feed-python``: the same on the Python path (``Pipeline(..., steady_lane=False)``):
+  decode, assemble, store, gap policy, encode;
+- ``decode+assemble`` and ``encode``: two parts of ``feed-python``, the decoder and the frame
+  assembler, and the wire encoder on one stored frame.
 
 What a frame costs in the running daemon is more (its asyncio loop, the MQTT publish, the
 caches it finds cold after 4 ms of idling): ``bench/daemon_floor.py`` measures the first two.
@@ -55,12 +58,15 @@ DRIVER = textwrap.dedent(
         )
         for f in range(warm + made)
     ]
-    p = Pipeline(cfg)
+    p = Pipeline(cfg, steady_lane=stage == "feed")
     for i in range(warm):
         p.feed(frames[i], i / 240)
-    if stage == "feed":
+    if stage in ("feed", "feed-python"):
         for i in range(warm, warm + n):
             p.feed(frames[i], i / 240)
+    elif stage == "decode":
+        for i in range(warm, warm + n):
+            p.decoder.feed(frames[i])
     elif stage == "decode+assemble":
         for i in range(warm, warm + n):
             p.assembler.feed(p.decoder.feed(frames[i]), i / 240)
@@ -92,7 +98,7 @@ def main() -> None:
     if shutil.which("valgrind") is None:
         raise SystemExit("valgrind is not installed (apt-get install valgrind)")
     result = {}
-    for stage in ("decode+assemble", "encode", "feed"):
+    for stage in ("decode", "feed", "feed-python", "decode+assemble", "encode"):
         base = instructions(stage, 0, args.stations, args.frames)
         full = instructions(stage, args.frames, args.stations, args.frames)
         result[stage] = round((full - base) / args.frames)

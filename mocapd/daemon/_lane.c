@@ -20,13 +20,13 @@
 #define MAX_FRAMES 8     /* frames.STEADY_MAX_FRAMES */
 #define MAX_STATIONS 64
 #define MAX_WIDTH 10     /* position 3, Euler 3, quaternion 4 */
-#define N_ARRAYS 11
+#define N_ARRAYS 12
 #define WRAP 4294967296ULL  /* frames.WRAP */
 #define LIMIT 1e11       /* wire: 10 ** (_INT_DIGITS + _FIXED) */
 #define FIXED 1000000LL  /* wire: numbers as integer counts of 1e-6 */
 
 enum { A_SEQ, A_TIME, A_ARRIVAL, A_STATE, A_REASON, A_POS, A_EULER, A_QUAT, A_ERROR, A_DECIDED,
-       A_LOST_OPEN };
+       A_LOST_OPEN, A_LAST_RAW };
 
 typedef struct {
     PyObject_HEAD
@@ -96,6 +96,16 @@ static void euler_to_quat(const double *e, double *q) {
     if (q[0] < 0) for (int c = 0; c < 4; c++) q[c] *= -1.0;
 }
 
+/* A non-negative integer in decimal, as %d prints it. */
+static void put_uint(char **w, unsigned long long v) {
+    char digits[24];
+    int nd = 0;
+    do { digits[nd++] = (char)('0' + v % 10); v /= 10; } while (v);
+    char *p = *w;
+    while (nd) *p++ = digits[--nd];
+    *w = p;
+}
+
 /* One number as the wire encoder prints it; 0 if it is not printable (the entry would go out
  * lost, which only the Python path does). */
 static int put_number(char **w, double v, double mul, double up, int decimals) {
@@ -104,16 +114,16 @@ static int put_number(char **w, double v, double mul, double up, int decimals) {
     y = fabs(y) * up;
     if (!(y < LIMIT)) return 0;
     long long n = (long long)y;
-    long long ip = n / FIXED, frac = n % FIXED;
-    char digits[24];
-    int nd = 0;
-    do { digits[nd++] = (char)('0' + ip % 10); ip /= 10; } while (ip);
+    long long ip = n / FIXED;
+    int frac = (int)(n - ip * FIXED);
+    char fraction[6];
+    for (int d = 5; d >= 0; d--, frac /= 10) fraction[d] = (char)('0' + frac % 10);
+    if (neg) *(*w)++ = '-';
+    put_uint(w, (unsigned long long)ip);
     char *p = *w;
-    if (neg) *p++ = '-';
-    while (nd) *p++ = digits[--nd];
     *p++ = '.';
-    long long div = FIXED / 10;
-    for (int d = 0; d < decimals; d++, div /= 10) *p++ = (char)('0' + (frac / div) % 10);
+    memcpy(p, fraction, (size_t)decimals);
+    p += decimals;
     *w = p;
     return 1;
 }
@@ -215,6 +225,18 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
         self->n_held = i + 1;
     }
     self->cap = self->arrays[A_SEQ].len / (Py_ssize_t)sizeof(int64_t);
+    /* Bytes per frame-store row (per station for the 2-D and 3-D ones), then the two
+     * per-station arrays: what FrameStore, GapPolicy and FrameAssembler allocate. */
+    const Py_ssize_t c = self->cap, row[N_ARRAYS] = {8, 8, 8, n_st, n_st, n_st * 24, n_st * 24,
+                                                    n_st * 32, n_st * 8, n_st, 0, 0};
+    for (int i = 0; i < N_ARRAYS; i++) {
+        Py_ssize_t want = i == A_LOST_OPEN ? n_st : i == A_LAST_RAW ? n_st * 80 : c * row[i];
+        if (self->arrays[i].len != want) {
+            PyErr_Format(PyExc_ValueError, "lane: array %d has %zd bytes, not %zd", i,
+                         self->arrays[i].len, want);
+            return -1;
+        }
+    }
     self->out_cap = 64 + self->head_len[0] + self->head_len[1] + self->head_len[2] + entries +
                     self->end_len + 48;
     self->out = PyMem_Malloc((size_t)self->out_cap);
@@ -243,12 +265,12 @@ static PyObject *Lane_learn(Lane *self, PyObject *arg) {
     Py_RETURN_NONE;
 }
 
-/* feed(data, t, next_seq, last_fc, last_ts, ts_epoch, anchor_time, anchor_seq, last_raw)
+/* feed(data, t, next_seq, last_fc, last_ts, ts_epoch, anchor_time, anchor_seq)
  * -> (payloads, last_ts, ts_epoch, last_time) | False (a header differs from the learned
  * ones) | None (declined for another reason). last_ts -1: none. */
 static PyObject *Lane_feed(Lane *self, PyObject *const *args, Py_ssize_t nargs) {
-    if (nargs != 9) {
-        PyErr_SetString(PyExc_TypeError, "lane.feed takes 9 arguments");
+    if (nargs != 8) {
+        PyErr_SetString(PyExc_TypeError, "lane.feed takes 8 arguments");
         return NULL;
     }
     if (!PyBytes_Check(args[0])) {
@@ -307,14 +329,7 @@ static PyObject *Lane_feed(Lane *self, PyObject *const *args, Py_ssize_t nargs) 
             prev = c;
         }
     }
-    Py_buffer raw;
-    if (PyObject_GetBuffer(args[8], &raw, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) return NULL;
-    if (raw.len != n_st * 10 * (Py_ssize_t)sizeof(double)) {
-        PyBuffer_Release(&raw);
-        PyErr_SetString(PyExc_ValueError, "lane.feed: last_raw must be (stations, 10) float64");
-        return NULL;
-    }
-    double *last_raw = raw.buf;
+    double *last_raw = self->arrays[A_LAST_RAW].buf;
     /* Values: the floats as sent; stale repeats decline (the Python path marks them). */
     double vals[MAX_FRAMES][MAX_STATIONS][MAX_WIDTH];
     for (Py_ssize_t f = 0; f < k; f++)
@@ -330,23 +345,17 @@ static PyObject *Lane_feed(Lane *self, PyObject *const *args, Py_ssize_t nargs) 
                 for (Py_ssize_t i = 0; i < width && same; i++)
                     same = same_bits(v[i], f ? vals[f - 1][s][i]
                                              : last_raw[s * 10 + self->raw_col[i]]);
-                if (same) {
-                    PyBuffer_Release(&raw);
-                    Py_RETURN_NONE;
-                }
+                if (same) Py_RETURN_NONE;
             }
         }
     /* Entries as published (frames._Fields.convert), then the payloads. */
     double num[MAX_FRAMES][MAX_STATIONS][10];
     PyObject *payloads = PyList_New(k);
-    if (payloads == NULL) {
-        PyBuffer_Release(&raw);
-        return NULL;
-    }
+    if (payloads == NULL) return NULL;
     for (Py_ssize_t f = 0; f < k; f++) {
         char *w = self->out;
         put(&w, self->head[0], self->head_len[0]);
-        w += sprintf(w, "%lld", next_seq + f);
+        put_uint(&w, (unsigned long long)(next_seq + f));
         put(&w, self->head[1], self->head_len[1]);
         char *tt = PyOS_double_to_string(time[f], 'f', 6, 0, NULL);
         if (tt == NULL) goto fail;
@@ -367,7 +376,6 @@ static PyObject *Lane_feed(Lane *self, PyObject *const *args, Py_ssize_t nargs) 
             for (int c = 0; c < 10; c++) {
                 if (!put_number(&w, e[c], self->mul[c], self->up[c], self->decimals[c])) {
                     Py_DECREF(payloads);
-                    PyBuffer_Release(&raw);
                     Py_RETURN_NONE;
                 }
                 if (c == 2 || c == 5)
@@ -408,11 +416,9 @@ static PyObject *Lane_feed(Lane *self, PyObject *const *args, Py_ssize_t nargs) 
     for (Py_ssize_t s = 0; s < n_st; s++)
         for (Py_ssize_t i = 0; i < width; i++)
             last_raw[s * 10 + self->raw_col[i]] = vals[k - 1][s][i];
-    PyBuffer_Release(&raw);
     return Py_BuildValue("NLLd", payloads, last_ts < 0 ? -1LL : prev, epoch, time[k - 1]);
 fail:
     Py_DECREF(payloads);
-    PyBuffer_Release(&raw);
     return NULL;
 }
 
@@ -421,7 +427,7 @@ static PyMethodDef Lane_methods[] = {
      "learn(frame): the header bytes of each station, from a frame the Python path judged "
      "steady (station numbers in order, no device error)."},
     {"feed", (PyCFunction)(void (*)(void))Lane_feed, METH_FASTCALL,
-     "feed(data, t, next_seq, last_fc, last_ts, ts_epoch, anchor_time, anchor_seq, last_raw)"},
+     "feed(data, t, next_seq, last_fc, last_ts, ts_epoch, anchor_time, anchor_seq)"},
     {NULL, NULL, 0, NULL},
 };
 

@@ -35,6 +35,5 @@ class Lane:
         ts_epoch: int,
         anchor_time: float,
         anchor_seq: int,
-        last_raw: object,  # a writable (stations, 10) float64 buffer
         /,
     ) -> tuple[list[bytes], int, int, float] | bool | None: ...

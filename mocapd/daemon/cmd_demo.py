@@ -25,8 +25,9 @@ from typing import IO
 from mocapd.daemon import eventloop, wire
 from mocapd.daemon.cmd_run import setup_logging
 from mocapd.daemon.config import parse_config
+from mocapd.daemon.messages import Message
 from mocapd.daemon.mqtt_sink import MqttOptions, MqttSink
-from mocapd.daemon.pipeline import Message, Pipeline
+from mocapd.daemon.pipeline import Pipeline
 from mocapd.daemon.sdnotify import Notifier
 from mocapd.daemon.service import Service, ServiceSettings
 from mocapd.daemon.sinks import LineSink, Sink

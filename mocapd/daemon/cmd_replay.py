@@ -19,7 +19,8 @@ from typing import NamedTuple, TextIO
 from mocapd.daemon import eventloop
 from mocapd.daemon.config import Config, ConfigError, load_config
 from mocapd.daemon.jsonl import JsonlWriter
-from mocapd.daemon.pipeline import Message, Pipeline
+from mocapd.daemon.messages import Message
+from mocapd.daemon.pipeline import Pipeline
 from mocapd.drivers.base import Record
 from mocapd.drivers.capture import (
     FROM_DEVICE,

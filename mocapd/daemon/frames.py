@@ -233,6 +233,9 @@ class FrameAssembler:
             "dropped": 0,
             "implausible_counter": 0,
         }
+        self.last_raw = np.full((self.n_st, 10), np.nan)
+        """Each station's record in the previous frame (pos, euler, quat as sent; NaN: none);
+        updated in place, never replaced (the steady lane holds it)."""
         self.reset()
 
     def reset(self) -> None:
@@ -248,8 +251,7 @@ class FrameAssembler:
         self.anchor_time = 0.0
         self.anchor_seq = 0
         self.timing = TimingModel(self.period, self.s.jitter_s)
-        self.last_raw = np.full((self.n_st, 10), np.nan)
-        """Each station's record in the previous frame (pos, euler, quat as sent; NaN: none)."""
+        self.last_raw.fill(np.nan)
         self.last_good_pos = np.full((self.n_st, 3), np.nan)
         self.last_good_quat = np.full((self.n_st, 4), np.nan)
         self.last_good_seq = np.zeros(self.n_st, dtype=np.int64)
@@ -667,7 +669,7 @@ class FrameAssembler:
         """A record bit-identical to the same station's record in the previous frame is the
         device re-sending old values (compared as bits: NaN for a field not sent matches)."""
         prev = np.concatenate([self.last_raw[None], rawf[:-1]])
-        self.last_raw = rawf[-1].copy()
+        self.last_raw[...] = rawf[-1]
         if not self.s.stale:
             return
         same = (rawf.view(np.int64) == prev.view(np.int64)).all(axis=2)

@@ -26,6 +26,7 @@ import os
 
 from mocapd.daemon.frames import FrameAssembler
 from mocapd.daemon.gaps import FrameStore, GapPolicy
+from mocapd.daemon.messages import Message
 from mocapd.daemon.wire import Encoder
 from mocapd.drivers.base import RecordRun
 from mocapd.drivers.polhemus import RecordOffsets, RunReader
@@ -34,6 +35,9 @@ try:
     from mocapd.daemon._lane import Lane
 except ImportError:  # not built (no C compiler at install): the Python path does it all
     Lane = None  # type: ignore[assignment,misc]
+
+_new = tuple.__new__
+"""Messages made as tuples of their type: a NamedTuple's own ``__new__`` is a Python call."""
 
 _RAW_COLUMNS = ((0, 1, 2), (3, 4, 5), (6, 7, 8, 9))
 """Raw columns of position, Euler and quaternion (frames.FrameAssembler.last_raw)."""
@@ -58,11 +62,14 @@ class SteadyLane:
         assembler: FrameAssembler,
         store: FrameStore,
         policy: GapPolicy,
+        counts: dict[str, int],
     ) -> None:
         self._c = c
         self._asm = assembler
         self._store = store
         self._policy = policy
+        self._counts = counts
+        """The pipeline's message counters, which the frames taken here count in."""
         self._n_st = assembler.n_st
 
     @classmethod
@@ -73,6 +80,7 @@ class SteadyLane:
         store: FrameStore,
         policy: GapPolicy,
         encoder: Encoder,
+        counts: dict[str, int],
     ) -> SteadyLane | None:
         """The lane for the records of ``run``'s layout, or ``None`` where it cannot serve:
         the extension missing, a glitch check on, or records it cannot read (no frame
@@ -109,45 +117,53 @@ class SteadyLane:
             quat_decimals=quat_dec,
             texts=texts,
             arrays=(store.seq, store.time, store.arrival, store.state, store.reason, store.pos,
-                    store.euler, store.quat, store.error, store.decided, policy.lost_open),
+                    store.euler, store.quat, store.error, store.decided, policy.lost_open,
+                    assembler.last_raw),
         )  # fmt: skip
-        return cls(c, assembler, store, policy)
+        return cls(c, assembler, store, policy, counts)
 
-    def feed(self, run: RecordRun, t: float) -> tuple[int, list[bytes]] | None:
-        """The first seq and the payloads of ``run`` read at ``t``, if the lane takes it
-        (the frames are then stored, numbered and counted); ``None``: the Python path's."""
+    def feed(self, run: RecordRun, t: float) -> list[Message] | None:
+        """The messages of ``run`` read at ``t``, if the lane takes it (its frames are then
+        stored, numbered and counted); ``None``: the read is the Python path's.
+
+        This runs for nearly every read of a live port, so it is kept flat."""
         asm, store = self._asm, self._store
+        seq = asm.next_seq
         if (
             asm.pending
-            or asm.next_seq is None
+            or seq is None
             or asm.last_fc is None
-            or asm.next_seq != store.end
-            or self._policy.sent != store.end
+            or seq != store.end
+            or self._policy.sent != seq
         ):
             return None
+        last_ts = asm.last_ts
         got = self._c.feed(
             run.data,
             t,
-            asm.next_seq,
+            seq,
             asm.last_fc,
-            -1 if asm.last_ts is None else asm.last_ts,
+            -1 if last_ts is None else last_ts,
             asm.ts_epoch,
             asm.anchor_time,
             asm.anchor_seq,
-            asm.last_raw,
         )
-        if got is None:
-            return None
-        if got is False:
-            self._learn(run)
+        if not got:
+            if got is False:
+                self._learn(run)
             return None
         assert not isinstance(got, bool)
         payloads, last_ts, ts_epoch, last_time = got
-        k, seq = len(payloads), asm.next_seq
+        k = len(payloads)
         asm.steady_advance(k, None if last_ts < 0 else last_ts, ts_epoch, last_time)
-        store.end += k
-        self._policy.sent = store.end
-        return seq, payloads
+        store.end = self._policy.sent = seq + k
+        counts = self._counts
+        counts["frames_out"] += k
+        counts["messages"] += k
+        counts["steady_lane_frames"] += k
+        if k == 1:
+            return [_new(Message, (seq, "frame", payloads[0]))]
+        return [_new(Message, (seq + i, "frame", p)) for i, p in enumerate(payloads)]
 
     def _learn(self, run: RecordRun) -> None:
         """Learn the header bytes from ``run`` if its first frame is one the steady path

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Literal, NamedTuple
+from typing import Literal
 
 import numpy as np
 
@@ -27,18 +27,10 @@ from mocapd.daemon.gaps import (
     store_capacity,
 )
 from mocapd.daemon.lane import SteadyLane
+from mocapd.daemon.messages import Message
 from mocapd.daemon.wire import Batch, Encoder
 from mocapd.drivers.base import Decoder, Event, Record, RecordRun
 from mocapd.interp import FillSettings, Skeleton
-
-
-class Message(NamedTuple):
-    """One published message: ``payload`` is compact JSON without a newline (a NamedTuple:
-    a replay makes one per frame, 864,000 an hour, at a third of a dataclass's cost)."""
-
-    seq: int
-    kind: Literal["frame", "correction"]
-    payload: bytes
 
 
 class Pipeline:
@@ -119,35 +111,27 @@ class Pipeline:
     def feed(self, data: bytes, t: float) -> list[Message]:
         """Bytes received at host time ``t``: the messages now due."""
         events = self.decoder.feed(data)
-        if self._lane_on and len(events) == 1 and type(events[0]) is RecordRun:
-            steady = self._steady_lane(events[0], t)
-            if steady is not None:
-                return steady
+        if (
+            self._lane_on
+            and len(events) == 1
+            and type(events[0]) is RecordRun
+            and not self._reset_pending
+        ):
+            steady = self._lane or self._build_lane(events[0])
+            if steady is not None and (taken := steady.feed(events[0], t)) is not None:
+                return taken
         out = self._after_reset(t)
         out += self._process(self.assembler.feed(events, t), t)
         return out
 
-    def _steady_lane(self, run: RecordRun, t: float) -> list[Message] | None:
-        """The messages of ``run`` if the steady lane takes it (see ``lane.py``)."""
-        steady = self._lane
-        if steady is None:
-            steady = self._lane = SteadyLane.build(
-                run, self.assembler, self.store, self.policy, self.encoder
-            )
-            if steady is None:
-                self._lane_on = False
-                return None
-        if self._reset_pending:
-            return None
-        taken = steady.feed(run, t)
-        if taken is None:
-            return None
-        seq, payloads = taken
-        k = len(payloads)
-        self._out["frames_out"] += k
-        self._out["messages"] += k
-        self._out["steady_lane_frames"] += k
-        return [Message(seq + i, "frame", p) for i, p in enumerate(payloads)]
+    def _build_lane(self, run: RecordRun) -> SteadyLane | None:
+        """The steady lane for the layout of ``run`` (see ``lane.py``); where it cannot
+        serve, the lane is off for good."""
+        self._lane = SteadyLane.build(
+            run, self.assembler, self.store, self.policy, self.encoder, self._out
+        )
+        self._lane_on = self._lane is not None
+        return self._lane
 
     def feed_many(self, chunks: Sequence[tuple[float, bytes]]) -> list[Message]:
         """Several chunks ``(t, data)`` at once, for replay: the frames, their values and the
@@ -225,6 +209,10 @@ class Pipeline:
         a.reset()
         self._reset_pending = True
         self._out["device_resets"] += 1
+
+    def published(self) -> tuple[int, int]:
+        """Frames and corrections published so far."""
+        return self._out["frames_out"], self._out["corrections_out"]
 
     @property
     def stats(self) -> dict[str, int | float]:

@@ -23,7 +23,8 @@ from dataclasses import dataclass, replace
 
 from mocapd.daemon.config import DEFAULT_STATS_INTERVAL_S, Config, ConfigError
 from mocapd.daemon.eventloop import call_at_monotonic
-from mocapd.daemon.pipeline import Message, Pipeline
+from mocapd.daemon.messages import Message
+from mocapd.daemon.pipeline import Pipeline
 from mocapd.daemon.sdnotify import Notifier
 from mocapd.daemon.serial_input import DeviceState, PortSettings, SerialError, SerialInput
 from mocapd.daemon.sinks import Sink
@@ -108,8 +109,6 @@ class Service:
         self.sinks = list(sinks)
         self.notifier = notifier or Notifier()
         self._on_message = on_message
-        self.frames = 0
-        self.corrections = 0
         self.device_state: DeviceState = "starting"
         self._stop: asyncio.Event | None = None
         self._started = time.monotonic()
@@ -193,9 +192,6 @@ class Service:
         if not messages:
             return
         payloads = [m.payload for m in messages]
-        corrections = sum(m.kind == "correction" for m in messages)
-        self.corrections += corrections
-        self.frames += len(messages) - corrections
         for sink in self.sinks:
             sink.publish_frames(payloads, t)
         if self._on_message is not None:
@@ -219,6 +215,15 @@ class Service:
             self.notifier.status(f"device lost, reconnecting: {detail}")
 
     # -- the run ----------------------------------------------------------------------------
+
+    @property
+    def frames(self) -> int:
+        """Frames published so far (the pipeline counts them)."""
+        return self.pipeline.published()[0]
+
+    @property
+    def corrections(self) -> int:
+        return self.pipeline.published()[1]
 
     def request_stop(self) -> None:
         """End the run cleanly, as SIGTERM and SIGINT do."""

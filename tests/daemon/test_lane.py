@@ -17,7 +17,8 @@ import pytest
 
 from mocapd.daemon import lane
 from mocapd.daemon.config import parse_config
-from mocapd.daemon.pipeline import Message, Pipeline
+from mocapd.daemon.messages import Message
+from mocapd.daemon.pipeline import Pipeline
 from mocapd.drivers.base import Record
 from mocapd.drivers.motion import generated_arm
 
