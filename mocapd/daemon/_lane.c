@@ -12,6 +12,7 @@
  * tests/daemon/test_lane.py checks.
  */
 #define PY_SSIZE_T_CLEAN
+#define _GNU_SOURCE /* memmem */
 #include <Python.h>
 #include <math.h>
 #include <stdint.h>
@@ -52,6 +53,8 @@ typedef struct {
     Py_ssize_t label_len[2];
     const char *end;             /* '}]}' */
     Py_ssize_t end_len;
+    PyObject *fullmatch;         /* the decoder's run pattern's fullmatch */
+    PyObject *start;             /* bytes: a record's first bytes */
     Py_buffer arrays[N_ARRAYS];
     int n_held;
     char *out;
@@ -149,24 +152,28 @@ static void Lane_dealloc(Lane *self) {
     PyMem_Free(self->headers);
     PyMem_Free(self->out);
     Py_XDECREF(self->texts);
+    Py_XDECREF(self->fullmatch);
+    Py_XDECREF(self->start);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
 /* Lane(record, values, ints, numbers, texts, arrays): see lane.py's SteadyLane.build. */
 static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
-    PyObject *spans, *cols, *texts, *arrays;
+    PyObject *spans, *cols, *texts, *arrays, *fullmatch, *start;
     Py_ssize_t size, hsize, n_st, ts_off, fc_off;
     int ts_width, fc_width, stale, euler_at, quat_at, pos_dec, euler_dec, quat_dec;
     double scale, period;
     static char *names[] = {"size", "header_size", "stations", "spans", "columns", "euler_at",
                             "quat_at", "timestamp", "timestamp_width", "frame_count",
                             "frame_count_width", "stale", "scale", "period", "position_decimals",
-                            "euler_decimals", "quat_decimals", "texts", "arrays", NULL};
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "nnnO!O!iininipddiiiO!O!", names, &size, &hsize,
+                            "euler_decimals", "quat_decimals", "texts", "arrays", "fullmatch",
+                            "start", NULL};
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "nnnO!O!iininipddiiiO!O!OO!", names, &size, &hsize,
                                      &n_st, &PyTuple_Type, &spans, &PyTuple_Type, &cols,
                                      &euler_at, &quat_at, &ts_off, &ts_width, &fc_off, &fc_width,
                                      &stale, &scale, &period, &pos_dec, &euler_dec, &quat_dec,
-                                     &PyTuple_Type, &texts, &PyTuple_Type, &arrays))
+                                     &PyTuple_Type, &texts, &PyTuple_Type, &arrays, &fullmatch,
+                                     &PyBytes_Type, &start))
         return -1;
     if (n_st < 1 || n_st > MAX_STATIONS || PyTuple_GET_SIZE(spans) > 3 ||
         PyTuple_GET_SIZE(cols) > MAX_WIDTH || PyTuple_GET_SIZE(arrays) != N_ARRAYS ||
@@ -206,6 +213,10 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
     }
     Py_INCREF(texts);
     self->texts = texts;
+    Py_INCREF(fullmatch);
+    self->fullmatch = fullmatch;
+    Py_INCREF(start);
+    self->start = start;
     for (int i = 0; i < 3; i++)
         if (text_at(texts, i, &self->head[i], &self->head_len[i]) < 0) return -1;
     for (int i = 0; i < 2; i++)
@@ -265,7 +276,8 @@ static PyObject *Lane_learn(Lane *self, PyObject *arg) {
     Py_RETURN_NONE;
 }
 
-/* feed(data, t, next_seq, last_fc, last_ts, ts_epoch, anchor_time, anchor_seq)
+/* feed(data, t, next_seq, last_fc, last_ts, ts_epoch, anchor_time, anchor_seq): ``data`` as
+ * read, not yet decoded (the decoder holding nothing back)
  * -> (payloads, last_ts, ts_epoch, last_time) | False (a header differs from the learned
  * ones) | None (declined for another reason). last_ts -1: none. */
 static PyObject *Lane_feed(Lane *self, PyObject *const *args, Py_ssize_t nargs) {
@@ -329,6 +341,16 @@ static PyObject *Lane_feed(Lane *self, PyObject *const *args, Py_ssize_t nargs) 
             prev = c;
         }
     }
+    /* Whole valid records that the decoder would emit as one run (FixedRecordFraming.run):
+     * its pattern matches them all, and no record start shows inside the last one. */
+    PyObject *m = PyObject_CallOneArg(self->fullmatch, args[0]);
+    if (m == NULL) return NULL;
+    int whole = m != Py_None;
+    Py_DECREF(m);
+    if (!whole) Py_RETURN_NONE;
+    const char *start = PyBytes_AS_STRING(self->start);
+    Py_ssize_t start_len = PyBytes_GET_SIZE(self->start);
+    if (memmem(data + n - rec + 1, (size_t)(rec - 1), start, (size_t)start_len)) Py_RETURN_NONE;
     double *last_raw = self->arrays[A_LAST_RAW].buf;
     /* Values: the floats as sent; stale repeats decline (the Python path marks them). */
     double vals[MAX_FRAMES][MAX_STATIONS][MAX_WIDTH];

@@ -1,5 +1,7 @@
 """Types of the compiled steady lane (``_lane.c``); see ``lane.py``."""
 
+from collections.abc import Callable
+
 class Lane:
     def __init__(
         self,
@@ -23,6 +25,8 @@ class Lane:
         quat_decimals: int,
         texts: tuple[bytes, ...],
         arrays: tuple[object, ...],  # writable C-contiguous buffers (numpy arrays)
+        fullmatch: Callable[[bytes], object],
+        start: bytes,
     ) -> None: ...
     def learn(self, frame: bytes, /) -> None: ...
     def feed(

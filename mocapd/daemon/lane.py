@@ -28,8 +28,9 @@ from mocapd.daemon.frames import FrameAssembler
 from mocapd.daemon.gaps import FrameStore, GapPolicy
 from mocapd.daemon.messages import Message
 from mocapd.daemon.wire import Encoder
-from mocapd.drivers.base import RecordRun
-from mocapd.drivers.polhemus import RecordOffsets, RunReader
+from mocapd.drivers.base import Decoder, RecordRun
+from mocapd.drivers.framing import FramedDecoder
+from mocapd.drivers.polhemus import FixedRecordFraming, RecordOffsets
 
 try:
     from mocapd.daemon._lane import Lane
@@ -71,24 +72,31 @@ class SteadyLane:
         self._counts = counts
         """The pipeline's message counters, which the frames taken here count in."""
         self._n_st = assembler.n_st
+        self.learning = False
+        """The last read was declined for its header bytes: :meth:`learn` may learn them from
+        that read, decoded."""
 
     @classmethod
     def build(
         cls,
-        run: RecordRun,
+        decoder: Decoder,
         assembler: FrameAssembler,
         store: FrameStore,
         policy: GapPolicy,
         encoder: Encoder,
         counts: dict[str, int],
     ) -> SteadyLane | None:
-        """The lane for the records of ``run``'s layout, or ``None`` where it cannot serve:
-        the extension missing, a glitch check on, or records it cannot read (no frame
-        counter, no position or Euler angles: every LIBERTY and PATRIOT output list with
-        items 2, 4 and 9 can)."""
-        if Lane is None or assembler.glitch_on or not isinstance(run.layout, RunReader):
+        """The lane for ``decoder``'s records, or ``None`` where it cannot serve: the
+        extension missing, a glitch check on, or records it cannot read (Polhemus binary
+        records with a frame counter, a position and Euler angles: every LIBERTY and PATRIOT
+        output list with items 2, 4 and 9)."""
+        if Lane is None or assembler.glitch_on or not isinstance(decoder, FramedDecoder):
             return None
-        o: RecordOffsets = run.layout.offsets
+        framing = decoder.framing
+        if not isinstance(framing, FixedRecordFraming):
+            return None
+        fullmatch, start = framing.run_test()
+        o: RecordOffsets = framing.layout.runs.offsets
         has_pos, has_euler, has_quat = o.present
         if o.frame_count is None or not (has_pos and has_euler):
             return None
@@ -119,12 +127,15 @@ class SteadyLane:
             arrays=(store.seq, store.time, store.arrival, store.state, store.reason, store.pos,
                     store.euler, store.quat, store.error, store.decided, policy.lost_open,
                     assembler.last_raw),
+            fullmatch=fullmatch,
+            start=start,
         )  # fmt: skip
         return cls(c, assembler, store, policy, counts)
 
-    def feed(self, run: RecordRun, t: float) -> list[Message] | None:
-        """The messages of ``run`` read at ``t``, if the lane takes it (its frames are then
-        stored, numbered and counted); ``None``: the read is the Python path's.
+    def feed(self, data: bytes, t: float) -> list[Message] | None:
+        """The messages of ``data``, read at ``t`` with nothing held back by the decoder, if
+        the lane takes it (its frames are then stored, numbered and counted); ``None``: the
+        read is the Python path's.
 
         This runs for nearly every read of a live port, so it is kept flat."""
         asm, store = self._asm, self._store
@@ -139,7 +150,7 @@ class SteadyLane:
             return None
         last_ts = asm.last_ts
         got = self._c.feed(
-            run.data,
+            data,
             t,
             seq,
             asm.last_fc,
@@ -149,8 +160,7 @@ class SteadyLane:
             asm.anchor_seq,
         )
         if not got:
-            if got is False:
-                self._learn(run)
+            self.learning = got is False
             return None
         assert not isinstance(got, bool)
         payloads, last_ts, ts_epoch, last_time = got
@@ -165,9 +175,11 @@ class SteadyLane:
             return [_new(Message, (seq, "frame", payloads[0]))]
         return [_new(Message, (seq + i, "frame", p)) for i, p in enumerate(payloads)]
 
-    def _learn(self, run: RecordRun) -> None:
-        """Learn the header bytes from ``run`` if its first frame is one the steady path
-        takes: the configured stations in order, no device error."""
+    def learn(self, run: RecordRun) -> None:
+        """Learn the header bytes from ``run`` (the decoded read the lane last declined for
+        its headers) if its first frame is one the steady path takes: the configured
+        stations in order, no device error."""
+        self.learning = False
         n_st = self._n_st
         if run.n < n_st:
             return

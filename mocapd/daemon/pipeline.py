@@ -92,9 +92,6 @@ class Pipeline:
         self.encoder = Encoder(t.stations, t.units)
         self._reset_pending = False
         self._before_reset: list[Block] = []
-        self._lane: SteadyLane | None = None
-        self._lane_on = steady_lane and self.due is None and lane.wanted()
-        """The lane may be used; it is built at the first run of records (their layout)."""
         self._out = {
             "messages": 0,
             "frames_out": 0,
@@ -102,6 +99,13 @@ class Pipeline:
             "device_resets": 0,
             "steady_lane_frames": 0,
         }
+        self._lane = (
+            SteadyLane.build(
+                self.decoder, self.assembler, self.store, self.policy, self.encoder, self._out
+            )
+            if steady_lane and self.due is None and lane.wanted()
+            else None
+        )
 
     def _record_fault(self, record: Record) -> str | None:
         return self.driver.record_fault(record)
@@ -110,28 +114,19 @@ class Pipeline:
 
     def feed(self, data: bytes, t: float) -> list[Message]:
         """Bytes received at host time ``t``: the messages now due."""
-        events = self.decoder.feed(data)
-        if (
-            self._lane_on
-            and len(events) == 1
-            and type(events[0]) is RecordRun
-            and not self._reset_pending
-        ):
-            steady = self._lane or self._build_lane(events[0])
-            if steady is not None and (taken := steady.feed(events[0], t)) is not None:
+        steady = self._lane
+        if steady is not None and not self._reset_pending and not self.decoder.pending:
+            taken = steady.feed(data, t)
+            if taken is not None:
                 return taken
+        events = self.decoder.feed(data)
+        if steady is not None and steady.learning and len(events) == 1:
+            run = events[0]
+            if type(run) is RecordRun:
+                steady.learn(run)
         out = self._after_reset(t)
         out += self._process(self.assembler.feed(events, t), t)
         return out
-
-    def _build_lane(self, run: RecordRun) -> SteadyLane | None:
-        """The steady lane for the layout of ``run`` (see ``lane.py``); where it cannot
-        serve, the lane is off for good."""
-        self._lane = SteadyLane.build(
-            run, self.assembler, self.store, self.policy, self.encoder, self._out
-        )
-        self._lane_on = self._lane is not None
-        return self._lane
 
     def feed_many(self, chunks: Sequence[tuple[float, bytes]]) -> list[Message]:
         """Several chunks ``(t, data)`` at once, for replay: the frames, their values and the

@@ -63,7 +63,7 @@ class FramedDecoder:
     """A :class:`~mocapd.drivers.base.Decoder` for any :class:`Framing`."""
 
     def __init__(self, framing: Framing) -> None:
-        self._framing = framing
+        self.framing = framing
         self._buf = b""
 
     @property
@@ -82,7 +82,7 @@ class FramedDecoder:
 
     def _decode(self, data: bytes, final: bool) -> list[Event]:
         buf = self._buf + data if self._buf else bytes(data)
-        framing = self._framing
+        framing = self.framing
         out: list[Event] = []
         end = len(buf)
         pos = 0

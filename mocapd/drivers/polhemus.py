@@ -419,6 +419,13 @@ class FixedRecordFraming(ABC):
                 out.extend(self._build(memoryview(buf)[pos:end]))
         return end
 
+    def run_test(self) -> tuple[Callable[[bytes], object], bytes]:
+        """How to tell, without decoding, that :meth:`run` would take a buffer with nothing
+        before it whole, as one run (the daemon's steady lane does: ``lane.py``): the run
+        pattern's ``fullmatch`` matches it, and the start bytes do not occur in its last
+        record past that record's first byte (where :meth:`inner_records` looks)."""
+        return self._run.fullmatch, self._start
+
     def examine(self, buf: bytes, pos: int, final: bool = False) -> Examined:
         start = self._start
         head = buf[pos : pos + len(start)]

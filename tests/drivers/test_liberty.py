@@ -110,7 +110,7 @@ def test_cut_record_that_passes_every_byte_check_is_caught_by_the_inner_header()
     full = LIBERTY.encoder(L1_SETTINGS).encode(record)
     keep = 36
     data = full[:keep] + full
-    assert LIBERTY.decoder(L1_SETTINGS)._framing._one.match(data)  # type: ignore[attr-defined]
+    assert LIBERTY.decoder(L1_SETTINGS).framing._one.match(data)  # type: ignore[attr-defined]
     events = LIBERTY.decoder(L1_SETTINGS).feed(data)
     assert events == [
         Rejected(keep, "record cut short: the next one starts at +36", 1),
