@@ -121,9 +121,9 @@ def _predict(s: GapSamples, runs: _Runs, settings: FillSettings) -> tuple[FloatA
     rel = rotation_log(s.A[:, 0] @ s.A[:, 0, :1].swapaxes(-1, -2))
     Y = np.concatenate([rel, s.V[:, 0]], axis=-1)
     fits = candidates(settings.context_frames, settings.velocity_degree)
-    v, _ = end_velocities(
+    v = end_velocities(
         Y, s.valid[:, 0], -np.ones(len(Y)), fits, (3, 3), settings.velocity_degree == "auto"
-    )
+    ).v
     k = (runs.frames - runs.start[:, None]).astype(np.float64)[..., None]
     turn = rotation_exp(k * v[:, None, :3])
     rot = times_shared(turn, s.A[:, 0, 0])

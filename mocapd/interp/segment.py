@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mocapd.interp.bezier import great_circle, rational_cubic
+from mocapd.interp.noise import position_velocities
 from mocapd.interp.rotations import (
     cross,
     dot,
@@ -61,10 +62,14 @@ class GapSamples:
 
 @dataclass(frozen=True)
 class Velocities:
-    """Per-frame velocities at both ends (G, 2, 6) of every channel, and where measured (G, 2)."""
+    """Per-frame velocities at both ends (G, 2, 6) of every channel, and where measured (G, 2);
+    the noise of the samples and the chosen fits' gains per channel group (G, 2, 3) and
+    (G, 2, 3, 2) (see :class:`mocapd.interp.velocity.EndFits`)."""
 
     v: FloatArray
     known: BoolArray
+    jitter: FloatArray
+    gain: FloatArray
 
 
 def velocities(Y: FloatArray, valid: BoolArray, settings: FillSettings) -> Velocities:
@@ -73,7 +78,7 @@ def velocities(Y: FloatArray, valid: BoolArray, settings: FillSettings) -> Veloc
     direction = _SIDE_SIGN[None].repeat(G, axis=0).reshape(-1)  # broadcast_to is slower
     context = max(settings.context_frames, settings.after_frames)
     fits = candidates(context, settings.velocity_degree)
-    v, known = end_velocities(
+    got = end_velocities(
         Y.reshape(2 * G, K1, D),
         valid.reshape(2 * G, K1),
         direction,
@@ -81,7 +86,13 @@ def velocities(Y: FloatArray, valid: BoolArray, settings: FillSettings) -> Veloc
         _GROUPS,
         settings.velocity_degree == "auto",
     )
-    return Velocities(v.reshape(G, 2, D), known.reshape(G, 2))
+    n = len(_GROUPS)
+    return Velocities(
+        got.v.reshape(G, 2, D),
+        got.known.reshape(G, 2),
+        got.jitter.reshape(G, 2, n),
+        got.gain.reshape(G, 2, n, 2),
+    )
 
 
 @dataclass(frozen=True)
@@ -137,6 +148,21 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     ends[..., 3:] = s.W[:, :, 0]
     secant = (ends[:, 1] - ends[:, 0]) / s.steps[:, None]
     ends_vel = np.where(vel.known[..., None], vel.v, secant[:, None])
+    if settings.velocity_degree == "auto" and (settings.noise_shrink, settings.joint_frames) != (
+        None,
+        None,
+    ):
+        ends_vel[..., 3:] = position_velocities(
+            s.W,
+            s.valid,
+            s.steps,
+            ends_vel[..., 3:],
+            vel.jitter[..., 2],
+            vel.gain[..., 2, :],
+            vel.known,
+            settings.noise_shrink or 0.0,
+            settings.joint_frames,
+        )
     curves = cubic_curve(
         ends[:, 0], ends_vel[:, 0], ends[:, 1], ends_vel[:, 1], s.steps, s.t, settings
     )

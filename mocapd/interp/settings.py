@@ -48,6 +48,18 @@ class FillSettings:
     """Degree of the polynomial fitted to the context frames for the end velocities; ``auto``:
     window (2, 4 or 8 frames) and degree (1 or 2) chosen per gap end by one-step prediction
     (see :mod:`mocapd.interp.velocity`)."""
+    noise_shrink: float | None = 5.0
+    """With ``velocity_degree="auto"``: how strongly the end velocities of positions (roots, and
+    the position curve children aim at) are shrunk towards the straight line across the gap by
+    the noise the samples show: the departure v - c from the chord c is scaled by
+    max(0, 1 - k var / |v - c|^2), var its noise variance (see :mod:`mocapd.interp.noise`).
+    Smooth motion keeps its velocities, jitter as large as the departure gives a line.
+    ``None``: not shrunk."""
+    joint_frames: int | None = 5
+    """With ``velocity_degree="auto"``: gaps of up to this many missing frames take the end
+    velocities of positions from one cubic fitted to 4 samples on each side together (averages
+    the jitter of both sides), on gaps of over 2 frames only where that cubic fits to within
+    the noise (see :mod:`mocapd.interp.noise`). ``None``: never."""
     aim_frames: int | None = 20
     """Children whose parent is itself filled in the same gap (world-anchored): in gaps of at
     least this many frames the segment points from the parent's filled position towards the
@@ -153,6 +165,10 @@ def _problems(s: FillSettings) -> list[str]:
         _is_int(s.velocity_degree) and 1 <= int(s.velocity_degree) <= 2
     ):
         out.append(f"velocity_degree: {s.velocity_degree!r} is not 'auto', 1 or 2")
+    if s.noise_shrink is not None and not (_is_number(s.noise_shrink) and s.noise_shrink >= 0):
+        out.append(f"noise_shrink: {s.noise_shrink!r} is not a number >= 0 or null")
+    if s.joint_frames is not None and not (_is_int(s.joint_frames) and s.joint_frames >= 1):
+        out.append(f"joint_frames: {s.joint_frames!r} is not an integer >= 1 or null")
     if s.aim_frames is not None and not (_is_int(s.aim_frames) and s.aim_frames >= 2):
         out.append(f"aim_frames: {s.aim_frames!r} is not an integer >= 2 or null")
     if s.max_gap_frames is not None and not (_is_int(s.max_gap_frames) and s.max_gap_frames >= 1):

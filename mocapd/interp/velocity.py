@@ -8,7 +8,9 @@ and degree 1 this is the paper's difference. Which window and degree suit depend
 (a noise-free 120 Hz capture wants two frames and a parabola, a jittery 100 Hz FASTRAK eight
 frames and a line), so ``auto`` picks them per gap end and per quantity by how well each
 candidate predicts the next measured frame towards the gap from the frames behind it (one-step
-predictions anchored one to four frames out, averaged).
+predictions anchored one to four frames out, averaged). The same scores give the noise of the
+samples (see :class:`EndFits`), from which :mod:`mocapd.interp.noise` decides how far to trust
+the velocity.
 
 The fits are linear in the samples, and the usable samples are always a contiguous run from the
 end, so each (window, degree, number of usable samples) has a fixed filter, and so has each
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -56,9 +59,11 @@ class _Bank:
     scored at (at least 1, a divisor), ``scorable`` (K+1, C) whether the fit has enough samples
     and was scored at all, ``first_ok`` (K+1,) the first fit with enough samples (the choice
     without scores), ``any_scorable`` (K+1,) whether any fit was scored, ``known`` (K+1,)
-    whether any fit has enough samples."""
+    whether any fit has enough samples. ``gain`` (K+1, C, 2): sum of squares and sum of each
+    slope filter's coefficients, how white noise of the samples reaches the velocity."""
 
     filters: FloatArray
+    gain: FloatArray
     scored: FloatArray
     scorable: BoolArray
     first_ok: NDArray[np.intp]
@@ -103,8 +108,12 @@ def _bank(fits: tuple[tuple[int, int], ...], K: int) -> _Bank:
                 row[s + 1 : s + 1 + len(p)] -= p
                 scored[m, c] += 1
     scorable = usable & (scored > 0)
+    slopes = filters[:, :C, 1:]
+    gain = np.empty((K + 1, C, 2))
+    gain[..., 0], gain[..., 1] = (slopes * slopes).sum(axis=-1), slopes.sum(axis=-1)
     bank = _Bank(
         filters[:, :, 1:].copy(),
+        gain,
         np.maximum(scored, 1.0),
         scorable,
         np.argmax(usable, axis=1),
@@ -113,6 +122,7 @@ def _bank(fits: tuple[tuple[int, int], ...], K: int) -> _Bank:
     )
     for a in (
         bank.filters,
+        bank.gain,
         bank.scored,
         bank.scorable,
         bank.first_ok,
@@ -131,6 +141,31 @@ def _members(groups: tuple[int, ...], shifts: int) -> FloatArray:
     return member
 
 
+class EndFits(NamedTuple):
+    """What :func:`end_velocities` found at each row's end (R rows, n_groups channel groups).
+
+    ``jitter`` is the variance of white noise of one sample, summed over a group's channels,
+    estimated from third differences of the samples (0 where there are too few, or where the
+    fit is fixed): the one-step miss of the 2-frame parabola, y_{s-1} - 3 y_s + 3 y_{s+1} -
+    y_{s+2}, is a third difference, and on white noise its variance is 20 sigma^2, while smooth
+    motion leaves it near zero. ``gain`` holds the chosen fit's sum of squared slope coefficients
+    and their sum (the end sample's coefficient, with the sign of time): the velocity's noise
+    variance is jitter * (gain_0 + gain_1^2)."""
+
+    v: FloatArray
+    """(R, D) velocity per frame, forward time; 0 where ``known`` is False."""
+    known: BoolArray
+    """(R,) whether any neighbour existed (where not, the caller falls back)."""
+    jitter: FloatArray
+    """(R, n_groups)"""
+    gain: FloatArray
+    """(R, n_groups, 2)"""
+
+
+NOISE_FIT = (2, 2)
+"""The candidate whose one-step misses are third differences (the noise estimate)."""
+
+
 def end_velocities(
     Y: FloatArray,
     valid: BoolArray,
@@ -138,14 +173,14 @@ def end_velocities(
     fits: tuple[tuple[int, int], ...],
     groups: tuple[int, ...],
     select: bool,
-) -> tuple[FloatArray, BoolArray]:
-    """Velocity per frame (R, D) at each row's end sample (forward time), and whether any
-    neighbour existed (where not, the velocity is 0 and the caller falls back).
+) -> EndFits:
+    """Velocity per frame at each row's end sample and the noise found there (:class:`EndFits`).
 
     ``Y`` (R, K+1, D) samples, ``valid`` (R, K+1) usable, contiguous from index 0;
     ``direction`` (R,) -1 for frames before a gap, +1 after. ``groups`` splits D into channel
     groups (sizes) that share one choice of fit. With ``select`` the fit with the smallest
-    one-step prediction error wins; without, the first fit with enough samples.
+    one-step prediction error wins, and the noise is estimated when the first fit is
+    ``NOISE_FIT``; without, the first fit with enough samples, and no noise estimate.
     """
     R, K1, _ = Y.shape
     bank = _bank(fits, K1 - 1)
@@ -156,10 +191,15 @@ def end_velocities(
     out = bank.filters[count] @ (Y[:, 1:] - Y[:, :1])  # (R, C + C*S, D)
     known = bank.known[count]
     if not select:
-        v = out[rows, bank.first_ok[count]] * direction[:, None]
-        return np.where(known[:, None], v, 0.0), known
+        first = bank.first_ok[count]
+        v = out[rows, first] * direction[:, None]
+        gain = np.repeat(bank.gain[count, first][:, None], len(groups), axis=1)
+        return EndFits(np.where(known[:, None], v, 0.0), known, np.zeros(gain.shape[:2]), gain)
     miss = out[:, C:].reshape(R, C, -1)  # (R, C, S*D)
     gerr = ((miss * miss) @ _members(groups, len(_SCORE_SHIFTS))) / bank.scored[count][..., None]
+    jitter = np.zeros((R, len(groups)))
+    if fits[0] == NOISE_FIT:
+        jitter = np.where(bank.scorable[count][:, :1], gerr[:, 0] / 20, 0.0)
     gerr = np.where(bank.scorable[count][..., None], gerr, np.inf)  # (R, C, n_groups)
     best = np.where(
         bank.any_scorable[count][:, None], gerr.argmin(axis=1), bank.first_ok[count][:, None]
@@ -169,4 +209,5 @@ def end_velocities(
     D = out.shape[2]
     flat = (rows[:, None] * out.shape[1] + choice) * D + np.arange(D)
     v = out.take(flat) * direction[:, None]
-    return np.where(known[:, None], v, 0.0), known
+    gain = bank.gain[count][rows[:, None], best]  # (R, n_groups, 2)
+    return EndFits(np.where(known[:, None], v, 0.0), known, jitter, gain)

@@ -29,7 +29,7 @@ def test_degree_two_fit_is_exact_on_a_parabola(
     # y(time) = a + b time + c time^2 with the gap end at time 0
     time = direction * np.arange(11)
     Y, valid, d = _side(a + b * time + c * time**2, direction)
-    v, known = end_velocities(Y, valid, d, ((window, 2),), (1,), select=False)
+    v, known, *_ = end_velocities(Y, valid, d, ((window, 2),), (1,), select=False)
     assert known[0]
     assert abs(v[0, 0] - b) < 1e-8 * (1 + abs(b) + abs(c) * 100)
 
@@ -38,7 +38,7 @@ def test_one_frame_degree_one_is_the_papers_difference() -> None:
     y = np.array([5.0, 3.0, 2.0, 7.0])  # end sample then frames further from the gap
     for direction in (-1.0, 1.0):
         Y, valid, d = _side(y, direction)
-        v, _ = end_velocities(Y, valid, d, candidates(1, 1), (1,), select=False)
+        v, *_ = end_velocities(Y, valid, d, candidates(1, 1), (1,), select=False)
         # before a gap: P0 - P0' (forward time); after it: P3' - P3
         assert v[0, 0] == (y[0] - y[1]) * -direction
 
@@ -46,7 +46,7 @@ def test_one_frame_degree_one_is_the_papers_difference() -> None:
 def test_no_neighbour_is_reported_unknown() -> None:
     Y = np.array([[[1.0], [2.0], [3.0]]])
     valid = np.array([[True, False, False]])
-    v, known = end_velocities(Y, valid, np.array([1.0]), candidates(2, "auto"), (1,), True)
+    v, known, *_ = end_velocities(Y, valid, np.array([1.0]), candidates(2, "auto"), (1,), True)
     assert not known[0] and v[0, 0] == 0.0
 
 
@@ -57,7 +57,7 @@ def test_invalid_samples_are_not_used() -> None:
     Y = y[None, :, None]
     valid = np.ones((1, 11), bool)
     valid[0, 4:] = False
-    v, _ = end_velocities(Y, valid, np.array([-1.0]), candidates(10, 1), (1,), select=False)
+    v, *_ = end_velocities(Y, valid, np.array([-1.0]), candidates(10, 1), (1,), select=False)
     assert abs(v[0, 0] - 2.0) < 1e-12
 
 
@@ -65,7 +65,7 @@ def test_auto_prefers_a_short_parabola_on_smooth_curved_motion() -> None:
     time = -np.arange(11.0) / 120
     y = np.sin(2 * np.pi * 3.0 * time + 0.4)  # fast, noise-free, strongly curved
     Y, valid, d = _side(y, -1.0)
-    v, _ = end_velocities(Y, valid, d, candidates(10, "auto"), (1,), select=True)
+    v, *_ = end_velocities(Y, valid, d, candidates(10, "auto"), (1,), select=True)
     exact = 2 * np.pi * 3.0 * np.cos(0.4) / 120
     fits = [end_velocities(Y, valid, d, (f,), (1,), False)[0][0, 0] for f in candidates(10, "auto")]
     errors = np.abs(np.array(fits) - exact)
@@ -80,8 +80,8 @@ def test_auto_prefers_a_long_line_on_jittery_motion() -> None:
     wins = 0
     for _ in range(50):
         Y, valid, d = _side(truth + rng.normal(scale=0.5, size=11), -1.0)
-        v, _ = end_velocities(Y, valid, d, candidates(10, "auto"), (1,), select=True)
-        short, _ = end_velocities(Y, valid, d, ((2, 2),), (1,), select=False)
+        v, *_ = end_velocities(Y, valid, d, candidates(10, "auto"), (1,), select=True)
+        short, *_ = end_velocities(Y, valid, d, ((2, 2),), (1,), select=False)
         wins += abs(v[0, 0] - exact_slope) < abs(short[0, 0] - exact_slope)
     assert wins > 35
 
@@ -94,13 +94,13 @@ def test_groups_choose_together_and_channels_are_independent_otherwise() -> None
     Y = np.stack([smooth, noisy], -1)[None]
     valid = np.ones((1, 11), bool)
     fits = candidates(10, "auto")
-    apart, _ = end_velocities(Y, valid, np.array([-1.0]), fits, (1, 1), True)
+    apart, *_ = end_velocities(Y, valid, np.array([-1.0]), fits, (1, 1), True)
     alone = [
         end_velocities(Y[..., k : k + 1], valid, np.array([-1.0]), fits, (1,), True)[0]
         for k in range(2)
     ]
     np.testing.assert_allclose(apart[0], [alone[0][0, 0], alone[1][0, 0]])
-    together, _ = end_velocities(Y, valid, np.array([-1.0]), fits, (2,), True)
+    together, *_ = end_velocities(Y, valid, np.array([-1.0]), fits, (2,), True)
     per_fit = np.stack(
         [end_velocities(Y, valid, np.array([-1.0]), (f,), (2,), False)[0][0] for f in fits]
     )

@@ -1,0 +1,119 @@
+"""End velocities of positions on noisy data: how far to trust them, and a joint fit for short
+gaps (``FillSettings.noise_shrink``, ``FillSettings.joint_frames``; ``docs/interp.md``).
+
+The cubic through both end samples with end velocities v0, v3 is the straight line (the chord
+c = (y_end - y_start) / steps) plus terms in v0 - c and v3 - c. On a jittery device (FASTRAK) the
+velocity fitted to a few samples carries their noise, and over a short gap the true departure
+from the chord is smaller than that noise, so a straight line measured better. Both remedies
+here are decided from the window alone, from the noise its samples show
+(``EndFits.jitter``, third differences: near zero on smooth motion):
+
+* each end's departure from the chord is shrunk by the positive-part James-Stein factor
+  ``max(0, 1 - k var / |v - c|^2)``, ``var`` the noise variance of v - c (white noise through
+  the fit's filter; ``k`` = ``noise_shrink``). Smooth motion keeps its velocities; noise that
+  is as large as the departure makes the curve a line;
+* on gaps of up to ``joint_frames`` missing frames the velocities come from one cubic fitted by
+  least squares to ``JOINT_WINDOW`` + 1 samples on each side together, which averages the noise
+  over both sides (its variance is known from its filter, and it is shrunk as above). On gaps of
+  more than ``ALWAYS_JOINT`` frames only when the cubic fits the samples to within
+  ``JOINT_FIT`` times the noise (otherwise the one-sided fits follow the motion better).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mocapd.interp.rotations import dot
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+JOINT_WINDOW = 3
+"""Frames beyond each end sample the joint cubic reads."""
+JOINT_DEGREE = 3
+ALWAYS_JOINT = 2
+"""Gaps of at most this many missing frames take the joint fit whatever its residual."""
+JOINT_FIT = 4.0
+"""Longer gaps take it when its residual variance is below this many times the noise's."""
+
+
+def toward_chord(v: FloatArray, chord: FloatArray, var: FloatArray, k: float) -> FloatArray:
+    """Velocities (..., D) shrunk towards ``chord`` (..., D) by max(0, 1 - k var / |v - c|^2),
+    ``var`` (...) the noise variance of v - c summed over the D channels."""
+    dv = v - chord
+    d2 = dot(dv, dv)
+    keep = np.maximum(1 - k * var / np.where(d2 > 0, d2, 1.0), 0.0)
+    return np.asarray(chord + np.where(d2 > 0, keep, 1.0)[..., None] * dv, dtype=np.float64)
+
+
+def one_sided_variance(jitter: FloatArray, gain: FloatArray, steps: FloatArray) -> FloatArray:
+    """Noise variance (G, 2) of v - c at both ends, for one-sided fits with ``gain`` (G, 2, 2)
+    (``EndFits.gain``) on samples of noise ``jitter`` (G, 2). The end sample enters v with the
+    coefficient gain_1 and c with 1/steps (the same sense), the other end sample enters c only;
+    its noise is taken to be this end's."""
+    inv = 1 / steps[:, None]
+    return np.asarray(jitter * (gain[..., 0] + (gain[..., 1] + inv) ** 2 + inv**2))
+
+
+def position_velocities(
+    W: FloatArray,
+    valid: BoolArray,
+    steps: FloatArray,
+    v: FloatArray,
+    jitter: FloatArray,
+    gain: FloatArray,
+    known: BoolArray,
+    k: float,
+    joint_frames: int | None,
+) -> FloatArray:
+    """End velocities (G, 2, 3) of the positions W (G, 2, K+1, 3) (samples ``valid``), from the
+    one-sided ones ``v`` (G, 2, 3) with their ``jitter`` and ``gain`` (G, 2) and (G, 2, 2):
+    joint fits on short gaps, then shrunk towards the chord (see the module)."""
+    chord = ((W[:, 1, 0] - W[:, 0, 0]) / steps[:, None])[:, None]
+    var = one_sided_variance(jitter, gain, steps)
+    short = known.all(axis=1) & (valid[:, :, : JOINT_WINDOW + 1].sum(axis=(1, 2)) >= 6)
+    if joint_frames is not None:
+        short &= steps <= joint_frames + 1
+        if short.any():
+            g = short.nonzero()[0]
+            vj, varj, fits = _joint(W[g], valid[g], steps[g], jitter[g].mean(axis=1))
+            g = g[fits]
+            v, var = v.copy(), var.copy()
+            v[g], var[g] = vj[fits], varj[fits]
+    return toward_chord(v, chord, var, k)
+
+
+def _joint(
+    W: FloatArray, valid: BoolArray, steps: FloatArray, jitter: FloatArray
+) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """The joint cubic's end velocities (g, 2, 3), their noise variance as v - c (g, 2), and
+    whether each gap takes them (g,). Time is centred on the gap and scaled to [-1, 1], so the
+    4 x 4 normal equations stay well conditioned."""
+    g, n = len(steps), JOINT_WINDOW + 1
+    u = np.arange(n, dtype=np.float64)
+    half = steps / 2
+    scale = (half + JOINT_WINDOW)[:, None, None]
+    time = np.empty((g, 2, n))
+    time[:, 0], time[:, 1] = -u - half[:, None], u + half[:, None]
+    w = valid[:, :, :n].reshape(g, -1).astype(np.float64)
+    X = ((time / scale).reshape(g, -1, 1)) ** np.arange(JOINT_DEGREE + 1)  # (g, 2n, 4)
+    Y = W[:, :, :n].reshape(g, -1, 3)
+    XtW = X.swapaxes(-1, -2) * w[:, None]
+    # right-hand sides: the samples (coefficients) and d/dtime at both end frames (filters)
+    powers = np.arange(1, JOINT_DEGREE + 1)
+    rhs = np.zeros((g, JOINT_DEGREE + 1, 5))
+    rhs[..., :3] = XtW @ Y
+    for side, at in enumerate((-1.0, 1.0)):
+        edge = at * half / scale[:, 0, 0]
+        rhs[:, 1:, 3 + side] = powers * edge[:, None] ** (powers - 1) / scale[:, 0]
+    sol = np.linalg.solve(XtW @ X, rhs)
+    filt = (X @ sol[..., 3:]) * w[..., None]  # (g, 2n, 2): each end's velocity filter
+    vj = (filt.swapaxes(-1, -2) @ Y).reshape(g, 2, 3)
+    filt[:, 0] += 1 / steps[:, None]  # minus the chord's filter: -1/steps at the start sample
+    filt[:, n] -= 1 / steps[:, None]
+    var = jitter[:, None] * (filt * filt).sum(axis=1)
+    res = (Y - X @ sol[..., :3]) * np.sqrt(w)[..., None]
+    rss = (res * res).sum(axis=(1, 2)) / (w.sum(axis=1) - (JOINT_DEGREE + 1))
+    fits = (steps <= ALWAYS_JOINT + 1) | (rss < JOINT_FIT * jitter)
+    return vj, var, np.asarray(fits, dtype=bool)
