@@ -29,6 +29,7 @@ from mocapd.interp.rotations import dot
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
+_TINY = float(np.finfo(np.float64).tiny)
 JOINT_WINDOW = 3
 """Frames beyond each end sample the joint cubic reads."""
 JOINT_DEGREE = 3
@@ -42,18 +43,19 @@ def toward_chord(v: FloatArray, chord: FloatArray, var: FloatArray, k: float) ->
     """Velocities (..., D) shrunk towards ``chord`` (..., D) by max(0, 1 - k var / |v - c|^2),
     ``var`` (...) the noise variance of v - c summed over the D channels."""
     dv = v - chord
-    d2 = dot(dv, dv)
-    keep = np.maximum(1 - k * var / np.where(d2 > 0, d2, 1.0), 0.0)
-    return np.asarray(chord + np.where(d2 > 0, keep, 1.0)[..., None] * dv, dtype=np.float64)
+    # where dv = 0 the factor multiplies nothing: the floor only keeps it finite
+    keep = np.maximum(1 - k * var / np.maximum(dot(dv, dv), _TINY), 0.0)
+    return np.asarray(chord + keep[..., None] * dv, dtype=np.float64)
 
 
 def one_sided_variance(jitter: FloatArray, gain: FloatArray, steps: FloatArray) -> FloatArray:
     """Noise variance (G, 2) of v - c at both ends, for one-sided fits with ``gain`` (G, 2, 2)
     (``EndFits.gain``) on samples of noise ``jitter`` (G, 2). The end sample enters v with the
-    coefficient gain_1 and c with 1/steps (the same sense), the other end sample enters c only;
-    its noise is taken to be this end's."""
+    coefficient gain_1 and c with 1/steps in the same sense, the other end sample enters c only
+    (its noise taken to be this end's): var = jitter (gain_0 + 2 (gain_1 + 1/steps) / steps),
+    which is jitter (sum of v's other coefficients^2 + (gain_1 + 1/steps)^2 + 1/steps^2)."""
     inv = 1 / steps[:, None]
-    return np.asarray(jitter * (gain[..., 0] + (gain[..., 1] + inv) ** 2 + inv**2))
+    return np.asarray(jitter * (gain[..., 0] + 2 * inv * (gain[..., 1] + inv)))
 
 
 def position_velocities(
@@ -61,6 +63,7 @@ def position_velocities(
     valid: BoolArray,
     steps: FloatArray,
     v: FloatArray,
+    chord: FloatArray,
     jitter: FloatArray,
     gain: FloatArray,
     known: BoolArray,
@@ -69,19 +72,18 @@ def position_velocities(
 ) -> FloatArray:
     """End velocities (G, 2, 3) of the positions W (G, 2, K+1, 3) (samples ``valid``), from the
     one-sided ones ``v`` (G, 2, 3) with their ``jitter`` and ``gain`` (G, 2) and (G, 2, 2):
-    joint fits on short gaps, then shrunk towards the chord (see the module)."""
-    chord = ((W[:, 1, 0] - W[:, 0, 0]) / steps[:, None])[:, None]
+    joint fits on short gaps, then shrunk towards the ``chord`` (G, 3) (see the module)."""
     var = one_sided_variance(jitter, gain, steps)
-    short = known.all(axis=1) & (valid[:, :, : JOINT_WINDOW + 1].sum(axis=(1, 2)) >= 6)
-    if joint_frames is not None:
-        short &= steps <= joint_frames + 1
+    if joint_frames is not None and (steps <= joint_frames + 1).any():
+        short = (steps <= joint_frames + 1) & known.all(axis=1)
+        short &= valid[:, :, : JOINT_WINDOW + 1].sum(axis=(1, 2)) >= 6
         if short.any():
             g = short.nonzero()[0]
             vj, varj, fits = _joint(W[g], valid[g], steps[g], jitter[g].mean(axis=1))
             g = g[fits]
             v, var = v.copy(), var.copy()
             v[g], var[g] = vj[fits], varj[fits]
-    return toward_chord(v, chord, var, k)
+    return toward_chord(v, chord[:, None], var, k) if k > 0 else v
 
 
 def _joint(

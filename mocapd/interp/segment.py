@@ -157,6 +157,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
             s.valid,
             s.steps,
             ends_vel[..., 3:],
+            secant[:, 3:],
             vel.jitter[..., 2],
             vel.gain[..., 2, :],
             vel.known,

@@ -59,8 +59,9 @@ class _Bank:
     scored at (at least 1, a divisor), ``scorable`` (K+1, C) whether the fit has enough samples
     and was scored at all, ``first_ok`` (K+1,) the first fit with enough samples (the choice
     without scores), ``any_scorable`` (K+1,) whether any fit was scored, ``known`` (K+1,)
-    whether any fit has enough samples. ``gain`` (K+1, C, 2): sum of squares and sum of each
-    slope filter's coefficients, how white noise of the samples reaches the velocity."""
+    whether any fit has enough samples. ``gain`` (K+1, C, 2): how white noise of the samples
+    reaches each fit's slope: the sum of its squared coefficients over all samples (the end
+    sample's included), and the end sample's coefficient (minus the sum of the others)."""
 
     filters: FloatArray
     gain: FloatArray
@@ -110,7 +111,8 @@ def _bank(fits: tuple[tuple[int, int], ...], K: int) -> _Bank:
     scorable = usable & (scored > 0)
     slopes = filters[:, :C, 1:]
     gain = np.empty((K + 1, C, 2))
-    gain[..., 0], gain[..., 1] = (slopes * slopes).sum(axis=-1), slopes.sum(axis=-1)
+    gain[..., 1] = slopes.sum(axis=-1)
+    gain[..., 0] = (slopes * slopes).sum(axis=-1) + gain[..., 1] ** 2
     bank = _Bank(
         filters[:, :, 1:].copy(),
         gain,
@@ -148,9 +150,9 @@ class EndFits(NamedTuple):
     estimated from third differences of the samples (0 where there are too few, or where the
     fit is fixed): the one-step miss of the 2-frame parabola, y_{s-1} - 3 y_s + 3 y_{s+1} -
     y_{s+2}, is a third difference, and on white noise its variance is 20 sigma^2, while smooth
-    motion leaves it near zero. ``gain`` holds the chosen fit's sum of squared slope coefficients
-    and their sum (the end sample's coefficient, with the sign of time): the velocity's noise
-    variance is jitter * (gain_0 + gain_1^2)."""
+    motion leaves it near zero. ``gain`` holds the chosen fit's noise gain (the velocity's noise
+    variance is jitter * gain_0) and the end sample's coefficient in it (with the sign of time
+    removed: gain_1 for the sample before a gap means -gain_1 after one)."""
 
     v: FloatArray
     """(R, D) velocity per frame, forward time; 0 where ``known`` is False."""
@@ -197,10 +199,11 @@ def end_velocities(
         return EndFits(np.where(known[:, None], v, 0.0), known, np.zeros(gain.shape[:2]), gain)
     miss = out[:, C:].reshape(R, C, -1)  # (R, C, S*D)
     gerr = ((miss * miss) @ _members(groups, len(_SCORE_SHIFTS))) / bank.scored[count][..., None]
-    jitter = np.zeros((R, len(groups)))
-    if fits[0] == NOISE_FIT:
-        jitter = np.where(bank.scorable[count][:, :1], gerr[:, 0] / 20, 0.0)
-    gerr = np.where(bank.scorable[count][..., None], gerr, np.inf)  # (R, C, n_groups)
+    scorable = bank.scorable[count]
+    jitter = np.where(scorable[:, :1], gerr[:, 0] / 20, 0.0)
+    if fits[0] != NOISE_FIT:
+        jitter[:] = 0.0
+    gerr = np.where(scorable[..., None], gerr, np.inf)  # (R, C, n_groups)
     best = np.where(
         bank.any_scorable[count][:, None], gerr.argmin(axis=1), bank.first_ok[count][:, None]
     )
@@ -209,5 +212,5 @@ def end_velocities(
     D = out.shape[2]
     flat = (rows[:, None] * out.shape[1] + choice) * D + np.arange(D)
     v = out.take(flat) * direction[:, None]
-    gain = bank.gain[count][rows[:, None], best]  # (R, n_groups, 2)
+    gain = bank.gain.reshape(-1, 2).take(count[:, None] * C + best, axis=0)  # (R, n_groups, 2)
     return EndFits(np.where(known[:, None], v, 0.0), known, jitter, gain)
