@@ -87,6 +87,8 @@ _INTERP_KEYS = (
     "context_frames",
     "velocity_degree",
     "aim_frames",
+    "noise_shrink",
+    "joint_frames",
 )
 
 

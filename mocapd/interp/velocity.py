@@ -151,8 +151,8 @@ class EndFits(NamedTuple):
     fit is fixed): the one-step miss of the 2-frame parabola, y_{s-1} - 3 y_s + 3 y_{s+1} -
     y_{s+2}, is a third difference, and on white noise its variance is 20 sigma^2, while smooth
     motion leaves it near zero. ``gain`` holds the chosen fit's noise gain (the velocity's noise
-    variance is jitter * gain_0) and the end sample's coefficient in it (with the sign of time
-    removed: gain_1 for the sample before a gap means -gain_1 after one)."""
+    variance is jitter * gain_0) and the end sample's coefficient in it before a gap (after a
+    gap it is -gain_1)."""
 
     v: FloatArray
     """(R, D) velocity per frame, forward time; 0 where ``known`` is False."""

@@ -156,7 +156,7 @@ def test_interp_settings_pass_through_and_their_errors_name_the_fill_key(tmp_pat
             BASE.replace(
                 "max_gap_frames: 30",
                 "max_gap_frames: 30, gamma: 1.5, curve: quadratic, twist_curve: quadratic,"
-                " anchor_frame: parent, aim_frames: null",
+                " anchor_frame: parent, aim_frames: null, noise_shrink: 2.5, joint_frames: null",
             ),
         )
     )
@@ -166,6 +166,8 @@ def test_interp_settings_pass_through_and_their_errors_name_the_fill_key(tmp_pat
         "twist_curve": "quadratic",
         "anchor_frame": "parent",
         "aim_frames": None,
+        "noise_shrink": 2.5,
+        "joint_frames": None,
     }
     e = error_of(BASE.replace("max_gap_frames: 30", "max_gap_frames: 30, curve: spline"), tmp_path)
     assert e.key == "fill.curve"
@@ -174,6 +176,11 @@ def test_interp_settings_pass_through_and_their_errors_name_the_fill_key(tmp_pat
     assert e.key == "fill.anchor_frame"
     e = error_of(BASE.replace("max_gap_frames: 30", "max_gap_frames: 30, aim_frames: -3"), tmp_path)
     assert e.key == "fill.aim_frames"
+    for key, bad in (("noise_shrink", "-1"), ("joint_frames", "0")):
+        e = error_of(
+            BASE.replace("max_gap_frames: 30", f"max_gap_frames: 30, {key}: {bad}"), tmp_path
+        )
+        assert e.key == f"fill.{key}"
 
 
 def test_glitch_detection_is_off_by_default_and_needs_a_threshold(tmp_path: Path) -> None:

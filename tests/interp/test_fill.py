@@ -235,19 +235,59 @@ def test_no_nan_in_degenerate_geometry(
         assert err.max() < 0.5, err.max()
 
 
-def test_cubic_root_reproduces_quadratic_motion_exactly() -> None:
-    # with exact end velocities (degree-2 fits of a parabola) and a = (n+1)/3 the root's cubic is
-    # the parabola itself, so the velocity at both gap edges is the measured one
+@pytest.mark.parametrize("gap", [2, 5, 20])
+def test_cubic_root_reproduces_quadratic_motion_exactly(gap: int) -> None:
+    # with exact end velocities (degree-2 fits of a parabola, or on short gaps the joint cubic
+    # through both sides) and a = (n+1)/3 the root's cubic is the parabola itself, so the
+    # velocity at both gap edges is the measured one; a parabola shows no noise (its third
+    # differences are 0), so nothing is shrunk
     n = 60
     f = np.arange(n, dtype=np.float64)[:, None]
     P = (np.array([1.0, 2.0, 3.0]) + f * [0.5, -0.2, 0.1] + f**2 * [0.01, 0.003, -0.02])[:, None]
     R = np.broadcast_to(np.eye(3), (n, 1, 3, 3)).copy()
     miss = np.zeros((n, 1), bool)
-    miss[20:40] = True
+    miss[20 : 20 + gap] = True
     sk = Skeleton.from_parents((1,), {})
     for s in (FillSettings(), FillSettings(velocity_degree=2)):
         r = fill_gaps(P, R, miss, sk, s)
         np.testing.assert_allclose(r.positions, P, atol=1e-9)
+
+
+def _jittery_line(seed: int, frames: int) -> tuple[np.ndarray, np.ndarray]:
+    """A root moving at constant velocity, measured with white noise (sigma 0.1 per axis):
+    the truth and the samples (F, 1, 3)."""
+    rng = np.random.default_rng(seed)
+    f = np.arange(frames, dtype=np.float64)[:, None]
+    truth = (np.array([10.0, -5.0, 3.0]) + f * [0.3, 0.1, -0.2])[:, None]
+    return truth, truth + rng.normal(scale=0.1, size=truth.shape)
+
+
+@pytest.mark.parametrize("gap", [2, 5])
+def test_short_root_gaps_on_jittery_motion_come_close_to_a_straight_line(gap: int) -> None:
+    # the velocity fitted to a few noisy samples brings their noise into the gap; a straight
+    # line between the (noisy) end samples is the best any curve through them can do here.
+    # The noise-aware defaults must come within 3 % of it, and beat the plain fits clearly.
+    truth, P = _jittery_line(4, 4000)
+    R = np.broadcast_to(np.eye(3), (len(P), 1, 3, 3)).copy()
+    miss = np.zeros((len(P), 1), bool)
+    starts = np.arange(30, len(P) - 30, 25)
+    for s in starts:
+        miss[s : s + gap] = True
+    sk = Skeleton.from_parents((1,), {})
+
+    def rmse(settings: FillSettings) -> float:
+        r = fill_gaps(P, R, miss, sk, settings)
+        return float(np.sqrt(np.mean((r.positions[miss] - truth[miss]) ** 2)))
+
+    line = P.copy()
+    for s in starts:
+        t = (np.arange(1, gap + 1) / (gap + 1))[:, None, None]
+        line[s : s + gap] = (1 - t) * P[s - 1] + t * P[s + gap]
+    linear = float(np.sqrt(np.mean((line[miss] - truth[miss]) ** 2)))
+    plain = rmse(FillSettings(noise_shrink=None, joint_frames=None))
+    default = rmse(FillSettings())
+    assert default < 1.03 * linear
+    assert default < 0.9 * plain
 
 
 def test_auto_a_keeps_velocity_at_the_edges() -> None:

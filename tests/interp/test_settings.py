@@ -60,6 +60,10 @@ def test_from_mapping_reads_a_config_section() -> None:
         ({"aim_frames": 1}, "aim_frames: 1 is not an integer >= 2 or null"),
         ({"aim_frames": 20.0}, "aim_frames: 20.0 is not"),
         ({"aim_frames": True}, "aim_frames: True is not"),
+        ({"noise_shrink": -0.5}, "noise_shrink: -0.5 is not a number >= 0 or null"),
+        ({"noise_shrink": "auto"}, "noise_shrink: 'auto' is not"),
+        ({"joint_frames": 0}, "joint_frames: 0 is not an integer >= 1 or null"),
+        ({"joint_frames": 2.0}, "joint_frames: 2.0 is not"),
     ],
 )
 def test_from_mapping_names_key_and_problem(mapping: dict[str, object], message: str) -> None:

@@ -105,3 +105,35 @@ def test_groups_choose_together_and_channels_are_independent_otherwise() -> None
         [end_velocities(Y, valid, np.array([-1.0]), (f,), (2,), False)[0][0] for f in fits]
     )
     assert any(np.allclose(together[0], row) for row in per_fit)
+
+
+def test_jitter_is_the_noise_variance_of_white_noise_and_zero_on_a_parabola() -> None:
+    rng = np.random.default_rng(3)
+    time = -np.arange(11.0)
+    rows = 4000
+    parabola = 2.0 + 0.5 * time + 0.03 * time**2
+    Y = (parabola + rng.normal(scale=0.2, size=(rows, 11)))[..., None]
+    valid = np.ones((rows, 11), bool)
+    d = -np.ones(rows)
+    got = end_velocities(Y, valid, d, candidates(10, "auto"), (1,), True)
+    assert abs(got.jitter.mean() / 0.2**2 - 1) < 0.05
+    clean = end_velocities(
+        parabola[None, :, None], valid[:1], d[:1], candidates(10, "auto"), (1,), True
+    )
+    assert clean.jitter[0, 0] < 1e-20
+    # a fixed fit gives no noise estimate
+    fixed = end_velocities(Y[:5], valid[:5], d[:5], candidates(10, 1), (1,), False)
+    assert (fixed.jitter == 0).all()
+
+
+def test_gain_gives_the_noise_variance_of_the_velocity() -> None:
+    rng = np.random.default_rng(4)
+    rows = 20000
+    Y = rng.normal(size=(rows, 11, 1))
+    valid = np.ones((rows, 11), bool)
+    d = -np.ones(rows)  # the frames before a gap
+    for fit in ((2, 2), (4, 1), (8, 1)):
+        got = end_velocities(Y, valid, d, (fit,), (1,), False)
+        assert abs(got.v[:, 0].var() / got.gain[0, 0, 0] - 1) < 0.05
+        # gain_1: the end sample's coefficient in the velocity before a gap
+        assert abs(np.mean(got.v[:, 0] * Y[:, 0, 0]) - got.gain[0, 0, 1]) < 0.05

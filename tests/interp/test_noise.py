@@ -1,0 +1,76 @@
+"""How far end velocities of positions are trusted on noisy samples (mocapd.interp.noise)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mocapd.interp.noise import JOINT_WINDOW, position_velocities, toward_chord
+
+
+def test_toward_chord_keeps_clean_velocities_and_removes_departures_within_the_noise() -> None:
+    chord = np.array([[1.0, 0.0, 0.0]])
+    v = np.array([[1.0, 2.0, 0.0]])  # departure |v - c|^2 = 4
+    np.testing.assert_allclose(toward_chord(v, chord, np.array([0.0]), 5.0), v)
+    np.testing.assert_allclose(toward_chord(v, chord, np.array([0.8]), 5.0), chord)
+    np.testing.assert_allclose(toward_chord(v, chord, np.array([0.4]), 5.0), [[1.0, 1.0, 0.0]])
+    # no departure: the chord, whatever the noise
+    np.testing.assert_allclose(toward_chord(chord, chord, np.array([0.0]), 5.0), chord)
+
+
+def _gaps(values: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Samples W (G, 2, K+1, 3) of gaps whose start frame is time 0 and end frame ``steps``,
+    from ``values(time)`` (G, times, 3) given at times -10 .. steps + 10."""
+    K = 10
+    before = values[:, K::-1]  # index u = u frames before the start frame
+    after = values[:, K + steps :]
+    W = np.stack([before, after], axis=1)
+    return W, np.ones(W.shape[:3], bool)
+
+
+def test_joint_fit_averages_the_noise_of_both_sides_on_short_gaps() -> None:
+    # constant velocity under white noise: the joint cubic's velocities scatter less about the
+    # truth than the one-sided ones they replace (k = 0: nothing shrunk, only the joint fit)
+    rng = np.random.default_rng(8)
+    G, steps = 3000, 3
+    time = np.arange(-10, steps + 11, dtype=np.float64)
+    truth = 0.5 * time[None, :, None] * np.ones((G, 1, 3))
+    W, valid = _gaps(truth + rng.normal(scale=0.1, size=truth.shape), steps)
+    one_sided = 0.5 + rng.normal(scale=0.3, size=(G, 2, 3))  # stand-ins: only replaced
+    jitter = np.full((G, 2), 3 * 0.1**2)
+    gain = np.zeros((G, 2, 2))
+    known = np.ones((G, 2), bool)
+    s = np.full(G, float(steps))
+    chord = (W[:, 1, 0] - W[:, 0, 0]) / s[:, None]
+    v = position_velocities(W, valid, s, one_sided, chord, jitter, gain, known, 0.0, 5)
+    assert abs(v.mean() - 0.5) < 0.01
+    assert v.std() < 0.1  # the stand-ins scatter by 0.3
+    # without joint fits the one-sided velocities are kept
+    kept = position_velocities(W, valid, s, one_sided, chord, jitter, gain, known, 0.0, None)
+    np.testing.assert_array_equal(kept, one_sided)
+    # too few samples for the cubic: kept too
+    short = valid.copy()
+    short[:, :, 2:] = False
+    assert JOINT_WINDOW >= 2
+    few = position_velocities(W, short, s, one_sided, chord, jitter, gain, known, 0.0, 5)
+    np.testing.assert_array_equal(few, one_sided)
+
+
+def test_joint_fit_on_longer_gaps_only_where_a_cubic_fits_within_the_noise() -> None:
+    # 4 missing frames (over ALWAYS_JOINT): fast oscillation that no cubic follows, with tiny
+    # noise, keeps the one-sided velocities; the same with noise as large as the misfit takes
+    # the joint fit
+    rng = np.random.default_rng(9)
+    G, steps = 50, 5
+    time = np.arange(-10, steps + 11, dtype=np.float64)
+    wave = np.sin(time / 1.5)[None, :, None] * np.ones((G, 1, 3))
+    W, valid = _gaps(wave, steps)
+    one_sided = rng.normal(size=(G, 2, 3))
+    gain = np.zeros((G, 2, 2))
+    known = np.ones((G, 2), bool)
+    s = np.full(G, float(steps))
+    chord = (W[:, 1, 0] - W[:, 0, 0]) / s[:, None]
+    args = (gain, known, 0.0, 5)
+    quiet = position_velocities(W, valid, s, one_sided, chord, np.full((G, 2), 1e-8), *args)
+    np.testing.assert_array_equal(quiet, one_sided)
+    loud = position_velocities(W, valid, s, one_sided, chord, np.full((G, 2), 10.0), *args)
+    assert not np.isclose(loud, one_sided).any()
