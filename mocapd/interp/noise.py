@@ -33,6 +33,8 @@ _TINY = float(np.finfo(np.float64).tiny)
 JOINT_WINDOW = 3
 """Frames beyond each end sample the joint cubic reads."""
 JOINT_DEGREE = 3
+_JOINT_MIN_SAMPLES = JOINT_DEGREE + 3
+"""Samples the joint cubic needs (two more than its coefficients)."""
 ALWAYS_JOINT = 2
 """Gaps of at most this many missing frames take the joint fit whatever its residual."""
 JOINT_FIT = 4.0
@@ -74,9 +76,10 @@ def position_velocities(
     one-sided ones ``v`` (G, 2, 3) with their ``jitter`` and ``gain`` (G, 2) and (G, 2, 2):
     joint fits on short gaps, then shrunk towards the ``chord`` (G, 3) (see the module)."""
     var = one_sided_variance(jitter, gain, steps)
-    if joint_frames is not None and (steps <= joint_frames + 1).any():
+    # (a context shorter than the joint window: no joint fits)
+    if joint_frames is not None and W.shape[2] > JOINT_WINDOW and (steps <= joint_frames + 1).any():
         short = (steps <= joint_frames + 1) & known.all(axis=1)
-        short &= valid[:, :, : JOINT_WINDOW + 1].sum(axis=(1, 2)) >= 6
+        short &= valid[:, :, : JOINT_WINDOW + 1].sum(axis=(1, 2)) >= _JOINT_MIN_SAMPLES
         if short.any():
             g = short.nonzero()[0]
             vj, varj, fits = _joint(W[g], valid[g], steps[g], jitter[g].mean(axis=1))
@@ -89,10 +92,10 @@ def position_velocities(
 def _joint(
     W: FloatArray, valid: BoolArray, steps: FloatArray, jitter: FloatArray
 ) -> tuple[FloatArray, FloatArray, BoolArray]:
-    """The joint cubic's end velocities (g, 2, 3), their noise variance as v - c (g, 2), and
+    """The joint cubic's end velocities (g, 2, D), their noise variance as v - c (g, 2), and
     whether each gap takes them (g,). Time is centred on the gap and scaled to [-1, 1], so the
     4 x 4 normal equations stay well conditioned."""
-    g, n = len(steps), JOINT_WINDOW + 1
+    g, n, D = len(steps), JOINT_WINDOW + 1, W.shape[-1]
     u = np.arange(n, dtype=np.float64)
     half = steps / 2
     scale = (half + JOINT_WINDOW)[:, None, None]
@@ -100,22 +103,22 @@ def _joint(
     time[:, 0], time[:, 1] = -u - half[:, None], u + half[:, None]
     w = valid[:, :, :n].reshape(g, -1).astype(np.float64)
     X = ((time / scale).reshape(g, -1, 1)) ** np.arange(JOINT_DEGREE + 1)  # (g, 2n, 4)
-    Y = W[:, :, :n].reshape(g, -1, 3)
+    Y = W[:, :, :n].reshape(g, -1, D)
     XtW = X.swapaxes(-1, -2) * w[:, None]
     # right-hand sides: the samples (coefficients) and d/dtime at both end frames (filters)
     powers = np.arange(1, JOINT_DEGREE + 1)
-    rhs = np.zeros((g, JOINT_DEGREE + 1, 5))
-    rhs[..., :3] = XtW @ Y
+    rhs = np.zeros((g, JOINT_DEGREE + 1, D + 2))
+    rhs[..., :D] = XtW @ Y
     for side, at in enumerate((-1.0, 1.0)):
         edge = at * half / scale[:, 0, 0]
-        rhs[:, 1:, 3 + side] = powers * edge[:, None] ** (powers - 1) / scale[:, 0]
+        rhs[:, 1:, D + side] = powers * edge[:, None] ** (powers - 1) / scale[:, 0]
     sol = np.linalg.solve(XtW @ X, rhs)
-    filt = (X @ sol[..., 3:]) * w[..., None]  # (g, 2n, 2): each end's velocity filter
-    vj = (filt.swapaxes(-1, -2) @ Y).reshape(g, 2, 3)
+    filt = (X @ sol[..., D:]) * w[..., None]  # (g, 2n, 2): each end's velocity filter
+    vj = filt.swapaxes(-1, -2) @ Y
     filt[:, 0] += 1 / steps[:, None]  # minus the chord's filter: -1/steps at the start sample
     filt[:, n] -= 1 / steps[:, None]
     var = jitter[:, None] * (filt * filt).sum(axis=1)
-    res = (Y - X @ sol[..., :3]) * np.sqrt(w)[..., None]
+    res = (Y - X @ sol[..., :D]) * np.sqrt(w)[..., None]
     rss = (res * res).sum(axis=(1, 2)) / (w.sum(axis=1) - (JOINT_DEGREE + 1))
     fits = (steps <= ALWAYS_JOINT + 1) | (rss < JOINT_FIT * jitter)
     return vj, var, np.asarray(fits, dtype=bool)

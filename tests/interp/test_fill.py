@@ -425,3 +425,15 @@ def test_short_gaps_are_not_aimed() -> None:
     plain = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(aim_frames=None))
     np.testing.assert_array_equal(r.positions, plain.positions)
     np.testing.assert_array_equal(r.rotations, plain.rotations)
+
+
+@pytest.mark.parametrize("context", [1, 2, 3])
+def test_short_contexts_fill_short_root_gaps(context: int) -> None:
+    # fewer context frames than the joint fit reads: the one-sided fits are used
+    miss = np.zeros(ARM.positions.shape[:2], bool)
+    miss[100:102, 0] = True
+    r = fill_gaps(
+        ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(context_frames=context)
+    )
+    assert r.filled[100:102, 0].all()
+    assert np.abs(r.positions[100:102, 0] - ARM.positions[100:102, 0]).max() < 0.05
