@@ -314,6 +314,15 @@ def summary_table(scores: dict[tuple[str, int, str], Score], metric: int, title:
 SWEEP: dict[str, FillSettings] = {
     "default": FillSettings(),
     "aim_frames=null": FillSettings(aim_frames=None),
+    "noise_shrink=null, joint_frames=null (session 2)": FillSettings(
+        noise_shrink=None, joint_frames=None
+    ),
+    "noise_shrink=null": FillSettings(noise_shrink=None),
+    "noise_shrink=2": FillSettings(noise_shrink=2.0),
+    "noise_shrink=10": FillSettings(noise_shrink=10.0),
+    "joint_frames=null": FillSettings(joint_frames=None),
+    "joint_frames=2": FillSettings(joint_frames=2),
+    "joint_frames=10": FillSettings(joint_frames=10),
     "anchor_frame=parent (paper)": FillSettings(anchor_frame="parent"),
     "paper: quadratic, 1-frame tangents": FillSettings(
         curve="quadratic", twist_curve="quadratic", context_frames=1, velocity_degree=1
