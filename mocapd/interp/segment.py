@@ -148,10 +148,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     ends[..., 3:] = s.W[:, :, 0]
     secant = (ends[:, 1] - ends[:, 0]) / s.steps[:, None]
     ends_vel = np.where(vel.known[..., None], vel.v, secant[:, None])
-    if settings.velocity_degree == "auto" and (settings.noise_shrink, settings.joint_frames) != (
-        None,
-        None,
-    ):
+    if settings.noise_aware:
         ends_vel[..., 3:] = position_velocities(
             s.W,
             s.valid,

@@ -76,6 +76,14 @@ class FillSettings:
             raise ValueError("; ".join(problems))
 
     @property
+    def noise_aware(self) -> bool:
+        """Whether end velocities of positions are adjusted to the noise (``noise_shrink``,
+        ``joint_frames``): only with the automatic fits, whose scores give the noise."""
+        return self.velocity_degree == "auto" and (
+            self.noise_shrink is not None or self.joint_frames is not None
+        )
+
+    @property
     def after_frames(self) -> int:
         return self.context_frames if self.lookahead_frames is None else self.lookahead_frames
 

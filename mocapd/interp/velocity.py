@@ -61,7 +61,8 @@ class _Bank:
     without scores), ``any_scorable`` (K+1,) whether any fit was scored, ``known`` (K+1,)
     whether any fit has enough samples. ``gain`` (K+1, C, 2): how white noise of the samples
     reaches each fit's slope: the sum of its squared coefficients over all samples (the end
-    sample's included), and the end sample's coefficient (minus the sum of the others)."""
+    sample's included), and the sum of its coefficients on the other samples (the end sample's
+    coefficient is minus that)."""
 
     filters: FloatArray
     gain: FloatArray

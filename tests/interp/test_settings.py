@@ -130,3 +130,11 @@ def test_aim_weight_ramps_from_half_to_full_aim_frames() -> None:
     np.testing.assert_allclose(FillSettings().aim_weight(n), [0, 0, 0.5, 1, 1])
     np.testing.assert_allclose(FillSettings(aim_frames=None).aim_weight(n), 0.0)
     assert FillSettings.from_mapping({"aim_frames": None}).aim_frames is None
+
+
+def test_noise_awareness_needs_the_automatic_fits_and_one_of_its_settings() -> None:
+    assert FillSettings().noise_aware
+    assert FillSettings(noise_shrink=None).noise_aware
+    assert FillSettings(joint_frames=None).noise_aware
+    assert not FillSettings(noise_shrink=None, joint_frames=None).noise_aware
+    assert not FillSettings(velocity_degree=2).noise_aware
