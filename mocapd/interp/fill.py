@@ -200,14 +200,14 @@ class _Aim:
         """The offsets (hi - lo, 3) of the entries lo:hi from their parents' positions ``Pp``:
         ``v`` for the entries not aimed, the others turned towards their curve."""
         w = self.w[lo:hi]
-        if not (w > 0).any():
+        aimed = w > 0
+        if not aimed.any():
             return v
         along = self.along[lo:hi]
         toward = unit(self.free[lo:hi] - Pp)
         if (w < 1).any():
             mixed = unit((1 - w) * along + w * toward)  # zero only if toward = -along
             toward = np.where(dot(mixed, mixed)[:, None] > 0.5, mixed, along)
-        aimed = w > 0
         self.direction[lo:hi] = np.where(aimed, toward, along)
         return np.asarray(np.where(aimed, toward * self.length[lo:hi], v), dtype=np.float64)
 

@@ -77,7 +77,7 @@ def position_velocities(
     joint fits on short gaps, then shrunk towards the ``chord`` (G, 3) (see the module)."""
     var = one_sided_variance(jitter, gain, steps)
     # (a context shorter than the joint window: no joint fits)
-    if joint_frames is not None and W.shape[2] > JOINT_WINDOW and (steps <= joint_frames + 1).any():
+    if joint_frames is not None and W.shape[2] > JOINT_WINDOW and steps.min() <= joint_frames + 1:
         short = (steps <= joint_frames + 1) & known.all(axis=1)
         short &= valid[:, :, : JOINT_WINDOW + 1].sum(axis=(1, 2)) >= _JOINT_MIN_SAMPLES
         if short.any():
