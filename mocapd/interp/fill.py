@@ -121,9 +121,9 @@ def _predict(s: GapSamples, runs: _Runs, settings: FillSettings) -> tuple[FloatA
     rel = rotation_log(s.A[:, 0] @ s.A[:, 0, :1].swapaxes(-1, -2))
     Y = np.concatenate([rel, s.V[:, 0]], axis=-1)
     fits = candidates(settings.context_frames, settings.velocity_degree)
-    v, _ = end_velocities(
+    v = end_velocities(
         Y, s.valid[:, 0], -np.ones(len(Y)), fits, (3, 3), settings.velocity_degree == "auto"
-    )
+    ).v
     k = (runs.frames - runs.start[:, None]).astype(np.float64)[..., None]
     turn = rotation_exp(k * v[:, None, :3])
     rot = times_shared(turn, s.A[:, 0, 0])
@@ -200,14 +200,14 @@ class _Aim:
         """The offsets (hi - lo, 3) of the entries lo:hi from their parents' positions ``Pp``:
         ``v`` for the entries not aimed, the others turned towards their curve."""
         w = self.w[lo:hi]
-        if not (w > 0).any():
+        aimed = w > 0
+        if not aimed.any():
             return v
         along = self.along[lo:hi]
         toward = unit(self.free[lo:hi] - Pp)
         if (w < 1).any():
             mixed = unit((1 - w) * along + w * toward)  # zero only if toward = -along
             toward = np.where(dot(mixed, mixed)[:, None] > 0.5, mixed, along)
-        aimed = w > 0
         self.direction[lo:hi] = np.where(aimed, toward, along)
         return np.asarray(np.where(aimed, toward * self.length[lo:hi], v), dtype=np.float64)
 

@@ -60,6 +60,10 @@ def test_from_mapping_reads_a_config_section() -> None:
         ({"aim_frames": 1}, "aim_frames: 1 is not an integer >= 2 or null"),
         ({"aim_frames": 20.0}, "aim_frames: 20.0 is not"),
         ({"aim_frames": True}, "aim_frames: True is not"),
+        ({"noise_shrink": -0.5}, "noise_shrink: -0.5 is not a number >= 0 or null"),
+        ({"noise_shrink": "auto"}, "noise_shrink: 'auto' is not"),
+        ({"joint_frames": 0}, "joint_frames: 0 is not an integer >= 1 or null"),
+        ({"joint_frames": 2.0}, "joint_frames: 2.0 is not"),
     ],
 )
 def test_from_mapping_names_key_and_problem(mapping: dict[str, object], message: str) -> None:
@@ -126,3 +130,11 @@ def test_aim_weight_ramps_from_half_to_full_aim_frames() -> None:
     np.testing.assert_allclose(FillSettings().aim_weight(n), [0, 0, 0.5, 1, 1])
     np.testing.assert_allclose(FillSettings(aim_frames=None).aim_weight(n), 0.0)
     assert FillSettings.from_mapping({"aim_frames": None}).aim_frames is None
+
+
+def test_noise_awareness_needs_the_automatic_fits_and_one_of_its_settings() -> None:
+    assert FillSettings().noise_aware
+    assert FillSettings(noise_shrink=None).noise_aware
+    assert FillSettings(joint_frames=None).noise_aware
+    assert not FillSettings(noise_shrink=None, joint_frames=None).noise_aware
+    assert not FillSettings(velocity_degree=2).noise_aware
