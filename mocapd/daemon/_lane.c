@@ -53,24 +53,35 @@ typedef struct {
     Py_ssize_t label_len[2];
     const char *end;             /* '}]}' */
     Py_ssize_t end_len;
-    PyObject *fullmatch;         /* the decoder's run pattern's fullmatch */
     PyObject *start;             /* bytes: a record's first bytes */
+    /* Learned with the headers: the record bytes the pattern does not allow every value of,
+     * and the 256-bit set of the values it allows at each (FixedRecordFraming.allowed_bytes). */
+    Py_ssize_t n_checked;
+    Py_ssize_t *checked;
+    unsigned char *allowed;
     Py_buffer arrays[N_ARRAYS];
     int n_held;
     char *out;
     Py_ssize_t out_cap;
 } Lane;
 
+#if !defined(__BYTE_ORDER__) || __BYTE_ORDER__ != __ORDER_LITTLE_ENDIAN__
+#error "the steady lane reads the records' little-endian fields in place"
+#endif
+
 static uint64_t read_uint(const unsigned char *p, int width) {
-    uint64_t v = 0;
-    for (int i = width - 1; i >= 0; i--) v = (v << 8) | p[i];
-    return v;
+    uint32_t v4;
+    uint16_t v2;
+    switch (width) {
+    case 4: memcpy(&v4, p, 4); return v4;
+    case 2: memcpy(&v2, p, 2); return v2;
+    default: return p[0];
+    }
 }
 
 static double read_f32(const unsigned char *p) {
-    uint32_t u = (uint32_t)read_uint(p, 4);
     float f;
-    memcpy(&f, &u, 4);
+    memcpy(&f, p, 4);
     return (double)f;
 }
 
@@ -99,14 +110,29 @@ static void euler_to_quat(const double *e, double *q) {
     if (q[0] < 0) for (int c = 0; c < 4; c++) q[c] *= -1.0;
 }
 
-/* A non-negative integer in decimal, as %d prints it. */
+static const char DIGIT_PAIRS[201] =
+    "00010203040506070809101112131415161718192021222324252627282930313233343536373839"
+    "40414243444546474849505152535455565758596061626364656667686970717273747576777879"
+    "8081828384858687888990919293949596979899";
+
+/* A non-negative integer in decimal, as %d prints it: two digits a step. */
 static void put_uint(char **w, unsigned long long v) {
     char digits[24];
-    int nd = 0;
-    do { digits[nd++] = (char)('0' + v % 10); v /= 10; } while (v);
-    char *p = *w;
-    while (nd) *p++ = digits[--nd];
-    *w = p;
+    int nd = 24;
+    while (v >= 100) {
+        unsigned d = (unsigned)(v % 100) * 2;
+        v /= 100;
+        digits[--nd] = DIGIT_PAIRS[d + 1];
+        digits[--nd] = DIGIT_PAIRS[d];
+    }
+    if (v >= 10) {
+        digits[--nd] = DIGIT_PAIRS[2 * v + 1];
+        digits[--nd] = DIGIT_PAIRS[2 * v];
+    } else {
+        digits[--nd] = (char)('0' + v);
+    }
+    memcpy(*w, digits + nd, (size_t)(24 - nd));
+    *w += 24 - nd;
 }
 
 /* One number as the wire encoder prints it; 0 if it is not printable (the entry would go out
@@ -118,9 +144,11 @@ static int put_number(char **w, double v, double mul, double up, int decimals) {
     if (!(y < LIMIT)) return 0;
     long long n = (long long)y;
     long long ip = n / FIXED;
-    int frac = (int)(n - ip * FIXED);
+    unsigned frac = (unsigned)(n - ip * FIXED);
     char fraction[6];
-    for (int d = 5; d >= 0; d--, frac /= 10) fraction[d] = (char)('0' + frac % 10);
+    memcpy(fraction, DIGIT_PAIRS + 2 * (frac / 10000), 2);
+    memcpy(fraction + 2, DIGIT_PAIRS + 2 * (frac / 100 % 100), 2);
+    memcpy(fraction + 4, DIGIT_PAIRS + 2 * (frac % 100), 2);
     if (neg) *(*w)++ = '-';
     put_uint(w, (unsigned long long)ip);
     char *p = *w;
@@ -152,27 +180,27 @@ static void Lane_dealloc(Lane *self) {
     PyMem_Free(self->headers);
     PyMem_Free(self->out);
     Py_XDECREF(self->texts);
-    Py_XDECREF(self->fullmatch);
     Py_XDECREF(self->start);
+    PyMem_Free(self->checked);
+    PyMem_Free(self->allowed);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
 /* Lane(record, values, ints, numbers, texts, arrays): see lane.py's SteadyLane.build. */
 static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
-    PyObject *spans, *cols, *texts, *arrays, *fullmatch, *start;
+    PyObject *spans, *cols, *texts, *arrays, *start;
     Py_ssize_t size, hsize, n_st, ts_off, fc_off;
     int ts_width, fc_width, stale, euler_at, quat_at, pos_dec, euler_dec, quat_dec;
     double scale, period;
     static char *names[] = {"size", "header_size", "stations", "spans", "columns", "euler_at",
                             "quat_at", "timestamp", "timestamp_width", "frame_count",
                             "frame_count_width", "stale", "scale", "period", "position_decimals",
-                            "euler_decimals", "quat_decimals", "texts", "arrays", "fullmatch",
-                            "start", NULL};
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "nnnO!O!iininipddiiiO!O!OO!", names, &size, &hsize,
+                            "euler_decimals", "quat_decimals", "texts", "arrays", "start", NULL};
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "nnnO!O!iininipddiiiO!O!O!", names, &size, &hsize,
                                      &n_st, &PyTuple_Type, &spans, &PyTuple_Type, &cols,
                                      &euler_at, &quat_at, &ts_off, &ts_width, &fc_off, &fc_width,
                                      &stale, &scale, &period, &pos_dec, &euler_dec, &quat_dec,
-                                     &PyTuple_Type, &texts, &PyTuple_Type, &arrays, &fullmatch,
+                                     &PyTuple_Type, &texts, &PyTuple_Type, &arrays,
                                      &PyBytes_Type, &start))
         return -1;
     if (n_st < 1 || n_st > MAX_STATIONS || PyTuple_GET_SIZE(spans) > 3 ||
@@ -213,8 +241,6 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
     }
     Py_INCREF(texts);
     self->texts = texts;
-    Py_INCREF(fullmatch);
-    self->fullmatch = fullmatch;
     Py_INCREF(start);
     self->start = start;
     for (int i = 0; i < 3; i++)
@@ -252,7 +278,10 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
                     self->end_len + 48;
     self->out = PyMem_Malloc((size_t)self->out_cap);
     self->headers = PyMem_Malloc((size_t)(n_st * hsize));
-    if (self->out == NULL || self->headers == NULL) {
+    self->checked = PyMem_Malloc((size_t)size * sizeof(Py_ssize_t));
+    self->allowed = PyMem_Malloc((size_t)size * 32);
+    if (self->out == NULL || self->headers == NULL || self->checked == NULL ||
+        self->allowed == NULL) {
         PyErr_NoMemory();
         return -1;
     }
@@ -260,19 +289,38 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
     return 0;
 }
 
-static PyObject *Lane_learn(Lane *self, PyObject *arg) {
-    Py_buffer b;
-    if (PyObject_GetBuffer(arg, &b, PyBUF_SIMPLE) < 0) return NULL;
-    if (b.len < self->n_st * self->size) {
+static PyObject *Lane_learn(Lane *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 2) {
+        PyErr_SetString(PyExc_TypeError, "lane.learn takes 2 arguments");
+        return NULL;
+    }
+    Py_buffer b, a;
+    if (PyObject_GetBuffer(args[0], &b, PyBUF_SIMPLE) < 0) return NULL;
+    if (PyObject_GetBuffer(args[1], &a, PyBUF_SIMPLE) < 0) {
         PyBuffer_Release(&b);
-        PyErr_SetString(PyExc_ValueError, "lane.learn needs one whole frame of records");
+        return NULL;
+    }
+    if (b.len < self->n_st * self->size || a.len != 32 * self->size) {
+        PyBuffer_Release(&b);
+        PyBuffer_Release(&a);
+        PyErr_SetString(PyExc_ValueError,
+                        "lane.learn needs one whole frame and 32 bytes per record byte");
         return NULL;
     }
     for (Py_ssize_t s = 0; s < self->n_st; s++)
         memcpy(self->headers + s * self->hsize, (const char *)b.buf + s * self->size,
                (size_t)self->hsize);
+    memcpy(self->allowed, a.buf, (size_t)a.len);
+    self->n_checked = 0;
+    for (Py_ssize_t i = self->hsize; i < self->size; i++) {
+        const unsigned char *set = self->allowed + 32 * i;
+        int every = 1;
+        for (int j = 0; j < 32 && every; j++) every = set[j] == 0xFF;
+        if (!every) self->checked[self->n_checked++] = i;
+    }
     self->has_headers = 1;
     PyBuffer_Release(&b);
+    PyBuffer_Release(&a);
     Py_RETURN_NONE;
 }
 
@@ -342,12 +390,15 @@ static PyObject *Lane_feed(Lane *self, PyObject *const *args, Py_ssize_t nargs) 
         }
     }
     /* Whole valid records that the decoder would emit as one run (FixedRecordFraming.run):
-     * its pattern matches them all, and no record start shows inside the last one. */
-    PyObject *m = PyObject_CallOneArg(self->fullmatch, args[0]);
-    if (m == NULL) return NULL;
-    int whole = m != Py_None;
-    Py_DECREF(m);
-    if (!whole) Py_RETURN_NONE;
+     * every record matches its pattern (the headers are the learned ones, which did; the
+     * other bytes are in their allowed sets), and no record start shows inside the last. */
+    for (Py_ssize_t r = 0; r < k * n_st; r++) {
+        const unsigned char *p = data + r * rec;
+        for (Py_ssize_t c = 0; c < self->n_checked; c++) {
+            Py_ssize_t i = self->checked[c];
+            if (!(self->allowed[32 * i + (p[i] >> 3)] & (1 << (p[i] & 7)))) Py_RETURN_NONE;
+        }
+    }
     const char *start = PyBytes_AS_STRING(self->start);
     Py_ssize_t start_len = PyBytes_GET_SIZE(self->start);
     if (memmem(data + n - rec + 1, (size_t)(rec - 1), start, (size_t)start_len)) Py_RETURN_NONE;
@@ -445,9 +496,10 @@ fail:
 }
 
 static PyMethodDef Lane_methods[] = {
-    {"learn", (PyCFunction)Lane_learn, METH_O,
-     "learn(frame): the header bytes of each station, from a frame the Python path judged "
-     "steady (station numbers in order, no device error)."},
+    {"learn", (PyCFunction)(void (*)(void))Lane_learn, METH_FASTCALL,
+     "learn(frame, allowed): the header bytes of each station, from a frame the Python path "
+     "judged steady (station numbers in order, no device error), and the allowed values of "
+     "each record byte."},
     {"feed", (PyCFunction)(void (*)(void))Lane_feed, METH_FASTCALL,
      "feed(data, t, next_seq, last_fc, last_ts, ts_epoch, anchor_time, anchor_seq)"},
     {NULL, NULL, 0, NULL},

@@ -1,7 +1,5 @@
 """Types of the compiled steady lane (``_lane.c``); see ``lane.py``."""
 
-from collections.abc import Callable
-
 class Lane:
     def __init__(
         self,
@@ -25,10 +23,9 @@ class Lane:
         quat_decimals: int,
         texts: tuple[bytes, ...],
         arrays: tuple[object, ...],  # writable C-contiguous buffers (numpy arrays)
-        fullmatch: Callable[[bytes], object],
         start: bytes,
     ) -> None: ...
-    def learn(self, frame: bytes, /) -> None: ...
+    def learn(self, frame: bytes, allowed: bytes, /) -> None: ...
     def feed(
         self,
         data: bytes,

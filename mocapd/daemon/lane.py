@@ -60,12 +60,16 @@ class SteadyLane:
     def __init__(
         self,
         c: Lane,
+        framing: FixedRecordFraming,
         assembler: FrameAssembler,
         store: FrameStore,
         policy: GapPolicy,
         counts: dict[str, int],
     ) -> None:
         self._c = c
+        self._framing = framing
+        self._allowed: bytes | None = None
+        """:meth:`FixedRecordFraming.allowed_bytes`, probed at the first :meth:`learn`."""
         self._asm = assembler
         self._store = store
         self._policy = policy
@@ -95,7 +99,6 @@ class SteadyLane:
         framing = decoder.framing
         if not isinstance(framing, FixedRecordFraming):
             return None
-        fullmatch, start = framing.run_test()
         o: RecordOffsets = framing.layout.runs.offsets
         has_pos, has_euler, has_quat = o.present
         if o.frame_count is None or not (has_pos and has_euler):
@@ -127,10 +130,9 @@ class SteadyLane:
             arrays=(store.seq, store.time, store.arrival, store.state, store.reason, store.pos,
                     store.euler, store.quat, store.error, store.decided, policy.lost_open,
                     assembler.last_raw),
-            fullmatch=fullmatch,
-            start=start,
+            start=framing.start,
         )  # fmt: skip
-        return cls(c, assembler, store, policy, counts)
+        return cls(c, framing, assembler, store, policy, counts)
 
     def feed(self, data: bytes, t: float) -> list[Message] | None:
         """The messages of ``data``, read at ``t`` with nothing held back by the decoder, if
@@ -178,11 +180,14 @@ class SteadyLane:
     def learn(self, run: RecordRun) -> None:
         """Learn the header bytes from ``run`` (the decoded read the lane last declined for
         its headers) if its first frame is one the steady path takes: the configured
-        stations in order, no device error."""
+        stations in order, no device error; and, the first time, the values each record
+        byte may take."""
         self.learning = False
         n_st = self._n_st
         if run.n < n_st:
             return
         a = run.arrays()
         if (a.station[:n_st] == self._asm.pattern[:n_st]).all() and not a.error[:n_st].any():
-            self._c.learn(run.data)
+            if self._allowed is None:
+                self._allowed = self._framing.allowed_bytes(run.data[: self._framing.layout.size])
+            self._c.learn(run.data, self._allowed)

@@ -419,12 +419,32 @@ class FixedRecordFraming(ABC):
                 out.extend(self._build(memoryview(buf)[pos:end]))
         return end
 
-    def run_test(self) -> tuple[Callable[[bytes], object], bytes]:
-        """How to tell, without decoding, that :meth:`run` would take a buffer with nothing
-        before it whole, as one run (the daemon's steady lane does: ``lane.py``): the run
-        pattern's ``fullmatch`` matches it, and the start bytes do not occur in its last
-        record past that record's first byte (where :meth:`inner_records` looks)."""
-        return self._run.fullmatch, self._start
+    @property
+    def start(self) -> bytes:
+        """The bytes every record starts with."""
+        return self._start
+
+    def allowed_bytes(self, record: bytes) -> bytes:
+        """The values each byte of a record may take, as the record pattern judges them: for
+        byte ``i`` a 256-bit set, bit ``v`` of bytes ``32 i .. 32 i + 31``.
+
+        For code that checks records without the regex (the daemon's steady lane,
+        ``lane.py``). The sets are probed from the pattern itself, with the valid ``record``
+        changed one byte at a time, so there is one definition of a valid record. That is
+        exact because the pattern is a sequence of one-byte atoms (a literal, a class or
+        any byte), which judge each byte alone."""
+        size = self._size
+        if len(record) != size or self._one.fullmatch(record) is None:
+            raise ValueError("allowed_bytes needs one valid record")
+        sets = bytearray(32 * size)
+        probe = bytearray(record)
+        for i in range(size):
+            for v in range(256):
+                probe[i] = v
+                if self._one.fullmatch(probe) is not None:
+                    sets[32 * i + v // 8] |= 1 << (v % 8)
+            probe[i] = record[i]
+        return bytes(sets)
 
     def examine(self, buf: bytes, pos: int, final: bool = False) -> Examined:
         start = self._start
