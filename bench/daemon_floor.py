@@ -8,13 +8,15 @@ window:
 
 - ``cat``: ``cat PTY > /dev/null``, a C program's blocking reads: the kernel's part;
 - ``asyncio-read``: a Python asyncio loop with ``add_reader`` and ``os.read``, nothing else:
-  the least a Python daemon on an event loop pays per wake-up;
-- ``asyncio-publish``: the same, plus one paho-mqtt QoS 0 publish of a frame-sized payload per
-  read to a Mosquitto of its own, written inside ``publish`` (as ``mocapd run``'s direct
-  path has paho do).
+  the least a Python daemon on asyncio's own event loop pays per wake-up;
+- ``uvloop-read``: the same on uvloop, the loop ``mocapd run`` uses where it is installed;
+- ``uvloop-send``: the same, plus one ``send`` per read of a frame-sized MQTT PUBLISH packet
+  to a Mosquitto of its own, as ``mocapd run``'s direct QoS 0 path writes it;
+- ``uvloop-paho``: the same, but published with paho-mqtt's ``publish`` (what the direct
+  path saves).
 
-``mocapd run``'s own figure (``daemon_cpu.py``) minus ``asyncio-publish`` is what the
-pipeline itself costs.
+``mocapd run``'s own figure (``daemon_cpu.py``) minus ``uvloop-send`` is what the pipeline
+itself costs.
 """
 
 from __future__ import annotations
@@ -31,36 +33,53 @@ from daemon_rig import Broker, cpu_seconds, start_emulator, stop, workdir
 READER = textwrap.dedent(
     """
     import asyncio, os, sys, termios, tty
-    path, port, payload_size = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+    path, port, payload_size, loop, how = sys.argv[1:6]
+    port, payload_size = int(port), int(payload_size)
     fd = os.open(path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
     tty.setraw(fd)
     # The set-up a LIBERTY needs to stream binary: binary format, then continuous output.
     os.write(fd, b"F1\\r")
     os.write(fd, b"C\\r")
-    client = None
-    if port:
+    client = sock = None
+    payload = b"x" * payload_size
+    if how != "read":
         import paho.mqtt.client as mqtt
         client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2)
         client.connect("127.0.0.1", port)
         # No network thread: with neither a thread nor a write callback, paho writes each
-        # packet inside publish(), as mocapd's direct QoS 0 path has it do.
-    payload = b"x" * payload_size
+        # packet inside publish().
+        if how == "send":
+            from mocapd.daemon.mqtt_sink import publish_packets
+            sock = client.socket()
+            packet = publish_packets(b"\\x00\\x0cfloor/frames", [payload])
 
     def readable():
         try:
             os.read(fd, 65536)
         except BlockingIOError:
             return
-        if client is not None:
+        if sock is not None:
+            sock.send(packet)
+        elif client is not None:
             client.publish("floor/frames", payload, qos=0)
 
     async def main():
         asyncio.get_running_loop().add_reader(fd, readable)
         await asyncio.Event().wait()
 
-    asyncio.run(main())
+    if loop == "uvloop":
+        import uvloop
+        uvloop.run(main())
+    else:
+        asyncio.run(main())
     """
 )
+VARIANTS = {
+    "asyncio-read": ("asyncio", "read"),
+    "uvloop-read": ("uvloop", "read"),
+    "uvloop-send": ("uvloop", "send"),
+    "uvloop-paho": ("uvloop", "paho"),
+}
 
 
 def measure(cmd: list[str], warmup: float, seconds: float, shell: bool = False) -> float:
@@ -90,7 +109,7 @@ def main() -> None:
         broker = Broker(d)
         broker.start()
         try:
-            for name in ("cat", "asyncio-read", "asyncio-publish"):
+            for name in ("cat", *VARIANTS):
                 emu, pty = start_emulator(args.stations, args.rate)
                 try:
                     if name == "cat":
@@ -101,8 +120,9 @@ def main() -> None:
                         )
                         result[name] = measure([cmd], args.warmup, args.seconds, shell=True)
                     else:
-                        port = broker.port if name == "asyncio-publish" else 0
-                        cmd = [sys.executable, "-c", READER, pty, str(port), str(args.payload)]
+                        loop, how = VARIANTS[name]
+                        cmd = [sys.executable, "-c", READER, pty, str(broker.port),
+                               str(args.payload), loop, how]  # fmt: skip
                         result[name] = measure(cmd, args.warmup, args.seconds)
                 finally:
                     stop(emu)
