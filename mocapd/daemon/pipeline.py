@@ -99,6 +99,8 @@ class Pipeline:
             "device_resets": 0,
             "steady_lane_frames": 0,
         }
+        self._steady = False
+        """The steady lane took the last read (hold mode: nothing is then held or partial)."""
         self._lane = (
             SteadyLane.build(
                 self.decoder, self.assembler, self.store, self.policy, self.encoder, self._out
@@ -118,7 +120,9 @@ class Pipeline:
         if steady is not None and not self._reset_pending and not self.decoder.pending:
             taken = steady.feed(data, t)
             if taken is not None:
+                self._steady = True
                 return taken
+        self._steady = False
         events = self.decoder.feed(data)
         if steady is not None and steady.learning and len(events) == 1:
             run = events[0]
@@ -175,6 +179,8 @@ class Pipeline:
         out at its due time, not at the next poll after it. A due time already past (the
         prediction limit reached, the device silent) is no reason to poll at once again.
         """
+        if self._steady and not self._reset_pending:  # the lane took the last read: idle
+            return None
         busy = self._reset_pending or self.assembler.pending or not self.policy.idle()
         when = fallback if busy else math.inf
         if now < self._next_due < when:
