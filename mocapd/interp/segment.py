@@ -172,6 +172,8 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
         dt = great_circle(d0, d1, gamma, s.t, frame.pole)
     if settings.twist_curve == "cubic":
         angle = curves[..., 2]
+        if settings.twist_reference == "transport":
+            angle = angle + _transport_phase(d0, dt, d1, s.t, settings.cubic_weights())
     else:
         sense = np.where(tw.total < 0, -1.0, 1.0)[:, None]
         gamma = settings.arc_gamma(
@@ -215,6 +217,38 @@ def cubic_curve(
     a0, a3 = settings.control_distances(steps)
     w = settings.cubic_weights()[None]  # (1, 4): broadcasts against the G gaps
     return rational_cubic(p0, p0 + a0[:, None] * v0, p3 - a3[:, None] * v3, p3, w, t)
+
+
+_ANTIPODE = -0.9
+"""Paths that come this near the start's antipode (cos) keep the shortest rotation: the geodesic
+back to d0, and so the enclosed area, is undefined at -d0."""
+
+
+def _transport_phase(
+    d0: FloatArray, d: FloatArray, d1: FloatArray, t: FloatArray, w: FloatArray
+) -> FloatArray:
+    """What to add (G, T) to the twist cubic so that it is the cubic against the parallel
+    transport along d (see ``FillSettings.twist_reference``), at the gap parameters ``t``
+    (G, T), with the cubic weights ``w`` (4,).
+
+    The transported across axis is the shortest-rotation one turned by +Omega(t) about d, Omega
+    the solid angle enclosed by the path d0 -> d(t) and the geodesic back (summed over the
+    triangles (d0, p_j, p_j+1) of consecutive frames, Van Oosterom-Strackee). The cubic against
+    the transport ends at total - Omega(1), with the same end rates; as eq. 4 is linear in the
+    end values, it is the shortest-rotation cubic minus Omega(1) times the curve from 0 to 1
+    with zero end rates, and the angle about d is that plus Omega(t)."""
+    G, T, _ = d.shape
+    p = np.empty((G, T + 2, 3))  # the path: d0, the gap frames (padding repeats), d1
+    p[:, 0], p[:, 1:-1], p[:, -1] = d0, d, d1
+    a, b, c = d0[:, None], p[:, :-1], p[:, 1:]
+    ap = dot(a, p)
+    den = 1 + ap[:, :-1] + dot(b, c) + ap[:, 1:]
+    omega = np.cumsum(2 * np.arctan2(dot(a, cross(b, c)), den), axis=1)
+    use = ap.min(axis=1) > _ANTIPODE
+    zero, one = np.zeros((G, 1)), np.ones((G, 1))
+    rise = rational_cubic(zero, zero, one, one, w[None], t)[..., 0]
+    phase = omega[:, :T] - omega[:, T:] * rise
+    return np.asarray(np.where(use[:, None], phase, 0.0), dtype=np.float64)
 
 
 def great_circle_angle(psi: FloatArray, gamma: FloatArray, t: FloatArray) -> FloatArray:

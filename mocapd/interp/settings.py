@@ -67,6 +67,14 @@ class FillSettings:
     from half this length the direction turns towards it gradually. Errors along a chain of
     filled segments then no longer add up, which measures better from ~15 frames on; shorter
     gaps keep the interpolated direction (better there). ``None``: never."""
+    twist_reference: Literal["transport", "shortest"] = "transport"
+    """What the cubic twist angle (``twist_curve="cubic"``) is measured against: ``transport``,
+    the across axis carried along the interpolated direction without turning about it (parallel
+    transport), or ``shortest``, the across axis turned by the shortest rotation from the start
+    direction (session 3). They differ by the solid angle the direction's path encloses with the
+    geodesic back to its start. A segment turning about an axis other than its own keeps a
+    steady twist rate against the transport, and the end rates measured next to each end are
+    rates against it (at the end frame the shortest rotation from the start is not)."""
     max_gap_frames: int | None = None
     """Runs of more missing frames than this are not filled (left NaN). ``None``: no limit."""
 
@@ -179,6 +187,8 @@ def _problems(s: FillSettings) -> list[str]:
         out.append(f"joint_frames: {s.joint_frames!r} is not an integer >= 1 or null")
     if s.aim_frames is not None and not (_is_int(s.aim_frames) and s.aim_frames >= 2):
         out.append(f"aim_frames: {s.aim_frames!r} is not an integer >= 2 or null")
+    if s.twist_reference not in ("transport", "shortest"):
+        out.append(f"twist_reference: {s.twist_reference!r} is not 'transport' or 'shortest'")
     if s.max_gap_frames is not None and not (_is_int(s.max_gap_frames) and s.max_gap_frames >= 1):
         out.append(f"max_gap_frames: {s.max_gap_frames!r} is not an integer >= 1 or null")
     return out
