@@ -253,6 +253,29 @@ def test_cubic_root_reproduces_quadratic_motion_exactly(gap: int) -> None:
         np.testing.assert_allclose(r.positions, P, atol=1e-9)
 
 
+@pytest.mark.parametrize("gap", [5, 20])
+def test_steady_turn_about_a_tilted_axis_keeps_its_twist_against_the_transport(gap: int) -> None:
+    # a root turning at a constant rate about an axis 50 degrees from its own Ax: Ax sweeps a
+    # cone, and its twist rate against the parallel transport along that path is constant
+    # (omega . Ax), while against the shortest rotation from the start it is not (the enclosed
+    # solid angle grows with the path), so only the transported twist is a good cubic
+    n, tilt = 80, np.radians(50)
+    axis = np.broadcast_to([np.cos(tilt), np.sin(tilt), 0.0], (n, 3))
+    R = axis_angle_matrix(axis, 0.04 * np.arange(n))[:, None]
+    P = np.zeros((n, 1, 3))
+    miss = np.zeros((n, 1), bool)
+    miss[20 : 20 + gap] = True
+    sk = Skeleton.from_parents((1,), {})
+    err = {}
+    for ref in ("transport", "shortest"):
+        r = fill_gaps(P, R, miss, sk, FillSettings(twist_reference=ref))
+        rel = np.einsum("nji,njk->nik", r.rotations[miss], R[miss])
+        cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1)
+        err[ref] = np.degrees(np.arccos(cos)).max()
+    assert err["transport"] < 0.05
+    assert err["transport"] < err["shortest"] / 10
+
+
 def _jittery_line(seed: int, frames: int) -> tuple[np.ndarray, np.ndarray]:
     """A root moving at constant velocity, measured with white noise (sigma 0.1 per axis):
     the truth and the samples (F, 1, 3)."""

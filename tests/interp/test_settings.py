@@ -64,6 +64,7 @@ def test_from_mapping_reads_a_config_section() -> None:
         ({"noise_shrink": "auto"}, "noise_shrink: 'auto' is not"),
         ({"joint_frames": 0}, "joint_frames: 0 is not an integer >= 1 or null"),
         ({"joint_frames": 2.0}, "joint_frames: 2.0 is not"),
+        ({"twist_reference": "parent"}, "twist_reference: 'parent' is not 'transport' or"),
     ],
 )
 def test_from_mapping_names_key_and_problem(mapping: dict[str, object], message: str) -> None:
