@@ -83,6 +83,7 @@ _INTERP_KEYS = (
     "weights",
     "curve",
     "twist_curve",
+    "twist_reference",
     "anchor_frame",
     "context_frames",
     "velocity_degree",

@@ -156,7 +156,8 @@ def test_interp_settings_pass_through_and_their_errors_name_the_fill_key(tmp_pat
             BASE.replace(
                 "max_gap_frames: 30",
                 "max_gap_frames: 30, gamma: 1.5, curve: quadratic, twist_curve: quadratic,"
-                " anchor_frame: parent, aim_frames: null, noise_shrink: 2.5, joint_frames: null",
+                " anchor_frame: parent, aim_frames: null, noise_shrink: 2.5, joint_frames: null,"
+                " twist_reference: shortest",
             ),
         )
     )
@@ -168,6 +169,7 @@ def test_interp_settings_pass_through_and_their_errors_name_the_fill_key(tmp_pat
         "aim_frames": None,
         "noise_shrink": 2.5,
         "joint_frames": None,
+        "twist_reference": "shortest",
     }
     e = error_of(BASE.replace("max_gap_frames: 30", "max_gap_frames: 30, curve: spline"), tmp_path)
     assert e.key == "fill.curve"
@@ -176,7 +178,7 @@ def test_interp_settings_pass_through_and_their_errors_name_the_fill_key(tmp_pat
     assert e.key == "fill.anchor_frame"
     e = error_of(BASE.replace("max_gap_frames: 30", "max_gap_frames: 30, aim_frames: -3"), tmp_path)
     assert e.key == "fill.aim_frames"
-    for key, bad in (("noise_shrink", "-1"), ("joint_frames", "0")):
+    for key, bad in (("noise_shrink", "-1"), ("joint_frames", "0"), ("twist_reference", "up")):
         e = error_of(
             BASE.replace("max_gap_frames: 30", f"max_gap_frames: 30, {key}: {bad}"), tmp_path
         )
