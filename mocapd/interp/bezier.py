@@ -116,3 +116,15 @@ def rational_cubic(
     P[:, 0], P[:, 1], P[:, 2], P[:, 3] = P0, P1, P2, P3
     num = b @ (w[:, :, None] * P)  # (G, T, D)
     return np.asarray(num / (b @ w[:, :, None]), dtype=np.float64)
+
+
+def cubic_rise(w: FloatArray, t: FloatArray) -> FloatArray:
+    """Eq. 4 from 0 to 1 with zero end velocities (control values 0, 0, 1, 1), weights ``w``
+    (4,), at ``t`` (G, T): what a unit change of the end value adds to a curve. Equal weights
+    cancel: then it is the cubic Hermite basis 3 t^2 - 2 t^3."""
+    if len(set(w.tolist())) == 1:  # (a Python test: numpy's costs more than the formula)
+        rise = t * t
+        rise *= 3 - 2 * t
+        return rise
+    zero, one = np.zeros((t.shape[0], 1)), np.ones((t.shape[0], 1))
+    return rational_cubic(zero, zero, one, one, w[None], t)[..., 0]

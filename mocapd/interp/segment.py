@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from mocapd.interp.bezier import great_circle, rational_cubic
+from mocapd.interp.bezier import cubic_rise, great_circle, rational_cubic
 from mocapd.interp.noise import position_velocities
 from mocapd.interp.rotations import (
     cross,
@@ -27,7 +27,13 @@ from mocapd.interp.rotations import (
     unit,
 )
 from mocapd.interp.settings import FillSettings
-from mocapd.interp.sphere import from_spherical, gap_frame, to_spherical, unwrap_phi
+from mocapd.interp.sphere import (
+    SphereFrame,
+    from_spherical,
+    gap_frame,
+    to_spherical,
+    unwrap_phi,
+)
 from mocapd.interp.velocity import candidates, end_velocities
 
 FloatArray = NDArray[np.float64]
@@ -172,8 +178,9 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
         dt = great_circle(d0, d1, gamma, s.t, frame.pole)
     if settings.twist_curve == "cubic":
         angle = curves[..., 2]
-        if settings.twist_reference == "transport":
-            angle = angle + _transport_phase(d0, dt, d1, s.t, settings.cubic_weights())
+        # a quadratic direction stays on the great circle through d0: it encloses no area
+        if settings.twist_reference == "transport" and settings.curve == "cubic":
+            angle = angle + _transport_phase(dt, d1, frame, s.t, settings.cubic_weights())
     else:
         sense = np.where(tw.total < 0, -1.0, 1.0)[:, None]
         gamma = settings.arc_gamma(
@@ -225,30 +232,39 @@ back to d0, and so the enclosed area, is undefined at -d0."""
 
 
 def _transport_phase(
-    d0: FloatArray, d: FloatArray, d1: FloatArray, t: FloatArray, w: FloatArray
+    d: FloatArray, d1: FloatArray, frame: SphereFrame, t: FloatArray, w: FloatArray
 ) -> FloatArray:
     """What to add (G, T) to the twist cubic so that it is the cubic against the parallel
     transport along d (see ``FillSettings.twist_reference``), at the gap parameters ``t``
     (G, T), with the cubic weights ``w`` (4,).
 
     The transported across axis is the shortest-rotation one turned by +Omega(t) about d, Omega
-    the solid angle enclosed by the path d0 -> d(t) and the geodesic back (summed over the
-    triangles (d0, p_j, p_j+1) of consecutive frames, Van Oosterom-Strackee). The cubic against
-    the transport ends at total - Omega(1), with the same end rates; as eq. 4 is linear in the
-    end values, it is the shortest-rotation cubic minus Omega(1) times the curve from 0 to 1
-    with zero end rates, and the angle about d is that plus Omega(t)."""
-    G, T, _ = d.shape
-    p = np.empty((G, T + 2, 3))  # the path: d0, the gap frames (padding repeats), d1
-    p[:, 0], p[:, 1:-1], p[:, -1] = d0, d, d1
-    a, b, c = d0[:, None], p[:, :-1], p[:, 1:]
-    ap = dot(a, p)
-    den = 1 + ap[:, :-1] + dot(b, c) + ap[:, 1:]
-    omega = np.cumsum(2 * np.arctan2(dot(a, cross(b, c)), den), axis=1)
-    use = ap.min(axis=1) > _ANTIPODE
-    zero, one = np.zeros((G, 1)), np.ones((G, 1))
-    rise = rational_cubic(zero, zero, one, one, w[None], t)[..., 0]
-    phase = omega[:, :T] - omega[:, T:] * rise
-    return np.asarray(np.where(use[:, None], phase, 0.0), dtype=np.float64)
+    the solid angle enclosed by the path d0 -> d(t) and the geodesic back. It is summed over
+    the triangles (d0, p_j, p_j+1) of consecutive frames (Van Oosterom-Strackee:
+    tan(Omega_j / 2) = d0 . (p_j x p_j+1) / (1 + d0 . p_j + p_j . p_j+1 + p_j+1 . d0)), in the
+    gap frame, where d0 = e1. The triangles are thin (one frame's step), so Omega_j / 2 is taken
+    for its tangent (relative error Omega_j^2 / 12: 2e-4 at a step of 0.05 rad across a turn of
+    a radian). The cubic against the transport ends at total - Omega(1), with the same end
+    rates; as eq. 4 is linear in the end values, it is the shortest-rotation cubic minus
+    Omega(1) times the curve from 0 to 1 with zero end rates, and the angle about d is that
+    plus Omega(t)."""
+    T = d.shape[1]
+    # the path d0, the gap frames (padding repeats them: no area), d1, in the gap frame
+    xyz = np.concatenate([frame.basis[:, None, :, 0], d, d1[:, None]], axis=1) @ frame.basis
+    x1, y, z = 1 + xyz[..., 0], xyz[..., 1], xyz[..., 2]
+    # (in place: each temporary costs as much as its arithmetic on these small arrays)
+    num = y[:, :-1] * z[:, 1:]
+    num -= z[:, :-1] * y[:, 1:]
+    num *= 2
+    den = x1[:, :-1] * x1[:, 1:]
+    den += y[:, :-1] * y[:, 1:]
+    den += z[:, :-1] * z[:, 1:]
+    num /= den
+    omega = np.cumsum(num, axis=1)
+    phase = omega[:, :T] - omega[:, T:] * cubic_rise(w, t)
+    if x1.min() > 1 + _ANTIPODE:
+        return phase
+    return np.asarray(np.where((x1.min(axis=1) > 1 + _ANTIPODE)[:, None], phase, 0.0))
 
 
 def great_circle_angle(psi: FloatArray, gamma: FloatArray, t: FloatArray) -> FloatArray:
