@@ -314,6 +314,7 @@ def summary_table(scores: dict[tuple[str, int, str], Score], metric: int, title:
 SWEEP: dict[str, FillSettings] = {
     "default": FillSettings(),
     "aim_frames=null": FillSettings(aim_frames=None),
+    "twist_reference=shortest (before)": FillSettings(twist_reference="shortest"),
     "noise_shrink=null, joint_frames=null (session 2)": FillSettings(
         noise_shrink=None, joint_frames=None
     ),
