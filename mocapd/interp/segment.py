@@ -243,8 +243,8 @@ def _transport_phase(
     the triangles (d0, p_j, p_j+1) of consecutive frames (Van Oosterom-Strackee:
     tan(Omega_j / 2) = d0 . (p_j x p_j+1) / (1 + d0 . p_j + p_j . p_j+1 + p_j+1 . d0)), in the
     gap frame, where d0 = e1. The triangles are thin (one frame's step), so Omega_j / 2 is taken
-    for its tangent (relative error Omega_j^2 / 12: 2e-4 at a step of 0.05 rad across a turn of
-    a radian). The cubic against the transport ends at total - Omega(1), with the same end
+    for its tangent (relative error Omega_j^2 / 12: 5e-5 for a step of 0.05 rad a radian from
+    d0). The cubic against the transport ends at total - Omega(1), with the same end
     rates; as eq. 4 is linear in the end values, it is the shortest-rotation cubic minus
     Omega(1) times the curve from 0 to 1 with zero end rates, and the angle about d is that
     plus Omega(t)."""

@@ -71,10 +71,11 @@ class FillSettings:
     """What the cubic twist angle (``twist_curve="cubic"``) is measured against: ``transport``,
     the across axis carried along the interpolated direction without turning about it (parallel
     transport), or ``shortest``, the across axis turned by the shortest rotation from the start
-    direction (session 3). They differ by the solid angle the direction's path encloses with the
-    geodesic back to its start. A segment turning about an axis other than its own keeps a
-    steady twist rate against the transport, and the end rates measured next to each end are
-    rates against it (at the end frame the shortest rotation from the start is not)."""
+    direction (before session 3's twist change). They differ by the solid angle the direction's
+    path encloses with the geodesic back to its start. A segment turning about an axis other
+    than its own keeps a steady twist rate against the transport, and the end rates measured
+    next to each end are rates against it (at the end frame the shortest rotation from the
+    start is not)."""
     max_gap_frames: int | None = None
     """Runs of more missing frames than this are not filled (left NaN). ``None``: no limit."""
 
