@@ -4,8 +4,10 @@ At a LIBERTY's full rate (16 stations, 240 Hz) nearly every read of the port is 
 frame, and nothing is held. The Python path for it, decoder run -> frame assembler -> frame
 store -> encoder, costs about 0.7 M instructions a frame, mostly numpy's fixed cost per call on
 arrays of 16 rows; at 240 reads a second that alone was several times issue 4's CPU goal of 2 %
-of a core. The lane does the same work in one C call (``_lane.c``): it checks the read as
-``FrameAssembler._steady_run`` does, writes the frames into the :class:`FrameStore` as
+of a core. The lane does the same work in one C call (``_lane.c``), on the read's bytes before
+the decoder sees them: it judges the records as the decoder would (the decoder then holds
+nothing back, and its state does not change), checks them as ``FrameAssembler._steady_run``
+does, writes the frames into the :class:`FrameStore` as
 ``FrameStore.append`` does, and prints the payloads as ``Encoder.encode`` does, every float
 operation as numpy does it, so its frames, stored values and payloads are the Python path's to
 the bit (``tests/daemon/test_lane.py`` feeds both the same streams and compares everything).
@@ -13,8 +15,10 @@ the bit (``tests/daemon/test_lane.py`` feeds both the same streams and compares 
 It takes a read only when the Python path would take it the same way with nothing to decide:
 a hold-mode pipeline with nothing held, no frame partly assembled, no gap declared lost still
 open, no glitch check; whole frames (1 to ``STEADY_MAX_FRAMES``) of the configured stations in
-order, each record's header bytes those of the last frame checked in Python (station and error
-are functions of the header alone), each frame's counter one after the last, timestamps one
+order, each record's header bytes those of a frame the Python path accepted (station and error
+are functions of the header alone) and its other bytes in the sets the decoder's own pattern
+allows (:meth:`FixedRecordFraming.allowed_bytes`), no record start inside the last record
+(the decoder would hold that one back), each frame's counter one after the last, timestamps one
 period apart, no stale repeat, every number printable. Anything else it declines without
 changing anything, and the read goes the Python way, which remains the reference: it handles
 every case, and it is what runs where the extension could not be built.
