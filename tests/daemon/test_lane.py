@@ -183,6 +183,20 @@ def test_counter_and_timestamp_wrapping_past_2_32() -> None:
 
 
 @needs_lane
+def test_writing_past_the_end_of_the_frame_store_ring() -> None:
+    """More frames than the store holds: the lane's rows wrap as ``FrameStore.rows`` does,
+    in a clean stream (the lane takes every frame across the wrap) and a faulty one (fills
+    read rows the lane wrote on both sides of it)."""
+    cfg = config()
+    for faults in (False, True):
+        chunks = stream(cfg, seed=6, n=4600, faults=faults)
+        p, _ = check(cfg, chunks)
+        assert p.store.end > p.store.cap
+    clean = stream(cfg, seed=6, n=4600, faults=False)
+    assert feed(cfg, clean, True)[0].stats["steady_lane_frames"] == steady_frames(cfg, clean)
+
+
+@needs_lane
 def test_stale_marking_off_takes_repeats_as_measured() -> None:
     cfg = config(extra=", stale: false")
     p, _ = check(cfg, stream(cfg, seed=5))
