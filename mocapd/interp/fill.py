@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mocapd.interp.rotations import (
+    anywhere,
     dot,
     rotation_exp,
     rotation_log,
@@ -96,7 +97,7 @@ def _fill(
     if closed:
         waits |= work.missing[runs.end, p]
     batches = [runs]
-    if ((parent >= 0) & waits).any():
+    if anywhere((parent >= 0) & waits):
         batches = [runs.select(np.isin(runs.j, level)) for level in skeleton.levels]
     for batch in batches:
         if batch.j.size:
@@ -188,7 +189,7 @@ class _Aim:
         settings: FillSettings,
     ) -> _Aim | None:
         w = np.where(local & ~oriented, settings.aim_weight(runs.end - runs.start - 1), 0.0)
-        if not (w > 0).any():
+        if not anywhere(w > 0):
             return None
         T = runs.frames.shape[1]
         flat = got.vec.reshape(-1, 3)
@@ -201,11 +202,11 @@ class _Aim:
         ``v`` for the entries not aimed, the others turned towards their curve."""
         w = self.w[lo:hi]
         aimed = w > 0
-        if not aimed.any():
+        if not anywhere(aimed):
             return v
         along = self.along[lo:hi]
         toward = unit(self.free[lo:hi] - Pp)
-        if (w < 1).any():
+        if anywhere(w < 1):
             mixed = unit((1 - w) * along + w * toward)  # zero only if toward = -along
             toward = np.where(dot(mixed, mixed)[:, None] > 0.5, mixed, along)
         self.direction[lo:hi] = np.where(aimed, toward, along)
@@ -315,9 +316,9 @@ class _Work:
         # take: the same gather as P[at], at a third of the cost on these small arrays
         Pc, Rc = P.take(at, axis=0), R.take(at, axis=0)
         W = Pc
-        if local.any():
+        if anywhere(local):
             Pc = Pc - np.where(local[:, None, None, None], P.take(at_p, axis=0), 0.0)
-            if oriented.any():  # world-anchored runs keep the transmitter's axes
+            if anywhere(oriented):  # world-anchored runs keep the transmitter's axes
                 Rp = R.take(at_p, axis=0)
                 if not oriented.all():
                     Rp = np.where(oriented[:, None, None, None, None], Rp, np.eye(3))
@@ -353,7 +354,7 @@ class _Work:
         else:
             assert rot is not None
             orient = rot.reshape(-1, 3, 3)
-            if local.any():
+            if anywhere(local):
                 pos, orient = self._connect(runs, at, pos, orient, local, oriented)
         good = (runs.real.reshape(-1) & np.isfinite(pos[:, 0] + orient[:, 0, 0])).nonzero()[0]
         at = at.take(good)
@@ -385,7 +386,7 @@ class _Work:
         link = np.where(loc, slot.take(at_p), -1)  # the parent's entry in this batch
         src = np.where(link >= 0, link, np.where(loc, N + np.arange(N), 2 * N))
         cuts = [0, N]
-        if (link >= 0).any():
+        if anywhere(link >= 0):
             depth = self.skeleton.depth[runs.j]
             cuts = [0, *((((depth[1:] - depth[:-1]) != 0).nonzero()[0] + 1) * T).tolist(), N]
         table = np.empty((2 * N + 1, 3))
@@ -416,7 +417,7 @@ class _Work:
         of world-anchored entries)."""
         N = at.size
         cuts, src, table_p = self._links(runs, at, local)
-        turned = bool(oriented.any())
+        turned = anywhere(oriented)
         if turned:
             src_r = np.where(oriented.repeat(at.shape[1]), src, 2 * N)
             table_r = np.empty((2 * N + 1, 3, 3))
@@ -449,7 +450,7 @@ class _Work:
         G, T = at.shape
         cuts, src, table_p = self._links(runs, at, local)
         turn = oriented.repeat(T)[:, None]
-        Rp = self._parent_rotations(runs) if oriented.any() else None
+        Rp = self._parent_rotations(runs) if anywhere(oriented) else None
         if Rp is not None:
             vec = np.where(turn, (Rp @ vec[..., None])[..., 0], vec)
         for lo, hi in itertools.pairwise(cuts):

@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from mocapd.interp.rotations import dot
+from mocapd.interp.rotations import anywhere, dot
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -80,7 +80,7 @@ def position_velocities(
     if joint_frames is not None and W.shape[2] > JOINT_WINDOW and steps.min() <= joint_frames + 1:
         short = (steps <= joint_frames + 1) & known.all(axis=1)
         short &= valid[:, :, : JOINT_WINDOW + 1].sum(axis=(1, 2)) >= _JOINT_MIN_SAMPLES
-        if short.any():
+        if anywhere(short):
             g = short.nonzero()[0]
             vj, varj, fits = _joint(W[g], valid[g], steps[g], jitter[g].mean(axis=1))
             g = g[fits]

@@ -135,15 +135,17 @@ def _skew(k: FloatArray) -> FloatArray:
 
 
 def cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    """a x b along the last axis (broadcasting); np.cross costs twice as much on small arrays."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    x = a1 * b2 - a2 * b1
-    out = np.empty((*x.shape, 3))  # filled in place: np.stack costs more than the arithmetic
-    out[..., 0] = x
-    out[..., 1] = a2 * b0 - a0 * b2
-    out[..., 2] = a0 * b1 - a1 * b0
+    """a x b along the last axis (broadcasting): four gathers of the components in turn and three
+    operations on whole vectors (np.cross costs four times as much on small arrays, a product
+    per component twice)."""
+    out = a.take(_NEXT, axis=-1) * b.take(_PREV, axis=-1)
+    out -= a.take(_PREV, axis=-1) * b.take(_NEXT, axis=-1)
     return out
+
+
+# component i of a x b is a[i+1] b[i+2] - a[i+2] b[i+1] (indexes mod 3)
+_NEXT = np.array([1, 2, 0])
+_PREV = np.array([2, 0, 1])
 
 
 def times_shared(A: FloatArray, B: FloatArray) -> FloatArray:
@@ -177,12 +179,18 @@ def perpendicular(v: FloatArray) -> FloatArray:
     return unit(cross(v, ax))
 
 
+def anywhere(mask: NDArray[np.bool_]) -> bool:
+    """``mask.any()`` at a third of its cost: ndarray.any goes through a Python wrapper
+    (numpy/_core/_methods.py), count_nonzero does not; a fill asks this a dozen times."""
+    return bool(np.count_nonzero(mask))
+
+
 def fallback(
     ok: NDArray[np.bool_], value: FloatArray, make: Callable[[], FloatArray]
 ) -> FloatArray:
     """``value`` where ``ok``, else ``make()``; ``make`` runs only when some entry needs it (the
     degenerate cases are rare and their remedies cost as much as the main path)."""
-    if ok.all():
+    if np.count_nonzero(ok) == ok.size:  # ok.all(), as in :func:`anywhere`
         return value
     return np.asarray(np.where(ok[..., None], value, make()), dtype=np.float64)
 
@@ -197,7 +205,7 @@ def min_rotation(a: FloatArray, b: FloatArray, hint_axis: FloatArray) -> FloatAr
     """
     R = _rodrigues_between(a, b)
     opposite = dot(a, b) < -1 + 1e-6
-    if opposite.any():
+    if anywhere(opposite):
         # half turn about the hint (a -> -a), then the small rotation from -a to b
         n = unit(hint_axis - dot(hint_axis, a)[..., None] * a)
         half = 2 * n[..., :, None] * n[..., None, :] - np.eye(3)
@@ -227,7 +235,7 @@ def rotation_log(R: FloatArray) -> FloatArray:
     c = (flat[..., 0] + flat[..., 4] + flat[..., 8] - 1) / 2
     small = s <= 1e-12
     scale = np.arctan2(s, c) / np.where(small, 1.0, s)
-    if small.any():
+    if anywhere(small):
         scale = np.where(small, 1.0, scale)
     return np.asarray(w * scale[..., None], dtype=np.float64)
 

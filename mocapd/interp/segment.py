@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from mocapd.interp.bezier import cubic_rise, great_circle, rational_cubic
 from mocapd.interp.noise import position_velocities
 from mocapd.interp.rotations import (
+    anywhere,
     cross,
     dot,
     min_rotation,
@@ -313,7 +314,7 @@ class Twist:
         ends[:, 0] = A0
         ends[:, 1] = min_rotation(d1, d0, normal) @ A1  # A1 aligned: its direction is d0
         g = np.arange(G)
-        col = np.abs(np.einsum("gij,gi->gj", A0, d0)).argmin(axis=-1)
+        col = np.abs((d0[:, None] @ A0)[:, 0]).argmin(axis=-1)  # einsum costs more
         y0, y1 = _across(ends[g, :, :, col], d0).transpose(1, 0, 2)
         z0 = cross(d0, y0)
         total = np.arctan2(dot(y1, z0), dot(y1, y0))
@@ -341,7 +342,7 @@ class Twist:
         y = c * self.F0[:, None, :, 1] + s * self.F0[:, None, :, 2]
         d0 = self.d0[:, None]
         cos_turn = dot(d0, d)
-        if (cos_turn < -1 + 1e-6).any():  # d (nearly) opposite d0: the axis comes from the hint
+        if anywhere(cos_turn < -1 + 1e-6):  # d (nearly) opposite d0: the axis comes from the hint
             S = min_rotation(np.broadcast_to(d0, d.shape), d, self.normal[:, None])
             y = (S @ y[..., None])[..., 0]
         else:

@@ -198,8 +198,10 @@ def end_velocities(
         v = out[rows, first] * direction[:, None]
         gain = np.repeat(bank.gain[count, first][:, None], len(groups), axis=1)
         return EndFits(np.where(known[:, None], v, 0.0), known, np.zeros(gain.shape[:2]), gain)
-    miss = out[:, C:].reshape(R, C, -1)  # (R, C, S*D)
-    gerr = ((miss * miss) @ _members(groups, len(_SCORE_SHIFTS))) / bank.scored[count][..., None]
+    miss = out[:, C:].reshape(R * C, -1)  # (R C, S*D)
+    # one 2-D product (on a stack, matmul makes one BLAS call per row)
+    gerr = ((miss * miss) @ _members(groups, len(_SCORE_SHIFTS))).reshape(R, C, -1)
+    gerr /= bank.scored[count][..., None]
     scorable = bank.scorable[count]
     jitter = np.where(scorable[:, :1], gerr[:, 0] / 20, 0.0)
     if fits[0] != NOISE_FIT:
