@@ -168,13 +168,15 @@ class _Aim:
     """Where world-anchored children of long gaps turn their segment: towards their own position
     curve ``free`` (N, 3) (the station's world position on the Cartesian cubic, as a root's would
     be filled), by the weight ``w`` (N, 1) (0 = the interpolated direction ``along``, 1 = fully
-    towards the curve; 0 for entries not aimed). See ``FillSettings.aim_frames``. ``offset``
-    records each entry's direction in ``direction``; the rotations are then made along it
-    (``got.rotations``), so the sensor stays on its segment as it was."""
+    towards the curve; 0 for entries not aimed, ``aimed`` = w > 0). See
+    ``FillSettings.aim_frames``. ``offset`` records each entry's direction in ``direction``; the
+    rotations are then made along it (``got.rotations``), so the sensor stays on its segment as
+    it was."""
 
     got: Interpolated
     free: FloatArray
     w: FloatArray
+    aimed: BoolArray
     along: FloatArray
     length: FloatArray
     direction: FloatArray
@@ -195,20 +197,25 @@ class _Aim:
         flat = got.vec.reshape(-1, 3)
         length = np.sqrt(dot(flat, flat))[:, None]
         along = got.direction.reshape(-1, 3)
-        return cls(got, got.free.reshape(-1, 3), w.repeat(T)[:, None], along, length, along.copy())
+        w = w.repeat(T)[:, None]
+        return cls(got, got.free.reshape(-1, 3), w, w > 0, along, length, along.copy())
 
     def offset(self, lo: int, hi: int, v: FloatArray, Pp: FloatArray) -> FloatArray:
         """The offsets (hi - lo, 3) of the entries lo:hi from their parents' positions ``Pp``:
         ``v`` for the entries not aimed, the others turned towards their curve."""
-        w = self.w[lo:hi]
-        aimed = w > 0
-        if not anywhere(aimed):
+        aimed = self.aimed[lo:hi]
+        n_aimed = np.count_nonzero(aimed)
+        if not n_aimed:
             return v
         along = self.along[lo:hi]
         toward = unit(self.free[lo:hi] - Pp)
+        w = self.w[lo:hi]
         if anywhere(w < 1):
             mixed = unit((1 - w) * along + w * toward)  # zero only if toward = -along
             toward = np.where(dot(mixed, mixed)[:, None] > 0.5, mixed, along)
+        if n_aimed == hi - lo:  # a whole depth of children aimed (long gaps): nothing to pick
+            self.direction[lo:hi] = toward
+            return np.asarray(toward * self.length[lo:hi], dtype=np.float64)
         self.direction[lo:hi] = np.where(aimed, toward, along)
         return np.asarray(np.where(aimed, toward * self.length[lo:hi], v), dtype=np.float64)
 
