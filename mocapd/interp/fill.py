@@ -257,8 +257,8 @@ class _Work:
         padded = np.zeros((self.missing.shape[1], F + 2), np.int8)  # np.pad costs 10x more
         padded[:, 1:-1] = self.missing.T
         edges = padded[:, 1:] - padded[:, :-1]  # np.diff, without its Python-level wrapper
-        j, first = np.nonzero(edges == 1)
-        _, end = np.nonzero(edges == -1)
+        j, first = (edges == 1).nonzero()
+        _, end = (edges == -1).nonzero()
         start = first - 1
         keep = (start >= 0) & ((end < F) if closed else (end == F))
         if settings.max_gap_frames is not None:

@@ -16,6 +16,8 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 
 _EPS = 1e-12
+_EYE = np.eye(3)
+_EYE.setflags(write=False)
 
 
 def euler_to_matrix(euler_deg: FloatArray) -> FloatArray:
@@ -121,7 +123,7 @@ def axis_angle_matrix(axis: FloatArray, angle: FloatArray) -> FloatArray:
     k = np.asarray(axis, dtype=np.float64)
     c, s = np.cos(angle)[..., None, None], np.sin(angle)[..., None, None]
     outer = k[..., :, None] * k[..., None, :]
-    return np.asarray(c * np.eye(3) + s * _skew(k) + (1 - c) * outer, dtype=np.float64)
+    return np.asarray(c * _EYE + s * _skew(k) + (1 - c) * outer, dtype=np.float64)
 
 
 # [k]x as one gather and one product: entry (i, j) is _SKEW_SIGN[i, j] * k[_SKEW_INDEX[i, j]]
@@ -175,7 +177,7 @@ def unit(v: FloatArray) -> FloatArray:
 
 def perpendicular(v: FloatArray) -> FloatArray:
     """Some unit vector perpendicular to unit ``v``: crossed with the axis least aligned with it."""
-    ax = np.eye(3)[np.argmin(np.abs(v), axis=-1)]
+    ax = _EYE[np.argmin(np.abs(v), axis=-1)]
     return unit(cross(v, ax))
 
 
@@ -203,26 +205,25 @@ def min_rotation(a: FloatArray, b: FloatArray, hint_axis: FloatArray) -> FloatAr
     normal of the path the direction moved on) decides it, as a half turn about it followed by
     the tiny rotation from -a to b.
     """
-    R = _rodrigues_between(a, b)
-    opposite = dot(a, b) < -1 + 1e-6
+    c = dot(a, b)
+    R = _rodrigues_between(a, b, c)
+    opposite = c < -1 + 1e-6
     if anywhere(opposite):
         # half turn about the hint (a -> -a), then the small rotation from -a to b
         n = unit(hint_axis - dot(hint_axis, a)[..., None] * a)
-        half = 2 * n[..., :, None] * n[..., None, :] - np.eye(3)
-        R = np.where(opposite[..., None, None], _rodrigues_between(-a, b) @ half, R)
+        half = 2 * n[..., :, None] * n[..., None, :] - _EYE
+        R = np.where(opposite[..., None, None], _rodrigues_between(-a, b, -c) @ half, R)
     return np.asarray(R, dtype=np.float64)
 
 
-def _rodrigues_between(a: FloatArray, b: FloatArray) -> FloatArray:
-    """c I + [v]x + v v^T / (1 + c), v = a x b, c = a . b (= I + [v]x + [v]x^2 / (1 + c), as
-    [v]x^2 = v v^T - |v|^2 I and |v|^2 = 1 - c^2): exact for c > -1; callers keep 1 + c above
+def _rodrigues_between(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:
+    """c I + [v]x + v v^T / (1 + c), v = a x b, c = a . b (given) (= I + [v]x + [v]x^2 / (1 + c),
+    as [v]x^2 = v v^T - |v|^2 I and |v|^2 = 1 - c^2): exact for c > -1; callers keep 1 + c above
     1e-6, where rounding costs at most ~1e-10."""
     v = cross(a, b)
-    c = dot(a, b)[..., None, None]
+    c = c[..., None, None]
     outer = v[..., :, None] * v[..., None, :]
-    return np.asarray(
-        c * np.eye(3) + _skew(v) + outer / np.maximum(1 + c, 1e-300), dtype=np.float64
-    )
+    return np.asarray(c * _EYE + _skew(v) + outer / np.maximum(1 + c, 1e-300), dtype=np.float64)
 
 
 def rotation_log(R: FloatArray) -> FloatArray:

@@ -261,7 +261,7 @@ def _transport_phase(
     den += y[:, :-1] * y[:, 1:]
     den += z[:, :-1] * z[:, 1:]
     num /= den
-    omega = np.cumsum(num, axis=1)
+    omega = num.cumsum(axis=1)
     phase = omega[:, :T] - omega[:, T:] * cubic_rise(w, t)
     if x1.min() > 1 + _ANTIPODE:
         return phase

@@ -196,7 +196,7 @@ def end_velocities(
     if not select:
         first = bank.first_ok[count]
         v = out[rows, first] * direction[:, None]
-        gain = np.repeat(bank.gain[count, first][:, None], len(groups), axis=1)
+        gain = bank.gain[count, first][:, None].repeat(len(groups), axis=1)
         return EndFits(np.where(known[:, None], v, 0.0), known, np.zeros(gain.shape[:2]), gain)
     miss = out[:, C:].reshape(R * C, -1)  # (R C, S*D)
     # one 2-D product (on a stack, matmul makes one BLAS call per row)
@@ -210,7 +210,7 @@ def end_velocities(
     best = np.where(
         bank.any_scorable[count][:, None], gerr.argmin(axis=1), bank.first_ok[count][:, None]
     )
-    choice = np.repeat(best, groups, axis=1)  # (R, D)
+    choice = best.repeat(groups, axis=1)  # (R, D) (the methods skip numpy's Python wrappers)
     # out[r, choice[r, d], d] as one flat gather (take_along_axis builds index grids in Python)
     D = out.shape[2]
     flat = (rows[:, None] * out.shape[1] + choice) * D + np.arange(D)
