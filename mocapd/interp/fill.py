@@ -91,13 +91,11 @@ def _fill(
     missing: then its parent must be filled first, and the work goes level by level."""
     work = _Work.start(positions, rotations, missing, skeleton)
     runs = work.runs(settings, closed=closed)
-    parent = skeleton.parent_index[runs.j]
-    p = np.maximum(parent, 0)
-    waits = work.missing[runs.start, p]
+    waits = work.missing[runs.start, runs.parent]
     if closed:
-        waits |= work.missing[runs.end, p]
+        waits |= work.missing[runs.end, runs.parent]
     batches = [runs]
-    if anywhere((parent >= 0) & waits):
+    if anywhere(runs.child & waits):
         batches = [runs.select(np.isin(runs.j, level)) for level in skeleton.levels]
     for batch in batches:
         if batch.j.size:
@@ -148,18 +146,27 @@ def _context(before: int, after: int) -> tuple[IntArray, BoolArray]:
 class _Runs:
     """G runs of missing frames, ordered by the depth of their station (roots first): station
     index ``j``, the measured frames ``start`` before and ``end`` after (``end`` = F for an open
-    run), and the gap frames (G, T) padded by repeating the last one (``real`` marks the real
-    ones)."""
+    run), the gap frames (G, T) padded by repeating the last one (``real`` marks the real
+    ones), and the station's ``parent`` index (0 for roots; ``child`` marks the stations that
+    have one)."""
 
     j: IntArray
     start: IntArray
     end: IntArray
     frames: IntArray
     real: BoolArray
+    parent: IntArray
+    child: BoolArray
 
     def select(self, keep: BoolArray) -> _Runs:
         return _Runs(
-            self.j[keep], self.start[keep], self.end[keep], self.frames[keep], self.real[keep]
+            self.j[keep],
+            self.start[keep],
+            self.end[keep],
+            self.frames[keep],
+            self.real[keep],
+            self.parent[keep],
+            self.child[keep],
         )
 
 
@@ -270,26 +277,25 @@ class _Work:
         n = end - start - 1
         k = np.arange(int(n.max(initial=1)))
         frames = start[:, None] + 1 + np.minimum(k[None, :], n[:, None] - 1)
-        return _Runs(j, start, end, frames, k[None, :] < n[:, None])
+        parent = self.skeleton.parent_index[j]
+        real = k[None, :] < n[:, None]
+        return _Runs(j, start, end, frames, real, np.maximum(parent, 0), parent >= 0)
 
     def parent_has_pose(self, runs: _Runs, *, closed: bool) -> BoolArray:
         """Whether each run's parent has a pose (measured or filled) at its start frame and, for
         a closed run, its end frame, so the run can be filled locally (an open run's parent is
         predicted in the same batch or earlier)."""
-        parent = self.skeleton.parent_index[runs.j]
-        p = np.maximum(parent, 0)
-        ok = np.isfinite(self.P[runs.start, p, 0])
+        ok = np.isfinite(self.P[runs.start, runs.parent, 0])
         if closed:
-            ok &= np.isfinite(self.P[runs.end, p, 0])
-        return np.asarray((parent >= 0) & ok, dtype=bool)
+            ok &= np.isfinite(self.P[runs.end, runs.parent, 0])
+        return np.asarray(runs.child & ok, dtype=bool)
 
     def parent_oriented(self, runs: _Runs, local: BoolArray, settings: FillSettings) -> BoolArray:
         """Which local runs use the parent's orientation (the paper's parent frame): all of them,
         or with ``anchor_frame="world"`` only those whose parent is measured across the gap."""
         if settings.anchor_frame == "parent":
             return local
-        parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
-        lost = (self.missing[runs.frames, parent[:, None]] & runs.real).any(axis=1)
+        lost = (self.missing[runs.frames, runs.parent[:, None]] & runs.real).any(axis=1)
         return np.asarray(local & ~lost, dtype=bool)
 
     def samples(
@@ -308,7 +314,7 @@ class _Work:
         P, R = self.P.reshape(-1, 3), self.R.reshape(-1, 3, 3)
         at = idx * S + runs.j[:, None, None]
         ok &= ~self.missing.take(at)
-        parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
+        parent = runs.parent
         at_p = idx * S + parent[:, None, None]
         # A local run's context needs its parent's pose, and only a measured one beyond the
         # end sample: a pose filled in this call would tie the fill to the parent's gap and so
@@ -384,7 +390,7 @@ class _Work:
         G, T = at.shape
         N = G * T
         S = self.P.shape[1]
-        parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
+        parent = runs.parent
         at_p = (runs.frames * S + parent[:, None]).reshape(-1)
         slot = np.empty(self.missing.size, np.intp)
         slot.fill(-1)
@@ -404,7 +410,7 @@ class _Work:
     def _parent_rotations(self, runs: _Runs) -> FloatArray:
         """(N, 3, 3) the parents' rotations in the data at each entry's frame."""
         S = self.P.shape[1]
-        parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
+        parent = runs.parent
         at_p = (runs.frames * S + parent[:, None]).reshape(-1)
         return np.asarray(self.R.reshape(-1, 3, 3).take(at_p, axis=0), dtype=np.float64)
 
