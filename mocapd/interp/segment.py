@@ -293,8 +293,9 @@ class Twist:
     so both end rotations are met exactly.
     """
 
-    F0: FloatArray
-    """(G, 3, 3) columns d0, y0 (the across axis at the start), d0 x y0."""
+    across: FloatArray
+    """(G, 2, 3) rows y0 (the across axis at the start) and z0 = d0 x y0: the start frame F0 is
+    [d0, y0, z0]."""
     B0: FloatArray
     """(G, 3, 3) the start rotation in F0's frame."""
     residual: FloatArray | None
@@ -317,6 +318,8 @@ class Twist:
         col = np.abs((d0[:, None] @ A0)[:, 0]).argmin(axis=-1)  # einsum costs more
         y0, y1 = _across(ends[g, :, :, col], d0).transpose(1, 0, 2)
         z0 = cross(d0, y0)
+        across = np.empty((G, 2, 3))
+        across[:, 0], across[:, 1] = y0, z0
         total = np.arctan2(dot(y1, z0), dot(y1, y0))
         # both ends in their frames: F0 at the start, F0 turned by the total twist at the end
         c, s = np.cos(total)[:, None], np.sin(total)[:, None]
@@ -324,12 +327,11 @@ class Twist:
         frames[..., 0] = d0[:, None]
         frames[:, 0, :, 1], frames[:, 0, :, 2] = y0, z0
         frames[:, 1, :, 1], frames[:, 1, :, 2] = c * y0 + s * z0, c * z0 - s * y0
-        F0 = frames[:, 0]
         B = frames.swapaxes(-1, -2) @ ends
         B0, B1 = B[:, 0], B[:, 1]
         residual = rotation_log(B1 @ B0.swapaxes(-1, -2))
         rigid = np.abs(residual).max(initial=0.0) < 1e-12
-        return cls(F0, B0, None if rigid else residual, total, d0, normal)
+        return cls(across, B0, None if rigid else residual, total, d0, normal)
 
     def rotations(self, angle: FloatArray, d: FloatArray, t: FloatArray) -> FloatArray:
         """(G, T, 3, 3) for twist angles (G, T) about d0 and directions d (G, T, 3).
@@ -338,8 +340,11 @@ class Twist:
         (Rodrigues on the vector, y - (d . y) (d0 + d) / (1 + c) for y perpendicular to d0,
         c = d0 . d);
         the frame is then [d, y, d x y], and the sensor's rotation in that frame is B."""
-        c, s = np.cos(angle)[..., None], np.sin(angle)[..., None]
-        y = c * self.F0[:, None, :, 1] + s * self.F0[:, None, :, 2]
+        cs = np.empty((*angle.shape, 2))
+        cs[..., 0], cs[..., 1] = np.cos(angle), np.sin(angle)
+        # y0 cos + z0 sin as one product per gap: an elementwise product broadcast against
+        # (G, 1, 3) runs numpy's inner loop once per 3-vector, at several times the cost
+        y = cs @ self.across
         d0 = self.d0[:, None]
         cos_turn = dot(d0, d)
         if anywhere(cos_turn < -1 + 1e-6):  # d (nearly) opposite d0: the axis comes from the hint
