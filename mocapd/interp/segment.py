@@ -140,7 +140,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     rel = rotation_log(since_end)
     twist = dot(rel, d[:, :, :1])[..., None]
     vel = velocities(np.concatenate([tp, twist, s.W], axis=-1), s.valid, settings)
-    both = np.asarray(vel.known.all(axis=1), dtype=bool)
+    both = vel.known[:, 0] & vel.known[:, 1]  # .all(axis=1) goes through a Python wrapper
     tw = Twist.start(s.A[:, 0, 0], s.A[:, 1, 0], d0, d1, frame.pole)
     # a turn of more than 180 degrees in the gap: the short way round contradicts the measured
     # velocities; the cubic then goes the long way (angles one full turn apart)

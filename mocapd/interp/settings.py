@@ -132,8 +132,11 @@ class FillSettings:
         if self.a != "auto":
             a = np.full_like(steps, float(self.a), dtype=np.float64)
             return a, a
+        third = steps / 3
+        if self.weights == "auto":  # all 1: the ratios would multiply and divide by 1 exactly
+            return third, third
         w = self.cubic_weights()
-        return steps / 3 * w[0] / w[1], steps / 3 * w[3] / w[2]
+        return third * w[0] / w[1], third * w[3] / w[2]
 
     def arc_gamma(
         self,
