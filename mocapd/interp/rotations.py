@@ -138,7 +138,7 @@ def _skew(k: FloatArray) -> FloatArray:
 
 def cross(a: FloatArray, b: FloatArray) -> FloatArray:
     """a x b along the last axis (broadcasting): four gathers of the components in turn and three
-    operations on whole vectors (np.cross costs four times as much on small arrays, a product
+    operations on whole vectors (np.cross costs six times as much on small arrays, a product
     per component twice)."""
     out = a.take(_NEXT, axis=-1) * b.take(_PREV, axis=-1)
     out -= a.take(_PREV, axis=-1) * b.take(_NEXT, axis=-1)
