@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mocapd.interp.rotations import (
+    anywhere,
     dot,
     rotation_exp,
     rotation_log,
@@ -90,13 +91,11 @@ def _fill(
     missing: then its parent must be filled first, and the work goes level by level."""
     work = _Work.start(positions, rotations, missing, skeleton)
     runs = work.runs(settings, closed=closed)
-    parent = skeleton.parent_index[runs.j]
-    p = np.maximum(parent, 0)
-    waits = work.missing[runs.start, p]
+    waits = work.missing[runs.start, runs.parent]
     if closed:
-        waits |= work.missing[runs.end, p]
+        waits |= work.missing[runs.end, runs.parent]
     batches = [runs]
-    if ((parent >= 0) & waits).any():
+    if anywhere(runs.child & waits):
         batches = [runs.select(np.isin(runs.j, level)) for level in skeleton.levels]
     for batch in batches:
         if batch.j.size:
@@ -147,18 +146,27 @@ def _context(before: int, after: int) -> tuple[IntArray, BoolArray]:
 class _Runs:
     """G runs of missing frames, ordered by the depth of their station (roots first): station
     index ``j``, the measured frames ``start`` before and ``end`` after (``end`` = F for an open
-    run), and the gap frames (G, T) padded by repeating the last one (``real`` marks the real
-    ones)."""
+    run), the gap frames (G, T) padded by repeating the last one (``real`` marks the real
+    ones), and the station's ``parent`` index (0 for roots; ``child`` marks the stations that
+    have one)."""
 
     j: IntArray
     start: IntArray
     end: IntArray
     frames: IntArray
     real: BoolArray
+    parent: IntArray
+    child: BoolArray
 
     def select(self, keep: BoolArray) -> _Runs:
         return _Runs(
-            self.j[keep], self.start[keep], self.end[keep], self.frames[keep], self.real[keep]
+            self.j[keep],
+            self.start[keep],
+            self.end[keep],
+            self.frames[keep],
+            self.real[keep],
+            self.parent[keep],
+            self.child[keep],
         )
 
 
@@ -167,13 +175,15 @@ class _Aim:
     """Where world-anchored children of long gaps turn their segment: towards their own position
     curve ``free`` (N, 3) (the station's world position on the Cartesian cubic, as a root's would
     be filled), by the weight ``w`` (N, 1) (0 = the interpolated direction ``along``, 1 = fully
-    towards the curve; 0 for entries not aimed). See ``FillSettings.aim_frames``. ``offset``
-    records each entry's direction in ``direction``; the rotations are then made along it
-    (``got.rotations``), so the sensor stays on its segment as it was."""
+    towards the curve; 0 for entries not aimed, ``aimed`` = w > 0). See
+    ``FillSettings.aim_frames``. ``offset`` records each entry's direction in ``direction``; the
+    rotations are then made along it (``got.rotations``), so the sensor stays on its segment as
+    it was."""
 
     got: Interpolated
     free: FloatArray
     w: FloatArray
+    aimed: BoolArray
     along: FloatArray
     length: FloatArray
     direction: FloatArray
@@ -188,26 +198,31 @@ class _Aim:
         settings: FillSettings,
     ) -> _Aim | None:
         w = np.where(local & ~oriented, settings.aim_weight(runs.end - runs.start - 1), 0.0)
-        if not (w > 0).any():
+        if not anywhere(w > 0):
             return None
         T = runs.frames.shape[1]
         flat = got.vec.reshape(-1, 3)
         length = np.sqrt(dot(flat, flat))[:, None]
         along = got.direction.reshape(-1, 3)
-        return cls(got, got.free.reshape(-1, 3), w.repeat(T)[:, None], along, length, along.copy())
+        w = w.repeat(T)[:, None]
+        return cls(got, got.free.reshape(-1, 3), w, w > 0, along, length, along.copy())
 
     def offset(self, lo: int, hi: int, v: FloatArray, Pp: FloatArray) -> FloatArray:
         """The offsets (hi - lo, 3) of the entries lo:hi from their parents' positions ``Pp``:
         ``v`` for the entries not aimed, the others turned towards their curve."""
-        w = self.w[lo:hi]
-        aimed = w > 0
-        if not aimed.any():
+        aimed = self.aimed[lo:hi]
+        n_aimed = np.count_nonzero(aimed)
+        if not n_aimed:
             return v
         along = self.along[lo:hi]
         toward = unit(self.free[lo:hi] - Pp)
-        if (w < 1).any():
+        w = self.w[lo:hi]
+        if anywhere(w < 1):
             mixed = unit((1 - w) * along + w * toward)  # zero only if toward = -along
             toward = np.where(dot(mixed, mixed)[:, None] > 0.5, mixed, along)
+        if n_aimed == hi - lo:  # a whole depth of children aimed (long gaps): nothing to pick
+            self.direction[lo:hi] = toward
+            return np.asarray(toward * self.length[lo:hi], dtype=np.float64)
         self.direction[lo:hi] = np.where(aimed, toward, along)
         return np.asarray(np.where(aimed, toward * self.length[lo:hi], v), dtype=np.float64)
 
@@ -249,8 +264,8 @@ class _Work:
         padded = np.zeros((self.missing.shape[1], F + 2), np.int8)  # np.pad costs 10x more
         padded[:, 1:-1] = self.missing.T
         edges = padded[:, 1:] - padded[:, :-1]  # np.diff, without its Python-level wrapper
-        j, first = np.nonzero(edges == 1)
-        _, end = np.nonzero(edges == -1)
+        j, first = (edges == 1).nonzero()
+        _, end = (edges == -1).nonzero()
         start = first - 1
         keep = (start >= 0) & ((end < F) if closed else (end == F))
         if settings.max_gap_frames is not None:
@@ -262,26 +277,25 @@ class _Work:
         n = end - start - 1
         k = np.arange(int(n.max(initial=1)))
         frames = start[:, None] + 1 + np.minimum(k[None, :], n[:, None] - 1)
-        return _Runs(j, start, end, frames, k[None, :] < n[:, None])
+        parent = self.skeleton.parent_index[j]
+        real = k[None, :] < n[:, None]
+        return _Runs(j, start, end, frames, real, np.maximum(parent, 0), parent >= 0)
 
     def parent_has_pose(self, runs: _Runs, *, closed: bool) -> BoolArray:
         """Whether each run's parent has a pose (measured or filled) at its start frame and, for
         a closed run, its end frame, so the run can be filled locally (an open run's parent is
         predicted in the same batch or earlier)."""
-        parent = self.skeleton.parent_index[runs.j]
-        p = np.maximum(parent, 0)
-        ok = np.isfinite(self.P[runs.start, p, 0])
+        ok = np.isfinite(self.P[runs.start, runs.parent, 0])
         if closed:
-            ok &= np.isfinite(self.P[runs.end, p, 0])
-        return np.asarray((parent >= 0) & ok, dtype=bool)
+            ok &= np.isfinite(self.P[runs.end, runs.parent, 0])
+        return np.asarray(runs.child & ok, dtype=bool)
 
     def parent_oriented(self, runs: _Runs, local: BoolArray, settings: FillSettings) -> BoolArray:
         """Which local runs use the parent's orientation (the paper's parent frame): all of them,
         or with ``anchor_frame="world"`` only those whose parent is measured across the gap."""
         if settings.anchor_frame == "parent":
             return local
-        parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
-        lost = (self.missing[runs.frames, parent[:, None]] & runs.real).any(axis=1)
+        lost = (self.missing[runs.frames, runs.parent[:, None]] & runs.real).any(axis=1)
         return np.asarray(local & ~lost, dtype=bool)
 
     def samples(
@@ -300,7 +314,7 @@ class _Work:
         P, R = self.P.reshape(-1, 3), self.R.reshape(-1, 3, 3)
         at = idx * S + runs.j[:, None, None]
         ok &= ~self.missing.take(at)
-        parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
+        parent = runs.parent
         at_p = idx * S + parent[:, None, None]
         # A local run's context needs its parent's pose, and only a measured one beyond the
         # end sample: a pose filled in this call would tie the fill to the parent's gap and so
@@ -315,9 +329,9 @@ class _Work:
         # take: the same gather as P[at], at a third of the cost on these small arrays
         Pc, Rc = P.take(at, axis=0), R.take(at, axis=0)
         W = Pc
-        if local.any():
+        if anywhere(local):
             Pc = Pc - np.where(local[:, None, None, None], P.take(at_p, axis=0), 0.0)
-            if oriented.any():  # world-anchored runs keep the transmitter's axes
+            if anywhere(oriented):  # world-anchored runs keep the transmitter's axes
                 Rp = R.take(at_p, axis=0)
                 if not oriented.all():
                     Rp = np.where(oriented[:, None, None, None, None], Rp, np.eye(3))
@@ -353,7 +367,7 @@ class _Work:
         else:
             assert rot is not None
             orient = rot.reshape(-1, 3, 3)
-            if local.any():
+            if anywhere(local):
                 pos, orient = self._connect(runs, at, pos, orient, local, oriented)
         good = (runs.real.reshape(-1) & np.isfinite(pos[:, 0] + orient[:, 0, 0])).nonzero()[0]
         at = at.take(good)
@@ -376,7 +390,7 @@ class _Work:
         G, T = at.shape
         N = G * T
         S = self.P.shape[1]
-        parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
+        parent = runs.parent
         at_p = (runs.frames * S + parent[:, None]).reshape(-1)
         slot = np.empty(self.missing.size, np.intp)
         slot.fill(-1)
@@ -385,7 +399,7 @@ class _Work:
         link = np.where(loc, slot.take(at_p), -1)  # the parent's entry in this batch
         src = np.where(link >= 0, link, np.where(loc, N + np.arange(N), 2 * N))
         cuts = [0, N]
-        if (link >= 0).any():
+        if anywhere(link >= 0):
             depth = self.skeleton.depth[runs.j]
             cuts = [0, *((((depth[1:] - depth[:-1]) != 0).nonzero()[0] + 1) * T).tolist(), N]
         table = np.empty((2 * N + 1, 3))
@@ -396,7 +410,7 @@ class _Work:
     def _parent_rotations(self, runs: _Runs) -> FloatArray:
         """(N, 3, 3) the parents' rotations in the data at each entry's frame."""
         S = self.P.shape[1]
-        parent = np.maximum(self.skeleton.parent_index[runs.j], 0)
+        parent = runs.parent
         at_p = (runs.frames * S + parent[:, None]).reshape(-1)
         return np.asarray(self.R.reshape(-1, 3, 3).take(at_p, axis=0), dtype=np.float64)
 
@@ -416,7 +430,7 @@ class _Work:
         of world-anchored entries)."""
         N = at.size
         cuts, src, table_p = self._links(runs, at, local)
-        turned = bool(oriented.any())
+        turned = anywhere(oriented)
         if turned:
             src_r = np.where(oriented.repeat(at.shape[1]), src, 2 * N)
             table_r = np.empty((2 * N + 1, 3, 3))
@@ -449,7 +463,7 @@ class _Work:
         G, T = at.shape
         cuts, src, table_p = self._links(runs, at, local)
         turn = oriented.repeat(T)[:, None]
-        Rp = self._parent_rotations(runs) if oriented.any() else None
+        Rp = self._parent_rotations(runs) if anywhere(oriented) else None
         if Rp is not None:
             vec = np.where(turn, (Rp @ vec[..., None])[..., 0], vec)
         for lo, hi in itertools.pairwise(cuts):

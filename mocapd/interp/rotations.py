@@ -16,6 +16,8 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 
 _EPS = 1e-12
+_EYE = np.eye(3)
+_EYE.setflags(write=False)
 
 
 def euler_to_matrix(euler_deg: FloatArray) -> FloatArray:
@@ -121,7 +123,7 @@ def axis_angle_matrix(axis: FloatArray, angle: FloatArray) -> FloatArray:
     k = np.asarray(axis, dtype=np.float64)
     c, s = np.cos(angle)[..., None, None], np.sin(angle)[..., None, None]
     outer = k[..., :, None] * k[..., None, :]
-    return np.asarray(c * np.eye(3) + s * _skew(k) + (1 - c) * outer, dtype=np.float64)
+    return np.asarray(c * _EYE + s * _skew(k) + (1 - c) * outer, dtype=np.float64)
 
 
 # [k]x as one gather and one product: entry (i, j) is _SKEW_SIGN[i, j] * k[_SKEW_INDEX[i, j]]
@@ -135,15 +137,17 @@ def _skew(k: FloatArray) -> FloatArray:
 
 
 def cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    """a x b along the last axis (broadcasting); np.cross costs twice as much on small arrays."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    x = a1 * b2 - a2 * b1
-    out = np.empty((*x.shape, 3))  # filled in place: np.stack costs more than the arithmetic
-    out[..., 0] = x
-    out[..., 1] = a2 * b0 - a0 * b2
-    out[..., 2] = a0 * b1 - a1 * b0
+    """a x b along the last axis (broadcasting): four gathers of the components in turn and three
+    operations on whole vectors (np.cross costs six times as much on small arrays, a product
+    per component twice)."""
+    out = a.take(_NEXT, axis=-1) * b.take(_PREV, axis=-1)
+    out -= a.take(_PREV, axis=-1) * b.take(_NEXT, axis=-1)
     return out
+
+
+# component i of a x b is a[i+1] b[i+2] - a[i+2] b[i+1] (indexes mod 3)
+_NEXT = np.array([1, 2, 0])
+_PREV = np.array([2, 0, 1])
 
 
 def times_shared(A: FloatArray, B: FloatArray) -> FloatArray:
@@ -173,8 +177,14 @@ def unit(v: FloatArray) -> FloatArray:
 
 def perpendicular(v: FloatArray) -> FloatArray:
     """Some unit vector perpendicular to unit ``v``: crossed with the axis least aligned with it."""
-    ax = np.eye(3)[np.argmin(np.abs(v), axis=-1)]
+    ax = _EYE[np.argmin(np.abs(v), axis=-1)]
     return unit(cross(v, ax))
+
+
+def anywhere(mask: NDArray[np.bool_]) -> bool:
+    """``mask.any()`` at a third of its cost: ndarray.any goes through a Python wrapper
+    (numpy/_core/_methods.py), count_nonzero does not; a fill asks this a dozen times."""
+    return bool(np.count_nonzero(mask))
 
 
 def fallback(
@@ -182,7 +192,7 @@ def fallback(
 ) -> FloatArray:
     """``value`` where ``ok``, else ``make()``; ``make`` runs only when some entry needs it (the
     degenerate cases are rare and their remedies cost as much as the main path)."""
-    if ok.all():
+    if np.count_nonzero(ok) == ok.size:  # ok.all(), as in :func:`anywhere`
         return value
     return np.asarray(np.where(ok[..., None], value, make()), dtype=np.float64)
 
@@ -195,26 +205,25 @@ def min_rotation(a: FloatArray, b: FloatArray, hint_axis: FloatArray) -> FloatAr
     normal of the path the direction moved on) decides it, as a half turn about it followed by
     the tiny rotation from -a to b.
     """
-    R = _rodrigues_between(a, b)
-    opposite = dot(a, b) < -1 + 1e-6
-    if opposite.any():
+    c = dot(a, b)
+    R = _rodrigues_between(a, b, c)
+    opposite = c < -1 + 1e-6
+    if anywhere(opposite):
         # half turn about the hint (a -> -a), then the small rotation from -a to b
         n = unit(hint_axis - dot(hint_axis, a)[..., None] * a)
-        half = 2 * n[..., :, None] * n[..., None, :] - np.eye(3)
-        R = np.where(opposite[..., None, None], _rodrigues_between(-a, b) @ half, R)
+        half = 2 * n[..., :, None] * n[..., None, :] - _EYE
+        R = np.where(opposite[..., None, None], _rodrigues_between(-a, b, -c) @ half, R)
     return np.asarray(R, dtype=np.float64)
 
 
-def _rodrigues_between(a: FloatArray, b: FloatArray) -> FloatArray:
-    """c I + [v]x + v v^T / (1 + c), v = a x b, c = a . b (= I + [v]x + [v]x^2 / (1 + c), as
-    [v]x^2 = v v^T - |v|^2 I and |v|^2 = 1 - c^2): exact for c > -1; callers keep 1 + c above
+def _rodrigues_between(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:
+    """c I + [v]x + v v^T / (1 + c), v = a x b, c = a . b (given) (= I + [v]x + [v]x^2 / (1 + c),
+    as [v]x^2 = v v^T - |v|^2 I and |v|^2 = 1 - c^2): exact for c > -1; callers keep 1 + c above
     1e-6, where rounding costs at most ~1e-10."""
     v = cross(a, b)
-    c = dot(a, b)[..., None, None]
+    c = c[..., None, None]
     outer = v[..., :, None] * v[..., None, :]
-    return np.asarray(
-        c * np.eye(3) + _skew(v) + outer / np.maximum(1 + c, 1e-300), dtype=np.float64
-    )
+    return np.asarray(c * _EYE + _skew(v) + outer / np.maximum(1 + c, 1e-300), dtype=np.float64)
 
 
 def rotation_log(R: FloatArray) -> FloatArray:
@@ -227,7 +236,7 @@ def rotation_log(R: FloatArray) -> FloatArray:
     c = (flat[..., 0] + flat[..., 4] + flat[..., 8] - 1) / 2
     small = s <= 1e-12
     scale = np.arctan2(s, c) / np.where(small, 1.0, s)
-    if small.any():
+    if anywhere(small):
         scale = np.where(small, 1.0, scale)
     return np.asarray(w * scale[..., None], dtype=np.float64)
 
