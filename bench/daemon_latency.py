@@ -18,12 +18,11 @@ import json
 import os
 import select
 import subprocess
-import sys
 import time
 import tty
 
 import numpy as np
-from daemon_rig import Broker, mocapd, stop, workdir, write_config
+from daemon_rig import Broker, mocapd, start_subscriber, stop, workdir, write_config
 
 from mocapd.drivers.emulator.device import MotionSamples
 from mocapd.drivers.emulator.models import make_device
@@ -94,12 +93,8 @@ def main() -> None:
     with workdir() as d:
         broker = Broker(d)
         broker.start()
-        sub = subprocess.Popen(
-            [sys.executable, "-c", SUBSCRIBER, str(broker.port)],
-            stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
-        )  # fmt: skip
+        sub = start_subscriber(SUBSCRIBER, broker.port)
         assert sub.stdout is not None
-        assert sub.stdout.readline().strip() == "READY"
         cfg = write_config(d / "bench.yaml", os.ttyname(slave), args.stations, args.rate,
                            broker.port, ", stats_interval_s: 1")  # fmt: skip
         daemon = mocapd("run", "-c", str(cfg), stdin=subprocess.DEVNULL, stderr=subprocess.PIPE)

@@ -68,6 +68,20 @@ def mocapd(*args: str, **kw: object) -> subprocess.Popen[bytes]:
     return subprocess.Popen([sys.executable, "-m", "mocapd", *args], **kw)  # type: ignore[call-overload,no-any-return]
 
 
+def start_subscriber(script: str, broker_port: int) -> subprocess.Popen[str]:
+    """A subscriber process running ``script`` (given the broker's port), once it has printed
+    READY (subscribed): its stdout is a text pipe for the script's report."""
+    sub = subprocess.Popen(
+        [sys.executable, "-c", script, str(broker_port)],
+        stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
+    )  # fmt: skip
+    assert sub.stdout is not None
+    if sub.stdout.readline().strip() != "READY":
+        sub.kill()
+        raise RuntimeError("the subscriber did not start")
+    return sub
+
+
 def start_emulator(
     stations: int, rate: float, seed: int = 0
 ) -> tuple[subprocess.Popen[bytes], str]:

@@ -21,11 +21,9 @@ import asyncio
 import json
 import re
 import statistics
-import subprocess
-import sys
 import time
 
-from daemon_rig import Broker, workdir
+from daemon_rig import Broker, start_subscriber, workdir
 
 from mocapd.daemon.mqtt_sink import MqttOptions, MqttSink
 
@@ -135,13 +133,9 @@ def main() -> None:
     with workdir() as d:
         broker = Broker(d)
         broker.start()
-        sub = subprocess.Popen(
-            [sys.executable, "-c", SUBSCRIBER, str(broker.port)],
-            stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
-        )  # fmt: skip
+        sub = start_subscriber(SUBSCRIBER, broker.port)
         assert sub.stdout is not None
         try:
-            assert sub.stdout.readline().strip() == "READY"
             runs = []
             for r in range(args.repeat):
                 runs.append(asyncio.run(run_once(broker.port, args, r * args.frames)))
