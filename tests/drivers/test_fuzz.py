@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import random
 import struct
+from collections.abc import Callable, Iterable
+from typing import TypeVar
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -19,15 +21,28 @@ from mocapd.drivers.fuzzing import build_stream, check_decode, standard_targets
 TARGETS = standard_targets()
 FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
+T = TypeVar("T", bound=Callable[..., None])
 
-@pytest.mark.parametrize("name", sorted(TARGETS))
-@FUZZ
-@given(
-    seed=st.integers(0, 2**32),
-    n_records=st.integers(1, 40),
-    p_corrupt=st.floats(0.0, 1.0),
-    cuts=st.lists(st.integers(0, 3000), max_size=12),
-)
+
+def over_corrupted_streams(names: Iterable[str]) -> Callable[[T], T]:
+    """A test run for each target of ``names`` on hypothesis's streams: a ``seed`` for
+    :func:`build_stream`, ``n_records``, ``p_corrupt`` and the ``cuts`` to feed it in."""
+
+    def wrap(test: T) -> T:
+        fuzzed = FUZZ(
+            given(
+                seed=st.integers(0, 2**32),
+                n_records=st.integers(1, 40),
+                p_corrupt=st.floats(0.0, 1.0),
+                cuts=st.lists(st.integers(0, 3000), max_size=12),
+            )(test)
+        )
+        return pytest.mark.parametrize("name", sorted(names))(fuzzed)  # type: ignore[no-any-return]
+
+    return wrap
+
+
+@over_corrupted_streams(TARGETS)
 def test_corrupted_streams_keep_every_promise(
     name: str, seed: int, n_records: int, p_corrupt: float, cuts: list[int]
 ) -> None:

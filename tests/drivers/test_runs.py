@@ -11,15 +11,12 @@ import random
 from itertools import pairwise
 
 import numpy as np
-import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+from test_fuzz import over_corrupted_streams  # the same streams as the fuzz test
 
 from mocapd.drivers.base import Event, Record, RecordRun
 from mocapd.drivers.fuzzing import build_stream, standard_targets
 
 TARGETS = {k: v for k, v in standard_targets().items() if not k.startswith("flock")}
-FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
 def expand(events: list[Event]) -> list[Event]:
@@ -29,14 +26,7 @@ def expand(events: list[Event]) -> list[Event]:
     return out
 
 
-@pytest.mark.parametrize("name", sorted(TARGETS))
-@FUZZ
-@given(
-    seed=st.integers(0, 2**32),
-    n_records=st.integers(1, 40),
-    p_corrupt=st.floats(0.0, 1.0),
-    cuts=st.lists(st.integers(0, 3000), max_size=12),
-)
+@over_corrupted_streams(TARGETS)
 def test_runs_hold_exactly_the_records_of_a_decoder_without_them(
     name: str, seed: int, n_records: int, p_corrupt: float, cuts: list[int]
 ) -> None:
