@@ -977,7 +977,7 @@ class _Fields:
     _known: ClassVar[dict[tuple[bool, bool, bool], _Fields]] = {}
 
     def __init__(self, present: tuple[bool, bool, bool]) -> None:
-        spans = [(lo, hi) for (lo, hi), p in zip(_RAW_SPANS, present, strict=True) if p]
+        spans = [(lo, hi) for (lo, hi), p in zip(RAW_SPANS, present, strict=True) if p]
         cols = [c for lo, hi in spans for c in range(lo, hi)]
         self.width = len(cols)
         contiguous = bool(cols) and cols == list(range(cols[0], cols[-1] + 1))
@@ -990,7 +990,7 @@ class _Fields:
         for f, p in enumerate(present):
             if p:
                 self.offset[f] = at
-                at += _RAW_SPANS[f][1] - _RAW_SPANS[f][0]
+                at += RAW_SPANS[f][1] - RAW_SPANS[f][0]
 
     @classmethod
     def known(cls, present: tuple[bool, bool, bool]) -> _Fields:
@@ -1007,7 +1007,7 @@ class _Fields:
             if f not in self.offset:
                 return None
             a = self.offset[f]
-            return cur[..., a : a + _RAW_SPANS[f][1] - _RAW_SPANS[f][0]]
+            return cur[..., a : a + RAW_SPANS[f][1] - RAW_SPANS[f][0]]
 
         pos, euler, quat = part(0), part(1), part(2)
         if pos is None:  # as _convert: without a position no orientation form is derived
@@ -1020,7 +1020,7 @@ class _Fields:
         return pos * scale, _or_nan(euler, (*shape, 3)), _or_nan(quat, (*shape, 4))
 
 
-_RAW_SPANS = ((0, 3), (3, 6), (6, 10))
+RAW_SPANS = ((0, 3), (3, 6), (6, 10))
 """Raw columns of position, Euler and quaternion."""
 
 

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import os
 
-from mocapd.daemon.frames import FrameAssembler
+from mocapd.daemon.frames import RAW_SPANS, FrameAssembler
 from mocapd.daemon.gaps import FrameStore, GapPolicy
 from mocapd.daemon.messages import Message
 from mocapd.daemon.wire import Encoder
@@ -43,9 +43,6 @@ except ImportError:  # not built (no C compiler at install): the Python path doe
 
 _new = tuple.__new__
 """Messages made as tuples of their type: a NamedTuple's own ``__new__`` is a Python call."""
-
-_RAW_COLUMNS = ((0, 1, 2), (3, 4, 5), (6, 7, 8, 9))
-"""Raw columns of position, Euler and quaternion (frames.FrameAssembler.last_raw)."""
 
 
 ENV = "MOCAPD_STEADY_LANE"
@@ -107,8 +104,8 @@ class SteadyLane:
         has_pos, has_euler, has_quat = o.present
         if o.frame_count is None or not (has_pos and has_euler):
             return None
-        columns = tuple(c for cols, p in zip(_RAW_COLUMNS, o.present, strict=True) if p
-                        for c in cols)  # fmt: skip
+        columns = tuple(c for (lo, hi), p in zip(RAW_SPANS, o.present, strict=True) if p
+                        for c in range(lo, hi))  # fmt: skip
         texts = encoder.steady_texts()
         pos_dec, euler_dec, quat_dec = encoder.decimals
         ts_off, ts_width = o.timestamp or (0, 0)
