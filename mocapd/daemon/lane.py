@@ -137,19 +137,35 @@ class SteadyLane:
 
     def feed(self, data: bytes, t: float) -> list[Message] | None:
         """The messages of ``data``, read at ``t`` with nothing held back by the decoder, if
-        the lane takes it (its frames are then stored, numbered and counted); ``None``: the
-        read is the Python path's.
+        the lane takes it with nothing held by the policy (its frames are then stored,
+        numbered, counted and published); ``None``: the read is the Python path's.
 
         This runs for nearly every read of a live port, so it is kept flat."""
+        if self._policy.sent != self._store.end:
+            return None
+        got = self.take(data, t)
+        if got is None:
+            return None
+        seq, payloads = got
+        k = len(payloads)
+        self._policy.sent = seq + k
+        counts = self._counts
+        counts["frames_out"] += k
+        counts["messages"] += k
+        if k == 1:
+            return [_new(Message, (seq, "frame", payloads[0]))]
+        return [_new(Message, (seq + i, "frame", p)) for i, p in enumerate(payloads)]
+
+    def take(self, data: bytes, t: float) -> tuple[int, list[bytes]] | None:
+        """``data`` (as for :meth:`feed`) into the store, if the lane takes it, whatever the
+        policy holds: its frames are stored and numbered, and ``(first seq, payloads)`` is
+        returned for the caller to publish when the policy releases them (``feed_many``: a
+        replay's frames after a gap, held until it is filled, are the lane's too); ``None``:
+        the read is the Python path's. Of the counters, only ``steady_lane_frames`` counts
+        them here."""
         asm, store = self._asm, self._store
         seq = asm.next_seq
-        if (
-            asm.pending
-            or seq is None
-            or asm.last_fc is None
-            or seq != store.end
-            or self._policy.sent != seq
-        ):
+        if asm.pending or seq is None or asm.last_fc is None or seq != store.end:
             return None
         last_ts = asm.last_ts
         got = self._c.feed(
@@ -169,14 +185,9 @@ class SteadyLane:
         payloads, last_ts, ts_epoch, last_time = got
         k = len(payloads)
         asm.steady_advance(k, None if last_ts < 0 else last_ts, ts_epoch, last_time)
-        store.end = self._policy.sent = seq + k
-        counts = self._counts
-        counts["frames_out"] += k
-        counts["messages"] += k
-        counts["steady_lane_frames"] += k
-        if k == 1:
-            return [_new(Message, (seq, "frame", payloads[0]))]
-        return [_new(Message, (seq + i, "frame", p)) for i, p in enumerate(payloads)]
+        store.end = seq + k
+        self._counts["steady_lane_frames"] += k
+        return seq, payloads
 
     def learn(self, run: RecordRun) -> None:
         """Learn the header bytes from ``run`` (the decoded read the lane last declined for

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Literal, NamedTuple
 
+_new = tuple.__new__
+
 
 class Message(NamedTuple):
     """One published message: ``payload`` is compact JSON without a newline (a NamedTuple:
@@ -12,3 +14,9 @@ class Message(NamedTuple):
     seq: int
     kind: Literal["frame", "correction"]
     payload: bytes
+
+
+def frames(first: int, payloads: list[bytes]) -> list[Message]:
+    """Frame messages ``first, first + 1, ...`` of ``payloads``, made as tuples of their type:
+    a NamedTuple's own ``__new__`` is a Python call, a sixth of a replay's cost per frame."""
+    return [_new(Message, (s, "frame", p)) for s, p in enumerate(payloads, first)]

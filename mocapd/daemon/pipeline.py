@@ -8,14 +8,22 @@ read here, which keeps the pipeline deterministic and replayable.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
-from typing import Literal
+from dataclasses import dataclass
 
 import numpy as np
 
 from mocapd.daemon import lane
 from mocapd.daemon.config import CM_PER_UNIT, Config
-from mocapd.daemon.frames import AssemblerSettings, Block, FrameAssembler, Reason, empty_block
+from mocapd.daemon.frames import (
+    STEADY_MAX_FRAMES,
+    AssemblerSettings,
+    Block,
+    FrameAssembler,
+    Reason,
+    empty_block,
+)
 from mocapd.daemon.gaps import (
     DueClock,
     FrameStore,
@@ -27,10 +35,17 @@ from mocapd.daemon.gaps import (
     store_capacity,
 )
 from mocapd.daemon.lane import SteadyLane
-from mocapd.daemon.messages import Message
+from mocapd.daemon.messages import Message, frames
 from mocapd.daemon.wire import Batch, Encoder
 from mocapd.drivers.base import Decoder, Event, Record, RecordRun
 from mocapd.interp import FillSettings, Skeleton
+
+LANE_RETRY_MAX = 64
+"""Most chunks :meth:`Pipeline.feed_many` gives the Python path in one batch before it offers
+the lane a chunk again. After a chunk the lane declines (a gap, a stale repeat), the next one
+is usually the lane's again, so the Python batch starts at that one chunk; each decline in a
+row doubles it, up to this, so that a capture the lane cannot read (reads cut across records,
+more than 8 frames a read) keeps most of the batching benefit."""
 
 
 class Pipeline:
@@ -101,6 +116,10 @@ class Pipeline:
         }
         self._steady = False
         """The steady lane took the last read (hold mode: nothing is then held or partial)."""
+        self._held: deque[tuple[int, list[bytes]]] = deque()
+        """Payloads the lane made in :meth:`feed_many` for frames not yet published, as runs
+        ``(first seq, payloads)`` in ``seq`` order: the policy releases those frames, and
+        :meth:`_publish` sends these payloads for them rather than encoding them again."""
         self._lane = (
             SteadyLane.build(
                 self.decoder, self.assembler, self.store, self.policy, self.encoder, self._out
@@ -136,20 +155,134 @@ class Pipeline:
         """Several chunks ``(t, data)`` at once, for replay: the frames, their values and the
         hold decisions are those of feeding them one by one (decisions go by each frame's
         arrival time), for a fraction of the per-call cost. Corrections and held frames may
-        come out later in the list than one-by-one feeding would give them."""
+        come out later in the list than one-by-one feeding would give them.
+
+        With the steady lane, each chunk is offered to it first (:meth:`_feed_lane`): the
+        messages and counters are those of the Python path alone."""
         if not chunks:
             return []
+        t = chunks[-1][0]
+        out = self._after_reset(t)
+        if self._lane is None:
+            out += self._process(self._assemble(chunks), t)
+        else:
+            out += self._feed_lane(chunks, t)
+        return out
+
+    def _assemble(self, chunks: Sequence[tuple[float, bytes]]) -> list[Block]:
+        """The frames of ``chunks``, decoded and assembled in one call, each record at its
+        chunk's time. The lane learns header bytes from the first chunk, as :meth:`feed` from
+        a read: it is the chunk the lane declined, if it declined for its headers."""
         events: list[Event] = []
         counts: list[int] = []
         for _, data in chunks:
             ev = self.decoder.feed(data)
             events += ev
             counts.append(len(ev))
-        t = chunks[-1][0]
+        steady = self._lane
+        if steady is not None and steady.learning and counts[0] == 1:
+            run = events[0]
+            if type(run) is RecordRun:
+                steady.learn(run)
         times = np.repeat(np.array([c[0] for c in chunks], dtype=np.float64), counts)
-        out = self._after_reset(t)
-        out += self._process(self.assembler.feed(events, times), t)
+        return self.assembler.feed(events, times)
+
+    def _feed_lane(self, chunks: Sequence[tuple[float, bytes]], t: float) -> list[Message]:
+        """:meth:`feed_many` with the steady lane (hold mode), ``t`` the last chunk's time.
+
+        Each chunk the lane takes goes into the store as the Python path would have put its
+        frames there, whether frames are held or not; the others go the Python way, in
+        batches (:data:`LANE_RETRY_MAX`). What goes out is decided as :meth:`_process`
+        decides for the Python path's block of the call (its frames up to a restart), once
+        the block is complete (:meth:`_close`): straight out if all its frames are measured
+        with nothing held before them, else through the policy at ``t``; the lane's payloads
+        wait in :attr:`_held` meanwhile. So the messages, their order and the counters are
+        the Python path's, and a replay's gaps are filled in one call per batch, not one
+        each."""
+        steady = self._lane
+        assert steady is not None
+        block = _Block(self.store.end, self.policy.idle())
+        out: list[Message] = []
+        i, n, batch = 0, len(chunks), 1
+        while i < n:
+            if not self.decoder.pending:
+                out += self._room(block, STEADY_MAX_FRAMES, t)
+                tc, data = chunks[i]
+                got = steady.take(data, tc)
+                if got is not None:
+                    self._hold(*got)
+                    i, batch = i + 1, 1
+                    continue
+            j = min(n, i + batch)
+            out += self._append(self._assemble(chunks[i:j]), block, t)
+            i, batch = j, min(2 * batch, LANE_RETRY_MAX)
+        out += self._close(block, t)
         return out
+
+    def _append(self, blocks: list[Block], block: _Block, t: float) -> list[Message]:
+        """The Python path's frames into the store in :meth:`_feed_lane`, as :meth:`_process`
+        stores them (hold mode); what it would send after each is left to :meth:`_close`, since
+        the lane's frames that follow are part of the same block."""
+        out: list[Message] = []
+        st = self.store
+        piece = st.cap // 4
+        for blk in blocks:
+            if blk.restart:
+                out += self._close(block, t)
+                out += self._step(t, final=True)
+                st.restart(int(blk.seq[0]))
+                self.policy.restart()
+                block.open(st.end, True)
+            for a in range(0, blk.n, piece):
+                part = blk.slice(a, a + piece) if blk.n > piece else blk
+                out += self._room(block, part.n, t)
+                st.append(part)
+                block.clean = block.clean and not part.state.any()
+        return out
+
+    def _room(self, block: _Block, n: int, t: float) -> list[Message]:
+        """Before ``n`` more frames go into the store in :meth:`_feed_lane`: where
+        :meth:`_process` would have cut its block into pieces, and given up holding frames to
+        make room, the block ends here. (Never in the replay of a working device: a batch's
+        frames are a fraction of a piece.)"""
+        st = self.store
+        piece = st.cap // 4
+        if st.end - block.start + n <= piece and st.end - self.policy.sent + n <= st.cap - piece:
+            return []
+        out = self._close(block, t)
+        if st.cap - piece - (st.end - self.policy.sent) < n:
+            out += self._step(t, final=True)
+            block.open(st.end, self.policy.idle())
+        return out
+
+    def _close(self, block: _Block, t: float) -> list[Message]:
+        """The end of a block in :meth:`_feed_lane`: its frames go out as :meth:`_process`
+        sends an appended block, straight out if all are measured with nothing held before
+        them (:meth:`_encode_block`), else through the policy at ``t``. The next block starts
+        after it."""
+        st, policy = self.store, self.policy
+        a, b = block.start, st.end
+        out: list[Message] = []
+        if b > a:
+            if block.idle and block.clean and not policy.lost_open.any():
+                policy.sent = b
+                out = self._publish(a, b)
+                self._out["frames_out"] += b - a
+                self._out["messages"] += b - a
+            else:
+                out = self._step(t)
+        block.open(b, policy.idle())
+        return out
+
+    def _hold(self, seq: int, payloads: list[bytes]) -> None:
+        """Keep the lane's payloads of frames ``seq...`` until they are published."""
+        held = self._held
+        if held:
+            first, last = held[-1]
+            if first + len(last) == seq:
+                last += payloads
+                return
+        held.append((seq, payloads))
 
     def poll(self, t: float) -> list[Message]:
         """Timers: a partial frame whose last stations are overdue, the hold deadline, and in
@@ -327,12 +460,56 @@ class Pipeline:
     def _encode(self, releases: list[Release]) -> list[Message]:
         out: list[Message] = []
         for r in releases:
-            payloads = self.encoder.encode(self.store.batch(r.a, r.b), correction=r.correction)
-            kind: Literal["frame", "correction"] = "correction" if r.correction else "frame"
-            out += [Message(s, kind, p) for s, p in zip(range(r.a, r.b), payloads, strict=True)]
-            self._out["corrections_out" if r.correction else "frames_out"] += r.b - r.a
+            if r.correction:
+                payloads = self.encoder.encode(self.store.batch(r.a, r.b), correction=True)
+                out += [
+                    Message(s, "correction", p)
+                    for s, p in zip(range(r.a, r.b), payloads, strict=True)
+                ]
+                self._out["corrections_out"] += r.b - r.a
+            else:
+                out += self._publish(r.a, r.b)
+                self._out["frames_out"] += r.b - r.a
         self._out["messages"] += len(out)
         return out
+
+    def _publish(self, a: int, b: int) -> list[Message]:
+        """Frames ``a..b-1`` as they go out: the payloads the lane made for them where it did
+        (:attr:`_held`; a frame the lane takes is all measured, so nothing changes it while it
+        is held), the encoder's for the rest."""
+        held = self._held
+        out: list[Message] = []
+        while a < b:
+            assert not held or held[0][0] >= a, "held payloads of frames already published"
+            if held and held[0][0] == a:
+                payloads = held[0][1]
+                k = min(b - a, len(payloads))
+                if k == len(payloads):
+                    out += frames(a, payloads)
+                    held.popleft()
+                else:
+                    out += frames(a, payloads[:k])
+                    held[0] = (a + k, payloads[k:])
+                a += k
+            else:
+                c = min(b, held[0][0]) if held else b
+                out += frames(a, self.encoder.encode(self.store.batch(a, c)))
+                a = c
+        return out
+
+
+@dataclass
+class _Block:
+    """The block of frames :meth:`Pipeline._feed_lane` is building: those of the call from
+    ``seq`` ``start`` on (up to a restart), whether the policy held nothing before them, and
+    whether all are measured."""
+
+    start: int
+    idle: bool
+    clean: bool = True
+
+    def open(self, start: int, idle: bool) -> None:
+        self.start, self.idle, self.clean = start, idle, True
 
 
 def fill_settings(config: Config) -> FillSettings:
