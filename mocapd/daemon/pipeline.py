@@ -201,12 +201,17 @@ class Pipeline:
         each."""
         steady = self._lane
         assert steady is not None
-        block = _Block(self.store.end, self.policy.idle())
+        st, policy = self.store, self.policy
+        piece = st.cap // 4
+        block = _Block(st.end, policy.idle())
         out: list[Message] = []
         i, n, batch = 0, len(chunks), 1
         while i < n:
-            if not self.decoder.pending:
-                out += self._room(block, STEADY_MAX_FRAMES, t)
+            if (
+                not self.decoder.pending
+                and st.end - block.start + STEADY_MAX_FRAMES <= piece
+                and st.end - policy.sent + STEADY_MAX_FRAMES <= st.cap - piece
+            ):
                 tc, data = chunks[i]
                 got = steady.take(data, tc)
                 if got is not None:
@@ -221,8 +226,11 @@ class Pipeline:
 
     def _append(self, blocks: list[Block], block: _Block, t: float) -> list[Message]:
         """The Python path's frames into the store in :meth:`_feed_lane`, as :meth:`_process`
-        stores them (hold mode); what it would send after each is left to :meth:`_close`, since
-        the lane's frames that follow are part of the same block."""
+        stores the call's block: in pieces of a quarter of the store from its start, room
+        made first by giving up held frames if need be. What goes out after each piece is
+        left to :meth:`_close`, when the piece is complete (the lane's frames that follow may
+        be part of it). Near a piece's end, and where held frames fill the store, the lane
+        is not offered chunks, so the Python path's frames alone meet those limits."""
         out: list[Message] = []
         st = self.store
         piece = st.cap // 4
@@ -233,26 +241,19 @@ class Pipeline:
                 st.restart(int(blk.seq[0]))
                 self.policy.restart()
                 block.open(st.end, True)
-            for a in range(0, blk.n, piece):
-                part = blk.slice(a, a + piece) if blk.n > piece else blk
-                out += self._room(block, part.n, t)
+            a = 0
+            while a < blk.n:
+                if st.end - block.start == piece:
+                    out += self._close(block, t)
+                b = min(blk.n, a + piece - (st.end - block.start))
+                part = blk if b - a == blk.n else blk.slice(a, b)
+                if st.cap - piece - (st.end - self.policy.sent) < part.n:
+                    out += self._close(block, t)  # never overwrite held frames: give up
+                    out += self._step(t, final=True)  # holding them (see _process)
+                    block.open(st.end, self.policy.idle())
                 st.append(part)
                 block.clean = block.clean and not part.state.any()
-        return out
-
-    def _room(self, block: _Block, n: int, t: float) -> list[Message]:
-        """Before ``n`` more frames go into the store in :meth:`_feed_lane`: where
-        :meth:`_process` would have cut its block into pieces, and given up holding frames to
-        make room, the block ends here. (Never in the replay of a working device: a batch's
-        frames are a fraction of a piece.)"""
-        st = self.store
-        piece = st.cap // 4
-        if st.end - block.start + n <= piece and st.end - self.policy.sent + n <= st.cap - piece:
-            return []
-        out = self._close(block, t)
-        if st.cap - piece - (st.end - self.policy.sent) < n:
-            out += self._step(t, final=True)
-            block.open(st.end, self.policy.idle())
+                a = b
         return out
 
     def _close(self, block: _Block, t: float) -> list[Message]:

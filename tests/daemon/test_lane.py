@@ -1,15 +1,17 @@
 """The steady lane (C) against the Python path: the same bytes in, the same everything out.
 
-Each stream is fed read by read to two pipelines, one with the lane and one without; the
-messages, every frame-store array, the assembler's state and the counters must be equal, bit
-for bit, and the lane must have taken the steady reads (so that equality is not the trivial
-one of a lane that never ran).
+Each stream is fed to two pipelines, one with the lane and one without, read by read (live) or
+in batches of chunks to ``feed_many`` (replay); the messages, every frame-store array, the
+assembler's state and the counters must be equal, bit for bit, and the lane must have taken
+steady reads (so that equality is not the trivial one of a lane that never ran).
 """
 
 from __future__ import annotations
 
+import itertools
 import os
 import shutil
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -93,13 +95,21 @@ def stream(
 
 
 def feed(
-    cfg: str, chunks: list[tuple[float, bytes]], steady_lane: bool
-) -> tuple[Pipeline, list[Message]]:
+    cfg: str, chunks: list[tuple[float, bytes]], steady_lane: bool, batches: Sequence[int] = ()
+) -> tuple[Pipeline, list[list[Message]]]:
+    """The messages of each call: read by read, each after a poll (live); or with ``batches``,
+    ``feed_many`` on batches of that many chunks in turn, then ``finish`` (replay)."""
     p = Pipeline(parse_config(cfg), steady_lane=steady_lane)
-    out: list[Message] = []
-    for t, d in chunks:
-        out += p.poll(t) + p.feed(d, t)
-    return p, out
+    if not batches:
+        return p, [p.poll(t) + p.feed(d, t) for t, d in chunks]
+    calls, i = [], 0
+    for k in itertools.cycle(batches):
+        if i >= len(chunks):
+            break
+        calls.append(p.feed_many(chunks[i : i + k]))
+        i += k
+    calls.append(p.finish(chunks[-1][0] + 1.0))
+    return p, calls
 
 
 def assert_same(a: Pipeline, b: Pipeline) -> None:
@@ -122,12 +132,16 @@ def assert_same(a: Pipeline, b: Pipeline) -> None:
     assert sa == sb
 
 
-def check(cfg: str, chunks: list[tuple[float, bytes]]) -> tuple[Pipeline, list[Message]]:
-    with_lane, a = feed(cfg, chunks, True)
-    without, b = feed(cfg, chunks, False)
+def check(
+    cfg: str, chunks: list[tuple[float, bytes]], batches: Sequence[int] = ()
+) -> tuple[Pipeline, list[Message]]:
+    """Both pipelines fed alike (see :func:`feed`): the same messages call by call, the same
+    state; the lane's pipeline and its messages."""
+    with_lane, a = feed(cfg, chunks, True, batches)
+    without, b = feed(cfg, chunks, False, batches)
     assert a == b
     assert_same(with_lane, without)
-    return with_lane, a
+    return with_lane, [m for call in a for m in call]
 
 
 @needs_lane
@@ -239,3 +253,70 @@ def test_the_extension_is_built_where_a_compiler_is() -> None:
     """setup.py builds it optionally; on a machine with a compiler, a silent failure would
     leave the daemon on the slow path."""
     assert lane.wanted() or os.environ.get(lane.ENV) == "off"
+
+
+REPLAY_BATCHES = [(1,), (3, 1, 17, 2), (40,), (1000,)]
+"""Chunks per ``feed_many`` call: a lane offer between every two calls, mixed sizes, a
+replay's (many calls to a gap), the whole stream in one call."""
+
+
+@needs_lane
+@pytest.mark.parametrize("batches", REPLAY_BATCHES)
+@pytest.mark.parametrize("seed", range(4))
+def test_feed_many_gives_the_python_paths_messages_and_state(
+    seed: int, batches: tuple[int, ...]
+) -> None:
+    """Drops, stale repeats, device errors, corrupt headers, frames split across reads: the
+    lane takes what it can, held behind gaps or not, and ``feed_many`` publishes what the
+    Python path alone does, in the same calls, in the same order, counting alike."""
+    cfg = config()
+    p, _ = check(cfg, stream(cfg, seed), batches)
+    assert p.stats["stale"] > 0 and p.stats["filled"] > 0 and p.stats["held_frames"] > 0
+
+
+def recut(chunks: list[tuple[float, bytes]], size: int) -> list[tuple[float, bytes]]:
+    """Each chunk as reads of ``size`` bytes at its time (a pty fed that many at a time)."""
+    return [(t, d[a : a + size]) for t, d in chunks for a in range(0, len(d), size)]
+
+
+@needs_lane
+@pytest.mark.parametrize("batches", REPLAY_BATCHES[1:3])
+def test_feed_many_of_reads_that_are_not_whole_frames(batches: tuple[int, ...]) -> None:
+    """One frame's bytes a read (a pty fed frame by frame: whole frames, but cut apart after
+    a missing record until the chunk ends), and reads of 50 bytes (never a whole frame: the
+    lane declines them all, then takes the clean reads that follow)."""
+    cfg = config()
+    faulty = stream(cfg, seed=3)
+    frame = len(stream(cfg, seed=0, n=1, faults=False)[0][1])
+    p, _ = check(cfg, recut(faulty, frame), batches)
+    assert p.stats["steady_lane_frames"] > p.stats["frames"] / 2
+    clean = stream(cfg, seed=4, n=300, fc0=300, ts0=1250, faults=False)  # the counter goes on
+    p, _ = check(cfg, recut(faulty, 50) + [(t + 1.25, d) for t, d in clean], batches)
+    assert 0 < p.stats["steady_lane_frames"] < 300
+
+
+def then_clean(
+    cfg: str, chunks: list[tuple[float, bytes]], n: int, fc0: int = 0, ts0: int = 0
+) -> list[tuple[float, bytes]]:
+    """``chunks`` (a :func:`stream` from ``fc0`` and ``ts0``), then ``n`` clean frames that go
+    on from them."""
+    f = round(chunks[-1][0] * 240) + 1  # the last chunk's time is its last frame's
+    ts = ts0 + round(f * 1000 / 240)
+    more = stream(cfg, seed=f, n=n, fc0=fc0 + f, ts0=ts, faults=False)
+    return chunks + [(t + f / 240, d) for t, d in more]
+
+
+@needs_lane
+@pytest.mark.parametrize("batches", [(7,), (5000,)])
+def test_feed_many_across_restarts_and_store_pieces(batches: tuple[int, ...]) -> None:
+    """Calls of more frames than a quarter of the store (``_process`` appends such a block in
+    pieces, each sent before the next: held behind a gap, or straight out if clean), the ring
+    wrapping, and the device restarting its counter (a new numbering: the frames before it
+    out first, straight or after a final step)."""
+    cfg = config()
+    first = then_clean(cfg, stream(cfg, seed=6, n=1200), 3000)
+    fc0, ts0 = 90_000, 7_000_000
+    again = then_clean(cfg, stream(cfg, seed=7, n=1200, fc0=fc0, ts0=ts0), 300, fc0, ts0)
+    chunks = first + [(t + 30.0, d) for t, d in again]
+    p, msgs = check(cfg, chunks, batches)
+    assert p.stats["restarts"] == 1 and len(msgs) == p.stats["frames_out"] > 5600
