@@ -97,16 +97,19 @@ class FrameStore:
 
     def batch(self, a: int, b: int) -> Batch:
         """Frames ``a..b-1`` for the encoder (contiguous slices when the ring does not wrap)."""
-        sl = self.span(a, b)
+        return self.at(self.span(a, b))
+
+    def at(self, rows: slice | IntArray) -> Batch:
+        """The frames of ``rows`` of the ring, in that order, for the encoder."""
         return Batch(
-            seq=self.seq[sl],
-            time=self.time[sl],
-            state=self.state[sl],
-            reason=self.reason[sl],
-            pos=self.pos[sl],
-            euler=self.euler[sl],
-            quat=self.quat[sl],
-            error=self.error[sl],
+            seq=self.seq[rows],
+            time=self.time[rows],
+            state=self.state[rows],
+            reason=self.reason[rows],
+            pos=self.pos[rows],
+            euler=self.euler[rows],
+            quat=self.quat[rows],
+            error=self.error[rows],
         )
 
 

@@ -21,6 +21,7 @@ from mocapd.daemon.frames import (
     AssemblerSettings,
     Block,
     FrameAssembler,
+    IntArray,
     Reason,
     empty_block,
 )
@@ -477,25 +478,38 @@ class Pipeline:
     def _publish(self, a: int, b: int) -> list[Message]:
         """Frames ``a..b-1`` as they go out: the payloads the lane made for them where it did
         (:attr:`_held`; a frame the lane takes is all measured, so nothing changes it while it
-        is held), the encoder's for the rest."""
-        held = self._held
-        out: list[Message] = []
+        is held), the encoder's for the rest, in one call (its cost is mostly per call)."""
+        held, st = self._held, self.store
+        if not held or held[0][0] >= b:
+            return frames(a, self.encoder.encode(st.batch(a, b)))
+        pieces: list[tuple[int, list[bytes] | int]] = []
+        """In order, from a seq on: the lane's payloads, or how many frames to encode."""
+        rows: list[IntArray] = []
         while a < b:
             assert not held or held[0][0] >= a, "held payloads of frames already published"
             if held and held[0][0] == a:
                 payloads = held[0][1]
                 k = min(b - a, len(payloads))
-                if k == len(payloads):
-                    out += frames(a, payloads)
-                    held.popleft()
-                else:
-                    out += frames(a, payloads[:k])
+                if k < len(payloads):
                     held[0] = (a + k, payloads[k:])
-                a += k
+                    payloads = payloads[:k]
+                else:
+                    held.popleft()
+                pieces.append((a, payloads))
             else:
-                c = min(b, held[0][0]) if held else b
-                out += frames(a, self.encoder.encode(self.store.batch(a, c)))
-                a = c
+                k = min(b, held[0][0]) - a if held else b - a
+                pieces.append((a, k))
+                rows.append(st.rows(a, a + k))
+            a += k
+        encoded = self.encoder.encode(st.at(np.concatenate(rows))) if rows else []
+        out: list[Message] = []
+        at = 0
+        for first, got in pieces:
+            if isinstance(got, int):
+                out += frames(first, encoded[at : at + got])
+                at += got
+            else:
+                out += frames(first, got)
         return out
 
 
