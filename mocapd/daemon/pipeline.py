@@ -41,12 +41,14 @@ from mocapd.daemon.wire import Batch, Encoder
 from mocapd.drivers.base import Decoder, Event, Record, RecordRun
 from mocapd.interp import FillSettings, Skeleton
 
-LANE_RETRY_MAX = 64
-"""Most chunks :meth:`Pipeline.feed_many` gives the Python path in one batch before it offers
-the lane a chunk again. After a chunk the lane declines (a gap, a stale repeat), the next one
-is usually the lane's again, so the Python batch starts at that one chunk; each decline in a
-row doubles it, up to this, so that a capture the lane cannot read (reads cut across records,
-more than 8 frames a read) keeps most of the batching benefit."""
+LANE_RUN_WORTH = 4
+"""Chunks the lane must take in a row in :meth:`Pipeline.feed_many` to have paid for the Python
+call after them: a chunk costs the Python path about 80 us in a large batch and the lane 15,
+a Python call of one chunk 340. After a chunk the lane declines (a gap, a stale repeat) the
+Python path takes that chunk alone, and the lane the next ones; after a shorter run the Python
+batch doubles instead, so a stream the lane can take only now and then (1 % of the records
+dropped, reads cut across records) goes the Python way in batches, nearly as fast as without
+the lane."""
 
 
 class Pipeline:
@@ -193,7 +195,7 @@ class Pipeline:
 
         Each chunk the lane takes goes into the store as the Python path would have put its
         frames there, whether frames are held or not; the others go the Python way, in
-        batches (:data:`LANE_RETRY_MAX`). What goes out is decided as :meth:`_process`
+        batches (:data:`LANE_RUN_WORTH`). What goes out is decided as :meth:`_process`
         decides for the Python path's block of the call (its frames up to a restart), once
         the block is complete (:meth:`_close`): straight out if all its frames are measured
         with nothing held before them, else through the policy at ``t``; the lane's payloads
@@ -206,7 +208,7 @@ class Pipeline:
         piece = st.cap // 4
         block = _Block(st.end, policy.idle())
         out: list[Message] = []
-        i, n, batch = 0, len(chunks), 1
+        i, n, batch, run = 0, len(chunks), 1, LANE_RUN_WORTH
         while i < n:
             if (
                 not self.decoder.pending
@@ -217,11 +219,12 @@ class Pipeline:
                 got = steady.take(data, tc)
                 if got is not None:
                     self._hold(*got)
-                    i, batch = i + 1, 1
+                    i, run = i + 1, run + 1
                     continue
+            batch, run = 1 if run >= LANE_RUN_WORTH else 2 * batch, 0
             j = min(n, i + batch)
             out += self._append(self._assemble(chunks[i:j]), block, t)
-            i, batch = j, min(2 * batch, LANE_RETRY_MAX)
+            i = j
         out += self._close(block, t)
         return out
 
