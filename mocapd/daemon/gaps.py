@@ -310,14 +310,30 @@ class GapPolicy:
             a, b = max(first - 1, st.start), hi
         return lo, end
 
-    def window(self, runs: list[Run], upto: int) -> tuple[int, int]:
-        """Frames a fill of ``runs`` reads (:meth:`reads`), up to ``upto``. One frame less
-        before a gap, or an ancestor's gap cut short, and a fill alone in its call (live)
-        would see less than the same fill in a larger call (a replay's batch) does."""
-        lo = min(self.reads(r)[0] if r.closed else r.lo - 1 - self.s.context_frames for r in runs)
-        lo = max(self.store.start, lo)
-        lo = max(lo, self.store.end - self.store.cap)
-        return lo, upto
+    def window(self, runs: list[Run], upto: int) -> IntArray:
+        """Frames a fill of ``runs`` reads (:meth:`reads`), up to ``upto``, in order: each run's,
+        merged where they meet. One frame less before a gap, or an ancestor's gap cut short, and
+        a fill alone in its call (live) would see less than the same fill in a larger call (a
+        replay's batch) does. The frames between runs that are apart are left out (a replay's
+        batch has a few gaps in a thousand frames, and the interpolator's cost is per frame):
+        the interpolator then sees the last frame of one part and the first of the next as
+        consecutive, which changes no fill: a run's part holds all that its fill reads, its
+        gap's measured neighbours included, so the join is outside every gap it fills."""
+        st, c = self.store, self.s.context_frames
+        first = max(st.start, st.end - st.cap)
+        spans = sorted(
+            (max(first, lo), min(upto, end))
+            for lo, end in (self.reads(r) if r.closed else (r.lo - 1 - c, upto) for r in runs)
+        )
+        parts: list[IntArray] = []
+        a, b = spans[0]
+        for lo, end in spans[1:]:
+            if lo > b:
+                parts.append(np.arange(a, b, dtype=np.int64))
+                a = lo
+            b = max(b, end)
+        parts.append(np.arange(a, b, dtype=np.int64))
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
     def interpolate(self, runs: list[Run], upto: int, fn: Interp, state: State) -> None:
         """Fill (or predict) exactly the entries of ``runs`` from one window around them all.
@@ -326,8 +342,8 @@ class GapPolicy:
         call for many gaps gives each the values its own window would.
         """
         st = self.store
-        a, b = self.window(runs, upto)
-        rows = st.rows(a, b)
+        seqs = self.window(runs, upto)
+        rows = seqs % st.cap
         # Only measured entries are data: an entry filled by an earlier call is missing here
         # too, so a gap reads the same context whether its neighbour gap was filled before it
         # (live, one gap at a time) or in the same call (a replay's batch).
@@ -336,8 +352,8 @@ class GapPolicy:
         rot = quat_to_matrix(np.where(known[..., None], st.quat[rows], 1.0))
         pos = np.where(known[..., None], st.pos[rows], np.nan)
         res = fn(pos, rot, gap, self.s.skeleton, self.s.interp)
-        k = np.concatenate([np.arange(r.lo - a, min(r.hi, b) - a) for r in runs])
-        j = np.concatenate([np.full(min(r.hi, b) - r.lo, r.j) for r in runs])
+        k = np.searchsorted(seqs, np.concatenate([np.arange(r.lo, min(r.hi, upto)) for r in runs]))
+        j = np.concatenate([np.full(min(r.hi, upto) - r.lo, r.j) for r in runs])
         st.decided[rows[k], j] = True
         ok = res.filled[k, j] & np.isfinite(res.positions[k, j]).all(axis=1)
         k, j = k[ok], j[ok]
