@@ -19,6 +19,7 @@ import pytest
 
 from mocapd.daemon import lane
 from mocapd.daemon.config import parse_config
+from mocapd.daemon.gaps import GapPolicy
 from mocapd.daemon.messages import Message
 from mocapd.daemon.pipeline import Pipeline
 from mocapd.drivers.base import Record
@@ -112,7 +113,9 @@ def feed(
     return p, calls
 
 
-def assert_same(a: Pipeline, b: Pipeline) -> None:
+def assert_same(a: Pipeline, b: Pipeline, lane: bool = True) -> None:
+    """Equal stores, assembler states and counters; ``lane``: ``a``'s lane took frames, ``b``
+    had none (``steady_lane_frames`` is the one counter that differs)."""
     for name in ("seq", "time", "arrival", "state", "reason", "pos", "euler", "quat", "error",
                  "decided"):  # fmt: skip
         x, y = getattr(a.store, name), getattr(b.store, name)
@@ -127,8 +130,9 @@ def assert_same(a: Pipeline, b: Pipeline) -> None:
         assert getattr(a.assembler, name) == getattr(b.assembler, name), name
     assert a.assembler.last_raw.tobytes() == b.assembler.last_raw.tobytes()
     sa, sb = dict(a.stats), dict(b.stats)
-    assert sa.pop("steady_lane_frames") > 0
-    assert sb.pop("steady_lane_frames") == 0
+    if lane:
+        assert sa.pop("steady_lane_frames") > 0
+        assert sb.pop("steady_lane_frames") == 0
     assert sa == sb
 
 
@@ -320,3 +324,36 @@ def test_feed_many_across_restarts_and_store_pieces(batches: tuple[int, ...]) ->
     chunks = first + [(t + 30.0, d) for t, d in again]
     p, msgs = check(cfg, chunks, batches)
     assert p.stats["restarts"] == 1 and len(msgs) == p.stats["frames_out"] > 5600
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_a_fills_window_leaves_out_the_frames_between_its_runs(
+    seed: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A replay's batch fills its gaps in one call, from only the frames their fills read
+    (``GapPolicy.window``): the same values as from every frame between the first and the
+    last, as the window was."""
+    cfg = config()
+    chunks = stream(cfg, seed, n=1200)
+    window = GapPolicy.window
+    holes = []
+
+    def counted(self: GapPolicy, runs: list[Any], upto: int) -> Any:
+        seqs = window(self, runs, upto)
+        holes.append(seqs.size < upto - seqs[0])
+        return seqs
+
+    monkeypatch.setattr(GapPolicy, "window", counted)
+    parts, a = feed(cfg, chunks, False, (1000,))
+    assert any(holes)
+
+    def contiguous(self: GapPolicy, runs: list[Any], upto: int) -> Any:
+        """The window as it was: every frame from the first one a fill reads on."""
+        c, st = self.s.context_frames, self.store
+        lo = min(self.reads(r)[0] if r.closed else r.lo - 1 - c for r in runs)
+        return np.arange(max(lo, st.start, st.end - st.cap), upto)
+
+    monkeypatch.setattr(GapPolicy, "window", contiguous)
+    whole, b = feed(cfg, chunks, False, (1000,))
+    assert a == b
+    assert_same(parts, whole, lane=False)
