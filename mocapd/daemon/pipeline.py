@@ -491,13 +491,11 @@ class Pipeline:
         while a < b:
             assert not held or held[0][0] >= a, "held payloads of frames already published"
             if held and held[0][0] == a:
-                payloads = held[0][1]
-                k = min(b - a, len(payloads))
-                if k < len(payloads):
-                    held[0] = (a + k, payloads[k:])
-                    payloads = payloads[:k]
-                else:
-                    held.popleft()
+                payloads = held.popleft()[1]
+                k = len(payloads)
+                # A release ends before a frame with a gap or at the store's end, never
+                # among the lane's frames (all measured).
+                assert a + k <= b, "a release ends among the lane's frames"
                 pieces.append((a, payloads))
             else:
                 k = min(b, held[0][0]) - a if held else b - a

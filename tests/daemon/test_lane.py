@@ -12,17 +12,20 @@ import itertools
 import os
 import shutil
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
 from mocapd.daemon import lane
+from mocapd.daemon.cmd_replay import ReplayRun
 from mocapd.daemon.config import parse_config
 from mocapd.daemon.gaps import GapPolicy
 from mocapd.daemon.messages import Message
 from mocapd.daemon.pipeline import Pipeline
 from mocapd.drivers.base import Record
+from mocapd.drivers.capture import CaptureWriter
 from mocapd.drivers.motion import generated_arm
 
 needs_lane = pytest.mark.skipif(lane.Lane is None, reason="the _lane extension is not built")
@@ -47,12 +50,14 @@ def stream(
     n: int = 300,
     fc0: int = 0,
     ts0: int = 0,
-    faults: bool = True,
+    faults: float = True,
     scale: float = 1.0,
+    reads: Sequence[int] = (1, 1, 1, 1, 2, 3, 8, 9),
 ) -> list[tuple[float, bytes]]:
     """Reads of a generated arm: mostly one frame each, some of 2..9 frames, and (with
     ``faults``) stale repeats, dropped records, device errors, a corrupted header and frames
-    cut across two reads. ``fc0``/``ts0`` start the counter and the timestamp (near 2**32: they
+    cut across two reads (``faults`` < 1: that share of their rates); ``reads``: the frames a
+    read may have. ``fc0``/``ts0`` start the counter and the timestamp (near 2**32: they
     wrap)."""
     rng = np.random.default_rng(seed)
     probe = Pipeline(parse_config(cfg), steady_lane=False)
@@ -64,12 +69,12 @@ def stream(
         for s in range(1, N_ST + 1):
             pos = MOTION.positions[f % MOTION.positions.shape[0], s - 1] * scale
             eul = EULER[f % EULER.shape[0], s - 1]
-            if faults and s in last and rng.random() < 0.03:
+            if faults and s in last and rng.random() < 0.03 * faults:
                 pos, eul = last[s]  # a stale repeat
             last[s] = (pos, eul)
-            if faults and rng.random() < 0.01:
+            if faults and rng.random() < 0.01 * faults:
                 continue  # dropped
-            error = 3 if faults and rng.random() < 0.01 else 0
+            error = 3 if faults and rng.random() < 0.01 * faults else 0
             half = np.deg2rad(eul) / 2
             quat = (float(np.cos(half[0])), 0.0, float(np.sin(half[1])), -0.5)
             data += enc.encode(
@@ -78,16 +83,16 @@ def stream(
                        timestamp_ms=(ts0 + round(f * 1000 / 240)) % 2**32,
                        frame_count=(fc0 + f) % 2**32)
             )  # fmt: skip
-        if faults and rng.random() < 0.005:
+        if faults and rng.random() < 0.005 * faults:
             data = data[:3] + bytes([data[3] ^ 0x10]) + data[4:]
         frames.append(data)
     chunks: list[tuple[float, bytes]] = []
     f = 0
     while f < n:
-        k = int(rng.choice([1, 1, 1, 1, 2, 3, 8, 9]))
+        k = int(rng.choice(reads))
         t = (f + k - 1) / 240 + 0.0007
         data = b"".join(frames[f : f + k])
-        if faults and rng.random() < 0.03 and len(data) > 20:
+        if faults and rng.random() < 0.03 * faults and len(data) > 20:
             chunks += [(t, data[:17]), (t + 1e-4, data[17:])]
         else:
             chunks.append((t, data))
@@ -259,6 +264,9 @@ def test_the_extension_is_built_where_a_compiler_is() -> None:
     assert lane.wanted() or os.environ.get(lane.ENV) == "off"
 
 
+REPLAY_READS = (1, 2, 4, 4, 4, 8)
+"""Frames per read in a replay's capture: a USB-serial adapter delivers a few frames a read,
+never more than the lane takes (so the faults alone decide how often it declines)."""
 REPLAY_BATCHES = [(1,), (3, 1, 17, 2), (40,), (1000,)]
 """Chunks per ``feed_many`` call: a lane offer between every two calls, mixed sizes, a
 replay's (many calls to a gap), the whole stream in one call."""
@@ -266,16 +274,20 @@ replay's (many calls to a gap), the whole stream in one call."""
 
 @needs_lane
 @pytest.mark.parametrize("batches", REPLAY_BATCHES)
-@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize(("seed", "faults"), [(0, 1.0), (1, 1.0), (2, 0.2), (3, 0.2)])
 def test_feed_many_gives_the_python_paths_messages_and_state(
-    seed: int, batches: tuple[int, ...]
+    seed: int, faults: float, batches: tuple[int, ...]
 ) -> None:
     """Drops, stale repeats, device errors, corrupt headers, frames split across reads: the
     lane takes what it can, held behind gaps or not, and ``feed_many`` publishes what the
-    Python path alone does, in the same calls, in the same order, counting alike."""
+    Python path alone does, in the same calls, in the same order, counting alike. (With the
+    faults at a fifth of their rates the lane's runs are long, and it takes most frames even
+    in large batches.)"""
     cfg = config()
-    p, _ = check(cfg, stream(cfg, seed), batches)
+    p, _ = check(cfg, stream(cfg, seed, faults=faults, reads=REPLAY_READS), batches)
     assert p.stats["stale"] > 0 and p.stats["filled"] > 0 and p.stats["held_frames"] > 0
+    if faults < 1:
+        assert p.stats["steady_lane_frames"] > p.stats["frames"] / 2
 
 
 def recut(chunks: list[tuple[float, bytes]], size: int) -> list[tuple[float, bytes]]:
@@ -357,3 +369,47 @@ def test_a_fills_window_leaves_out_the_frames_between_its_runs(
     whole, b = feed(cfg, chunks, False, (1000,))
     assert a == b
     assert_same(parts, whole, lane=False)
+
+
+@needs_lane
+def test_replay_across_a_port_reopen_with_the_lanes_frames_held(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A reopen marker in a capture (``ReplayRun.batches``: ``feed_many``, ``poll``, then
+    ``device_reset``) where frames the lane took wait behind a gap for its look-ahead: the
+    same replay with the lane as without."""
+    cfg = config()
+    chunks = stream(cfg, seed=8, n=600, faults=0.2, reads=REPLAY_READS)
+
+    def held_after(i: int) -> bool:
+        p = Pipeline(parse_config(cfg))
+        p.feed_many(chunks[: i + 1])
+        return bool(p._held) and not p.poll(chunks[i][0])
+
+    at = next(i for i in range(len(chunks) // 2, len(chunks)) if held_after(i))
+    path = tmp_path / "reopen.mcap"
+    with CaptureWriter(path, {"driver": "liberty"}) as w:
+        for i, (t, d) in enumerate(chunks):
+            w.write(t, d)
+            if i == at:
+                w.mark(t, "reopen /dev/ttyUSB0")
+    held: list[int] = []
+    reset = Pipeline.device_reset
+
+    def device_reset(self: Pipeline) -> None:
+        held.append(len(self._held))
+        reset(self)
+
+    monkeypatch.setattr(Pipeline, "device_reset", device_reset)
+
+    def replay() -> tuple[Pipeline, list[Message]]:
+        run = ReplayRun.open(str(path), parse_config(cfg))
+        out = [m for _, msgs in run.batches() for m in msgs]
+        return run.pipeline, out + run.finish()
+
+    p, a = replay()
+    monkeypatch.setenv(lane.ENV, "off")
+    q, b = replay()
+    assert a == b
+    assert_same(p, q)
+    assert held == [1, 0] and p.stats["device_resets"] == 1
