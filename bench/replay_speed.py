@@ -130,7 +130,8 @@ def main() -> int:
     t_pipe = time.process_time() - t
     print(
         f"pipeline.feed_many (in process, as replay feeds it): {t_pipe:.2f} s, {n_msg} messages,"
-        f" {n_rec / t_pipe / 1e6:.2f} M records/s; after the decoder: {t_pipe - t_dec:.2f} s"
+        f" {n_rec / t_pipe / 1e6:.2f} M records/s; after the decoder: {t_pipe - t_dec:.2f} s;"
+        f" {pipe.stats['steady_lane_frames']} frames by the steady lane"
     )
 
     pipe = Pipeline(config)
