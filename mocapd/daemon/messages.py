@@ -18,5 +18,5 @@ class Message(NamedTuple):
 
 def frames(first: int, payloads: list[bytes]) -> list[Message]:
     """Frame messages ``first, first + 1, ...`` of ``payloads``, made as tuples of their type:
-    a NamedTuple's own ``__new__`` is a Python call, a sixth of a replay's cost per frame."""
+    a NamedTuple's own ``__new__`` is a Python call, and a replay makes 864,000 an hour."""
     return [_new(Message, (s, "frame", p)) for s, p in enumerate(payloads, first)]
