@@ -54,6 +54,9 @@ typedef struct {
     const char *end;             /* '}]}' */
     Py_ssize_t end_len;
     PyObject *start;             /* bytes: a record's first bytes */
+    const char *start_bytes;
+    Py_ssize_t start_len;
+    int lent;                    /* a Stream reads the port: the loop thread must not feed */
     /* Learned with the headers: the record bytes the pattern does not allow every value of,
      * and the 256-bit set of the values it allows at each (FixedRecordFraming.allowed_bytes). */
     Py_ssize_t n_checked;
@@ -243,6 +246,8 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
     self->texts = texts;
     Py_INCREF(start);
     self->start = start;
+    self->start_bytes = PyBytes_AS_STRING(start);
+    self->start_len = PyBytes_GET_SIZE(start);
     for (int i = 0; i < 3; i++)
         if (text_at(texts, i, &self->head[i], &self->head_len[i]) < 0) return -1;
     for (int i = 0; i < 2; i++)
@@ -274,8 +279,8 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
             return -1;
         }
     }
-    self->out_cap = 64 + self->head_len[0] + self->head_len[1] + self->head_len[2] + entries +
-                    self->end_len + 48;
+    self->out_cap = MAX_FRAMES * (64 + self->head_len[0] + self->head_len[1] +
+                                  self->head_len[2] + entries + self->end_len + 48);
     self->out = PyMem_Malloc((size_t)self->out_cap);
     self->headers = PyMem_Malloc((size_t)(n_st * hsize));
     self->checked = PyMem_Malloc((size_t)size * sizeof(Py_ssize_t));
@@ -324,71 +329,85 @@ static PyObject *Lane_learn(Lane *self, PyObject *const *args, Py_ssize_t nargs)
     Py_RETURN_NONE;
 }
 
-/* feed(data, t, next_seq, last_fc, last_ts, ts_epoch, anchor_time, anchor_seq): ``data`` as
- * read, not yet decoded (the decoder holding nothing back)
- * -> (payloads, last_ts, ts_epoch, last_time) | False (a header differs from the learned
- * ones) | None (declined for another reason). last_ts -1: none. */
-static PyObject *Lane_feed(Lane *self, PyObject *const *args, Py_ssize_t nargs) {
-    if (nargs != 8) {
-        PyErr_SetString(PyExc_TypeError, "lane.feed takes 8 arguments");
-        return NULL;
+/* The payloads ``out`` holds, one bytes object each (``ends``: as lane_take leaves them). */
+static PyObject *payload_list(const char *out, const Py_ssize_t *ends, Py_ssize_t k) {
+    PyObject *payloads = PyList_New(k);
+    if (payloads == NULL) return NULL;
+    for (Py_ssize_t f = 0; f < k; f++) {
+        Py_ssize_t a = f ? ends[f - 1] : 0;
+        PyObject *b = PyBytes_FromStringAndSize(out + a, ends[f] - a);
+        if (b == NULL) {
+            Py_DECREF(payloads);
+            return NULL;
+        }
+        PyList_SET_ITEM(payloads, f, b);
     }
-    if (!PyBytes_Check(args[0])) {
-        PyErr_SetString(PyExc_TypeError, "lane.feed: data must be bytes");
-        return NULL;
-    }
-    const unsigned char *data = (const unsigned char *)PyBytes_AS_STRING(args[0]);
-    Py_ssize_t n = PyBytes_GET_SIZE(args[0]);
-    double t = PyFloat_AsDouble(args[1]);
-    long long next_seq = PyLong_AsLongLong(args[2]);
-    long long last_fc = PyLong_AsLongLong(args[3]);
-    long long last_ts = PyLong_AsLongLong(args[4]);
-    long long epoch = PyLong_AsLongLong(args[5]);
-    double anchor_time = PyFloat_AsDouble(args[6]);
-    long long anchor_seq = PyLong_AsLongLong(args[7]);
-    if (PyErr_Occurred()) return NULL;
+    return payloads;
+}
+
+/* The assembler's state that a steady read reads and moves on (FrameAssembler.next_seq,
+ * last_fc, last_ts, ts_epoch, anchor_time, anchor_seq; last_time is only written). */
+typedef struct {
+    long long next_seq, last_fc, last_ts, epoch, anchor_seq;
+    double anchor_time, last_time;
+} LaneState;
+
+enum { TAKE_HEADERS = -1, TAKE_DECLINED = 0 };
+
+/* The steady lane on one read: ``data`` as read, not yet decoded (the decoder holding nothing
+ * back). Returns the number of frames taken, after writing their payloads one after the other
+ * into ``out`` (``ends[f]``: where frame f's ends), their rows into the frame store and moving
+ * ``st`` on; or TAKE_HEADERS (a header differs from the learned ones) or TAKE_DECLINED (any
+ * other reason), having changed nothing. Touches no Python object, so the reader thread
+ * (Stream) runs it without the GIL. */
+static Py_ssize_t lane_take(Lane *self, const unsigned char *data, Py_ssize_t n, double t,
+                            LaneState *st, char *out, Py_ssize_t *ends) {
     const Py_ssize_t n_st = self->n_st, rec = self->size, width = self->width;
     const Py_ssize_t frame_bytes = n_st * rec;
-    if (n == 0 || n % frame_bytes) Py_RETURN_NONE;
+    if (n == 0 || n % frame_bytes) return TAKE_DECLINED;
     const Py_ssize_t k = n / frame_bytes;
-    if (k > MAX_FRAMES) Py_RETURN_NONE;
-    if (!self->has_headers) Py_RETURN_FALSE;
+    if (k > MAX_FRAMES) return TAKE_DECLINED;
+    if (!self->has_headers) return TAKE_HEADERS;
     const unsigned char *lost_open = self->arrays[A_LOST_OPEN].buf;
     for (Py_ssize_t s = 0; s < n_st; s++)
-        if (lost_open[s]) Py_RETURN_NONE;
+        if (lost_open[s]) return TAKE_DECLINED;
     for (Py_ssize_t r = 0; r < k * n_st; r++)
         if (memcmp(data + r * rec, self->headers + (r % n_st) * self->hsize,
-                   (size_t)self->hsize)) Py_RETURN_FALSE;
+                   (size_t)self->hsize)) return TAKE_HEADERS;
+    const long long next_seq = st->next_seq, last_ts = st->last_ts;
+    long long epoch = st->epoch;
     /* Counters: each frame one after the last (frames._steady_run). */
     for (Py_ssize_t f = 0; f < k; f++) {
-        uint64_t want = (uint64_t)(last_fc + f + 1) % WRAP;
+        uint64_t want = (uint64_t)(st->last_fc + f + 1) % WRAP;
         for (Py_ssize_t s = 0; s < n_st; s++)
             if (read_uint(data + (f * n_st + s) * rec + self->fc_off, self->fc_width) != want)
-                Py_RETURN_NONE;
+                return TAKE_DECLINED;
     }
     /* Times (frames._steady_times). */
     double time[MAX_FRAMES];
     long long prev = last_ts;
     if (last_ts < 0) {
-        if (self->ts_width) Py_RETURN_NONE;
+        if (self->ts_width) return TAKE_DECLINED;
         for (Py_ssize_t f = 0; f < k; f++) {
-            time[f] = ((double)f + (double)(next_seq - anchor_seq)) * self->period;
-            time[f] += anchor_time;
+            time[f] = ((double)f + (double)(next_seq - st->anchor_seq)) * self->period;
+            time[f] += st->anchor_time;
         }
     } else {
-        if (!self->ts_width) Py_RETURN_NONE;
+        if (!self->ts_width) return TAKE_DECLINED;
         double p_ms = self->period * 1000.0;
         for (Py_ssize_t f = 0; f < k; f++) {
             long long c = (long long)read_uint(data + f * n_st * rec + self->ts_off,
                                                self->ts_width);
             long long step = (c - prev) % (long long)WRAP;
             if (step < 0) step += (long long)WRAP;
-            if (nearbyint((double)step / p_ms) != 1.0) Py_RETURN_NONE;
+            if (nearbyint((double)step / p_ms) != 1.0) return TAKE_DECLINED;
             if (c < prev) epoch += (long long)WRAP;
             time[f] = (double)(epoch + c) / 1000.0;
             prev = c;
         }
     }
+    for (Py_ssize_t f = 0; f < k; f++)  /* printed in at most 24 characters */
+        if (!(fabs(time[f]) < 1e15)) return TAKE_DECLINED;
     /* Whole valid records that the decoder would emit as one run (FixedRecordFraming.run):
      * every record matches its pattern (the headers are the learned ones, which did; the
      * other bytes are in their allowed sets), and no record start shows inside the last. */
@@ -396,12 +415,11 @@ static PyObject *Lane_feed(Lane *self, PyObject *const *args, Py_ssize_t nargs) 
         const unsigned char *p = data + r * rec;
         for (Py_ssize_t c = 0; c < self->n_checked; c++) {
             Py_ssize_t i = self->checked[c];
-            if (!(self->allowed[32 * i + (p[i] >> 3)] & (1 << (p[i] & 7)))) Py_RETURN_NONE;
+            if (!(self->allowed[32 * i + (p[i] >> 3)] & (1 << (p[i] & 7)))) return TAKE_DECLINED;
         }
     }
-    const char *start = PyBytes_AS_STRING(self->start);
-    Py_ssize_t start_len = PyBytes_GET_SIZE(self->start);
-    if (memmem(data + n - rec + 1, (size_t)(rec - 1), start, (size_t)start_len)) Py_RETURN_NONE;
+    if (memmem(data + n - rec + 1, (size_t)(rec - 1), self->start_bytes, (size_t)self->start_len))
+        return TAKE_DECLINED;
     double *last_raw = self->arrays[A_LAST_RAW].buf;
     /* Values: the floats as sent; stale repeats decline (the Python path marks them). */
     double vals[MAX_FRAMES][MAX_STATIONS][MAX_WIDTH];
@@ -418,24 +436,18 @@ static PyObject *Lane_feed(Lane *self, PyObject *const *args, Py_ssize_t nargs) 
                 for (Py_ssize_t i = 0; i < width && same; i++)
                     same = same_bits(v[i], f ? vals[f - 1][s][i]
                                              : last_raw[s * 10 + self->raw_col[i]]);
-                if (same) Py_RETURN_NONE;
+                if (same) return TAKE_DECLINED;
             }
         }
     /* Entries as published (frames._Fields.convert), then the payloads. */
     double num[MAX_FRAMES][MAX_STATIONS][10];
-    PyObject *payloads = PyList_New(k);
-    if (payloads == NULL) return NULL;
+    char *w = out;
     for (Py_ssize_t f = 0; f < k; f++) {
-        char *w = self->out;
         put(&w, self->head[0], self->head_len[0]);
         put_uint(&w, (unsigned long long)(next_seq + f));
         put(&w, self->head[1], self->head_len[1]);
-        char *tt = PyOS_double_to_string(time[f], 'f', 6, 0, NULL);
-        if (tt == NULL) goto fail;
-        size_t tl = strlen(tt);
-        memcpy(w, tt, tl);
-        w += tl;
-        PyMem_Free(tt);
+        /* As Python's '%.6f' (both correctly rounded); the C locale's decimal point. */
+        w += snprintf(w, 48, "%.6f", time[f]);
         put(&w, self->head[2], self->head_len[2]);
         for (Py_ssize_t s = 0; s < n_st; s++) {
             double *v = vals[f][s], *e = num[f][s];
@@ -447,10 +459,8 @@ static PyObject *Lane_feed(Lane *self, PyObject *const *args, Py_ssize_t nargs) 
                 euler_to_quat(e + 3, e + 6);
             put(&w, self->prefix[s], self->prefix_len[s]);
             for (int c = 0; c < 10; c++) {
-                if (!put_number(&w, e[c], self->mul[c], self->up[c], self->decimals[c])) {
-                    Py_DECREF(payloads);
-                    Py_RETURN_NONE;
-                }
+                if (!put_number(&w, e[c], self->mul[c], self->up[c], self->decimals[c]))
+                    return TAKE_DECLINED;
                 if (c == 2 || c == 5)
                     put(&w, self->label[c == 5], self->label_len[c == 5]);
                 else
@@ -458,9 +468,7 @@ static PyObject *Lane_feed(Lane *self, PyObject *const *args, Py_ssize_t nargs) 
             }
         }
         put(&w, self->end, self->end_len);
-        PyObject *b = PyBytes_FromStringAndSize(self->out, w - self->out);
-        if (b == NULL) goto fail;
-        PyList_SET_ITEM(payloads, f, b);
+        ends[f] = w - out;
     }
     /* Accepted: into the frame store's rows (FrameStore.append), and the last raw values. */
     int64_t *seq = self->arrays[A_SEQ].buf;
@@ -489,10 +497,48 @@ static PyObject *Lane_feed(Lane *self, PyObject *const *args, Py_ssize_t nargs) 
     for (Py_ssize_t s = 0; s < n_st; s++)
         for (Py_ssize_t i = 0; i < width; i++)
             last_raw[s * 10 + self->raw_col[i]] = vals[k - 1][s][i];
-    return Py_BuildValue("NLLd", payloads, last_ts < 0 ? -1LL : prev, epoch, time[k - 1]);
-fail:
-    Py_DECREF(payloads);
-    return NULL;
+    /* FrameAssembler.steady_advance, for the next read's checks. */
+    st->next_seq += k;
+    st->last_fc = (long long)((uint64_t)(st->last_fc + k) % WRAP);
+    st->last_ts = last_ts < 0 ? -1 : prev;
+    st->epoch = epoch;
+    st->last_time = time[k - 1];
+    return k;
+}
+
+/* feed(data, t, next_seq, last_fc, last_ts, ts_epoch, anchor_time, anchor_seq)
+ * -> (payloads, last_ts, ts_epoch, last_time) | False (a header differs from the learned
+ * ones) | None (declined for another reason). last_ts -1: none. */
+static PyObject *Lane_feed(Lane *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 8) {
+        PyErr_SetString(PyExc_TypeError, "lane.feed takes 8 arguments");
+        return NULL;
+    }
+    if (!PyBytes_Check(args[0])) {
+        PyErr_SetString(PyExc_TypeError, "lane.feed: data must be bytes");
+        return NULL;
+    }
+    if (self->lent) {
+        PyErr_SetString(PyExc_RuntimeError, "lane.feed while the reader thread streams");
+        return NULL;
+    }
+    LaneState st;
+    double t = PyFloat_AsDouble(args[1]);
+    st.next_seq = PyLong_AsLongLong(args[2]);
+    st.last_fc = PyLong_AsLongLong(args[3]);
+    st.last_ts = PyLong_AsLongLong(args[4]);
+    st.epoch = PyLong_AsLongLong(args[5]);
+    st.anchor_time = PyFloat_AsDouble(args[6]);
+    st.anchor_seq = PyLong_AsLongLong(args[7]);
+    if (PyErr_Occurred()) return NULL;
+    Py_ssize_t ends[MAX_FRAMES];
+    Py_ssize_t k = lane_take(self, (const unsigned char *)PyBytes_AS_STRING(args[0]),
+                             PyBytes_GET_SIZE(args[0]), t, &st, self->out, ends);
+    if (k == TAKE_HEADERS) Py_RETURN_FALSE;
+    if (k == TAKE_DECLINED) Py_RETURN_NONE;
+    PyObject *payloads = payload_list(self->out, ends, k);
+    if (payloads == NULL) return NULL;
+    return Py_BuildValue("NLLd", payloads, st.last_ts, st.epoch, st.last_time);
 }
 
 static PyMethodDef Lane_methods[] = {
@@ -517,18 +563,412 @@ static PyTypeObject LaneType = {
     .tp_methods = Lane_methods,
 };
 
+/* ---- The reader thread ------------------------------------------------------------------
+ *
+ * See mocapd/daemon/stream.py. While the loop thread has lent it the port and the MQTT socket
+ * (grant), the thread waits for the port, reads it, runs lane_take on the read and writes the
+ * frames' PUBLISH packets into the socket: no event loop, no Python, no GIL for a steady
+ * frame. Anything else parks it (park_*), with what the loop thread must finish: a read the
+ * lane declined, packets the socket did not take whole, a read error. The loop thread then
+ * takes the results (settle) and the port back. It also parks at every heartbeat, so that the
+ * Python side's counters, silence check and MQTT keep-alive are never older than that.
+ */
+
+#include <errno.h>
+#include <fcntl.h>
+#include <poll.h>
+#include <pthread.h>
+#include <sys/eventfd.h>
+#include <sys/socket.h>
+#include <time.h>
+#include <unistd.h>
+
+#define READ_MAX 65536
+#define MAX_LATENCIES 8192
+
+enum { PARK_NONE, PARK_PAUSED, PARK_HEARTBEAT, PARK_DECLINED, PARK_UNSENT, PARK_READ_ERROR,
+       PARK_EOF, PARK_POLL_ERROR };
+
+typedef struct {
+    PyObject_HEAD
+    Lane *lane;
+    int port_fd, ctl_fd, wake_fd; /* ctl: the loop asks to park; wake: the thread parked */
+    pthread_t thread;
+    int started;
+    pthread_mutex_t mu;
+    pthread_cond_t cv;
+    int granted, parked, quit;    /* under mu */
+    /* The grant (set by the loop thread, then only the reader's until it parks). */
+    int sock_fd;                  /* a dup of the MQTT socket: ours until settle closes it */
+    char topic_head[65600];
+    Py_ssize_t topic_head_len;
+    int notify_fd;
+    double watchdog_s, next_ping, heartbeat_s, granted_at;
+    LaneState st;
+    /* Results since the grant. */
+    long long frames, sent;
+    unsigned long long bytes_read;
+    double last_read;
+    double latencies[MAX_LATENCIES];
+    Py_ssize_t n_latencies;
+    int reason, error;
+    unsigned char *buf;           /* the read */
+    Py_ssize_t buf_len;
+    double buf_t;
+    char *texts, *packets;        /* payloads, then PUBLISH packets of one read */
+    Py_ssize_t ends[MAX_FRAMES], k_unsent, packets_len, packets_done;
+} Stream;
+
+static double monotonic_s(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts); /* time.monotonic() */
+    return (double)ts.tv_sec + (double)ts.tv_nsec * 1e-9;
+}
+
+/* The PUBLISH packets of the payloads in self->texts: fixed header, topic head, payload. */
+static Py_ssize_t build_packets(Stream *self, Py_ssize_t k) {
+    char *w = self->packets;
+    for (Py_ssize_t f = 0; f < k; f++) {
+        Py_ssize_t a = f ? self->ends[f - 1] : 0, len = self->ends[f] - a;
+        size_t remaining = (size_t)(self->topic_head_len + len);
+        *w++ = 0x30; /* PUBLISH, QoS 0 (mqtt_sink._PUBLISH_QOS0) */
+        do {
+            unsigned char b = remaining & 0x7F;
+            remaining >>= 7;
+            *w++ = (char)(remaining ? b | 0x80 : b);
+        } while (remaining);
+        put(&w, self->topic_head, self->topic_head_len);
+        put(&w, self->texts + a, len);
+    }
+    return w - self->packets;
+}
+
+static void ping_watchdog(Stream *self, double now) {
+    if (self->notify_fd >= 0 && self->watchdog_s > 0 && now >= self->next_ping) {
+        self->next_ping = now + self->watchdog_s;
+        (void)send(self->notify_fd, "WATCHDOG=1", 10, MSG_DONTWAIT | MSG_NOSIGNAL);
+    }
+}
+
+/* One grant: stream until something parks it; returns the reason. */
+static int stream_granted(Stream *self) {
+    Lane *lane = self->lane;
+    for (;;) {
+        double now = monotonic_s();
+        double left = self->granted_at + self->heartbeat_s - now;
+        if (left <= 0) return PARK_HEARTBEAT;
+        struct pollfd p[2] = {{self->port_fd, POLLIN, 0}, {self->ctl_fd, POLLIN, 0}};
+        int r = poll(p, 2, (int)(left * 1000.0) + 1);
+        if (r < 0) {
+            if (errno == EINTR) continue;
+            self->error = errno;
+            return PARK_POLL_ERROR;
+        }
+        if (p[1].revents) return PARK_PAUSED;
+        if (r == 0 || !p[0].revents) continue;
+        ssize_t n = read(self->port_fd, self->buf, READ_MAX);
+        if (n < 0) {
+            if (errno == EAGAIN || errno == EINTR) continue;
+            self->error = errno;
+            return PARK_READ_ERROR;
+        }
+        if (n == 0) return PARK_EOF;
+        double t = monotonic_s();
+        self->bytes_read += (unsigned long long)n;
+        self->last_read = t;
+        ping_watchdog(self, t);
+        Py_ssize_t k = lane_take(lane, self->buf, n, t, &self->st, self->texts, self->ends);
+        if (k <= 0) {
+            self->buf_len = n;
+            self->buf_t = t;
+            return PARK_DECLINED;
+        }
+        self->frames += k;
+        Py_ssize_t len = build_packets(self, k);
+        ssize_t w = send(self->sock_fd, self->packets, (size_t)len, MSG_DONTWAIT | MSG_NOSIGNAL);
+        if (w != len) {
+            self->packets_len = len;
+            self->packets_done = w < 0 ? 0 : w;
+            self->k_unsent = k;
+            self->buf_t = t;
+            self->error = w < 0 ? errno : 0;
+            return PARK_UNSENT;
+        }
+        self->sent += k;
+        if (self->n_latencies < MAX_LATENCIES)
+            self->latencies[self->n_latencies++] = monotonic_s() - t;
+    }
+}
+
+static void *stream_main(void *arg) {
+    Stream *self = arg;
+    pthread_mutex_lock(&self->mu);
+    for (;;) {
+        while (!self->granted && !self->quit) pthread_cond_wait(&self->cv, &self->mu);
+        if (self->quit) break;
+        pthread_mutex_unlock(&self->mu);
+        int reason = stream_granted(self);
+        pthread_mutex_lock(&self->mu);
+        self->reason = reason;
+        self->granted = 0;
+        self->parked = 1;
+        pthread_cond_broadcast(&self->cv);
+        uint64_t one = 1;
+        (void)!write(self->wake_fd, &one, sizeof one);
+    }
+    pthread_mutex_unlock(&self->mu);
+    return NULL;
+}
+
+static void Stream_dealloc(Stream *self) {
+    if (self->started) {
+        pthread_mutex_lock(&self->mu);
+        self->quit = 1;
+        pthread_cond_broadcast(&self->cv);
+        pthread_mutex_unlock(&self->mu);
+        uint64_t one = 1;
+        (void)!write(self->ctl_fd, &one, sizeof one);
+        Py_BEGIN_ALLOW_THREADS
+        pthread_join(self->thread, NULL);
+        Py_END_ALLOW_THREADS
+        pthread_mutex_destroy(&self->mu);
+        pthread_cond_destroy(&self->cv);
+    }
+    if (self->sock_fd >= 0) close(self->sock_fd);
+    if (self->ctl_fd >= 0) close(self->ctl_fd);
+    if (self->wake_fd >= 0) close(self->wake_fd);
+    if (self->lane != NULL) self->lane->lent = 0;
+    Py_XDECREF(self->lane);
+    PyMem_RawFree(self->buf);
+    PyMem_RawFree(self->texts);
+    PyMem_RawFree(self->packets);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static PyObject *Stream_new(PyTypeObject *type, PyObject *args, PyObject *kw) {
+    (void)args;
+    (void)kw;
+    Stream *self = (Stream *)type->tp_alloc(type, 0);
+    if (self == NULL) return NULL;
+    self->port_fd = self->ctl_fd = self->wake_fd = self->sock_fd = self->notify_fd = -1;
+    return (PyObject *)self;
+}
+
+/* Stream(lane): the reader thread of one lane, started here, idle until a grant. */
+static int Stream_init(Stream *self, PyObject *args, PyObject *kw) {
+    static char *names[] = {"lane", NULL};
+    PyObject *lane;
+    if (self->started) {
+        PyErr_SetString(PyExc_RuntimeError, "Stream is already initialised");
+        return -1;
+    }
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "O!", names, &LaneType, &lane)) return -1;
+    Py_INCREF(lane);
+    self->lane = (Lane *)lane;
+    self->ctl_fd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
+    self->wake_fd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
+    self->buf = PyMem_RawMalloc(READ_MAX);
+    self->texts = PyMem_RawMalloc((size_t)self->lane->out_cap);
+    self->packets =
+        PyMem_RawMalloc((size_t)self->lane->out_cap + MAX_FRAMES * (5 + sizeof self->topic_head));
+    if (self->ctl_fd < 0 || self->wake_fd < 0) {
+        PyErr_SetFromErrno(PyExc_OSError);
+        return -1;
+    }
+    if (self->buf == NULL || self->texts == NULL || self->packets == NULL) {
+        PyErr_NoMemory();
+        return -1;
+    }
+    pthread_mutex_init(&self->mu, NULL);
+    pthread_cond_init(&self->cv, NULL);
+    if (pthread_create(&self->thread, NULL, stream_main, self) != 0) {
+        PyErr_SetString(PyExc_OSError, "cannot start the reader thread");
+        return -1;
+    }
+    self->started = 1;
+    return 0;
+}
+
+/* grant(port_fd, sock_fd, topic_head, next_seq, last_fc, last_ts, ts_epoch, anchor_time,
+ * anchor_seq, notify_fd, watchdog_s, next_ping, heartbeat_s): lend the port and the socket. */
+static PyObject *Stream_grant(Stream *self, PyObject *args) {
+    int port_fd, sock_fd, notify_fd;
+    Py_buffer head;
+    LaneState st = {0};
+    double watchdog_s, next_ping, heartbeat_s;
+    if (!PyArg_ParseTuple(args, "iiy*LLLLdLiddd", &port_fd, &sock_fd, &head, &st.next_seq,
+                          &st.last_fc, &st.last_ts, &st.epoch, &st.anchor_time, &st.anchor_seq,
+                          &notify_fd, &watchdog_s, &next_ping, &heartbeat_s))
+        return NULL;
+    if (head.len > (Py_ssize_t)sizeof self->topic_head) {
+        PyBuffer_Release(&head);
+        PyErr_SetString(PyExc_ValueError, "topic too long");
+        return NULL;
+    }
+    pthread_mutex_lock(&self->mu);
+    int busy = self->granted || self->lane->lent;
+    pthread_mutex_unlock(&self->mu);
+    if (busy) {
+        PyBuffer_Release(&head);
+        PyErr_SetString(PyExc_RuntimeError, "the reader thread holds a grant already");
+        return NULL;
+    }
+    int dup_fd = fcntl(sock_fd, F_DUPFD_CLOEXEC, 3);
+    if (dup_fd < 0) {
+        PyBuffer_Release(&head);
+        return PyErr_SetFromErrno(PyExc_OSError);
+    }
+    memcpy(self->topic_head, head.buf, (size_t)head.len);
+    self->topic_head_len = head.len;
+    PyBuffer_Release(&head);
+    self->sock_fd = dup_fd;
+    self->port_fd = port_fd;
+    self->notify_fd = notify_fd;
+    self->watchdog_s = watchdog_s;
+    self->next_ping = next_ping;
+    self->heartbeat_s = heartbeat_s;
+    self->st = st;
+    self->frames = self->sent = 0;
+    self->bytes_read = 0;
+    self->last_read = 0;
+    self->n_latencies = 0;
+    self->reason = PARK_NONE;
+    self->error = 0;
+    self->buf_len = self->k_unsent = 0;
+    self->granted_at = monotonic_s();
+    self->lane->lent = 1;
+    pthread_mutex_lock(&self->mu);
+    self->parked = 0;
+    self->granted = 1;
+    pthread_cond_broadcast(&self->cv);
+    pthread_mutex_unlock(&self->mu);
+    Py_RETURN_NONE;
+}
+
+/* pause(): park the thread now (it finishes the read in hand); returns when it has. */
+static PyObject *Stream_pause(Stream *self, PyObject *unused) {
+    (void)unused;
+    if (!self->lane->lent) Py_RETURN_NONE;
+    uint64_t one = 1;
+    (void)!write(self->ctl_fd, &one, sizeof one);
+    Py_BEGIN_ALLOW_THREADS
+    pthread_mutex_lock(&self->mu);
+    while (!self->parked) pthread_cond_wait(&self->cv, &self->mu);
+    pthread_mutex_unlock(&self->mu);
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}
+
+/* settle() -> None (not parked) | (reason, error, frames, sent, bytes_read, last_read,
+ * latencies, next_ping, (next_seq, last_fc, last_ts, ts_epoch, last_time), declined,
+ * unsent): the grant's results, once parked; the port and the socket are the loop's again.
+ * declined: (data, t) | None; unsent: (packets, written, payloads, t) | None. */
+static PyObject *Stream_settle(Stream *self, PyObject *unused) {
+    (void)unused;
+    pthread_mutex_lock(&self->mu);
+    int parked = self->parked;
+    pthread_mutex_unlock(&self->mu);
+    if (!self->lane->lent || !parked) Py_RETURN_NONE;
+    uint64_t drained;
+    (void)!read(self->ctl_fd, &drained, sizeof drained);
+    close(self->sock_fd);
+    self->sock_fd = -1;
+    self->lane->lent = 0;
+    PyObject *lat = PyList_New(self->n_latencies);
+    if (lat == NULL) return NULL;
+    for (Py_ssize_t i = 0; i < self->n_latencies; i++) {
+        PyObject *x = PyFloat_FromDouble(self->latencies[i]);
+        if (x == NULL) {
+            Py_DECREF(lat);
+            return NULL;
+        }
+        PyList_SET_ITEM(lat, i, x);
+    }
+    PyObject *declined = Py_None, *unsent = Py_None;
+    Py_INCREF(Py_None);
+    Py_INCREF(Py_None);
+    if (self->reason == PARK_DECLINED) {
+        Py_DECREF(declined);
+        declined = Py_BuildValue("(y#d)", (const char *)self->buf, self->buf_len, self->buf_t);
+    } else if (self->reason == PARK_UNSENT) {
+        Py_DECREF(unsent);
+        PyObject *payloads = payload_list(self->texts, self->ends, self->k_unsent);
+        unsent = payloads == NULL ? NULL
+                                  : Py_BuildValue("(y#nNd)", self->packets, self->packets_len,
+                                                  self->packets_done, payloads, self->buf_t);
+    }
+    if (declined == NULL || unsent == NULL) {
+        Py_DECREF(lat);
+        Py_XDECREF(declined);
+        Py_XDECREF(unsent);
+        return NULL;
+    }
+    const LaneState *st = &self->st;
+    return Py_BuildValue("(iiLLKdNd(LLLLd)NN)", self->reason, self->error, self->frames,
+                         self->sent, self->bytes_read, self->last_read, lat,
+                         self->next_ping, st->next_seq, st->last_fc, st->last_ts, st->epoch,
+                         st->last_time, declined, unsent);
+}
+
+static PyObject *Stream_wake_fd(Stream *self, void *closure) {
+    (void)closure;
+    return PyLong_FromLong(self->wake_fd);
+}
+
+static PyObject *Stream_lent(Stream *self, void *closure) {
+    (void)closure;
+    return PyBool_FromLong(self->lane->lent);
+}
+
+static PyMethodDef Stream_methods[] = {
+    {"grant", (PyCFunction)Stream_grant, METH_VARARGS,
+     "grant(port_fd, sock_fd, topic_head, next_seq, last_fc, last_ts, ts_epoch, anchor_time, "
+     "anchor_seq, notify_fd, watchdog_s, next_ping, heartbeat_s): lend the port and the "
+     "socket to the reader thread."},
+    {"pause", (PyCFunction)Stream_pause, METH_NOARGS,
+     "Park the reader thread; returns once it has."},
+    {"settle", (PyCFunction)Stream_settle, METH_NOARGS,
+     "The results of the grant once the thread parked (None before), and the port back."},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyGetSetDef Stream_getset[] = {
+    {"wake_fd", (getter)Stream_wake_fd, NULL, "eventfd the thread writes when it parks", NULL},
+    {"lent", (getter)Stream_lent, NULL, "a grant is not yet settled", NULL},
+    {NULL, NULL, NULL, NULL, NULL},
+};
+
+static PyTypeObject StreamType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "mocapd.daemon._lane.Stream",
+    .tp_basicsize = sizeof(Stream),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "The reader thread of one lane (see mocapd/daemon/stream.py).",
+    .tp_new = Stream_new,
+    .tp_init = (initproc)Stream_init,
+    .tp_dealloc = (destructor)Stream_dealloc,
+    .tp_methods = Stream_methods,
+    .tp_getset = Stream_getset,
+};
+
 static struct PyModuleDef lane_module = {
     PyModuleDef_HEAD_INIT, "mocapd.daemon._lane",
     "The daemon's steady state in C (see mocapd/daemon/lane.py).", -1, NULL, NULL, NULL, NULL, NULL,
 };
 
 PyMODINIT_FUNC PyInit__lane(void) {
-    if (PyType_Ready(&LaneType) < 0) return NULL;
+    if (PyType_Ready(&LaneType) < 0 || PyType_Ready(&StreamType) < 0) return NULL;
     PyObject *m = PyModule_Create(&lane_module);
     if (m == NULL) return NULL;
     Py_INCREF(&LaneType);
     if (PyModule_AddObject(m, "Lane", (PyObject *)&LaneType) < 0) {
         Py_DECREF(&LaneType);
+        Py_DECREF(m);
+        return NULL;
+    }
+    Py_INCREF(&StreamType);
+    if (PyModule_AddObject(m, "Stream", (PyObject *)&StreamType) < 0) {
+        Py_DECREF(&StreamType);
         Py_DECREF(m);
         return NULL;
     }

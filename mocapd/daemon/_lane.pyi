@@ -38,3 +38,46 @@ class Lane:
         anchor_seq: int,
         /,
     ) -> tuple[list[bytes], int, int, float] | bool | None: ...
+
+class Stream:
+    def __init__(self, lane: Lane) -> None: ...
+    @property
+    def wake_fd(self) -> int: ...
+    @property
+    def lent(self) -> bool: ...
+    def grant(
+        self,
+        port_fd: int,
+        sock_fd: int,
+        topic_head: bytes,
+        next_seq: int,
+        last_fc: int,
+        last_ts: int,
+        ts_epoch: int,
+        anchor_time: float,
+        anchor_seq: int,
+        notify_fd: int,
+        watchdog_s: float,
+        next_ping: float,
+        heartbeat_s: float,
+        /,
+    ) -> None: ...
+    def pause(self) -> None: ...
+    def settle(
+        self,
+    ) -> (
+        tuple[
+            int,
+            int,
+            int,
+            int,
+            int,
+            float,
+            list[float],
+            float,
+            tuple[int, int, int, int, float],
+            tuple[bytes, float] | None,
+            tuple[bytes, int, list[bytes], float] | None,
+        ]
+        | None
+    ): ...

@@ -41,6 +41,10 @@ try:
 except ImportError:  # not built (no C compiler at install): the Python path does it all
     Lane = None  # type: ignore[assignment,misc]
 
+LaneState = tuple[int, int, int, int, float, int]
+"""What the C half reads of the assembler: next seq, last frame counter, last timestamp (-1:
+none), timestamp epoch, anchor time, anchor seq."""
+
 _new = tuple.__new__
 """Messages made as tuples of their type: a NamedTuple's own ``__new__`` is a Python call."""
 
@@ -67,7 +71,8 @@ class SteadyLane:
         policy: GapPolicy,
         counts: dict[str, int],
     ) -> None:
-        self._c = c
+        self.c = c
+        """The C half (the reader thread, ``stream.py``, runs it too)."""
         self._framing = framing
         self._allowed: bytes | None = None
         """:meth:`FixedRecordFraming.allowed_bytes`, probed at the first :meth:`learn`."""
@@ -135,12 +140,10 @@ class SteadyLane:
         )  # fmt: skip
         return cls(c, framing, assembler, store, policy, counts)
 
-    def feed(self, data: bytes, t: float) -> list[Message] | None:
-        """The messages of ``data``, read at ``t`` with nothing held back by the decoder, if
-        the lane takes it (its frames are then stored, numbered and counted); ``None``: the
-        read is the Python path's.
-
-        This runs for nearly every read of a live port, so it is kept flat."""
+    def ready(self) -> LaneState | None:
+        """The assembler's state as the C half reads it, if the lane may take the next read:
+        no frame partly assembled, numbering started, and nothing held (the store's newest
+        frame published). ``None``: the next read is the Python path's."""
         asm, store = self._asm, self._store
         seq = asm.next_seq
         if (
@@ -152,9 +155,7 @@ class SteadyLane:
         ):
             return None
         last_ts = asm.last_ts
-        got = self._c.feed(
-            data,
-            t,
+        return (
             seq,
             asm.last_fc,
             -1 if last_ts is None else last_ts,
@@ -162,21 +163,40 @@ class SteadyLane:
             asm.anchor_time,
             asm.anchor_seq,
         )
+
+    def feed(self, data: bytes, t: float) -> list[Message] | None:
+        """The messages of ``data``, read at ``t`` with nothing held back by the decoder, if
+        the lane takes it (its frames are then stored, numbered and counted); ``None``: the
+        read is the Python path's.
+
+        This runs for nearly every read of a live port, so it is kept flat."""
+        state = self.ready()
+        if state is None:
+            return None
+        got = self.c.feed(data, t, *state)
         if not got:
             self.learning = got is False
             return None
         assert not isinstance(got, bool)
         payloads, last_ts, ts_epoch, last_time = got
+        seq = state[0]
         k = len(payloads)
+        self.advance(k, last_ts, ts_epoch, last_time)
+        if k == 1:
+            return [_new(Message, (seq, "frame", payloads[0]))]
+        return [_new(Message, (seq + i, "frame", p)) for i, p in enumerate(payloads)]
+
+    def advance(self, k: int, last_ts: int, ts_epoch: int, last_time: float) -> None:
+        """Number, store and count ``k`` frames the C half took (here or in the reader thread,
+        ``stream.py``), with the timestamp state it left (``last_ts`` -1: none)."""
+        asm = self._asm
         asm.steady_advance(k, None if last_ts < 0 else last_ts, ts_epoch, last_time)
-        store.end = self._policy.sent = seq + k
+        assert asm.next_seq is not None
+        self._store.end = self._policy.sent = asm.next_seq
         counts = self._counts
         counts["frames_out"] += k
         counts["messages"] += k
         counts["steady_lane_frames"] += k
-        if k == 1:
-            return [_new(Message, (seq, "frame", payloads[0]))]
-        return [_new(Message, (seq + i, "frame", p)) for i, p in enumerate(payloads)]
 
     def learn(self, run: RecordRun) -> None:
         """Learn the header bytes from ``run`` (the decoded read the lane last declined for
@@ -191,4 +211,4 @@ class SteadyLane:
         if (a.station[:n_st] == self._asm.pattern[:n_st]).all() and not a.error[:n_st].any():
             if self._allowed is None:
                 self._allowed = self._framing.allowed_bytes(run.data[: self._framing.layout.size])
-            self._c.learn(run.data, self._allowed)
+            self.c.learn(run.data, self._allowed)

@@ -173,16 +173,76 @@ class MqttSink:
                 taken = fast.write(payloads)
             else:
                 taken = _write_qos0(direct, self.frames_topic, payloads)
-            self.sent += taken
-            if t_received is not None and len(self._latencies) < _MAX_LATENCIES:
-                self._latencies.extend([time.monotonic() - t_received] * taken)
-            if taken == len(payloads):
-                return
-            # The connection is gone: the rest wait in the queue, and the writer's next
-            # publish raises, which starts the reconnect loop.
-            self._detach()
-            payloads = payloads[taken:]
+            payloads = self._written(payloads, taken, t_received)
         for payload in payloads:
+            self._queue.put(_Outgoing(payload, t_received))
+
+    def _written(
+        self, payloads: Sequence[bytes], taken: int, t_received: float | None
+    ) -> Sequence[bytes]:
+        """The direct path took the first ``taken`` of ``payloads``: count them; the rest
+        (the connection is gone: they wait in the queue, and the writer's next publish raises,
+        which starts the reconnect loop)."""
+        self.sent += taken
+        if t_received is not None and len(self._latencies) < _MAX_LATENCIES:
+            self._latencies.extend([time.monotonic() - t_received] * taken)
+        if taken == len(payloads):
+            return ()
+        self._detach()
+        return payloads[taken:]
+
+    # -- the reader thread (stream.py) writes frames into the socket meanwhile ---------------
+
+    def lend_socket(self) -> tuple[int, bytes] | None:
+        """The socket's file descriptor and the PUBLISH head of the frames topic, if frames
+        may be written into it directly now, as :meth:`publish_frames` would (plain TCP,
+        QoS 0, nothing waiting, paho holding nothing to write); ``None`` otherwise.
+
+        While lent, nothing else writes the socket: the daemon takes it back (``stream.py``)
+        before it publishes anything else here, and paho writes unasked only its keep-alive
+        ping, which :meth:`settle_lent` sends early, before lending again, so that paho's own
+        check never comes to it while the socket is lent."""
+        fast = self._fast
+        if fast is None or self._sending or self._queue or fast.client._out_packet:
+            return None
+        if fast.client.socket() is not fast.sock:  # paho closed it: the next write tells
+            return None
+        return fast.sock.fileno(), fast.head
+
+    def settle_lent(self, sent: int, latencies: list[float]) -> None:
+        """The socket is back: ``sent`` frames went out through it, with these latencies.
+
+        paho learns that the connection was written to (it pings when it has neither written
+        nor received for the keep-alive period), and once half that period has passed with
+        nothing received it pings now, while the socket is its own: the broker's answer is
+        what proves the connection alive, and a missing answer is paho's to act on."""
+        self.sent += sent
+        room = _MAX_LATENCIES - len(self._latencies)
+        if room > 0:
+            self._latencies.extend(latencies[:room])
+        fast = self._fast
+        if fast is None:
+            return
+        c = fast.client
+        now = time.monotonic()  # paho's time_func
+        with c._msgtime_mutex:
+            if sent:
+                c._last_msg_out = now
+            quiet = now - c._last_bytes_received
+        if c.keepalive and quiet >= c.keepalive / 2 and c._ping_t == 0 and c.socket() is fast.sock:
+            c._send_pingreq()
+
+    def finish_lent(
+        self, packets: bytes, written: int, payloads: Sequence[bytes], t_received: float
+    ) -> None:
+        """The reader thread's last write went only ``written`` bytes into ``packets`` (the
+        PUBLISH packets of ``payloads``): paho writes the rest, as after a direct write."""
+        fast = self._fast
+        if fast is None:  # the connection is gone since (nothing went out of these)
+            rest: Sequence[bytes] = payloads
+        else:
+            rest = self._written(payloads, fast.hand_over(packets, written, payloads), t_received)
+        for payload in rest:
             self._queue.put(_Outgoing(payload, t_received))
 
     def publish_stats(self, payload: bytes) -> None:
@@ -473,6 +533,7 @@ class _DirectQos0:
     Not kept up to date: paho's ``_last_msg_out`` (when it last wrote), so paho sends a
     PINGREQ every keep-alive period, 30 s, even while frames flow. The broker needs none
     (frames keep the connection alive on its side); it answers them, which costs nothing.
+    (The reader thread's grants do keep it, see :meth:`MqttSink.settle_lent`.)
     """
 
     __slots__ = ("client", "deferred", "head", "sock")
@@ -508,9 +569,9 @@ class _DirectQos0:
             n = 0
         if n == len(data):
             return len(payloads)
-        return self._hand_over(data, n, payloads)
+        return self.hand_over(data, n, payloads)
 
-    def _hand_over(self, data: bytes, n: int, payloads: Sequence[bytes]) -> int:
+    def hand_over(self, data: bytes, n: int, payloads: Sequence[bytes]) -> int:
         """The socket took only ``n`` bytes of ``data``: paho writes the rest, before anything
         it is given later."""
         c = self.client

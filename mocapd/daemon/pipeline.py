@@ -26,7 +26,7 @@ from mocapd.daemon.gaps import (
     Release,
     store_capacity,
 )
-from mocapd.daemon.lane import SteadyLane
+from mocapd.daemon.lane import LaneState, SteadyLane
 from mocapd.daemon.messages import Message
 from mocapd.daemon.wire import Batch, Encoder
 from mocapd.drivers.base import Decoder, Event, Record, RecordRun
@@ -210,6 +210,19 @@ class Pipeline:
         a.reset()
         self._reset_pending = True
         self._out["device_resets"] += 1
+
+    @property
+    def steady_lane(self) -> SteadyLane | None:
+        """The steady lane, where this pipeline has one (hold mode, the extension built)."""
+        return self._lane
+
+    def lane_state(self) -> LaneState | None:
+        """The steady lane's reading of the assembler if the next read may be the lane's (what
+        :meth:`feed` checks, and the reader thread's grant needs); ``None``: it may not."""
+        lane = self._lane
+        if lane is None or self._reset_pending or self.decoder.pending:
+            return None
+        return lane.ready()
 
     def published(self) -> tuple[int, int]:
         """Frames and corrections published so far."""

@@ -38,7 +38,9 @@ class Notifier:
         self._warned = False
         self.watchdog_interval_s = _watchdog_interval(env)
         """Seconds between ``WATCHDOG=1`` pings (half of ``$WATCHDOG_USEC``), or ``None``."""
-        self._next_ping = 0.0
+        self.next_ping = 0.0
+        """When :meth:`watchdog` pings next (the reader thread pings in its place meanwhile)."""
+        self._watchdog_sock: socket.socket | None = None
 
     @property
     def enabled(self) -> bool:
@@ -81,15 +83,37 @@ class Notifier:
         if interval is None:
             return
         t = time.monotonic() if now is None else now
-        if t >= self._next_ping:
-            self._next_ping = t + interval
+        if t >= self.next_ping:
+            self.next_ping = t + interval
             self.send("WATCHDOG=1")
+
+    def watchdog_fd(self) -> int:
+        """A socket connected to the service manager, for the reader thread's ``WATCHDOG=1``
+        pings (``stream.py``); -1 when there is no watchdog (or the socket cannot connect,
+        logged once)."""
+        if self.watchdog_interval_s is None or self._address is None:
+            return -1
+        if self._watchdog_sock is None:
+            sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+            try:
+                sock.connect(self._address)
+            except OSError as exc:
+                sock.close()
+                if not self._warned:
+                    log.warning("cannot notify systemd at %s: %s", self._address.lstrip("\0"), exc)
+                    self._warned = True
+                return -1
+            self._watchdog_sock = sock
+        return self._watchdog_sock.fileno()
 
     def close(self) -> None:
         """Close the socket (the next send reopens it)."""
         if self._sock is not None:
             self._sock.close()
             self._sock = None
+        if self._watchdog_sock is not None:
+            self._watchdog_sock.close()
+            self._watchdog_sock = None
 
 
 def _watchdog_interval(env: Mapping[str, str]) -> float | None:

@@ -83,6 +83,8 @@ class SerialLink:
         self.consumer: ChunkHandler | None = None
         self.bytes_read = 0
         self.last_read = time.monotonic()
+        self._reclaim: Callable[[], None] | None = None
+        """Set while the reader thread has the port (:meth:`lend`)."""
         self._loop.add_reader(self._fd, self._readable)
 
     def _readable(self) -> None:
@@ -91,21 +93,45 @@ class SerialLink:
         except BlockingIOError:
             return
         except OSError as exc:
-            self._lose(f"read failed: {exc.strerror or exc}")
+            self.lose(f"read failed: {exc.strerror or exc}")
             return
         if not data:
-            self._lose("end of file (device gone)")
+            self.lose("end of file (device gone)")
             return
-        t = time.monotonic()
+        self.deliver(data, time.monotonic())
+
+    def deliver(self, data: bytes, t: float) -> None:
+        """Bytes read from the port at ``t`` (here, or by the reader thread) to the consumer."""
         self.bytes_read += len(data)
         self.last_read = t
         if self.consumer is not None:
             self.consumer(data, t)
 
-    def _lose(self, reason: str) -> None:
+    def lose(self, reason: str) -> None:
+        """The port failed (read error, end of file): close it and say so."""
         if not self._closed:
             self.close()
             self._on_lost(reason)
+
+    @property
+    def fd(self) -> int:
+        return self._fd
+
+    def lend(self, reclaim: Callable[[], None]) -> None:
+        """The reader thread (``stream.py``) reads the port from now on, and ``reclaim`` takes
+        it back (:meth:`close` calls it first); the loop's reader is off meanwhile."""
+        self._reclaim = reclaim
+        self._loop.remove_reader(self._fd)
+
+    def take_back(self, bytes_read: int, last_read: float) -> None:
+        """The reader thread read ``bytes_read`` bytes, the last at ``last_read`` (0: none):
+        the loop reads the port again."""
+        self._reclaim = None
+        self.bytes_read += bytes_read
+        if last_read:
+            self.last_read = last_read
+        if not self._closed:
+            self._loop.add_reader(self._fd, self._readable)
 
     async def write(self, data: bytes) -> None:
         """Write all of ``data``; waits for the kernel buffer, never blocks the loop."""
@@ -132,6 +158,8 @@ class SerialLink:
             self._loop.remove_writer(self._fd)
 
     def close(self) -> None:
+        if self._reclaim is not None:
+            self._reclaim()
         if self._closed:
             return
         self._closed = True
@@ -361,6 +389,12 @@ class SerialInput:
             log.warning("%s: could not stop the device cleanly: %s", self.port.path, exc)
         link.close()
         self._on_state("stopped", "")
+
+    @property
+    def link(self) -> SerialLink | None:
+        """The open link while streaming (``None`` while reconnecting or stopped)."""
+        link = self._link
+        return link if link is not None and not link.closed else None
 
     def total_bytes(self) -> int:
         return self.bytes_read + (self._link.bytes_read if self._link is not None else 0)

@@ -21,13 +21,16 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
+from mocapd.daemon import stream
 from mocapd.daemon.config import DEFAULT_STATS_INTERVAL_S, Config, ConfigError
 from mocapd.daemon.eventloop import call_at_monotonic
 from mocapd.daemon.messages import Message
+from mocapd.daemon.mqtt_sink import MqttSink
 from mocapd.daemon.pipeline import Pipeline
 from mocapd.daemon.sdnotify import Notifier
 from mocapd.daemon.serial_input import DeviceState, PortSettings, SerialError, SerialInput
 from mocapd.daemon.sinks import Sink
+from mocapd.daemon.stream import ReaderThread
 from mocapd.drivers.base import SetupStep
 from mocapd.drivers.registry import get_driver
 
@@ -130,6 +133,8 @@ class Service:
         self._poll_at = math.inf
         """When the armed poll timer fires (inf: none armed)."""
         self._last_chunk = 0.0
+        self._reader: ReaderThread | None = None
+        """The reader thread (``stream.py``), started once the device streams, where used."""
         self._stopping = False
         """Set once a stop began: the device is told to stop, so no frame is overdue any more
         and polling would only predict frames that will never come."""
@@ -154,8 +159,35 @@ class Service:
         if when is None:
             if self._poll_timer is not None:  # what it was armed for is settled
                 self._arm_poll(math.inf)
+            reader = self._reader
+            if reader is not None and (state := self.pipeline.lane_state()) is not None:
+                link = self.input.link
+                if link is not None:
+                    reader.lend(link, state)  # steady: the reader thread goes on from here
         elif not when - self._poll_slack <= self._poll_at <= when:
             self._arm_poll(when)
+
+    def _reclaim(self) -> None:
+        """Before the pipeline's counters are read or anything else is published: the reader
+        thread's results in, the port and the socket back (``stream.py``)."""
+        if self._reader is not None:
+            self._reader.reclaim()
+
+    def _start_reader(self) -> None:
+        """The reader thread, where it changes nothing a user sees (see ``stream.py``)."""
+        lane = self.pipeline.steady_lane
+        sinks = self.sinks
+        if (
+            stream.wanted()
+            and lane is not None
+            and self._on_message is None
+            and len(sinks) == 1
+            and isinstance(sinks[0], MqttSink)
+            and sinks[0].options.qos == 0
+        ):
+            self._reader = ReaderThread(
+                lane, sinks[0], self.notifier, silence_timeout_s=self.settings.silence_timeout_s
+            )
 
     def _arm_poll(self, when: float) -> None:
         """(Re)arm the poll timer for ``when``; ``inf`` (or a stop begun): none."""
@@ -199,6 +231,7 @@ class Service:
                 self._on_message(m)
 
     def _device_state_changed(self, state: DeviceState, detail: str) -> None:
+        self._reclaim()
         self.device_state = state
         payload = json.dumps(
             {
@@ -244,6 +277,7 @@ class Service:
             await self._stop_sinks(sink_tasks)
             return 1
         self._started = time.monotonic()
+        self._start_reader()
         self.notifier.ready(f"streaming from {self.settings.port.path}")
         workers = [
             asyncio.create_task(self.input.run(), name="serial"),
@@ -258,6 +292,8 @@ class Service:
                 status = 70  # EX_SOFTWARE: a bug, which systemd's Restart=on-failure handles
         self.notifier.stopping("stopping")
         self._stopping = True
+        if self._reader is not None:  # its counts stay, for the last statistics
+            self._reader.close()
         self._arm_poll(0.0)  # cancels the pending poll
         await self.input.stop()
         for task in workers:
@@ -313,9 +349,11 @@ class Service:
             "pipeline": dict(self.pipeline.stats),
             "latency_ms": _percentiles_ms(latencies),
             "sinks": {s.name: s.stats() for s in self.sinks},
+            "reader_thread": self._reader.stats() if self._reader is not None else None,
         }
 
     def _publish_stats(self) -> None:
+        self._reclaim()
         stats = self.stats()
         payload = json.dumps(stats, separators=(",", ":")).encode()
         for sink in self.sinks:

@@ -9,6 +9,7 @@ the device sent (rebuilt by the test from the seeded motion, see ``livekit.expec
 
 from __future__ import annotations
 
+import json
 import signal
 from collections.abc import Callable
 from pathlib import Path
@@ -28,6 +29,7 @@ from livekit import (
 )
 from numpy.typing import NDArray
 
+from mocapd.daemon import stream
 from mocapd.daemon.wire import Entry, decode
 
 PARENTS = {2: 1, 3: 2}
@@ -110,6 +112,12 @@ def test_hold_mode_end_to_end(
 
     status = sub.payloads("/status")
     assert status[0] == b"online" and status[-1] == b"offline"
+    # Where it is built, the reader thread (stream.py) took the steady frames of this run.
+    reader = json.loads(sub.payloads("/stats")[-1])["reader_thread"]
+    if stream.wanted():
+        assert reader["frames"] > len(frames) / 2, reader
+    else:
+        assert reader is None
 
 
 def test_last_will_on_kill(
