@@ -103,8 +103,19 @@ def feed(
 
 
 def assert_same(a: Pipeline, b: Pipeline) -> None:
+    """``a`` (with the lane) and ``b`` (without) in the same state, and the lane took frames."""
+    assert_same_state(a, b)
+    assert a.stats["steady_lane_frames"] > 0
+    assert b.stats["steady_lane_frames"] == 0
+
+
+def assert_same_state(a: Pipeline, b: Pipeline, ignore: tuple[str, ...] = ()) -> None:
+    """Every frame-store array, the assembler's state and the counters (but the lane's own, and
+    the arrays and counters named in ``ignore``) of ``a`` and ``b`` equal, bit for bit."""
     for name in ("seq", "time", "arrival", "state", "reason", "pos", "euler", "quat", "error",
                  "decided"):  # fmt: skip
+        if name in ignore:
+            continue
         x, y = getattr(a.store, name), getattr(b.store, name)
         assert x.dtype == y.dtype
         assert x.tobytes() == y.tobytes(), name  # bit for bit, NaN included
@@ -117,8 +128,9 @@ def assert_same(a: Pipeline, b: Pipeline) -> None:
         assert getattr(a.assembler, name) == getattr(b.assembler, name), name
     assert a.assembler.last_raw.tobytes() == b.assembler.last_raw.tobytes()
     sa, sb = dict(a.stats), dict(b.stats)
-    assert sa.pop("steady_lane_frames") > 0
-    assert sb.pop("steady_lane_frames") == 0
+    for name in ("steady_lane_frames", *ignore):
+        sa.pop(name, None)
+        sb.pop(name, None)
     assert sa == sb
 
 
