@@ -578,6 +578,7 @@ static PyTypeObject LaneType = {
 #include <fcntl.h>
 #include <poll.h>
 #include <pthread.h>
+#include <signal.h>
 #include <sys/eventfd.h>
 #include <sys/socket.h>
 #include <time.h>
@@ -781,7 +782,14 @@ static int Stream_init(Stream *self, PyObject *args, PyObject *kw) {
     }
     pthread_mutex_init(&self->mu, NULL);
     pthread_cond_init(&self->cv, NULL);
-    if (pthread_create(&self->thread, NULL, stream_main, self) != 0) {
+    /* Signals are the main thread's (Python's handlers, the event loop's wake-up): the reader
+     * starts with all of them blocked. */
+    sigset_t all, before;
+    sigfillset(&all);
+    pthread_sigmask(SIG_BLOCK, &all, &before);
+    int failed = pthread_create(&self->thread, NULL, stream_main, self);
+    pthread_sigmask(SIG_SETMASK, &before, NULL);
+    if (failed) {
         PyErr_SetString(PyExc_OSError, "cannot start the reader thread");
         return -1;
     }

@@ -160,7 +160,11 @@ class Service:
             if self._poll_timer is not None:  # what it was armed for is settled
                 self._arm_poll(math.inf)
             reader = self._reader
-            if reader is not None and (state := self.pipeline.lane_state()) is not None:
+            if (
+                reader is not None
+                and not self._stopping
+                and (state := self.pipeline.lane_state()) is not None
+            ):
                 link = self.input.link
                 if link is not None:
                     reader.lend(link, state)  # steady: the reader thread goes on from here
@@ -185,9 +189,12 @@ class Service:
             and isinstance(sinks[0], MqttSink)
             and sinks[0].options.qos == 0
         ):
-            self._reader = ReaderThread(
-                lane, sinks[0], self.notifier, silence_timeout_s=self.settings.silence_timeout_s
-            )
+            try:
+                self._reader = ReaderThread(
+                    lane, sinks[0], self.notifier, silence_timeout_s=self.settings.silence_timeout_s
+                )
+            except OSError as exc:  # no thread or eventfd to be had: the loop reads it all
+                log.warning("no reader thread (%s); the event loop reads every frame", exc)
 
     def _arm_poll(self, when: float) -> None:
         """(Re)arm the poll timer for ``when``; ``inf`` (or a stop begun): none."""

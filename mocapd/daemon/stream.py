@@ -55,6 +55,23 @@ ENV = "MOCAPD_READER_THREAD"
 HEARTBEAT_S = 1.0
 """The longest the thread streams before its results are settled."""
 
+Settled = tuple[
+    int,
+    int,
+    int,
+    int,
+    int,
+    float,
+    list[float],
+    float,
+    tuple[int, int, int, int, float],
+    tuple[bytes, float] | None,
+    tuple[bytes, int, list[bytes], float] | None,
+]
+"""``Stream.settle()``: why it parked, errno, frames taken, frames sent, bytes read, last read
+time, latencies, next watchdog ping, the assembler's state, a declined read, an unfinished
+write."""
+
 # Why the thread parked (``_lane.c``: PARK_*).
 _READ_ERROR, _EOF, _POLL_ERROR = 5, 6, 7
 
@@ -87,6 +104,9 @@ class ReaderThread:
         self._loop = asyncio.get_running_loop()
         self._loop.add_reader(self._c.wake_fd, self._woken)
         self._link: SerialLink | None = None
+        self._settling = False
+        """While results are settled: what was declined is fed on, which may come back to
+        :meth:`lend`; the caller of :meth:`reclaim` wants the port, so no grant then."""
         self.lends = 0
         """Grants so far."""
         self.frames = 0
@@ -96,7 +116,7 @@ class ReaderThread:
         """Lend the thread ``link``'s port and the sink's socket, if the sink can spare it;
         ``state``: :meth:`Pipeline.lane_state` (not ``None``), which the caller checked."""
         c = self._c
-        if c is None or self._link is not None:
+        if c is None or self._link is not None or self._settling:
             return False
         lent = self._sink.lend_socket()
         if lent is None:
@@ -121,9 +141,10 @@ class ReaderThread:
     def close(self) -> None:
         """Reclaim, and end the thread."""
         self.reclaim()
-        if self._c is not None:
-            self._loop.remove_reader(self._c.wake_fd)
-            self._c = None  # its deallocation joins the thread
+        c, self._c = self._c, None  # no more grants
+        if c is not None:
+            self._loop.remove_reader(c.wake_fd)
+            del c  # its deallocation joins the thread
 
     def stats(self) -> dict[str, int]:
         return {"lends": self.lends, "frames": self.frames}
@@ -141,7 +162,15 @@ class ReaderThread:
         got = self._c.settle()
         if got is None or self._link is None:
             return
-        link, self._link = self._link, None
+        self._settling = True
+        try:
+            self._apply(self._link, got)
+        finally:
+            self._settling = False
+
+    def _apply(self, link: SerialLink, got: Settled) -> None:
+        """The thread's results into the Python objects; then what it left undone."""
+        self._link = None
         reason, error, frames, sent, nbytes, last_read, lat, next_ping, st, declined, unsent = got
         next_seq, last_fc, last_ts, ts_epoch, last_time = st
         if frames:
