@@ -162,6 +162,27 @@ static int put_number(char **w, double v, double mul, double up, int decimals) {
     return 1;
 }
 
+/* A time as Python's '%.6f' prints it: the exact binary value, rounded to six decimals.
+ * rint(t * 1e6) is that rounding unless the product lands within an ulp of a half (it is
+ * within half an ulp of the exact product, so it is then on the same side of the half), and
+ * below 1e8 s its ulp is under 0.02: snprintf (correctly rounded too) prints the rest. */
+static void put_time(char **w, double t) {
+    double y = t * 1e6;
+    if (t >= 0 && t < 1e8 && fabs(y - floor(y) - 0.5) > 0.03) {
+        long long n = (long long)rint(y);
+        put_uint(w, (unsigned long long)(n / FIXED));
+        unsigned frac = (unsigned)(n % FIXED);
+        char *p = *w;
+        *p++ = '.';
+        memcpy(p, DIGIT_PAIRS + 2 * (frac / 10000), 2);
+        memcpy(p + 2, DIGIT_PAIRS + 2 * (frac / 100 % 100), 2);
+        memcpy(p + 4, DIGIT_PAIRS + 2 * (frac % 100), 2);
+        *w = p + 6;
+        return;
+    }
+    *w += snprintf(*w, 48, "%.6f", t); /* the C locale's decimal point, as Python's */
+}
+
 static void put(char **w, const char *s, Py_ssize_t n) {
     memcpy(*w, s, (size_t)n);
     *w += n;
@@ -446,8 +467,7 @@ static Py_ssize_t lane_take(Lane *self, const unsigned char *data, Py_ssize_t n,
         put(&w, self->head[0], self->head_len[0]);
         put_uint(&w, (unsigned long long)(next_seq + f));
         put(&w, self->head[1], self->head_len[1]);
-        /* As Python's '%.6f' (both correctly rounded); the C locale's decimal point. */
-        w += snprintf(w, 48, "%.6f", time[f]);
+        put_time(&w, time[f]);
         put(&w, self->head[2], self->head_len[2]);
         for (Py_ssize_t s = 0; s < n_st; s++) {
             double *v = vals[f][s], *e = num[f][s];
