@@ -1,5 +1,9 @@
-"""End velocities of positions on noisy data: how far to trust them, and a joint fit for short
-gaps (``FillSettings.noise_shrink``, ``FillSettings.joint_frames``; ``docs/interp.md``).
+"""End velocities on noisy data: how far to trust them, and a joint fit for short gaps
+(``FillSettings.noise_shrink``, ``FillSettings.joint_frames``, ``FillSettings.noise_gate``;
+``docs/interp.md``). Positions always; the direction and twist angles only of windows whose
+third differences look like white noise (:func:`noisy`), as on the noise-free BVH arm the
+third differences of the angles are the motion's own jerk, and treating them as noise made
+short gaps worse.
 
 The cubic through both end samples with end velocities v0, v3 is the straight line (the chord
 c = (y_end - y_start) / steps) plus terms in v0 - c and v3 - c. On a jittery device (FASTRAK) the
@@ -60,7 +64,19 @@ def one_sided_variance(jitter: FloatArray, gain: FloatArray, steps: FloatArray) 
     return np.asarray(jitter * (gain[..., 0] + 2 * inv * (gain[..., 1] + inv)))
 
 
-def position_velocities(
+def noisy(serial: FloatArray, gate: float) -> BoolArray:
+    """Which gaps' windows show noise rather than motion (G,): the mean over both ends and all
+    channel groups of ``serial`` (G, 2, n_groups) (``EndFits.serial``: -0.75 on white noise,
+    near +1 on smooth motion) below ``gate``. One end's four third differences of one quantity
+    give a loose estimate (on the noise-free BVH arm a tenth of them fall below -0.5); the
+    mean over six pools them, and the motion's noise is the device's, the same in every
+    channel."""
+    mean = serial.reshape(serial.shape[0], -1).sum(axis=1)
+    mean /= serial[0].size
+    return np.asarray(mean < gate, dtype=bool)
+
+
+def noise_aware_velocities(
     W: FloatArray,
     valid: BoolArray,
     steps: FloatArray,
@@ -71,14 +87,18 @@ def position_velocities(
     known: BoolArray,
     k: float,
     joint_frames: int | None,
+    among: BoolArray | None = None,
 ) -> FloatArray:
-    """End velocities (G, 2, 3) of the positions W (G, 2, K+1, 3) (samples ``valid``), from the
-    one-sided ones ``v`` (G, 2, 3) with their ``jitter`` and ``gain`` (G, 2) and (G, 2, 2):
-    joint fits on short gaps, then shrunk towards the ``chord`` (G, 3) (see the module)."""
+    """End velocities (G, 2, D) of the quantity sampled as W (G, 2, K+1, D) (samples
+    ``valid``), from the one-sided ones ``v`` (G, 2, D) with their ``jitter`` and ``gain``
+    (G, 2) and (G, 2, 2): joint fits on short gaps (of those ``among``, default all), then
+    shrunk towards the ``chord`` (G, D) (see the module)."""
     var = one_sided_variance(jitter, gain, steps)
     # (a context shorter than the joint window: no joint fits)
     if joint_frames is not None and W.shape[2] > JOINT_WINDOW and steps.min() <= joint_frames + 1:
         short = (steps <= joint_frames + 1) & known.all(axis=1)
+        if among is not None:
+            short &= among
         short &= valid[:, :, : JOINT_WINDOW + 1].sum(axis=(1, 2)) >= _JOINT_MIN_SAMPLES
         if anywhere(short):
             g = short.nonzero()[0]

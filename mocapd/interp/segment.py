@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mocapd.interp.bezier import cubic_rise, great_circle, rational_cubic
-from mocapd.interp.noise import position_velocities
+from mocapd.interp.noise import noise_aware_velocities, noisy
 from mocapd.interp.rotations import (
     anywhere,
     cross,
@@ -70,13 +70,15 @@ class GapSamples:
 @dataclass(frozen=True)
 class Velocities:
     """Per-frame velocities at both ends (G, 2, 6) of every channel, and where measured (G, 2);
-    the noise of the samples and the chosen fits' gains per channel group (G, 2, 3) and
-    (G, 2, 3, 2) (see :class:`mocapd.interp.velocity.EndFits`)."""
+    the noise of the samples, the chosen fits' gains and the serial correlation of the third
+    differences per channel group (G, 2, 3), (G, 2, 3, 2) and (G, 2, 3) (see
+    :class:`mocapd.interp.velocity.EndFits`)."""
 
     v: FloatArray
     known: BoolArray
     jitter: FloatArray
     gain: FloatArray
+    serial: FloatArray
 
 
 def velocities(Y: FloatArray, valid: BoolArray, settings: FillSettings) -> Velocities:
@@ -99,6 +101,7 @@ def velocities(Y: FloatArray, valid: BoolArray, settings: FillSettings) -> Veloc
         got.known.reshape(G, 2),
         got.jitter.reshape(G, 2, n),
         got.gain.reshape(G, 2, n, 2),
+        got.serial.reshape(G, 2, n),
     )
 
 
@@ -156,18 +159,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     secant = (ends[:, 1] - ends[:, 0]) / s.steps[:, None]
     ends_vel = np.where(vel.known[..., None], vel.v, secant[:, None])
     if settings.noise_aware:
-        ends_vel[..., 3:] = position_velocities(
-            s.W,
-            s.valid,
-            s.steps,
-            ends_vel[..., 3:],
-            secant[:, 3:],
-            vel.jitter[..., 2],
-            vel.gain[..., 2, :],
-            vel.known,
-            settings.noise_shrink or 0.0,
-            settings.joint_frames,
-        )
+        _noise_aware(ends_vel, secant, tp, twist, total, s, vel, settings)
     curves = cubic_curve(
         ends[:, 0], ends_vel[:, 0], ends[:, 1], ends_vel[:, 1], s.steps, s.t, settings
     )
@@ -198,6 +190,52 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     along = (r0[:, None] + s.t * (r1 - r0)[:, None])[..., None] * dt
     free = curves[..., 3:]
     return Interpolated(np.where(s.local[:, None, None], along, free), free, dt, tw, angle, s.t)
+
+
+def _noise_aware(
+    ends_vel: FloatArray,
+    secant: FloatArray,
+    tp: FloatArray,
+    twist: FloatArray,
+    total: FloatArray,
+    s: GapSamples,
+    vel: Velocities,
+    settings: FillSettings,
+) -> None:
+    """Adjust the end velocities (G, 2, 6) in place to the noise of the samples (see
+    :mod:`mocapd.interp.noise`): the positions' always, the direction angles' (``tp``) and the
+    twist's (``twist``, each side since its end frame: after the gap offset by ``total``, so
+    that one curve runs through both sides) only on windows found noisy."""
+    k = settings.noise_shrink or 0.0
+
+    def adjust(Y: FloatArray, channels: slice, group: int, among: BoolArray | None = None) -> None:
+        jitter = vel.jitter[..., group]
+        if among is not None:
+            jitter = np.where(among[:, None], jitter, 0.0)
+        ends_vel[..., channels] = noise_aware_velocities(
+            Y,
+            s.valid,
+            s.steps,
+            ends_vel[..., channels],
+            secant[:, channels],
+            jitter,
+            vel.gain[..., group, :],
+            vel.known,
+            k,
+            settings.joint_frames,
+            among,
+        )
+
+    adjust(s.W, slice(3, 6), 2)
+    if settings.noise_gate is None:
+        return
+    among = noisy(vel.serial, settings.noise_gate)
+    if not anywhere(among):
+        return
+    adjust(tp, slice(0, 2), 0, among)
+    along = twist.copy()
+    along[:, 1] += total[:, None, None]
+    adjust(along, slice(2, 3), 1, among)
 
 
 def _way_round(

@@ -60,6 +60,14 @@ class FillSettings:
     velocities of positions from one cubic fitted to 4 samples on each side together (averages
     the jitter of both sides), on gaps of over 2 frames only where that cubic fits to within
     the noise (see :mod:`mocapd.interp.noise`). ``None``: never."""
+    noise_gate: float | None = -0.5
+    """With ``velocity_degree="auto"``: windows whose samples look like white noise get the
+    direction and twist angles' end velocities adjusted as positions' always are
+    (``noise_shrink``, ``joint_frames``). A window looks like noise when the mean serial
+    correlation of its third differences (both ends, every quantity) is below this: white
+    noise gives -0.75, smooth motion near +1 (its third differences follow the jerk). On
+    noise-free motion capture the angles' third differences are real jerk, and shrinking them
+    made short gaps worse. ``None``: angles are never adjusted."""
     aim_frames: int | None = 20
     """Children whose parent is itself filled in the same gap (world-anchored): in gaps of at
     least this many frames the segment points from the parent's filled position towards the
@@ -189,6 +197,8 @@ def _problems(s: FillSettings) -> list[str]:
         out.append(f"noise_shrink: {s.noise_shrink!r} is not a number >= 0 or null")
     if s.joint_frames is not None and not (_is_int(s.joint_frames) and s.joint_frames >= 1):
         out.append(f"joint_frames: {s.joint_frames!r} is not an integer >= 1 or null")
+    if s.noise_gate is not None and not (_is_number(s.noise_gate) and -1 <= s.noise_gate <= 1):
+        out.append(f"noise_gate: {s.noise_gate!r} is not a number in [-1, 1] or null")
     if s.aim_frames is not None and not (_is_int(s.aim_frames) and s.aim_frames >= 2):
         out.append(f"aim_frames: {s.aim_frames!r} is not an integer >= 2 or null")
     if s.twist_reference not in ("transport", "shortest"):

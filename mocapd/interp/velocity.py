@@ -153,7 +153,13 @@ class EndFits(NamedTuple):
     y_{s+2}, is a third difference, and on white noise its variance is 20 sigma^2, while smooth
     motion leaves it near zero. ``gain`` holds the chosen fit's noise gain (the velocity's noise
     variance is jitter * gain_0) and the end sample's coefficient in it before a gap (after a
-    gap it is -gain_1)."""
+    gap it is -gain_1). ``serial`` tells noise from motion: the lag-1 correlation of those
+    third differences at consecutive anchors, sum m_s m_s+1 / sum (m_s^2 + m_s+1^2) / 2 over a
+    group's channels (in [-1, 1]). On white noise it is -15/20 = -0.75 (the coefficients
+    (1, -3, 3, -1) against themselves shifted by one) in the limit of many channels, about
+    -0.65 on average from one channel's four anchors; on smooth motion the third differences
+    follow the jerk, which changes little from frame to frame: near +1. It is 1 (no evidence of
+    noise) where fewer than two anchors were scored or the fit is fixed."""
 
     v: FloatArray
     """(R, D) velocity per frame, forward time; 0 where ``known`` is False."""
@@ -163,6 +169,8 @@ class EndFits(NamedTuple):
     """(R, n_groups)"""
     gain: FloatArray
     """(R, n_groups, 2)"""
+    serial: FloatArray
+    """(R, n_groups)"""
 
 
 NOISE_FIT = (2, 2)
@@ -197,15 +205,19 @@ def end_velocities(
         first = bank.first_ok[count]
         v = out[rows, first] * direction[:, None]
         gain = bank.gain[count, first][:, None].repeat(len(groups), axis=1)
-        return EndFits(np.where(known[:, None], v, 0.0), known, np.zeros(gain.shape[:2]), gain)
+        none = np.zeros(gain.shape[:2])
+        return EndFits(np.where(known[:, None], v, 0.0), known, none, gain, none + 1.0)
     miss = out[:, C:].reshape(R * C, -1)  # (R C, S*D)
     # one 2-D product (on a stack, matmul makes one BLAS call per row)
     gerr = ((miss * miss) @ _members(groups, len(_SCORE_SHIFTS))).reshape(R, C, -1)
     gerr /= bank.scored[count][..., None]
     scorable = bank.scorable[count]
     jitter = np.where(scorable[:, :1], gerr[:, 0] / 20, 0.0)
-    if fits[0] != NOISE_FIT:
+    if fits[0] == NOISE_FIT:
+        serial = _serial(out[:, C : C + len(_SCORE_SHIFTS)], groups)
+    else:
         jitter[:] = 0.0
+        serial = np.ones(jitter.shape)
     gerr = np.where(scorable[..., None], gerr, np.inf)  # (R, C, n_groups)
     best = np.where(
         bank.any_scorable[count][:, None], gerr.argmin(axis=1), bank.first_ok[count][:, None]
@@ -216,4 +228,16 @@ def end_velocities(
     flat = (rows[:, None] * out.shape[1] + choice) * D + np.arange(D)
     v = out.take(flat) * direction[:, None]
     gain = bank.gain.reshape(-1, 2).take(count[:, None] * C + best, axis=0)  # (R, n_groups, 2)
-    return EndFits(np.where(known[:, None], v, 0.0), known, jitter, gain)
+    return EndFits(np.where(known[:, None], v, 0.0), known, jitter, gain, serial)
+
+
+def _serial(miss: FloatArray, groups: tuple[int, ...]) -> FloatArray:
+    """``EndFits.serial`` (R, n_groups) from the noise fit's misses (R, S, D) at the S anchors
+    (zero where an anchor was not usable, so such pairs add nothing)."""
+    members = _members(groups, 1)
+    lag = (miss[:, :-1] * miss[:, 1:]).sum(axis=1) @ members
+    sq = miss * miss
+    pair = (sq[:, :-1] + sq[:, 1:]).sum(axis=1) @ members
+    pair *= 0.5
+    some = pair > 0
+    return np.asarray(np.where(some, lag / np.where(some, pair, 1.0), 1.0), dtype=np.float64)

@@ -313,6 +313,50 @@ def test_short_root_gaps_on_jittery_motion_come_close_to_a_straight_line(gap: in
     assert default < 0.9 * plain
 
 
+def _angle_errors(r_rot: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    rel = np.einsum("nji,njk->nik", r_rot, truth)
+    return np.degrees(np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+
+
+@pytest.mark.parametrize("gap", [2, 5])
+def test_short_root_gaps_on_jittery_turns_trust_the_angle_rates_by_the_noise(gap: int) -> None:
+    # a root turning steadily, its position and orientation measured with white noise (as a
+    # FASTRAK's): the window is found noisy, and the angles' end velocities adjusted to the
+    # noise must bring the orientation error clearly below the plain fits' (noise_gate null)
+    _, P = _jittery_line(6, 3000)
+    rng = np.random.default_rng(7)
+    f = np.arange(len(P), dtype=np.float64)
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    truth_R = axis_angle_matrix(np.broadcast_to(axis, (len(P), 3)), 0.01 * f)[:, None]
+    jolt = rng.normal(scale=0.004, size=(len(P), 3))
+    noise_angle = np.linalg.norm(jolt, axis=1)
+    R = axis_angle_matrix(jolt / noise_angle[:, None], noise_angle)[:, None] @ truth_R
+    miss = np.zeros((len(P), 1), bool)
+    for s in range(30, len(P) - 30, 25):
+        miss[s : s + gap] = True
+    sk = Skeleton.from_parents((1,), {})
+
+    def error(settings: FillSettings) -> tuple[float, np.ndarray]:
+        r = fill_gaps(P, R, miss, sk, settings)
+        return float(_angle_errors(r.rotations[miss], truth_R[miss]).mean()), r.positions
+
+    plain, plain_P = error(FillSettings(noise_gate=None))
+    default, default_P = error(FillSettings())
+    assert default < 0.93 * plain
+    np.testing.assert_array_equal(default_P, plain_P)  # positions are adjusted either way
+
+
+def test_noise_gate_leaves_smooth_motion_untouched() -> None:
+    # noise-free motion: no window looks like white noise, so the angles are never adjusted
+    miss = np.zeros(ARM.positions.shape[:2], bool)
+    for start, gap in ((40, 2), (90, 5), (150, 3), (300, 20)):
+        miss[start : start + gap, :3] = True
+    off = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(noise_gate=None))
+    on = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings())
+    np.testing.assert_array_equal(on.rotations, off.rotations)
+    np.testing.assert_array_equal(on.positions, off.positions)
+
+
 def test_auto_a_keeps_velocity_at_the_edges() -> None:
     miss = np.zeros(ARM.positions.shape[:2], bool)
     miss[150:180, 0] = True

@@ -1,10 +1,10 @@
-"""How far end velocities of positions are trusted on noisy samples (mocapd.interp.noise)."""
+"""How far end velocities are trusted on noisy samples (mocapd.interp.noise)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from mocapd.interp.noise import JOINT_WINDOW, position_velocities, toward_chord
+from mocapd.interp.noise import JOINT_WINDOW, noise_aware_velocities, noisy, toward_chord
 
 
 def test_toward_chord_keeps_clean_velocities_and_removes_departures_within_the_noise() -> None:
@@ -41,17 +41,17 @@ def test_joint_fit_averages_the_noise_of_both_sides_on_short_gaps() -> None:
     known = np.ones((G, 2), bool)
     s = np.full(G, float(steps))
     chord = (W[:, 1, 0] - W[:, 0, 0]) / s[:, None]
-    v = position_velocities(W, valid, s, one_sided, chord, jitter, gain, known, 0.0, 5)
+    v = noise_aware_velocities(W, valid, s, one_sided, chord, jitter, gain, known, 0.0, 5)
     assert abs(v.mean() - 0.5) < 0.01
     assert v.std() < 0.1  # the stand-ins scatter by 0.3
     # without joint fits the one-sided velocities are kept
-    kept = position_velocities(W, valid, s, one_sided, chord, jitter, gain, known, 0.0, None)
+    kept = noise_aware_velocities(W, valid, s, one_sided, chord, jitter, gain, known, 0.0, None)
     np.testing.assert_array_equal(kept, one_sided)
     # too few samples for the cubic: kept too
     short = valid.copy()
     short[:, :, 2:] = False
     assert JOINT_WINDOW >= 2
-    few = position_velocities(W, short, s, one_sided, chord, jitter, gain, known, 0.0, 5)
+    few = noise_aware_velocities(W, short, s, one_sided, chord, jitter, gain, known, 0.0, 5)
     np.testing.assert_array_equal(few, one_sided)
 
 
@@ -70,7 +70,19 @@ def test_joint_fit_on_longer_gaps_only_where_a_cubic_fits_within_the_noise() -> 
     s = np.full(G, float(steps))
     chord = (W[:, 1, 0] - W[:, 0, 0]) / s[:, None]
     args = (gain, known, 0.0, 5)
-    quiet = position_velocities(W, valid, s, one_sided, chord, np.full((G, 2), 1e-8), *args)
+    quiet = noise_aware_velocities(W, valid, s, one_sided, chord, np.full((G, 2), 1e-8), *args)
     np.testing.assert_array_equal(quiet, one_sided)
-    loud = position_velocities(W, valid, s, one_sided, chord, np.full((G, 2), 10.0), *args)
+    loud = noise_aware_velocities(W, valid, s, one_sided, chord, np.full((G, 2), 10.0), *args)
     assert not np.isclose(loud, one_sided).any()
+
+
+def test_noisy_is_the_mean_serial_correlation_of_a_window_against_the_gate() -> None:
+    serial = np.array(
+        [
+            [[-0.75, -0.75, -0.75], [-0.75, -0.75, -0.75]],  # white noise everywhere
+            [[-0.75, -0.75, 1.0], [-0.75, -0.75, -0.75]],  # one quantity smooth: mean -0.46
+            [[0.9, 0.8, 1.0], [0.9, 0.95, 1.0]],  # smooth motion
+        ]
+    )
+    np.testing.assert_array_equal(noisy(serial, -0.5), [True, False, False])
+    np.testing.assert_array_equal(noisy(serial, -0.4), [True, True, False])

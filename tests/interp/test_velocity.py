@@ -137,3 +137,32 @@ def test_gain_gives_the_noise_variance_of_the_velocity() -> None:
         assert abs(got.v[:, 0].var() / got.gain[0, 0, 0] - 1) < 0.05
         # gain_1: the end sample's coefficient in the velocity before a gap
         assert abs(np.mean(got.v[:, 0] * Y[:, 0, 0]) - got.gain[0, 0, 1]) < 0.05
+
+
+def test_serial_tells_white_noise_from_smooth_motion() -> None:
+    # third differences of white noise: lag-1 correlation -15/20 = -0.75 (a row's estimate
+    # from four anchors is biased towards 0: about -0.65 on average); of smooth motion (here a
+    # slow sine, whose jerk changes little from frame to frame): near +1
+    rng = np.random.default_rng(5)
+    rows = 4000
+    valid = np.ones((rows, 11), bool)
+    d = -np.ones(rows)
+    fits = candidates(10, "auto")
+    noise = end_velocities(rng.normal(size=(rows, 11, 2)), valid, d, fits, (2,), True)
+    assert -0.75 < noise.serial.mean() < -0.6
+    pooled = end_velocities(rng.normal(size=(rows, 11, 200)), valid, d, fits, (200,), True)
+    assert abs(pooled.serial.mean() + 0.75) < 0.01  # many channels: the limit
+    assert ((noise.serial >= -1) & (noise.serial <= 1)).all()
+    time = -np.arange(11.0)
+    phase = rng.uniform(0, 2 * np.pi, size=(rows, 1))
+    wave = np.sin(0.2 * time + phase)[..., None]
+    smooth = end_velocities(wave, valid, d, fits, (1,), True)
+    assert smooth.serial.min() > 0 and smooth.serial.mean() > 0.9  # low where the jerk is 0
+    # two samples beyond the end: no anchor pair, no evidence of noise; a fixed fit likewise
+    few = valid.copy()
+    few[:, 3:] = False
+    short = end_velocities(rng.normal(size=(rows, 11, 1)), few, d, fits, (1,), True)
+    assert (short.serial == 1).all()
+    Y = rng.normal(size=(5, 11, 1))
+    fixed = end_velocities(Y, valid[:5], d[:5], candidates(10, 1), (1,), False)
+    assert (fixed.serial == 1).all()
