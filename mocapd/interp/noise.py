@@ -88,11 +88,15 @@ def noise_aware_velocities(
     k: float,
     joint_frames: int | None,
     among: BoolArray | None = None,
-) -> FloatArray:
+    smooth: BoolArray | None = None,
+) -> tuple[FloatArray, FloatArray]:
     """End velocities (G, 2, D) of the quantity sampled as W (G, 2, K+1, D) (samples
     ``valid``), from the one-sided ones ``v`` (G, 2, D) with their ``jitter`` and ``gain``
     (G, 2) and (G, 2, 2): joint fits on short gaps (of those ``among``, default all), then
-    shrunk towards the ``chord`` (G, D) (see the module)."""
+    shrunk towards the ``chord`` (G, D) (see the module); and the end values (G, 2, D) the
+    curve should run from and to: the end samples, but for the gaps ``smooth`` (G,) that take
+    the joint fit on its fit (over ``ALWAYS_JOINT`` frames) the joint cubic's own values."""
+    ends = W[:, :, 0]
     var = one_sided_variance(jitter, gain, steps)
     # (a context shorter than the joint window: no joint fits)
     if joint_frames is not None and W.shape[2] > JOINT_WINDOW and steps.min() <= joint_frames + 1:
@@ -102,19 +106,25 @@ def noise_aware_velocities(
         short &= valid[:, :, : JOINT_WINDOW + 1].sum(axis=(1, 2)) >= _JOINT_MIN_SAMPLES
         if anywhere(short):
             g = short.nonzero()[0]
-            vj, varj, fits = _joint(W[g], valid[g], steps[g], jitter[g].mean(axis=1))
+            vj, varj, fits, values = _joint(W[g], valid[g], steps[g], jitter[g].mean(axis=1))
+            if smooth is not None:
+                smoothed = fits & smooth[g] & (steps[g] > ALWAYS_JOINT + 1)
+                if anywhere(smoothed):
+                    ends = ends.copy()
+                    ends[g[smoothed]] = values[smoothed]
             g = g[fits]
             v, var = v.copy(), var.copy()
             v[g], var[g] = vj[fits], varj[fits]
-    return toward_chord(v, chord[:, None], var, k) if k > 0 else v
+    return (toward_chord(v, chord[:, None], var, k) if k > 0 else v), ends
 
 
 def _joint(
     W: FloatArray, valid: BoolArray, steps: FloatArray, jitter: FloatArray
-) -> tuple[FloatArray, FloatArray, BoolArray]:
-    """The joint cubic's end velocities (g, 2, D), their noise variance as v - c (g, 2), and
-    whether each gap takes them (g,). Time is centred on the gap and scaled to [-1, 1], so the
-    4 x 4 normal equations stay well conditioned."""
+) -> tuple[FloatArray, FloatArray, BoolArray, FloatArray]:
+    """The joint cubic's end velocities (g, 2, D), their noise variance as v - c (g, 2),
+    whether each gap takes them (g,), and the cubic's values at the end frames (g, 2, D).
+    Time is centred on the gap and scaled to [-1, 1], so the 4 x 4 normal equations stay well
+    conditioned."""
     g, n, D = len(steps), JOINT_WINDOW + 1, W.shape[-1]
     u = np.arange(n, dtype=np.float64)
     half = steps / 2
@@ -141,4 +151,7 @@ def _joint(
     res = (Y - X @ sol[..., :D]) * np.sqrt(w)[..., None]
     rss = (res * res).sum(axis=(1, 2)) / (w.sum(axis=1) - (JOINT_DEGREE + 1))
     fits = (steps <= ALWAYS_JOINT + 1) | (rss < JOINT_FIT * jitter)
-    return vj, var, np.asarray(fits, dtype=bool)
+    at_ends = np.empty((g, 2, JOINT_DEGREE + 1))  # powers of the scaled end times
+    at_ends[:, 1] = (half / scale[:, 0, 0])[:, None] ** np.arange(JOINT_DEGREE + 1)
+    at_ends[:, 0] = at_ends[:, 1] * (-1.0) ** np.arange(JOINT_DEGREE + 1)
+    return vj, var, np.asarray(fits, dtype=bool), at_ends @ sol[..., :D]

@@ -159,7 +159,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     secant = (ends[:, 1] - ends[:, 0]) / s.steps[:, None]
     ends_vel = np.where(vel.known[..., None], vel.v, secant[:, None])
     if settings.noise_aware:
-        _noise_aware(ends_vel, secant, tp, twist, total, s, vel, settings)
+        ends[..., 3:] = _noise_aware(ends_vel, secant, tp, twist, total, s, vel, settings)
     curves = cubic_curve(
         ends[:, 0], ends_vel[:, 0], ends[:, 1], ends_vel[:, 1], s.steps, s.t, settings
     )
@@ -201,18 +201,23 @@ def _noise_aware(
     s: GapSamples,
     vel: Velocities,
     settings: FillSettings,
-) -> None:
+) -> FloatArray:
     """Adjust the end velocities (G, 2, 6) in place to the noise of the samples (see
     :mod:`mocapd.interp.noise`): the positions' always, the direction angles' (``tp``) and the
     twist's (``twist``, each side since its end frame: after the gap offset by ``total``, so
-    that one curve runs through both sides) only on windows found noisy."""
+    that one curve runs through both sides) only on windows found noisy. Returns the end
+    values (G, 2, 3) of the position curve: on noisy windows where the joint cubic is taken on
+    its fit, its own values, not the noisy end samples."""
     k = settings.noise_shrink or 0.0
+    among = None if settings.noise_gate is None else noisy(vel.serial, settings.noise_gate)
 
-    def adjust(Y: FloatArray, channels: slice, group: int, among: BoolArray | None = None) -> None:
+    def adjust(
+        Y: FloatArray, channels: slice, group: int, only: BoolArray | None = None
+    ) -> FloatArray:
         jitter = vel.jitter[..., group]
-        if among is not None:
-            jitter = np.where(among[:, None], jitter, 0.0)
-        ends_vel[..., channels] = noise_aware_velocities(
+        if only is not None:
+            jitter = np.where(only[:, None], jitter, 0.0)
+        ends_vel[..., channels], ends = noise_aware_velocities(
             Y,
             s.valid,
             s.steps,
@@ -223,19 +228,19 @@ def _noise_aware(
             vel.known,
             k,
             settings.joint_frames,
+            only,
             among,
         )
+        return ends
 
-    adjust(s.W, slice(3, 6), 2)
-    if settings.noise_gate is None:
-        return
-    among = noisy(vel.serial, settings.noise_gate)
-    if not anywhere(among):
-        return
+    ends = adjust(s.W, slice(3, 6), 2)
+    if among is None or not anywhere(among):
+        return ends
     adjust(tp, slice(0, 2), 0, among)
     along = twist.copy()
     along[:, 1] += total[:, None, None]
     adjust(along, slice(2, 3), 1, among)
+    return ends
 
 
 def _way_round(

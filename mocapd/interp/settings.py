@@ -63,11 +63,14 @@ class FillSettings:
     noise_gate: float | None = -0.5
     """With ``velocity_degree="auto"``: windows whose samples look like white noise get the
     direction and twist angles' end velocities adjusted as positions' always are
-    (``noise_shrink``, ``joint_frames``). A window looks like noise when the mean serial
-    correlation of its third differences (both ends, every quantity) is below this: white
-    noise gives -0.75, smooth motion near +1 (its third differences follow the jerk). On
-    noise-free motion capture the angles' third differences are real jerk, and shrinking them
-    made short gaps worse. ``None``: angles are never adjusted."""
+    (``noise_shrink``, ``joint_frames``), and where the joint cubic is taken on its fit (gaps
+    of 3 to ``joint_frames`` frames) the position curve runs along it, from and to its values
+    at the end frames instead of the noisy end samples. A window looks like noise when the
+    mean serial correlation of its third differences (both ends, every quantity) is below
+    this: white noise gives -0.75 (about -0.65 from a window's few samples), smooth motion
+    near +1 (its third differences follow the jerk); -0.5 means that about 6/7 of their
+    variance is white. On noise-free motion capture the angles' third differences are real
+    jerk, and shrinking them made short gaps worse. ``None``: neither."""
     aim_frames: int | None = 20
     """Children whose parent is itself filled in the same gap (world-anchored): in gaps of at
     least this many frames the segment points from the parent's filled position towards the

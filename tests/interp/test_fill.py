@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from mocapd.drivers.motion import Motion, generated_arm, load_motion
 from mocapd.interp import (
+    FillResult,
     FillSettings,
     Skeleton,
     euler_to_matrix,
@@ -318,32 +319,51 @@ def _angle_errors(r_rot: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1)))
 
 
-@pytest.mark.parametrize("gap", [2, 5])
-def test_short_root_gaps_on_jittery_turns_trust_the_angle_rates_by_the_noise(gap: int) -> None:
-    # a root turning steadily, its position and orientation measured with white noise (as a
-    # FASTRAK's): the window is found noisy, and the angles' end velocities adjusted to the
-    # noise must bring the orientation error clearly below the plain fits' (noise_gate null)
-    _, P = _jittery_line(6, 3000)
-    rng = np.random.default_rng(7)
-    f = np.arange(len(P), dtype=np.float64)
+def _jittery_turn(seed: int, frames: int) -> tuple[np.ndarray, ...]:
+    """A root moving at constant velocity and turning steadily, its position and orientation
+    measured with white noise (as a FASTRAK's): true and measured positions (F, 1, 3), true
+    and measured rotations (F, 1, 3, 3)."""
+    truth_P, P = _jittery_line(seed, frames)
+    rng = np.random.default_rng(seed + 1)
+    f = np.arange(frames, dtype=np.float64)
     axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
-    truth_R = axis_angle_matrix(np.broadcast_to(axis, (len(P), 3)), 0.01 * f)[:, None]
-    jolt = rng.normal(scale=0.004, size=(len(P), 3))
-    noise_angle = np.linalg.norm(jolt, axis=1)
-    R = axis_angle_matrix(jolt / noise_angle[:, None], noise_angle)[:, None] @ truth_R
+    truth_R = axis_angle_matrix(np.broadcast_to(axis, (frames, 3)), 0.01 * f)[:, None]
+    jolt = rng.normal(scale=0.004, size=(frames, 3))
+    angle = np.linalg.norm(jolt, axis=1)
+    R = axis_angle_matrix(jolt / angle[:, None], angle)[:, None] @ truth_R
+    return truth_P, P, truth_R, R
+
+
+@pytest.mark.parametrize("gap", [2, 3, 5])
+def test_short_root_gaps_on_jittery_turns_are_filled_by_the_noise(gap: int) -> None:
+    # the window is found noisy: the angles' end velocities adjusted to the noise must bring
+    # the orientation error clearly below the plain fits' (noise_gate null); on gaps over two
+    # frames the position curve runs along the joint cubic, whose values at the end frames
+    # scatter less than the end samples: clearly below the straight line between those
+    truth_P, P, truth_R, R = _jittery_turn(6, 3000)
     miss = np.zeros((len(P), 1), bool)
-    for s in range(30, len(P) - 30, 25):
+    starts = np.arange(30, len(P) - 30, 25)
+    for s in starts:
         miss[s : s + gap] = True
     sk = Skeleton.from_parents((1,), {})
+    plain = fill_gaps(P, R, miss, sk, FillSettings(noise_gate=None))
+    default = fill_gaps(P, R, miss, sk, FillSettings())
 
-    def error(settings: FillSettings) -> tuple[float, np.ndarray]:
-        r = fill_gaps(P, R, miss, sk, settings)
-        return float(_angle_errors(r.rotations[miss], truth_R[miss]).mean()), r.positions
+    def angle(r: FillResult) -> float:
+        return float(_angle_errors(r.rotations[miss], truth_R[miss]).mean())
 
-    plain, plain_P = error(FillSettings(noise_gate=None))
-    default, default_P = error(FillSettings())
-    assert default < 0.93 * plain
-    np.testing.assert_array_equal(default_P, plain_P)  # positions are adjusted either way
+    def rmse(Q: np.ndarray) -> float:
+        return float(np.sqrt(np.mean((Q[miss] - truth_P[miss]) ** 2)))
+
+    assert angle(default) < 0.93 * angle(plain)
+    line = P.copy()
+    for s in starts:
+        t = (np.arange(1, gap + 1) / (gap + 1))[:, None, None]
+        line[s : s + gap] = (1 - t) * P[s - 1] + t * P[s + gap]
+    if gap > 2:
+        assert rmse(default.positions) < 0.9 * min(rmse(line), rmse(plain.positions))
+    else:  # the end samples kept: the same positions either way
+        np.testing.assert_array_equal(default.positions, plain.positions)
 
 
 def test_noise_gate_leaves_smooth_motion_untouched() -> None:
