@@ -149,7 +149,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     # velocities; the cubic then goes the long way (angles one full turn apart)
     short = np.empty((G, 2))
     short[:, 0], short[:, 1] = psi, tw.total
-    phi_end, total = _way_round(short, vel.v[:, :, 1:3], s.steps[:, None], both[:, None]).T
+    phi_end, total = way_round(short, vel.v[:, :, 1:3], s.steps[:, None], both[:, None]).T
     tp[:, 1, :, 1] += (phi_end - psi)[:, None]
     # one eq.-4 batch for the cubic channels: (theta, phi), twist angle, free position
     ends = np.empty((G, 2, 6))
@@ -243,15 +243,20 @@ def _noise_aware(
     return ends
 
 
-def _way_round(
+def way_round(
     short: FloatArray, rates: FloatArray, steps: FloatArray, known: BoolArray
 ) -> FloatArray:
     """The angles (G, A) from start to end: ``short`` (within 180 degrees) or one full turn the
-    other way, whichever is nearer what the measured end rates (G, 2, A) integrate to
-    (``steps`` and ``known`` broadcast against (G, A))."""
+    other way, whichever is nearer what the measured end rates (G, 2, A) integrate to (of the
+    two cubics with these end rates, the one that bends less), but the long way only when both
+    end rates turn that way: end rates of opposite sense mean the motion reverses inside the
+    gap, and a rate that is still high at one end (a fast turn braking as the gap begins) then
+    says nothing about more than a half turn (``steps`` and ``known`` broadcast against
+    (G, A))."""
     expected = (rates[:, 0] + rates[:, 1]) / 2 * steps
     other = short - np.copysign(2 * np.pi, short)
     better = known & (np.abs(other - expected) < np.abs(short - expected))
+    better &= (rates[:, 0] * other > 0) & (rates[:, 1] * other > 0) & (np.abs(expected) > np.pi)
     return np.where(better, other, short)
 
 
