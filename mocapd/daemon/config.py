@@ -90,6 +90,7 @@ _INTERP_KEYS = (
     "aim_frames",
     "noise_shrink",
     "joint_frames",
+    "noise_gate",
 )
 
 

@@ -247,16 +247,18 @@ def way_round(
     short: FloatArray, rates: FloatArray, steps: FloatArray, known: BoolArray
 ) -> FloatArray:
     """The angles (G, A) from start to end: ``short`` (within 180 degrees) or one full turn the
-    other way, whichever is nearer what the measured end rates (G, 2, A) integrate to (of the
-    two cubics with these end rates, the one that bends less), but the long way only when both
-    end rates turn that way: end rates of opposite sense mean the motion reverses inside the
-    gap, and a rate that is still high at one end (a fast turn braking as the gap begins) then
-    says nothing about more than a half turn (``steps`` and ``known`` broadcast against
-    (G, A))."""
-    expected = (rates[:, 0] + rates[:, 1]) / 2 * steps
+    other way, the long way only when both measured end rates (G, 2, A) turn that way and,
+    held across the gap, cover more than a half turn (``steps`` and ``known`` broadcast
+    against (G, A)). End rates of opposite sense mean the motion reverses inside the gap, and a
+    rate still high at one end (a fast turn braking as the gap begins) then says nothing about
+    more than a half turn. The half-turn condition implies that the long way is also the one
+    nearer what the rates integrate to, steps (v0 + v3)/2 (the end angle of the two cubics that
+    bends less), as the midpoint of the two ways lies 180 - |short| degrees to the long side."""
     other = short - np.copysign(2 * np.pi, short)
-    better = known & (np.abs(other - expected) < np.abs(short - expected))
-    better &= (rates[:, 0] * other > 0) & (rates[:, 1] * other > 0) & (np.abs(expected) > np.pi)
+    toward = rates * other[:, None]  # > 0 where an end rate turns the long way
+    covered = toward[:, 0] + toward[:, 1]  # the rates' integral s (v0 + v3)/2, times other
+    covered *= steps / 2
+    better = known & (toward[:, 0] > 0) & (toward[:, 1] > 0) & (covered > np.pi * np.abs(other))
     return np.where(better, other, short)
 
 

@@ -233,11 +233,13 @@ def end_velocities(
 
 def _serial(miss: FloatArray, groups: tuple[int, ...]) -> FloatArray:
     """``EndFits.serial`` (R, n_groups) from the noise fit's misses (R, S, D) at the S anchors
-    (zero where an anchor was not usable, so such pairs add nothing)."""
-    members = _members(groups, 1)
-    lag = (miss[:, :-1] * miss[:, 1:]).sum(axis=1) @ members
+    (zero where an anchor was not usable, so such pairs add nothing): sum m_s m_s+1 over
+    sum (m_s^2 + m_s+1^2) / 2, each sum over the consecutive pairs and a group's channels (one
+    product with the group matrix each: ``sum(axis=...)`` costs more on these small arrays)."""
+    R = len(miss)
+    members = _members(groups, miss.shape[1] - 1)
+    lag = (miss[:, :-1] * miss[:, 1:]).reshape(R, -1) @ members
     sq = miss * miss
-    pair = (sq[:, :-1] + sq[:, 1:]).sum(axis=1) @ members
-    pair *= 0.5
-    some = pair > 0
-    return np.asarray(np.where(some, lag / np.where(some, pair, 1.0), 1.0), dtype=np.float64)
+    pairs = (sq[:, :-1] + sq[:, 1:]).reshape(R, -1) @ members
+    pairs *= 0.5
+    return np.asarray(np.divide(lag, pairs, out=np.ones_like(lag), where=pairs > 0))
