@@ -314,7 +314,9 @@ def summary_table(scores: dict[tuple[str, int, str], Score], metric: int, title:
 SWEEP: dict[str, FillSettings] = {
     "default": FillSettings(),
     "aim_frames=null": FillSettings(aim_frames=None),
-    "twist_reference=shortest (before)": FillSettings(twist_reference="shortest"),
+    "twist_reference=shortest (session 2)": FillSettings(twist_reference="shortest"),
+    "noise_gate=null": FillSettings(noise_gate=None),
+    "noise_gate=-0.3": FillSettings(noise_gate=-0.3),
     "noise_shrink=null, joint_frames=null (session 2)": FillSettings(
         noise_shrink=None, joint_frames=None
     ),
