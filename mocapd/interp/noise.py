@@ -64,16 +64,16 @@ def one_sided_variance(jitter: FloatArray, gain: FloatArray, steps: FloatArray) 
     return np.asarray(jitter * (gain[..., 0] + 2 * inv * (gain[..., 1] + inv)))
 
 
-def noisy(serial: FloatArray, gate: float) -> BoolArray:
-    """Which gaps' windows show noise rather than motion (G,): the mean over both ends and all
-    channel groups of ``serial`` (G, 2, n_groups) (``EndFits.serial``: -0.75 on white noise,
-    near +1 on smooth motion) below ``gate``. One end's four third differences of one quantity
-    give a loose estimate (on the noise-free BVH arm a tenth of them fall below -0.5); the
-    mean over six pools them, and the motion's noise is the device's, the same in every
-    channel."""
+def window_serial(serial: FloatArray) -> FloatArray:
+    """How the third differences of each gap's window correlate (G,): the mean over both ends
+    and all channel groups of ``serial`` (G, 2, n_groups) (``EndFits.serial``: -0.75 on white
+    noise, near +1 on smooth motion). One end's four third differences of one quantity give a
+    loose estimate (on the noise-free BVH arm a tenth of them fall below -0.5); the mean over
+    six pools them, and the motion's noise is the device's, the same in every channel. Below
+    ``FillSettings.noise_gate``: noisy; above ``SMOOTH_SERIAL``: smooth."""
     mean = serial.reshape(serial.shape[0], -1).sum(axis=1)
     mean /= serial[0].size
-    return np.asarray(mean < gate, dtype=bool)
+    return np.asarray(mean, dtype=np.float64)
 
 
 def noise_aware_velocities(
@@ -122,27 +122,10 @@ def _joint(
     W: FloatArray, valid: BoolArray, steps: FloatArray, jitter: FloatArray
 ) -> tuple[FloatArray, FloatArray, BoolArray, FloatArray]:
     """The joint cubic's end velocities (g, 2, D), their noise variance as v - c (g, 2),
-    whether each gap takes them (g,), and the cubic's values at the end frames (g, 2, D).
-    Time is centred on the gap and scaled to [-1, 1], so the 4 x 4 normal equations stay well
-    conditioned."""
-    g, n, D = len(steps), JOINT_WINDOW + 1, W.shape[-1]
-    u = np.arange(n, dtype=np.float64)
-    half = steps / 2
-    scale = (half + JOINT_WINDOW)[:, None, None]
-    time = np.empty((g, 2, n))
-    time[:, 0], time[:, 1] = -u - half[:, None], u + half[:, None]
-    w = valid[:, :, :n].reshape(g, -1).astype(np.float64)
-    X = ((time / scale).reshape(g, -1, 1)) ** np.arange(JOINT_DEGREE + 1)  # (g, 2n, 4)
-    Y = W[:, :, :n].reshape(g, -1, D)
-    XtW = X.swapaxes(-1, -2) * w[:, None]
-    # right-hand sides: the samples (coefficients) and d/dtime at both end frames (filters)
-    powers = np.arange(1, JOINT_DEGREE + 1)
-    rhs = np.zeros((g, JOINT_DEGREE + 1, D + 2))
-    rhs[..., :D] = XtW @ Y
-    for side, at in enumerate((-1.0, 1.0)):
-        edge = at * half / scale[:, 0, 0]
-        rhs[:, 1:, D + side] = powers * edge[:, None] ** (powers - 1) / scale[:, 0]
-    sol = np.linalg.solve(XtW @ X, rhs)
+    whether each gap takes them (g,), and the cubic's values at the end frames (g, 2, D)."""
+    n = JOINT_WINDOW + 1
+    X, Y, w, sol, ends = _polynomial(W, valid, steps, JOINT_WINDOW, JOINT_DEGREE)
+    D = Y.shape[-1]
     filt = (X @ sol[..., D:]) * w[..., None]  # (g, 2n, 2): each end's velocity filter
     vj = filt.swapaxes(-1, -2) @ Y
     filt[:, 0] += 1 / steps[:, None]  # minus the chord's filter: -1/steps at the start sample
@@ -151,7 +134,59 @@ def _joint(
     res = (Y - X @ sol[..., :D]) * np.sqrt(w)[..., None]
     rss = (res * res).sum(axis=(1, 2)) / (w.sum(axis=1) - (JOINT_DEGREE + 1))
     fits = (steps <= ALWAYS_JOINT + 1) | (rss < JOINT_FIT * jitter)
-    at_ends = np.empty((g, 2, JOINT_DEGREE + 1))  # powers of the scaled end times
-    at_ends[:, 1] = (half / scale[:, 0, 0])[:, None] ** np.arange(JOINT_DEGREE + 1)
-    at_ends[:, 0] = at_ends[:, 1] * (-1.0) ** np.arange(JOINT_DEGREE + 1)
-    return vj, var, np.asarray(fits, dtype=bool), at_ends @ sol[..., :D]
+    return vj, var, np.asarray(fits, dtype=bool), ends @ sol[..., :D]
+
+
+SMOOTH_WINDOW = 2
+"""Frames beyond each end sample the polynomial through both sides of a smooth window reads."""
+SMOOTH_DEGREE = 2 * SMOOTH_WINDOW + 1
+"""Its degree: through all 2 (SMOOTH_WINDOW + 1) samples exactly."""
+SMOOTH_SERIAL = 0.0
+"""Windows whose :func:`window_serial` is above this are smooth: their third differences are
+positively correlated from frame to frame, the motion's more than any noise's (in a mixture
+with white noise, under 4/7 of their variance is the noise's)."""
+
+
+def through_both_sides(W: FloatArray, steps: FloatArray) -> FloatArray:
+    """End velocities (g, 2, D) of the polynomial of degree ``SMOOTH_DEGREE`` through the end
+    sample and ``SMOOTH_WINDOW`` more on each side of the gaps (W (g, 2, K+1, D), all those
+    samples measured). On smooth motion its derivative at the end frames is off by O(h^5) (h
+    the frame step), a one-sided parabola's by O(h^2): the gap's own frames are between."""
+    valid = np.ones(W.shape[:3], bool)
+    X, Y, _, sol, _ = _polynomial(W, valid, steps, SMOOTH_WINDOW, SMOOTH_DEGREE)
+    filt = X @ sol[..., Y.shape[-1] :]  # (g, 2n, 2)
+    return np.asarray(filt.swapaxes(-1, -2) @ Y, dtype=np.float64)
+
+
+def _polynomial(
+    W: FloatArray, valid: BoolArray, steps: FloatArray, window: int, degree: int
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The least-squares polynomial of ``degree`` through the end sample and ``window`` more on
+    each side (the ``valid`` ones): the design matrix X (g, 2n, degree + 1), the samples Y
+    (g, 2n, D) and their weights w (g, 2n), the solution (g, degree + 1, D + 2) whose first D
+    columns are the coefficients and the last two each end's velocity filter (in the
+    coefficients' space: X @ them, times w, is the filter on the samples), and the powers of
+    the scaled end times (g, 2, degree + 1). Time is centred on the gap and scaled to [-1, 1],
+    so the normal equations stay well conditioned."""
+    g, n, D = len(steps), window + 1, W.shape[-1]
+    u = np.arange(n, dtype=np.float64)
+    half = steps / 2
+    scale = (half + window)[:, None, None]
+    time = np.empty((g, 2, n))
+    time[:, 0], time[:, 1] = -u - half[:, None], u + half[:, None]
+    w = valid[:, :, :n].reshape(g, -1).astype(np.float64)
+    X = ((time / scale).reshape(g, -1, 1)) ** np.arange(degree + 1)  # (g, 2n, degree + 1)
+    Y = W[:, :, :n].reshape(g, -1, D)
+    XtW = X.swapaxes(-1, -2) * w[:, None]
+    # right-hand sides: the samples (coefficients) and d/dtime at both end frames (filters)
+    powers = np.arange(1, degree + 1)
+    rhs = np.zeros((g, degree + 1, D + 2))
+    rhs[..., :D] = XtW @ Y
+    for side, at in enumerate((-1.0, 1.0)):
+        edge = at * half / scale[:, 0, 0]
+        rhs[:, 1:, D + side] = powers * edge[:, None] ** (powers - 1) / scale[:, 0]
+    sol = np.linalg.solve(XtW @ X, rhs)
+    ends = np.empty((g, 2, degree + 1))  # powers of the scaled end times
+    ends[:, 1] = (half / scale[:, 0, 0])[:, None] ** np.arange(degree + 1)
+    ends[:, 0] = ends[:, 1] * (-1.0) ** np.arange(degree + 1)
+    return np.asarray(X, dtype=np.float64), Y, w, np.asarray(sol, dtype=np.float64), ends

@@ -16,7 +16,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mocapd.interp.bezier import cubic_rise, great_circle, rational_cubic
-from mocapd.interp.noise import noise_aware_velocities, noisy
+from mocapd.interp.noise import (
+    ALWAYS_JOINT,
+    SMOOTH_SERIAL,
+    SMOOTH_WINDOW,
+    noise_aware_velocities,
+    through_both_sides,
+    window_serial,
+)
 from mocapd.interp.rotations import (
     anywhere,
     cross,
@@ -205,11 +212,16 @@ def _noise_aware(
     """Adjust the end velocities (G, 2, 6) in place to the noise of the samples (see
     :mod:`mocapd.interp.noise`): the positions' always, the direction angles' (``tp``) and the
     twist's (``twist``, each side since its end frame: after the gap offset by ``total``, so
-    that one curve runs through both sides) only on windows found noisy. Returns the end
-    values (G, 2, 3) of the position curve: on noisy windows where the joint cubic is taken on
-    its fit, its own values, not the noisy end samples."""
+    that one curve runs through both sides) only on windows found noisy, and on smooth windows
+    a root's angles on gaps of up to ``ALWAYS_JOINT`` frames from the polynomial through both
+    sides. Returns the end values (G, 2, 3) of the position curve: on noisy windows where the
+    joint cubic is taken on its fit, its own values, not the noisy end samples."""
     k = settings.noise_shrink or 0.0
-    among = None if settings.noise_gate is None else noisy(vel.serial, settings.noise_gate)
+    serial: FloatArray | None = None
+    among: BoolArray | None = None
+    if settings.noise_gate is not None:
+        serial = window_serial(vel.serial)
+        among = np.asarray(serial < settings.noise_gate, dtype=bool)
 
     def adjust(
         Y: FloatArray, channels: slice, group: int, only: BoolArray | None = None
@@ -234,12 +246,25 @@ def _noise_aware(
         return ends
 
     ends = adjust(s.W, slice(3, 6), 2)
-    if among is None or not anywhere(among):
+    if serial is None or among is None:
         return ends
-    adjust(tp, slice(0, 2), 0, among)
-    along = twist.copy()
-    along[:, 1] += total[:, None, None]
-    adjust(along, slice(2, 3), 1, among)
+    noisy, smooth = anywhere(among), False
+    if s.steps.min() <= ALWAYS_JOINT + 1 and s.valid.shape[2] > SMOOTH_WINDOW:
+        # roots only: children's angles in their parent's frame measured worse with it
+        short = (s.steps <= ALWAYS_JOINT + 1) & (serial > SMOOTH_SERIAL) & ~s.local
+        short &= vel.known[:, 0] & vel.known[:, 1]
+        short &= s.valid[:, :, : SMOOTH_WINDOW + 1].reshape(len(short), -1).all(axis=1)
+        smooth = anywhere(short)
+    if not (noisy or smooth):
+        return ends
+    angles = np.concatenate([tp, twist], axis=-1)
+    angles[:, 1, :, 2] += total[:, None]  # the twist after the gap, from the start's
+    if noisy:
+        adjust(angles[..., :2], slice(0, 2), 0, among)
+        adjust(angles[..., 2:], slice(2, 3), 1, among)
+    if smooth:
+        g = short.nonzero()[0]
+        ends_vel[g, :, :3] = through_both_sides(angles[g], s.steps[g])
     return ends
 
 

@@ -366,14 +366,31 @@ def test_short_root_gaps_on_jittery_turns_are_filled_by_the_noise(gap: int) -> N
         np.testing.assert_array_equal(default.positions, plain.positions)
 
 
-def test_noise_gate_leaves_smooth_motion_untouched() -> None:
-    # noise-free motion: no window looks like white noise, so the angles are never adjusted
+def test_noise_gate_leaves_smooth_motion_untouched_but_its_short_root_gaps() -> None:
+    # noise-free motion: no window looks like white noise, so the angles are never shrunk; only
+    # a root's 2-frame gaps (the children's here) take the polynomial through both sides
     miss = np.zeros(ARM.positions.shape[:2], bool)
-    for start, gap in ((40, 2), (90, 5), (150, 3), (300, 20)):
+    miss[40:42, 1:3] = True
+    for start, gap in ((90, 5), (150, 3), (300, 20)):
         miss[start : start + gap, :3] = True
     off = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(noise_gate=None))
     on = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings())
     np.testing.assert_array_equal(on.rotations, off.rotations)
+    np.testing.assert_array_equal(on.positions, off.positions)
+
+
+def test_short_root_gaps_on_smooth_motion_take_the_angle_rates_through_both_sides() -> None:
+    # the quintic through 3 samples each side has end rates far closer to the motion's than
+    # the one-sided fits: the orientation error of 2-frame root gaps drops several-fold (the
+    # positions keep their own fits)
+    miss = np.zeros(ARM.positions.shape[:2], bool)
+    for start in range(20, len(miss) - 20, 15):
+        miss[start : start + 2, 0] = True
+    off = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(noise_gate=None))
+    on = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings())
+    err_off = _angle_errors(off.rotations[miss], ARM.rotations[miss]).mean()
+    err_on = _angle_errors(on.rotations[miss], ARM.rotations[miss]).mean()
+    assert err_on < 0.3 * err_off
     np.testing.assert_array_equal(on.positions, off.positions)
 
 

@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from mocapd.interp.noise import JOINT_WINDOW, noise_aware_velocities, noisy, toward_chord
+from mocapd.interp.noise import (
+    JOINT_WINDOW,
+    noise_aware_velocities,
+    through_both_sides,
+    toward_chord,
+    window_serial,
+)
 
 
 def test_toward_chord_keeps_clean_velocities_and_removes_departures_within_the_noise() -> None:
@@ -77,16 +83,15 @@ def test_joint_fit_on_longer_gaps_only_where_a_cubic_fits_within_the_noise() -> 
     assert not np.isclose(loud, one_sided).any()
 
 
-def test_noisy_is_the_mean_serial_correlation_of_a_window_against_the_gate() -> None:
+def test_window_serial_is_the_mean_over_both_ends_and_all_groups() -> None:
     serial = np.array(
         [
             [[-0.75, -0.75, -0.75], [-0.75, -0.75, -0.75]],  # white noise everywhere
-            [[-0.75, -0.75, 1.0], [-0.75, -0.75, -0.75]],  # one quantity smooth: mean -0.46
+            [[-0.75, -0.75, 1.0], [-0.75, -0.75, -0.75]],  # one quantity smooth
             [[0.9, 0.8, 1.0], [0.9, 0.95, 1.0]],  # smooth motion
         ]
     )
-    np.testing.assert_array_equal(noisy(serial, -0.5), [True, False, False])
-    np.testing.assert_array_equal(noisy(serial, -0.4), [True, True, False])
+    np.testing.assert_allclose(window_serial(serial), [-0.75, -0.75 + 1.75 / 6, 0.925])
 
 
 def test_joint_cubic_values_replace_the_noisy_end_samples_where_asked_on_longer_gaps() -> None:
@@ -123,3 +128,17 @@ def test_joint_cubic_values_replace_the_noisy_end_samples_where_asked_on_longer_
             assert np.sqrt(np.mean(miss_joint**2)) < 0.85 * np.sqrt(np.mean(miss_sample**2))
         else:
             np.testing.assert_array_equal(ends, W[:, :, 0])
+
+
+def test_through_both_sides_is_exact_on_a_quintic() -> None:
+    # 3 samples each side determine the quintic: its end rates are the polynomial's own
+    rng = np.random.default_rng(11)
+    G, steps = 20, 3
+    c = rng.normal(size=(G, 6, 1))
+    time = np.arange(-10, steps + 11, dtype=np.float64)[None, :, None] / 8
+    poly = sum(c[:, k : k + 1] * time**k for k in range(6))
+    W, _ = _gaps(np.repeat(poly, 2, axis=2), steps)
+    rate = sum(k * c[:, k : k + 1] * time ** (k - 1) for k in range(1, 6)) / 8
+    want = np.stack([rate[:, 10], rate[:, 10 + steps]], axis=1).repeat(2, axis=2)
+    got = through_both_sides(W, np.full(G, float(steps)))
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
