@@ -70,7 +70,9 @@ class FillSettings:
     this: white noise gives -0.75 (about -0.65 from a window's few samples), smooth motion
     near +1 (its third differences follow the jerk); -0.5 means that about 6/7 of their
     variance is white. On noise-free motion capture the angles' third differences are real
-    jerk, and shrinking them made short gaps worse. ``None``: neither."""
+    jerk, and shrinking them made short gaps worse. Windows whose mean is above 0 (smooth: the
+    third differences follow the motion) give a root's direction and twist angles on 2-frame
+    gaps the end rates of the quintic through 3 samples on each side. ``None``: none of it."""
     aim_frames: int | None = 20
     """Children whose parent is itself filled in the same gap (world-anchored): in gaps of at
     least this many frames the segment points from the parent's filled position towards the
