@@ -1,9 +1,10 @@
 """End velocities on noisy data: how far to trust them, and a joint fit for short gaps
 (``FillSettings.noise_shrink``, ``FillSettings.joint_frames``, ``FillSettings.noise_gate``;
 ``docs/interp.md``). Positions always; the direction and twist angles only of windows whose
-third differences look like white noise (:func:`noisy`), as on the noise-free BVH arm the
-third differences of the angles are the motion's own jerk, and treating them as noise made
-short gaps worse.
+third differences look like white noise (:func:`window_serial`), as on the noise-free BVH arm
+the third differences of the angles are the motion's own jerk, and treating them as noise made
+short gaps worse; and the other way round, on windows clearly smooth, a root's angles on
+2-frame gaps from the polynomial through both sides (:func:`through_both_sides`).
 
 The cubic through both end samples with end velocities v0, v3 is the straight line (the chord
 c = (y_end - y_start) / steps) plus terms in v0 - c and v3 - c. On a jittery device (FASTRAK) the

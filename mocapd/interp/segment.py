@@ -281,7 +281,7 @@ def way_round(
     bends less), as the midpoint of the two ways lies 180 - |short| degrees to the long side."""
     other = short - np.copysign(2 * np.pi, short)
     toward = rates * other[:, None]  # > 0 where an end rate turns the long way
-    covered = toward[:, 0] + toward[:, 1]  # the rates' integral s (v0 + v3)/2, times other
+    covered = toward[:, 0] + toward[:, 1]  # the rates' integral steps (v0 + v3)/2, times other
     covered *= steps / 2
     better = known & (toward[:, 0] > 0) & (toward[:, 1] > 0) & (covered > np.pi * np.abs(other))
     return np.where(better, other, short)

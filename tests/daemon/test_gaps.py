@@ -125,7 +125,8 @@ def mask(n: int, *gaps: tuple[int, int, tuple[int, ...]]) -> np.ndarray:
 def expected_fill(m: np.ndarray, lo: int, hi: int) -> tuple[np.ndarray, np.ndarray]:
     """fill_gaps on the window the daemon reads for a gap lo..hi-1: the context before it, the
     look-ahead after it; inputs as the store holds them (rotations via the quaternion)."""
-    a, b = lo - CONTEXT, hi + 1 + LOOKAHEAD  # the closing frame hi, then the look-ahead
+    # the start frame lo - 1 and the context before it; the closing frame hi, the look-ahead
+    a, b = lo - 1 - CONTEXT, hi + 1 + LOOKAHEAD
     w = m[a:b]
     pos = np.where(w[..., None], np.nan, MOTION.positions[a:b])
     rot = quat_to_matrix(np.where(w[..., None], 1.0, QUAT[a:b]))
