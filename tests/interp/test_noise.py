@@ -1,10 +1,16 @@
-"""How far end velocities of positions are trusted on noisy samples (mocapd.interp.noise)."""
+"""How far end velocities are trusted on noisy samples (mocapd.interp.noise)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from mocapd.interp.noise import JOINT_WINDOW, position_velocities, toward_chord
+from mocapd.interp.noise import (
+    JOINT_WINDOW,
+    noise_aware_velocities,
+    through_both_sides,
+    toward_chord,
+    window_serial,
+)
 
 
 def test_toward_chord_keeps_clean_velocities_and_removes_departures_within_the_noise() -> None:
@@ -41,17 +47,18 @@ def test_joint_fit_averages_the_noise_of_both_sides_on_short_gaps() -> None:
     known = np.ones((G, 2), bool)
     s = np.full(G, float(steps))
     chord = (W[:, 1, 0] - W[:, 0, 0]) / s[:, None]
-    v = position_velocities(W, valid, s, one_sided, chord, jitter, gain, known, 0.0, 5)
+    v, ends = noise_aware_velocities(W, valid, s, one_sided, chord, jitter, gain, known, 0.0, 5)
+    np.testing.assert_array_equal(ends, W[:, :, 0])  # nothing asked to be smoothed
     assert abs(v.mean() - 0.5) < 0.01
     assert v.std() < 0.1  # the stand-ins scatter by 0.3
     # without joint fits the one-sided velocities are kept
-    kept = position_velocities(W, valid, s, one_sided, chord, jitter, gain, known, 0.0, None)
+    kept, _ = noise_aware_velocities(W, valid, s, one_sided, chord, jitter, gain, known, 0.0, None)
     np.testing.assert_array_equal(kept, one_sided)
     # too few samples for the cubic: kept too
     short = valid.copy()
     short[:, :, 2:] = False
     assert JOINT_WINDOW >= 2
-    few = position_velocities(W, short, s, one_sided, chord, jitter, gain, known, 0.0, 5)
+    few, _ = noise_aware_velocities(W, short, s, one_sided, chord, jitter, gain, known, 0.0, 5)
     np.testing.assert_array_equal(few, one_sided)
 
 
@@ -70,7 +77,68 @@ def test_joint_fit_on_longer_gaps_only_where_a_cubic_fits_within_the_noise() -> 
     s = np.full(G, float(steps))
     chord = (W[:, 1, 0] - W[:, 0, 0]) / s[:, None]
     args = (gain, known, 0.0, 5)
-    quiet = position_velocities(W, valid, s, one_sided, chord, np.full((G, 2), 1e-8), *args)
+    quiet, _ = noise_aware_velocities(W, valid, s, one_sided, chord, np.full((G, 2), 1e-8), *args)
     np.testing.assert_array_equal(quiet, one_sided)
-    loud = position_velocities(W, valid, s, one_sided, chord, np.full((G, 2), 10.0), *args)
+    loud, _ = noise_aware_velocities(W, valid, s, one_sided, chord, np.full((G, 2), 10.0), *args)
     assert not np.isclose(loud, one_sided).any()
+
+
+def test_window_serial_is_the_mean_over_both_ends_and_all_groups() -> None:
+    serial = np.array(
+        [
+            [[-0.75, -0.75, -0.75], [-0.75, -0.75, -0.75]],  # white noise everywhere
+            [[-0.75, -0.75, 1.0], [-0.75, -0.75, -0.75]],  # one quantity smooth
+            [[0.9, 0.8, 1.0], [0.9, 0.95, 1.0]],  # smooth motion
+        ]
+    )
+    np.testing.assert_allclose(window_serial(serial), [-0.75, -0.75 + 1.75 / 6, 0.925])
+
+
+def test_joint_cubic_values_replace_the_noisy_end_samples_where_asked_on_longer_gaps() -> None:
+    # constant velocity under white noise, 3 missing frames: the joint cubic's values at the
+    # end frames scatter less about the truth than the samples; not on 2-frame gaps, nor
+    # for gaps not asked to be smoothed
+    rng = np.random.default_rng(10)
+    G = 2000
+    for steps, smoothed in ((4, True), (3, False)):
+        time = np.arange(-10, steps + 11, dtype=np.float64)
+        truth = 0.5 * time[None, :, None] * np.ones((G, 1, 3))
+        W, valid = _gaps(truth + rng.normal(scale=0.1, size=truth.shape), steps)
+        true_ends = np.stack([truth[:, 10], truth[:, 10 + steps]], axis=1)
+        s = np.full(G, float(steps))
+        chord = (W[:, 1, 0] - W[:, 0, 0]) / s[:, None]
+        args = (
+            W,
+            valid,
+            s,
+            np.full((G, 2, 3), 0.5),
+            chord,
+            np.full((G, 2), 0.01),
+            np.zeros((G, 2, 2)),
+            np.ones((G, 2), bool),
+            0.0,
+            5,
+        )
+        ask = np.arange(G) % 2 == 0
+        _, ends = noise_aware_velocities(*args, None, ask)
+        np.testing.assert_array_equal(ends[~ask], W[~ask, :, 0])
+        if smoothed:
+            miss_joint = (ends - true_ends)[ask]
+            miss_sample = (W[:, :, 0] - true_ends)[ask]
+            assert np.sqrt(np.mean(miss_joint**2)) < 0.85 * np.sqrt(np.mean(miss_sample**2))
+        else:
+            np.testing.assert_array_equal(ends, W[:, :, 0])
+
+
+def test_through_both_sides_is_exact_on_a_quintic() -> None:
+    # 3 samples each side determine the quintic: its end rates are the polynomial's own
+    rng = np.random.default_rng(11)
+    G, steps = 20, 3
+    c = rng.normal(size=(G, 6, 1))
+    time = np.arange(-10, steps + 11, dtype=np.float64)[None, :, None] / 8
+    poly = sum(c[:, k : k + 1] * time**k for k in range(6))
+    W, _ = _gaps(np.repeat(poly, 2, axis=2), steps)
+    rate = sum(k * c[:, k : k + 1] * time ** (k - 1) for k in range(1, 6)) / 8
+    want = np.stack([rate[:, 10], rate[:, 10 + steps]], axis=1).repeat(2, axis=2)
+    got = through_both_sides(W, np.full(G, float(steps)))
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
