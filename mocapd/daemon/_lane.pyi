@@ -39,6 +39,23 @@ class Lane:
         /,
     ) -> tuple[list[bytes], int, int, float] | bool | None: ...
 
+Settled = tuple[
+    int,
+    int,
+    int,
+    int,
+    int,
+    float,
+    list[float],
+    float,
+    tuple[int, int, int, int, float],
+    tuple[bytes, float] | None,
+    tuple[bytes, int, list[bytes], float] | None,
+]
+"""``Stream.settle()``: why it parked (``_lane.c``'s PARK_*), errno, frames taken, frames sent,
+bytes read, last read time, latencies, next watchdog ping, the assembler's state (next seq,
+last counter, last timestamp, epoch, last time), a declined read, an unfinished write."""
+
 class Stream:
     def __init__(self, lane: Lane) -> None: ...
     @property
@@ -63,21 +80,4 @@ class Stream:
         /,
     ) -> None: ...
     def pause(self) -> None: ...
-    def settle(
-        self,
-    ) -> (
-        tuple[
-            int,
-            int,
-            int,
-            int,
-            int,
-            float,
-            list[float],
-            float,
-            tuple[int, int, int, int, float],
-            tuple[bytes, float] | None,
-            tuple[bytes, int, list[bytes], float] | None,
-        ]
-        | None
-    ): ...
+    def settle(self) -> Settled | None: ...

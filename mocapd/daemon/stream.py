@@ -38,11 +38,15 @@ from __future__ import annotations
 
 import asyncio
 import os
+from typing import TYPE_CHECKING
 
 from mocapd.daemon.lane import SteadyLane
 from mocapd.daemon.mqtt_sink import MqttSink
 from mocapd.daemon.sdnotify import Notifier
 from mocapd.daemon.serial_input import SerialLink
+
+if TYPE_CHECKING:
+    from mocapd.daemon._lane import Settled
 
 try:
     from mocapd.daemon._lane import Stream
@@ -55,22 +59,6 @@ ENV = "MOCAPD_READER_THREAD"
 HEARTBEAT_S = 1.0
 """The longest the thread streams before its results are settled."""
 
-Settled = tuple[
-    int,
-    int,
-    int,
-    int,
-    int,
-    float,
-    list[float],
-    float,
-    tuple[int, int, int, int, float],
-    tuple[bytes, float] | None,
-    tuple[bytes, int, list[bytes], float] | None,
-]
-"""``Stream.settle()``: why it parked, errno, frames taken, frames sent, bytes read, last read
-time, latencies, next watchdog ping, the assembler's state, a declined read, an unfinished
-write."""
 
 # Why the thread parked (``_lane.c``: PARK_*).
 _READ_ERROR, _EOF, _POLL_ERROR = 5, 6, 7

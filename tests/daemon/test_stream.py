@@ -194,9 +194,8 @@ def test_the_thread_publishes_and_stores_what_the_loop_does(seed: int) -> None:
 
 @needs_stream
 def test_a_write_the_socket_takes_only_in_part_parks_with_the_rest() -> None:
-    chunks = stream(CFG, seed=5, faults=False)
     with rig(sndbuf=4096) as r:
-        for _, data in chunks:  # nobody reads the peer: the socket fills up
+        for _, data in CLEAN:  # nobody reads the peer: the socket fills up
             if not r.lent:
                 r.feed(data)
                 continue
@@ -226,13 +225,22 @@ def test_a_write_the_socket_takes_only_in_part_parks_with_the_rest() -> None:
         assert [decode(p).seq for p in sent_whole + payloads] == seqs[-r.taken :]
 
 
-@needs_stream
-def test_a_device_gone_parks_and_says_why() -> None:
-    chunks = stream(CFG, seed=5, faults=False)
-    with rig() as r:
-        for _, data in chunks[:10]:
+CLEAN = stream(CFG, seed=5, faults=False)
+
+
+@contextmanager
+def lent_rig(heartbeat_s: float = 30.0) -> Iterator[Rig]:
+    """A rig whose thread has the port, after the first reads of a clean stream."""
+    with rig(heartbeat_s=heartbeat_s) as r:
+        for _, data in CLEAN[:10]:
             r.feed(data)
         assert r.lent
+        yield r
+
+
+@needs_stream
+def test_a_device_gone_parks_and_says_why() -> None:
+    with lent_rig() as r:
         os.close(r.master)
         r.master = os.open("/dev/null", os.O_RDONLY)  # closed again by the rig
         reason, error, *_ = r.wait_park()
@@ -242,29 +250,21 @@ def test_a_device_gone_parks_and_says_why() -> None:
 
 @needs_stream
 def test_pause_parks_at_once_and_the_lane_is_the_threads_meanwhile() -> None:
-    chunks = stream(CFG, seed=5, faults=False)
-    with rig() as r:
-        for _, data in chunks[:10]:
-            r.feed(data)
-        assert r.lent
+    with lent_rig() as r:
         lane = r.pipeline.steady_lane
         assert lane is not None
         with pytest.raises(RuntimeError, match="reader thread"):
-            lane.c.feed(chunks[10][1], 0.0, 0, 0, 0, 0, 0.0, 0)
+            lane.c.feed(CLEAN[10][1], 0.0, 0, 0, 0, 0, 0.0, 0)
         r.c.pause()
         got = r.settle()
         assert got is not None and got[0] == PAUSED
-        for _, data in chunks[10:20]:  # the loop's, then lent again
+        for _, data in CLEAN[10:20]:  # the loop's, then lent again
             r.feed(data)
         assert r.lent
 
 
 @needs_stream
 def test_the_heartbeat_parks_a_quiet_thread() -> None:
-    chunks = stream(CFG, seed=5, faults=False)
-    with rig(heartbeat_s=0.05) as r:
-        for _, data in chunks[:5]:
-            r.feed(data)
-        assert r.lent
+    with lent_rig(heartbeat_s=0.05) as r:
         reason, *_ = r.wait_park()  # within its 10 s
         assert reason == HEARTBEAT
