@@ -41,6 +41,10 @@ try:
 except ImportError:  # not built (no C compiler at install): the Python path does it all
     Lane = None  # type: ignore[assignment,misc]
 
+LaneState = tuple[int, int, int, int, float, int]
+"""What the C half reads of the assembler: next seq, last frame counter, last timestamp (-1:
+none), timestamp epoch, anchor time, anchor seq."""
+
 _new = tuple.__new__
 """Messages made as tuples of their type: a NamedTuple's own ``__new__`` is a Python call."""
 
@@ -67,7 +71,8 @@ class SteadyLane:
         policy: GapPolicy,
         counts: dict[str, int],
     ) -> None:
-        self._c = c
+        self.c = c
+        """The C half (the reader thread, ``stream.py``, runs it too)."""
         self._framing = framing
         self._allowed: bytes | None = None
         """:meth:`FixedRecordFraming.allowed_bytes`, probed at the first :meth:`learn`."""
@@ -135,23 +140,49 @@ class SteadyLane:
         )  # fmt: skip
         return cls(c, framing, assembler, store, policy, counts)
 
+    def ready(self, held: bool = False) -> LaneState | None:
+        """The assembler's state as the C half reads it, if the lane may take the next read:
+        no frame partly assembled, numbering started, and nothing held (the store's newest
+        frame published), or frames held if ``held`` (:meth:`take`). ``None``: the next read
+        is the Python path's."""
+        asm, store = self._asm, self._store
+        seq = asm.next_seq
+        if (
+            asm.pending
+            or seq is None
+            or asm.last_fc is None
+            or seq != store.end
+            or (self._policy.sent != seq and not held)
+        ):
+            return None
+        last_ts = asm.last_ts
+        return (
+            seq,
+            asm.last_fc,
+            -1 if last_ts is None else last_ts,
+            asm.ts_epoch,
+            asm.anchor_time,
+            asm.anchor_seq,
+        )
+
     def feed(self, data: bytes, t: float) -> list[Message] | None:
         """The messages of ``data``, read at ``t`` with nothing held back by the decoder, if
-        the lane takes it with nothing held by the policy (its frames are then stored,
-        numbered, counted and published); ``None``: the read is the Python path's.
+        the lane takes it (its frames are then stored, numbered and counted); ``None``: the
+        read is the Python path's.
 
         This runs for nearly every read of a live port, so it is kept flat."""
-        if self._policy.sent != self._store.end:
+        state = self.ready()
+        if state is None:
             return None
-        got = self.take(data, t)
-        if got is None:
+        got = self.c.feed(data, t, *state)
+        if not got:
+            self.learning = got is False
             return None
-        seq, payloads = got
+        assert not isinstance(got, bool)
+        payloads, last_ts, ts_epoch, last_time = got
+        seq = state[0]
         k = len(payloads)
-        self._policy.sent = seq + k
-        counts = self._counts
-        counts["frames_out"] += k
-        counts["messages"] += k
+        self.advance(k, last_ts, ts_epoch, last_time)
         if k == 1:
             return [_new(Message, (seq, "frame", payloads[0]))]
         return [_new(Message, (seq + i, "frame", p)) for i, p in enumerate(payloads)]
@@ -163,31 +194,34 @@ class SteadyLane:
         replay's frames after a gap, held until it is filled, are the lane's too); ``None``:
         the read is the Python path's. Of the counters, only ``steady_lane_frames`` counts
         them here."""
-        asm, store = self._asm, self._store
-        seq = asm.next_seq
-        if asm.pending or seq is None or asm.last_fc is None or seq != store.end:
+        state = self.ready(held=True)
+        if state is None:
             return None
-        last_ts = asm.last_ts
-        got = self._c.feed(
-            data,
-            t,
-            seq,
-            asm.last_fc,
-            -1 if last_ts is None else last_ts,
-            asm.ts_epoch,
-            asm.anchor_time,
-            asm.anchor_seq,
-        )
+        got = self.c.feed(data, t, *state)
         if not got:
             self.learning = got is False
             return None
         assert not isinstance(got, bool)
         payloads, last_ts, ts_epoch, last_time = got
-        k = len(payloads)
+        self.advance(len(payloads), last_ts, ts_epoch, last_time, published=False)
+        return state[0], payloads
+
+    def advance(
+        self, k: int, last_ts: int, ts_epoch: int, last_time: float, published: bool = True
+    ) -> None:
+        """Number, store and count ``k`` frames the C half took (here or in the reader thread,
+        ``stream.py``), with the timestamp state it left (``last_ts`` -1: none); ``published``:
+        they go out now (else the caller publishes them later, :meth:`take`)."""
+        asm = self._asm
         asm.steady_advance(k, None if last_ts < 0 else last_ts, ts_epoch, last_time)
-        store.end = seq + k
-        self._counts["steady_lane_frames"] += k
-        return seq, payloads
+        assert asm.next_seq is not None
+        self._store.end = asm.next_seq
+        counts = self._counts
+        counts["steady_lane_frames"] += k
+        if published:
+            self._policy.sent = asm.next_seq
+            counts["frames_out"] += k
+            counts["messages"] += k
 
     def learn(self, run: RecordRun) -> None:
         """Learn the header bytes from ``run`` (the decoded read the lane last declined for
@@ -202,4 +236,4 @@ class SteadyLane:
         if (a.station[:n_st] == self._asm.pattern[:n_st]).all() and not a.error[:n_st].any():
             if self._allowed is None:
                 self._allowed = self._framing.allowed_bytes(run.data[: self._framing.layout.size])
-            self._c.learn(run.data, self._allowed)
+            self.c.learn(run.data, self._allowed)

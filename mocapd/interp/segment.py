@@ -16,7 +16,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mocapd.interp.bezier import cubic_rise, great_circle, rational_cubic
-from mocapd.interp.noise import position_velocities
+from mocapd.interp.noise import (
+    ALWAYS_JOINT,
+    SMOOTH_SERIAL,
+    SMOOTH_WINDOW,
+    noise_aware_velocities,
+    through_both_sides,
+    window_serial,
+)
 from mocapd.interp.rotations import (
     anywhere,
     cross,
@@ -70,13 +77,15 @@ class GapSamples:
 @dataclass(frozen=True)
 class Velocities:
     """Per-frame velocities at both ends (G, 2, 6) of every channel, and where measured (G, 2);
-    the noise of the samples and the chosen fits' gains per channel group (G, 2, 3) and
-    (G, 2, 3, 2) (see :class:`mocapd.interp.velocity.EndFits`)."""
+    the noise of the samples, the chosen fits' gains and the serial correlation of the third
+    differences per channel group (G, 2, 3), (G, 2, 3, 2) and (G, 2, 3) (see
+    :class:`mocapd.interp.velocity.EndFits`)."""
 
     v: FloatArray
     known: BoolArray
     jitter: FloatArray
     gain: FloatArray
+    serial: FloatArray
 
 
 def velocities(Y: FloatArray, valid: BoolArray, settings: FillSettings) -> Velocities:
@@ -99,6 +108,7 @@ def velocities(Y: FloatArray, valid: BoolArray, settings: FillSettings) -> Veloc
         got.known.reshape(G, 2),
         got.jitter.reshape(G, 2, n),
         got.gain.reshape(G, 2, n, 2),
+        got.serial.reshape(G, 2, n),
     )
 
 
@@ -146,7 +156,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     # velocities; the cubic then goes the long way (angles one full turn apart)
     short = np.empty((G, 2))
     short[:, 0], short[:, 1] = psi, tw.total
-    phi_end, total = _way_round(short, vel.v[:, :, 1:3], s.steps[:, None], both[:, None]).T
+    phi_end, total = way_round(short, vel.v[:, :, 1:3], s.steps[:, None], both[:, None]).T
     tp[:, 1, :, 1] += (phi_end - psi)[:, None]
     # one eq.-4 batch for the cubic channels: (theta, phi), twist angle, free position
     ends = np.empty((G, 2, 6))
@@ -156,18 +166,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     secant = (ends[:, 1] - ends[:, 0]) / s.steps[:, None]
     ends_vel = np.where(vel.known[..., None], vel.v, secant[:, None])
     if settings.noise_aware:
-        ends_vel[..., 3:] = position_velocities(
-            s.W,
-            s.valid,
-            s.steps,
-            ends_vel[..., 3:],
-            secant[:, 3:],
-            vel.jitter[..., 2],
-            vel.gain[..., 2, :],
-            vel.known,
-            settings.noise_shrink or 0.0,
-            settings.joint_frames,
-        )
+        ends[..., 3:] = _noise_aware(ends_vel, secant, tp, twist, total, s, vel, settings)
     curves = cubic_curve(
         ends[:, 0], ends_vel[:, 0], ends[:, 1], ends_vel[:, 1], s.steps, s.t, settings
     )
@@ -200,15 +199,91 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     return Interpolated(np.where(s.local[:, None, None], along, free), free, dt, tw, angle, s.t)
 
 
-def _way_round(
+def _noise_aware(
+    ends_vel: FloatArray,
+    secant: FloatArray,
+    tp: FloatArray,
+    twist: FloatArray,
+    total: FloatArray,
+    s: GapSamples,
+    vel: Velocities,
+    settings: FillSettings,
+) -> FloatArray:
+    """Adjust the end velocities (G, 2, 6) in place to the noise of the samples (see
+    :mod:`mocapd.interp.noise`): the positions' always, the direction angles' (``tp``) and the
+    twist's (``twist``, each side since its end frame: after the gap offset by ``total``, so
+    that one curve runs through both sides) only on windows found noisy, and on smooth windows
+    a root's angles on gaps of up to ``ALWAYS_JOINT`` frames from the polynomial through both
+    sides. Returns the end values (G, 2, 3) of the position curve: on noisy windows where the
+    joint cubic is taken on its fit, its own values, not the noisy end samples."""
+    k = settings.noise_shrink or 0.0
+    serial: FloatArray | None = None
+    among: BoolArray | None = None
+    if settings.noise_gate is not None:
+        serial = window_serial(vel.serial)
+        among = np.asarray(serial < settings.noise_gate, dtype=bool)
+
+    def adjust(
+        Y: FloatArray, channels: slice, group: int, only: BoolArray | None = None
+    ) -> FloatArray:
+        jitter = vel.jitter[..., group]
+        if only is not None:
+            jitter = np.where(only[:, None], jitter, 0.0)
+        ends_vel[..., channels], ends = noise_aware_velocities(
+            Y,
+            s.valid,
+            s.steps,
+            ends_vel[..., channels],
+            secant[:, channels],
+            jitter,
+            vel.gain[..., group, :],
+            vel.known,
+            k,
+            settings.joint_frames,
+            only,
+            among,
+        )
+        return ends
+
+    ends = adjust(s.W, slice(3, 6), 2)
+    if serial is None or among is None:
+        return ends
+    noisy, smooth = anywhere(among), False
+    if s.steps.min() <= ALWAYS_JOINT + 1 and s.valid.shape[2] > SMOOTH_WINDOW:
+        # roots only: children's angles in their parent's frame measured worse with it
+        short = (s.steps <= ALWAYS_JOINT + 1) & (serial > SMOOTH_SERIAL) & ~s.local
+        short &= vel.known[:, 0] & vel.known[:, 1]
+        short &= s.valid[:, :, : SMOOTH_WINDOW + 1].reshape(len(short), -1).all(axis=1)
+        smooth = anywhere(short)
+    if not (noisy or smooth):
+        return ends
+    angles = np.concatenate([tp, twist], axis=-1)
+    angles[:, 1, :, 2] += total[:, None]  # the twist after the gap, from the start's
+    if noisy:
+        adjust(angles[..., :2], slice(0, 2), 0, among)
+        adjust(angles[..., 2:], slice(2, 3), 1, among)
+    if smooth:
+        g = short.nonzero()[0]
+        ends_vel[g, :, :3] = through_both_sides(angles[g], s.steps[g])
+    return ends
+
+
+def way_round(
     short: FloatArray, rates: FloatArray, steps: FloatArray, known: BoolArray
 ) -> FloatArray:
     """The angles (G, A) from start to end: ``short`` (within 180 degrees) or one full turn the
-    other way, whichever is nearer what the measured end rates (G, 2, A) integrate to
-    (``steps`` and ``known`` broadcast against (G, A))."""
-    expected = (rates[:, 0] + rates[:, 1]) / 2 * steps
+    other way, the long way only when both measured end rates (G, 2, A) turn that way and,
+    held across the gap, cover more than a half turn (``steps`` and ``known`` broadcast
+    against (G, A)). End rates of opposite sense mean the motion reverses inside the gap, and a
+    rate still high at one end (a fast turn braking as the gap begins) then says nothing about
+    more than a half turn. The half-turn condition implies that the long way is also the one
+    nearer what the rates integrate to, steps (v0 + v3)/2 (the end angle of the two cubics that
+    bends less), as the midpoint of the two ways lies 180 - |short| degrees to the long side."""
     other = short - np.copysign(2 * np.pi, short)
-    better = known & (np.abs(other - expected) < np.abs(short - expected))
+    toward = rates * other[:, None]  # > 0 where an end rate turns the long way
+    covered = toward[:, 0] + toward[:, 1]  # the rates' integral steps (v0 + v3)/2, times other
+    covered *= steps / 2
+    better = known & (toward[:, 0] > 0) & (toward[:, 1] > 0) & (covered > np.pi * np.abs(other))
     return np.where(better, other, short)
 
 
