@@ -102,6 +102,14 @@ def stream(
 
 def feed(
     cfg: str, chunks: list[tuple[float, bytes]], steady_lane: bool, batches: Sequence[int] = ()
+) -> tuple[Pipeline, list[Message]]:
+    """The messages of :func:`feed_calls`, in one list."""
+    p, calls = feed_calls(cfg, chunks, steady_lane, batches)
+    return p, [m for call in calls for m in call]
+
+
+def feed_calls(
+    cfg: str, chunks: list[tuple[float, bytes]], steady_lane: bool, batches: Sequence[int] = ()
 ) -> tuple[Pipeline, list[list[Message]]]:
     """The messages of each call: read by read, each after a poll (live); or with ``batches``,
     ``feed_many`` on batches of that many chunks in turn, then ``finish`` (replay)."""
@@ -155,8 +163,8 @@ def check(
 ) -> tuple[Pipeline, list[Message]]:
     """Both pipelines fed alike (see :func:`feed`): the same messages call by call, the same
     state; the lane's pipeline and its messages."""
-    with_lane, a = feed(cfg, chunks, True, batches)
-    without, b = feed(cfg, chunks, False, batches)
+    with_lane, a = feed_calls(cfg, chunks, True, batches)
+    without, b = feed_calls(cfg, chunks, False, batches)
     assert a == b
     assert_same(with_lane, without)
     return with_lane, [m for call in a for m in call]
