@@ -91,6 +91,7 @@ _INTERP_KEYS = (
     "noise_shrink",
     "joint_frames",
     "noise_gate",
+    "smooth_frames",
 )
 
 

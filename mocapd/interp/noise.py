@@ -3,8 +3,9 @@
 ``docs/interp.md``). Positions always; the direction and twist angles only of windows whose
 third differences look like white noise (:func:`window_serial`), as on the noise-free BVH arm
 the third differences of the angles are the motion's own jerk, and treating them as noise made
-short gaps worse; and the other way round, on windows clearly smooth, a root's angles on
-2-frame gaps from the polynomial through both sides (:func:`through_both_sides`).
+short gaps worse; and the other way round, on windows clearly smooth, the angles on gaps of up
+to ``FillSettings.smooth_frames`` frames from the polynomial through both sides
+(:func:`through_both_sides`).
 
 The cubic through both end samples with end velocities v0, v3 is the straight line (the chord
 c = (y_end - y_start) / steps) plus terms in v0 - c and v3 - c. On a jittery device (FASTRAK) the
@@ -138,25 +139,39 @@ def _joint(
     return vj, var, np.asarray(fits, dtype=bool), ends @ sol[..., :D]
 
 
-SMOOTH_WINDOW = 2
-"""Frames beyond each end sample the polynomial through both sides of a smooth window reads."""
-SMOOTH_DEGREE = 2 * SMOOTH_WINDOW + 1
-"""Its degree: through all 2 (SMOOTH_WINDOW + 1) samples exactly."""
+SMOOTH_WINDOWS = (2, 3)
+"""Frames beyond each end sample the polynomial through both sides of a smooth window reads:
+the first on gaps of up to ``ALWAYS_JOINT`` missing frames, the second on longer ones (its
+degree 2 window + 1: through all those samples exactly)."""
 SMOOTH_SERIAL = 0.0
 """Windows whose :func:`window_serial` is above this are smooth: their third differences are
 positively correlated from frame to frame, the motion's more than any noise's (in a mixture
 with white noise, under 4/7 of their variance is the noise's)."""
 
 
-def through_both_sides(W: FloatArray, steps: FloatArray) -> FloatArray:
-    """End velocities (g, 2, D) of the polynomial of degree ``SMOOTH_DEGREE`` through the end
-    sample and ``SMOOTH_WINDOW`` more on each side of the gaps (W (g, 2, K+1, D), all those
-    samples measured). On smooth motion its derivative at the end frames is off by O(h^5) (h
-    the frame step), a one-sided parabola's by O(h^2): the gap's own frames are between."""
+def smooth_window(steps: FloatArray) -> NDArray[np.intp]:
+    """The window (G,) of :func:`through_both_sides` for gaps of ``steps`` (G,) frame steps.
+    Why two: on the BVH arm 2 frames beyond each end measured best on 2-frame gaps (3: roots'
+    orientation 0.0066 -> 0.0072 deg), 3 on 5- and 10-frame gaps (2: child 0.034 -> 0.048,
+    0.22 -> 0.32 deg), 4 worse on both (``docs/interp.md``)."""
+    short, long = SMOOTH_WINDOWS
+    return np.asarray(np.where(steps <= ALWAYS_JOINT + 1, short, long), dtype=np.intp)
+
+
+def through_both_sides(W: FloatArray, steps: FloatArray, t: FloatArray, window: int) -> FloatArray:
+    """Values (g, T, D) at the gap parameters ``t`` (g, T) of the polynomial of degree
+    2 window + 1 through the end sample and ``window`` more on each side of the gaps
+    (W (g, 2, K+1, D), all those samples measured). On smooth motion it is off by O(h^(2 window
+    + 2)) (h the frame step) inside a gap a few frames long, against the O(h^4) of the cubic
+    from end rates that a one-sided parabola gets O(h^2) wrong: the gap lies between its
+    samples, where an interpolating polynomial is at its best."""
     valid = np.ones(W.shape[:3], bool)
-    X, Y, _, sol, _ = _polynomial(W, valid, steps, SMOOTH_WINDOW, SMOOTH_DEGREE)
-    filt = X @ sol[..., Y.shape[-1] :]  # (g, 2n, 2)
-    return np.asarray(filt.swapaxes(-1, -2) @ Y, dtype=np.float64)
+    degree = 2 * window + 1
+    _, _, _, sol, _ = _polynomial(W, valid, steps, window, degree)
+    half = steps / 2
+    scaled = (t * steps[:, None] - half[:, None]) / (half + window)[:, None]
+    powers = scaled[..., None] ** np.arange(degree + 1)  # (g, T, degree + 1)
+    return np.asarray(powers @ sol[..., : W.shape[-1]], dtype=np.float64)
 
 
 def _polynomial(

@@ -17,10 +17,10 @@ from numpy.typing import NDArray
 
 from mocapd.interp.bezier import cubic_rise, great_circle, rational_cubic
 from mocapd.interp.noise import (
-    ALWAYS_JOINT,
     SMOOTH_SERIAL,
-    SMOOTH_WINDOW,
+    SMOOTH_WINDOWS,
     noise_aware_velocities,
+    smooth_window,
     through_both_sides,
     window_serial,
 )
@@ -46,6 +46,7 @@ from mocapd.interp.velocity import candidates, end_velocities
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.intp]
 
 # channels of the velocity estimate: (theta, phi) of the direction, twist about it, vector
 _GROUPS = (2, 1, 3)
@@ -165,11 +166,14 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     ends[..., 3:] = s.W[:, :, 0]
     secant = (ends[:, 1] - ends[:, 0]) / s.steps[:, None]
     ends_vel = np.where(vel.known[..., None], vel.v, secant[:, None])
+    through: list[tuple[IntArray, FloatArray]] = []
     if settings.noise_aware:
-        ends[..., 3:] = _noise_aware(ends_vel, secant, tp, twist, total, s, vel, settings)
+        ends[..., 3:], through = _noise_aware(ends_vel, secant, tp, twist, total, s, vel, settings)
     curves = cubic_curve(
         ends[:, 0], ends_vel[:, 0], ends[:, 1], ends_vel[:, 1], s.steps, s.t, settings
     )
+    for g, values in through:  # smooth windows: the angles through both sides instead
+        curves[g, :, :3] = values
     if settings.curve == "cubic":
         dt = from_spherical(curves[..., :2], frame)
     else:
@@ -208,14 +212,15 @@ def _noise_aware(
     s: GapSamples,
     vel: Velocities,
     settings: FillSettings,
-) -> FloatArray:
+) -> tuple[FloatArray, list[tuple[IntArray, FloatArray]]]:
     """Adjust the end velocities (G, 2, 6) in place to the noise of the samples (see
     :mod:`mocapd.interp.noise`): the positions' always, the direction angles' (``tp``) and the
     twist's (``twist``, each side since its end frame: after the gap offset by ``total``, so
-    that one curve runs through both sides) only on windows found noisy, and on smooth windows
-    a root's angles on gaps of up to ``ALWAYS_JOINT`` frames from the polynomial through both
-    sides. Returns the end values (G, 2, 3) of the position curve: on noisy windows where the
-    joint cubic is taken on its fit, its own values, not the noisy end samples."""
+    that one curve runs through both sides) only on windows found noisy. Returns the end values
+    (G, 2, 3) of the position curve (on noisy windows where the joint cubic is taken on its
+    fit, its own values, not the noisy end samples), and for gaps of up to ``smooth_frames``
+    frames on smooth windows the angles (theta, phi, twist) at their gap frames from the
+    polynomial through both sides: (gap indices, values (g, T, 3)) per window."""
     k = settings.noise_shrink or 0.0
     serial: FloatArray | None = None
     among: BoolArray | None = None
@@ -246,26 +251,32 @@ def _noise_aware(
         return ends
 
     ends = adjust(s.W, slice(3, 6), 2)
+    through: list[tuple[IntArray, FloatArray]] = []
     if serial is None or among is None:
-        return ends
+        return ends, through
     noisy, smooth = anywhere(among), False
-    if s.steps.min() <= ALWAYS_JOINT + 1 and s.valid.shape[2] > SMOOTH_WINDOW:
-        # roots only: children's angles in their parent's frame measured worse with it
-        short = (s.steps <= ALWAYS_JOINT + 1) & (serial > SMOOTH_SERIAL) & ~s.local
-        short &= vel.known[:, 0] & vel.known[:, 1]
-        short &= s.valid[:, :, : SMOOTH_WINDOW + 1].reshape(len(short), -1).all(axis=1)
+    limit = settings.smooth_frames
+    if limit is not None and s.steps.min() <= limit + 1:
+        short = (s.steps <= limit + 1) & (serial > SMOOTH_SERIAL)
         smooth = anywhere(short)
     if not (noisy or smooth):
-        return ends
+        return ends, through
     angles = np.concatenate([tp, twist], axis=-1)
     angles[:, 1, :, 2] += total[:, None]  # the twist after the gap, from the start's
     if noisy:
         adjust(angles[..., :2], slice(0, 2), 0, among)
         adjust(angles[..., 2:], slice(2, 3), 1, among)
     if smooth:
-        g = short.nonzero()[0]
-        ends_vel[g, :, :3] = through_both_sides(angles[g], s.steps[g])
-    return ends
+        window = smooth_window(s.steps)
+        for w in SMOOTH_WINDOWS:
+            if s.valid.shape[2] <= w:
+                continue  # a context too short for this window
+            ok = short & (window == w)
+            ok &= s.valid[:, :, : w + 1].reshape(len(ok), -1).all(axis=1)
+            if anywhere(ok):
+                g = ok.nonzero()[0]
+                through.append((g, through_both_sides(angles[g], s.steps[g], s.t[g], w)))
+    return ends, through
 
 
 def way_round(

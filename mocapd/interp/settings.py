@@ -70,9 +70,17 @@ class FillSettings:
     this: white noise gives -0.75 (about -0.65 from a window's few samples), smooth motion
     near +1 (its third differences follow the jerk); -0.5 means that about 6/7 of their
     variance is white. On noise-free motion capture the angles' third differences are real
-    jerk, and shrinking them made short gaps worse. Windows whose mean is above 0 (smooth: the
-    third differences follow the motion) give a root's direction and twist angles on 2-frame
-    gaps the end rates of the quintic through 3 samples on each side. ``None``: none of it."""
+    jerk, and shrinking them made short gaps worse. Windows whose mean is above 0 are smooth
+    (the third differences follow the motion): see ``smooth_frames``. ``None``: none of it."""
+    smooth_frames: int | None = 10
+    """With ``velocity_degree="auto"`` and ``noise_gate`` set: on smooth windows (mean serial
+    correlation of the third differences above 0), gaps of up to this many missing frames take
+    their direction and twist angles (cubic curves) from the polynomial through the end sample
+    and 2 more on each side (degree 5; gaps of up to 2 frames) or 3 more (degree 7; longer
+    gaps), not from the cubic with one-sided end rates: on smooth motion it is far closer
+    inside a short gap (BVH arm, 2-10 frames: 10-50 % smaller orientation errors), on 20-frame
+    gaps it measured mixed. Roots and children alike; positions keep their cubic (a child's
+    follows its direction, so its length stays exact). ``None``: never."""
     aim_frames: int | None = 20
     """Children whose parent is itself filled in the same gap (world-anchored): in gaps of at
     least this many frames the segment points from the parent's filled position towards the
@@ -204,6 +212,8 @@ def _problems(s: FillSettings) -> list[str]:
         out.append(f"joint_frames: {s.joint_frames!r} is not an integer >= 1 or null")
     if s.noise_gate is not None and not (_is_number(s.noise_gate) and -1 <= s.noise_gate <= 1):
         out.append(f"noise_gate: {s.noise_gate!r} is not a number in [-1, 1] or null")
+    if s.smooth_frames is not None and not (_is_int(s.smooth_frames) and s.smooth_frames >= 1):
+        out.append(f"smooth_frames: {s.smooth_frames!r} is not an integer >= 1 or null")
     if s.aim_frames is not None and not (_is_int(s.aim_frames) and s.aim_frames >= 2):
         out.append(f"aim_frames: {s.aim_frames!r} is not an integer >= 2 or null")
     if s.twist_reference not in ("transport", "shortest"):

@@ -366,32 +366,44 @@ def test_short_root_gaps_on_jittery_turns_are_filled_by_the_noise(gap: int) -> N
         np.testing.assert_array_equal(default.positions, plain.positions)
 
 
-def test_noise_gate_leaves_smooth_motion_untouched_but_its_short_root_gaps() -> None:
-    # noise-free motion: no window looks like white noise, so the angles are never shrunk; only
-    # a root's 2-frame gaps (the children's here) take the polynomial through both sides
+def test_noise_gate_leaves_smooth_motion_untouched_but_its_smooth_frames() -> None:
+    # noise-free motion: no window looks like white noise, so the angles are never shrunk; with
+    # smooth_frames off, the gate changes nothing at all
     miss = np.zeros(ARM.positions.shape[:2], bool)
     miss[40:42, 1:3] = True
     for start, gap in ((90, 5), (150, 3), (300, 20)):
         miss[start : start + gap, :3] = True
     off = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(noise_gate=None))
-    on = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings())
+    on = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(smooth_frames=None))
     np.testing.assert_array_equal(on.rotations, off.rotations)
     np.testing.assert_array_equal(on.positions, off.positions)
 
 
-def test_short_root_gaps_on_smooth_motion_take_the_angle_rates_through_both_sides() -> None:
-    # the quintic through 3 samples each side has end rates far closer to the motion's than
-    # the one-sided fits: the orientation error of 2-frame root gaps drops several-fold (the
-    # positions keep their own fits)
+@pytest.mark.parametrize("stations", [[0], [1, 2]], ids=["root", "parent+child"])
+@pytest.mark.parametrize("gap", [2, 5, 10, 20])
+def test_short_gaps_on_smooth_motion_take_the_angles_through_both_sides(
+    gap: int, stations: list[int]
+) -> None:
+    # the polynomial through 3 (4) samples each side is far closer to smooth motion inside a
+    # gap of up to smooth_frames than the cubic from one-sided end rates (measured 0.08-0.48x;
+    # roots keep their position curve, children their lengths); longer gaps are untouched
     miss = np.zeros(ARM.positions.shape[:2], bool)
-    for start in range(20, len(miss) - 20, 15):
-        miss[start : start + 2, 0] = True
-    off = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(noise_gate=None))
+    for start in range(20, len(miss) - 40, gap + 25):
+        miss[start : start + gap, stations] = True
+    off = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(smooth_frames=None))
     on = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings())
+    if gap > FillSettings().smooth_frames:  # type: ignore[operator]
+        np.testing.assert_array_equal(on.rotations, off.rotations)
+        np.testing.assert_array_equal(on.positions, off.positions)
+        return
     err_off = _angle_errors(off.rotations[miss], ARM.rotations[miss]).mean()
     err_on = _angle_errors(on.rotations[miss], ARM.rotations[miss]).mean()
-    assert err_on < 0.3 * err_off
-    np.testing.assert_array_equal(on.positions, off.positions)
+    assert err_on < 0.6 * err_off
+    np.testing.assert_array_equal(on.positions[:, 0], off.positions[:, 0])
+    for child, parent in _bones(ARM):  # filled children's lengths: the same either way
+        filled = miss[:, child]
+        L = _lengths(off.positions[filled], child, parent)
+        np.testing.assert_allclose(_lengths(on.positions[filled], child, parent), L, rtol=1e-12)
 
 
 def test_auto_a_keeps_velocity_at_the_edges() -> None:

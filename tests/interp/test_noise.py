@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from mocapd.interp.noise import (
     JOINT_WINDOW,
+    SMOOTH_WINDOWS,
     noise_aware_velocities,
+    smooth_window,
     through_both_sides,
     toward_chord,
     window_serial,
@@ -130,15 +133,23 @@ def test_joint_cubic_values_replace_the_noisy_end_samples_where_asked_on_longer_
             np.testing.assert_array_equal(ends, W[:, :, 0])
 
 
-def test_through_both_sides_is_exact_on_a_quintic() -> None:
-    # 3 samples each side determine the quintic: its end rates are the polynomial's own
+@pytest.mark.parametrize("window", [2, 3])
+def test_through_both_sides_is_exact_on_its_polynomial(window: int) -> None:
+    # window + 1 samples each side determine the polynomial of degree 2 window + 1: its values
+    # inside the gap are the polynomial's own
     rng = np.random.default_rng(11)
-    G, steps = 20, 3
-    c = rng.normal(size=(G, 6, 1))
+    G, steps, degree = 20, 6, 2 * window + 1
+    c = rng.normal(size=(G, degree + 1, 1))
     time = np.arange(-10, steps + 11, dtype=np.float64)[None, :, None] / 8
-    poly = sum(c[:, k : k + 1] * time**k for k in range(6))
+    poly = sum(c[:, k : k + 1] * time**k for k in range(degree + 1))
     W, _ = _gaps(np.repeat(poly, 2, axis=2), steps)
-    rate = sum(k * c[:, k : k + 1] * time ** (k - 1) for k in range(1, 6)) / 8
-    want = np.stack([rate[:, 10], rate[:, 10 + steps]], axis=1).repeat(2, axis=2)
-    got = through_both_sides(W, np.full(G, float(steps)))
+    t = np.broadcast_to(np.arange(1, steps) / steps, (G, steps - 1))
+    want = poly[:, 11 : 10 + steps].repeat(2, axis=2)
+    got = through_both_sides(W, np.full(G, float(steps)), t, window)
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+
+
+def test_smooth_window_is_the_short_one_on_gaps_of_up_to_two_frames() -> None:
+    short, long = SMOOTH_WINDOWS
+    got = smooth_window(np.array([2.0, 3.0, 4.0, 11.0]))
+    np.testing.assert_array_equal(got, [short, short, long, long])
