@@ -27,6 +27,8 @@ here are decided from the window alone, from the noise its samples show
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -165,13 +167,28 @@ def through_both_sides(W: FloatArray, steps: FloatArray, t: FloatArray, window: 
     + 2)) (h the frame step) inside a gap a few frames long, against the O(h^4) of the cubic
     from end rates that a one-sided parabola gets O(h^2) wrong: the gap lies between its
     samples, where an interpolating polynomial is at its best."""
-    valid = np.ones(W.shape[:3], bool)
-    degree = 2 * window + 1
-    _, _, _, sol, _ = _polynomial(W, valid, steps, window, degree)
+    g, _, _, D = W.shape
+    n = 2 * (window + 1)
+    # the coefficients' filters depend on the gap's length only (one per length, cached)
+    solve = np.stack([_interpolant(st, window) for st in steps.tolist()])  # (g, n, n)
+    coefficients = solve @ W[:, :, : window + 1].reshape(g, n, D)
+    half = steps[:, None] / 2
+    scaled = (t * steps[:, None] - half) / (half + window)
+    return np.asarray((scaled[..., None] ** np.arange(n)) @ coefficients, dtype=np.float64)
+
+
+@lru_cache(maxsize=64)
+def _interpolant(steps: float, window: int) -> FloatArray:
+    """(n, n), n = 2 (window + 1): the coefficients of the polynomial through the samples
+    (ordered as ``W[:, :, :window + 1]``: side 0 from the start frame back, then side 1 from the
+    end frame on) in time centred on the gap and scaled to [-1, 1], as filters on them: the
+    inverse of their Vandermonde matrix (well conditioned at these degrees in that scale)."""
+    u = np.arange(window + 1, dtype=np.float64)
     half = steps / 2
-    scaled = (t * steps[:, None] - half[:, None]) / (half + window)[:, None]
-    powers = scaled[..., None] ** np.arange(degree + 1)  # (g, T, degree + 1)
-    return np.asarray(powers @ sol[..., : W.shape[-1]], dtype=np.float64)
+    time = np.concatenate([-u - half, u + half]) / (half + window)
+    inverse = np.linalg.inv(time[:, None] ** np.arange(len(time)))
+    inverse.setflags(write=False)
+    return np.asarray(inverse, dtype=np.float64)
 
 
 def _polynomial(
