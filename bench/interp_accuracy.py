@@ -317,6 +317,7 @@ SWEEP: dict[str, FillSettings] = {
     "twist_reference=shortest (session 2)": FillSettings(twist_reference="shortest"),
     "noise_gate=null": FillSettings(noise_gate=None),
     "noise_gate=-0.3": FillSettings(noise_gate=-0.3),
+    "smooth_frames=null": FillSettings(smooth_frames=None),
     "noise_shrink=null, joint_frames=null (session 2)": FillSettings(
         noise_shrink=None, joint_frames=None
     ),
