@@ -151,6 +151,13 @@ positively correlated from frame to frame, the motion's more than any noise's (i
 with white noise, under 4/7 of their variance is the noise's)."""
 
 
+SMOOTH_POSITIONS = 0.5
+"""Positions whose own :func:`window_serial` is above this keep their one-sided end fits on
+gaps of up to ``FillSettings.joint_frames`` frames (their third differences are jerk: under a
+third of their variance could be white noise's). 0.7 measured as well, 0.3 worse (whole arm
+2-frame positions seed 2 0.2486 -> 0.2597 mm), 0 much worse (BVH root 0.1978 -> 0.2400)."""
+
+
 def smooth_window(steps: FloatArray) -> NDArray[np.intp]:
     """The window (G,) of :func:`through_both_sides` for gaps of ``steps`` (G,) frame steps.
     Why two: on the BVH arm 2 frames beyond each end measured best on 2-frame gaps (3: roots'

@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from mocapd.interp.bezier import cubic_rise, great_circle, rational_cubic
 from mocapd.interp.noise import (
+    SMOOTH_POSITIONS,
     SMOOTH_SERIAL,
     SMOOTH_WINDOWS,
     noise_aware_velocities,
@@ -250,7 +251,11 @@ def _noise_aware(
         )
         return ends
 
-    ends = adjust(s.W, slice(3, 6), 2)
+    rough: BoolArray | None = None
+    joint = settings.joint_frames
+    if serial is not None and joint is not None and s.steps.min() <= joint + 1:
+        rough = _rough_positions(vel.serial[..., 2:], s.steps, joint)
+    ends = adjust(s.W, slice(3, 6), 2, rough)
     through: list[tuple[IntArray, FloatArray]] = []
     if serial is None or among is None:
         return ends, through
@@ -277,6 +282,18 @@ def _noise_aware(
                 g = ok.nonzero()[0]
                 through.append((g, through_both_sides(angles[g], s.steps[g], s.t[g], w)))
     return ends, through
+
+
+def _rough_positions(serial: FloatArray, steps: FloatArray, joint_frames: int) -> BoolArray:
+    """Which gaps (G,) get the noise remedies for their positions, from the positions' own
+    ``serial`` (G, 2, 1) (:class:`Velocities`): all but the gaps of up to ``joint_frames``
+    frames whose positions' third differences, both ends' mean, correlate above
+    ``SMOOTH_POSITIONS``. Those keep their one-sided fits, unshrunk: their third differences
+    are the motion's jerk, not noise, and the joint cubic through 4 samples each side
+    smooths real motion away (BVH shoulder, 2-frame gaps: 0.3257 -> 0.3189 / 0.1978 -> 0.1818
+    mm without it). Longer gaps keep the shrink (without it 20-frame gaps lost 0.1-0.3 %)."""
+    smooth = window_serial(serial) > SMOOTH_POSITIONS
+    return np.asarray(~(smooth & (steps <= joint_frames + 1)), dtype=bool)
 
 
 def way_round(

@@ -368,7 +368,7 @@ def test_short_root_gaps_on_jittery_turns_are_filled_by_the_noise(gap: int) -> N
 
 def test_noise_gate_leaves_smooth_motion_untouched_but_its_smooth_frames() -> None:
     # noise-free motion: no window looks like white noise, so the angles are never shrunk; with
-    # smooth_frames off, the gate changes nothing at all
+    # smooth_frames off, the gate changes no orientation (positions: the next test)
     miss = np.zeros(ARM.positions.shape[:2], bool)
     miss[40:42, 1:3] = True
     for start, gap in ((90, 5), (150, 3), (300, 20)):
@@ -376,7 +376,26 @@ def test_noise_gate_leaves_smooth_motion_untouched_but_its_smooth_frames() -> No
     off = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(noise_gate=None))
     on = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(smooth_frames=None))
     np.testing.assert_array_equal(on.rotations, off.rotations)
-    np.testing.assert_array_equal(on.positions, off.positions)
+
+
+@pytest.mark.parametrize("gap", [2, 5, 6])
+def test_smooth_positions_keep_their_one_sided_fits_on_short_gaps(gap: int) -> None:
+    # noise-free motion: the root's third differences are jerk, so on gaps of up to
+    # joint_frames its positions get neither the joint cubic nor the shrink (the plain fits'
+    # positions exactly); longer gaps still get the shrink (the same as with the gate off)
+    miss = np.zeros(ARM.positions.shape[:2], bool)
+    for start in range(20, len(miss) - 40, gap + 25):
+        miss[start : start + gap, 0] = True
+    plain = FillSettings(noise_shrink=None, joint_frames=None, smooth_frames=None)
+    want = plain if gap <= (FillSettings().joint_frames or 0) else FillSettings(noise_gate=None)
+    on = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings())
+    np.testing.assert_array_equal(
+        on.positions[:, 0],
+        fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, want).positions[:, 0],
+    )
+    before = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(noise_gate=None))
+    if gap <= 5:  # the remedies did move them (the gate off: as before this rule)
+        assert not np.array_equal(on.positions[:, 0], before.positions[:, 0])
 
 
 @pytest.mark.parametrize("stations", [[0], [1, 2]], ids=["root", "parent+child"])
@@ -392,7 +411,7 @@ def test_short_gaps_on_smooth_motion_take_the_angles_through_both_sides(
         miss[start : start + gap, stations] = True
     off = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(smooth_frames=None))
     on = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings())
-    if gap > FillSettings().smooth_frames:  # type: ignore[operator]
+    if gap > (FillSettings().smooth_frames or 0):
         np.testing.assert_array_equal(on.rotations, off.rotations)
         np.testing.assert_array_equal(on.positions, off.positions)
         return
