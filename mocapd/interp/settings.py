@@ -71,15 +71,19 @@ class FillSettings:
     near +1 (its third differences follow the jerk); -0.5 means that about 6/7 of their
     variance is white. On noise-free motion capture the angles' third differences are real
     jerk, and shrinking them made short gaps worse. Windows whose mean is above 0 are smooth
-    (the third differences follow the motion): see ``smooth_frames``. ``None``: none of it."""
+    (the third differences follow the motion): see ``smooth_frames``. Positions whose own third
+    differences correlate above 0.5 keep their one-sided fits on gaps of up to
+    ``joint_frames`` frames (no joint cubic, no shrink: that is jerk, not noise). ``None``: none
+    of it."""
     smooth_frames: int | None = 10
     """With ``velocity_degree="auto"`` and ``noise_gate`` set: on smooth windows (mean serial
     correlation of the third differences above 0), gaps of up to this many missing frames take
     their direction and twist angles (cubic curves) from the polynomial through the end sample
     and 2 more on each side (degree 5; gaps of up to 2 frames) or 3 more (degree 7; longer
     gaps), not from the cubic with one-sided end rates: on smooth motion it is far closer
-    inside a short gap (BVH arm, 2-10 frames: 10-50 % smaller orientation errors), on 20-frame
-    gaps it measured mixed. Roots and children alike; positions keep their cubic (a child's
+    inside a short gap (BVH arm, 2-10 frames: 10-50 % smaller orientation errors, but one row
+    worse: parent+child 2-frame gaps of seed 1, 0.0133 -> 0.0158 deg), on 20-frame gaps it
+    measured mixed. Roots and children alike; positions keep their cubic (a child's
     follows its direction, so its length stays exact). ``None``: never."""
     aim_frames: int | None = 20
     """Children whose parent is itself filled in the same gap (world-anchored): in gaps of at

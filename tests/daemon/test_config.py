@@ -157,7 +157,7 @@ def test_interp_settings_pass_through_and_their_errors_name_the_fill_key(tmp_pat
                 "max_gap_frames: 30",
                 "max_gap_frames: 30, gamma: 1.5, curve: quadratic, twist_curve: quadratic,"
                 " anchor_frame: parent, aim_frames: null, noise_shrink: 2.5, joint_frames: null,"
-                " twist_reference: shortest, noise_gate: -0.6",
+                " twist_reference: shortest, noise_gate: -0.6, smooth_frames: 5",
             ),
         )
     )
@@ -171,6 +171,7 @@ def test_interp_settings_pass_through_and_their_errors_name_the_fill_key(tmp_pat
         "joint_frames": None,
         "twist_reference": "shortest",
         "noise_gate": -0.6,
+        "smooth_frames": 5,
     }
     e = error_of(BASE.replace("max_gap_frames: 30", "max_gap_frames: 30, curve: spline"), tmp_path)
     assert e.key == "fill.curve"
@@ -184,6 +185,7 @@ def test_interp_settings_pass_through_and_their_errors_name_the_fill_key(tmp_pat
         ("joint_frames", "0"),
         ("twist_reference", "up"),
         ("noise_gate", "2"),
+        ("smooth_frames", "0"),
     ):
         e = error_of(
             BASE.replace("max_gap_frames: 30", f"max_gap_frames: 30, {key}: {bad}"), tmp_path

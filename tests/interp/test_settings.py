@@ -67,6 +67,8 @@ def test_from_mapping_reads_a_config_section() -> None:
         ({"twist_reference": "parent"}, "twist_reference: 'parent' is not 'transport' or"),
         ({"noise_gate": -1.5}, "noise_gate: -1.5 is not a number in [-1, 1] or null"),
         ({"noise_gate": "auto"}, "noise_gate: 'auto' is not"),
+        ({"smooth_frames": 0}, "smooth_frames: 0 is not an integer >= 1 or null"),
+        ({"smooth_frames": 10.0}, "smooth_frames: 10.0 is not"),
     ],
 )
 def test_from_mapping_names_key_and_problem(mapping: dict[str, object], message: str) -> None:
