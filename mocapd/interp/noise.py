@@ -3,8 +3,9 @@
 ``docs/interp.md``). Positions always; the direction and twist angles only of windows whose
 third differences look like white noise (:func:`window_serial`), as on the noise-free BVH arm
 the third differences of the angles are the motion's own jerk, and treating them as noise made
-short gaps worse; and the other way round, on windows clearly smooth, a root's angles on
-2-frame gaps from the polynomial through both sides (:func:`through_both_sides`).
+short gaps worse; and the other way round, on windows clearly smooth, the angles on gaps of up
+to ``FillSettings.smooth_frames`` frames from the polynomial through both sides
+(:func:`through_both_sides`).
 
 The cubic through both end samples with end velocities v0, v3 is the straight line (the chord
 c = (y_end - y_start) / steps) plus terms in v0 - c and v3 - c. On a jittery device (FASTRAK) the
@@ -25,6 +26,8 @@ here are decided from the window alone, from the noise its samples show
 """
 
 from __future__ import annotations
+
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -138,25 +141,61 @@ def _joint(
     return vj, var, np.asarray(fits, dtype=bool), ends @ sol[..., :D]
 
 
-SMOOTH_WINDOW = 2
-"""Frames beyond each end sample the polynomial through both sides of a smooth window reads."""
-SMOOTH_DEGREE = 2 * SMOOTH_WINDOW + 1
-"""Its degree: through all 2 (SMOOTH_WINDOW + 1) samples exactly."""
+SMOOTH_WINDOWS = (2, 3)
+"""Frames beyond each end sample the polynomial through both sides of a smooth window reads:
+the first on gaps of up to ``ALWAYS_JOINT`` missing frames, the second on longer ones (its
+degree 2 window + 1: through all those samples exactly)."""
 SMOOTH_SERIAL = 0.0
 """Windows whose :func:`window_serial` is above this are smooth: their third differences are
 positively correlated from frame to frame, the motion's more than any noise's (in a mixture
 with white noise, under 4/7 of their variance is the noise's)."""
 
 
-def through_both_sides(W: FloatArray, steps: FloatArray) -> FloatArray:
-    """End velocities (g, 2, D) of the polynomial of degree ``SMOOTH_DEGREE`` through the end
-    sample and ``SMOOTH_WINDOW`` more on each side of the gaps (W (g, 2, K+1, D), all those
-    samples measured). On smooth motion its derivative at the end frames is off by O(h^5) (h
-    the frame step), a one-sided parabola's by O(h^2): the gap's own frames are between."""
-    valid = np.ones(W.shape[:3], bool)
-    X, Y, _, sol, _ = _polynomial(W, valid, steps, SMOOTH_WINDOW, SMOOTH_DEGREE)
-    filt = X @ sol[..., Y.shape[-1] :]  # (g, 2n, 2)
-    return np.asarray(filt.swapaxes(-1, -2) @ Y, dtype=np.float64)
+SMOOTH_POSITIONS = 0.5
+"""Positions whose own :func:`window_serial` is above this keep their one-sided end fits on
+gaps of up to ``FillSettings.joint_frames`` frames (their third differences are jerk: under a
+third of their variance could be white noise's). 0.7 measured as well, 0.3 worse (whole arm
+2-frame positions seed 2 0.2486 -> 0.2597 mm), 0 much worse (BVH root 0.1978 -> 0.2400)."""
+
+
+def smooth_window(steps: FloatArray) -> NDArray[np.intp]:
+    """The window (G,) of :func:`through_both_sides` for gaps of ``steps`` (G,) frame steps.
+    Why two: on the BVH arm 2 frames beyond each end measured best on 2-frame gaps (3: roots'
+    orientation 0.0066 -> 0.0072 deg), 3 on 5- and 10-frame gaps (2: child 0.034 -> 0.048,
+    0.22 -> 0.32 deg), 4 worse on both (``docs/interp.md``)."""
+    short, long = SMOOTH_WINDOWS
+    return np.asarray(np.where(steps <= ALWAYS_JOINT + 1, short, long), dtype=np.intp)
+
+
+def through_both_sides(W: FloatArray, steps: FloatArray, t: FloatArray, window: int) -> FloatArray:
+    """Values (g, T, D) at the gap parameters ``t`` (g, T) of the polynomial of degree
+    2 window + 1 through the end sample and ``window`` more on each side of the gaps
+    (W (g, 2, K+1, D), all those samples measured). On smooth motion it is off by O(h^(2 window
+    + 2)) (h the frame step) inside a gap a few frames long, against the O(h^4) of the cubic
+    from end rates that a one-sided parabola gets O(h^2) wrong: the gap lies between its
+    samples, where an interpolating polynomial is at its best."""
+    g, _, _, D = W.shape
+    n = 2 * (window + 1)
+    # the coefficients' filters depend on the gap's length only (one per length, cached)
+    solve = np.stack([_interpolant(st, window) for st in steps.tolist()])  # (g, n, n)
+    coefficients = solve @ W[:, :, : window + 1].reshape(g, n, D)
+    half = steps[:, None] / 2
+    scaled = (t * steps[:, None] - half) / (half + window)
+    return np.asarray((scaled[..., None] ** np.arange(n)) @ coefficients, dtype=np.float64)
+
+
+@lru_cache(maxsize=64)
+def _interpolant(steps: float, window: int) -> FloatArray:
+    """(n, n), n = 2 (window + 1): the coefficients of the polynomial through the samples
+    (ordered as ``W[:, :, :window + 1]``: side 0 from the start frame back, then side 1 from the
+    end frame on) in time centred on the gap and scaled to [-1, 1], as filters on them: the
+    inverse of their Vandermonde matrix (well conditioned at these degrees in that scale)."""
+    u = np.arange(window + 1, dtype=np.float64)
+    half = steps / 2
+    time = np.concatenate([-u - half, u + half]) / (half + window)
+    inverse = np.linalg.inv(time[:, None] ** np.arange(len(time)))
+    inverse.setflags(write=False)
+    return np.asarray(inverse, dtype=np.float64)
 
 
 def _polynomial(
