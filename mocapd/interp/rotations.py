@@ -162,8 +162,19 @@ def times_shared(A: FloatArray, B: FloatArray) -> FloatArray:
 _vecdot: Callable[[FloatArray, FloatArray], FloatArray] | None = getattr(np, "vecdot", None)
 
 
+_ONES = np.ones(3)
+_ONES.setflags(write=False)
+_GEMV_ROWS = 48
+"""From this many 3-vectors on, :func:`dot` sums the products by one matrix-vector product:
+vecdot (and einsum) make one BLAS call per vector (~150 instructions each), the product one
+for all (the crossover measured under callgrind)."""
+
+
 def dot(a: FloatArray, b: FloatArray) -> FloatArray:
     """a . b along the last axis (broadcasting)."""
+    if max(a.size, b.size) > 3 * _GEMV_ROWS and a.shape[-1] == 3:
+        p = a * b
+        return np.asarray((p.reshape(-1, 3) @ _ONES).reshape(p.shape[:-1]), dtype=np.float64)
     if _vecdot is not None:
         return np.asarray(_vecdot(a, b), dtype=np.float64)
     return np.asarray(np.einsum("...i,...i->...", a, b), dtype=np.float64)
@@ -230,20 +241,31 @@ def rotation_log(R: FloatArray) -> FloatArray:
     """(..., 3, 3) -> (..., 3) rotation vector (axis * angle) of rotations below ~170 degrees,
     from the skew part (no quaternion round trip: this runs on every context frame). The fill
     asks it only for rotations over a few frames, or the small residual of a loose strap."""
-    flat = R.reshape(*R.shape[:-2], 9)
-    w = (flat[..., _LOG_PLUS] - flat[..., _LOG_MINUS]) / 2  # (R21 - R12, R02 - R20, R10 - R01)/2
+    # the skew part w and half the trace as one 2-D product: a third of the cost of gathering
+    # the entries and combining them (exact: the other terms are products with zero)
+    parts = R.reshape(-1, 9) @ _LOG_PARTS
+    w = parts[:, :3]
     s = np.sqrt(dot(w, w))
-    c = (flat[..., 0] + flat[..., 4] + flat[..., 8] - 1) / 2
+    c = parts[:, 3] - 0.5
     small = s <= 1e-12
     scale = np.arctan2(s, c) / np.where(small, 1.0, s)
     if anywhere(small):
         scale = np.where(small, 1.0, scale)
-    return np.asarray(w * scale[..., None], dtype=np.float64)
+    return np.asarray((w * scale[:, None]).reshape(*R.shape[:-2], 3), dtype=np.float64)
 
 
-# flat indexes (row * 3 + column) of the skew part's terms R21 - R12, R02 - R20, R10 - R01
-_LOG_PLUS = np.array([7, 2, 3])
-_LOG_MINUS = np.array([5, 6, 1])
+def _log_parts() -> FloatArray:
+    """(9, 4): flat rotation entries (row * 3 + column) -> (R21 - R12, R02 - R20, R10 - R01) / 2
+    and (R00 + R11 + R22) / 2."""
+    m = np.zeros((9, 4))
+    for k, (plus, minus) in enumerate(((7, 5), (2, 6), (3, 1))):
+        m[plus, k], m[minus, k] = 0.5, -0.5
+    m[[0, 4, 8], 3] = 0.5
+    m.setflags(write=False)
+    return m
+
+
+_LOG_PARTS = _log_parts()
 
 
 def rotation_exp(r: FloatArray) -> FloatArray:

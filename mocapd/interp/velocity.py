@@ -39,6 +39,7 @@ AUTO_CANDIDATES = ((2, 2), (4, 2), (4, 1), (8, 1))
 _SCORE_SHIFTS = (1, 2, 3, 4)
 
 
+@lru_cache(maxsize=16)  # asked once per fill: building the tuples costs more than the lookup
 def candidates(context_frames: int, degree: int | str) -> tuple[tuple[int, int], ...]:
     """The (window, degree) fits to try. Fixed degree: the whole context, degree lowered where
     there are too few frames."""
