@@ -178,7 +178,9 @@ class _Aim:
     towards the curve; 0 for entries not aimed, ``aimed`` = w > 0). See
     ``FillSettings.aim_frames``. ``offset`` records each entry's direction in ``direction``; the
     rotations are then made along it (``got.rotations``), so the sensor stays on its segment as
-    it was."""
+    it was. ``run_w`` holds the weights per run (T entries each) as Python floats: the slices
+    ``offset`` is asked for are whole runs, and testing a dozen floats costs less than a numpy
+    test per slice."""
 
     got: Interpolated
     free: FloatArray
@@ -187,6 +189,7 @@ class _Aim:
     along: FloatArray
     length: FloatArray
     direction: FloatArray
+    run_w: list[float]
 
     @classmethod
     def of(
@@ -204,25 +207,29 @@ class _Aim:
         flat = got.vec.reshape(-1, 3)
         length = np.sqrt(dot(flat, flat))[:, None]
         along = got.direction.reshape(-1, 3)
+        run_w = w.tolist()
         w = w.repeat(T)[:, None]
-        return cls(got, got.free.reshape(-1, 3), w, w > 0, along, length, along.copy())
+        return cls(got, got.free.reshape(-1, 3), w, w > 0, along, length, along.copy(), run_w)
 
     def offset(self, lo: int, hi: int, v: FloatArray, Pp: FloatArray) -> FloatArray:
-        """The offsets (hi - lo, 3) of the entries lo:hi from their parents' positions ``Pp``:
-        ``v`` for the entries not aimed, the others turned towards their curve."""
-        aimed = self.aimed[lo:hi]
-        n_aimed = np.count_nonzero(aimed)
+        """The offsets (hi - lo, 3) of the entries lo:hi (whole runs) from their parents'
+        positions ``Pp``: ``v`` for the entries not aimed, the others turned towards their
+        curve."""
+        T = len(self.w) // len(self.run_w)  # entries per run
+        run_w = self.run_w[lo // T : hi // T]
+        n_aimed = sum(w > 0 for w in run_w)
         if not n_aimed:
             return v
         along = self.along[lo:hi]
         toward = unit(self.free[lo:hi] - Pp)
-        w = self.w[lo:hi]
-        if anywhere(w < 1):
+        if min(run_w) < 1:
+            w = self.w[lo:hi]
             mixed = unit((1 - w) * along + w * toward)  # zero only if toward = -along
             toward = np.where(dot(mixed, mixed)[:, None] > 0.5, mixed, along)
-        if n_aimed == hi - lo:  # a whole depth of children aimed (long gaps): nothing to pick
+        if n_aimed == len(run_w):  # a whole depth of children aimed (long gaps): nothing to pick
             self.direction[lo:hi] = toward
             return np.asarray(toward * self.length[lo:hi], dtype=np.float64)
+        aimed = self.aimed[lo:hi]
         self.direction[lo:hi] = np.where(aimed, toward, along)
         return np.asarray(np.where(aimed, toward * self.length[lo:hi], v), dtype=np.float64)
 
@@ -370,9 +377,11 @@ class _Work:
             if anywhere(local):
                 pos, orient = self._connect(runs, at, pos, orient, local, oriented)
         good = (runs.real.reshape(-1) & np.isfinite(pos[:, 0] + orient[:, 0, 0])).nonzero()[0]
-        at = at.take(good)
-        P[at] = pos.take(good, axis=0)
-        R[at] = orient.take(good, axis=0)
+        at = at.reshape(-1)
+        if good.size < at.size:  # (skips three gathers when every entry is written)
+            at, pos, orient = at.take(good), pos.take(good, axis=0), orient.take(good, axis=0)
+        P[at] = pos
+        R[at] = orient
         filled[at] = True
 
     def _links(

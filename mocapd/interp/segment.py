@@ -345,10 +345,12 @@ class Twist:
         # y0 cos + z0 sin as one product per gap: an elementwise product broadcast against
         # (G, 1, 3) runs numpy's inner loop once per 3-vector, at several times the cost
         y = cs @ self.across
-        d0 = self.d0[:, None]
+        # d0 repeated along the gap: both its uses are then plain elementwise operations (a
+        # (G, 1, 3) operand broadcast against (G, T, 3) runs numpy's inner loop per 3-vector)
+        d0 = self.d0[:, None].repeat(d.shape[1], axis=1)
         cos_turn = dot(d0, d)
         if anywhere(cos_turn < -1 + 1e-6):  # d (nearly) opposite d0: the axis comes from the hint
-            S = min_rotation(np.broadcast_to(d0, d.shape), d, self.normal[:, None])
+            S = min_rotation(d0, d, self.normal[:, None])
             y = (S @ y[..., None])[..., 0]
         else:
             # Rodrigues y + v x y + v x (v x y) / (1 + c) with v = d0 x d reduces, for y
