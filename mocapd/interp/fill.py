@@ -15,6 +15,7 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -142,8 +143,7 @@ def _context(before: int, after: int) -> tuple[IntArray, BoolArray]:
     return offsets, wanted
 
 
-@dataclass(frozen=True)
-class _Runs:
+class _Runs(NamedTuple):
     """G runs of missing frames, ordered by the depth of their station (roots first): station
     index ``j``, the measured frames ``start`` before and ``end`` after (``end`` = F for an open
     run), the gap frames (G, T) padded by repeating the last one (``real`` marks the real
@@ -170,8 +170,7 @@ class _Runs:
         )
 
 
-@dataclass(frozen=True)
-class _Aim:
+class _Aim(NamedTuple):
     """Where world-anchored children of long gaps turn their segment: towards their own position
     curve ``free`` (N, 3) (the station's world position on the Cartesian cubic, as a root's would
     be filled), by the weight ``w`` (N, 1) (0 = the interpolated direction ``along``, 1 = fully

@@ -10,7 +10,7 @@ direction + twist scheme on its own axes).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,8 +46,7 @@ _SIDE_SIGN = np.array([-1.0, 1.0])
 """Sign of time going away from the gap: side 0 (before) counts back, side 1 forward."""
 
 
-@dataclass(frozen=True)
-class GapSamples:
+class GapSamples(NamedTuple):
     V: FloatArray
     """(G, 2, K+1, 3) segment vector in the parent frame (local) or world position."""
     W: FloatArray
@@ -67,8 +66,7 @@ class GapSamples:
     """(G, T) Bézier parameter of each gap frame, k / (n + 1)."""
 
 
-@dataclass(frozen=True)
-class Velocities:
+class Velocities(NamedTuple):
     """Per-frame velocities at both ends (G, 2, 6) of every channel, and where measured (G, 2);
     the noise of the samples and the chosen fits' gains per channel group (G, 2, 3) and
     (G, 2, 3, 2) (see :class:`mocapd.interp.velocity.EndFits`)."""
@@ -102,8 +100,7 @@ def velocities(Y: FloatArray, valid: BoolArray, settings: FillSettings) -> Veloc
     )
 
 
-@dataclass(frozen=True)
-class Interpolated:
+class Interpolated(NamedTuple):
     """The gap frames of a batch: ``vec`` (G, T, 3) (local: segment vector; else position),
     ``free`` (G, T, 3) the station's own position curve (its world position on the Cartesian
     cubic, as if it had no parent; = ``vec`` for gaps that are not local), ``direction``
@@ -278,8 +275,7 @@ def great_circle_angle(psi: FloatArray, gamma: FloatArray, t: FloatArray) -> Flo
     return np.asarray(np.arctan2(xy[..., 1], xy[..., 0]), dtype=np.float64)
 
 
-@dataclass(frozen=True)
-class Twist:
+class Twist(NamedTuple):
     """Paper section 4, the twist of a sensor about its segment across a gap.
 
     The end rotation A1 is turned by the smallest rotation taking d1 to d0, so both ends share
