@@ -257,12 +257,17 @@ class _Work:
             raise ValueError(
                 f"skeleton has {len(skeleton.stations)} stations, data has {miss.shape[1]}"
             )
-        # copies with the missing entries blanked (the caller's arrays are never written)
+        # copies (the caller's arrays are never written), the positions with the missing
+        # entries blanked: a finite position is what tells a pose exists. Rotations are read
+        # only where it does (or where the result is discarded), so they are blanked at the
+        # end, only where nothing was filled (np.where on all of them costs ~2 % of a fill)
         P = np.where(miss[..., None], np.nan, P)
-        R = np.where(miss[..., None, None], np.nan, R)
-        return cls(P, R, miss, np.zeros(miss.shape, bool), skeleton)
+        return cls(P, np.array(R), miss, np.zeros(miss.shape, bool), skeleton)
 
     def result(self) -> FillResult:
+        left = self.missing & ~self.filled
+        if anywhere(left):
+            self.R[left] = np.nan
         return FillResult(self.P, self.R, self.filled)
 
     def runs(self, settings: FillSettings, *, closed: bool) -> _Runs:
