@@ -341,7 +341,11 @@ class _Work:
         Pc, Rc = P.take(at, axis=0), R.take(at, axis=0)
         W = Pc
         if anywhere(local):
-            Pc = Pc - np.where(local[:, None, None, None], P.take(at_p, axis=0), 0.0)
+            # (rows of a fresh array set by the mask: np.where broadcasting a (G, 1, 1, 1)
+            # mask costs several times as much)
+            origin = P.take(at_p, axis=0)
+            origin[~local] = 0.0
+            Pc = Pc - origin
             if anywhere(oriented):  # world-anchored runs keep the transmitter's axes
                 Rp = R.take(at_p, axis=0)
                 if not oriented.all():

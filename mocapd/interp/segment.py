@@ -123,7 +123,10 @@ class Interpolated(NamedTuple):
 def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     """The batch's gap frames (see :class:`Interpolated`)."""
     G = s.V.shape[0]
-    d = np.where(s.local[:, None, None, None], unit(s.V), s.A[..., 0])
+    # rows of a fresh array set by the mask, as at the end (np.where costs several times more)
+    d = unit(s.V)
+    own = ~s.local
+    d[own] = s.A[own][..., 0]
     d0, d1 = d[:, 0, 0], d[:, 1, 0]
     frame = gap_frame(d0, d1, (d0 - d[:, 0, 1]) + (d[:, 1, 1] - d1))
     tp = to_spherical(d, frame)
@@ -194,7 +197,10 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     r0, r1 = r[:, 0], r[:, 1]
     along = (r0[:, None] + s.t * (r1 - r0)[:, None])[..., None] * dt
     free = curves[..., 3:]
-    return Interpolated(np.where(s.local[:, None, None], along, free), free, dt, tw, angle, s.t)
+    # along, with the rows of gaps that are not local replaced (a fresh array: np.where
+    # broadcasting the (G, 1, 1) mask costs several times as much)
+    along[own] = free[own]
+    return Interpolated(along, free, dt, tw, angle, s.t)
 
 
 def _way_round(
