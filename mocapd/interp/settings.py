@@ -15,6 +15,8 @@ FloatArray = NDArray[np.float64]
 Curve = Literal["quadratic", "cubic"]
 Auto = Literal["auto"]
 
+_EQUAL_WEIGHTS = np.ones(4)
+_EQUAL_WEIGHTS.setflags(write=False)
 GAMMA_RANGE = (0.25, 4.0)
 """auto gamma is clipped to this range: beyond it one end of the arc would crawl."""
 
@@ -121,8 +123,12 @@ class FillSettings:
         return np.asarray(np.minimum(np.maximum((n - half) / half, 0.0), 1.0), dtype=np.float64)
 
     def cubic_weights(self) -> FloatArray:
-        """(4,) the weights w0..w3 in use."""
-        return np.ones(4) if self.weights == "auto" else np.asarray(self.weights, dtype=np.float64)
+        """(4,) the weights w0..w3 in use (read-only)."""
+        if self.weights == "auto":
+            return _EQUAL_WEIGHTS  # asked twice a fill: np.ones costs more than the arithmetic
+        w = np.asarray(self.weights, dtype=np.float64)
+        w.setflags(write=False)
+        return w
 
     def control_distances(self, steps: FloatArray) -> tuple[FloatArray, FloatArray]:
         """a at the start and at the end, per gap of ``steps`` = n + 1 frame steps (G,).
