@@ -148,7 +148,8 @@ class _Runs(NamedTuple):
     index ``j``, the measured frames ``start`` before and ``end`` after (``end`` = F for an open
     run), the gap frames (G, T) padded by repeating the last one (``real`` marks the real
     ones), and the station's ``parent`` index (0 for roots; ``child`` marks the stations that
-    have one)."""
+    have one). ``at`` and ``at_parent`` (G, T) index the gap frames' entries of the station and
+    of its parent in the flattened (F * S) data (made once: four steps read them)."""
 
     j: IntArray
     start: IntArray
@@ -157,6 +158,8 @@ class _Runs(NamedTuple):
     real: BoolArray
     parent: IntArray
     child: BoolArray
+    at: IntArray
+    at_parent: IntArray
 
     def select(self, keep: BoolArray) -> _Runs:
         return _Runs(
@@ -167,6 +170,8 @@ class _Runs(NamedTuple):
             self.real[keep],
             self.parent[keep],
             self.child[keep],
+            self.at[keep],
+            self.at_parent[keep],
         )
 
 
@@ -272,8 +277,8 @@ class _Work:
         return FillResult(self.P, self.R, self.filled)
 
     def runs(self, settings: FillSettings, *, closed: bool) -> _Runs:
-        F = self.missing.shape[0]
-        padded = np.zeros((self.missing.shape[1], F + 2), np.int8)  # np.pad costs 10x more
+        F, S = self.missing.shape
+        padded = np.zeros((S, F + 2), np.int8)  # np.pad costs 10x more
         padded[:, 1:-1] = self.missing.T
         edges = padded[:, 1:] - padded[:, :-1]  # np.diff, without its Python-level wrapper
         j, first = (edges == 1).nonzero()
@@ -291,7 +296,10 @@ class _Work:
         frames = start[:, None] + 1 + np.minimum(k[None, :], n[:, None] - 1)
         parent = self.skeleton.parent_index[j]
         real = k[None, :] < n[:, None]
-        return _Runs(j, start, end, frames, real, np.maximum(parent, 0), parent >= 0)
+        clamped = np.maximum(parent, 0)
+        at = frames * S + j[:, None]
+        at_parent = frames * S + clamped[:, None]
+        return _Runs(j, start, end, frames, real, clamped, parent >= 0, at, at_parent)
 
     def parent_has_pose(self, runs: _Runs, *, closed: bool) -> BoolArray:
         """Whether each run's parent has a pose (measured or filled) at its start frame and, for
@@ -307,7 +315,8 @@ class _Work:
         or with ``anchor_frame="world"`` only those whose parent is measured across the gap."""
         if settings.anchor_frame == "parent":
             return local
-        lost = (self.missing[runs.frames, runs.parent[:, None]] & runs.real).any(axis=1)
+        # (logical_or.reduce is ndarray.any without its Python wrapper)
+        lost = np.logical_or.reduce(self.missing.take(runs.at_parent) & runs.real, axis=1)
         return np.asarray(local & ~lost, dtype=bool)
 
     def samples(
@@ -374,9 +383,8 @@ class _Work:
         are made along the aimed directions). Padded gap frames repeat the last real frame's values
         and are written like it; entries left NaN (a parent with nothing to connect to) are not
         written."""
-        S = self.P.shape[1]
         P, R, filled = self.P.reshape(-1, 3), self.R.reshape(-1, 3, 3), self.filled.reshape(-1)
-        at = runs.frames * S + runs.j[:, None]  # (G, T)
+        at = runs.at
         pos = vec.reshape(-1, 3)
         if aim is not None:
             pos, orient = self._connect_aimed(runs, at, pos, local, oriented, aim)
@@ -407,9 +415,7 @@ class _Work:
         reads another)."""
         G, T = at.shape
         N = G * T
-        S = self.P.shape[1]
-        parent = runs.parent
-        at_p = (runs.frames * S + parent[:, None]).reshape(-1)
+        at_p = runs.at_parent.reshape(-1)
         slot = np.empty(self.missing.size, np.intp)
         slot.fill(-1)
         slot[at.reshape(-1)] = np.arange(N)
@@ -427,9 +433,7 @@ class _Work:
 
     def _parent_rotations(self, runs: _Runs) -> FloatArray:
         """(N, 3, 3) the parents' rotations in the data at each entry's frame."""
-        S = self.P.shape[1]
-        parent = runs.parent
-        at_p = (runs.frames * S + parent[:, None]).reshape(-1)
+        at_p = runs.at_parent.reshape(-1)
         return np.asarray(self.R.reshape(-1, 3, 3).take(at_p, axis=0), dtype=np.float64)
 
     def _connect(
