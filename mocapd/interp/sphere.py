@@ -64,7 +64,10 @@ def to_spherical(v: FloatArray, frame: SphereFrame) -> FloatArray:
 def unwrap_phi(tp: FloatArray, phi_ref: FloatArray) -> None:
     """Move phi of (theta, phi) angles (G, ..., 2), in place, to within 180 degrees of
     ``phi_ref`` (broadcasting against (G, ...))."""
-    tp[..., 1] = phi_ref + (tp[..., 1] - phi_ref + np.pi) % (2 * np.pi) - np.pi
+    off = tp[..., 1] - phi_ref
+    if np.abs(off).max(initial=0.0) < np.pi:  # all within already (usual): the remainder costs
+        return  # five times this test, and would only round them
+    tp[..., 1] = phi_ref + (off + np.pi) % (2 * np.pi) - np.pi
 
 
 def from_spherical(tp: FloatArray, frame: SphereFrame) -> FloatArray:
