@@ -193,7 +193,9 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
         angle = sense * great_circle_angle(np.abs(tw.total), gamma, s.t)
     r = np.sqrt(dot(s.V[:, :, 0], s.V[:, :, 0]))  # (G, 2)
     # a length seen against a filled parent is an estimate: the measured end's length wins
-    r = np.where(s.trusted == s.trusted[:, ::-1], r, np.where(s.trusted, r, r[:, ::-1]))
+    # (nothing to pick when both ends are trusted everywhere, the usual case)
+    if np.count_nonzero(s.trusted) < s.trusted.size:
+        r = np.where(s.trusted == s.trusted[:, ::-1], r, np.where(s.trusted, r, r[:, ::-1]))
     r0, r1 = r[:, 0], r[:, 1]
     along = (r0[:, None] + s.t * (r1 - r0)[:, None])[..., None] * dt
     free = curves[..., 3:]
