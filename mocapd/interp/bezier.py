@@ -116,7 +116,7 @@ def rational_cubic(
     P[:, 0], P[:, 1], P[:, 2], P[:, 3] = P0, P1, P2, P3
     if len(set(w.ravel().tolist())) == 1:  # (a Python test: numpy's costs more than it saves)
         # equal weights cancel, and the basis sums to 1: the polynomial cubic (the weighted
-        # sums and the division differ from it in the last digit only, at 1 % of a fill)
+        # sums and the division would move only the last digit, and cost 1 % of a fill)
         return np.asarray(b @ P, dtype=np.float64)
     num = b @ (w[:, :, None] * P)  # (G, T, D)
     return np.asarray(num / (b @ w[:, :, None]), dtype=np.float64)

@@ -241,8 +241,8 @@ def rotation_log(R: FloatArray) -> FloatArray:
     """(..., 3, 3) -> (..., 3) rotation vector (axis * angle) of rotations below ~170 degrees,
     from the skew part (no quaternion round trip: this runs on every context frame). The fill
     asks it only for rotations over a few frames, or the small residual of a loose strap."""
-    # the skew part w and half the trace as one 2-D product: a third of the cost of gathering
-    # the entries and combining them (exact: the other terms are products with zero)
+    # the skew part w and half the trace as one 2-D product: half the cost of gathering the
+    # entries and combining them (exact: the other terms are products with zero)
     parts = R.reshape(-1, 9) @ _LOG_PARTS
     w = parts[:, :3]
     s = np.sqrt(dot(w, w))

@@ -123,7 +123,9 @@ class Interpolated(NamedTuple):
 def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     """The batch's gap frames (see :class:`Interpolated`)."""
     G = s.V.shape[0]
-    # rows of a fresh array set by the mask, as at the end (np.where costs several times more)
+    # the segment's direction, or the sensor axis Ax for gaps that are not local: rows of a
+    # fresh array set by the mask (np.where broadcasting a (G, 1, 1, 1) mask costs several
+    # times as much), as for the result below
     d = unit(s.V)
     own = ~s.local
     d[own] = s.A[own][..., 0]
@@ -199,9 +201,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     r0, r1 = r[:, 0], r[:, 1]
     along = (r0[:, None] + s.t * (r1 - r0)[:, None])[..., None] * dt
     free = curves[..., 3:]
-    # along, with the rows of gaps that are not local replaced (a fresh array: np.where
-    # broadcasting the (G, 1, 1) mask costs several times as much)
-    along[own] = free[own]
+    along[own] = free[own]  # (along is a fresh array)
     return Interpolated(along, free, dt, tw, angle, s.t)
 
 
@@ -349,8 +349,7 @@ class Twist(NamedTuple):
         # y0 cos + z0 sin as one product per gap: an elementwise product broadcast against
         # (G, 1, 3) runs numpy's inner loop once per 3-vector, at several times the cost
         y = cs @ self.across
-        # d0 repeated along the gap: both its uses are then plain elementwise operations (a
-        # (G, 1, 3) operand broadcast against (G, T, 3) runs numpy's inner loop per 3-vector)
+        # d0 repeated along the gap, so that its two uses below are not such broadcasts
         d0 = self.d0[:, None].repeat(d.shape[1], axis=1)
         cos_turn = dot(d0, d)
         if anywhere(cos_turn < -1 + 1e-6):  # d (nearly) opposite d0: the axis comes from the hint

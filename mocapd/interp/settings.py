@@ -15,10 +15,10 @@ FloatArray = NDArray[np.float64]
 Curve = Literal["quadratic", "cubic"]
 Auto = Literal["auto"]
 
-_EQUAL_WEIGHTS = np.ones(4)
-_EQUAL_WEIGHTS.setflags(write=False)
 GAMMA_RANGE = (0.25, 4.0)
 """auto gamma is clipped to this range: beyond it one end of the arc would crawl."""
+_EQUAL_WEIGHTS = np.ones(4)
+_EQUAL_WEIGHTS.setflags(write=False)
 
 
 @dataclass(frozen=True)
