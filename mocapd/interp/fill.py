@@ -238,6 +238,13 @@ class _Aim(NamedTuple):
         return np.asarray(np.where(aimed, toward * self.length[lo:hi], v), dtype=np.float64)
 
 
+def _records(a: FloatArray) -> NDArray[np.void]:
+    """The rows of a C-contiguous ``a`` (N, ...) as a view of N records: a scatter into rows,
+    ``a[at] = b``, costs half as much on records (numpy's fancy assignment walks each row of a
+    float array as a subarray of its own)."""
+    return a.reshape(len(a), -1).view(np.dtype((np.void, a[0].nbytes)))[:, 0]
+
+
 @dataclass
 class _Work:
     P: FloatArray
@@ -267,8 +274,10 @@ class _Work:
         # only where it does (or where the result is discarded), so they are blanked at the
         # end, only where nothing was filled (np.where on all of them costs ~2 % of a fill).
         # R * 1.0 is an exact copy, at a quarter of the cost of ndarray.copy on this many entries
-        P = np.where(miss[..., None], np.nan, P)
-        return cls(P, R * 1.0, miss, np.zeros(miss.shape, bool), skeleton)
+        # (C order: the fill writes them through flat views)
+        P = np.ascontiguousarray(np.where(miss[..., None], np.nan, P))
+        R = np.ascontiguousarray(R * 1.0)
+        return cls(P, R, miss, np.zeros(miss.shape, bool), skeleton)
 
     def result(self) -> FillResult:
         left = self.missing & ~self.filled
@@ -397,8 +406,8 @@ class _Work:
         at = at.reshape(-1)
         if good.size < at.size:  # (skips three gathers when every entry is written)
             at, pos, orient = at.take(good), pos.take(good, axis=0), orient.take(good, axis=0)
-        P[at] = pos
-        R[at] = orient
+        _records(P)[at] = _records(np.ascontiguousarray(pos))
+        _records(R)[at] = _records(np.ascontiguousarray(orient))
         filled[at] = True
 
     def _links(
