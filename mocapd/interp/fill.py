@@ -290,8 +290,9 @@ class _Work:
         padded = np.zeros((S, F + 2), np.int8)  # np.pad costs 10x more
         padded[:, 1:-1] = self.missing.T
         edges = padded[:, 1:] - padded[:, :-1]  # np.diff, without its Python-level wrapper
-        j, first = (edges == 1).nonzero()
-        _, end = (edges == -1).nonzero()
+        # each station's edges alternate: a run's first missing frame (+1), its end frame (-1)
+        rows, at = edges.nonzero()
+        j, first, end = rows[::2], at[::2], at[1::2]
         start = first - 1
         keep = (start >= 0) & ((end < F) if closed else (end == F))
         if settings.max_gap_frames is not None:
