@@ -183,6 +183,8 @@ def dot(a: FloatArray, b: FloatArray) -> FloatArray:
 def unit(v: FloatArray) -> FloatArray:
     """v / |v| along the last axis; zero vectors stay zero (callers supply a fallback)."""
     n = np.sqrt(dot(v, v))[..., None]
+    if v.size > 3 * _GEMV_ROWS and not anywhere(n <= _EPS):  # (the test costs less than where)
+        return np.asarray(v / n, dtype=np.float64)
     return np.asarray(v / np.where(n > _EPS, n, 1.0), dtype=np.float64)
 
 
