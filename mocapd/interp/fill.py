@@ -15,6 +15,7 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -142,13 +143,13 @@ def _context(before: int, after: int) -> tuple[IntArray, BoolArray]:
     return offsets, wanted
 
 
-@dataclass(frozen=True)
-class _Runs:
+class _Runs(NamedTuple):
     """G runs of missing frames, ordered by the depth of their station (roots first): station
     index ``j``, the measured frames ``start`` before and ``end`` after (``end`` = F for an open
     run), the gap frames (G, T) padded by repeating the last one (``real`` marks the real
     ones), and the station's ``parent`` index (0 for roots; ``child`` marks the stations that
-    have one)."""
+    have one). ``at`` and ``at_parent`` (G, T) index the gap frames' entries of the station and
+    of its parent in the flattened (F * S) data (made once: four steps read them)."""
 
     j: IntArray
     start: IntArray
@@ -157,6 +158,8 @@ class _Runs:
     real: BoolArray
     parent: IntArray
     child: BoolArray
+    at: IntArray
+    at_parent: IntArray
 
     def select(self, keep: BoolArray) -> _Runs:
         return _Runs(
@@ -167,18 +170,21 @@ class _Runs:
             self.real[keep],
             self.parent[keep],
             self.child[keep],
+            self.at[keep],
+            self.at_parent[keep],
         )
 
 
-@dataclass(frozen=True)
-class _Aim:
+class _Aim(NamedTuple):
     """Where world-anchored children of long gaps turn their segment: towards their own position
     curve ``free`` (N, 3) (the station's world position on the Cartesian cubic, as a root's would
     be filled), by the weight ``w`` (N, 1) (0 = the interpolated direction ``along``, 1 = fully
     towards the curve; 0 for entries not aimed, ``aimed`` = w > 0). See
     ``FillSettings.aim_frames``. ``offset`` records each entry's direction in ``direction``; the
     rotations are then made along it (``got.rotations``), so the sensor stays on its segment as
-    it was."""
+    it was. ``run_w`` holds the weights per run (T entries each) as Python floats: the slices
+    ``offset`` is asked for are whole runs, and testing a dozen floats costs less than a numpy
+    test per slice."""
 
     got: Interpolated
     free: FloatArray
@@ -187,6 +193,7 @@ class _Aim:
     along: FloatArray
     length: FloatArray
     direction: FloatArray
+    run_w: list[float]
 
     @classmethod
     def of(
@@ -204,27 +211,38 @@ class _Aim:
         flat = got.vec.reshape(-1, 3)
         length = np.sqrt(dot(flat, flat))[:, None]
         along = got.direction.reshape(-1, 3)
+        run_w = w.tolist()
         w = w.repeat(T)[:, None]
-        return cls(got, got.free.reshape(-1, 3), w, w > 0, along, length, along.copy())
+        return cls(got, got.free.reshape(-1, 3), w, w > 0, along, length, along.copy(), run_w)
 
     def offset(self, lo: int, hi: int, v: FloatArray, Pp: FloatArray) -> FloatArray:
-        """The offsets (hi - lo, 3) of the entries lo:hi from their parents' positions ``Pp``:
-        ``v`` for the entries not aimed, the others turned towards their curve."""
-        aimed = self.aimed[lo:hi]
-        n_aimed = np.count_nonzero(aimed)
+        """The offsets (hi - lo, 3) of the entries lo:hi (whole runs) from their parents'
+        positions ``Pp``: ``v`` for the entries not aimed, the others turned towards their
+        curve."""
+        T = len(self.w) // len(self.run_w)  # entries per run
+        run_w = self.run_w[lo // T : hi // T]
+        n_aimed = sum(w > 0 for w in run_w)
         if not n_aimed:
             return v
         along = self.along[lo:hi]
         toward = unit(self.free[lo:hi] - Pp)
-        w = self.w[lo:hi]
-        if anywhere(w < 1):
+        if min(run_w) < 1:
+            w = self.w[lo:hi]
             mixed = unit((1 - w) * along + w * toward)  # zero only if toward = -along
             toward = np.where(dot(mixed, mixed)[:, None] > 0.5, mixed, along)
-        if n_aimed == hi - lo:  # a whole depth of children aimed (long gaps): nothing to pick
+        if n_aimed == len(run_w):  # a whole depth of children aimed (long gaps): nothing to pick
             self.direction[lo:hi] = toward
             return np.asarray(toward * self.length[lo:hi], dtype=np.float64)
+        aimed = self.aimed[lo:hi]
         self.direction[lo:hi] = np.where(aimed, toward, along)
         return np.asarray(np.where(aimed, toward * self.length[lo:hi], v), dtype=np.float64)
+
+
+def _records(a: FloatArray) -> NDArray[np.void]:
+    """The rows of a C-contiguous ``a`` (N, ...) as a view of N records: a scatter into rows,
+    ``a[at] = b``, costs half as much on records (numpy's fancy assignment walks each row of a
+    float array as a subarray of its own)."""
+    return a.reshape(len(a), -1).view(np.dtype((np.void, a[0].nbytes)))[:, 0]
 
 
 @dataclass
@@ -251,21 +269,30 @@ class _Work:
             raise ValueError(
                 f"skeleton has {len(skeleton.stations)} stations, data has {miss.shape[1]}"
             )
-        # copies with the missing entries blanked (the caller's arrays are never written)
-        P = np.where(miss[..., None], np.nan, P)
-        R = np.where(miss[..., None, None], np.nan, R)
+        # copies (the caller's arrays are never written), the positions with the missing
+        # entries blanked: a finite position is what tells a pose exists. Rotations are read
+        # only where it does (or where the result is discarded), so they are blanked at the
+        # end, only where nothing was filled (np.where on all of them costs ~2 % of a fill).
+        # R * 1.0 is an exact copy, at a quarter of the cost of ndarray.copy on this many entries
+        # (C order: the fill writes them through flat views)
+        P = np.ascontiguousarray(np.where(miss[..., None], np.nan, P))
+        R = np.ascontiguousarray(R * 1.0)
         return cls(P, R, miss, np.zeros(miss.shape, bool), skeleton)
 
     def result(self) -> FillResult:
+        left = self.missing & ~self.filled
+        if anywhere(left):
+            self.R[left] = np.nan
         return FillResult(self.P, self.R, self.filled)
 
     def runs(self, settings: FillSettings, *, closed: bool) -> _Runs:
-        F = self.missing.shape[0]
-        padded = np.zeros((self.missing.shape[1], F + 2), np.int8)  # np.pad costs 10x more
+        F, S = self.missing.shape
+        padded = np.zeros((S, F + 2), np.int8)  # np.pad costs 10x more
         padded[:, 1:-1] = self.missing.T
         edges = padded[:, 1:] - padded[:, :-1]  # np.diff, without its Python-level wrapper
-        j, first = (edges == 1).nonzero()
-        _, end = (edges == -1).nonzero()
+        # each station's edges alternate: a run's first missing frame (+1), its end frame (-1)
+        rows, at = edges.nonzero()
+        j, first, end = rows[::2], at[::2], at[1::2]
         start = first - 1
         keep = (start >= 0) & ((end < F) if closed else (end == F))
         if settings.max_gap_frames is not None:
@@ -279,7 +306,10 @@ class _Work:
         frames = start[:, None] + 1 + np.minimum(k[None, :], n[:, None] - 1)
         parent = self.skeleton.parent_index[j]
         real = k[None, :] < n[:, None]
-        return _Runs(j, start, end, frames, real, np.maximum(parent, 0), parent >= 0)
+        clamped = np.maximum(parent, 0)
+        at = frames * S + j[:, None]
+        at_parent = frames * S + clamped[:, None]
+        return _Runs(j, start, end, frames, real, clamped, parent >= 0, at, at_parent)
 
     def parent_has_pose(self, runs: _Runs, *, closed: bool) -> BoolArray:
         """Whether each run's parent has a pose (measured or filled) at its start frame and, for
@@ -295,7 +325,8 @@ class _Work:
         or with ``anchor_frame="world"`` only those whose parent is measured across the gap."""
         if settings.anchor_frame == "parent":
             return local
-        lost = (self.missing[runs.frames, runs.parent[:, None]] & runs.real).any(axis=1)
+        # (logical_or.reduce is ndarray.any without its Python wrapper)
+        lost = np.logical_or.reduce(self.missing.take(runs.at_parent) & runs.real, axis=1)
         return np.asarray(local & ~lost, dtype=bool)
 
     def samples(
@@ -330,7 +361,11 @@ class _Work:
         Pc, Rc = P.take(at, axis=0), R.take(at, axis=0)
         W = Pc
         if anywhere(local):
-            Pc = Pc - np.where(local[:, None, None, None], P.take(at_p, axis=0), 0.0)
+            # (rows of a fresh array set by the mask: np.where broadcasting a (G, 1, 1, 1)
+            # mask costs several times as much)
+            origin = P.take(at_p, axis=0)
+            origin[~local] = 0.0
+            Pc = Pc - origin
             if anywhere(oriented):  # world-anchored runs keep the transmitter's axes
                 Rp = R.take(at_p, axis=0)
                 if not oriented.all():
@@ -358,9 +393,8 @@ class _Work:
         are made along the aimed directions). Padded gap frames repeat the last real frame's values
         and are written like it; entries left NaN (a parent with nothing to connect to) are not
         written."""
-        S = self.P.shape[1]
         P, R, filled = self.P.reshape(-1, 3), self.R.reshape(-1, 3, 3), self.filled.reshape(-1)
-        at = runs.frames * S + runs.j[:, None]  # (G, T)
+        at = runs.at
         pos = vec.reshape(-1, 3)
         if aim is not None:
             pos, orient = self._connect_aimed(runs, at, pos, local, oriented, aim)
@@ -370,9 +404,11 @@ class _Work:
             if anywhere(local):
                 pos, orient = self._connect(runs, at, pos, orient, local, oriented)
         good = (runs.real.reshape(-1) & np.isfinite(pos[:, 0] + orient[:, 0, 0])).nonzero()[0]
-        at = at.take(good)
-        P[at] = pos.take(good, axis=0)
-        R[at] = orient.take(good, axis=0)
+        at = at.reshape(-1)
+        if good.size < at.size:  # (skips three gathers when every entry is written)
+            at, pos, orient = at.take(good), pos.take(good, axis=0), orient.take(good, axis=0)
+        _records(P)[at] = _records(np.ascontiguousarray(pos))
+        _records(R)[at] = _records(np.ascontiguousarray(orient))
         filled[at] = True
 
     def _links(
@@ -389,9 +425,7 @@ class _Work:
         reads another)."""
         G, T = at.shape
         N = G * T
-        S = self.P.shape[1]
-        parent = runs.parent
-        at_p = (runs.frames * S + parent[:, None]).reshape(-1)
+        at_p = runs.at_parent.reshape(-1)
         slot = np.empty(self.missing.size, np.intp)
         slot.fill(-1)
         slot[at.reshape(-1)] = np.arange(N)
@@ -409,9 +443,7 @@ class _Work:
 
     def _parent_rotations(self, runs: _Runs) -> FloatArray:
         """(N, 3, 3) the parents' rotations in the data at each entry's frame."""
-        S = self.P.shape[1]
-        parent = runs.parent
-        at_p = (runs.frames * S + parent[:, None]).reshape(-1)
+        at_p = runs.at_parent.reshape(-1)
         return np.asarray(self.R.reshape(-1, 3, 3).take(at_p, axis=0), dtype=np.float64)
 
     def _connect(

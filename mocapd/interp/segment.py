@@ -10,7 +10,7 @@ direction + twist scheme on its own axes).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -55,8 +55,7 @@ _SIDE_SIGN = np.array([-1.0, 1.0])
 """Sign of time going away from the gap: side 0 (before) counts back, side 1 forward."""
 
 
-@dataclass(frozen=True)
-class GapSamples:
+class GapSamples(NamedTuple):
     V: FloatArray
     """(G, 2, K+1, 3) segment vector in the parent frame (local) or world position."""
     W: FloatArray
@@ -76,8 +75,7 @@ class GapSamples:
     """(G, T) Bézier parameter of each gap frame, k / (n + 1)."""
 
 
-@dataclass(frozen=True)
-class Velocities:
+class Velocities(NamedTuple):
     """Per-frame velocities at both ends (G, 2, 6) of every channel, and where measured (G, 2);
     the noise of the samples, the chosen fits' gains and the serial correlation of the third
     differences per channel group (G, 2, 3), (G, 2, 3, 2) and (G, 2, 3) (see
@@ -114,8 +112,7 @@ def velocities(Y: FloatArray, valid: BoolArray, settings: FillSettings) -> Veloc
     )
 
 
-@dataclass(frozen=True)
-class Interpolated:
+class Interpolated(NamedTuple):
     """The gap frames of a batch: ``vec`` (G, T, 3) (local: segment vector; else position),
     ``free`` (G, T, 3) the station's own position curve (its world position on the Cartesian
     cubic, as if it had no parent; = ``vec`` for gaps that are not local), ``direction``
@@ -138,7 +135,12 @@ class Interpolated:
 def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     """The batch's gap frames (see :class:`Interpolated`)."""
     G = s.V.shape[0]
-    d = np.where(s.local[:, None, None, None], unit(s.V), s.A[..., 0])
+    # the segment's direction, or the sensor axis Ax for gaps that are not local: rows of a
+    # fresh array set by the mask (np.where broadcasting a (G, 1, 1, 1) mask costs several
+    # times as much), as for the result below
+    d = unit(s.V)
+    own = ~s.local
+    d[own] = s.A[own][..., 0]
     d0, d1 = d[:, 0, 0], d[:, 1, 0]
     frame = gap_frame(d0, d1, (d0 - d[:, 0, 1]) + (d[:, 1, 1] - d1))
     tp = to_spherical(d, frame)
@@ -197,11 +199,14 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
         angle = sense * great_circle_angle(np.abs(tw.total), gamma, s.t)
     r = np.sqrt(dot(s.V[:, :, 0], s.V[:, :, 0]))  # (G, 2)
     # a length seen against a filled parent is an estimate: the measured end's length wins
-    r = np.where(s.trusted == s.trusted[:, ::-1], r, np.where(s.trusted, r, r[:, ::-1]))
+    # (nothing to pick when both ends are trusted everywhere, the usual case)
+    if np.count_nonzero(s.trusted) < s.trusted.size:
+        r = np.where(s.trusted == s.trusted[:, ::-1], r, np.where(s.trusted, r, r[:, ::-1]))
     r0, r1 = r[:, 0], r[:, 1]
     along = (r0[:, None] + s.t * (r1 - r0)[:, None])[..., None] * dt
     free = curves[..., 3:]
-    return Interpolated(np.where(s.local[:, None, None], along, free), free, dt, tw, angle, s.t)
+    along[own] = free[own]  # (along is a fresh array)
+    return Interpolated(along, free, dt, tw, angle, s.t)
 
 
 def _noise_aware(
@@ -381,8 +386,7 @@ def great_circle_angle(psi: FloatArray, gamma: FloatArray, t: FloatArray) -> Flo
     return np.asarray(np.arctan2(xy[..., 1], xy[..., 0]), dtype=np.float64)
 
 
-@dataclass(frozen=True)
-class Twist:
+class Twist(NamedTuple):
     """Paper section 4, the twist of a sensor about its segment across a gap.
 
     The end rotation A1 is turned by the smallest rotation taking d1 to d0, so both ends share
@@ -448,10 +452,11 @@ class Twist:
         # y0 cos + z0 sin as one product per gap: an elementwise product broadcast against
         # (G, 1, 3) runs numpy's inner loop once per 3-vector, at several times the cost
         y = cs @ self.across
-        d0 = self.d0[:, None]
+        # d0 repeated along the gap, so that its two uses below are not such broadcasts
+        d0 = self.d0[:, None].repeat(d.shape[1], axis=1)
         cos_turn = dot(d0, d)
         if anywhere(cos_turn < -1 + 1e-6):  # d (nearly) opposite d0: the axis comes from the hint
-            S = min_rotation(np.broadcast_to(d0, d.shape), d, self.normal[:, None])
+            S = min_rotation(d0, d, self.normal[:, None])
             y = (S @ y[..., None])[..., 0]
         else:
             # Rodrigues y + v x y + v x (v x y) / (1 + c) with v = d0 x d reduces, for y
