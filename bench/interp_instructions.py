@@ -16,12 +16,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
-import shutil
-import subprocess
-import sys
 import textwrap
 from pathlib import Path
+
+import callgrind
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -50,15 +48,7 @@ DRIVER = textwrap.dedent(
 def instructions(call: str, n: int, gap: int, stations: int) -> int:
     env = {**os.environ, "PYTHONPATH": str(REPO), "OPENBLAS_NUM_THREADS": "1",
            "PYTHONHASHSEED": "0"}  # fmt: skip
-    out = subprocess.run(
-        ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null",
-         sys.executable, "-c", DRIVER, call, str(n), str(gap), str(stations)],
-        capture_output=True, text=True, check=True, env=env,
-    )  # fmt: skip
-    m = re.search(r"Collected : (\d+)", out.stderr)
-    if m is None:
-        raise SystemExit(f"no callgrind total in:\n{out.stderr}")
-    return int(m.group(1))
+    return callgrind.instructions(DRIVER, [call, str(n), str(gap), str(stations)], env)
 
 
 def main() -> None:
@@ -67,8 +57,7 @@ def main() -> None:
     ap.add_argument("--stations", type=int, default=16)
     ap.add_argument("--calls", type=int, default=30)
     args = ap.parse_args()
-    if shutil.which("valgrind") is None:
-        raise SystemExit("valgrind is not installed (apt-get install valgrind)")
+    callgrind.require_valgrind()
     result = {}
     for call in ("fill_gaps", "extrapolate"):
         base = instructions(call, 10, args.gap, args.stations)

@@ -24,11 +24,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
-import shutil
-import subprocess
-import sys
 import textwrap
+
+import callgrind
 
 DRIVER = textwrap.dedent(
     """
@@ -79,15 +77,7 @@ DRIVER = textwrap.dedent(
 
 
 def instructions(stage: str, n: int, stations: int, made: int) -> int:
-    out = subprocess.run(
-        ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null",
-         sys.executable, "-c", DRIVER, stage, str(n), str(stations), str(made)],
-        capture_output=True, text=True, check=True,
-    )  # fmt: skip
-    m = re.search(r"Collected : (\d+)", out.stderr)
-    if m is None:
-        raise SystemExit(f"no callgrind total in:\n{out.stderr}")
-    return int(m.group(1))
+    return callgrind.instructions(DRIVER, [stage, str(n), str(stations), str(made)])
 
 
 def main() -> None:
@@ -95,8 +85,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=1000)
     ap.add_argument("--stations", type=int, default=16)
     args = ap.parse_args()
-    if shutil.which("valgrind") is None:
-        raise SystemExit("valgrind is not installed (apt-get install valgrind)")
+    callgrind.require_valgrind()
     result = {}
     for stage in ("decode", "feed", "feed-python", "decode+assemble", "encode"):
         base = instructions(stage, 0, args.stations, args.frames)

@@ -171,30 +171,22 @@ class SteadyLane:
         read is the Python path's.
 
         This runs for nearly every read of a live port, so it is kept flat."""
-        state = self.ready()
-        if state is None:
+        got = self.take(data, t, held=False)
+        if got is None:
             return None
-        got = self.c.feed(data, t, *state)
-        if not got:
-            self.learning = got is False
-            return None
-        assert not isinstance(got, bool)
-        payloads, last_ts, ts_epoch, last_time = got
-        seq = state[0]
-        k = len(payloads)
-        self.advance(k, last_ts, ts_epoch, last_time)
-        if k == 1:
+        seq, payloads = got
+        if len(payloads) == 1:
             return [_new(Message, (seq, "frame", payloads[0]))]
         return [_new(Message, (seq + i, "frame", p)) for i, p in enumerate(payloads)]
 
-    def take(self, data: bytes, t: float) -> tuple[int, list[bytes]] | None:
-        """``data`` (as for :meth:`feed`) into the store, if the lane takes it, whatever the
-        policy holds: its frames are stored and numbered, and ``(first seq, payloads)`` is
-        returned for the caller to publish when the policy releases them (``feed_many``: a
-        replay's frames after a gap, held until it is filled, are the lane's too); ``None``:
-        the read is the Python path's. Of the counters, only ``steady_lane_frames`` counts
-        them here."""
-        state = self.ready(held=True)
+    def take(self, data: bytes, t: float, held: bool = True) -> tuple[int, list[bytes]] | None:
+        """``data`` (as for :meth:`feed`) into the store, if the lane takes it; with ``held``,
+        whatever the policy holds: its frames are stored and numbered, and ``(first seq,
+        payloads)`` is returned for the caller to publish when the policy releases them
+        (``feed_many``: a replay's frames after a gap, held until it is filled, are the lane's
+        too; of the counters, only ``steady_lane_frames`` counts them here); ``None``: the read
+        is the Python path's."""
+        state = self.ready(held=held)
         if state is None:
             return None
         got = self.c.feed(data, t, *state)
@@ -203,7 +195,7 @@ class SteadyLane:
             return None
         assert not isinstance(got, bool)
         payloads, last_ts, ts_epoch, last_time = got
-        self.advance(len(payloads), last_ts, ts_epoch, last_time, published=False)
+        self.advance(len(payloads), last_ts, ts_epoch, last_time, published=not held)
         return state[0], payloads
 
     def advance(

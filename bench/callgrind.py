@@ -1,0 +1,32 @@
+"""Instruction counts under valgrind's callgrind, for the benchmarks that count instead of time.
+
+On a shared 2-core VM the time a call takes varies by 1.5x from hour to hour; the number of
+instructions a Python snippet runs does not. Each benchmark runs its snippet twice, with and
+without the measured calls, and divides the difference.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import sys
+from collections.abc import Mapping
+
+
+def require_valgrind() -> None:
+    if shutil.which("valgrind") is None:
+        raise SystemExit("valgrind is not installed (apt-get install valgrind)")
+
+
+def instructions(script: str, args: list[str], env: Mapping[str, str] | None = None) -> int:
+    """Instructions Python runs for ``python -c script *args`` (callgrind's total)."""
+    out = subprocess.run(
+        ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null",
+         sys.executable, "-c", script, *args],
+        capture_output=True, text=True, check=True, env=env,
+    )  # fmt: skip
+    m = re.search(r"Collected : (\d+)", out.stderr)
+    if m is None:
+        raise SystemExit(f"no callgrind total in:\n{out.stderr}")
+    return int(m.group(1))
