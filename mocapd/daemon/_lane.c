@@ -943,11 +943,6 @@ static PyObject *Stream_wake_fd(Stream *self, void *closure) {
     return PyLong_FromLong(self->wake_fd);
 }
 
-static PyObject *Stream_lent(Stream *self, void *closure) {
-    (void)closure;
-    return PyBool_FromLong(self->lane->lent);
-}
-
 static PyMethodDef Stream_methods[] = {
     {"grant", (PyCFunction)Stream_grant, METH_VARARGS,
      "grant(port_fd, sock_fd, topic_head, next_seq, last_fc, last_ts, ts_epoch, anchor_time, "
@@ -962,7 +957,6 @@ static PyMethodDef Stream_methods[] = {
 
 static PyGetSetDef Stream_getset[] = {
     {"wake_fd", (getter)Stream_wake_fd, NULL, "eventfd the thread writes when it parks", NULL},
-    {"lent", (getter)Stream_lent, NULL, "a grant is not yet settled", NULL},
     {NULL, NULL, NULL, NULL, NULL},
 };
 

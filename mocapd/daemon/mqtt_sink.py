@@ -174,6 +174,10 @@ class MqttSink:
             else:
                 taken = _write_qos0(direct, self.frames_topic, payloads)
             payloads = self._written(payloads, taken, t_received)
+        self._enqueue(payloads, t_received)
+
+    def _enqueue(self, payloads: Sequence[bytes], t_received: float | None) -> None:
+        """Frames for the writer task, in order (the bounded queue drops the oldest)."""
         for payload in payloads:
             self._queue.put(_Outgoing(payload, t_received))
 
@@ -242,8 +246,7 @@ class MqttSink:
             rest: Sequence[bytes] = payloads
         else:
             rest = self._written(payloads, fast.hand_over(packets, written, payloads), t_received)
-        for payload in rest:
-            self._queue.put(_Outgoing(payload, t_received))
+        self._enqueue(rest, t_received)
 
     def publish_stats(self, payload: bytes) -> None:
         """Send a statistics message (QoS 0, not retained) at the next chance.

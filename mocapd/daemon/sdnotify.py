@@ -56,9 +56,13 @@ class Notifier:
                 self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
             self._sock.sendto("\n".join(lines).encode(), self._address)
         except OSError as exc:
-            if not self._warned:
-                log.warning("cannot notify systemd at %s: %s", self._address.lstrip("\0"), exc)
-                self._warned = True
+            self._cannot(exc)
+
+    def _cannot(self, exc: OSError) -> None:
+        """Say once that the service manager cannot be told (then go on without it)."""
+        if not self._warned and self._address is not None:
+            log.warning("cannot notify systemd at %s: %s", self._address.lstrip("\0"), exc)
+            self._warned = True
 
     def ready(self, status: str) -> None:
         """Tell systemd that start-up is finished (``Type=notify`` waits for this)."""
@@ -99,9 +103,7 @@ class Notifier:
                 sock.connect(self._address)
             except OSError as exc:
                 sock.close()
-                if not self._warned:
-                    log.warning("cannot notify systemd at %s: %s", self._address.lstrip("\0"), exc)
-                    self._warned = True
+                self._cannot(exc)
                 return -1
             self._watchdog_sock = sock
         return self._watchdog_sock.fileno()

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+from enum import IntEnum
 from typing import TYPE_CHECKING
 
 from mocapd.daemon.lane import SteadyLane
@@ -60,8 +61,16 @@ HEARTBEAT_S = 1.0
 """The longest the thread streams before its results are settled."""
 
 
-# Why the thread parked (``_lane.c``: PARK_*).
-_READ_ERROR, _EOF, _POLL_ERROR = 5, 6, 7
+class Park(IntEnum):
+    """Why the thread parked: the first item of ``Stream.settle()`` (``_lane.c``'s PARK_*)."""
+
+    PAUSED = 1
+    HEARTBEAT = 2
+    DECLINED = 3
+    UNSENT = 4
+    READ_ERROR = 5
+    EOF = 6
+    POLL_ERROR = 7
 
 
 def wanted() -> bool:
@@ -173,8 +182,9 @@ class ReaderThread:
             self._sink.finish_lent(*unsent)
         self._sink.settle_lent(sent, lat)
         link.take_back(nbytes, last_read)
-        if reason in (_READ_ERROR, _EOF, _POLL_ERROR):
-            what = "end of file (device gone)" if reason == _EOF else os.strerror(error)
-            link.lose(what if reason == _EOF else f"read failed: {what}")
+        if reason == Park.EOF:
+            link.lose("end of file (device gone)")
+        elif reason in (Park.READ_ERROR, Park.POLL_ERROR):
+            link.lose(f"read failed: {os.strerror(error)}")
         elif declined is not None:
             link.deliver(*declined)

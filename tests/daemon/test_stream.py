@@ -27,14 +27,21 @@ from test_lane import assert_same_state, config, feed, stream
 from mocapd.daemon.config import parse_config
 from mocapd.daemon.mqtt_sink import _publish_head, publish_packets
 from mocapd.daemon.pipeline import Pipeline
-from mocapd.daemon.stream import Stream
+from mocapd.daemon.stream import Park, Stream
 from mocapd.daemon.wire import decode
 
 needs_stream = pytest.mark.skipif(Stream is None, reason="the _lane extension is not built")
 
 HEAD = _publish_head("mocap/test/frames", 4)
 CFG = config(extra=", max_delay_s: 30.0")  # no hold deadline on a slow machine
-PAUSED, HEARTBEAT, DECLINED, UNSENT, READ_ERROR, EOF = 1, 2, 3, 4, 5, 6
+PAUSED, HEARTBEAT, DECLINED, UNSENT, READ_ERROR, EOF = (
+    Park.PAUSED,
+    Park.HEARTBEAT,
+    Park.DECLINED,
+    Park.UNSENT,
+    Park.READ_ERROR,
+    Park.EOF,
+)
 
 
 def packets_payloads(data: bytes) -> list[bytes]:
