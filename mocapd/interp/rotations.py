@@ -136,12 +136,14 @@ def _skew(k: FloatArray) -> FloatArray:
     return np.asarray(k[..., _SKEW_INDEX] * _SKEW_SIGN, dtype=np.float64)
 
 
-def cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    """a x b along the last axis (broadcasting): four gathers of the components in turn and three
-    operations on whole vectors (np.cross costs six times as much on small arrays, a product
-    per component twice)."""
-    out = a.take(_NEXT, axis=-1) * b.take(_PREV, axis=-1)
-    out -= a.take(_PREV, axis=-1) * b.take(_NEXT, axis=-1)
+def cross(a: FloatArray, b: FloatArray, axis: int = -1) -> FloatArray:
+    """a x b with the components along ``axis`` (broadcasting): four gathers of the components
+    in turn and three operations on whole vectors (np.cross costs six times as much on small
+    arrays, a product per component twice). On the last axis each gather copies one number at
+    a time; with the components along an earlier axis (planes of per-frame values) it copies
+    whole rows, and a cross product of 480 vectors costs a third as much."""
+    out = a.take(_NEXT, axis=axis) * b.take(_PREV, axis=axis)
+    out -= a.take(_PREV, axis=axis) * b.take(_NEXT, axis=axis)
     return out
 
 
@@ -170,8 +172,10 @@ vecdot (and einsum) make one BLAS call per vector (~150 instructions each), the 
 for all (the crossover measured under callgrind)."""
 
 
-def dot(a: FloatArray, b: FloatArray) -> FloatArray:
-    """a . b along the last axis (broadcasting)."""
+def dot(a: FloatArray, b: FloatArray, axis: int = -1) -> FloatArray:
+    """a . b with the components along ``axis`` (broadcasting)."""
+    if axis != -1:  # (components as the rows of planes: the products summed plane by plane)
+        return np.asarray(np.add.reduce(a * b, axis=axis), dtype=np.float64)
     if max(a.size, b.size) > 3 * _GEMV_ROWS and a.shape[-1] == 3:
         p = a * b
         return np.asarray((p.reshape(-1, 3) @ _ONES).reshape(p.shape[:-1]), dtype=np.float64)

@@ -400,9 +400,9 @@ class Twist(NamedTuple):
     so both end rotations are met exactly.
     """
 
-    across: FloatArray
-    """(G, 2, 3) rows y0 (the across axis at the start) and z0 = d0 x y0: the start frame F0 is
-    [d0, y0, z0]."""
+    axes: FloatArray
+    """(9, G) the axes y0 (the across axis at the start), z0 = d0 x y0 and d0 of the start frame
+    F0 = [d0, y0, z0], a row per component (the layout :meth:`rotations` works in)."""
     B0: FloatArray
     """(G, 3, 3) the start rotation in F0's frame."""
     residual: FloatArray | None
@@ -425,8 +425,8 @@ class Twist(NamedTuple):
         col = np.abs((d0[:, None] @ A0)[:, 0]).argmin(axis=-1)  # einsum costs more
         y0, y1 = _across(ends[g, :, :, col], d0).transpose(1, 0, 2)
         z0 = cross(d0, y0)
-        across = np.empty((G, 2, 3))
-        across[:, 0], across[:, 1] = y0, z0
+        axes = np.empty((9, G))
+        axes[:3], axes[3:6], axes[6:] = y0.T, z0.T, d0.T
         total = np.arctan2(dot(y1, z0), dot(y1, y0))
         # both ends in their frames: F0 at the start, F0 turned by the total twist at the end
         c, s = np.cos(total)[:, None], np.sin(total)[:, None]
@@ -438,7 +438,7 @@ class Twist(NamedTuple):
         B0, B1 = B[:, 0], B[:, 1]
         residual = rotation_log(B1 @ B0.swapaxes(-1, -2))
         rigid = np.abs(residual).max(initial=0.0) < 1e-12
-        return cls(across, B0, None if rigid else residual, total, d0, normal)
+        return cls(axes, B0, None if rigid else residual, total, d0, normal)
 
     def rotations(self, angle: FloatArray, d: FloatArray, t: FloatArray) -> FloatArray:
         """(G, T, 3, 3) for twist angles (G, T) about d0 and directions d (G, T, 3).
@@ -446,26 +446,31 @@ class Twist(NamedTuple):
         The across axis, twisted about d0, is carried to each d by the smallest rotation from d0
         (Rodrigues on the vector, y - (d . y) (d0 + d) / (1 + c) for y perpendicular to d0,
         c = d0 . d);
-        the frame is then [d, y, d x y], and the sensor's rotation in that frame is B."""
-        cs = np.empty((*angle.shape, 2))
-        cs[..., 0], cs[..., 1] = np.cos(angle), np.sin(angle)
-        # y0 cos + z0 sin as one product per gap: an elementwise product broadcast against
-        # (G, 1, 3) runs numpy's inner loop once per 3-vector, at several times the cost
-        y = cs @ self.across
-        # d0 repeated along the gap, so that its two uses below are not such broadcasts
-        d0 = self.d0[:, None].repeat(d.shape[1], axis=1)
-        cos_turn = dot(d0, d)
+        the frame is then [d, y, d x y], and the sensor's rotation in that frame is B.
+
+        The frames' vectors are worked as planes (3, G T), a row of values per component, with
+        the start frame's axes repeated along the gap: every operation then runs on whole rows
+        (on (G, T, 3) vectors a per-frame scalar, or a per-gap vector, broadcasts with numpy's
+        inner loop once per 3-vector, and the cross product gathers one number at a time: the
+        planes cost 30 % less)."""
+        T = angle.shape[1]
+        y0, z0, d0 = self.axes.repeat(T, axis=1).reshape(3, 3, -1)
+        dp = np.ascontiguousarray(d.reshape(-1, 3).T)
+        y = np.cos(angle).reshape(1, -1) * y0
+        y += np.sin(angle).reshape(1, -1) * z0
+        cos_turn = dot(d0, dp, axis=0)
         if anywhere(cos_turn < -1 + 1e-6):  # d (nearly) opposite d0: the axis comes from the hint
-            S = min_rotation(d0, d, self.normal[:, None])
-            y = (S @ y[..., None])[..., 0]
+            S = min_rotation(d0.T, d.reshape(-1, 3), self.normal.repeat(T, axis=0))
+            y = (S @ y.T[..., None])[..., 0].T
         else:
             # Rodrigues y + v x y + v x (v x y) / (1 + c) with v = d0 x d reduces, for y
             # perpendicular to d0, to y - (d . y) (d0 + d) / (1 + c): no cross products
-            y = y - (dot(d, y) / (1 + cos_turn))[..., None] * (d0 + d)
+            y -= dot(dp, y, axis=0) / (1 + cos_turn) * (d0 + dp)
         F = np.empty((*d.shape, 3))  # columns d, y, d x y (np.stack costs more)
         F[..., 0] = d
-        F[..., 1] = y
-        F[..., 2] = cross(d, y)
+        columns = F.reshape(-1, 3, 3)
+        for i, (yi, wi) in enumerate(zip(y, cross(dp, y, axis=0), strict=True)):
+            columns[:, i, 1], columns[:, i, 2] = yi, wi  # (a row at a time: a third the cost)
         if self.residual is None:
             return times_shared(F, self.B0)
         return np.asarray(
