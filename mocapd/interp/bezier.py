@@ -117,9 +117,9 @@ def rational_cubic(
     if len(set(w.ravel().tolist())) == 1:  # (a Python test: numpy's costs more than it saves)
         # equal weights cancel, and the basis sums to 1: the polynomial cubic (the weighted
         # sums and the division would move only the last digit, and cost 1 % of a fill)
-        return np.asarray(b @ P, dtype=np.float64)
+        return b @ P
     num = b @ (w[:, :, None] * P)  # (G, T, D)
-    return np.asarray(num / (b @ w[:, :, None]), dtype=np.float64)
+    return num / (b @ w[:, :, None])
 
 
 def cubic_rise(w: FloatArray, t: FloatArray) -> FloatArray:

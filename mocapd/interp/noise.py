@@ -55,7 +55,7 @@ def toward_chord(v: FloatArray, chord: FloatArray, var: FloatArray, k: float) ->
     dv = v - chord
     # where dv = 0 the factor multiplies nothing: the floor only keeps it finite
     keep = np.maximum(1 - k * var / np.maximum(dot(dv, dv), _TINY), 0.0)
-    return np.asarray(chord + keep[..., None] * dv, dtype=np.float64)
+    return chord + keep[..., None] * dv
 
 
 def one_sided_variance(jitter: FloatArray, gain: FloatArray, steps: FloatArray) -> FloatArray:
@@ -65,7 +65,7 @@ def one_sided_variance(jitter: FloatArray, gain: FloatArray, steps: FloatArray) 
     (its noise taken to be this end's): var = jitter (gain_0 + 2 (gain_1 + 1/steps) / steps),
     which is jitter (sum of v's other coefficients^2 + (gain_1 + 1/steps)^2 + 1/steps^2)."""
     inv = 1 / steps[:, None]
-    return np.asarray(jitter * (gain[..., 0] + 2 * inv * (gain[..., 1] + inv)))
+    return jitter * (gain[..., 0] + 2 * inv * (gain[..., 1] + inv))
 
 
 def window_serial(serial: FloatArray) -> FloatArray:
@@ -75,9 +75,10 @@ def window_serial(serial: FloatArray) -> FloatArray:
     loose estimate (on the noise-free BVH arm a tenth of them fall below -0.5); the mean over
     six pools them, and the motion's noise is the device's, the same in every channel. Below
     ``FillSettings.noise_gate``: noisy; above ``SMOOTH_SERIAL``: smooth."""
-    mean = serial.reshape(serial.shape[0], -1).sum(axis=1)
+    # (np.add.reduce: ndarray.sum without its Python wrapper)
+    mean: FloatArray = np.add.reduce(serial.reshape(serial.shape[0], -1), axis=1)
     mean /= serial[0].size
-    return np.asarray(mean, dtype=np.float64)
+    return mean
 
 
 def noise_aware_velocities(

@@ -9,6 +9,7 @@ fill can work on every gap of a frame window at once.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -123,7 +124,7 @@ def axis_angle_matrix(axis: FloatArray, angle: FloatArray) -> FloatArray:
     k = np.asarray(axis, dtype=np.float64)
     c, s = np.cos(angle)[..., None, None], np.sin(angle)[..., None, None]
     outer = k[..., :, None] * k[..., None, :]
-    return np.asarray(c * _EYE + s * _skew(k) + (1 - c) * outer, dtype=np.float64)
+    return c * _EYE + s * _skew(k) + (1 - c) * outer
 
 
 # [k]x as one gather and one product: entry (i, j) is _SKEW_SIGN[i, j] * k[_SKEW_INDEX[i, j]]
@@ -133,7 +134,7 @@ _SKEW_SIGN = np.array([[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]])
 
 def _skew(k: FloatArray) -> FloatArray:
     """(..., 3) -> (..., 3, 3) cross-product matrix (two numpy calls, not nine assignments)."""
-    return np.asarray(k[..., _SKEW_INDEX] * _SKEW_SIGN, dtype=np.float64)
+    return cast(FloatArray, k[..., _SKEW_INDEX] * _SKEW_SIGN)
 
 
 def cross(a: FloatArray, b: FloatArray, axis: int = -1) -> FloatArray:
@@ -156,7 +157,7 @@ def times_shared(A: FloatArray, B: FloatArray) -> FloatArray:
     """A @ B for stacks A (N, ..., 3, 3) that share one right factor B (N, 3, 3) per leading
     index: one (rows x 3) @ (3 x 3) product per N, not one per 3 x 3 matrix (numpy hands every
     stacked matrix product to BLAS separately, which costs far more than its arithmetic)."""
-    return np.asarray((A.reshape(A.shape[0], -1, 3) @ B).reshape(A.shape), dtype=np.float64)
+    return (A.reshape(A.shape[0], -1, 3) @ B).reshape(A.shape)
 
 
 # numpy >= 2 has the dot product along the last axis as a ufunc (half the call cost of einsum's
@@ -166,30 +167,32 @@ _vecdot: Callable[[FloatArray, FloatArray], FloatArray] | None = getattr(np, "ve
 
 _ONES = np.ones(3)
 _ONES.setflags(write=False)
-_GEMV_ROWS = 48
-"""From this many 3-vectors on, :func:`dot` sums the products by one matrix-vector product:
-vecdot (and einsum) make one BLAS call per vector (~150 instructions each), the product one
-for all (the crossover measured under callgrind)."""
+_GEMV_SIZE = 3 * 48
+"""From this many entries (48 3-vectors) on, :func:`dot` sums the products by one
+matrix-vector product: vecdot (and einsum) make one BLAS call per vector (~150 instructions
+each), the product one for all (the crossover measured under callgrind)."""
 
 
 def dot(a: FloatArray, b: FloatArray, axis: int = -1) -> FloatArray:
-    """a . b with the components along ``axis`` (broadcasting)."""
+    """a . b with the components along ``axis`` (broadcasting). (No np.asarray for the type
+    checker here, nor a max() of the sizes: a fill asks this three dozen times, and each costs
+    a fifth of a small call.)"""
     if axis != -1:  # (components as the rows of planes: the products summed plane by plane)
-        return np.asarray(np.add.reduce(a * b, axis=axis), dtype=np.float64)
-    if max(a.size, b.size) > 3 * _GEMV_ROWS and a.shape[-1] == 3:
+        return cast(FloatArray, np.add.reduce(a * b, axis=axis))
+    if (a.size > _GEMV_SIZE or b.size > _GEMV_SIZE) and a.shape[-1] == 3:
         p = a * b
-        return np.asarray((p.reshape(-1, 3) @ _ONES).reshape(p.shape[:-1]), dtype=np.float64)
+        return (p.reshape(-1, 3) @ _ONES).reshape(p.shape[:-1])
     if _vecdot is not None:
-        return np.asarray(_vecdot(a, b), dtype=np.float64)
-    return np.asarray(np.einsum("...i,...i->...", a, b), dtype=np.float64)
+        return _vecdot(a, b)
+    return cast(FloatArray, np.einsum("...i,...i->...", a, b))
 
 
 def unit(v: FloatArray) -> FloatArray:
     """v / |v| along the last axis; zero vectors stay zero (callers supply a fallback)."""
     n = np.sqrt(dot(v, v))[..., None]
-    if v.size > 3 * _GEMV_ROWS and not anywhere(n <= _EPS):  # (the test costs less than where)
-        return np.asarray(v / n, dtype=np.float64)
-    return np.asarray(v / np.where(n > _EPS, n, 1.0), dtype=np.float64)
+    if v.size > _GEMV_SIZE and not anywhere(n <= _EPS):  # (the test costs less than where)
+        return v / n
+    return v / np.where(n > _EPS, n, 1.0)
 
 
 def perpendicular(v: FloatArray) -> FloatArray:
@@ -198,10 +201,24 @@ def perpendicular(v: FloatArray) -> FloatArray:
     return unit(cross(v, ax))
 
 
+def _c_count_nonzero() -> Callable[[NDArray[np.bool_]], int]:
+    """The C function behind ``np.count_nonzero``: its Python wrapper (for ``axis`` and
+    ``keepdims``) doubles the cost of a call, and a fill asks two dozen (numpy < 2, where it
+    lives elsewhere, keeps the wrapper)."""
+    multiarray = getattr(getattr(np, "_core", None), "multiarray", None)
+    return cast(
+        Callable[[NDArray[np.bool_]], int],
+        getattr(multiarray, "count_nonzero", np.count_nonzero),
+    )
+
+
+count_nonzero = _c_count_nonzero()
+
+
 def anywhere(mask: NDArray[np.bool_]) -> bool:
-    """``mask.any()`` at a third of its cost: ndarray.any goes through a Python wrapper
-    (numpy/_core/_methods.py), count_nonzero does not; a fill asks this a dozen times."""
-    return bool(np.count_nonzero(mask))
+    """``mask.any()`` at a sixth of its cost: ndarray.any goes through a Python wrapper
+    (numpy/_core/_methods.py), :func:`count_nonzero` does not."""
+    return bool(count_nonzero(mask))
 
 
 def fallback(
@@ -209,9 +226,9 @@ def fallback(
 ) -> FloatArray:
     """``value`` where ``ok``, else ``make()``; ``make`` runs only when some entry needs it (the
     degenerate cases are rare and their remedies cost as much as the main path)."""
-    if np.count_nonzero(ok) == ok.size:  # ok.all(), as in :func:`anywhere`
+    if count_nonzero(ok) == ok.size:  # ok.all(), as in :func:`anywhere`
         return value
-    return np.asarray(np.where(ok[..., None], value, make()), dtype=np.float64)
+    return np.where(ok[..., None], value, make())
 
 
 def min_rotation(a: FloatArray, b: FloatArray, hint_axis: FloatArray) -> FloatArray:
@@ -230,7 +247,7 @@ def min_rotation(a: FloatArray, b: FloatArray, hint_axis: FloatArray) -> FloatAr
         n = unit(hint_axis - dot(hint_axis, a)[..., None] * a)
         half = 2 * n[..., :, None] * n[..., None, :] - _EYE
         R = np.where(opposite[..., None, None], _rodrigues_between(-a, b, -c) @ half, R)
-    return np.asarray(R, dtype=np.float64)
+    return R
 
 
 def _rodrigues_between(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:
@@ -240,7 +257,7 @@ def _rodrigues_between(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArra
     v = cross(a, b)
     c = c[..., None, None]
     outer = v[..., :, None] * v[..., None, :]
-    return np.asarray(c * _EYE + _skew(v) + outer / np.maximum(1 + c, 1e-300), dtype=np.float64)
+    return c * _EYE + _skew(v) + outer / np.maximum(1 + c, 1e-300)
 
 
 def rotation_log(R: FloatArray) -> FloatArray:
@@ -257,7 +274,7 @@ def rotation_log(R: FloatArray) -> FloatArray:
     scale = np.arctan2(s, c) / np.where(small, 1.0, s)
     if anywhere(small):
         scale = np.where(small, 1.0, scale)
-    return np.asarray((w * scale[:, None]).reshape(*R.shape[:-2], 3), dtype=np.float64)
+    return (w * scale[:, None]).reshape(*R.shape[:-2], 3)
 
 
 def _log_parts() -> FloatArray:

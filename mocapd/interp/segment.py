@@ -27,6 +27,7 @@ from mocapd.interp.noise import (
 )
 from mocapd.interp.rotations import (
     anywhere,
+    count_nonzero,
     cross,
     dot,
     min_rotation,
@@ -200,7 +201,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     r = np.sqrt(dot(s.V[:, :, 0], s.V[:, :, 0]))  # (G, 2)
     # a length seen against a filled parent is an estimate: the measured end's length wins
     # (nothing to pick when both ends are trusted everywhere, the usual case)
-    if np.count_nonzero(s.trusted) < s.trusted.size:
+    if count_nonzero(s.trusted) < s.trusted.size:
         r = np.where(s.trusted == s.trusted[:, ::-1], r, np.where(s.trusted, r, r[:, ::-1]))
     r0, r1 = r[:, 0], r[:, 1]
     along = (r0[:, None] + s.t * (r1 - r0)[:, None])[..., None] * dt
@@ -232,7 +233,7 @@ def _noise_aware(
     among: BoolArray | None = None
     if settings.noise_gate is not None:
         serial = window_serial(vel.serial)
-        among = np.asarray(serial < settings.noise_gate, dtype=bool)
+        among = serial < settings.noise_gate
 
     def adjust(
         Y: FloatArray, channels: slice, group: int, only: BoolArray | None = None
@@ -298,7 +299,7 @@ def _rough_positions(serial: FloatArray, steps: FloatArray, joint_frames: int) -
     smooths real motion away (BVH shoulder, 2-frame gaps: 0.3257 -> 0.3189 / 0.1978 -> 0.1818
     mm without it). Longer gaps keep the shrink (without it 20-frame gaps lost 0.1-0.3 %)."""
     smooth = window_serial(serial) > SMOOTH_POSITIONS
-    return np.asarray(~(smooth & (steps <= joint_frames + 1)), dtype=bool)
+    return ~(smooth & (steps <= joint_frames + 1))
 
 
 def way_round(

@@ -78,4 +78,4 @@ def from_spherical(tp: FloatArray, frame: SphereFrame) -> FloatArray:
     xyz[..., 1] = st * np.sin(tp[..., 1])
     xyz[..., 2] = np.cos(tp[..., 0])
     flat = xyz.reshape(xyz.shape[0], -1, 3) @ frame.basis.swapaxes(-1, -2)
-    return np.asarray(flat.reshape(xyz.shape), dtype=np.float64)
+    return flat.reshape(xyz.shape)

@@ -243,4 +243,4 @@ def _serial(miss: FloatArray, groups: tuple[int, ...]) -> FloatArray:
     sq = miss * miss
     pairs = (sq[:, :-1] + sq[:, 1:]).reshape(R, -1) @ members
     pairs *= 0.5
-    return np.asarray(np.divide(lag, pairs, out=np.ones_like(lag), where=pairs > 0))
+    return np.divide(lag, pairs, out=np.ones_like(lag), where=pairs > 0)
