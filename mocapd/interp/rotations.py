@@ -189,10 +189,22 @@ def dot(a: FloatArray, b: FloatArray, axis: int = -1) -> FloatArray:
 
 def unit(v: FloatArray) -> FloatArray:
     """v / |v| along the last axis; zero vectors stay zero (callers supply a fallback)."""
-    n = np.sqrt(dot(v, v))[..., None]
+    n = np.sqrt(dot(v, v))
     if v.size > _GEMV_SIZE and not anywhere(n <= _EPS):  # (the test costs less than where)
-        return v / n
-    return v / np.where(n > _EPS, n, 1.0)
+        return v / per_vector(n)
+    return v / np.where(n > _EPS, n, 1.0)[..., None]
+
+
+def per_vector(s: FloatArray) -> FloatArray:
+    """Scalars s (...) of 3-vectors as an operand against them (..., 3): ``s[..., None]`` for a
+    few vectors; from 48 on, s copied along the vectors. An elementwise operation against
+    ``s[..., None]`` runs numpy's inner loop once per 3-vector: on 480 vectors it costs twice
+    as much as the three copies and an operation on equal shapes."""
+    if s.size <= _GEMV_SIZE // 3:
+        return s[..., None]
+    out = np.empty((*s.shape, 3))
+    out[..., 0] = out[..., 1] = out[..., 2] = s
+    return out
 
 
 def perpendicular(v: FloatArray) -> FloatArray:
@@ -274,7 +286,7 @@ def rotation_log(R: FloatArray) -> FloatArray:
     scale = np.arctan2(s, c) / np.where(small, 1.0, s)
     if anywhere(small):
         scale = np.where(small, 1.0, scale)
-    return (w * scale[:, None]).reshape(*R.shape[:-2], 3)
+    return (w * per_vector(scale)).reshape(*R.shape[:-2], 3)
 
 
 def _log_parts() -> FloatArray:

@@ -31,6 +31,7 @@ from mocapd.interp.rotations import (
     cross,
     dot,
     min_rotation,
+    per_vector,
     rotation_exp,
     rotation_log,
     times_shared,
@@ -204,7 +205,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     if count_nonzero(s.trusted) < s.trusted.size:
         r = np.where(s.trusted == s.trusted[:, ::-1], r, np.where(s.trusted, r, r[:, ::-1]))
     r0, r1 = r[:, 0], r[:, 1]
-    along = (r0[:, None] + s.t * (r1 - r0)[:, None])[..., None] * dt
+    along = per_vector(r0[:, None] + s.t * (r1 - r0)[:, None]) * dt
     free = curves[..., 3:]
     along[own] = free[own]  # (along is a fresh array)
     return Interpolated(along, free, dt, tw, angle, s.t)
