@@ -88,6 +88,7 @@ _INTERP_KEYS = (
     "context_frames",
     "velocity_degree",
     "aim_frames",
+    "follow_frames",
     "noise_shrink",
     "joint_frames",
     "noise_gate",

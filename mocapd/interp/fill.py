@@ -101,19 +101,19 @@ def _fill(
     for batch in batches:
         if batch.j.size:
             local = work.parent_has_pose(batch, closed=closed)
-            oriented = work.parent_oriented(batch, local, settings)
+            oriented, followed = work.parent_oriented(batch, local, settings, closed=closed)
             samples = work.samples(batch, local, oriented, settings)
             aim: _Aim | None = None
             rot: FloatArray | None
             if closed:
                 got = interpolate(samples, settings)
                 vec = got.vec
-                aim = _Aim.of(batch, local, oriented, got, settings)
+                aim = _Aim.of(batch, local, oriented, followed, got, settings)
                 # aimed entries get their rotations once their direction is known
                 rot = got.rotations() if aim is None else None
             else:
                 vec, rot = _predict(samples, batch, settings)
-            work.store(batch, vec, rot, local, oriented, aim)
+            work.store(batch, vec, rot, local, oriented, followed, aim)
     return work.result()
 
 
@@ -180,16 +180,19 @@ class _Aim(NamedTuple):
     curve ``free`` (N, 3) (the station's world position on the Cartesian cubic, as a root's would
     be filled), by the weight ``w`` (N, 1) (0 = the interpolated direction ``along``, 1 = fully
     towards the curve; 0 for entries not aimed, ``aimed`` = w > 0). See
-    ``FillSettings.aim_frames``. ``offset`` records each entry's direction in ``direction``; the
-    rotations are then made along it (``got.rotations``), so the sensor stays on its segment as
-    it was. ``run_w`` holds the weights per run (T entries each) as Python floats: the slices
-    ``offset`` is asked for are whole runs, and testing a dozen floats costs less than a numpy
-    test per slice."""
+    ``FillSettings.aim_frames``. ``offset`` records the direction of each entry that ``turns``
+    (N, 1) (aimed and not followed) in ``direction``; the rotations are then made along it
+    (``got.rotations``), so the sensor stays on its segment as it was (followed entries keep
+    their interpolated direction in the parent's frame: ``FillSettings.follow_frames``;
+    ``turns`` is None when none turns). ``run_w`` holds the weights per run (T entries each) as
+    Python floats: the slices ``offset`` is asked for are whole runs, and testing a dozen floats
+    costs less than a numpy test per slice."""
 
     got: Interpolated
     free: FloatArray
     w: FloatArray
     aimed: BoolArray
+    turns: BoolArray | None
     along: FloatArray
     length: FloatArray
     direction: FloatArray
@@ -201,19 +204,25 @@ class _Aim(NamedTuple):
         runs: _Runs,
         local: BoolArray,
         oriented: BoolArray,
+        followed: BoolArray,
         got: Interpolated,
         settings: FillSettings,
     ) -> _Aim | None:
-        w = np.where(local & ~oriented, settings.aim_weight(runs.end - runs.start - 1), 0.0)
+        anchored = local & (~oriented | followed)  # world-anchored (followed ones included)
+        w = np.where(anchored, settings.aim_weight(runs.end - runs.start - 1), 0.0)
         if not anywhere(w > 0):
             return None
         T = runs.frames.shape[1]
         flat = got.vec.reshape(-1, 3)
         length = np.sqrt(dot(flat, flat))[:, None]
         along = got.direction.reshape(-1, 3)
+        turning = (w > 0) & ~followed
+        turns = turning.repeat(T)[:, None] if anywhere(turning) else None
         run_w = w.tolist()
         w = w.repeat(T)[:, None]
-        return cls(got, got.free.reshape(-1, 3), w, w > 0, along, length, along.copy(), run_w)
+        return cls(
+            got, got.free.reshape(-1, 3), w, w > 0, turns, along, length, along.copy(), run_w
+        )
 
     def offset(self, lo: int, hi: int, v: FloatArray, Pp: FloatArray) -> FloatArray:
         """The offsets (hi - lo, 3) of the entries lo:hi (whole runs) from their parents'
@@ -230,11 +239,11 @@ class _Aim(NamedTuple):
             w = self.w[lo:hi]
             mixed = unit((1 - w) * along + w * toward)  # zero only if toward = -along
             toward = np.where(dot(mixed, mixed)[:, None] > 0.5, mixed, along)
+        if self.turns is not None:
+            self.direction[lo:hi] = np.where(self.turns[lo:hi], toward, along)
         if n_aimed == len(run_w):  # a whole depth of children aimed (long gaps): nothing to pick
-            self.direction[lo:hi] = toward
             return np.asarray(toward * self.length[lo:hi], dtype=np.float64)
         aimed = self.aimed[lo:hi]
-        self.direction[lo:hi] = np.where(aimed, toward, along)
         return np.asarray(np.where(aimed, toward * self.length[lo:hi], v), dtype=np.float64)
 
 
@@ -320,14 +329,22 @@ class _Work:
             ok &= np.isfinite(self.P[runs.end, runs.parent, 0])
         return np.asarray(runs.child & ok, dtype=bool)
 
-    def parent_oriented(self, runs: _Runs, local: BoolArray, settings: FillSettings) -> BoolArray:
+    def parent_oriented(
+        self, runs: _Runs, local: BoolArray, settings: FillSettings, *, closed: bool
+    ) -> tuple[BoolArray, BoolArray]:
         """Which local runs use the parent's orientation (the paper's parent frame): all of them,
-        or with ``anchor_frame="world"`` only those whose parent is measured across the gap."""
+        or with ``anchor_frame="world"`` those whose parent is measured across the gap, and
+        (closed runs) the world-anchored ones that follow their parent's rotation
+        (``FillSettings.follow_frames``); and which of them do so only by following."""
         if settings.anchor_frame == "parent":
-            return local
+            return local, np.zeros_like(local)
         # (logical_or.reduce is ndarray.any without its Python wrapper)
         lost = np.logical_or.reduce(self.missing.take(runs.at_parent) & runs.real, axis=1)
-        return np.asarray(local & ~lost, dtype=bool)
+        if closed:
+            followed = local & lost & settings.follows(runs.end - runs.start - 1)
+        else:
+            followed = np.zeros_like(local)
+        return np.asarray(local & ~lost | followed, dtype=bool), followed
 
     def samples(
         self, runs: _Runs, local: BoolArray, oriented: BoolArray, settings: FillSettings
@@ -369,7 +386,7 @@ class _Work:
             if anywhere(oriented):  # world-anchored runs keep the transmitter's axes
                 Rp = R.take(at_p, axis=0)
                 if not oriented.all():
-                    Rp = np.where(oriented[:, None, None, None, None], Rp, np.eye(3))
+                    Rp[~oriented] = np.eye(3)
                 RpT = Rp.swapaxes(-1, -2)
                 Pc = (RpT @ Pc[..., None])[..., 0]
                 Rc = RpT @ Rc
@@ -386,6 +403,7 @@ class _Work:
         rot: FloatArray | None,
         local: BoolArray,
         oriented: BoolArray,
+        followed: BoolArray,
         aim: _Aim | None,
     ) -> None:
         """Write the real gap frames: runs on their own as they are, local runs connected to
@@ -397,7 +415,7 @@ class _Work:
         at = runs.at
         pos = vec.reshape(-1, 3)
         if aim is not None:
-            pos, orient = self._connect_aimed(runs, at, pos, local, oriented, aim)
+            pos, orient = self._connect_aimed(runs, at, pos, local, oriented, followed, aim)
         else:
             assert rot is not None
             orient = rot.reshape(-1, 3, 3)
@@ -446,6 +464,20 @@ class _Work:
         at_p = runs.at_parent.reshape(-1)
         return np.asarray(self.R.reshape(-1, 3, 3).take(at_p, axis=0), dtype=np.float64)
 
+    def _rotation_table(
+        self, runs: _Runs, src: IntArray, oriented: BoolArray
+    ) -> tuple[IntArray, FloatArray]:
+        """Where each of the N entries reads its parent's rotation (``src_r``) in a table
+        (2N + 1, 3, 3) laid out as :meth:`_links`' positions: this batch's entries (to be
+        written depth by depth), the parents' rotations in the data, then the identity (for
+        roots and the entries that keep the transmitter's axes)."""
+        N = src.size
+        src_r = np.where(oriented.repeat(runs.at.shape[1]), src, 2 * N)
+        table_r = np.empty((2 * N + 1, 3, 3))
+        table_r[N : 2 * N] = self._parent_rotations(runs)
+        table_r[2 * N] = np.eye(3)
+        return src_r, table_r
+
     def _connect(
         self,
         runs: _Runs,
@@ -464,10 +496,7 @@ class _Work:
         cuts, src, table_p = self._links(runs, at, local)
         turned = anywhere(oriented)
         if turned:
-            src_r = np.where(oriented.repeat(at.shape[1]), src, 2 * N)
-            table_r = np.empty((2 * N + 1, 3, 3))
-            table_r[N : 2 * N] = self._parent_rotations(runs)
-            table_r[2 * N] = np.eye(3)
+            src_r, table_r = self._rotation_table(runs, src, oriented)
         for lo, hi in itertools.pairwise(cuts):
             Pp = table_p.take(src[lo:hi], axis=0)
             v = vec[lo:hi]
@@ -485,23 +514,29 @@ class _Work:
         vec: FloatArray,
         local: BoolArray,
         oriented: BoolArray,
+        followed: BoolArray,
         aim: _Aim,
     ) -> tuple[FloatArray, FloatArray]:
         """As :meth:`_connect`, with aimed entries. Those are world-anchored, so
         ``anchor_frame`` is "world", where an oriented entry's parent is measured across its
-        gap: no entry's rotation depends on another's from this batch. So the positions are
-        connected first (aimed entries turned towards their curves from their parents'
-        connected positions), then the rotations are made along the final directions."""
+        gap unless the entry is followed, and then the entry is fully aimed: no entry's
+        position depends on a rotation from this batch. So the positions are connected first
+        (aimed entries turned towards their curves from their parents' connected positions),
+        then the rotations are made along the final directions and connected to the parents'
+        (followed entries' parents may be filled in this batch, so depth by depth)."""
         G, T = at.shape
         cuts, src, table_p = self._links(runs, at, local)
-        turn = oriented.repeat(T)[:, None]
-        Rp = self._parent_rotations(runs) if anywhere(oriented) else None
-        if Rp is not None:
-            vec = np.where(turn, (Rp @ vec[..., None])[..., 0], vec)
+        measured = oriented & ~followed  # the parent's rotation across the gap is in the data
+        if anywhere(measured):
+            Rp = self._parent_rotations(runs)
+            vec = np.where(measured.repeat(T)[:, None], (Rp @ vec[..., None])[..., 0], vec)
         for lo, hi in itertools.pairwise(cuts):
             Pp = table_p.take(src[lo:hi], axis=0)
             table_p[lo:hi] = Pp + aim.offset(lo, hi, vec[lo:hi], Pp)
         rot = aim.got.rotations(aim.direction.reshape(G, T, 3)).reshape(G * T, 3, 3)
-        if Rp is not None:
-            rot = np.where(turn[..., None], Rp @ rot, rot)
+        if anywhere(oriented):
+            src_r, table_r = self._rotation_table(runs, src, oriented)
+            for lo, hi in itertools.pairwise(cuts):
+                table_r[lo:hi] = table_r.take(src_r[lo:hi], axis=0) @ rot[lo:hi]
+            rot = table_r[: G * T]
         return table_p[: G * T], rot

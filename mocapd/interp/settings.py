@@ -94,6 +94,16 @@ class FillSettings:
     from half this length the direction turns towards it gradually. Errors along a chain of
     filled segments then no longer add up, which measures better from ~15 frames on; shorter
     gaps keep the interpolated direction (better there). ``None``: never."""
+    follow_frames: int | None = 20
+    """Children whose parent is itself filled in the same gap (world-anchored): in gaps of at
+    least this many frames the child's rotation is interpolated in its parent's frame and
+    follows the parent's filled rotation (the joint angle, as the paper does it), while its
+    position still follows ``aim_frames`` (so this must be at least ``aim_frames``: such
+    segments are fully aimed). The sensor is then no longer held at the angle it had to its
+    segment: over long gaps the joint angle is the better guess (BVH arm, 40-frame gaps:
+    parent+child 7.77 -> 7.10 deg, whole arm 7.26 -> 6.73 deg on seed 1; 20 frames 2.81 ->
+    2.71 and 1.38 -> 1.33 deg), on short gaps the world-anchored twist measured better.
+    ``None``: never."""
     twist_reference: Literal["transport", "shortest"] = "transport"
     """What the cubic twist angle (``twist_curve="cubic"``) is measured against: ``transport``,
     the across axis carried along the interpolated direction without turning about it (parallel
@@ -146,6 +156,13 @@ class FillSettings:
             return np.zeros(n.shape)
         half = self.aim_frames / 2
         return np.asarray(np.minimum(np.maximum((n - half) / half, 0.0), 1.0), dtype=np.float64)
+
+    def follows(self, n: NDArray[np.intp]) -> NDArray[np.bool_]:
+        """Which world-anchored children, of gaps of ``n`` missing frames, take their rotation
+        in their parent's frame (see ``follow_frames``)."""
+        if self.follow_frames is None:
+            return np.zeros(n.shape, bool)
+        return np.asarray(n >= self.follow_frames, dtype=bool)
 
     def cubic_weights(self) -> FloatArray:
         """(4,) the weights w0..w3 in use (read-only)."""
@@ -226,6 +243,18 @@ def _problems(s: FillSettings) -> list[str]:
         out.append(f"smooth_frames: {s.smooth_frames!r} is not an integer >= 1 or null")
     if s.aim_frames is not None and not (_is_int(s.aim_frames) and s.aim_frames >= 2):
         out.append(f"aim_frames: {s.aim_frames!r} is not an integer >= 2 or null")
+    if s.follow_frames is not None and not (_is_int(s.follow_frames) and s.follow_frames >= 2):
+        out.append(f"follow_frames: {s.follow_frames!r} is not an integer >= 2 or null")
+    elif (
+        s.follow_frames is not None
+        and _is_int(s.aim_frames)
+        and s.aim_frames is not None
+        and s.follow_frames < s.aim_frames
+    ):
+        out.append(
+            f"follow_frames: {s.follow_frames} is below aim_frames ({s.aim_frames}): a followed "
+            "child must be fully aimed"
+        )
     if s.twist_reference not in ("transport", "shortest"):
         out.append(f"twist_reference: {s.twist_reference!r} is not 'transport' or 'shortest'")
     if s.max_gap_frames is not None and not (_is_int(s.max_gap_frames) and s.max_gap_frames >= 1):

@@ -533,12 +533,18 @@ def test_whole_deep_tree_missing_at_once_is_connected_down_every_chain(
 @pytest.mark.parametrize("n", [15, 30])
 def test_aimed_children_keep_length_and_sensor_on_the_segment(n: int) -> None:
     # elbow and wrist missing together for a long gap: the wrist is world-anchored and aims at
-    # its own position curve; its length stays exact and its sensor axis Ax (along the
-    # segment in this motion) turns with the segment
+    # its own position curve; its length stays exact and, unless it follows its parent's frame
+    # (not here), its sensor axis Ax (along the segment in this motion) turns with the segment
     miss = np.zeros(ARM.positions.shape[:2], bool)
     miss[100 : 100 + n, 1:3] = True
-    r = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON)
-    plain = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(aim_frames=None))
+    r = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(follow_frames=None))
+    plain = fill_gaps(
+        ARM.positions,
+        ARM.rotations,
+        miss,
+        SKELETON,
+        FillSettings(aim_frames=None, follow_frames=None),
+    )
     gap = slice(100, 100 + n)
     assert r.filled[gap, 1:3].all()
     assert np.abs(r.positions[gap, 2] - plain.positions[gap, 2]).max() > 1e-6  # aimed
@@ -551,6 +557,63 @@ def test_aimed_children_keep_length_and_sensor_on_the_segment(n: int) -> None:
     np.testing.assert_allclose(
         Rg @ np.swapaxes(Rg, -1, -2), np.broadcast_to(np.eye(3), Rg.shape), atol=1e-12
     )
+
+
+def _relative(r: FillResult, child: int, parent: int) -> np.ndarray:
+    """(F, 3, 3) the child's rotations in its parent's frame."""
+    return np.swapaxes(r.rotations[:, parent], -1, -2) @ r.rotations[:, child]
+
+
+def test_long_gaps_follow_the_parent_frame() -> None:
+    # elbow and wrist missing together for 30 frames: the wrist's rotation is interpolated in
+    # the elbow's frame and follows the elbow's fill, as the paper's parent frame makes it,
+    # while its position is aimed as without following
+    miss = np.zeros(ARM.positions.shape[:2], bool)
+    miss[100:130, 1:3] = True
+    r = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON)
+    paper = fill_gaps(
+        ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(anchor_frame="parent")
+    )
+    own = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(follow_frames=None))
+    gap = slice(100, 130)
+    np.testing.assert_allclose(r.rotations[gap], paper.rotations[gap], atol=1e-12)
+    np.testing.assert_allclose(r.positions[gap], own.positions[gap], atol=1e-12)
+    assert np.abs(r.rotations[gap, 2] - own.rotations[gap, 2]).max() > 1e-4
+    assert np.abs(r.positions[gap, 2] - paper.positions[gap, 2]).max() > 1e-4
+
+
+def test_followed_chains_take_the_paper_rotations_down_the_tree() -> None:
+    # every station of a 4-level tree missing for 30 frames: each child follows a parent
+    # filled in the same batch, depth by depth
+    m = generated_arm(seconds=1.0, rate_hz=120.0, n_stations=16, seed=2)
+    sk = Skeleton.from_parents(m.stations, m.parents)
+    miss = np.zeros(m.positions.shape[:2], bool)
+    miss[20:50] = True
+    r = fill_gaps(m.positions, m.rotations, miss, sk)
+    paper = fill_gaps(m.positions, m.rotations, miss, sk, FillSettings(anchor_frame="parent"))
+    assert r.filled[20:50].all() and int(sk.depth.max()) == 3
+    np.testing.assert_allclose(r.rotations, paper.rotations, atol=1e-12)
+
+
+def test_followed_children_follow_filled_parents_of_any_kind() -> None:
+    # one batch (each child's parent is measured at the child's end frames): the upper arm's
+    # 16-frame gap is half aimed (its rotation made along the turned segment), the forearm's
+    # 30-frame gap is followed, so its rotation in the upper arm's frame is the paper's, on
+    # top of the upper arm's fill as it is
+    miss = np.zeros(ARM.positions.shape[:2], bool)
+    miss[100:110, 0] = True
+    miss[100:116, 1] = True
+    miss[100:130, 2] = True
+    r = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON)
+    paper = fill_gaps(
+        ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(anchor_frame="parent")
+    )
+    own = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(follow_frames=None))
+    assert r.filled[100:130, 2].all()
+    np.testing.assert_allclose(_relative(r, 2, 1), _relative(paper, 2, 1), atol=1e-12)
+    np.testing.assert_allclose(r.positions, own.positions, atol=1e-12)
+    np.testing.assert_allclose(r.rotations[:, :2], own.rotations[:, :2], atol=1e-12)
+    assert np.abs(r.rotations[100:116, 1] - paper.rotations[100:116, 1]).max() > 1e-6
 
 
 def test_short_gaps_are_not_aimed() -> None:

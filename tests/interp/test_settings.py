@@ -60,6 +60,10 @@ def test_from_mapping_reads_a_config_section() -> None:
         ({"aim_frames": 1}, "aim_frames: 1 is not an integer >= 2 or null"),
         ({"aim_frames": 20.0}, "aim_frames: 20.0 is not"),
         ({"aim_frames": True}, "aim_frames: True is not"),
+        ({"follow_frames": 1}, "follow_frames: 1 is not an integer >= 2 or null"),
+        ({"follow_frames": 20.0}, "follow_frames: 20.0 is not"),
+        ({"follow_frames": 15}, "follow_frames: 15 is below aim_frames (20)"),
+        ({"aim_frames": 30}, "follow_frames: 20 is below aim_frames (30)"),
         ({"noise_shrink": -0.5}, "noise_shrink: -0.5 is not a number >= 0 or null"),
         ({"noise_shrink": "auto"}, "noise_shrink: 'auto' is not"),
         ({"joint_frames": 0}, "joint_frames: 0 is not an integer >= 1 or null"),
@@ -135,6 +139,19 @@ def test_aim_weight_ramps_from_half_to_full_aim_frames() -> None:
     np.testing.assert_allclose(FillSettings().aim_weight(n), [0, 0, 0.5, 1, 1])
     np.testing.assert_allclose(FillSettings(aim_frames=None).aim_weight(n), 0.0)
     assert FillSettings.from_mapping({"aim_frames": None}).aim_frames is None
+
+
+def test_followed_gaps_start_at_follow_frames() -> None:
+    n = np.array([2, 19, 20, 40])
+    np.testing.assert_array_equal(FillSettings().follows(n), [False, False, True, True])
+    assert not FillSettings(follow_frames=None).follows(n).any()
+    # with no aim, a followed child is placed in its parent's frame like the paper's
+    assert FillSettings(aim_frames=None, follow_frames=5).follows(n).tolist() == [
+        False,
+        True,
+        True,
+        True,
+    ]
 
 
 def test_noise_awareness_needs_the_automatic_fits_and_one_of_its_settings() -> None:
