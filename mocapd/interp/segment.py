@@ -27,6 +27,7 @@ from mocapd.interp.noise import (
 )
 from mocapd.interp.rotations import (
     anywhere,
+    compose,
     count_nonzero,
     cross,
     dot,
@@ -475,9 +476,8 @@ class Twist(NamedTuple):
             columns[:, i, 1], columns[:, i, 2] = yi, wi  # (a row at a time: a third the cost)
         if self.residual is None:
             return times_shared(F, self.B0)
-        return np.asarray(
-            F @ (rotation_exp(t[..., None] * self.residual[:, None]) @ self.B0[:, None]),
-            dtype=np.float64,
+        return compose(
+            F, times_shared(rotation_exp(t[..., None] * self.residual[:, None]), self.B0)
         )
 
 
