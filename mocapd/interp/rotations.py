@@ -318,6 +318,21 @@ def rotation_log(R: FloatArray) -> FloatArray:
     """(..., 3, 3) -> (..., 3) rotation vector (axis * angle) of rotations below ~170 degrees,
     from the skew part (no quaternion round trip: this runs on every context frame). The fill
     asks it only for rotations over a few frames, or the small residual of a loose strap."""
+    w, scale = _skew_and_scale(R)
+    return (w * per_vector(scale)).reshape(*R.shape[:-2], 3)
+
+
+def rotation_about(R: FloatArray, axis: FloatArray) -> FloatArray:
+    """The components (N, M) along unit ``axis`` (N, 3) of the rotation vectors of R
+    (N, M, 3, 3) (:func:`rotation_log`): the skew parts' components (one matrix-vector product
+    per N) times their scales, without making the vectors (a third of the cost)."""
+    w, scale = _skew_and_scale(R)
+    return (w.reshape(*R.shape[:2], 3) @ axis[:, :, None])[..., 0] * scale.reshape(R.shape[:2])
+
+
+def _skew_and_scale(R: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The skew parts w (n, 3) of the n rotations R (..., 3, 3) and the factors (n,) that make
+    them the rotation vectors."""
     # the skew part w and half the trace as one 2-D product: half the cost of gathering the
     # entries and combining them (exact: the other terms are products with zero)
     parts = R.reshape(-1, 9) @ _LOG_PARTS
@@ -328,7 +343,7 @@ def rotation_log(R: FloatArray) -> FloatArray:
     scale = np.arctan2(s, c) / np.where(small, 1.0, s)
     if anywhere(small):
         scale = np.where(small, 1.0, scale)
-    return (w * per_vector(scale)).reshape(*R.shape[:-2], 3)
+    return w, scale
 
 
 def _log_parts() -> FloatArray:

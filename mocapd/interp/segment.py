@@ -33,6 +33,7 @@ from mocapd.interp.rotations import (
     dot,
     min_rotation,
     per_vector,
+    rotation_about,
     rotation_exp,
     rotation_log,
     times_shared,
@@ -153,9 +154,8 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     unwrap_phi(tp, ref)
     # twist samples: rotation since the end frame, about the end's direction (d0 or d1)
     sides = s.A.reshape(2 * G, *s.A.shape[2:])  # each side against its end rotation
-    since_end = times_shared(sides, sides[:, 0].swapaxes(-1, -2)).reshape(s.A.shape)
-    rel = rotation_log(since_end)
-    twist = dot(rel, d[:, :, :1])[..., None]
+    since_end = times_shared(sides, sides[:, 0].swapaxes(-1, -2))
+    twist = rotation_about(since_end, d[:, :, 0].reshape(2 * G, 3)).reshape(*s.valid.shape, 1)
     vel = velocities(np.concatenate([tp, twist, s.W], axis=-1), s.valid, settings)
     both = vel.known[:, 0] & vel.known[:, 1]  # .all(axis=1) goes through a Python wrapper
     tw = Twist.start(s.A[:, 0, 0], s.A[:, 1, 0], d0, d1, frame.pole)
