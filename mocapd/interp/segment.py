@@ -42,9 +42,10 @@ from mocapd.interp.rotations import (
 from mocapd.interp.settings import FillSettings
 from mocapd.interp.sphere import (
     SphereFrame,
-    from_spherical,
     gap_frame,
+    on_sphere,
     to_spherical,
+    to_world,
     unwrap_phi,
 )
 from mocapd.interp.velocity import candidates, end_velocities
@@ -181,7 +182,8 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     for g, values in through:  # smooth windows: the angles through both sides instead
         curves[g, :, :3] = values
     if settings.curve == "cubic":
-        dt = from_spherical(curves[..., :2], frame)
+        xyz = on_sphere(curves[..., :2])
+        dt = to_world(xyz, frame)
     else:
         # at the equator of the gap frame the speed along the arc is d(phi)/d(frame)
         gamma = settings.arc_gamma(ends_vel[:, 0, 1], ends_vel[:, 1, 1], psi / s.steps, both)
@@ -190,7 +192,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
         angle = curves[..., 2]
         # a quadratic direction stays on the great circle through d0: it encloses no area
         if settings.twist_reference == "transport" and settings.curve == "cubic":
-            angle = angle + _transport_phase(dt, d1, frame, s.t, settings.cubic_weights())
+            angle = angle + _transport_phase(xyz, d1, frame, s.t, settings.cubic_weights())
     else:
         sense = np.where(tw.total < 0, -1.0, 1.0)[:, None]
         gamma = settings.arc_gamma(
@@ -338,16 +340,19 @@ def cubic_curve(
     return rational_cubic(p0, p0 + a0[:, None] * v0, p3 - a3[:, None] * v3, p3, w, t)
 
 
+_E1 = np.array([[1.0], [0.0], [0.0]])
+_E1.setflags(write=False)
 _ANTIPODE = -0.9
 """Paths that come this near the start's antipode (cos) keep the shortest rotation: the geodesic
 back to d0, and so the enclosed area, is undefined at -d0."""
 
 
 def _transport_phase(
-    d: FloatArray, d1: FloatArray, frame: SphereFrame, t: FloatArray, w: FloatArray
+    xyz: FloatArray, d1: FloatArray, frame: SphereFrame, t: FloatArray, w: FloatArray
 ) -> FloatArray:
     """What to add (G, T) to the twist cubic so that it is the cubic against the parallel
-    transport along d (see ``FillSettings.twist_reference``), at the gap parameters ``t``
+    transport along the path d, given in the gap frame as planes ``xyz`` (3, G, T)
+    (:func:`on_sphere`) (see ``FillSettings.twist_reference``), at the gap parameters ``t``
     (G, T), with the cubic weights ``w`` (4,).
 
     The transported across axis is the shortest-rotation one turned by +Omega(t) about d, Omega
@@ -360,10 +365,14 @@ def _transport_phase(
     rates; as eq. 4 is linear in the end values, it is the shortest-rotation cubic minus
     Omega(1) times the curve from 0 to 1 with zero end rates, and the angle about d is that
     plus Omega(t)."""
-    T = d.shape[1]
-    # the path d0, the gap frames (padding repeats them: no area), d1, in the gap frame
-    xyz = np.concatenate([frame.basis[:, None, :, 0], d, d1[:, None]], axis=1) @ frame.basis
-    x1, y, z = 1 + xyz[..., 0], xyz[..., 1], xyz[..., 2]
+    _, G, T = xyz.shape
+    # the path d0 (e1), the gap frames (padding repeats them: no area), d1, in the gap frame, as
+    # planes: the sums below then run on rows (on (G, T, 3) coordinates each costs twice that)
+    path = np.empty((3, G, T + 2))
+    path[:, :, 0] = _E1
+    path[:, :, 1:-1] = xyz
+    path[:, :, -1] = (d1[:, None] @ frame.basis)[:, 0].T
+    x1, y, z = 1 + path[0], path[1], path[2]
     # (in place: each temporary costs as much as its arithmetic on these small arrays)
     num = y[:, :-1] * z[:, 1:]
     num -= z[:, :-1] * y[:, 1:]
@@ -373,7 +382,7 @@ def _transport_phase(
     den += z[:, :-1] * z[:, 1:]
     num /= den
     omega = num.cumsum(axis=1)
-    phase = omega[:, :T] - omega[:, T:] * cubic_rise(w, t)
+    phase: FloatArray = omega[:, :T] - omega[:, T:] * cubic_rise(w, t)
     if x1.min() > 1 + _ANTIPODE:
         return phase
     return np.asarray(np.where((x1.min(axis=1) > 1 + _ANTIPODE)[:, None], phase, 0.0))

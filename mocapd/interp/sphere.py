@@ -72,10 +72,23 @@ def unwrap_phi(tp: FloatArray, phi_ref: FloatArray) -> None:
 
 def from_spherical(tp: FloatArray, frame: SphereFrame) -> FloatArray:
     """(theta, phi) (G, ..., 2) -> unit directions (G, ..., 3)."""
+    return to_world(on_sphere(tp), frame)
+
+
+def on_sphere(tp: FloatArray) -> FloatArray:
+    """(theta, phi) (G, ..., 2) -> the unit directions in the gap frame as planes (3, G, ...), a
+    row of values per coordinate (so that sums over them run on whole rows)."""
     st = np.sin(tp[..., 0])
-    xyz = np.empty((*tp.shape[:-1], 3))
-    xyz[..., 0] = st * np.cos(tp[..., 1])
-    xyz[..., 1] = st * np.sin(tp[..., 1])
-    xyz[..., 2] = np.cos(tp[..., 0])
-    flat = xyz.reshape(xyz.shape[0], -1, 3) @ frame.basis.swapaxes(-1, -2)
-    return flat.reshape(xyz.shape)
+    xyz = np.empty((3, *tp.shape[:-1]))  # filled in place: np.stack costs more
+    xyz[0] = st * np.cos(tp[..., 1])
+    xyz[1] = st * np.sin(tp[..., 1])
+    xyz[2] = np.cos(tp[..., 0])
+    return xyz
+
+
+def to_world(xyz: FloatArray, frame: SphereFrame) -> FloatArray:
+    """Gap-frame coordinates as planes (3, G, ...) -> world directions (G, ..., 3) (one product
+    per gap, on a transposed view: no copy)."""
+    G = xyz.shape[1]
+    flat = xyz.reshape(3, G, -1).transpose(1, 2, 0) @ frame.basis.swapaxes(-1, -2)
+    return flat.reshape(*xyz.shape[1:], 3)
