@@ -138,6 +138,15 @@ def _bank(fits: tuple[tuple[int, int], ...], K: int) -> _Bank:
 
 
 @lru_cache(maxsize=64)
+def _row_starts(R: int, rows: int, D: int) -> NDArray[np.intp]:
+    """(R, D): the flat index of entry [r, 0, d] of an (R, rows, D) array (made once per shape:
+    the four index operations cost more than the lookup)."""
+    starts = np.arange(R)[:, None] * (rows * D) + np.arange(D)
+    starts.setflags(write=False)
+    return starts
+
+
+@lru_cache(maxsize=64)
 def _members(groups: tuple[int, ...], shifts: int) -> FloatArray:
     """(shifts * D, n_groups): sums squared misses over the anchors and the channels of a group."""
     member = np.tile(np.repeat(np.eye(len(groups)), groups, axis=0), (shifts, 1))
@@ -226,8 +235,7 @@ def end_velocities(
     choice = best.repeat(groups, axis=1)  # (R, D) (the methods skip numpy's Python wrappers)
     # out[r, choice[r, d], d] as one flat gather (take_along_axis builds index grids in Python)
     D = out.shape[2]
-    flat = (rows[:, None] * out.shape[1] + choice) * D + np.arange(D)
-    v = out.take(flat) * direction[:, None]
+    v = out.take(_row_starts(*out.shape) + choice * D) * direction[:, None]
     gain = bank.gain.reshape(-1, 2).take(count[:, None] * C + best, axis=0)  # (R, n_groups, 2)
     return EndFits(np.where(known[:, None], v, 0.0), known, jitter, gain, serial)
 
