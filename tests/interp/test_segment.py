@@ -28,10 +28,14 @@ def _way(short_deg: float, r0: float, r1: float, steps: float) -> float:
         (-74.0, 13.1, 0.0, 41, -74.0),
         (114.5, -1.8, -1.6, 41, 114.5),  # held, the rates cover less than a half turn
         (-63.3, 3.8, 2.7, 41, -63.3),
+        # a fast turn away from the end as the gap begins, arriving slowly: the mean rate
+        # would cover 200 degrees, the slower end 53
+        (64.6, -8.4, -1.3, 41, 64.6),
+        (64.6, -8.4, -4.5, 41, -295.4),  # both ends fast: the long way
         (30.0, 1.0, 1.0, 20, 30.0),  # the short way agrees with the rates
     ],
 )
-def test_the_long_way_needs_both_end_rates_and_more_than_a_half_turn(
+def test_the_long_way_needs_both_end_rates_each_over_a_half_turn(
     short: float, r0: float, r1: float, steps: float, want: float
 ) -> None:
     assert _way(short, r0, r1, steps) == pytest.approx(want)
