@@ -12,13 +12,17 @@ CubicSpline + RotationSpline (scipy) and PyPI gapfill (positions only: it has no
 Usage (from the repository root):
     .venv/bin/python bench/interp_accuracy.py                # the table (Markdown) + the PNG
     .venv/bin/python bench/interp_accuracy.py --sweep        # mocapd settings compared
+    .venv/bin/python bench/interp_accuracy.py --seeds 1-10   # the gaps of ten seeds in one table
+
+With 100 gaps per row, a row's winner can turn on one or two hard gaps (the RMSE squares
+them): ``--seeds`` pools the gaps of several seeds (1000 per row with ten).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -250,20 +254,25 @@ class Score:
 
 
 def evaluate(
-    methods: dict[str, Filler], count: int, seed: int, scenarios: tuple[str, ...] = SCENARIOS
+    methods: dict[str, Filler],
+    count: int,
+    seed: int | Sequence[int],
+    scenarios: tuple[str, ...] = SCENARIOS,
 ) -> dict[tuple[str, int, str], Score]:
-    """Scores keyed (case, gap length, method); "(true motion)" scores the truth itself, so its
-    edge velocity jump is the motion's own, the reference for the others."""
+    """Scores keyed (case, gap length, method), over the gaps of each seed given; "(true
+    motion)" scores the truth itself, so its edge velocity jump is the motion's own, the
+    reference for the others."""
     data = shared_data()
     everyone = {TRUTH: _truth, **methods}
     scores: dict[tuple[str, int, str], Score] = {}
-    for scenario in scenarios:
-        for n_gap in GAP_LENGTHS:
-            rng = np.random.default_rng([seed, n_gap, SCENARIOS.index(scenario)])
-            for case in cases(data, scenario, n_gap, rng, count):
-                for name, method in everyone.items():
-                    P, R = method(case)
-                    scores.setdefault((scenario, n_gap, name), Score()).add(case, P, R)
+    for one in [seed] if isinstance(seed, int) else seed:
+        for scenario in scenarios:
+            for n_gap in GAP_LENGTHS:
+                rng = np.random.default_rng([one, n_gap, SCENARIOS.index(scenario)])
+                for case in cases(data, scenario, n_gap, rng, count):
+                    for name, method in everyone.items():
+                        P, R = method(case)
+                        scores.setdefault((scenario, n_gap, name), Score()).add(case, P, R)
     return scores
 
 
@@ -373,21 +382,33 @@ def plot(path: Path, seed: int) -> None:
     fig.savefig(path, dpi=110)
 
 
+def _seeds(text: str) -> list[int]:
+    """``1-10`` or ``1,3,5`` (argparse type)."""
+    first, dash, last = text.partition("-")
+    if dash:
+        return list(range(int(first), int(last) + 1))
+    return [int(v) for v in text.split(",")]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--count", type=int, default=100, help="gaps per case and gap length")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument(
+        "--seeds", type=_seeds, help="pool the gaps of these seeds (e.g. 1-10 or 1,3), not --seed"
+    )
     ap.add_argument("--sweep", action="store_true", help="compare mocapd settings instead")
     ap.add_argument("--plot", type=Path, default=REPO / "docs" / "interp-gap.png")
     args = ap.parse_args()
+    seeds = args.seeds or [args.seed]
     if args.sweep:
-        scores = evaluate({k: mocapd_filler(v) for k, v in SWEEP.items()}, args.count, args.seed)
+        scores = evaluate({k: mocapd_filler(v) for k, v in SWEEP.items()}, args.count, seeds)
         print(summary_table(scores, 0, "position RMSE (mm)"), end="\n\n")
         print(summary_table(scores, 1, "orientation error (deg)"))
         return
-    scores = evaluate({"mocapd": mocapd_filler(FillSettings()), **PEERS}, args.count, args.seed)
+    scores = evaluate({"mocapd": mocapd_filler(FillSettings()), **PEERS}, args.count, seeds)
     print(summary_table(scores, 0, "position RMSE (mm)"), end="\n\n")
     print(summary_table(scores, 1, "orientation error (deg)"), end="\n\n")
     print(full_table(scores))
