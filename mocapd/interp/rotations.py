@@ -160,48 +160,6 @@ def times_shared(A: FloatArray, B: FloatArray) -> FloatArray:
     return (A.reshape(A.shape[0], -1, 3) @ B).reshape(A.shape)
 
 
-_PLANES_FROM = 128
-"""From this many 3 x 3 matrices on, :func:`compose` and :func:`transform` work on planes (the
-crossover measured under callgrind)."""
-
-
-def _planes(A: FloatArray) -> FloatArray:
-    """The entries of a stack of 3 x 3 matrices (..., 3, 3) as contiguous planes (3, 3, N), a row
-    of N values per entry (one copy, also from a transposed view)."""
-    return np.ascontiguousarray(A.reshape(-1, 3, 3).transpose(1, 2, 0))
-
-
-def compose(A: FloatArray, B: FloatArray) -> FloatArray:
-    """A @ B for two stacks of 3 x 3 matrices of one shape (..., 3, 3). numpy hands every product
-    of a stack to BLAS on its own (~1.2 k instructions a matrix); from ``_PLANES_FROM`` matrices
-    on, the entries are copied into planes, multiplied as three broadcast products of whole
-    planes (c_ij = sum_k a_ik b_kj, k in turn) and copied back: a third of the cost on 480
-    matrices. (Rounding as BLAS's, to the last digit.)"""
-    if A.size < 9 * _PLANES_FROM:
-        return A @ B
-    a, b = _planes(A), _planes(B)
-    c = a[:, :1] * b[:1]
-    c += a[:, 1:2] * b[1:2]
-    c += a[:, 2:] * b[2:]
-    out = np.empty(A.shape)
-    np.copyto(out.reshape(-1, 3, 3).transpose(1, 2, 0), c)
-    return out
-
-
-def transform(A: FloatArray, v: FloatArray) -> FloatArray:
-    """A @ v for a stack of 3 x 3 matrices (..., 3, 3) and one of vectors (..., 3), as
-    :func:`compose` (half the cost of the stacked product on 480 vectors)."""
-    if A.size < 9 * _PLANES_FROM:
-        return (A @ v[..., None])[..., 0]
-    a, x = _planes(A), np.ascontiguousarray(v.reshape(-1, 3).T)
-    y = a[:, 0] * x[0]
-    y += a[:, 1] * x[1]
-    y += a[:, 2] * x[2]
-    out = np.empty(v.shape)
-    np.copyto(out.reshape(-1, 3).T, y)
-    return out
-
-
 # numpy >= 2 has the dot product along the last axis as a ufunc (half the call cost of einsum's
 # Python wrapper, which a fill pays a dozen times); numpy 1.26 falls back to einsum
 _vecdot: Callable[[FloatArray, FloatArray], FloatArray] | None = getattr(np, "vecdot", None)

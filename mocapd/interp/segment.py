@@ -27,7 +27,6 @@ from mocapd.interp.noise import (
 )
 from mocapd.interp.rotations import (
     anywhere,
-    compose,
     count_nonzero,
     cross,
     dot,
@@ -488,9 +487,8 @@ class Twist(NamedTuple):
             columns[:, i, 1], columns[:, i, 2] = yi, wi  # (a row at a time: a third the cost)
         if self.residual is None:
             return times_shared(F, self.B0)
-        return compose(
-            F, times_shared(rotation_exp(t[..., None] * self.residual[:, None]), self.B0)
-        )
+        # (the residual's turns times B0 by one product per gap: times_shared)
+        return F @ times_shared(rotation_exp(t[..., None] * self.residual[:, None]), self.B0)
 
 
 def _across(y: FloatArray, d0: FloatArray) -> FloatArray:
