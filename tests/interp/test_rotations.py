@@ -1,4 +1,5 @@
-"""Euler angles as trackers report them, matrices and quaternions, including gimbal lock."""
+"""Euler angles as trackers report them, matrices and quaternions, including gimbal lock; the
+fill's vector tools in both layouts (components last, or as planes)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mocapd.interp import euler_to_matrix, matrix_to_euler, matrix_to_quat, quat_to_matrix
-from mocapd.interp.rotations import min_rotation, rotation_exp, rotation_log
+from mocapd.interp.rotations import (
+    cross,
+    dot,
+    min_rotation,
+    per_vector,
+    rotation_about,
+    rotation_exp,
+    rotation_log,
+    unit,
+)
+from mocapd.interp.sphere import SphereFrame, from_spherical, on_sphere
 
 angle = st.floats(-180.0, 180.0, allow_nan=False)
 elevation = st.one_of(st.floats(-90.0, 90.0), st.sampled_from([-90.0, 90.0, -89.9999, 89.9999]))
@@ -120,3 +131,32 @@ def test_min_rotation_opposite_uses_hint() -> None:
 def test_rotation_log_inverts_exp(v: list[float]) -> None:
     r = np.array(v)
     np.testing.assert_allclose(rotation_log(rotation_exp(r)), r, atol=1e-9)
+
+
+def test_plane_layouts_agree_with_the_vector_layout() -> None:
+    # the components along a leading axis (planes) give what the last axis gives
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(2, 7, 5, 3))
+    np.testing.assert_allclose(cross(a.T, b.T, axis=0).T, np.cross(a, b), atol=1e-14)
+    np.testing.assert_allclose(dot(a.T, b.T, axis=0).T, (a * b).sum(axis=-1), atol=1e-14)
+    # per_vector on few and on many vectors (the copied operand) scales each vector alike
+    for n in (4, 200):
+        v, s = rng.normal(size=(n, 3)), rng.normal(size=n)
+        np.testing.assert_array_equal(v * per_vector(s), v * s[:, None])
+        np.testing.assert_allclose(np.linalg.norm(unit(v), axis=-1), 1.0, atol=1e-15)
+
+
+def test_rotation_about_is_the_rotation_vector_along_the_axis() -> None:
+    rng = np.random.default_rng(4)
+    R = rotation_exp(rng.normal(size=(6, 9, 3)))
+    axis = unit(rng.normal(size=(6, 3)))
+    expected = (rotation_log(R) * axis[:, None]).sum(axis=-1)
+    np.testing.assert_allclose(rotation_about(R, axis), expected, atol=1e-14)
+
+
+def test_on_sphere_gives_the_gap_frame_coordinates() -> None:
+    rng = np.random.default_rng(5)
+    tp = rng.uniform(0, 3, size=(4, 6, 2))
+    frame = SphereFrame(np.linalg.qr(rng.normal(size=(4, 3, 3)))[0])
+    world = from_spherical(tp, frame)
+    np.testing.assert_allclose(np.moveaxis(on_sphere(tp), 0, -1), world @ frame.basis, atol=1e-14)
