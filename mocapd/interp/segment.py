@@ -146,7 +146,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     own = ~s.local
     d[own] = s.A[own][..., 0]
     d0, d1 = d[:, 0, 0], d[:, 1, 0]
-    frame = gap_frame(d0, d1, (d0 - d[:, 0, 1]) + (d[:, 1, 1] - d1))
+    frame = gap_frame(d0, d1, lambda: (d0 - d[:, 0, 1]) + (d[:, 1, 1] - d1))
     tp = to_spherical(d, frame)
     psi = tp[:, 1, 0, 1].copy()  # the end direction's angle from the start (0..180 degrees)
     ref = np.zeros((G, 2, 1))  # phi of the start (0) and end (psi) directions
@@ -439,8 +439,7 @@ class Twist(NamedTuple):
         col = np.abs((d0[:, None] @ A0)[:, 0]).argmin(axis=-1)  # einsum costs more
         y0, y1 = _across(ends[g, :, :, col], d0).transpose(1, 0, 2)
         z0 = cross(d0, y0)
-        axes = np.empty((9, G))
-        axes[:3], axes[3:6], axes[6:] = y0.T, z0.T, d0.T
+        axes = np.concatenate([y0, z0, d0], axis=1).T
         total = np.arctan2(dot(y1, z0), dot(y1, y0))
         # both ends in their frames: F0 at the start, F0 turned by the total twist at the end
         c, s = np.cos(total)[:, None], np.sin(total)[:, None]

@@ -8,6 +8,7 @@ phi = 0 at the start and phi = psi (0..180 degrees) at the end, and nearby frame
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,16 +32,16 @@ class SphereFrame:
         return self.basis[..., 2]
 
 
-def gap_frame(d0: FloatArray, d1: FloatArray, motion_hint: FloatArray) -> SphereFrame:
+def gap_frame(d0: FloatArray, d1: FloatArray, motion_hint: Callable[[], FloatArray]) -> SphereFrame:
     """Frame for unit end directions d0, d1 (G, 3). When they are (nearly) equal or opposite the
-    great circle is undefined; ``motion_hint`` (the measured direction velocity) picks it, and
-    failing that any circle through d0 does."""
+    great circle is undefined; ``motion_hint()`` (the measured direction velocity, made only
+    then) picks it, and failing that any circle through d0 does."""
     n = cross(d0, d1)
     nn = np.sqrt(dot(n, n))
     ok = nn > 1e-9
 
     def from_hint() -> FloatArray:
-        hint = unit(cross(d0, motion_hint))
+        hint = unit(cross(d0, motion_hint()))
         return fallback(np.sqrt(dot(hint, hint)) > 0.5, hint, lambda: perpendicular(d0))
 
     pole = fallback(ok, n / np.where(ok, nn, 1.0)[:, None], from_hint)
