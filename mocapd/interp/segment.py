@@ -306,21 +306,33 @@ def way_round(
 ) -> FloatArray:
     """The angles (G, A) from start to end: ``short`` (within 180 degrees) or one full turn the
     other way, the long way only when both measured end rates (G, 2, A) turn that way and each
-    of them, held across the gap, covers more than a half turn (``steps`` and ``known``
-    broadcast against (G, A)). End rates of opposite sense mean the motion reverses inside the
-    gap, and so may a slow rate at one end: a fast turn away from the end direction as the gap
-    begins, which then turns back and arrives slowly (the BVH wrist, 40-frame gaps: until
-    session 5 the mean of the two rates was asked to cover the half turn, and such gaps went
-    round the gap frame's equator, up to 39 cm off; the child rows' position RMSE on seeds
-    3/4/6 went from 36.5/40.1/45.6 to 28.4/32.6/31.7 mm with this rule, and no row got
-    worse in position). The long way is then also the one nearer what the rates integrate to,
-    steps (v0 + v3)/2, as the midpoint of the two ways lies 180 - |short| degrees to the long
-    side."""
+    of them, held across the gap, covers more than a half turn and at least
+    ``LONG_WAY_COVERED`` of the long way (``steps`` and ``known`` broadcast against (G, A)):
+    only then do both ends look like one steady turn that gets there. End rates of opposite
+    sense mean the motion reverses inside the gap, and so may a slow rate at one end, or rates
+    that would cover the long way only in part (see ``LONG_WAY_COVERED``). The long way is
+    then also the one nearer what the rates integrate to, steps (v0 + v3)/2, as the midpoint
+    of the two ways lies 180 - |short| degrees to the long side."""
     other = short - np.copysign(2 * np.pi, short)
     toward = rates * other[:, None]  # > 0 where an end rate turns the long way
     slower = np.minimum(toward[:, 0], toward[:, 1])  # the slower end's rate, times other
-    better = known & (slower > 0) & (slower * steps > np.pi * np.abs(other))
+    need = np.maximum(np.pi * np.abs(other), LONG_WAY_COVERED * other * other)
+    better = known & (slower > 0) & (slower * steps > need)
     return np.where(better, other, short)
+
+
+LONG_WAY_COVERED = 0.75
+"""How much of the long way each end rate, held across the gap, must cover for
+:func:`way_round` to take it (beyond a half turn). Until session 5 the mean of the two rates
+had to cover a half turn: a fast turn away from the end direction as the gap begins that turns
+back and arrives slowly (BVH wrist, 40 frames: -8.4 and -1.3 deg/frame, a mean over 41 steps
+of 200 degrees, the slower end 53) went round the gap frame's equator, up to 39 cm off, and an
+elbow twisting -4.4 and -4.8 deg/frame at the ends with a short way of +27 degrees (each end
+alone covering half a turn, but only 55 % of the -333 degree long way) was 167 degrees off at
+mid-gap. With the slower end covering a half turn, the child alone's 40-frame position RMSE
+on seeds 3/4/6 went from 36.5/40.1/45.6 to 28.4/32.6/31.7 mm; with it covering 3/4 of the long
+way as well, six more 40-frame orientation rows of seeds 1-10 got 6-9 % better. No row got
+worse with either; 0.6 and 0.9 measured the same as 0.75."""
 
 
 def cubic_curve(

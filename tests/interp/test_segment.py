@@ -31,11 +31,14 @@ def _way(short_deg: float, r0: float, r1: float, steps: float) -> float:
         # a fast turn away from the end as the gap begins, arriving slowly: the mean rate
         # would cover 200 degrees, the slower end 53
         (64.6, -8.4, -1.3, 41, 64.6),
-        (64.6, -8.4, -4.5, 41, -295.4),  # both ends fast: the long way
+        (64.6, -8.4, -7.5, 41, -295.4),  # both ends fast: the long way
+        # each end covers a half turn, but not 3/4 of the long way (-333 degrees)
+        (27.0, -4.4, -4.8, 41, 27.0),
+        (27.0, -6.2, -6.5, 41, -333.0),
         (30.0, 1.0, 1.0, 20, 30.0),  # the short way agrees with the rates
     ],
 )
-def test_the_long_way_needs_both_end_rates_each_over_a_half_turn(
+def test_the_long_way_needs_each_end_rate_to_look_like_a_steady_turn_there(
     short: float, r0: float, r1: float, steps: float, want: float
 ) -> None:
     assert _way(short, r0, r1, steps) == pytest.approx(want)
