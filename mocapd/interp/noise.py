@@ -198,6 +198,51 @@ def _interpolant(steps: float, window: int) -> FloatArray:
     return np.asarray(inverse, dtype=np.float64)
 
 
+def toward_end_accelerations(
+    W: FloatArray, v: FloatArray, steps: FloatArray, T: int, weight: float
+) -> FloatArray:
+    """What to add (g, T, D) to the cubic Hermite curves (``a`` and ``weights`` auto) from the
+    end samples W[:, :, 0] (W (g, 2, K+1, D), samples 0-2 of both sides measured) with the end
+    velocities ``v`` (g, 2, D) over gaps of ``steps`` (g,), at their T gap frames (padded as
+    ``GapSamples.t``), to move the curves' end accelerations by ``weight`` of the way from
+    their own to the measured ones (``FillSettings.acceleration_weight``). With ``weight`` 1
+    the result is the quintic Hermite curve meeting the end values, velocities and measured
+    accelerations (the minimum-jerk curve through them). The change is a sum of the quintic's
+    two acceleration shapes, t^2 (1 - t)^3 / 2 and t^3 (1 - t)^2 / 2 (zero with their
+    slopes at both ends: the ends and end rates stay), so it is linear in the 3 samples each
+    side and the 2 rates: one filter per gap length (cached)."""
+    g, _, _, D = W.shape
+    X = np.empty((g, 8, D))
+    X[:, :6] = W[:, :, :3].reshape(g, 6, D)
+    X[:, 6:] = v
+    filters = np.stack([_acceleration_filter(st, T, weight) for st in steps.tolist()])
+    return np.asarray(filters @ X, dtype=np.float64)
+
+
+@lru_cache(maxsize=64)
+def _acceleration_filter(steps: float, T: int, weight: float) -> FloatArray:
+    """(T, 8) :func:`toward_end_accelerations` on (y_00, y_01, y_02, y_10, y_11, y_12, v_0,
+    v_1) (side, frames from the end sample). In the gap's parameter t (L = ``steps`` frames),
+    the cubic from y_00 to y_10 with rates L v_0, L v_1 has second derivatives
+    6 (y_10 - y_00) - 4 L v_0 - 2 L v_1 at t = 0 and -6 (y_10 - y_00) + 2 L v_0 + 4 L v_1 at
+    t = 1; the measured ones are L^2 (y_s0 - 2 y_s1 + y_s2). Their differences, times
+    ``weight``, weight the two shapes."""
+    L = steps
+    t = np.minimum(np.arange(1, T + 1), L - 1) / L
+    u = 1 - t
+    shapes = (t * t * u * u / 2)[:, None] * np.stack([u, t], axis=1)  # (T, 2)
+    L2 = L * L
+    rows = np.array(
+        [
+            [L2 + 6, -2 * L2, L2, -6, 0, 0, 4 * L, 2 * L],
+            [-6, 0, 0, L2 + 6, -2 * L2, L2, -2 * L, -4 * L],
+        ]
+    )
+    out = weight * shapes @ rows
+    out.setflags(write=False)
+    return np.asarray(out, dtype=np.float64)
+
+
 def _polynomial(
     W: FloatArray, valid: BoolArray, steps: FloatArray, window: int, degree: int
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:

@@ -23,6 +23,7 @@ from mocapd.interp.noise import (
     noise_aware_velocities,
     smooth_window,
     through_both_sides,
+    toward_end_accelerations,
     window_serial,
 )
 from mocapd.interp.rotations import (
@@ -170,13 +171,18 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     secant = (ends[:, 1] - ends[:, 0]) / s.steps[:, None]
     ends_vel = np.where(vel.known[..., None], vel.v, secant[:, None])
     through: list[tuple[IntArray, FloatArray]] = []
+    bend: tuple[IntArray, FloatArray] | None = None
     if settings.noise_aware:
-        ends[..., 3:], through = _noise_aware(ends_vel, secant, tp, twist, total, s, vel, settings)
+        ends[..., 3:], through, bend = _noise_aware(
+            ends_vel, secant, tp, twist, total, s, vel, settings
+        )
     curves = cubic_curve(
         ends[:, 0], ends_vel[:, 0], ends[:, 1], ends_vel[:, 1], s.steps, s.t, settings
     )
     for g, values in through:  # smooth windows: the angles through both sides instead
         curves[g, :, :3] = values
+    if bend is not None:  # smooth windows, longer gaps: towards the measured accelerations
+        curves[bend[0], :, :3] += bend[1]
     if settings.curve == "cubic":
         dt = from_spherical(curves[..., :2], frame)
     else:
@@ -218,15 +224,20 @@ def _noise_aware(
     s: GapSamples,
     vel: Velocities,
     settings: FillSettings,
-) -> tuple[FloatArray, list[tuple[IntArray, FloatArray]]]:
+) -> tuple[
+    FloatArray, list[tuple[IntArray, FloatArray]], tuple[IntArray, FloatArray] | None
+]:
     """Adjust the end velocities (G, 2, 6) in place to the noise of the samples (see
-    :mod:`mocapd.interp.noise`): the positions' always, the direction angles' (``tp``) and the
-    twist's (``twist``, each side since its end frame: after the gap offset by ``total``, so
-    that one curve runs through both sides) only on windows found noisy. Returns the end values
-    (G, 2, 3) of the position curve (on noisy windows where the joint cubic is taken on its
-    fit, its own values, not the noisy end samples), and for gaps of up to ``smooth_frames``
-    frames on smooth windows the angles (theta, phi, twist) at their gap frames from the
-    polynomial through both sides: (gap indices, values (g, T, 3)) per window."""
+    :mod:`mocapd.interp.noise`): the positions' always (on noisy windows' gaps of up to
+    ``quadratic_frames`` frames without their common departure from the chord), the direction
+    angles' (``tp``) and the twist's (``twist``, each side since its end frame: after the gap
+    offset by ``total``, so that one curve runs through both sides) only on windows found
+    noisy. Returns the end values (G, 2, 3) of the position curve (on noisy windows where the
+    joint cubic is taken on its fit, its own values, not the noisy end samples); for gaps of up
+    to ``smooth_frames`` frames on smooth windows the angles (theta, phi, twist) at their gap
+    frames from the polynomial through both sides: (gap indices, values (g, T, 3)) per window;
+    and for roots' longer gaps on smooth windows what to add to the angles' cubic
+    (``acceleration_weight``): (gap indices, values (g, T, 3)) or None."""
     k = settings.noise_shrink or 0.0
     serial: FloatArray | None = None
     among: BoolArray | None = None
@@ -263,19 +274,39 @@ def _noise_aware(
     ends = adjust(s.W, slice(3, 6), 2, rough)
     through: list[tuple[IntArray, FloatArray]] = []
     if serial is None or among is None:
-        return ends, through
+        return ends, through, None
     noisy, smooth = anywhere(among), False
+    quadratic = settings.quadratic_frames
+    if noisy and quadratic is not None and s.steps.min() <= quadratic + 1:
+        q = (among & (s.steps <= quadratic + 1)).nonzero()[0]
+        if q.size:  # the quadratic: both end velocities lose their mean departure from the chord
+            v = ends_vel[q, :, 3:]
+            chord = (ends[q, 1] - ends[q, 0]) / s.steps[q, None]
+            ends_vel[q, :, 3:] = v - (0.5 * (v[:, 0] + v[:, 1]) - chord)[:, None]
     limit = settings.smooth_frames
     if limit is not None and s.steps.min() <= limit + 1:
         short = (s.steps <= limit + 1) & (serial > SMOOTH_SERIAL)
         smooth = anywhere(short)
-    if not (noisy or smooth):
-        return ends, through
+    weight = settings.acceleration_weight
+    bent: BoolArray | None = None
+    if weight and settings.a == "auto" and settings.weights == "auto" and s.valid.shape[2] > 2:
+        bent = (serial > SMOOTH_SERIAL) & ~s.local & s.valid[:, 0, 2] & s.valid[:, 1, 2]
+        if limit is not None:
+            bent &= s.steps > limit + 1
+        if not anywhere(bent):
+            bent = None
+    if not (noisy or smooth or bent is not None):
+        return ends, through, None
     angles = np.concatenate([tp, twist], axis=-1)
     angles[:, 1, :, 2] += total[:, None]  # the twist after the gap, from the start's
     if noisy:
         adjust(angles[..., :2], slice(0, 2), 0, among)
         adjust(angles[..., 2:], slice(2, 3), 1, among)
+    bend: tuple[IntArray, FloatArray] | None = None
+    if bent is not None and weight:
+        g = bent.nonzero()[0]
+        T = s.t.shape[1]
+        bend = g, toward_end_accelerations(angles[g], ends_vel[g, :, :3], s.steps[g], T, weight)
     if smooth:
         window = smooth_window(s.steps)
         for w in SMOOTH_WINDOWS:
@@ -286,7 +317,7 @@ def _noise_aware(
             if anywhere(ok):
                 g = ok.nonzero()[0]
                 through.append((g, through_both_sides(angles[g], s.steps[g], s.t[g], w)))
-    return ends, through
+    return ends, through, bend
 
 
 def _rough_positions(serial: FloatArray, steps: FloatArray, joint_frames: int) -> BoolArray:

@@ -103,6 +103,32 @@ class FillSettings:
     than its own keeps a steady twist rate against the transport, and the end rates measured
     next to each end are rates against it (at the end frame the shortest rotation from the
     start is not)."""
+    quadratic_frames: int | None = 10
+    """With ``velocity_degree="auto"`` and ``noise_gate`` set: on windows found noisy, gaps of
+    up to this many missing frames fill positions (roots', and the curve an aimed child points
+    at) with the quadratic through the curve's two end values whose end velocities differ as
+    the noise-aware ones do: both end velocities lose their common departure from the chord,
+    (v0 + v3) / 2 - c, which is the cubic's third-order term. On a jittery device over a few
+    frames that term is noise (FASTRAK drops samples without repeating them, so the steps
+    between frames vary by whole frames, and both end fits then see the motion faster or slower
+    than the chord does): FASTRAK positions 0.1-0.3 % better on 2-frame gaps (seed 2 6.468 ->
+    6.457 mm, ahead of linear's 6.458), 0.3 % on 5-frame and 2-4 % on 10-frame gaps, on six
+    seeds; on 20-frame gaps mixed, on 40 much worse (seed 1 36.0 -> 38.8), hence 10. The angles
+    the same way: worse (FASTRAK 10-frame orientation 0.730 -> 0.745 deg). ``None``: never."""
+    acceleration_weight: float | None = 0.5
+    """With ``velocity_degree="auto"``, ``noise_gate`` set and ``a``, ``weights`` auto: on
+    smooth windows (see ``smooth_frames``), gaps of a root longer than ``smooth_frames`` frames
+    (every gap when that is ``None``) bend their direction and twist angles' cubic this far
+    towards the quintic that also meets the accelerations measured at both ends (the second
+    difference of the end sample and the two beyond it): the quintic Hermite curve (the
+    minimum-jerk curve through both ends with these rates and accelerations) with end
+    accelerations moved from the cubic's own by this fraction of the difference. The end values
+    and rates stay; the cubic's accelerations at the ends are whatever its end values and rates
+    make them, which over a long gap can be far from what the samples show. BVH root
+    orientation 20 frames 0.444 -> 0.399 / 0.432 -> 0.386 deg (seeds 1 / 2), 40 frames
+    1.495 -> 1.415 / 1.492 -> 1.405 (RotationSpline 1.517 / 1.469); 1 (the quintic itself)
+    measured worse at 40 frames (1.58), 0.25 and 0.75 between. Positions the same way: worse
+    (BVH root 20 frames 3.18 -> 3.62 mm). ``None``: never."""
     max_gap_frames: int | None = None
     """Runs of more missing frames than this are not filled (left NaN). ``None``: no limit."""
 
@@ -228,6 +254,13 @@ def _problems(s: FillSettings) -> list[str]:
         out.append(f"aim_frames: {s.aim_frames!r} is not an integer >= 2 or null")
     if s.twist_reference not in ("transport", "shortest"):
         out.append(f"twist_reference: {s.twist_reference!r} is not 'transport' or 'shortest'")
+    if s.quadratic_frames is not None and not (
+        _is_int(s.quadratic_frames) and s.quadratic_frames >= 1
+    ):
+        out.append(f"quadratic_frames: {s.quadratic_frames!r} is not an integer >= 1 or null")
+    w = s.acceleration_weight
+    if w is not None and not (_is_number(w) and 0 <= w <= 1):
+        out.append(f"acceleration_weight: {w!r} is not a number in [0, 1] or null")
     if s.max_gap_frames is not None and not (_is_int(s.max_gap_frames) and s.max_gap_frames >= 1):
         out.append(f"max_gap_frames: {s.max_gap_frames!r} is not an integer >= 1 or null")
     return out
