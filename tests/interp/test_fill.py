@@ -362,19 +362,53 @@ def test_short_root_gaps_on_jittery_turns_are_filled_by_the_noise(gap: int) -> N
         line[s : s + gap] = (1 - t) * P[s - 1] + t * P[s + gap]
     if gap > 2:
         assert rmse(default.positions) < 0.9 * min(rmse(line), rmse(plain.positions))
-    else:  # the end samples kept: the same positions either way
-        np.testing.assert_array_equal(default.positions, plain.positions)
+    else:  # the end samples kept: the same positions either way (but for the quadratic)
+        cubic = fill_gaps(P, R, miss, sk, FillSettings(quadratic_frames=None))
+        np.testing.assert_array_equal(cubic.positions, plain.positions)
+
+
+@pytest.mark.parametrize("gap", [2, 5, 10, 11])
+def test_short_root_gaps_on_jittery_motion_fill_positions_on_the_quadratic(gap: int) -> None:
+    # on windows found noisy, gaps of up to quadratic_frames run positions on a quadratic in
+    # the frame (third differences zero; on 2-frame gaps through both end samples, longer
+    # gaps from the joint cubic's end values, so their interior frames), no worse than the
+    # cubic on this constant-velocity motion under white noise; longer gaps keep the cubic
+    truth_P, P, truth_R, R = _jittery_turn(6, 3000)
+    miss = np.zeros((len(P), 1), bool)
+    starts = np.arange(30, len(P) - 30, 25 + gap)
+    for s in starts:
+        miss[s : s + gap] = True
+    sk = Skeleton.from_parents((1,), {})
+    on = fill_gaps(P, R, miss, sk, FillSettings())
+    off = fill_gaps(P, R, miss, sk, FillSettings(quadratic_frames=None))
+
+    def third(r: FillResult) -> float:
+        run = [r.positions[s - 1 : s + gap + 1, 0] if gap == 2 else r.positions[s : s + gap, 0]]
+        return max(float(np.abs(np.diff(q, 3, axis=0)).max()) for q in run for s in starts)
+
+    def rmse(r: FillResult) -> float:
+        return float(np.sqrt(np.mean((r.positions[miss] - truth_P[miss]) ** 2)))
+
+    np.testing.assert_array_equal(on.rotations, off.rotations)
+    if gap > (FillSettings().quadratic_frames or 0):
+        np.testing.assert_array_equal(on.positions, off.positions)
+        return
+    assert third(on) < 1e-9
+    assert not np.array_equal(on.positions, off.positions)
+    assert rmse(on) <= rmse(off)
 
 
 def test_noise_gate_leaves_smooth_motion_untouched_but_its_smooth_frames() -> None:
     # noise-free motion: no window looks like white noise, so the angles are never shrunk; with
-    # smooth_frames off, the gate changes no orientation (positions: the next test)
+    # smooth_frames and acceleration_weight off, the gate changes no orientation (positions:
+    # the next test)
     miss = np.zeros(ARM.positions.shape[:2], bool)
     miss[40:42, 1:3] = True
     for start, gap in ((90, 5), (150, 3), (300, 20)):
         miss[start : start + gap, :3] = True
     off = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(noise_gate=None))
-    on = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(smooth_frames=None))
+    smooth_off = FillSettings(smooth_frames=None, acceleration_weight=None)
+    on = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, smooth_off)
     np.testing.assert_array_equal(on.rotations, off.rotations)
 
 
@@ -406,11 +440,15 @@ def test_short_gaps_on_smooth_motion_take_the_angles_through_both_sides(
     # the polynomial through 3 (4) samples each side is far closer to smooth motion inside a
     # gap of up to smooth_frames than the cubic from one-sided end rates (measured 0.08-0.48x;
     # roots keep their position curve, children their lengths); longer gaps are untouched
+    # (acceleration_weight off in both: with smooth_frames off it bends every gap length)
     miss = np.zeros(ARM.positions.shape[:2], bool)
     for start in range(20, len(miss) - 40, gap + 25):
         miss[start : start + gap, stations] = True
-    off = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(smooth_frames=None))
-    on = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings())
+    plain = FillSettings(smooth_frames=None, acceleration_weight=None)
+    off = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, plain)
+    on = fill_gaps(
+        ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(acceleration_weight=None)
+    )
     if gap > (FillSettings().smooth_frames or 0):
         np.testing.assert_array_equal(on.rotations, off.rotations)
         np.testing.assert_array_equal(on.positions, off.positions)
@@ -423,6 +461,34 @@ def test_short_gaps_on_smooth_motion_take_the_angles_through_both_sides(
         filled = miss[:, child]
         L = _lengths(off.positions[filled], child, parent)
         np.testing.assert_allclose(_lengths(on.positions[filled], child, parent), L, rtol=1e-12)
+
+
+@pytest.mark.parametrize("gap", [12, 20, 40])
+def test_long_root_gaps_on_smooth_motion_bend_towards_the_end_accelerations(gap: int) -> None:
+    # the direction and twist angles of a root's gap longer than smooth_frames, bent half way
+    # from the cubic's end accelerations to the measured ones: on this smooth motion the
+    # orientation error is about halved (measured 0.44-0.47x); positions, and the children of
+    # a whole-arm gap (world-anchored), do not move; the weight null is the cubic as before
+    miss = np.zeros(ARM.positions.shape[:2], bool)
+    for start in range(20, len(miss) - 60, gap + 25):
+        miss[start : start + gap, :3] = True
+    on = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings())
+    off = fill_gaps(
+        ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(acceleration_weight=None)
+    )
+    root = miss[:, 0]
+    err_on = _angle_errors(on.rotations[root, 0], ARM.rotations[root, 0]).mean()
+    err_off = _angle_errors(off.rotations[root, 0], ARM.rotations[root, 0]).mean()
+    assert err_on < 0.6 * err_off
+    np.testing.assert_array_equal(on.positions, off.positions)
+    np.testing.assert_array_equal(on.rotations[:, 1:], off.rotations[:, 1:])
+    # the ends are met as before: the change vanishes with its slope at both end frames, so
+    # on the first filled frames it is a small part of the largest (t^2: 0.13 at 12 frames)
+    change = np.zeros(len(miss))
+    change[root] = _angle_errors(on.rotations[root, 0], off.rotations[root, 0])
+    first = np.flatnonzero(root[1:] & ~root[:-1]) + 1
+    assert change[first].max() < 0.2 * change.max()
+    assert change[first + gap - 1].max() < 0.2 * change.max()
 
 
 def test_auto_a_keeps_velocity_at_the_edges() -> None:

@@ -12,6 +12,7 @@ from mocapd.interp.noise import (
     smooth_window,
     through_both_sides,
     toward_chord,
+    toward_end_accelerations,
     window_serial,
 )
 
@@ -153,3 +154,56 @@ def test_smooth_window_is_the_short_one_on_gaps_of_up_to_two_frames() -> None:
     short, long = SMOOTH_WINDOWS
     got = smooth_window(np.array([2.0, 3.0, 4.0, 11.0]))
     np.testing.assert_array_equal(got, [short, short, long, long])
+
+
+def _hermite(
+    y0: np.ndarray, y1: np.ndarray, v0: np.ndarray, v1: np.ndarray, L: float, t: np.ndarray
+) -> np.ndarray:
+    """The cubic Hermite curve (T, D) from y0 to y1 with rates v0, v1 per frame over L steps."""
+    t = t[:, None]
+    return (
+        (2 * t**3 - 3 * t**2 + 1) * y0
+        + (t**3 - 2 * t**2 + t) * L * v0
+        + (-2 * t**3 + 3 * t**2) * y1
+        + (t**3 - t**2) * L * v1
+    )
+
+
+@pytest.mark.parametrize("steps", [12, 31, 41])
+def test_toward_end_accelerations_is_the_quintic_hermite_at_full_weight(steps: int) -> None:
+    # end samples, rates and samples beyond whose second differences are given accelerations:
+    # at full weight the cubic plus the change is the quintic Hermite curve meeting them
+    rng = np.random.default_rng(4)
+    y = rng.normal(size=(2, 3))
+    v = rng.normal(scale=0.05, size=(2, 3))
+    acc = rng.normal(scale=0.01, size=(2, 3))
+    W = np.zeros((1, 2, 4, 3))
+    W[0, :, 0] = y
+    W[0, :, 1] = y  # y_s0 - 2 y_s1 + y_s2 = acc_s with y_s1 = y_s0, y_s2 = y_s0 + acc_s
+    W[0, :, 2] = y + acc
+    T = steps - 1
+    t = np.arange(1, T + 1) / steps
+    cubic = _hermite(y[0], y[1], v[0], v[1], steps, t)
+    bent = cubic + toward_end_accelerations(W, v[None], np.array([float(steps)]), T, 1.0)[0]
+    tt, L = t[:, None], float(steps)
+    quintic = (
+        (1 - 10 * tt**3 + 15 * tt**4 - 6 * tt**5) * y[0]
+        + (tt - 6 * tt**3 + 8 * tt**4 - 3 * tt**5) * L * v[0]
+        + (tt**2 - 3 * tt**3 + 3 * tt**4 - tt**5) / 2 * L**2 * acc[0]
+        + (tt**3 - 2 * tt**4 + tt**5) / 2 * L**2 * acc[1]
+        + (-4 * tt**3 + 7 * tt**4 - 3 * tt**5) * L * v[1]
+        + (10 * tt**3 - 15 * tt**4 + 6 * tt**5) * y[1]
+    )
+    np.testing.assert_allclose(bent, quintic, atol=1e-10)
+    # a part of the way: the same fraction of the change; none at all on a parabola, which
+    # the cubic already follows with its own accelerations
+    half = toward_end_accelerations(W, v[None], np.array([L]), T, 0.5)[0]
+    np.testing.assert_allclose(cubic + half, (cubic + quintic) / 2, atol=1e-10)
+    c = np.array([1.0, -2.0, 0.5])
+    u = np.arange(-3.0, steps + 4)[:, None]  # frames from the start frame
+    p = 0.3 + 0.02 * u - 0.004 * c * u**2
+    Wq = np.stack([p[3::-1], p[3 + steps :]])[None]  # (1, 2, 4, 3)
+    rates = np.stack([0.02 - 0.008 * c * 0, 0.02 - 0.008 * c * steps])[None]
+    np.testing.assert_allclose(
+        toward_end_accelerations(Wq, rates, np.array([L]), T, 1.0), 0.0, atol=1e-12
+    )

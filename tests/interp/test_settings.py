@@ -33,10 +33,13 @@ def test_from_mapping_reads_a_config_section() -> None:
             "lookahead_frames": 2,
             "velocity_degree": 1,
             "max_gap_frames": 30,
+            "quadratic_frames": None,
+            "acceleration_weight": 0.25,
         }
     )
     assert s.weights == (1, 2, 2, 1) and s.a == 4 and s.lookahead_frames == 2
     assert s.max_gap_frames == 30 and s.curve == "quadratic"
+    assert s.quadratic_frames is None and s.acceleration_weight == 0.25
 
 
 @pytest.mark.parametrize(
@@ -69,6 +72,10 @@ def test_from_mapping_reads_a_config_section() -> None:
         ({"noise_gate": "auto"}, "noise_gate: 'auto' is not"),
         ({"smooth_frames": 0}, "smooth_frames: 0 is not an integer >= 1 or null"),
         ({"smooth_frames": 10.0}, "smooth_frames: 10.0 is not"),
+        ({"quadratic_frames": 0}, "quadratic_frames: 0 is not an integer >= 1 or null"),
+        ({"quadratic_frames": 2.0}, "quadratic_frames: 2.0 is not"),
+        ({"acceleration_weight": 1.5}, "acceleration_weight: 1.5 is not a number in [0, 1]"),
+        ({"acceleration_weight": "auto"}, "acceleration_weight: 'auto' is not"),
     ],
 )
 def test_from_mapping_names_key_and_problem(mapping: dict[str, object], message: str) -> None:
