@@ -224,9 +224,7 @@ def _noise_aware(
     s: GapSamples,
     vel: Velocities,
     settings: FillSettings,
-) -> tuple[
-    FloatArray, list[tuple[IntArray, FloatArray]], tuple[IntArray, FloatArray] | None
-]:
+) -> tuple[FloatArray, list[tuple[IntArray, FloatArray]], tuple[IntArray, FloatArray] | None]:
     """Adjust the end velocities (G, 2, 6) in place to the noise of the samples (see
     :mod:`mocapd.interp.noise`): the positions' always (on noisy windows' gaps of up to
     ``quadratic_frames`` frames without their common departure from the chord), the direction

@@ -373,7 +373,7 @@ def test_short_root_gaps_on_jittery_motion_fill_positions_on_the_quadratic(gap: 
     # the frame (third differences zero; on 2-frame gaps through both end samples, longer
     # gaps from the joint cubic's end values, so their interior frames), no worse than the
     # cubic on this constant-velocity motion under white noise; longer gaps keep the cubic
-    truth_P, P, truth_R, R = _jittery_turn(6, 3000)
+    truth_P, P, _, R = _jittery_turn(6, 3000)
     miss = np.zeros((len(P), 1), bool)
     starts = np.arange(30, len(P) - 30, 25 + gap)
     for s in starts:
