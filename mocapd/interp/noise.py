@@ -199,34 +199,35 @@ def _interpolant(steps: float, window: int) -> FloatArray:
 
 
 def toward_end_accelerations(
-    W: FloatArray, v: FloatArray, steps: FloatArray, T: int, weight: float
+    samples: FloatArray, ends: FloatArray, v: FloatArray, steps: FloatArray, T: int, weight: float
 ) -> FloatArray:
     """What to add (g, T, D) to the cubic Hermite curves (``a`` and ``weights`` auto) from the
-    end samples W[:, :, 0] (W (g, 2, K+1, D), samples 0-2 of both sides measured) with the end
-    velocities ``v`` (g, 2, D) over gaps of ``steps`` (g,), at their T gap frames (padded as
-    ``GapSamples.t``), to move the curves' end accelerations by ``weight`` of the way from
-    their own to the measured ones (``FillSettings.acceleration_weight``). With ``weight`` 1
-    the result is the quintic Hermite curve meeting the end values, velocities and measured
-    accelerations (the minimum-jerk curve through them). The change is a sum of the quintic's
-    two acceleration shapes, t^2 (1 - t)^3 / 2 and t^3 (1 - t)^2 / 2 (zero with their
-    slopes at both ends: the ends and end rates stay), so it is linear in the 3 samples each
-    side and the 2 rates: one filter per gap length (cached)."""
-    g, _, _, D = W.shape
-    X = np.empty((g, 8, D))
-    X[:, :6] = W[:, :, :3].reshape(g, 6, D)
-    X[:, 6:] = v
-    filters = np.stack([_acceleration_filter(st, T, weight) for st in steps.tolist()])
-    return np.asarray(filters @ X, dtype=np.float64)
+    end values ``ends`` (g, 2, D) with the end velocities ``v`` (g, 2, D) over gaps of
+    ``steps`` (g,), at their T gap frames (padded as ``GapSamples.t``), to move the curves' end
+    accelerations by ``weight`` of the way from their own to the measured ones
+    (``FillSettings.acceleration_weight``): the second differences of ``samples`` (g, 2, 3, D),
+    the end sample and the two beyond it on each side (any constant offset of a side's samples
+    cancels in them). With ``weight`` 1 the result is the quintic Hermite curve meeting the end
+    values, velocities and measured accelerations (the minimum-jerk curve through them). The
+    change is a sum of the quintic's two acceleration shapes, t^2 (1 - t)^3 / 2 and
+    t^3 (1 - t)^2 / 2 (zero with their slopes at both ends: the ends and end rates stay), so
+    it is linear in the samples, end values and rates: one filter per gap length (cached)."""
+    g, _, _, D = samples.shape
+    X = np.concatenate([samples.reshape(g, 6, D), ends, v], axis=1)  # (g, 10, D)
+    filters = [_acceleration_filter(st, T, weight) for st in steps.tolist()]
+    # (one gap, the usual case: its filter broadcasts, np.stack costs more than the product)
+    out: FloatArray = (filters[0] if g == 1 else np.stack(filters)) @ X
+    return out
 
 
 @lru_cache(maxsize=64)
 def _acceleration_filter(steps: float, T: int, weight: float) -> FloatArray:
-    """(T, 8) :func:`toward_end_accelerations` on (y_00, y_01, y_02, y_10, y_11, y_12, v_0,
-    v_1) (side, frames from the end sample). In the gap's parameter t (L = ``steps`` frames),
-    the cubic from y_00 to y_10 with rates L v_0, L v_1 has second derivatives
-    6 (y_10 - y_00) - 4 L v_0 - 2 L v_1 at t = 0 and -6 (y_10 - y_00) + 2 L v_0 + 4 L v_1 at
-    t = 1; the measured ones are L^2 (y_s0 - 2 y_s1 + y_s2). Their differences, times
-    ``weight``, weight the two shapes."""
+    """(T, 10) :func:`toward_end_accelerations` on (y_00, y_01, y_02, y_10, y_11, y_12, e_0,
+    e_1, v_0, v_1) (samples by side and frames from the end sample, end values, rates). In the
+    gap's parameter t (L = ``steps`` frames), the cubic from e_0 to e_1 with rates L v_0, L v_1
+    has second derivatives 6 (e_1 - e_0) - 4 L v_0 - 2 L v_1 at t = 0 and
+    -6 (e_1 - e_0) + 2 L v_0 + 4 L v_1 at t = 1; the measured ones are
+    L^2 (y_s0 - 2 y_s1 + y_s2). Their differences, times ``weight``, weight the two shapes."""
     L = steps
     t = np.minimum(np.arange(1, T + 1), L - 1) / L
     u = 1 - t
@@ -234,8 +235,8 @@ def _acceleration_filter(steps: float, T: int, weight: float) -> FloatArray:
     L2 = L * L
     rows = np.array(
         [
-            [L2 + 6, -2 * L2, L2, -6, 0, 0, 4 * L, 2 * L],
-            [-6, 0, 0, L2 + 6, -2 * L2, L2, -2 * L, -4 * L],
+            [L2, -2 * L2, L2, 0, 0, 0, 6, -6, 4 * L, 2 * L],
+            [0, 0, 0, L2, -2 * L2, L2, -6, 6, -2 * L, -4 * L],
         ]
     )
     out = weight * shapes @ rows

@@ -154,7 +154,8 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     since_end = times_shared(sides, sides[:, 0].swapaxes(-1, -2)).reshape(s.A.shape)
     rel = rotation_log(since_end)
     twist = dot(rel, d[:, :, :1])[..., None]
-    vel = velocities(np.concatenate([tp, twist, s.W], axis=-1), s.valid, settings)
+    Y = np.concatenate([tp, twist, s.W], axis=-1)  # (phi after the gap: before its turn below)
+    vel = velocities(Y, s.valid, settings)
     both = vel.known[:, 0] & vel.known[:, 1]  # .all(axis=1) goes through a Python wrapper
     tw = Twist.start(s.A[:, 0, 0], s.A[:, 1, 0], d0, d1, frame.pole)
     # a turn of more than 180 degrees in the gap: the short way round contradicts the measured
@@ -171,18 +172,29 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     secant = (ends[:, 1] - ends[:, 0]) / s.steps[:, None]
     ends_vel = np.where(vel.known[..., None], vel.v, secant[:, None])
     through: list[tuple[IntArray, FloatArray]] = []
-    bend: tuple[IntArray, FloatArray] | None = None
+    bent: IntArray | None = None
     if settings.noise_aware:
-        ends[..., 3:], through, bend = _noise_aware(
-            ends_vel, secant, tp, twist, total, s, vel, settings
+        ends[..., 3:], through, bent = _noise_aware(
+            ends_vel, secant, tp, twist, total, s, own, vel, settings
         )
     curves = cubic_curve(
         ends[:, 0], ends_vel[:, 0], ends[:, 1], ends_vel[:, 1], s.steps, s.t, settings
     )
     for g, values in through:  # smooth windows: the angles through both sides instead
         curves[g, :, :3] = values
-    if bend is not None:  # smooth windows, longer gaps: towards the measured accelerations
-        curves[bend[0], :, :3] += bend[1]
+    if bent is not None and settings.acceleration_weight:
+        # smooth windows, roots' longer gaps: towards the accelerations the samples show (roots
+        # come first in a batch: usually a run of rows, taken as views, not gathered)
+        first, last = int(bent[0]), int(bent[-1]) + 1
+        rows: IntArray | slice = slice(first, last) if last - first == len(bent) else bent
+        curves[rows, :, :3] += toward_end_accelerations(
+            Y[rows, :, :3, :3],
+            ends[rows, :, :3],
+            ends_vel[rows, :, :3],
+            s.steps[rows],
+            s.t.shape[1],
+            settings.acceleration_weight,
+        )
     if settings.curve == "cubic":
         dt = from_spherical(curves[..., :2], frame)
     else:
@@ -222,9 +234,10 @@ def _noise_aware(
     twist: FloatArray,
     total: FloatArray,
     s: GapSamples,
+    own: BoolArray,
     vel: Velocities,
     settings: FillSettings,
-) -> tuple[FloatArray, list[tuple[IntArray, FloatArray]], tuple[IntArray, FloatArray] | None]:
+) -> tuple[FloatArray, list[tuple[IntArray, FloatArray]], IntArray | None]:
     """Adjust the end velocities (G, 2, 6) in place to the noise of the samples (see
     :mod:`mocapd.interp.noise`): the positions' always (on noisy windows' gaps of up to
     ``quadratic_frames`` frames without their common departure from the chord), the direction
@@ -234,8 +247,8 @@ def _noise_aware(
     joint cubic is taken on its fit, its own values, not the noisy end samples); for gaps of up
     to ``smooth_frames`` frames on smooth windows the angles (theta, phi, twist) at their gap
     frames from the polynomial through both sides: (gap indices, values (g, T, 3)) per window;
-    and for roots' longer gaps on smooth windows what to add to the angles' cubic
-    (``acceleration_weight``): (gap indices, values (g, T, 3)) or None."""
+    and the roots' longer gaps on smooth windows whose angles' cubic is to be bent towards the
+    accelerations the samples show (``acceleration_weight``): their indices, or None."""
     k = settings.noise_shrink or 0.0
     serial: FloatArray | None = None
     among: BoolArray | None = None
@@ -286,25 +299,24 @@ def _noise_aware(
         short = (s.steps <= limit + 1) & (serial > SMOOTH_SERIAL)
         smooth = anywhere(short)
     weight = settings.acceleration_weight
-    bent: BoolArray | None = None
+    bent: IntArray | None = None
     if weight and settings.a == "auto" and settings.weights == "auto" and s.valid.shape[2] > 2:
-        bent = (serial > SMOOTH_SERIAL) & ~s.local & s.valid[:, 0, 2] & s.valid[:, 1, 2]
+        # roots (own) on smooth windows, samples 0-2 measured on both sides (valid runs
+        # contiguously from the end sample)
+        ok = own & (serial > SMOOTH_SERIAL)
+        ok &= s.valid[:, 0, 2]
+        ok &= s.valid[:, 1, 2]
         if limit is not None:
-            bent &= s.steps > limit + 1
-        if not anywhere(bent):
-            bent = None
-    if not (noisy or smooth or bent is not None):
-        return ends, through, None
+            ok &= s.steps > limit + 1
+        if anywhere(ok):
+            bent = ok.nonzero()[0]
+    if not (noisy or smooth):
+        return ends, through, bent
     angles = np.concatenate([tp, twist], axis=-1)
     angles[:, 1, :, 2] += total[:, None]  # the twist after the gap, from the start's
     if noisy:
         adjust(angles[..., :2], slice(0, 2), 0, among)
         adjust(angles[..., 2:], slice(2, 3), 1, among)
-    bend: tuple[IntArray, FloatArray] | None = None
-    if bent is not None and weight:
-        g = bent.nonzero()[0]
-        T = s.t.shape[1]
-        bend = g, toward_end_accelerations(angles[g], ends_vel[g, :, :3], s.steps[g], T, weight)
     if smooth:
         window = smooth_window(s.steps)
         for w in SMOOTH_WINDOWS:
@@ -315,7 +327,7 @@ def _noise_aware(
             if anywhere(ok):
                 g = ok.nonzero()[0]
                 through.append((g, through_both_sides(angles[g], s.steps[g], s.t[g], w)))
-    return ends, through, bend
+    return ends, through, bent
 
 
 def _rough_positions(serial: FloatArray, steps: FloatArray, joint_frames: int) -> BoolArray:

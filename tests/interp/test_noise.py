@@ -177,15 +177,18 @@ def test_toward_end_accelerations_is_the_quintic_hermite_at_full_weight(steps: i
     y = rng.normal(size=(2, 3))
     v = rng.normal(scale=0.05, size=(2, 3))
     acc = rng.normal(scale=0.01, size=(2, 3))
-    W = np.zeros((1, 2, 4, 3))
+    W = np.zeros((1, 2, 3, 3))
     W[0, :, 0] = y
     W[0, :, 1] = y  # y_s0 - 2 y_s1 + y_s2 = acc_s with y_s1 = y_s0, y_s2 = y_s0 + acc_s
     W[0, :, 2] = y + acc
     T = steps - 1
     t = np.arange(1, T + 1) / steps
     cubic = _hermite(y[0], y[1], v[0], v[1], steps, t)
-    bent = cubic + toward_end_accelerations(W, v[None], np.array([float(steps)]), T, 1.0)[0]
-    tt, L = t[:, None], float(steps)
+    L = float(steps)
+    bent = (
+        cubic + toward_end_accelerations(W[:, :, :3], W[:, :, 0], v[None], np.array([L]), T, 1.0)[0]
+    )
+    tt = t[:, None]
     quintic = (
         (1 - 10 * tt**3 + 15 * tt**4 - 6 * tt**5) * y[0]
         + (tt - 6 * tt**3 + 8 * tt**4 - 3 * tt**5) * L * v[0]
@@ -197,13 +200,15 @@ def test_toward_end_accelerations_is_the_quintic_hermite_at_full_weight(steps: i
     np.testing.assert_allclose(bent, quintic, atol=1e-10)
     # a part of the way: the same fraction of the change; none at all on a parabola, which
     # the cubic already follows with its own accelerations
-    half = toward_end_accelerations(W, v[None], np.array([L]), T, 0.5)[0]
+    half = toward_end_accelerations(W[:, :, :3], W[:, :, 0], v[None], np.array([L]), T, 0.5)[0]
     np.testing.assert_allclose(cubic + half, (cubic + quintic) / 2, atol=1e-10)
     c = np.array([1.0, -2.0, 0.5])
     u = np.arange(-3.0, steps + 4)[:, None]  # frames from the start frame
     p = 0.3 + 0.02 * u - 0.004 * c * u**2
-    Wq = np.stack([p[3::-1], p[3 + steps :]])[None]  # (1, 2, 4, 3)
+    Wq = np.stack([p[3:0:-1], p[3 + steps : 6 + steps]])[None]  # (1, 2, 3, 3)
     rates = np.stack([0.02 - 0.008 * c * 0, 0.02 - 0.008 * c * steps])[None]
     np.testing.assert_allclose(
-        toward_end_accelerations(Wq, rates, np.array([L]), T, 1.0), 0.0, atol=1e-12
+        toward_end_accelerations(Wq[:, :, :3], Wq[:, :, 0], rates, np.array([L]), T, 1.0),
+        0.0,
+        atol=1e-12,
     )
