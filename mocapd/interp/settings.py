@@ -86,7 +86,9 @@ class FillSettings:
     inside a short gap (BVH arm, 2-10 frames: 10-50 % smaller orientation errors, but one row
     worse: parent+child 2-frame gaps of seed 1, 0.0133 -> 0.0158 deg), on 20-frame gaps it
     measured mixed. Roots and children alike; positions keep their cubic (a child's
-    follows its direction, so its length stays exact). ``None``: never."""
+    follows its direction, so its length stays exact). Roots' longer gaps: see
+    ``acceleration_weight`` (which with ``None`` here bends every gap length). ``None``:
+    never."""
     aim_frames: int | None = 20
     """Children whose parent is itself filled in the same gap (world-anchored): in gaps of at
     least this many frames the segment points from the parent's filled position towards the
@@ -111,10 +113,11 @@ class FillSettings:
     (v0 + v3) / 2 - c, which is the cubic's third-order term. On a jittery device over a few
     frames that term is noise (FASTRAK drops samples without repeating them, so the steps
     between frames vary by whole frames, and both end fits then see the motion faster or slower
-    than the chord does): FASTRAK positions 0.1-0.3 % better on 2-frame gaps (seed 2 6.468 ->
-    6.457 mm, ahead of linear's 6.458), 0.3 % on 5-frame and 2-4 % on 10-frame gaps, on six
-    seeds; on 20-frame gaps mixed, on 40 much worse (seed 1 36.0 -> 38.8), hence 10. The angles
-    the same way: worse (FASTRAK 10-frame orientation 0.730 -> 0.745 deg). ``None``: never."""
+    than the chord does): FASTRAK positions 0.03-0.23 % better on 2-frame gaps (seed 2 6.4679
+    -> 6.4571 mm, ahead of linear's 6.4576), 0.5-1.7 % on 5-frame and 1.3-3.3 % on 10-frame
+    gaps, on six seeds; BVH rows move by at most 0.0007 mm (a few windows found noisy); on
+    20-frame gaps mixed, on 40 much worse (seed 1 36.0 -> 38.8), hence 10. The angles the same
+    way: worse (FASTRAK 10-frame orientation 0.730 -> 0.745 deg). ``None``: never."""
     acceleration_weight: float | None = 0.5
     """With ``velocity_degree="auto"``, ``noise_gate`` set and ``a``, ``weights`` auto: on
     smooth windows (see ``smooth_frames``), gaps of a root longer than ``smooth_frames`` frames
@@ -126,9 +129,13 @@ class FillSettings:
     and rates stay; the cubic's accelerations at the ends are whatever its end values and rates
     make them, which over a long gap can be far from what the samples show. BVH root
     orientation 20 frames 0.444 -> 0.399 / 0.432 -> 0.386 deg (seeds 1 / 2), 40 frames
-    1.495 -> 1.415 / 1.492 -> 1.405 (RotationSpline 1.517 / 1.469); 1 (the quintic itself)
-    measured worse at 40 frames (1.58), 0.25 and 0.75 between. Positions the same way: worse
-    (BVH root 20 frames 3.18 -> 3.62 mm). ``None``: never."""
+    1.495 -> 1.415 / 1.492 -> 1.405 (RotationSpline 1.517 / 1.469), seeds 3-6 4-16 % better;
+    through the shoulder whole-arm gaps 0.7-1.3 % better. 0.25 as good (1.417 / 1.421), 0.75
+    (1.485 / 1.472) and 1 (the quintic itself, 1.58) worse. With ``smooth_frames`` null 2-frame
+    gaps get worse (0.0078 -> 0.0096 deg), 5-10-frame ones better (less than with the
+    polynomial). Positions the same way: worse (BVH root 20 frames 3.18 -> 3.62 mm); children
+    too: mixed (parent+child 40 frames 7.77 -> 8.25 deg, child 40 frames 5.29 -> 4.44).
+    ``None``: never."""
     max_gap_frames: int | None = None
     """Runs of more missing frames than this are not filled (left NaN). ``None``: no limit."""
 
