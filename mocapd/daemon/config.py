@@ -89,6 +89,8 @@ _INTERP_KEYS = (
     "velocity_degree",
     "aim_frames",
     "follow_frames",
+    "quadratic_frames",
+    "acceleration_weight",
     "noise_shrink",
     "joint_frames",
     "noise_gate",

@@ -157,7 +157,8 @@ def test_interp_settings_pass_through_and_their_errors_name_the_fill_key(tmp_pat
                 "max_gap_frames: 30",
                 "max_gap_frames: 30, gamma: 1.5, curve: quadratic, twist_curve: quadratic,"
                 " anchor_frame: parent, aim_frames: null, noise_shrink: 2.5, joint_frames: null,"
-                " twist_reference: shortest, noise_gate: -0.6, smooth_frames: 5",
+                " twist_reference: shortest, noise_gate: -0.6, smooth_frames: 5,"
+                " follow_frames: null, quadratic_frames: 4, acceleration_weight: 0.25",
             ),
         )
     )
@@ -172,6 +173,9 @@ def test_interp_settings_pass_through_and_their_errors_name_the_fill_key(tmp_pat
         "twist_reference": "shortest",
         "noise_gate": -0.6,
         "smooth_frames": 5,
+        "follow_frames": None,
+        "quadratic_frames": 4,
+        "acceleration_weight": 0.25,
     }
     e = error_of(BASE.replace("max_gap_frames: 30", "max_gap_frames: 30, curve: spline"), tmp_path)
     assert e.key == "fill.curve"
@@ -186,6 +190,9 @@ def test_interp_settings_pass_through_and_their_errors_name_the_fill_key(tmp_pat
         ("twist_reference", "up"),
         ("noise_gate", "2"),
         ("smooth_frames", "0"),
+        ("follow_frames", "1"),
+        ("quadratic_frames", "0"),
+        ("acceleration_weight", "2"),
     ):
         e = error_of(
             BASE.replace("max_gap_frames: 30", f"max_gap_frames: 30, {key}: {bad}"), tmp_path
