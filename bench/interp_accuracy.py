@@ -322,7 +322,7 @@ def summary_table(scores: dict[tuple[str, int, str], Score], metric: int, title:
 
 SWEEP: dict[str, FillSettings] = {
     "default": FillSettings(),
-    "aim_frames=null": FillSettings(aim_frames=None, follow_frames=None),
+    "aim_frames=null": FillSettings(aim_frames=None),
     "follow_frames=null": FillSettings(follow_frames=None),
     "quadratic_frames=null": FillSettings(quadratic_frames=None),
     "acceleration_weight=null": FillSettings(acceleration_weight=None),
