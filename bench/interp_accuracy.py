@@ -323,6 +323,9 @@ def summary_table(scores: dict[tuple[str, int, str], Score], metric: int, title:
 SWEEP: dict[str, FillSettings] = {
     "default": FillSettings(),
     "aim_frames=null": FillSettings(aim_frames=None),
+    "follow_frames=null": FillSettings(follow_frames=None),
+    "quadratic_frames=null": FillSettings(quadratic_frames=None),
+    "acceleration_weight=null": FillSettings(acceleration_weight=None),
     "twist_reference=shortest (session 2)": FillSettings(twist_reference="shortest"),
     "noise_gate=null": FillSettings(noise_gate=None),
     "noise_gate=-0.3": FillSettings(noise_gate=-0.3),

@@ -23,6 +23,7 @@ from mocapd.interp.noise import (
     noise_aware_velocities,
     smooth_window,
     through_both_sides,
+    toward_end_accelerations,
     window_serial,
 )
 from mocapd.interp.rotations import (
@@ -156,7 +157,8 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     sides = s.A.reshape(2 * G, *s.A.shape[2:])  # each side against its end rotation
     since_end = times_shared(sides, sides[:, 0].swapaxes(-1, -2))
     twist = rotation_about(since_end, d[:, :, 0].reshape(2 * G, 3)).reshape(*s.valid.shape, 1)
-    vel = velocities(np.concatenate([tp, twist, s.W], axis=-1), s.valid, settings)
+    Y = np.concatenate([tp, twist, s.W], axis=-1)  # (phi after the gap: before its turn below)
+    vel = velocities(Y, s.valid, settings)
     both = vel.known[:, 0] & vel.known[:, 1]  # .all(axis=1) goes through a Python wrapper
     tw = Twist.start(s.A[:, 0, 0], s.A[:, 1, 0], d0, d1, frame.pole)
     # a turn of more than 180 degrees in the gap: the short way round contradicts the measured
@@ -173,13 +175,29 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     secant = (ends[:, 1] - ends[:, 0]) / s.steps[:, None]
     ends_vel = np.where(vel.known[..., None], vel.v, secant[:, None])
     through: list[tuple[IntArray, FloatArray]] = []
+    bent: IntArray | None = None
     if settings.noise_aware:
-        ends[..., 3:], through = _noise_aware(ends_vel, secant, tp, twist, total, s, vel, settings)
+        ends[..., 3:], through, bent = _noise_aware(
+            ends_vel, secant, tp, twist, total, s, own, vel, settings
+        )
     curves = cubic_curve(
         ends[:, 0], ends_vel[:, 0], ends[:, 1], ends_vel[:, 1], s.steps, s.t, settings
     )
     for g, values in through:  # smooth windows: the angles through both sides instead
         curves[g, :, :3] = values
+    if bent is not None and settings.acceleration_weight:
+        # smooth windows, roots' longer gaps: towards the accelerations the samples show (roots
+        # come first in a batch: usually a run of rows, taken as views, not gathered)
+        first, last = int(bent[0]), int(bent[-1]) + 1
+        rows: IntArray | slice = slice(first, last) if last - first == len(bent) else bent
+        curves[rows, :, :3] += toward_end_accelerations(
+            Y[rows, :, :3, :3],
+            ends[rows, :, :3],
+            ends_vel[rows, :, :3],
+            s.steps[rows],
+            s.t.shape[1],
+            settings.acceleration_weight,
+        )
     if settings.curve == "cubic":
         xyz = on_sphere(curves[..., :2])
         dt = to_world(xyz, frame)
@@ -220,17 +238,21 @@ def _noise_aware(
     twist: FloatArray,
     total: FloatArray,
     s: GapSamples,
+    own: BoolArray,
     vel: Velocities,
     settings: FillSettings,
-) -> tuple[FloatArray, list[tuple[IntArray, FloatArray]]]:
+) -> tuple[FloatArray, list[tuple[IntArray, FloatArray]], IntArray | None]:
     """Adjust the end velocities (G, 2, 6) in place to the noise of the samples (see
-    :mod:`mocapd.interp.noise`): the positions' always, the direction angles' (``tp``) and the
-    twist's (``twist``, each side since its end frame: after the gap offset by ``total``, so
-    that one curve runs through both sides) only on windows found noisy. Returns the end values
-    (G, 2, 3) of the position curve (on noisy windows where the joint cubic is taken on its
-    fit, its own values, not the noisy end samples), and for gaps of up to ``smooth_frames``
-    frames on smooth windows the angles (theta, phi, twist) at their gap frames from the
-    polynomial through both sides: (gap indices, values (g, T, 3)) per window."""
+    :mod:`mocapd.interp.noise`): the positions' always (on noisy windows' gaps of up to
+    ``quadratic_frames`` frames without their common departure from the chord), the direction
+    angles' (``tp``) and the twist's (``twist``, each side since its end frame: after the gap
+    offset by ``total``, so that one curve runs through both sides) only on windows found
+    noisy. Returns the end values (G, 2, 3) of the position curve (on noisy windows where the
+    joint cubic is taken on its fit, its own values, not the noisy end samples); for gaps of up
+    to ``smooth_frames`` frames on smooth windows the angles (theta, phi, twist) at their gap
+    frames from the polynomial through both sides: (gap indices, values (g, T, 3)) per window;
+    and the roots' longer gaps on smooth windows whose angles' cubic is to be bent towards the
+    accelerations the samples show (``acceleration_weight``): their indices, or None."""
     k = settings.noise_shrink or 0.0
     serial: FloatArray | None = None
     among: BoolArray | None = None
@@ -267,14 +289,33 @@ def _noise_aware(
     ends = adjust(s.W, slice(3, 6), 2, rough)
     through: list[tuple[IntArray, FloatArray]] = []
     if serial is None or among is None:
-        return ends, through
+        return ends, through, None
     noisy, smooth = anywhere(among), False
+    quadratic = settings.quadratic_frames
+    if noisy and quadratic is not None and s.steps.min() <= quadratic + 1:
+        q = (among & (s.steps <= quadratic + 1)).nonzero()[0]
+        if q.size:  # the quadratic: both end velocities lose their mean departure from the chord
+            v = ends_vel[q, :, 3:]
+            chord = (ends[q, 1] - ends[q, 0]) / s.steps[q, None]
+            ends_vel[q, :, 3:] = v - (0.5 * (v[:, 0] + v[:, 1]) - chord)[:, None]
     limit = settings.smooth_frames
     if limit is not None and s.steps.min() <= limit + 1:
         short = (s.steps <= limit + 1) & (serial > SMOOTH_SERIAL)
         smooth = anywhere(short)
+    weight = settings.acceleration_weight
+    bent: IntArray | None = None
+    if weight and settings.a == "auto" and settings.weights == "auto" and s.valid.shape[2] > 2:
+        # roots (own) on smooth windows, samples 0-2 measured on both sides (valid runs
+        # contiguously from the end sample)
+        ok = own & (serial > SMOOTH_SERIAL)
+        ok &= s.valid[:, 0, 2]
+        ok &= s.valid[:, 1, 2]
+        if limit is not None:
+            ok &= s.steps > limit + 1
+        if anywhere(ok):
+            bent = ok.nonzero()[0]
     if not (noisy or smooth):
-        return ends, through
+        return ends, through, bent
     angles = np.concatenate([tp, twist], axis=-1)
     angles[:, 1, :, 2] += total[:, None]  # the twist after the gap, from the start's
     if noisy:
@@ -290,7 +331,7 @@ def _noise_aware(
             if anywhere(ok):
                 g = ok.nonzero()[0]
                 through.append((g, through_both_sides(angles[g], s.steps[g], s.t[g], w)))
-    return ends, through
+    return ends, through, bent
 
 
 def _rough_positions(serial: FloatArray, steps: FloatArray, joint_frames: int) -> BoolArray:
@@ -310,21 +351,33 @@ def way_round(
 ) -> FloatArray:
     """The angles (G, A) from start to end: ``short`` (within 180 degrees) or one full turn the
     other way, the long way only when both measured end rates (G, 2, A) turn that way and each
-    of them, held across the gap, covers more than a half turn (``steps`` and ``known``
-    broadcast against (G, A)). End rates of opposite sense mean the motion reverses inside the
-    gap, and so may a slow rate at one end: a fast turn away from the end direction as the gap
-    begins, which then turns back and arrives slowly (the BVH wrist, 40-frame gaps: until
-    session 5 the mean of the two rates was asked to cover the half turn, and such gaps went
-    round the gap frame's equator, up to 39 cm off; the child rows' position RMSE on seeds
-    3/4/6 went from 36.5/40.1/45.6 to 28.4/32.6/31.7 mm with this rule, and no row got
-    worse in position). The long way is then also the one nearer what the rates integrate to,
-    steps (v0 + v3)/2, as the midpoint of the two ways lies 180 - |short| degrees to the long
-    side."""
+    of them, held across the gap, covers more than a half turn and at least
+    ``LONG_WAY_COVERED`` of the long way (``steps`` and ``known`` broadcast against (G, A)):
+    only then do both ends look like one steady turn that gets there. End rates of opposite
+    sense mean the motion reverses inside the gap, and so may a slow rate at one end, or rates
+    that would cover the long way only in part (see ``LONG_WAY_COVERED``). The long way is
+    then also the one nearer what the rates integrate to, steps (v0 + v3)/2, as the midpoint
+    of the two ways lies 180 - |short| degrees to the long side."""
     other = short - np.copysign(2 * np.pi, short)
     toward = rates * other[:, None]  # > 0 where an end rate turns the long way
     slower = np.minimum(toward[:, 0], toward[:, 1])  # the slower end's rate, times other
-    better = known & (slower > 0) & (slower * steps > np.pi * np.abs(other))
+    need = np.maximum(np.pi * np.abs(other), LONG_WAY_COVERED * other * other)
+    better = known & (slower > 0) & (slower * steps > need)
     return np.where(better, other, short)
+
+
+LONG_WAY_COVERED = 0.75
+"""How much of the long way each end rate, held across the gap, must cover for
+:func:`way_round` to take it (beyond a half turn). Until session 5 the mean of the two rates
+had to cover a half turn: a fast turn away from the end direction as the gap begins that turns
+back and arrives slowly (BVH wrist, 40 frames: -8.4 and -1.3 deg/frame, a mean over 41 steps
+of 200 degrees, the slower end 53) went round the gap frame's equator, up to 39 cm off, and an
+elbow twisting -4.4 and -4.8 deg/frame at the ends with a short way of +27 degrees (each end
+alone covering half a turn, but only 55 % of the -333 degree long way) was 167 degrees off at
+mid-gap. With the slower end covering a half turn, the child alone's 40-frame position RMSE
+on seeds 3/4/6 went from 36.5/40.1/45.6 to 28.4/32.6/31.7 mm; with it covering 3/4 of the long
+way as well, six more 40-frame orientation rows of seeds 1-10 got 6-9 % better. No row got
+worse with either; 0.6 and 0.9 measured the same as 0.75."""
 
 
 def cubic_curve(
