@@ -6,7 +6,9 @@ Usage (from the repository root):
 
 Prints the best and the median CPU time per call over ``--repeat`` rounds of 50 calls each,
 and the best wall-clock time, for the default settings, a fixed end-velocity fit, and the
-paper's own choices (quadratic arcs, one-frame tangents). Pin it to one core
+paper's own choices (quadratic arcs, one-frame tangents). The generated sensors sit exactly
+along their segments; "loose straps" turns each about its own y axis by up to 1.1 degrees,
+as real sensors sit, which takes the twist's residual path. Pin it to one core
 (``taskset -c 0``) for the one-core figure; other load on the machine still slows it (caches,
 memory), which the reference line shows.
 """
@@ -26,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from mocapd.drivers.motion import generated_arm
 from mocapd.interp import FillSettings, Skeleton, extrapolate, fill_gaps
+from mocapd.interp.rotations import axis_angle_matrix
 
 CASES = {
     "default (cubic, auto)": FillSettings(),
@@ -59,8 +62,12 @@ def main() -> None:
     print(f"reference: one 1000-element numpy add takes {ref:.2f} us here")
     print("| call | settings | CPU best (ms) | CPU median (ms) | wall best (ms) |")
     print("|---|---|---:|---:|---:|")
+    frame, station = np.arange(F)[:, None], np.arange(args.stations)[None, :]
+    strap = 0.02 * np.sin(frame / 7.0 + station)  # rad
+    loose = R @ axis_angle_matrix(np.broadcast_to([0.0, 1.0, 0.0], (*strap.shape, 3)), strap)
     calls = {
         "fill_gaps": lambda s: fill_gaps(P, R, miss, sk, s),
+        "fill_gaps, loose straps": lambda s: fill_gaps(P, loose, miss, sk, s),
         "extrapolate": lambda s: extrapolate(
             P[: context + args.gap], R[: context + args.gap], miss[: context + args.gap], sk, s
         ),

@@ -124,7 +124,7 @@ def axis_angle_matrix(axis: FloatArray, angle: FloatArray) -> FloatArray:
     k = np.asarray(axis, dtype=np.float64)
     c, s = np.cos(angle)[..., None, None], np.sin(angle)[..., None, None]
     outer = k[..., :, None] * k[..., None, :]
-    return c * _EYE + s * _skew(k) + (1 - c) * outer
+    return c * _EYE + s * cross_matrix(k) + (1 - c) * outer
 
 
 # [k]x as one gather and one product: entry (i, j) is _SKEW_SIGN[i, j] * k[_SKEW_INDEX[i, j]]
@@ -132,7 +132,7 @@ _SKEW_INDEX = np.array([[0, 2, 1], [2, 0, 0], [1, 0, 0]])
 _SKEW_SIGN = np.array([[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]])
 
 
-def _skew(k: FloatArray) -> FloatArray:
+def cross_matrix(k: FloatArray) -> FloatArray:
     """(..., 3) -> (..., 3, 3) cross-product matrix (two numpy calls, not nine assignments)."""
     return cast(FloatArray, k[..., _SKEW_INDEX] * _SKEW_SIGN)
 
@@ -269,7 +269,7 @@ def _rodrigues_between(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArra
     v = cross(a, b)
     c = c[..., None, None]
     outer = v[..., :, None] * v[..., None, :]
-    return c * _EYE + _skew(v) + outer / np.maximum(1 + c, 1e-300)
+    return c * _EYE + cross_matrix(v) + outer / np.maximum(1 + c, 1e-300)
 
 
 def rotation_log(R: FloatArray) -> FloatArray:

@@ -30,11 +30,11 @@ from mocapd.interp.rotations import (
     anywhere,
     count_nonzero,
     cross,
+    cross_matrix,
     dot,
     min_rotation,
     per_vector,
     rotation_about,
-    rotation_exp,
     rotation_log,
     times_shared,
     unit,
@@ -539,8 +539,26 @@ class Twist(NamedTuple):
             columns[:, i, 1], columns[:, i, 2] = yi, wi  # (a row at a time: a third the cost)
         if self.residual is None:
             return times_shared(F, self.B0)
-        # (the residual's turns times B0 by one product per gap: times_shared)
-        return F @ times_shared(rotation_exp(t[..., None] * self.residual[:, None]), self.B0)
+        return F @ self._residual_turns(t)
+
+    def _residual_turns(self, t: FloatArray) -> FloatArray:
+        """(G, T, 3, 3) the residual's turn by the fraction ``t`` of its angle, times B0.
+
+        The turn is about the residual's fixed axis: Rodrigues, I + sin(a) K + (1 - cos a) K^2
+        with K its cross-product matrix, so times B0 it is B0 + sin(a) K B0 + (1 - cos a) K^2 B0:
+        two scalars per frame times two matrices per gap, no rotation made per frame (a
+        rotation_exp of every frame's vector and a product per gap cost twice as much)."""
+        assert self.residual is not None
+        angle = np.sqrt(dot(self.residual, self.residual))
+        axis = self.residual / np.where(angle > 0, angle, 1.0)[:, None]
+        K = cross_matrix(axis)
+        KB = K @ self.B0
+        K2B = K @ KB
+        a = t * angle[:, None]
+        turns = np.sin(a)[..., None, None] * KB[:, None]
+        turns += (1 - np.cos(a))[..., None, None] * K2B[:, None]
+        turns += self.B0[:, None]
+        return turns
 
 
 def _across(y: FloatArray, d0: FloatArray) -> FloatArray:
