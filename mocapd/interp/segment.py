@@ -546,19 +546,22 @@ class Twist(NamedTuple):
 
         The turn is about the residual's fixed axis: Rodrigues, I + sin(a) K + (1 - cos a) K^2
         with K its cross-product matrix, so times B0 it is B0 + sin(a) K B0 + (1 - cos a) K^2 B0:
-        two scalars per frame times two matrices per gap, no rotation made per frame (a
-        rotation_exp of every frame's vector and a product per gap cost twice as much)."""
+        per gap one (T, 3) @ (3, 9) product of the frames' weights with those three matrices,
+        no rotation made per frame (a rotation_exp of every frame's vector and a product per
+        gap cost twice as much, broadcast products of the weights half again as much)."""
         assert self.residual is not None
         angle = np.sqrt(dot(self.residual, self.residual))
         axis = self.residual / np.where(angle > 0, angle, 1.0)[:, None]
+        G, T = t.shape
         K = cross_matrix(axis)
-        KB = K @ self.B0
-        K2B = K @ KB
+        parts = np.empty((G, 3, 3, 3))  # K B0, K^2 B0, B0
+        parts[:, 0] = K @ self.B0
+        parts[:, 1] = K @ parts[:, 0]
+        parts[:, 2] = self.B0
         a = t * angle[:, None]
-        turns = np.sin(a)[..., None, None] * KB[:, None]
-        turns += (1 - np.cos(a))[..., None, None] * K2B[:, None]
-        turns += self.B0[:, None]
-        return turns
+        weights = np.empty((G, T, 3))
+        weights[..., 0], weights[..., 1], weights[..., 2] = np.sin(a), 1 - np.cos(a), 1.0
+        return (weights @ parts.reshape(G, 3, 9)).reshape(G, T, 3, 3)
 
 
 def _across(y: FloatArray, d0: FloatArray) -> FloatArray:
