@@ -376,8 +376,9 @@ elbow twisting -4.4 and -4.8 deg/frame at the ends with a short way of +27 degre
 alone covering half a turn, but only 55 % of the -333 degree long way) was 167 degrees off at
 mid-gap. With the slower end covering a half turn, the child alone's 40-frame position RMSE
 on seeds 3/4/6 went from 36.5/40.1/45.6 to 28.4/32.6/31.7 mm; with it covering 3/4 of the long
-way as well, six more 40-frame orientation rows of seeds 1-10 got 6-9 % better. No row got
-worse with either; 0.6 and 0.9 measured the same as 0.75."""
+way as well, against the mean rule, 25 40-frame rows of seeds 1-10 are 3-30 % better and one
+2 % worse (parent+child seed 9 orientation, 6.78 -> 6.93 deg, still ahead of RotationSpline);
+nothing shorter moved, and 0.6 and 0.9 measured the same as 0.75."""
 
 
 def cubic_curve(
