@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mocapd.interp.rotations import (
+    IDENTITY,
     anywhere,
     dot,
     rotation_exp,
@@ -230,7 +231,7 @@ class _Aim(NamedTuple):
         curve."""
         T = len(self.w) // len(self.run_w)  # entries per run
         run_w = self.run_w[lo // T : hi // T]
-        n_aimed = sum(w > 0 for w in run_w)
+        n_aimed = len(run_w) - run_w.count(0.0)  # (the weights are >= 0)
         if not n_aimed:
             return v
         along = self.along[lo:hi]
@@ -251,7 +252,13 @@ def _records(a: FloatArray) -> NDArray[np.void]:
     """The rows of a C-contiguous ``a`` (N, ...) as a view of N records: a scatter into rows,
     ``a[at] = b``, costs half as much on records (numpy's fancy assignment walks each row of a
     float array as a subarray of its own)."""
-    return a.reshape(len(a), -1).view(np.dtype((np.void, a[0].nbytes)))[:, 0]
+    return a.reshape(len(a), -1).view(_record_type(a.strides[0]))[:, 0]
+
+
+@lru_cache(maxsize=4)
+def _record_type(nbytes: int) -> np.dtype[np.void]:
+    """The record of ``nbytes`` bytes (made once: np.dtype costs as much as the view)."""
+    return np.dtype((np.void, nbytes))
 
 
 @dataclass
@@ -386,7 +393,7 @@ class _Work:
             if anywhere(oriented):  # world-anchored runs keep the transmitter's axes
                 Rp = R.take(at_p, axis=0)
                 if not oriented.all():
-                    Rp[~oriented] = np.eye(3)
+                    Rp[~oriented] = IDENTITY
                 RpT = Rp.swapaxes(-1, -2)
                 Pc = (RpT @ Pc[..., None])[..., 0]
                 Rc = RpT @ Rc
@@ -475,7 +482,7 @@ class _Work:
         src_r = np.where(oriented.repeat(runs.at.shape[1]), src, 2 * N)
         table_r = np.empty((2 * N + 1, 3, 3))
         table_r[N : 2 * N] = self._parent_rotations(runs)
-        table_r[2 * N] = np.eye(3)
+        table_r[2 * N] = IDENTITY  # (np.eye costs four times the copy)
         return src_r, table_r
 
     def _connect(

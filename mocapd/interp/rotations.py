@@ -17,8 +17,8 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 
 _EPS = 1e-12
-_EYE = np.eye(3)
-_EYE.setflags(write=False)
+IDENTITY = np.eye(3)
+IDENTITY.setflags(write=False)
 
 
 def euler_to_matrix(euler_deg: FloatArray) -> FloatArray:
@@ -124,7 +124,7 @@ def axis_angle_matrix(axis: FloatArray, angle: FloatArray) -> FloatArray:
     k = np.asarray(axis, dtype=np.float64)
     c, s = np.cos(angle)[..., None, None], np.sin(angle)[..., None, None]
     outer = k[..., :, None] * k[..., None, :]
-    return c * _EYE + s * cross_matrix(k) + (1 - c) * outer
+    return c * IDENTITY + s * cross_matrix(k) + (1 - c) * outer
 
 
 # [k]x as one gather and one product: entry (i, j) is _SKEW_SIGN[i, j] * k[_SKEW_INDEX[i, j]]
@@ -209,7 +209,7 @@ def per_vector(s: FloatArray) -> FloatArray:
 
 def perpendicular(v: FloatArray) -> FloatArray:
     """Some unit vector perpendicular to unit ``v``: crossed with the axis least aligned with it."""
-    ax = _EYE[np.argmin(np.abs(v), axis=-1)]
+    ax = IDENTITY[np.argmin(np.abs(v), axis=-1)]
     return unit(cross(v, ax))
 
 
@@ -257,7 +257,7 @@ def min_rotation(a: FloatArray, b: FloatArray, hint_axis: FloatArray) -> FloatAr
     if anywhere(opposite):
         # half turn about the hint (a -> -a), then the small rotation from -a to b
         n = unit(hint_axis - dot(hint_axis, a)[..., None] * a)
-        half = 2 * n[..., :, None] * n[..., None, :] - _EYE
+        half = 2 * n[..., :, None] * n[..., None, :] - IDENTITY
         R = np.where(opposite[..., None, None], _rodrigues_between(-a, b, -c) @ half, R)
     return R
 
@@ -269,7 +269,7 @@ def _rodrigues_between(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArra
     v = cross(a, b)
     c = c[..., None, None]
     outer = v[..., :, None] * v[..., None, :]
-    return c * _EYE + cross_matrix(v) + outer / np.maximum(1 + c, 1e-300)
+    return c * IDENTITY + cross_matrix(v) + outer / np.maximum(1 + c, 1e-300)
 
 
 def rotation_log(R: FloatArray) -> FloatArray:
