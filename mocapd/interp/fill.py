@@ -510,8 +510,8 @@ class _Work:
             if turned:
                 Rp = table_r.take(src_r[lo:hi], axis=0)
                 v = (Rp @ v[..., None])[..., 0]
-                table_r[lo:hi] = Rp @ rot[lo:hi]
-            table_p[lo:hi] = Pp + v
+                np.matmul(Rp, rot[lo:hi], out=table_r[lo:hi])  # (out=: no temporary to copy)
+            np.add(Pp, v, out=table_p[lo:hi])
         return table_p[:N], table_r[:N] if turned else rot
 
     def _connect_aimed(
@@ -539,11 +539,11 @@ class _Work:
             vec = np.where(measured.repeat(T)[:, None], (Rp @ vec[..., None])[..., 0], vec)
         for lo, hi in itertools.pairwise(cuts):
             Pp = table_p.take(src[lo:hi], axis=0)
-            table_p[lo:hi] = Pp + aim.offset(lo, hi, vec[lo:hi], Pp)
+            np.add(Pp, aim.offset(lo, hi, vec[lo:hi], Pp), out=table_p[lo:hi])
         rot = aim.got.rotations(aim.direction.reshape(G, T, 3)).reshape(G * T, 3, 3)
         if anywhere(oriented):
             src_r, table_r = self._rotation_table(runs, src, oriented)
             for lo, hi in itertools.pairwise(cuts):
-                table_r[lo:hi] = table_r.take(src_r[lo:hi], axis=0) @ rot[lo:hi]
+                np.matmul(table_r.take(src_r[lo:hi], axis=0), rot[lo:hi], out=table_r[lo:hi])
             rot = table_r[: G * T]
         return table_p[: G * T], rot
