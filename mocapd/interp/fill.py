@@ -23,7 +23,9 @@ from numpy.typing import NDArray
 from mocapd.interp.rotations import (
     IDENTITY,
     anywhere,
+    count_nonzero,
     dot,
+    per_vector,
     rotation_exp,
     rotation_log,
     times_shared,
@@ -210,19 +212,29 @@ class _Aim(NamedTuple):
         settings: FillSettings,
     ) -> _Aim | None:
         anchored = local & (~oriented | followed)  # world-anchored (followed ones included)
-        w = np.where(anchored, settings.aim_weight(runs.end - runs.start - 1), 0.0)
-        if not anywhere(w > 0):
+        w = settings.aim_weight(runs.end - runs.start - 1) * anchored  # (exact: w >= 0)
+        aimed = w > 0
+        if not anywhere(aimed):
             return None
         T = runs.frames.shape[1]
         flat = got.vec.reshape(-1, 3)
-        length = np.sqrt(dot(flat, flat))[:, None]
+        # (copied along the vectors: ``offset`` scales by it once per tree depth)
+        length = per_vector(np.sqrt(dot(flat, flat)))
         along = got.direction.reshape(-1, 3)
-        turning = (w > 0) & ~followed
+        turning = aimed & ~followed
         turns = turning.repeat(T)[:, None] if anywhere(turning) else None
         run_w = w.tolist()
         w = w.repeat(T)[:, None]
         return cls(
-            got, got.free.reshape(-1, 3), w, w > 0, turns, along, length, along.copy(), run_w
+            got,
+            got.free.reshape(-1, 3),
+            w,
+            aimed.repeat(T)[:, None],
+            turns,
+            along,
+            length,
+            along.copy(),
+            run_w,
         )
 
     def offset(self, lo: int, hi: int, v: FloatArray, Pp: FloatArray) -> FloatArray:
@@ -392,7 +404,7 @@ class _Work:
             Pc = Pc - origin
             if anywhere(oriented):  # world-anchored runs keep the transmitter's axes
                 Rp = R.take(at_p, axis=0)
-                if not oriented.all():
+                if count_nonzero(oriented) < oriented.size:  # (ndarray.all's wrapper costs more)
                     Rp[~oriented] = IDENTITY
                 RpT = Rp.swapaxes(-1, -2)
                 Pc = (RpT @ Pc[..., None])[..., 0]
