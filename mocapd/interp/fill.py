@@ -335,8 +335,8 @@ class _Work:
         parent = self.skeleton.parent_index[j]
         real = k[None, :] < n[:, None]
         clamped = np.maximum(parent, 0)
-        at = frames * S + j[:, None]
-        at_parent = frames * S + clamped[:, None]
+        rows = frames * S
+        at, at_parent = rows + j[:, None], rows + clamped[:, None]
         return _Runs(j, start, end, frames, real, clamped, parent >= 0, at, at_parent)
 
     def parent_has_pose(self, runs: _Runs, *, closed: bool) -> BoolArray:
@@ -386,8 +386,10 @@ class _Work:
         # A local run's context needs its parent's pose, and only a measured one beyond the
         # end sample: a pose filled in this call would tie the fill to the parent's gap and so
         # to frames after this gap's look-ahead (which the daemon does not wait for).
-        parent_ok = np.isfinite(P[at_p, 0])
-        parent_ok[:, :, 1:] &= ~self.missing.take(at_p[:, :, 1:])
+        # (whole-array gathers: on the slice at_p[:, :, 1:] they cost twice as much)
+        unmeasured = self.missing.take(at_p)
+        unmeasured[:, :, 0] = False
+        parent_ok = np.isfinite(P[:, 0].take(at_p)) & ~unmeasured
         ok &= ~local[:, None, None] | parent_ok
         ok = np.logical_and.accumulate(ok, axis=2)
         ok[:, 1, 0] = True  # an open run's end sample is a stand-in (never used as data)
