@@ -21,8 +21,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mocapd.interp.rotations import (
+    IDENTITY,
     anywhere,
+    count_nonzero,
     dot,
+    per_vector,
     rotation_exp,
     rotation_log,
     times_shared,
@@ -209,19 +212,29 @@ class _Aim(NamedTuple):
         settings: FillSettings,
     ) -> _Aim | None:
         anchored = local & (~oriented | followed)  # world-anchored (followed ones included)
-        w = np.where(anchored, settings.aim_weight(runs.end - runs.start - 1), 0.0)
-        if not anywhere(w > 0):
+        w = settings.aim_weight(runs.end - runs.start - 1) * anchored  # (exact: w >= 0)
+        aimed = w > 0
+        if not anywhere(aimed):
             return None
         T = runs.frames.shape[1]
         flat = got.vec.reshape(-1, 3)
-        length = np.sqrt(dot(flat, flat))[:, None]
+        # (copied along the vectors: ``offset`` scales by it once per tree depth)
+        length = per_vector(np.sqrt(dot(flat, flat)))
         along = got.direction.reshape(-1, 3)
-        turning = (w > 0) & ~followed
+        turning = aimed & ~followed
         turns = turning.repeat(T)[:, None] if anywhere(turning) else None
         run_w = w.tolist()
         w = w.repeat(T)[:, None]
         return cls(
-            got, got.free.reshape(-1, 3), w, w > 0, turns, along, length, along.copy(), run_w
+            got,
+            got.free.reshape(-1, 3),
+            w,
+            aimed.repeat(T)[:, None],
+            turns,
+            along,
+            length,
+            along.copy(),
+            run_w,
         )
 
     def offset(self, lo: int, hi: int, v: FloatArray, Pp: FloatArray) -> FloatArray:
@@ -230,7 +243,7 @@ class _Aim(NamedTuple):
         curve."""
         T = len(self.w) // len(self.run_w)  # entries per run
         run_w = self.run_w[lo // T : hi // T]
-        n_aimed = sum(w > 0 for w in run_w)
+        n_aimed = len(run_w) - run_w.count(0.0)  # (the weights are >= 0)
         if not n_aimed:
             return v
         along = self.along[lo:hi]
@@ -251,7 +264,13 @@ def _records(a: FloatArray) -> NDArray[np.void]:
     """The rows of a C-contiguous ``a`` (N, ...) as a view of N records: a scatter into rows,
     ``a[at] = b``, costs half as much on records (numpy's fancy assignment walks each row of a
     float array as a subarray of its own)."""
-    return a.reshape(len(a), -1).view(np.dtype((np.void, a[0].nbytes)))[:, 0]
+    return a.reshape(len(a), -1).view(_record_type(a.strides[0]))[:, 0]
+
+
+@lru_cache(maxsize=4)
+def _record_type(nbytes: int) -> np.dtype[np.void]:
+    """The record of ``nbytes`` bytes (made once: np.dtype costs as much as the view)."""
+    return np.dtype((np.void, nbytes))
 
 
 @dataclass
@@ -316,8 +335,8 @@ class _Work:
         parent = self.skeleton.parent_index[j]
         real = k[None, :] < n[:, None]
         clamped = np.maximum(parent, 0)
-        at = frames * S + j[:, None]
-        at_parent = frames * S + clamped[:, None]
+        rows = frames * S
+        at, at_parent = rows + j[:, None], rows + clamped[:, None]
         return _Runs(j, start, end, frames, real, clamped, parent >= 0, at, at_parent)
 
     def parent_has_pose(self, runs: _Runs, *, closed: bool) -> BoolArray:
@@ -367,8 +386,10 @@ class _Work:
         # A local run's context needs its parent's pose, and only a measured one beyond the
         # end sample: a pose filled in this call would tie the fill to the parent's gap and so
         # to frames after this gap's look-ahead (which the daemon does not wait for).
-        parent_ok = np.isfinite(P[at_p, 0])
-        parent_ok[:, :, 1:] &= ~self.missing.take(at_p[:, :, 1:])
+        # (whole-array gathers: on the slice at_p[:, :, 1:] they cost twice as much)
+        unmeasured = self.missing.take(at_p)
+        unmeasured[:, :, 0] = False
+        parent_ok = np.isfinite(P[:, 0].take(at_p)) & ~unmeasured
         ok &= ~local[:, None, None] | parent_ok
         ok = np.logical_and.accumulate(ok, axis=2)
         ok[:, 1, 0] = True  # an open run's end sample is a stand-in (never used as data)
@@ -385,8 +406,8 @@ class _Work:
             Pc = Pc - origin
             if anywhere(oriented):  # world-anchored runs keep the transmitter's axes
                 Rp = R.take(at_p, axis=0)
-                if not oriented.all():
-                    Rp[~oriented] = np.eye(3)
+                if count_nonzero(oriented) < oriented.size:  # (ndarray.all's wrapper costs more)
+                    Rp[~oriented] = IDENTITY
                 RpT = Rp.swapaxes(-1, -2)
                 Pc = (RpT @ Pc[..., None])[..., 0]
                 Rc = RpT @ Rc
@@ -475,7 +496,7 @@ class _Work:
         src_r = np.where(oriented.repeat(runs.at.shape[1]), src, 2 * N)
         table_r = np.empty((2 * N + 1, 3, 3))
         table_r[N : 2 * N] = self._parent_rotations(runs)
-        table_r[2 * N] = np.eye(3)
+        table_r[2 * N] = IDENTITY  # (np.eye costs four times the copy)
         return src_r, table_r
 
     def _connect(
@@ -503,8 +524,8 @@ class _Work:
             if turned:
                 Rp = table_r.take(src_r[lo:hi], axis=0)
                 v = (Rp @ v[..., None])[..., 0]
-                table_r[lo:hi] = Rp @ rot[lo:hi]
-            table_p[lo:hi] = Pp + v
+                np.matmul(Rp, rot[lo:hi], out=table_r[lo:hi])  # (out=: no temporary to copy)
+            np.add(Pp, v, out=table_p[lo:hi])
         return table_p[:N], table_r[:N] if turned else rot
 
     def _connect_aimed(
@@ -532,11 +553,11 @@ class _Work:
             vec = np.where(measured.repeat(T)[:, None], (Rp @ vec[..., None])[..., 0], vec)
         for lo, hi in itertools.pairwise(cuts):
             Pp = table_p.take(src[lo:hi], axis=0)
-            table_p[lo:hi] = Pp + aim.offset(lo, hi, vec[lo:hi], Pp)
+            np.add(Pp, aim.offset(lo, hi, vec[lo:hi], Pp), out=table_p[lo:hi])
         rot = aim.got.rotations(aim.direction.reshape(G, T, 3)).reshape(G * T, 3, 3)
         if anywhere(oriented):
             src_r, table_r = self._rotation_table(runs, src, oriented)
             for lo, hi in itertools.pairwise(cuts):
-                table_r[lo:hi] = table_r.take(src_r[lo:hi], axis=0) @ rot[lo:hi]
+                np.matmul(table_r.take(src_r[lo:hi], axis=0), rot[lo:hi], out=table_r[lo:hi])
             rot = table_r[: G * T]
         return table_p[: G * T], rot
