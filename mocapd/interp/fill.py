@@ -233,7 +233,7 @@ class _Aim(NamedTuple):
             turns,
             along,
             length,
-            along.copy(),
+            along if turns is None else along.copy(),  # (only turning entries write to it)
             run_w,
         )
 
