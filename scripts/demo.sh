@@ -8,5 +8,5 @@ PY=${PYTHON:-python3}
 if [ ! -x .venv/bin/python ]; then
     "$PY" -m venv .venv
 fi
-.venv/bin/python -m pip install -q --disable-pip-version-check -e '.[plot]'
+.venv/bin/python -m pip install -q --disable-pip-version-check -c constraints.txt -e '.[plot]'
 exec .venv/bin/mocapd demo "$@"

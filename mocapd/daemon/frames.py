@@ -634,9 +634,9 @@ class FrameAssembler:
             step = np.ones(n_f, dtype=np.int64)
             # The timing model judges each delivery (frames completed at one host time).
             firsts = np.flatnonzero(np.append(True, arrival[1:] != arrival[:-1]))
-            sizes = np.diff(np.append(firsts, n_f))
-            for i, k in zip(firsts.tolist(), sizes.tolist(), strict=True):
-                step[i] += self.timing.missing_before(float(arrival[i]), k)
+            ends = [*firsts.tolist()[1:], n_f]
+            for i, end in zip(firsts.tolist(), ends, strict=True):
+                step[i] += self.timing.missing_before(float(arrival[i]), int(end) - int(i))
             base = None
         if self.next_seq is None:
             restart[0] = True

@@ -124,7 +124,8 @@ def axis_angle_matrix(axis: FloatArray, angle: FloatArray) -> FloatArray:
     k = np.asarray(axis, dtype=np.float64)
     c, s = np.cos(angle)[..., None, None], np.sin(angle)[..., None, None]
     outer = k[..., :, None] * k[..., None, :]
-    return c * IDENTITY + s * cross_matrix(k) + (1 - c) * outer
+    out: FloatArray = c * IDENTITY + s * cross_matrix(k) + (1 - c) * outer
+    return out
 
 
 # [k]x as one gather and one product: entry (i, j) is _SKEW_SIGN[i, j] * k[_SKEW_INDEX[i, j]]

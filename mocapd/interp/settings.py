@@ -244,8 +244,9 @@ def _problems(s: FillSettings) -> list[str]:
     for key in ("curve", "twist_curve"):
         if getattr(s, key) not in ("quadratic", "cubic"):
             out.append(f"{key}: {getattr(s, key)!r} is not 'quadratic' or 'cubic'")
-    if s.anchor_frame not in ("parent", "world"):
-        out.append(f"anchor_frame: {s.anchor_frame!r} is not 'parent' or 'world'")
+    anchor: object = s.anchor_frame  # a mapping may hold anything: check the value, not the type
+    if anchor not in ("parent", "world"):
+        out.append(f"anchor_frame: {anchor!r} is not 'parent' or 'world'")
     for key in ("a", "gamma"):
         v = getattr(s, key)
         if v != "auto" and not (_is_number(v) and float(v) > 0):
@@ -288,8 +289,9 @@ def _problems(s: FillSettings) -> list[str]:
             f"follow_frames: {s.follow_frames} is below aim_frames ({s.aim_frames}): a followed "
             "child must be fully aimed"
         )
-    if s.twist_reference not in ("transport", "shortest"):
-        out.append(f"twist_reference: {s.twist_reference!r} is not 'transport' or 'shortest'")
+    reference: object = s.twist_reference
+    if reference not in ("transport", "shortest"):
+        out.append(f"twist_reference: {reference!r} is not 'transport' or 'shortest'")
     if s.quadratic_frames is not None and not (
         _is_int(s.quadratic_frames) and s.quadratic_frames >= 1
     ):
