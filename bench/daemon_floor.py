@@ -49,7 +49,7 @@ READER = textwrap.dedent(
         # No network thread: with neither a thread nor a write callback, paho writes each
         # packet inside publish().
         if how == "send":
-            from mocapd.daemon.mqtt_sink import publish_packets
+            from mocapd.live.mqtt_sink import publish_packets
             sock = client.socket()
             packet = publish_packets(b"\\x00\\x0cfloor/frames", [payload])
 

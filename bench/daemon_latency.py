@@ -24,9 +24,9 @@ import tty
 import numpy as np
 from daemon_rig import Broker, mocapd, start_subscriber, stop, workdir, write_config
 
-from mocapd.drivers.emulator.device import MotionSamples
-from mocapd.drivers.emulator.models import make_device
-from mocapd.drivers.motion import generated_arm
+from mocapd.emulator.device import MotionSamples
+from mocapd.emulator.models import make_device
+from mocapd.emulator.motion import generated_arm
 
 SUBSCRIBER = r"""
 import re, sys, time

@@ -2,7 +2,7 @@
 
 A clean 16-station capture (output list 2,7,8,9,0: position, quaternion, timestamp, frame
 count, space; 45 bytes a record) and the same stream with 1 % of the records corrupted (a
-garbage burst, a record cut short or a framing bit flipped, as ``mocapd.drivers.fuzzing``
+garbage burst, a record cut short or a framing bit flipped, as ``fuzzing``
 makes them), fed in 4096-byte reads as a serial port delivers them, and in 64 KiB pieces as
 a replay does.
 Targets: 1,000,000 records/s clean, 300,000 records/s with 1 % corrupted.
@@ -16,9 +16,13 @@ import argparse
 import random
 import sys
 import time
+from pathlib import Path as _Path
+
+sys.path.insert(0, str(_Path(__file__).resolve().parent.parent / "tests"))  # the fuzzing helpers
+
+from fuzzing import build_stream, check_decode, liberty_target
 
 from mocapd.drivers.base import DeviceSettings, Record
-from mocapd.drivers.fuzzing import build_stream, check_decode, liberty_target
 
 SETTINGS = DeviceSettings(stations=tuple(range(1, 17)), output=(2, 7, 8, 9, 0))
 

@@ -1,7 +1,7 @@
 """The long seeded fuzz run: corrupted streams for every driver configuration.
 
 Each stream mixes intact records with garbage bursts, records cut short and records with a
-flipped framing bit (``mocapd.drivers.fuzzing``), is fed to a fresh decoder in randomly cut
+flipped framing bit (``fuzzing``), is fed to a fresh decoder in randomly cut
 pieces, then flushed; the checker asserts every intact record comes out bit for bit and in
 order, nothing else comes out as a record, and the bytes reported as skipped or rejected are
 exactly the corrupted ones. Every ``--pure-every``-th stream is pure random bytes instead
@@ -16,10 +16,14 @@ import argparse
 import random
 import sys
 import time
+from pathlib import Path as _Path
+
+sys.path.insert(0, str(_Path(__file__).resolve().parent.parent / "tests"))  # the fuzzing helpers
+
+from fuzzing import build_stream, check_decode, standard_targets
 
 from mocapd.drivers.base import Record, Rejected, Reply, Resync
 from mocapd.drivers.framing import FramedDecoder
-from mocapd.drivers.fuzzing import build_stream, check_decode, standard_targets
 
 TARGETS = standard_targets()
 

@@ -34,7 +34,7 @@ from scipy.spatial.transform import Rotation, RotationSpline, Slerp
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from mocapd.drivers.motion import Motion, load_motion  # noqa: E402
+from mocapd.emulator.motion import Motion, load_motion  # noqa: E402
 from mocapd.interp import FillSettings, Skeleton, fill_gaps  # noqa: E402
 
 if not hasattr(np, "int"):

@@ -27,7 +27,7 @@ DRIVER = textwrap.dedent(
     """
     import sys
     import numpy as np
-    from mocapd.drivers.motion import generated_arm
+    from mocapd.emulator.motion import generated_arm
     from mocapd.interp import FillSettings, Skeleton, extrapolate, fill_gaps
 
     call, n, gap, stations = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])

@@ -26,7 +26,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from mocapd.drivers.motion import generated_arm
+from mocapd.emulator.motion import generated_arm
 from mocapd.interp import FillSettings, Skeleton, extrapolate, fill_gaps
 from mocapd.interp.rotations import axis_angle_matrix
 

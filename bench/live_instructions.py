@@ -9,7 +9,7 @@ not: this script runs the live pipeline on generated LIBERTY frames, one frame's
 measured loop, and prints the difference per frame for each stage:
 
 - ``decode``: the decoder alone (``Pipeline.decoder``);
-- ``feed``: all of ``Pipeline.feed``: decode, then the steady lane (``mocapd/daemon/lane.py``,
+- ``feed``: all of ``Pipeline.feed``: decode, then the steady lane (``mocapd/fastpath/lane.py``,
   where the extension is built), which checks, stores and prints the frame in C;
 - ``feed-python``: the same on the Python path (``Pipeline(..., steady_lane=False)``):
   decode, assemble, store, gap policy, encode;
@@ -31,10 +31,10 @@ import callgrind
 DRIVER = textwrap.dedent(
     """
     import sys
-    from mocapd.daemon.config import parse_config
-    from mocapd.daemon.pipeline import Pipeline
+    from mocapd.config import parse_config
+    from mocapd.pipeline.chain import Pipeline
     from mocapd.drivers.base import Record
-    from mocapd.drivers.motion import generated_arm
+    from mocapd.emulator.motion import generated_arm
     from mocapd.drivers.registry import get_driver
 
     stage, n, stations, made = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])

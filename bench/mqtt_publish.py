@@ -3,7 +3,7 @@
 Usage: ``PYTHONPATH=. .venv/bin/python bench/mqtt_publish.py [--frames 4800] [--rate 240]
 [--per-read 1] [--payload 2400] [--repeat 3]``
 
-``mocapd.daemon.mqtt_sink.MqttSink`` (whichever ``mocapd`` is on ``PYTHONPATH``: run it with
+``mocapd.live.mqtt_sink.MqttSink`` (whichever ``mocapd`` is on ``PYTHONPATH``: run it with
 an older tree there for the "before" figure) connects to a Mosquitto of the benchmark's own,
 and a timer callback on the event loop hands it ``--per-read`` frame-sized payloads at a time,
 at ``--rate`` frames per second, the way the serial read callback does. The CPU time of each
@@ -25,7 +25,7 @@ import time
 
 from daemon_rig import Broker, start_subscriber, workdir
 
-from mocapd.daemon.mqtt_sink import MqttOptions, MqttSink
+from mocapd.live.mqtt_sink import MqttOptions, MqttSink
 
 SUBSCRIBER = r"""
 import re, signal, sys
@@ -152,7 +152,7 @@ def main() -> None:
             sub.send_signal(2)
             sub.communicate(timeout=10)
             broker.stop()
-    import mocapd.daemon.mqtt_sink as m
+    import mocapd.live.mqtt_sink as m
 
     per_run = []
     for run in runs:
@@ -170,7 +170,7 @@ def main() -> None:
             "queue_peak": run["queue_peak"],
         })  # fmt: skip
     print(json.dumps({
-        "mocapd": re.sub(r"/mocapd/daemon/mqtt_sink\.py$", "", m.__file__ or "?"),
+        "mocapd": re.sub(r"/mocapd/live/mqtt_sink\.py$", "", m.__file__ or "?"),
         "path": runs[0]["path"],
         "frames": args.frames,
         "rate_hz": args.rate,

@@ -24,13 +24,13 @@ from pathlib import Path
 
 import numpy as np
 
-from mocapd.daemon.cmd_replay import BATCH_BYTES, frame_bytes
-from mocapd.daemon.config import parse_config
-from mocapd.daemon.pipeline import Pipeline
+from mocapd.commands.replay import BATCH_BYTES, frame_bytes
+from mocapd.config import parse_config
 from mocapd.drivers.base import Record
 from mocapd.drivers.capture import CaptureWriter, open_capture
-from mocapd.drivers.motion import generated_arm
 from mocapd.drivers.registry import get_driver
+from mocapd.emulator.motion import generated_arm
+from mocapd.pipeline.chain import Pipeline
 
 RATE = 240.0
 LAUNCHER = (

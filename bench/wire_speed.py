@@ -20,8 +20,8 @@ import time
 
 import numpy as np
 
-from mocapd.daemon.frames import Reason, State
-from mocapd.daemon.wire import Batch, Encoder
+from mocapd.pipeline.frames import Batch, Reason, State
+from mocapd.pipeline.wire import Encoder
 
 RATE = 240.0
 

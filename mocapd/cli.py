@@ -17,13 +17,13 @@ from types import ModuleType
 from mocapd import __version__
 
 COMMANDS: dict[str, str] = {
-    "run": "mocapd.daemon.cmd_run",
-    "replay": "mocapd.daemon.cmd_replay",
-    "record": "mocapd.daemon.cmd_record",
-    "check-config": "mocapd.daemon.cmd_check_config",
-    "plot": "mocapd.daemon.cmd_plot",
-    "demo": "mocapd.daemon.cmd_demo",
-    "emulate": "mocapd.drivers.emulator.cmd",
+    "run": "mocapd.commands.run",
+    "replay": "mocapd.commands.replay",
+    "record": "mocapd.commands.record",
+    "check-config": "mocapd.commands.check_config",
+    "plot": "mocapd.commands.plot",
+    "demo": "mocapd.commands.demo",
+    "emulate": "mocapd.commands.emulate",
 }
 
 

@@ -223,7 +223,7 @@ _VALUE_FIELDS = ("position", "euler", "quaternion")
 
 class RecordOffsets(NamedTuple):
     """Where the fields of a layout's records sit, for code that reads the bytes itself (the
-    daemon's steady lane, ``mocapd/daemon/lane.py``)."""
+    daemon's steady lane, ``mocapd/fastpath/lane.py``)."""
 
     size: int
     header_size: int

@@ -31,9 +31,9 @@ import paho.mqtt.client as mqtt
 import pytest
 from numpy.typing import NDArray
 
-from mocapd.daemon.wire import Frame, decode
-from mocapd.drivers.motion import generated_arm
+from mocapd.emulator.motion import generated_arm
 from mocapd.interp import FillSettings, Skeleton, euler_to_matrix, fill_gaps, matrix_to_euler
+from mocapd.pipeline.wire import Frame, decode
 
 MOSQUITTO = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
 REPO = Path(__file__).resolve().parents[2]

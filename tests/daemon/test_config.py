@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from mocapd.daemon import config as cfgmod
-from mocapd.daemon.config import ConfigError, load_config, parse_config
+from mocapd import config as cfgmod
+from mocapd.config import ConfigError, load_config, parse_config
 
 BASE = """\
 tracker: {name: lab1, driver: liberty, port: /dev/ttyUSB0, baud: 115200, rate_hz: 240,

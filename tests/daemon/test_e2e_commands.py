@@ -8,10 +8,10 @@ from pathlib import Path
 
 from livekit import Emulator, Proc, write_config
 
-from mocapd.daemon.wire import decode
 from mocapd.drivers.base import DeviceSettings, Record, Rejected, Resync
 from mocapd.drivers.capture import TO_DEVICE, open_capture
 from mocapd.drivers.registry import get_driver
+from mocapd.pipeline.wire import decode
 
 
 def test_record_writes_a_capture_of_the_stream(tmp_path: Path, spawn: Callable[..., Proc]) -> None:

@@ -23,7 +23,7 @@ from livekit import (
     write_config,
 )
 
-from mocapd.daemon.mqtt_sink import IN_FLIGHT
+from mocapd.live.mqtt_sink import IN_FLIGHT
 
 
 def _last_stats(sub: Subscriber) -> dict[str, object]:

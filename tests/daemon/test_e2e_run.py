@@ -29,8 +29,8 @@ from livekit import (
 )
 from numpy.typing import NDArray
 
-from mocapd.daemon import stream
-from mocapd.daemon.wire import Entry, decode
+from mocapd.fastpath import stream
+from mocapd.pipeline.wire import Entry, decode
 
 PARENTS = {2: 1, 3: 2}
 MAX_GAP = 30

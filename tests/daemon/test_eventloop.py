@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from mocapd.daemon import eventloop
+from mocapd.live import eventloop
 
 
 def test_uvloop_is_the_default_where_installed(monkeypatch: pytest.MonkeyPatch) -> None:

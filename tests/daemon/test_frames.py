@@ -11,7 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mocapd.daemon.frames import (
+from mocapd.drivers.base import Event, Record, Rejected, Resync
+from mocapd.interp import euler_to_matrix, matrix_to_euler, matrix_to_quat
+from mocapd.pipeline.frames import (
     AssemblerSettings,
     Block,
     FrameAssembler,
@@ -19,8 +21,6 @@ from mocapd.daemon.frames import (
     State,
     euler_to_quat,
 )
-from mocapd.drivers.base import Event, Record, Rejected, Resync
-from mocapd.interp import euler_to_matrix, matrix_to_euler, matrix_to_quat
 
 RATE = 240.0
 STATIONS = (1, 2, 3)
@@ -210,7 +210,7 @@ def test_bit_identical_repeat_is_stale_unless_disabled() -> None:
 
 
 def test_stale_repeats_in_real_fastrak_recordings(shared_data: Path) -> None:
-    from mocapd.drivers.motion import load_motion
+    from mocapd.emulator.motion import load_motion
 
     # Repeats cluster in some recordings (up to half of a file, none in others): take files of
     # both kinds; the oracle is the file's own exact repeats.

@@ -7,17 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from mocapd.daemon.frames import Block, Reason, State
-from mocapd.daemon.gaps import (
-    FrameStore,
-    GapPolicy,
-    GapSettings,
-    HoldPolicy,
-    PredictPolicy,
-    Release,
-    store_capacity,
-)
-from mocapd.drivers.motion import generated_arm
+from mocapd.emulator.motion import generated_arm
 from mocapd.interp import (
     FillSettings,
     Skeleton,
@@ -25,6 +15,16 @@ from mocapd.interp import (
     matrix_to_euler,
     matrix_to_quat,
     quat_to_matrix,
+)
+from mocapd.pipeline.frames import Block, Reason, State
+from mocapd.pipeline.gaps import (
+    FrameStore,
+    GapPolicy,
+    GapSettings,
+    HoldPolicy,
+    PredictPolicy,
+    Release,
+    store_capacity,
 )
 
 RATE = 240.0

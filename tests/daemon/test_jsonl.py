@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from mocapd.daemon.jsonl import FLUSH_LINES, JsonlWriter
+from mocapd.live.jsonl import FLUSH_LINES, JsonlWriter
 
 
 def test_every_line_in_order_and_on_disk_when_flush_returns(tmp_path: Path) -> None:

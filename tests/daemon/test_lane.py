@@ -18,15 +18,15 @@ from typing import Any
 import numpy as np
 import pytest
 
-from mocapd.daemon import lane
-from mocapd.daemon.cmd_replay import ReplayRun
-from mocapd.daemon.config import parse_config
-from mocapd.daemon.gaps import GapPolicy
-from mocapd.daemon.messages import Message
-from mocapd.daemon.pipeline import Pipeline
+from mocapd.commands.replay import ReplayRun
+from mocapd.config import parse_config
 from mocapd.drivers.base import Record
 from mocapd.drivers.capture import CaptureWriter
-from mocapd.drivers.motion import generated_arm
+from mocapd.emulator.motion import generated_arm
+from mocapd.fastpath import lane
+from mocapd.pipeline.chain import Pipeline
+from mocapd.pipeline.gaps import GapPolicy
+from mocapd.pipeline.messages import Message
 
 needs_lane = pytest.mark.skipif(lane.Lane is None, reason="the _lane extension is not built")
 

@@ -22,7 +22,7 @@ import paho.mqtt.client as paho
 import pytest
 from livekit import Broker, Subscriber, wait_for
 
-from mocapd.daemon.mqtt_sink import (
+from mocapd.live.mqtt_sink import (
     IN_FLIGHT,
     MqttOptions,
     MqttSink,

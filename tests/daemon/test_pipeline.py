@@ -8,11 +8,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from mocapd.daemon.config import parse_config
-from mocapd.daemon.messages import Message
-from mocapd.daemon.pipeline import Pipeline
+from mocapd.config import parse_config
 from mocapd.drivers.base import Record
-from mocapd.drivers.motion import generated_arm
+from mocapd.emulator.motion import generated_arm
+from mocapd.pipeline.chain import Pipeline
+from mocapd.pipeline.messages import Message
 
 CONFIG = """\
 tracker: {driver: liberty, rate_hz: 240, units: mm, output: [2, 4, 8, 9, 1], stations: [1, 2]}

@@ -215,7 +215,7 @@ def test_plot_draws_a_png_and_marks_spans(tmp_path: Path) -> None:
     pytest.importorskip("matplotlib")
     import numpy as np
 
-    from mocapd.daemon.cmd_plot import spans
+    from mocapd.commands.plot import spans
 
     out = tmp_path / "run.png"
     r = mocapd("plot", str(GOLDEN / "liberty-3st-predict.jsonl"), "-o", str(out))
@@ -240,7 +240,7 @@ LONG_CONFIG = (
 def long_capture(path: Path, seconds: float, period: int = 480, per_chunk: int = 4) -> None:
     """A 16-station LIBERTY capture, fast to write: ``period`` frames encoded once (one record
     dropped in each: a gap to fill), repeated, four frames per chunk at the nominal times."""
-    from mocapd.daemon.config import parse_config
+    from mocapd.config import parse_config
     from mocapd.drivers.base import Record
     from mocapd.drivers.capture import CaptureWriter
     from mocapd.drivers.registry import get_driver
@@ -367,7 +367,7 @@ def test_replay_of_a_truncated_capture_is_that_of_its_whole_chunks(tmp_path: Pat
 def test_replay_progress_follows_the_file_and_batches_stay_bounded(
     name: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from mocapd.daemon import cmd_replay
+    from mocapd.commands import replay as cmd_replay
     from mocapd.drivers.capture import open_capture
 
     case = CASES[name]

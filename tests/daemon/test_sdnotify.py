@@ -6,7 +6,7 @@ import os
 import socket
 from pathlib import Path
 
-from mocapd.daemon.sdnotify import Notifier
+from mocapd.live.sdnotify import Notifier
 
 
 def _bound(address: str) -> socket.socket:

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 
 import pytest
 
-from mocapd.daemon.sdnotify import Notifier
-from mocapd.daemon.serial_input import PortSettings, SerialError, SerialInput
 from mocapd.drivers.base import SetupStep, UnexpectedReply
+from mocapd.live.sdnotify import Notifier
+from mocapd.live.serial_input import PortSettings, SerialError, SerialInput
 
 
 @dataclass

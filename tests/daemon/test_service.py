@@ -11,9 +11,9 @@ from typing import Any
 import pytest
 from test_pipeline import frame_bytes  # the same generated arm, as the device sends it
 
-from mocapd.daemon.config import parse_config
-from mocapd.daemon.pipeline import Pipeline
-from mocapd.daemon.service import Service, ServiceSettings
+from mocapd.config import parse_config
+from mocapd.live.service import Service, ServiceSettings
+from mocapd.pipeline.chain import Pipeline
 
 # -- the service's poll timer ------------------------------------------------------------------
 #

@@ -24,11 +24,11 @@ from typing import Any
 import pytest
 from test_lane import assert_same_state, config, feed, stream
 
-from mocapd.daemon.config import parse_config
-from mocapd.daemon.mqtt_sink import _publish_head, publish_packets
-from mocapd.daemon.pipeline import Pipeline
-from mocapd.daemon.stream import Park, Stream
-from mocapd.daemon.wire import decode
+from mocapd.config import parse_config
+from mocapd.fastpath.stream import Park, Stream
+from mocapd.live.mqtt_sink import _publish_head, publish_packets
+from mocapd.pipeline.chain import Pipeline
+from mocapd.pipeline.wire import decode
 
 needs_stream = pytest.mark.skipif(Stream is None, reason="the _lane extension is not built")
 

@@ -9,9 +9,9 @@ import re
 import numpy as np
 import pytest
 
-from mocapd.daemon import wire
-from mocapd.daemon.frames import Reason, State
-from mocapd.daemon.wire import Batch, Encoder
+from mocapd.pipeline import wire
+from mocapd.pipeline.frames import Batch, Reason, State
+from mocapd.pipeline.wire import Encoder
 
 DECIMALS = {"pos": 4, "euler": 4, "quat": 6}
 

@@ -15,17 +15,17 @@ from typing import Any
 import numpy as np
 import pytest
 import serial
+from fuzzing import f32
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mocapd.drivers.base import DeviceSettings, Record, SetupStep, UnexpectedReply
-from mocapd.drivers.emulator.device import MotionSamples
-from mocapd.drivers.emulator.faults import FaultInjector, parse_faults
-from mocapd.drivers.emulator.models import make_device
-from mocapd.drivers.emulator.runner import Emulation
-from mocapd.drivers.fuzzing import f32
-from mocapd.drivers.motion import generated_arm
 from mocapd.drivers.registry import get_driver
+from mocapd.emulator.device import MotionSamples
+from mocapd.emulator.faults import FaultInjector, parse_faults
+from mocapd.emulator.models import make_device
+from mocapd.emulator.motion import generated_arm
+from mocapd.emulator.runner import Emulation
 
 LIBERTY = get_driver("liberty")
 STATIONS = (1, 2, 3)
@@ -374,7 +374,7 @@ def test_stall_holds_the_output_then_sends_it_in_one_burst(tmp_path: Path) -> No
 
 
 def test_shared_bvh_plays_as_a_liberty(shared_data: Path) -> None:
-    from mocapd.drivers.motion import load_motion
+    from mocapd.emulator.motion import load_motion
 
     motion = load_motion(shared_data / "cmu-bvh" / "131_01.bvh")
     device = make_device("liberty", None, STATIONS, MotionSamples(motion, STATIONS, False), 0.0)

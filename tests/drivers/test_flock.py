@@ -7,11 +7,11 @@ from typing import Any
 import pytest
 
 from mocapd.drivers.base import DeviceSettings, Record, Rejected, Resync, UnexpectedReply
-from mocapd.drivers.emulator.device import MotionSamples
-from mocapd.drivers.emulator.models import make_device
 from mocapd.drivers.flock import SATURATED, bytes_to_words, words_to_bytes
-from mocapd.drivers.motion import generated_arm
 from mocapd.drivers.registry import get_driver
+from mocapd.emulator.device import MotionSamples
+from mocapd.emulator.models import make_device
+from mocapd.emulator.motion import generated_arm
 
 FLOCK = get_driver("flock")
 

@@ -11,12 +11,12 @@ from collections.abc import Callable, Iterable
 from typing import TypeVar
 
 import pytest
+from fuzzing import build_stream, check_decode, standard_targets
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mocapd.drivers.base import DeviceSettings, Record, Rejected, Reply, Resync
 from mocapd.drivers.framing import FramedDecoder
-from mocapd.drivers.fuzzing import build_stream, check_decode, standard_targets
 
 TARGETS = standard_targets()
 FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])

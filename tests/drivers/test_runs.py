@@ -11,10 +11,10 @@ import random
 from itertools import pairwise
 
 import numpy as np
+from fuzzing import build_stream, standard_targets
 from test_fuzz import over_corrupted_streams  # the same streams as the fuzz test
 
 from mocapd.drivers.base import Event, Record, RecordRun
-from mocapd.drivers.fuzzing import build_stream, standard_targets
 
 TARGETS = {k: v for k, v in standard_targets().items() if not k.startswith("flock")}
 

@@ -9,7 +9,7 @@ say in the commit why the goldens changed:
 
     .venv/bin/python tests/golden/make_goldens.py
 
-Motion: ``mocapd.drivers.motion.generated_arm``; bytes: the drivers' encoders. Faults are put
+Motion: ``mocapd.emulator.motion.generated_arm``; bytes: the drivers' encoders. Faults are put
 into the bytes here, so each case says exactly what it contains (see ``CASES``).
 """
 
@@ -22,12 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
-from mocapd.daemon.cmd_replay import ReplayRun
-from mocapd.daemon.config import parse_config
+from mocapd.commands.replay import ReplayRun
+from mocapd.config import parse_config
 from mocapd.drivers.base import Record
 from mocapd.drivers.capture import CaptureWriter
-from mocapd.drivers.motion import generated_arm
 from mocapd.drivers.registry import get_driver
+from mocapd.emulator.motion import generated_arm
 
 HERE = Path(__file__).resolve().parent
 

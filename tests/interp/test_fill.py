@@ -11,7 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mocapd.drivers.motion import Motion, generated_arm, load_motion
+from mocapd.emulator.motion import Motion, generated_arm, load_motion
 from mocapd.interp import (
     FillResult,
     FillSettings,

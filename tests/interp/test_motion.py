@@ -1,4 +1,4 @@
-"""Motion sources (mocapd/drivers/motion.py): the files the emulator plays and the benchmarks
+"""Motion sources (mocapd/emulator/motion.py): the files the emulator plays and the benchmarks
 fill, and the generated motion every always-run test uses."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mocapd.drivers.motion import MotionError, generated_arm, load_motion
+from mocapd.emulator.motion import MotionError, generated_arm, load_motion
 from mocapd.interp import euler_to_matrix
 
 

@@ -1,0 +1,1 @@
+"""The ``mocapd`` sub-commands, one module each: ``HELP``, ``configure(parser)``, ``main(args)``."""

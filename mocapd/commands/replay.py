@@ -1,0 +1,340 @@
+"""``mocapd replay CAPTURE -c CONFIG [-o OUT.jsonl|-] [--realtime]``: the daemon's pipeline on a
+recorded capture (the project's format, with host receive times) or a raw byte file.
+
+As fast as possible by default, with the capture's own times driving the pipeline's clock, so a
+replay makes the same decisions (hold deadlines, timing-model drops) as the live daemon did;
+``--realtime`` also waits for them. Output: JSONL to ``-o`` (``-``: stdout), else MQTT when the
+configuration has an ``mqtt`` section, else stdout. ``replay`` never opens ``tracker.port``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+import time
+from collections.abc import Iterator
+from typing import NamedTuple, TextIO
+
+from mocapd.config import Config, ConfigError, load_config
+from mocapd.drivers.base import Record
+from mocapd.drivers.capture import (
+    FROM_DEVICE,
+    MARKER,
+    Capture,
+    CaptureError,
+    ChunkReader,
+    open_capture,
+)
+from mocapd.live import eventloop
+from mocapd.live.jsonl import JsonlWriter
+from mocapd.pipeline.chain import Pipeline
+from mocapd.pipeline.messages import Message
+
+HELP = "run the pipeline on a recorded capture or raw byte file"
+
+BATCH_BYTES = 1 << 20
+"""Bytes fed to the pipeline per call when not pacing: large enough that per-call costs
+vanish, small enough for smooth progress and bounded memory."""
+PROGRESS_INTERVAL_S = 0.5
+"""Wall time between progress lines: readable, and no cost to speak of."""
+MQTT_CONNECT_TIMEOUT_S = 10.0
+"""How long a replay to MQTT waits for the broker's answer before giving up (exit 1)."""
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("capture", metavar="CAPTURE", help="capture file (or raw bytes)")
+    parser.add_argument("-c", "--config", required=True, metavar="CONFIG", help="YAML file")
+    parser.add_argument(
+        "-o", "--output", metavar="OUT", help="JSONL file to write, '-' for standard output"
+    )
+    parser.add_argument("--realtime", action="store_true", help="pace the replay at capture time")
+    parser.add_argument(
+        "--progress", action="store_true", help="show progress on stderr even if not a terminal"
+    )
+    parser.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr")
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        config = load_config(args.config)
+    except ConfigError as e:
+        return _fail(f"{e}", 2)
+    try:
+        run = ReplayRun.open(args.capture, config)
+    except (OSError, ValueError) as e:
+        return _fail(f"{args.capture}: {e}" if str(args.capture) not in str(e) else str(e), 1)
+    progress = Progress(sys.stderr, enabled=args.progress or sys.stderr.isatty())
+    output = args.output
+    if output is None and config.mqtt is None:
+        output = "-"
+    try:
+        if output is not None:
+            _to_jsonl(run, output, args.realtime, progress)
+        else:
+            status = eventloop.run(_to_mqtt(run, config, args.realtime, progress))
+            if status:
+                return status
+    except CaptureError as e:  # damage found halfway: the output has the frames before it
+        progress.done()
+        if not args.quiet:
+            print(run.summary(), file=sys.stderr)
+        return _fail(str(e), 1)
+    except OSError as e:
+        if isinstance(e, BrokenPipeError):
+            raise
+        return _fail(f"{output or 'mqtt'}: {e.strerror or e}", 1)
+    progress.done()
+    if not args.quiet:
+        print(run.summary(), file=sys.stderr)
+    return 0
+
+
+def _fail(message: str, status: int) -> int:
+    print(f"mocapd replay: {message}", file=sys.stderr)
+    return status
+
+
+class ReplayRun:
+    """A capture and a pipeline, stepped by whoever writes the output: one pass over the
+    capture's chunks, read from the file as they are fed (memory does not grow with the
+    capture's length). :attr:`t0`, :attr:`t_last`, :attr:`done` and :attr:`fraction` follow
+    the pass."""
+
+    def __init__(self, pipeline: Pipeline, capture: Capture) -> None:
+        self.pipeline = pipeline
+        self.capture = capture
+        self.t0 = 0.0
+        """Time of the capture's first chunk (0 until it is read)."""
+        self.t_last = 0.0
+        """Time of the last chunk read."""
+        self.done = 0
+        """Chunks read so far."""
+        self._reader: ChunkReader | None = None
+
+    @classmethod
+    def open(cls, path: str, config: Config) -> ReplayRun:
+        """The header is read and checked now (:class:`CaptureError`), the chunks later."""
+        size = frame_bytes(config)
+        pipeline = Pipeline(config, batch_frames=BATCH_BYTES // size + 1)
+        capture = open_capture(path, raw_rate_hz=config.tracker.rate_hz, raw_frame_bytes=size)
+        return cls(pipeline, capture)
+
+    @property
+    def fraction(self) -> float:
+        """How much of the capture file is read, 0 to 1 (bytes read out of the file size)."""
+        r = self._reader
+        if r is None:
+            return 0.0
+        if r.finished or r.size <= 0:
+            return 1.0 if r.finished else 0.0
+        return min(1.0, r.position / r.size)
+
+    def chunks(self) -> Iterator[tuple[float, int, bytes]]:
+        """The capture's chunks ``(t, kind, data)`` in file order, read as consumed (one pass:
+        a second call starts at the first chunk again, for a pipeline already fed). A damaged
+        chunk raises :class:`CaptureError` after the chunks before it."""
+        with self.capture.read() as reader:
+            self._reader = reader
+            first = True
+            for chunk in reader:
+                t = chunk[0]
+                if first:
+                    self.t0 = t
+                    first = False
+                self.t_last = t
+                self.done += 1
+                yield chunk
+
+    def step(self, t: float, kind: int, data: bytes) -> list[Message]:
+        """Feed one chunk: first the timers up to its time, as the live loop would fire them."""
+        out = self.pipeline.poll(t)
+        if kind == FROM_DEVICE:
+            out += self.pipeline.feed(data, t)
+        elif kind == MARKER and data.startswith(b"reopen"):
+            self.pipeline.device_reset()
+        return out
+
+    def batches(self) -> Iterator[tuple[int, list[Message]]]:
+        """Feed everything in batches of about :data:`BATCH_BYTES`; yields (chunks done,
+        messages). A port-reopen marker ends a batch, as the reset it stands for. A capture
+        damaged halfway raises :class:`CaptureError` after the batch of the chunks before the
+        damage has been yielded (:meth:`finish` still gives the frames held back)."""
+        batch: list[tuple[float, bytes]] = []
+        size = 0
+        try:
+            for t, kind, data in self.chunks():
+                if kind == FROM_DEVICE:
+                    batch.append((t, data))
+                    size += len(data)
+                    if size < BATCH_BYTES:
+                        continue
+                elif not (kind == MARKER and data.startswith(b"reopen")):
+                    continue
+                out = self.pipeline.feed_many(batch)
+                batch, size = [], 0
+                if kind == MARKER:
+                    out += self.pipeline.poll(t)
+                    self.pipeline.device_reset()
+                yield self.done, out
+        except CaptureError:
+            yield self.done, self.pipeline.feed_many(batch)  # the chunks before the damage
+            raise
+        yield self.done, self.pipeline.feed_many(batch)
+
+    def finish(self) -> list[Message]:
+        return self.pipeline.finish(self.t_last + self.pipeline.config.fill.max_delay_s)
+
+    @property
+    def truncated(self) -> bool:
+        """The pass found the file ending inside a chunk (the recorder stopped mid-write)."""
+        return self._reader is not None and self._reader.truncated
+
+    def summary(self) -> str:
+        s = self.pipeline.stats
+        return (
+            f"replay: {s['frames_out']} frames, {s['records']} records, "
+            f"{s['filled']} entries filled, {s['predicted']} predicted, {s['lost']} lost "
+            f"(dropped {s['dropped']}, corrupt {s['corrupt']}, stale {s['stale']}, "
+            f"glitch {s['glitch']}, device error {s['device_error']}), "
+            f"{s['corrections_out']} corrections, {s['resyncs']} resyncs, "
+            f"{s['rejected_bytes'] + s['resync_bytes']} bytes rejected"
+        )
+
+
+def frame_bytes(config: Config) -> int:
+    """Bytes of one device frame of the configured stations (chunks of a raw capture)."""
+    from mocapd.drivers.registry import get_driver
+
+    enc = get_driver(config.tracker.driver).encoder(config.tracker.device_settings())
+    total = 0
+    for s in config.tracker.stations:
+        # Every field set: the encoder writes the ones the output list names.
+        record = Record(
+            station=s,
+            position=(0.0, 0.0, 0.0),
+            euler=(0.0, 0.0, 0.0),
+            quaternion=(1.0, 0.0, 0.0, 0.0),
+            timestamp_ms=0,
+            frame_count=0,
+            distortion=0,
+        )
+        total += len(enc.encode(record))
+    return total
+
+
+class Progress:
+    """``replay: 42% ...`` on one line of stderr, rewritten at most every half second; the
+    share is of the capture file's bytes read."""
+
+    def __init__(self, stream: TextIO, enabled: bool) -> None:
+        self.stream = stream
+        self.enabled = enabled
+        self.start = time.monotonic()
+        self.last = self.start
+        self.shown = False
+
+    def update(self, fraction: float, t_capture: float) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if now - self.last < PROGRESS_INTERVAL_S:
+            return
+        self.last = now
+        speed = t_capture / max(now - self.start, 1e-9)
+        self.stream.write(
+            f"\rreplay: {100 * fraction:5.1f}%  capture {t_capture:8.1f} s  {speed:6.1f}x real time"
+        )
+        self.stream.flush()
+        self.shown = True
+
+    def done(self) -> None:
+        if self.shown:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+class _Step(NamedTuple):
+    """One step of a replay: wait ``wait`` seconds, publish ``messages``, then report progress
+    at capture time ``t_rel`` (None: the end of input, which has none to report)."""
+
+    wait: float
+    messages: list[Message]
+    t_rel: float | None
+
+
+def _steps(run: ReplayRun, realtime: bool) -> Iterator[_Step]:
+    """What a replay publishes, in order, for either output: chunk by chunk at capture pace
+    with ``realtime``, else in batches. A capture damaged halfway gives the steps before the
+    damage and the end of input, then raises its :class:`CaptureError`."""
+    start = time.monotonic()
+    damage: CaptureError | None = None
+    try:
+        if realtime:
+            for t, kind, data in run.chunks():
+                t_rel = t - run.t0
+                wait = max(0.0, t_rel - (time.monotonic() - start))
+                yield _Step(wait, run.step(t, kind, data), t_rel)
+        else:
+            for _, msgs in run.batches():
+                yield _Step(0.0, msgs, run.t_last - run.t0)
+    except CaptureError as e:  # damaged halfway: the frames before it go out, then the error
+        damage = e
+    yield _Step(0.0, run.finish(), None)
+    if damage is not None:
+        raise damage
+
+
+def _to_jsonl(run: ReplayRun, target: str, realtime: bool, progress: Progress) -> None:
+    out = JsonlWriter(target)
+    try:
+        for step in _steps(run, realtime):
+            if step.wait:
+                out.flush()
+                time.sleep(step.wait)
+            out.write([m.payload for m in step.messages])
+            if step.t_rel is not None:
+                progress.update(run.fraction, step.t_rel)
+    finally:
+        out.close()
+
+
+async def _to_mqtt(run: ReplayRun, config: Config, realtime: bool, progress: Progress) -> int:
+    """Publish through the daemon's MQTT sink, never faster than the broker takes it."""
+    from mocapd.live.mqtt_sink import MqttOptions, MqttSink
+
+    assert config.mqtt is not None
+    try:
+        options = MqttOptions.from_config(config.mqtt)
+    except (OSError, KeyError, ValueError) as e:
+        return _fail(f"{config.source}: mqtt: {e}", 2)
+    sink = MqttSink(options, config.tracker.name)
+    task = asyncio.create_task(sink.run())
+    deadline = time.monotonic() + MQTT_CONNECT_TIMEOUT_S
+    while not sink.connected:
+        # A replay is a batch job: a broker that refuses the first connection is an error.
+        if time.monotonic() > deadline or task.done() or sink.last_error is not None:
+            sink.stop()
+            await asyncio.wait_for(task, timeout=5.0)
+            return _fail(
+                f"cannot reach the MQTT broker {options.host}:{options.port}"
+                f" ({sink.last_error or 'no answer'})",
+                1,
+            )
+        await asyncio.sleep(0.05)
+    high_water = max(1, options.queue_size // 2)
+    try:
+        for step in _steps(run, realtime):
+            if step.wait:
+                await asyncio.sleep(step.wait)
+            for m in step.messages:
+                while sink.queued >= high_water:  # a replay must not outrun the broker and drop
+                    await asyncio.sleep(0.001)
+                sink.publish_frame(m.payload)
+            await asyncio.sleep(0)
+            if step.t_rel is not None:
+                progress.update(run.fraction, step.t_rel)
+    finally:  # a damaged capture's error comes out of _steps after its frames went
+        sink.stop()
+        await task
+    return 0

@@ -1,0 +1,231 @@
+"""The steady lane: a live read of whole, all-measured frames, handled in C from bytes to payload.
+
+At a LIBERTY's full rate (16 stations, 240 Hz) nearly every read of the port is one such
+frame, and nothing is held. The Python path for it, decoder run -> frame assembler -> frame
+store -> encoder, costs about 0.7 M instructions a frame, mostly numpy's fixed cost per call on
+arrays of 16 rows; at 240 reads a second that alone was several times issue 4's CPU goal of 2 %
+of a core. The lane does the same work in one C call (``_lane.c``), on the read's bytes before
+the decoder sees them: it judges the records as the decoder would (the decoder then holds
+nothing back, and its state does not change), checks them as ``FrameAssembler._steady_run``
+does, writes the frames into the :class:`FrameStore` as
+``FrameStore.append`` does, and prints the payloads as ``Encoder.encode`` does, every float
+operation as numpy does it, so its frames, stored values and payloads are the Python path's to
+the bit (``tests/daemon/test_lane.py`` feeds both the same streams and compares everything).
+
+It takes a read only when the Python path would take it the same way with nothing to decide:
+a hold-mode pipeline with nothing held, no frame partly assembled, no gap declared lost still
+open, no glitch check; whole frames (1 to ``STEADY_MAX_FRAMES``) of the configured stations in
+order, each record's header bytes those of a frame the Python path accepted (station and error
+are functions of the header alone) and its other bytes in the sets the decoder's own pattern
+allows (:meth:`FixedRecordFraming.allowed_bytes`), no record start inside the last record
+(the decoder would hold that one back), each frame's counter one after the last, timestamps one
+period apart, no stale repeat, every number printable. Anything else it declines without
+changing anything, and the read goes the Python way, which remains the reference: it handles
+every case, and it is what runs where the extension could not be built.
+"""
+
+from __future__ import annotations
+
+import os
+
+from mocapd.drivers.base import Decoder, RecordRun
+from mocapd.drivers.framing import FramedDecoder
+from mocapd.drivers.polhemus import FixedRecordFraming, RecordOffsets
+from mocapd.pipeline.frames import RAW_SPANS, FrameAssembler
+from mocapd.pipeline.gaps import FrameStore, GapPolicy
+from mocapd.pipeline.messages import Message
+from mocapd.pipeline.wire import Encoder
+
+try:
+    from mocapd.fastpath._lane import Lane
+except ImportError:  # not built (no C compiler at install): the Python path does it all
+    Lane = None  # type: ignore[assignment,misc]
+
+LaneState = tuple[int, int, int, int, float, int]
+"""What the C half reads of the assembler: next seq, last frame counter, last timestamp (-1:
+none), timestamp epoch, anchor time, anchor seq."""
+
+_new = tuple.__new__
+"""Messages made as tuples of their type: a NamedTuple's own ``__new__`` is a Python call."""
+
+
+ENV = "MOCAPD_STEADY_LANE"
+"""``MOCAPD_STEADY_LANE=off`` in the environment runs the Python path only (to compare them)."""
+
+
+def wanted() -> bool:
+    """Whether pipelines use the lane: the extension was built, and the environment does not
+    turn it off."""
+    return Lane is not None and os.environ.get(ENV, "").strip().lower() != "off"
+
+
+class SteadyLane:
+    """The lane of one pipeline: its C half and the Python bookkeeping around it."""
+
+    def __init__(
+        self,
+        c: Lane,
+        framing: FixedRecordFraming,
+        assembler: FrameAssembler,
+        store: FrameStore,
+        policy: GapPolicy,
+        counts: dict[str, int],
+    ) -> None:
+        self.c = c
+        """The C half (the reader thread, ``stream.py``, runs it too)."""
+        self._framing = framing
+        self._allowed: bytes | None = None
+        """:meth:`FixedRecordFraming.allowed_bytes`, probed at the first :meth:`learn`."""
+        self._asm = assembler
+        self._store = store
+        self._policy = policy
+        self._counts = counts
+        """The pipeline's message counters, which the frames taken here count in."""
+        self._n_st = assembler.n_st
+        self.learning = False
+        """The last read was declined for its header bytes: :meth:`learn` may learn them from
+        that read, decoded."""
+
+    @classmethod
+    def build(
+        cls,
+        decoder: Decoder,
+        assembler: FrameAssembler,
+        store: FrameStore,
+        policy: GapPolicy,
+        encoder: Encoder,
+        counts: dict[str, int],
+    ) -> SteadyLane | None:
+        """The lane for ``decoder``'s records, or ``None`` where it cannot serve: the
+        extension missing, a glitch check on, or records it cannot read (Polhemus binary
+        records with a frame counter, a position and Euler angles: every LIBERTY and PATRIOT
+        output list with items 2, 4 and 9)."""
+        if Lane is None or assembler.glitch_on or not isinstance(decoder, FramedDecoder):
+            return None
+        framing = decoder.framing
+        if not isinstance(framing, FixedRecordFraming):
+            return None
+        o: RecordOffsets = framing.layout.runs.offsets
+        has_pos, has_euler, has_quat = o.present
+        if o.frame_count is None or not (has_pos and has_euler):
+            return None
+        columns = tuple(c for (lo, hi), p in zip(RAW_SPANS, o.present, strict=True) if p
+                        for c in range(lo, hi))  # fmt: skip
+        texts = encoder.steady_texts()
+        pos_dec, euler_dec, quat_dec = encoder.decimals
+        ts_off, ts_width = o.timestamp or (0, 0)
+        c = Lane(
+            size=o.size,
+            header_size=o.header_size,
+            stations=assembler.n_st,
+            spans=o.spans,
+            columns=columns,
+            euler_at=3,
+            quat_at=6 if has_quat else -1,
+            timestamp=ts_off,
+            timestamp_width=ts_width,
+            frame_count=o.frame_count[0],
+            frame_count_width=o.frame_count[1],
+            stale=assembler.s.stale,
+            scale=assembler.s.position_scale,
+            period=assembler.period,
+            position_decimals=pos_dec,
+            euler_decimals=euler_dec,
+            quat_decimals=quat_dec,
+            texts=texts,
+            arrays=(store.seq, store.time, store.arrival, store.state, store.reason, store.pos,
+                    store.euler, store.quat, store.error, store.decided, policy.lost_open,
+                    assembler.last_raw),
+            start=framing.start,
+        )  # fmt: skip
+        return cls(c, framing, assembler, store, policy, counts)
+
+    def ready(self, held: bool = False) -> LaneState | None:
+        """The assembler's state as the C half reads it, if the lane may take the next read:
+        no frame partly assembled, numbering started, and nothing held (the store's newest
+        frame published), or frames held if ``held`` (:meth:`take`). ``None``: the next read
+        is the Python path's."""
+        asm, store = self._asm, self._store
+        seq = asm.next_seq
+        if (
+            asm.pending
+            or seq is None
+            or asm.last_fc is None
+            or seq != store.end
+            or (self._policy.sent != seq and not held)
+        ):
+            return None
+        last_ts = asm.last_ts
+        return (
+            seq,
+            asm.last_fc,
+            -1 if last_ts is None else last_ts,
+            asm.ts_epoch,
+            asm.anchor_time,
+            asm.anchor_seq,
+        )
+
+    def feed(self, data: bytes, t: float) -> list[Message] | None:
+        """The messages of ``data``, read at ``t`` with nothing held back by the decoder, if
+        the lane takes it (its frames are then stored, numbered and counted); ``None``: the
+        read is the Python path's.
+
+        This runs for nearly every read of a live port, so it is kept flat."""
+        got = self.take(data, t, held=False)
+        if got is None:
+            return None
+        seq, payloads = got
+        if len(payloads) == 1:
+            return [_new(Message, (seq, "frame", payloads[0]))]
+        return [_new(Message, (seq + i, "frame", p)) for i, p in enumerate(payloads)]
+
+    def take(self, data: bytes, t: float, held: bool = True) -> tuple[int, list[bytes]] | None:
+        """``data`` (as for :meth:`feed`) into the store, if the lane takes it; with ``held``,
+        whatever the policy holds: its frames are stored and numbered, and ``(first seq,
+        payloads)`` is returned for the caller to publish when the policy releases them
+        (``feed_many``: a replay's frames after a gap, held until it is filled, are the lane's
+        too; of the counters, only ``steady_lane_frames`` counts them here); ``None``: the read
+        is the Python path's."""
+        state = self.ready(held=held)
+        if state is None:
+            return None
+        got = self.c.feed(data, t, *state)
+        if not got:
+            self.learning = got is False
+            return None
+        assert not isinstance(got, bool)
+        payloads, last_ts, ts_epoch, last_time = got
+        self.advance(len(payloads), last_ts, ts_epoch, last_time, published=not held)
+        return state[0], payloads
+
+    def advance(
+        self, k: int, last_ts: int, ts_epoch: int, last_time: float, published: bool = True
+    ) -> None:
+        """Number, store and count ``k`` frames the C half took (here or in the reader thread,
+        ``stream.py``), with the timestamp state it left (``last_ts`` -1: none); ``published``:
+        they go out now (else the caller publishes them later, :meth:`take`)."""
+        asm = self._asm
+        asm.steady_advance(k, None if last_ts < 0 else last_ts, ts_epoch, last_time)
+        assert asm.next_seq is not None
+        self._store.end = asm.next_seq
+        counts = self._counts
+        counts["steady_lane_frames"] += k
+        if published:
+            self._policy.sent = asm.next_seq
+            counts["frames_out"] += k
+            counts["messages"] += k
+
+    def learn(self, run: RecordRun) -> None:
+        """Learn the header bytes from ``run`` (the decoded read the lane last declined for
+        its headers) if its first frame is one the steady path takes: the configured
+        stations in order, no device error; and, the first time, the values each record
+        byte may take."""
+        self.learning = False
+        n_st = self._n_st
+        if run.n < n_st:
+            return
+        a = run.arrays()
+        if (a.station[:n_st] == self._asm.pattern[:n_st]).all() and not a.error[:n_st].any():
+            if self._allowed is None:
+                self._allowed = self._framing.allowed_bytes(run.data[: self._framing.layout.size])
+            self.c.learn(run.data, self._allowed)

@@ -1,0 +1,1061 @@
+"""From decoder events to frames: grouping station records, numbering frames, noticing drops.
+
+A frame is one record per configured station. Records of one frame arrive in increasing station
+order, so a frame ends when its last configured station arrives, when the station sequence wraps
+(a station not above the previous one) or when the device frame counter changes. What the
+device never sent is found in this order of trust:
+
+1. the device frame counter (Polhemus item 9, wraps at 2**32): a jump of k means k-1 frames
+   lost; a jump beyond ``max_jump_frames`` (or back) is a restart only when the next record
+   continues from it, else the jumping record is corrupt (a line error in the counter, which
+   no LIBERTY check sees; timestamps are judged the same way);
+2. the device timestamp (item 8, ms): a step of k nominal periods means k-1 frames lost;
+3. otherwise a timing model of the nominal rate (:class:`TimingModel`).
+
+Each entry is then ``measured`` or missing (:attr:`State.LOST` until the gap policy fills it)
+with a :class:`Reason`: ``dropped`` (never arrived), ``corrupt`` (the decoder rejected a record
+that named this station), ``stale`` (bit-identical to the station's record in the previous
+frame: the device re-sent old values), ``glitch`` (an implausible jump, when enabled) or
+``device_error`` (the driver's ``record_fault``).
+
+Work is done per call on numpy arrays over all the records of the call, not per record, because
+a replay pushes an hour of a 16-station LIBERTY (14 million records) through here and the live
+daemon does it 240 times a second: runs of records (:class:`~mocapd.drivers.base.RecordRun`)
+are read as columns, and Python runs per record only for decoders that emit records (Flock).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from enum import IntEnum
+from itertools import chain
+from operator import attrgetter
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mocapd.drivers.base import Event, Record, RecordRun, Rejected, Reply, Resync, RunArrays
+from mocapd.interp import matrix_to_euler, quat_to_matrix
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+WRAP = 2**32
+"""Frame counters and timestamps are 32-bit on the wire."""
+STEADY_MAX_FRAMES = 8
+"""Largest read the steady-state path takes (a few frames, as a live port delivers them);
+replays feed thousands of frames per call and gain nothing from it."""
+TIMING_CREEP = 1e-3
+"""How fast (s per s) the timing model's minimum-latency estimate may rise: above the clock
+mismatch of a tracker and a PC (tens of ppm), far below the growth of a queue of delayed
+frames, which therefore never pushes the estimate up and hides a drop."""
+
+
+class State(IntEnum):
+    """What a published entry is."""
+
+    MEASURED = 0
+    FILLED = 1
+    PREDICTED = 2
+    LOST = 3
+
+
+class Reason(IntEnum):
+    """Why an entry is not measured."""
+
+    NONE = 0
+    DROPPED = 1
+    CORRUPT = 2
+    STALE = 3
+    GLITCH = 4
+    DEVICE_ERROR = 5
+
+
+@dataclass
+class Block:
+    """Consecutive frames (``seq`` increasing by one), as arrays over frames and stations.
+
+    ``restart`` says the block does not continue the previous one (the device counter jumped
+    back or far ahead): no fill may use frames across that boundary.
+    """
+
+    seq: IntArray  # (N,)
+    time: FloatArray  # (N,)
+    arrival: FloatArray  # (N,) host time the frame was complete
+    state: NDArray[np.int8]  # (N, S)
+    reason: NDArray[np.int8]  # (N, S)
+    pos: FloatArray  # (N, S, 3)
+    euler: FloatArray  # (N, S, 3)
+    quat: FloatArray  # (N, S, 4)
+    error: IntArray  # (N, S)
+    restart: bool = False
+
+    @property
+    def n(self) -> int:
+        return int(self.seq.shape[0])
+
+    def slice(self, lo: int, hi: int) -> Block:
+        """Frames ``lo..hi-1`` (views); only a slice from 0 keeps ``restart``."""
+        return Block(
+            seq=self.seq[lo:hi],
+            time=self.time[lo:hi],
+            arrival=self.arrival[lo:hi],
+            state=self.state[lo:hi],
+            reason=self.reason[lo:hi],
+            pos=self.pos[lo:hi],
+            euler=self.euler[lo:hi],
+            quat=self.quat[lo:hi],
+            error=self.error[lo:hi],
+            restart=self.restart and lo == 0,
+        )
+
+
+@dataclass(frozen=True)
+class AssemblerSettings:
+    """What the assembler needs to know of the configuration (kept small for tests)."""
+
+    stations: tuple[int, ...]
+    rate_hz: float
+    position_scale: float = 1.0
+    """Published unit per device unit (e.g. 10 for cm on the wire, mm published)."""
+    jitter_s: float = 0.005
+    stale: bool = True
+    max_jump_frames: int = 1 << 20
+    """A counter jump beyond this is a restart, not a gap to publish as lost frames."""
+    max_speed: float = math.inf
+    """Glitch threshold in published units per second (inf: off)."""
+    max_angular_speed_deg_s: float = math.inf
+
+
+class TimingModel:
+    """Counts frames the device sent but the host never got, from arrival times alone.
+
+    The device sends a frame every period P; the host receives it after a latency that is never
+    below some minimum and often above it (a USB-serial adapter delivers several frames in one
+    chunk). With frames numbered k, ``arrival - k P`` is that latency plus a constant; its lower
+    envelope ``lead`` (allowed to creep up by :data:`TIMING_CREEP` to follow clock drift) is
+    the minimum. At each delivered chunk, the excess of the newest frame's arrival over
+    ``lead + k P`` is its extra latency if nothing was lost; beyond the jitter allowance J each
+    further period is a frame that never came. Only the newest frame of a chunk is judged: the
+    earlier ones in a burst are late by construction.
+
+    The frames are counted exactly, but where they fell within a burst cannot be seen from
+    timing: they are placed before the chunk's first frame (exact when frames arrive one by one,
+    as from the emulator). A drop shorter than J above the latency is absorbed silently; devices
+    with a frame counter or timestamp do not need this model.
+    """
+
+    def __init__(self, period_s: float, jitter_s: float) -> None:
+        self.period = period_s
+        self.jitter = jitter_s
+        self.lead: float | None = None
+        self.last_t = 0.0
+        self.index = -1
+        """Index of the newest frame seen."""
+
+    def missing_before(self, t: float, n_new: int) -> int:
+        """``n_new`` frames completed at host time ``t``: how many were lost before them."""
+        p = self.period
+        if self.lead is None:
+            self.lead = t - (n_new - 1) * p
+            self.index = n_new - 1
+            self.last_t = t
+            return 0
+        lead = self.lead + TIMING_CREEP * max(0.0, t - self.last_t)
+        newest = self.index + n_new
+        excess = t - lead - newest * p
+        lost = 0 if excess <= self.jitter else int((excess - self.jitter) // p) + 1
+        newest += lost
+        self.lead = min(lead, t - newest * p)
+        self.index = newest
+        self.last_t = t
+        return lost
+
+
+_ERROR = attrgetter("error")
+_STATION = attrgetter("station")
+_REASON_STAT = {
+    int(Reason.DROPPED): "dropped",
+    int(Reason.CORRUPT): "corrupt",
+    int(Reason.STALE): "stale",
+    int(Reason.GLITCH): "glitch",
+    int(Reason.DEVICE_ERROR): "device_error",
+}
+# Plain ints for the per-batch code: an enum member lookup costs microseconds in 3.11.
+_MEASURED, _LOST = int(State.MEASURED), int(State.LOST)
+_NONE, _DROPPED, _CORRUPT = int(Reason.NONE), int(Reason.DROPPED), int(Reason.CORRUPT)
+_STALE, _DEVICE_ERROR = int(Reason.STALE), int(Reason.DEVICE_ERROR)
+
+
+class FrameAssembler:
+    """Decoder events in, :class:`Block` s of complete frames out (see the module docstring)."""
+
+    def __init__(
+        self,
+        settings: AssemblerSettings,
+        record_fault: Callable[[Record], str | None] = lambda r: None,
+    ) -> None:
+        self.s = settings
+        self.record_fault = record_fault
+        self.n_st = len(settings.stations)
+        self.col = np.full(max(settings.stations) + 2, -1, dtype=np.int64)
+        self.col[list(settings.stations)] = np.arange(self.n_st)
+        self.last_station = max(settings.stations)
+        self.pattern = np.array(list(settings.stations) * STEADY_MAX_FRAMES, dtype=np.int64)
+        """Station numbers of whole frames in order, for the steady-state check."""
+        self.steps = np.repeat(np.arange(1, STEADY_MAX_FRAMES + 1), self.n_st)
+        """Each record's frame-counter step from the last frame, in whole frames in order."""
+        self.glitch_on = math.isfinite(settings.max_speed) or math.isfinite(
+            settings.max_angular_speed_deg_s
+        )
+        self.period = 1.0 / settings.rate_hz
+        self.started = False
+        """A stream was seen before: a later restart is counted."""
+        self.stats: dict[str, int] = {
+            "records": 0,
+            "frames": 0,
+            "rejected_records": 0,
+            "rejected_bytes": 0,
+            "resyncs": 0,
+            "resync_bytes": 0,
+            "replies": 0,
+            "unexpected_station": 0,
+            "restarts": 0,
+            "stale": 0,
+            "glitch": 0,
+            "device_error": 0,
+            "corrupt": 0,
+            "dropped": 0,
+            "implausible_counter": 0,
+        }
+        self.last_raw = np.full((self.n_st, 10), np.nan)
+        """Each station's record in the previous frame (pos, euler, quat as sent; NaN: none);
+        updated in place, never replaced (the steady lane holds it)."""
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the stream (the port was reopened): the next frame starts afresh."""
+        self.pending = _Items.empty()
+        """Items of the frame not yet complete."""
+        self.next_seq: int | None = None
+        self.last_time: float | None = None
+        self.last_fc: int | None = None
+        self.last_ts: int | None = None
+        self.ts_epoch = 0
+        """Multiples of 2**32 ms the device clock has wrapped."""
+        self.anchor_time = 0.0
+        self.anchor_seq = 0
+        self.timing = TimingModel(self.period, self.s.jitter_s)
+        self.last_raw.fill(np.nan)
+        self.last_good_pos = np.full((self.n_st, 3), np.nan)
+        self.last_good_quat = np.full((self.n_st, 4), np.nan)
+        self.last_good_seq = np.zeros(self.n_st, dtype=np.int64)
+
+    # --- events ----------------------------------------------------------------------------
+
+    def feed(self, events: Sequence[Event], t: float | FloatArray) -> list[Block]:
+        """Add decoder events received at host time ``t`` (one time, or one per event)."""
+        if not events:
+            return []
+        if not isinstance(t, np.ndarray) and len(events) == 1 and type(events[0]) is RecordRun:
+            steady = self._steady_run(events[0], t)  # a live read of whole frames
+            if steady is not None:
+                return steady
+        return self._group(self._items(events, t))
+
+    def _items(self, events: Sequence[Event], t: float | FloatArray) -> _Items:
+        """The events' records and corrupt records as columns; the rest counted. Consecutive
+        runs are read as one (a replay's batch is mostly runs), consecutive records too."""
+        times = t if isinstance(t, np.ndarray) else np.full(len(events), t)
+        parts: list[_Items] = []
+        runs: list[RecordRun] = []
+        recs: list[Record] = []
+        at: list[int] = []  # event index of each run or record waiting in ``runs`` / ``recs``
+
+        def take_waiting() -> None:
+            if runs:
+                counts = [r.n for r in runs]
+                data = runs[0].data if len(runs) == 1 else b"".join(r.data for r in runs)
+                arrays = runs[0].layout.arrays(data)
+                parts.append(_Items.of_run(arrays, np.repeat(times[at], counts)))
+                runs.clear()
+            elif recs:
+                parts.append(_Items.of_records(recs, times[at]))
+                recs.clear()
+            at.clear()
+
+        stats = self.stats
+        for i, ev in enumerate(events):
+            kind = type(ev)
+            if kind is RecordRun:
+                if recs:
+                    take_waiting()
+                runs.append(ev)  # type: ignore[arg-type]
+                at.append(i)
+            elif kind is Record:
+                if runs:
+                    take_waiting()
+                recs.append(ev)  # type: ignore[arg-type]
+                at.append(i)
+            elif isinstance(ev, Rejected):
+                stats["rejected_records"] += 1
+                stats["rejected_bytes"] += ev.nbytes
+                if ev.station is not None:
+                    take_waiting()
+                    parts.append(_Items.corrupt(ev.station, float(times[i])))
+            elif isinstance(ev, Resync):
+                stats["resyncs"] += 1
+                stats["resync_bytes"] += ev.skipped
+            else:
+                assert isinstance(ev, Reply)
+                stats["replies"] += 1
+        take_waiting()
+        return _Items.concat(parts)
+
+    def _steady_ready(self, n: int) -> int:
+        """Frames in ``n`` records if the steady path may take them (nothing pending, whole
+        frames, a counter to follow, no glitch check), else 0."""
+        k = n // self.n_st
+        if (
+            self.pending
+            or self.next_seq is None
+            or self.last_fc is None
+            or k * self.n_st != n
+            or k > STEADY_MAX_FRAMES
+            or self.glitch_on
+        ):
+            return 0
+        return k
+
+    def _steady_run(self, run: RecordRun, t: float) -> list[Block] | None:
+        """The live steady state from a :class:`RecordRun` read at host time ``t``: the same
+        frames as :meth:`_steady` gives for its records, from a few array operations."""
+        n_st = self.n_st
+        k = self._steady_ready(run.n)
+        if not k:
+            return None
+        a = run.arrays()
+        fc = self.last_fc
+        assert fc is not None
+        counts = a.frame_count
+        if (
+            counts is None
+            or a.error.any()
+            or not (a.station == self.pattern[: run.n]).all()
+            or not (
+                (counts == (fc + 1) % WRAP).all()  # one frame: a read of a pty
+                if k == 1
+                else (counts == (fc + self.steps[: run.n]) % WRAP).all()
+            )
+        ):
+            return None
+        fields = _Fields.known(a.present)
+        if fields.width == 0:
+            return None
+        ts = a.timestamp_ms
+        stamps: list[int | None] = [None] * k if ts is None else ts[::n_st].tolist()
+        return self._steady_block(a.values, fields, stamps, np.full(k, t))
+
+    def _steady_block(
+        self,
+        flat: FloatArray,
+        fields: _Fields,
+        stamps: list[int | None],
+        arrival: FloatArray,
+    ) -> list[Block] | None:
+        """The steady frames from their records' values and timestamps (the counters are
+        checked): stale entries marked, orientation completed, numbering advanced."""
+        k, n_st = arrival.shape[0], self.n_st
+        times_of = self._steady_times(stamps, k)
+        if times_of is None:
+            return None
+        time, last_ts, ts_epoch = times_of
+        cur = flat.reshape(k, n_st, fields.width)
+        # Stale: bit-identical to the station's previous record. The decoder passes only
+        # finite values, so a NaN (station not seen) in the previous record never matches.
+        prev = self.last_raw[:, fields.columns]
+        if k > 1:
+            prev = np.concatenate([prev[None], cur[:-1]])
+        same = (cur.view(np.int64) == prev.view(np.int64)).all(axis=-1)
+        self.last_raw[:, fields.columns] = cur[-1]
+        state = np.zeros((k, n_st), dtype=np.int8)
+        reason = np.zeros((k, n_st), dtype=np.int8)
+        if self.s.stale and same.any():
+            state[same] = _LOST
+            reason[same] = _STALE
+            self.stats["stale"] += int(np.count_nonzero(same))
+        pos, euler, quat = fields.convert(cur, self.s.position_scale)
+        assert self.next_seq is not None
+        blk = Block(
+            seq=np.arange(self.next_seq, self.next_seq + k, dtype=np.int64),
+            time=time,
+            arrival=np.ascontiguousarray(arrival),
+            state=state,
+            reason=reason,
+            pos=pos,
+            euler=euler,
+            quat=quat,
+            error=np.zeros((k, n_st), dtype=np.int64),
+        )
+        self.steady_advance(k, last_ts, ts_epoch, float(time[-1]))
+        return [blk]
+
+    def steady_advance(self, k: int, last_ts: int | None, ts_epoch: int, last_time: float) -> None:
+        """Number past ``k`` steady frames and count them in: the steady path's bookkeeping,
+        which the steady lane (``lane.py``) shares."""
+        assert self.next_seq is not None and self.last_fc is not None
+        self.next_seq += k
+        self.last_fc = (self.last_fc + k) % WRAP
+        self.last_time = last_time
+        self.last_ts, self.ts_epoch = last_ts, ts_epoch
+        self.stats["records"] += k * self.n_st
+        self.stats["frames"] += k
+
+    def _steady_times(
+        self, ts: list[int | None], k: int
+    ) -> tuple[FloatArray, int | None, int] | None:
+        """The steady frames' times from their device timestamps ``ts`` (each one period after
+        the last), or from the numbering when the records carry none, with the new timestamp
+        state (last value, wrap epoch) to keep; None if a step is off."""
+        if self.last_ts is None:
+            if ts[0] is not None:
+                return None
+            time = np.arange(k, dtype=np.float64) + ((self.next_seq or 0) - self.anchor_seq)
+            time *= self.period
+            time += self.anchor_time
+            return time, None, self.ts_epoch
+        if None in ts:
+            return None
+        p_ms = self.period * 1000.0
+        prev, epoch, dev = self.last_ts, self.ts_epoch, []
+        for c in ts:
+            assert c is not None
+            if round(((c - prev) % WRAP) / p_ms) != 1:
+                return None
+            if c < prev:
+                epoch += WRAP
+            dev.append((epoch + c) / 1000.0)
+            prev = c
+        return np.array(dev), prev, epoch
+
+    def flush(self, t: float) -> list[Block]:
+        """Close the frame under construction (its missing stations will not come)."""
+        if not self.pending:
+            return []
+        items = self.pending
+        self.pending = _Items.empty()
+        items.bad = items.bad.copy()
+        items.t = np.full(len(items), t)
+        return self._group(items, final=True)
+
+    def overdue(self, t: float) -> bool:
+        """A partial frame has waited a full period: its missing stations are not coming."""
+        return bool(self.pending) and t - self.pending.t[0] > self.period + self.s.jitter_s
+
+    def _group(self, it: _Items, final: bool = False) -> list[Block]:
+        """Cut the item stream into frames (station order wraps, counter changes, last station)
+        and keep the unfinished last frame for the next call. ``it.bad`` (corrupt items) is
+        changed in place where a counter is implausible. ``final``: nothing more will come,
+        so every frame is closed and no counter jump can wait for its confirmation."""
+        if self.pending:
+            it = _Items.concat([self.pending, it])
+        st = it.st
+        col = np.where(st < self.col.shape[0], self.col[np.minimum(st, self.col.shape[0] - 1)], -1)
+        known = col >= 0
+        if not known.all():
+            self.stats["unexpected_station"] += int(np.count_nonzero(~known))
+            idx = np.flatnonzero(known)
+            it, col = it.take(idx), col[idx]
+            st = it.st
+        n = len(it)
+        if n == 0:
+            self.pending = it
+            return []
+        fc, hold = self._judge_counters(it, final)
+        by_order = np.empty(n, dtype=bool)
+        by_order[0] = True
+        by_order[1:] = (st[1:] <= st[:-1]) | (st[:-1] == self.last_station)
+        new = by_order.copy()
+        if fc is not None:
+            new[1:] |= (fc[1:] != fc[:-1]) & (fc[1:] >= 0) & (fc[:-1] >= 0)
+        starts = np.flatnonzero(new)
+        if hold is not None:  # the frame of a jump the next record must confirm waits for it
+            # (its frame by station order: taken as corrupt, the record joins its neighbours)
+            first = np.flatnonzero(by_order[: hold + 1])[-1]
+            n_done = int(np.searchsorted(starts, first))
+        else:
+            n_done = starts.size if final or st[-1] == self.last_station else starts.size - 1
+        cut = n if n_done == starts.size else int(starts[n_done])
+        self.pending = it.take(slice(cut, None))
+        if n_done == 0:
+            return []
+        # A frame is known complete at its last station, or when the next frame starts.
+        ends = np.append(starts[1:], n)[:n_done] - 1
+        closer = np.where(st[ends] == self.last_station, ends, np.minimum(ends + 1, n - 1))
+        fidx = np.cumsum(new[:cut]) - 1
+        return self._blocks(it.take(slice(0, cut)), col[:cut], fidx, it.t[closer])
+
+    def _judge_counters(self, it: _Items, final: bool) -> tuple[IntArray | None, int | None]:
+        """Records whose frame counter or timestamp jumps implausibly far become corrupt.
+
+        A flipped bit in a counter's high byte would otherwise start a new numbering 2**24 or
+        more ahead. A jump beyond ``max_jump_frames`` is believed (a device restart) only when
+        the next record continues from it; when the next record continues from before it, the
+        jumping record is corrupt. With no next record yet, the index of the jumping one is
+        returned so that its frame waits (``final``: it is taken as corrupt). Returns the
+        items' counters (-1 where unknown; None if records carry none) and that index.
+        """
+        hold: int | None = None
+        fc = it.intact(it.fc)
+        p_ms = self.period * 1000.0
+        ts = it.intact(it.ts)
+        for x, last, max_step in (
+            (fc, self.last_fc, self.s.max_jump_frames),
+            (ts, self.last_ts, math.ceil(self.s.max_jump_frames * p_ms) + 1),
+        ):
+            if x is None:
+                continue
+            outliers, undecided = _implausible(x, last, max_step, final)
+            if undecided is not None:
+                hold = undecided if hold is None else min(hold, undecided)
+            for i in outliers:
+                if not it.bad[i]:
+                    it.bad[i] = True
+                    self.stats["implausible_counter"] += 1
+        if fc is not None and it.bad.any():
+            fc[it.bad] = -1
+        return fc, hold
+
+    # --- frames ----------------------------------------------------------------------------
+
+    def _blocks(
+        self, it: _Items, cols: IntArray, fidx: IntArray, arrival: FloatArray
+    ) -> list[Block]:
+        n_f = arrival.shape[0]
+        good = ~it.bad
+        have = np.flatnonzero(good)
+        self.stats["records"] += have.size
+        g_f, g_c = fidx[have], cols[have]
+
+        state = np.full((n_f, self.n_st), _LOST, dtype=np.int8)
+        reason = np.full((n_f, self.n_st), _DROPPED, dtype=np.int8)
+        state[g_f, g_c] = _MEASURED
+        reason[g_f, g_c] = _NONE
+        if have.size < good.size:
+            reason[fidx[~good], cols[~good]] = _CORRUPT
+        rawf = np.full((n_f, self.n_st, 10), np.nan)
+        rawf[g_f, g_c] = it.raw[have]
+        error = np.zeros((n_f, self.n_st), dtype=np.int64)
+        errs = it.err[have]
+        for i in np.flatnonzero(errs):
+            if self.record_fault(it.record(int(have[i]))) is not None:
+                error[g_f[i], g_c[i]] = errs[i]
+                state[g_f[i], g_c[i]] = _LOST
+                reason[g_f[i], g_c[i]] = _DEVICE_ERROR
+        self._mark_stale(rawf, state, reason)
+        pos, euler, quat = self._convert(rawf)
+
+        first = np.full(n_f, -1, dtype=np.int64)
+        first[fidx[have[::-1]]] = have[::-1]  # the first intact item of each frame
+        fc = np.where(first >= 0, it.fc[first], -1)
+        ts = np.where(first >= 0, it.ts[first], -1)
+        seq, time, restart = self._sequence(fc, ts, arrival)
+        blocks: list[Block] = []
+        cuts = [*np.flatnonzero(restart), n_f]
+        if cuts[0] != 0:
+            cuts.insert(0, 0)
+        for a, b in itertools.pairwise(cuts):
+            fresh = bool(restart[a])
+            start = int(seq[a]) if fresh else self.next_seq
+            assert start is not None
+            rows = seq[a:b] - start
+            blk = empty_block(start, int(rows[-1]) + 1, self.n_st)
+            blk.restart = fresh
+            blk.state[rows], blk.reason[rows], blk.error[rows] = state[a:b], reason[a:b], error[a:b]
+            blk.pos[rows], blk.euler[rows], blk.quat[rows] = pos[a:b], euler[a:b], quat[a:b]
+            # A frame that never came is noticed when the next one arrives.
+            blk.arrival[:] = arrival[a:b][np.searchsorted(rows, np.arange(blk.n))]
+            if fresh or self.last_time is None:
+                xp, fp = seq[a:b], time[a:b]
+            else:  # frames lost before the first one lie between it and the previous frame
+                xp = np.concatenate([[start - 1], seq[a:b]])
+                fp = np.concatenate([[self.last_time], time[a:b]])
+            blk.time[:] = np.interp(blk.seq, xp, fp)
+            self.next_seq = start + blk.n
+            self.last_time = float(blk.time[-1])
+            if fresh:
+                self.stats["restarts"] += int(self.started)
+                self.started = True
+            blocks.append(blk)
+        if self.glitch_on:
+            for blk in blocks:
+                self._mark_glitches(blk)
+        for blk in blocks:
+            self._count(blk)
+        return blocks
+
+    def _sequence(
+        self, fc: IntArray, ts: IntArray, arrival: FloatArray
+    ) -> tuple[IntArray, FloatArray, BoolArray]:
+        """Each received frame's ``seq``, ``time`` and whether it restarts the numbering.
+
+        ``fc`` / ``ts``: the frame's device counter / timestamp, -1 where not sent.
+        """
+        n_f = fc.shape[0]
+        restart = np.zeros(n_f, dtype=bool)
+        dev_time: FloatArray | None = None
+        # A call whose frames are all corrupt carries no counter or timestamp: in a stream
+        # that has them, the frames continue the last ones (as they would in a larger call).
+        if (ts >= 0).any() or self.last_ts is not None:
+            ts = _fill_unknown(ts, self.last_ts, 0)
+            prev = np.concatenate([[self.last_ts if self.last_ts is not None else -1], ts[:-1]])
+            d = (ts - prev) % WRAP
+            epoch = self.ts_epoch + np.cumsum((ts < prev) & (prev >= 0)) * WRAP
+            dev_time = (epoch + ts) / 1000.0
+            self.ts_epoch = int(epoch[-1])
+            self.last_ts = int(ts[-1])
+            ts_step = np.maximum(1, np.rint(d / (self.period * 1000.0)).astype(np.int64))
+            ts_restart = (d > WRAP // 2) | (ts_step > self.s.max_jump_frames)
+        if (fc >= 0).any() or self.last_fc is not None:
+            fc = _fill_unknown(fc, self.last_fc, 1)
+            prev = np.concatenate([[self.last_fc if self.last_fc is not None else -1], fc[:-1]])
+            step = (fc - prev) % WRAP
+            restart = (step == 0) | (step > self.s.max_jump_frames)
+            self.last_fc = int(fc[-1])
+            base = fc  # seq is the device count
+        elif dev_time is not None:
+            step, restart, base = ts_step, ts_restart, None
+        else:
+            step = np.ones(n_f, dtype=np.int64)
+            # The timing model judges each delivery (frames completed at one host time).
+            firsts = np.flatnonzero(np.append(True, arrival[1:] != arrival[:-1]))
+            ends = [*firsts.tolist()[1:], n_f]
+            for i, end in zip(firsts.tolist(), ends, strict=True):
+                step[i] += self.timing.missing_before(float(arrival[i]), int(end) - int(i))
+            base = None
+        if self.next_seq is None:
+            restart[0] = True
+        if not restart.any():  # the steady state: no per-segment work
+            seq = int(self.next_seq or 0) - 1 + np.cumsum(step)
+            cuts = []
+        else:
+            seq = np.empty(n_f, dtype=np.int64)
+            cuts = [*np.flatnonzero(restart), n_f]
+            if cuts[0] != 0:
+                cuts.insert(0, 0)
+        for a, b in itertools.pairwise(cuts):
+            if restart[a]:
+                first = int(base[a]) if base is not None else int(self.next_seq or 0)
+            else:
+                first = int(self.next_seq or 0) - 1 + int(step[a])
+            seq[a] = first
+            seq[a + 1 : b] = first + np.cumsum(step[a + 1 : b])
+            if restart[a]:
+                self.anchor_seq, self.anchor_time = first, float(arrival[a])
+        if dev_time is None:
+            dev_time = np.asarray(
+                (seq - self.anchor_seq) * self.period + self.anchor_time, dtype=np.float64
+            )
+        return seq, np.asarray(dev_time, dtype=np.float64), np.asarray(restart, dtype=bool)
+
+    def _mark_stale(
+        self, rawf: FloatArray, state: NDArray[np.int8], reason: NDArray[np.int8]
+    ) -> None:
+        """A record bit-identical to the same station's record in the previous frame is the
+        device re-sending old values (compared as bits: NaN for a field not sent matches)."""
+        prev = np.concatenate([self.last_raw[None], rawf[:-1]])
+        self.last_raw[...] = rawf[-1]
+        if not self.s.stale:
+            return
+        same = (rawf.view(np.int64) == prev.view(np.int64)).all(axis=2)
+        same &= ~np.isnan(prev[:, :, 0]) & (state == _MEASURED)
+        if same.any():
+            state[same] = _LOST
+            reason[same] = _STALE
+
+    def _convert(self, rawf: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Positions to the published unit; each of Euler and quaternion from the other when the
+        device sent only one."""
+        pos = rawf[:, :, 0:3] * self.s.position_scale
+        euler = rawf[:, :, 3:6]  # views: ``rawf`` is this call's own array
+        quat = rawf[:, :, 6:10]
+        have = ~np.isnan(rawf[:, :, 0])
+        need_q = have & ~np.isnan(euler[..., 0]) & np.isnan(quat[..., 0])
+        need_e = have & ~np.isnan(quat[..., 0]) & np.isnan(euler[..., 0])
+        if need_q.all():  # every entry measured, the list without quaternions: no masks
+            quat[...] = euler_to_quat(euler)
+        elif need_q.any():
+            quat[need_q] = euler_to_quat(euler[need_q])
+        if need_e.all():
+            euler[...] = matrix_to_euler(quat_to_matrix(quat))
+        elif need_e.any():
+            euler[need_e] = matrix_to_euler(quat_to_matrix(quat[need_e]))
+        return pos, euler, quat
+
+    def _mark_glitches(self, b: Block) -> None:
+        """Entries whose jump from the station's last accepted entry is implausibly fast."""
+        max_v, max_w = self.s.max_speed, self.s.max_angular_speed_deg_s
+        for i in range(b.n):
+            for j in np.flatnonzero(b.state[i] == State.MEASURED):
+                last_seq = self.last_good_seq[j]
+                p, q = b.pos[i, j], b.quat[i, j]
+                if not np.isnan(self.last_good_pos[j, 0]):
+                    dt = max(1, int(b.seq[i]) - int(last_seq)) * self.period
+                    v = float(np.linalg.norm(p - self.last_good_pos[j])) / dt
+                    dot = min(1.0, abs(float(np.dot(q, self.last_good_quat[j]))))
+                    w = math.degrees(2 * math.acos(dot)) / dt
+                    if v > max_v or w > max_w:
+                        b.state[i, j], b.reason[i, j] = State.LOST, Reason.GLITCH
+                        continue
+                self.last_good_pos[j], self.last_good_quat[j] = p, q
+                self.last_good_seq[j] = b.seq[i]
+
+    def _count(self, b: Block) -> None:
+        self.stats["frames"] += b.n
+        lost = b.state == _LOST
+        if lost.any():
+            counts = np.bincount(b.reason[lost], minlength=len(Reason)).tolist()
+            for r, name in _REASON_STAT.items():
+                self.stats[name] += counts[r]
+
+
+@dataclass
+class _Items:
+    """Records and corrupt records not yet grouped into frames, as columns, one row each: what
+    the general path works on, whether they came as records or as runs.
+
+    A corrupt row (a rejected record that named its station, or one whose counter is
+    implausible) has ``bad`` set; its other columns are not used.
+    """
+
+    st: IntArray
+    bad: BoolArray
+    t: FloatArray
+    """Host time the item was received."""
+    raw: FloatArray
+    """(n, 10): position, Euler, quaternion as sent; NaN for what the record does not carry."""
+    fc: IntArray
+    """Frame counter, -1 where not sent."""
+    ts: IntArray
+    """Device timestamp (ms), -1 where not sent."""
+    err: IntArray
+
+    def __len__(self) -> int:
+        return int(self.st.shape[0])
+
+    @classmethod
+    def empty(cls) -> _Items:
+        return cls.corrupt(0, 0.0).take(slice(0, 0))
+
+    @classmethod
+    def corrupt(cls, station: int, t: float) -> _Items:
+        return cls(
+            st=np.array([station], dtype=np.int64),
+            bad=np.ones(1, dtype=bool),
+            t=np.array([t]),
+            raw=np.full((1, 10), np.nan),
+            fc=np.full(1, -1, dtype=np.int64),
+            ts=np.full(1, -1, dtype=np.int64),
+            err=np.zeros(1, dtype=np.int64),
+        )
+
+    @classmethod
+    def of_records(cls, recs: list[Record], t: FloatArray) -> _Items:
+        n = len(recs)
+        return cls(
+            st=np.fromiter(map(_STATION, recs), dtype=np.int64, count=n),
+            bad=np.zeros(n, dtype=bool),
+            t=t,
+            raw=_values(recs),
+            fc=_ints(recs, _FRAME_COUNT),
+            ts=_ints(recs, _TIMESTAMP),
+            err=np.fromiter(map(_ERROR, recs), dtype=np.int64, count=n),
+        )
+
+    @classmethod
+    def of_run(cls, a: RunArrays, t: FloatArray) -> _Items:
+        n = a.station.shape[0]
+        raw = np.full((n, 10), np.nan)
+        raw[:, _Fields.known(a.present).columns] = a.values
+        none = np.full(n, -1, dtype=np.int64)
+        return cls(
+            st=a.station.astype(np.int64),
+            bad=np.zeros(n, dtype=bool),
+            t=t,
+            raw=raw,
+            fc=none if a.frame_count is None else a.frame_count.astype(np.int64),
+            ts=none if a.timestamp_ms is None else a.timestamp_ms.astype(np.int64),
+            err=a.error.astype(np.int64),
+        )
+
+    @classmethod
+    def concat(cls, parts: list[_Items]) -> _Items:
+        if len(parts) == 1:
+            return parts[0]
+        if not parts:
+            return cls.empty()
+        return cls(
+            *(np.concatenate(cols) for cols in zip(*(_columns(p) for p in parts), strict=True))
+        )
+
+    def take(self, idx: slice | IntArray) -> _Items:
+        """Rows ``idx`` (views for a slice)."""
+        return _Items(*(col[idx] for col in _columns(self)))
+
+    def intact(self, col: IntArray) -> IntArray | None:
+        """A counter column with -1 for corrupt rows, or None if the records do not carry it
+        (judged by the first intact one, as the output list is the same for all)."""
+        good = np.flatnonzero(~self.bad)
+        if good.size == 0 or col[good[0]] < 0:
+            return None
+        return np.where(self.bad, -1, col)
+
+    def record(self, i: int) -> Record:
+        """Row ``i`` as a :class:`Record` (for the driver's ``record_fault``; no distortion)."""
+        raw = self.raw[i]
+
+        def vec(lo: int, hi: int) -> Any:
+            return None if np.isnan(raw[lo]) else tuple(raw[lo:hi].tolist())
+
+        fc, ts = int(self.fc[i]), int(self.ts[i])
+        return Record(
+            station=int(self.st[i]),
+            position=vec(0, 3),
+            euler=vec(3, 6),
+            quaternion=vec(6, 10),
+            timestamp_ms=ts if ts >= 0 else None,
+            frame_count=fc if fc >= 0 else None,
+            error=int(self.err[i]),
+        )
+
+
+def _columns(it: _Items) -> tuple[Any, ...]:
+    """The columns of ``it`` in field order (``dataclasses.astuple`` would copy arrays)."""
+    return (it.st, it.bad, it.t, it.raw, it.fc, it.ts, it.err)
+
+
+def _ints(recs: list[Record], get: Callable[[Record], int | None]) -> IntArray:
+    """An integer field of every record, -1 where a record does not carry it."""
+    try:
+        return np.fromiter(map(get, recs), dtype=np.int64, count=len(recs))
+    except TypeError:  # some (or all) records without it
+        return np.array([-1 if v is None else v for v in map(get, recs)], dtype=np.int64)
+
+
+_TIMESTAMP = attrgetter("timestamp_ms")
+
+
+def _fill_unknown(x: IntArray, last: int | None, step: int) -> IntArray:
+    """Counter values of frames that had none (all records corrupt): the previous one + step."""
+    unknown = np.flatnonzero(x < 0)
+    if unknown.size == 0:
+        return x
+    x = x.copy()
+    for i in unknown:
+        before = x[i - 1] if i else last
+        x[i] = (int(before) + step) % WRAP if before is not None and before >= 0 else 0
+    return x
+
+
+def _implausible(
+    x: IntArray, last: int | None, max_step: int, final: bool
+) -> tuple[list[int], int | None]:
+    """Indices of values (32-bit counters, -1: unknown) that jump more than ``max_step`` ahead
+    of the accepted value before them (or back) and that the next known value does not
+    confirm; and the index of a jump still waiting for a next value (None if there is none,
+    or if ``final``, which takes it as an outlier). Vectorised between jumps, which are rare."""
+    known = np.flatnonzero(x >= 0)
+    v = x[known]
+    outliers: list[int] = []
+    ref = -1 if last is None else last  # the accepted value before v[i]
+    i = 0
+    while i < v.size:
+        seg = v[i:]
+        prev = np.concatenate([[ref], seg[:-1]])
+        jumps = np.flatnonzero((prev >= 0) & ((seg - prev) % WRAP > max_step))
+        if jumps.size == 0:
+            break
+        k = i + int(jumps[0])
+        before = ref if k == i else int(v[k - 1])
+        if k + 1 == v.size:
+            if not final:
+                return outliers, int(known[k])
+            outliers.append(int(known[k]))
+            break
+        nxt = int(v[k + 1])
+        if (nxt - before) % WRAP > max_step and (nxt - int(v[k])) % WRAP <= max_step:
+            ref = int(v[k])  # confirmed: a restart, for _sequence to number afresh
+        else:
+            outliers.append(int(known[k]))
+            ref = before
+        i = k + 1
+    return outliers, None
+
+
+_FRAME_COUNT = attrgetter("frame_count")
+
+
+_NAN3 = (math.nan, math.nan, math.nan)
+_NAN4 = (math.nan, math.nan, math.nan, math.nan)
+
+
+def _values(recs: list[Record]) -> FloatArray:
+    """(R, 10) position, Euler, quaternion of each record; NaN for what it does not carry."""
+    n = len(recs)
+    out = np.full((n, 10), np.nan)
+    if n == 0:
+        return out
+    for lo, hi, name, nan in (
+        (0, 3, "position", _NAN3),
+        (3, 6, "euler", _NAN3),
+        (6, 10, "quaternion", _NAN4),
+    ):
+        get = attrgetter(name)
+        if get(recs[0]) is None and not any(map(get, recs)):
+            continue  # not in the output list
+        try:
+            flat = np.fromiter(
+                chain.from_iterable(map(get, recs)), dtype=np.float64, count=n * (hi - lo)
+            )
+        except TypeError:  # some records lack the field
+            flat = np.fromiter(
+                chain.from_iterable(v if v is not None else nan for v in map(get, recs)),
+                dtype=np.float64,
+                count=n * (hi - lo),
+            )
+        out[:, lo:hi] = flat.reshape(n, hi - lo)
+    return out
+
+
+def euler_to_quat(euler_deg: FloatArray) -> FloatArray:
+    """(..., 3) azimuth, elevation, roll -> (..., 4) w-first quaternion of Rz Ry Rx, w >= 0.
+
+    The product of three axis quaternions: the same rotation as
+    ``matrix_to_quat(euler_to_matrix(e))`` at a fraction of the cost, for every record.
+    """
+    shape = euler_deg.shape[:-1]
+    h = euler_deg.reshape(-1, 3) * _HALF_RADIAN  # bit for bit np.deg2rad(e) * 0.5, one call
+    m = h.shape[0]
+    cs = np.empty((m, 3, 2))  # (entry, angle, cos | sin)
+    np.cos(h, out=cs[:, :, 0])
+    np.sin(h, out=cs[:, :, 1])
+    # The eight products of one factor per angle, then the signed sums that make each
+    # component, as one small matrix product: a dozen numpy calls on 2-D arrays in all (each
+    # ``...`` or ``None`` index costs a microsecond), which matters live, where this runs on
+    # one frame per call.
+    ab = cs[:, 0, :, None] * cs[:, 1, None, :]
+    terms = ab.reshape(m, 4, 1) * cs[:, 2, None, :]
+    q: FloatArray = terms.reshape(m, 8) @ _EULER_QUAT_SIGNS
+    neg = q[:, 0] < 0
+    if neg.any():
+        q[neg] *= -1.0
+    return q.reshape(*shape, 4)
+
+
+_HALF_RADIAN = math.pi / 360.0
+"""Half of a degree in radians: the halving is exact, so ``e * (pi / 360)`` rounds as
+``(e * (pi / 180)) * 0.5`` does."""
+_EULER_QUAT_SIGNS = np.zeros((8, 4))
+"""Row 4i + 2j + k: the product of (cos, sin)[i] of half the azimuth, [j] of the elevation and
+[k] of the roll; its sign in each of w, x, y, z of Rz Ry Rx."""
+for _row, _col, _sign in ((0, 0, 1), (7, 0, 1), (1, 1, 1), (6, 1, -1)):
+    _EULER_QUAT_SIGNS[_row, _col] = _sign
+for _row, _col, _sign in ((2, 2, 1), (5, 2, 1), (4, 3, 1), (3, 3, -1)):
+    _EULER_QUAT_SIGNS[_row, _col] = _sign
+
+
+class _Fields:
+    """The values a run's records carry (the output list sets them: the same in every record),
+    for the steady path: where they sit in the 10 raw columns (position, Euler, quaternion) and
+    how the missing orientation form is derived, as :meth:`FrameAssembler._convert` does."""
+
+    _known: ClassVar[dict[tuple[bool, bool, bool], _Fields]] = {}
+
+    def __init__(self, present: tuple[bool, bool, bool]) -> None:
+        spans = [(lo, hi) for (lo, hi), p in zip(RAW_SPANS, present, strict=True) if p]
+        cols = [c for lo, hi in spans for c in range(lo, hi)]
+        self.width = len(cols)
+        contiguous = bool(cols) and cols == list(range(cols[0], cols[-1] + 1))
+        self.columns: slice | IntArray = (
+            slice(cols[0], cols[-1] + 1) if contiguous else np.array(cols, dtype=np.int64)
+        )
+        # Where each present field starts in a record's flat values.
+        self.offset: dict[int, int] = {}
+        at = 0
+        for f, p in enumerate(present):
+            if p:
+                self.offset[f] = at
+                at += RAW_SPANS[f][1] - RAW_SPANS[f][0]
+
+    @classmethod
+    def known(cls, present: tuple[bool, bool, bool]) -> _Fields:
+        fields = cls._known.get(present)
+        if fields is None:
+            fields = cls._known[present] = cls(present)
+        return fields
+
+    def convert(self, cur: FloatArray, scale: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(K, S, width) values -> positions in the published unit, Euler, quaternion."""
+        shape = cur.shape[:-1]
+
+        def part(f: int) -> FloatArray | None:
+            if f not in self.offset:
+                return None
+            a = self.offset[f]
+            return cur[..., a : a + RAW_SPANS[f][1] - RAW_SPANS[f][0]]
+
+        pos, euler, quat = part(0), part(1), part(2)
+        if pos is None:  # as _convert: without a position no orientation form is derived
+            return (np.full((*shape, 3), np.nan), _or_nan(euler, (*shape, 3)),
+                    _or_nan(quat, (*shape, 4)))  # fmt: skip
+        if quat is None and euler is not None:
+            quat = euler_to_quat(euler)
+        elif euler is None and quat is not None:
+            euler = matrix_to_euler(quat_to_matrix(quat))
+        return pos * scale, _or_nan(euler, (*shape, 3)), _or_nan(quat, (*shape, 4))
+
+
+RAW_SPANS = ((0, 3), (3, 6), (6, 10))
+"""Raw columns of position, Euler and quaternion."""
+
+
+def _or_nan(a: FloatArray | None, shape: tuple[int, ...]) -> FloatArray:
+    return np.full(shape, np.nan) if a is None else a
+
+
+def empty_block(start: int, n: int, n_st: int) -> Block:
+    """``n`` frames from ``start``, every entry dropped until filled in."""
+    return Block(
+        seq=np.arange(start, start + n, dtype=np.int64),
+        time=np.zeros(n),
+        arrival=np.zeros(n),
+        state=np.full((n, n_st), _LOST, dtype=np.int8),
+        reason=np.full((n, n_st), _DROPPED, dtype=np.int8),
+        pos=np.full((n, n_st, 3), np.nan),
+        euler=np.full((n, n_st, 3), np.nan),
+        quat=np.full((n, n_st, 4), np.nan),
+        error=np.zeros((n, n_st), dtype=np.int64),
+    )
+
+
+@dataclass(frozen=True)
+class Batch:
+    """Frames to encode, as arrays: N frames of S stations (the configured order).
+
+    ``state``/``reason`` hold :class:`State`/:class:`Reason` codes; numbers of ``lost`` entries
+    are ignored. ``error`` is the device's error code per entry (0: none).
+    """
+
+    seq: IntArray  # (N,)
+    time: FloatArray  # (N,)
+    state: NDArray[np.int8]  # (N, S)
+    reason: NDArray[np.int8]  # (N, S)
+    pos: FloatArray  # (N, S, 3), published unit
+    euler: FloatArray  # (N, S, 3), degrees
+    quat: FloatArray  # (N, S, 4), w first
+    error: IntArray  # (N, S)

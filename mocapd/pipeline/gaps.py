@@ -1,0 +1,625 @@
+"""When frames go out and what their missing entries become: the ``hold`` and ``predict`` modes.
+
+Both keep recent frames in a :class:`FrameStore` (a ring of numpy arrays indexed by ``seq``, so
+no array is rebuilt per frame) and ask the interpolator for fills on a window of measured
+context around each gap: ``context`` frames before it, ``lookahead`` after its closing frame.
+
+``hold`` (default): frames go out in ``seq`` order as soon as they are complete while nothing is
+missing. A missing entry holds its frame and every later one until its gap closes and the
+look-ahead frames have arrived; then the fill and the held frames go out. A gap longer than
+``max_gap_frames`` is never filled in part: its entries go out ``lost``. No frame is held longer
+than ``max_delay_s`` (checked on every call, including :meth:`poll`): at the deadline a closed gap
+is filled with the context there is and an open one goes out ``lost`` to its end.
+
+``predict``: no frame waits. A missing entry goes out at once as ``predicted`` (extrapolated from
+the frames before); when its gap closes, the fill of the same entries goes out as a correction
+(the whole frame again, marked ``correction``). A gap that outgrows ``max_gap_frames`` goes on
+``lost``, and its predicted frames are corrected to ``lost``. A frame of which nothing came is
+published predicted when it is overdue (:class:`DueClock`, driven by ``Pipeline.poll``), not
+one period later when the next frame shows it missing; if its records then come after all, they
+go out as that frame's correction (``measured`` entries), so no ``seq`` is published twice.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mocapd.interp import (
+    FillResult,
+    FillSettings,
+    Skeleton,
+    extrapolate,
+    fill_gaps,
+    matrix_to_euler,
+    matrix_to_quat,
+    quat_to_matrix,
+)
+from mocapd.pipeline.frames import TIMING_CREEP, Batch, Block, Reason, State
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+Interp = Callable[[FloatArray, FloatArray, NDArray[np.bool_], Skeleton, FillSettings], FillResult]
+
+
+def missing(state: NDArray[np.int8]) -> NDArray[np.bool_]:
+    """Entries without a measurement (or fill) to use: lost, or only predicted so far."""
+    return state >= State.PREDICTED
+
+
+class FrameStore:
+    """The last ``capacity`` frames, by ``seq``, as preallocated arrays (a ring)."""
+
+    def __init__(self, n_stations: int, capacity: int) -> None:
+        self.cap = capacity
+        c, s = capacity, n_stations
+        self.seq = np.zeros(c, dtype=np.int64)
+        self.time = np.zeros(c)
+        self.arrival = np.zeros(c)
+        self.state = np.zeros((c, s), dtype=np.int8)
+        self.reason = np.zeros((c, s), dtype=np.int8)
+        self.pos = np.zeros((c, s, 3))
+        self.euler = np.zeros((c, s, 3))
+        self.quat = np.zeros((c, s, 4))
+        self.error = np.zeros((c, s), dtype=np.int64)
+        self.decided = np.zeros((c, s), dtype=bool)
+        """Missing entries whose fate is settled (lost for good, or filled / predicted)."""
+        self.start = 0
+        """Oldest seq a fill may use: the first frame after the last restart."""
+        self.end = 0
+        """Next seq to be written."""
+
+    def restart(self, seq: int) -> None:
+        self.start = self.end = seq
+
+    def rows(self, a: int, b: int) -> IntArray:
+        return np.arange(a, b, dtype=np.int64) % self.cap
+
+    def span(self, a: int, b: int) -> slice | IntArray:
+        """Rows of frames ``a..b-1``: a slice (cheap views and copies) unless the ring wraps."""
+        i, j = a % self.cap, (b - 1) % self.cap + 1
+        return slice(i, j) if i < j else self.rows(a, b)
+
+    def append(self, blk: Block) -> None:
+        assert blk.n <= self.cap and int(blk.seq[0]) == self.end
+        r = self.span(self.end, self.end + blk.n)
+        self.seq[r], self.time[r], self.arrival[r] = blk.seq, blk.time, blk.arrival
+        self.state[r], self.reason[r], self.error[r] = blk.state, blk.reason, blk.error
+        self.pos[r], self.euler[r], self.quat[r] = blk.pos, blk.euler, blk.quat
+        self.decided[r] = False
+        self.end += blk.n
+
+    def batch(self, a: int, b: int) -> Batch:
+        """Frames ``a..b-1`` for the encoder (contiguous slices when the ring does not wrap)."""
+        return self.at(self.span(a, b))
+
+    def at(self, rows: slice | IntArray) -> Batch:
+        """The frames of ``rows`` of the ring, in that order, for the encoder."""
+        return Batch(
+            seq=self.seq[rows],
+            time=self.time[rows],
+            state=self.state[rows],
+            reason=self.reason[rows],
+            pos=self.pos[rows],
+            euler=self.euler[rows],
+            quat=self.quat[rows],
+            error=self.error[rows],
+        )
+
+
+class DueClock:
+    """When a frame that has not come is overdue (predict mode's timer).
+
+    Frame ``k`` is expected by ``lead + k P``, the lower envelope of ``arrival - k P`` over the
+    received frames (as :class:`mocapd.pipeline.frames.TimingModel` keeps it, creeping up by
+    ``TIMING_CREEP`` to follow clock drift), plus the largest extra latency a received frame
+    had in the last second or two (a USB-serial adapter that delivers four frames per read
+    makes the first of them three periods late, every time: that is no drop) plus the jitter
+    allowance. So a frame is predicted only when it is later than any recent frame was.
+    """
+
+    WINDOW_S = 1.0
+    """The slack is the largest extra latency of the current and the previous window."""
+
+    def __init__(self, period_s: float, jitter_s: float) -> None:
+        self.period, self.jitter = period_s, jitter_s
+        self.restart()
+
+    def restart(self) -> None:
+        self.base: int | None = None
+        """A seq of the current numbering, so that ``seq - base`` is small."""
+        self.lead = 0.0
+        self.last_t = 0.0
+        self.slack = [0.0, 0.0]
+        self.window_end = 0.0
+
+    def observe(self, seq: IntArray, arrival: FloatArray) -> None:
+        """Frames ``seq`` (received, at least in part) completed at host times ``arrival``."""
+        if seq.size == 0:
+            return
+        if self.base is None:
+            self.base = int(seq[0])
+            self.lead = float(arrival[0])
+            self.last_t = self.window_end = float(arrival[0])
+        k = (seq - self.base).astype(np.float64) * self.period
+        t = float(arrival[-1])
+        self.lead = min(
+            self.lead + TIMING_CREEP * max(0.0, t - self.last_t), float(np.min(arrival - k))
+        )
+        self.last_t = t
+        if t > self.window_end:
+            self.slack = [self.slack[1], 0.0] if t < self.window_end + self.WINDOW_S else [0.0, 0.0]
+            self.window_end = t + self.WINDOW_S
+        self.slack[1] = max(self.slack[1], float(np.max(arrival - k)) - self.lead)
+
+    def due(self, seq: int) -> float:
+        """Host time after which frame ``seq`` is overdue (inf before any frame was seen)."""
+        if self.base is None:
+            return math.inf
+        late = self.jitter + max(self.slack)
+        return self.lead + (seq - self.base) * self.period + late
+
+
+@dataclass(frozen=True)
+class Run:
+    """Missing entries ``lo..hi-1`` of station column ``j``; ``closed``: seq ``hi`` is measured."""
+
+    j: int
+    lo: int
+    hi: int
+    closed: bool
+
+
+@dataclass(frozen=True)
+class GapSettings:
+    skeleton: Skeleton
+    interp: FillSettings
+    max_gap_frames: int
+    lookahead_frames: int
+    context_frames: int
+    max_delay_s: float
+
+
+@dataclass(frozen=True)
+class Release:
+    """Frames ``a..b-1`` are due to go out (``correction``: again, corrected)."""
+
+    a: int
+    b: int
+    correction: bool = False
+
+
+class GapPolicy:
+    """What the two modes share: finding runs of missing entries and filling them."""
+
+    def __init__(self, store: FrameStore, settings: GapSettings) -> None:
+        self.store = store
+        self.s = settings
+        self.sent = store.end
+        """Next seq to publish."""
+        self.lost_open = np.zeros(store.state.shape[1], dtype=bool)
+        """Per station: a run declared lost is still open; its later entries are lost too."""
+        self.stats: dict[str, float] = {
+            "filled": 0,
+            "predicted": 0,
+            "lost": 0,
+            "corrections": 0,
+            "held_frames": 0,
+            "deadline_releases": 0,
+            "max_hold_s": 0.0,
+        }
+
+    def restart(self) -> None:
+        self.sent = self.store.end
+        self.lost_open[:] = False
+
+    # --- runs --------------------------------------------------------------------------------
+
+    def open_runs(self, a: int, b: int) -> list[Run]:
+        """Undecided missing runs that touch frames ``a..b-1``, each extended to its full extent
+        in the store (back to its first missing frame, forward to its closing frame)."""
+        st = self.store
+        rows = st.rows(a, b)
+        undecided = missing(st.state[rows]) & ~st.decided[rows]
+        runs: list[Run] = []
+        for j in np.flatnonzero(undecided.any(axis=0)):
+            seqs = a + np.flatnonzero(undecided[:, j])
+            k = 0
+            while k < seqs.size:
+                lo = int(seqs[k])
+                hi, closed = self._run_end(int(j), lo)
+                runs.append(Run(int(j), self._run_start(int(j), lo), hi, closed))
+                k = int(np.searchsorted(seqs, hi))
+        return runs
+
+    def _run_start(self, j: int, lo: int) -> int:
+        st = self.store
+        while lo > st.start and st.state[(lo - 1) % st.cap, j] >= State.PREDICTED:
+            lo -= 1
+        return lo
+
+    def _run_end(self, j: int, lo: int) -> tuple[int, bool]:
+        st = self.store
+        rows = st.rows(lo, st.end)
+        measured = np.flatnonzero(~missing(st.state[rows, j]))
+        if measured.size:
+            return lo + int(measured[0]), True
+        return st.end, False
+
+    def fillable(self, run: Run) -> bool:
+        """Not too long, and a measured frame before it to start from."""
+        return run.hi - run.lo <= self.s.max_gap_frames and run.lo > self.store.start
+
+    def settle_lost(self, run: Run) -> None:
+        """Every entry of ``run`` goes out lost; if it is still open, so do its later entries."""
+        st = self.store
+        r = st.rows(run.lo, run.hi)
+        st.decided[r, run.j] = True
+        if not run.closed:
+            self.lost_open[run.j] = True
+
+    def apply_lost_open(self, a: int, b: int) -> None:
+        """New frames ``a..b-1`` continue runs declared lost: settle their entries."""
+        st = self.store
+        for j in np.flatnonzero(self.lost_open):
+            rows = st.rows(a, b)
+            measured = np.flatnonzero(~missing(st.state[rows, j]))
+            upto = b if measured.size == 0 else a + int(measured[0])
+            st.decided[st.rows(a, upto), j] = True
+            if measured.size:
+                self.lost_open[j] = False
+
+    def ready_end(self, run: Run) -> int:
+        """End (exclusive) of the frames a closed run's fill reads (:meth:`reads`), so a
+        window reaching this far gives the same fill however many later frames a burst
+        brought with it; beyond ``store.end`` while a gap it depends on is still open."""
+        return self.reads(run)[1]
+
+    def reads(self, run: Run) -> tuple[int, int]:
+        """Frames ``lo..end-1`` the fill of ``run`` reads: ``context_frames`` before its last
+        measured frame (``lo - 1``, which the interpolator counts back from) to
+        ``lookahead_frames`` after its closing frame ``hi``; and for a child, what the fills
+        of its ancestors' gaps read where the child uses their pose (its two end frames and
+        its gap: a pose the same call fills), since those fills are made with it."""
+        st = self.store
+        c, la = self.s.context_frames, self.s.lookahead_frames
+        lo, end = run.lo - 1 - c, run.hi + 1 + la
+        parent = self.s.skeleton.parent_index
+        j, a, b = run.j, max(run.lo - 1, st.start), min(run.hi, st.end - 1)
+        while parent[j] >= 0 and a <= b:
+            j = int(parent[j])
+            gap = np.flatnonzero(st.state[st.rows(a, b + 1), j] != State.MEASURED)
+            if gap.size == 0:
+                break
+            first, last = a + int(gap[0]), a + int(gap[-1])
+            while first > st.start and st.state[(first - 1) % st.cap, j] != State.MEASURED:
+                first -= 1
+            after = np.flatnonzero(st.state[st.rows(last, st.end), j] == State.MEASURED)
+            hi = last + int(after[0]) if after.size else st.end
+            if hi - first > self.s.max_gap_frames:  # never filled (lost): nothing to wait for
+                break
+            if after.size == 0:  # the ancestor's gap is still open: not ready
+                return min(lo, first - 1 - c), max(end, st.end + 1)
+            lo, end = min(lo, first - 1 - c), max(end, hi + 1 + la)
+            a, b = max(first - 1, st.start), hi
+        return lo, end
+
+    def window(self, runs: list[Run], upto: int) -> IntArray:
+        """Frames a fill of ``runs`` reads (:meth:`reads`), up to ``upto``, in order: each run's,
+        merged where they meet. One frame less before a gap, or an ancestor's gap cut short, and
+        a fill alone in its call (live) would see less than the same fill in a larger call (a
+        replay's batch) does. The frames between runs that are apart are left out (a replay's
+        batch has a few gaps in a thousand frames, and the interpolator's cost is per frame):
+        the interpolator then sees the last frame of one part and the first of the next as
+        consecutive, which changes no fill: a run's part holds all that its fill reads, its
+        gap's measured neighbours included, so the join is outside every gap it fills."""
+        st, c = self.store, self.s.context_frames
+        first = max(st.start, st.end - st.cap)
+        spans = sorted(
+            (max(first, lo), min(upto, end))
+            for lo, end in (self.reads(r) if r.closed else (r.lo - 1 - c, upto) for r in runs)
+        )
+        parts: list[IntArray] = []
+        a, b = spans[0]
+        for lo, end in spans[1:]:
+            if lo > b:
+                parts.append(np.arange(a, b, dtype=np.int64))
+                a = lo
+            b = max(b, end)
+        parts.append(np.arange(a, b, dtype=np.int64))
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+    def interpolate(self, runs: list[Run], upto: int, fn: Interp, state: State) -> None:
+        """Fill (or predict) exactly the entries of ``runs`` from one window around them all.
+
+        The interpolator reads only the context and look-ahead frames next to each gap, so one
+        call for many gaps gives each the values its own window would.
+        """
+        st = self.store
+        seqs = self.window(runs, upto)
+        rows = seqs % st.cap
+        # Only measured entries are data: an entry filled by an earlier call is missing here
+        # too, so a gap reads the same context whether its neighbour gap was filled before it
+        # (live, one gap at a time) or in the same call (a replay's batch).
+        gap = st.state[rows] != State.MEASURED
+        known = ~gap
+        rot = quat_to_matrix(np.where(known[..., None], st.quat[rows], 1.0))
+        pos = np.where(known[..., None], st.pos[rows], np.nan)
+        res = fn(pos, rot, gap, self.s.skeleton, self.s.interp)
+        k = np.searchsorted(seqs, np.concatenate([np.arange(r.lo, min(r.hi, upto)) for r in runs]))
+        j = np.concatenate([np.full(min(r.hi, upto) - r.lo, r.j) for r in runs])
+        st.decided[rows[k], j] = True
+        ok = res.filled[k, j] & np.isfinite(res.positions[k, j]).all(axis=1)
+        k, j = k[ok], j[ok]
+        r = rows[k]
+        st.state[r, j] = state
+        st.pos[r, j] = res.positions[k, j]
+        R = res.rotations[k, j]  # converted once for all runs: the conversions cost per call
+        st.euler[r, j] = matrix_to_euler(R)
+        st.quat[r, j] = matrix_to_quat(R)
+
+    def count(self, a: int, b: int) -> None:
+        """Count what frames ``a..b-1`` carry as they go out."""
+        s = self.store.state[self.store.rows(a, b)]
+        self.stats["filled"] += int(np.count_nonzero(s == State.FILLED))
+        self.stats["predicted"] += int(np.count_nonzero(s == State.PREDICTED))
+        self.stats["lost"] += int(np.count_nonzero(s == State.LOST))
+
+    # --- the interface both modes implement ---------------------------------------------------
+
+    def idle(self) -> bool:
+        """Nothing held and nothing to correct: timers have nothing to do."""
+        return self.sent == self.store.end
+
+    def idle_after(self, blk: Block) -> bool:
+        """``blk``, just appended, can go out as it is: the policy was idle before it and every
+        entry is measured (so :meth:`step` would release it unchanged, counting nothing)."""
+        return (  # cheapest test first; MEASURED is 0, so any nonzero state is not measured
+            self.sent == self.store.end - blk.n
+            and not blk.state.any()
+            and not self.lost_open.any()
+            and self.idle_before()
+        )
+
+    def idle_before(self) -> bool:
+        """Mode-specific part of :meth:`idle_after` (predict: no correction pending)."""
+        return True
+
+    def step(self, t: float, final: bool = False) -> list[Release]:
+        """Settle what can be settled at host time ``t`` (``final``: end of input) and say
+        which frames go out."""
+        raise NotImplementedError
+
+    def corrections(self, final: bool = False) -> list[Release]:
+        """Frames to send again, corrected; called after the frames of :meth:`step` were
+        encoded, since correcting changes the stored entries."""
+        return []
+
+
+class HoldPolicy(GapPolicy):
+    """Hold later frames until a gap is filled (see the module docstring).
+
+    Decisions depend on arrival times, not on when :meth:`step` runs: a gap is filled when its
+    look-ahead frames arrived within ``max_delay_s`` of its first frame; otherwise, once that
+    deadline has passed, it is filled from the frames that had arrived by then (if its closing
+    frame had) or goes out lost. So a replay fed in large batches decides as the live daemon
+    fed chunk by chunk did.
+    """
+
+    def step(self, t: float, final: bool = False) -> list[Release]:
+        st = self.store
+        out: list[Release] = []
+        self.apply_lost_open(self.sent, st.end)
+        while self.sent < st.end:
+            a = self.sent
+            rows = st.rows(a, st.end)
+            blocked = (missing(st.state[rows]) & ~st.decided[rows]).any(axis=1)
+            if not blocked.any():
+                out.append(self._release(a, st.end, t))
+                break
+            first = a + int(np.argmax(blocked))
+            if first > a:
+                out.append(self._release(a, first, t))
+            self._resolve(first, t, final)
+            rows = st.rows(first, first + 1)
+            if (missing(st.state[rows]) & ~st.decided[rows]).any():
+                break  # its gap must wait
+        return out
+
+    def _resolve(self, f: int, t: float, final: bool) -> None:
+        """Settle every run from frame ``f`` on that can be settled now."""
+        st = self.store
+        full: list[Run] = []
+        """Gaps whose look-ahead came in time: filled together, in one call."""
+        cut: dict[int, list[Run]] = {}
+        """Gaps filled at a deadline or at the end, by the end of what they may read."""
+        for run in self.open_runs(f, st.end):
+            if not self.fillable(run):
+                self.settle_lost(run)
+                continue
+            deadline = float(st.arrival[run.lo % st.cap]) + self.s.max_delay_s
+            late = final or t > deadline
+            if run.closed:
+                ready = self.ready_end(run)
+                if ready <= st.end and st.arrival[(ready - 1) % st.cap] <= deadline:
+                    full.append(run)
+                elif final:
+                    cut.setdefault(st.end, []).append(run)
+                elif late and st.arrival[run.hi % st.cap] <= deadline:
+                    # At the deadline the gap had closed: fill from what had arrived by then.
+                    came = st.arrival[st.rows(run.hi, st.end)] <= deadline
+                    upto = run.hi + int(np.argmin(came)) if not came.all() else st.end
+                    cut.setdefault(upto, []).append(run)
+                    self.stats["deadline_releases"] += 1
+                elif late:
+                    self.settle_lost(run)
+                    self.stats["deadline_releases"] += 1
+            elif late:
+                self.settle_lost(run)
+                self.stats["deadline_releases"] += int(not final)
+        if full:
+            upto = max(self.ready_end(r) for r in full)
+            self.interpolate(full, upto, fill_gaps, State.FILLED)
+        for upto, runs in cut.items():
+            self.interpolate(runs, upto, fill_gaps, State.FILLED)
+
+    def _release(self, a: int, b: int, t: float) -> Release:
+        st = self.store
+        held = t - st.arrival[st.rows(a, b)]
+        self.stats["max_hold_s"] = max(self.stats["max_hold_s"], float(held.max()))
+        self.stats["held_frames"] += int(np.count_nonzero(held > 0))
+        self.count(a, b)
+        self.sent = b
+        return Release(a, b)
+
+
+class PredictPolicy(GapPolicy):
+    """Never hold; predict missing entries, correct them when the gap closes."""
+
+    def __init__(self, store: FrameStore, settings: GapSettings) -> None:
+        super().__init__(store, settings)
+        self.predicted = np.zeros_like(store.decided)
+        """Entries published as predicted whose correction is still to come."""
+        self.late: list[Release] = []
+        """Frames published at their due time whose records came after: corrections due."""
+        self.stats["late_frames"] = 0
+        self.stats["due_predicted_frames"] = 0
+
+    def absorb(self, blk: Block) -> Block | None:
+        """``blk`` begins with frames already published at their due time (predicted, nothing
+        of them had come). Its measured entries replace those predictions and the frames go
+        out again as corrections; its other entries stay predicted, with the reason the
+        frame shows (corrupt, stale, ...). Returns the part of ``blk`` not yet stored."""
+        st = self.store
+        a = int(blk.seq[0])
+        k = min(blk.n, st.end - a)
+        rows = st.rows(a, a + k)
+        came = blk.state[:k] == State.MEASURED
+        f, j = np.nonzero(came)
+        r = rows[f]
+        st.state[r, j] = State.MEASURED
+        st.pos[r, j], st.euler[r, j], st.quat[r, j] = blk.pos[f, j], blk.euler[f, j], blk.quat[f, j]
+        self.predicted[r, j] = False
+        st.reason[rows] = np.where(came, Reason.NONE, blk.reason[:k])
+        st.error[rows] = blk.error[:k]
+        st.time[rows] = blk.time[:k]  # the device's, or interpolated between received frames
+        arrived = came.any(axis=1)
+        if arrived.any():
+            lo, hi = a + int(np.argmax(arrived)), a + k - int(np.argmax(arrived[::-1]))
+            self.late.append(Release(lo, hi, correction=True))
+            self.stats["late_frames"] += int(np.count_nonzero(arrived))
+        return blk.slice(k, blk.n) if k < blk.n else None
+
+    def step(self, t: float, final: bool = False) -> list[Release]:
+        st = self.store
+        out: list[Release] = []
+        self.apply_lost_open(self.sent, st.end)
+        a, b = self.sent, st.end
+        if a < b:
+            todo: list[Run] = []
+            for run in self.open_runs(a, b):
+                if self.fillable(run):
+                    todo.append(run)
+                    continue
+                if run.lo > st.start and run.lo + self.s.max_gap_frames > a:
+                    # Live, its first max_gap_frames entries went out predicted before it was
+                    # known to be too long (corrected to lost below): the same here.
+                    todo.append(Run(run.j, run.lo, run.lo + self.s.max_gap_frames, False))
+                self.settle_lost(run)
+            # Each run predicted from its own past only: its window ends where the run does (so
+            # it is open there), as it was when its frames went out one by one.
+            for run in todo:
+                self.interpolate([run], min(run.hi, b), extrapolate, State.PREDICTED)
+                r = st.rows(run.lo, min(run.hi, b))
+                self.predicted[r, run.j] = st.state[r, run.j] == State.PREDICTED
+            self.count(a, b)
+            self.sent = b
+            out.append(Release(a, b))
+        return out
+
+    def corrections(self, final: bool = False) -> list[Release]:
+        out = self._correct(final) if self.open_predictions else []
+        merged = _merge(out + self.late)
+        self.late = []
+        self.stats["corrections"] += sum(m.b - m.a for m in merged)
+        return merged
+
+    def idle(self) -> bool:
+        return self.sent == self.store.end and not self.open_predictions and not self.late
+
+    def idle_before(self) -> bool:
+        return not self.open_predictions and not self.late
+
+    @property
+    def open_predictions(self) -> bool:
+        st = self.store
+        lo = max(st.start, st.end - st.cap + 1)
+        return bool(self.predicted[st.rows(lo, self.sent)].any())
+
+    def _correct(self, final: bool) -> list[Release]:
+        """Corrections for predicted runs that closed (with their look-ahead) or outgrew the
+        limit; at the end of input, for all of them."""
+        st = self.store
+        lo = max(st.start, st.end - st.cap + 1)
+        rows = st.rows(lo, self.sent)
+        runs: list[Run] = []
+        for j in np.flatnonzero(self.predicted[rows].any(axis=0)):
+            seqs = lo + np.flatnonzero(self.predicted[rows, j])
+            k = 0
+            while k < seqs.size:
+                hi, closed = self._run_end(int(j), int(seqs[k]))
+                runs.append(Run(int(j), self._run_start(int(j), int(seqs[k])), hi, closed))
+                k = int(np.searchsorted(seqs, hi))
+        lost: list[Run] = []
+        fills: list[Run] = []
+        for run in runs:
+            if run.hi - run.lo > self.s.max_gap_frames or (final and not run.closed):
+                lost.append(run)
+            elif run.closed and (final or self.ready_end(run) <= st.end):
+                fills.append(run)
+        for run in lost + fills:  # predictions are never context for the fill
+            st.state[st.rows(run.lo, run.hi), run.j] = State.LOST
+        for run in lost:
+            self.settle_lost(run)
+        if fills:
+            upto = min(st.end, max(self.ready_end(r) for r in fills))
+            self.interpolate(fills, upto, fill_gaps, State.FILLED)
+        out: list[Release] = []
+        for run in lost + fills:
+            r = st.rows(run.lo, min(run.hi, self.sent))
+            self.predicted[r, run.j] = False
+            self.stats["filled"] += int(np.count_nonzero(st.state[r, run.j] == State.FILLED))
+            out.append(Release(run.lo, min(run.hi, self.sent), correction=True))
+        return out
+
+
+def _merge(releases: list[Release]) -> list[Release]:
+    """One correction per frame: overlapping ranges of several stations merged."""
+    if not releases:
+        return []
+    spans = sorted((r.a, r.b) for r in releases)
+    merged = [list(spans[0])]
+    for a, b in spans[1:]:
+        if a <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], b)
+        else:
+            merged.append([a, b])
+    return [Release(a, b, correction=True) for a, b in merged]
+
+
+def store_capacity(settings: GapSettings, rate_hz: float, batch_frames: int = 0) -> int:
+    """Room for the longest hold plus the context a fill reads, and four times the frames one
+    call appends (``batch_frames``, replay), as a power of two of at least 4096 frames (a few
+    MB for 16 stations)."""
+    held = math.ceil(settings.max_delay_s * rate_hz) + settings.max_gap_frames
+    need = held + 2 * (settings.context_frames + settings.lookahead_frames) + 64
+    need = max(need, 4 * batch_frames)
+    return 1 << max(12, (need * 2 - 1).bit_length())
+
+
+__all__ = ["FrameStore", "GapPolicy", "HoldPolicy", "PredictPolicy", "Reason", "Release"]
