@@ -178,7 +178,7 @@ class FastrakDriver:
         ]
         active = ActiveStationsReply(stations)
         return [
-            SetupStep(b"c", "stop continuous output left on by an earlier session", settle_s=0.2),
+            SetupStep(b"c", "stop continuous output left on by an earlier run", settle_s=0.2),
             SetupStep(b"u" if settings.units == "cm" else b"U", f"units {settings.units}"),
             *lists,
             SetupStep(

@@ -288,7 +288,7 @@ class FlockDriver:
         stations = tuple(settings.stations)
         group = len(stations) > 1
         mode = MODE_POS_ANG if settings.record == "pos_ang" else MODE_POS_QUAT
-        steps = [SetupStep(POINT, "leave stream mode left on by an earlier session", settle_s=0.2)]
+        steps = [SetupStep(POINT, "leave stream mode left on by an earlier run", settle_s=0.2)]
         if group:
             steps.append(
                 SetupStep(

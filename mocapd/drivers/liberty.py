@@ -273,7 +273,7 @@ class LibertyDriver:
         return [
             SetupStep(
                 b"P",
-                "stop continuous output left on by an earlier session (bytes that follow are "
+                "stop continuous output left on by an earlier run (bytes that follow are "
                 "dropped)",
                 settle_s=0.2,
             ),
