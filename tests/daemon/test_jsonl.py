@@ -45,7 +45,7 @@ GOLDEN = Path(__file__).resolve().parents[1] / "golden"
 def test_replay_into_a_pipe_closed_early_stops_quietly() -> None:
     """``mocapd replay CAPTURE -c CONFIG -o - | head -1``: the reader goes away after one
     line; the replay ends with no traceback (the writer thread's error reaches the command)."""
-    cmd = [sys.executable, "-m", "mocapd", "replay", str(GOLDEN / "liberty-3st-hold.mcap"),
+    cmd = [sys.executable, "-m", "mocapd", "replay", str(GOLDEN / "liberty-3st-hold.mocap"),
            "-c", str(GOLDEN / "liberty-3st-hold.yaml"), "-o", "-", "-q"]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     assert proc.stdout is not None and proc.stderr is not None

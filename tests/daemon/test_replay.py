@@ -168,7 +168,7 @@ def test_realtime_replay_publishes_what_the_fast_one_does(tmp_path: Path) -> Non
     chunks = G.capture_bytes(
         case, cfg.tracker.stations, cfg.tracker.driver, cfg.tracker.device_settings()
     )
-    cap = tmp_path / "short.mcap"
+    cap = tmp_path / "short.mocap"
     with CaptureWriter(cap, {"case": "short"}) as w:
         for t, data in chunks:
             w.write(t, data)
@@ -198,8 +198,8 @@ def test_check_config_ok_and_errors(tmp_path: Path) -> None:
 
 def test_replay_exit_codes(tmp_path: Path) -> None:
     cfg = str(GOLDEN / "liberty-3st-hold.yaml")
-    r = mocapd("replay", str(tmp_path / "absent.mcap"), "-c", cfg, "-o", "-")
-    assert r.returncode == 1 and "absent.mcap" in r.stderr
+    r = mocapd("replay", str(tmp_path / "absent.mocap"), "-c", cfg, "-o", "-")
+    assert r.returncode == 1 and "absent.mocap" in r.stderr
     r = mocapd(
         "replay",
         str(G.capture_path(CASES["liberty-3st-hold"])),
@@ -288,7 +288,7 @@ def test_replay_memory_does_not_grow_with_the_capture(tmp_path: Path) -> None:
     cfg.write_text(LONG_CONFIG)
     peaks = {}
     for seconds in (120, 480):
-        cap = tmp_path / f"long-{seconds}.mcap"
+        cap = tmp_path / f"long-{seconds}.mocap"
         long_capture(cap, seconds)
         peaks[seconds], stderr = replay_peak_rss(cap, cfg, "-o", os.devnull, "--progress")
         assert f"replay: {seconds * 240} frames" in stderr
@@ -296,8 +296,8 @@ def test_replay_memory_does_not_grow_with_the_capture(tmp_path: Path) -> None:
         shown = [float(x.split("%")[0]) for x in stderr.split("replay: ")[1:] if "%" in x[:7]]
         assert shown == sorted(shown) and all(0 <= x <= 100 for x in shown), stderr
         assert shown or seconds < 480, stderr  # seconds of work: a line every half second
-    extra_file = (tmp_path / "long-480.mcap").stat().st_size - (
-        tmp_path / "long-120.mcap"
+    extra_file = (tmp_path / "long-480.mocap").stat().st_size - (
+        tmp_path / "long-120.mocap"
     ).stat().st_size  # 47 MB
     growth = peaks[480] - peaks[120]
     assert growth < 8 << 20, (peaks, extra_file)
@@ -311,7 +311,7 @@ def test_replay_of_a_capture_damaged_halfway_gives_the_frames_before_it_then_exi
     case = CASES["liberty-3st-hold"]
     golden = G.capture_path(case)
     blob = golden.read_bytes()
-    damaged = tmp_path / "damaged.mcap"
+    damaged = tmp_path / "damaged.mocap"
     damaged.write_bytes(blob + CHUNK.pack(99.0, 5, 10) + b"0123456789" + blob[-500:])
     cfg = str(GOLDEN / f"{case.name}.yaml")
     r = mocapd("replay", str(damaged), "-c", cfg, "-o", "-")
@@ -330,7 +330,7 @@ def test_replay_to_mqtt_of_a_damaged_capture_publishes_the_frames_before_it_then
 
     case = CASES["liberty-3st-hold"]
     blob = G.capture_path(case).read_bytes()
-    damaged = tmp_path / "damaged.mcap"
+    damaged = tmp_path / "damaged.mocap"
     damaged.write_bytes(blob + CHUNK.pack(99.0, 0, (1 << 24) + 1))
     cfg = tmp_path / "mqtt.yaml"
     cfg.write_text(case.config + f"mqtt: {{host: 127.0.0.1, port: {broker.port}}}\n")
@@ -351,9 +351,9 @@ def test_replay_of_a_truncated_capture_is_that_of_its_whole_chunks(tmp_path: Pat
     golden = G.capture_path(case)
     blob = golden.read_bytes()
     last = open_capture(golden, raw_rate_hz=1, raw_frame_bytes=1).chunks[-1]
-    whole = tmp_path / "whole.mcap"
+    whole = tmp_path / "whole.mocap"
     whole.write_bytes(blob[: len(blob) - len(last[2]) - 13])  # without its last chunk
-    cut = tmp_path / "cut.mcap"
+    cut = tmp_path / "cut.mocap"
     cut.write_bytes(blob[:-3])  # the recorder stopped inside the last chunk
     assert open_capture(cut, raw_rate_hz=1, raw_frame_bytes=1).truncated
     cfg = str(GOLDEN / f"{case.name}.yaml")

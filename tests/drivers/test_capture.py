@@ -158,7 +158,7 @@ def test_streaming_reads_what_a_whole_file_read_gives_at_every_cut(
 ) -> None:
     monkeypatch.setattr(capture_module, "READ_BYTES", block)
     blob = _random_capture(random.Random(block), 30, long_every=11)
-    path = tmp_path / "cut.mcap"
+    path = tmp_path / "cut.mocap"
     start = blob.index(b"\n", len(MAGIC)) + 1
     cuts = sorted({*range(start, len(blob) + 1, 7), *range(len(blob) - 40, len(blob) + 1)})
     for cut in cuts:
@@ -180,7 +180,7 @@ def test_gzip_captures_stream_the_same_chunks(
 ) -> None:
     monkeypatch.setattr(capture_module, "READ_BYTES", block)
     blob = _random_capture(random.Random(7), 200, long_every=50)
-    path = tmp_path / "cap.mcap.gz"
+    path = tmp_path / "cap.mocap.gz"
     for cut in (len(blob), len(blob) - 1, len(blob) - 3001, len(blob) - 3010):
         path.write_bytes(gzip.compress(blob[:cut]))  # a gzip file whose content was cut
         want, truncated = _whole(blob[:cut], path)
@@ -215,14 +215,14 @@ def test_a_damaged_chunk_halfway_comes_after_the_chunks_before_it(
 ) -> None:
     monkeypatch.setattr(capture_module, "READ_BYTES", block)
     good = _random_capture(random.Random(3), 20)
-    path = tmp_path / "damaged.mcap"
+    path = tmp_path / "damaged.mocap"
     path.write_bytes(good + CHUNK.pack(1.0, 7, 3) + b"abc" + good[-100:])
     want, _ = _whole(good, path)
     with pytest.raises(CaptureError) as err:
         _whole(path.read_bytes(), path)
     got = []
     with (
-        pytest.raises(CaptureError, match=rf"damaged\.mcap: chunk at byte {len(good)} has kind 7"),
+        pytest.raises(CaptureError, match=rf"damaged\.mocap: chunk at byte {len(good)} has kind 7"),
         open_capture(path, raw_rate_hz=1, raw_frame_bytes=1).read() as reader,
     ):
         for chunk in reader:
@@ -233,20 +233,20 @@ def test_a_damaged_chunk_halfway_comes_after_the_chunks_before_it(
 
 def test_read_errors_become_capture_errors_naming_the_file(tmp_path: Path) -> None:
     blob = _random_capture(random.Random(5), 2000)
-    path = tmp_path / "cut.mcap.gz"
+    path = tmp_path / "cut.mocap.gz"
     path.write_bytes(gzip.compress(blob)[:-5000])  # the compressed stream itself cut short
     cap = open_capture(path, raw_rate_hz=1, raw_frame_bytes=1)
-    with pytest.raises(CaptureError, match=r"cut\.mcap\.gz: .*ended"):
+    with pytest.raises(CaptureError, match=r"cut\.mocap\.gz: .*ended"):
         _ = cap.chunks
-    path = tmp_path / "plain.mcap.gz"
+    path = tmp_path / "plain.mocap.gz"
     path.write_bytes(blob)  # not gzip at all
-    with pytest.raises(CaptureError, match=r"plain\.mcap\.gz: Not a gzipped file"):
+    with pytest.raises(CaptureError, match=r"plain\.mocap\.gz: Not a gzipped file"):
         open_capture(path, raw_rate_hz=1, raw_frame_bytes=1)
-    path = tmp_path / "gone.mcap"
+    path = tmp_path / "gone.mocap"
     path.write_bytes(blob)
     cap = open_capture(path, raw_rate_hz=1, raw_frame_bytes=1)
     path.unlink()
-    with pytest.raises(CaptureError, match=r"gone\.mcap: .*No such file"):
+    with pytest.raises(CaptureError, match=r"gone\.mocap: .*No such file"):
         _ = cap.chunks
 
 
@@ -264,7 +264,7 @@ def _peak_while_reading(path: Path) -> tuple[int, int]:
         tracemalloc.stop()
 
 
-@pytest.mark.parametrize("name", ["long.mcap", "long.mcap.gz", "long.raw"])
+@pytest.mark.parametrize("name", ["long.mocap", "long.mocap.gz", "long.raw"])
 def test_memory_while_reading_does_not_grow_with_the_capture(
     tmp_path: Path, name: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -1,7 +1,7 @@
 """Write the golden replay cases: captures made by the project itself, and their expected output.
 
-As gpsd's ``.chk`` files: each case is a capture (``<case>.mcap`` in the project's format, or
-``<case>.raw`` bytes alone), the configuration it is replayed with (``<case>.yaml``) and what
+As gpsd's ``.chk`` files: each case is a capture (``<case>.mocap`` in the project's own format,
+or ``<case>.raw`` bytes alone), the configuration it is replayed with (``<case>.yaml``) and what
 ``mocapd replay`` publishes for it (``<case>.jsonl``). ``tests/daemon/test_replay.py`` replays
 every case and compares the output with the ``.jsonl`` semantically (states exactly, numbers to
 a tolerance). Run this script only on purpose, when a change of the output is intended, and
@@ -190,7 +190,7 @@ def capture_bytes(
 
 
 def capture_path(case: Case) -> Path:
-    return HERE / f"{case.name}.{'raw' if case.raw else 'mcap'}"
+    return HERE / f"{case.name}.{'raw' if case.raw else 'mocap'}"
 
 
 def make(case: Case) -> None:
