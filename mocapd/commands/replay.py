@@ -1,5 +1,10 @@
-"""``mocapd replay CAPTURE -c CONFIG [-o OUT.jsonl|-] [--realtime]``: the daemon's pipeline on a
-recorded capture (the project's format, with host receive times) or a raw byte file.
+"""``mocapd replay CAPTURE [-c CONFIG] [-o OUT.jsonl|-] [--realtime]``: the daemon's pipeline on a
+recorded capture (MCAP or the project's own format, with host receive times) or a raw byte file.
+
+The capture is checked against the configuration first: a capture recorded with another
+driver or other device settings is refused (exit 2, naming both), since its bytes would decode
+as noise. An MCAP capture carries the configuration it was recorded with, used when ``-c`` is
+not given. A file in which no valid record is found is an error (exit 1), not an empty success.
 
 As fast as possible by default, with the capture's own times driving the pipeline's clock, so a
 replay makes the same decisions (hold deadlines, timing-model drops) as the live daemon did;
@@ -14,9 +19,9 @@ import asyncio
 import sys
 import time
 from collections.abc import Iterator
-from typing import NamedTuple, TextIO
+from typing import Any, NamedTuple, TextIO
 
-from mocapd.config import Config, ConfigError, load_config
+from mocapd.config import Config, ConfigError, TrackerConfig, load_config, parse_config
 from mocapd.drivers.base import Record
 from mocapd.drivers.capture import (
     FROM_DEVICE,
@@ -44,7 +49,12 @@ MQTT_CONNECT_TIMEOUT_S = 10.0
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("capture", metavar="CAPTURE", help="capture file (or raw bytes)")
-    parser.add_argument("-c", "--config", required=True, metavar="CONFIG", help="YAML file")
+    parser.add_argument(
+        "-c",
+        "--config",
+        metavar="CONFIG",
+        help="YAML file (default: the configuration an MCAP capture was recorded with)",
+    )
     parser.add_argument(
         "-o", "--output", metavar="OUT", help="JSONL file to write, '-' for standard output"
     )
@@ -55,15 +65,26 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-q", "--quiet", action="store_true", help="no summary on stderr")
 
 
+EXIT_CONFIG = 2
+"""A configuration that cannot be used, or one that does not fit the capture."""
+EXIT_INPUT = 1
+"""A capture that cannot be read, is damaged, or holds no valid record; an output that fails."""
+
+
 def main(args: argparse.Namespace) -> int:
     try:
-        config = load_config(args.config)
+        config = replay_config(args.capture, args.config)
     except ConfigError as e:
-        return _fail(f"{e}", 2)
+        return _fail(f"{e}", EXIT_CONFIG)
+    except (OSError, ValueError) as e:
+        return _fail(_naming(args.capture, e), EXIT_INPUT)
     try:
         run = ReplayRun.open(args.capture, config)
     except (OSError, ValueError) as e:
-        return _fail(f"{args.capture}: {e}" if str(args.capture) not in str(e) else str(e), 1)
+        return _fail(_naming(args.capture, e), EXIT_INPUT)
+    mismatch = check_recorded(run.capture, config)
+    if mismatch:
+        return _fail(mismatch, EXIT_CONFIG)
     progress = Progress(sys.stderr, enabled=args.progress or sys.stderr.isatty())
     output = args.output
     if output is None and config.mqtt is None:
@@ -79,15 +100,71 @@ def main(args: argparse.Namespace) -> int:
         progress.done()
         if not args.quiet:
             print(run.summary(), file=sys.stderr)
-        return _fail(str(e), 1)
+        return _fail(str(e), EXIT_INPUT)
     except OSError as e:
         if isinstance(e, BrokenPipeError):
             raise
-        return _fail(f"{output or 'mqtt'}: {e.strerror or e}", 1)
+        return _fail(f"{output or 'mqtt'}: {e.strerror or e}", EXIT_INPUT)
     progress.done()
     if not args.quiet:
         print(run.summary(), file=sys.stderr)
+    if not run.pipeline.stats["records"]:
+        return _fail(
+            f"{args.capture}: no valid {config.tracker.driver} record in the"
+            f" {run.bytes_fed} bytes of the capture (is it a capture of this tracker?)",
+            EXIT_INPUT,
+        )
     return 0
+
+
+def _naming(path: str, error: Exception) -> str:
+    """The error's text, led by the file's name unless it names it already."""
+    return str(error) if str(path) in str(error) else f"{path}: {error}"
+
+
+def replay_config(capture: str, config_path: str | None) -> Config:
+    """The configuration to replay ``capture`` with: ``config_path``, else the one an MCAP
+    capture was recorded with. Raises :class:`ConfigError` (a capture that carries none names
+    itself), or :class:`CaptureError` for a file that cannot be read."""
+    if config_path is not None:
+        return load_config(config_path)
+    header = open_capture(capture, raw_rate_hz=1.0, raw_frame_bytes=1).header
+    text = header.get("config")
+    if not isinstance(text, str):
+        raise ConfigError(capture, "", "carries no configuration: give one with -c CONFIG")
+    return parse_config(text, f"{capture} (its recorded configuration)")
+
+
+def recorded_settings(tracker: TrackerConfig) -> dict[str, Any]:
+    """The settings a capture's bytes depend on, as a capture's header stores them (``mocapd
+    record`` writes them): what a replay checks its configuration against."""
+    return {
+        "driver": tracker.driver,
+        "model": tracker.model,
+        "stations": list(tracker.stations),
+        "units": tracker.device_units,
+        "output": list(tracker.output),
+        "record": tracker.record,
+        "full_scale_in": tracker.full_scale_in,
+        "rate_hz": tracker.rate_hz,
+    }
+
+
+def check_recorded(capture: Capture, config: Config) -> str | None:
+    """What in ``config`` differs from the settings ``capture`` was recorded with (those its
+    header has; a raw file has none), naming both files; None when all agree."""
+    wanted = recorded_settings(config.tracker)
+    differ = [
+        f"tracker.{key}: {capture.header[key]!r} in the capture, {value!r} in the configuration"
+        for key, value in wanted.items()
+        if key in capture.header and capture.header[key] != value
+    ]
+    if not differ:
+        return None
+    return (
+        f"{capture.path} was recorded with other settings than {config.source} has: "
+        + "; ".join(differ)
+    )
 
 
 def _fail(message: str, status: int) -> int:
@@ -110,6 +187,8 @@ class ReplayRun:
         """Time of the last chunk read."""
         self.done = 0
         """Chunks read so far."""
+        self.bytes_fed = 0
+        """Bytes from the device fed to the pipeline so far."""
         self._reader: ChunkReader | None = None
 
     @classmethod
@@ -147,13 +226,10 @@ class ReplayRun:
                 yield chunk
 
     def step(self, t: float, kind: int, data: bytes) -> list[Message]:
-        """Feed one chunk: first the timers up to its time, as the live loop would fire them."""
-        out = self.pipeline.poll(t)
+        """Feed one chunk (:func:`feed_chunk`)."""
         if kind == FROM_DEVICE:
-            out += self.pipeline.feed(data, t)
-        elif kind == MARKER and data.startswith(b"reopen"):
-            self.pipeline.device_reset()
-        return out
+            self.bytes_fed += len(data)
+        return feed_chunk(self.pipeline, t, kind, data)
 
     def batches(self) -> Iterator[tuple[int, list[Message]]]:
         """Feed everything in batches of about :data:`BATCH_BYTES`; yields (chunks done,
@@ -167,6 +243,7 @@ class ReplayRun:
                 if kind == FROM_DEVICE:
                     batch.append((t, data))
                     size += len(data)
+                    self.bytes_fed += len(data)
                     if size < BATCH_BYTES:
                         continue
                 elif not (kind == MARKER and data.startswith(b"reopen")):
@@ -200,6 +277,18 @@ class ReplayRun:
             f"{s['corrections_out']} corrections, {s['resyncs']} resyncs, "
             f"{s['rejected_bytes'] + s['resync_bytes']} bytes rejected"
         )
+
+
+def feed_chunk(pipeline: Pipeline, t: float, kind: int, data: bytes) -> list[Message]:
+    """One capture chunk into ``pipeline``: first the timers up to its time, as the live loop
+    would fire them, then the device's bytes, or the reset a port reopen stands for. Set-up
+    commands, their replies and other markers are not stream: nothing to feed."""
+    out = pipeline.poll(t)
+    if kind == FROM_DEVICE:
+        out += pipeline.feed(data, t)
+    elif kind == MARKER and data.startswith(b"reopen"):
+        pipeline.device_reset()
+    return out
 
 
 def frame_bytes(config: Config) -> int:

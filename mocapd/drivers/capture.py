@@ -18,9 +18,14 @@ chunk and says so (:attr:`Capture.truncated`).
 A file without the magic line is a plain raw capture (``cat /dev/ttyUSB0 > file``): it reads
 as chunks of ``raw_frame_bytes`` at the nominal rate, ``t = i / raw_rate_hz``.
 
+A file that starts with MCAP's magic is an MCAP capture (what ``mocapd record`` writes, see
+:mod:`mocapd.drivers.mcap_capture`): it reads as the same chunks.
+
 Reading streams: :func:`open_capture` reads the header only, and each pass over the chunks
 (:meth:`Capture.read`) reads the file in blocks of :data:`READ_BYTES`, so memory stays bounded
-whatever the length of the capture.
+whatever the length of the capture. A gzip file is decompressed here block by block (not by
+:class:`gzip.GzipFile`, whose reads lose what they had decompressed when the stream turns out to
+be cut), so a recorder killed mid-write leaves every chunk before the cut readable.
 """
 
 from __future__ import annotations
@@ -33,14 +38,37 @@ import zlib
 from collections.abc import Generator, Iterator
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any, Literal
+from typing import IO, Any
+
+from mocapd.drivers import mcap_capture
+from mocapd.drivers.chunks import (
+    FROM_DEVICE,
+    MARKER,
+    SETUP_REPLY,
+    TO_DEVICE,
+    CaptureError,
+    Chunk,
+)
+
+__all__ = [
+    "CHUNK",
+    "FROM_DEVICE",
+    "KINDS",
+    "MAGIC",
+    "MARKER",
+    "SETUP_REPLY",
+    "TO_DEVICE",
+    "Capture",
+    "CaptureError",
+    "CaptureWriter",
+    "ChunkReader",
+    "open_capture",
+]
 
 MAGIC = b"MOCAPD-CAPTURE 1\n"
 CHUNK = struct.Struct("<dBI")
-FROM_DEVICE = 0
-TO_DEVICE = 1
-MARKER = 2
 KINDS = (FROM_DEVICE, TO_DEVICE, MARKER)
+"""The kinds a chunk head of this format may hold."""
 MAX_CHUNK = 1 << 24
 """A chunk longer than this is taken as corruption (no serial read is 16 MiB)."""
 READ_BYTES = 1 << 20
@@ -48,19 +76,19 @@ READ_BYTES = 1 << 20
 one chunk, at most :data:`MAX_CHUNK`) whatever the capture's length."""
 MAX_HEADER = 1 << 24
 """A header line longer than this is taken as corruption."""
+HEAD_BYTES = 1 << 16
+"""Bytes read at a time while looking for the end of the header line."""
 _READ_ERRORS = (OSError, EOFError, zlib.error)
 """What reading a damaged or vanished file raises (``gzip.BadGzipFile`` is an ``OSError``)."""
+GZIP_WBITS = 31
+"""zlib's window bits for a gzip stream (header and trailer checked)."""
 
 
-class CaptureError(ValueError):
-    """The file is not a readable capture (the message names the file and the problem)."""
-
-
-def _open_binary(path: Path, mode: Literal["rb", "wb"]) -> IO[bytes]:
-    """The file, gzip-compressed when its name ends in ``.gz``; the caller closes it."""
+def _create(path: Path) -> IO[bytes]:
+    """The file, new, gzip-compressed when its name ends in ``.gz``; the caller closes it."""
     if path.suffix == ".gz":
-        return gzip.GzipFile(path, mode)  # type: ignore[return-value]  # typeshed: GzipFile is no IO
-    return open(path, mode)
+        return gzip.GzipFile(path, "wb")  # type: ignore[return-value]  # typeshed: GzipFile is no IO
+    return open(path, "wb")
 
 
 class CaptureWriter:
@@ -72,7 +100,7 @@ class CaptureWriter:
 
     def __init__(self, path_or_file: str | Path | IO[bytes], header: dict[str, Any]) -> None:
         if isinstance(path_or_file, str | Path):
-            self._file: IO[bytes] = _open_binary(Path(path_or_file), "wb")
+            self._file: IO[bytes] = _create(Path(path_or_file))
             self._owned = True
         else:
             self._file = path_or_file
@@ -129,9 +157,12 @@ class Capture:
         size: int,
         raw_frame_bytes: int = 0,
         raw_rate_hz: float = 0.0,
+        mcap: bool = False,
     ) -> None:
         self.path = path
         self.header = header
+        self.mcap = mcap
+        """An MCAP capture (chunks from its channels), not the project's own format."""
         self.data_offset = data_offset
         """Where the chunks start, after the header (in the uncompressed bytes)."""
         self.size = size
@@ -153,6 +184,7 @@ class Capture:
         return ChunkReader(self)
 
     def __iter__(self) -> Iterator[tuple[float, bytes]]:
+        """``(t, data)`` of the bytes the device streamed (not its set-up replies)."""
         with self.read() as reader:
             for t, kind, data in reader:
                 if kind == FROM_DEVICE:
@@ -203,7 +235,10 @@ class ChunkReader:
         self.finished = False
         """The pass reached the end of the file."""
         self._want = READ_BYTES
-        self._chunks = self._raw() if capture.raw else self._chunked()
+        if capture.mcap:
+            self._chunks = self._mcap()
+        else:
+            self._chunks = self._raw() if capture.raw else self._chunked()
 
     def __iter__(self) -> Iterator[tuple[float, int, bytes]]:
         return self._chunks
@@ -220,29 +255,28 @@ class ChunkReader:
         self.close()
 
     def _blocks(self) -> Generator[bytes, None, None]:
-        """The bytes after the header in blocks of ``self._want`` bytes (the last one may be
-        shorter), then one empty block at the end. Read errors become :class:`CaptureError`."""
+        """The bytes after the header in blocks of about ``self._want`` bytes (a gzip file's:
+        what each compressed block gives), then one empty block at the end. Read errors become
+        :class:`CaptureError`, raised after the blocks read before them."""
         path = self.capture.path
         try:
             raw = open(path, "rb")  # noqa: SIM115  # closed in the finally below
         except OSError as exc:
             raise CaptureError(f"{path}: {exc}") from exc
-        f: IO[bytes] | gzip.GzipFile = raw
         try:
             if path.suffix == ".gz":
-                f = gzip.GzipFile(fileobj=raw, mode="rb")
-            if self.capture.data_offset:
-                f.seek(self.capture.data_offset)
-            while True:
-                block = f.read(self._want)
+                source = _gunzip(raw, path, skip=self.capture.data_offset)
+            else:
+                raw.seek(self.capture.data_offset)
+                source = iter(lambda: raw.read(self._want), b"")
+            for block in source:
                 self.position = raw.tell()
                 yield block
-                if not block:
-                    return
+            self.position = raw.tell()
+            yield b""
         except _READ_ERRORS as exc:
             raise CaptureError(f"{path}: {exc}") from exc
         finally:
-            f.close()
             raw.close()
 
     def _chunked(self) -> Generator[tuple[float, int, bytes], None, None]:
@@ -303,10 +337,87 @@ class ChunkReader:
             blocks.close()
         self.finished = True
 
+    def _mcap(self) -> Generator[Chunk, None, None]:
+        def progress(position: int) -> None:
+            self.position = position
+
+        self.truncated = yield from mcap_capture.read_chunks(self.capture.path, progress)
+        self.finished = True
+        self.capture.truncated_known = self.truncated
+
+
+def _gunzip(raw: IO[bytes], path: Path, skip: int) -> Iterator[bytes]:
+    """The uncompressed bytes of the gzip file ``raw`` after the first ``skip``, in blocks of
+    at most :data:`READ_BYTES` (so a block of zeros cannot blow up in memory). A stream that
+    ends before its end-of-stream marker (the writer was killed) raises :class:`CaptureError`
+    after every byte before the cut has been given."""
+    unzip = zlib.decompressobj(GZIP_WBITS)
+    pending = b""
+    member_open = False  # bytes of a gzip member fed whose end has not been seen
+    full = False  # the last block was cut at READ_BYTES: zlib may hold more output
+    while True:
+        if not pending and not full:
+            pending = raw.read(READ_BYTES)
+            if not pending:
+                break
+        member_open = True
+        try:
+            block = unzip.decompress(pending, READ_BYTES)
+        except zlib.error as exc:
+            raise CaptureError(
+                f"{path}: not gzip data at compressed byte {raw.tell() - len(pending)}: {exc}"
+            ) from exc
+        full = len(block) == READ_BYTES
+        pending = unzip.unconsumed_tail
+        if unzip.eof:  # one gzip member ended; another may follow (as gzip -c a b)
+            pending = unzip.unused_data
+            unzip = zlib.decompressobj(GZIP_WBITS)
+            member_open = False
+        if skip:
+            cut = min(skip, len(block))
+            block, skip = block[cut:], skip - cut
+        if block:
+            yield block
+    if member_open:
+        raise CaptureError(
+            f"{path}: compressed file ended before the end-of-stream marker was reached"
+            " (cut short: the bytes before the cut were read)"
+        )
+
+
+def _head(path: Path) -> tuple[bytes, int]:
+    """The file's first bytes, uncompressed, up to the end of a header line (or enough to tell
+    that there is none), and the file's size on disk. A gzip stream cut short is not an error
+    here: the pass over the chunks reaches the cut and reports it after the chunks before it."""
+    try:
+        with open(path, "rb") as raw:
+            size = os.fstat(raw.fileno()).st_size
+            if path.suffix == ".gz":
+                blocks: Iterator[bytes] = _gunzip(raw, path, skip=0)
+            else:
+                blocks = iter(lambda: raw.read(HEAD_BYTES), b"")
+            head = b""
+            try:
+                for block in blocks:
+                    head += block
+                    if len(head) < len(MAGIC):
+                        continue
+                    if not head.startswith(MAGIC) or len(head) > len(MAGIC) + MAX_HEADER:
+                        break
+                    if b"\n" in head[len(MAGIC) :]:
+                        break
+            except CaptureError:
+                if not head:  # not gzip at all, or nothing before the damage
+                    raise
+    except OSError as exc:
+        raise CaptureError(f"{path}: {exc}") from exc
+    return head, size
+
 
 def open_capture(path: str | Path, *, raw_rate_hz: float, raw_frame_bytes: int) -> Capture:
-    """Open a capture in the project's format, or a raw byte file: the header is read and
-    checked now, the chunks as they are iterated (:meth:`Capture.read`), never all at once.
+    """Open a capture: MCAP, the project's own format or a raw byte file (told apart by their
+    first bytes). The header is read and checked now, the chunks as they are iterated
+    (:meth:`Capture.read`), never all at once.
 
     ``raw_rate_hz`` and ``raw_frame_bytes`` (the bytes of one device frame) set the time of a
     raw file's chunks: chunk ``i`` is ``data[i*raw_frame_bytes:(i+1)*raw_frame_bytes]`` at
@@ -315,16 +426,12 @@ def open_capture(path: str | Path, *, raw_rate_hz: float, raw_frame_bytes: int) 
     path = Path(path)
     if raw_rate_hz <= 0 or raw_frame_bytes <= 0:
         raise ValueError("raw_rate_hz and raw_frame_bytes must be positive")
-    try:
-        with _open_binary(path, "rb") as f:
-            size = os.fstat(f.fileno()).st_size
-            magic = f.read(len(MAGIC))
-            if magic == MAGIC:
-                line = f.readline(MAX_HEADER)
-                offset = f.tell()
-    except _READ_ERRORS as exc:
-        raise CaptureError(f"{path}: {exc}") from exc
-    if magic != MAGIC:
+    head, size = _head(path)
+    if head.startswith(mcap_capture.MAGIC):
+        if path.suffix == ".gz":
+            raise CaptureError(f"{path}: an MCAP file compresses its own chunks: gunzip it first")
+        return Capture(path, mcap_capture.read_header(path), data_offset=0, size=size, mcap=True)
+    if not head.startswith(MAGIC):
         header = {
             "format": "raw",
             "source": path.name,
@@ -339,12 +446,14 @@ def open_capture(path: str | Path, *, raw_rate_hz: float, raw_frame_bytes: int) 
             raw_frame_bytes=raw_frame_bytes,
             raw_rate_hz=raw_rate_hz,
         )
-    if not line.endswith(b"\n"):
+    end = head.find(b"\n", len(MAGIC))
+    if end < 0 or end - len(MAGIC) > MAX_HEADER:
         raise CaptureError(f"{path}: header line is not terminated")
+    line = head[len(MAGIC) : end + 1]
     try:
         header = json.loads(line)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise CaptureError(f"{path}: header is not JSON: {exc}") from exc
     if not isinstance(header, dict):
         raise CaptureError(f"{path}: header is not a JSON object")
-    return Capture(path, header, data_offset=offset, size=size)
+    return Capture(path, header, data_offset=end + 1, size=size)

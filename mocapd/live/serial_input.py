@@ -40,6 +40,9 @@ Parity = Literal["none", "even", "odd"]
 _PARITY = {"none": serial.PARITY_NONE, "even": serial.PARITY_EVEN, "odd": serial.PARITY_ODD}
 
 ChunkHandler = Callable[[bytes, float], None]
+SetupTap = Callable[[Literal["sent", "received"], bytes, float], None]
+"""Sees every byte of a set-up (or stop) sequence, each write and read with its host time:
+what ``mocapd record`` keeps so that a capture has the replies too."""
 
 
 class SerialError(Exception):
@@ -172,7 +175,9 @@ class SerialLink:
         return self._closed
 
 
-async def play_steps(link: SerialLink, steps: Sequence[SetupStep]) -> tuple[bytes, float]:
+async def play_steps(
+    link: SerialLink, steps: Sequence[SetupStep], tap: SetupTap | None = None
+) -> tuple[bytes, float]:
     """Send each step, check its reply, wait its settle time; return what came after the last.
 
     Bytes that arrive before a command is sent are not its reply (a device still streaming
@@ -186,6 +191,8 @@ async def play_steps(link: SerialLink, steps: Sequence[SetupStep]) -> tuple[byte
 
     def collect(data: bytes, t: float) -> None:
         nonlocal last_t
+        if tap is not None:
+            tap("received", data, t)
         received.extend(data)
         last_t = t
         arrived.set()
@@ -194,6 +201,8 @@ async def play_steps(link: SerialLink, steps: Sequence[SetupStep]) -> tuple[byte
     port = link.settings.path
     for step in steps:
         received.clear()
+        if tap is not None:
+            tap("sent", step.send, time.monotonic())
         await link.write(step.send)
         if step.expect is not None:
             used = await _await_reply(link, step, received, arrived)
@@ -259,8 +268,10 @@ class SerialInput:
         silence_timeout_s: float,
         backoff_s: tuple[float, float],
         notifier: Notifier,
+        on_setup_io: SetupTap | None = None,
     ) -> None:
         self.port = port
+        self._tap = on_setup_io
         self._setup = list(setup)
         self._stop = list(stop)
         self._on_chunk = on_chunk
@@ -291,7 +302,7 @@ class SerialInput:
     async def _open_and_setup(self) -> None:
         link = SerialLink(self.port, self._link_lost)
         try:
-            head, t = await play_steps(link, self._setup)
+            head, t = await play_steps(link, self._setup, self._tap)
         except BaseException:
             link.close()
             raise
@@ -384,7 +395,7 @@ class SerialInput:
             return
         self.bytes_read += link.bytes_read
         try:
-            await asyncio.wait_for(play_steps(link, self._stop), timeout=5)
+            await asyncio.wait_for(play_steps(link, self._stop, self._tap), timeout=5)
         except (SerialError, TimeoutError) as exc:
             log.warning("%s: could not stop the device cleanly: %s", self.port.path, exc)
         link.close()

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from livekit import Emulator, Proc, write_config
 
+from mocapd.config import load_config
 from mocapd.drivers.base import DeviceSettings, Record, Rejected, Resync
 from mocapd.drivers.capture import TO_DEVICE, open_capture
 from mocapd.drivers.registry import get_driver
@@ -17,7 +18,7 @@ from mocapd.pipeline.wire import decode
 def test_record_writes_a_capture_of_the_stream(tmp_path: Path, spawn: Callable[..., Proc]) -> None:
     emu = Emulator(tmp_path, duration=10.0)
     cfg = write_config(tmp_path / "rec.yaml", emu.link)
-    out = tmp_path / "lab.cap"
+    out = tmp_path / "lab.mcap"
     p = spawn("record", "-c", str(cfg), "-o", str(out), "--duration", "1.5")
     assert p.wait() == 0, p.stderr
     emu.close()
@@ -28,7 +29,10 @@ def test_record_writes_a_capture_of_the_stream(tmp_path: Path, spawn: Callable[.
         "liberty", [1, 2, 3], [2, 4, 8, 9, 1], 240.0,
     )  # fmt: skip
     assert not capture.truncated
-    assert all(kind != TO_DEVICE for _, kind, _ in capture.chunks)
+    # The set-up is in the capture too: the driver's commands as sent, then the stop commands.
+    device = load_config(cfg).tracker.device_settings()
+    steps = [*get_driver("liberty").setup(device), *get_driver("liberty").stop(device)]
+    assert [d for _, k, d in capture.chunks if k == TO_DEVICE] == [s.send for s in steps]
     times = [t for t, _ in capture]
     assert times == sorted(times) and times[-1] - times[0] > 1.0
     # The stream as set up by `run`: binary records of the configured list, nothing else.

@@ -384,3 +384,103 @@ def test_replay_progress_follows_the_file_and_batches_stay_bounded(
     size = cmd_replay.frame_bytes(config)
     n_chunks = len(open_capture(path, raw_rate_hz=1, raw_frame_bytes=size).chunks)
     assert dones[-1] == run.done == n_chunks and fractions[-1] == 1.0
+
+
+# --- Captures as MCAP: `mocapd record` on the emulator, read by the mcap library, replayed ----
+
+
+def _record_mcap(tmp_path: Path, spawn: Any, *emulator: str, frames: bool = False) -> Path:
+    """``mocapd record`` of the emulated LIBERTY into an MCAP file (``--frames`` optional)."""
+    from livekit import Emulator, write_config
+
+    emu = Emulator(tmp_path, *emulator, duration=20.0)
+    cfg = write_config(tmp_path / "rec.yaml", emu.link)
+    out = tmp_path / "lab.mcap"
+    extra = ["--frames"] if frames else []
+    p = spawn("record", "-c", str(cfg), "-o", str(out), "--duration", "2.5", *extra)
+    assert p.wait(30) == 0, p.stderr
+    emu.close()
+    return out
+
+
+def test_a_recorded_mcap_capture_opens_in_the_mcap_reader_with_its_configuration(
+    tmp_path: Path, spawn: Any
+) -> None:
+    from mcap.reader import make_reader
+
+    out = _record_mcap(tmp_path, spawn)
+    with out.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        topics = {c.topic: c.id for c in summary.channels.values()}
+        assert set(topics) == {"/serial/rx", "/serial/tx", "/events"}
+        counts = summary.statistics.channel_message_counts
+        assert counts[topics["/serial/rx"]] > 100  # 2.5 s of reads at 240 Hz
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        assert meta["mocapd.capture"]["config"] == (tmp_path / "rec.yaml").read_text()
+        header = json.loads(meta["mocapd.capture"]["header"])
+        assert (header["driver"], header["stations"], header["rate_hz"]) == (
+            "liberty", [1, 2, 3], 240.0
+        )  # fmt: skip
+        rx = [(m.log_time, m.data) for _, c, m in reader.iter_messages() if c.topic == "/serial/rx"]
+    times = [t for t, _ in rx]
+    assert times == sorted(times)
+    # Log times are wall-clock nanoseconds, so other MCAP tools show the recording's date.
+    assert abs(times[0] / 1e9 - time.time()) < 120
+    assert (times[-1] - times[0]) / 1e9 > 2.0
+
+
+def test_replay_of_an_mcap_capture_gives_the_frames_of_the_same_bytes_in_the_old_format(
+    tmp_path: Path, spawn: Any
+) -> None:
+    """Recorded through a port unplugged and reopened, with dropped frames to fill: the MCAP
+    replay and the replay of its device chunks, markers and times written in the project's
+    own format give byte-identical output through the real command."""
+    from mocapd.drivers.capture import FROM_DEVICE, MARKER, SETUP_REPLY, CaptureWriter
+    from mocapd.drivers.capture import open_capture as open_any
+
+    out = _record_mcap(
+        tmp_path, spawn, "--fault", "unplug=@200", "--reopen-after", "0.4",
+        "--fault", "drop_frames=60",
+    )  # fmt: skip
+    chunks = open_any(out, raw_rate_hz=240, raw_frame_bytes=1).chunks
+    assert any(k == SETUP_REPLY for _, k, _ in chunks)
+    assert any(k == MARKER and d == b"reopen" for _, k, d in chunks)
+    old = tmp_path / "lab.mocap"
+    with CaptureWriter(old, {"driver": "liberty"}) as w:
+        for t, kind, data in chunks:
+            if kind in (FROM_DEVICE, MARKER):
+                w.write(t, data, kind)
+    cfg = str(tmp_path / "rec.yaml")
+    from_mcap = mocapd("replay", str(out), "-c", cfg, "-o", "-")
+    from_old = mocapd("replay", str(old), "-c", cfg, "-o", "-")
+    assert from_mcap.returncode == from_old.returncode == 0, from_mcap.stderr
+    assert from_mcap.stdout == from_old.stdout
+    frames = [json.loads(line) for line in from_mcap.stdout.splitlines()]
+    assert len(frames) > 300  # 2.5 s at 240 Hz, less the unplugged second
+    states = {e["state"] for f in frames for e in f["stations"]}
+    assert "filled" in states and "measured" in states
+    # The set-up replies are not stream: the device's bytes decode with nothing rejected.
+    assert "0 bytes rejected" in from_mcap.stderr, from_mcap.stderr
+
+
+def test_the_frames_channel_is_what_a_replay_of_the_capture_publishes(
+    tmp_path: Path, spawn: Any
+) -> None:
+    """``record --frames``: the /frames channel (read by the mcap library) equals the replay of
+    the capture with the configuration it carries (no ``-c``)."""
+    from mcap.reader import make_reader
+
+    out = _record_mcap(tmp_path, spawn, "--fault", "drop_frames=60", frames=True)
+    with out.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        schemas = {s.name: s for s in summary.schemas.values()}
+        assert schemas["mocapd.Frame"].encoding == "jsonschema"
+        live = [m.data for _, c, m in reader.iter_messages(topics=["/frames"])]
+    replayed = mocapd("replay", str(out), "-o", "-", "-q")
+    assert replayed.returncode == 0, replayed.stderr
+    assert len(live) > 400
+    assert [json.loads(x) for x in live] == [json.loads(x) for x in replayed.stdout.splitlines()]

@@ -7,6 +7,7 @@ import gzip
 import io
 import random
 import tracemalloc
+import zlib
 from pathlib import Path
 
 import pytest
@@ -234,13 +235,21 @@ def test_a_damaged_chunk_halfway_comes_after_the_chunks_before_it(
 def test_read_errors_become_capture_errors_naming_the_file(tmp_path: Path) -> None:
     blob = _random_capture(random.Random(5), 2000)
     path = tmp_path / "cut.mocap.gz"
-    path.write_bytes(gzip.compress(blob)[:-5000])  # the compressed stream itself cut short
+    packed = gzip.compress(blob)
+    path.write_bytes(packed[:-5000])  # the compressed stream itself cut short
     cap = open_capture(path, raw_rate_hz=1, raw_frame_bytes=1)
     with pytest.raises(CaptureError, match=r"cut\.mocap\.gz: .*ended"):
         _ = cap.chunks
+    # ... after every chunk whose bytes precede the cut (what zlib gives for the bytes kept).
+    kept = zlib.decompressobj(31).decompress(packed[:-5000])
+    want, _ = _whole(kept, path)
+    got = []
+    with pytest.raises(CaptureError, match="cut short"), cap.read() as reader:
+        got.extend(reader)
+    assert got == want and len(want) > 1000
     path = tmp_path / "plain.mocap.gz"
     path.write_bytes(blob)  # not gzip at all
-    with pytest.raises(CaptureError, match=r"plain\.mocap\.gz: Not a gzipped file"):
+    with pytest.raises(CaptureError, match=r"plain\.mocap\.gz: not gzip data at compressed byte 0"):
         open_capture(path, raw_rate_hz=1, raw_frame_bytes=1)
     path = tmp_path / "gone.mocap"
     path.write_bytes(blob)
