@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import gzip
 import importlib.util
 import json
 import os
+import random
 import subprocess
 import sys
 import time
+import zlib
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -484,3 +487,85 @@ def test_the_frames_channel_is_what_a_replay_of_the_capture_publishes(
     assert replayed.returncode == 0, replayed.stderr
     assert len(live) > 400
     assert [json.loads(x) for x in live] == [json.loads(x) for x in replayed.stdout.splitlines()]
+
+
+# --- Replay checks what it is given (a capture of another tracker, no record, a cut .gz) -----
+
+
+def test_replay_refuses_a_capture_recorded_with_another_driver_naming_both(
+    tmp_path: Path,
+) -> None:
+    case = CASES["liberty-3st-hold"]
+    flock = tmp_path / "flock.yaml"
+    flock.write_text("tracker: {name: golden, driver: flock, rate_hz: 100, stations: [1, 2, 3]}\n")
+    capture = G.capture_path(case)
+    r = mocapd("replay", str(capture), "-c", str(flock), "-o", "-")
+    assert r.returncode == 2, r.stderr
+    assert str(capture) in r.stderr and str(flock) in r.stderr
+    assert "tracker.driver: 'liberty' in the capture, 'flock' in the configuration" in r.stderr
+    assert r.stdout == ""  # nothing replayed: no line noise passed off as measured
+
+
+def test_replay_refuses_a_recorded_mcap_capture_under_other_device_settings(
+    tmp_path: Path, spawn: Any
+) -> None:
+    out = _record_mcap(tmp_path, spawn)
+    other = tmp_path / "other.yaml"
+    other.write_text(
+        (tmp_path / "rec.yaml").read_text().replace("output: [2, 4, 8, 9, 1]", "output: [2, 4, 1]")
+    )
+    r = mocapd("replay", str(out), "-c", str(other), "-o", "-")
+    assert r.returncode == 2, r.stderr
+    assert "tracker.output: [2, 4, 8, 9, 1] in the capture, [2, 4, 1] in the configuration" in (
+        r.stderr
+    )
+    assert str(out) in r.stderr and str(other) in r.stderr
+
+
+@pytest.mark.parametrize(
+    "content",
+    [b"", bytes(100_000), random.Random(17).randbytes(100_000)],
+    ids=["empty", "zeros", "random"],
+)
+def test_replay_of_a_file_without_a_valid_record_is_exit_1_saying_so(
+    tmp_path: Path, content: bytes
+) -> None:
+    path = tmp_path / "not-a-capture.bin"
+    path.write_bytes(content)
+    r = mocapd("replay", str(path), "-c", str(GOLDEN / "liberty-3st-hold.yaml"), "-o", "-")
+    assert r.returncode == 1, r.stderr
+    assert f"mocapd replay: {path}: no valid liberty record in the {len(content)} bytes" in (
+        r.stderr
+    )
+    assert r.stdout == ""
+
+
+def test_replay_of_a_truncated_gz_gives_the_frames_before_the_cut_then_the_error(
+    tmp_path: Path,
+) -> None:
+    """A recorder killed mid-write leaves a gzip stream without its end: the frames of the
+    bytes before the cut come out (those of replaying exactly those bytes), then exit 1."""
+    case = CASES["liberty-3st-hold"]
+    blob = G.capture_path(case).read_bytes()
+    packed = gzip.compress(blob)
+    cut = tmp_path / "cut.mocap.gz"
+    cut.write_bytes(packed[: len(packed) * 2 // 3])
+    kept = zlib.decompressobj(31).decompress(cut.read_bytes())
+    assert 0 < len(kept) < len(blob)
+    plain = tmp_path / "kept.mocap"
+    plain.write_bytes(kept)  # the same bytes, uncompressed: a capture cut inside a chunk
+    cfg = str(GOLDEN / f"{case.name}.yaml")
+    want = mocapd("replay", str(plain), "-c", cfg, "-o", "-", "-q")
+    got = mocapd("replay", str(cut), "-c", cfg, "-o", "-", "-q")
+    assert want.returncode == 0, want.stderr
+    assert got.returncode == 1
+    assert f"mocapd replay: {cut}: compressed file ended before the end-of-stream" in got.stderr
+    assert got.stdout == want.stdout and got.stdout.count("\n") > 100
+
+
+def test_replay_without_a_configuration_of_a_capture_that_carries_none_is_exit_2(
+    tmp_path: Path,
+) -> None:
+    r = mocapd("replay", str(G.capture_path(CASES["liberty-3st-hold"])), "-o", "-")
+    assert r.returncode == 2
+    assert "carries no configuration: give one with -c CONFIG" in r.stderr
