@@ -20,6 +20,7 @@ COMMANDS: dict[str, str] = {
     "run": "mocapd.commands.run",
     "replay": "mocapd.commands.replay",
     "record": "mocapd.commands.record",
+    "export": "mocapd.commands.export",
     "check-config": "mocapd.commands.check_config",
     "plot": "mocapd.commands.plot",
     "demo": "mocapd.commands.demo",
