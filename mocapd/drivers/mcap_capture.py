@@ -223,8 +223,27 @@ class McapCaptureWriter:
         self.close()
 
 
+class _Whole:
+    """A file whose reads give every byte asked for, or raise :class:`EndOfFile`: a short read
+    of a regular file is its end, so a record cut short (the recorder was killed) reads as the
+    end of the capture, not as a decoding error deep in the mcap library."""
+
+    def __init__(self, f: IO[bytes]) -> None:
+        self._f = f
+
+    def read(self, n: int = -1) -> bytes:
+        data = self._f.read(n)
+        if 0 < n != len(data):
+            raise EndOfFile()
+        return data
+
+
 def _records(f: IO[bytes], *, emit_chunks: bool) -> StreamReader:
-    return StreamReader(f, emit_chunks=emit_chunks, record_size_limit=MAX_RECORD)
+    return StreamReader(
+        _Whole(f),  # type: ignore[arg-type]  # the reader only calls read()
+        emit_chunks=emit_chunks,
+        record_size_limit=MAX_RECORD,
+    )
 
 
 def read_header(path: Path) -> dict[str, Any]:
@@ -244,6 +263,8 @@ def read_header(path: Path) -> dict[str, Any]:
                     return header
                 if isinstance(record, Chunk | Message | Footer):
                     break
+    except EndOfFile:
+        raise CaptureError(f"{path}: MCAP file cut short before its capture metadata") from None
     except _READ_ERRORS as exc:
         raise CaptureError(f"{path}: not a readable MCAP capture: {exc}") from exc
     raise CaptureError(

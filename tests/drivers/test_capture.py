@@ -20,6 +20,7 @@ from mocapd.drivers.capture import (
     MAGIC,
     MARKER,
     MAX_CHUNK,
+    SETUP_REPLY,
     TO_DEVICE,
     CaptureError,
     CaptureWriter,
@@ -294,3 +295,87 @@ def test_memory_while_reading_does_not_grow_with_the_capture(
     file_4n = 8000 * len(chunk)  # 23 MB
     assert peaks[8000] < 1.25 * peaks[2000] + (64 << 10), peaks
     assert peaks[8000] < file_4n / 20, peaks
+
+
+# --- MCAP captures: the same chunks as written, set-up replies apart, cuts read to a chunk ---
+
+
+def _mcap(path: Path, chunk_bytes: int = 1 << 16) -> list[tuple[float, int, bytes]]:
+    """An MCAP capture of a set-up (command, reply with the stream's first bytes), a stream, a
+    lost line and a reopen; returns the chunks a reader must give."""
+    from mocapd.drivers.mcap_capture import McapCaptureWriter
+
+    rng = random.Random(11)
+    want: list[tuple[float, int, bytes]] = []
+    with McapCaptureWriter(
+        path,
+        {"driver": "liberty"},
+        config_text="tracker: {driver: liberty}\n",
+        t0_monotonic=5000.25,
+        t0_wall_ns=1_800_000_000_000_000_000,
+        chunk_bytes=chunk_bytes,
+    ) as w:
+        t = 5000.5
+        for reopen in (False, True):
+            w.event(t, "setup")
+            w.sent(t, b"F1\r")
+            want.append((t, TO_DEVICE, b"F1\r"))
+            reply, head = b"ok\r\n", rng.randbytes(30)
+            w.received(t + 0.01, reply + head)  # the reply and the stream's start, one read
+            want.append((t + 0.01, SETUP_REPLY, reply + head))
+            w.event(t + 0.01, "reopen" if reopen else "streaming", head_bytes=len(head))
+            if reopen:
+                want.append((t + 0.01, MARKER, b"reopen"))
+            want.append((t + 0.01, FROM_DEVICE, head))
+            for i in range(400):
+                t = 5000.5 + (1 + reopen) * 10 + i / 60
+                data = rng.randbytes(rng.choice((0, 41, 123, 500)))
+                w.received(t, data)
+                want.append((t, FROM_DEVICE, data))
+            if not reopen:
+                w.event(t, "lost", "silence: no data for 0.5 s")
+                want.append((t, MARKER, b"lost: silence: no data for 0.5 s"))
+    return want
+
+
+def _close(got: list[tuple[float, int, bytes]], want: list[tuple[float, int, bytes]]) -> None:
+    """Equal chunks, times to the nanosecond MCAP keeps."""
+    assert [(k, d) for _, k, d in got] == [(k, d) for _, k, d in want]
+    assert all(abs(a[0] - b[0]) < 1e-6 for a, b in zip(got, want, strict=True))
+
+
+def test_mcap_capture_reads_back_its_chunks_header_and_configuration(tmp_path: Path) -> None:
+    path = tmp_path / "cap.mcap"
+    want = _mcap(path)
+    cap = open_capture(path, raw_rate_hz=240, raw_frame_bytes=41)
+    assert cap.mcap and cap.header["format"] == "mcap" and cap.header["driver"] == "liberty"
+    assert cap.header["config"] == "tracker: {driver: liberty}\n"
+    _close(cap.chunks, want)
+    assert cap.data == b"".join(d for _, k, d in want if k == FROM_DEVICE)
+    assert not cap.truncated
+
+
+def test_an_mcap_capture_cut_anywhere_reads_its_whole_chunks_then_says_truncated(
+    tmp_path: Path,
+) -> None:
+    """A recorder killed mid-write: the MCAP chunks written before the cut read back, in order,
+    a prefix of the capture; never an exception."""
+    path = tmp_path / "full.mcap"
+    want = _mcap(path, chunk_bytes=4096)
+    blob = path.read_bytes()
+    cut_path = tmp_path / "cut.mcap"
+    seen = set()
+    opened = False
+    for cut in range(9, len(blob) - 1, max(1, len(blob) // 80)):
+        cut_path.write_bytes(blob[:cut])
+        try:
+            cap = open_capture(cut_path, raw_rate_hz=1, raw_frame_bytes=1)
+        except CaptureError as e:  # only before the metadata is whole
+            assert not opened and "cut short before its capture metadata" in str(e), cut
+            continue
+        opened = True
+        got = cap.chunks
+        assert cap.truncated, cut
+        _close(got, want[: len(got)])
+        seen.add(len(got))
+    assert len(seen) > 10  # cuts at many places, each reading up to its last whole chunk
