@@ -569,3 +569,40 @@ def test_replay_without_a_configuration_of_a_capture_that_carries_none_is_exit_2
     r = mocapd("replay", str(G.capture_path(CASES["liberty-3st-hold"])), "-o", "-")
     assert r.returncode == 2
     assert "carries no configuration: give one with -c CONFIG" in r.stderr
+
+
+def test_a_recorder_killed_mid_write_leaves_a_capture_that_replays(
+    tmp_path: Path, spawn: Any
+) -> None:
+    """SIGKILL: no footer, no index, the chunk being filled lost; every chunk written before
+    the kill replays (exit 0), and the reader says the file was cut."""
+    import signal
+
+    from livekit import Emulator, wait_for, write_config
+
+    from mocapd.drivers.capture import FROM_DEVICE, CaptureError, open_capture
+
+    emu = Emulator(tmp_path, duration=60.0)
+    cfg = write_config(tmp_path / "rec.yaml", emu.link)
+    out = tmp_path / "killed.mcap"
+    p = spawn("record", "-c", str(cfg), "-o", str(out), "--duration", "50")
+
+    def reads() -> int:
+        if not out.exists():
+            return 0
+        try:
+            cap = open_capture(out, raw_rate_hz=240, raw_frame_bytes=1)
+        except CaptureError:  # the metadata not yet on disk
+            return 0
+        return sum(1 for _, k, _ in cap.chunks if k == FROM_DEVICE)
+
+    wait_for(lambda: reads() > 240, 40, "a second of stream on disk")
+    p.signal(signal.SIGKILL)
+    p.wait()
+    emu.close()
+    cap = open_capture(out, raw_rate_hz=240, raw_frame_bytes=1)
+    assert cap.truncated
+    r = mocapd("replay", str(out), "-o", "-")
+    assert r.returncode == 0, r.stderr
+    seqs = [json.loads(line)["seq"] for line in r.stdout.splitlines()]
+    assert len(seqs) > 200 and seqs == list(range(seqs[0], seqs[0] + len(seqs)))
