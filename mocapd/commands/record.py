@@ -32,7 +32,7 @@ from mocapd.live.serial_input import DeviceState, SerialError, SerialInput
 from mocapd.live.service import ServiceSettings, stop_event
 from mocapd.pipeline.chain import Pipeline
 
-HELP = "record the raw byte stream of a live tracker (set up as `run` does) into a capture file"
+HELP = "record a live tracker's bytes (set up as `run` does) into an MCAP capture, with its set-up"
 
 log = logging.getLogger("mocapd.record")
 
