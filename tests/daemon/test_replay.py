@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import gzip
 import importlib.util
 import json
 import os
+import random
 import subprocess
 import sys
 import time
+import zlib
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -168,7 +171,7 @@ def test_realtime_replay_publishes_what_the_fast_one_does(tmp_path: Path) -> Non
     chunks = G.capture_bytes(
         case, cfg.tracker.stations, cfg.tracker.driver, cfg.tracker.device_settings()
     )
-    cap = tmp_path / "short.mcap"
+    cap = tmp_path / "short.mocap"
     with CaptureWriter(cap, {"case": "short"}) as w:
         for t, data in chunks:
             w.write(t, data)
@@ -198,8 +201,8 @@ def test_check_config_ok_and_errors(tmp_path: Path) -> None:
 
 def test_replay_exit_codes(tmp_path: Path) -> None:
     cfg = str(GOLDEN / "liberty-3st-hold.yaml")
-    r = mocapd("replay", str(tmp_path / "absent.mcap"), "-c", cfg, "-o", "-")
-    assert r.returncode == 1 and "absent.mcap" in r.stderr
+    r = mocapd("replay", str(tmp_path / "absent.mocap"), "-c", cfg, "-o", "-")
+    assert r.returncode == 1 and "absent.mocap" in r.stderr
     r = mocapd(
         "replay",
         str(G.capture_path(CASES["liberty-3st-hold"])),
@@ -288,7 +291,7 @@ def test_replay_memory_does_not_grow_with_the_capture(tmp_path: Path) -> None:
     cfg.write_text(LONG_CONFIG)
     peaks = {}
     for seconds in (120, 480):
-        cap = tmp_path / f"long-{seconds}.mcap"
+        cap = tmp_path / f"long-{seconds}.mocap"
         long_capture(cap, seconds)
         peaks[seconds], stderr = replay_peak_rss(cap, cfg, "-o", os.devnull, "--progress")
         assert f"replay: {seconds * 240} frames" in stderr
@@ -296,8 +299,8 @@ def test_replay_memory_does_not_grow_with_the_capture(tmp_path: Path) -> None:
         shown = [float(x.split("%")[0]) for x in stderr.split("replay: ")[1:] if "%" in x[:7]]
         assert shown == sorted(shown) and all(0 <= x <= 100 for x in shown), stderr
         assert shown or seconds < 480, stderr  # seconds of work: a line every half second
-    extra_file = (tmp_path / "long-480.mcap").stat().st_size - (
-        tmp_path / "long-120.mcap"
+    extra_file = (tmp_path / "long-480.mocap").stat().st_size - (
+        tmp_path / "long-120.mocap"
     ).stat().st_size  # 47 MB
     growth = peaks[480] - peaks[120]
     assert growth < 8 << 20, (peaks, extra_file)
@@ -311,7 +314,7 @@ def test_replay_of_a_capture_damaged_halfway_gives_the_frames_before_it_then_exi
     case = CASES["liberty-3st-hold"]
     golden = G.capture_path(case)
     blob = golden.read_bytes()
-    damaged = tmp_path / "damaged.mcap"
+    damaged = tmp_path / "damaged.mocap"
     damaged.write_bytes(blob + CHUNK.pack(99.0, 5, 10) + b"0123456789" + blob[-500:])
     cfg = str(GOLDEN / f"{case.name}.yaml")
     r = mocapd("replay", str(damaged), "-c", cfg, "-o", "-")
@@ -330,7 +333,7 @@ def test_replay_to_mqtt_of_a_damaged_capture_publishes_the_frames_before_it_then
 
     case = CASES["liberty-3st-hold"]
     blob = G.capture_path(case).read_bytes()
-    damaged = tmp_path / "damaged.mcap"
+    damaged = tmp_path / "damaged.mocap"
     damaged.write_bytes(blob + CHUNK.pack(99.0, 0, (1 << 24) + 1))
     cfg = tmp_path / "mqtt.yaml"
     cfg.write_text(case.config + f"mqtt: {{host: 127.0.0.1, port: {broker.port}}}\n")
@@ -351,9 +354,9 @@ def test_replay_of_a_truncated_capture_is_that_of_its_whole_chunks(tmp_path: Pat
     golden = G.capture_path(case)
     blob = golden.read_bytes()
     last = open_capture(golden, raw_rate_hz=1, raw_frame_bytes=1).chunks[-1]
-    whole = tmp_path / "whole.mcap"
+    whole = tmp_path / "whole.mocap"
     whole.write_bytes(blob[: len(blob) - len(last[2]) - 13])  # without its last chunk
-    cut = tmp_path / "cut.mcap"
+    cut = tmp_path / "cut.mocap"
     cut.write_bytes(blob[:-3])  # the recorder stopped inside the last chunk
     assert open_capture(cut, raw_rate_hz=1, raw_frame_bytes=1).truncated
     cfg = str(GOLDEN / f"{case.name}.yaml")
@@ -384,3 +387,222 @@ def test_replay_progress_follows_the_file_and_batches_stay_bounded(
     size = cmd_replay.frame_bytes(config)
     n_chunks = len(open_capture(path, raw_rate_hz=1, raw_frame_bytes=size).chunks)
     assert dones[-1] == run.done == n_chunks and fractions[-1] == 1.0
+
+
+# --- Captures as MCAP: `mocapd record` on the emulator, read by the mcap library, replayed ----
+
+
+def _record_mcap(tmp_path: Path, spawn: Any, *emulator: str, frames: bool = False) -> Path:
+    """``mocapd record`` of the emulated LIBERTY into an MCAP file (``--frames`` optional)."""
+    from livekit import Emulator, write_config
+
+    emu = Emulator(tmp_path, *emulator, duration=20.0)
+    cfg = write_config(tmp_path / "rec.yaml", emu.link)
+    out = tmp_path / "lab.mcap"
+    extra = ["--frames"] if frames else []
+    p = spawn("record", "-c", str(cfg), "-o", str(out), "--duration", "2.5", *extra)
+    assert p.wait(30) == 0, p.stderr
+    emu.close()
+    return out
+
+
+def test_a_recorded_mcap_capture_opens_in_the_mcap_reader_with_its_configuration(
+    tmp_path: Path, spawn: Any
+) -> None:
+    from mcap.reader import make_reader
+
+    out = _record_mcap(tmp_path, spawn)
+    with out.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        topics = {c.topic: c.id for c in summary.channels.values()}
+        assert set(topics) == {"/serial/rx", "/serial/tx", "/events"}
+        counts = summary.statistics.channel_message_counts
+        assert counts[topics["/serial/rx"]] > 100  # 2.5 s of reads at 240 Hz
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        assert meta["mocapd.capture"]["config"] == (tmp_path / "rec.yaml").read_text()
+        header = json.loads(meta["mocapd.capture"]["header"])
+        assert (header["driver"], header["stations"], header["rate_hz"]) == (
+            "liberty", [1, 2, 3], 240.0
+        )  # fmt: skip
+        rx = [(m.log_time, m.data) for _, c, m in reader.iter_messages() if c.topic == "/serial/rx"]
+    times = [t for t, _ in rx]
+    assert times == sorted(times)
+    # Log times are wall-clock nanoseconds, so other MCAP tools show the recording's date.
+    assert abs(times[0] / 1e9 - time.time()) < 120
+    assert (times[-1] - times[0]) / 1e9 > 2.0
+
+
+def test_replay_of_an_mcap_capture_gives_the_frames_of_the_same_bytes_in_the_old_format(
+    tmp_path: Path, spawn: Any
+) -> None:
+    """Recorded through a port unplugged and reopened, with dropped frames to fill: the MCAP
+    replay and the replay of its device chunks, markers and times written in the project's
+    own format give byte-identical output through the real command."""
+    from mocapd.drivers.capture import FROM_DEVICE, MARKER, SETUP_REPLY, CaptureWriter
+    from mocapd.drivers.capture import open_capture as open_any
+
+    out = _record_mcap(
+        tmp_path, spawn, "--fault", "unplug=@200", "--reopen-after", "0.4",
+        "--fault", "drop_frames=60",
+    )  # fmt: skip
+    chunks = open_any(out, raw_rate_hz=240, raw_frame_bytes=1).chunks
+    assert any(k == SETUP_REPLY for _, k, _ in chunks)
+    assert any(k == MARKER and d == b"reopen" for _, k, d in chunks)
+    old = tmp_path / "lab.mocap"
+    with CaptureWriter(old, {"driver": "liberty"}) as w:
+        for t, kind, data in chunks:
+            if kind in (FROM_DEVICE, MARKER):
+                w.write(t, data, kind)
+    cfg = str(tmp_path / "rec.yaml")
+    from_mcap = mocapd("replay", str(out), "-c", cfg, "-o", "-")
+    from_old = mocapd("replay", str(old), "-c", cfg, "-o", "-")
+    assert from_mcap.returncode == from_old.returncode == 0, from_mcap.stderr
+    assert from_mcap.stdout == from_old.stdout
+    frames = [json.loads(line) for line in from_mcap.stdout.splitlines()]
+    assert len(frames) > 300  # 2.5 s at 240 Hz, less the unplugged second
+    states = {e["state"] for f in frames for e in f["stations"]}
+    assert "filled" in states and "measured" in states
+    # The set-up replies are not stream: the device's bytes decode with nothing rejected.
+    assert "0 bytes rejected" in from_mcap.stderr, from_mcap.stderr
+
+
+def test_the_frames_channel_is_what_a_replay_of_the_capture_publishes(
+    tmp_path: Path, spawn: Any
+) -> None:
+    """``record --frames``: the /frames channel (read by the mcap library) equals the replay of
+    the capture with the configuration it carries (no ``-c``)."""
+    from mcap.reader import make_reader
+
+    out = _record_mcap(tmp_path, spawn, "--fault", "drop_frames=60", frames=True)
+    with out.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        schemas = {s.name: s for s in summary.schemas.values()}
+        assert schemas["mocapd.Frame"].encoding == "jsonschema"
+        live = [m.data for _, c, m in reader.iter_messages(topics=["/frames"])]
+    replayed = mocapd("replay", str(out), "-o", "-", "-q")
+    assert replayed.returncode == 0, replayed.stderr
+    assert len(live) > 400
+    assert [json.loads(x) for x in live] == [json.loads(x) for x in replayed.stdout.splitlines()]
+
+
+# --- Replay checks what it is given (a capture of another tracker, no record, a cut .gz) -----
+
+
+def test_replay_refuses_a_capture_recorded_with_another_driver_naming_both(
+    tmp_path: Path,
+) -> None:
+    case = CASES["liberty-3st-hold"]
+    flock = tmp_path / "flock.yaml"
+    flock.write_text("tracker: {name: golden, driver: flock, rate_hz: 100, stations: [1, 2, 3]}\n")
+    capture = G.capture_path(case)
+    r = mocapd("replay", str(capture), "-c", str(flock), "-o", "-")
+    assert r.returncode == 2, r.stderr
+    assert str(capture) in r.stderr and str(flock) in r.stderr
+    assert "tracker.driver: 'liberty' in the capture, 'flock' in the configuration" in r.stderr
+    assert r.stdout == ""  # nothing replayed: no line noise passed off as measured
+
+
+def test_replay_refuses_a_recorded_mcap_capture_under_other_device_settings(
+    tmp_path: Path, spawn: Any
+) -> None:
+    out = _record_mcap(tmp_path, spawn)
+    other = tmp_path / "other.yaml"
+    other.write_text(
+        (tmp_path / "rec.yaml").read_text().replace("output: [2, 4, 8, 9, 1]", "output: [2, 4, 1]")
+    )
+    r = mocapd("replay", str(out), "-c", str(other), "-o", "-")
+    assert r.returncode == 2, r.stderr
+    assert "tracker.output: [2, 4, 8, 9, 1] in the capture, [2, 4, 1] in the configuration" in (
+        r.stderr
+    )
+    assert str(out) in r.stderr and str(other) in r.stderr
+
+
+@pytest.mark.parametrize(
+    "content",
+    [b"", bytes(100_000), random.Random(17).randbytes(100_000)],
+    ids=["empty", "zeros", "random"],
+)
+def test_replay_of_a_file_without_a_valid_record_is_exit_1_saying_so(
+    tmp_path: Path, content: bytes
+) -> None:
+    path = tmp_path / "not-a-capture.bin"
+    path.write_bytes(content)
+    r = mocapd("replay", str(path), "-c", str(GOLDEN / "liberty-3st-hold.yaml"), "-o", "-")
+    assert r.returncode == 1, r.stderr
+    assert f"mocapd replay: {path}: no valid liberty record in the {len(content)} bytes" in (
+        r.stderr
+    )
+    assert r.stdout == ""
+
+
+def test_replay_of_a_truncated_gz_gives_the_frames_before_the_cut_then_the_error(
+    tmp_path: Path,
+) -> None:
+    """A recorder killed mid-write leaves a gzip stream without its end: the frames of the
+    bytes before the cut come out (those of replaying exactly those bytes), then exit 1."""
+    case = CASES["liberty-3st-hold"]
+    blob = G.capture_path(case).read_bytes()
+    packed = gzip.compress(blob)
+    cut = tmp_path / "cut.mocap.gz"
+    cut.write_bytes(packed[: len(packed) * 2 // 3])
+    kept = zlib.decompressobj(31).decompress(cut.read_bytes())
+    assert 0 < len(kept) < len(blob)
+    plain = tmp_path / "kept.mocap"
+    plain.write_bytes(kept)  # the same bytes, uncompressed: a capture cut inside a chunk
+    cfg = str(GOLDEN / f"{case.name}.yaml")
+    want = mocapd("replay", str(plain), "-c", cfg, "-o", "-", "-q")
+    got = mocapd("replay", str(cut), "-c", cfg, "-o", "-", "-q")
+    assert want.returncode == 0, want.stderr
+    assert got.returncode == 1
+    assert f"mocapd replay: {cut}: compressed file ended before the end-of-stream" in got.stderr
+    assert got.stdout == want.stdout and got.stdout.count("\n") > 100
+
+
+def test_replay_without_a_configuration_of_a_capture_that_carries_none_is_exit_2(
+    tmp_path: Path,
+) -> None:
+    r = mocapd("replay", str(G.capture_path(CASES["liberty-3st-hold"])), "-o", "-")
+    assert r.returncode == 2
+    assert "carries no configuration: give one with -c CONFIG" in r.stderr
+
+
+def test_a_recorder_killed_mid_write_leaves_a_capture_that_replays(
+    tmp_path: Path, spawn: Any
+) -> None:
+    """SIGKILL: no footer, no index, the chunk being filled lost; every chunk written before
+    the kill replays (exit 0), and the reader says the file was cut."""
+    import signal
+
+    from livekit import Emulator, wait_for, write_config
+
+    from mocapd.drivers.capture import FROM_DEVICE, CaptureError, open_capture
+
+    emu = Emulator(tmp_path, duration=60.0)
+    cfg = write_config(tmp_path / "rec.yaml", emu.link)
+    out = tmp_path / "killed.mcap"
+    p = spawn("record", "-c", str(cfg), "-o", str(out), "--duration", "50")
+
+    def reads() -> int:
+        if not out.exists():
+            return 0
+        try:
+            cap = open_capture(out, raw_rate_hz=240, raw_frame_bytes=1)
+        except CaptureError:  # the metadata not yet on disk
+            return 0
+        return sum(1 for _, k, _ in cap.chunks if k == FROM_DEVICE)
+
+    wait_for(lambda: reads() > 240, 40, "a second of stream on disk")
+    p.signal(signal.SIGKILL)
+    p.wait()
+    emu.close()
+    cap = open_capture(out, raw_rate_hz=240, raw_frame_bytes=1)
+    assert cap.truncated
+    r = mocapd("replay", str(out), "-o", "-")
+    assert r.returncode == 0, r.stderr
+    seqs = [json.loads(line)["seq"] for line in r.stdout.splitlines()]
+    assert len(seqs) > 200 and seqs == list(range(seqs[0], seqs[0] + len(seqs)))
