@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import socket
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -223,6 +224,37 @@ class JsonlConfig:
     """File to append frames to, one JSON object per line; ``-`` for standard output."""
 
 
+# --- lsl: a Lab Streaming Layer outlet (mocapd/live/lsl.py) -----------------------------------
+# The whole section in one place: its defaults, its type and its reader (_lsl, at the end).
+
+DEFAULT_LSL_TYPE = "Mocap"
+"""The content type LSL's motion-capture apps announce (the Qualisys app's): what a recorder
+or an analysis script resolves a tracker stream by."""
+
+
+def default_lsl_source_id(tracker_name: str) -> str:
+    """Stable across restarts of the daemon (so an inlet reconnects by itself after one) and
+    distinct for each tracker on each host."""
+    return f"mocapd-{tracker_name}@{socket.gethostname()}"
+
+
+@dataclass(frozen=True)
+class LslConfig:
+    """The outlet's stream: ``lsl: {}`` names it after the tracker."""
+
+    name: str
+    """Stream name; default: ``tracker.name``."""
+    type: str = DEFAULT_LSL_TYPE
+    source_id: str = ""
+    """Default: :func:`default_lsl_source_id`."""
+
+    def summary(self) -> str:
+        return f"lsl: stream {self.name!r} type {self.type!r} source id {self.source_id!r}"
+
+
+# --- end of the lsl section's types -------------------------------------------------------------
+
+
 @dataclass(frozen=True)
 class Config:
     """The whole configuration, validated."""
@@ -234,6 +266,7 @@ class Config:
     fill: FillConfig
     mqtt: MqttConfig | None = None
     jsonl: JsonlConfig | None = None
+    lsl: LslConfig | None = None
 
     def summary(self) -> str:
         """A few human lines for ``check-config`` and the start-up log."""
@@ -258,6 +291,8 @@ class Config:
             )
         if self.jsonl is not None:
             lines.append(f"jsonl: {self.jsonl.path}")
+        if self.lsl is not None:
+            lines.append(self.lsl.summary())
         return "\n".join(lines)
 
 
@@ -344,10 +379,17 @@ def parse_config(text: str, file: str = "<config>") -> Config:
     fill = _fill(root.sub("fill"), tracker.rate_hz)
     mqtt = _mqtt(root.sub("mqtt"), tracker.name) if root.has("mqtt") else None
     jsonl = _jsonl(root.sub("jsonl")) if root.has("jsonl") else None
-    root.used.update({"mqtt", "jsonl"})
+    lsl = _lsl(root.sub("lsl"), tracker.name) if root.has("lsl") else None
+    root.used.update({"mqtt", "jsonl", "lsl"})
     root.finish()
     return Config(
-        source=file, tracker=tracker, skeleton=skeleton, fill=fill, mqtt=mqtt, jsonl=jsonl
+        source=file,
+        tracker=tracker,
+        skeleton=skeleton,
+        fill=fill,
+        mqtt=mqtt,
+        jsonl=jsonl,
+        lsl=lsl,
     )
 
 
@@ -638,3 +680,15 @@ def _jsonl(r: _Reader) -> JsonlConfig:
     j = JsonlConfig(path=r.need("path", c.string))
     r.finish()
     return j
+
+
+def _lsl(r: _Reader, tracker_name: str) -> LslConfig:
+    """The ``lsl:`` section (see :class:`LslConfig`)."""
+    c = _Conv(r.file)
+    cfg = LslConfig(
+        name=r.get("name", c.string, tracker_name),
+        type=r.get("type", c.string, DEFAULT_LSL_TYPE),
+        source_id=r.get("source_id", c.string, default_lsl_source_id(tracker_name)),
+    )
+    r.finish()
+    return cfg

@@ -28,6 +28,7 @@ from mocapd.drivers.capture import (
 )
 from mocapd.live import eventloop
 from mocapd.live.jsonl import JsonlWriter
+from mocapd.live.lsl import LslOutlet, LslUnavailableError, open_lsl
 from mocapd.pipeline.chain import Pipeline
 from mocapd.pipeline.messages import Message
 
@@ -40,6 +41,8 @@ PROGRESS_INTERVAL_S = 0.5
 """Wall time between progress lines: readable, and no cost to speak of."""
 MQTT_CONNECT_TIMEOUT_S = 10.0
 """How long a replay to MQTT waits for the broker's answer before giving up (exit 1)."""
+LSL_WAIT_S = 0.5
+"""Wait for an LSL inlet in steps this long (a Ctrl-C gets through between them)."""
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -65,14 +68,18 @@ def main(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as e:
         return _fail(f"{args.capture}: {e}" if str(args.capture) not in str(e) else str(e), 1)
     progress = Progress(sys.stderr, enabled=args.progress or sys.stderr.isatty())
+    try:
+        lsl = _lsl_outlet(config, args.realtime, args.quiet)
+    except LslUnavailableError as e:
+        return _fail(f"{config.source}: lsl: {e}", 2)
     output = args.output
-    if output is None and config.mqtt is None:
+    if output is None and config.mqtt is None and lsl is None:
         output = "-"
     try:
-        if output is not None:
-            _to_jsonl(run, output, args.realtime, progress)
+        if output is not None or config.mqtt is None:
+            _to_jsonl(run, output, args.realtime, progress, lsl)
         else:
-            status = eventloop.run(_to_mqtt(run, config, args.realtime, progress))
+            status = eventloop.run(_to_mqtt(run, config, args.realtime, progress, lsl))
             if status:
                 return status
     except CaptureError as e:  # damage found halfway: the output has the frames before it
@@ -88,6 +95,28 @@ def main(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(run.summary(), file=sys.stderr)
     return 0
+
+
+def _lsl_outlet(config: Config, realtime: bool, quiet: bool) -> LslOutlet | None:
+    """The LSL outlet ``replay --realtime`` feeds, once an inlet is there: a recorder started
+    for a replay gets it from its first frame. Without ``--realtime`` the stream's times would
+    be meaningless, so the section is left out (and said so)."""
+    if config.lsl is None:
+        return None
+    if not realtime:
+        if not quiet:
+            print("mocapd replay: lsl: fed only with --realtime; not used", file=sys.stderr)
+        return None
+    outlet = open_lsl(config)
+    if not quiet:
+        print(
+            f"mocapd replay: waiting for an LSL inlet of stream {config.lsl.name!r}"
+            f" (type {config.lsl.type!r})",
+            file=sys.stderr,
+        )
+    while not outlet.wait_for_consumer(LSL_WAIT_S):
+        pass
+    return outlet
 
 
 def _fail(message: str, status: int) -> int:
@@ -285,21 +314,42 @@ def _steps(run: ReplayRun, realtime: bool) -> Iterator[_Step]:
         raise damage
 
 
-def _to_jsonl(run: ReplayRun, target: str, realtime: bool, progress: Progress) -> None:
-    out = JsonlWriter(target)
+def _to_jsonl(
+    run: ReplayRun,
+    target: str | None,
+    realtime: bool,
+    progress: Progress,
+    lsl: LslOutlet | None = None,
+) -> None:
+    """To a JSONL file (``target``), to the LSL outlet, or both."""
+    out = JsonlWriter(target) if target is not None else None
     try:
         for step in _steps(run, realtime):
             if step.wait:
-                out.flush()
+                if out is not None:
+                    out.flush()
                 time.sleep(step.wait)
-            out.write([m.payload for m in step.messages])
+            payloads = [m.payload for m in step.messages]
+            if out is not None:
+                out.write(payloads)
+            if lsl is not None:  # replayed now: the arrival time is now
+                lsl.push(payloads, time.monotonic())
             if step.t_rel is not None:
                 progress.update(run.fraction, step.t_rel)
     finally:
-        out.close()
+        if out is not None:
+            out.close()
+        if lsl is not None:
+            lsl.close()
 
 
-async def _to_mqtt(run: ReplayRun, config: Config, realtime: bool, progress: Progress) -> int:
+async def _to_mqtt(
+    run: ReplayRun,
+    config: Config,
+    realtime: bool,
+    progress: Progress,
+    lsl: LslOutlet | None = None,
+) -> int:
     """Publish through the daemon's MQTT sink, never faster than the broker takes it."""
     from mocapd.live.mqtt_sink import MqttOptions, MqttSink
 
@@ -331,10 +381,14 @@ async def _to_mqtt(run: ReplayRun, config: Config, realtime: bool, progress: Pro
                 while sink.queued >= high_water:  # a replay must not outrun the broker and drop
                     await asyncio.sleep(0.001)
                 sink.publish_frame(m.payload)
+            if lsl is not None:
+                lsl.push([m.payload for m in step.messages], time.monotonic())
             await asyncio.sleep(0)
             if step.t_rel is not None:
                 progress.update(run.fraction, step.t_rel)
     finally:  # a damaged capture's error comes out of _steps after its frames went
         sink.stop()
         await task
+        if lsl is not None:
+            lsl.close()
     return 0

@@ -18,6 +18,7 @@ import sys
 
 from mocapd.config import Config, ConfigError, load_config
 from mocapd.live import eventloop
+from mocapd.live.lsl import LslSink, LslUnavailableError, open_lsl
 from mocapd.live.mqtt_sink import MqttOptions, MqttSink
 from mocapd.live.sdnotify import Notifier
 from mocapd.live.service import Service, ServiceSettings
@@ -66,6 +67,11 @@ def build_sinks(config: Config, jsonl: str | None) -> list[Sink]:
                 config.source, "mqtt", f"cannot use the broker settings: {detail}"
             ) from None
         sinks.append(MqttSink(options, config.tracker.name))
+    if config.lsl is not None:  # an outlet is an output: no JSONL on stdout by default then
+        try:
+            sinks.append(LslSink(open_lsl(config)))
+        except LslUnavailableError as exc:
+            raise ConfigError(config.source, "lsl", str(exc)) from None
     target = jsonl or (config.jsonl.path if config.jsonl else None)
     if target is None and not sinks:
         target = "-"

@@ -273,8 +273,7 @@ class LibertyDriver:
         return [
             SetupStep(
                 b"P",
-                "stop continuous output left on by an earlier run (bytes that follow are "
-                "dropped)",
+                "stop continuous output left on by an earlier run (bytes that follow are dropped)",
                 settle_s=0.2,
             ),
             SetupStep(b"F1\r", "binary output"),
