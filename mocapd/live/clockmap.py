@@ -10,10 +10,13 @@ through the blocks of the last half minute gives the offset and the drift. Frame
 (held, released in a burst, published by a timer) lie above it and change nothing.
 
 The mapping put out moves smoothly: between two frames it advances by the device's interval
-times (1 + drift) and turns towards the fitted line by at most :data:`MAX_SLEW` of that
+times (1 + drift) and turns up towards the fitted line by at most :data:`MAX_SLEW` of that
 interval, so differences of mapped times are the device's differences to within a few
-microseconds, while the offset follows the envelope. A device time that jumps back (a device
-restart) or far from the mapping starts a new one.
+microseconds, while the offset follows the envelope. It goes down at once, because a frame
+that arrived before its mapped measurement time proves the mapping late (that happens at the
+start, when the first frames were delayed more than later ones, and by microseconds when a
+new least delay is seen): a time stamp is never after its frame's arrival. A device time that
+jumps back (a device restart) or far from the mapping starts a new one.
 """
 
 from __future__ import annotations
@@ -99,8 +102,9 @@ class DeviceClock:
                 return device_t + self._last_offset + self._drift * step
             ahead = self._last_offset + self._drift * step
             turn = self._line(device_t) - ahead
-            limit = MAX_SLEW * step
-            self._last_offset = ahead + max(-limit, min(limit, turn))
+            # Down at once: a frame came in before the time the mapping gives its measurement
+            # (at the start, or a new least delay); up, where nothing forces it, smoothly.
+            self._last_offset = ahead + min(turn, MAX_SLEW * step)
         self._last_device = device_t
         return device_t + self._last_offset
 

@@ -48,6 +48,11 @@ QUEUE_SIZE = 2400
 MAX_BUFFERED_S = 60
 """Seconds of samples liblsl keeps for a slow inlet (its default is 6 minutes; a 16-station
 stream is 250 kB/s, so a minute bounds the memory a stalled recorder can cost)."""
+WARMUP_S = 0.25
+"""Device time of the first frames held back and sent together, with times from the least
+delay among them: the mapping starts on the envelope rather than on the first frame's delay,
+which may be the largest (a set-up reply read with it, a USB burst), and would take it a
+jump down later (see ``clockmap.py``)."""
 HOLD_SLACK_S = 1.0
 """Added to the pipeline's hold bound: a frame whose arrival is further than that from the
 clock mapping means the device's clock jumped (a restart), not a frame that waited."""
@@ -224,6 +229,8 @@ class LslOutlet:
         self.clock = DeviceClock(reset_s=hold_bound_s + HOLD_SLACK_S)
         self._outlet: Any = pylsl.StreamOutlet(layout.stream_info(), 0, MAX_BUFFERED_S)
         self._to_lsl = _clock_offset(pylsl.local_clock)
+        self._warmup: list[wire.Frame] | None = []
+        """The first frames, until :data:`WARMUP_S` of them are there (then ``None``)."""
         self.samples = 0
         """Samples pushed."""
         self.skipped = 0
@@ -254,6 +261,15 @@ class LslOutlet:
             host = arrived + self._to_lsl
             for f in frames:
                 clock.observe(f.time, host)
+        if self._warmup is not None:
+            self._warmup += frames
+            if self._warmup[-1].time - self._warmup[0].time < WARMUP_S:
+                return
+            frames, self._warmup = self._warmup, None
+        self._send(frames)
+
+    def _send(self, frames: list[wire.Frame]) -> None:
+        clock = self.clock
         stamps = [clock.map(f.time) for f in frames]
         rows = self.builder.rows(frames)
         self._outlet.push_chunk(rows, stamps)
@@ -274,6 +290,9 @@ class LslOutlet:
 
     def close(self) -> None:
         """Withdraw the stream (inlets see it end); later pushes are ignored."""
+        if self._warmup and self._outlet is not None:  # a run shorter than the warm-up
+            self._send(self._warmup)
+        self._warmup = None
         self._outlet = None
 
 

@@ -1,0 +1,319 @@
+"""The Lab Streaming Layer outlet: the clock mapping, the samples, and a real pylsl inlet.
+
+The live tests run ``mocapd run`` (the emulator on a pty) and ``mocapd replay --realtime``
+with ``lsl: {}`` and read the stream with a pylsl inlet, all inside a private network
+namespace (``lsl_netns.py``), so LSL's discovery never leaves the test. They check what the
+inlet got against the frames the same process wrote as JSON lines, against the faults the
+emulator says it injected, and against the metadata written out here from the XDF
+conventions; they skip, saying why, where pylsl is missing or namespaces are not permitted.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from livekit import Emulator, dropped_entries, mocapd_cmd, write_config
+
+from mocapd.config import parse_config
+from mocapd.live.clockmap import MAX_SLEW, DeviceClock
+from mocapd.live.jsonl import read_frames
+from mocapd.pipeline.wire import Frame, decode
+
+HERE = Path(__file__).resolve().parent
+STATE = {"measured": 0, "filled": 1, "predicted": 2, "lost": 3}
+
+
+# --- the clock mapping, on a simulated device and host -----------------------------------------
+
+
+def simulate(
+    n: int,
+    *,
+    rate: float = 240.0,
+    drift: float = 80e-6,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A device at ``rate`` whose clock runs ``drift`` fast, read by a host: (device times,
+    true host times of the measurements, arrival times). Delays: 0.3 ms of transfer, an
+    exponential tail of 0.5 ms, and every 50th frame held 150 ms (a gap being filled)."""
+    rng = np.random.default_rng(seed)
+    k = np.arange(n)
+    device = 12.345 + k / rate
+    truth = 1000.0 + (device - device[0]) * (1 + drift)
+    delay = 3e-4 + rng.exponential(5e-4, n)
+    delay[::50] += 0.15
+    return device, truth, truth + delay
+
+
+def mapped(
+    clock: DeviceClock, device: np.ndarray, arrived: np.ndarray, warmup: int = 60
+) -> np.ndarray:
+    """Mapped times of frames observed one by one, the first ``warmup`` observed before any
+    is mapped (as the outlet does: ``lsl.WARMUP_S``)."""
+    out = np.empty_like(device)
+    for d, a in zip(device[:warmup], arrived[:warmup], strict=True):
+        clock.observe(float(d), float(a))
+    for i in range(warmup):
+        out[i] = clock.map(float(device[i]))
+    for i in range(warmup, len(device)):
+        clock.observe(float(device[i]), float(arrived[i]))
+        out[i] = clock.map(float(device[i]))
+    return out
+
+
+def test_clock_follows_the_lower_envelope_and_the_drift() -> None:
+    device, truth, arrived = simulate(240 * 120)
+    clock = DeviceClock(reset_s=1.0)
+    t = mapped(clock, device, arrived)
+    assert np.all(t <= arrived), "a time stamp after its frame's arrival"
+    # The first frame was held 150 ms: the mapping starts from the least delay of the first 60.
+    err = t - truth
+    assert np.all(err[:240] < 3e-4 + 1e-4)
+    # Then it sits on the least delay (0.3 ms), to the noise of the drift fit (us):
+    # held frames do not pull it up.
+    settled = err[240 * 10 :]
+    assert np.all(np.abs(settled - 3e-4) < 2e-5)
+    assert abs(clock.drift - 80e-6) < 5e-6
+    # Differences are the device's, stretched by the drift, within 20 us.
+    step = np.diff(t) - np.diff(device) * (1 + 80e-6)
+    assert np.max(np.abs(step)) < 2e-5
+    assert np.max(step) <= (MAX_SLEW + 1e-5) / 240.0  # turning up: the slew, and the fit
+
+
+def test_clock_starts_again_after_a_device_restart() -> None:
+    device, truth, arrived = simulate(240 * 10)
+    clock = DeviceClock(reset_s=1.0)
+    mapped(clock, device, arrived)
+    # The device restarts: its clock begins at 0 again, 2 s of host time later.
+    device2 = device - device[0]
+    truth2 = truth[-1] + 2.0 + device2
+    t2 = mapped(clock, device2, truth2 + 3e-4)
+    assert clock.restarts == 1
+    assert np.all(np.abs(t2 - truth2) < 1e-3)
+
+
+# --- samples and metadata, from payloads written here after docs/wire-format.md ----------------
+
+
+def _payload(seq: int, time: float, entries: str, correction: bool = False) -> bytes:
+    corr = ',"correction":true' if correction else ""
+    return f'{{"v":1,"seq":{seq},"time":{time:.6f}{corr},"stations":[{entries}]}}'.encode()
+
+
+MEASURED = '{"id":1,"state":"measured","pos":[12.3456,-3.5,0.0001],"euler":[1.0,2.0,3.0],"quat":[0.9,0.1,-0.3,0.2]}'  # noqa: E501
+FILLED = '{"id":2,"state":"filled","reason":"dropped","pos":[1.0,2.0,3.0],"euler":[0.0,0.0,0.0],"quat":[1.0,0.0,0.0,0.0]}'  # noqa: E501
+LOST = '{"id":2,"state":"lost","reason":"dropped"}'
+
+
+def config_text(extra: str = "lsl: {}\n") -> str:
+    return (
+        "tracker: {name: lab1, driver: liberty, rate_hz: 240, units: mm, stations: [1, 2]}\n"
+        "skeleton: {2: 1}\n" + extra
+    )
+
+
+def test_config_section_defaults_and_errors() -> None:
+    c = parse_config(config_text())
+    assert c.lsl is not None
+    assert (c.lsl.name, c.lsl.type) == ("lab1", "Mocap")
+    assert c.lsl.source_id == f"mocapd-lab1@{socket.gethostname()}"
+    c = parse_config(config_text("lsl: {name: arm, type: MoCap, source_id: lab-pc-1}\n"))
+    assert c.lsl is not None and (c.lsl.name, c.lsl.type, c.lsl.source_id) == (
+        "arm",
+        "MoCap",
+        "lab-pc-1",
+    )
+    assert parse_config(config_text("")).lsl is None
+    with pytest.raises(ValueError, match=r"lsl\.rate: unknown key"):
+        parse_config(config_text("lsl: {rate: 240}\n"))
+    with pytest.raises(ValueError, match=r"lsl\.name: must be a non-empty string"):
+        parse_config(config_text("lsl: {name: ''}\n"))
+
+
+def test_samples_and_metadata() -> None:
+    pytest.importorskip("pylsl", reason="pylsl is not installed (pip install 'mocapd[lsl]')")
+    # A StreamInfo and the rows only: an outlet outside the test's own network namespace
+    # would answer discovery on the machine's networks.
+    from mocapd.live.lsl import SampleBuilder, StreamLayout, is_correction
+
+    layout = StreamLayout.from_config(parse_config(config_text("lsl: {source_id: unit}\n")))
+    info = ET.fromstring(layout.stream_info().as_xml())
+    assert info.findtext("channel_count") == "17"
+    assert float(info.findtext("nominal_srate") or 0) == 240.0
+    assert info.findtext("channel_format") == "double64"
+    assert info.findtext("source_id") == "unit"
+    chans = [
+        (c.findtext("label"), c.findtext("object"), c.findtext("type"), c.findtext("unit"))
+        for c in info.iterfind("desc/channels/channel")
+    ]
+    expected = []
+    for s in ("S1", "S2"):
+        expected += [(f"{s}_{a}", s, f"Position{a}", "millimeters") for a in "XYZ"]
+        expected += [
+            (f"{s}_Q{q}", s, f"Orientation{o}", "normalized")
+            for q, o in zip("WXYZ", "ABCD", strict=True)
+        ]
+        expected.append((f"{s}_State", s, "State", "code"))
+    expected.append(("Frame", None, "FrameNumber", "count"))
+    assert chans == expected
+    objects = {
+        o.findtext("label"): o.findtext("parent")
+        for o in info.iterfind("desc/setup/objects/object")
+    }
+    assert objects == {"S1": None, "S2": "S1"}
+    states = {s.findtext("label"): s.findtext("code") for s in info.iterfind("desc/states/state")}
+    assert states == {"measured": "0", "filled": "1", "predicted": "2", "lost": "3"}
+    assert info.findtext("desc/acquisition/manufacturer") == "Polhemus"
+
+    payloads = [
+        _payload(7, 1.5, MEASURED + "," + FILLED),
+        _payload(8, 1.504, MEASURED + "," + LOST),
+    ]
+    rows = SampleBuilder((1, 2)).rows([decode(p) for p in payloads])
+    assert rows[0].tolist() == [
+        12.3456, -3.5, 0.0001, 0.9, 0.1, -0.3, 0.2, 0,
+        1.0, 2.0, 3.0, 1.0, 0.0, 0.0, 0.0, 1, 7,
+    ]  # fmt: skip
+    assert rows[1, :8].tolist() == rows[0, :8].tolist()
+    assert np.isnan(rows[1, 8:15]).all() and rows[1, 15] == 3 and rows[1, 16] == 8
+    assert not SampleBuilder((1, 3)).fits(decode(payloads[0]))
+    assert [is_correction(p) for p in payloads] == [False, False]
+    assert is_correction(_payload(7, 1.5, MEASURED + "," + FILLED, correction=True))
+
+
+# --- a real inlet, in a network namespace of its own --------------------------------------------
+
+
+def _namespace_or_skip() -> None:
+    pytest.importorskip("pylsl", reason="pylsl is not installed (pip install 'mocapd[lsl]')")
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        pytest.skip("needs unshare (util-linux) and ip (iproute2) for a private network")
+    probe = subprocess.run(
+        ["unshare", "-n", "ip", "link", "set", "lo", "up"], capture_output=True, text=True
+    )
+    if probe.returncode != 0:
+        pytest.skip(
+            "cannot make a private network namespace (unshare -n needs root or "
+            f"CAP_SYS_ADMIN): {probe.stderr.strip()}"
+        )
+
+
+def run_in_namespace(mode: str, workdir: Path, *args: str) -> dict[str, Any]:
+    """``lsl_netns.py`` under ``unshare -n`` with multicast on loopback; what it saved."""
+    setup = (
+        "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
+    )
+    cmd = [
+        "unshare", "-n", "sh", "-c", f'{setup} && exec "$0" "$@"',
+        sys.executable, str(HERE / "lsl_netns.py"), mode, str(workdir), *args,
+    ]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=150)
+    stderr = (workdir / "mocapd.stderr").read_text() if (workdir / "mocapd.stderr").exists() else ""
+    assert done.returncode == 0, f"{done.stderr[-3000:]}\nmocapd:\n{stderr[-3000:]}"
+    assert (workdir / "mocapd.rc").read_text() == "0", stderr
+    saved = dict(np.load(workdir / "lsl.npz"))
+    saved["info"] = ET.fromstring((workdir / "lsl_info.xml").read_text())
+    saved["frames"] = list(read_frames(workdir / "out.jsonl"))
+    return saved
+
+
+def check_stream(saved: dict[str, Any], name: str) -> list[Frame]:
+    """What every live test asks of the stream; returns the JSONL frames (each once, in order)."""
+    assert str(saved["resolved_type"]) == "Mocap"
+    info = saved["info"]
+    assert info.findtext("name") == name
+    assert info.findtext("source_id") == f"mocapd-{name}@{socket.gethostname()}"
+    assert float(info.findtext("nominal_srate") or 0) == 240.0
+    labels = [c.findtext("label") for c in info.iter("channel")]
+    assert labels[:8] == ["S1_X", "S1_Y", "S1_Z", "S1_QW", "S1_QX", "S1_QY", "S1_QZ", "S1_State"]
+    assert len(labels) == int(info.findtext("channel_count") or 0) == 3 * 8 + 1
+    parents = {o.findtext("label"): o.findtext("parent") for o in info.iter("object")}
+    assert parents == {"S1": None, "S2": "S1", "S3": "S2"}
+
+    frames: list[Frame] = saved["frames"]
+    assert not any(f.correction for f in frames)
+    samples, stamps = saved["samples"], saved["stamps"]
+    assert samples.shape == (len(frames), 25), "every frame, once"
+    assert samples[:, -1].tolist() == [f.seq for f in frames], "in order"
+    for row, f in zip(samples, frames, strict=True):
+        for j, e in enumerate(f.stations):
+            got = row[8 * j : 8 * j + 8]
+            assert got[7] == STATE[e.state], (f.seq, e.id)
+            if e.state == "lost":
+                assert np.isnan(got[:7]).all()
+            else:  # the published decimals, exactly: both read the same text
+                assert tuple(got[:3]) == e.pos and tuple(got[3:7]) == e.quat, (f.seq, e.id)
+    device = np.array([f.time for f in frames])
+    assert np.max(np.abs(np.diff(stamps) - np.diff(device))) < 1e-4
+    assert np.all(stamps <= saved["pulled"]), "a time stamp from the future"
+    return frames
+
+
+def test_run_feeds_an_inlet(tmp_path: Path) -> None:
+    _namespace_or_skip()
+    write_config(
+        tmp_path / "mocapd.yaml",
+        tmp_path / "tracker",
+        extra_tracker="  setup_timeout_s: 20\n",
+    )
+    with (tmp_path / "mocapd.yaml").open("a") as f:
+        f.write("lsl: {}\n")
+    faults = ["--fault", "drop_frames=100-104", "--fault", "drop_frames=300-339",
+              "--fault", "drop_records=500-502:2"]  # fmt: skip
+    saved = run_in_namespace("run", tmp_path, *faults)
+    frames = check_stream(saved, "e2e")
+    # Against what the emulator says it did: dropped entries are never measured; the short
+    # gaps are filled, the 40-frame one (over max_gap_frames 30) is lost.
+    log = [
+        __import__("json").loads(line)
+        for line in (tmp_path / "faults.jsonl").read_text().splitlines()
+    ]
+    dropped = dropped_entries(log)
+    states = {
+        (f.seq, e.id): int(saved["samples"][i, 8 * j + 7])
+        for i, f in enumerate(frames)
+        for j, e in enumerate(f.stations)
+    }
+    assert {k for k, v in states.items() if v != 0} == dropped
+    by_len = {}
+    for f in log:
+        if f["fault"] in ("drop_frame", "drop_record"):
+            by_len.setdefault(f["fault"], set()).add(f["device_frame"])
+    lost = {k for k, v in states.items() if v == 3}
+    filled = {k for k, v in states.items() if v == 1}
+    assert len(lost) == 40 * 3 and len(filled) == 5 * 3 + 3
+    assert math.isclose(float(np.median(np.diff(saved["stamps"]))), 1 / 240, rel_tol=0.25)
+
+
+def test_replay_realtime_feeds_an_inlet(tmp_path: Path) -> None:
+    _namespace_or_skip()
+    config = write_config(tmp_path / "mocapd.yaml", tmp_path / "tracker", name="replayed")
+    with config.open("a") as f:
+        f.write("lsl: {}\n")
+    emu = Emulator(tmp_path, "--fault", "drop_frames=200-209", duration=30.0)
+    try:
+        rec = subprocess.run(
+            mocapd_cmd(
+                "record", "-c", str(config), "-o", str(tmp_path / "capture.mocap"),
+                "--duration", "3",
+            ),
+            capture_output=True, text=True, timeout=60,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )  # fmt: skip
+    finally:
+        emu.close()
+    assert rec.returncode == 0, rec.stderr
+    saved = run_in_namespace("replay", tmp_path)
+    frames = check_stream(saved, "replayed")
+    states = saved["samples"][:, 7::8][:, :3]
+    assert (states == 1).sum() == 10 * 3 and len(frames) > 600
