@@ -53,6 +53,11 @@ WARMUP_S = 0.25
 delay among them: the mapping starts on the envelope rather than on the first frame's delay,
 which may be the largest (a set-up reply read with it, a USB burst), and would take it a
 jump down later (see ``clockmap.py``)."""
+LINGER_S = 0.5
+"""At the end, how long the stream stays up after the last push while an inlet is connected:
+liblsl sends from a thread of its own and drops what it has not sent when the outlet goes,
+which would cut the last frames (``finish``'s) off every recording; the socket takes them in
+microseconds."""
 HOLD_SLACK_S = 1.0
 """Added to the pipeline's hold bound: a frame whose arrival is further than that from the
 clock mapping means the device's clock jumped (a restart), not a frame that waited."""
@@ -288,11 +293,19 @@ class LslOutlet:
             "clock_restarts": self.clock.restarts,
         }
 
-    def close(self) -> None:
-        """Withdraw the stream (inlets see it end); later pushes are ignored."""
-        if self._warmup and self._outlet is not None:  # a run shorter than the warm-up
+    def flush(self) -> bool:
+        """Send the warm-up's frames if the run ended within it; whether an inlet is there
+        to get the last samples (then linger before :meth:`close`)."""
+        if self._warmup and self._outlet is not None:
             self._send(self._warmup)
         self._warmup = None
+        return self._outlet is not None and bool(self._outlet.have_consumers())
+
+    def close(self, linger_s: float = LINGER_S) -> None:
+        """Withdraw the stream (inlets see it end) once the last samples had ``linger_s`` to
+        go out; later pushes are ignored."""
+        if self.flush() and linger_s > 0:
+            time.sleep(linger_s)
         self._outlet = None
 
 
@@ -355,9 +368,11 @@ class LslSink:
                         self.outlet.push([p for p, _ in batch[start:i]], batch[start][1])
                         start = i
                 if self._stopping.is_set() and not len(self._queue):
+                    if self.outlet.flush():
+                        await asyncio.sleep(LINGER_S)
                     return
         finally:
-            self.outlet.close()
+            self.outlet.close(linger_s=0)
 
 
 def open_lsl(config: Config) -> LslOutlet:

@@ -13,23 +13,64 @@ saved in WORKDIR for the test to check (this script checks nothing itself):
 * ``out.jsonl``: the frames the same ``mocapd`` process wrote as JSON lines;
 * ``mocapd.stderr``, ``mocapd.rc``.
 
-``run``: the emulator is stopped (SIGSTOP) until the inlet is connected, so the daemon's
-set-up waits for it and the inlet gets the stream from the first frame. ``replay``: the
-replay itself waits for an inlet before its first chunk.
+``run``: the daemon's port is a pty of this script's, relayed to the emulator's, and the
+relay holds the command that starts continuous output (``C``) until the inlet is connected,
+so the inlet gets the stream from the first frame. ``replay``: the replay itself waits for an
+inlet before its first chunk.
 """
 
 from __future__ import annotations
 
 import os
-import signal
+import select
 import sys
+import threading
 import time
+import tty
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 LSL_CFG = "[multicast]\nResolveScope = machine\n[ports]\nIPv6 = disable\n"
 SETTLE_TIMEOUT_S = 30.0
 """Upper bound for each wait below (a failure bound, never a measurement)."""
+START_STREAMING = b"C\r"
+
+
+class Gate:
+    """A pty for the daemon, relayed to the emulator's pty by a thread; bytes from the daemon
+    from :data:`START_STREAMING` on wait until :meth:`open`."""
+
+    def __init__(self, device_path: str) -> None:
+        self.master, slave = os.openpty()
+        tty.setraw(slave)
+        self.path = os.ttyname(slave)
+        self._slave = slave  # kept open: the pty stays up between the daemon's opens
+        self.device = os.open(device_path, os.O_RDWR | os.O_NOCTTY)
+        tty.setraw(self.device)
+        self._open = threading.Event()
+        self._held = b""
+        threading.Thread(target=self._relay, daemon=True).start()
+
+    def open(self) -> None:
+        self._open.set()
+
+    def _relay(self) -> None:
+        while True:
+            r, _, _ = select.select([self.master, self.device], [], [], 0.05)
+            try:
+                if self.device in r:
+                    os.write(self.master, os.read(self.device, 4096))
+                if self.master in r:
+                    self._held += os.read(self.master, 4096)
+            except OSError:
+                return
+            if self._open.is_set() or START_STREAMING not in self._held:
+                out, self._held = self._held, b""
+            else:
+                cut = self._held.index(START_STREAMING)
+                out, self._held = self._held[:cut], self._held[cut:]
+            if out:
+                os.write(self.device, out)
 
 
 def main(mode: str, workdir: Path) -> int:
@@ -46,7 +87,8 @@ def main(mode: str, workdir: Path) -> int:
     emu: Emulator | None = None
     if mode == "run":
         emu = Emulator(workdir, *sys.argv[3:], duration=120.0)
-        emu.proc.proc.send_signal(signal.SIGSTOP)
+        gate = Gate(emu.path)
+        config.write_text(config.read_text().replace("@PORT@", gate.path))
         daemon = Proc(
             mocapd_cmd("run", "-c", str(config), "--jsonl", str(jsonl), "--duration", "4")
         )
@@ -66,14 +108,17 @@ def main(mode: str, workdir: Path) -> int:
         (workdir / "lsl_info.xml").write_text(info.as_xml())
         inlet.open_stream(SETTLE_TIMEOUT_S)
         if emu is not None:
-            emu.proc.proc.send_signal(signal.SIGCONT)
+            gate.open()
         samples: list[list[float]] = []
         stamps: list[float] = []
         pulled: list[float] = []
         deadline = time.monotonic() + 60.0
         last_seq: int | None = None
         while time.monotonic() < deadline:
-            chunk, ts = inlet.pull_chunk(timeout=0.2, max_samples=4096)
+            try:
+                chunk, ts = inlet.pull_chunk(timeout=0.2, max_samples=4096)
+            except pylsl.util.LostError:  # the outlet is gone: the test says what was missed
+                break
             now = pylsl.local_clock()
             samples += chunk
             stamps += ts
@@ -89,14 +134,12 @@ def main(mode: str, workdir: Path) -> int:
             pulled=np.array(pulled),
             resolved_type=np.array(found[0].type()),
         )
-        rc = daemon.wait(30)
+        (workdir / "mocapd.rc").write_text(str(daemon.wait(30)))
     finally:
         daemon.close()
+        (workdir / "mocapd.stderr").write_text(daemon.stderr)
         if emu is not None:
-            emu.proc.proc.send_signal(signal.SIGCONT)
             emu.close()
-    (workdir / "mocapd.stderr").write_text(daemon.stderr)
-    (workdir / "mocapd.rc").write_text(str(rc))
     return 0
 
 

@@ -234,10 +234,11 @@ def check_stream(saved: dict[str, Any], name: str) -> list[Frame]:
     assert info.findtext("name") == name
     assert info.findtext("source_id") == f"mocapd-{name}@{socket.gethostname()}"
     assert float(info.findtext("nominal_srate") or 0) == 240.0
-    labels = [c.findtext("label") for c in info.iter("channel")]
+    labels = [c.findtext("label") for c in info.iterfind("desc/channels/channel")]
     assert labels[:8] == ["S1_X", "S1_Y", "S1_Z", "S1_QW", "S1_QX", "S1_QY", "S1_QZ", "S1_State"]
     assert len(labels) == int(info.findtext("channel_count") or 0) == 3 * 8 + 1
-    parents = {o.findtext("label"): o.findtext("parent") for o in info.iter("object")}
+    objects = info.iterfind("desc/setup/objects/object")
+    parents = {o.findtext("label"): o.findtext("parent") for o in objects}
     assert parents == {"S1": None, "S2": "S1", "S3": "S2"}
 
     frames: list[Frame] = saved["frames"]
@@ -261,13 +262,10 @@ def check_stream(saved: dict[str, Any], name: str) -> list[Frame]:
 
 def test_run_feeds_an_inlet(tmp_path: Path) -> None:
     _namespace_or_skip()
-    write_config(
-        tmp_path / "mocapd.yaml",
-        tmp_path / "tracker",
-        extra_tracker="  setup_timeout_s: 20\n",
-    )
-    with (tmp_path / "mocapd.yaml").open("a") as f:
-        f.write("lsl: {}\n")
+    # The port is the relay's (lsl_netns.Gate); no silence timeout while it holds "C".
+    config = write_config(tmp_path / "mocapd.yaml", "@PORT@")
+    text = config.read_text().replace("silence_timeout_s: 0.5", "silence_timeout_s: 30")
+    config.write_text(text + "lsl: {}\n")
     faults = ["--fault", "drop_frames=100-104", "--fault", "drop_frames=300-339",
               "--fault", "drop_records=500-502:2"]  # fmt: skip
     saved = run_in_namespace("run", tmp_path, *faults)
