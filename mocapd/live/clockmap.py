@@ -10,13 +10,14 @@ through the blocks of the last half minute gives the offset and the drift. Frame
 (held, released in a burst, published by a timer) lie above it and change nothing.
 
 The mapping put out moves smoothly: between two frames it advances by the device's interval
-times (1 + drift) and turns up towards the fitted line by at most :data:`MAX_SLEW` of that
+times (1 + drift) and turns towards the fitted line by at most :data:`MAX_SLEW` of that
 interval, so differences of mapped times are the device's differences to within a few
-microseconds, while the offset follows the envelope. It goes down at once, because a frame
-that arrived before its mapped measurement time proves the mapping late (that happens at the
-start, when the first frames were delayed more than later ones, and by microseconds when a
-new least delay is seen): a time stamp is never after its frame's arrival. A device time that
-jumps back (a device restart) or far from the mapping starts a new one.
+microseconds, while the offset follows the envelope. Only a frame that arrived before its
+mapped measurement time moves it at once (down, to that arrival): it proves the mapping late,
+and a time stamp is never after its frame's arrival. That happens when the first frames were
+delayed more than later ones (the outlet maps its first quarter second only once it has seen
+all of it), and by microseconds when a new least delay is seen. A device time that jumps back
+(a device restart) or far from the mapping starts a new one.
 """
 
 from __future__ import annotations
@@ -92,21 +93,23 @@ class DeviceClock:
         if below > 0:  # an earlier arrival than the line allows: the envelope is lower
             self._alpha -= below
 
-    def map(self, device_t: float) -> float:
-        """The host time at which the device measured at ``device_t``."""
+    def map(self, device_t: float, arrived: float | None = None) -> float:
+        """The host time at which the device measured at ``device_t``; never after
+        ``arrived``, the arrival of that frame's bytes where known."""
         if math.isnan(self._last_offset):
-            self._last_offset = self._line(device_t)
+            offset = self._line(device_t)
         else:
             step = device_t - self._last_device
             if step < 0:  # out of order (never, short of a restart): no turn backwards
                 return device_t + self._last_offset + self._drift * step
             ahead = self._last_offset + self._drift * step
-            turn = self._line(device_t) - ahead
-            # Down at once: a frame came in before the time the mapping gives its measurement
-            # (at the start, or a new least delay); up, where nothing forces it, smoothly.
-            self._last_offset = ahead + min(turn, MAX_SLEW * step)
+            limit = MAX_SLEW * step
+            offset = ahead + max(-limit, min(limit, self._line(device_t) - ahead))
+        if arrived is not None:  # a frame that came in before its mapped measurement time
+            offset = min(offset, arrived - device_t)
+        self._last_offset = offset
         self._last_device = device_t
-        return device_t + self._last_offset
+        return device_t + offset
 
     # -- the envelope ---------------------------------------------------------------------------
 
@@ -116,7 +119,7 @@ class DeviceClock:
         self._block_min = (device_t, d)
         self._alpha, self._ref = d, device_t
         self._last_device = device_t
-        self._last_offset = d
+        self._last_offset = math.nan  # the next map begins on the line
 
     def _line(self, device_t: float) -> float:
         return self._alpha + self._drift * (device_t - self._ref)

@@ -234,7 +234,7 @@ class LslOutlet:
         self.clock = DeviceClock(reset_s=hold_bound_s + HOLD_SLACK_S)
         self._outlet: Any = pylsl.StreamOutlet(layout.stream_info(), 0, MAX_BUFFERED_S)
         self._to_lsl = _clock_offset(pylsl.local_clock)
-        self._warmup: list[wire.Frame] | None = []
+        self._warmup: list[tuple[wire.Frame, float | None]] | None = []
         """The first frames, until :data:`WARMUP_S` of them are there (then ``None``)."""
         self.samples = 0
         """Samples pushed."""
@@ -244,6 +244,8 @@ class LslOutlet:
     def push(self, payloads: Sequence[bytes], arrived: float | None) -> None:
         """The messages of one read or timer, in order; ``arrived``: when their bytes came in
         (``None``: published by a timer, which says nothing about the device's clock)."""
+        if self._outlet is None:
+            return
         frames: list[wire.Frame] = []
         for p in payloads:
             if is_correction(p):
@@ -257,25 +259,27 @@ class LslOutlet:
                 self.skipped += 1
                 continue
             frames.append(frame)
-        if not frames or self._outlet is None:
+        if not frames:
             return
         clock = self.clock
         if arrived is None and not clock.started:
             arrived = time.monotonic()  # the first frame came by timer: a late upper bound
-        if arrived is not None:
-            host = arrived + self._to_lsl
+        host = None if arrived is None else arrived + self._to_lsl
+        if host is not None:
             for f in frames:
                 clock.observe(f.time, host)
+        timed = [(f, host) for f in frames]
         if self._warmup is not None:
-            self._warmup += frames
-            if self._warmup[-1].time - self._warmup[0].time < WARMUP_S:
+            self._warmup += timed
+            if self._warmup[-1][0].time - self._warmup[0][0].time < WARMUP_S:
                 return
-            frames, self._warmup = self._warmup, None
-        self._send(frames)
+            timed, self._warmup = self._warmup, None
+        self._send(timed)
 
-    def _send(self, frames: list[wire.Frame]) -> None:
+    def _send(self, timed: list[tuple[wire.Frame, float | None]]) -> None:
         clock = self.clock
-        stamps = [clock.map(f.time) for f in frames]
+        frames = [f for f, _ in timed]
+        stamps = [clock.map(f.time, host) for f, host in timed]
         rows = self.builder.rows(frames)
         self._outlet.push_chunk(rows, stamps)
         self.samples += len(frames)

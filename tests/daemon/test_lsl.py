@@ -64,10 +64,10 @@ def mapped(
     for d, a in zip(device[:warmup], arrived[:warmup], strict=True):
         clock.observe(float(d), float(a))
     for i in range(warmup):
-        out[i] = clock.map(float(device[i]))
+        out[i] = clock.map(float(device[i]), float(arrived[i]))
     for i in range(warmup, len(device)):
         clock.observe(float(device[i]), float(arrived[i]))
-        out[i] = clock.map(float(device[i]))
+        out[i] = clock.map(float(device[i]), float(arrived[i]))
     return out
 
 
