@@ -37,11 +37,10 @@ from mocapd.config import Config
 from mocapd.live.clockmap import DeviceClock
 from mocapd.live.outqueue import DropOldestQueue
 from mocapd.pipeline import wire
-from mocapd.pipeline.frames import State
 
 CHANNELS_PER_STATION = 8
 """X, Y, Z, the quaternion's W, X, Y, Z, and the state."""
-STATE_CODES: dict[str, int] = {name: code for code, name in wire.STATE_NAMES.items()}
+STATE_CODES = wire.STATE_CODES
 """The state channel's values: 0 measured, 1 filled, 2 predicted, 3 lost."""
 QUEUE_SIZE = 2400
 """Frames held while the outlet's task has not run (10 s at 240 Hz); oldest dropped, counted."""
@@ -188,30 +187,24 @@ class SampleBuilder:
     """Payloads -> rows of the stream (NaN for lost entries) and the frames' device times."""
 
     def __init__(self, stations: Sequence[int]) -> None:
-        self.stations = tuple(stations)
-        self.width = CHANNELS_PER_STATION * len(self.stations) + 1
-        self._lost_row = np.full(CHANNELS_PER_STATION, np.nan)
-        self._lost_row[-1] = State.LOST
+        self.stations = list(stations)
 
-    def fits(self, frame: wire.Frame) -> bool:
-        """Whether ``frame`` has the configured stations, in order (the pipeline's always do)."""
-        return tuple(e.id for e in frame.stations) == self.stations
+    def parse(self, payload: bytes) -> tuple[float, list[float | None]] | None:
+        """A frame's device time and its row (``None`` for NaN), or ``None`` when the payload
+        is not a frame of the configured stations (never, from the pipeline)."""
+        try:
+            seq, t, ids, values = wire.decode_numbers(payload)
+        except wire.WireError:
+            return None
+        if ids != self.stations:
+            return None
+        values.append(seq)
+        return t, values
 
-    def rows(self, frames: Sequence[wire.Frame]) -> FloatArray:
-        """One row per frame (frames that :meth:`fits`)."""
-        out = np.empty((len(frames), self.width))
-        for i, f in enumerate(frames):
-            row = out[i]
-            for j, e in enumerate(f.stations):
-                k = CHANNELS_PER_STATION * j
-                if e.pos is None or e.quat is None:
-                    row[k : k + CHANNELS_PER_STATION] = self._lost_row
-                else:
-                    row[k : k + 3] = e.pos
-                    row[k + 3 : k + 7] = e.quat
-                    row[k + 7] = STATE_CODES[e.state]
-            row[-1] = f.seq
-        return out
+    @staticmethod
+    def rows(values: Sequence[list[float | None]]) -> FloatArray:
+        """The rows as one array (``None`` becomes NaN)."""
+        return np.array(values, dtype=np.float64)
 
 
 def is_correction(payload: bytes) -> bool:
@@ -234,7 +227,7 @@ class LslOutlet:
         self.clock = DeviceClock(reset_s=hold_bound_s + HOLD_SLACK_S)
         self._outlet: Any = pylsl.StreamOutlet(layout.stream_info(), 0, MAX_BUFFERED_S)
         self._to_lsl = _clock_offset(pylsl.local_clock)
-        self._warmup: list[tuple[wire.Frame, float | None]] | None = []
+        self._warmup: list[tuple[float, list[float | None], float | None]] | None = []
         """The first frames, until :data:`WARMUP_S` of them are there (then ``None``)."""
         self.samples = 0
         """Samples pushed."""
@@ -246,19 +239,13 @@ class LslOutlet:
         (``None``: published by a timer, which says nothing about the device's clock)."""
         if self._outlet is None:
             return
-        frames: list[wire.Frame] = []
+        frames: list[tuple[float, list[float | None]]] = []
         for p in payloads:
-            if is_correction(p):
+            parsed = None if is_correction(p) else self.builder.parse(p)
+            if parsed is None:
                 self.skipped += 1
-                continue
-            try:
-                frame = wire.decode(p)
-            except wire.WireError:
-                frame = None
-            if frame is None or not self.builder.fits(frame):
-                self.skipped += 1
-                continue
-            frames.append(frame)
+            else:
+                frames.append(parsed)
         if not frames:
             return
         clock = self.clock
@@ -266,23 +253,21 @@ class LslOutlet:
             arrived = time.monotonic()  # the first frame came by timer: a late upper bound
         host = None if arrived is None else arrived + self._to_lsl
         if host is not None:
-            for f in frames:
-                clock.observe(f.time, host)
-        timed = [(f, host) for f in frames]
+            for t, _ in frames:
+                clock.observe(t, host)
+        timed = [(t, row, host) for t, row in frames]
         if self._warmup is not None:
             self._warmup += timed
-            if self._warmup[-1][0].time - self._warmup[0][0].time < WARMUP_S:
+            if self._warmup[-1][0] - self._warmup[0][0] < WARMUP_S:
                 return
             timed, self._warmup = self._warmup, None
         self._send(timed)
 
-    def _send(self, timed: list[tuple[wire.Frame, float | None]]) -> None:
+    def _send(self, timed: list[tuple[float, list[float | None], float | None]]) -> None:
         clock = self.clock
-        frames = [f for f, _ in timed]
-        stamps = [clock.map(f.time, host) for f, host in timed]
-        rows = self.builder.rows(frames)
-        self._outlet.push_chunk(rows, stamps)
-        self.samples += len(frames)
+        stamps = [clock.map(t, host) for t, _, host in timed]
+        self._outlet.push_chunk(self.builder.rows([row for _, row, _ in timed]), stamps)
+        self.samples += len(timed)
 
     def wait_for_consumer(self, timeout_s: float) -> bool:
         """Whether an inlet connected within ``timeout_s`` (replay waits for a recorder)."""

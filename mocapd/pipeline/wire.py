@@ -440,6 +440,39 @@ def decode(payload: bytes | str) -> Frame:
         raise WireError(f"not a frame: {e}") from None
 
 
+STATE_CODES: dict[str, int] = {name: code for code, name in STATE_NAMES.items()}
+
+
+def decode_numbers(payload: bytes) -> tuple[int, float, list[int], list[float | None]]:
+    """The numbers of a frame for a numeric stream (the LSL outlet), at a third of
+    :func:`decode`'s cost (no object per entry): ``seq``, ``time``, the station ids, and per
+    station ``pos`` and ``quat`` (7 numbers, ``None`` for a lost entry's) then its state code
+    (``frames.State``). Raises :class:`WireError`."""
+    try:
+        obj = json.loads(payload)
+        if obj.get("v") != VERSION:
+            raise WireError(f"unsupported version {obj.get('v')!r} (this reads {VERSION})")
+        ids: list[int] = []
+        values: list[float | None] = []
+        for e in obj["stations"]:
+            ids.append(e["id"])
+            pos = e.get("pos")
+            if pos is None:
+                values += _NONE7
+            else:
+                values += pos
+                values += e["quat"]
+            values.append(STATE_CODES[e["state"]])
+        return obj["seq"], obj["time"], ids, values
+    except (ValueError, KeyError, TypeError, AttributeError) as e:
+        if isinstance(e, WireError):
+            raise
+        raise WireError(f"not a frame: {e}") from None
+
+
+_NONE7: list[float | None] = [None] * 7
+
+
 def _tuple(v: object) -> tuple[float, ...] | None:
     if v is None:
         return None

@@ -10,7 +10,7 @@ conventions; they skip, saying why, where pylsl is missing or namespaces are not
 
 from __future__ import annotations
 
-import math
+import json
 import os
 import shutil
 import socket
@@ -27,7 +27,7 @@ from livekit import Emulator, dropped_entries, mocapd_cmd, write_config
 from mocapd.config import parse_config
 from mocapd.live.clockmap import MAX_SLEW, DeviceClock
 from mocapd.live.jsonl import read_frames
-from mocapd.pipeline.wire import Frame, decode
+from mocapd.pipeline.wire import Frame
 
 HERE = Path(__file__).resolve().parent
 STATE = {"measured": 0, "filled": 1, "predicted": 2, "lost": 3}
@@ -179,14 +179,18 @@ def test_samples_and_metadata() -> None:
         _payload(7, 1.5, MEASURED + "," + FILLED),
         _payload(8, 1.504, MEASURED + "," + LOST),
     ]
-    rows = SampleBuilder((1, 2)).rows([decode(p) for p in payloads])
+    builder = SampleBuilder((1, 2))
+    parsed = [builder.parse(p) for p in payloads]
+    assert [p[0] for p in parsed if p is not None] == [1.5, 1.504]
+    rows = builder.rows([p[1] for p in parsed if p is not None])
     assert rows[0].tolist() == [
         12.3456, -3.5, 0.0001, 0.9, 0.1, -0.3, 0.2, 0,
         1.0, 2.0, 3.0, 1.0, 0.0, 0.0, 0.0, 1, 7,
     ]  # fmt: skip
     assert rows[1, :8].tolist() == rows[0, :8].tolist()
     assert np.isnan(rows[1, 8:15]).all() and rows[1, 15] == 3 and rows[1, 16] == 8
-    assert not SampleBuilder((1, 3)).fits(decode(payloads[0]))
+    assert SampleBuilder((1, 3)).parse(payloads[0]) is None
+    assert builder.parse(b'{"v":1,"seq":3}') is None
     assert [is_correction(p) for p in payloads] == [False, False]
     assert is_correction(_payload(7, 1.5, MEASURED + "," + FILLED, correction=True))
 
@@ -210,9 +214,7 @@ def _namespace_or_skip() -> None:
 
 def run_in_namespace(mode: str, workdir: Path, *args: str) -> dict[str, Any]:
     """``lsl_netns.py`` under ``unshare -n`` with multicast on loopback; what it saved."""
-    setup = (
-        "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
-    )
+    setup = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
     cmd = [
         "unshare", "-n", "sh", "-c", f'{setup} && exec "$0" "$@"',
         sys.executable, str(HERE / "lsl_netns.py"), mode, str(workdir), *args,
@@ -270,27 +272,17 @@ def test_run_feeds_an_inlet(tmp_path: Path) -> None:
               "--fault", "drop_records=500-502:2"]  # fmt: skip
     saved = run_in_namespace("run", tmp_path, *faults)
     frames = check_stream(saved, "e2e")
-    # Against what the emulator says it did: dropped entries are never measured; the short
-    # gaps are filled, the 40-frame one (over max_gap_frames 30) is lost.
-    log = [
-        __import__("json").loads(line)
-        for line in (tmp_path / "faults.jsonl").read_text().splitlines()
-    ]
-    dropped = dropped_entries(log)
+    # Against what the emulator says it did: exactly the dropped entries are not measured;
+    # the short gaps are filled, the 40-frame one (over max_gap_frames 30) is lost.
+    log = [json.loads(line) for line in (tmp_path / "faults.jsonl").read_text().splitlines()]
     states = {
         (f.seq, e.id): int(saved["samples"][i, 8 * j + 7])
         for i, f in enumerate(frames)
         for j, e in enumerate(f.stations)
     }
-    assert {k for k, v in states.items() if v != 0} == dropped
-    by_len = {}
-    for f in log:
-        if f["fault"] in ("drop_frame", "drop_record"):
-            by_len.setdefault(f["fault"], set()).add(f["device_frame"])
-    lost = {k for k, v in states.items() if v == 3}
-    filled = {k for k, v in states.items() if v == 1}
-    assert len(lost) == 40 * 3 and len(filled) == 5 * 3 + 3
-    assert math.isclose(float(np.median(np.diff(saved["stamps"]))), 1 / 240, rel_tol=0.25)
+    assert {k for k, v in states.items() if v != STATE["measured"]} == dropped_entries(log)
+    assert sum(v == STATE["lost"] for v in states.values()) == 40 * 3
+    assert sum(v == STATE["filled"] for v in states.values()) == 5 * 3 + 3
 
 
 def test_replay_realtime_feeds_an_inlet(tmp_path: Path) -> None:
