@@ -12,12 +12,10 @@ through the blocks of the last half minute gives the offset and the drift. Frame
 The mapping put out moves smoothly: between two frames it advances by the device's interval
 times (1 + drift) and turns towards the fitted line by at most :data:`MAX_SLEW` of that
 interval, so differences of mapped times are the device's differences to within a few
-microseconds, while the offset follows the envelope. Only a frame that arrived before its
-mapped measurement time moves it at once (down, to that arrival): it proves the mapping late,
-and a time stamp is never after its frame's arrival. That happens when the first frames were
-delayed more than later ones (the outlet maps its first quarter second only once it has seen
-all of it), and by microseconds when a new least delay is seen. A device time that jumps back
-(a device restart) or far from the mapping starts a new one.
+microseconds, while the offset follows the envelope (the outlet maps its first quarter second
+of frames only once it has seen all of it, so it starts on their least delay, not the first
+frame's). A device time that jumps back (a device restart) or far from the mapping starts a
+new one.
 """
 
 from __future__ import annotations
@@ -31,9 +29,12 @@ slowest tracker) that one of them came through with the least delay."""
 WINDOW_BLOCKS = 30
 """Blocks the line is fitted through: half a minute, over which a crystal's drift (tens of ppm,
 changing with temperature over minutes) is a straight line."""
-MAX_SLEW = 5e-4
-"""How fast (s per s of device time) the mapping may turn towards the fitted line: 2 us per
-frame at 240 Hz, and half a millisecond of start-up error gone within a second."""
+MAX_SLEW = 2e-3
+"""How fast (s per s of device time) the mapping may turn towards the fitted line: 8 us per
+frame at 240 Hz (33 us at 60 Hz), and 2 ms of error gone within a second."""
+FIT_BLOCKS = 10
+"""Blocks before the drift is fitted (zero until then): over fewer, the minima's jitter (tens
+of microseconds on a loaded host) makes a drift of tens of ppm out of nothing."""
 MAX_DRIFT = 1e-3
 """Largest drift believed: crystals are within 100 ppm; a steeper fit is noise (two blocks)."""
 
@@ -93,9 +94,8 @@ class DeviceClock:
         if below > 0:  # an earlier arrival than the line allows: the envelope is lower
             self._alpha -= below
 
-    def map(self, device_t: float, arrived: float | None = None) -> float:
-        """The host time at which the device measured at ``device_t``; never after
-        ``arrived``, the arrival of that frame's bytes where known."""
+    def map(self, device_t: float) -> float:
+        """The host time at which the device measured at ``device_t``."""
         if math.isnan(self._last_offset):
             offset = self._line(device_t)
         else:
@@ -105,8 +105,6 @@ class DeviceClock:
             ahead = self._last_offset + self._drift * step
             limit = MAX_SLEW * step
             offset = ahead + max(-limit, min(limit, self._line(device_t) - ahead))
-        if arrived is not None:  # a frame that came in before its mapped measurement time
-            offset = min(offset, arrived - device_t)
         self._last_offset = offset
         self._last_device = device_t
         return device_t + offset
@@ -129,7 +127,8 @@ class DeviceClock:
         self._block_min = (device_t, math.inf)
         self._block_end = device_t + BLOCK_S
         n = len(self._blocks)
-        if n < 2:
+        if n < FIT_BLOCKS:  # no drift yet: the line is the least delay so far
+            self._alpha = min(self._alpha, min(y for _, y in self._blocks))
             return
         # Least squares through the blocks' minima, then lowered onto the lowest of them: the
         # envelope is under every point, touching one.

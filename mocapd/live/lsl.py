@@ -265,7 +265,7 @@ class LslOutlet:
 
     def _send(self, timed: list[tuple[float, list[float | None], float | None]]) -> None:
         clock = self.clock
-        stamps = [clock.map(t, host) for t, _, host in timed]
+        stamps = [clock.map(t) for t, _, _ in timed]
         self._outlet.push_chunk(self.builder.rows([row for _, row, _ in timed]), stamps)
         self.samples += len(timed)
 

@@ -64,10 +64,10 @@ def mapped(
     for d, a in zip(device[:warmup], arrived[:warmup], strict=True):
         clock.observe(float(d), float(a))
     for i in range(warmup):
-        out[i] = clock.map(float(device[i]), float(arrived[i]))
+        out[i] = clock.map(float(device[i]))
     for i in range(warmup, len(device)):
         clock.observe(float(device[i]), float(arrived[i]))
-        out[i] = clock.map(float(device[i]), float(arrived[i]))
+        out[i] = clock.map(float(device[i]))
     return out
 
 
@@ -75,13 +75,12 @@ def test_clock_follows_the_lower_envelope_and_the_drift() -> None:
     device, truth, arrived = simulate(240 * 120)
     clock = DeviceClock(reset_s=1.0)
     t = mapped(clock, device, arrived)
-    assert np.all(t <= arrived), "a time stamp after its frame's arrival"
     # The first frame was held 150 ms: the mapping starts from the least delay of the first 60.
     err = t - truth
     assert np.all(err[:240] < 3e-4 + 1e-4)
     # Then it sits on the least delay (0.3 ms), to the noise of the drift fit (us):
     # held frames do not pull it up.
-    settled = err[240 * 10 :]
+    settled = err[240 * 20 :]
     assert np.all(np.abs(settled - 3e-4) < 2e-5)
     assert abs(clock.drift - 80e-6) < 5e-6
     # Differences are the device's, stretched by the drift, within 20 us.
@@ -230,7 +229,8 @@ def run_in_namespace(mode: str, workdir: Path, *args: str) -> dict[str, Any]:
 
 
 def check_stream(saved: dict[str, Any], name: str) -> list[Frame]:
-    """What every live test asks of the stream; returns the JSONL frames (each once, in order)."""
+    """What every live test asks of the stream; returns the JSONL frames as first published
+    (the stream's: each once, in order; corrections are not sent)."""
     assert str(saved["resolved_type"]) == "Mocap"
     info = saved["info"]
     assert info.findtext("name") == name
@@ -243,8 +243,7 @@ def check_stream(saved: dict[str, Any], name: str) -> list[Frame]:
     parents = {o.findtext("label"): o.findtext("parent") for o in objects}
     assert parents == {"S1": None, "S2": "S1", "S3": "S2"}
 
-    frames: list[Frame] = saved["frames"]
-    assert not any(f.correction for f in frames)
+    frames = [f for f in saved["frames"] if not f.correction]
     samples, stamps = saved["samples"], saved["stamps"]
     assert samples.shape == (len(frames), 25), "every frame, once"
     assert samples[:, -1].tolist() == [f.seq for f in frames], "in order"
@@ -262,12 +261,17 @@ def check_stream(saved: dict[str, Any], name: str) -> list[Frame]:
     return frames
 
 
-def test_run_feeds_an_inlet(tmp_path: Path) -> None:
-    _namespace_or_skip()
-    # The port is the relay's (lsl_netns.Gate); no silence timeout while it holds "C".
-    config = write_config(tmp_path / "mocapd.yaml", "@PORT@")
+def run_config(tmp_path: Path, mode: str = "hold") -> None:
+    """The daemon's configuration for ``lsl_netns.py run``: its port is the relay's
+    (``lsl_netns.Gate``), and no silence timeout fires while the relay holds ``C``."""
+    config = write_config(tmp_path / "mocapd.yaml", "@PORT@", mode=mode)
     text = config.read_text().replace("silence_timeout_s: 0.5", "silence_timeout_s: 30")
     config.write_text(text + "lsl: {}\n")
+
+
+def test_run_feeds_an_inlet(tmp_path: Path) -> None:
+    _namespace_or_skip()
+    run_config(tmp_path)
     faults = ["--fault", "drop_frames=100-104", "--fault", "drop_frames=300-339",
               "--fault", "drop_records=500-502:2"]  # fmt: skip
     saved = run_in_namespace("run", tmp_path, *faults)
@@ -283,6 +287,25 @@ def test_run_feeds_an_inlet(tmp_path: Path) -> None:
     assert {k for k, v in states.items() if v != STATE["measured"]} == dropped_entries(log)
     assert sum(v == STATE["lost"] for v in states.values()) == 40 * 3
     assert sum(v == STATE["filled"] for v in states.values()) == 5 * 3 + 3
+
+
+def test_predict_mode_sends_each_frame_as_first_published(tmp_path: Path) -> None:
+    _namespace_or_skip()
+    run_config(tmp_path, mode="predict")
+    saved = run_in_namespace("run", tmp_path, "--fault", "drop_frames=100-104")
+    frames = check_stream(saved, "e2e")
+    log = [json.loads(line) for line in (tmp_path / "faults.jsonl").read_text().splitlines()]
+    dropped = dropped_entries(log)
+    assert len(dropped) == 5 * 3
+    states = saved["samples"][:, 7::8]
+    seqs = [f.seq for f in frames]
+    for seq, station in dropped:  # out as predicted; their fill came later, as a correction
+        assert states[seqs.index(seq), station - 1] == STATE["predicted"]
+    corrected = {
+        (f.seq, e.id) for f in saved["frames"] if f.correction for e in f.stations
+        if e.state == "filled"
+    }  # fmt: skip
+    assert corrected == dropped
 
 
 def test_replay_realtime_feeds_an_inlet(tmp_path: Path) -> None:
