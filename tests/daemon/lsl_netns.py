@@ -34,6 +34,8 @@ LSL_CFG = "[multicast]\nResolveScope = machine\n[ports]\nIPv6 = disable\n"
 SETTLE_TIMEOUT_S = 30.0
 """Upper bound for each wait below (a failure bound, never a measurement)."""
 START_STREAMING = b"C\r"
+EMULATOR_S = 120.0
+"""The emulator's ``--duration`` (``test_lsl.py`` rebuilds its motion from it)."""
 
 
 class Gate:
@@ -86,7 +88,7 @@ def main(mode: str, workdir: Path) -> int:
     jsonl = workdir / "out.jsonl"
     emu: Emulator | None = None
     if mode == "run":
-        emu = Emulator(workdir, *sys.argv[3:], duration=120.0)
+        emu = Emulator(workdir, *sys.argv[3:], duration=EMULATOR_S)
         gate = Gate(emu.path)
         config.write_text(config.read_text().replace("@PORT@", gate.path))
         daemon = Proc(

@@ -23,8 +23,10 @@ from typing import Any
 import numpy as np
 import pytest
 from livekit import Emulator, dropped_entries, mocapd_cmd, write_config
+from lsl_netns import EMULATOR_S
 
 from mocapd.config import parse_config
+from mocapd.emulator.motion import generated_arm
 from mocapd.live.clockmap import MAX_SLEW, DeviceClock
 from mocapd.live.jsonl import read_frames
 from mocapd.pipeline.wire import Frame
@@ -287,6 +289,19 @@ def test_run_feeds_an_inlet(tmp_path: Path) -> None:
     assert {k for k, v in states.items() if v != STATE["measured"]} == dropped_entries(log)
     assert sum(v == STATE["lost"] for v in states.values()) == 40 * 3
     assert sum(v == STATE["filled"] for v in states.values()) == 5 * 3 + 3
+    # And the measured positions are the motion the emulator played: its float32 values
+    # (what the device sends), to the published 4 decimals.
+    offsets = {f["motion_frame"] - f["device_frame"] for f in log if "device_frame" in f}
+    assert len(offsets) == 1
+    offset = offsets.pop()
+    motion = generated_arm(seconds=EMULATOR_S + 1.0, rate_hz=240.0, n_stations=3, seed=3)
+    played = motion.positions.astype(np.float32).astype(np.float64)
+    samples = saved["samples"]
+    for i, f in enumerate(frames):
+        for j in range(3):
+            if samples[i, 8 * j + 7] == STATE["measured"]:
+                want = np.round(played[f.seq + offset, j] * 1e4) / 1e4
+                assert np.array_equal(samples[i, 8 * j : 8 * j + 3], want), (f.seq, j + 1)
 
 
 def test_predict_mode_sends_each_frame_as_first_published(tmp_path: Path) -> None:
@@ -330,3 +345,11 @@ def test_replay_realtime_feeds_an_inlet(tmp_path: Path) -> None:
     frames = check_stream(saved, "replayed")
     states = saved["samples"][:, 7::8][:, :3]
     assert (states == 1).sum() == 10 * 3 and len(frames) > 600
+    # As fast as it goes, a replay has no times for a stream: no outlet, and it says so.
+    fast = subprocess.run(
+        mocapd_cmd("replay", str(tmp_path / "capture.mocap"), "-c", str(config), "-o", "-"),
+        capture_output=True, timeout=60,
+    )  # fmt: skip
+    assert fast.returncode == 0, fast.stderr
+    assert b"lsl: fed only with --realtime; not used" in fast.stderr
+    assert fast.stdout == (tmp_path / "out.jsonl").read_bytes()
