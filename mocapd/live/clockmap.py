@@ -14,8 +14,8 @@ times (1 + drift) and turns towards the fitted line by at most :data:`MAX_SLEW` 
 interval, so differences of mapped times are the device's differences to within a few
 microseconds, while the offset follows the envelope (the outlet maps its first quarter second
 of frames only once it has seen all of it, so it starts on their least delay, not the first
-frame's). A device time that jumps back (a device restart) or far from the mapping starts a
-new one.
+frame's). A device time that goes back (a device restart) or jumps ahead of the arrivals
+starts a new mapping.
 """
 
 from __future__ import annotations
@@ -35,6 +35,11 @@ frame at 240 Hz (33 us at 60 Hz), and 2 ms of error gone within a second."""
 FIT_BLOCKS = 10
 """Blocks before the drift is fitted (zero until then): over fewer, the minima's jitter (tens
 of microseconds on a loaded host) makes a drift of tens of ppm out of nothing."""
+JUMP_S = 0.1
+"""A frame that arrived this long before the mapping says it was measured: no delay explains
+that (delays make arrivals later), so the device's clock jumped forward; one that goes back
+(a device restarting its clock) starts a new mapping too. Late frames (held, stalled) never
+do: they only lie above the envelope."""
 MAX_DRIFT = 1e-3
 """Largest drift believed: crystals are within 100 ppm; a steeper fit is noise (two blocks)."""
 
@@ -47,12 +52,12 @@ class DeviceClock:
     that do not go back, except across a restart, which :meth:`observe` notices).
     """
 
-    def __init__(self, reset_s: float = 1.0) -> None:
-        self.reset_s = reset_s
-        """A frame whose arrival is this far from the mapping starts a new one (more than any
-        frame waits in the pipeline)."""
+    def __init__(self, jump_s: float = JUMP_S) -> None:
+        self.jump_s = jump_s
+        """A frame that arrived this long before the mapping's time of its measurement starts
+        a new mapping (see :data:`JUMP_S`)."""
         self.restarts = 0
-        """New mappings begun after the first (device restarts, clock jumps)."""
+        """New mappings begun once times were put out (device restarts, clock jumps)."""
         self._blocks: deque[tuple[float, float]] = deque(maxlen=WINDOW_BLOCKS)
         """(device time, arrival - device) of the least-delayed frame of each closed block."""
         self._block_end = math.nan
@@ -80,10 +85,9 @@ class DeviceClock:
         if not self.started:
             self._start(device_t, d)
             return
-        if device_t < self._last_device - self.reset_s or abs(d - self._line(device_t)) > (
-            self.reset_s
-        ):
-            self.restarts += 1
+        if device_t < self._last_device or d < self._line(device_t) - self.jump_s:
+            if not math.isnan(self._last_offset):  # before any map it is a better start
+                self.restarts += 1
             self._start(device_t, d)
             return
         if device_t >= self._block_end:
@@ -115,7 +119,7 @@ class DeviceClock:
         self._blocks.clear()
         self._block_end = device_t + BLOCK_S
         self._block_min = (device_t, d)
-        self._alpha, self._ref = d, device_t
+        self._alpha, self._ref, self._drift = d, device_t, 0.0
         self._last_device = device_t
         self._last_offset = math.nan  # the next map begins on the line
 

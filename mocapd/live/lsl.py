@@ -24,6 +24,7 @@ only enqueues); :class:`LslOutlet` does the work, and ``replay --realtime`` call
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import time
 from collections.abc import Sequence
@@ -38,6 +39,8 @@ from mocapd.live.clockmap import DeviceClock
 from mocapd.live.outqueue import DropOldestQueue
 from mocapd.pipeline import wire
 
+log = logging.getLogger(__name__)
+
 CHANNELS_PER_STATION = 8
 """X, Y, Z, the quaternion's W, X, Y, Z, and the state."""
 STATE_CODES = wire.STATE_CODES
@@ -50,16 +53,13 @@ stream is 250 kB/s, so a minute bounds the memory a stalled recorder can cost)."
 WARMUP_S = 0.25
 """Device time of the first frames held back and sent together, with times from the least
 delay among them: the mapping starts on the envelope rather than on the first frame's delay,
-which may be the largest (a set-up reply read with it, a USB burst), and would take it a
-jump down later (see ``clockmap.py``)."""
+which may be the largest (a set-up reply read with it, a USB burst) and which the mapping's
+limited turn (``clockmap.MAX_SLEW``) would take a while to leave."""
 LINGER_S = 0.5
 """At the end, how long the stream stays up after the last push while an inlet is connected:
 liblsl sends from a thread of its own and drops what it has not sent when the outlet goes,
 which would cut the last frames (``finish``'s) off every recording; the socket takes them in
 microseconds."""
-HOLD_SLACK_S = 1.0
-"""Added to the pipeline's hold bound: a frame whose arrival is further than that from the
-clock mapping means the device's clock jumped (a restart), not a frame that waited."""
 
 _UNIT_NAMES = {"cm": "centimeters", "mm": "millimeters", "m": "meters", "in": "inches"}
 _MANUFACTURERS = {
@@ -220,11 +220,11 @@ class LslOutlet:
     ``CLOCK_MONOTONIC``, but not promised elsewhere).
     """
 
-    def __init__(self, layout: StreamLayout, *, hold_bound_s: float) -> None:
+    def __init__(self, layout: StreamLayout) -> None:
         pylsl = _pylsl()
         self.layout = layout
         self.builder = SampleBuilder(layout.stations)
-        self.clock = DeviceClock(reset_s=hold_bound_s + HOLD_SLACK_S)
+        self.clock = DeviceClock()
         self._outlet: Any = pylsl.StreamOutlet(layout.stream_info(), 0, MAX_BUFFERED_S)
         self._to_lsl = _clock_offset(pylsl.local_clock)
         self._warmup: list[tuple[float, list[float | None], float | None]] | None = []
@@ -347,24 +347,29 @@ class LslSink:
 
     async def run(self) -> None:
         try:
-            while True:
-                await self._queue.wait()
-                batch = self._queue.take_all()
-                # Consecutive payloads of one read share an arrival time: one push each.
-                start = 0
-                for i in range(1, len(batch) + 1):
-                    if i == len(batch) or batch[i][1] != batch[start][1]:
-                        self.outlet.push([p for p, _ in batch[start:i]], batch[start][1])
-                        start = i
-                if self._stopping.is_set() and not len(self._queue):
-                    if self.outlet.flush():
-                        await asyncio.sleep(LINGER_S)
-                    return
+            await self._drain()
+        except Exception:  # the stream ends; acquisition and the other sinks go on
+            log.exception("the LSL outlet failed; no more samples are sent")
         finally:
             self.outlet.close(linger_s=0)
+
+    async def _drain(self) -> None:
+        while True:
+            await self._queue.wait()
+            batch = self._queue.take_all()
+            # Consecutive payloads of one read share an arrival time: one push each.
+            start = 0
+            for i in range(1, len(batch) + 1):
+                if i == len(batch) or batch[i][1] != batch[start][1]:
+                    self.outlet.push([p for p, _ in batch[start:i]], batch[start][1])
+                    start = i
+            if self._stopping.is_set() and not len(self._queue):
+                if self.outlet.flush():
+                    await asyncio.sleep(LINGER_S)
+                return
 
 
 def open_lsl(config: Config) -> LslOutlet:
     """The outlet the configuration's ``lsl`` section describes (:class:`LslUnavailableError`
     when pylsl cannot be loaded)."""
-    return LslOutlet(StreamLayout.from_config(config), hold_bound_s=config.fill.max_delay_s)
+    return LslOutlet(StreamLayout.from_config(config))

@@ -75,7 +75,7 @@ def mapped(
 
 def test_clock_follows_the_lower_envelope_and_the_drift() -> None:
     device, truth, arrived = simulate(240 * 120)
-    clock = DeviceClock(reset_s=1.0)
+    clock = DeviceClock()
     t = mapped(clock, device, arrived)
     # The first frame was held 150 ms: the mapping starts from the least delay of the first 60.
     err = t - truth
@@ -93,7 +93,7 @@ def test_clock_follows_the_lower_envelope_and_the_drift() -> None:
 
 def test_clock_starts_again_after_a_device_restart() -> None:
     device, truth, arrived = simulate(240 * 10)
-    clock = DeviceClock(reset_s=1.0)
+    clock = DeviceClock()
     mapped(clock, device, arrived)
     # The device restarts: its clock begins at 0 again, 2 s of host time later.
     device2 = device - device[0]
@@ -101,6 +101,21 @@ def test_clock_starts_again_after_a_device_restart() -> None:
     t2 = mapped(clock, device2, truth2 + 3e-4)
     assert clock.restarts == 1
     assert np.all(np.abs(t2 - truth2) < 1e-3)
+    # Its clock jumps 5 s ahead: frames seem to arrive before they were measured.
+    device3 = device2[-1] + 5.0 + np.arange(1, 2401) / 240.0
+    truth3 = truth2[-1] + np.arange(1, 2401) / 240.0
+    t3 = mapped(clock, device3, truth3 + 3e-4, warmup=0)
+    assert clock.restarts == 2
+    assert np.all(np.abs(t3 - truth3) < 1e-3)
+
+
+def test_clock_is_not_moved_by_a_stall() -> None:
+    device, truth, arrived = simulate(240 * 20, drift=0.0)
+    arrived[2400:2640] = arrived[2640] + 1.5  # a second of frames held up 1.5 s, then a burst
+    clock = DeviceClock()
+    t = mapped(clock, device, arrived)
+    assert clock.restarts == 0
+    assert np.all(np.abs(t[240 * 5 :] - truth[240 * 5 :] - 3e-4) < 5e-5)
 
 
 # --- samples and metadata, from payloads written here after docs/wire-format.md ----------------
