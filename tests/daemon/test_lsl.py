@@ -211,6 +211,20 @@ def test_samples_and_metadata() -> None:
     assert is_correction(_payload(7, 1.5, MEASURED + "," + FILLED, correction=True))
 
 
+def test_run_without_pylsl_is_a_configuration_error(tmp_path: Path) -> None:
+    # pylsl made unimportable in the child: the command a user without the extra runs.
+    config = tmp_path / "lab.yaml"
+    config.write_text(config_text().replace("rate_hz: 240", "port: /dev/null, rate_hz: 240"))
+    code = (
+        "import sys; sys.modules['pylsl'] = None; from mocapd.cli import main; "
+        f"sys.exit(main(['run', '-c', {str(config)!r}]))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2, done.stderr
+    assert f"{config}: lsl: the lsl section needs pylsl" in done.stderr
+    assert "pip install 'mocapd[lsl]'" in done.stderr
+
+
 # --- a real inlet, in a network namespace of its own --------------------------------------------
 
 
