@@ -4,7 +4,8 @@ recorded capture (the project's format, with host receive times) or a raw byte f
 As fast as possible by default, with the capture's own times driving the pipeline's clock, so a
 replay makes the same decisions (hold deadlines, timing-model drops) as the live daemon did;
 ``--realtime`` also waits for them. Output: JSONL to ``-o`` (``-``: stdout), else MQTT when the
-configuration has an ``mqtt`` section, else stdout. ``replay`` never opens ``tracker.port``.
+configuration has an ``mqtt`` section, else stdout; with ``--realtime`` and an ``lsl`` section
+also an LSL outlet (then stdout only when asked for). ``replay`` never opens ``tracker.port``.
 """
 
 from __future__ import annotations
