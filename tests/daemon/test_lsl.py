@@ -373,7 +373,7 @@ def test_replay_realtime_feeds_an_inlet(tmp_path: Path) -> None:
     saved = run_in_namespace("replay", tmp_path)
     frames = check_stream(saved, "replayed")
     states = saved["samples"][:, 7::8][:, :3]
-    assert (states == 1).sum() == 10 * 3 and len(frames) > 600
+    assert (states == STATE["filled"]).sum() == 10 * 3 and len(frames) > 600
     # As fast as it goes, a replay has no times for a stream: no outlet, and it says so.
     fast = subprocess.run(
         mocapd_cmd("replay", str(tmp_path / "capture.mocap"), "-c", str(config), "-o", "-"),
