@@ -6,6 +6,7 @@ import math
 import textwrap
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from mocapd import config as cfgmod
@@ -24,6 +25,11 @@ def write(tmp_path: Path, text: str) -> Path:
     p = tmp_path / "mocapd.yaml"
     p.write_text(textwrap.dedent(text))
     return p
+
+
+def default(section: type, key: str) -> object:
+    """The schema's default of ``key`` (the one place defaults are written)."""
+    return next(f.default for f in msgspec.structs.fields(section) if f.name == key)
 
 
 def error_of(text: str, tmp_path: Path) -> ConfigError:
@@ -46,11 +52,11 @@ def test_the_issue_example_loads_with_its_values_and_named_defaults(tmp_path: Pa
     assert c.skeleton == {2: 1, 3: 2}
     assert c.fill.mode == "hold" and c.fill.max_gap_frames == 30 and c.fill.stale is True
     assert c.fill.glitch is None
-    assert t.silence_timeout_s == cfgmod.DEFAULT_SILENCE_TIMEOUT_S
-    assert t.reopen_backoff_s == cfgmod.DEFAULT_REOPEN_BACKOFF_S
+    assert t.silence_timeout_s == default(cfgmod.TrackerConfig, "silence_timeout_s") == 1.0
+    assert t.reopen_backoff_s == default(cfgmod.TrackerConfig, "reopen_backoff_s") == (0.5, 30)
     assert c.mqtt is not None
     assert c.mqtt.qos == 0 and c.mqtt.client_id == "mocapd-lab1"
-    assert c.mqtt.queue_size == cfgmod.DEFAULT_QUEUE_SIZE
+    assert c.mqtt.queue_size == default(cfgmod.MqttConfig, "queue_size") == 2400
     # The default hold bound covers the longest fillable gap and its look-ahead at 240 Hz.
     need = (c.fill.max_gap_frames + c.fill.lookahead_frames + 1) / 240
     assert c.fill.max_delay_s > need
@@ -73,7 +79,7 @@ def test_minimal_config_takes_rate_and_name_from_the_driver(tmp_path: Path) -> N
         (BASE.replace("max_gap_frames", "max_gap_frame"), "fill.max_gap_frame", "unknown key"),
         (BASE.replace("rate_hz: 240", "rate_hz: -5"), "tracker.rate_hz", "positive"),
         (BASE.replace("rate_hz: 240", "rate_hz: fast"), "tracker.rate_hz", "number"),
-        (BASE.replace("units: cm", "units: km"), "tracker.units", "one of cm, in, mm, m"),
+        (BASE.replace("units: cm", "units: km"), "tracker.units", "one of cm, in, m, mm"),
         (BASE.replace("driver: liberty", "driver: nope"), "tracker.driver", "known:"),
         (BASE.replace("mode: hold", "mode: wait"), "fill.mode", "hold, predict"),
         (BASE.replace("max_gap_frames: 30", "max_gap_frames: 0"), "fill.max_gap_frames", "least 1"),
@@ -82,7 +88,7 @@ def test_minimal_config_takes_rate_and_name_from_the_driver(tmp_path: Path) -> N
         (BASE.replace("{2: 1, 3: 2}", "{2: 3, 3: 2}"), "skeleton", ""),
         (BASE.replace("port: 1883", "port: 70000"), "mqtt.port", "at most 65535"),
         (BASE.replace("base_topic: mocap", "base_topic: 'a/#'"), "mqtt.base_topic", "wildcards"),
-        (BASE.replace("name: lab1", "name: 'a/b'"), "tracker.name", "MQTT level"),
+        (BASE.replace("name: lab1", "name: 'a/b'"), "tracker.name", "MQTT topic level"),
         (BASE + "jsonl: {}\n", "jsonl.path", "required"),
         (BASE.replace("output: [2, 4, 8, 9, 1]", "output: [2, 4, 99]"), "tracker.output", "99"),
         (BASE.replace("baud: 115200", "baud: true"), "tracker.baud", "integer"),
