@@ -77,25 +77,48 @@ def _ordered(key: str, pair: tuple[float, float]) -> None:
 class TrackerConfig(Section, frozen=True):
     """The device: which driver, where, how fast, and what it sends."""
 
-    driver: Annotated[str, _doc("device family: liberty, patriot, fastrak or flock")]
-    name: Annotated[Name, _doc("tracker name, the topic level", derived="the driver")] = ""
-    model: Annotated[Text | None, _doc("device model where a driver knows several")] = None
-    port: Annotated[Text | None, _doc("serial device; only run and record open it")] = None
-    baud: Annotated[Baud | None, _doc("baud rate (null: the driver's)")] = None
-    rate_hz: Annotated[float, _doc("nominal frame rate", "Hz", "the driver's", gt=0, le=10_000)] = (
-        0.0
+    driver: Annotated[str, _doc("`liberty`, `patriot`, `fastrak`, `flock`")]
+    name: Annotated[Name, _doc("MQTT topic level: BASE/NAME/frames", derived="the driver name")] = (
+        ""
     )
-    units: Annotated[PublishedUnit, _doc("published length unit")] = "cm"
+    model: Annotated[
+        Text | None,
+        _doc(
+            "e.g. `latus` (liberty); `fob-ert`, `motionstar`, `pcbird` (flock)",
+            derived="the driver's first",
+        ),
+    ] = None
+    port: Annotated[
+        Text | None, _doc("serial device (`run`, `record` only; `replay` never opens it)")
+    ] = None
+    baud: Annotated[Baud | None, _doc("serial speed", derived="the driver's")] = None
+    rate_hz: Annotated[
+        float,
+        _doc(
+            "nominal frame rate: what the device is set to, or the rate of a recording",
+            "Hz",
+            "the driver's",
+            gt=0,
+            le=10_000,
+        ),
+    ] = 0.0
+    units: Annotated[
+        PublishedUnit, _doc("published unit (Polhemus is set to cm or in, the daemon converts)")
+    ] = "cm"
     output: Annotated[
         tuple[Annotated[int, Meta(ge=0, le=255)], ...],
-        _doc("the device's output items, in order", min_length=1, max_length=32),
+        _doc(
+            "Polhemus output list; add 8, 9 (time stamp, frame count) for exact drop detection",
+            min_length=1,
+            max_length=32,
+        ),
     ] = DeviceSettings().output
     stations: Annotated[
         tuple[Annotated[int, Meta(ge=1, le=64)], ...],
-        _doc("sensor stations in use", min_length=1, max_length=64),
+        _doc("station numbers", min_length=1, max_length=64),
     ] = (1,)
-    record: Annotated[Literal["pos_ang", "pos_quat"], _doc("record format")] = "pos_ang"
-    full_scale_in: Annotated[Literal[36, 72, 144], _doc("Flock range", "in")] = 36
+    record: Annotated[Literal["pos_ang", "pos_quat"], _doc("Flock only: record format")] = "pos_ang"
+    full_scale_in: Annotated[Literal[36, 72, 144], _doc("Flock only: range", "in")] = 36
     silence_timeout_s: Annotated[
         Seconds,
         _doc("no record this long: the device is lost and reopened (ten frames at 10 Hz)", "s"),
@@ -105,7 +128,7 @@ class TrackerConfig(Section, frozen=True):
     ] = 2.0
     reopen_backoff_s: Annotated[
         Backoff,
-        _doc("[min, max] wait between reopens: quick after a glitch, calm if unplugged", "s"),
+        _doc("reopen delay, doubling from min to max", "s"),
     ] = (0.5, 30.0)
     jitter_s: Annotated[
         float,
@@ -156,23 +179,37 @@ class FillConfig(Section, frozen=True):
     """How gaps are filled and how long frames may wait for a fill. The interpolator's own keys
     (:class:`mocapd.interp.FillSettings`) sit in the same section and land in ``interp``."""
 
-    mode: Annotated[FillMode, _doc("hold frames for a fill, or publish predicted ones")] = "hold"
+    mode: Annotated[
+        FillMode,
+        _doc(
+            "`hold` (wait for the fill, in order) or `predict` (never wait; predictions, then corrections)"
+        ),
+    ] = "hold"
     max_gap_frames: Annotated[
-        int, _doc("longest gap filled (125 ms at 240 Hz)", "frames", ge=1, le=MAX_HELD_FRAMES)
+        int,
+        _doc(
+            "longer gaps are never filled in part: their entries go out `lost`",
+            "frames",
+            ge=1,
+            le=MAX_HELD_FRAMES,
+        ),
     ] = 30
     lookahead_frames: Annotated[
         int,
-        _doc("measured frames needed after a gap before it is filled", "frames",
+        _doc("measured frames after a gap's closing frame that a fill waits for and reads", "frames",
              "fill.context_frames", ge=1, le=MAX_HELD_FRAMES),
     ] = 0  # fmt: skip
     max_delay_s: Annotated[
         float,
-        _doc("no frame waits longer for a fill", "s",
+        _doc("hold bound: no frame waits longer", "s",
              "(max_gap_frames + lookahead_frames + 1) / rate_hz + 0.05", gt=0, le=600),
     ] = 0.0  # fmt: skip
-    stale: Annotated[bool, _doc("bit-identical repeats are old values re-sent, not data")] = True
+    stale: Annotated[
+        bool, _doc("bit-identical repeats count as missed updates (`stale`) and are filled")
+    ] = True
     glitch: Annotated[
-        GlitchConfig | None, _doc("implausible-jump detection (off: a fast move is kept)")
+        GlitchConfig | None,
+        _doc("faster jumps are `glitch` and filled (off: a fast move is never erased)"),
     ] = None
     interp: dict[str, Any] = {}
     """The keys passed to :meth:`mocapd.interp.FillSettings.from_mapping` (not a file key)."""
@@ -181,7 +218,7 @@ class FillConfig(Section, frozen=True):
 class TlsConfig(Section, frozen=True):
     """TLS towards the broker."""
 
-    ca_file: Annotated[Text | None, _doc("CA bundle (null: the system's)")] = None
+    ca_file: Annotated[Text | None, _doc("CA bundle", derived="the system's")] = None
     cert_file: Annotated[Text | None, _doc("client certificate (with key_file)")] = None
     key_file: Annotated[Text | None, _doc("client key (with cert_file)")] = None
     insecure: Annotated[bool, _doc("skip the host-name check (test brokers only)")] = False
@@ -195,26 +232,31 @@ class TlsConfig(Section, frozen=True):
 class MqttConfig(Section, frozen=True):
     """The broker and what goes to it."""
 
-    host: Annotated[Text, _doc("broker host")] = "127.0.0.1"
+    host: Annotated[Text, _doc("broker")] = "127.0.0.1"
     port: Annotated[int, _doc("broker port", derived="1883, 8883 with tls", ge=1, le=65535)] = 0
     base_topic: Annotated[
-        str, _doc("topics are BASE/NAME/frames", min_length=1, max_length=1024,
+        str, _doc("topic prefix: BASE/NAME/frames", min_length=1, max_length=1024,
                   pattern=TOPIC_PATTERN),
     ] = "mocap"  # fmt: skip
-    qos: Annotated[Literal[0, 1, 2], _doc("frames' QoS: a late frame is worth nothing")] = 0
-    client_id: Annotated[Name, _doc("MQTT client id", derived="mocapd-NAME")] = ""
+    qos: Annotated[Literal[0, 1, 2], _doc("QoS of frames (a late frame is worth nothing)")] = 0
+    client_id: Annotated[
+        Name, _doc("stable client id, so the broker knows a restart", derived="mocapd-NAME")
+    ] = ""
     keepalive: Annotated[int, _doc("MQTT keep-alive", "s", ge=1, le=65535)] = 30
     username: Annotated[Text | None, _doc("broker user")] = None
-    password_file: Annotated[Text | None, _doc("file holding the password")] = None
+    password_file: Annotated[
+        Text | None, _doc("file holding the password (never in this file)")
+    ] = None
     password_env: Annotated[Text | None, _doc("environment variable holding the password")] = None
     tls: Annotated[TlsConfig | None, _doc("TLS settings (null: plain TCP)")] = None
     queue_size: Annotated[
-        int, _doc("frames kept while the broker is away (10 s at 240 Hz)", ge=1, le=1_000_000)
+        int,
+        _doc("frames kept while the broker is away (oldest dropped, counted)", ge=1, le=1_000_000),
     ] = 2400
     stats_interval_s: Annotated[Seconds, _doc("period of the stats topic", "s")] = (
         DEFAULT_STATS_INTERVAL_S
     )
-    reconnect_backoff_s: Annotated[Backoff, _doc("[min, max] wait between reconnects", "s")] = (
+    reconnect_backoff_s: Annotated[Backoff, _doc("reconnect delay, doubling", "s")] = (
         0.5,
         30.0,
     )
@@ -247,17 +289,17 @@ class MqttConfig(Section, frozen=True):
 class JsonlConfig(Section, frozen=True):
     """A JSON-lines file of the frames."""
 
-    path: Annotated[Text, _doc("file to append frames to ('-': standard output)")]
+    path: Annotated[Text, _doc("append frames to this file (`-`: standard output)")]
 
 
 class Document(Section, frozen=True):
     """A configuration file, as written."""
 
-    tracker: TrackerConfig
-    skeleton: Annotated[dict[int, int], _doc("parent station of each child station")] = {}
-    fill: FillConfig = FillConfig()
-    mqtt: MqttConfig | None = None
-    jsonl: JsonlConfig | None = None
+    tracker: Annotated[TrackerConfig, _doc("the device")]
+    skeleton: Annotated[dict[int, int], _doc("`{child: parent}` station map; roots omitted")] = {}
+    fill: Annotated[FillConfig, _doc("gap filling")] = FillConfig()
+    mqtt: Annotated[MqttConfig | None, _doc("the broker (no section: no MQTT)")] = None
+    jsonl: Annotated[JsonlConfig | None, _doc("also write frames as JSON lines")] = None
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,51 @@
+"""The README's configuration table and docs/config.schema.json are the schema's, not copies."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPT = ROOT / "scripts" / "config_docs.py"
+
+
+def _generated() -> tuple[str, dict[str, object]]:
+    """The table and the schema, computed from mocapd.config in a fresh interpreter."""
+    code = (
+        "import json, sys; sys.path.insert(0, sys.argv[1]); import config_docs as c;"
+        " print(json.dumps([c.table(), c.json_schema()]))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(SCRIPT.parent)], capture_output=True, text=True, check=True
+    )
+    table, schema = json.loads(out.stdout)
+    return table, schema
+
+
+def test_the_readme_table_is_the_one_generated_from_the_schema() -> None:
+    table, _ = _generated()
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert f"-->\n{table}\n<!-- config-table:end -->" in readme, (
+        "README's configuration table differs from mocapd/config.py: run"
+        " python scripts/config_docs.py"
+    )
+    for key in ("tracker.rate_hz", "mqtt.tls.ca_file", "fill.glitch.max_speed_m_s"):
+        assert f"| `{key}` |" in table
+
+
+def test_the_json_schema_in_docs_is_current_and_rejects_unknown_keys() -> None:
+    _, schema = _generated()
+    on_disk = json.loads((ROOT / "docs" / "config.schema.json").read_text(encoding="utf-8"))
+    assert on_disk == schema, "docs/config.schema.json is stale: run python scripts/config_docs.py"
+    defs = schema["$defs"]
+    assert isinstance(defs, dict)
+    assert all(d.get("additionalProperties") is False for d in defs.values() if "properties" in d)
+    assert defs["TrackerConfig"]["required"] == ["driver"]
+    assert "context_frames" in defs["FillConfig"]["properties"]  # the interpolator's keys too
+
+
+def test_the_check_mode_passes_on_the_committed_files() -> None:
+    ok = subprocess.run([sys.executable, str(SCRIPT), "--check"], capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr
