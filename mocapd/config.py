@@ -182,7 +182,8 @@ class FillConfig(Section, frozen=True):
     mode: Annotated[
         FillMode,
         _doc(
-            "`hold` (wait for the fill, in order) or `predict` (never wait; predictions, then corrections)"
+            "`hold` (wait for the fill, in order) or `predict` (never wait; predictions, then"
+            " corrections)"
         ),
     ] = "hold"
     max_gap_frames: Annotated[
@@ -196,8 +197,8 @@ class FillConfig(Section, frozen=True):
     ] = 30
     lookahead_frames: Annotated[
         int,
-        _doc("measured frames after a gap's closing frame that a fill waits for and reads", "frames",
-             "fill.context_frames", ge=1, le=MAX_HELD_FRAMES),
+        _doc("measured frames after a gap's closing frame that a fill waits for and reads",
+             "frames", "fill.context_frames", ge=1, le=MAX_HELD_FRAMES),
     ] = 0  # fmt: skip
     max_delay_s: Annotated[
         float,
