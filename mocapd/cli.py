@@ -1,15 +1,17 @@
 """The ``mocapd`` command: one sub-command per module, each with ``configure`` and ``main``.
 
 Each sub-command module exposes ``HELP`` (one line), ``configure(parser)`` to add its arguments
-and ``main(args) -> int`` returning the exit status. Keeping the table here, and the commands in
-the part of the package they belong to, lets ``emulate`` live beside the drivers while ``run``
-lives in the daemon.
+and ``main(args) -> int`` returning the exit status. Only the command that runs is imported:
+the listing (``mocapd --help``) reads each module's ``HELP`` from its source without running
+it, so it loads neither numpy nor MQTT and answers as fast as Python starts.
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
 import importlib
+import importlib.util
 import sys
 from collections.abc import Sequence
 from types import ModuleType
@@ -31,12 +33,25 @@ def _load(name: str) -> ModuleType:
     return importlib.import_module(COMMANDS[name])
 
 
-def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    """The full parser, or (``only``) one whose single configured command is ``only``.
+def _help_line(name: str) -> str:
+    """The ``HELP = "..."`` of a command's module, read from its source, not imported."""
+    spec = importlib.util.find_spec(COMMANDS[name])
+    assert spec is not None and spec.origin is not None
+    with open(spec.origin, encoding="utf-8") as f:
+        tree = ast.parse(f.read(), spec.origin)
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(
+            isinstance(t, ast.Name) and t.id == "HELP" for t in node.targets
+        ):
+            value = ast.literal_eval(node.value)
+            if isinstance(value, str):
+                return value
+    return ""
 
-    Running a command imports just its module, so ``mocapd emulate`` starts without loading
-    MQTT or matplotlib, and a listing (``mocapd --help``) imports them all for their ``HELP``.
-    """
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser; its one configured command is ``only`` (the others are listed by name and
+    help line only), so running a command imports just its module."""
     parser = argparse.ArgumentParser(
         prog="mocapd",
         description="Magnetic motion-tracker daemon with real-time gap filling.",
@@ -44,7 +59,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"mocapd {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMANDS:
-        if only is not None and name != only:
+        if name != only:
+            sub.add_parser(name, help=_help_line(name) if only is None else None, add_help=False)
             continue
         module = _load(name)
         p = sub.add_parser(name, help=module.HELP, description=module.HELP)
