@@ -30,7 +30,9 @@ def _capped() -> None:
     resource.setrlimit(resource.RLIMIT_AS, (MEMORY_CAP, MEMORY_CAP))
 
 
-def check(path: Path, *args: str, command: str = "check-config") -> subprocess.CompletedProcess[str]:
+def check(
+    path: Path, *args: str, command: str = "check-config"
+) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         mocapd_cmd(command, "-c", str(path), *args),
         capture_output=True,
@@ -96,7 +98,9 @@ def test_a_200_mb_file_is_refused_before_it_is_read(tmp_path: Path) -> None:
         ("fill: {max_delay_s: 500}\n", "fill", "the frame store holds"),
     ],
 )
-def test_check_config_finds_what_run_would(tmp_path: Path, extra: str, key: str, words: str) -> None:
+def test_check_config_finds_what_run_would(
+    tmp_path: Path, extra: str, key: str, words: str
+) -> None:
     cfg = tmp_path / "mocapd.yaml"
     cfg.write_text(GOOD + extra)
     refused(check(cfg), cfg, key, words)
@@ -104,7 +108,9 @@ def test_check_config_finds_what_run_would(tmp_path: Path, extra: str, key: str,
 
 def test_a_control_character_in_a_name_is_refused_and_not_echoed_raw(tmp_path: Path) -> None:
     cfg = tmp_path / "mocapd.yaml"
-    cfg.write_text('tracker: {driver: liberty, port: /dev/null, name: "lab1\\nERROR mocapd FAKE"}\n')
+    cfg.write_text(
+        'tracker: {driver: liberty, port: /dev/null, name: "lab1\\nERROR mocapd FAKE"}\n'
+    )
     r = check(cfg)
     refused(r, cfg, "tracker.name", "printable characters without '+', '#' or '/'")
     assert "'lab1\\nERROR mocapd FAKE'" in r.stderr  # escaped: one line, no forged log line
