@@ -355,6 +355,8 @@ def _resolve(file: str, data: object) -> Config:
     from mocapd.drivers import registry
     from mocapd.interp import FillSettings, Skeleton
 
+    if data is None:
+        raise ConfigError(file, "tracker.driver", "is required (the file is empty)")
     data, interp = _split_interp(file, data, {f for f in FillSettings.__dataclass_fields__})
     doc = convert(file, data, Document, PATTERNS)
     t, f = doc.tracker, doc.fill

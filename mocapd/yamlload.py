@@ -70,10 +70,14 @@ def load_yaml(file: str, data: bytes | None = None) -> object:
         return loader.construct_document(node)
     except ConfigError:
         raise
+    except yaml.reader.ReaderError as e:
+        line = text.count("\n", 0, e.position) + 1
+        raise ConfigError(file, "", f"line {line}: not valid YAML: character {e.character!r}"
+                          " is not allowed (a control character)") from None  # fmt: skip
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f"line {mark.line + 1}: " if mark is not None else ""
-        problem = getattr(e, "problem", None) or str(e)
+        problem = " ".join((getattr(e, "problem", None) or str(e)).split())
         raise ConfigError(file, "", f"{where}not valid YAML: {problem}") from None
     except RecursionError:
         raise ConfigError(file, "", "not valid YAML: nested too deeply") from None
