@@ -12,6 +12,7 @@ import argparse
 import ast
 import importlib
 import importlib.util
+import re
 import sys
 from collections.abc import Sequence
 from types import ModuleType
@@ -33,20 +34,17 @@ def _load(name: str) -> ModuleType:
     return importlib.import_module(COMMANDS[name])
 
 
+_HELP_LINE = re.compile(r"""^HELP = (["'].*["'])$""", re.M)
+
+
 def _help_line(name: str) -> str:
-    """The ``HELP = "..."`` of a command's module, read from its source, not imported."""
+    """The one-line ``HELP = "..."`` of a command's module, read from its source, not run."""
     spec = importlib.util.find_spec(COMMANDS[name])
     assert spec is not None and spec.origin is not None
     with open(spec.origin, encoding="utf-8") as f:
-        tree = ast.parse(f.read(), spec.origin)
-    for node in tree.body:
-        if isinstance(node, ast.Assign) and any(
-            isinstance(t, ast.Name) and t.id == "HELP" for t in node.targets
-        ):
-            value = ast.literal_eval(node.value)
-            if isinstance(value, str):
-                return value
-    return ""
+        found = _HELP_LINE.search(f.read())
+    value = ast.literal_eval(found[1]) if found else ""
+    return value if isinstance(value, str) else ""
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
