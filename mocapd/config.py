@@ -63,6 +63,7 @@ Backoff = tuple[Seconds, Seconds]
 Name = Annotated[str, Meta(min_length=1, max_length=128, pattern=NAME_PATTERN)]
 Baud = Annotated[int, Meta(ge=1, le=4_000_000)]
 Text = Annotated[str, Meta(min_length=1, max_length=4096)]
+Speed = Annotated[float, Meta(gt=0)]
 
 
 class Section(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -74,68 +75,38 @@ def _ordered(key: str, pair: tuple[float, float]) -> None:
         raise ValueError(f"{key}: max ({pair[1]:g}) is below min ({pair[0]:g})")
 
 
+# The sections. fmt: off keeps one key to a line or two, so the schema reads as a table.
+# fmt: off
 class TrackerConfig(Section, frozen=True):
     """The device: which driver, where, how fast, and what it sends."""
 
     driver: Annotated[str, _doc("`liberty`, `patriot`, `fastrak`, `flock`")]
-    name: Annotated[Name, _doc("MQTT topic level: BASE/NAME/frames", derived="the driver name")] = (
-        ""
-    )
-    model: Annotated[
-        Text | None,
-        _doc(
-            "e.g. `latus` (liberty); `fob-ert`, `motionstar`, `pcbird` (flock)",
-            derived="the driver's first",
-        ),
-    ] = None
-    port: Annotated[
-        Text | None, _doc("serial device (`run`, `record` only; `replay` never opens it)")
-    ] = None
+    name: Annotated[Name, _doc("MQTT topic level: BASE/NAME/frames", derived="the driver")] = ""
+    model: Annotated[Text | None, _doc("e.g. `latus` (liberty); `fob-ert`, `motionstar`, `pcbird`"
+                                       " (flock)", derived="the driver's first")] = None
+    port: Annotated[Text | None, _doc("serial device (`run`, `record` only)")] = None
     baud: Annotated[Baud | None, _doc("serial speed", derived="the driver's")] = None
-    rate_hz: Annotated[
-        float,
-        _doc(
-            "nominal frame rate: what the device is set to, or the rate of a recording",
-            "Hz",
-            "the driver's",
-            gt=0,
-            le=10_000,
-        ),
-    ] = 0.0
-    units: Annotated[
-        PublishedUnit, _doc("published unit (Polhemus is set to cm or in, the daemon converts)")
-    ] = "cm"
-    output: Annotated[
-        tuple[Annotated[int, Meta(ge=0, le=255)], ...],
-        _doc(
-            "Polhemus output list; add 8, 9 (time stamp, frame count) for exact drop detection",
-            min_length=1,
-            max_length=32,
-        ),
-    ] = DeviceSettings().output
-    stations: Annotated[
-        tuple[Annotated[int, Meta(ge=1, le=64)], ...],
-        _doc("station numbers", min_length=1, max_length=64),
-    ] = (1,)
+    rate_hz: Annotated[float, _doc("nominal frame rate: what the device is set to, or the rate of"
+                                   " a recording", "Hz", "the driver's", gt=0, le=10_000)] = 0.0
+    units: Annotated[PublishedUnit, _doc("published unit (Polhemus is set to cm or in, the daemon"
+                                         " converts)")] = "cm"
+    output: Annotated[tuple[Annotated[int, Meta(ge=0, le=255)], ...], _doc(
+        "Polhemus output list; add 8, 9 (time stamp, frame count) for exact drop detection",
+        min_length=1, max_length=32)] = DeviceSettings().output
+    stations: Annotated[tuple[Annotated[int, Meta(ge=1, le=64)], ...], _doc(
+        "station numbers", min_length=1, max_length=64)] = (1,)
     record: Annotated[Literal["pos_ang", "pos_quat"], _doc("Flock only: record format")] = "pos_ang"
     full_scale_in: Annotated[Literal[36, 72, 144], _doc("Flock only: range", "in")] = 36
-    silence_timeout_s: Annotated[
-        Seconds,
-        _doc("no record this long: the device is lost and reopened (ten frames at 10 Hz)", "s"),
-    ] = 1.0
-    setup_timeout_s: Annotated[
-        Seconds, _doc("longest wait for a set-up reply (Flock settles in 1.5 s)", "s")
-    ] = 2.0
-    reopen_backoff_s: Annotated[
-        Backoff,
-        _doc("reopen delay, doubling from min to max", "s"),
-    ] = (0.5, 30.0)
-    jitter_s: Annotated[
-        float,
-        _doc("delivery jitter tolerated before a frame counts as dropped (devices without"
-             " counter or time stamp): one USB-serial packet plus scheduling noise", "s",
-             ge=0, le=1),
-    ] = 0.005  # fmt: skip
+    silence_timeout_s: Annotated[Seconds, _doc("no record this long: the device is lost and"
+                                               " reopened (ten frames at 10 Hz)", "s")] = 1.0
+    setup_timeout_s: Annotated[Seconds, _doc("longest wait for a set-up reply (Flock settles in"
+                                             " 1.5 s)", "s")] = 2.0
+    reopen_backoff_s: Annotated[Backoff, _doc("reopen delay, doubling from min to max", "s")] = (
+        0.5, 30.0)
+    jitter_s: Annotated[float, _doc("delivery jitter tolerated before a frame counts as dropped"
+                                    " (devices without counter or time stamp): one USB-serial"
+                                    " packet plus scheduling noise", "s", ge=0, le=1)] = 0.005
+    # fmt: on
 
     def __post_init__(self) -> None:
         if len(set(self.stations)) != len(self.stations):
@@ -149,26 +120,18 @@ class TrackerConfig(Section, frozen=True):
 
     def device_settings(self) -> DeviceSettings:
         """The driver's view of this section."""
-        return DeviceSettings(
-            stations=self.stations,
-            units=self.device_units,
-            output=self.output,
-            record=self.record,
-            full_scale_in=self.full_scale_in,
-            model=self.model,
-        )
-
-
-Speed = Annotated[float, Meta(gt=0)]
+        return DeviceSettings(stations=self.stations, units=self.device_units, output=self.output,
+                              record=self.record, full_scale_in=self.full_scale_in,
+                              model=self.model)  # fmt: skip
 
 
 class GlitchConfig(Section, frozen=True):
     """Thresholds above which a jump is implausible (a distortion spike, a hemisphere flip)."""
 
+    # fmt: off
     max_speed_m_s: Annotated[Speed, _doc("fastest plausible sensor speed", "m/s")] = math.inf
-    max_angular_speed_deg_s: Annotated[Speed, _doc("fastest plausible rotation", "deg/s")] = (
-        math.inf
-    )
+    max_angular_speed_deg_s: Annotated[Speed, _doc("fastest plausible turn", "deg/s")] = math.inf
+    # fmt: on
 
     def __post_init__(self) -> None:
         if math.isinf(self.max_speed_m_s) and math.isinf(self.max_angular_speed_deg_s):
@@ -179,39 +142,22 @@ class FillConfig(Section, frozen=True):
     """How gaps are filled and how long frames may wait for a fill. The interpolator's own keys
     (:class:`mocapd.interp.FillSettings`) sit in the same section and land in ``interp``."""
 
-    mode: Annotated[
-        FillMode,
-        _doc(
-            "`hold` (wait for the fill, in order) or `predict` (never wait; predictions, then"
-            " corrections)"
-        ),
-    ] = "hold"
-    max_gap_frames: Annotated[
-        int,
-        _doc(
-            "longer gaps are never filled in part: their entries go out `lost`",
-            "frames",
-            ge=1,
-            le=MAX_HELD_FRAMES,
-        ),
-    ] = 30
-    lookahead_frames: Annotated[
-        int,
-        _doc("measured frames after a gap's closing frame that a fill waits for and reads",
-             "frames", "fill.context_frames", ge=1, le=MAX_HELD_FRAMES),
-    ] = 0  # fmt: skip
-    max_delay_s: Annotated[
-        float,
-        _doc("hold bound: no frame waits longer", "s",
-             "(max_gap_frames + lookahead_frames + 1) / rate_hz + 0.05", gt=0, le=600),
-    ] = 0.0  # fmt: skip
-    stale: Annotated[
-        bool, _doc("bit-identical repeats count as missed updates (`stale`) and are filled")
-    ] = True
-    glitch: Annotated[
-        GlitchConfig | None,
-        _doc("faster jumps are `glitch` and filled (off: a fast move is never erased)"),
-    ] = None
+    # fmt: off
+    mode: Annotated[FillMode, _doc("`hold` (wait for the fill, in order) or `predict` (never wait;"
+                                   " predictions, then corrections)")] = "hold"
+    max_gap_frames: Annotated[int, _doc("longer gaps are never filled in part: their entries go"
+                                        " out `lost`", "frames", ge=1, le=MAX_HELD_FRAMES)] = 30
+    lookahead_frames: Annotated[int, _doc("measured frames after a gap's closing frame that a fill"
+                                          " waits for and reads", "frames", "fill.context_frames",
+                                          ge=1, le=MAX_HELD_FRAMES)] = 0
+    max_delay_s: Annotated[float, _doc("hold bound: no frame waits longer", "s", "(max_gap_frames"
+                                       " + lookahead_frames + 1) / rate_hz + 0.05", gt=0,
+                                       le=600)] = 0.0
+    stale: Annotated[bool, _doc("bit-identical repeats count as missed updates (`stale`) and are"
+                                " filled")] = True
+    glitch: Annotated[GlitchConfig | None, _doc("faster jumps are `glitch` and filled (off: a fast"
+                                                " move is never erased)")] = None
+    # fmt: on
     interp: dict[str, Any] = {}
     """The keys passed to :meth:`mocapd.interp.FillSettings.from_mapping` (not a file key)."""
 
@@ -233,34 +179,25 @@ class TlsConfig(Section, frozen=True):
 class MqttConfig(Section, frozen=True):
     """The broker and what goes to it."""
 
+    # fmt: off
     host: Annotated[Text, _doc("broker")] = "127.0.0.1"
     port: Annotated[int, _doc("broker port", derived="1883, 8883 with tls", ge=1, le=65535)] = 0
-    base_topic: Annotated[
-        str, _doc("topic prefix: BASE/NAME/frames", min_length=1, max_length=1024,
-                  pattern=TOPIC_PATTERN),
-    ] = "mocap"  # fmt: skip
+    base_topic: Annotated[str, _doc("topic prefix: BASE/NAME/frames", min_length=1,
+                                    max_length=1024, pattern=TOPIC_PATTERN)] = "mocap"
     qos: Annotated[Literal[0, 1, 2], _doc("QoS of frames (a late frame is worth nothing)")] = 0
-    client_id: Annotated[
-        Name, _doc("stable client id, so the broker knows a restart", derived="mocapd-NAME")
-    ] = ""
+    client_id: Annotated[Name, _doc("stable client id, so the broker knows a restart",
+                                    derived="mocapd-NAME")] = ""
     keepalive: Annotated[int, _doc("MQTT keep-alive", "s", ge=1, le=65535)] = 30
     username: Annotated[Text | None, _doc("broker user")] = None
-    password_file: Annotated[
-        Text | None, _doc("file holding the password (never in this file)")
-    ] = None
+    password_file: Annotated[Text | None, _doc("file holding the password (not this one)")] = None
     password_env: Annotated[Text | None, _doc("environment variable holding the password")] = None
-    tls: Annotated[TlsConfig | None, _doc("TLS settings (null: plain TCP)")] = None
-    queue_size: Annotated[
-        int,
-        _doc("frames kept while the broker is away (oldest dropped, counted)", ge=1, le=1_000_000),
-    ] = 2400
+    tls: Annotated[TlsConfig | None, _doc("TLS settings (none: plain TCP)")] = None
+    queue_size: Annotated[int, _doc("frames kept while the broker is away (oldest dropped,"
+                                    " counted)", ge=1, le=1_000_000)] = 2400
     stats_interval_s: Annotated[Seconds, _doc("period of the stats topic", "s")] = (
-        DEFAULT_STATS_INTERVAL_S
-    )
-    reconnect_backoff_s: Annotated[Backoff, _doc("reconnect delay, doubling", "s")] = (
-        0.5,
-        30.0,
-    )
+        DEFAULT_STATS_INTERVAL_S)
+    reconnect_backoff_s: Annotated[Backoff, _doc("reconnect delay, doubling", "s")] = (0.5, 30.0)
+    # fmt: on
 
     def __post_init__(self) -> None:
         if self.password_file is not None and self.password_env is not None:
@@ -281,9 +218,8 @@ class MqttConfig(Section, frozen=True):
             try:
                 return os.environ[self.password_env]
             except KeyError:
-                raise KeyError(
-                    f"environment variable {self.password_env} (mqtt.password_env) is not set"
-                ) from None
+                raise KeyError(f"environment variable {self.password_env} (mqtt.password_env)"
+                               " is not set") from None  # fmt: skip
         return None
 
 
@@ -296,11 +232,13 @@ class JsonlConfig(Section, frozen=True):
 class Document(Section, frozen=True):
     """A configuration file, as written."""
 
+    # fmt: off
     tracker: Annotated[TrackerConfig, _doc("the device")]
     skeleton: Annotated[dict[int, int], _doc("`{child: parent}` station map; roots omitted")] = {}
     fill: Annotated[FillConfig, _doc("gap filling")] = FillConfig()
     mqtt: Annotated[MqttConfig | None, _doc("the broker (no section: no MQTT)")] = None
     jsonl: Annotated[JsonlConfig | None, _doc("also write frames as JSON lines")] = None
+    # fmt: on
 
 
 @dataclass(frozen=True)
@@ -315,28 +253,6 @@ class Config:
     mqtt: MqttConfig | None = None
     jsonl: JsonlConfig | None = None
 
-    def summary(self) -> str:
-        """A few human lines for ``check-config`` and the start-up log."""
-        t, f = self.tracker, self.fill
-        lines = [
-            f"tracker {t.name}: driver {t.driver}" + (f" ({t.model})" if t.model else "")
-            + f", port {t.port or '(none)'}, {t.rate_hz:g} Hz, stations "
-            + ",".join(map(str, t.stations)) + f", units {t.units}",
-            "skeleton: "
-            + (", ".join(f"{c}->{p}" for c, p in sorted(self.skeleton.items())) or "(no parents)"),
-            f"fill: {f.mode}, max gap {f.max_gap_frames} frames, look-ahead {f.lookahead_frames},"
-            f" max delay {f.max_delay_s * 1000:.0f} ms, stale {'on' if f.stale else 'off'},"
-            f" glitch {'on' if f.glitch else 'off'}",
-        ]  # fmt: skip
-        if (m := self.mqtt) is not None:
-            lines.append(
-                f"mqtt: {m.host}:{m.port} topic {m.base_topic}/{t.name}/frames qos {m.qos}"
-                + (" tls" if m.tls else "")
-            )
-        if self.jsonl is not None:
-            lines.append(f"jsonl: {self.jsonl.path}")
-        return "\n".join(lines)
-
 
 def load_config(path: str | os.PathLike[str]) -> Config:
     """Read and validate ``path``; raise :class:`ConfigError` on the first problem found."""
@@ -346,7 +262,7 @@ def load_config(path: str | os.PathLike[str]) -> Config:
 
 def parse_config(text: str, file: str = "<config>") -> Config:
     """Validate YAML ``text`` (``file`` names it in messages)."""
-    return _resolve(file, load_yaml(file, text.encode("utf-8", "surrogateescape")))
+    return _resolve(file, load_yaml(file, text.encode("utf-8", "surrogatepass")))
 
 
 def _resolve(file: str, data: object) -> Config:
@@ -373,11 +289,8 @@ def _resolve(file: str, data: object) -> Config:
     for child, parent in doc.skeleton.items():
         for s, what in ((child, "station"), (parent, "parent")):
             if s not in t.stations:
-                raise ConfigError(
-                    file,
-                    f"skeleton.{child}",
-                    f"{what} {s} is not in tracker.stations {list(t.stations)}",
-                )
+                raise ConfigError(file, f"skeleton.{child}", f"{what} {s} is not in"
+                                  f" tracker.stations {list(t.stations)}")  # fmt: skip
     try:
         Skeleton.from_parents(t.stations, doc.skeleton)
         context = FillSettings.from_mapping(interp).context_frames

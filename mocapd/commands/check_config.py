@@ -58,6 +58,29 @@ def preflight(config: Config, jsonl: str | None = None) -> None:
             raise ConfigError(src, key, f"folder {folder} is not writable")
 
 
+def describe(config: Config) -> str:
+    """A few human lines on what ``config`` sets up, for ``check-config`` and the start-up log."""
+    t, f = config.tracker, config.fill
+    parents = ", ".join(f"{c}->{p}" for c, p in sorted(config.skeleton.items()))
+    lines = [
+        f"tracker {t.name}: driver {t.driver}" + (f" ({t.model})" if t.model else "")
+        + f", port {t.port or '(none)'}, {t.rate_hz:g} Hz, stations "
+        + ",".join(map(str, t.stations)) + f", units {t.units}",
+        f"skeleton: {parents or '(no parents)'}",
+        f"fill: {f.mode}, max gap {f.max_gap_frames} frames, look-ahead {f.lookahead_frames},"
+        f" max delay {f.max_delay_s * 1000:.0f} ms, stale {'on' if f.stale else 'off'},"
+        f" glitch {'on' if f.glitch else 'off'}",
+    ]  # fmt: skip
+    if (m := config.mqtt) is not None:
+        lines.append(
+            f"mqtt: {m.host}:{m.port} topic {m.base_topic}/{t.name}/frames qos {m.qos}"
+            + (" tls" if m.tls else "")
+        )
+    if config.jsonl is not None:
+        lines.append(f"jsonl: {config.jsonl.path}")
+    return "\n".join(lines)
+
+
 def main(args: argparse.Namespace) -> int:
     try:
         config = load_config(args.config)
@@ -66,5 +89,5 @@ def main(args: argparse.Namespace) -> int:
         print(f"mocapd check-config: {e}", file=sys.stderr)
         return 2
     print(f"{config.source}: ok")
-    print(config.summary())
+    print(describe(config))
     return 0

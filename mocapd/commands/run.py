@@ -24,7 +24,7 @@ import socket
 import ssl
 import sys
 
-from mocapd.commands.check_config import preflight
+from mocapd.commands.check_config import describe, preflight
 from mocapd.config import Config, ConfigError, load_config
 from mocapd.live import eventloop
 from mocapd.live.instancelock import InUseError, hold
@@ -125,7 +125,7 @@ def main(args: argparse.Namespace) -> int:
         except OSError as exc:
             print(f"mocapd run: {args.jsonl}: {exc.strerror or exc}", file=sys.stderr)
             return EXIT_CONFIG
-        for line in config.summary().splitlines():
+        for line in describe(config).splitlines():
             log.info("%s", line)
 
         async def run() -> int:
