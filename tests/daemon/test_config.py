@@ -249,3 +249,39 @@ def test_units_other_than_the_device_ones_are_converted(tmp_path: Path) -> None:
         c = parse_config(BASE.replace("units: cm", f"units: {units}"))
         assert c.tracker.device_units == device
         assert c.tracker.device_settings().units == device
+
+
+def test_anchors_and_merge_keys_work_and_may_override(tmp_path: Path) -> None:
+    text = "fill: &f {mode: hold, max_gap_frames: 10}\ntracker: {driver: liberty}\n"
+    assert load_config(write(tmp_path, text)).fill.max_gap_frames == 10
+    e = error_of("x: &d {driver: liberty}\ntracker: {<<: *d, rate_hz: 120}\n", tmp_path)
+    assert e.key == "x" and e.problem == "unknown key"  # the merge is fine, the stray key is not
+    e = error_of("tracker: {driver: liberty, rate_hz: 240, rate_hz: 120}\n", tmp_path)
+    assert e.key == "" and "line 1" in e.problem and "'rate_hz' is given twice" in e.problem
+
+
+def test_empty_keys_mean_their_defaults_and_an_empty_file_says_what_it_needs(
+    tmp_path: Path,
+) -> None:
+    c = load_config(write(tmp_path, "tracker: {driver: liberty, baud: null}\nfill:\nmqtt:\n"))
+    assert c.tracker.baud is None and c.fill.max_gap_frames == 30
+    assert c.mqtt is not None and c.mqtt.port == 1883  # an empty mqtt section: the defaults
+    assert load_config(write(tmp_path, BASE + "jsonl: {path: x}\n")).jsonl is not None
+    assert (
+        load_config(write(tmp_path, BASE.replace("hold,", "hold, glitch: false,"))).fill.glitch
+        is None
+    )
+    e = error_of("", tmp_path)
+    assert e.key == "tracker.driver" and "empty" in e.problem
+    p = tmp_path / "bom.yaml"
+    p.write_bytes(b"\xef\xbb\xbf" + b"tracker: {driver: liberty}\n")
+    assert load_config(p).tracker.driver == "liberty"
+
+
+def test_names_are_printable_and_messages_stay_on_one_line(tmp_path: Path) -> None:
+    for bad in ('"lab\\u0007"', '"a\\u2028b"', '"a+b"', "'#'", '""'):
+        e = error_of(BASE.replace("name: lab1", f"name: {bad}"), tmp_path)
+        assert e.key == "tracker.name" and "\n" not in str(e), str(e)
+    e = error_of(BASE.replace("base_topic: mocap", "base_topic: mocap, client_id: 'a/b'"), tmp_path)
+    assert e.key == "mqtt.client_id"
+    assert parse_config(BASE.replace("name: lab1", "name: Labor 1 (Raum 2.07)")).tracker.name
