@@ -19,7 +19,7 @@ import time
 import tracemalloc
 from pathlib import Path as _Path
 
-sys.path.insert(0, str(_Path(__file__).resolve().parent.parent / "tests"))  # the fuzzing helpers
+sys.path.insert(0, str(_Path(__file__).resolve().parent.parent / "tests"))  # the fuzzing tools
 
 from configfuzz import check_one, document
 
