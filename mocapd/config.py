@@ -34,6 +34,8 @@ NAME_PATTERN = r"^[^\x00-\x1f\x7f-\x9f\u2028\u2029+#/]+$"
 """Names that become an MQTT topic level, a client id and log text: printable, no ``+ # /``."""
 TOPIC_PATTERN = r"^[^\x00-\x1f\x7f-\x9f\u2028\u2029+#/]([^\x00-\x1f\x7f-\x9f\u2028\u2029+#]*[^\x00-\x1f\x7f-\x9f\u2028\u2029+#/])?$"  # noqa: E501
 """A topic prefix: printable, no wildcards, no leading or trailing ``/``."""
+TEXT_PATTERN = r"^[^\x00-\x1f\x7f-\x9f\u2028\u2029]+$"
+"""Paths, hosts and user names: shown in log lines, so printable (one line each)."""
 MAX_HELD_FRAMES = 1 << 16
 """Frames the frame store may have to keep (the hold bound at the nominal rate, the longest gap
 and the fill's context and look-ahead on both sides): 65536 frames is 4.5 minutes at 240 Hz and
@@ -41,6 +43,7 @@ about 60 MB at 16 stations, far beyond any gap worth filling, far below the unit
 PATTERNS = {
     NAME_PATTERN: "must be printable characters without '+', '#' or '/' (it becomes an MQTT"
     " topic level, a client id and log text)",
+    TEXT_PATTERN: "must be printable characters (it is shown in log lines)",
     TOPIC_PATTERN: "must be an MQTT topic of printable characters, without wildcards ('+', '#')"
     " or a leading or trailing '/'",
 }
@@ -62,7 +65,7 @@ Seconds = Annotated[float, Meta(gt=0, le=86400)]
 Backoff = tuple[Seconds, Seconds]
 Name = Annotated[str, Meta(min_length=1, max_length=128, pattern=NAME_PATTERN)]
 Baud = Annotated[int, Meta(ge=1, le=4_000_000)]
-Text = Annotated[str, Meta(min_length=1, max_length=4096)]
+Text = Annotated[str, Meta(min_length=1, max_length=4096, pattern=TEXT_PATTERN)]
 Speed = Annotated[float, Meta(gt=0)]
 
 

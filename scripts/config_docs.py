@@ -23,7 +23,7 @@ from typing import Any
 import msgspec
 import msgspec.inspect as mi
 
-from mocapd.config import Document, FillConfig
+from mocapd.config import NAME_PATTERN, TOPIC_PATTERN, Document, FillConfig
 from mocapd.drivers import registry
 from mocapd.interp import FillSettings
 
@@ -66,7 +66,9 @@ def _values(t: Any) -> str:
             return f"{word} {lo} to {hi}"
         return f"{word} {lo or (hi and '≤ ' + hi)}".rstrip()
     if isinstance(t, mi.StrType):
-        return "name (printable, no `+ # /`)" if t.pattern else "text"
+        return {NAME_PATTERN: "name (printable, no `+ # /`)",
+                TOPIC_PATTERN: "topic (printable, no `+ #`, no `/` at the ends)"}.get(
+                    t.pattern or "", "text (printable)")  # fmt: skip
     if isinstance(t, mi.BoolType):
         return "`true`, `false`"
     if isinstance(t, mi.TupleType):

@@ -97,5 +97,5 @@ def test_missing_password_file_is_a_config_error(
     ))  # fmt: skip
     p = spawn("run", "-c", str(cfg))
     assert p.wait() == 2
-    assert f"{cfg}: mqtt: cannot use the broker settings:" in p.stderr
-    assert "absent" in p.stderr
+    # The key itself is named (run checks the file before it builds the broker settings).
+    assert f"{cfg}: mqtt.password_file: {tmp_path / 'absent'} does not exist" in p.stderr
