@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -244,17 +243,12 @@ class Document(Section, frozen=True):
     # fmt: on
 
 
-@dataclass(frozen=True)
-class Config:
-    """The whole configuration, validated, every derived default filled in."""
+class Config(Document, frozen=True):
+    """The whole configuration, validated, every derived default filled in: the document's
+    sections (a new section is a field of :class:`Document` only) and where it was read from."""
 
-    source: str
-    """The file it was read from (for messages)."""
-    tracker: TrackerConfig
-    skeleton: dict[int, int]
-    fill: FillConfig
-    mqtt: MqttConfig | None = None
-    jsonl: JsonlConfig | None = None
+    source: str = "<config>"
+    """The file it was read from (for messages); not a key of the file."""
 
 
 def load_config(path: str | os.PathLike[str]) -> Config:
@@ -316,7 +310,8 @@ def _resolve(file: str, data: object) -> Config:
         port=doc.mqtt.port or (8883 if doc.mqtt.tls else 1883),
         client_id=doc.mqtt.client_id or f"mocapd-{t.name}",
     )
-    return Config(file, t, dict(doc.skeleton), f, mqtt, doc.jsonl)
+    return Config(**{**msgspec.structs.asdict(doc), "tracker": t, "fill": f, "mqtt": mqtt},
+                  source=file)  # fmt: skip
 
 
 def _split_interp(file: str, data: object, interp_keys: set[str]) -> tuple[object, dict[str, Any]]:
