@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "scripts" / "config_docs.py"
 
@@ -49,3 +51,21 @@ def test_the_json_schema_in_docs_is_current_and_rejects_unknown_keys() -> None:
 def test_the_check_mode_passes_on_the_committed_files() -> None:
     ok = subprocess.run([sys.executable, str(SCRIPT), "--check"], capture_output=True, text=True)
     assert ok.returncode == 0, ok.stderr
+
+
+def test_an_independent_validator_reads_the_schema_as_the_daemon_does() -> None:
+    """jsonschema (not msgspec) on docs/config.schema.json: what editors will use."""
+    jsonschema = pytest.importorskip("jsonschema", reason="jsonschema is in the dev extra")
+    schema = json.loads((ROOT / "docs" / "config.schema.json").read_text(encoding="utf-8"))
+    jsonschema.Draft202012Validator.check_schema(schema)
+    validator = jsonschema.Draft202012Validator(schema)
+    good = {
+        "tracker": {"driver": "liberty", "name": "lab1", "rate_hz": 240, "stations": [1, 2]},
+        "skeleton": {"2": 1},
+        "fill": {"mode": "hold", "aim_frames": None, "weights": [1, 1, 1, 1], "gamma": "auto"},
+        "mqtt": {"host": "127.0.0.1", "tls": {"ca_file": "/etc/ca.pem"}},
+    }
+    assert list(validator.iter_errors(good)) == []
+    bad = {"tracker": {"driver": "nope", "name": "a/b", "rate_hz": -1}, "fill": {"max_gap": 3}}
+    wrong = {tuple(e.path) for e in validator.iter_errors(bad)}
+    assert wrong == {("fill",), ("tracker", "driver"), ("tracker", "name"), ("tracker", "rate_hz")}
