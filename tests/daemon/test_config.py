@@ -6,6 +6,7 @@ import math
 import textwrap
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from mocapd import config as cfgmod
@@ -24,6 +25,11 @@ def write(tmp_path: Path, text: str) -> Path:
     p = tmp_path / "mocapd.yaml"
     p.write_text(textwrap.dedent(text))
     return p
+
+
+def default(section: type, key: str) -> object:
+    """The schema's default of ``key`` (the one place defaults are written)."""
+    return next(f.default for f in msgspec.structs.fields(section) if f.name == key)
 
 
 def error_of(text: str, tmp_path: Path) -> ConfigError:
@@ -46,11 +52,11 @@ def test_the_issue_example_loads_with_its_values_and_named_defaults(tmp_path: Pa
     assert c.skeleton == {2: 1, 3: 2}
     assert c.fill.mode == "hold" and c.fill.max_gap_frames == 30 and c.fill.stale is True
     assert c.fill.glitch is None
-    assert t.silence_timeout_s == cfgmod.DEFAULT_SILENCE_TIMEOUT_S
-    assert t.reopen_backoff_s == cfgmod.DEFAULT_REOPEN_BACKOFF_S
+    assert t.silence_timeout_s == default(cfgmod.TrackerConfig, "silence_timeout_s") == 1.0
+    assert t.reopen_backoff_s == default(cfgmod.TrackerConfig, "reopen_backoff_s") == (0.5, 30)
     assert c.mqtt is not None
     assert c.mqtt.qos == 0 and c.mqtt.client_id == "mocapd-lab1"
-    assert c.mqtt.queue_size == cfgmod.DEFAULT_QUEUE_SIZE
+    assert c.mqtt.queue_size == default(cfgmod.MqttConfig, "queue_size") == 2400
     # The default hold bound covers the longest fillable gap and its look-ahead at 240 Hz.
     need = (c.fill.max_gap_frames + c.fill.lookahead_frames + 1) / 240
     assert c.fill.max_delay_s > need
@@ -73,7 +79,7 @@ def test_minimal_config_takes_rate_and_name_from_the_driver(tmp_path: Path) -> N
         (BASE.replace("max_gap_frames", "max_gap_frame"), "fill.max_gap_frame", "unknown key"),
         (BASE.replace("rate_hz: 240", "rate_hz: -5"), "tracker.rate_hz", "positive"),
         (BASE.replace("rate_hz: 240", "rate_hz: fast"), "tracker.rate_hz", "number"),
-        (BASE.replace("units: cm", "units: km"), "tracker.units", "one of cm, in, mm, m"),
+        (BASE.replace("units: cm", "units: km"), "tracker.units", "one of cm, in, m, mm"),
         (BASE.replace("driver: liberty", "driver: nope"), "tracker.driver", "known:"),
         (BASE.replace("mode: hold", "mode: wait"), "fill.mode", "hold, predict"),
         (BASE.replace("max_gap_frames: 30", "max_gap_frames: 0"), "fill.max_gap_frames", "least 1"),
@@ -82,7 +88,7 @@ def test_minimal_config_takes_rate_and_name_from_the_driver(tmp_path: Path) -> N
         (BASE.replace("{2: 1, 3: 2}", "{2: 3, 3: 2}"), "skeleton", ""),
         (BASE.replace("port: 1883", "port: 70000"), "mqtt.port", "at most 65535"),
         (BASE.replace("base_topic: mocap", "base_topic: 'a/#'"), "mqtt.base_topic", "wildcards"),
-        (BASE.replace("name: lab1", "name: 'a/b'"), "tracker.name", "MQTT level"),
+        (BASE.replace("name: lab1", "name: 'a/b'"), "tracker.name", "MQTT topic level"),
         (BASE + "jsonl: {}\n", "jsonl.path", "required"),
         (BASE.replace("output: [2, 4, 8, 9, 1]", "output: [2, 4, 99]"), "tracker.output", "99"),
         (BASE.replace("baud: 115200", "baud: true"), "tracker.baud", "integer"),
@@ -243,3 +249,39 @@ def test_units_other_than_the_device_ones_are_converted(tmp_path: Path) -> None:
         c = parse_config(BASE.replace("units: cm", f"units: {units}"))
         assert c.tracker.device_units == device
         assert c.tracker.device_settings().units == device
+
+
+def test_anchors_and_merge_keys_work_and_may_override(tmp_path: Path) -> None:
+    text = "fill: &f {mode: hold, max_gap_frames: 10}\ntracker: {driver: liberty}\n"
+    assert load_config(write(tmp_path, text)).fill.max_gap_frames == 10
+    e = error_of("x: &d {driver: liberty}\ntracker: {<<: *d, rate_hz: 120}\n", tmp_path)
+    assert e.key == "x" and e.problem == "unknown key"  # the merge is fine, the stray key is not
+    e = error_of("tracker: {driver: liberty, rate_hz: 240, rate_hz: 120}\n", tmp_path)
+    assert e.key == "" and "line 1" in e.problem and "'rate_hz' is given twice" in e.problem
+
+
+def test_empty_keys_mean_their_defaults_and_an_empty_file_says_what_it_needs(
+    tmp_path: Path,
+) -> None:
+    c = load_config(write(tmp_path, "tracker: {driver: liberty, baud: null}\nfill:\nmqtt:\n"))
+    assert c.tracker.baud is None and c.fill.max_gap_frames == 30
+    assert c.mqtt is not None and c.mqtt.port == 1883  # an empty mqtt section: the defaults
+    assert load_config(write(tmp_path, BASE + "jsonl: {path: x}\n")).jsonl is not None
+    assert (
+        load_config(write(tmp_path, BASE.replace("hold,", "hold, glitch: false,"))).fill.glitch
+        is None
+    )
+    e = error_of("", tmp_path)
+    assert e.key == "tracker.driver" and "empty" in e.problem
+    p = tmp_path / "bom.yaml"
+    p.write_bytes(b"\xef\xbb\xbf" + b"tracker: {driver: liberty}\n")
+    assert load_config(p).tracker.driver == "liberty"
+
+
+def test_names_are_printable_and_messages_stay_on_one_line(tmp_path: Path) -> None:
+    for bad in ('"lab\\u0007"', '"a\\u2028b"', '"a+b"', "'#'", '""'):
+        e = error_of(BASE.replace("name: lab1", f"name: {bad}"), tmp_path)
+        assert e.key == "tracker.name" and "\n" not in str(e), str(e)
+    e = error_of(BASE.replace("base_topic: mocap", "base_topic: mocap, client_id: 'a/b'"), tmp_path)
+    assert e.key == "mqtt.client_id"
+    assert parse_config(BASE.replace("name: lab1", "name: Labor 1 (Raum 2.07)")).tracker.name

@@ -152,7 +152,7 @@ def test_config_section_defaults_and_errors() -> None:
     assert parse_config(config_text("")).lsl is None
     with pytest.raises(ValueError, match=r"lsl\.rate: unknown key"):
         parse_config(config_text("lsl: {rate: 240}\n"))
-    with pytest.raises(ValueError, match=r"lsl\.name: must be a non-empty string"):
+    with pytest.raises(ValueError, match=r"lsl\.name: must not be empty"):
         parse_config(config_text("lsl: {name: ''}\n"))
 
 
