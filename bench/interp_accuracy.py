@@ -1,28 +1,32 @@
-"""Accuracy of mocapd's gap filling against the tools users already have, on real motion.
+"""Accuracy of mocapd's gap filling against the tools users already have, on every data set in
+``../shared/data``, and which settings pay on data they were not chosen on.
 
-Gaps of 2, 5, 10, 20 and 40 frames are cut at seeded random places out of
-  * the CMU BVH right-arm chain (shoulder -> elbow -> wrist, exact bone lengths): a child alone
-    (elbow or wrist, its parent measured), parent and child together (elbow + wrist), the whole
-    arm, and the root alone (shoulder);
-  * the FASTRAK wrist recordings (one root sensor; the device's stale repeats count as missing,
-    as the daemon treats them, and are never scored).
-Each gap is filled from a window of WINDOW measured frames each side by mocapd, linear + SLERP,
-CubicSpline + RotationSpline (scipy) and PyPI gapfill (positions only: it has no orientations).
+Data sets (each its own kind of motion):
+  * ``cmu-bvh``: the CMU BVH right-arm chain (shoulder -> elbow -> wrist), 120 Hz, exact bone
+    lengths, noise-free;
+  * ``fastrak-wrist``: 110 Polhemus FASTRAK recordings of one wrist sensor (a root), 100 Hz,
+    jittery; the device's stale repeats count as missing, as the daemon treats them, and are
+    never scored;
+  * ``ktk``: a tennis serve, both arms as chains of three marker-triad "sensors", 50 Hz, not
+    rigid (skin markers), fast.
+Cases: the root alone, a child alone (its parent measured), parent and child together; gaps of
+2, 5, 10, 20 and 40 frames at seeded random places. Each gap is filled from a window of
+WINDOW measured frames each side by mocapd, linear + SLERP, CubicSpline + RotationSpline
+(SPLINE_FRAMES measured frames each side) and PyPI gapfill (positions only). A cell is the
+median over its gaps of each gap's position RMSE (mm) and the mean orientation error of its
+filled entries (deg).
 
 Usage (from the repository root):
-    .venv/bin/python bench/interp_accuracy.py                # the table (Markdown) + the PNG
-    .venv/bin/python bench/interp_accuracy.py --sweep        # mocapd settings compared
-    .venv/bin/python bench/interp_accuracy.py --seeds 1-10   # the gaps of ten seeds in one table
-
-With 100 gaps per row, a row's winner can turn on one or two hard gaps (the RMSE squares
-them): ``--seeds`` pools the gaps of several seeds (1000 per row with ten).
+    .venv/bin/python bench/interp_accuracy.py              # default vs peers, margins, edges
+    .venv/bin/python bench/interp_accuracy.py --sweep      # settings, leave one data set out
+    .venv/bin/python bench/interp_accuracy.py --count 200 --seed 2
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -47,6 +51,11 @@ GAP_LENGTHS = (2, 5, 10, 20, 40)
 WINDOW = 12
 """Measured frames each side of a gap handed to every method (CubicSpline uses 10)."""
 SPLINE_FRAMES = 10
+EDGE_FRAMES = 3
+"""Measured steps this many frames beyond each gap end are the 'nearby' steps an edge step is
+compared with."""
+DATASETS = ("cmu-bvh", "fastrak-wrist", "ktk")
+CASES = ("root", "child", "parent+child")
 
 
 @dataclass(frozen=True)
@@ -78,9 +87,9 @@ Filler = Callable[[Case], tuple[FloatArray, FloatArray | None]]
 
 
 def shared_data() -> Path:
-    for c in (REPO.parent / "shared" / "data",):
-        if (c / "README.md").is_file():
-            return c
+    c = REPO.parent / "shared" / "data"
+    if (c / "README.md").is_file():
+        return c
     sys.exit("../shared/data not found beside the checkout: this benchmark needs the real data")
 
 
@@ -91,44 +100,49 @@ def stale(m: Motion) -> NDArray[np.bool_]:
     return rep
 
 
+_MOTIONS: dict[Path, Motion] = {}
+
+
+def _load(path: Path) -> Motion:
+    if path not in _MOTIONS:
+        _MOTIONS[path] = load_motion(path)
+    return _MOTIONS[path]
+
+
+def motions(data: Path, dataset: str) -> list[Path]:
+    if dataset == "cmu-bvh":
+        return [data / "cmu-bvh" / "131_01.bvh"]
+    if dataset == "fastrak-wrist":
+        return sorted((data / "fastrak-wrist" / "pick_and_place").glob("*.traj"))
+    return sorted((data / "ktk").glob("*.csv"))
+
+
 def cases(
-    data: Path, scenario: str, n_gap: int, rng: np.random.Generator, count: int
+    data: Path, dataset: str, case: str, n_gap: int, rng: np.random.Generator, count: int
 ) -> Iterator[Case]:
-    if scenario == "root (FASTRAK)":
-        files = sorted((data / "fastrak-wrist" / "pick_and_place").glob("*.traj"))
-        for f in files[:count]:
-            m = load_motion(f)
-            rep = stale(m)
-            span = n_gap + 2 * WINDOW
-            if m.n_frames <= span:
-                continue
-            lo = int(rng.integers(0, m.n_frames - span))
-            miss = rep[lo : lo + span].copy()
-            gap = slice(WINDOW, WINDOW + n_gap)
-            miss[gap] = True
-            # the frames bounding the gap must be real measurements
-            if miss[WINDOW - 1, 0] or miss[WINDOW + n_gap, 0]:
-                continue
-            scored = np.zeros_like(miss)
-            scored[gap] = ~rep[lo : lo + span][gap]
-            yield Case(m, lo, lo + span, miss, scored)
-        return
-    m = load_motion(data / "cmu-bvh" / "131_01.bvh")
+    """``count`` gaps of ``n_gap`` frames (fewer where a drawn place is unusable)."""
+    files = motions(data, dataset)
     span = n_gap + 2 * WINDOW
     for _ in range(count):
+        m = _load(files[int(rng.integers(len(files)))])
+        if m.n_frames <= span:
+            continue
         lo = int(rng.integers(0, m.n_frames - span))
-        miss = np.zeros((span, 3), bool)
-        stations = {
-            "child": [int(rng.integers(1, 3))],
-            "parent+child": [1, 2],
-            "whole arm": [0, 1, 2],
-            "root (BVH)": [0],
-        }[scenario]
-        miss[WINDOW : WINDOW + n_gap, stations] = True
-        yield Case(m, lo, lo + span, miss, miss.copy())
+        rep = stale(m)[lo : lo + span] if dataset == "fastrak-wrist" else None
+        miss = np.zeros((span, m.positions.shape[1]), bool) if rep is None else rep.copy()
+        stations = {"root": [0], "child": [int(rng.integers(1, 3))], "parent+child": [1, 2]}[case]
+        gap = slice(WINDOW, WINDOW + n_gap)
+        miss[gap, stations] = True
+        # the frames bounding the gap must be real measurements
+        if miss[WINDOW - 1].any() or miss[WINDOW + n_gap].any():
+            continue
+        scored = np.zeros_like(miss)
+        scored[gap, stations] = True if rep is None else ~rep[gap, stations]
+        yield Case(m, lo, lo + span, miss, scored)
 
 
-SCENARIOS = ("child", "parent+child", "whole arm", "root (BVH)", "root (FASTRAK)")
+def applies(dataset: str, case: str) -> bool:
+    return dataset != "fastrak-wrist" or case == "root"
 
 
 # --- the methods ---------------------------------------------------------------------------------
@@ -199,24 +213,22 @@ PEERS: dict[str, Filler] = {
 
 @dataclass
 class Score:
-    pos_sq: list[float] = field(default_factory=list)
+    pos: list[float] = field(default_factory=list)
+    """Per gap: position RMSE (mm) of its scored entries."""
     ang: list[float] = field(default_factory=list)
+    """Per scored entry: orientation error (deg)."""
     bone: list[float] = field(default_factory=list)
-    bone_any: list[float] = field(default_factory=list)
-    jump: list[float] = field(default_factory=list)
+    edges: list[tuple[float, float]] = field(default_factory=list)
+    """Per gap end: (the fill's step there, the largest measured step nearby), mm per frame."""
     unfilled: int = 0
-    scored: int = 0
-
-    def coverage(self) -> float:
-        return 1 - self.unfilled / max(self.scored, 1)
 
     def add(self, c: Case, P: FloatArray, R: FloatArray | None) -> None:
-        # scored entries a method left unfilled count in "filled", not in the errors
         m = c.scored & np.isfinite(P[..., 0])
-        self.scored += int(c.scored.sum())
         self.unfilled += int((c.scored & ~m).sum())
+        if not m.any():
+            return
         err = np.linalg.norm(P - c.positions, axis=-1)[m] * 10  # mm
-        self.pos_sq.extend((err**2).tolist())
+        self.pos.append(float(np.sqrt(np.mean(err**2))))
         if R is not None:
             rel = np.einsum("nji,njk->nik", R[m], c.rotations[m])
             cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1)
@@ -225,54 +237,57 @@ class Score:
             ci, pi = c.motion.stations.index(child), c.motion.stations.index(parent)
             L = np.linalg.norm(P[:, ci] - P[:, pi], axis=-1)
             L_true = np.linalg.norm(c.positions[:, ci] - c.positions[:, pi], axis=-1)
-            err = np.abs(L - L_true) * 10
-            # the child filled: its own segment; and every bone touching a filled entry (also a
-            # measured child's segment to a filled parent, which no method here constrains)
-            self.bone.extend(err[m[:, ci]].tolist())
-            self.bone_any.extend(err[m[:, ci] | m[:, pi]].tolist())
-        rate = c.motion.rate_hz
+            self.bone.extend((np.abs(L - L_true) * 10)[m[:, ci]].tolist())
         for s in range(m.shape[1]):
-            gap = np.flatnonzero(m[:, s])
-            if gap.size == 0:
-                continue
-            for edge in (gap[0] - 1, gap[-1] + 1):
-                if 1 <= edge < len(P) - 1 and np.isfinite(P[edge - 1 : edge + 2, s]).all():
-                    dv = (P[edge + 1, s] - 2 * P[edge, s] + P[edge - 1, s]) * rate * 10
-                    self.jump.append(float(np.linalg.norm(dv)))
+            gap = np.flatnonzero(c.missing[:, s] & c.scored[:, s])
+            if gap.size:
+                self.edges.extend(_edges(c, P, s, int(gap[0]) - 1, int(gap[-1]) + 1))
 
-    def row(self) -> tuple[float, float, float, float, float]:
-        """Position RMSE (mm), mean orientation error (deg), max bone-length error of filled
-        children (mm), RMS bone-length error of every bone touching a fill (mm), mean edge
-        velocity jump (mm/s)."""
-        pos = float(np.sqrt(np.mean(self.pos_sq)))
-        ang = float(np.mean(self.ang)) if self.ang else float("nan")
-        bone = float(np.nanmax(self.bone)) if self.bone else float("nan")
-        bone_any = (
-            float(np.sqrt(np.nanmean(np.square(self.bone_any)))) if self.bone_any else float("nan")
+    def pos_median(self) -> float:
+        return float(np.median(self.pos)) if self.pos else float("nan")
+
+    def ang_mean(self) -> float:
+        return float(np.mean(self.ang)) if self.ang else float("nan")
+
+
+def _edges(c: Case, P: FloatArray, s: int, start: int, end: int) -> list[tuple[float, float]]:
+    """(step from the measured end sample into the fill, largest measured step per frame within
+    EDGE_FRAMES frames beyond that end) at the start and end frames of a gap."""
+    known = np.flatnonzero(~c.missing[:, s])
+    out = []
+    for edge, inner, beyond in (
+        (start, start + 1, known[known <= start]),
+        (end, end - 1, known[known >= end]),
+    ):
+        step = float(np.linalg.norm(P[inner, s] - P[edge, s])) * 10
+        near = beyond[np.abs(beyond - edge) <= EDGE_FRAMES]
+        near = np.sort(near)
+        d = (
+            np.linalg.norm(np.diff(c.positions[near, s], axis=0), axis=-1)
+            / np.diff(near)[:, None][:, 0]
         )
-        return pos, ang, bone, bone_any, float(np.mean(self.jump))
+        out.append((step, float(d.max()) * 10 if d.size else float("nan")))
+    return out
 
 
-def evaluate(
-    methods: dict[str, Filler],
-    count: int,
-    seed: int | Sequence[int],
-    scenarios: tuple[str, ...] = SCENARIOS,
-) -> dict[tuple[str, int, str], Score]:
-    """Scores keyed (case, gap length, method), over the gaps of each seed given; "(true
-    motion)" scores the truth itself, so its edge velocity jump is the motion's own, the
-    reference for the others."""
+Scores = dict[tuple[str, str, int, str], Score]
+"""Keyed (data set, case, gap length, method)."""
+
+
+def evaluate(methods: dict[str, Filler], count: int, seed: int) -> Scores:
     data = shared_data()
     everyone = {TRUTH: _truth, **methods}
-    scores: dict[tuple[str, int, str], Score] = {}
-    for one in [seed] if isinstance(seed, int) else seed:
-        for scenario in scenarios:
+    scores: Scores = {}
+    for d, dataset in enumerate(DATASETS):
+        for k, case in enumerate(CASES):
+            if not applies(dataset, case):
+                continue
             for n_gap in GAP_LENGTHS:
-                rng = np.random.default_rng([one, n_gap, SCENARIOS.index(scenario)])
-                for case in cases(data, scenario, n_gap, rng, count):
+                rng = np.random.default_rng([seed, d, k, n_gap])
+                for c in cases(data, dataset, case, n_gap, rng, count):
                     for name, method in everyone.items():
-                        P, R = method(case)
-                        scores.setdefault((scenario, n_gap, name), Score()).add(case, P, R)
+                        P, R = method(c)
+                        scores.setdefault((dataset, case, n_gap, name), Score()).add(c, P, R)
     return scores
 
 
@@ -286,137 +301,203 @@ def _truth(c: Case) -> tuple[FloatArray, FloatArray | None]:
 def _fmt(v: float) -> str:
     if not np.isfinite(v):
         return "n/a"
-    return f"{v:.1e}" if 0 < abs(v) < 0.01 else f"{v:.2f}"
+    return f"{v:.2e}" if 0 < abs(v) < 0.01 else f"{v:.3f}" if abs(v) < 10 else f"{v:.1f}"
 
 
-def full_table(scores: dict[tuple[str, int, str], Score]) -> str:
+def cells(scores: Scores) -> list[tuple[str, str, int]]:
+    return list(dict.fromkeys((d, c, g) for (d, c, g, _) in scores))
+
+
+def metric(sc: Score, k: int) -> float:
+    return sc.pos_median() if k == 0 else sc.ang_mean()
+
+
+def best_peer(scores: Scores, cell: tuple[str, str, int], k: int) -> float:
+    vals = [metric(scores[(*cell, p)], k) for p in PEERS if (*cell, p) in scores]
+    finite = [v for v in vals if np.isfinite(v)]
+    return min(finite) if finite else float("nan")
+
+
+def table(scores: Scores, names: list[str]) -> str:
+    """Both metrics, methods as columns, with each named method's ratio to the best peer."""
+    out = []
+    for k, title in ((0, "position RMSE, median (mm)"), (1, "orientation error, mean (deg)")):
+        cols = [*names, *PEERS]
+        lines = [
+            f"| data set | case | gap | {' | '.join(cols)} | "
+            + " | ".join(f"{n} / best peer" for n in names)
+            + " |",
+            "|---|---|---:|" + "---:|" * (len(cols) + len(names)),
+        ]
+        for cell in cells(scores):
+            vals = [metric(scores[(*cell, n)], k) for n in cols]
+            bp = best_peer(scores, cell, k)
+            ratios = [
+                _fmt(v / bp) if np.isfinite(bp) and bp > 0 else "n/a" for v in vals[: len(names)]
+            ]
+            lines.append(
+                f"| {cell[0]} | {cell[1]} | {cell[2]} | "
+                + " | ".join(_fmt(v) for v in vals)
+                + " | "
+                + " | ".join(ratios)
+                + " |"
+            )
+        out.append(f"{title}\n\n" + "\n".join(lines))
+    return "\n\n".join(out)
+
+
+def edge_table(scores: Scores, names: list[str]) -> str:
+    """Per data set and method: the largest step from a measured end sample into the fill, the
+    largest measured step within EDGE_FRAMES frames of that same edge, and the largest ratio of
+    the two over all edges (the truth's own ratio is the reference: real motion speeds up)."""
     lines = [
-        "| case | gap | method | position RMSE (mm) | orientation error (deg) "
-        "| filled-child bone error, max (mm) | bone error near fills, RMS (mm) "
-        "| edge velocity jump (mm/s) | filled |",
-        "|---|---:|---|---:|---:|---:|---:|---:|---:|",
+        "| data set | method | largest edge step (mm/frame) | measured step nearby (mm/frame) "
+        "| largest ratio edge / nearby | edges over 1.5x nearby |",
+        "|---|---|---:|---:|---:|---:|",
     ]
-    for (scenario, n_gap, name), sc in scores.items():
-        pos, ang, bone, bone_any, jump = sc.row()
-        if name == TRUTH:
-            pos = ang = bone = bone_any = float("nan")
-        lines.append(
-            f"| {scenario} | {n_gap} | {name} | {_fmt(pos)} | {_fmt(ang)} "
-            f"| {_fmt(bone)} | {_fmt(bone_any)} | {_fmt(jump)} | {sc.coverage():.0%} |"
-        )
+    for dataset in DATASETS:
+        for name in [TRUTH, *names, *PEERS]:
+            edges = [
+                e
+                for (d, _, _, n), sc in scores.items()
+                if d == dataset and n == name
+                for e in sc.edges
+            ]
+            if not edges:
+                continue
+            arr = np.array(edges)
+            i = int(np.argmax(arr[:, 0]))
+            ratio = arr[:, 0] / np.maximum(arr[:, 1], 1e-9)
+            over = float(np.mean(ratio > 1.5))
+            lines.append(
+                f"| {dataset} | {name} | {_fmt(arr[i, 0])} | {_fmt(arr[i, 1])} "
+                f"| {_fmt(float(ratio.max()))} | {over:.1%} |"
+            )
     return "\n".join(lines)
 
 
-def summary_table(scores: dict[tuple[str, int, str], Score], metric: int, title: str) -> str:
-    """One metric, methods as columns (the best of each row in bold)."""
-    names = list(dict.fromkeys(n for (_, _, n) in scores if n != TRUTH))
-    lines = [f"| {title} | gap | " + " | ".join(names) + " |", "|---|---:|" + "---:|" * len(names)]
-    for scenario, n_gap in dict.fromkeys((sc, g) for (sc, g, _) in scores):
-        vals = [scores[(scenario, n_gap, n)].row()[metric] for n in names]
-        finite = [v for v in vals if np.isfinite(v)]
-        best = min(finite) if finite else None
-        cells = [f"**{_fmt(v)}**" if v == best else _fmt(v) for v in vals]
-        lines.append(f"| {scenario} | {n_gap} | " + " | ".join(cells) + " |")
+def relative(scores: Scores, name: str, dataset: str) -> float:
+    """Mean over a data set's cells and both metrics of log(method / best peer): below 0 the
+    method is ahead on average (each cell weighs the same, whatever its units)."""
+    logs = []
+    for cell in cells(scores):
+        if cell[0] != dataset:
+            continue
+        for k in (0, 1):
+            v, bp = metric(scores[(*cell, name)], k), best_peer(scores, cell, k)
+            if np.isfinite(v) and np.isfinite(bp) and bp > 0:
+                logs.append(np.log(max(v, 1e-12) / bp))
+    return float(np.mean(logs))
+
+
+def worst(scores: Scores, name: str, dataset: str) -> float:
+    """The largest ratio method / best peer over a data set's cells and both metrics."""
+    r = []
+    for cell in cells(scores):
+        if cell[0] != dataset:
+            continue
+        for k in (0, 1):
+            v, bp = metric(scores[(*cell, name)], k), best_peer(scores, cell, k)
+            if np.isfinite(v) and np.isfinite(bp) and bp > 0:
+                r.append(v / bp)
+    return max(r)
+
+
+def leave_one_out(scores: Scores, groups: dict[str, list[str]]) -> str:
+    """For each group of alternatives (the values of one setting) and each data set held out:
+    the alternative with the best mean log ratio to the best peer on the other data sets is
+    chosen, and its figure on the held-out data set is the one reported."""
+    lines = [
+        "| setting | held out | chosen on the others | held-out mean log ratio | "
+        "held-out worst ratio | best on the held-out set itself |",
+        "|---|---|---|---:|---:|---|",
+    ]
+    for group, names in groups.items():
+        for held in DATASETS:
+            others = [d for d in DATASETS if d != held]
+            chosen = min(names, key=lambda n: sum(relative(scores, n, d) for d in others))
+            own = min(names, key=lambda n: relative(scores, n, held))
+            lines.append(
+                f"| {group} | {held} | {chosen} | {relative(scores, chosen, held):+.4f} "
+                f"| {worst(scores, chosen, held):.3f} "
+                f"| {own} ({relative(scores, own, held):+.4f}) |"
+            )
     return "\n".join(lines)
 
 
-SWEEP: dict[str, FillSettings] = {
-    "default": FillSettings(),
-    "aim_frames=null": FillSettings(aim_frames=None),
-    "follow_frames=null": FillSettings(follow_frames=None),
-    "quadratic_frames=null": FillSettings(quadratic_frames=None),
-    "acceleration_weight=null": FillSettings(acceleration_weight=None),
-    "twist_reference=shortest (session 2)": FillSettings(twist_reference="shortest"),
-    "noise_gate=null": FillSettings(noise_gate=None),
-    "noise_gate=-0.3": FillSettings(noise_gate=-0.3),
-    "smooth_frames=null": FillSettings(smooth_frames=None),
-    "noise_shrink=null, joint_frames=null (session 2)": FillSettings(
-        noise_shrink=None, joint_frames=None
-    ),
-    "noise_shrink=null": FillSettings(noise_shrink=None),
-    "noise_shrink=2": FillSettings(noise_shrink=2.0),
-    "noise_shrink=10": FillSettings(noise_shrink=10.0),
-    "joint_frames=null": FillSettings(joint_frames=None),
-    "joint_frames=2": FillSettings(joint_frames=2),
-    "joint_frames=10": FillSettings(joint_frames=10),
-    "anchor_frame=parent (paper)": FillSettings(anchor_frame="parent"),
-    "paper: quadratic, 1-frame tangents": FillSettings(
-        curve="quadratic", twist_curve="quadratic", context_frames=1, velocity_degree=1
-    ),
-    "paper: cubic a=10, quadratic twist, 1-frame": FillSettings(
-        twist_curve="quadratic", context_frames=1, velocity_degree=1, a=10.0
-    ),
-    "cubic, 1-frame tangents": FillSettings(context_frames=1, velocity_degree=1),
-    "quadratic, gamma=auto": FillSettings(curve="quadratic", twist_curve="quadratic"),
-    "quadratic, gamma=1": FillSettings(curve="quadratic", twist_curve="quadratic", gamma=1.0),
-    "cubic, quadratic twist": FillSettings(twist_curve="quadratic"),
-    **{
-        f"cubic, K={k}, deg={d}": FillSettings(context_frames=k, velocity_degree=d)
-        for k, d in ((2, 2), (3, 2), (4, 1), (6, 1), (8, 1))
-    },
-}
+def sweep() -> dict[str, dict[str, FillSettings]]:
+    """The alternatives of each setting, the default among them (labelled "default")."""
+    out: dict[str, dict[str, FillSettings]] = {}
 
+    def alt(group: str, **kw: object) -> None:
+        label = ", ".join(f"{k}={v}" for k, v in kw.items())
+        out.setdefault(group, {"default": FillSettings()})[label] = FillSettings(**kw)  # type: ignore[arg-type]
 
-def plot(path: Path, seed: int) -> None:
-    """Measured vs filled wrist trajectory over one 20-frame gap of the wrist alone."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rng = np.random.default_rng([seed, 99])
-    case = next(c for c in cases(shared_data(), "child", 20, rng, 50) if c.missing[:, 2].any())
-    frames = np.arange(case.lo, case.hi)
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.6), sharex=True)
-    methods = {"mocapd": mocapd_filler(FillSettings()), **PEERS}
-    gap = case.missing[:, 2]
-    for k, ax in enumerate(axes):
-        ax.plot(frames, case.positions[:, 2, k], "k-", lw=2.5, alpha=0.35, label="measured (truth)")
-        ax.plot(frames[~gap], case.positions[~gap, 2, k], "k.", ms=4)
-        for (name, method), style in zip(methods.items(), ("-", "-", "-", ":"), strict=True):
-            P, _ = method(case)  # gapfill dotted: it lies on the spline
-            ax.plot(frames[gap], P[gap, 2, k], style, lw=1.6, label=name)
-        ax.axvspan(frames[gap][0] - 0.5, frames[gap][-1] + 0.5, color="0.9", zorder=-1)
-        ax.set_title(f"wrist {'xyz'[k]} (cm)")
-        ax.set_xlabel("frame (120 Hz)")
-    axes[0].legend(fontsize=7, loc="best")
-    fig.suptitle("CMU 131_01, wrist missing for 20 frames, elbow measured")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-
-
-def _seeds(text: str) -> list[int]:
-    """``1-10`` or ``1,3,5`` (argparse type)."""
-    first, dash, last = text.partition("-")
-    if dash:
-        return list(range(int(first), int(last) + 1))
-    return [int(v) for v in text.split(",")]
+    alt("noise_shrink", noise_shrink=None)
+    alt("joint_frames", joint_frames=None)
+    alt("noise_gate", noise_gate=None)
+    alt("smooth_frames", smooth_frames=None)
+    alt("quadratic_frames", quadratic_frames=None)
+    alt("acceleration_weight", acceleration_weight=None)
+    alt("aim_frames", aim_frames=None, follow_frames=None)
+    alt("follow_frames", follow_frames=None)
+    alt("twist_reference", twist_reference="shortest")
+    alt("anchor_frame", anchor_frame="parent", aim_frames=None, follow_frames=None)
+    alt("curve", curve="quadratic")
+    alt("twist_curve", twist_curve="quadratic")
+    for k in (4, 6):
+        alt("context_frames", context_frames=k)
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    ap.add_argument("--count", type=int, default=100, help="gaps per case and gap length")
+    ap.add_argument("--count", type=int, default=100, help="gaps per cell")
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument(
-        "--seeds", type=_seeds, help="pool the gaps of these seeds (e.g. 1-10 or 1,3), not --seed"
-    )
-    ap.add_argument("--sweep", action="store_true", help="compare mocapd settings instead")
-    ap.add_argument("--plot", type=Path, default=REPO / "docs" / "interp-gap.png")
+    ap.add_argument("--sweep", action="store_true", help="settings, leave one data set out")
+    ap.add_argument("--presets", action="store_true", help="add the paper's presets")
     args = ap.parse_args()
-    seeds = args.seeds or [args.seed]
     if args.sweep:
-        scores = evaluate({k: mocapd_filler(v) for k, v in SWEEP.items()}, args.count, seeds)
-        print(summary_table(scores, 0, "position RMSE (mm)"), end="\n\n")
-        print(summary_table(scores, 1, "orientation error (deg)"))
+        groups = sweep()
+        methods = {n: mocapd_filler(s) for g in groups.values() for n, s in g.items()}
+        scores = evaluate({**methods, **PEERS}, args.count, args.seed)
+        print(leave_one_out(scores, {g: list(v) for g, v in groups.items()}))
+        print()
+        print(
+            "| alternative | " + " | ".join(f"{d}: mean log ratio / worst" for d in DATASETS) + " |"
+        )
+        print("|---|" + "---:|" * len(DATASETS))
+        for n in methods:
+            print(
+                f"| {n} | "
+                + " | ".join(
+                    f"{relative(scores, n, d):+.4f} / {worst(scores, n, d):.3f}" for d in DATASETS
+                )
+                + " |"
+            )
         return
-    scores = evaluate({"mocapd": mocapd_filler(FillSettings()), **PEERS}, args.count, seeds)
-    print(summary_table(scores, 0, "position RMSE (mm)"), end="\n\n")
-    print(summary_table(scores, 1, "orientation error (deg)"), end="\n\n")
-    print(full_table(scores))
-    plot(args.plot, args.seed)
-    print(f"\nplot: {args.plot}")
+    methods = {"mocapd": mocapd_filler(FillSettings())}
+    if args.presets:
+        methods["preset paper"] = mocapd_filler(FillSettings.from_mapping({"preset": "paper"}))
+        methods["preset paper-cubic"] = mocapd_filler(
+            FillSettings.from_mapping({"preset": "paper-cubic"})
+        )
+    scores = evaluate({**methods, **PEERS}, args.count, args.seed)
+    names = list(methods)
+    print(table(scores, names), end="\n\n")
+    print(edge_table(scores, names), end="\n\n")
+    bones = [
+        b
+        for (d, _, _, n), sc in scores.items()
+        if n == "mocapd" and d == "cmu-bvh"
+        for b in sc.bone
+    ]
+    if bones:
+        print(
+            f"mocapd, filled children's segment length error on cmu-bvh, max: {max(bones):.2e} mm"
+        )
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@ Usage (from the repository root):
 
 Prints the best and the median CPU time per call over ``--repeat`` rounds of 50 calls each,
 and the best wall-clock time, for the default settings, a fixed end-velocity fit, and the
-paper's own choices (quadratic arcs, one-frame tangents). The generated sensors sit exactly
+paper's method (``preset: paper``). The generated sensors sit exactly
 along their segments; "loose straps" turns each about its own y axis by up to 1.1 degrees,
 as real sensors sit, which takes the twist's residual path. Pin it to one core
 (``taskset -c 0``) for the one-core figure; other load on the machine still slows it (caches,
@@ -33,9 +33,7 @@ from mocapd.interp.rotations import axis_angle_matrix
 CASES = {
     "default (cubic, auto)": FillSettings(),
     "cubic, fixed fit (context 4, degree 2)": FillSettings(context_frames=4, velocity_degree=2),
-    "paper (quadratic arcs, 1-frame tangents)": FillSettings(
-        curve="quadratic", twist_curve="quadratic", context_frames=1, velocity_degree=1
-    ),
+    "preset paper": FillSettings.from_mapping({"preset": "paper"}),
 }
 
 

@@ -78,8 +78,11 @@ DEFAULT_RECONNECT_BACKOFF_S = (0.5, 30.0)
 _UNITS = ("cm", "in", "mm", "m")
 _MODES = ("hold", "predict")
 _INTERP_KEYS = (
+    "preset",
     "a",
     "gamma",
+    "twist_gamma",
+    "segment_curve",
     "weights",
     "curve",
     "twist_curve",

@@ -415,7 +415,8 @@ class _Work:
         t = (runs.frames - runs.start[:, None]) / steps[:, None]
         ends = at_p[:, :, 0]
         trusted = ~self.missing.take(ends)
-        return GapSamples(Pc, W, Rc, ok, local, trusted, steps, t)
+        quadratic = settings.quadratic(self.skeleton.station_ids.take(runs.j))
+        return GapSamples(Pc, W, Rc, ok, local, trusted, steps, t, quadratic)
 
     def store(
         self,

@@ -78,6 +78,9 @@ class GapSamples(NamedTuple):
     """(G,) n + 1 frame steps from start frame to end frame."""
     t: FloatArray
     """(G, T) Bézier parameter of each gap frame, k / (n + 1)."""
+    quadratic: BoolArray
+    """(G,) whether the gap's direction takes the quadratic arc (``FillSettings.curve``,
+    ``FillSettings.segment_curve``) instead of the cubic."""
 
 
 class Velocities(NamedTuple):
@@ -198,18 +201,22 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
             s.t.shape[1],
             settings.acceleration_weight,
         )
-    if settings.curve == "cubic":
+    quadratic = count_nonzero(s.quadratic)
+    xyz: FloatArray | None = None
+    if quadratic < G:
         xyz = on_sphere(curves[..., :2])
         dt = to_world(xyz, frame)
-    else:
+    if quadratic:
         # at the equator of the gap frame the speed along the arc is d(phi)/d(frame)
         gamma = settings.arc_gamma(ends_vel[:, 0, 1], ends_vel[:, 1, 1], psi / s.steps, both)
-        dt = great_circle(d0, d1, gamma, s.t, frame.pole)
+        arc = great_circle(d0, d1, gamma, s.t, frame.pole)
+        dt = arc if xyz is None else np.where(s.quadratic[:, None, None], arc, dt)
     if settings.twist_curve == "cubic":
         angle = curves[..., 2]
         # a quadratic direction stays on the great circle through d0: it encloses no area
-        if settings.twist_reference == "transport" and settings.curve == "cubic":
-            angle = angle + _transport_phase(xyz, d1, frame, s.t, settings.cubic_weights())
+        if settings.twist_reference == "transport" and xyz is not None:
+            phase = _transport_phase(xyz, d1, frame, s.t, settings.cubic_weights())
+            angle = angle + (phase if not quadratic else np.where(s.quadratic[:, None], 0, phase))
     else:
         sense = np.where(tw.total < 0, -1.0, 1.0)[:, None]
         gamma = settings.arc_gamma(
@@ -217,6 +224,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
             sense[:, 0] * ends_vel[:, 1, 2],
             np.abs(tw.total) / s.steps,
             both,
+            twist=True,
         )
         angle = sense * great_circle_angle(np.abs(tw.total), gamma, s.t)
     r = np.sqrt(dot(s.V[:, :, 0], s.V[:, :, 0]))  # (G, 2)

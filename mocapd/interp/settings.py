@@ -1,12 +1,21 @@
-"""Fill settings: the paper's a, gamma and weights, each explicit or ``auto``, and how end
-velocities are estimated. The ``auto`` formulas live here, next to the settings they resolve;
-``docs/interp.md`` derives them."""
+"""Fill settings: the paper's a, gamma and weights, each explicit or ``auto``, how end velocities
+are estimated, and the named presets.
+
+Every field carries its type (``Literal`` for choices), its default and
+``metadata={"doc": ..., "min": ..., "max": ..., "unit": ...}`` (``"above"``: an exclusive
+minimum, for scales that must be positive); validation reads them
+(:func:`_check`), so a setting is declared in one place. ``docs/interp.md`` gives the measured
+reason for each default.
+"""
 
 from __future__ import annotations
 
+import types
+import typing
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
-from typing import Literal
+from dataclasses import dataclass, field, fields
+from functools import cache
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -21,136 +30,194 @@ _EQUAL_WEIGHTS = np.ones(4)
 _EQUAL_WEIGHTS.setflags(write=False)
 
 
+def _meta(doc: str, **limits: float | str) -> dict[str, object]:
+    return {"doc": doc, **limits}
+
+
 @dataclass(frozen=True)
 class FillSettings:
-    curve: Curve = "cubic"
-    """Direction curve of segments and root orientations: ``quadratic`` (great circle, eq. 1-3)
-    or ``cubic`` ((theta, phi) rational cubic, eq. 4). Root positions always use the cubic."""
-    twist_curve: Curve = "cubic"
-    """Twist about the segment (section 4): ``quadratic`` (the paper: Ay on the quadratic arc,
-    speed set by gamma) or ``cubic`` (the twist angle on eq. 4 with the measured twist rates)."""
-    anchor_frame: Literal["parent", "world"] = "world"
-    """Frame of a child whose parent is itself filled somewhere in the child's gap: ``parent``
-    (the paper: the parent sensor's frame, so the parent's orientation error carries into the
-    child) or ``world`` (the transmitter's axes, anchored at the parent's position). Either way
-    the segment keeps its length; a parent measured across the gap always gives its frame."""
-    a: float | Auto = "auto"
-    """Cubic control-point distance: P1 = P0 + a v0 (v0 per frame; the paper's P0 - P0').
-    ``auto``: (n+1)/3 * w0/w1 at the start, (n+1)/3 * w3/w2 at the end: velocity continuity."""
-    gamma: float | Auto = "auto"
-    """Speed ratio of the quadratic arc (``curve`` / ``twist_curve`` = ``quadratic``).
-    ``auto``: sqrt(speed before / speed after), measured along the arc."""
-    weights: tuple[float, float, float, float] | Auto = "auto"
-    """Cubic weights w0..w3. ``auto``: all 1 (a = auto then makes the curve a cubic Hermite)."""
-    context_frames: int = 10
-    """Measured frames before the gap looked at for the start velocity."""
-    lookahead_frames: int | None = None
-    """Measured frames after the gap used for the end velocity (``None``: context_frames)."""
-    velocity_degree: int | Auto = "auto"
-    """Degree of the polynomial fitted to the context frames for the end velocities; ``auto``:
-    window (2, 4 or 8 frames) and degree (1 or 2) chosen per gap end by one-step prediction
-    (see :mod:`mocapd.interp.velocity`)."""
-    noise_shrink: float | None = 5.0
-    """With ``velocity_degree="auto"``: how strongly the end velocities of positions (roots, and
-    the position curve children aim at) are shrunk towards the straight line across the gap by
-    the noise the samples show: the departure v - c from the chord c is scaled by
-    max(0, 1 - k var / |v - c|^2), var its noise variance (see :mod:`mocapd.interp.noise`).
-    Smooth motion keeps its velocities, jitter as large as the departure gives a line.
-    ``None``: not shrunk."""
-    joint_frames: int | None = 5
-    """With ``velocity_degree="auto"``: gaps of up to this many missing frames take the end
-    velocities of positions from one cubic fitted to 4 samples on each side together (averages
-    the jitter of both sides), on gaps of over 2 frames only where that cubic fits to within
-    the noise (see :mod:`mocapd.interp.noise`). ``None``: never."""
-    noise_gate: float | None = -0.5
-    """With ``velocity_degree="auto"``: windows whose samples look like white noise get the
-    direction and twist angles' end velocities adjusted as positions' always are
-    (``noise_shrink``, ``joint_frames``), and where the joint cubic is taken on its fit (gaps
-    of 3 to ``joint_frames`` frames) the position curve runs along it, from and to its values
-    at the end frames instead of the noisy end samples. A window looks like noise when the
-    mean serial correlation of its third differences (both ends, every quantity) is below
-    this: white noise gives -0.75 (about -0.65 from a window's few samples), smooth motion
-    near +1 (its third differences follow the jerk); -0.5 means that about 6/7 of their
-    variance is white. On noise-free motion capture the angles' third differences are real
-    jerk, and shrinking them made short gaps worse. Windows whose mean is above 0 are smooth
-    (the third differences follow the motion): see ``smooth_frames``. Positions whose own third
-    differences correlate above 0.5 keep their one-sided fits on gaps of up to
-    ``joint_frames`` frames (no joint cubic, no shrink: that is jerk, not noise). ``None``: none
-    of it."""
-    smooth_frames: int | None = 10
-    """With ``velocity_degree="auto"`` and ``noise_gate`` set: on smooth windows (mean serial
-    correlation of the third differences above 0), gaps of up to this many missing frames take
-    their direction and twist angles (cubic curves) from the polynomial through the end sample
-    and 2 more on each side (degree 5; gaps of up to 2 frames) or 3 more (degree 7; longer
-    gaps), not from the cubic with one-sided end rates: on smooth motion it is far closer
-    inside a short gap (BVH arm, 2-10 frames: 10-50 % smaller orientation errors, but one row
-    worse: parent+child 2-frame gaps of seed 1, 0.0133 -> 0.0158 deg), on 20-frame gaps it
-    measured mixed. Roots and children alike; positions keep their cubic (a child's
-    follows its direction, so its length stays exact). Roots' longer gaps: see
-    ``acceleration_weight`` (which with ``None`` here bends every gap length). ``None``:
-    never."""
-    aim_frames: int | None = 20
-    """Children whose parent is itself filled in the same gap (world-anchored): in gaps of at
-    least this many frames the segment points from the parent's filled position towards the
-    child's own position curve (the Cartesian cubic a root would get), its length still exact;
-    from half this length the direction turns towards it gradually. Errors along a chain of
-    filled segments then no longer add up, which measures better from ~15 frames on; shorter
-    gaps keep the interpolated direction (better there). ``None``: never."""
-    follow_frames: int | None = 20
-    """Children whose parent is itself filled in the same gap (world-anchored): in gaps of at
-    least this many frames the child's rotation is interpolated in its parent's frame and
-    follows the parent's filled rotation (the joint angle, as the paper does it), while its
-    position still follows ``aim_frames`` (so this must be at least ``aim_frames``: such
-    segments are fully aimed). The sensor is then no longer held at the angle it had to its
-    segment: over long gaps the joint angle is the better guess (BVH arm, 40-frame gaps:
-    parent+child 7.77 -> 7.10 deg, whole arm 7.26 -> 6.73 deg on seed 1; 20 frames 2.81 ->
-    2.71 and 1.38 -> 1.33 deg), on short gaps the world-anchored twist measured better.
-    ``None``: never."""
-    twist_reference: Literal["transport", "shortest"] = "transport"
-    """What the cubic twist angle (``twist_curve="cubic"``) is measured against: ``transport``,
-    the across axis carried along the interpolated direction without turning about it (parallel
-    transport), or ``shortest``, the across axis turned by the shortest rotation from the start
-    direction (before session 3's twist change). They differ by the solid angle the direction's
-    path encloses with the geodesic back to its start. A segment turning about an axis other
-    than its own keeps a steady twist rate against the transport, and the end rates measured
-    next to each end are rates against it (at the end frame the shortest rotation from the
-    start is not)."""
-    quadratic_frames: int | None = 10
-    """With ``velocity_degree="auto"`` and ``noise_gate`` set: on windows found noisy, gaps of
-    up to this many missing frames fill positions (roots', and the curve an aimed child points
-    at) with the quadratic through the curve's two end values whose end velocities differ as
-    the noise-aware ones do: both end velocities lose their common departure from the chord,
-    (v0 + v3) / 2 - c, which is the cubic's third-order term. On a jittery device over a few
-    frames that term is noise (FASTRAK drops samples without repeating them, so the steps
-    between frames vary by whole frames, and both end fits then see the motion faster or slower
-    than the chord does): FASTRAK positions 0.03-0.23 % better on 2-frame gaps (seed 2 6.4679
-    -> 6.4571 mm, ahead of linear's 6.4576), 0.5-1.7 % on 5-frame and 1.3-3.3 % on 10-frame
-    gaps, on six seeds; BVH rows move by at most 0.0007 mm (a few windows found noisy); on
-    20-frame gaps mixed, on 40 much worse (seed 1 36.0 -> 38.8), hence 10. The angles the same
-    way: worse (FASTRAK 10-frame orientation 0.730 -> 0.745 deg). ``None``: never."""
-    acceleration_weight: float | None = 0.5
-    """With ``velocity_degree="auto"``, ``noise_gate`` set and ``a``, ``weights`` auto: on
-    smooth windows (see ``smooth_frames``), gaps of a root longer than ``smooth_frames`` frames
-    (every gap when that is ``None``) bend their direction and twist angles' cubic this far
-    towards the quintic that also meets the accelerations measured at both ends (the second
-    difference of the end sample and the two beyond it): the quintic Hermite curve (the
-    minimum-jerk curve through both ends with these rates and accelerations) with end
-    accelerations moved from the cubic's own by this fraction of the difference. The end values
-    and rates stay; the cubic's accelerations at the ends are whatever its end values and rates
-    make them, which over a long gap can be far from what the samples show. BVH root
-    orientation 20 frames 0.444 -> 0.399 / 0.432 -> 0.386 deg (seeds 1 / 2), 40 frames
-    1.495 -> 1.415 / 1.492 -> 1.405 (RotationSpline 1.517 / 1.469), seeds 3-6 4-16 % better;
-    through the shoulder whole-arm gaps 0.7-1.3 % better. 0.25 as good (1.417 / 1.421), 0.75
-    (1.485 / 1.472) and 1 (the quintic itself, 1.58) worse. With ``smooth_frames`` null 2-frame
-    gaps get worse (0.0078 -> 0.0096 deg), 5-10-frame ones better (less than with the
-    polynomial). Positions the same way: worse (BVH root 20 frames 3.18 -> 3.62 mm); children
-    too: mixed (parent+child 40 frames 7.77 -> 8.25 deg, child 40 frames 5.29 -> 4.44).
-    ``None``: never."""
-    max_gap_frames: int | None = None
-    """Runs of more missing frames than this are not filled (left NaN). ``None``: no limit."""
+    """How :func:`mocapd.interp.fill_gaps` fills a gap (see ``docs/interp.md``)."""
+
+    curve: Curve = field(
+        default="cubic",
+        metadata=_meta(
+            "Direction curve of segments and root orientations: quadratic (great circle, eq. 1-3)"
+            " or cubic ((theta, phi) rational cubic, eq. 4); cubic follows the measured rates."
+        ),
+    )
+    segment_curve: Mapping[int, Curve] = field(
+        default_factory=dict,
+        metadata=_meta(
+            "Per-station override of curve, e.g. {3: quadratic} (the paper's example arm);"
+            " stations not listed use curve."
+        ),
+    )
+    twist_curve: Curve = field(
+        default="cubic",
+        metadata=_meta(
+            "Twist about the segment: quadratic (Ay on the arc, speed by twist_gamma, the paper)"
+            " or cubic (the angle on eq. 4 with the measured twist rates)."
+        ),
+    )
+    anchor_frame: Literal["parent", "world"] = field(
+        default="world",
+        metadata=_meta(
+            "Frame of a child whose parent is also filled: parent (the paper) or world (the"
+            " transmitter's axes at the parent's position: the parent's error does not carry)."
+        ),
+    )
+    a: float | Auto = field(
+        default="auto",
+        metadata=_meta(
+            "Cubic control distance, P1 = P0 + a v0 (v0 per frame); auto = (n+1)/3 (times the"
+            " weight ratio): the measured end velocity is kept (C1).",
+            above=0.0,
+        ),
+    )
+    gamma: float | Auto = field(
+        default="auto",
+        metadata=_meta(
+            "Speed ratio of the quadratic direction arc (end/start speed = 1/gamma^2); auto ="
+            " sqrt(speed before / speed after).",
+            above=0.0,
+        ),
+    )
+    twist_gamma: float | Auto = field(
+        default="auto",
+        metadata=_meta(
+            "gamma of the quadratic twist (twist_curve: quadratic), the paper's own gamma for Ay;"
+            " auto as gamma, from the twist rates.",
+            above=0.0,
+        ),
+    )
+    weights: tuple[float, float, float, float] | Auto = field(
+        default="auto",
+        metadata=_meta(
+            "Cubic weights w0..w3 (speed along the curve); auto = all 1, with a auto the cubic"
+            " Hermite curve.",
+            above=0.0,
+        ),
+    )
+    context_frames: int = field(
+        default=10,
+        metadata=_meta(
+            "Measured frames before the gap read for the start velocity.", min=1, unit="frames"
+        ),
+    )
+    lookahead_frames: int | None = field(
+        default=None,
+        metadata=_meta(
+            "Measured frames after the gap read for the end velocity (null: context_frames).",
+            min=0,
+            unit="frames",
+        ),
+    )
+    velocity_degree: Literal[1, 2] | Auto = field(
+        default="auto",
+        metadata=_meta(
+            "Degree of the polynomial fitted to the context frames for the end velocities; auto"
+            " picks window and degree per gap end by one-step prediction."
+        ),
+    )
+    noise_shrink: float | None = field(
+        default=5.0,
+        metadata=_meta(
+            "With velocity_degree auto: end velocities of positions shrunk towards the chord by"
+            " max(0, 1 - k var / |v - c|^2) (James-Stein); null: not shrunk.",
+            min=0.0,
+        ),
+    )
+    joint_frames: int | None = field(
+        default=5,
+        metadata=_meta(
+            "With velocity_degree auto: gaps up to this long take position end velocities from"
+            " one cubic fitted to both sides (averages the jitter).",
+            min=1,
+            unit="frames",
+        ),
+    )
+    noise_gate: float | None = field(
+        default=-0.5,
+        metadata=_meta(
+            "With velocity_degree auto: windows whose third differences correlate below this"
+            " (white noise -0.75, smooth motion +1) count as noisy.",
+            min=-1.0,
+            max=1.0,
+        ),
+    )
+    smooth_frames: int | None = field(
+        default=10,
+        metadata=_meta(
+            "On smooth windows, gaps up to this long take their angles from the polynomial"
+            " through both sides.",
+            min=1,
+            unit="frames",
+        ),
+    )
+    aim_frames: int | None = field(
+        default=20,
+        metadata=_meta(
+            "World-anchored children of gaps at least this long point their segment at their own"
+            " position curve (from half this, gradually); errors do not add along a chain.",
+            min=2,
+            unit="frames",
+        ),
+    )
+    follow_frames: int | None = field(
+        default=20,
+        metadata=_meta(
+            "World-anchored children of gaps at least this long take their rotation in the"
+            " parent's frame (the joint angle); at least aim_frames.",
+            min=2,
+            unit="frames",
+        ),
+    )
+    twist_reference: Literal["transport", "shortest"] = field(
+        default="transport",
+        metadata=_meta(
+            "What the cubic twist angle is measured against: the across axis parallel-transported"
+            " along the direction, or turned by the shortest rotation."
+        ),
+    )
+    quadratic_frames: int | None = field(
+        default=10,
+        metadata=_meta(
+            "On noisy windows, gaps up to this long fill positions with the quadratic through"
+            " both ends (the cubic's third-order term is noise there).",
+            min=1,
+            unit="frames",
+        ),
+    )
+    acceleration_weight: float | None = field(
+        default=0.5,
+        metadata=_meta(
+            "On smooth windows, roots' longer gaps bend the angles' cubic this far towards the"
+            " quintic meeting the measured end accelerations.",
+            min=0.0,
+            max=1.0,
+        ),
+    )
+    max_gap_frames: int | None = field(
+        default=None,
+        metadata=_meta(
+            "Runs of more missing frames are not filled (left NaN); null: no limit.",
+            min=1,
+            unit="frames",
+        ),
+    )
 
     def __post_init__(self) -> None:
-        problems = _problems(self)
+        problems = [p for f in fields(self) if (p := _check(f.name, getattr(self, f.name)))]
+        if (
+            not problems
+            and self.follow_frames is not None
+            and self.aim_frames is not None
+            and self.follow_frames < self.aim_frames
+        ):
+            problems.append(
+                f"follow_frames: {self.follow_frames} is below aim_frames ({self.aim_frames}):"
+                " a followed child must be fully aimed"
+            )
         if problems:
             raise ValueError("; ".join(problems))
 
@@ -168,19 +235,33 @@ class FillSettings:
 
     @classmethod
     def from_mapping(cls, m: Mapping[str, object]) -> FillSettings:
-        """Settings from a config mapping; raises ValueError("<key>: <problem>")."""
+        """Settings from a config mapping; ``preset`` (see :data:`PRESETS`) gives the starting
+        values, the other keys override them. Raises ValueError("<key>: <problem>")."""
         known = {f.name for f in fields(cls)}
-        kwargs: dict[str, object] = {}
+        values: dict[str, object] = {}
+        preset = m.get("preset")
+        if preset is not None:
+            if preset not in PRESETS:
+                raise ValueError(f"preset: {preset!r} is not one of {', '.join(PRESETS)}")
+            values.update(PRESETS[str(preset)])
         for key, value in m.items():
+            if key == "preset":
+                continue
             if key not in known:
-                raise ValueError(f"{key}: unknown setting (known: {', '.join(sorted(known))})")
-            if key == "weights" and isinstance(value, list | tuple):
+                raise ValueError(
+                    f"{key}: unknown setting (known: {', '.join(sorted([*known, 'preset']))})"
+                )
+            if isinstance(value, list):
                 value = tuple(value)
-            kwargs[key] = value
-        try:
-            return cls(**kwargs)  # type: ignore[arg-type]
-        except ValueError as e:
-            raise ValueError(str(e)) from None
+            values[key] = value
+        return cls(**values)  # type: ignore[arg-type]
+
+    def quadratic(self, stations: NDArray[np.intp]) -> NDArray[np.bool_]:
+        """Which of the station ids ``stations`` (G,) take the quadratic direction curve."""
+        if not self.segment_curve:
+            return np.full(stations.shape, self.curve == "quadratic")
+        curves = [self.segment_curve.get(int(s), self.curve) for s in stations.tolist()]
+        return np.array([c == "quadratic" for c in curves], dtype=bool).reshape(stations.shape)
 
     def aim_weight(self, n: NDArray[np.intp]) -> FloatArray:
         """Weight (G,) of the aim for gaps of ``n`` missing frames: 0 up to aim_frames / 2,
@@ -225,88 +306,145 @@ class FillSettings:
         speed_end: FloatArray,
         mean_speed: FloatArray,
         known: NDArray[np.bool_],
+        *,
+        twist: bool = False,
     ) -> FloatArray:
-        """gamma per gap from the signed speeds along the arc just before and after the gap.
+        """gamma (``twist_gamma`` with ``twist``) per gap from the signed speeds along the arc
+        just before and after the gap.
 
         The arc's speed ratio end/start is 1/gamma^2, so gamma = sqrt(v_start / v_end). Speeds are
         floored at a tenth of the mean speed the gap needs (so a pause at one end does not drive
         gamma to its limit) and gamma is clipped to GAMMA_RANGE; gaps with no measured
         neighbours get 1."""
-        if self.gamma != "auto":
-            return np.full_like(speed_start, float(self.gamma), dtype=np.float64)
+        gamma = self.twist_gamma if twist else self.gamma
+        if gamma != "auto":
+            return np.full_like(speed_start, float(gamma), dtype=np.float64)
         floor = np.maximum(0.1 * mean_speed, 1e-12)
         g = np.sqrt(np.maximum(speed_start, floor) / np.maximum(speed_end, floor))
         return np.where(known, np.clip(g, *GAMMA_RANGE), 1.0)
 
 
-def _problems(s: FillSettings) -> list[str]:
-    out: list[str] = []
-    for key in ("curve", "twist_curve"):
-        if getattr(s, key) not in ("quadratic", "cubic"):
-            out.append(f"{key}: {getattr(s, key)!r} is not 'quadratic' or 'cubic'")
-    anchor: object = s.anchor_frame  # a mapping may hold anything: check the value, not the type
-    if anchor not in ("parent", "world"):
-        out.append(f"anchor_frame: {anchor!r} is not 'parent' or 'world'")
-    for key in ("a", "gamma"):
-        v = getattr(s, key)
-        if v != "auto" and not (_is_number(v) and float(v) > 0):
-            out.append(f"{key}: {v!r} is not 'auto' or a positive number")
-    if s.weights != "auto" and not (
-        isinstance(s.weights, tuple)
-        and len(s.weights) == 4
-        and all(_is_number(w) and float(w) > 0 for w in s.weights)
-    ):
-        out.append(f"weights: {s.weights!r} is not 'auto' or four positive numbers")
-    if not (_is_int(s.context_frames) and s.context_frames >= 1):
-        out.append(f"context_frames: {s.context_frames!r} is not an integer >= 1")
-    if s.lookahead_frames is not None and not (
-        _is_int(s.lookahead_frames) and s.lookahead_frames >= 0
-    ):
-        out.append(f"lookahead_frames: {s.lookahead_frames!r} is not an integer >= 0 or null")
-    if s.velocity_degree != "auto" and not (
-        _is_int(s.velocity_degree) and 1 <= int(s.velocity_degree) <= 2
-    ):
-        out.append(f"velocity_degree: {s.velocity_degree!r} is not 'auto', 1 or 2")
-    if s.noise_shrink is not None and not (_is_number(s.noise_shrink) and s.noise_shrink >= 0):
-        out.append(f"noise_shrink: {s.noise_shrink!r} is not a number >= 0 or null")
-    if s.joint_frames is not None and not (_is_int(s.joint_frames) and s.joint_frames >= 1):
-        out.append(f"joint_frames: {s.joint_frames!r} is not an integer >= 1 or null")
-    if s.noise_gate is not None and not (_is_number(s.noise_gate) and -1 <= s.noise_gate <= 1):
-        out.append(f"noise_gate: {s.noise_gate!r} is not a number in [-1, 1] or null")
-    if s.smooth_frames is not None and not (_is_int(s.smooth_frames) and s.smooth_frames >= 1):
-        out.append(f"smooth_frames: {s.smooth_frames!r} is not an integer >= 1 or null")
-    if s.aim_frames is not None and not (_is_int(s.aim_frames) and s.aim_frames >= 2):
-        out.append(f"aim_frames: {s.aim_frames!r} is not an integer >= 2 or null")
-    if s.follow_frames is not None and not (_is_int(s.follow_frames) and s.follow_frames >= 2):
-        out.append(f"follow_frames: {s.follow_frames!r} is not an integer >= 2 or null")
-    elif (
-        s.follow_frames is not None
-        and _is_int(s.aim_frames)
-        and s.aim_frames is not None
-        and s.follow_frames < s.aim_frames
-    ):
-        out.append(
-            f"follow_frames: {s.follow_frames} is below aim_frames ({s.aim_frames}): a followed "
-            "child must be fully aimed"
-        )
-    reference: object = s.twist_reference
-    if reference not in ("transport", "shortest"):
-        out.append(f"twist_reference: {reference!r} is not 'transport' or 'shortest'")
-    if s.quadratic_frames is not None and not (
-        _is_int(s.quadratic_frames) and s.quadratic_frames >= 1
-    ):
-        out.append(f"quadratic_frames: {s.quadratic_frames!r} is not an integer >= 1 or null")
-    w = s.acceleration_weight
-    if w is not None and not (_is_number(w) and 0 <= w <= 1):
-        out.append(f"acceleration_weight: {w!r} is not a number in [0, 1] or null")
-    if s.max_gap_frames is not None and not (_is_int(s.max_gap_frames) and s.max_gap_frames >= 1):
-        out.append(f"max_gap_frames: {s.max_gap_frames!r} is not an integer >= 1 or null")
-    return out
+PRESETS: dict[str, dict[str, object]] = {
+    "paper": {
+        "curve": "quadratic",
+        "twist_curve": "quadratic",
+        "gamma": 1.0,
+        "twist_gamma": 1.0,
+        "anchor_frame": "parent",
+        "context_frames": 1,
+        "velocity_degree": 1,
+        "aim_frames": None,
+        "follow_frames": None,
+    },
+    "paper-cubic": {
+        "curve": "cubic",
+        "twist_curve": "quadratic",
+        "a": 10.0,
+        "weights": (1.0, 1.0, 1.0, 1.0),
+        "gamma": 1.0,
+        "twist_gamma": 1.0,
+        "anchor_frame": "parent",
+        "context_frames": 1,
+        "velocity_degree": 1,
+        "aim_frames": None,
+        "follow_frames": None,
+    },
+}
+"""Named starting points of ``fill: {preset: ...}``: ``paper`` is exactly the paper's method
+(quadratic great-circle direction with gamma, twist of Ay on the quadratic arc with its own
+gamma, each segment in its parent's frame, end tangents from one frame), ``paper-cubic`` its
+(theta, phi) rational cubic with the example's a = 10 and equal weights, twist as ``paper``
+(``segment_curve`` then picks the quadratic, gamma 1, for some segments, as the paper's example
+arm does for the forearm)."""
 
 
-def _is_number(v: object) -> bool:
+# --- validation from the fields' types and metadata ----------------------------------------------
+
+
+@cache
+def _hints() -> dict[str, Any]:
+    return typing.get_type_hints(FillSettings)
+
+
+def _check(name: str, value: object) -> str | None:
+    """ "<name>: <problem>" when ``value`` fits none of the field's types, else None."""
+    meta = next(f.metadata for f in fields(FillSettings) if f.name == name)
+    options = _options(_hints()[name])
+    if any(_fits(t, value, meta) for t in options):
+        return None
+    said = [_describe(t, meta) for t in options]
+    if len(said) > 2:
+        said = [", ".join(said[:-1]), said[-1]]
+    return f"{name}: {value!r} is not {' or '.join(said)}"
+
+
+def _options(t: Any) -> list[Any]:
+    """The members of a union (a Literal's values each as their own member)."""
+    if typing.get_origin(t) in (typing.Union, types.UnionType):
+        return [o for a in typing.get_args(t) for o in _options(a)]
+    if typing.get_origin(t) is Literal:
+        return [Literal[v] for v in typing.get_args(t)]
+    return [t]
+
+
+def _number(v: object) -> bool:
     return isinstance(v, int | float) and not isinstance(v, bool) and bool(np.isfinite(v))
 
 
-def _is_int(v: object) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
+def _in_range(v: float, meta: Mapping[str, object]) -> bool:
+    lo, above, hi = meta.get("min"), meta.get("above"), meta.get("max")
+    if isinstance(lo, int | float) and v < lo:
+        return False
+    if isinstance(above, int | float) and v <= above:
+        return False
+    return not (isinstance(hi, int | float) and v > hi)
+
+
+def _fits(t: Any, v: object, meta: Mapping[str, object]) -> bool:
+    origin = typing.get_origin(t)
+    if origin is Literal:
+        (want,) = typing.get_args(t)
+        return type(v) is type(want) and v == want
+    if t is type(None):
+        return v is None
+    if t is int:
+        return isinstance(v, int) and not isinstance(v, bool) and _in_range(v, meta)
+    if t is float:  # (an int is a float here, as in JSON and YAML)
+        return _number(v) and _in_range(float(v), meta)  # type: ignore[arg-type]
+    if origin is tuple:
+        args = typing.get_args(t)
+        return (
+            isinstance(v, tuple)
+            and len(v) == len(args)
+            and all(_fits(a, x, meta) for a, x in zip(args, v, strict=True))
+        )
+    if origin is Mapping:
+        key, val = typing.get_args(t)
+        return isinstance(v, Mapping) and all(
+            _fits(key, k, {}) and any(_fits(o, x, {}) for o in _options(val)) for k, x in v.items()
+        )
+    raise TypeError(f"no check for {t!r}")
+
+
+def _describe(t: Any, meta: Mapping[str, object]) -> str:
+    origin = typing.get_origin(t)
+    if origin is Literal:
+        return repr(typing.get_args(t)[0])
+    if t is type(None):
+        return "null"
+    if t in (int, float):
+        kind = "an integer" if t is int else "a number"
+        lo, above, hi = meta.get("min"), meta.get("above"), meta.get("max")
+        if lo is not None and hi is not None:
+            return f"{kind} in [{lo:g}, {hi:g}]"
+        if above is not None:
+            return f"{kind} > {above:g}"
+        if lo is not None:
+            return f"{kind} >= {lo:g}"
+        return kind
+    if origin is tuple:
+        n = len(typing.get_args(t))
+        return f"{n} numbers > {meta['above']:g}" if "above" in meta else f"{n} numbers"
+    if origin is Mapping:
+        return "a mapping of station numbers to 'quadratic' or 'cubic'"
+    return str(t)

@@ -22,6 +22,8 @@ class Skeleton:
     """(S,) depth of each station in its tree, 0 for roots."""
     levels: tuple[NDArray[np.intp], ...]
     """Station indexes grouped by depth (roots first), for work that must go parents first."""
+    station_ids: NDArray[np.intp]
+    """(S,) ``stations`` as an array (for per-station settings)."""
 
     @classmethod
     def from_parents(cls, stations: Sequence[int], parents: Mapping[int, int]) -> Skeleton:
@@ -53,4 +55,4 @@ class Skeleton:
                 if depth[c] < 0:
                     depth[c] = base + k
         levels = tuple(np.flatnonzero(depth == d) for d in range(int(depth.max(initial=-1)) + 1))
-        return cls(ids, parent_index, depth, levels)
+        return cls(ids, parent_index, depth, levels, np.array(ids, dtype=np.intp))
