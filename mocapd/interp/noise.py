@@ -93,15 +93,12 @@ def noise_aware_velocities(
     k: float,
     joint_frames: int | None,
     among: BoolArray | None = None,
-    smooth: BoolArray | None = None,
-) -> tuple[FloatArray, FloatArray]:
+) -> FloatArray:
     """End velocities (G, 2, D) of the quantity sampled as W (G, 2, K+1, D) (samples
     ``valid``), from the one-sided ones ``v`` (G, 2, D) with their ``jitter`` and ``gain``
     (G, 2) and (G, 2, 2): joint fits on short gaps (of those ``among``, default all), then
-    shrunk towards the ``chord`` (G, D) (see the module); and the end values (G, 2, D) the
-    curve should run from and to: the end samples, but for the gaps ``smooth`` (G,) that take
-    the joint fit on its fit (over ``ALWAYS_JOINT`` frames) the joint cubic's own values."""
-    ends = W[:, :, 0]
+    shrunk towards the ``chord`` (G, D) (see the module). The curve still runs from and to the
+    end samples: a fill meets the measurements on both sides."""
     var = one_sided_variance(jitter, gain, steps)
     # (a context shorter than the joint window: no joint fits)
     if joint_frames is not None and W.shape[2] > JOINT_WINDOW and steps.min() <= joint_frames + 1:
@@ -111,25 +108,20 @@ def noise_aware_velocities(
         short &= valid[:, :, : JOINT_WINDOW + 1].sum(axis=(1, 2)) >= _JOINT_MIN_SAMPLES
         if anywhere(short):
             g = short.nonzero()[0]
-            vj, varj, fits, values = _joint(W[g], valid[g], steps[g], jitter[g].mean(axis=1))
-            if smooth is not None:
-                smoothed = fits & smooth[g] & (steps[g] > ALWAYS_JOINT + 1)
-                if anywhere(smoothed):
-                    ends = ends.copy()
-                    ends[g[smoothed]] = values[smoothed]
+            vj, varj, fits = _joint(W[g], valid[g], steps[g], jitter[g].mean(axis=1))
             g = g[fits]
             v, var = v.copy(), var.copy()
             v[g], var[g] = vj[fits], varj[fits]
-    return (toward_chord(v, chord[:, None], var, k) if k > 0 else v), ends
+    return toward_chord(v, chord[:, None], var, k) if k > 0 else v
 
 
 def _joint(
     W: FloatArray, valid: BoolArray, steps: FloatArray, jitter: FloatArray
-) -> tuple[FloatArray, FloatArray, BoolArray, FloatArray]:
-    """The joint cubic's end velocities (g, 2, D), their noise variance as v - c (g, 2),
-    whether each gap takes them (g,), and the cubic's values at the end frames (g, 2, D)."""
+) -> tuple[FloatArray, FloatArray, BoolArray]:
+    """The joint cubic's end velocities (g, 2, D), their noise variance as v - c (g, 2) and
+    whether each gap takes them (g,)."""
     n = JOINT_WINDOW + 1
-    X, Y, w, sol, ends = _polynomial(W, valid, steps, JOINT_WINDOW, JOINT_DEGREE)
+    X, Y, w, sol, _ = _polynomial(W, valid, steps, JOINT_WINDOW, JOINT_DEGREE)
     D = Y.shape[-1]
     filt = (X @ sol[..., D:]) * w[..., None]  # (g, 2n, 2): each end's velocity filter
     vj = filt.swapaxes(-1, -2) @ Y
@@ -139,7 +131,7 @@ def _joint(
     res = (Y - X @ sol[..., :D]) * np.sqrt(w)[..., None]
     rss = (res * res).sum(axis=(1, 2)) / (w.sum(axis=1) - (JOINT_DEGREE + 1))
     fits = (steps <= ALWAYS_JOINT + 1) | (rss < JOINT_FIT * jitter)
-    return vj, var, np.asarray(fits, dtype=bool), ends @ sol[..., :D]
+    return vj, var, np.asarray(fits, dtype=bool)
 
 
 SMOOTH_WINDOWS = (2, 3)

@@ -180,9 +180,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     through: list[tuple[IntArray, FloatArray]] = []
     bent: IntArray | None = None
     if settings.noise_aware:
-        ends[..., 3:], through, bent = _noise_aware(
-            ends_vel, secant, tp, twist, total, s, own, vel, settings
-        )
+        through, bent = _noise_aware(ends_vel, secant, tp, twist, total, s, own, vel, settings)
     curves = cubic_curve(
         ends[:, 0], ends_vel[:, 0], ends[:, 1], ends_vel[:, 1], s.steps, s.t, settings
     )
@@ -249,18 +247,17 @@ def _noise_aware(
     own: BoolArray,
     vel: Velocities,
     settings: FillSettings,
-) -> tuple[FloatArray, list[tuple[IntArray, FloatArray]], IntArray | None]:
+) -> tuple[list[tuple[IntArray, FloatArray]], IntArray | None]:
     """Adjust the end velocities (G, 2, 6) in place to the noise of the samples (see
     :mod:`mocapd.interp.noise`): the positions' always (on noisy windows' gaps of up to
     ``quadratic_frames`` frames without their common departure from the chord), the direction
     angles' (``tp``) and the twist's (``twist``, each side since its end frame: after the gap
     offset by ``total``, so that one curve runs through both sides) only on windows found
-    noisy. Returns the end values (G, 2, 3) of the position curve (on noisy windows where the
-    joint cubic is taken on its fit, its own values, not the noisy end samples); for gaps of up
-    to ``smooth_frames`` frames on smooth windows the angles (theta, phi, twist) at their gap
-    frames from the polynomial through both sides: (gap indices, values (g, T, 3)) per window;
-    and the roots' longer gaps on smooth windows whose angles' cubic is to be bent towards the
-    accelerations the samples show (``acceleration_weight``): their indices, or None."""
+    noisy. Returns, for gaps of up to ``smooth_frames`` frames on smooth windows, the angles
+    (theta, phi, twist) at their gap frames from the polynomial through both sides (gap
+    indices, values (g, T, 3)) per window; and the roots' longer gaps on smooth windows whose
+    angles' cubic is to be bent towards the accelerations the samples show
+    (``acceleration_weight``): their indices, or None."""
     k = settings.noise_shrink or 0.0
     serial: FloatArray | None = None
     among: BoolArray | None = None
@@ -268,13 +265,11 @@ def _noise_aware(
         serial = window_serial(vel.serial)
         among = serial < settings.noise_gate
 
-    def adjust(
-        Y: FloatArray, channels: slice, group: int, only: BoolArray | None = None
-    ) -> FloatArray:
+    def adjust(Y: FloatArray, channels: slice, group: int, only: BoolArray | None = None) -> None:
         jitter = vel.jitter[..., group]
         if only is not None:
             jitter = np.where(only[:, None], jitter, 0.0)
-        ends_vel[..., channels], ends = noise_aware_velocities(
+        ends_vel[..., channels] = noise_aware_velocities(
             Y,
             s.valid,
             s.steps,
@@ -286,25 +281,23 @@ def _noise_aware(
             k,
             settings.joint_frames,
             only,
-            among,
         )
-        return ends
 
     rough: BoolArray | None = None
     joint = settings.joint_frames
     if serial is not None and joint is not None and s.steps.min() <= joint + 1:
         rough = _rough_positions(vel.serial[..., 2:], s.steps, joint)
-    ends = adjust(s.W, slice(3, 6), 2, rough)
+    adjust(s.W, slice(3, 6), 2, rough)
     through: list[tuple[IntArray, FloatArray]] = []
     if serial is None or among is None:
-        return ends, through, None
+        return through, None
     noisy, smooth = anywhere(among), False
     quadratic = settings.quadratic_frames
     if noisy and quadratic is not None and s.steps.min() <= quadratic + 1:
         q = (among & (s.steps <= quadratic + 1)).nonzero()[0]
         if q.size:  # the quadratic: both end velocities lose their mean departure from the chord
             v = ends_vel[q, :, 3:]
-            chord = (ends[q, 1] - ends[q, 0]) / s.steps[q, None]
+            chord = secant[q, 3:]
             ends_vel[q, :, 3:] = v - (0.5 * (v[:, 0] + v[:, 1]) - chord)[:, None]
     limit = settings.smooth_frames
     if limit is not None and s.steps.min() <= limit + 1:
@@ -323,7 +316,7 @@ def _noise_aware(
         if anywhere(ok):
             bent = ok.nonzero()[0]
     if not (noisy or smooth):
-        return ends, through, bent
+        return through, bent
     angles = np.concatenate([tp, twist], axis=-1)
     angles[:, 1, :, 2] += total[:, None]  # the twist after the gap, from the start's
     if noisy:
@@ -339,7 +332,7 @@ def _noise_aware(
             if anywhere(ok):
                 g = ok.nonzero()[0]
                 through.append((g, through_both_sides(angles[g], s.steps[g], s.t[g], w)))
-    return ends, through, bent
+    return through, bent
 
 
 def _rough_positions(serial: FloatArray, steps: FloatArray, joint_frames: int) -> BoolArray:

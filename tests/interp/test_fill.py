@@ -337,9 +337,9 @@ def _jittery_turn(seed: int, frames: int) -> tuple[np.ndarray, ...]:
 @pytest.mark.parametrize("gap", [2, 3, 5])
 def test_short_root_gaps_on_jittery_turns_are_filled_by_the_noise(gap: int) -> None:
     # the window is found noisy: the angles' end velocities adjusted to the noise must bring
-    # the orientation error clearly below the plain fits' (noise_gate null); on gaps over two
-    # frames the position curve runs along the joint cubic, whose values at the end frames
-    # scatter less than the end samples: clearly below the straight line between those
+    # the orientation error clearly below the plain fits' (noise_gate null); positions run
+    # from and to the end samples (a fill meets the measurements), within 1 % of the straight
+    # line between them, the best curve through them on this constant-velocity motion
     truth_P, P, truth_R, R = _jittery_turn(6, 3000)
     miss = np.zeros((len(P), 1), bool)
     starts = np.arange(30, len(P) - 30, 25)
@@ -360,19 +360,16 @@ def test_short_root_gaps_on_jittery_turns_are_filled_by_the_noise(gap: int) -> N
     for s in starts:
         t = (np.arange(1, gap + 1) / (gap + 1))[:, None, None]
         line[s : s + gap] = (1 - t) * P[s - 1] + t * P[s + gap]
-    if gap > 2:
-        assert rmse(default.positions) < 0.9 * min(rmse(line), rmse(plain.positions))
-    else:  # the end samples kept: the same positions either way (but for the quadratic)
-        cubic = fill_gaps(P, R, miss, sk, FillSettings(quadratic_frames=None))
-        np.testing.assert_array_equal(cubic.positions, plain.positions)
+    assert rmse(default.positions) < 1.01 * rmse(line)
+    assert rmse(default.positions) <= rmse(plain.positions)
 
 
 @pytest.mark.parametrize("gap", [2, 5, 10, 11])
 def test_short_root_gaps_on_jittery_motion_fill_positions_on_the_quadratic(gap: int) -> None:
     # on windows found noisy, gaps of up to quadratic_frames run positions on a quadratic in
-    # the frame (third differences zero; on 2-frame gaps through both end samples, longer
-    # gaps from the joint cubic's end values, so their interior frames), no worse than the
-    # cubic on this constant-velocity motion under white noise; longer gaps keep the cubic
+    # the frame through both end samples (third differences zero from end sample to end
+    # sample), no worse than the cubic on this constant-velocity motion under white noise;
+    # longer gaps keep the cubic
     truth_P, P, _, R = _jittery_turn(6, 3000)
     miss = np.zeros((len(P), 1), bool)
     starts = np.arange(30, len(P) - 30, 25 + gap)
@@ -383,7 +380,7 @@ def test_short_root_gaps_on_jittery_motion_fill_positions_on_the_quadratic(gap: 
     off = fill_gaps(P, R, miss, sk, FillSettings(quadratic_frames=None))
 
     def third(r: FillResult) -> float:
-        run = [r.positions[s - 1 : s + gap + 1, 0] if gap == 2 else r.positions[s : s + gap, 0]]
+        run = [r.positions[s - 1 : s + gap + 1, 0]]
         return max(float(np.abs(np.diff(q, 3, axis=0)).max()) for q in run for s in starts)
 
     def rmse(r: FillResult) -> float:

@@ -51,18 +51,17 @@ def test_joint_fit_averages_the_noise_of_both_sides_on_short_gaps() -> None:
     known = np.ones((G, 2), bool)
     s = np.full(G, float(steps))
     chord = (W[:, 1, 0] - W[:, 0, 0]) / s[:, None]
-    v, ends = noise_aware_velocities(W, valid, s, one_sided, chord, jitter, gain, known, 0.0, 5)
-    np.testing.assert_array_equal(ends, W[:, :, 0])  # nothing asked to be smoothed
+    v = noise_aware_velocities(W, valid, s, one_sided, chord, jitter, gain, known, 0.0, 5)
     assert abs(v.mean() - 0.5) < 0.01
     assert v.std() < 0.1  # the stand-ins scatter by 0.3
     # without joint fits the one-sided velocities are kept
-    kept, _ = noise_aware_velocities(W, valid, s, one_sided, chord, jitter, gain, known, 0.0, None)
+    kept = noise_aware_velocities(W, valid, s, one_sided, chord, jitter, gain, known, 0.0, None)
     np.testing.assert_array_equal(kept, one_sided)
     # too few samples for the cubic: kept too
     short = valid.copy()
     short[:, :, 2:] = False
     assert JOINT_WINDOW >= 2
-    few, _ = noise_aware_velocities(W, short, s, one_sided, chord, jitter, gain, known, 0.0, 5)
+    few = noise_aware_velocities(W, short, s, one_sided, chord, jitter, gain, known, 0.0, 5)
     np.testing.assert_array_equal(few, one_sided)
 
 
@@ -81,9 +80,9 @@ def test_joint_fit_on_longer_gaps_only_where_a_cubic_fits_within_the_noise() -> 
     s = np.full(G, float(steps))
     chord = (W[:, 1, 0] - W[:, 0, 0]) / s[:, None]
     args = (gain, known, 0.0, 5)
-    quiet, _ = noise_aware_velocities(W, valid, s, one_sided, chord, np.full((G, 2), 1e-8), *args)
+    quiet = noise_aware_velocities(W, valid, s, one_sided, chord, np.full((G, 2), 1e-8), *args)
     np.testing.assert_array_equal(quiet, one_sided)
-    loud, _ = noise_aware_velocities(W, valid, s, one_sided, chord, np.full((G, 2), 10.0), *args)
+    loud = noise_aware_velocities(W, valid, s, one_sided, chord, np.full((G, 2), 10.0), *args)
     assert not np.isclose(loud, one_sided).any()
 
 
@@ -96,42 +95,6 @@ def test_window_serial_is_the_mean_over_both_ends_and_all_groups() -> None:
         ]
     )
     np.testing.assert_allclose(window_serial(serial), [-0.75, -0.75 + 1.75 / 6, 0.925])
-
-
-def test_joint_cubic_values_replace_the_noisy_end_samples_where_asked_on_longer_gaps() -> None:
-    # constant velocity under white noise, 3 missing frames: the joint cubic's values at the
-    # end frames scatter less about the truth than the samples; not on 2-frame gaps, nor
-    # for gaps not asked to be smoothed
-    rng = np.random.default_rng(10)
-    G = 2000
-    for steps, smoothed in ((4, True), (3, False)):
-        time = np.arange(-10, steps + 11, dtype=np.float64)
-        truth = 0.5 * time[None, :, None] * np.ones((G, 1, 3))
-        W, valid = _gaps(truth + rng.normal(scale=0.1, size=truth.shape), steps)
-        true_ends = np.stack([truth[:, 10], truth[:, 10 + steps]], axis=1)
-        s = np.full(G, float(steps))
-        chord = (W[:, 1, 0] - W[:, 0, 0]) / s[:, None]
-        args = (
-            W,
-            valid,
-            s,
-            np.full((G, 2, 3), 0.5),
-            chord,
-            np.full((G, 2), 0.01),
-            np.zeros((G, 2, 2)),
-            np.ones((G, 2), bool),
-            0.0,
-            5,
-        )
-        ask = np.arange(G) % 2 == 0
-        _, ends = noise_aware_velocities(*args, None, ask)
-        np.testing.assert_array_equal(ends[~ask], W[~ask, :, 0])
-        if smoothed:
-            miss_joint = (ends - true_ends)[ask]
-            miss_sample = (W[:, :, 0] - true_ends)[ask]
-            assert np.sqrt(np.mean(miss_joint**2)) < 0.85 * np.sqrt(np.mean(miss_sample**2))
-        else:
-            np.testing.assert_array_equal(ends, W[:, :, 0])
 
 
 @pytest.mark.parametrize("window", [2, 3])
