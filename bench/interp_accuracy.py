@@ -218,8 +218,8 @@ class Score:
     ang: list[float] = field(default_factory=list)
     """Per scored entry: orientation error (deg)."""
     bone: list[float] = field(default_factory=list)
-    edges: list[tuple[float, float]] = field(default_factory=list)
-    """Per gap end: (the fill's step there, the largest measured step nearby), mm per frame."""
+    edges: list[tuple[float, ...]] = field(default_factory=list)
+    """Per gap end: see :func:`_edges`."""
     unfilled: int = 0
 
     def add(self, c: Case, P: FloatArray, R: FloatArray | None) -> None:
@@ -250,23 +250,24 @@ class Score:
         return float(np.mean(self.ang)) if self.ang else float("nan")
 
 
-def _edges(c: Case, P: FloatArray, s: int, start: int, end: int) -> list[tuple[float, float]]:
-    """(step from the measured end sample into the fill, largest measured step per frame within
-    EDGE_FRAMES frames beyond that end) at the start and end frames of a gap."""
-    known = np.flatnonzero(~c.missing[:, s])
-    out = []
-    for edge, inner, beyond in (
-        (start, start + 1, known[known <= start]),
-        (end, end - 1, known[known >= end]),
-    ):
-        step = float(np.linalg.norm(P[inner, s] - P[edge, s])) * 10
-        near = beyond[np.abs(beyond - edge) <= EDGE_FRAMES]
-        near = np.sort(near)
-        d = (
-            np.linalg.norm(np.diff(c.positions[near, s], axis=0), axis=-1)
-            / np.diff(near)[:, None][:, 0]
-        )
-        out.append((step, float(d.max()) * 10 if d.size else float("nan")))
+def _edges(c: Case, P: FloatArray, s: int, start: int, end: int) -> list[tuple[float, ...]]:
+    """At the start and end frames of a gap: (the fill's step from the measured end sample, the
+    largest measured step within EDGE_FRAMES frames beyond that end, the jump there: how far
+    the fill's step departs from the measured step beside it, |P[e+1] - 2 P[e] + P[e-1]|, and
+    the largest such second difference of the measured samples within EDGE_FRAMES frames beyond
+    it), mm. Ends whose neighbours beyond are not all measured are skipped."""
+    known = ~c.missing[:, s]
+    out: list[tuple[float, ...]] = []
+    for edge, inward in ((start, 1), (end, -1)):
+        away = edge - inward * np.arange(EDGE_FRAMES + 2)  # the end sample and beyond it
+        if away.min() < 0 or away.max() >= len(P) or not known[away].all():
+            continue
+        T = c.positions[away, s]
+        step = float(np.linalg.norm(P[edge + inward, s] - P[edge, s])) * 10
+        jump = float(np.linalg.norm(P[edge + inward, s] - 2 * P[edge, s] + T[1])) * 10
+        steps = np.linalg.norm(np.diff(T, axis=0), axis=-1) * 10
+        jumps = np.linalg.norm(np.diff(T, 2, axis=0), axis=-1) * 10
+        out.append((step, float(steps.max()), jump, float(jumps.max())))
     return out
 
 
@@ -347,13 +348,15 @@ def table(scores: Scores, names: list[str]) -> str:
 
 
 def edge_table(scores: Scores, names: list[str]) -> str:
-    """Per data set and method: the largest step from a measured end sample into the fill, the
-    largest measured step within EDGE_FRAMES frames of that same edge, and the largest ratio of
-    the two over all edges (the truth's own ratio is the reference: real motion speeds up)."""
+    """Per data set and method, over all gap ends: the largest step from a measured end sample
+    into the fill against the largest measured step nearby (EDGE_FRAMES frames beyond that
+    same end), and the jump (the fill's step minus the measured step beside it) against the
+    same second difference of the measured samples nearby: largest and median ratio. The true
+    motion's own figures are the reference."""
     lines = [
-        "| data set | method | largest edge step (mm/frame) | measured step nearby (mm/frame) "
-        "| largest ratio edge / nearby | edges over 1.5x nearby |",
-        "|---|---|---:|---:|---:|---:|",
+        "| data set | method | largest edge step (mm) | largest measured step nearby (mm) "
+        "| largest jump (mm) | its measured jump nearby (mm) | median jump / measured |",
+        "|---|---|---:|---:|---:|---:|---:|",
     ]
     for dataset in DATASETS:
         for name in [TRUTH, *names, *PEERS]:
@@ -365,13 +368,12 @@ def edge_table(scores: Scores, names: list[str]) -> str:
             ]
             if not edges:
                 continue
-            arr = np.array(edges)
-            i = int(np.argmax(arr[:, 0]))
-            ratio = arr[:, 0] / np.maximum(arr[:, 1], 1e-9)
-            over = float(np.mean(ratio > 1.5))
+            a = np.array(edges)
+            i, k = int(np.argmax(a[:, 0])), int(np.argmax(a[:, 2]))
+            ratio = float(np.median(a[:, 2] / np.maximum(a[:, 3], 1e-9)))
             lines.append(
-                f"| {dataset} | {name} | {_fmt(arr[i, 0])} | {_fmt(arr[i, 1])} "
-                f"| {_fmt(float(ratio.max()))} | {over:.1%} |"
+                f"| {dataset} | {name} | {_fmt(a[i, 0])} | {_fmt(float(a[:, 1].max()))} "
+                f"| {_fmt(a[k, 2])} | {_fmt(a[k, 3])} | {_fmt(ratio)} |"
             )
     return "\n".join(lines)
 
@@ -434,15 +436,14 @@ def sweep() -> dict[str, dict[str, FillSettings]]:
         out.setdefault(group, {"default": FillSettings()})[label] = FillSettings(**kw)  # type: ignore[arg-type]
 
     alt("noise_shrink", noise_shrink=None)
-    alt("joint_frames", joint_frames=None)
     alt("noise_gate", noise_gate=None)
-    alt("smooth_frames", smooth_frames=None)
-    alt("quadratic_frames", quadratic_frames=None)
-    alt("acceleration_weight", acceleration_weight=None)
-    alt("aim_frames", aim_frames=None, follow_frames=None)
-    alt("follow_frames", follow_frames=None)
-    alt("twist_reference", twist_reference="shortest")
-    alt("anchor_frame", anchor_frame="parent", aim_frames=None, follow_frames=None)
+    alt("short_gap_frames", short_gap_frames=None)
+    alt("short_gap_frames", short_gap_frames=5)
+    alt("short_gap_frames", short_gap_frames=20)
+    alt("aim_frames", aim_frames=None)
+    alt("aim_frames", aim_frames=10)
+    alt("aim_frames", aim_frames=40)
+    alt("anchor_frame", anchor_frame="parent", aim_frames=None)
     alt("curve", curve="quadratic")
     alt("twist_curve", twist_curve="quadratic")
     for k in (4, 6):
@@ -458,9 +459,12 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--sweep", action="store_true", help="settings, leave one data set out")
     ap.add_argument("--presets", action="store_true", help="add the paper's presets")
+    ap.add_argument("--only", help="with --sweep: these groups only (comma-separated)")
     args = ap.parse_args()
     if args.sweep:
         groups = sweep()
+        if args.only:
+            groups = {g: v for g, v in groups.items() if g in args.only.split(",")}
         methods = {n: mocapd_filler(s) for g in groups.values() for n, s in g.items()}
         scores = evaluate({**methods, **PEERS}, args.count, args.seed)
         print(leave_one_out(scores, {g: list(v) for g, v in groups.items()}))

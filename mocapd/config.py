@@ -86,18 +86,13 @@ _INTERP_KEYS = (
     "weights",
     "curve",
     "twist_curve",
-    "twist_reference",
     "anchor_frame",
     "context_frames",
     "velocity_degree",
     "aim_frames",
-    "follow_frames",
-    "quadratic_frames",
-    "acceleration_weight",
     "noise_shrink",
-    "joint_frames",
     "noise_gate",
-    "smooth_frames",
+    "short_gap_frames",
 )
 
 

@@ -186,7 +186,7 @@ class _Aim(NamedTuple):
     ``FillSettings.aim_frames``. ``offset`` records the direction of each entry that ``turns``
     (N, 1) (aimed and not followed) in ``direction``; the rotations are then made along it
     (``got.rotations``), so the sensor stays on its segment as it was (followed entries keep
-    their interpolated direction in the parent's frame: ``FillSettings.follow_frames``;
+    their interpolated direction in the parent's frame: ``FillSettings.aim_frames``;
     ``turns`` is None when none turns). ``run_w`` holds the weights per run (T entries each) as
     Python floats: the slices ``offset`` is asked for are whole runs, and testing a dozen floats
     costs less than a numpy test per slice."""
@@ -354,7 +354,7 @@ class _Work:
         """Which local runs use the parent's orientation (the paper's parent frame): all of them,
         or with ``anchor_frame="world"`` those whose parent is measured across the gap, and
         (closed runs) the world-anchored ones that follow their parent's rotation
-        (``FillSettings.follow_frames``); and which of them do so only by following."""
+        (``FillSettings.aim_frames``); and which of them do so only by following."""
         if settings.anchor_frame == "parent":
             return local, np.zeros_like(local)
         # (logical_or.reduce is ndarray.any without its Python wrapper)

@@ -17,13 +17,11 @@ from numpy.typing import NDArray
 
 from mocapd.interp.bezier import cubic_rise, great_circle, rational_cubic
 from mocapd.interp.noise import (
-    SMOOTH_POSITIONS,
     SMOOTH_SERIAL,
     SMOOTH_WINDOWS,
     noise_aware_velocities,
     smooth_window,
     through_both_sides,
-    toward_end_accelerations,
     window_serial,
 )
 from mocapd.interp.rotations import (
@@ -48,6 +46,7 @@ from mocapd.interp.sphere import (
     to_world,
     unwrap_phi,
 )
+from mocapd.interp.spline import spline_through
 from mocapd.interp.velocity import candidates, end_velocities
 
 FloatArray = NDArray[np.float64]
@@ -178,27 +177,22 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     secant = (ends[:, 1] - ends[:, 0]) / s.steps[:, None]
     ends_vel = np.where(vel.known[..., None], vel.v, secant[:, None])
     through: list[tuple[IntArray, FloatArray]] = []
-    bent: IntArray | None = None
     if settings.noise_aware:
-        through, bent = _noise_aware(ends_vel, secant, tp, twist, total, s, own, vel, settings)
+        through = _noise_aware(ends_vel, secant, tp, twist, total, s, vel, settings)
     curves = cubic_curve(
         ends[:, 0], ends_vel[:, 0], ends[:, 1], ends_vel[:, 1], s.steps, s.t, settings
     )
     for g, values in through:  # smooth windows: the angles through both sides instead
         curves[g, :, :3] = values
-    if bent is not None and settings.acceleration_weight:
-        # smooth windows, roots' longer gaps: towards the accelerations the samples show (roots
-        # come first in a batch: usually a run of rows, taken as views, not gathered)
-        first, last = int(bent[0]), int(bent[-1]) + 1
-        rows: IntArray | slice = slice(first, last) if last - first == len(bent) else bent
-        curves[rows, :, :3] += toward_end_accelerations(
-            Y[rows, :, :3, :3],
-            ends[rows, :, :3],
-            ends_vel[rows, :, :3],
-            s.steps[rows],
-            s.t.shape[1],
-            settings.acceleration_weight,
-        )
+    if settings.velocity_degree == "auto" and settings.noise_gate is not None:
+        # smooth windows whose positions do not look like noise themselves: positions on the
+        # spline through the neighbours (see spline.py)
+        smooth = window_serial(vel.serial) > SMOOTH_SERIAL
+        smooth &= window_serial(vel.serial[..., 2:]) > settings.noise_gate
+        if anywhere(smooth):
+            g = smooth.nonzero()[0]
+            values, ok = spline_through(s.W[g], s.valid[g], s.steps[g], s.t.shape[1])
+            curves[g[ok], :, 3:] = values[ok]
     quadratic = count_nonzero(s.quadratic)
     xyz: FloatArray | None = None
     if quadratic < G:
@@ -212,7 +206,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     if settings.twist_curve == "cubic":
         angle = curves[..., 2]
         # a quadratic direction stays on the great circle through d0: it encloses no area
-        if settings.twist_reference == "transport" and xyz is not None:
+        if xyz is not None:
             phase = _transport_phase(xyz, d1, frame, s.t, settings.cubic_weights())
             angle = angle + (phase if not quadratic else np.where(s.quadratic[:, None], 0, phase))
     else:
@@ -244,85 +238,56 @@ def _noise_aware(
     twist: FloatArray,
     total: FloatArray,
     s: GapSamples,
-    own: BoolArray,
     vel: Velocities,
     settings: FillSettings,
-) -> tuple[list[tuple[IntArray, FloatArray]], IntArray | None]:
+) -> list[tuple[IntArray, FloatArray]]:
     """Adjust the end velocities (G, 2, 6) in place to the noise of the samples (see
     :mod:`mocapd.interp.noise`): the positions' always (on noisy windows' gaps of up to
-    ``quadratic_frames`` frames without their common departure from the chord), the direction
+    ``short_gap_frames`` frames without their common departure from the chord), the direction
     angles' (``tp``) and the twist's (``twist``, each side since its end frame: after the gap
     offset by ``total``, so that one curve runs through both sides) only on windows found
-    noisy. Returns, for gaps of up to ``smooth_frames`` frames on smooth windows, the angles
+    noisy. Returns, for gaps of up to ``short_gap_frames`` frames on smooth windows, the angles
     (theta, phi, twist) at their gap frames from the polynomial through both sides (gap
-    indices, values (g, T, 3)) per window; and the roots' longer gaps on smooth windows whose
-    angles' cubic is to be bent towards the accelerations the samples show
-    (``acceleration_weight``): their indices, or None."""
+    indices, values (g, T, 3)) per window."""
     k = settings.noise_shrink or 0.0
-    serial: FloatArray | None = None
-    among: BoolArray | None = None
-    if settings.noise_gate is not None:
-        serial = window_serial(vel.serial)
-        among = serial < settings.noise_gate
 
-    def adjust(Y: FloatArray, channels: slice, group: int, only: BoolArray | None = None) -> None:
+    def adjust(channels: slice, group: int, only: BoolArray | None = None) -> None:
         jitter = vel.jitter[..., group]
         if only is not None:
             jitter = np.where(only[:, None], jitter, 0.0)
         ends_vel[..., channels] = noise_aware_velocities(
-            Y,
-            s.valid,
             s.steps,
             ends_vel[..., channels],
             secant[:, channels],
             jitter,
             vel.gain[..., group, :],
-            vel.known,
             k,
-            settings.joint_frames,
-            only,
         )
 
-    rough: BoolArray | None = None
-    joint = settings.joint_frames
-    if serial is not None and joint is not None and s.steps.min() <= joint + 1:
-        rough = _rough_positions(vel.serial[..., 2:], s.steps, joint)
-    adjust(s.W, slice(3, 6), 2, rough)
+    adjust(slice(3, 6), 2)
     through: list[tuple[IntArray, FloatArray]] = []
-    if serial is None or among is None:
-        return through, None
+    if settings.noise_gate is None:
+        return through
+    serial = window_serial(vel.serial)
+    among = serial < settings.noise_gate
     noisy, smooth = anywhere(among), False
-    quadratic = settings.quadratic_frames
+    quadratic = settings.short_gap_frames
     if noisy and quadratic is not None and s.steps.min() <= quadratic + 1:
         q = (among & (s.steps <= quadratic + 1)).nonzero()[0]
         if q.size:  # the quadratic: both end velocities lose their mean departure from the chord
             v = ends_vel[q, :, 3:]
             chord = secant[q, 3:]
             ends_vel[q, :, 3:] = v - (0.5 * (v[:, 0] + v[:, 1]) - chord)[:, None]
-    limit = settings.smooth_frames
+    limit = settings.short_gap_frames
     if limit is not None and s.steps.min() <= limit + 1:
         short = (s.steps <= limit + 1) & (serial > SMOOTH_SERIAL)
         smooth = anywhere(short)
-    weight = settings.acceleration_weight
-    bent: IntArray | None = None
-    if weight and settings.a == "auto" and settings.weights == "auto" and s.valid.shape[2] > 2:
-        # roots (own) on smooth windows, samples 0-2 measured on both sides (valid runs
-        # contiguously from the end sample)
-        ok = own & (serial > SMOOTH_SERIAL)
-        ok &= s.valid[:, 0, 2]
-        ok &= s.valid[:, 1, 2]
-        if limit is not None:
-            ok &= s.steps > limit + 1
-        if anywhere(ok):
-            bent = ok.nonzero()[0]
-    if not (noisy or smooth):
-        return through, bent
-    angles = np.concatenate([tp, twist], axis=-1)
-    angles[:, 1, :, 2] += total[:, None]  # the twist after the gap, from the start's
     if noisy:
-        adjust(angles[..., :2], slice(0, 2), 0, among)
-        adjust(angles[..., 2:], slice(2, 3), 1, among)
+        adjust(slice(0, 2), 0, among)
+        adjust(slice(2, 3), 1, among)
     if smooth:
+        angles = np.concatenate([tp, twist], axis=-1)
+        angles[:, 1, :, 2] += total[:, None]  # the twist after the gap, from the start's
         window = smooth_window(s.steps)
         for w in SMOOTH_WINDOWS:
             if s.valid.shape[2] <= w:
@@ -332,19 +297,7 @@ def _noise_aware(
             if anywhere(ok):
                 g = ok.nonzero()[0]
                 through.append((g, through_both_sides(angles[g], s.steps[g], s.t[g], w)))
-    return through, bent
-
-
-def _rough_positions(serial: FloatArray, steps: FloatArray, joint_frames: int) -> BoolArray:
-    """Which gaps (G,) get the noise remedies for their positions, from the positions' own
-    ``serial`` (G, 2, 1) (:class:`Velocities`): all but the gaps of up to ``joint_frames``
-    frames whose positions' third differences, both ends' mean, correlate above
-    ``SMOOTH_POSITIONS``. Those keep their one-sided fits, unshrunk: their third differences
-    are the motion's jerk, not noise, and the joint cubic through 4 samples each side
-    smooths real motion away (BVH shoulder, 2-frame gaps: 0.3257 -> 0.3189 / 0.1978 -> 0.1818
-    mm without it). Longer gaps keep the shrink (without it 20-frame gaps lost 0.1-0.3 %)."""
-    smooth = window_serial(serial) > SMOOTH_POSITIONS
-    return ~(smooth & (steps <= joint_frames + 1))
+    return through
 
 
 def way_round(
@@ -369,17 +322,12 @@ def way_round(
 
 LONG_WAY_COVERED = 0.75
 """How much of the long way each end rate, held across the gap, must cover for
-:func:`way_round` to take it (beyond a half turn). Until session 5 the mean of the two rates
-had to cover a half turn: a fast turn away from the end direction as the gap begins that turns
-back and arrives slowly (BVH wrist, 40 frames: -8.4 and -1.3 deg/frame, a mean over 41 steps
-of 200 degrees, the slower end 53) went round the gap frame's equator, up to 39 cm off, and an
-elbow twisting -4.4 and -4.8 deg/frame at the ends with a short way of +27 degrees (each end
-alone covering half a turn, but only 55 % of the -333 degree long way) was 167 degrees off at
-mid-gap. With the slower end covering a half turn, the child alone's 40-frame position RMSE
-on seeds 3/4/6 went from 36.5/40.1/45.6 to 28.4/32.6/31.7 mm; with it covering 3/4 of the long
-way as well, against the mean rule, 25 40-frame rows of seeds 1-10 are 3-30 % better and one
-2 % worse (parent+child seed 9 orientation, 6.78 -> 6.93 deg, still ahead of RotationSpline);
-nothing shorter moved, and 0.6 and 0.9 measured the same as 0.75."""
+:func:`way_round` to take it (beyond a half turn). A rule on the mean of the two rates took the
+long way for a fast turn away from the end direction that turns back and arrives slowly (BVH
+wrist, 40 frames: -8.4 and -1.3 deg/frame, up to 39 cm off) and for an elbow twisting at
+-4.4 and -4.8 deg/frame with a short way of +27 degrees (167 degrees off at mid-gap); with
+the slower end covering 3/4 of the long way, 25 40-frame rows of ten seeds were 3-30 % better
+and one 2 % worse; 0.6 and 0.9 measured the same as 0.75."""
 
 
 def cubic_curve(
@@ -409,7 +357,7 @@ def _transport_phase(
 ) -> FloatArray:
     """What to add (G, T) to the twist cubic so that it is the cubic against the parallel
     transport along the path d, given in the gap frame as planes ``xyz`` (3, G, T)
-    (:func:`on_sphere`) (see ``FillSettings.twist_reference``), at the gap parameters ``t``
+    (:func:`on_sphere`), at the gap parameters ``t``
     (G, T), with the cubic weights ``w`` (4,).
 
     The transported across axis is the shortest-rotation one turned by +Omega(t) about d, Omega

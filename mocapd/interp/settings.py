@@ -127,15 +127,6 @@ class FillSettings:
             min=0.0,
         ),
     )
-    joint_frames: int | None = field(
-        default=5,
-        metadata=_meta(
-            "With velocity_degree auto: gaps up to this long take position end velocities from"
-            " one cubic fitted to both sides (averages the jitter).",
-            min=1,
-            unit="frames",
-        ),
-    )
     noise_gate: float | None = field(
         default=-0.5,
         metadata=_meta(
@@ -145,11 +136,11 @@ class FillSettings:
             max=1.0,
         ),
     )
-    smooth_frames: int | None = field(
+    short_gap_frames: int | None = field(
         default=10,
         metadata=_meta(
-            "On smooth windows, gaps up to this long take their angles from the polynomial"
-            " through both sides.",
+            "Gaps up to this long: on smooth windows the angles follow the polynomial through"
+            " both sides, on noisy windows positions the quadratic (no third-order term).",
             min=1,
             unit="frames",
         ),
@@ -158,43 +149,10 @@ class FillSettings:
         default=20,
         metadata=_meta(
             "World-anchored children of gaps at least this long point their segment at their own"
-            " position curve (from half this, gradually); errors do not add along a chain.",
+            " position curve (from half this, gradually) and take their rotation on the"
+            " parent's: errors do not add along a chain.",
             min=2,
             unit="frames",
-        ),
-    )
-    follow_frames: int | None = field(
-        default=20,
-        metadata=_meta(
-            "World-anchored children of gaps at least this long take their rotation in the"
-            " parent's frame (the joint angle); at least aim_frames.",
-            min=2,
-            unit="frames",
-        ),
-    )
-    twist_reference: Literal["transport", "shortest"] = field(
-        default="transport",
-        metadata=_meta(
-            "What the cubic twist angle is measured against: the across axis parallel-transported"
-            " along the direction, or turned by the shortest rotation."
-        ),
-    )
-    quadratic_frames: int | None = field(
-        default=10,
-        metadata=_meta(
-            "On noisy windows, gaps up to this long fill positions with the quadratic through"
-            " both ends (the cubic's third-order term is noise there).",
-            min=1,
-            unit="frames",
-        ),
-    )
-    acceleration_weight: float | None = field(
-        default=0.5,
-        metadata=_meta(
-            "On smooth windows, roots' longer gaps bend the angles' cubic this far towards the"
-            " quintic meeting the measured end accelerations.",
-            min=0.0,
-            max=1.0,
         ),
     )
     max_gap_frames: int | None = field(
@@ -208,26 +166,14 @@ class FillSettings:
 
     def __post_init__(self) -> None:
         problems = [p for f in fields(self) if (p := _check(f.name, getattr(self, f.name)))]
-        if (
-            not problems
-            and self.follow_frames is not None
-            and self.aim_frames is not None
-            and self.follow_frames < self.aim_frames
-        ):
-            problems.append(
-                f"follow_frames: {self.follow_frames} is below aim_frames ({self.aim_frames}):"
-                " a followed child must be fully aimed"
-            )
         if problems:
             raise ValueError("; ".join(problems))
 
     @property
     def noise_aware(self) -> bool:
-        """Whether end velocities of positions are adjusted to the noise (``noise_shrink``,
-        ``joint_frames``): only with the automatic fits, whose scores give the noise."""
-        return self.velocity_degree == "auto" and (
-            self.noise_shrink is not None or self.joint_frames is not None
-        )
+        """Whether end velocities are adjusted to the noise the samples show (``noise_shrink``,
+        ``noise_gate``): only with the automatic fits, whose scores give the noise."""
+        return self.velocity_degree == "auto"
 
     @property
     def after_frames(self) -> int:
@@ -273,10 +219,10 @@ class FillSettings:
 
     def follows(self, n: NDArray[np.intp]) -> NDArray[np.bool_]:
         """Which world-anchored children, of gaps of ``n`` missing frames, take their rotation
-        in their parent's frame (see ``follow_frames``)."""
-        if self.follow_frames is None:
+        in their parent's frame: the fully aimed ones (see ``aim_frames``)."""
+        if self.aim_frames is None:
             return np.zeros(n.shape, bool)
-        return np.asarray(n >= self.follow_frames, dtype=bool)
+        return np.asarray(n >= self.aim_frames, dtype=bool)
 
     def cubic_weights(self) -> FloatArray:
         """(4,) the weights w0..w3 in use (read-only)."""
@@ -334,7 +280,6 @@ PRESETS: dict[str, dict[str, object]] = {
         "context_frames": 1,
         "velocity_degree": 1,
         "aim_frames": None,
-        "follow_frames": None,
     },
     "paper-cubic": {
         "curve": "cubic",
@@ -347,7 +292,6 @@ PRESETS: dict[str, dict[str, object]] = {
         "context_frames": 1,
         "velocity_degree": 1,
         "aim_frames": None,
-        "follow_frames": None,
     },
 }
 """Named starting points of ``fill: {preset: ...}``: ``paper`` is exactly the paper's method

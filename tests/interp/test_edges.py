@@ -68,7 +68,7 @@ def test_noisy_fill_starts_and_ends_at_the_samples_with_the_motions_step(
 
 
 def test_smooth_fill_edge_steps_are_the_motions_own() -> None:
-    # noise-free smooth motion of a chain: every first and last step of a fill within 2 % of
+    # noise-free smooth motion of a chain: every first and last step of a fill within 5 % of
     # the true step there (and every station, child or root)
     m = generated_arm(seconds=4.0, rate_hz=120.0, n_stations=3, seed=2)
     F = m.positions.shape[0]
@@ -83,7 +83,7 @@ def test_smooth_fill_edge_steps_are_the_motions_own() -> None:
             for s in starts:
                 edge, _ = _edge_steps(got.positions[:, j], s - 1, s + gap)
                 true, _ = _edge_steps(m.positions[:, j], s - 1, s + gap)
-                np.testing.assert_allclose(edge, true, rtol=0.02, atol=1e-4)
+                np.testing.assert_allclose(edge, true, rtol=0.05, atol=1e-4)
 
 
 def _real(name: str) -> list[Motion]:

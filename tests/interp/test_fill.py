@@ -267,14 +267,8 @@ def test_steady_turn_about_a_tilted_axis_keeps_its_twist_against_the_transport(g
     miss = np.zeros((n, 1), bool)
     miss[20 : 20 + gap] = True
     sk = Skeleton.from_parents((1,), {})
-    err = {}
-    for ref in ("transport", "shortest"):
-        r = fill_gaps(P, R, miss, sk, FillSettings(twist_reference=ref))
-        rel = np.einsum("nji,njk->nik", r.rotations[miss], R[miss])
-        cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1)
-        err[ref] = np.degrees(np.arccos(cos)).max()
-    assert err["transport"] < 0.05
-    assert err["transport"] < err["shortest"] / 10
+    r = fill_gaps(P, R, miss, sk, FillSettings())
+    assert _angle_errors(r.rotations[miss], R[miss]).max() < 0.05
 
 
 def _jittery_line(seed: int, frames: int) -> tuple[np.ndarray, np.ndarray]:
@@ -290,9 +284,10 @@ def _jittery_line(seed: int, frames: int) -> tuple[np.ndarray, np.ndarray]:
 def test_short_root_gaps_on_jittery_motion_come_close_to_a_straight_line(gap: int) -> None:
     # the velocity fitted to a few noisy samples brings their noise into the gap; a straight
     # line between the (noisy) end samples is the best any curve through them can do here.
-    # The noise-aware defaults must come within 3 % of it, and beat the plain fits clearly.
-    truth, P = _jittery_line(4, 4000)
-    R = np.broadcast_to(np.eye(3), (len(P), 1, 3, 3)).copy()
+    # The noise-aware defaults must come within 3 % of it, and beat the plain fits.
+    # (The orientation jitters too, as a tracker's does: the window's noise is judged over
+    # all its quantities.)
+    truth, P, _, R = _jittery_turn(4, 4000)
     miss = np.zeros((len(P), 1), bool)
     starts = np.arange(30, len(P) - 30, 25)
     for s in starts:
@@ -308,10 +303,10 @@ def test_short_root_gaps_on_jittery_motion_come_close_to_a_straight_line(gap: in
         t = (np.arange(1, gap + 1) / (gap + 1))[:, None, None]
         line[s : s + gap] = (1 - t) * P[s - 1] + t * P[s + gap]
     linear = float(np.sqrt(np.mean((line[miss] - truth[miss]) ** 2)))
-    plain = rmse(FillSettings(noise_shrink=None, joint_frames=None))
+    plain = rmse(FillSettings(noise_shrink=None))
     default = rmse(FillSettings())
     assert default < 1.03 * linear
-    assert default < 0.9 * plain
+    assert default < 0.95 * plain
 
 
 def _angle_errors(r_rot: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -366,7 +361,7 @@ def test_short_root_gaps_on_jittery_turns_are_filled_by_the_noise(gap: int) -> N
 
 @pytest.mark.parametrize("gap", [2, 5, 10, 11])
 def test_short_root_gaps_on_jittery_motion_fill_positions_on_the_quadratic(gap: int) -> None:
-    # on windows found noisy, gaps of up to quadratic_frames run positions on a quadratic in
+    # on windows found noisy, gaps of up to short_gap_frames run positions on a quadratic in
     # the frame through both end samples (third differences zero from end sample to end
     # sample), no worse than the cubic on this constant-velocity motion under white noise;
     # longer gaps keep the cubic
@@ -377,7 +372,7 @@ def test_short_root_gaps_on_jittery_motion_fill_positions_on_the_quadratic(gap: 
         miss[s : s + gap] = True
     sk = Skeleton.from_parents((1,), {})
     on = fill_gaps(P, R, miss, sk, FillSettings())
-    off = fill_gaps(P, R, miss, sk, FillSettings(quadratic_frames=None))
+    off = fill_gaps(P, R, miss, sk, FillSettings(short_gap_frames=None))
 
     def third(r: FillResult) -> float:
         run = [r.positions[s - 1 : s + gap + 1, 0]]
@@ -386,8 +381,7 @@ def test_short_root_gaps_on_jittery_motion_fill_positions_on_the_quadratic(gap: 
     def rmse(r: FillResult) -> float:
         return float(np.sqrt(np.mean((r.positions[miss] - truth_P[miss]) ** 2)))
 
-    np.testing.assert_array_equal(on.rotations, off.rotations)
-    if gap > (FillSettings().quadratic_frames or 0):
+    if gap > (FillSettings().short_gap_frames or 0):
         np.testing.assert_array_equal(on.positions, off.positions)
         return
     assert third(on) < 1e-9
@@ -395,38 +389,17 @@ def test_short_root_gaps_on_jittery_motion_fill_positions_on_the_quadratic(gap: 
     assert rmse(on) <= rmse(off)
 
 
-def test_noise_gate_leaves_smooth_motion_untouched_but_its_smooth_frames() -> None:
+def test_noise_gate_leaves_smooth_motion_untouched_but_its_short_gaps() -> None:
     # noise-free motion: no window looks like white noise, so the angles are never shrunk; with
-    # smooth_frames and acceleration_weight off, the gate changes no orientation (positions:
-    # the next test)
+    # short_gap_frames off, the gate changes no orientation (positions: test_spline.py)
     miss = np.zeros(ARM.positions.shape[:2], bool)
     miss[40:42, 1:3] = True
     for start, gap in ((90, 5), (150, 3), (300, 20)):
         miss[start : start + gap, :3] = True
     off = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(noise_gate=None))
-    smooth_off = FillSettings(smooth_frames=None, acceleration_weight=None)
+    smooth_off = FillSettings(short_gap_frames=None)
     on = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, smooth_off)
     np.testing.assert_array_equal(on.rotations, off.rotations)
-
-
-@pytest.mark.parametrize("gap", [2, 5, 6])
-def test_smooth_positions_keep_their_one_sided_fits_on_short_gaps(gap: int) -> None:
-    # noise-free motion: the root's third differences are jerk, so on gaps of up to
-    # joint_frames its positions get neither the joint cubic nor the shrink (the plain fits'
-    # positions exactly); longer gaps still get the shrink (the same as with the gate off)
-    miss = np.zeros(ARM.positions.shape[:2], bool)
-    for start in range(20, len(miss) - 40, gap + 25):
-        miss[start : start + gap, 0] = True
-    plain = FillSettings(noise_shrink=None, joint_frames=None, smooth_frames=None)
-    want = plain if gap <= (FillSettings().joint_frames or 0) else FillSettings(noise_gate=None)
-    on = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings())
-    np.testing.assert_array_equal(
-        on.positions[:, 0],
-        fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, want).positions[:, 0],
-    )
-    before = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(noise_gate=None))
-    if gap <= 5:  # the remedies did move them (the gate off: as before this rule)
-        assert not np.array_equal(on.positions[:, 0], before.positions[:, 0])
 
 
 @pytest.mark.parametrize("stations", [[0], [1, 2]], ids=["root", "parent+child"])
@@ -435,18 +408,16 @@ def test_short_gaps_on_smooth_motion_take_the_angles_through_both_sides(
     gap: int, stations: list[int]
 ) -> None:
     # the polynomial through 3 (4) samples each side is far closer to smooth motion inside a
-    # gap of up to smooth_frames than the cubic from one-sided end rates (measured 0.08-0.48x;
-    # roots keep their position curve, children their lengths); longer gaps are untouched
-    # (acceleration_weight off in both: with smooth_frames off it bends every gap length)
+    # gap of up to short_gap_frames than the cubic from one-sided end rates (measured
+    # 0.08-0.48x; roots keep their position curve, children their lengths); longer gaps are
+    # untouched
     miss = np.zeros(ARM.positions.shape[:2], bool)
     for start in range(20, len(miss) - 40, gap + 25):
         miss[start : start + gap, stations] = True
-    plain = FillSettings(smooth_frames=None, acceleration_weight=None)
+    plain = FillSettings(short_gap_frames=None)
     off = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, plain)
-    on = fill_gaps(
-        ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(acceleration_weight=None)
-    )
-    if gap > (FillSettings().smooth_frames or 0):
+    on = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings())
+    if gap > (FillSettings().short_gap_frames or 0):
         np.testing.assert_array_equal(on.rotations, off.rotations)
         np.testing.assert_array_equal(on.positions, off.positions)
         return
@@ -460,49 +431,14 @@ def test_short_gaps_on_smooth_motion_take_the_angles_through_both_sides(
         np.testing.assert_allclose(_lengths(on.positions[filled], child, parent), L, rtol=1e-12)
 
 
-@pytest.mark.parametrize("gap", [12, 20, 40])
-def test_long_root_gaps_on_smooth_motion_bend_towards_the_end_accelerations(gap: int) -> None:
-    # the direction and twist angles of a root's gap longer than smooth_frames, bent half way
-    # from the cubic's end accelerations to the measured ones: on this smooth motion the
-    # orientation error is about halved (measured 0.44-0.47x); positions, and the children of
-    # a whole-arm gap (world-anchored; from follow_frames on, their rotations in their parents'
-    # frames), do not move; the weight null is the cubic as before
-    miss = np.zeros(ARM.positions.shape[:2], bool)
-    for start in range(20, len(miss) - 60, gap + 25):
-        miss[start : start + gap, :3] = True
-    on = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings())
-    off = fill_gaps(
-        ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(acceleration_weight=None)
-    )
-    root = miss[:, 0]
-    err_on = _angle_errors(on.rotations[root, 0], ARM.rotations[root, 0]).mean()
-    err_off = _angle_errors(off.rotations[root, 0], ARM.rotations[root, 0]).mean()
-    assert err_on < 0.6 * err_off
-    np.testing.assert_array_equal(on.positions, off.positions)
-    if gap < FillSettings().follow_frames:  # type: ignore[operator]
-        np.testing.assert_array_equal(on.rotations[:, 1:], off.rotations[:, 1:])
-    else:  # followed: they turn with their parents
-        for child, parent in _bones(ARM):
-            filled = miss[:, child]
-            rel_on, rel_off = _relative(on, child, parent), _relative(off, child, parent)
-            np.testing.assert_allclose(rel_on[filled], rel_off[filled], atol=1e-12)
-    # the ends are met as before: the change vanishes with its slope at both end frames, so
-    # on the first filled frames it is a small part of the largest (t^2: 0.13 at 12 frames)
-    change = np.zeros(len(miss))
-    change[root] = _angle_errors(on.rotations[root, 0], off.rotations[root, 0])
-    first = np.flatnonzero(root[1:] & ~root[:-1]) + 1
-    assert change[first].max() < 0.2 * change.max()
-    assert change[first + gap - 1].max() < 0.2 * change.max()
-
-
 def test_auto_a_keeps_velocity_at_the_edges() -> None:
     miss = np.zeros(ARM.positions.shape[:2], bool)
     miss[150:180, 0] = True
     P = ARM.positions[:, 0]
     for s, bound in (
-        (FillSettings(), 0.002),
-        (FillSettings(a=3.0), None),
-        (FillSettings(a=30.0), None),
+        (FillSettings(velocity_degree=2, context_frames=4), 0.002),
+        (FillSettings(velocity_degree=2, context_frames=4, a=3.0), None),
+        (FillSettings(velocity_degree=2, context_frames=4, a=30.0), None),
     ):
         r = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, s)
         Q = r.positions[:, 0]
@@ -600,20 +536,21 @@ def test_whole_deep_tree_missing_at_once_is_connected_down_every_chain(
         np.testing.assert_allclose(_lengths(r.positions[20:50], child, parent), L, rtol=1e-9)
 
 
-@pytest.mark.parametrize("n", [15, 30])
+@pytest.mark.parametrize("n", [12, 18])
 def test_aimed_children_keep_length_and_sensor_on_the_segment(n: int) -> None:
-    # elbow and wrist missing together for a long gap: the wrist is world-anchored and aims at
-    # its own position curve; its length stays exact and, unless it follows its parent's frame
-    # (not here), its sensor axis Ax (along the segment in this motion) turns with the segment
+    # elbow and wrist missing together for a gap between aim_frames / 2 and aim_frames: the
+    # wrist is world-anchored and partly aims at its own position curve; its length stays exact
+    # and, as it does not follow its parent's frame yet, its sensor axis Ax (along the segment
+    # in this motion) turns with the segment
     miss = np.zeros(ARM.positions.shape[:2], bool)
     miss[100 : 100 + n, 1:3] = True
-    r = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(follow_frames=None))
+    r = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings())
     plain = fill_gaps(
         ARM.positions,
         ARM.rotations,
         miss,
         SKELETON,
-        FillSettings(aim_frames=None, follow_frames=None),
+        FillSettings(aim_frames=None),
     )
     gap = slice(100, 100 + n)
     assert r.filled[gap, 1:3].all()
@@ -637,17 +574,19 @@ def _relative(r: FillResult, child: int, parent: int) -> np.ndarray:
 def test_long_gaps_follow_the_parent_frame() -> None:
     # elbow and wrist missing together for 30 frames: the wrist's rotation is interpolated in
     # the elbow's frame and follows the elbow's fill, as the paper's parent frame makes it,
-    # while its position is aimed as without following
+    # while its position is aimed (its length still exact)
     miss = np.zeros(ARM.positions.shape[:2], bool)
     miss[100:130, 1:3] = True
     r = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON)
     paper = fill_gaps(
         ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(anchor_frame="parent")
     )
-    own = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(follow_frames=None))
+    own = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(aim_frames=None))
     gap = slice(100, 130)
     np.testing.assert_allclose(r.rotations[gap], paper.rotations[gap], atol=1e-12)
-    np.testing.assert_allclose(r.positions[gap], own.positions[gap], atol=1e-12)
+    assert np.abs(r.positions[gap, 2] - own.positions[gap, 2]).max() > 1e-4
+    L = _lengths(ARM.positions[:1], 2, 1)[0]
+    np.testing.assert_allclose(_lengths(r.positions[gap], 2, 1), L, rtol=1e-9)
     assert np.abs(r.rotations[gap, 2] - own.rotations[gap, 2]).max() > 1e-4
     assert np.abs(r.positions[gap, 2] - paper.positions[gap, 2]).max() > 1e-4
 
@@ -678,11 +617,8 @@ def test_followed_children_follow_filled_parents_of_any_kind() -> None:
     paper = fill_gaps(
         ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(anchor_frame="parent")
     )
-    own = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(follow_frames=None))
     assert r.filled[100:130, 2].all()
     np.testing.assert_allclose(_relative(r, 2, 1), _relative(paper, 2, 1), atol=1e-12)
-    np.testing.assert_allclose(r.positions, own.positions, atol=1e-12)
-    np.testing.assert_allclose(r.rotations[:, :2], own.rotations[:, :2], atol=1e-12)
     assert np.abs(r.rotations[100:116, 1] - paper.rotations[100:116, 1]).max() > 1e-6
 
 

@@ -33,13 +33,16 @@ def test_from_mapping_reads_a_config_section() -> None:
             "lookahead_frames": 2,
             "velocity_degree": 1,
             "max_gap_frames": 30,
-            "quadratic_frames": None,
-            "acceleration_weight": 0.25,
+            "short_gap_frames": None,
+            "twist_gamma": 0.5,
+            "segment_curve": {3: "quadratic"},
         }
     )
     assert s.weights == (1, 2, 2, 1) and s.a == 4 and s.lookahead_frames == 2
     assert s.max_gap_frames == 30 and s.curve == "quadratic"
-    assert s.quadratic_frames is None and s.acceleration_weight == 0.25
+    assert s.short_gap_frames is None and s.twist_gamma == 0.5
+    np.testing.assert_array_equal(s.quadratic(np.array([2, 3])), [True, True])
+    assert not FillSettings(segment_curve={3: "quadratic"}).quadratic(np.array([2])).any()
 
 
 @pytest.mark.parametrize(
@@ -63,23 +66,16 @@ def test_from_mapping_reads_a_config_section() -> None:
         ({"aim_frames": 1}, "aim_frames: 1 is not an integer >= 2 or null"),
         ({"aim_frames": 20.0}, "aim_frames: 20.0 is not"),
         ({"aim_frames": True}, "aim_frames: True is not"),
-        ({"follow_frames": 1}, "follow_frames: 1 is not an integer >= 2 or null"),
-        ({"follow_frames": 20.0}, "follow_frames: 20.0 is not"),
-        ({"follow_frames": 15}, "follow_frames: 15 is below aim_frames (20)"),
-        ({"aim_frames": 30}, "follow_frames: 20 is below aim_frames (30)"),
         ({"noise_shrink": -0.5}, "noise_shrink: -0.5 is not a number >= 0 or null"),
         ({"noise_shrink": "auto"}, "noise_shrink: 'auto' is not"),
-        ({"joint_frames": 0}, "joint_frames: 0 is not an integer >= 1 or null"),
-        ({"joint_frames": 2.0}, "joint_frames: 2.0 is not"),
-        ({"twist_reference": "parent"}, "twist_reference: 'parent' is not 'transport' or"),
         ({"noise_gate": -1.5}, "noise_gate: -1.5 is not a number in [-1, 1] or null"),
         ({"noise_gate": "auto"}, "noise_gate: 'auto' is not"),
-        ({"smooth_frames": 0}, "smooth_frames: 0 is not an integer >= 1 or null"),
-        ({"smooth_frames": 10.0}, "smooth_frames: 10.0 is not"),
-        ({"quadratic_frames": 0}, "quadratic_frames: 0 is not an integer >= 1 or null"),
-        ({"quadratic_frames": 2.0}, "quadratic_frames: 2.0 is not"),
-        ({"acceleration_weight": 1.5}, "acceleration_weight: 1.5 is not a number in [0, 1]"),
-        ({"acceleration_weight": "auto"}, "acceleration_weight: 'auto' is not"),
+        ({"short_gap_frames": 0}, "short_gap_frames: 0 is not an integer >= 1 or null"),
+        ({"short_gap_frames": 10.0}, "short_gap_frames: 10.0 is not"),
+        ({"twist_gamma": 0}, "twist_gamma: 0 is not a number > 0 or 'auto'"),
+        ({"segment_curve": {"3": "cubic"}}, "segment_curve: {'3': 'cubic'} is not a mapping"),
+        ({"segment_curve": [3]}, "segment_curve: (3,) is not a mapping"),
+        ({"preset": "fast"}, "preset: 'fast' is not one of paper, paper-cubic"),
     ],
 )
 def test_from_mapping_names_key_and_problem(mapping: dict[str, object], message: str) -> None:
@@ -148,22 +144,22 @@ def test_aim_weight_ramps_from_half_to_full_aim_frames() -> None:
     assert FillSettings.from_mapping({"aim_frames": None}).aim_frames is None
 
 
-def test_followed_gaps_start_at_follow_frames() -> None:
+def test_followed_gaps_are_the_fully_aimed_ones() -> None:
     n = np.array([2, 19, 20, 40])
     np.testing.assert_array_equal(FillSettings().follows(n), [False, False, True, True])
-    assert not FillSettings(follow_frames=None).follows(n).any()
-    # with no aim, a followed child is placed in its parent's frame like the paper's
-    assert FillSettings(aim_frames=None, follow_frames=5).follows(n).tolist() == [
-        False,
-        True,
-        True,
-        True,
-    ]
+    assert not FillSettings(aim_frames=None).follows(n).any()
+    assert FillSettings(aim_frames=5).follows(n).tolist() == [False, True, True, True]
 
 
-def test_noise_awareness_needs_the_automatic_fits_and_one_of_its_settings() -> None:
+def test_noise_awareness_needs_the_automatic_fits() -> None:
     assert FillSettings().noise_aware
     assert FillSettings(noise_shrink=None).noise_aware
-    assert FillSettings(joint_frames=None).noise_aware
-    assert not FillSettings(noise_shrink=None, joint_frames=None).noise_aware
     assert not FillSettings(velocity_degree=2).noise_aware
+
+
+def test_every_setting_declares_a_doc_line_and_its_default_passes_its_own_check() -> None:
+    from dataclasses import MISSING, fields
+
+    for f in fields(FillSettings):
+        assert isinstance(f.metadata.get("doc"), str) and f.metadata["doc"], f.name
+        assert f.default is not MISSING or f.default_factory is not MISSING, f.name

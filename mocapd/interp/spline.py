@@ -1,0 +1,78 @@
+"""The interpolating cubic spline through the measured frames on both sides of a gap (not-a-knot
+ends, as ``scipy.interpolate.CubicSpline``), as a linear filter on the samples.
+
+On smooth motion a spline through the neighbours is hard to beat over a short gap: its end
+tangents and curvature come from all the neighbours together. The fill runs its direction
+angles (theta, phi in the gap's own spherical frame, so the segment stays on its sphere), its
+twist angle and a root's position along it on windows whose samples look smooth (see
+:func:`mocapd.interp.noise.window_serial`). The spline is linear in the samples and its knots
+depend only on how many samples each side has and on the gap's length, so each combination has
+one filter (cached): a fill's cost is one small product per gap.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+MIN_SIDE = 2
+"""Samples each side (the end sample and one more) the spline needs: fewer and the fill keeps
+its cubic from the fitted end rates."""
+
+
+def spline_through(
+    Y: FloatArray, valid: BoolArray, steps: FloatArray, T: int
+) -> tuple[FloatArray, BoolArray]:
+    """Values (G, T, D) at the T gap frames (padded as ``GapSamples.t``: the last real frame
+    repeated) of the spline through the samples Y (G, 2, K+1, D) that are ``valid`` (G, 2, K+1,
+    contiguous from the end sample), and which gaps (G,) had enough samples (the others' rows
+    are zero)."""
+    G, _, K1, D = Y.shape
+    count = valid.sum(axis=2)  # (G, 2)
+    ok = (count >= MIN_SIDE).all(axis=1)
+    filt = np.zeros((G, T, 2 * K1))
+    for g in ok.nonzero()[0].tolist():
+        m0, m1 = int(count[g, 0]), int(count[g, 1])
+        f = _filter(m0, m1, float(steps[g]), T)
+        filt[g, :, :m0] = f[:, :m0]
+        filt[g, :, K1 : K1 + m1] = f[:, m0:]
+    return filt @ Y.reshape(G, 2 * K1, D), ok
+
+
+@lru_cache(maxsize=256)
+def _filter(m0: int, m1: int, steps: float, T: int) -> FloatArray:
+    """(T, m0 + m1): the spline's values at gap frames 1..T (capped at the last, steps - 1) as
+    weights of the samples ordered side 0 from the start frame back (m0), then side 1 from the
+    end frame on (m1)."""
+    before = -np.arange(m0, dtype=np.float64)
+    after = steps + np.arange(m1, dtype=np.float64)
+    x = np.concatenate([before[::-1], after])  # knots in time order
+    n = len(x)
+    h = np.diff(x)
+    # second derivatives M = S y: interior continuity, not-a-knot at both ends
+    A = np.zeros((n, n))
+    B = np.zeros((n, n))
+    for i in range(1, n - 1):
+        A[i, i - 1], A[i, i], A[i, i + 1] = h[i - 1], 2 * (h[i - 1] + h[i]), h[i]
+        B[i, i - 1], B[i, i], B[i, i + 1] = 6 / h[i - 1], -6 / h[i - 1] - 6 / h[i], 6 / h[i]
+    A[0, :3] = h[1], -(h[0] + h[1]), h[0]
+    A[-1, -3:] = h[-1], -(h[-2] + h[-1]), h[-2]
+    S = np.linalg.solve(A, B)
+    # every gap frame lies between the two end samples, knots m0 - 1 and m0
+    i = m0 - 1
+    u = np.minimum(np.arange(1, T + 1, dtype=np.float64), steps - 1)
+    hi = h[i]
+    a, b = (x[i + 1] - u) / hi, (u - x[i]) / hi
+    W = np.zeros((T, n))
+    W[:, i] += a
+    W[:, i + 1] += b
+    W += ((a**3 - a) * hi * hi / 6)[:, None] * S[i] + ((b**3 - b) * hi * hi / 6)[:, None] * S[i + 1]
+    order = np.concatenate([np.arange(m0)[::-1], m0 + np.arange(m1)])  # samples as given
+    out = np.ascontiguousarray(W[:, order])
+    out.setflags(write=False)
+    return out
