@@ -184,11 +184,13 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     )
     for g, values in through:  # smooth windows: the angles through both sides instead
         curves[g, :, :3] = values
-    if settings.velocity_degree == "auto" and settings.noise_gate is not None:
-        # smooth windows whose positions do not look like noise themselves: positions on the
-        # spline through the neighbours (see spline.py)
+    limit = settings.short_gap_frames
+    if settings.velocity_degree == "auto" and settings.noise_gate is not None and limit:
+        # short gaps of smooth windows, or whose positions look smooth themselves: positions
+        # on the spline through the neighbours (see spline.py)
         smooth = window_serial(vel.serial) > SMOOTH_SERIAL
-        smooth &= window_serial(vel.serial[..., 2:]) > settings.noise_gate
+        smooth |= window_serial(vel.serial[..., 2:]) > SMOOTH_SERIAL
+        smooth &= s.steps <= limit + 1
         if anywhere(smooth):
             g = smooth.nonzero()[0]
             values, ok = spline_through(s.W[g], s.valid[g], s.steps[g], s.t.shape[1])

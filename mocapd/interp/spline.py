@@ -2,12 +2,13 @@
 ends, as ``scipy.interpolate.CubicSpline``), as a linear filter on the samples.
 
 On smooth motion a spline through the neighbours is hard to beat over a short gap: its end
-tangents and curvature come from all the neighbours together. The fill runs its direction
-angles (theta, phi in the gap's own spherical frame, so the segment stays on its sphere), its
-twist angle and a root's position along it on windows whose samples look smooth (see
-:func:`mocapd.interp.noise.window_serial`). The spline is linear in the samples and its knots
-depend only on how many samples each side has and on the gap's length, so each combination has
-one filter (cached): a fill's cost is one small product per gap.
+tangents and curvature come from all the neighbours together. Positions (a root's, and the
+curve an aimed child points at) run along it on gaps of up to ``FillSettings.short_gap_frames``
+frames whose position samples do not look like white noise (``FillSettings.noise_gate``, see
+:func:`mocapd.interp.noise.window_serial`); on longer gaps the cubic with the fitted end rates
+measured better. The spline is linear in the samples and its knots depend only on how many
+samples each side has and on the gap's length, so each combination has one filter (cached): a
+fill's cost is one small product per gap.
 """
 
 from __future__ import annotations

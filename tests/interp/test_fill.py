@@ -409,8 +409,7 @@ def test_short_gaps_on_smooth_motion_take_the_angles_through_both_sides(
 ) -> None:
     # the polynomial through 3 (4) samples each side is far closer to smooth motion inside a
     # gap of up to short_gap_frames than the cubic from one-sided end rates (measured
-    # 0.08-0.48x; roots keep their position curve, children their lengths); longer gaps are
-    # untouched
+    # 0.08-0.48x; children keep their lengths); longer gaps are untouched
     miss = np.zeros(ARM.positions.shape[:2], bool)
     for start in range(20, len(miss) - 40, gap + 25):
         miss[start : start + gap, stations] = True
@@ -424,7 +423,8 @@ def test_short_gaps_on_smooth_motion_take_the_angles_through_both_sides(
     err_off = _angle_errors(off.rotations[miss], ARM.rotations[miss]).mean()
     err_on = _angle_errors(on.rotations[miss], ARM.rotations[miss]).mean()
     assert err_on < 0.6 * err_off
-    np.testing.assert_array_equal(on.positions[:, 0], off.positions[:, 0])
+    if 0 not in stations:  # (a root's positions: on the spline either way, test_spline.py)
+        np.testing.assert_array_equal(on.positions[:, 0], off.positions[:, 0])
     for child, parent in _bones(ARM):  # filled children's lengths: the same either way
         filled = miss[:, child]
         L = _lengths(off.positions[filled], child, parent)

@@ -31,8 +31,9 @@ def test_filter_is_scipys_not_a_knot_spline() -> None:
         np.testing.assert_allclose(got[g], CubicSpline(x, y)(u), atol=1e-12)
 
 
-@pytest.mark.parametrize("gap", [2, 5, 10, 20])
+@pytest.mark.parametrize("gap", [2, 5, 10])
 def test_root_position_on_smooth_motion_is_the_spline_through_its_neighbours(gap: int) -> None:
+    # gaps of up to short_gap_frames; longer ones keep the cubic from the fitted end rates
     m = generated_arm(seconds=3.0, rate_hz=120.0, n_stations=3, seed=4)
     F = m.positions.shape[0]
     miss = np.zeros((F, 3), bool)
@@ -44,3 +45,14 @@ def test_root_position_on_smooth_motion_is_the_spline_through_its_neighbours(gap
     known = np.r_[s - 10 : s, s + gap : s + gap + 10]
     want = CubicSpline(known, m.positions[known, 0])(np.arange(s, s + gap))
     np.testing.assert_allclose(got.positions[s : s + gap, 0], want, atol=1e-9)
+
+
+def test_longer_root_gaps_keep_the_cubic() -> None:
+    m = generated_arm(seconds=3.0, rate_hz=120.0, n_stations=3, seed=4)
+    F, s, gap = m.positions.shape[0], 100, 20
+    miss = np.zeros((F, 3), bool)
+    miss[s : s + gap, 0] = True
+    sk = Skeleton.from_parents(m.stations, m.parents)
+    got = fill_gaps(m.positions, m.rotations, miss, sk, FillSettings())
+    plain = fill_gaps(m.positions, m.rotations, miss, sk, FillSettings(short_gap_frames=None))
+    np.testing.assert_array_equal(got.positions[:, 0], plain.positions[:, 0])
