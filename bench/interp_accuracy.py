@@ -19,6 +19,7 @@ filled entries (deg).
 Usage (from the repository root):
     .venv/bin/python bench/interp_accuracy.py              # default vs peers, margins, edges
     .venv/bin/python bench/interp_accuracy.py --sweep      # settings, leave one data set out
+    .venv/bin/python bench/interp_accuracy.py --held-out   # chosen without each set, scored on it
     .venv/bin/python bench/interp_accuracy.py --count 200 --seed 2
 """
 
@@ -275,11 +276,15 @@ Scores = dict[tuple[str, str, int, str], Score]
 """Keyed (data set, case, gap length, method)."""
 
 
-def evaluate(methods: dict[str, Filler], count: int, seed: int) -> Scores:
+def evaluate(
+    methods: dict[str, Filler], count: int, seed: int, datasets: tuple[str, ...] = DATASETS
+) -> Scores:
     data = shared_data()
     everyone = {TRUTH: _truth, **methods}
     scores: Scores = {}
     for d, dataset in enumerate(DATASETS):
+        if dataset not in datasets:
+            continue
         for k, case in enumerate(CASES):
             if not applies(dataset, case):
                 continue
@@ -427,13 +432,17 @@ def leave_one_out(scores: Scores, groups: dict[str, list[str]]) -> str:
     return "\n".join(lines)
 
 
-def sweep() -> dict[str, dict[str, FillSettings]]:
+Alternatives = dict[str, dict[str, dict[str, object]]]
+"""Per setting group: label -> the keys that differ from the defaults ("default": none)."""
+
+
+def sweep() -> Alternatives:
     """The alternatives of each setting, the default among them (labelled "default")."""
-    out: dict[str, dict[str, FillSettings]] = {}
+    out: Alternatives = {}
 
     def alt(group: str, **kw: object) -> None:
         label = ", ".join(f"{k}={v}" for k, v in kw.items())
-        out.setdefault(group, {"default": FillSettings()})[label] = FillSettings(**kw)  # type: ignore[arg-type]
+        out.setdefault(group, {"default": {}})[label] = kw
 
     alt("noise_shrink", noise_shrink=None)
     alt("noise_gate", noise_gate=None)
@@ -451,6 +460,38 @@ def sweep() -> dict[str, dict[str, FillSettings]]:
     return out
 
 
+def held_out_choices(scores: Scores, groups: Alternatives) -> dict[str, dict[str, object]]:
+    """Per data set: the settings chosen without it, each group's alternative with the best
+    mean log ratio to the best peer on the other data sets (groups combined)."""
+    out: dict[str, dict[str, object]] = {}
+    for held in DATASETS:
+        others = [d for d in DATASETS if d != held]
+        kw: dict[str, object] = {}
+        for alts in groups.values():
+            best = min(alts, key=lambda n: sum(relative(scores, n, d) for d in others))
+            kw.update(alts[best])
+        out[held] = kw
+    return out
+
+
+def held_out(count: int, seed: int) -> None:
+    """Choose every setting without the data set it is scored on (gaps of ``seed``), then score
+    each data set with its own choice on other gaps (``seed`` + 1000), against the peers."""
+    groups = sweep()
+    labels = {n: kw for alts in groups.values() for n, kw in alts.items()}
+    methods = {n: mocapd_filler(FillSettings(**kw)) for n, kw in labels.items()}  # type: ignore[arg-type]
+    choices = held_out_choices(evaluate({**methods, **PEERS}, count, seed), groups)
+    scores: Scores = {}
+    for dataset, kw in choices.items():
+        print(f"{dataset}: chosen without it: {kw or 'the defaults'}")
+        fill = mocapd_filler(FillSettings(**kw))  # type: ignore[arg-type]
+        scores.update(
+            evaluate({"mocapd (held out)": fill, **PEERS}, count, seed + 1000, (dataset,))
+        )
+    print()
+    print(table(scores, ["mocapd (held out)"]))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -460,12 +501,24 @@ def main() -> None:
     ap.add_argument("--sweep", action="store_true", help="settings, leave one data set out")
     ap.add_argument("--presets", action="store_true", help="add the paper's presets")
     ap.add_argument("--only", help="with --sweep: these groups only (comma-separated)")
+    ap.add_argument(
+        "--held-out",
+        action="store_true",
+        help="settings chosen without each data set, scored on it",
+    )
     args = ap.parse_args()
+    if args.held_out:
+        held_out(args.count, args.seed)
+        return
     if args.sweep:
         groups = sweep()
         if args.only:
             groups = {g: v for g, v in groups.items() if g in args.only.split(",")}
-        methods = {n: mocapd_filler(s) for g in groups.values() for n, s in g.items()}
+        methods = {
+            n: mocapd_filler(FillSettings(**kw))  # type: ignore[arg-type]
+            for g in groups.values()
+            for n, kw in g.items()
+        }
         scores = evaluate({**methods, **PEERS}, args.count, args.seed)
         print(leave_one_out(scores, {g: list(v) for g, v in groups.items()}))
         print()
