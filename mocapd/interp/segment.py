@@ -185,7 +185,12 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     for g, values in through:  # smooth windows: the angles through both sides instead
         curves[g, :, :3] = values
     limit = settings.short_gap_frames
-    if settings.velocity_degree == "auto" and settings.noise_gate is not None and limit:
+    if (
+        settings.velocity_degree == "auto"
+        and settings.noise_gate is not None
+        and limit
+        and s.steps.min() <= limit + 1
+    ):
         # short gaps of smooth windows, or whose positions look smooth themselves: positions
         # on the spline through the neighbours (see spline.py)
         smooth = window_serial(vel.serial) > SMOOTH_SERIAL
