@@ -101,7 +101,10 @@ class FillSettings:
     context_frames: int = field(
         default=10,
         metadata=_meta(
-            "Measured frames before the gap read for the start velocity.", min=1, unit="frames"
+            "Measured frames read before the gap: the end-velocity fits and the spline of short"
+            " smooth gaps; the daemon's look-ahead follows it.",
+            min=1,
+            unit="frames",
         ),
     )
     lookahead_frames: int | None = field(
