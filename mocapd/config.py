@@ -284,7 +284,7 @@ def _resolve(file: str, data: object) -> Config:
 
     if data is None:
         raise ConfigError(file, "tracker.driver", "is required (the file is empty)")
-    data, interp = _split_interp(file, data, {f for f in FillSettings.__dataclass_fields__})
+    data, interp = _split_interp(file, data, {"preset", *FillSettings.__dataclass_fields__})
     doc = convert(file, data, Document, PATTERNS)
     t, f = doc.tracker, doc.fill
     if t.driver not in (names := list(registry.driver_names())):

@@ -26,6 +26,7 @@ import msgspec.inspect as mi
 from mocapd.config import NAME_PATTERN, TOPIC_PATTERN, Document, FillConfig
 from mocapd.drivers import registry
 from mocapd.interp import FillSettings
+from mocapd.interp.settings import PRESETS
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
@@ -111,8 +112,17 @@ def _interp_fields() -> list[tuple[dataclasses.Field[Any], Any]]:
     return [(f, hints[f.name]) for f in dataclasses.fields(FillSettings) if f.name not in own]
 
 
+def _field_default(f: dataclasses.Field[Any]) -> Any:
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return f.default
+
+
 def _interp_rows(prefix: str) -> list[tuple[str, str, str, str, str]]:
-    rows = []
+    names = ", ".join(f"`{p}`" for p in PRESETS)
+    rows = [(prefix + "preset", "`none`", "", names, "the starting point of the interpolator"
+             " settings below; `paper` is exactly the paper's method, `paper-cubic` its cubic"
+             " variant (docs/interp.md)")]
     for f, hint in _interp_fields():
         md = f.metadata
         rng = " ".join(
@@ -121,7 +131,8 @@ def _interp_rows(prefix: str) -> list[tuple[str, str, str, str, str]]:
         )  # fmt: skip
         values = _values(mi.type_info(hint)) + (f", {rng}" if rng else "")
         doc = md.get("doc", "interpolator setting: docs/interp.md")
-        rows.append((prefix + f.name, f"`{_show(f.default)}`", md.get("unit", ""), values, doc))
+        default = f"`{_show(_field_default(f))}`"
+        rows.append((prefix + f.name, default, md.get("unit", ""), values, doc))
     return rows
 
 
@@ -147,6 +158,8 @@ def json_schema() -> dict[str, Any]:
             if f.name in props and (f.default == 0 or f.default == "" or _inf(f.default)):
                 props[f.name].pop("default", None)  # derived, or off by default
     fill = defs["FillConfig"]["properties"]
+    fill["preset"] = {"enum": list(PRESETS), "description": "the starting point of the"
+                      " interpolator settings (docs/interp.md)"}  # fmt: skip
     for f, hint in _interp_fields():
         node = msgspec.json.schema(hint)
         node.pop("$defs", None)
@@ -157,7 +170,7 @@ def json_schema() -> dict[str, Any]:
                                if m in md})  # fmt: skip
         if "doc" in md:
             node["description"] = md["doc"]
-        default = f.default
+        default = _field_default(f)
         node["default"] = list(default) if isinstance(default, tuple) else default
         fill[f.name] = node
     defs["TrackerConfig"]["properties"]["driver"]["enum"] = list(registry.driver_names())

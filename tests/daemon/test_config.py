@@ -162,9 +162,9 @@ def test_interp_settings_pass_through_and_their_errors_name_the_fill_key(tmp_pat
             BASE.replace(
                 "max_gap_frames: 30",
                 "max_gap_frames: 30, gamma: 1.5, curve: quadratic, twist_curve: quadratic,"
-                " anchor_frame: parent, aim_frames: null, noise_shrink: 2.5, joint_frames: null,"
-                " twist_reference: shortest, noise_gate: -0.6, smooth_frames: 5,"
-                " follow_frames: null, quadratic_frames: 4, acceleration_weight: 0.25",
+                " anchor_frame: parent, aim_frames: null, noise_shrink: 2.5, twist_gamma: 0.5,"
+                " noise_gate: -0.6, short_gap_frames: 5, preset: paper,"
+                " segment_curve: {3: cubic}",
             ),
         )
     )
@@ -175,13 +175,11 @@ def test_interp_settings_pass_through_and_their_errors_name_the_fill_key(tmp_pat
         "anchor_frame": "parent",
         "aim_frames": None,
         "noise_shrink": 2.5,
-        "joint_frames": None,
-        "twist_reference": "shortest",
+        "twist_gamma": 0.5,
         "noise_gate": -0.6,
-        "smooth_frames": 5,
-        "follow_frames": None,
-        "quadratic_frames": 4,
-        "acceleration_weight": 0.25,
+        "short_gap_frames": 5,
+        "preset": "paper",
+        "segment_curve": {3: "cubic"},
     }
     e = error_of(BASE.replace("max_gap_frames: 30", "max_gap_frames: 30, curve: spline"), tmp_path)
     assert e.key == "fill.curve"
@@ -192,13 +190,11 @@ def test_interp_settings_pass_through_and_their_errors_name_the_fill_key(tmp_pat
     assert e.key == "fill.aim_frames"
     for key, bad in (
         ("noise_shrink", "-1"),
-        ("joint_frames", "0"),
-        ("twist_reference", "up"),
         ("noise_gate", "2"),
-        ("smooth_frames", "0"),
-        ("follow_frames", "1"),
-        ("quadratic_frames", "0"),
-        ("acceleration_weight", "2"),
+        ("short_gap_frames", "0"),
+        ("twist_gamma", "0"),
+        ("preset", "papers"),
+        ("segment_curve", "{3: linear}"),
     ):
         e = error_of(
             BASE.replace("max_gap_frames: 30", f"max_gap_frames: 30, {key}: {bad}"), tmp_path
