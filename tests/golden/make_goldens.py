@@ -5,7 +5,8 @@ As gpsd's ``.chk`` files: each case is a capture (``<case>.mcap`` in the project
 ``mocapd replay`` publishes for it (``<case>.jsonl``). ``tests/daemon/test_replay.py`` replays
 every case and compares the output with the ``.jsonl`` semantically (states exactly, numbers to
 a tolerance). Run this script only on purpose, when a change of the output is intended, and
-say in the commit why the goldens changed:
+say in the commit why the goldens changed. It writes a case only when the replay's output passes
+the independent check of ``test_goldens_truth.py`` (the motion played, the faults written):
 
     .venv/bin/python tests/golden/make_goldens.py
 
@@ -30,6 +31,9 @@ from mocapd.drivers.registry import get_driver
 from mocapd.emulator.motion import generated_arm
 
 HERE = Path(__file__).resolve().parent
+SEED = 11
+"""The seed of the motion every case plays (``generated_arm``): the truth its goldens are checked
+against (``test_goldens_truth.py``)."""
 
 
 @dataclass(frozen=True)
@@ -146,7 +150,7 @@ def capture_bytes(
     driver = get_driver(driver_name)
     enc = driver.encoder(settings)  # type: ignore[arg-type]
     rate = parse_config(case.config).tracker.rate_hz
-    motion = generated_arm(seconds=case.seconds, rate_hz=rate, n_stations=case.stations, seed=11)
+    motion = generated_arm(seconds=case.seconds, rate_hz=rate, n_stations=case.stations, seed=SEED)
     euler = motion.euler_deg()
     rng = np.random.default_rng(5)
     polhemus_counters = driver.has_frame_count
@@ -212,6 +216,11 @@ def make(case: Case) -> None:
             for tc, data in chunks:
                 w.write(tc, data)
     lines = expected_output(path, config_text=case.config)
+    # The replay is not its own oracle: what it printed must be the truth of the case (the
+    # motion played, the faults written), or no golden is written.
+    from test_goldens_truth import Truth
+
+    Truth(case).check(lines)
     (HERE / f"{case.name}.jsonl").write_bytes(b"".join(p + b"\n" for p in lines))
     print(f"{case.name}: {len(chunks)} chunks, {len(lines)} messages", file=sys.stderr)
 
@@ -225,5 +234,6 @@ def expected_output(capture: Path, config_text: str) -> list[bytes]:
 
 
 if __name__ == "__main__":
+    sys.path.insert(0, str(HERE.parent))  # tests/truth.py, the check's references
     for c in CASES:
         make(c)
