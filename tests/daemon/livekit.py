@@ -29,11 +29,10 @@ from typing import Any
 import numpy as np
 import paho.mqtt.client as mqtt
 import pytest
+import truth
 from numpy.typing import NDArray
 
-from mocapd.emulator.motion import generated_arm
-from mocapd.interp import FillSettings, Skeleton, euler_to_matrix, fill_gaps, matrix_to_euler
-from mocapd.pipeline.wire import Frame, decode
+from mocapd.pipeline.wire import Entry, Frame, decode
 
 MOSQUITTO = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
 REPO = Path(__file__).resolve().parents[2]
@@ -252,7 +251,12 @@ def drain(fd: int, timeout: float) -> bytes:
 
 
 class Emulator:
-    """``mocapd emulate`` as a subprocess, behind a stable ``--link`` path (survives unplug)."""
+    """``mocapd emulate`` as a subprocess, behind a stable ``--link`` path (survives unplug).
+
+    It plays for ``duration`` seconds from its own start, whenever the daemon asks it to
+    stream; so the default is long, and a test closes it once it has seen the frames it waits
+    for: a daemon that starts slowly on a loaded machine must not find the motion over.
+    """
 
     def __init__(
         self,
@@ -260,7 +264,7 @@ class Emulator:
         *args: str,
         stations: str = "1,2,3",
         seed: int = 3,
-        duration: float = 6.0,
+        duration: float = 60.0,
         rate: float = 240.0,
     ) -> None:
         self.link = workdir / "tracker"
@@ -316,7 +320,7 @@ def write_config(
         f"{extra_tracker}"
         "skeleton: {2: 1, 3: 2}\n"
         # A generous hold bound: on a loaded CI machine a late fill must not turn into "lost".
-        f"fill: {{mode: {mode}, max_gap_frames: 30, max_delay_s: 2.0}}\n"
+        f"fill: {{mode: {mode}, max_gap_frames: 30, max_delay_s: 5.0}}\n"
     )
     if broker_port is not None:
         text += (
@@ -353,59 +357,54 @@ def gap_runs(entries: set[tuple[int, int]]) -> list[list[tuple[int, int]]]:
     return runs
 
 
-def expected_fills(
-    emu: Emulator,
-    missing: set[tuple[int, int]],
-    seqs: list[int],
-    parents: dict[int, int],
-) -> dict[tuple[int, int], tuple[NDArray[np.float64], NDArray[np.float64]]]:
-    """What the interpolator makes of exactly the data the emulated device sent.
+class MotionTruth:
+    """What the emulated device was told to send: the seeded motion it plays, by device frame.
 
-    The emulator plays ``generated_arm`` with its seed; the device sends the motion's values
-    as float32, and the fault log says which motion sample each dropped frame was, so the
-    test rebuilds the daemon's input bit for bit and calls ``fill_gaps`` on it itself: for
-    each gap, on the frames the daemon has when it fills in real time, ``context_frames``
-    before the gap and, after its closing frame, the look-ahead the daemon waits for (the
-    interpolator's ``context_frames``: ``write_config`` leaves the default). Returns (position
-    cm, euler deg) per filled (seq, station).
+    The emulator plays ``generated_arm`` with its seed (the input, not a product output), and
+    its fault log says which motion sample each faulted frame was, which puts every device
+    frame count on the motion's clock. Values here are the motion's own: true positions (cm)
+    and rotation matrices, and the float32 values the LIBERTY binary format carries of them.
     """
-    faults = [f for f in emu.faults() if "device_frame" in f]
-    offsets = {f["motion_frame"] - f["device_frame"] for f in faults}
-    assert len(offsets) == 1, f"motion sample and device frame not in step: {offsets}"
-    offset = offsets.pop()
-    motion = generated_arm(
-        seconds=emu.duration + 1.0, rate_hz=emu.rate, n_stations=len(emu.stations), seed=emu.seed
-    )
-    # The daemon's defaults: the look-ahead is the interpolator's own (its context_frames).
-    settings = FillSettings(max_gap_frames=30)
-    lookahead = settings.after_frames
-    skeleton = Skeleton.from_parents(emu.stations, parents)
-    col = {s: j for j, s in enumerate(emu.stations)}
-    out = {}
-    for gap in _overlapping(gap_runs({k for k in missing if seqs[0] <= k[0] <= seqs[-1]})):
-        lo = min(k[0] for k in gap) - settings.context_frames
-        hi = max(k[0] for k in gap) + 2 + lookahead  # closing frame, then the look-ahead
-        idx = np.arange(lo, hi) + offset
-        pos = motion.positions[idx].astype(np.float32).astype(np.float64)
-        euler = motion.euler_deg()[idx].astype(np.float32).astype(np.float64)
-        mask = np.zeros(pos.shape[:2], dtype=bool)
-        for seq, s in missing:
-            if lo <= seq < hi:
-                mask[seq - lo, col[s]] = True
-        result = fill_gaps(pos, euler_to_matrix(euler), mask, skeleton, settings)
-        for seq, s in gap:
-            i, j = seq - lo, col[s]
-            if result.filled[i, j]:
-                out[(seq, s)] = (result.positions[i, j], matrix_to_euler(result.rotations[i, j]))
-    return out
+
+    def __init__(self, emu: Emulator) -> None:
+        faults = [f for f in emu.faults() if "device_frame" in f]
+        offsets = {f["motion_frame"] - f["device_frame"] for f in faults}
+        assert len(offsets) == 1, f"motion sample and device frame not in step: {offsets}"
+        self.offset = offsets.pop()
+        self.stations = emu.stations
+        self.positions, self.rotations = truth.arm_truth(
+            emu.duration + 1.0, emu.rate, len(emu.stations), emu.seed
+        )
+
+    def at(self, seq: int, station: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(true position cm, true rotation matrix) of ``station`` in device frame ``seq``."""
+        i, j = seq + self.offset, self.stations.index(station)
+        return self.positions[i, j], self.rotations[i, j]
+
+    def assert_sent(self, seq: int, entry: Entry) -> None:
+        """A measured entry is what the device sent (float32), to the wire's last decimal."""
+        pos, rot = self.at(seq, entry.id)
+        assert entry.pos is not None and entry.euler is not None and entry.quat is not None
+        want = truth.float32(pos)
+        tol = truth.wire_tolerance(want, truth.POSITION_DECIMALS["cm"])
+        assert np.all(np.abs(np.subtract(entry.pos, want)) <= tol), (seq, entry, want)
+        eul = truth.float32(truth.euler_from_matrix(rot))
+        tol = truth.wire_tolerance(eul, truth.ANGLE_DECIMALS)
+        assert np.all(np.abs(truth.angle_diff_deg(entry.euler, eul)) <= tol), (seq, entry, eul)
+        q = truth.quat_from_euler(eul)
+        assert np.abs(np.subtract(entry.quat, q)).max() <= QUAT_TOL, (seq, entry, q)
+
+    def assert_near(self, seq: int, entry: Entry, cm: float, deg: float) -> None:
+        """A fill or prediction: within ``cm`` and ``deg`` of the true motion, with a quaternion
+        that is the rotation of its own Euler angles."""
+        pos, rot = self.at(seq, entry.id)
+        assert entry.pos is not None and entry.euler is not None and entry.quat is not None
+        err_cm = float(np.abs(np.subtract(entry.pos, pos)).max())
+        err_deg = float(truth.rotation_angle_deg(truth.matrix_from_euler(entry.euler), rot))
+        assert err_cm <= cm and err_deg <= deg, (seq, entry, err_cm, err_deg)
+        q = truth.quat_from_euler(np.array(entry.euler))
+        assert np.abs(np.subtract(entry.quat, q)).max() <= QUAT_TOL, (seq, entry, q)
 
 
-def _overlapping(runs: list[list[tuple[int, int]]]) -> list[list[tuple[int, int]]]:
-    """Runs of different stations that share frames, merged: the daemon fills them together."""
-    merged: list[list[tuple[int, int]]] = []
-    for run in sorted(runs, key=lambda r: r[0][0]):
-        if merged and run[0][0] <= max(k[0] for k in merged[-1]):
-            merged[-1].extend(run)
-        else:
-            merged.append(list(run))
-    return merged
+QUAT_TOL = 0.5e-6 + 1e-6
+"""Half the quaternion's last decimal, plus what 4-decimal Euler angles change of it."""

@@ -58,7 +58,7 @@ def test_tls_and_password_from_file(
     try:
         secret = tmp_path / "mqtt-password"
         secret.write_text(PASSWORD + "\n")
-        emu = Emulator(tmp_path, duration=20.0)
+        emu = Emulator(tmp_path)
         cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port, extra_mqtt=(
             f"  username: {USER}\n  password_file: {secret}\n  tls: {{ca_file: {cert}}}\n"
         ))  # fmt: skip
@@ -77,7 +77,7 @@ def test_wrong_password_keeps_reading_and_says_why(
     tmp_path: Path, tls_broker: tuple[Broker, Path], spawn: Callable[..., Proc]
 ) -> None:
     broker, cert = tls_broker
-    emu = Emulator(tmp_path, duration=20.0)
+    emu = Emulator(tmp_path)
     cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port, extra_mqtt=(
         f"  username: {USER}\n  password_env: MOCAPD_TEST_PW\n  tls: {{ca_file: {cert}}}\n"
     ))  # fmt: skip

@@ -40,7 +40,7 @@ def test_broker_restart_while_streaming(
     # QoS 1 and a persistent subscriber: the broker keeps the subscriber's session over its
     # restart, so what the daemon delivers arrives, and what is missing is what it dropped.
     sub = subscribe(["mocap/e2e/#"], qos=1, client_id="e2e-outage")
-    emu = Emulator(tmp_path, duration=30.0)
+    emu = Emulator(tmp_path)
     cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port,
                        extra_mqtt="  qos: 1\n  queue_size: 100\n")  # fmt: skip
     daemon = spawn("run", "-c", str(cfg))
@@ -79,7 +79,7 @@ def test_unplug_and_reopen(
     spawn: Callable[..., Proc],
 ) -> None:  # fmt: skip
     sub = subscribe(["mocap/e2e/#"])
-    emu = Emulator(tmp_path, "--fault", "unplug=@300", "--reopen-after", "0.5", duration=6.0)
+    emu = Emulator(tmp_path, "--fault", "unplug=@300", "--reopen-after", "0.5")
     cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port)
     daemon = spawn("run", "-c", str(cfg))
 
@@ -115,7 +115,7 @@ def test_silent_device_is_set_up_again(
     # A stall longer than tracker.silence_timeout_s (0.5 s here) looks like a device that
     # reset to its power-up state: the daemon reopens the port and plays the set-up again.
     sub = subscribe(["mocap/e2e/#"])
-    emu = Emulator(tmp_path, "--fault", "stall=@300", "--fault", "stall_s=1.5", duration=20.0)
+    emu = Emulator(tmp_path, "--fault", "stall=@300", "--fault", "stall_s=1.5")
     cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port)
     daemon = spawn("run", "-c", str(cfg))
 
@@ -152,7 +152,7 @@ def test_garbage_and_bit_flips_resync_and_are_counted(
     sub = subscribe(["mocap/e2e/#"])
     # Seed 1 puts the three flips into a terminator, a position float and a header byte.
     emu = Emulator(tmp_path, "--fault", "garbage=@100,200,300", "--fault", "truncate=@400:2",
-                   "--fault", "bitflip=@150,250,350", seed=1, duration=5.0)  # fmt: skip
+                   "--fault", "bitflip=@150,250,350", seed=1)  # fmt: skip
     cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port)
     daemon = spawn("run", "-c", str(cfg))
     wait_for(lambda: any(f["fault"] == "truncate" for f in emu.faults()), 20, "the truncation")
@@ -205,7 +205,7 @@ def test_bit_flip_in_frame_counter(
     # A flipped high bit of the frame counter must not become a frame 2**24 ahead.
     sub = subscribe(["mocap/e2e/#"])
     # Seed 9 flips a bit of byte 39: the frame counter's most significant byte.
-    emu = Emulator(tmp_path, "--fault", "bitflip=@150", seed=9, duration=3.0)
+    emu = Emulator(tmp_path, "--fault", "bitflip=@150", seed=9)
     cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port)
     daemon = spawn("run", "-c", str(cfg))
     wait_for(lambda: any(f["fault"] == "bitflip" for f in emu.faults()), 20, "the bit flip")

@@ -3,8 +3,9 @@ through pyserial, our own Mosquitto, a paho subscriber.
 
 The emulator's fault log says exactly which records it did not send; the checks are that the
 daemon publishes every frame once and in order, marks exactly those entries (``filled``, or
-``lost`` past ``max_gap_frames``), and that its fills are the interpolator's on the very data
-the device sent (rebuilt by the test from the seeded motion, see ``livekit.expected_fills``).
+``lost`` past ``max_gap_frames``), that every measured entry is what the device was told to send
+and every fill is near the true motion (the seeded motion the emulator plays, not the product's
+own interpolator: ``livekit.MotionTruth``, ``tests/truth.py``).
 """
 
 from __future__ import annotations
@@ -14,29 +15,33 @@ import signal
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 from livekit import (
     Broker,
     Emulator,
+    MotionTruth,
     Proc,
     Subscriber,
     dropped_entries,
-    expected_fills,
     frames_of,
     gap_runs,
     wait_for,
     write_config,
 )
-from numpy.typing import NDArray
 
 from mocapd.fastpath import stream
-from mocapd.pipeline.wire import Entry, decode
+from mocapd.pipeline.wire import decode
 
-PARENTS = {2: 1, 3: 2}
 MAX_GAP = 30
-HALF_UNIT = 0.5e-4
-"""Half the last published decimal of positions (cm) and angles (deg), see wire.py: the
-daemon's value rounded for the wire is within this of the interpolator's (plus float noise)."""
+FILL_CM = 0.01
+FILL_DEG = 0.05
+"""Fills of these 1-5 frame gaps of the smooth seeded motion at 240 Hz are measured within
+5e-5 cm and 2e-4 degrees of the truth, whatever look-ahead a loaded machine leaves the daemon;
+the bound is two hundred times that and still catches a fill of the wrong frames or station."""
+PREDICT_CM = 2.0
+PREDICT_DEG = 5.0
+"""Predictions of the dropped entries (up to 6 frames ahead here) are measured within 0.23 cm
+and 2.2 degrees. (Frames a loaded machine delivers late are predicted too, for however long the
+delay was: those are only checked to be corrected by their measurement.)"""
 
 # Frame indices since streaming started; the daemon sees device frame counts (index + offset).
 HOLD_FAULTS = (
@@ -45,15 +50,6 @@ HOLD_FAULTS = (
     "--fault", "drop_records=500:1",
     "--fault", "drop_frames=600-639",  # 40 > max_gap_frames: lost, never filled in part
 )  # fmt: skip
-
-
-def _assert_close(entry: Entry, pos: NDArray[np.float64], euler: NDArray[np.float64],
-                  key: object) -> None:  # fmt: skip
-    """Published value = the interpolator's, to the last decimal the wire carries."""
-    assert entry.pos is not None and entry.euler is not None
-    assert np.abs(np.subtract(entry.pos, pos)).max() <= HALF_UNIT + 1e-9, key
-    d_angle = (np.subtract(entry.euler, euler) + 180.0) % 360.0 - 180.0
-    assert np.abs(d_angle).max() <= HALF_UNIT + 1e-9, key
 
 
 def _run_until(
@@ -76,7 +72,7 @@ def test_hold_mode_end_to_end(
     spawn: Callable[..., Proc],
 ) -> None:  # fmt: skip
     sub = subscribe(["mocap/e2e/#"])
-    emu = Emulator(tmp_path, *HOLD_FAULTS, duration=5.0)
+    emu = Emulator(tmp_path, *HOLD_FAULTS)
     cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port)
 
     def last_fault_seq() -> int | None:
@@ -104,11 +100,15 @@ def test_hold_mode_end_to_end(
     assert lost == {k for r in long_runs for k in r} and len(long_runs) == 3
     assert all(e.pos is None and e.euler is None for k, e in marked.items() if k in lost)
 
-    expected = expected_fills(emu, in_range, seqs, PARENTS)
+    motion = MotionTruth(emu)
     filled = {k: e for k, e in marked.items() if e.state == "filled"}
     assert set(filled) == set(in_range) - lost
-    for key, entry in filled.items():
-        _assert_close(entry, *expected[key], key)
+    for (seq, _), entry in filled.items():
+        motion.assert_near(seq, entry, FILL_CM, FILL_DEG)
+    for f in frames:
+        for e in f.stations:
+            if e.state == "measured":
+                motion.assert_sent(f.seq, e)
 
     status = sub.payloads("/status")
     assert status[0] == b"online" and status[-1] == b"offline"
@@ -125,7 +125,7 @@ def test_last_will_on_kill(
     spawn: Callable[..., Proc],
 ) -> None:  # fmt: skip
     sub = subscribe(["mocap/e2e/status", "mocap/e2e/frames"])
-    emu = Emulator(tmp_path, duration=20.0)
+    emu = Emulator(tmp_path)
     cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port,
                        extra_mqtt="  keepalive: 1\n")  # fmt: skip
     daemon = spawn("run", "-c", str(cfg))
@@ -143,7 +143,7 @@ def test_predict_mode_predicts_then_corrects(
 ) -> None:  # fmt: skip
     sub = subscribe(["mocap/e2e/#"])
     emu = Emulator(tmp_path, "--fault", "drop_frames=150-152", "--fault",
-                   "drop_records=300-305:3", duration=5.0)  # fmt: skip
+                   "drop_records=300-305:3")  # fmt: skip
     cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port, mode="predict")
 
     def after_faults() -> int | None:
@@ -179,12 +179,18 @@ def test_predict_mode_predicts_then_corrects(
             assert entry.state == "filled" and entry.reason == "dropped"
             # No frame waited for the fill: the frame after the gap went out before it.
             assert position[(seq, False)] < position[(after, False)] < position[(seq, True)]
-    # The corrections are the interpolator's fill, as in hold mode.
-    expected = expected_fills(emu, dropped, seqs, PARENTS)
+    # Predictions and their corrections against the true motion, as in hold mode.
+    motion = MotionTruth(emu)
     corrections = {
         (m.seq, e.id): e for m in messages if m.correction for e in m.stations
         if e.state == "filled"
     }  # fmt: skip
     assert set(corrections) == dropped
-    for key, entry in corrections.items():
-        _assert_close(entry, *expected[key], key)
+    for (seq, _), entry in corrections.items():
+        motion.assert_near(seq, entry, FILL_CM, FILL_DEG)
+    for m in messages:
+        for e in m.stations:
+            if e.state == "predicted" and (m.seq, e.id) in dropped:
+                motion.assert_near(m.seq, e, PREDICT_CM, PREDICT_DEG)
+            elif e.state == "measured":
+                motion.assert_sent(m.seq, e)

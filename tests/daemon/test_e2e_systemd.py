@@ -35,7 +35,7 @@ def test_ready_watchdog_status_stopping(
     notify_socket: tuple[socket.socket, str],
 ) -> None:  # fmt: skip
     sock, path = notify_socket
-    emu = Emulator(tmp_path, duration=20.0)
+    emu = Emulator(tmp_path)
     cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port)
     # A 0.4 s watchdog: pings are due every 0.2 s from the reading path.
     daemon = spawn("run", "-c", str(cfg), env={"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "400000"})
