@@ -266,6 +266,7 @@ class Emulator:
         seed: int = 3,
         duration: float = 60.0,
         rate: float = 240.0,
+        driver: str = "liberty",
     ) -> None:
         self.link = workdir / "tracker"
         self.fault_log = workdir / "faults.jsonl"
@@ -275,7 +276,7 @@ class Emulator:
         self.stations = tuple(int(s) for s in stations.split(","))
         self.proc = Proc(
             mocapd_cmd(
-                "emulate", "--driver", "liberty", "--motion", "generated",
+                "emulate", "--driver", driver, "--motion", "generated",
                 "--stations", stations, "--rate", f"{rate:g}", "--seed", str(seed),
                 "--duration", f"{duration:g}", "--link", str(self.link),
                 "--fault-log", str(self.fault_log), *args,
