@@ -45,8 +45,16 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+SLACK = float(os.environ.get("MOCAPD_TEST_SLACK", "3"))
+"""Factor on every wait's ceiling. A ceiling only says when to give up on an event that
+should come (a passing test waits for the event, not the ceiling), and on a loaded 2-core
+machine starting Python, numpy and the daemon alone can take ten seconds."""
+
+
 def wait_for(predicate: Callable[[], bool], timeout: float, what: str) -> None:
-    """Poll ``predicate`` until true; fail the test naming ``what`` after ``timeout`` s."""
+    """Poll ``predicate`` until true; fail the test naming ``what`` after ``timeout`` s
+    (times :data:`SLACK`)."""
+    timeout *= SLACK
     deadline = time.monotonic() + timeout
     while not predicate():
         if time.monotonic() > deadline:
@@ -207,7 +215,7 @@ class Proc:
 
     def wait(self, timeout: float = 20) -> int:
         try:
-            rc = self.proc.wait(timeout)
+            rc = self.proc.wait(timeout * SLACK)
         except subprocess.TimeoutExpired:
             self.proc.kill()
             pytest.fail(f"{self.args[3:]} did not exit within {timeout} s; stderr:\n{self.stderr}")

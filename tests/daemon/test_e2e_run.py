@@ -112,6 +112,22 @@ def test_hold_mode_end_to_end(
 
     status = sub.payloads("/status")
     assert status[0] == b"online" and status[-1] == b"offline"
+    # The counters of the last statistics (sent at the stop, after the last frame) are those
+    # of the fault log: what the emulator did not send, and what became of it.
+    pipeline = json.loads(sub.payloads("/stats")[-1])["pipeline"]
+    n_lost = sum(len(r) for r in long_runs)
+    want = {
+        "frames": len(seqs),
+        "records": len(seqs) * 3 - len(in_range),
+        "dropped": len(in_range),
+        "corrupt": 0,
+        "stale": 0,
+        "lost": n_lost,
+        "filled": len(in_range) - n_lost,
+        "predicted": 0,
+        "corrections": 0,
+    }
+    assert {k: pipeline[k] for k in want} == want, pipeline
     # Where it is built, the reader thread (stream.py) took the steady frames of this run.
     reader = json.loads(sub.payloads("/stats")[-1])["reader_thread"]
     if stream.wanted():
@@ -134,6 +150,40 @@ def test_last_will_on_kill(
     assert daemon.wait() == -signal.SIGKILL
     # No DISCONNECT was sent: the broker publishes the Will when the socket closes.
     wait_for(lambda: sub.payloads("/status")[-1:] == [b"offline"], 10, "the Last Will")
+    emu.close()
+
+
+def _retained_status(subscribe: Callable[..., Subscriber]) -> list[tuple[bytes, bool]]:
+    """What a subscriber that connects now gets on the status topic: (payload, retain flag)."""
+    late = subscribe(["mocap/e2e/status"])
+    wait_for(lambda: bool(late.on("/status")), 10, "the retained status")
+    return [(m.payload, m.retain) for m in late.on("/status")]
+
+
+def test_status_and_last_will_are_retained_for_subscribers_that_come_later(
+    tmp_path: Path, broker: Broker, subscribe: Callable[..., Subscriber],
+    spawn: Callable[..., Proc],
+) -> None:  # fmt: skip
+    # A dashboard started after the daemon must still learn that it is online, and one
+    # started after the daemon died, that it is offline: both only if the broker retains them.
+    watch = subscribe(["mocap/e2e/status", "mocap/e2e/frames"])
+    emu = Emulator(tmp_path)
+    cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port,
+                       extra_mqtt="  keepalive: 1\n")  # fmt: skip
+    daemon = spawn("run", "-c", str(cfg))
+    wait_for(lambda: len(watch.payloads("/frames")) > 10, 20, "frames")
+    assert _retained_status(subscribe) == [(b"online", True)]
+    daemon.signal(signal.SIGKILL)
+    assert daemon.wait() == -signal.SIGKILL
+    wait_for(lambda: watch.payloads("/status")[-1:] == [b"offline"], 10, "the Last Will")
+    assert _retained_status(subscribe) == [(b"offline", True)]
+    # Started again and stopped cleanly: online retained again, then its own offline.
+    daemon = spawn("run", "-c", str(cfg))
+    wait_for(lambda: watch.payloads("/status")[-1:] == [b"online"], 20, "online again")
+    assert _retained_status(subscribe) == [(b"online", True)]
+    daemon.signal(signal.SIGTERM)
+    assert daemon.wait() == 0, daemon.stderr
+    assert _retained_status(subscribe) == [(b"offline", True)]
     emu.close()
 
 
