@@ -153,11 +153,13 @@ def test_last_will_on_kill(
     emu.close()
 
 
-def _retained_status(subscribe: Callable[..., Subscriber]) -> list[tuple[bytes, bool]]:
-    """What a subscriber that connects now gets on the status topic: (payload, retain flag)."""
-    late = subscribe(["mocap/e2e/status"])
-    wait_for(lambda: bool(late.on("/status")), 10, "the retained status")
-    return [(m.payload, m.retain) for m in late.on("/status")]
+def _retained_status(
+    subscribe: Callable[..., Subscriber], topic: str = "status"
+) -> list[tuple[bytes, bool]]:
+    """What a subscriber that connects now gets on a topic: (payload, retain flag)."""
+    late = subscribe([f"mocap/e2e/{topic}"])
+    wait_for(lambda: bool(late.on(f"/{topic}")), 10, f"the retained {topic}")
+    return [(m.payload, m.retain) for m in late.on(f"/{topic}")]
 
 
 def test_status_and_last_will_are_retained_for_subscribers_that_come_later(
@@ -173,6 +175,8 @@ def test_status_and_last_will_are_retained_for_subscribers_that_come_later(
     daemon = spawn("run", "-c", str(cfg))
     wait_for(lambda: len(watch.payloads("/frames")) > 10, 20, "frames")
     assert _retained_status(subscribe) == [(b"online", True)]
+    [(device, retained)] = _retained_status(subscribe, "device")
+    assert retained and json.loads(device)["state"] == "streaming"
     daemon.signal(signal.SIGKILL)
     assert daemon.wait() == -signal.SIGKILL
     wait_for(lambda: watch.payloads("/status")[-1:] == [b"offline"], 10, "the Last Will")

@@ -19,6 +19,7 @@ wire's documented decimals, and rotations written from their equations.
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -112,6 +113,22 @@ class Truth:
             hi += 1
         return "lost" if hi - lo + 1 > self.max_gap else "filled"
 
+    def counters(self, lines: list[bytes]) -> dict[str, int]:
+        """The replay summary's counters as the faults make them: entries by final state, and
+        the missing entries by reason (a stale repeat counts only where it was called so)."""
+        final = {(m["seq"], e["id"]): e for m in map(json.loads, lines) for e in m["stations"]}
+        states = [e["state"] for e in final.values()]
+        stale = sum(e.get("reason") == "stale" for e in final.values())
+        f = self.case.faults
+        return {
+            "filled": states.count("filled"),
+            "lost": states.count("lost"),
+            "dropped": len(f.drop),
+            "corrupt": len(f.corrupt),
+            "stale": stale,
+            "device error": len(f.device_error),
+        }
+
     def check(self, lines: list[bytes]) -> dict[str, int]:
         """Every message of a replay's output; returns how many entries of each state."""
         messages = [json.loads(x) for x in lines]
@@ -153,10 +170,11 @@ class Truth:
         return counts
 
 
-def replay(case: Case) -> list[bytes]:
-    """What the ``mocapd replay`` command prints for the case's capture."""
+def replay(case: Case) -> tuple[list[bytes], dict[str, int]]:
+    """What the ``mocapd replay`` command prints for the case's capture, and the counters of
+    its summary line (``... 14 entries filled, ... 36 lost (dropped 46, corrupt 1, ...)``)."""
     cfg = HERE / f"{case.name}.yaml"
-    args = ["replay", str(capture_path(case)), "-c", str(cfg), "-o", "-", "-q"]
+    args = ["replay", str(capture_path(case)), "-c", str(cfg), "-o", "-"]
     r = subprocess.run(
         [sys.executable, "-m", "mocapd", *args],
         capture_output=True,
@@ -164,7 +182,13 @@ def replay(case: Case) -> list[bytes]:
         timeout=120,
     )
     assert r.returncode == 0, r.stderr.decode()
-    return r.stdout.splitlines()
+    summary = r.stderr.decode().strip().splitlines()[-1]
+    counts = {
+        m.group(2): int(m.group(1))
+        for m in re.finditer(r"(\d+) (?:entries )?([a-z ]+?)\b", summary)
+    }
+    counts |= {m.group(1): int(m.group(2)) for m in re.finditer(r"([a-z ]+?) (\d+)[,)]", summary)}
+    return r.stdout.splitlines(), {k.strip(): v for k, v in counts.items()}
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
@@ -175,7 +199,17 @@ def test_golden_file_is_the_truth(case: Case) -> None:
 
 @pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
 def test_replay_of_the_golden_capture_is_the_truth(case: Case) -> None:
-    counts = Truth(case).check(replay(case))
+    lines, summary = replay(case)
+    t = Truth(case)
+    counts = t.check(lines)
+    want = t.counters(lines)
+    if "predict" in case.config:
+        # Predictions count as published; an entry the frame went out with predicted and its
+        # correction made lost counts as predicted, not lost (lost: published so in a frame).
+        want["predicted"] = counts.get("predicted", 0)
+        frames = [m for m in map(json.loads, lines) if not m.get("correction")]
+        want["lost"] = sum(e["state"] == "lost" for m in frames for e in m["stations"])
+    assert {k: summary.get(k) for k in want} == want, summary
     assert counts.get("filled", 0) > 0, counts
     if "predict" in case.config:
         assert counts.get("predicted", 0) > 0, counts
