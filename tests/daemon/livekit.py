@@ -135,13 +135,16 @@ class Subscriber:
         )
         self.client.reconnect_delay_set(min_delay=1, max_delay=1)
         self.client.on_connect = self._on_connect
+        self.client.on_subscribe = self._on_subscribe
         self.client.on_message = self._on_message
         self._subscribed = threading.Event()
 
     def _on_connect(self, client: mqtt.Client, _u: Any, _f: Any, rc: Any, _p: Any) -> None:
         # Subscribe on every connect: after a broker restart without the session, nothing is.
         client.subscribe([(t, self.qos) for t in self.topics])
-        self._subscribed.set()
+
+    def _on_subscribe(self, _c: mqtt.Client, _u: Any, _mid: Any, _rc: Any, _p: Any) -> None:
+        self._subscribed.set()  # the SUBACK: from now on the broker sends what is published
 
     def _on_message(self, _c: mqtt.Client, _u: Any, msg: mqtt.MQTTMessage) -> None:
         r = Received(msg.topic, bytes(msg.payload), bool(msg.retain), time.monotonic())
@@ -151,9 +154,8 @@ class Subscriber:
     def start(self) -> Subscriber:
         self.client.connect("127.0.0.1", self.port, keepalive=10)
         self.client.loop_start()
-        if not self._subscribed.wait(10):
-            pytest.fail("subscriber did not connect")
-        time.sleep(0.1)  # SUBACK round trip
+        if not self._subscribed.wait(10 * SLACK):
+            pytest.fail("subscriber did not connect and subscribe")
         return self
 
     def stop(self) -> None:
@@ -325,7 +327,9 @@ def write_config(
         "tracker:\n"
         f"  name: {name}\n  driver: liberty\n  port: {port}\n  rate_hz: 240\n"
         f"  units: cm\n  output: [2, 4, 8, 9, 1]\n  stations: {stations}\n"
-        "  silence_timeout_s: 0.5\n  reopen_backoff_s: [0.1, 0.5]\n"
+        # Silence is judged by the daemon's own clock: a daemon starved of CPU for half a
+        # second on a loaded machine must not take that for a mute device.
+        "  silence_timeout_s: 1.5\n  reopen_backoff_s: [0.1, 0.5]\n"
         f"{extra_tracker}"
         "skeleton: {2: 1, 3: 2}\n"
         # A generous hold bound: on a loaded CI machine a late fill must not turn into "lost".

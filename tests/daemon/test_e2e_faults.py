@@ -46,7 +46,9 @@ def test_broker_restart_while_streaming(
     daemon = spawn("run", "-c", str(cfg))
     wait_for(lambda: len(sub.payloads("/frames")) > 200, 20, "frames before the outage")
     broker.stop(signal.SIGTERM)
-    time.sleep(1.5)  # 360 frames at 240 Hz: more than the queue holds
+    # Once the daemon has noticed the outage, 360 frames at 240 Hz: more than the queue holds.
+    wait_for(lambda: "(retrying)" in daemon.stderr, 20, "the daemon to notice the outage")
+    time.sleep(1.5)
     broker.start()
     wait_for(lambda: sub.payloads("/status").count(b"online") >= 2, 20, "online again")
     n = len(frames_of(sub))
@@ -112,10 +114,10 @@ def test_silent_device_is_set_up_again(
     tmp_path: Path, broker: Broker, subscribe: Callable[..., Subscriber],
     spawn: Callable[..., Proc],
 ) -> None:  # fmt: skip
-    # A stall longer than tracker.silence_timeout_s (0.5 s here) looks like a device that
+    # A stall longer than tracker.silence_timeout_s (1.5 s here) looks like a device that
     # reset to its power-up state: the daemon reopens the port and plays the set-up again.
     sub = subscribe(["mocap/e2e/#"])
-    emu = Emulator(tmp_path, "--fault", "stall=@300", "--fault", "stall_s=1.5")
+    emu = Emulator(tmp_path, "--fault", "stall=@300", "--fault", "stall_s=3.0")
     cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port)
     daemon = spawn("run", "-c", str(cfg))
 
