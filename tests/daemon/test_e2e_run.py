@@ -37,6 +37,12 @@ FILL_DEG = 0.05
 """Fills of these 1-5 frame gaps of the smooth seeded motion at 240 Hz are measured within
 5e-5 cm and 2e-4 degrees of the truth, whatever look-ahead a loaded machine leaves the daemon;
 the bound is two hundred times that and still catches a fill of the wrong frames or station."""
+CORRECTION_CM = 0.05
+CORRECTION_DEG = 0.25
+"""Predict mode's fills (its corrections) are made as soon as the gap's look-ahead came, with
+whatever else of the window is still predicted at that moment: on a loaded machine frames
+that came late are, so the gap the interpolator sees is longer. Measured up to 0.011 cm and
+0.044 degrees that way; the frame next to the right one is about 0.17 cm away."""
 PREDICT_CM = 2.0
 PREDICT_DEG = 5.0
 """Predictions of the dropped entries (up to 6 frames ahead here) are measured within 0.23 cm
@@ -241,7 +247,7 @@ def test_predict_mode_predicts_then_corrects(
     }  # fmt: skip
     assert set(corrections) == dropped
     for (seq, _), entry in corrections.items():
-        motion.assert_near(seq, entry, FILL_CM, FILL_DEG)
+        motion.assert_near(seq, entry, CORRECTION_CM, CORRECTION_DEG)
     for m in messages:
         for e in m.stations:
             if e.state == "predicted" and (m.seq, e.id) in dropped:
