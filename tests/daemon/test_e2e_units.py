@@ -65,7 +65,10 @@ def check(
     sent: Callable[[FloatArray], FloatArray] = lambda x: x,
     counter: bool = True,
 ) -> int:
-    """Every measured entry against the truth in ``unit``; returns how many were checked."""
+    """Every measured entry against the truth in ``unit``; returns how many were checked.
+    The line is clean: no entry may be taken for corrupt."""
+    corrupt = [(f.seq, e) for f in frames for e in f.stations if e.reason == "corrupt"]
+    assert not corrupt, corrupt[:3]
     positions, rotations = truth.arm_truth(
         emu.duration + 1.0, emu.rate, len(emu.stations), emu.seed
     )

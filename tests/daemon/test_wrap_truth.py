@@ -9,9 +9,12 @@ next to both wraps, so that frames there take the general path as well as the st
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 from mocapd.config import parse_config
 from mocapd.drivers.base import Record
@@ -32,7 +35,8 @@ CONFIG = (
 )
 
 
-def test_counter_and_clock_wrap_into_continuous_seq_and_time(tmp_path: Path) -> None:
+@pytest.mark.parametrize("lane", ["on", "off"])
+def test_counter_and_clock_wrap_into_continuous_seq_and_time(tmp_path: Path, lane: str) -> None:
     tracker = parse_config(CONFIG).tracker
     enc = get_driver("liberty").encoder(tracker.device_settings())
     cap = tmp_path / "wrap.mcap"
@@ -59,6 +63,7 @@ def test_counter_and_clock_wrap_into_continuous_seq_and_time(tmp_path: Path) -> 
         [sys.executable, "-m", "mocapd", "replay", str(cap), "-c", str(cfg), "-o", "-", "-q"],
         capture_output=True,
         cwd=REPO,
+        env={**os.environ, "MOCAPD_STEADY_LANE": lane},  # off: the Python path does it all
         timeout=120,
     )
     assert r.returncode == 0, r.stderr

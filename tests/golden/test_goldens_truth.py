@@ -48,8 +48,14 @@ QUAT_TOL = 0.5e-6 + 1e-6
 class Truth:
     """What the device sent in each frame of a case, and which entries it did not send intact."""
 
-    def __init__(self, case: Case) -> None:
+    def __init__(
+        self,
+        case: Case,
+        fill: tuple[float, float] = (FILL_CM, FILL_DEG),
+        predict: tuple[float, float] = (PREDICT_CM, PREDICT_DEG),
+    ) -> None:
         self.case = case
+        self.fill, self.predict = fill, predict
         cfg = parse_config(case.config)
         self.tracker = cfg.tracker
         self.rate = cfg.tracker.rate_hz
@@ -149,9 +155,9 @@ class Truth:
                     assert key not in self.reasons, (key, "measured but never sent intact")
                     self.check_measured(seq, j, e)
                 elif e["state"] == "predicted":
-                    self.check_estimate(seq, j, e, PREDICT_CM, PREDICT_DEG)
+                    self.check_estimate(seq, j, e, *self.predict)
                 elif e["state"] == "filled":
-                    self.check_estimate(seq, j, e, FILL_CM, FILL_DEG)
+                    self.check_estimate(seq, j, e, *self.fill)
                 else:
                     assert e["state"] == "lost" and "pos" not in e and "euler" not in e, e
         for key, e in final.items():  # as last published: corrections applied
@@ -224,3 +230,39 @@ def test_truth_is_sensitive_to_the_inch() -> None:
     frame["stations"][0]["pos"] = [v * 1.016 for v in frame["stations"][0]["pos"]]  # 2.54 / 2.5
     with pytest.raises(AssertionError):
         t.check([json.dumps(frame).encode(), *lines[1:]])
+
+
+@pytest.mark.parametrize("mode", ["hold", "predict"])
+def test_a_gap_of_exactly_max_gap_frames_is_filled_and_its_child_with_it(
+    tmp_path: Path, mode: str
+) -> None:
+    """Edge of ``fill.max_gap_frames``: the parent's gap is exactly that long (filled, not
+    lost), the child's gap lies inside it (filled with it), a gap one frame longer is lost."""
+    from make_goldens import LIBERTY_CONFIG, Faults, _frames, capture_bytes
+
+    from mocapd.drivers.capture import CaptureWriter
+
+    config = LIBERTY_CONFIG.replace("MODE", mode)
+    faults = Faults(drop=_frames((100, 130, (1,)), (110, 115, (2,)), (200, 231, (3,))))
+    case = Case(f"edge-{mode}", config, 1.2, 3, faults, chunking=lambda k: (1, 3, 2, 4)[k % 4])
+    cfg = parse_config(config)
+    chunks = capture_bytes(
+        case, cfg.tracker.stations, cfg.tracker.driver, cfg.tracker.device_settings()
+    )
+    cap = tmp_path / "edge.mcap"
+    with CaptureWriter(cap, {"driver": "liberty"}) as w:
+        for t, data in chunks:
+            w.write(t, data)
+    (tmp_path / f"{case.name}.yaml").write_text(config)
+    yaml = tmp_path / f"{case.name}.yaml"
+    r = subprocess.run(
+        [sys.executable, "-m", "mocapd", "replay", str(cap), "-c", str(yaml), "-o", "-", "-q"],
+        capture_output=True,
+        cwd=REPO,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr.decode()
+    # A 30-frame gap is filled within 0.009 cm and 0.03 degrees here, and predicted 30 frames
+    # ahead within 1.1 cm and 5.1 degrees.
+    counts = Truth(case, fill=(0.05, 0.25), predict=(3.0, 10.0)).check(r.stdout.splitlines())
+    assert counts["filled"] >= 35, counts  # final states (filled / lost) checked by check()
