@@ -140,6 +140,8 @@ class Truth:
         messages = [json.loads(x) for x in lines]
         frames = [m for m in messages if not m.get("correction")]
         assert [m["seq"] for m in frames] == list(range(self.n_frames)), "seq not 0, 1, 2, ..."
+        corrected = [m["seq"] for m in messages if m.get("correction")]
+        assert len(corrected) == len(set(corrected)), "a frame corrected more than once"
         first = frames[0]["time"]
         counts: dict[str, int] = {}
         final: dict[tuple[int, int], dict[str, Any]] = {}
@@ -232,15 +234,14 @@ def test_truth_is_sensitive_to_the_inch() -> None:
         t.check([json.dumps(frame).encode(), *lines[1:]])
 
 
+@pytest.mark.parametrize("live", [False, True], ids=["replay", "live"])
 @pytest.mark.parametrize("mode", ["hold", "predict"])
 def test_a_gap_of_exactly_max_gap_frames_is_filled_and_its_child_with_it(
-    tmp_path: Path, mode: str
+    tmp_path: Path, mode: str, live: bool
 ) -> None:
     """Edge of ``fill.max_gap_frames``: the parent's gap is exactly that long (filled, not
     lost), the child's gap lies inside it (filled with it), a gap one frame longer is lost."""
     from make_goldens import LIBERTY_CONFIG, Faults, _frames, capture_bytes
-
-    from mocapd.drivers.capture import CaptureWriter
 
     config = LIBERTY_CONFIG.replace("MODE", mode)
     faults = Faults(drop=_frames((100, 130, (1,)), (110, 115, (2,)), (200, 231, (3,))))
@@ -249,12 +250,33 @@ def test_a_gap_of_exactly_max_gap_frames_is_filled_and_its_child_with_it(
     chunks = capture_bytes(
         case, cfg.tracker.stations, cfg.tracker.driver, cfg.tracker.device_settings()
     )
+    if live:  # fed read by read as the daemon does, its timer polled after each
+        from mocapd.pipeline.chain import Pipeline
+
+        pipe = Pipeline(cfg)
+        out = []
+        for t, data in chunks:
+            out += pipe.feed(data, t) + pipe.poll(t + 0.002)
+        out += pipe.finish(chunks[-1][0] + 1.0)
+        lines = [m.payload for m in out]
+    else:
+        lines = replay_capture(tmp_path, case, chunks)
+    # A 30-frame gap is filled within 0.009 cm and 0.03 degrees here, and predicted 30 frames
+    # ahead within 1.1 cm and 5.1 degrees.
+    counts = Truth(case, fill=(0.05, 0.25), predict=(3.0, 10.0)).check(lines)
+    assert counts["filled"] >= 35, counts  # final states (filled / lost) checked by check()
+
+
+def replay_capture(tmp_path: Path, case: Case, chunks: list[tuple[float, bytes]]) -> list[bytes]:
+    """``mocapd replay`` of ``chunks`` written as a capture, with the case's configuration."""
+    from mocapd.drivers.capture import CaptureWriter
+
     cap = tmp_path / "edge.mcap"
     with CaptureWriter(cap, {"driver": "liberty"}) as w:
         for t, data in chunks:
             w.write(t, data)
-    (tmp_path / f"{case.name}.yaml").write_text(config)
     yaml = tmp_path / f"{case.name}.yaml"
+    yaml.write_text(case.config)
     r = subprocess.run(
         [sys.executable, "-m", "mocapd", "replay", str(cap), "-c", str(yaml), "-o", "-", "-q"],
         capture_output=True,
@@ -262,7 +284,4 @@ def test_a_gap_of_exactly_max_gap_frames_is_filled_and_its_child_with_it(
         timeout=120,
     )
     assert r.returncode == 0, r.stderr.decode()
-    # A 30-frame gap is filled within 0.009 cm and 0.03 degrees here, and predicted 30 frames
-    # ahead within 1.1 cm and 5.1 degrees.
-    counts = Truth(case, fill=(0.05, 0.25), predict=(3.0, 10.0)).check(r.stdout.splitlines())
-    assert counts["filled"] >= 35, counts  # final states (filled / lost) checked by check()
+    return r.stdout.splitlines()
