@@ -3,8 +3,9 @@ through pyserial, our own Mosquitto, a paho subscriber.
 
 The emulator's fault log says exactly which records it did not send; the checks are that the
 daemon publishes every frame once and in order, marks exactly those entries (``filled``, or
-``lost`` past ``max_gap_frames``), and that its fills are the interpolator's on the very data
-the device sent (rebuilt by the test from the seeded motion, see ``livekit.expected_fills``).
+``lost`` past ``max_gap_frames``), that every measured entry is what the device was told to send
+and every fill is near the true motion (the seeded motion the emulator plays, not the product's
+own interpolator: ``livekit.MotionTruth``, ``tests/truth.py``).
 """
 
 from __future__ import annotations
@@ -14,29 +15,39 @@ import signal
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 from livekit import (
     Broker,
     Emulator,
+    MotionTruth,
     Proc,
     Subscriber,
     dropped_entries,
-    expected_fills,
     frames_of,
     gap_runs,
     wait_for,
     write_config,
 )
-from numpy.typing import NDArray
 
 from mocapd.fastpath import stream
-from mocapd.pipeline.wire import Entry, decode
+from mocapd.pipeline.wire import decode
 
-PARENTS = {2: 1, 3: 2}
 MAX_GAP = 30
-HALF_UNIT = 0.5e-4
-"""Half the last published decimal of positions (cm) and angles (deg), see wire.py: the
-daemon's value rounded for the wire is within this of the interpolator's (plus float noise)."""
+FILL_CM = 0.01
+FILL_DEG = 0.05
+"""Fills of these 1-5 frame gaps of the smooth seeded motion at 240 Hz are measured within
+5e-5 cm and 2e-4 degrees of the truth, whatever look-ahead a loaded machine leaves the daemon;
+the bound is two hundred times that and still catches a fill of the wrong frames or station."""
+CORRECTION_CM = 0.05
+CORRECTION_DEG = 0.25
+"""Predict mode's fills (its corrections) are made as soon as the gap's look-ahead came, with
+whatever else of the window is still predicted at that moment: on a loaded machine frames
+that came late are, so the gap the interpolator sees is longer. Measured up to 0.011 cm and
+0.044 degrees that way; the frame next to the right one is about 0.17 cm away."""
+PREDICT_CM = 2.0
+PREDICT_DEG = 5.0
+"""Predictions of the dropped entries (up to 6 frames ahead here) are measured within 0.23 cm
+and 2.2 degrees. (Frames a loaded machine delivers late are predicted too, for however long the
+delay was: those are only checked to be corrected by their measurement.)"""
 
 # Frame indices since streaming started; the daemon sees device frame counts (index + offset).
 HOLD_FAULTS = (
@@ -45,15 +56,6 @@ HOLD_FAULTS = (
     "--fault", "drop_records=500:1",
     "--fault", "drop_frames=600-639",  # 40 > max_gap_frames: lost, never filled in part
 )  # fmt: skip
-
-
-def _assert_close(entry: Entry, pos: NDArray[np.float64], euler: NDArray[np.float64],
-                  key: object) -> None:  # fmt: skip
-    """Published value = the interpolator's, to the last decimal the wire carries."""
-    assert entry.pos is not None and entry.euler is not None
-    assert np.abs(np.subtract(entry.pos, pos)).max() <= HALF_UNIT + 1e-9, key
-    d_angle = (np.subtract(entry.euler, euler) + 180.0) % 360.0 - 180.0
-    assert np.abs(d_angle).max() <= HALF_UNIT + 1e-9, key
 
 
 def _run_until(
@@ -76,7 +78,7 @@ def test_hold_mode_end_to_end(
     spawn: Callable[..., Proc],
 ) -> None:  # fmt: skip
     sub = subscribe(["mocap/e2e/#"])
-    emu = Emulator(tmp_path, *HOLD_FAULTS, duration=5.0)
+    emu = Emulator(tmp_path, *HOLD_FAULTS)
     cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port)
 
     def last_fault_seq() -> int | None:
@@ -104,14 +106,34 @@ def test_hold_mode_end_to_end(
     assert lost == {k for r in long_runs for k in r} and len(long_runs) == 3
     assert all(e.pos is None and e.euler is None for k, e in marked.items() if k in lost)
 
-    expected = expected_fills(emu, in_range, seqs, PARENTS)
+    motion = MotionTruth(emu)
     filled = {k: e for k, e in marked.items() if e.state == "filled"}
     assert set(filled) == set(in_range) - lost
-    for key, entry in filled.items():
-        _assert_close(entry, *expected[key], key)
+    for (seq, _), entry in filled.items():
+        motion.assert_near(seq, entry, FILL_CM, FILL_DEG)
+    for f in frames:
+        for e in f.stations:
+            if e.state == "measured":
+                motion.assert_sent(f.seq, e)
 
     status = sub.payloads("/status")
     assert status[0] == b"online" and status[-1] == b"offline"
+    # The counters of the last statistics (sent at the stop, after the last frame) are those
+    # of the fault log: what the emulator did not send, and what became of it.
+    pipeline = json.loads(sub.payloads("/stats")[-1])["pipeline"]
+    n_lost = sum(len(r) for r in long_runs)
+    want = {
+        "frames": len(seqs),
+        "records": len(seqs) * 3 - len(in_range),
+        "dropped": len(in_range),
+        "corrupt": 0,
+        "stale": 0,
+        "lost": n_lost,
+        "filled": len(in_range) - n_lost,
+        "predicted": 0,
+        "corrections": 0,
+    }
+    assert {k: pipeline[k] for k in want} == want, pipeline
     # Where it is built, the reader thread (stream.py) took the steady frames of this run.
     reader = json.loads(sub.payloads("/stats")[-1])["reader_thread"]
     if stream.wanted():
@@ -125,7 +147,7 @@ def test_last_will_on_kill(
     spawn: Callable[..., Proc],
 ) -> None:  # fmt: skip
     sub = subscribe(["mocap/e2e/status", "mocap/e2e/frames"])
-    emu = Emulator(tmp_path, duration=20.0)
+    emu = Emulator(tmp_path)
     cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port,
                        extra_mqtt="  keepalive: 1\n")  # fmt: skip
     daemon = spawn("run", "-c", str(cfg))
@@ -137,13 +159,51 @@ def test_last_will_on_kill(
     emu.close()
 
 
+def _retained_status(
+    subscribe: Callable[..., Subscriber], topic: str = "status"
+) -> list[tuple[bytes, bool]]:
+    """What a subscriber that connects now gets on a topic: (payload, retain flag)."""
+    late = subscribe([f"mocap/e2e/{topic}"])
+    wait_for(lambda: bool(late.on(f"/{topic}")), 10, f"the retained {topic}")
+    return [(m.payload, m.retain) for m in late.on(f"/{topic}")]
+
+
+def test_status_and_last_will_are_retained_for_subscribers_that_come_later(
+    tmp_path: Path, broker: Broker, subscribe: Callable[..., Subscriber],
+    spawn: Callable[..., Proc],
+) -> None:  # fmt: skip
+    # A dashboard started after the daemon must still learn that it is online, and one
+    # started after the daemon died, that it is offline: both only if the broker retains them.
+    watch = subscribe(["mocap/e2e/status", "mocap/e2e/frames"])
+    emu = Emulator(tmp_path)
+    cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port,
+                       extra_mqtt="  keepalive: 1\n")  # fmt: skip
+    daemon = spawn("run", "-c", str(cfg))
+    wait_for(lambda: len(watch.payloads("/frames")) > 10, 20, "frames")
+    assert _retained_status(subscribe) == [(b"online", True)]
+    [(device, retained)] = _retained_status(subscribe, "device")
+    assert retained and json.loads(device)["state"] == "streaming"
+    daemon.signal(signal.SIGKILL)
+    assert daemon.wait() == -signal.SIGKILL
+    wait_for(lambda: watch.payloads("/status")[-1:] == [b"offline"], 10, "the Last Will")
+    assert _retained_status(subscribe) == [(b"offline", True)]
+    # Started again and stopped cleanly: online retained again, then its own offline.
+    daemon = spawn("run", "-c", str(cfg))
+    wait_for(lambda: watch.payloads("/status")[-1:] == [b"online"], 20, "online again")
+    assert _retained_status(subscribe) == [(b"online", True)]
+    daemon.signal(signal.SIGTERM)
+    assert daemon.wait() == 0, daemon.stderr
+    assert _retained_status(subscribe) == [(b"offline", True)]
+    emu.close()
+
+
 def test_predict_mode_predicts_then_corrects(
     tmp_path: Path, broker: Broker, subscribe: Callable[..., Subscriber],
     spawn: Callable[..., Proc],
 ) -> None:  # fmt: skip
     sub = subscribe(["mocap/e2e/#"])
     emu = Emulator(tmp_path, "--fault", "drop_frames=150-152", "--fault",
-                   "drop_records=300-305:3", duration=5.0)  # fmt: skip
+                   "drop_records=300-305:3")  # fmt: skip
     cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port, mode="predict")
 
     def after_faults() -> int | None:
@@ -179,12 +239,18 @@ def test_predict_mode_predicts_then_corrects(
             assert entry.state == "filled" and entry.reason == "dropped"
             # No frame waited for the fill: the frame after the gap went out before it.
             assert position[(seq, False)] < position[(after, False)] < position[(seq, True)]
-    # The corrections are the interpolator's fill, as in hold mode.
-    expected = expected_fills(emu, dropped, seqs, PARENTS)
+    # Predictions and their corrections against the true motion, as in hold mode.
+    motion = MotionTruth(emu)
     corrections = {
         (m.seq, e.id): e for m in messages if m.correction for e in m.stations
         if e.state == "filled"
     }  # fmt: skip
     assert set(corrections) == dropped
-    for key, entry in corrections.items():
-        _assert_close(entry, *expected[key], key)
+    for (seq, _), entry in corrections.items():
+        motion.assert_near(seq, entry, CORRECTION_CM, CORRECTION_DEG)
+    for m in messages:
+        for e in m.stations:
+            if e.state == "predicted" and (m.seq, e.id) in dropped:
+                motion.assert_near(m.seq, e, PREDICT_CM, PREDICT_DEG)
+            elif e.state == "measured":
+                motion.assert_sent(m.seq, e)
