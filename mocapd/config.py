@@ -11,13 +11,13 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
 import yaml
 
-from mocapd.drivers.base import DeviceSettings
+from mocapd.drivers.base import HEMISPHERES, Alignment, DeviceSettings, StationControls
 
 PublishedUnit = Literal["cm", "in", "mm", "m"]
 FillMode = Literal["hold", "predict"]
@@ -130,6 +130,8 @@ class TrackerConfig:
     setup_timeout_s: float = DEFAULT_SETUP_TIMEOUT_S
     reopen_backoff_s: tuple[float, float] = DEFAULT_REOPEN_BACKOFF_S
     jitter_s: float = DEFAULT_JITTER_S
+    controls: tuple[tuple[int, StationControls], ...] = ()
+    """Device controls per station, lengths in ``units`` (see :func:`_controls`)."""
 
     @property
     def device_units(self) -> Literal["cm", "in"]:
@@ -137,8 +139,8 @@ class TrackerConfig:
         return "in" if self.units == "in" else "cm"
 
     def device_settings(self) -> DeviceSettings:
-        """The driver's view of this section."""
-        return DeviceSettings(
+        """The driver's view of this section (control lengths in the device's unit)."""
+        settings = DeviceSettings(
             stations=self.stations,
             units=self.device_units,
             output=self.output,
@@ -146,6 +148,13 @@ class TrackerConfig:
             full_scale_in=self.full_scale_in,
             model=self.model,
         )
+        if not self.controls:
+            return settings
+        from mocapd.drivers.registry import get_driver
+
+        unit = get_driver(self.driver).position_unit(settings)
+        scale = CM_PER_UNIT[self.units] / CM_PER_UNIT[unit]
+        return replace(settings, controls=_scaled_controls(self.controls, scale))
 
 
 @dataclass(frozen=True)
@@ -389,6 +398,11 @@ class _Conv:
             raise self.err(key, f"must be positive, not {v}")
         return float(v)
 
+    def number(self, key: str, v: object) -> float:
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise self.err(key, f"must be a number, not {v!r}")
+        return float(v)
+
     def non_negative(self, key: str, v: object) -> float:
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
             raise self.err(key, f"must be a number, not {v!r}")
@@ -459,6 +473,7 @@ def _tracker(r: _Reader) -> TrackerConfig:
         setup_timeout_s=r.get("setup_timeout_s", c.positive, DEFAULT_SETUP_TIMEOUT_S),
         reopen_backoff_s=backoff,
         jitter_s=r.get("jitter_s", c.non_negative, DEFAULT_JITTER_S),
+        controls=_controls(r, stations),
     )
     r.finish()
     if driver is not None:
@@ -467,10 +482,98 @@ def _tracker(r: _Reader) -> TrackerConfig:
             # Driver problems read "output: item 13 unknown": the first word is the key.
             first = problems[0]
             key, _, rest = first.partition(": ")
-            if rest and key.replace("_", "").isalnum():
+            if rest and key.replace("_", "").replace(".", "").isalnum():
                 raise r.error(key, rest)
             raise ConfigError(r.file, r.path, first)
     return t
+
+
+# --- device controls (tracker.controls) ----------------------------------------------------------
+# tracker.controls maps a station to its controls; each is optional:
+#   hemisphere: +x | -x | +y | -y | +z | -z | track     (default: as the device has it)
+#   boresight: [az, el, roll] degrees                   (at the first set-up the sensor's
+#                                                        orientation becomes these angles)
+#   alignment: {origin: [x, y, z], angles: [az, el, roll]}   (the output's reference frame)
+#   stylus: true | false                                (publish the button; default false)
+#   tip_offset: [x, y, z]                               (in the sensor's frame)
+# Lengths are in tracker.units. Which controls a device has is the driver's to say (validate).
+
+
+def _controls(
+    parent: _Reader, stations: tuple[int, ...]
+) -> tuple[tuple[int, StationControls], ...]:
+    parent.used.add("controls")
+    raw = parent.data.get("controls")
+    if raw is None:
+        return ()
+    if not isinstance(raw, Mapping):
+        raise parent.error("controls", f"must be a mapping station: controls, not {_kind(raw)}")
+    c = _Conv(parent.file)
+    out: list[tuple[int, StationControls]] = []
+    for k, v in raw.items():
+        station = c.integer(parent.key(f"controls.{k}"), int(k) if str(k).isdigit() else k, 1)
+        if station not in stations:
+            raise parent.error(
+                f"controls.{k}", f"station {station} is not in tracker.stations {list(stations)}"
+            )
+        r = _Reader(parent.file, parent.key(f"controls.{k}"), v)
+
+        def vec3(key: str, v: object) -> tuple[float, float, float]:
+            if not isinstance(v, list) or len(v) != 3:
+                raise c.err(key, f"must be a list of 3 numbers, not {v!r}")
+            x, y, z = (c.number(f"{key}[{i}]", x) for i, x in enumerate(v))
+            return x, y, z
+
+        alignment = None
+        if r.has("alignment"):
+            a = r.sub("alignment")
+            alignment = Alignment(
+                origin=a.get("origin", vec3, (0.0, 0.0, 0.0)),
+                angles=a.get("angles", vec3, (0.0, 0.0, 0.0)),
+            )
+            a.finish()
+        out.append(
+            (
+                station,
+                StationControls(
+                    hemisphere=r.get(
+                        "hemisphere", lambda k, v: c.choice(k, v, (*HEMISPHERES, "track")), None
+                    ),
+                    boresight=r.get("boresight", vec3, None),
+                    alignment=alignment,
+                    stylus=r.get("stylus", c.boolean, False),
+                    tip_offset=r.get("tip_offset", vec3, None),
+                ),
+            )
+        )
+        r.finish()
+    return tuple(sorted(out, key=lambda sc: sc[0]))
+
+
+def _scaled_controls(
+    controls: tuple[tuple[int, StationControls], ...], scale: float
+) -> tuple[tuple[int, StationControls], ...]:
+    """The controls with their lengths times ``scale`` (published unit -> device unit)."""
+
+    def times(v: tuple[float, float, float]) -> tuple[float, float, float]:
+        return v[0] * scale, v[1] * scale, v[2] * scale
+
+    return tuple(
+        (
+            st,
+            replace(
+                sc,
+                tip_offset=None if sc.tip_offset is None else times(sc.tip_offset),
+                alignment=None
+                if sc.alignment is None
+                else replace(sc.alignment, origin=times(sc.alignment.origin)),
+            ),
+        )
+        for st, sc in controls
+    )
+
+
+# --- end of device controls ----------------------------------------------------------------------
 
 
 def _get_driver(r: _Reader, name: str) -> Any:

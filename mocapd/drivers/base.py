@@ -48,6 +48,9 @@ class Record(NamedTuple):
     frame_count: int | None = None
     error: int = 0
     distortion: int | None = None
+    button: int | None = None
+    """Stylus / mouse buttons pressed, bit 0 = the first (LIBERTY item 10, FASTRAK item 16,
+    Flock button mode); ``None`` when the record does not carry them."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -163,6 +166,9 @@ class SetupStep:
     expect: ReplyCheck | None = None
     timeout_s: float = 1.0
     settle_s: float = 0.0
+    once: bool = False
+    """Played by the first set-up of a run only, not after a reconnect: an action that takes
+    the sensor's pose at that moment (boresight), which a reconnect would redo at another."""
 
 
 class ReplyCheck(Protocol):
@@ -181,6 +187,53 @@ class UnexpectedReply(Exception):  # noqa: N818 (the contract names it so)
     """The device answered a set-up command with something else than expected."""
 
 
+Hemisphere = Literal["+x", "-x", "+y", "-y", "+z", "-z", "track"]
+HEMISPHERES: dict[str, Vec3] = {
+    "+x": (1.0, 0.0, 0.0),
+    "-x": (-1.0, 0.0, 0.0),
+    "+y": (0.0, 1.0, 0.0),
+    "-y": (0.0, -1.0, 0.0),
+    "+z": (0.0, 0.0, 1.0),
+    "-z": (0.0, 0.0, -1.0),
+}
+"""The fixed hemispheres as the unit vector pointing into them (``track``: the device follows
+the sensor across hemispheres by itself, where it can)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Alignment:
+    """A reference frame for the output: its origin (device units) and the azimuth,
+    elevation and roll of its axes, both in the transmitter's frame."""
+
+    origin: Vec3 = (0.0, 0.0, 0.0)
+    angles: Vec3 = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class StationControls:
+    """The device controls of one station, as configured (``None``: left as the device has
+    it). Lengths are in the device's unit (:attr:`DeviceSettings.units`; Flock: inches)."""
+
+    hemisphere: Hemisphere | None = None
+    boresight: Vec3 | None = None
+    """Reference angles: at the (first) set-up, the sensor's orientation becomes these."""
+    alignment: Alignment | None = None
+    stylus: bool = False
+    tip_offset: Vec3 | None = None
+    """The stylus tip in the sensor's frame: positions are the tip's."""
+
+    def set_names(self) -> list[str]:
+        """The configuration keys of the controls that are set."""
+        return [
+            name
+            for name in ("hemisphere", "boresight", "alignment", "stylus", "tip_offset")
+            if getattr(self, name) not in (None, False)
+        ]
+
+
+NO_CONTROLS = StationControls()
+
+
 @dataclass(frozen=True, slots=True)
 class DeviceSettings:
     """What the daemon's configuration tells a driver about the device.
@@ -196,6 +249,11 @@ class DeviceSettings:
     full_scale_in: Literal[36, 72, 144] = 36
     model: str | None = None
     """Device model within the family (``liberty``, ``latus``, ``patriot``...), where it matters."""
+    controls: tuple[tuple[int, StationControls], ...] = ()
+    """Per station, the device controls set in the configuration (stations not listed: none)."""
+
+    def station_controls(self, station: int) -> StationControls:
+        return dict(self.controls).get(station, NO_CONTROLS)
 
 
 def station_problems(stations: tuple[int, ...], first: int, last: int, device: str) -> list[str]:
@@ -208,4 +266,25 @@ def station_problems(stations: tuple[int, ...], first: int, last: int, device: s
     ]
     if len(set(stations)) != len(stations):
         problems.append("stations: a station is listed twice")
+    return problems
+
+
+def control_problems(
+    settings: DeviceSettings, supported: frozenset[str], device: str, track: bool
+) -> list[str]:
+    """What the configured controls ask of a device that has only ``supported`` (``track``:
+    it can follow the hemisphere by itself); each problem names the key."""
+    problems = []
+    for station, c in settings.controls:
+        key = f"controls.{station}"
+        if station not in settings.stations:
+            problems.append(f"{key}: station {station} is not in tracker.stations")
+        for name in c.set_names():
+            if name not in supported:
+                problems.append(f"{key}.{name}: the {device} has no such control")
+        if c.hemisphere == "track" and not track and "hemisphere" in supported:
+            problems.append(
+                f"{key}.hemisphere: the {device} cannot track the hemisphere; give one of "
+                + ", ".join(HEMISPHERES)
+            )
     return problems

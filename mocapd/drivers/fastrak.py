@@ -27,8 +27,10 @@ from mocapd.drivers.base import (
     Record,
     SetupStep,
     UnexpectedReply,
+    control_problems,
     station_problems,
 )
+from mocapd.drivers.controls import fastrak_boresight, fastrak_query, polhemus_control_steps
 from mocapd.drivers.framing import Examined, Failed, FramedDecoder, byte_class
 from mocapd.drivers.polhemus import (
     ANGLE_LIMIT_EXP,
@@ -52,6 +54,8 @@ STATUS_BYTES = frozenset(
     {STATUS_OK, *range(ord("A"), ord("Z") + 1), *range(ord("a"), ord("z") + 1)}
 )
 OUT_OF_RANGE_STATUS = ord("A")
+CONTROLS = frozenset({"hemisphere", "boresight", "alignment", "stylus", "tip_offset"})
+STYLUS_ITEM = 16
 MAX_STATIONS = 4
 RATE_HZ = 120.0
 """Records per second, shared by the active stations (120/4 = 30 Hz each with four)."""
@@ -62,6 +66,8 @@ ITEMS: dict[int, Item] = {
     2: vector(2, "position", "position", 3, POSITION_LIMIT_EXP),
     4: vector(4, "Euler angles", "euler", 3, ANGLE_LIMIT_EXP),
     11: vector(11, "quaternion", "quaternion", 4, UNIT_LIMIT_EXP),
+    # Two ASCII characters; the second is the switch, '0' or '1' (VRPN and Vrui skip the first).
+    16: Item(16, "stylus switch", 1, "xB", "button", bias=ord("0")),
 }
 
 FASTRAK_HEADER = Header(
@@ -177,10 +183,18 @@ class FastrakDriver:
             SetupStep(b"O%d,%s\r" % (s, items), f"output list of station {s}") for s in stations
         ]
         active = ActiveStationsReply(stations)
+        stylus = [
+            # Function 0 puts the switch state in the output record (VRPN and Vrui send e1,0).
+            SetupStep(b"e%d,0\r" % st, f"station {st}: stylus switch in the record")
+            for st, c in settings.controls
+            if c.stylus
+        ]
         return [
             SetupStep(b"c", "stop continuous output left on by an earlier run", settle_s=0.2),
             SetupStep(b"u" if settings.units == "cm" else b"U", f"units {settings.units}"),
             *lists,
+            *stylus,
+            *polhemus_control_steps(settings, fastrak_query, fastrak_boresight),
             SetupStep(
                 b"l1\r",
                 "active stations (l1)",
@@ -213,4 +227,11 @@ class FastrakDriver:
         problems = output_problems(settings.output)
         if settings.model not in (None, *self.models):
             problems.append(f"model: {settings.model!r} is not one of {', '.join(self.models)}")
+        problems += control_problems(settings, CONTROLS, "FASTRAK", track=True)
+        problems += [
+            f"controls.{st}.stylus: needs output item {STYLUS_ITEM} (stylus switch) in "
+            "tracker.output"
+            for st, c in settings.controls
+            if c.stylus and STYLUS_ITEM not in settings.output
+        ]
         return problems + station_problems(settings.stations, 1, MAX_STATIONS, self.name)

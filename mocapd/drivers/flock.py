@@ -35,6 +35,7 @@ from mocapd.drivers.base import (
     Record,
     SetupStep,
     UnexpectedReply,
+    control_problems,
     station_problems,
 )
 from mocapd.drivers.framing import Accepted, Examined, Failed, FramedDecoder, byte_class
@@ -53,6 +54,22 @@ PARAM_MODEL_ID = 0x0F
 PARAM_GROUP_MODE = 0x23
 PARAM_FLOCK_STATUS = 0x24
 PARAM_AUTOCONFIG = 0x32
+PARAM_HEMISPHERE = 0x16
+HEMISPHERE = b"L"
+BUTTON_MODE = b"M"
+REFERENCE_FRAME2 = b"r"
+HEMISPHERE_BYTES: dict[str, bytes] = {
+    "+x": b"\x00\x00",
+    "-x": b"\x00\x01",
+    "+y": b"\x06\x00",
+    "-y": b"\x06\x01",
+    "+z": b"\x0c\x00",
+    "-z": b"\x0c\x01",
+}
+"""``L``'s argument bytes (reference 3.6): forward, aft, right, left, lower, upper."""
+CONTROLS = frozenset({"hemisphere", "alignment", "stylus"})
+"""No boresight and no tip offset: the Flock's ANGLE ALIGN is a fixed sensor rotation, not a
+boresight of the pose at set-up, and it has no stylus tip."""
 FLOCK_STATUS_SIZE = 14
 """EXAMINE 0x24 in normal addressing: one status byte per FBB address 1..14."""
 FLOCK_ACCESSIBLE, FLOCK_RUNNING, FLOCK_SENSOR, FLOCK_ERT = 0x80, 0x40, 0x20, 0x10
@@ -84,6 +101,8 @@ class RecordShape:
     kind: Literal["pos_ang", "pos_quat"]
     full_scale_in: float
     group: bool
+    button: bool = False
+    """Button mode: a button byte (0x00, 0x10, 0x30, 0x70) follows the words."""
 
     @property
     def words(self) -> int:
@@ -91,7 +110,7 @@ class RecordShape:
 
     @property
     def size(self) -> int:
-        return 2 * self.words + (1 if self.group else 0)
+        return 2 * self.words + (1 if self.button else 0) + (1 if self.group else 0)
 
     @property
     def scales(self) -> tuple[float, ...]:
@@ -101,7 +120,10 @@ class RecordShape:
 
 
 def shape_for(settings: DeviceSettings) -> RecordShape:
-    return RecordShape(settings.record, float(settings.full_scale_in), len(settings.stations) > 1)
+    button = any(c.stylus for _, c in settings.controls)
+    return RecordShape(
+        settings.record, float(settings.full_scale_in), len(settings.stations) > 1, button
+    )
 
 
 def words_to_bytes(words: list[int]) -> bytes:
@@ -140,7 +162,7 @@ class FlockFraming:
         self._stations = frozenset(settings.stations)
         self._standalone_station = settings.stations[0]
         tail = byte_class(self._stations) if shape.group else b""
-        body = b"[\\x80-\\xff][\\x00-\\x7f]{%d}" % (2 * shape.words - 1) + tail
+        body = b"[\\x80-\\xff][\\x00-\\x7f]{%d}" % (2 * shape.words - 1 + shape.button) + tail
         self._one = re.compile(body, re.DOTALL)
         self._run = re.compile(b"(?:" + body + b")+", re.DOTALL)
         self._phase = re.compile(b"[\\x80-\\xff]")
@@ -153,6 +175,7 @@ class FlockFraming:
         station = data[-1] if shape.group else self._standalone_station
         saturated = any(w in (WORD_MAX, WORD_MIN) for w in words[:3])
         position = (values[0], values[1], values[2])
+        button = data[2 * shape.words] >> 4 if shape.button else None
         if shape.kind == "pos_ang":
             if abs(values[4]) > 90.0 + 180.0 / 8192:
                 return f"elevation {values[4]:.2f} is beyond 90 degrees"
@@ -161,6 +184,7 @@ class FlockFraming:
                 position=position,
                 euler=(values[3], values[4], values[5]),
                 error=SATURATED if saturated else 0,
+                button=button,
             )
         w, x, y, z = values[3:]
         norm = math.sqrt(w * w + x * x + y * y + z * z)
@@ -171,6 +195,7 @@ class FlockFraming:
             position=position,
             quaternion=(w, -x, -y, -z),
             error=SATURATED if saturated else 0,
+            button=button,
         )
 
     def run(self, buf: bytes, pos: int, out: list[Event]) -> int:
@@ -230,7 +255,42 @@ class FlockEncoder:
             w, x, y, z = record.quaternion
             values += (w, -x, -y, -z)
         data = words_to_bytes([to_word(v, s) for v, s in zip(values, shape.scales, strict=True)])
+        if shape.button:
+            data += bytes([(record.button or 0) << 4])
         return data + bytes([record.station]) if shape.group else data
+
+
+def _control_steps(settings: DeviceSettings, station: int, prefix: bytes) -> list[SetupStep]:
+    """Hemisphere (read back by EXAMINE 0x16), reference frame and button mode of a bird."""
+    c = settings.station_controls(station)
+    steps = []
+    if c.hemisphere is not None:
+        arg = HEMISPHERE_BYTES[c.hemisphere]
+        steps.append(
+            SetupStep(prefix + HEMISPHERE + arg, f"bird {station}: hemisphere {c.hemisphere}")
+        )
+
+        def verify(data: bytes, want: bytes = arg) -> None:
+            if data != want:
+                raise UnexpectedReply(f"hemisphere reads {data.hex(' ')}, sent {want.hex(' ')}")
+
+        steps.append(
+            SetupStep(
+                prefix + EXAMINE + bytes([PARAM_HEMISPHERE]),
+                f"bird {station}: hemisphere (EXAMINE 0x16)",
+                ExactReply(2, verify, "2 bytes"),
+            )
+        )
+    if c.alignment is not None:
+        words = b"".join(
+            (to_word(a, 180.0) & 0xFFFF).to_bytes(2, "little") for a in c.alignment.angles
+        )
+        steps.append(
+            SetupStep(prefix + REFERENCE_FRAME2 + words, f"bird {station}: reference frame")
+        )
+    if c.stylus:
+        steps.append(SetupStep(prefix + BUTTON_MODE + b"\x01", f"bird {station}: button mode on"))
+    return steps
 
 
 def _flock_status_check(stations: tuple[int, ...]) -> Callable[[bytes], None]:
@@ -315,6 +375,7 @@ class FlockDriver:
                         ExactReply(2, _scaling_check(settings.full_scale_in), "2 bytes"),
                     )
                 )
+            steps += _control_steps(settings, s, prefix)
         if group:
             steps.append(SetupStep(CHANGE + bytes([PARAM_GROUP_MODE, 1]), "group mode on"))
             steps.append(
@@ -356,4 +417,18 @@ class FlockDriver:
             problems.append(f"model: {settings.model!r} is not one of {', '.join(self.models)}")
         if settings.full_scale_in == 144 and settings.model not in (None, "fob-ert"):
             problems.append("full_scale_in: 144 needs the extended range transmitter (fob-ert)")
+        problems += control_problems(settings, CONTROLS, "Flock", track=False)
+        for st, c in settings.controls:
+            if c.alignment is not None and any(c.alignment.origin):
+                problems.append(
+                    f"controls.{st}.alignment.origin: the Flock's reference frame turns the "
+                    "orientation only; give no origin (or 0, 0, 0)"
+                )
+        stylus = {st for st, c in settings.controls if c.stylus}
+        if stylus and stylus != set(settings.stations):
+            st = min(set(settings.stations) - stylus)
+            problems.append(
+                f"controls.{st}.stylus: a flock in button mode sends the button byte of every "
+                "bird: set stylus on all stations or none"
+            )
         return problems + station_problems(settings.stations, 1, MAX_ADDRESS, "flock")

@@ -31,8 +31,10 @@ from mocapd.drivers.base import (
     Reply,
     SetupStep,
     UnexpectedReply,
+    control_problems,
     station_problems,
 )
+from mocapd.drivers.controls import liberty_boresight, liberty_query, polhemus_control_steps
 from mocapd.drivers.framing import Accepted, Examined, Failed, FramedDecoder, byte_class
 from mocapd.drivers.polhemus import (
     ANGLE_LIMIT_EXP,
@@ -72,8 +74,13 @@ ITEMS: dict[int, Item] = {
     7: vector(7, "quaternion", "quaternion", 4, UNIT_LIMIT_EXP),
     8: integer(8, "timestamp", "timestamp_ms", "I"),
     9: integer(9, "frame count", "frame_count", "I"),
+    10: integer(10, "stylus flag", "button", "I"),
     11: integer(11, "distortion level", "distortion", "i"),
 }
+
+CONTROLS = frozenset({"hemisphere", "boresight", "alignment", "stylus", "tip_offset"})
+"""The device controls of every Liberty-class model (``controls.py`` sends them)."""
+STYLUS_ITEM = 10
 
 NO_ERROR = frozenset({0x00, 0x20})
 OUT_OF_MAP = 49
@@ -273,13 +280,13 @@ class LibertyDriver:
         return [
             SetupStep(
                 b"P",
-                "stop continuous output left on by an earlier run (bytes that follow are "
-                "dropped)",
+                "stop continuous output left on by an earlier run (bytes that follow are dropped)",
                 settle_s=0.2,
             ),
             SetupStep(b"F1\r", "binary output"),
             SetupStep(units, f"units {settings.units}"),
             SetupStep(output, "output list for all stations"),
+            *polhemus_control_steps(settings, liberty_query(model.preamble), liberty_boresight),
             SetupStep(
                 b"\x150\r",
                 "active station state (^U0)",
@@ -314,4 +321,10 @@ class LibertyDriver:
         except ValueError as exc:
             return [str(exc)]
         problems.extend(resolve_items(settings.output, ITEMS)[1])
+        problems += control_problems(settings, CONTROLS, model.name.upper(), track=True)
+        problems += [
+            f"controls.{st}.stylus: needs output item {STYLUS_ITEM} (stylus flag) in tracker.output"
+            for st, c in settings.controls
+            if c.stylus and STYLUS_ITEM not in settings.output
+        ]
         return problems + station_problems(settings.stations, 1, model.max_stations, model.name)

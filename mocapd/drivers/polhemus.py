@@ -26,7 +26,7 @@ from mocapd.drivers.base import Event, IntColumn, Record, RecordRun, RunArrays
 from mocapd.drivers.framing import Accepted, Examined, Failed, float_top_byte_class
 
 RecordField = Literal[
-    "position", "euler", "quaternion", "timestamp_ms", "frame_count", "distortion"
+    "position", "euler", "quaternion", "timestamp_ms", "frame_count", "distortion", "button"
 ]
 
 
@@ -45,6 +45,8 @@ class Item:
     field: RecordField | None = None
     literal: bytes = b""
     limit_exp: int = 0
+    bias: int = 0
+    """Subtracted from the wire's integer to give the field (an ASCII digit: ``ord('0')``)."""
 
     @property
     def size(self) -> int:
@@ -135,7 +137,7 @@ class Layout:
                     f"output item {item.code} ({item.name}): record has no {item.field}"
                 )
             if item.count == 1:
-                values.append(value)
+                values.append(value + item.bias)
             else:
                 values.extend(value)
         return values
@@ -185,7 +187,10 @@ def compile_layout(header: Header, items: Sequence[Item]) -> Layout:
         vals = [f"v{k}_{j}" for j in range(item.count)]
         names.extend(vals)
         assert item.field is not None
-        exprs[item.field] = vals[0] if item.count == 1 else "(" + ", ".join(vals) + ")"
+        if item.count == 1:
+            exprs[item.field] = f"({vals[0]} - {item.bias})" if item.bias else vals[0]
+        else:
+            exprs[item.field] = "(" + ", ".join(vals) + ")"
     unpack = struct.Struct("<" + "".join(unpack_parts))
     pack = struct.Struct("<" + "".join(pack_parts))
     header_size = struct.calcsize("<" + header.pack_fmt)

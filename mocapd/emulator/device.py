@@ -19,8 +19,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mocapd.drivers.base import Record
+from mocapd.emulator.controls import SensorControls, pressed
 from mocapd.emulator.motion import Motion
-from mocapd.interp import matrix_to_quat
+from mocapd.interp import matrix_to_euler, matrix_to_quat
 
 FloatArray = NDArray[np.float64]
 
@@ -127,6 +128,7 @@ class MotionSamples:
         self.positions_cm: FloatArray = np.ascontiguousarray(motion.positions[:, :n])
         self.euler_deg: FloatArray = np.ascontiguousarray(motion.euler_deg()[:, :n])
         self.quaternions: FloatArray = np.ascontiguousarray(matrix_to_quat(motion.rotations[:, :n]))
+        self.rotations: FloatArray = np.ascontiguousarray(motion.rotations[:, :n])
 
     def index_at(self, t: float) -> int | None:
         """The motion sample shown at device time ``t`` (s), or ``None`` past the end."""
@@ -176,6 +178,21 @@ class StreamingDevice(ABC):
         self.streaming = False
         self.stream_index = 0
         self.clock = MeasurementClock(rate_hz, now)
+        self.presses: dict[int, list[tuple[int, int]]] = {}
+        """Streamed frames in which a station's button is pressed (``--press``)."""
+        self.reset_controls()
+
+    def reset_controls(self) -> None:
+        """The controls as at power-up (see ``controls.py``)."""
+        self.sensors = {s: SensorControls() for s in self.stations}
+
+    def current_pose(self, station: int, now: float) -> tuple[FloatArray, FloatArray]:
+        """The station's true position (cm) and rotation in the cycle shown at ``now``."""
+        m = self._samples.index_at(max(0, self.clock.cycle_after(now) - 1) / self.rate_hz)
+        i = self.stations.index(station)
+        if m is None:
+            m = self._samples.n_frames - 1
+        return self._samples.positions_cm[m, i], self._samples.rotations[m, i]
 
     @abstractmethod
     def receive(self, data: bytes, now: float) -> bytes: ...
@@ -236,14 +253,24 @@ class StreamingDevice(ABC):
         stamp = round(t * 1000.0) & 0xFFFFFFFF
         count = cycle & 0xFFFFFFFF
         for i, station in enumerate(self.stations):
+            sensor = self.sensors[station]
+            position, euler, quaternion = pos[i], eul[i], quat[i]
+            if not sensor.default:
+                p, r = sensor.apply(self._samples.positions_cm[m, i], self._samples.rotations[m, i])
+                position = (p * scale).tolist()
+                euler = matrix_to_euler(r).tolist()
+                quaternion = matrix_to_quat(r).tolist()
+            spans = self.presses.get(station)
+            button = pressed(spans, self.stream_index) if spans and not single else 0
             record = Record(
                 station,
-                position=tuple(pos[i]),
-                euler=tuple(eul[i]),
-                quaternion=tuple(quat[i]),
+                position=tuple(position),
+                euler=tuple(euler),
+                quaternion=tuple(quaternion),
                 timestamp_ms=stamp,
                 frame_count=count,
                 distortion=0,
+                button=button,
             )
             if station in out_of_range:
                 record = self.out_of_range_error(record)

@@ -23,9 +23,13 @@ from mocapd.drivers.fastrak import (
     FastrakEncoder,
     layout_for,
 )
+from mocapd.emulator.controls import PolhemusControlCommands
 from mocapd.emulator.device import MotionSamples, StreamingDevice, run_ascii_commands
 
 POWER_UP_OUTPUT = (2, 4, 1)
+POWER_UP_STYLUS_FUNCTION = 1
+"""Point mode (a press sends a record), an inference: VRPN and Vrui set 0 (the switch state
+in every record) rather than rely on the power-up function."""
 IMMEDIATE = frozenset(b"fFCcPUuS")
 """Commands without parameters: they act at once, with no CR."""
 
@@ -42,6 +46,7 @@ class FastrakDevice(StreamingDevice):
     ) -> None:
         super().__init__(stations, samples, rate_hz or RATE_HZ / len(stations), now)
         self._pending = b""
+        self._controls = PolhemusControlCommands(self, reference_command=True)
         self.power_up(now)
 
     def power_up(self, now: float) -> None:
@@ -50,7 +55,10 @@ class FastrakDevice(StreamingDevice):
         self.streaming = False
         self.outputs: dict[int, tuple[int, ...]] = dict.fromkeys(self.stations, POWER_UP_OUTPUT)
         self._encoders = {s: self._encoder(s) for s in self.stations}
+        self.stylus_function: dict[int, int] = {}
         self.reset_clock(now)
+        self.reset_controls()
+        self._controls.reset()
 
     def _encoder(self, station: int) -> FastrakEncoder:
         return FastrakEncoder(DeviceSettings(stations=(station,), output=self.outputs[station]))
@@ -85,6 +93,8 @@ class FastrakDevice(StreamingDevice):
         if not line:
             return b""
         letter, args = line[:1], line[1:].split(b",")
+        if letter[0] in PolhemusControlCommands.LETTERS:
+            return self._controls(letter[0], line[1:], now, self._query_reply) or b""
         try:
             station = int(args[0])
         except ValueError:
@@ -97,15 +107,23 @@ class FastrakDevice(StreamingDevice):
                 return b""
             self.outputs[station] = codes
             self._encoders[station] = self._encoder(station)
+        elif letter == b"e" and station in self.outputs and len(args) == 2:
+            self.stylus_function[station] = int(args[1]) if args[1].isdigit() else 0
         elif letter == b"l" and len(args) == 1:
             flags = b"".join(b"1" if s in self.stations else b"0" for s in range(1, 5))
             return b"2%dl%s\r\n" % (station, flags)
         return b""
 
+    def _query_reply(self, station: int, letter: bytes, values: tuple[float, ...]) -> bytes:
+        """``2<st><letter>`` and the values as text (a reading: see ``drivers/controls.py``)."""
+        return b"2%d%s%s\r\n" % (station, letter, b"".join(b"%9.3f" % v for v in values))
+
     def out_of_range_error(self, record: Record) -> Record:
         return record._replace(error=OUT_OF_RANGE_STATUS)
 
     def encode(self, record: Record, single: bool) -> bytes:
+        if self.stylus_function.get(record.station, POWER_UP_STYLUS_FUNCTION) != 0:
+            record = record._replace(button=0)  # the switch state is in records in mode 0 only
         if self.binary:
             return self._encoders[record.station].encode(record)
         status = record.error or STATUS_OK

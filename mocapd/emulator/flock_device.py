@@ -13,13 +13,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from mocapd.drivers.base import DeviceSettings, Record
+import numpy as np
+
+from mocapd.drivers.base import DeviceSettings, Record, StationControls
 from mocapd.drivers.flock import (
     FLOCK_ACCESSIBLE,
     FLOCK_ERT,
     FLOCK_RUNNING,
     FLOCK_SENSOR,
     FLOCK_STATUS_SIZE,
+    HEMISPHERE_BYTES,
     MODE_POS_ANG,
     MODE_POS_QUAT,
     MODEL_IDS,
@@ -28,6 +31,7 @@ from mocapd.drivers.flock import (
     PARAM_ERROR_CODE,
     PARAM_FLOCK_STATUS,
     PARAM_GROUP_MODE,
+    PARAM_HEMISPHERE,
     PARAM_MODEL_ID,
     PARAM_POSITION_SCALING,
     FlockEncoder,
@@ -55,11 +59,19 @@ CHANGE_ARGS: dict[int, int] = {PARAM_GROUP_MODE: 1, PARAM_AUTOCONFIG: 1}
 MODE_OUTPUT_BITS = {"pos_ang": 4, "pos_quat": 8}
 
 
+HEMISPHERE_VECTORS = {
+    arg: np.array([1.0 if name[1] == a else 0.0 for a in "xyz"]) * (1 if name[0] == "+" else -1)
+    for name, arg in HEMISPHERE_BYTES.items()
+}
+
+
 @dataclass
 class Bird:
     record: str = "pos_ang"
     scaling: int = 0
     """Position scaling parameter: 0 = 36 in, 1 = 72 in."""
+    hemisphere: bytes = HEMISPHERE_BYTES["+x"]
+    button_mode: bool = False
 
 
 class FlockDevice(StreamingDevice):
@@ -77,7 +89,7 @@ class FlockDevice(StreamingDevice):
         self.model = model
         self.ert = model == "fob-ert"
         self._pending = b""
-        self._encoders: dict[tuple[bool, str, int], FlockEncoder] = {}
+        self._encoders: dict[tuple[bool, str, int, bool], FlockEncoder] = {}
         self.power_up(now)
 
     def power_up(self, now: float) -> None:
@@ -88,6 +100,7 @@ class FlockDevice(StreamingDevice):
         self.streaming = False
         self.units = "in"
         self.reset_clock(now)
+        self.reset_controls()
 
     def full_scale(self, bird: Bird) -> int:
         if self.ert:
@@ -141,6 +154,18 @@ class FlockDevice(StreamingDevice):
             bird.record = "pos_ang" if cmd == MODE_POS_ANG[0] else "pos_quat"
         elif cmd == ord("P"):
             self._change(bird, args)
+        elif cmd == ord("L") and bird is not None:
+            vector = HEMISPHERE_VECTORS.get(args)
+            if vector is None:
+                self.error_code = ERR_INVALID_COMMAND
+            else:
+                bird.hemisphere = args
+                self.sensors[target].set_hemisphere(vector, self.current_pose(target, now)[0])
+        elif cmd == ord("r") and bird is not None:
+            words = [int.from_bytes(args[i : i + 2], "little", signed=True) for i in (0, 2, 4)]
+            self.sensors[target].set_reference_angles(np.array(words) * 180.0 / 32768.0)
+        elif cmd == ord("M") and bird is not None:
+            bird.button_mode = args[0] == 1
         elif cmd == ord("O"):
             return self._examine(bird, args[0])
         return b""
@@ -183,6 +208,8 @@ class FlockDevice(StreamingDevice):
             return bytes([word & 0xFF, word >> 8])
         if param == PARAM_GROUP_MODE:
             return bytes([1 if self.group else 0])
+        if param == PARAM_HEMISPHERE:
+            return bird.hemisphere
         return b"\x00\x00"
 
     # -- records --------------------------------------------------------------------------
@@ -194,13 +221,16 @@ class FlockDevice(StreamingDevice):
 
     def encode(self, record: Record, single: bool) -> bytes:
         bird = self.birds[record.station]
-        key = (self.group, bird.record, self.full_scale(bird))
+        key = (self.group, bird.record, self.full_scale(bird), bird.button_mode)
         encoder = self._encoders.get(key)
         if encoder is None:
+            stations = self.stations if self.group else (record.station,)
+            button = tuple((s, StationControls(stylus=True)) for s in stations)
             settings = DeviceSettings(
-                stations=self.stations if self.group else (record.station,),
+                stations=stations,
                 record="pos_quat" if bird.record == "pos_quat" else "pos_ang",
                 full_scale_in=144 if key[2] == 144 else 72 if key[2] == 72 else 36,
+                controls=button if bird.button_mode else (),
             )
             encoder = self._encoders[key] = FlockEncoder(settings)
         return encoder.encode(record)

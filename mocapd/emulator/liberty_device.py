@@ -15,6 +15,7 @@ that a daemon which forgets ``F1`` sees what it would see, text instead of ``LY`
 
 from __future__ import annotations
 
+import struct
 from dataclasses import replace
 
 from mocapd.drivers.base import DeviceSettings, Record
@@ -30,6 +31,7 @@ from mocapd.drivers.liberty import (
     layout_for,
     station_mask,
 )
+from mocapd.emulator.controls import PolhemusControlCommands
 from mocapd.emulator.device import MotionSamples, StreamingDevice, run_ascii_commands
 
 POWER_UP = DeviceSettings(stations=(1,), units="in", output=(2, 4, 1))
@@ -51,6 +53,7 @@ class LibertyDevice(StreamingDevice):
         super().__init__(stations, samples, rate_hz or model.rate_hz, now)
         self.model = model
         self._pending = b""
+        self._controls = PolhemusControlCommands(self, reference_command=False)
         self.power_up(now)
 
     def power_up(self, now: float) -> None:
@@ -60,6 +63,8 @@ class LibertyDevice(StreamingDevice):
         self.output = POWER_UP.output
         self.streaming = False
         self.reset_clock(now)
+        self.reset_controls()
+        self._controls.reset()
         self._encoder = self._make_encoder()
 
     def _make_encoder(self) -> LibertyEncoder:
@@ -104,6 +109,9 @@ class LibertyDevice(StreamingDevice):
             return self._set_output(arg)
         elif letter == b"\x15":
             return self._active_stations()
+        elif letter[0] in PolhemusControlCommands.LETTERS:
+            answer = self._controls(letter[0], arg, now, self._query_reply)
+            return self._error(letter[0], ERR_INVALID_PARAMETER) if answer is None else answer
         else:
             return self._error(letter[0], ERR_INVALID_COMMAND)
         return b""
@@ -130,6 +138,14 @@ class LibertyDevice(StreamingDevice):
         if self.binary:
             return encode_active_stations(self.model, mask, mask)
         return b"%04X%04X\r\n" % (mask, mask)
+
+    def _query_reply(self, station: int, letter: bytes, values: tuple[float, ...]) -> bytes:
+        """A query's answer: binary, the header with the query's letter and the values as
+        float32 (a reading: see ``drivers/controls.py``); ASCII, a text line."""
+        if self.binary:
+            head = HEADER.pack(self.model.preamble, station, letter[0], 0, 0, 4 * len(values))
+            return head + struct.pack(f"<{len(values)}f", *values)
+        return b"%2d%s%s\r\n" % (station, letter, b"".join(b"%10.4f" % v for v in values))
 
     def _whoami(self) -> bytes:
         return (
