@@ -1,0 +1,309 @@
+"""A fake USB tracker under umockdev: an emulated device's pty, carried on two bulk endpoints.
+
+``mocapd emulate`` plays a tracker on a pty (device model, clock, faults). This puts that pty
+behind a USB device that real libusb (and so pyusb and ``mocapd run`` with ``tracker.port:
+usb``) can open, with no USB in the kernel: umockdev fakes the kernel's usbdevfs, and the
+ioctls libusb makes come here. What the host writes to the OUT endpoint goes to the pty; what
+the emulator sends fills the host's reads of the IN endpoint, as the device's bulk endpoint
+would (a read with nothing to send stays in flight, as a device that NAKs).
+
+* An unplug fault closes the emulator's pty: the device is then gone (every request fails
+  with ENODEV, in-flight reads end with it) until the emulator reopens the pty at its link
+  (``--reopen-after``), when it is back at the same bus and address.
+* ``--pid`` plays the device at another product ID, e.g. a LIBERTY HS still at its
+  pre-firmware ID 0f44:ff21.
+
+Run it with Debian's ``/usr/bin/python3`` (its ``python3-gi`` provides umockdev's bindings)
+and the project on ``PYTHONPATH``; it needs nothing of the project but the USB ID table. It
+prints the testbed's root first: the program under test runs with ``UMOCKDEV_DIR`` set to it
+and ``LD_PRELOAD=libumockdev-preload.so.0``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import errno
+import os
+import select
+import signal
+import struct
+import sys
+import termios
+import threading
+import time
+import tty
+from collections import deque
+from typing import Any
+
+from mocapd.drivers.usb_ids import USB_MODELS, UsbModel
+
+
+def _ioc(direction: int, nr: int, size: int) -> int:
+    return (direction << 30) | (size << 16) | (ord("U") << 8) | nr
+
+
+URB_SIZE = 56
+"""``struct usbdevfs_urb`` on a 64-bit host (no iso descriptors)."""
+URB_HEAD = struct.Struct("=BBxxiIxxxxQii")
+"""type, endpoint, status, flags, buffer pointer, buffer_length, actual_length."""
+STATUS_AT, ACTUAL_AT, BUFFER_AT = 4, 28, 16
+SUBMITURB = _ioc(2, 10, URB_SIZE)
+DISCARDURB = _ioc(0, 11, 0)
+REAPURB = _ioc(1, 12, 8)
+REAPURBNDELAY = _ioc(1, 13, 8)
+CLAIMINTERFACE = _ioc(2, 15, 4)
+RELEASEINTERFACE = _ioc(2, 16, 4)
+SETCONFIGURATION = _ioc(2, 5, 4)
+CLEAR_HALT = _ioc(2, 21, 4)
+RESET = _ioc(0, 20, 0)
+RESETEP = _ioc(2, 3, 4)
+GET_CAPABILITIES = _ioc(2, 26, 4)
+CAP_ZERO_PACKET, CAP_BULK_CONTINUATION, CAP_NO_PACKET_SIZE_LIM = 0x01, 0x02, 0x04
+CAP_REAP_AFTER_DISCONNECT = 0x10
+IDLE_POLL_S = 0.002
+"""An empty reap is answered after this long: libusb polls for completions, and an at-once
+EAGAIN would make it spin."""
+PACKET = 512
+"""wMaxPacketSize of the high-speed bulk endpoints."""
+BUS, ADDRESS = 1, 2
+
+
+def descriptors(model: UsbModel, pid: int) -> bytes:
+    """Device, configuration, interface and the two bulk endpoint descriptors."""
+    device = struct.pack(
+        "<BBHBBBBHHHBBBB", 18, 1, 0x0200, 0, 0, 0, 64, model.vid, pid, 0x0100, 1, 2, 0, 1
+    )
+    interface = struct.pack("<BBBBBBBBB", 9, 4, 0, 0, 2, 0xFF, 0, 0, 0)
+    out_ep = struct.pack("<BBBBHB", 7, 5, model.out_ep, 2, PACKET, 0)
+    in_ep = struct.pack("<BBBBHB", 7, 5, model.in_ep, 2, PACKET, 0)
+    total = 9 + len(interface) + len(out_ep) + len(in_ep)
+    config = struct.pack("<BBHBBBBB", 9, 2, total, 1, 1, 0, 0x80, 50)
+    return device + config + interface + out_ep + in_ep
+
+
+def sysfs_entry(model: UsbModel, pid: int) -> str:
+    node = f"bus/usb/{BUS:03d}/{ADDRESS:03d}"
+    return (
+        f"P: /devices/pci0000:00/usb{BUS}/{BUS}-1\n"
+        f"N: {node}\n"
+        "E: SUBSYSTEM=usb\n"
+        "E: DEVTYPE=usb_device\n"
+        f"E: DEVNAME=/dev/{node}\n"
+        f"E: BUSNUM={BUS:03d}\n"
+        f"E: DEVNUM={ADDRESS:03d}\n"
+        f"E: PRODUCT={model.vid:x}/{pid:x}/100\n"
+        "A: bConfigurationValue=1\\n\n"
+        f"A: busnum={BUS}\\n\n"
+        f"A: devnum={ADDRESS}\\n\n"
+        "A: speed=480\\n\n"
+        f"A: idVendor={model.vid:04x}\\n\n"
+        f"A: idProduct={pid:04x}\\n\n"
+        f"H: descriptors={descriptors(model, pid).hex()}\n"
+    )
+
+
+def _bytes(data: Any) -> bytes:
+    """The bytes of an ``IoctlData`` (its ``data`` field stops at the first NUL in GI)."""
+    return bytes(data.retrieve())
+
+
+class Urb:
+    """A submitted URB: the client's struct and buffer, as umockdev resolved them."""
+
+    def __init__(self, data: Any, buffer: Any, endpoint: int, length: int, out: bytes) -> None:
+        self.data = data
+        self.buffer = buffer
+        self.endpoint = endpoint
+        self.length = length
+        self.out = out
+        self.addr = int(data.client_addr)
+
+
+class FakeTracker:
+    """The usbdevfs side of one device: URBs in, bytes to and from the pty."""
+
+    def __init__(self, model: UsbModel) -> None:
+        self.model = model
+        self.lock = threading.Lock()
+        self.fd: int | None = None
+        self.gone = False
+        self.reads: deque[Urb] = deque()
+        """IN URBs waiting for bytes from the device."""
+        self.done: deque[tuple[Urb, int]] = deque()
+        """URBs completed (with their status), in order, for the host to reap."""
+        self.pending = bytearray()
+        """Bytes the device sent that no read has taken yet."""
+
+    # -- the pty side ------------------------------------------------------------------------
+
+    def plug(self, fd: int) -> None:
+        with self.lock:
+            self.fd = fd
+            self.gone = False
+            self.pending.clear()
+
+    def unplug(self) -> None:
+        with self.lock:
+            self.gone = True
+            if self.fd is not None:
+                with contextlib.suppress(OSError):
+                    os.close(self.fd)
+            self.fd = None
+            while self.reads:
+                self.done.append((self.reads.popleft(), -errno.ENODEV))
+
+    def device_sent(self, data: bytes) -> None:
+        with self.lock:
+            self.pending += data
+            self._fill()
+
+    def _fill(self) -> None:
+        """Complete IN URBs from the bytes waiting, whole packets until a short one, as a
+        bulk endpoint does: one read per host buffer, ended by the last short packet."""
+        while self.reads and self.pending:
+            urb = self.reads.popleft()
+            n = min(urb.length, len(self.pending))
+            urb.buffer.update(0, bytes(self.pending[:n]))
+            del self.pending[:n]
+            urb.data.update(ACTUAL_AT, struct.pack("=i", n))
+            self.done.append((urb, 0))
+
+    # -- the host side: usbdevfs requests ------------------------------------------------------
+
+    def handle(self, client: Any) -> bool:
+        request = client.get_request()
+        arg = client.get_arg()
+        if self.gone and request != DISCARDURB and request not in (REAPURB, REAPURBNDELAY):
+            client.complete(-1, errno.ENODEV)
+            return True
+        if request == GET_CAPABILITIES:
+            caps = CAP_ZERO_PACKET | CAP_BULK_CONTINUATION | CAP_NO_PACKET_SIZE_LIM
+            arg.resolve(0, 4).update(0, struct.pack("=I", caps | CAP_REAP_AFTER_DISCONNECT))
+            client.complete(0, 0)
+        elif request in (
+            CLAIMINTERFACE, RELEASEINTERFACE, SETCONFIGURATION, CLEAR_HALT, RESET, RESETEP
+        ):
+            client.complete(0, 0)
+        elif request == SUBMITURB:
+            self._submit(client, arg)
+        elif request in (REAPURB, REAPURBNDELAY):
+            self._reap(client, arg)
+        elif request == DISCARDURB:
+            self._discard(client, arg)
+        else:
+            return False
+        return True
+
+    def _submit(self, client: Any, arg: Any) -> None:
+        data = arg.resolve(0, URB_SIZE)
+        _type, endpoint, _status, _flags, _ptr, length, _actual = URB_HEAD.unpack(
+            _bytes(data)[: URB_HEAD.size]
+        )
+        buffer = data.resolve(BUFFER_AT, length) if length else None
+        out = b"" if endpoint & 0x80 or buffer is None else _bytes(buffer)[:length]
+        urb = Urb(data, buffer, endpoint, length, out)
+        with self.lock:
+            if endpoint == self.model.in_ep:
+                self.reads.append(urb)
+                self._fill()
+            elif endpoint == self.model.out_ep:
+                if out and self.fd is not None:
+                    with contextlib.suppress(OSError):
+                        os.write(self.fd, out)
+                data.update(ACTUAL_AT, struct.pack("=i", len(out)))
+                self.done.append((urb, 0))
+            else:
+                client.complete(-1, errno.EINVAL)
+                return
+        client.complete(0, 0)
+
+    def _reap(self, client: Any, arg: Any) -> None:
+        with self.lock:
+            item = self.done.popleft() if self.done else None
+        if item is None:
+            time.sleep(IDLE_POLL_S)
+            with self.lock:
+                item = self.done.popleft() if self.done else None
+        if item is None:
+            client.complete(-1, errno.ENODEV if self.gone else errno.EAGAIN)
+            return
+        urb, status = item
+        urb.data.update(STATUS_AT, struct.pack("=i", status))
+        arg.resolve(0, 8).set_ptr(0, urb.data)
+        client.complete(0, 0)
+
+    def _discard(self, client: Any, arg: Any) -> None:
+        (addr,) = struct.unpack("=Q", _bytes(arg)[:8])
+        with self.lock:
+            for urb in self.reads:
+                if urb.addr == addr:
+                    self.reads.remove(urb)
+                    urb.data.update(ACTUAL_AT, struct.pack("=i", 0))
+                    self.done.append((urb, -errno.ENOENT))
+                    client.complete(0, 0)
+                    return
+        client.complete(-1, errno.EINVAL)
+
+
+def open_pty(link: str) -> int:
+    fd = os.open(link, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+    tty.setraw(fd, termios.TCSANOW)
+    return fd
+
+
+def serve(device: FakeTracker, link: str, stop: threading.Event) -> None:
+    """Copy the pty's bytes into the device's IN endpoint; follow the pty's unplug and
+    reopen."""
+    while not stop.is_set():
+        try:
+            fd = open_pty(link)
+        except OSError:
+            time.sleep(0.02)  # unplugged: the link is gone until the emulator reopens it
+            continue
+        device.plug(fd)
+        while not stop.is_set():
+            ready, _, _ = select.select([fd], [], [], 0.1)
+            if not ready:
+                continue
+            try:
+                data = os.read(fd, 65536)
+            except BlockingIOError:
+                continue
+            except OSError:
+                data = b""
+            if not data:
+                break
+            device.device_sent(data)
+        device.unplug()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--pty", required=True, help="the emulator's --link")
+    parser.add_argument("--model", default="LIBERTY HS", choices=[m.name for m in USB_MODELS])
+    parser.add_argument("--pid", help="product ID to enumerate at (hex), e.g. ff21")
+    args = parser.parse_args(argv)
+    import gi
+
+    gi.require_version("UMockdev", "1.0")
+    from gi.repository import UMockdev
+
+    model = next(m for m in USB_MODELS if m.name == args.model)
+    pid = int(args.pid, 16) if args.pid else model.pid
+    testbed = UMockdev.Testbed.new()
+    device = FakeTracker(model)
+    handler = UMockdev.IoctlBase()
+    handler.connect("handle-ioctl", lambda _h, client: device.handle(client))
+    testbed.attach_ioctl(f"/dev/bus/usb/{BUS:03d}/{ADDRESS:03d}", handler)
+    testbed.add_from_string(sysfs_entry(model, pid))
+    print(testbed.get_root_dir(), flush=True)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    serve(device, args.pty, stop)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
