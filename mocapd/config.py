@@ -18,6 +18,7 @@ from typing import Any, Literal, TypeVar
 import yaml
 
 from mocapd.drivers.base import HEMISPHERES, Alignment, DeviceSettings, StationControls
+from mocapd.drivers.usb_ids import is_usb_port, usb_port_problem
 
 PublishedUnit = Literal["cm", "in", "mm", "m"]
 FillMode = Literal["hold", "predict"]
@@ -476,6 +477,10 @@ def _tracker(r: _Reader) -> TrackerConfig:
         controls=_controls(r, stations),
     )
     r.finish()
+    if t.port is not None and is_usb_port(t.port):  # device controls and USB: see below
+        usb_problem = usb_port_problem(t.driver, t.port)
+        if usb_problem is not None:
+            raise r.error("port", usb_problem)
     if driver is not None:
         problems = driver.validate(t.device_settings())
         if problems:
@@ -497,6 +502,7 @@ def _tracker(r: _Reader) -> TrackerConfig:
 #   stylus: true | false                                (publish the button; default false)
 #   tip_offset: [x, y, z]                               (in the sensor's frame)
 # Lengths are in tracker.units. Which controls a device has is the driver's to say (validate).
+# tracker.port may also name a USB tracker: usb, usb:VID:PID or usb:BUS/ADDRESS (usb_ids.py).
 
 
 def _controls(

@@ -36,11 +36,12 @@ class UsbModel:
         return f"{self.vid:04x}:{self.pid:04x}"
 
 
+_V = POLHEMUS_VID
 USB_MODELS: tuple[UsbModel, ...] = (
-    UsbModel("LIBERTY", POLHEMUS_VID, 0xFF12, 0x02, 0x82, ("liberty",), 0xFF11, "LbtyUsb.hex"),
-    UsbModel("LIBERTY HS", POLHEMUS_VID, 0xFF20, 0x04, 0x88, ("liberty",), 0xFF21, "LbtyUsbHS.hex"),
-    UsbModel("PATRIOT", POLHEMUS_VID, 0xEF12, 0x02, 0x82, ("patriot",), 0xEF11, "PatriotUSB.hex"),
-    UsbModel("PATRIOT HS", POLHEMUS_VID, 0xEF20, 0x04, 0x88, ("patriot",), 0xEF21, "PatriotUSB2.hex"),
+    UsbModel("LIBERTY", _V, 0xFF12, 0x02, 0x82, ("liberty",), 0xFF11, "LbtyUsb.hex"),
+    UsbModel("LIBERTY HS", _V, 0xFF20, 0x04, 0x88, ("liberty",), 0xFF21, "LbtyUsbHS.hex"),
+    UsbModel("PATRIOT", _V, 0xEF12, 0x02, 0x82, ("patriot",), 0xEF11, "PatriotUSB.hex"),
+    UsbModel("PATRIOT HS", _V, 0xEF20, 0x04, 0x88, ("patriot",), 0xEF21, "PatriotUSB2.hex"),
 )
 
 

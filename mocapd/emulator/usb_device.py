@@ -16,7 +16,9 @@ would (a read with nothing to send stays in flight, as a device that NAKs).
 Run it with Debian's ``/usr/bin/python3`` (its ``python3-gi`` provides umockdev's bindings)
 and the project on ``PYTHONPATH``; it needs nothing of the project but the USB ID table. It
 prints the testbed's root first: the program under test runs with ``UMOCKDEV_DIR`` set to it
-and ``LD_PRELOAD=libumockdev-preload.so.0``.
+and ``LD_PRELOAD=libumockdev-preload.so.0``. This process runs under that preload library too
+(without ``UMOCKDEV_DIR``: the testbed it makes sets it): umockdev 0.17 sends the unplug and
+replug uevents only from a preloaded process.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ import threading
 import time
 import tty
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 from mocapd.drivers.usb_ids import USB_MODELS, UsbModel
@@ -66,7 +69,12 @@ IDLE_POLL_S = 0.002
 EAGAIN would make it spin."""
 PACKET = 512
 """wMaxPacketSize of the high-speed bulk endpoints."""
-BUS, ADDRESS = 1, 2
+BUS, FIRST_ADDRESS = 1, 2
+"""A replug comes back at the next address, as on a real bus."""
+FIFO_BYTES = 65536
+"""What the device holds for a host that does not read (about 0.4 s of 16 stations); more is
+dropped, as a device whose buffer is full drops it, rather than queued for ever (a host that
+comes back would then get seconds of old records after its set-up commands)."""
 
 
 def descriptors(model: UsbModel, pid: int) -> bytes:
@@ -82,20 +90,27 @@ def descriptors(model: UsbModel, pid: int) -> bytes:
     return device + config + interface + out_ep + in_ep
 
 
-def sysfs_entry(model: UsbModel, pid: int) -> str:
-    node = f"bus/usb/{BUS:03d}/{ADDRESS:03d}"
+SYSFS_PATH = f"/devices/pci0000:00/usb{BUS}/{BUS}-1"
+
+
+def devnode(address: int) -> str:
+    return f"/dev/bus/usb/{BUS:03d}/{address:03d}"
+
+
+def sysfs_entry(model: UsbModel, pid: int, address: int) -> str:
+    node = devnode(address)[len("/dev/") :]
     return (
-        f"P: /devices/pci0000:00/usb{BUS}/{BUS}-1\n"
+        f"P: {SYSFS_PATH}\n"
         f"N: {node}\n"
         "E: SUBSYSTEM=usb\n"
         "E: DEVTYPE=usb_device\n"
         f"E: DEVNAME=/dev/{node}\n"
         f"E: BUSNUM={BUS:03d}\n"
-        f"E: DEVNUM={ADDRESS:03d}\n"
+        f"E: DEVNUM={address:03d}\n"
         f"E: PRODUCT={model.vid:x}/{pid:x}/100\n"
         "A: bConfigurationValue=1\\n\n"
         f"A: busnum={BUS}\\n\n"
-        f"A: devnum={ADDRESS}\\n\n"
+        f"A: devnum={address}\\n\n"
         "A: speed=480\\n\n"
         f"A: idVendor={model.vid:04x}\\n\n"
         f"A: idProduct={pid:04x}\\n\n"
@@ -127,46 +142,77 @@ class FakeTracker:
         self.model = model
         self.lock = threading.Lock()
         self.fd: int | None = None
-        self.gone = False
+        self.gone = True
+        self.devnode = ""
+        """The node of the device as plugged in now: requests on another (a handle opened
+        before a replug) find no device."""
         self.reads: deque[Urb] = deque()
         """IN URBs waiting for bytes from the device."""
         self.done: deque[tuple[Urb, int]] = deque()
         """URBs completed (with their status), in order, for the host to reap."""
-        self.pending = bytearray()
-        """Bytes the device sent that no read has taken yet."""
+        self.pending: deque[bytes] = deque()
+        """What the device sent that no read has taken yet, one transfer per pty read."""
+        self.held = 0
+        """Bytes in :attr:`pending`."""
+        self.overflowed = 0
+        """Bytes dropped because no host read took them (:data:`FIFO_BYTES`)."""
 
     # -- the pty side ------------------------------------------------------------------------
 
-    def plug(self, fd: int) -> None:
+    def plug(self, fd: int, node: str) -> None:
         with self.lock:
             self.fd = fd
+            self.devnode = node
             self.gone = False
             self.pending.clear()
+            self.held = 0
 
     def unplug(self) -> None:
+        """The device is gone: what was in flight or not yet reaped goes with it. The host's
+        reaps fail with ENODEV, from which libusb ends every transfer of the handle itself;
+        nothing of the old handle may come back to a new one (its URBs' addresses may be
+        those of the new handle's)."""
         with self.lock:
             self.gone = True
             if self.fd is not None:
                 with contextlib.suppress(OSError):
                     os.close(self.fd)
             self.fd = None
-            while self.reads:
-                self.done.append((self.reads.popleft(), -errno.ENODEV))
+            self.reads.clear()
+            self.done.clear()
 
     def device_sent(self, data: bytes) -> None:
         with self.lock:
-            self.pending += data
+            if self.held + len(data) > FIFO_BYTES:
+                if not self.overflowed:
+                    print(f"{self.devnode}: the host does not read: dropping", file=sys.stderr)
+                self.overflowed += len(data)  # the device's buffer is full
+                return
+            self.pending.append(data)
+            self.held += len(data)
             self._fill()
 
     def _fill(self) -> None:
-        """Complete IN URBs from the bytes waiting, whole packets until a short one, as a
-        bulk endpoint does: one read per host buffer, ended by the last short packet."""
+        """Complete IN URBs from what waits. On the wire each of the device's transfers (one
+        write of the emulator, a frame) ends with a short packet, which completes the host's
+        read; here a read takes every whole transfer waiting that fits its buffer, since a
+        request through umockdev costs far more than through the kernel, and one read a
+        frame would fall behind 16 stations at 240 Hz on a busy machine."""
         while self.reads and self.pending:
             urb = self.reads.popleft()
-            n = min(urb.length, len(self.pending))
-            urb.buffer.update(0, bytes(self.pending[:n]))
-            del self.pending[:n]
-            urb.data.update(ACTUAL_AT, struct.pack("=i", n))
+            parts: list[bytes] = []
+            room = urb.length
+            while self.pending and len(self.pending[0]) <= room:
+                parts.append(self.pending.popleft())
+                room -= len(parts[-1])
+            if not parts:  # a transfer larger than the buffer: the part that fits
+                head = self.pending.popleft()
+                parts.append(head[:room])
+                self.pending.appendleft(head[room:])
+            chunk = b"".join(parts)
+            self.held -= len(chunk)
+            urb.buffer.update(0, chunk)
+            urb.data.update(ACTUAL_AT, struct.pack("=i", len(chunk)))
             self.done.append((urb, 0))
 
     # -- the host side: usbdevfs requests ------------------------------------------------------
@@ -174,7 +220,7 @@ class FakeTracker:
     def handle(self, client: Any) -> bool:
         request = client.get_request()
         arg = client.get_arg()
-        if self.gone and request != DISCARDURB and request not in (REAPURB, REAPURBNDELAY):
+        if self.gone or client.get_devnode() != self.devnode:
             client.complete(-1, errno.ENODEV)
             return True
         if request == GET_CAPABILITIES:
@@ -182,7 +228,12 @@ class FakeTracker:
             arg.resolve(0, 4).update(0, struct.pack("=I", caps | CAP_REAP_AFTER_DISCONNECT))
             client.complete(0, 0)
         elif request in (
-            CLAIMINTERFACE, RELEASEINTERFACE, SETCONFIGURATION, CLEAR_HALT, RESET, RESETEP
+            CLAIMINTERFACE,
+            RELEASEINTERFACE,
+            SETCONFIGURATION,
+            CLEAR_HALT,
+            RESET,
+            RESETEP,
         ):
             client.complete(0, 0)
         elif request == SUBMITURB:
@@ -252,19 +303,73 @@ def open_pty(link: str) -> int:
     return fd
 
 
-def serve(device: FakeTracker, link: str, stop: threading.Event) -> None:
-    """Copy the pty's bytes into the device's IN endpoint; follow the pty's unplug and
-    reopen."""
+class Bus:
+    """Where the device appears: a sysfs entry and a device node in the testbed, and the
+    uevents of a hotplug (libusb drops a device that vanished and takes one back only on
+    an ``add``)."""
+
+    def __init__(self, testbed: Any, handler: Any, model: UsbModel, pid: int) -> None:
+        self._testbed = testbed
+        self._handler = handler
+        self._model = model
+        self._pid = pid
+        self._address = FIRST_ADDRESS - 1
+        self._syspath: str | None = None
+
+    def plug_in(self) -> str:
+        """The device appears at the next address; returns its node."""
+        self._address += 1
+        node = devnode(self._address)
+        self._testbed.attach_ioctl(node, self._handler)
+        if not self._testbed.add_from_string(sysfs_entry(self._model, self._pid, self._address)):
+            raise RuntimeError(f"umockdev did not take the device at {node}")
+        self._syspath = "/sys" + SYSFS_PATH
+        return node
+
+    def pull_out(self) -> None:
+        if self._syspath is not None:
+            self._testbed.uevent(self._syspath, "remove")  # remove_device sends none
+            self._testbed.remove_device(self._syspath)
+            self._syspath = None
+
+
+def serve(
+    device: FakeTracker,
+    link: str,
+    stop: threading.Event,
+    bus: Bus,
+    on_ready: Callable[[], None] | None,
+) -> None:
+    """Copy the pty's bytes into the device's IN endpoint; follow the emulator's unplug and
+    reopen (the device leaves the bus and comes back at a new address); end when the
+    emulator removes its link (it has stopped). ``on_ready`` is called once the device is
+    first on the bus.
+
+    After an unplug the link is left dangling until the emulator replaces it with a new pty.
+    Only a replaced link (another symlink inode) is opened again: the old pty's number may
+    meanwhile belong to some other program's terminal."""
+    opened: tuple[int, int] | None = None
     while not stop.is_set():
+        try:
+            st = os.lstat(link)
+        except FileNotFoundError:
+            return
+        if (st.st_ino, st.st_mtime_ns) == opened:
+            time.sleep(0.02)
+            continue
         try:
             fd = open_pty(link)
         except OSError:
-            time.sleep(0.02)  # unplugged: the link is gone until the emulator reopens it
+            time.sleep(0.02)
             continue
-        device.plug(fd)
+        opened = (st.st_ino, st.st_mtime_ns)
+        device.plug(fd, bus.plug_in())
+        if on_ready is not None:
+            on_ready()
+            on_ready = None
         while not stop.is_set():
-            ready, _, _ = select.select([fd], [], [], 0.1)
-            if not ready:
+            readable, _, _ = select.select([fd], [], [], 0.1)
+            if not readable:
                 continue
             try:
                 data = os.read(fd, 65536)
@@ -276,6 +381,7 @@ def serve(device: FakeTracker, link: str, stop: threading.Event) -> None:
                 break
             device.device_sent(data)
         device.unplug()
+        bus.pull_out()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -295,13 +401,13 @@ def main(argv: list[str] | None = None) -> int:
     device = FakeTracker(model)
     handler = UMockdev.IoctlBase()
     handler.connect("handle-ioctl", lambda _h, client: device.handle(client))
-    testbed.attach_ioctl(f"/dev/bus/usb/{BUS:03d}/{ADDRESS:03d}", handler)
-    testbed.add_from_string(sysfs_entry(model, pid))
-    print(testbed.get_root_dir(), flush=True)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    serve(device, args.pty, stop)
+    root = testbed.get_root_dir()
+    serve(
+        device, args.pty, stop, Bus(testbed, handler, model, pid), lambda: print(root, flush=True)
+    )
     return 0
 
 

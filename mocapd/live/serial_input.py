@@ -27,11 +27,12 @@ import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, Protocol
 
 import serial
 
 from mocapd.drivers.base import SetupStep, UnexpectedReply
+from mocapd.drivers.usb_ids import is_usb_port
 from mocapd.live.sdnotify import Notifier
 
 log = logging.getLogger(__name__)
@@ -56,6 +57,36 @@ class PortSettings:
     path: str
     baud: int
     parity: Parity = "none"
+    driver: str = ""
+    """The driver whose device a USB port (``usb``, ``usb:VID:PID``...) looks for."""
+
+
+class Link(Protocol):
+    """An open connection to the device, serial (:class:`SerialLink`) or USB
+    (``usb_input.UsbLink``): chunks go to ``consumer`` with their read time."""
+
+    settings: PortSettings
+    consumer: ChunkHandler | None
+    bytes_read: int
+    last_read: float
+    hint: str
+    """What to check when the device does not answer (for the set-up's error message)."""
+
+    async def write(self, data: bytes) -> None: ...
+
+    def close(self) -> None: ...
+
+    @property
+    def closed(self) -> bool: ...
+
+
+def open_link(settings: PortSettings, on_lost: Callable[[str], None]) -> Link:
+    """The link the port names: USB (``usb...``) or a serial device."""
+    if is_usb_port(settings.path):
+        from mocapd.live.usb_input import UsbLink
+
+        return UsbLink(settings, on_lost)
+    return SerialLink(settings, on_lost)
 
 
 class SerialLink:
@@ -77,6 +108,7 @@ class SerialLink:
         except (serial.SerialException, OSError, ValueError) as exc:
             raise SerialError(f"{settings.path}: cannot open the port: {exc}") from None
         self._fd = self._serial.fileno()
+        self.hint = f"is the tracker on, at {settings.baud} baud, on this port?"
         self._on_lost = on_lost
         self._loop = asyncio.get_running_loop()
         self._closed = False
@@ -172,7 +204,7 @@ class SerialLink:
         return self._closed
 
 
-async def play_steps(link: SerialLink, steps: Sequence[SetupStep]) -> tuple[bytes, float]:
+async def play_steps(link: Link, steps: Sequence[SetupStep]) -> tuple[bytes, float]:
     """Send each step, check its reply, wait its settle time; return what came after the last.
 
     Bytes that arrive before a command is sent are not its reply (a device still streaming
@@ -207,7 +239,7 @@ async def play_steps(link: SerialLink, steps: Sequence[SetupStep]) -> tuple[byte
 
 
 async def _await_reply(
-    link: SerialLink, step: SetupStep, received: bytearray, arrived: asyncio.Event
+    link: Link, step: SetupStep, received: bytearray, arrived: asyncio.Event
 ) -> int:
     assert step.expect is not None
     port = link.settings.path
@@ -227,8 +259,7 @@ async def _await_reply(
             got = f"got only {_show(received)}" if received else "got no answer at all"
             raise SerialError(
                 f"{port}: no answer to {step.description} within {step.timeout_s:g} s: "
-                f"expected {step.expect.description}, {got} "
-                f"(is the tracker on, at {link.settings.baud} baud, on this port?)"
+                f"expected {step.expect.description}, {got} ({link.hint})"
             )
         arrived.clear()
         with contextlib.suppress(TimeoutError):
@@ -269,7 +300,7 @@ class SerialInput:
         self._silence_s = silence_timeout_s
         self._backoff = backoff_s
         self._notifier = notifier
-        self._link: SerialLink | None = None
+        self._link: Link | None = None
         self._lost = asyncio.Event()
         self._lost_reason = ""
         self._stopping = asyncio.Event()
@@ -286,12 +317,12 @@ class SerialInput:
     async def start(self) -> None:
         """Open and set up the device once; raises :class:`SerialError` on any failure."""
         self._on_state("starting", self.port.path)
-        await self._open_and_setup()
+        await self._open_and_setup(self._setup)
 
-    async def _open_and_setup(self) -> None:
-        link = SerialLink(self.port, self._link_lost)
+    async def _open_and_setup(self, steps: Sequence[SetupStep]) -> None:
+        link = open_link(self.port, self._link_lost)
         try:
-            head, t = await play_steps(link, self._setup)
+            head, t = await play_steps(link, steps)
         except BaseException:
             link.close()
             raise
@@ -355,7 +386,9 @@ class SerialInput:
             if self._stopping.is_set():
                 return
             try:
-                await self._open_and_setup()
+                # A step taken once (a boresight) is not redone at whatever pose the sensor
+                # has now: the device keeps it unless it was power-cycled.
+                await self._open_and_setup([s for s in self._setup if not s.once])
             except SerialError as exc:
                 log.warning("%s (retrying in %.1f s)", exc, min(delay * 2, max_delay))
                 self._on_state("reconnecting", str(exc))
@@ -392,9 +425,10 @@ class SerialInput:
 
     @property
     def link(self) -> SerialLink | None:
-        """The open link while streaming (``None`` while reconnecting or stopped)."""
+        """The open serial link while streaming (``None`` while reconnecting or stopped, and
+        for a USB link, whose handle stays with its own thread)."""
         link = self._link
-        return link if link is not None and not link.closed else None
+        return link if isinstance(link, SerialLink) and not link.closed else None
 
     def total_bytes(self) -> int:
         return self.bytes_read + (self._link.bytes_read if self._link is not None else 0)

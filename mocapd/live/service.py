@@ -74,7 +74,7 @@ class ServiceSettings:
 
         return cls(
             name=t.name,
-            port=PortSettings(t.port, t.baud or driver.default_baud),
+            port=PortSettings(t.port, t.baud or driver.default_baud, driver=t.driver),
             setup=timed(driver.setup(device)),
             stop=timed(driver.stop(device)),
             rate_hz=t.rate_hz,
