@@ -97,11 +97,11 @@ def test_run_over_usb_16_stations_at_240_hz_survives_an_unplug(
 
     try:
         wait_for(streamed_after_replug, 60, "two seconds of frames after the replug")
-    except BaseException:
+    except BaseException:  # what the daemon and the fake device said, for the report
         seqs = [int(m[1]) for p in sub.payloads("/frames") if (m := SEQ.search(p))]
-        log = "\n".join(line for line in daemon.stderr.splitlines() if "pending publish" not in line)
-        print(f"faults: {emu.faults()}\nseqs: {seqs[:1]}..{seqs[-1:]} ({len(seqs)})\n{log}")
-        print(fake.proc.stderr)
+        log = [line for line in daemon.stderr.splitlines() if "pending publish" not in line]
+        print(f"faults: {emu.faults()}\nseqs: {seqs[:1]}..{seqs[-1:]} ({len(seqs)})")
+        print("\n".join(log), fake.proc.stderr, sep="\n")
         raise
     daemon.signal(signal.SIGTERM)
     assert daemon.wait() == 0, daemon.stderr
