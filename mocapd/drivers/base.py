@@ -95,6 +95,8 @@ class RunArrays(NamedTuple):
     """Whether position, Euler and quaternion are in the output list."""
     timestamp_ms: IntColumn | None
     frame_count: IntColumn | None
+    button: IntColumn | None = None
+    """The stylus buttons (:attr:`Record.button`), where the output list carries them."""
 
 
 class RunLayout(Protocol):

@@ -300,6 +300,13 @@ class RunReader:
             (where[f][0], _NUMPY_CODE[where[f][1].fmt]) if f in where else None
             for f in ("timestamp_ms", "frame_count")
         ]
+        self._button: tuple[int, str, int] | None = None
+        """(offset, numpy code, bias) of the stylus item, where the list has one."""
+        if "button" in where:
+            at_b, item_b = where["button"]
+            skip = item_b.fmt.count("x")  # pad bytes before the value (FASTRAK item 16)
+            code = _NUMPY_CODE[item_b.fmt.replace("x", "")]
+            self._button = (at_b + skip, code, item_b.bias)
         ts, fc = (
             None if c is None or "u" not in c[1] else (c[0], int(c[1][-1])) for c in self._ints
         )
@@ -326,6 +333,10 @@ class RunReader:
                 values[:, col : col + w] = raw[:, a:b].view("<f4")
                 col += w
         ts, fc = (None if c is None else _column(raw, *c) for c in self._ints)
+        button = None
+        if self._button is not None:
+            at_b, code, bias = self._button
+            button = _column(raw, at_b, code).astype(np.int64) - bias
         return RunArrays(
             station=self._station(*heads),
             error=self._error(*heads),
@@ -333,6 +344,7 @@ class RunReader:
             present=self.present,
             timestamp_ms=ts,
             frame_count=fc,
+            button=button,
         )
 
 

@@ -103,7 +103,9 @@ class SteadyLane:
         if Lane is None or assembler.glitch_on or not isinstance(decoder, FramedDecoder):
             return None
         framing = decoder.framing
-        if not isinstance(framing, FixedRecordFraming):
+        if not isinstance(framing, FixedRecordFraming) or any(
+            item.field == "button" for item in framing.layout.items
+        ):  # stylus buttons are published by the Python path only
             return None
         o: RecordOffsets = framing.layout.runs.offsets
         has_pos, has_euler, has_quat = o.present

@@ -465,7 +465,7 @@ class Pipeline:
         """Frames that need no policy (all measured, nothing held): encoded from the block."""
         self.policy.sent = self.store.end
         payloads = self.encoder.encode(
-            Batch(b.seq, b.time, b.state, b.reason, b.pos, b.euler, b.quat, b.error)
+            Batch(b.seq, b.time, b.state, b.reason, b.pos, b.euler, b.quat, b.error, b.button)
         )
         self._out["frames_out"] += b.n
         self._out["messages"] += b.n

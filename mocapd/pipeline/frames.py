@@ -94,6 +94,9 @@ class Block:
     quat: FloatArray  # (N, S, 4)
     error: IntArray  # (N, S)
     restart: bool = False
+    button: IntArray | None = None
+    """(N, S) stylus buttons of measured entries, -1 where none came; ``None``: the records
+    carry none."""
 
     @property
     def n(self) -> int:
@@ -112,6 +115,7 @@ class Block:
             quat=self.quat[lo:hi],
             error=self.error[lo:hi],
             restart=self.restart and lo == 0,
+            button=None if self.button is None else self.button[lo:hi],
         )
 
 
@@ -355,7 +359,7 @@ class FrameAssembler:
         ):
             return None
         fields = _Fields.known(a.present)
-        if fields.width == 0:
+        if fields.width == 0 or a.button is not None:  # buttons: the general path carries them
             return None
         ts = a.timestamp_ms
         stamps: list[int | None] = [None] * k if ts is None else ts[::n_st].tolist()
@@ -559,6 +563,10 @@ class FrameAssembler:
                 reason[g_f[i], g_c[i]] = _DEVICE_ERROR
         self._mark_stale(rawf, state, reason)
         pos, euler, quat = self._convert(rawf)
+        button = None
+        if have.size and (it.btn[have] >= 0).any():
+            button = np.full((n_f, self.n_st), -1, dtype=np.int64)
+            button[g_f, g_c] = it.btn[have]
 
         first = np.full(n_f, -1, dtype=np.int64)
         first[fidx[have[::-1]]] = have[::-1]  # the first intact item of each frame
@@ -578,6 +586,9 @@ class FrameAssembler:
             blk.restart = fresh
             blk.state[rows], blk.reason[rows], blk.error[rows] = state[a:b], reason[a:b], error[a:b]
             blk.pos[rows], blk.euler[rows], blk.quat[rows] = pos[a:b], euler[a:b], quat[a:b]
+            if button is not None:
+                blk.button = np.full((blk.n, self.n_st), -1, dtype=np.int64)
+                blk.button[rows] = button[a:b]
             # A frame that never came is noticed when the next one arrives.
             blk.arrival[:] = arrival[a:b][np.searchsorted(rows, np.arange(blk.n))]
             if fresh or self.last_time is None:
@@ -744,6 +755,8 @@ class _Items:
     ts: IntArray
     """Device timestamp (ms), -1 where not sent."""
     err: IntArray
+    btn: IntArray
+    """Stylus buttons, -1 where not sent."""
 
     def __len__(self) -> int:
         return int(self.st.shape[0])
@@ -762,6 +775,7 @@ class _Items:
             fc=np.full(1, -1, dtype=np.int64),
             ts=np.full(1, -1, dtype=np.int64),
             err=np.zeros(1, dtype=np.int64),
+            btn=np.full(1, -1, dtype=np.int64),
         )
 
     @classmethod
@@ -775,6 +789,8 @@ class _Items:
             fc=_ints(recs, _FRAME_COUNT),
             ts=_ints(recs, _TIMESTAMP),
             err=np.fromiter(map(_ERROR, recs), dtype=np.int64, count=n),
+            # One decoder's records share their fields: without buttons, no per-record look.
+            btn=_ints(recs, _BUTTON) if n and recs[0].button is not None else np.full(n, -1),
         )
 
     @classmethod
@@ -791,6 +807,7 @@ class _Items:
             fc=none if a.frame_count is None else a.frame_count.astype(np.int64),
             ts=none if a.timestamp_ms is None else a.timestamp_ms.astype(np.int64),
             err=a.error.astype(np.int64),
+            btn=none if a.button is None else a.button.astype(np.int64),
         )
 
     @classmethod
@@ -836,7 +853,7 @@ class _Items:
 
 def _columns(it: _Items) -> tuple[Any, ...]:
     """The columns of ``it`` in field order (``dataclasses.astuple`` would copy arrays)."""
-    return (it.st, it.bad, it.t, it.raw, it.fc, it.ts, it.err)
+    return (it.st, it.bad, it.t, it.raw, it.fc, it.ts, it.err, it.btn)
 
 
 def _ints(recs: list[Record], get: Callable[[Record], int | None]) -> IntArray:
@@ -848,6 +865,7 @@ def _ints(recs: list[Record], get: Callable[[Record], int | None]) -> IntArray:
 
 
 _TIMESTAMP = attrgetter("timestamp_ms")
+_BUTTON = attrgetter("button")
 
 
 def _fill_unknown(x: IntArray, last: int | None, step: int) -> IntArray:
@@ -1059,3 +1077,5 @@ class Batch:
     euler: FloatArray  # (N, S, 3), degrees
     quat: FloatArray  # (N, S, 4), w first
     error: IntArray  # (N, S)
+    button: IntArray | None = None
+    """(N, S) stylus buttons, -1 where none (published for measured entries only)."""

@@ -67,6 +67,10 @@ class FrameStore:
         self.euler = np.zeros((c, s, 3))
         self.quat = np.zeros((c, s, 4))
         self.error = np.zeros((c, s), dtype=np.int64)
+        self.button = np.full((c, s), -1, dtype=np.int64)
+        """Stylus buttons of measured entries (-1: none)."""
+        self.buttons = False
+        """Whether any frame stored carried buttons (the encoder prints them then)."""
         self.decided = np.zeros((c, s), dtype=bool)
         """Missing entries whose fate is settled (lost for good, or filled / predicted)."""
         self.start = 0
@@ -91,6 +95,11 @@ class FrameStore:
         self.seq[r], self.time[r], self.arrival[r] = blk.seq, blk.time, blk.arrival
         self.state[r], self.reason[r], self.error[r] = blk.state, blk.reason, blk.error
         self.pos[r], self.euler[r], self.quat[r] = blk.pos, blk.euler, blk.quat
+        if blk.button is not None:
+            self.button[r] = blk.button
+            self.buttons = True
+        elif self.buttons:
+            self.button[r] = -1
         self.decided[r] = False
         self.end += blk.n
 
@@ -109,6 +118,7 @@ class FrameStore:
             euler=self.euler[rows],
             quat=self.quat[rows],
             error=self.error[rows],
+            button=self.button[rows] if self.buttons else None,
         )
 
 
@@ -504,6 +514,9 @@ class PredictPolicy(GapPolicy):
         r = rows[f]
         st.state[r, j] = State.MEASURED
         st.pos[r, j], st.euler[r, j], st.quat[r, j] = blk.pos[f, j], blk.euler[f, j], blk.quat[f, j]
+        if blk.button is not None:
+            st.button[r, j] = blk.button[f, j]
+            st.buttons = True
         self.predicted[r, j] = False
         st.reason[rows] = np.where(came, Reason.NONE, blk.reason[:k])
         st.error[rows] = blk.error[:k]

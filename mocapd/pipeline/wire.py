@@ -121,6 +121,9 @@ _NEGATIVE = 10.0**_INT_DIGITS * 10**_FIXED
 """Added to a negative number's magnitude: its integer digits then come from the minus section."""
 _COLON = np.uint64(ord(":"))
 _ERROR_LABEL = _text_words(',"error"', 1)[0]
+_BUTTON_LABEL = _text_words(',"button', 1)[0]
+_QUOTE_COLON = np.uint64(ord('"') | ord(":") << 8)
+"""The label's closing quote and the colon, in the bytes before the digits of an _INT word."""
 _CELLS = 12
 """Cells per entry: position (3), the euler label, euler (3), the quat label, quaternion (4)."""
 _LABEL_CELLS = (3, 7)
@@ -237,6 +240,7 @@ class Encoder:
                 b.euler[z],
                 b.quat[z],
                 b.error[z],
+                None if b.button is None else b.button[z],
             )
             out += self._encode(part, correction)
         return out
@@ -276,7 +280,10 @@ class Encoder:
         np.multiply(ip, _GROUP, out=tmp)
         hi -= tmp
         if bad is None and not (
-            np.count_nonzero(b.state) or np.count_nonzero(b.reason) or np.count_nonzero(b.error)
+            np.count_nonzero(b.state)
+            or np.count_nonzero(b.reason)
+            or np.count_nonzero(b.error)
+            or (b.button is not None and bool((b.button >= 0).any()))
         ):
             rows, first, second = w.rows, w.first, w.second
             dead = None
@@ -313,18 +320,28 @@ class Encoder:
             dead |= bad
         flagged = b.error != 0
         has_error = bool(np.count_nonzero(flagged))
+        # The stylus buttons of measured entries (never of a fill: it was not pressed).
+        pressed = None if b.button is None else (b.button >= 0) & (b.state == State.MEASURED)
+        has_button = pressed is not None and bool(pressed.any())
         p = self._p_any
-        width = p + 2 * _CELLS + (2 if has_error else 0)
+        width = p + 2 * _CELLS + (2 if has_error else 0) + (2 if has_button else 0)
         rows = np.empty((n, n_s * width + 1), dtype=np.uint64)
         rows[:, -1] = self._end
         ent = rows[:, :-1].reshape(n, n_s, width)
         state = b.state if bad is None else np.where(dead, np.int8(_LOST), b.state)
         ent[:, :, :p] = self._prefix[self._station_index, state, b.reason]
+        at = p + 2 * _CELLS
         if has_error:
             # Device error codes are a byte or a 16-bit status word: five digits hold them.
             digits = _INT.take(np.clip(b.error, 0, 10**_INT_DIGITS - 1), mode="clip")
-            ent[:, :, -2] = np.where(flagged, _ERROR_LABEL, 0)
-            ent[:, :, -1] = np.where(flagged, digits | _COLON, 0)
+            ent[:, :, at] = np.where(flagged, _ERROR_LABEL, 0)
+            ent[:, :, at + 1] = np.where(flagged, digits | _COLON, 0)
+            at += 2
+        if has_button:
+            assert b.button is not None and pressed is not None
+            digits = _INT.take(np.clip(b.button, 0, 10**_INT_DIGITS - 1), mode="clip")
+            ent[:, :, at] = np.where(pressed, _BUTTON_LABEL, 0)
+            ent[:, :, at + 1] = np.where(pressed, digits | _QUOTE_COLON, 0)
         body = ent[:, :, p : p + 2 * _CELLS]
         return rows, body[:, :, 0::2], body[:, :, 1::2], dead
 
@@ -399,6 +416,8 @@ class Entry:
     euler: tuple[float, ...] | None
     quat: tuple[float, ...] | None
     error: int
+    button: int | None = None
+    """The stylus buttons pressed (bit 0: the first), where the device sends them."""
 
 
 @dataclass(frozen=True)
@@ -430,6 +449,7 @@ def decode(payload: bytes | str) -> Frame:
                 euler=_tuple(e.get("euler")),
                 quat=_tuple(e.get("quat")),
                 error=int(e.get("error", 0)),
+                button=None if e.get("button") is None else int(e["button"]),
             )
             for e in obj["stations"]
         )
