@@ -11,6 +11,7 @@ from typing import IO, Any
 
 from mocapd.drivers.base import DeviceSettings
 from mocapd.drivers.registry import get_driver
+from mocapd.emulator.controls import parse_presses
 from mocapd.emulator.device import MotionSamples
 from mocapd.emulator.faults import FaultInjector, parse_faults
 from mocapd.emulator.models import emulated_drivers, make_device
@@ -44,6 +45,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "stall_s, garbage_max, out_of_range_frames = numbers",
     )
     parser.add_argument("--fault-log", type=Path, help="write each injected fault as a JSON line")
+    parser.add_argument(
+        "--press",
+        action="append",
+        default=[],
+        metavar="STATION=FRAMES",
+        help="hold the stylus button of STATION down in these streamed frames, e.g. 1=100-150",
+    )
     parser.add_argument("--duration", type=float, help="stop after this many seconds")
     parser.add_argument("--loop", action="store_true", help="repeat the motion at its end")
     parser.add_argument(
@@ -68,6 +76,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         stations = _stations(args.stations)
         spec = parse_faults(args.fault)
+        presses = parse_presses(args.press)
         driver = get_driver(args.driver)
         settings = DeviceSettings(stations=stations, model=args.model)
         for problem in driver.validate(settings):
@@ -90,6 +99,7 @@ def main(args: argparse.Namespace) -> int:
 
     def make(now: float, log: Callable[[dict[str, Any]], None]) -> Emulation:
         device = make_device(args.driver, args.model, stations, samples, now, args.rate)
+        device.presses = presses
         return Emulation(device, FaultInjector(spec, args.seed, log))
 
     with contextlib.ExitStack() as stack:

@@ -87,6 +87,8 @@ class DeviceModel(Protocol):
     stations: tuple[int, ...]
     stream_index: int
     """The index the next streamed frame will have."""
+    presses: dict[int, list[tuple[int, int]]]
+    """Streamed frames (first, last) in which a station's stylus button is down."""
 
     def receive(self, data: bytes, now: float) -> bytes:
         """Bytes the host wrote; returns the device's immediate answer (may be empty)."""
