@@ -49,20 +49,13 @@ class SensorControls:
     """Whether the button state goes into the records (Flock button mode; Polhemus: always,
     where the output list carries it)."""
 
-    @property
-    def default(self) -> bool:
-        """Whether the controls leave the output as the motion is (the fast path)."""
-        return (
-            self.hemisphere is None
-            and not self.tracking
-            and not self.tip_cm.any()
-            and not self.origin_cm.any()
-            and self.boresight is None
-            and bool((self.axes == np.eye(3)).all())
-        )
+    active: bool = False
+    """Whether a command changed anything: only then is the output transformed (a frame of
+    a device whose controls were never set costs nothing more)."""
 
     def set_hemisphere(self, vector: FloatArray, position_cm: FloatArray) -> None:
         """``vector`` 0,0,0 turns on tracking, which starts from the current hemisphere."""
+        self.active = True
         if not vector.any():
             current = self.hemisphere if self.hemisphere is not None else position_cm
             self.tracking = True
@@ -84,6 +77,7 @@ class SensorControls:
         if nx == 0 or nz == 0:
             return False
         x, z = x / nx, z / nz
+        self.active = True
         self.origin_cm = origin_cm
         self.axes = np.column_stack([x, np.cross(z, x), z])
         return True
@@ -92,12 +86,18 @@ class SensorControls:
         """The Flock's reference frame: orientation only."""
         self.axes = euler_to_matrix(angles_deg)
         self.align_positions = False
+        self.active = True
 
     def set_boresight(self, reference_deg: FloatArray, rotation: FloatArray) -> None:
         """Fix ``C`` so that the sensor's orientation now (``rotation``) reads as the
         reference angles."""
         ref = euler_to_matrix(reference_deg)
         self.boresight = rotation.T @ self.axes @ ref
+        self.active = True
+
+    def set_tip(self, tip_cm: FloatArray) -> None:
+        self.tip_cm = tip_cm
+        self.active = True
 
     def apply(self, position_cm: FloatArray, rotation: FloatArray) -> tuple[FloatArray, FloatArray]:
         """The position (cm) and sensor-to-output rotation the device reports."""
@@ -197,7 +197,7 @@ class PolhemusControlCommands:
             if letter == ord("H") and len(v) == 3:
                 sensor.set_hemisphere(v, p)
             elif letter == ord("N") and len(v) == 3:
-                sensor.tip_cm = v * cm
+                sensor.set_tip(v * cm)
             elif letter == ord("A") and len(v) == 9:
                 if not sensor.set_alignment(v[0:3] * cm, v[3:6] * cm, v[6:9] * cm):
                     return None

@@ -257,7 +257,7 @@ class StreamingDevice(ABC):
         for i, station in enumerate(self.stations):
             sensor = self.sensors[station]
             position, euler, quaternion = pos[i], eul[i], quat[i]
-            if not sensor.default:
+            if sensor.active:
                 p, r = sensor.apply(self._samples.positions_cm[m, i], self._samples.rotations[m, i])
                 position = (p * scale).tolist()
                 euler = matrix_to_euler(r).tolist()

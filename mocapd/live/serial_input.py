@@ -15,6 +15,9 @@ data for ``silence_timeout_s``, which is also what a device reset looks like: it
 its power-up state and stops streaming) it reopens with exponential backoff and sets the
 device up again, forever, until stopped. Only the first start-up fails hard, so that a wrong
 port or a device that does not answer is reported at once with a non-zero exit.
+
+The same supervisor serves a tracker on USB (``usb_input.py``): :func:`open_link` picks the
+link by the port's name, and both offer what :class:`Link` says.
 """
 
 from __future__ import annotations

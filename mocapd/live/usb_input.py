@@ -20,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import errno
+import logging
 import queue
 import threading
 import time
@@ -28,6 +29,8 @@ from typing import Any
 
 from mocapd.drivers.usb_ids import USB_MODELS, UsbModel, UsbPort, models_for, parse_usb_port
 from mocapd.live.serial_input import ChunkHandler, PortSettings, SerialError
+
+log = logging.getLogger(__name__)
 
 READ_TIMEOUT_MS = 50
 """VRPN's and PiTerm's read timeout: short enough that a queued write waits little, long
@@ -133,9 +136,10 @@ class UsbLink:
         except usb.core.USBError as exc:
             self._release()
             raise SerialError(f"{settings.path}: cannot open the {model.name}: {exc}") from None
-        self.description = (
-            f"{model.name} {model.ident} on bus {dev.bus:03d} device {dev.address:03d}"
-        )
+        log.info(
+            "%s: %s %s on bus %03d device %03d",
+            settings.path, model.name, model.ident, dev.bus, dev.address,
+        )  # fmt: skip
         self._thread = threading.Thread(target=self._run, name="usb-reader", daemon=True)
         self._thread.start()
 
