@@ -71,7 +71,7 @@ def test_run_over_usb_16_stations_at_240_hz_survives_an_unplug(
     spawn: Callable[..., Proc], parts: Callable[[Any], Any],
 ) -> None:  # fmt: skip
     sub = subscribe(["mocap/e2e/#"])
-    seed, duration = 5, 14.0
+    seed, duration = 5, 25.0  # the test stops at its goal; this only bounds a hang
     emu = parts(Emulator(
         tmp_path, "--fault", "unplug=@900", "--reopen-after", "0.5",
         stations=",".join(map(str, STATIONS)), seed=seed, duration=duration,
