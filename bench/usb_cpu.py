@@ -2,6 +2,9 @@
 
 Usage: ``.venv/bin/python bench/usb_cpu.py [--seconds 30] [--stations 16] [--rate 240]``
 
+Three runs: over the pty with the C reader thread (the serial default), over the pty with the
+event loop reading every chunk (``MOCAPD_READER_THREAD=off``, as for USB), over USB.
+
 The emulator streams a LIBERTY; the daemon reads it over a pty (``tracker.port`` the pty) and
 then over USB (``tracker.port: usb``: real pyusb and libusb, the device faked by umockdev's
 usbdevfs, ``mocapd.emulator.usb_device`` carrying the same pty), publishing to a Mosquitto of
@@ -42,8 +45,12 @@ def fake_usb(pty: str) -> tuple[subprocess.Popen[bytes], dict[str, str]]:
 
 
 def measure(transport: str, args: argparse.Namespace, d: Path, port: int) -> dict[str, object]:
+    """One run: ``pty`` (the reader thread where built), ``pty-loop`` (the event loop reads
+    every chunk, as it does for USB), ``usb``."""
     emu, pty = start_emulator(args.stations, args.rate)
     fake, env = fake_usb(pty) if transport == "usb" else (None, None)
+    if transport == "pty-loop":
+        env = {**os.environ, "MOCAPD_READER_THREAD": "off"}
     cfg = write_config(d / f"{transport}.yaml", "usb" if fake else pty, args.stations,
                        args.rate, port, ", stats_interval_s: 5")  # fmt: skip
     daemon = mocapd("run", "-c", str(cfg), stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
@@ -85,7 +92,7 @@ def main() -> None:
         broker = Broker(d)
         broker.start()
         try:
-            runs = [measure(t, args, d, broker.port) for t in ("pty", "usb")]
+            runs = [measure(t, args, d, broker.port) for t in ("pty", "pty-loop", "usb")]
         finally:
             broker.stop()
     print(json.dumps({"stations": args.stations, "rate_hz": args.rate, "runs": runs}, indent=2))
