@@ -10,6 +10,7 @@ table and docs/config.schema.json are generated from these classes.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import socket
@@ -21,7 +22,8 @@ from msgspec import Meta
 
 from mocapd.configerrors import ConfigError as ConfigError
 from mocapd.configerrors import convert
-from mocapd.drivers.base import DeviceSettings
+from mocapd.drivers.base import Alignment, DeviceSettings, Hemisphere, StationControls
+from mocapd.drivers.usb_ids import is_usb_port, usb_port_problem
 from mocapd.yamlload import load_yaml
 
 PublishedUnit = Literal["cm", "in", "mm", "m"]
@@ -78,7 +80,36 @@ def _ordered(key: str, pair: tuple[float, float]) -> None:
         raise ValueError(f"{key}: max ({pair[1]:g}) is below min ({pair[0]:g})")
 
 
+Vec3 = tuple[float, float, float]
+
+
 # The sections. fmt: off keeps one key to a line or two, so the schema reads as a table.
+# fmt: off
+class AlignmentConfig(Section, frozen=True):
+    """The output's reference frame, in the transmitter's frame."""
+
+    origin: Annotated[Vec3, _doc("origin of the reference frame", "tracker.units")] = (0.0, 0.0,
+                                                                                       0.0)
+    angles: Annotated[Vec3, _doc("azimuth, elevation, roll of its axes", "deg")] = (0.0, 0.0, 0.0)
+
+
+class ControlsConfig(Section, frozen=True):
+    """The device controls of one station (none given: left as the device has them). Which ones
+    a device has is its driver's to say (docs/usb.md, docs/drivers.md)."""
+
+    hemisphere: Annotated[Hemisphere | None, _doc("the hemisphere the sensor is in (a magnetic"
+                                                  " tracker cannot tell +x from -x), or `track`"
+                                                  " where the device follows it")] = None
+    boresight: Annotated[Vec3 | None, _doc("at the first set-up the sensor's orientation becomes"
+                                           " these azimuth, elevation, roll", "deg")] = None
+    alignment: Annotated[AlignmentConfig | None, _doc("the output's reference frame")] = None
+    stylus: Annotated[bool, _doc("publish the stylus button as `button` on measured entries")] = (
+        False)
+    tip_offset: Annotated[Vec3 | None, _doc("the stylus tip in the sensor's frame: positions are"
+                                            " the tip's", "tracker.units")] = None
+# fmt: on
+
+
 # fmt: off
 class TrackerConfig(Section, frozen=True):
     """The device: which driver, where, how fast, and what it sends."""
@@ -87,7 +118,8 @@ class TrackerConfig(Section, frozen=True):
     name: Annotated[Name, _doc("MQTT topic level: BASE/NAME/frames", derived="the driver")] = ""
     model: Annotated[Text | None, _doc("e.g. `latus` (liberty); `fob-ert`, `motionstar`, `pcbird`"
                                        " (flock)", derived="the driver's first")] = None
-    port: Annotated[Text | None, _doc("serial device (`run`, `record` only)")] = None
+    port: Annotated[Text | None, _doc("serial device, or a USB tracker: `usb`, `usb:VID:PID`,"
+                                      " `usb:BUS/ADDRESS` (`run`, `record` only)")] = None
     baud: Annotated[Baud | None, _doc("serial speed", derived="the driver's")] = None
     rate_hz: Annotated[float, _doc("nominal frame rate: what the device is set to, or the rate of"
                                    " a recording", "Hz", "the driver's", gt=0, le=10_000)] = 0.0
@@ -109,11 +141,20 @@ class TrackerConfig(Section, frozen=True):
     jitter_s: Annotated[float, _doc("delivery jitter tolerated before a frame counts as dropped"
                                     " (devices without counter or time stamp): one USB-serial"
                                     " packet plus scheduling noise", "s", ge=0, le=1)] = 0.005
+    controls: Annotated[dict[Annotated[int, Meta(ge=1, le=64)], ControlsConfig], _doc(
+        "device controls per station: `{1: {hemisphere: +x, stylus: true}}`")] = {}
     # fmt: on
 
     def __post_init__(self) -> None:
         if len(set(self.stations)) != len(self.stations):
             raise ValueError(f"stations: lists a station twice: {list(self.stations)}")
+        for st in self.controls:
+            if st not in self.stations:
+                raise ValueError(f"controls.{st}: station {st} is not in tracker.stations"
+                                 f" {list(self.stations)}")  # fmt: skip
+        usb = self.port is not None and is_usb_port(self.port)
+        if usb and (problem := usb_port_problem(self.driver, str(self.port))) is not None:
+            raise ValueError(f"port: {problem}")
         _ordered("reopen_backoff_s", self.reopen_backoff_s)
 
     @property
@@ -122,10 +163,29 @@ class TrackerConfig(Section, frozen=True):
         return "in" if self.units == "in" else "cm"
 
     def device_settings(self) -> DeviceSettings:
-        """The driver's view of this section."""
-        return DeviceSettings(stations=self.stations, units=self.device_units, output=self.output,
-                              record=self.record, full_scale_in=self.full_scale_in,
-                              model=self.model)  # fmt: skip
+        """The driver's view of this section, control lengths in the device's unit."""
+        settings = DeviceSettings(stations=self.stations, units=self.device_units,
+                                  output=self.output, record=self.record,
+                                  full_scale_in=self.full_scale_in, model=self.model)  # fmt: skip
+        if not self.controls:
+            return settings
+        from mocapd.drivers.registry import get_driver
+
+        unit = get_driver(self.driver).position_unit(settings)
+        scale = CM_PER_UNIT[self.units] / CM_PER_UNIT[unit]
+
+        def times(v: Vec3) -> Vec3:
+            return v[0] * scale, v[1] * scale, v[2] * scale
+
+        controls = tuple(
+            (st, StationControls(
+                hemisphere=c.hemisphere, boresight=c.boresight, stylus=c.stylus,
+                tip_offset=None if c.tip_offset is None else times(c.tip_offset),
+                alignment=None if c.alignment is None else Alignment(
+                    origin=times(c.alignment.origin), angles=c.alignment.angles)))
+            for st, c in sorted(self.controls.items())
+        )  # fmt: skip
+        return dataclasses.replace(settings, controls=controls)
 
 
 class GlitchConfig(Section, frozen=True):

@@ -55,6 +55,7 @@ def translate(
     m = _AT.match(text)
     assert m is not None  # the pattern matches any text
     msg, parts = m["msg"], [a or b for a, b in _PART.findall(m["path"] or "")]
+    parts = _dict_keys(data, parts, type_)
     key = _dotted(parts)
     if f := re.match(r"Object (contains unknown|missing required) field `(.*)`$", msg):
         problem = "unknown key" if f[1] == "contains unknown" else "is required"
@@ -91,10 +92,58 @@ def translate(
     return ConfigError(file, key, msg + shown)
 
 
+_KEY = "="
+"""Marks a part that is a mapping's key (msgspec writes ``[...]`` for it), not a list index."""
+
+
+def _dict_keys(data: object, parts: list[str], type_: type) -> list[str]:
+    """``parts`` with each ``...`` (a value of a mapping, whose key msgspec does not name)
+    replaced by the key: the first whose entry alone still fails the schema."""
+    if "..." not in parts:
+        return parts
+    i = parts.index("...")
+    found, mapping = _lookup(data, parts[:i])
+    if not found or not isinstance(mapping, dict):
+        return parts
+    for k, v in mapping.items():
+        trial = _with(data, parts[:i], {k: v})
+        try:
+            msgspec.convert(trial, type_, strict=True)
+        except msgspec.ValidationError:
+            return [*parts[:i], _KEY + str(k), *_dict_keys(trial, parts[i + 1 :], type_)]
+    return parts
+
+
+def _with(data: object, parts: list[str], value: object) -> object:
+    """A copy of ``data`` with the item at ``parts`` (found by :func:`_lookup`) replaced."""
+    if not parts:
+        return value
+    head, rest = parts[0], parts[1:]
+    if isinstance(data, dict):
+        k = _key_in(data, head)
+        return {**data, k: _with(data[k], rest, value)}
+    assert isinstance(data, list | tuple)
+    items = list(data)
+    items[int(head)] = _with(items[int(head)], rest, value)
+    return items
+
+
+def _key_in(data: dict[Any, Any], part: str) -> object:
+    """The key of ``data`` that ``part`` names (a mapping's keys may be numbers)."""
+    name = part.removeprefix(_KEY)
+    for k in data:
+        if str(k) == name:
+            return k
+    return name
+
+
 def _dotted(parts: list[str]) -> str:
     out = ""
     for p in parts:
-        out += f"[{p}]" if p.isdigit() else "" if p == "..." else ("." if out else "") + p
+        if p.startswith(_KEY):
+            out += "." + p[1:]
+        else:
+            out += f"[{p}]" if p.isdigit() else "" if p == "..." else ("." if out else "") + p
     return out
 
 
@@ -104,8 +153,8 @@ def _join(key: str, sub: str) -> str:
 
 def _lookup(data: object, parts: list[str]) -> tuple[bool, object]:
     for p in parts:
-        if isinstance(data, dict) and p in data:
-            data = data[p]
+        if isinstance(data, dict) and (k := _key_in(data, p)) in data:
+            data = data[k]
         elif isinstance(data, list | tuple) and p.isdigit() and int(p) < len(data):
             data = data[int(p)]
         else:

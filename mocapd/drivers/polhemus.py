@@ -26,7 +26,7 @@ from mocapd.drivers.base import Event, IntColumn, Record, RecordRun, RunArrays
 from mocapd.drivers.framing import Accepted, Examined, Failed, float_top_byte_class
 
 RecordField = Literal[
-    "position", "euler", "quaternion", "timestamp_ms", "frame_count", "distortion"
+    "position", "euler", "quaternion", "timestamp_ms", "frame_count", "distortion", "button"
 ]
 
 
@@ -45,6 +45,8 @@ class Item:
     field: RecordField | None = None
     literal: bytes = b""
     limit_exp: int = 0
+    bias: int = 0
+    """Subtracted from the wire's integer to give the field (an ASCII digit: ``ord('0')``)."""
 
     @property
     def size(self) -> int:
@@ -135,7 +137,7 @@ class Layout:
                     f"output item {item.code} ({item.name}): record has no {item.field}"
                 )
             if item.count == 1:
-                values.append(value)
+                values.append(value + item.bias)
             else:
                 values.extend(value)
         return values
@@ -185,7 +187,10 @@ def compile_layout(header: Header, items: Sequence[Item]) -> Layout:
         vals = [f"v{k}_{j}" for j in range(item.count)]
         names.extend(vals)
         assert item.field is not None
-        exprs[item.field] = vals[0] if item.count == 1 else "(" + ", ".join(vals) + ")"
+        if item.count == 1:
+            exprs[item.field] = f"({vals[0]} - {item.bias})" if item.bias else vals[0]
+        else:
+            exprs[item.field] = "(" + ", ".join(vals) + ")"
     unpack = struct.Struct("<" + "".join(unpack_parts))
     pack = struct.Struct("<" + "".join(pack_parts))
     header_size = struct.calcsize("<" + header.pack_fmt)
@@ -295,6 +300,13 @@ class RunReader:
             (where[f][0], _NUMPY_CODE[where[f][1].fmt]) if f in where else None
             for f in ("timestamp_ms", "frame_count")
         ]
+        self._button: tuple[int, str, int] | None = None
+        """(offset, numpy code, bias) of the stylus item, where the list has one."""
+        if "button" in where:
+            at_b, item_b = where["button"]
+            skip = item_b.fmt.count("x")  # pad bytes before the value (FASTRAK item 16)
+            code = _NUMPY_CODE[item_b.fmt.replace("x", "")]
+            self._button = (at_b + skip, code, item_b.bias)
         ts, fc = (
             None if c is None or "u" not in c[1] else (c[0], int(c[1][-1])) for c in self._ints
         )
@@ -321,6 +333,10 @@ class RunReader:
                 values[:, col : col + w] = raw[:, a:b].view("<f4")
                 col += w
         ts, fc = (None if c is None else _column(raw, *c) for c in self._ints)
+        button = None
+        if self._button is not None:
+            at_b, code, bias = self._button
+            button = _column(raw, at_b, code).astype(np.int64) - bias
         return RunArrays(
             station=self._station(*heads),
             error=self._error(*heads),
@@ -328,6 +344,7 @@ class RunReader:
             present=self.present,
             timestamp_ms=ts,
             frame_count=fc,
+            button=button,
         )
 
 
