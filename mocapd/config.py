@@ -51,7 +51,7 @@ is 125 ms at 240 Hz, a distortion spike or a short occlusion, not a lost sensor.
 DEFAULT_MAX_DELAY_SLACK_S = 0.05
 """Added to the time a fillable gap takes at the nominal rate to give the default hold bound:
 room for delivery jitter without letting a stalled stream hold frames for long."""
-DEFAULT_STALE = True
+DEFAULT_STALE = False
 """Bit-identical repeats are the device re-sending old values (about 15 % of the FASTRAK wrist
 recordings); a magnetic sensor's noise never repeats a float32 triple exactly."""
 DEFAULT_MQTT_HOST = "127.0.0.1"

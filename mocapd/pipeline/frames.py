@@ -39,6 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mocapd.drivers.base import Event, Record, RecordRun, Rejected, Reply, Resync, RunArrays
+from mocapd.pipeline.evidence import ACCEPT, CORRUPT, REPEAT, Anchor, Judge
 from mocapd.interp import matrix_to_euler, quat_to_matrix
 
 FloatArray = NDArray[np.float64]
@@ -124,7 +125,9 @@ class AssemblerSettings:
     position_scale: float = 1.0
     """Published unit per device unit (e.g. 10 for cm on the wire, mm published)."""
     jitter_s: float = 0.005
-    stale: bool = True
+    stale: bool = False
+    """Bit-identical repeats of a station's values are `stale` (opt-in: for recordings whose
+    logging software re-inserted old samples; a sensor at rest repeats its values too)."""
     max_jump_frames: int = 1 << 20
     """A counter jump beyond this is a restart, not a gap to publish as lost frames."""
     max_speed: float = math.inf
@@ -214,6 +217,7 @@ class FrameAssembler:
             settings.max_angular_speed_deg_s
         )
         self.period = 1.0 / settings.rate_hz
+        self.judge = Judge(self.period, settings.max_jump_frames)
         self.started = False
         """A stream was seen before: a later restart is counted."""
         self.stats: dict[str, int] = {
@@ -232,6 +236,7 @@ class FrameAssembler:
             "corrupt": 0,
             "dropped": 0,
             "implausible_counter": 0,
+            "repeats": 0,
         }
         self.last_raw = np.full((self.n_st, 10), np.nan)
         """Each station's record in the previous frame (pos, euler, quat as sent; NaN: none);
@@ -246,6 +251,8 @@ class FrameAssembler:
         self.last_time: float | None = None
         self.last_fc: int | None = None
         self.last_ts: int | None = None
+        self.last_st = self.last_station
+        """Station of the last intact record of the last frame out (for :mod:`evidence`)."""
         self.ts_epoch = 0
         """Multiples of 2**32 ms the device clock has wrapped."""
         self.anchor_time = 0.0
@@ -413,6 +420,7 @@ class FrameAssembler:
         self.last_fc = (self.last_fc + k) % WRAP
         self.last_time = last_time
         self.last_ts, self.ts_epoch = last_ts, ts_epoch
+        self.last_st = self.last_station
         self.stats["records"] += k * self.n_st
         self.stats["frames"] += k
 
@@ -458,10 +466,11 @@ class FrameAssembler:
         return bool(self.pending) and t - self.pending.t[0] > self.period + self.s.jitter_s
 
     def _group(self, it: _Items, final: bool = False) -> list[Block]:
-        """Cut the item stream into frames (station order wraps, counter changes, last station)
-        and keep the unfinished last frame for the next call. ``it.bad`` (corrupt items) is
-        changed in place where a counter is implausible. ``final``: nothing more will come,
-        so every frame is closed and no counter jump can wait for its confirmation."""
+        """Cut the item stream into frames and keep the unfinished last frame for the next
+        call. Records with a counter or timestamp are placed by :mod:`evidence` (``it.bad`` is
+        set in place for the ones it takes as corrupt; repeats leave the stream); without
+        either, by station order. ``final``: nothing more will come, so every frame is closed
+        and no anomaly can wait for its confirmation."""
         if self.pending:
             it = _Items.concat([self.pending, it])
         st = it.st
@@ -472,64 +481,132 @@ class FrameAssembler:
             idx = np.flatnonzero(known)
             it, col = it.take(idx), col[idx]
             st = it.st
+        judged = self._judge(it, final)
+        if judged is None:
+            new, hold = self._by_order(st), None
+        else:
+            it, col, new, hold = judged
+            st = it.st
         n = len(it)
         if n == 0:
             self.pending = it
             return []
-        fc, hold = self._judge_counters(it, final)
-        by_order = np.empty(n, dtype=bool)
-        by_order[0] = True
-        by_order[1:] = (st[1:] <= st[:-1]) | (st[:-1] == self.last_station)
-        new = by_order.copy()
-        if fc is not None:
-            new[1:] |= (fc[1:] != fc[:-1]) & (fc[1:] >= 0) & (fc[:-1] >= 0)
         starts = np.flatnonzero(new)
-        if hold is not None:  # the frame of a jump the next record must confirm waits for it
-            # (its frame by station order: taken as corrupt, the record joins its neighbours)
-            first = np.flatnonzero(by_order[: hold + 1])[-1]
-            n_done = int(np.searchsorted(starts, first))
+        if hold is not None:  # the frame of a record that waits for the next one waits too
+            n_done = int(np.searchsorted(starts, hold, side="right")) - 1
         else:
             n_done = starts.size if final or st[-1] == self.last_station else starts.size - 1
         cut = n if n_done == starts.size else int(starts[n_done])
         self.pending = it.take(slice(cut, None))
         if n_done == 0:
             return []
+        intact = np.flatnonzero(~it.bad[:cut])
+        self.last_st = int(st[intact[-1]]) if intact.size else self.last_station
         # A frame is known complete at its last station, or when the next frame starts.
         ends = np.append(starts[1:], n)[:n_done] - 1
         closer = np.where(st[ends] == self.last_station, ends, np.minimum(ends + 1, n - 1))
         fidx = np.cumsum(new[:cut]) - 1
         return self._blocks(it.take(slice(0, cut)), col[:cut], fidx, it.t[closer])
 
-    def _judge_counters(self, it: _Items, final: bool) -> tuple[IntArray | None, int | None]:
-        """Records whose frame counter or timestamp jumps implausibly far become corrupt.
+    def _by_order(self, st: IntArray) -> BoolArray:
+        """Frame starts by station order alone: the order wraps, or the last station came."""
+        new = np.empty(st.shape[0], dtype=bool)
+        if new.size:
+            new[0] = True
+            new[1:] = (st[1:] <= st[:-1]) | (st[:-1] == self.last_station)
+        return new
 
-        A flipped bit in a counter's high byte would otherwise start a new numbering 2**24 or
-        more ahead. A jump beyond ``max_jump_frames`` is believed (a device restart) only when
-        the next record continues from it; when the next record continues from before it, the
-        jumping record is corrupt. With no next record yet, the index of the jumping one is
-        returned so that its frame waits (``final``: it is taken as corrupt). Returns the
-        items' counters (-1 where unknown; None if records carry none) and that index.
-        """
-        hold: int | None = None
-        fc = it.intact(it.fc)
-        p_ms = self.period * 1000.0
-        ts = it.intact(it.ts)
-        for x, last, max_step in (
-            (fc, self.last_fc, self.s.max_jump_frames),
-            (ts, self.last_ts, math.ceil(self.s.max_jump_frames * p_ms) + 1),
-        ):
-            if x is None:
+    def _judge(
+        self, it: _Items, final: bool
+    ) -> tuple[_Items, IntArray, BoolArray, int | None] | None:
+        """The items judged by their counters or timestamps (:mod:`evidence`): corrupt ones
+        get ``bad``, repeats are dropped. Returns the items left, their columns, the frame
+        starts and the index of the first item that waits for its confirmation (None: none);
+        None if the records carry neither counter nor timestamp."""
+        fc_all = it.intact(it.fc)
+        ts_all = it.intact(it.ts)
+        if fc_all is None and ts_all is None:
+            return None
+        good = np.flatnonzero(~it.bad)
+        if good.size == 0:
+            return it, self._cols(it.st), self._by_order(it.st), None
+        anchor = None
+        if self.last_fc is not None or self.last_ts is not None:
+            anchor = Anchor(
+                -1 if self.last_fc is None else self.last_fc,
+                -1 if self.last_ts is None else self.last_ts,
+                self.last_st,
+                True,
+            )
+        verdict, _ = self.judge.judge(
+            it.st[good],
+            None if fc_all is None else fc_all[good],
+            None if ts_all is None else ts_all[good],
+            anchor,
+            final,
+        )
+        out = verdict.outcome
+        hold = None if verdict.hold is None else int(good[verdict.hold])
+        nf = verdict.new_frame
+        if hold is not None:  # not judged yet: taken as they come, for the cut below
+            out[verdict.hold :] = ACCEPT
+        corrupt = good[out == CORRUPT]
+        if corrupt.size:
+            it.bad[corrupt] = True
+            self.stats["implausible_counter"] += int(corrupt.size)
+        repeats = out == REPEAT
+        new = np.zeros(len(it), dtype=bool)
+        new[good] = nf & (out == ACCEPT)
+        if repeats.any():
+            self.stats["repeats"] += int(np.count_nonzero(repeats))
+            keep = np.ones(len(it), dtype=bool)
+            keep[good[repeats]] = False
+            if hold is not None:
+                hold -= int(np.count_nonzero(~keep[:hold]))
+            idx = np.flatnonzero(keep)
+            it, new = it.take(idx), new[idx]
+        new = self._place_bad(it.st, it.bad, new)
+        if hold is not None:
+            # The waiting record starts a frame if its station does not follow the one before
+            # (the frame before is then complete); else its frame waits with it.
+            before = np.flatnonzero(~it.bad[:hold])
+            new[hold] = before.size == 0 or bool(it.st[hold] <= it.st[before[-1]])
+        return it, self._cols(it.st), new, hold
+
+    def _cols(self, st: IntArray) -> IntArray:
+        return np.asarray(self.col[st], dtype=np.int64)
+
+    def _place_bad(self, st: IntArray, bad: BoolArray, new: BoolArray) -> BoolArray:
+        """Frame starts with the corrupt items placed: one between two records of a frame is
+        in that frame; one between frames in the earlier frame if its station follows that
+        frame's last record, else in the later one (the boundary moves to it)."""
+        n = st.shape[0]
+        if n:
+            new[0] = True
+        if not bad.any():
+            return new
+        intact = ~bad
+        if not intact.any():
+            return self._by_order(st)
+        for b in np.flatnonzero(bad).tolist():
+            prev = b - 1
+            while prev >= 0 and bad[prev]:
+                prev -= 1
+            nxt = b + 1
+            while nxt < n and bad[nxt]:
+                nxt += 1
+            if prev < 0:  # before the call's first intact record: in its frame if it fits
+                if nxt < n and st[b] < st[nxt] and b + 1 == nxt:
+                    new[nxt] = False
                 continue
-            outliers, undecided = _implausible(x, last, max_step, final)
-            if undecided is not None:
-                hold = undecided if hold is None else min(hold, undecided)
-            for i in outliers:
-                if not it.bad[i]:
-                    it.bad[i] = True
-                    self.stats["implausible_counter"] += 1
-        if fc is not None and it.bad.any():
-            fc[it.bad] = -1
-        return fc, hold
+            if new[b] or (nxt < n and not new[nxt]):
+                continue  # inside a frame
+            if st[b] > st[prev]:
+                continue  # fits after the frame's last record
+            new[b] = True
+            if nxt < n:
+                new[nxt] = False
+        return new
 
     # --- frames ----------------------------------------------------------------------------
 
@@ -860,41 +937,6 @@ def _fill_unknown(x: IntArray, last: int | None, step: int) -> IntArray:
         before = x[i - 1] if i else last
         x[i] = (int(before) + step) % WRAP if before is not None and before >= 0 else 0
     return x
-
-
-def _implausible(
-    x: IntArray, last: int | None, max_step: int, final: bool
-) -> tuple[list[int], int | None]:
-    """Indices of values (32-bit counters, -1: unknown) that jump more than ``max_step`` ahead
-    of the accepted value before them (or back) and that the next known value does not
-    confirm; and the index of a jump still waiting for a next value (None if there is none,
-    or if ``final``, which takes it as an outlier). Vectorised between jumps, which are rare."""
-    known = np.flatnonzero(x >= 0)
-    v = x[known]
-    outliers: list[int] = []
-    ref = -1 if last is None else last  # the accepted value before v[i]
-    i = 0
-    while i < v.size:
-        seg = v[i:]
-        prev = np.concatenate([[ref], seg[:-1]])
-        jumps = np.flatnonzero((prev >= 0) & ((seg - prev) % WRAP > max_step))
-        if jumps.size == 0:
-            break
-        k = i + int(jumps[0])
-        before = ref if k == i else int(v[k - 1])
-        if k + 1 == v.size:
-            if not final:
-                return outliers, int(known[k])
-            outliers.append(int(known[k]))
-            break
-        nxt = int(v[k + 1])
-        if (nxt - before) % WRAP > max_step and (nxt - int(v[k])) % WRAP <= max_step:
-            ref = int(v[k])  # confirmed: a restart, for _sequence to number afresh
-        else:
-            outliers.append(int(known[k]))
-            ref = before
-        i = k + 1
-    return outliers, None
 
 
 _FRAME_COUNT = attrgetter("frame_count")

@@ -198,15 +198,30 @@ def test_rejected_record_marks_its_station_corrupt_and_resyncs_are_counted() -> 
     assert asm.stats["rejected_records"] == 2 and asm.stats["rejected_bytes"] == 80
 
 
-def test_bit_identical_repeat_is_stale_unless_disabled() -> None:
+def test_bit_identical_values_with_a_running_counter_are_measured_unless_opted_in() -> None:
     frames = frames_of(10)
-    # Station 1 re-sends frame 5's values (with the running frame count), twice.
+    # Station 1 reports frame 5's values again (a sensor at rest), with the running count.
     frames[6] = [frames[5][0]._replace(frame_count=6), *frames[6][1:]]
     frames[7] = [frames[5][0]._replace(frame_count=7), *frames[7][1:]]
     b = feed_frames(assembler(), frames)
-    assert lost_entries(b, Reason.STALE) == {(6, 1), (7, 1)}
-    b = feed_frames(assembler(stale=False), frames)
     assert (b.state == State.MEASURED).all()
+    b = feed_frames(assembler(stale=True), frames)  # the opt-in for re-inserted samples
+    assert lost_entries(b, Reason.STALE) == {(6, 1), (7, 1)}
+
+
+@pytest.mark.parametrize("per_chunk", [1, 2, 7])
+@pytest.mark.parametrize("what", ["frame", "record"])
+def test_a_record_sent_again_under_its_counter_is_a_repeat_not_a_frame(
+    per_chunk: int, what: str
+) -> None:
+    frames = frames_of(12)
+    again = frames[4] if what == "frame" else frames[4][-1:]
+    frames.insert(5, list(again))  # the device re-sent frame 4 (or its last record)
+    asm = assembler()
+    b = feed_frames(asm, frames, per_chunk)
+    assert b.seq.tolist() == list(range(12))
+    assert (b.state == State.MEASURED).all()
+    assert asm.stats["repeats"] == len(again) and asm.stats["restarts"] == 0
 
 
 def test_stale_repeats_in_real_fastrak_recordings(shared_data: Path) -> None:
@@ -228,7 +243,7 @@ def test_stale_repeats_in_real_fastrak_recordings(shared_data: Path) -> None:
             Record(station=1, position=tuple(pos[f]), euler=tuple(euler[f]))  # type: ignore[arg-type]
             for f in range(m.n_frames)
         ]
-        asm = FrameAssembler(AssemblerSettings(stations=(1,), rate_hz=m.rate_hz))
+        asm = FrameAssembler(AssemblerSettings(stations=(1,), rate_hz=m.rate_hz, stale=True))
         blocks: list[Block] = []
         for f, r in enumerate(recs):  # one frame per read, at the nominal rate
             blocks += asm.feed([r], f / m.rate_hz + 0.001)
@@ -352,3 +367,37 @@ def test_a_flipped_timestamp_bit_leaves_time_and_numbering_alone() -> None:
     np.testing.assert_allclose(
         b.time, [round(f * 1000 / RATE) / 1000 for f in range(30)], atol=1e-3
     )
+
+
+@pytest.mark.parametrize("per_chunk", [1, 5])
+@pytest.mark.parametrize("fields", ["fc", "ts", "fc+ts"])
+def test_any_flipped_counter_or_timestamp_bit_costs_that_record_only(
+    per_chunk: int, fields: str
+) -> None:
+    """Every bit of the counter and of the timestamp, in every station's record: the frames
+    are numbered 0..N-1, each once, and only the record hit is not measured."""
+    fc, ts = "fc" in fields, "ts" in fields
+    for field in ("fc", "ts"):
+        if (field == "fc" and not fc) or (field == "ts" and not ts):
+            continue
+        for bit in range(32):
+            for station in STATIONS:
+                frames = frames_of(30, fc=fc, ts=ts)
+                i = STATIONS.index(station)
+                hit = frames[13][i]
+                frames[13][i] = (
+                    flipped(hit, fc_bit=bit) if field == "fc" else flipped(hit, ts_bit=bit)
+                )
+                asm = assembler(max_jump_frames=31)
+                b = feed_frames(asm, frames, per_chunk)
+                where = f"{field} bit {bit}, station {station}"
+                assert b.seq.tolist() == list(range(30)), where
+                lost = {
+                    (int(b.seq[r]), STATIONS[c])
+                    for r, c in zip(*np.nonzero(b.state != State.MEASURED), strict=True)
+                }
+                assert lost <= {(13, station)}, where
+                if ts and (field == "fc" or station == 1):
+                    np.testing.assert_allclose(
+                        b.time, [round(f * 1000 / RATE) / 1000 for f in range(30)], atol=3e-3
+                    )

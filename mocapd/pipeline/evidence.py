@@ -1,0 +1,239 @@
+"""Which frame each record belongs to, judged from the evidence of the records around it.
+
+The Polhemus formats carry a frame counter (item 9) and a timestamp (item 8, ms) but no
+checksum, so a flipped bit in either field is invisible to the decoder. Records come in frame
+order, and inside a frame in station order; drops only remove records. So a record is where it
+claims to be when it *continues* the last accepted record: the same frame and a later station,
+or the next frame (counter one on, timestamp one period on) and the station order starting
+again. That is the steady state and is accepted at once. Any other record is an anomaly and is
+judged by the next record:
+
+* the next record continues it, and it is a plausible step forward from the last accepted one
+  (frames lost in between): accepted;
+* the next record continues it, and it jumps back or further ahead than ``max_jump`` frames:
+  a device restart, confirmed, accepted (the frame numbering starts afresh there);
+* the next record continues it, and it claims the frame (and a station not after) of the last
+  accepted record: the device re-sent a record it had sent (a counter or timestamp that did
+  not advance): a *repeat*, dropped from the stream (that sample went out already);
+* otherwise (the next record continues from before it): the record is *corrupt*; it costs its
+  own entry and nothing around it.
+
+Without a next record yet the anomalous record waits (its frame is held back, which only ever
+happens on an anomaly); at the end of the input a plausible step forward is taken and anything
+else is corrupt.
+
+Where the records carry a counter it numbers the frames and the timestamp must agree with it
+(``round(dt / period) == counter step``, the steady lane's own test); with a timestamp only,
+the timestamp numbers them. Inside a frame only the first record's timestamp is read (that is
+the frame's time), as the steady lane does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+WRAP = 2**32
+"""Frame counters and timestamps are 32-bit on the wire."""
+
+ACCEPT, CORRUPT, REPEAT = 0, 1, 2
+"""Outcome of each intact record."""
+
+_NORMAL, _FORWARD, _DUP, _BAD = 0, 1, 2, 3
+"""How a record relates to the one before it: continues it, steps forward past lost records,
+claims its frame again, jumps back or too far ahead."""
+
+
+@dataclass
+class Anchor:
+    """The last accepted record: its frame counter (-1: none), the timestamp of its frame's
+    first record (-1: none), its station, and whether its frame is closed (published: a record
+    of that frame can only be a repeat)."""
+
+    fc: int
+    fts: int
+    st: int
+    closed: bool
+
+
+@dataclass
+class Verdict:
+    """The judgement of a call's intact records (indices into the arrays given)."""
+
+    outcome: NDArray[np.int8]
+    """ACCEPT, CORRUPT or REPEAT per record."""
+    new_frame: BoolArray
+    """An accepted record that starts a frame (it is not in the frame of the accepted record
+    before it)."""
+    hold: int | None
+    """The first record that waits for its confirmation (it and what follows are not judged)."""
+
+
+class Judge:
+    """Judges records by counter and/or timestamp (see the module docstring)."""
+
+    def __init__(self, period_s: float, max_jump: int) -> None:
+        self.p_ms = period_s * 1000.0
+        self.max_jump = max_jump
+
+    def _rel(
+        self, a: Anchor, fc: int, ts: int, st: int, has_fc: bool, has_ts: bool
+    ) -> tuple[int, int]:
+        """How record (fc, ts, st) relates to anchor ``a``, and its step in frames."""
+        if has_fc:
+            if a.fc < 0:
+                return _FORWARD, 1
+            d = (fc - a.fc) % WRAP
+        else:
+            if a.fts < 0:
+                return _FORWARD, 1
+            d = round(_signed(ts - a.fts) / self.p_ms)
+            if d < 0:
+                return _BAD, 0
+        if d == 0:
+            return (_NORMAL if st > a.st and not a.closed else _DUP), 0
+        if d > self.max_jump:
+            return _BAD, d
+        if has_fc and has_ts and a.fts >= 0 and round(((ts - a.fts) % WRAP) / self.p_ms) != d:
+            return _BAD if d == 1 and st <= a.st else _FORWARD, d  # the timestamp disagrees
+        return (_NORMAL if d == 1 and st <= a.st else _FORWARD), d
+
+    def _pairs(
+        self, st: IntArray, fc: IntArray | None, ts: IntArray | None
+    ) -> tuple[BoolArray, BoolArray]:
+        """For records k >= 1: does k continue k - 1 (``ok``), does it start a frame (``nf``).
+        A filter only: every record it does not pass is judged one by one."""
+        n = st.shape[0]
+        ok = np.zeros(n, dtype=bool)
+        nf = np.zeros(n, dtype=bool)
+        if n < 2:
+            return ok, nf
+        if fc is not None:
+            d = (fc[1:] - fc[:-1]) % WRAP
+        else:
+            assert ts is not None
+            d = np.rint(_signed(ts[1:] - ts[:-1]) / self.p_ms).astype(np.int64)
+        inc = st[1:] > st[:-1]
+        one = (d == 1) & ~inc
+        if fc is not None and ts is not None:
+            # The frame's time is its first record's: compare first records.
+            starts = np.flatnonzero(np.concatenate([[True], d != 0]))
+            first_ts = ts[starts][np.cumsum(np.concatenate([[True], d != 0])) - 1]
+            step = np.rint(((ts[1:] - first_ts[:-1]) % WRAP) / self.p_ms)
+            one &= step == 1
+        ok[1:] = ((d == 0) & inc) | one
+        nf[1:] = d != 0
+        return ok, nf
+
+    def judge(
+        self,
+        st: IntArray,
+        fc: IntArray | None,
+        ts: IntArray | None,
+        anchor: Anchor | None,
+        final: bool,
+    ) -> tuple[Verdict, Anchor | None]:
+        """Judge intact records ``st`` / ``fc`` / ``ts`` (counter or timestamp may be None)
+        after ``anchor`` (None: the stream starts here). Returns the verdict and the anchor
+        after the last judged record."""
+        n = st.shape[0]
+        has_fc, has_ts = fc is not None, ts is not None
+        outcome = np.zeros(n, dtype=np.int8)
+        new_frame = np.zeros(n, dtype=bool)
+        if n == 0:
+            return Verdict(outcome, new_frame, None), anchor
+        ok, nf = self._pairs(st, fc, ts)
+        new_frame[:] = nf
+        fcl = fc.tolist() if fc is not None else [-1] * n
+        tsl = ts.tolist() if ts is not None else [-1] * n
+        stl = st.tolist()
+        # Records the filter does not pass, in order; record 0 is always judged.
+        todo = np.flatnonzero(~ok).tolist()
+        if not todo or todo[0] != 0:
+            todo.insert(0, 0)
+        a = anchor
+        hold: int | None = None
+        ti = 0
+        i = 0  # next record to judge
+        while i < n:
+            # Records up to the next one to judge continue each other: accept them.
+            while ti < len(todo) and todo[ti] < i:
+                ti += 1
+            nxt = todo[ti] if ti < len(todo) else n
+            if nxt > i:
+                assert a is not None
+                last_nf = np.flatnonzero(nf[i:nxt])
+                fts = tsl[i + int(last_nf[-1])] if last_nf.size else a.fts
+                a = Anchor(fcl[nxt - 1], fts, stl[nxt - 1], False)
+                i = nxt
+                if i >= n:
+                    break
+            got = self._decide(a, i, fcl, tsl, stl, has_fc, has_ts, final)
+            if got is None:
+                hold = i
+                break
+            result, a_new, starts = got
+            outcome[i] = result
+            if result == ACCEPT:
+                a = a_new
+                new_frame[i] = starts
+            i += 1
+            if result != ACCEPT and i < n and (not todo or ti + 1 >= len(todo) or
+                                                todo[ti + 1] != i):
+                todo.insert(ti + 1, i)  # judged against the anchor, not the dropped record
+            ti += 1
+        return Verdict(outcome, new_frame, hold), a
+
+    def _decide(
+        self,
+        a: Anchor | None,
+        i: int,
+        fcl: list[int],
+        tsl: list[int],
+        stl: list[int],
+        has_fc: bool,
+        has_ts: bool,
+        final: bool,
+    ) -> tuple[int, Anchor, bool] | None:
+        """Record ``i`` against anchor ``a`` and the next record: (outcome, anchor if accepted,
+        starts a frame), or None if it must wait for the next record."""
+        fc, ts, st = fcl[i], tsl[i], stl[i]
+        n = len(stl)
+        if a is None:  # the stream's first record: the next one must continue it
+            a_i = Anchor(fc, ts, st, False)
+            if i + 1 >= n:
+                return (ACCEPT, a_i, True) if final else None
+            kind, _ = self._rel(a_i, fcl[i + 1], tsl[i + 1], stl[i + 1], has_fc, has_ts)
+            return (ACCEPT, a_i, True) if kind in (_NORMAL, _FORWARD) else (CORRUPT, a_i, False)
+        kind, d = self._rel(a, fc, ts, st, has_fc, has_ts)
+        a_i = Anchor(fc, ts if d >= 1 or kind == _BAD else a.fts, st, False)
+        if kind == _NORMAL:
+            return ACCEPT, a_i, d >= 1
+        if i + 1 >= n:
+            if not final:
+                return None
+            return (ACCEPT, a_i, True) if kind == _FORWARD else (CORRUPT, a_i, False)
+        j = (fcl[i + 1], tsl[i + 1], stl[i + 1])
+        k_ij, _ = self._rel(a_i, *j, has_fc, has_ts)
+        k_aj, _ = self._rel(a, *j, has_fc, has_ts)
+        follows_a = k_aj in (_NORMAL, _FORWARD)
+        if k_ij == _NORMAL:
+            if kind == _FORWARD:
+                return ACCEPT, a_i, True  # records lost before it
+            if kind == _DUP:
+                return REPEAT, a_i, False
+            return (CORRUPT, a_i, False) if follows_a else (ACCEPT, a_i, True)  # a restart
+        if follows_a:
+            return CORRUPT, a_i, False
+        return (ACCEPT, a_i, True) if kind == _FORWARD else (CORRUPT, a_i, False)
+
+
+def _signed(dt: Any) -> Any:
+    """A difference of 32-bit values as the nearest signed step (int or array)."""
+    return (dt + WRAP // 2) % WRAP - WRAP // 2
