@@ -84,25 +84,27 @@ class Judge:
 
     def _rel(
         self, a: Anchor, fc: int, ts: int, st: int, has_fc: bool, has_ts: bool
-    ) -> tuple[int, int]:
-        """How record (fc, ts, st) relates to anchor ``a``, and its step in frames."""
+    ) -> tuple[int, int, bool]:
+        """How record (fc, ts, st) relates to anchor ``a``, its step in frames, and whether its
+        timestamp agrees with its counter (always, without either)."""
         if has_fc:
             if a.fc < 0:
-                return _FORWARD, 1
+                return _FORWARD, 1, True
             d = (fc - a.fc) % WRAP
         else:
             if a.fts < 0:
-                return _FORWARD, 1
+                return _FORWARD, 1, True
             d = round(_signed(ts - a.fts) / self.p_ms)
             if d < 0:
-                return _BAD, 0
+                return _BAD, 0, True
         if d == 0:
-            return (_NORMAL if st > a.st and not a.closed else _DUP), 0
+            return (_NORMAL if st > a.st and not a.closed else _DUP), 0, True
         if d > self.max_jump:
-            return _BAD, d
-        if has_fc and has_ts and a.fts >= 0 and round(((ts - a.fts) % WRAP) / self.p_ms) != d:
-            return _BAD if d == 1 and st <= a.st else _FORWARD, d  # the timestamp disagrees
-        return (_NORMAL if d == 1 and st <= a.st else _FORWARD), d
+            return _BAD, d, True
+        agrees = not (has_fc and has_ts and a.fts >= 0) or (
+            round(((ts - a.fts) % WRAP) / self.p_ms) == d
+        )
+        return (_NORMAL if d == 1 and st <= a.st else _FORWARD), d, agrees
 
     def _pairs(
         self, st: IntArray, fc: IntArray | None, ts: IntArray | None
@@ -209,30 +211,41 @@ class Judge:
             a_i = Anchor(fc, ts, st, False)
             if i + 1 >= n:
                 return (ACCEPT, a_i, True) if final else None
-            kind, _ = self._rel(a_i, fcl[i + 1], tsl[i + 1], stl[i + 1], has_fc, has_ts)
-            return (ACCEPT, a_i, True) if kind in (_NORMAL, _FORWARD) else (CORRUPT, a_i, False)
-        kind, d = self._rel(a, fc, ts, st, has_fc, has_ts)
+            kind, _, agrees = self._rel(a_i, fcl[i + 1], tsl[i + 1], stl[i + 1], has_fc, has_ts)
+            good = kind in (_NORMAL, _FORWARD) and agrees
+            return (ACCEPT, a_i, True) if good else (CORRUPT, a_i, False)
+        kind, d, agrees = self._rel(a, fc, ts, st, has_fc, has_ts)
         a_i = Anchor(fc, ts if d >= 1 or kind == _BAD else a.fts, st, False)
-        if kind == _NORMAL:
+        plausible = kind in (_NORMAL, _FORWARD) and agrees
+        if kind == _NORMAL and agrees:
             return ACCEPT, a_i, d >= 1
+        if kind == _NORMAL:  # (and the timestamp disagrees)
+            # Only the timestamp is odd: the next frame's first record tells whether the
+            # device clock was set anew (it agrees with this one) or this one is corrupt.
+            k = i + 1
+            while k < n and fcl[k] == fc:
+                k += 1
+            if k >= n:
+                return None if not final else (CORRUPT, a_i, False)
+            _, _, agrees_ik = self._rel(a_i, fcl[k], tsl[k], stl[k], has_fc, has_ts)
+            return (ACCEPT, a_i, True) if agrees_ik else (CORRUPT, a_i, False)
         if i + 1 >= n:
             if not final:
                 return None
-            return (ACCEPT, a_i, True) if kind == _FORWARD else (CORRUPT, a_i, False)
+            return (ACCEPT, a_i, True) if plausible else (CORRUPT, a_i, False)
         j = (fcl[i + 1], tsl[i + 1], stl[i + 1])
-        k_ij, _ = self._rel(a_i, *j, has_fc, has_ts)
-        k_aj, _ = self._rel(a, *j, has_fc, has_ts)
-        follows_a = k_aj in (_NORMAL, _FORWARD)
-        if k_ij == _NORMAL:
-            if kind == _FORWARD:
-                return ACCEPT, a_i, True  # records lost before it
+        k_ij, _, agrees_ij = self._rel(a_i, *j, has_fc, has_ts)
+        k_aj, _, agrees_aj = self._rel(a, *j, has_fc, has_ts)
+        follows_a = k_aj in (_NORMAL, _FORWARD) and agrees_aj
+        if k_ij == _NORMAL and agrees_ij:  # the next record continues this one
+            if kind in (_NORMAL, _FORWARD):
+                return ACCEPT, a_i, True  # records lost before it, or the clock re-set
             if kind == _DUP:
                 return REPEAT, a_i, False
             return (CORRUPT, a_i, False) if follows_a else (ACCEPT, a_i, True)  # a restart
         if follows_a:
             return CORRUPT, a_i, False
-        return (ACCEPT, a_i, True) if kind == _FORWARD else (CORRUPT, a_i, False)
-
+        return (ACCEPT, a_i, True) if plausible else (CORRUPT, a_i, False)
 
 def _signed(dt: Any) -> Any:
     """A difference of 32-bit values as the nearest signed step (int or array)."""

@@ -603,8 +603,8 @@ class FrameAssembler:
                 continue  # inside a frame
             if st[b] > st[prev]:
                 continue  # fits after the frame's last record
-            new[b] = True
-            if nxt < n:
+            new[b] = True  # a frame of its own, or the first record of the next one
+            if nxt < n and st[b] < st[nxt]:
                 new[nxt] = False
         return new
 
@@ -689,7 +689,7 @@ class FrameAssembler:
         # A call whose frames are all corrupt carries no counter or timestamp: in a stream
         # that has them, the frames continue the last ones (as they would in a larger call).
         if (ts >= 0).any() or self.last_ts is not None:
-            ts = _fill_unknown(ts, self.last_ts, 0)
+            ts = _fill_unknown(ts, self.last_ts, round(self.period * 1000.0))  # a period on
             prev = np.concatenate([[self.last_ts if self.last_ts is not None else -1], ts[:-1]])
             d = (ts - prev) % WRAP
             epoch = self.ts_epoch + np.cumsum((ts < prev) & (prev >= 0)) * WRAP

@@ -17,7 +17,7 @@ from mocapd.pipeline.messages import Message
 CONFIG = """\
 tracker: {driver: liberty, rate_hz: 240, units: mm, output: [2, 4, 8, 9, 1], stations: [1, 2]}
 skeleton: {2: 1}
-fill: {mode: hold, max_gap_frames: 10, lookahead_frames: 3}
+fill: {mode: hold, max_gap_frames: 10, lookahead_frames: 3, stale: true}
 """
 MOTION = generated_arm(seconds=1.0, n_stations=2, seed=4)
 EULER = MOTION.euler_deg()

@@ -78,7 +78,7 @@ LIBERTY_CONFIG = """\
 tracker: {name: golden, driver: liberty, rate_hz: 240, units: cm, output: [2, 4, 8, 9, 1],
           stations: [1, 2, 3]}
 skeleton: {2: 1, 3: 2}
-fill: {mode: MODE, max_gap_frames: 30}
+fill: {mode: MODE, max_gap_frames: 30, stale: true}
 """
 CASES = [
     Case(
@@ -108,7 +108,7 @@ CASES = [
         """\
 tracker: {driver: fastrak, rate_hz: 120, units: mm, output: [2, 4, 1], stations: [1, 2]}
 skeleton: {2: 1}
-fill: {max_gap_frames: 20}
+fill: {max_gap_frames: 20, stale: true}
 """,
         1.5,
         2,
