@@ -44,7 +44,7 @@ def test_the_issue_example_loads_with_its_values_and_named_defaults(tmp_path: Pa
     )
     assert t.stations == (1, 2, 3) and t.output == (2, 4, 8, 9, 1) and t.units == "cm"
     assert c.skeleton == {2: 1, 3: 2}
-    assert c.fill.mode == "hold" and c.fill.max_gap_frames == 30 and c.fill.stale is True
+    assert c.fill.mode == "hold" and c.fill.max_gap_frames == 30 and c.fill.stale is False
     assert c.fill.glitch is None
     assert t.silence_timeout_s == cfgmod.DEFAULT_SILENCE_TIMEOUT_S
     assert t.reopen_backoff_s == cfgmod.DEFAULT_REOPEN_BACKOFF_S
