@@ -438,7 +438,12 @@ def _tracker(r: _Reader) -> TrackerConfig:
     if len(set(stations)) != len(stations):
         raise r.error("stations", f"lists a station twice: {list(stations)}")
     stations = tuple(sorted(stations))
-    default_rate = float(getattr(driver, "default_rate_hz", 0.0)) if driver else 0.0
+    # The device's own frame rate for these stations (a FASTRAK shares 120 Hz among them).
+    default_rate = 0.0
+    if driver:
+        model = r.data.get("model")
+        model = model if isinstance(model, str) and model in driver.models else None
+        default_rate = driver.rate_hz(DeviceSettings(stations=stations, model=model))
     rate = r.get("rate_hz", c.positive, default_rate)
     if rate <= 0:
         raise r.error("rate_hz", "is required (the driver has no default rate)")

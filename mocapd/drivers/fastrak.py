@@ -165,6 +165,10 @@ class FastrakDriver:
     def encoder(self, settings: DeviceSettings) -> FastrakEncoder:
         return FastrakEncoder(settings)
 
+    def rate_hz(self, settings: DeviceSettings) -> float:
+        """The FASTRAK's 120 Hz is shared by its active stations (40 Hz each with three)."""
+        return RATE_HZ / max(1, len(settings.stations))
+
     def setup(self, settings: DeviceSettings) -> list[SetupStep]:
         """Power-up (ASCII, inches, list 2,4,1, polled) to binary continuous output.
 

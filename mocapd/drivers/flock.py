@@ -273,6 +273,12 @@ class FlockDriver:
         del runs
         return FramedDecoder(FlockFraming(settings))
 
+    def rate_hz(self, settings: DeviceSettings) -> float:
+        """Every bird of a group measures in each cycle of the bird rate (about 100 Hz), and
+        the group's frame carries all of them."""
+        del settings
+        return self.default_rate_hz
+
     def encoder(self, settings: DeviceSettings) -> FlockEncoder:
         return FlockEncoder(settings)
 

@@ -237,6 +237,10 @@ class LibertyDriver:
             raise ValueError(f"model: {name!r} is not one of {', '.join(self.models)}")
         return MODELS[name]
 
+    def rate_hz(self, settings: DeviceSettings) -> float:
+        """The model's rate (LIBERTY 240 Hz, PATRIOT 60 Hz): every sensor in every frame."""
+        return self.model(settings).rate_hz
+
     def decoder(self, settings: DeviceSettings, *, runs: bool = False) -> FramedDecoder:
         framing = LibertyFraming(self.model(settings), settings)
         framing.emit_runs = runs

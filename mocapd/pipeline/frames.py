@@ -39,8 +39,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mocapd.drivers.base import Event, Record, RecordRun, Rejected, Reply, Resync, RunArrays
-from mocapd.pipeline.evidence import ACCEPT, CORRUPT, REPEAT, Anchor, Judge
 from mocapd.interp import matrix_to_euler, quat_to_matrix
+from mocapd.pipeline.evidence import ACCEPT, CORRUPT, REPEAT, Anchor, Judge
+from mocapd.pipeline.ratewatch import RateWatch
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -220,7 +221,7 @@ class FrameAssembler:
         self.judge = Judge(self.period, settings.max_jump_frames)
         self.started = False
         """A stream was seen before: a later restart is counted."""
-        self.stats: dict[str, int] = {
+        self.stats: dict[str, int | float] = {
             "records": 0,
             "frames": 0,
             "rejected_records": 0,
@@ -237,6 +238,8 @@ class FrameAssembler:
             "dropped": 0,
             "implausible_counter": 0,
             "repeats": 0,
+            "rate_seen_hz": 0.0,
+            "rate_contradicted": 0,
         }
         self.last_raw = np.full((self.n_st, 10), np.nan)
         """Each station's record in the previous frame (pos, euler, quat as sent; NaN: none);
@@ -258,6 +261,7 @@ class FrameAssembler:
         self.anchor_time = 0.0
         self.anchor_seq = 0
         self.timing = TimingModel(self.period, self.s.jitter_s)
+        self.rate = RateWatch(self.s.rate_hz)
         self.last_raw.fill(np.nan)
         self.last_good_pos = np.full((self.n_st, 3), np.nan)
         self.last_good_quat = np.full((self.n_st, 4), np.nan)
@@ -423,6 +427,13 @@ class FrameAssembler:
         self.last_st = self.last_station
         self.stats["records"] += k * self.n_st
         self.stats["frames"] += k
+        if last_ts is not None:
+            self._watch_rate(k, last_time)
+
+    def _watch_rate(self, frames: int, clock: float) -> None:
+        self.rate.add(frames, clock)
+        self.stats["rate_seen_hz"] = round(self.rate.seen_hz, 2)
+        self.stats["rate_contradicted"] = self.rate.contradicted
 
     def _steady_times(
         self, ts: list[int | None], k: int
@@ -506,7 +517,9 @@ class FrameAssembler:
         ends = np.append(starts[1:], n)[:n_done] - 1
         closer = np.where(st[ends] == self.last_station, ends, np.minimum(ends + 1, n - 1))
         fidx = np.cumsum(new[:cut]) - 1
-        return self._blocks(it.take(slice(0, cut)), col[:cut], fidx, it.t[closer])
+        # The timing model judges when a frame's records came, not when the next frame's
+        # first record showed that it was complete (a period later when its last is lost).
+        return self._blocks(it.take(slice(0, cut)), col[:cut], fidx, it.t[closer], it.t[ends])
 
     def _by_order(self, st: IntArray) -> BoolArray:
         """Frame starts by station order alone: the order wraps, or the last station came."""
@@ -611,7 +624,7 @@ class FrameAssembler:
     # --- frames ----------------------------------------------------------------------------
 
     def _blocks(
-        self, it: _Items, cols: IntArray, fidx: IntArray, arrival: FloatArray
+        self, it: _Items, cols: IntArray, fidx: IntArray, arrival: FloatArray, came: FloatArray
     ) -> list[Block]:
         n_f = arrival.shape[0]
         good = ~it.bad
@@ -641,7 +654,7 @@ class FrameAssembler:
         first[fidx[have[::-1]]] = have[::-1]  # the first intact item of each frame
         fc = np.where(first >= 0, it.fc[first], -1)
         ts = np.where(first >= 0, it.ts[first], -1)
-        seq, time, restart = self._sequence(fc, ts, arrival)
+        seq, time, restart = self._sequence(fc, ts, came)
         blocks: list[Block] = []
         cuts = [*np.flatnonzero(restart), n_f]
         if cuts[0] != 0:
@@ -669,6 +682,14 @@ class FrameAssembler:
                 self.stats["restarts"] += int(self.started)
                 self.started = True
             blocks.append(blk)
+        # The rate shown: numbered frames where the device numbers them, else those received;
+        # on the device clock where there is one.
+        numbered = self.last_fc is not None
+        self._watch_rate(
+            sum(b.n for b in blocks) if numbered else n_f,
+            self.last_time if self.last_ts is not None and self.last_time is not None
+            else float(arrival[-1]),
+        )
         if self.glitch_on:
             for blk in blocks:
                 self._mark_glitches(blk)

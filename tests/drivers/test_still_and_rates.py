@@ -1,0 +1,71 @@
+"""A sensor at rest is measured on every driver and unit, and a device's own rate is the
+default: checked against what the emulator was told to play and its fault log."""
+
+from __future__ import annotations
+
+import pytest
+
+from mocapd.drivers.base import DeviceSettings
+from mocapd.drivers.registry import get_driver
+from mocapd.emulator.motion import generated_arm
+from tests.drivers.emulated import config_text, play, still
+
+DRIVERS = {
+    # driver: (stations, extra tracker settings, resolution-scale noise in cm)
+    "liberty": ((1, 2), ", output: [2, 4, 8, 9, 1]", 1e-7),
+    "patriot": ((1, 2), ", output: [2, 4, 1]", 1e-7),
+    "fastrak": ((1, 2), "", 1e-4),
+    "flock": ((1, 2), "", 1e-4),
+}
+FRAMES = 300
+
+
+@pytest.mark.parametrize("batch", [False, True], ids=["live", "replay"])
+@pytest.mark.parametrize("noise", [False, True], ids=["exact", "noise"])
+@pytest.mark.parametrize("units", ["cm", "in"])
+@pytest.mark.parametrize("driver", sorted(DRIVERS))
+def test_a_still_sensor_is_measured_while_a_moving_one_gets_its_dropouts_filled(
+    driver: str, units: str, noise: bool, batch: bool
+) -> None:
+    stations, extra, noise_cm = DRIVERS[driver]
+    cfg = config_text(driver, stations, units, extra)
+    rate = get_driver(driver).rate_hz(DeviceSettings(stations=stations))
+    motion = still(generated_arm(seconds=FRAMES / rate + 2, rate_hz=rate, n_stations=2, seed=3),
+                   0, noise_cm if noise else 0.0)  # fmt: skip
+    # Station 2 moves and loses records now and then: those are filled, nothing else.
+    out = play(cfg, motion, FRAMES, faults=("drop_records=40-42,120,200-203:2",), batch=batch)
+    first = out.frames[0].seq
+    assert out.seqs == list(range(first, first + FRAMES)), "each frame once, in order"
+    dropped = {(f["frame"], s) for f in out.faults for s in f["stations"]}
+    assert dropped == {(k, 2) for k in (40, 41, 42, 120, 200, 201, 202, 203)}
+    for i, frame in enumerate(out.frames):
+        e1, e2 = frame.stations
+        assert e1.state == "measured", (i, e1)
+        assert e2.state == ("filled" if (i, 2) in dropped else "measured"), (i, e2)
+    assert out.stats["stale"] == 0
+    # Without the moving station's drops nothing waits in hold mode: every frame goes out
+    # as it completes.
+    clean = play(cfg, motion, FRAMES, batch=batch)
+    assert all(e.state == "measured" for f in clean.frames for e in f.stations)
+    if not batch:
+        assert clean.stats["held_frames"] == 0
+
+
+@pytest.mark.parametrize("n_stations", [1, 2, 3, 4])
+def test_fastrak_default_rate_suits_any_station_count(n_stations: int) -> None:
+    stations = tuple(range(1, n_stations + 1))
+    rate = 120.0 / n_stations
+    motion = generated_arm(seconds=12.0, rate_hz=rate, n_stations=n_stations, seed=1)
+    out = play(config_text("fastrak", stations), motion, 8 * round(rate))
+    assert out.seqs == list(range(len(out.seqs)))
+    assert all(e.state == "measured" for f in out.frames for e in f.stations)
+    assert out.stats["rate_contradicted"] == 0
+    assert out.stats["rate_seen_hz"] == pytest.approx(rate, rel=0.02)
+
+
+def test_a_configured_rate_the_stream_contradicts_is_reported() -> None:
+    motion = generated_arm(seconds=12.0, rate_hz=40.0, n_stations=3, seed=1)
+    cfg = config_text("fastrak", (1, 2, 3), extra_tracker=", rate_hz: 120")
+    out = play(cfg, motion, 320)
+    assert out.stats["rate_contradicted"] > 0
+    assert out.stats["rate_seen_hz"] == pytest.approx(40.0, rel=0.05)
