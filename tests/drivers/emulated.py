@@ -38,8 +38,9 @@ def config_text(
     extra_fill: str = "",
 ) -> str:  # fmt: skip
     """A configuration of the driver's defaults (rate included) with a generous hold bound."""
+    tracker = f"driver: {driver}, units: {units}, stations: {list(stations)}{extra_tracker}"
     return (
-        f"tracker: {{driver: {driver}, units: {units}, stations: {list(stations)}{extra_tracker}}}\n"
+        f"tracker: {{{tracker}}}\n"
         f"fill: {{mode: hold, max_gap_frames: 30, max_delay_s: 30.0{extra_fill}}}\n"
     )
 
