@@ -25,6 +25,7 @@
 #define WRAP 4294967296ULL  /* frames.WRAP */
 #define LIMIT 1e11       /* wire: 10 ** (_INT_DIGITS + _FIXED) */
 #define FIXED 1000000LL  /* wire: numbers as integer counts of 1e-6 */
+#define HEAD_ROOM 32     /* bytes a frame's header may grow by through retext (",\"epoch\":N") */
 
 enum { A_SEQ, A_TIME, A_ARRIVAL, A_STATE, A_REASON, A_POS, A_EULER, A_QUAT, A_ERROR, A_DECIDED,
        A_LOST_OPEN, A_LAST_RAW };
@@ -66,6 +67,7 @@ typedef struct {
     int n_held;
     char *out;
     Py_ssize_t out_cap;
+    Py_ssize_t head_budget;      /* the longest the three header texts may be (retext) */
 } Lane;
 
 #if !defined(__BYTE_ORDER__) || __BYTE_ORDER__ != __ORDER_LITTLE_ENDIAN__
@@ -300,8 +302,8 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
             return -1;
         }
     }
-    self->out_cap = MAX_FRAMES * (64 + self->head_len[0] + self->head_len[1] +
-                                  self->head_len[2] + entries + self->end_len + 48);
+    self->head_budget = self->head_len[0] + self->head_len[1] + self->head_len[2] + HEAD_ROOM;
+    self->out_cap = MAX_FRAMES * (64 + self->head_budget + entries + self->end_len + 48);
     self->out = PyMem_Malloc((size_t)self->out_cap);
     self->headers = PyMem_Malloc((size_t)(n_st * hsize));
     self->checked = PyMem_Malloc((size_t)size * sizeof(Py_ssize_t));
@@ -561,7 +563,52 @@ static PyObject *Lane_feed(Lane *self, PyObject *const *args, Py_ssize_t nargs) 
     return Py_BuildValue("NLLd", payloads, st.last_ts, st.epoch, st.last_time);
 }
 
+/* retext(texts): new header texts (a frame's epoch changed), the rest as they were: the
+ * same tuple layout as at construction, headers at most HEAD_ROOM bytes longer in all. */
+static PyObject *Lane_retext(Lane *self, PyObject *texts) {
+    if (!PyTuple_Check(texts) || PyTuple_GET_SIZE(texts) != 6 + self->n_st) {
+        PyErr_SetString(PyExc_TypeError, "retext: the texts tuple of the constructor");
+        return NULL;
+    }
+    if (self->lent) {
+        PyErr_SetString(PyExc_RuntimeError, "retext: the lane is lent to a reader thread");
+        return NULL;
+    }
+    const char *head[3];
+    Py_ssize_t len[3], total = 0;
+    for (int i = 0; i < 3; i++) {
+        if (text_at(texts, i, &head[i], &len[i]) < 0) return NULL;
+        total += len[i];
+    }
+    for (Py_ssize_t i = 3; i < PyTuple_GET_SIZE(texts); i++) {
+        PyObject *old = PyTuple_GET_ITEM(self->texts, i), *now = PyTuple_GET_ITEM(texts, i);
+        if (!PyBytes_Check(now) || PyBytes_GET_SIZE(now) != PyBytes_GET_SIZE(old) ||
+            memcmp(PyBytes_AS_STRING(now), PyBytes_AS_STRING(old), (size_t)PyBytes_GET_SIZE(old))) {
+            PyErr_SetString(PyExc_ValueError, "retext: only the header texts may change");
+            return NULL;
+        }
+    }
+    if (total > self->head_budget) {
+        PyErr_SetString(PyExc_ValueError, "retext: header texts too long");
+        return NULL;
+    }
+    Py_INCREF(texts);
+    Py_SETREF(self->texts, texts);
+    for (int i = 0; i < 3; i++) {
+        self->head[i] = head[i];
+        self->head_len[i] = len[i];
+    }
+    /* The other pointers point into equal bytes of the old tuple, which is gone: re-point. */
+    for (int i = 0; i < 2; i++) text_at(texts, 3 + i, &self->label[i], &self->label_len[i]);
+    text_at(texts, 5, &self->end, &self->end_len);
+    for (Py_ssize_t st = 0; st < self->n_st; st++)
+        text_at(texts, 6 + st, &self->prefix[st], &self->prefix_len[st]);
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef Lane_methods[] = {
+    {"retext", (PyCFunction)Lane_retext, METH_O,
+     "retext(texts): the steady texts again with new header texts (a new epoch)."},
     {"learn", (PyCFunction)(void (*)(void))Lane_learn, METH_FASTCALL,
      "learn(frame, allowed): the header bytes of each station, from a frame the Python path "
      "judged steady (station numbers in order, no device error), and the allowed values of "

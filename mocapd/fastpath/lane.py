@@ -140,6 +140,10 @@ class SteadyLane:
         )  # fmt: skip
         return cls(c, framing, assembler, store, policy, counts)
 
+    def retext(self, encoder: Encoder) -> None:
+        """Print the encoder's header texts from now on (the frames' epoch changed)."""
+        self.c.retext(encoder.steady_texts())
+
     def ready(self, held: bool = False) -> LaneState | None:
         """The assembler's state as the C half reads it, if the lane may take the next read:
         no frame partly assembled, numbering started, and nothing held (the store's newest

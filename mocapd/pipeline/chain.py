@@ -243,6 +243,7 @@ class Pipeline:
             if blk.restart:
                 out += self._close(block, t)
                 out += self._step(t, final=True)
+                self._begin_epoch(blk.epoch)
                 st.restart(int(blk.seq[0]))
                 self.policy.restart()
                 block.open(st.end, True)
@@ -433,6 +434,7 @@ class Pipeline:
         for blk in blocks:
             if blk.restart:
                 out += self._step(t, final=True)
+                self._begin_epoch(blk.epoch)
                 self.store.restart(int(blk.seq[0]))
                 self.policy.restart()
                 if self.due is not None:
@@ -460,6 +462,14 @@ class Pipeline:
                     out += self._step(t)
         self._arm_due()
         return out
+
+    def _begin_epoch(self, epoch: int) -> None:
+        """Frames from here on belong to numbering ``epoch`` (a restart or a reopen; all
+        before it went out): the encoder prints it, and the lane's texts with it."""
+        if epoch != self.encoder.epoch:
+            self.encoder.set_epoch(epoch)
+            if self._lane is not None:
+                self._lane.retext(self.encoder)
 
     def _encode_block(self, b: Block) -> list[Message]:
         """Frames that need no policy (all measured, nothing held): encoded from the block."""

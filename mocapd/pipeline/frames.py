@@ -96,6 +96,9 @@ class Block:
     quat: FloatArray  # (N, S, 4)
     error: IntArray  # (N, S)
     restart: bool = False
+    epoch: int = 0
+    """The numbering the frames belong to: 0 from the start, one more after each restart of
+    the device counter or reopen of the port (``seq`` never goes back across one)."""
 
     @property
     def n(self) -> int:
@@ -114,6 +117,7 @@ class Block:
             quat=self.quat[lo:hi],
             error=self.error[lo:hi],
             restart=self.restart and lo == 0,
+            epoch=self.epoch,
         )
 
 
@@ -244,13 +248,23 @@ class FrameAssembler:
         self.last_raw = np.full((self.n_st, 10), np.nan)
         """Each station's record in the previous frame (pos, euler, quat as sent; NaN: none);
         updated in place, never replaced (the steady lane holds it)."""
+        self.next_seq: int | None = None
+        self.seq_floor = 0
+        """The lowest ``seq`` a new numbering may start at: past every frame numbered."""
+        self.seq_offset = 0
+        """``seq`` minus the device counter (unwrapped), changed only where the counter
+        restarts below what went out already."""
+        self.epoch = 0
         self.reset()
 
     def reset(self) -> None:
-        """Forget the stream (the port was reopened): the next frame starts afresh."""
+        """Forget the stream (the port was reopened): the next frame starts afresh (in a new
+        epoch, its ``seq`` after the last one)."""
+        if self.next_seq is not None:
+            self.seq_floor = self.next_seq
         self.pending = _Items.empty()
         """Items of the frame not yet complete."""
-        self.next_seq: int | None = None
+        self.next_seq = None
         self.last_time: float | None = None
         self.last_fc: int | None = None
         self.last_ts: int | None = None
@@ -427,8 +441,6 @@ class FrameAssembler:
         self.last_st = self.last_station
         self.stats["records"] += k * self.n_st
         self.stats["frames"] += k
-        if last_ts is not None:
-            self._watch_rate(k, last_time)
 
     def _watch_rate(self, frames: int, clock: float) -> None:
         self.rate.add(frames, clock)
@@ -666,6 +678,9 @@ class FrameAssembler:
             rows = seq[a:b] - start
             blk = empty_block(start, int(rows[-1]) + 1, self.n_st)
             blk.restart = fresh
+            if fresh and self.started:
+                self.epoch += 1
+            blk.epoch = self.epoch
             blk.state[rows], blk.reason[rows], blk.error[rows] = state[a:b], reason[a:b], error[a:b]
             blk.pos[rows], blk.euler[rows], blk.quat[rows] = pos[a:b], euler[a:b], quat[a:b]
             # A frame that never came is noticed when the next one arrives.
@@ -682,14 +697,12 @@ class FrameAssembler:
                 self.stats["restarts"] += int(self.started)
                 self.started = True
             blocks.append(blk)
-        # The rate shown: numbered frames where the device numbers them, else those received;
-        # on the device clock where there is one.
-        numbered = self.last_fc is not None
-        self._watch_rate(
-            sum(b.n for b in blocks) if numbered else n_f,
-            self.last_time if self.last_ts is not None and self.last_time is not None
-            else float(arrival[-1]),
-        )
+        if self.last_fc is None:
+            # The rate shown by a stream the device does not number (a counter would say
+            # what was lost; such streams never take the steady lane, so every frame is
+            # counted here): frames received, on the device clock where there is one.
+            clock = self.last_time if self.last_ts is not None else float(came[-1])
+            self._watch_rate(n_f, float(clock or 0.0))
         if self.glitch_on:
             for blk in blocks:
                 self._mark_glitches(blk)
@@ -748,7 +761,17 @@ class FrameAssembler:
                 cuts.insert(0, 0)
         for a, b in itertools.pairwise(cuts):
             if restart[a]:
-                first = int(base[a]) if base is not None else int(self.next_seq or 0)
+                if a:
+                    floor = int(seq[a - 1]) + 1
+                else:
+                    floor = self.seq_floor if self.next_seq is None else self.next_seq
+                if base is not None:  # the device count, moved up past what went out
+                    first = int(base[a]) + self.seq_offset
+                    if first < floor:
+                        self.seq_offset += floor - first
+                        first = floor
+                else:
+                    first = floor
             else:
                 first = int(self.next_seq or 0) - 1 + int(step[a])
             seq[a] = first

@@ -197,10 +197,22 @@ class Encoder:
         self._steady[:, -1] = self._end
         steady_ent = self._steady[:, :-1].reshape(_CHUNK, n_s, width)
         steady_ent[:, :, : self._p_steady] = self._prefix[:, 0, 0, : self._p_steady]
-        # Each frame's header by one bytes %-format (half the cost of str formatting + encode).
-        self._heads = {
+        self.epoch = 0
+        self._heads = self._head_formats()
+
+    def set_epoch(self, epoch: int) -> None:
+        """Frames from now on belong to numbering ``epoch`` (0: the first; printed only
+        from 1 on, so a stream that never restarts reads as it always did)."""
+        self.epoch = epoch
+        self._heads = self._head_formats()
+
+    def _head_formats(self) -> dict[bool, bytes]:
+        """Each frame's header by one bytes %-format (half the cost of str formatting +
+        encode), plain and for corrections."""
+        epoch = f',"epoch":{self.epoch}' if self.epoch else ""
+        return {
             corr: (
-                f'{{"v":{VERSION},"seq":%d,"time":%.{TIME_DECIMALS}f'
+                f'{{"v":{VERSION},"seq":%d{epoch},"time":%.{TIME_DECIMALS}f'
                 + (',"correction":true' if corr else "")
                 + ',"stations":['
             ).encode()
@@ -409,6 +421,8 @@ class Frame:
     time: float
     correction: bool
     stations: tuple[Entry, ...]
+    epoch: int = 0
+    """The numbering ``seq`` belongs to (see ``docs/wire-format.md``)."""
 
 
 class WireError(ValueError):
@@ -433,7 +447,13 @@ def decode(payload: bytes | str) -> Frame:
             )
             for e in obj["stations"]
         )
-        return Frame(int(obj["seq"]), float(obj["time"]), bool(obj.get("correction")), entries)
+        return Frame(
+            int(obj["seq"]),
+            float(obj["time"]),
+            bool(obj.get("correction")),
+            entries,
+            int(obj.get("epoch", 0)),
+        )
     except (ValueError, KeyError, TypeError, AttributeError) as e:
         if isinstance(e, WireError):
             raise

@@ -104,7 +104,21 @@ def test_a_counter_jump_back_is_a_restart_not_a_gap() -> None:
     first = asm.feed([r for f in frames_of(5) for r in f], 0.0)
     again = asm.feed([r for f in frames_of(3) for r in f], 1.0)
     assert first[0].restart and again[0].restart
-    assert again[0].seq.tolist()[:1] == [0] and asm.stats["restarts"] == 1
+    # seq never goes back: the new numbering starts after the last frame, in a new epoch
+    assert again[0].seq.tolist() == [5, 6, 7] and asm.stats["restarts"] == 1
+    assert (first[0].epoch, again[0].epoch) == (0, 1)
+
+
+def test_after_a_reopen_seq_goes_on_in_a_new_epoch() -> None:
+    asm = assembler()
+    first = join(asm.feed([r for f in frames_of(5) for r in f], 0.0))
+    asm.reset()  # the port was reopened; the device restarted its count
+    again = asm.feed([r for f in frames_of(3) for r in f], 1.0)
+    assert first.seq.tolist() == [0, 1, 2, 3, 4] and again[0].restart
+    assert again[0].seq.tolist() == [5, 6, 7] and again[0].epoch == 1
+    asm.reset()  # reopened again; the device went on counting (its 3..9 not seen)
+    later = asm.feed([r for f in frames_of(12)[10:] for r in f], 2.0)
+    assert later[0].seq.tolist() == [15, 16] and later[0].epoch == 2  # the same offset
 
 
 def test_timestamps_find_dropped_frames_when_there_is_no_counter() -> None:
@@ -401,3 +415,47 @@ def test_any_flipped_counter_or_timestamp_bit_costs_that_record_only(
                     np.testing.assert_allclose(
                         b.time, [round(f * 1000 / RATE) / 1000 for f in range(30)], atol=3e-3
                     )
+
+
+@pytest.mark.parametrize("batch", [False, True], ids=["live", "replay"])
+def test_a_device_restart_numbers_on_in_a_new_epoch_on_both_paths(batch: bool) -> None:
+    """The device counter goes back mid-stream (a reset): seq goes on after the last frame,
+    the frames after it say ``epoch`` 1, and the steady lane prints what the Python path
+    does, before and after."""
+    from mocapd.config import parse_config
+    from mocapd.emulator.motion import generated_arm
+    from mocapd.fastpath.lane import wanted as lane_built
+    from mocapd.pipeline.chain import Pipeline
+    from mocapd.pipeline.wire import decode
+
+    cfg = parse_config(
+        "tracker: {driver: liberty, units: cm, output: [2, 4, 8, 9, 1], stations: [1, 2]}\n"
+    )
+    motion = generated_arm(seconds=2.0, n_stations=2, seed=2)
+    euler = motion.euler_deg()
+    enc = Pipeline(cfg).driver.encoder(cfg.tracker.device_settings())
+    counts = [*range(100, 160), *range(0, 60)]  # the reset after device frame 159
+    chunks = [
+        (i / RATE + 0.001, b"".join(
+            enc.encode(Record(station=s, position=tuple(motion.positions[i, s - 1]),  # type: ignore[arg-type]
+                              euler=tuple(euler[i, s - 1]), timestamp_ms=round(c * 1000 / RATE),  # type: ignore[arg-type]
+                              frame_count=c))
+            for s in (1, 2)))
+        for i, c in enumerate(counts)
+    ]  # fmt: skip
+    outs, taken = [], []
+    for lane in (True, False):
+        p = Pipeline(cfg, steady_lane=lane)
+        if batch:
+            msgs = p.feed_many(chunks)
+        else:
+            msgs = [m for t, d in chunks for m in p.poll(t) + p.feed(d, t)]
+        outs.append([m.payload for m in msgs + p.finish(10.0)])
+        taken.append(p.stats["steady_lane_frames"])
+    assert outs[0] == outs[1]
+    if lane_built():
+        assert taken[0] > 100, "the lane takes the frames after the restart too"
+    frames = [decode(m) for m in outs[0]]
+    assert [f.seq for f in frames] == list(range(100, 220))
+    assert [f.epoch for f in frames] == [0] * 60 + [1] * 60
+    assert all(e.state == "measured" for f in frames for e in f.stations)

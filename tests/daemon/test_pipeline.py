@@ -82,7 +82,7 @@ def test_poll_is_free_when_idle_and_releases_at_the_deadline() -> None:
     assert all(json.loads(m.payload)["stations"][1]["state"] == "lost" for m in late)
 
 
-def test_device_reset_releases_held_frames_and_restarts_numbering() -> None:
+def test_device_reset_releases_held_frames_and_numbers_on_in_a_new_epoch() -> None:
     p = Pipeline(parse_config(CONFIG))
     out: list[Message] = []
     for f in range(30):
@@ -92,7 +92,9 @@ def test_device_reset_releases_held_frames_and_restarts_numbering() -> None:
     flushed = p.poll(0.2)
     assert [m.seq for m in flushed] == list(range(25, 30))
     after = p.feed(frame_bytes(p, 0), 0.3)  # the device counts from 0 again
-    assert [m.seq for m in after] == [0] and p.stats["device_resets"] == 1
+    # seq goes on after the last frame, in a new epoch: no seq is published twice
+    assert [m.seq for m in after] == [30] and p.stats["device_resets"] == 1
+    assert [json.loads(m.payload).get("epoch") for m in flushed + after] == [None] * 5 + [1]
 
 
 def read_by_read(config: str, chunks: list[tuple[float, bytes]]) -> tuple[Pipeline, list[Message]]:
