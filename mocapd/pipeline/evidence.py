@@ -44,6 +44,9 @@ WRAP = 2**32
 
 ACCEPT, CORRUPT, REPEAT = 0, 1, 2
 """Outcome of each intact record."""
+_BOTH = 3
+"""Internal outcome: the record names a station the frame has already (a flipped station
+number): it and the record it collides with are corrupt, since nothing tells which is right."""
 
 _NORMAL, _FORWARD, _DUP, _BAD = 0, 1, 2, 3
 """How a record relates to the one before it: continues it, steps forward past lost records,
@@ -140,10 +143,12 @@ class Judge:
         ts: IntArray | None,
         anchor: Anchor | None,
         final: bool,
+        resent: BoolArray | None = None,
     ) -> tuple[Verdict, Anchor | None]:
         """Judge intact records ``st`` / ``fc`` / ``ts`` (counter or timestamp may be None)
-        after ``anchor`` (None: the stream starts here). Returns the verdict and the anchor
-        after the last judged record."""
+        after ``anchor`` (None: the stream starts here); ``resent``: a record's values are
+        bit for bit those of the record before it. Returns the verdict and the anchor after
+        the last judged record."""
         n = st.shape[0]
         has_fc, has_ts = fc is not None, ts is not None
         outcome = np.zeros(n, dtype=np.int8)
@@ -160,6 +165,8 @@ class Judge:
         if not todo or todo[0] != 0:
             todo.insert(0, 0)
         a = anchor
+        a_at = -1  # index of the anchor's record in this call (-1: before it)
+        carry = False  # a frame's first record turned out corrupt: the next accepted starts it
         hold: int | None = None
         ti = 0
         i = 0  # next record to judge
@@ -173,18 +180,28 @@ class Judge:
                 last_nf = np.flatnonzero(nf[i:nxt])
                 fts = tsl[i + int(last_nf[-1])] if last_nf.size else a.fts
                 a = Anchor(fcl[nxt - 1], fts, stl[nxt - 1], False)
+                a_at = nxt - 1
+                if carry:
+                    new_frame[i], carry = True, False
                 i = nxt
                 if i >= n:
                     break
-            got = self._decide(a, i, fcl, tsl, stl, has_fc, has_ts, final)
+            collides = 0 <= a_at == i - 1 and not (resent is not None and resent[i])
+            got = self._decide(a, i, fcl, tsl, stl, has_fc, has_ts, final, collides)
             if got is None:
                 hold = i
                 break
             result, a_new, starts = got
+            if result == _BOTH:
+                result = CORRUPT
+                if a_at >= 0:
+                    outcome[a_at] = CORRUPT
+                    carry = carry or bool(new_frame[a_at])
             outcome[i] = result
             if result == ACCEPT:
-                a = a_new
-                new_frame[i] = starts
+                a, a_at = a_new, i
+                new_frame[i] = starts or carry
+                carry = False
             i += 1
             if result != ACCEPT and i < n and (not todo or ti + 1 >= len(todo) or
                                                 todo[ti + 1] != i):
@@ -202,9 +219,12 @@ class Judge:
         has_fc: bool,
         has_ts: bool,
         final: bool,
+        collides: bool,
     ) -> tuple[int, Anchor, bool] | None:
         """Record ``i`` against anchor ``a`` and the next record: (outcome, anchor if accepted,
-        starts a frame), or None if it must wait for the next record."""
+        starts a frame), or None if it must wait for the next record. ``collides``: the
+        anchor is the record just before ``i``, with other values (so a station named twice
+        in a row is not the same record sent again)."""
         fc, ts, st = fcl[i], tsl[i], stl[i]
         n = len(stl)
         if a is None:  # the stream's first record: the next one must continue it
@@ -219,6 +239,8 @@ class Judge:
         plausible = kind in (_NORMAL, _FORWARD) and agrees
         if kind == _NORMAL and agrees:
             return ACCEPT, a_i, d >= 1
+        if kind == _DUP and collides and st == a.st:
+            return _BOTH, a_i, False  # one frame, one station named twice
         if kind == _NORMAL:  # (and the timestamp disagrees)
             # Only the timestamp is odd: the next frame's first record tells whether the
             # device clock was set anew (it agrees with this one) or this one is corrupt.

@@ -563,12 +563,16 @@ class FrameAssembler:
                 self.last_st,
                 True,
             )
+        raw = it.raw[good]
+        resent = np.zeros(good.size, dtype=bool)
+        resent[1:] = (raw[1:].view(np.int64) == raw[:-1].view(np.int64)).all(axis=1)
         verdict, _ = self.judge.judge(
             it.st[good],
             None if fc_all is None else fc_all[good],
             None if ts_all is None else ts_all[good],
             anchor,
             final,
+            resent,
         )
         out = verdict.outcome
         hold = None if verdict.hold is None else int(good[verdict.hold])
@@ -626,8 +630,9 @@ class FrameAssembler:
                 continue
             if new[b] or (nxt < n and not new[nxt]):
                 continue  # inside a frame
-            if st[b] > st[prev]:
-                continue  # fits after the frame's last record
+            if st[b] > st[prev] or bad[b - 1]:
+                continue  # fits after the frame's last record (or joins a corrupt one:
+                # corrupt records between two frames make at most one frame of their own)
             new[b] = True  # a frame of its own, or the first record of the next one
             if nxt < n and st[b] < st[nxt]:
                 new[nxt] = False

@@ -459,3 +459,25 @@ def test_a_device_restart_numbers_on_in_a_new_epoch_on_both_paths(batch: bool) -
     assert [f.seq for f in frames] == list(range(100, 220))
     assert [f.epoch for f in frames] == [0] * 60 + [1] * 60
     assert all(e.state == "measured" for f in frames for e in f.stations)
+
+
+@pytest.mark.parametrize("per_chunk", [1, 4])
+@pytest.mark.parametrize(("hit", "named"), [(2, 3), (2, 1), (3, 2), (1, 2)])
+def test_a_station_named_twice_in_a_frame_is_never_published_under_that_number(
+    per_chunk: int, hit: int, named: int
+) -> None:
+    """A flipped station number makes a frame name one station twice: neither record is
+    believed (nothing says which is right), the numbering is untouched, and no entry carries
+    another station's values."""
+    frames = frames_of(20)
+    frames[9][hit - 1] = frames[9][hit - 1]._replace(station=named)
+    frames[9].sort(key=lambda r: 0)  # the order the records came in stays
+    b = feed_frames(assembler(), frames, per_chunk)
+    assert b.seq.tolist() == list(range(20))
+    for f in range(20):
+        for j, st in enumerate(STATIONS):
+            if b.state[f, j] == State.MEASURED:
+                want = record(f, st).position
+                assert tuple(b.pos[f, j]) == pytest.approx(want), (f, st)
+    lost = {(int(b.seq[r]), STATIONS[c]) for r, c in zip(*np.nonzero(b.state != 0), strict=True)}
+    assert lost <= {(9, hit), (9, named)}
