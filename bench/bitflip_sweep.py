@@ -181,7 +181,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=400)
     ap.add_argument("--case", action="append", help="only cases whose name starts so")
     args = ap.parse_args()
-    print(f"{'case':20} {'field':10} {'flips':>5} {'lost+':>6} {'seq!':>5} {'wrong':>6} {'hit ok':>6}")
+    print(f"{'case':20} {'field':10} {'flips':>5} {'lost+':>6} {'seq!':>5} {'wrong':>6}"
+          f" {'hit ok':>6}")
     t0 = time.perf_counter()
     for c in CASES:
         if args.case and not any(c.name.startswith(p) for p in args.case):

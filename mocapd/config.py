@@ -52,6 +52,14 @@ DEFAULT_MAX_DELAY_SLACK_S = 0.05
 """Added to the time a fillable gap takes at the nominal rate to give the default hold bound:
 room for delivery jitter without letting a stalled stream hold frames for long."""
 DEFAULT_STALE = False
+# --- implausible jumps: the gate's bounds (see docs/decisions/022-jump-gate.md) -----------
+DEFAULT_GATE_SPEED_M_S = 40.0
+"""Fastest a sensor may move between two frames: twice the fastest step in the real
+recordings (18.5 m/s in a FASTRAK recording, a tennis serve's hand 13 m/s)."""
+DEFAULT_GATE_TURN_DEG_S = 20000.0
+"""Fastest a sensor may turn between two frames: twice the 9,000 deg/s of the tennis serve
+(179 degrees in one frame at 50 Hz), so it bounds a turn only from 111 Hz up (83 degrees a
+frame at 240 Hz)."""
 """Bit-identical repeats are the device re-sending old values (about 15 % of the FASTRAK wrist
 recordings); a magnetic sensor's noise never repeats a float32 triple exactly."""
 DEFAULT_MQTT_HOST = "127.0.0.1"
@@ -171,6 +179,9 @@ class FillConfig:
     stale: bool = DEFAULT_STALE
     glitch: GlitchConfig | None = None
     """``None``: glitch detection off (the default: a real fast movement must never be erased)."""
+    # --- implausible jumps (the gate, on by default; 0 turns a bound off) ---------------
+    gate_speed_m_s: float = 0.0
+    gate_turn_deg_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -538,6 +549,9 @@ def _fill(r: _Reader, rate_hz: float) -> FillConfig:
     _interp_settings(r, {**interp, "lookahead_frames": lookahead, "max_gap_frames": max_gap})
     stale = r.get("stale", c.boolean, DEFAULT_STALE)
     glitch = _glitch(r)
+    # --- implausible jumps (the gate) ---
+    gate_speed = r.get("gate_speed_m_s", c.non_negative, DEFAULT_GATE_SPEED_M_S)
+    gate_turn = r.get("gate_turn_deg_s", c.non_negative, DEFAULT_GATE_TURN_DEG_S)
     r.finish()
     return FillConfig(
         mode=mode,
@@ -547,6 +561,8 @@ def _fill(r: _Reader, rate_hz: float) -> FillConfig:
         interp=interp,
         stale=stale,
         glitch=glitch,
+        gate_speed_m_s=gate_speed,
+        gate_turn_deg_s=gate_turn,
     )
 
 

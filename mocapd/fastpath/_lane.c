@@ -40,6 +40,7 @@ typedef struct {
     Py_ssize_t ts_off, fc_off;
     int ts_width, fc_width;      /* bytes; 0: not in the records */
     int stale;                   /* stale repeats are marked (the lane then declines them) */
+    double gate_jump2, gate_cos; /* frames.Gate's wide bounds: a step beyond either declines */
     double scale, period;
     double mul[10], up[10];      /* per number of an entry: 10**decimals, 10**(6 - decimals) */
     int decimals[10];
@@ -113,6 +114,36 @@ static void euler_to_quat(const double *e, double *q) {
     q[2] = t[2] + t[5];
     q[3] = t[4] - t[3];
     if (q[0] < 0) for (int c = 0; c < 4; c++) q[c] *= -1.0;
+}
+
+/* frames.Gate.beyond (wide) for one record's values ``v`` (in the lane's value order) against
+ * the station's previous record: ``prev`` in the same order, or NULL for ``raw`` (its 10 raw
+ * columns, last_raw). A NaN on either side compares false: not judged, as in Python. */
+static int gate_beyond(const Lane *self, const double *v, const double *prev, const double *raw) {
+    double p[10];
+    if (prev == NULL) {
+        for (Py_ssize_t i = 0; i < self->width; i++) p[i] = raw[self->raw_col[i]];
+        prev = p;
+    }
+    double d2 = 0.0;
+    for (int c = 0; c < 3; c++) {
+        double d = v[c] - prev[c];
+        d2 += d * d;
+    }
+    if (d2 > self->gate_jump2) return 1;
+    if (self->gate_cos > -1.0) {
+        double q[4], qp[4];
+        if (self->quat_at >= 0) {
+            memcpy(q, v + self->quat_at, sizeof q);
+            memcpy(qp, prev + self->quat_at, sizeof qp);
+        } else {
+            euler_to_quat(v + self->euler_at, q);
+            euler_to_quat(prev + self->euler_at, qp);
+        }
+        double dot = fabs(q[0] * qp[0] + q[1] * qp[1] + q[2] * qp[2] + q[3] * qp[3]);
+        if (dot < self->gate_cos) return 1;
+    }
+    return 0;
 }
 
 static const char DIGIT_PAIRS[201] =
@@ -217,18 +248,21 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
     PyObject *spans, *cols, *texts, *arrays, *start;
     Py_ssize_t size, hsize, n_st, ts_off, fc_off;
     int ts_width, fc_width, stale, euler_at, quat_at, pos_dec, euler_dec, quat_dec;
-    double scale, period;
+    double scale, period, gate_jump2 = INFINITY, gate_cos = -1.0;
     static char *names[] = {"size", "header_size", "stations", "spans", "columns", "euler_at",
                             "quat_at", "timestamp", "timestamp_width", "frame_count",
                             "frame_count_width", "stale", "scale", "period", "position_decimals",
-                            "euler_decimals", "quat_decimals", "texts", "arrays", "start", NULL};
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "nnnO!O!iininipddiiiO!O!O!", names, &size, &hsize,
-                                     &n_st, &PyTuple_Type, &spans, &PyTuple_Type, &cols,
+                            "euler_decimals", "quat_decimals", "texts", "arrays", "start",
+                            "gate_jump2", "gate_cos", NULL};
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "nnnO!O!iininipddiiiO!O!O!|dd", names, &size,
+                                     &hsize, &n_st, &PyTuple_Type, &spans, &PyTuple_Type, &cols,
                                      &euler_at, &quat_at, &ts_off, &ts_width, &fc_off, &fc_width,
                                      &stale, &scale, &period, &pos_dec, &euler_dec, &quat_dec,
                                      &PyTuple_Type, &texts, &PyTuple_Type, &arrays,
-                                     &PyBytes_Type, &start))
+                                     &PyBytes_Type, &start, &gate_jump2, &gate_cos))
         return -1;
+    self->gate_jump2 = gate_jump2;
+    self->gate_cos = gate_cos;
     if (n_st < 1 || n_st > MAX_STATIONS || PyTuple_GET_SIZE(spans) > 3 ||
         PyTuple_GET_SIZE(cols) > MAX_WIDTH || PyTuple_GET_SIZE(arrays) != N_ARRAYS ||
         PyTuple_GET_SIZE(texts) != 6 + n_st || fc_width < 1 || fc_width > 4 || ts_width < 0 ||
@@ -454,6 +488,8 @@ static Py_ssize_t lane_take(Lane *self, const unsigned char *data, Py_ssize_t n,
             for (int i = 0; i < self->n_spans; i++)
                 for (Py_ssize_t j = 0; j < self->span_count[i]; j++)
                     v[c++] = read_f32(p + self->span_off[i] + 4 * j);
+            if (gate_beyond(self, v, f ? vals[f - 1][s] : NULL, last_raw + s * 10))
+                return TAKE_DECLINED;
             if (self->stale) {
                 int same = 1;
                 for (Py_ssize_t i = 0; i < width && same; i++)

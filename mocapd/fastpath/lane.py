@@ -137,6 +137,8 @@ class SteadyLane:
                     store.euler, store.quat, store.error, store.decided, policy.lost_open,
                     assembler.last_raw),
             start=framing.start,
+            gate_jump2=assembler.gate.wide_jump2,
+            gate_cos=assembler.gate.wide_turn_cos,
         )  # fmt: skip
         return cls(c, framing, assembler, store, policy, counts)
 

@@ -82,6 +82,9 @@ class Pipeline:
                 ),
                 max_speed=(glitch.max_speed_m_s * 100.0 / cm_per) if glitch else float("inf"),
                 max_angular_speed_deg_s=glitch.max_angular_speed_deg_s if glitch else float("inf"),
+                jump_per_frame=config.fill.gate_speed_m_s * 100.0 / CM_PER_UNIT[device_unit]
+                / t.rate_hz or float("inf"),
+                turn_per_frame_deg=config.fill.gate_turn_deg_s / t.rate_hz or float("inf"),
             ),
             record_fault=self._record_fault,
         )

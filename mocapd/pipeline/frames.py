@@ -138,6 +138,11 @@ class AssemblerSettings:
     max_speed: float = math.inf
     """Glitch threshold in published units per second (inf: off)."""
     max_angular_speed_deg_s: float = math.inf
+    jump_per_frame: float = math.inf
+    """The gate: the furthest a station's position may move from one frame to the next, in
+    device units (inf: no bound); a record beyond it is ``glitch``, filled."""
+    turn_per_frame_deg: float = math.inf
+    """The gate's bound on the turn from one frame to the next."""
 
 
 class TimingModel:
@@ -198,6 +203,43 @@ _REASON_STAT = {
 _MEASURED, _LOST = int(State.MEASURED), int(State.LOST)
 _NONE, _DROPPED, _CORRUPT = int(Reason.NONE), int(Reason.DROPPED), int(Reason.CORRUPT)
 _STALE, _DEVICE_ERROR = int(Reason.STALE), int(Reason.DEVICE_ERROR)
+_GLITCH = int(Reason.GLITCH)
+GATE_MARGIN = 0.9
+"""The steady paths decline a record beyond this part of a gate bound, and leave it to the
+general path, which alone judges (the lane's float operations may differ in the last bit)."""
+
+
+class Gate:
+    """Bounds on the step between a station's consecutive records: squared distance of the
+    positions, and the cosine of half the turn (|q . q'|); computed alike on the steady lane."""
+
+    def __init__(self, jump2: float, turn_cos: float) -> None:
+        self.jump2 = jump2
+        self.turn_cos = turn_cos
+        self.on = math.isfinite(jump2) or turn_cos > -1.0
+        self.wide_jump2 = jump2 * GATE_MARGIN**2
+        half = math.acos(turn_cos) if turn_cos > -1.0 else math.pi
+        self.wide_turn_cos = math.cos(half * GATE_MARGIN) if turn_cos > -1.0 else -1.0
+
+    def beyond(self, cur: FloatArray, prev: FloatArray, wide: bool) -> BoolArray:
+        """(..., 10) raw records against the ones before them: which step too far (NaN on
+        either side: not judged)."""
+        jump2, turn_cos = (self.wide_jump2, self.wide_turn_cos) if wide else (
+            self.jump2, self.turn_cos)  # fmt: skip
+        d = cur[..., 0:3] - prev[..., 0:3]
+        out: BoolArray = (d * d).sum(axis=-1) > jump2
+        if turn_cos > -1.0:
+            dot = np.abs((_quat_of(cur) * _quat_of(prev)).sum(axis=-1))
+            out |= dot < turn_cos
+        return out
+
+
+def _quat_of(raw: FloatArray) -> FloatArray:
+    """The quaternion of raw records: as sent, else from the Euler angles (as the lane)."""
+    if not np.isnan(raw[..., 6]).all():
+        return raw[..., 6:10]
+    return euler_to_quat(raw[..., 3:6])
+
 
 
 class FrameAssembler:
@@ -223,6 +265,10 @@ class FrameAssembler:
         )
         self.period = 1.0 / settings.rate_hz
         self.judge = Judge(self.period, settings.max_jump_frames)
+        jump, turn = settings.jump_per_frame, math.radians(settings.turn_per_frame_deg)
+        self.gate = Gate(jump * jump, math.cos(turn / 2) if turn < math.pi else -1.0)
+        """The gate's bounds, and (``wide``) GATE_MARGIN of them: what the steady paths
+        decline (the lane too), so that they never take a record the gate would judge."""
         self.started = False
         """A stream was seen before: a later restart is counted."""
         self.stats: dict[str, int | float] = {
@@ -277,6 +323,10 @@ class FrameAssembler:
         self.timing = TimingModel(self.period, self.s.jitter_s)
         self.rate = RateWatch(self.s.rate_hz)
         self.last_raw.fill(np.nan)
+        self.gated = np.full((self.n_st, 10), np.nan)
+        """Each station's last record if the gate took it for a jump (the next record may
+        confirm it), else NaN."""
+        self.gated_any = False
         self.last_good_pos = np.full((self.n_st, 3), np.nan)
         self.last_good_quat = np.full((self.n_st, 4), np.nan)
         self.last_good_seq = np.zeros(self.n_st, dtype=np.int64)
@@ -401,6 +451,12 @@ class FrameAssembler:
             return None
         time, last_ts, ts_epoch = times_of
         cur = flat.reshape(k, n_st, fields.width)
+        if self.gate.on:  # a step near a gate bound is the general path's to judge
+            full = np.full((k + 1, n_st, 10), np.nan)
+            full[0] = self.last_raw
+            full[1:, :, fields.columns] = cur
+            if self.gate.beyond(full[1:], full[:-1], wide=True).any():
+                return None
         # Stale: bit-identical to the station's previous record. The decoder passes only
         # finite values, so a NaN (station not seen) in the previous record never matches.
         prev = self.last_raw[:, fields.columns]
@@ -664,7 +720,11 @@ class FrameAssembler:
                 error[g_f[i], g_c[i]] = errs[i]
                 state[g_f[i], g_c[i]] = _LOST
                 reason[g_f[i], g_c[i]] = _DEVICE_ERROR
+        believed = self._gate(rawf, state, reason)
         self._mark_stale(rawf, state, reason)
+        if believed is not None:  # the next frame is judged against the last record believed
+            cols, vals = believed
+            self.last_raw[cols] = vals
         pos, euler, quat = self._convert(rawf)
 
         first = np.full(n_f, -1, dtype=np.int64)
@@ -788,6 +848,45 @@ class FrameAssembler:
                 (seq - self.anchor_seq) * self.period + self.anchor_time, dtype=np.float64
             )
         return seq, np.asarray(dev_time, dtype=np.float64), np.asarray(restart, dtype=bool)
+
+    def _gate(
+        self, rawf: FloatArray, state: NDArray[np.int8], reason: NDArray[np.int8]
+    ) -> tuple[IntArray, FloatArray] | None:
+        """Measured entries that moved or turned further from the station's previous record
+        than the gate allows become ``glitch``; the record after one is judged against the
+        last one believed. Returns the stations whose last record believed is not the call's
+        last (with those records), for ``last_raw``."""
+        g = self.gate
+        if not g.on:
+            return None
+        prev = np.concatenate([self.last_raw[None], rawf[:-1]])
+        suspect = g.beyond(rawf, prev, wide=True) & (state == _MEASURED)
+        if not suspect.any():
+            if self.gated_any:
+                self.gated.fill(np.nan)
+                self.gated_any = False
+            return None
+        cols = np.flatnonzero(suspect.any(axis=0))
+        keep = self.last_raw[cols].copy()
+        gated = np.full((self.n_st, 10), np.nan)
+        for k, j in enumerate(cols.tolist()):
+            last, jumped = keep[k], self.gated[j]
+            for f in range(rawf.shape[0]):
+                cur = rawf[f, j]
+                if np.isnan(cur[0]):  # not sent: the next one is not judged (as last_raw says)
+                    last, jumped = cur, cur
+                    continue
+                if state[f, j] == _MEASURED and g.beyond(cur[None], last[None], False)[0]:
+                    # A jump the next record continues was real (the sensor is there now):
+                    # only its first record is lost.
+                    if np.isnan(jumped[0]) or g.beyond(cur[None], jumped[None], False)[0]:
+                        state[f, j], reason[f, j] = _LOST, _GLITCH
+                        jumped = cur
+                        continue
+                last, jumped = cur, gated[j]
+            keep[k], gated[j] = last, jumped
+        self.gated, self.gated_any = gated, not np.isnan(gated[:, 0]).all()
+        return cols, keep
 
     def _mark_stale(
         self, rawf: FloatArray, state: NDArray[np.int8], reason: NDArray[np.int8]

@@ -228,8 +228,9 @@ def test_counter_and_timestamp_wrapping_past_2_32() -> None:
 def test_writing_past_the_end_of_the_frame_store_ring() -> None:
     """More frames than the store holds: the lane's rows wrap as ``FrameStore.rows`` does,
     in a clean stream (the lane takes every frame across the wrap) and a faulty one (fills
-    read rows the lane wrote on both sides of it)."""
-    cfg = config()
+    read rows the lane wrote on both sides of it). The motion repeats every 2 s, a jump the
+    jump gate would take for implausible: it is off here."""
+    cfg = config(extra=", stale: true, gate_speed_m_s: 0, gate_turn_deg_s: 0")
     for faults in (False, True):
         chunks = stream(cfg, seed=6, n=4600, faults=faults)
         p, _ = check(cfg, chunks)
@@ -397,7 +398,7 @@ def test_replay_across_a_port_reopen_with_the_lanes_frames_held(
     """A reopen marker in a capture (``ReplayRun.batches``: ``feed_many``, ``poll``, then
     ``device_reset``) where frames the lane took wait behind a gap for its look-ahead: the
     same replay with the lane as without."""
-    cfg = config()
+    cfg = config(extra=", stale: true, gate_speed_m_s: 0, gate_turn_deg_s: 0")
     chunks = stream(cfg, seed=8, n=600, faults=0.2, reads=REPLAY_READS)
 
     def held_after(i: int) -> bool:

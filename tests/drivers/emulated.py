@@ -52,15 +52,19 @@ def play(
     faults: tuple[str, ...] = (),
     seed: int = 1,
     batch: bool = False,
+    rate_hz: float | None = None,
+    loop: bool = True,
 ) -> Played:
     """Set the device up with the driver's conversation, stream ``frames`` frames of
     ``motion`` (the device station ``stations[i]`` plays motion station ``i``) into a
-    :class:`Pipeline`: one frame a read at its due time, or all in one ``feed_many``."""
+    :class:`Pipeline`: one frame a read at its due time, or all in one ``feed_many``;
+    ``rate_hz``: the device's rate, if not its own; without ``loop``, the motion plays once
+    (and fewer frames may come)."""
     cfg = parse_config(config)
     t = cfg.tracker
     driver = get_driver(t.driver)
-    samples = MotionSamples(motion, t.stations, loop=True)
-    device = make_device(t.driver, t.model, t.stations, samples, 0.0, None)
+    samples = MotionSamples(motion, t.stations, loop=loop)
+    device = make_device(t.driver, t.model, t.stations, samples, 0.0, rate_hz)
     log: list[dict[str, Any]] = []
     emu = Emulation(device, FaultInjector(parse_faults(list(faults)), seed, log.append))
     now = 0.0
@@ -73,9 +77,9 @@ def play(
     chunks: list[tuple[float, bytes]] = []
     for _ in range(frames):
         due = emu.next_due()
-        assert due is not None
-        out = emu.tick(due)
-        assert out is not None
+        out = None if due is None else emu.tick(due)
+        if due is None or out is None:
+            break  # the motion ended (``loop``: False)
         chunks.append((due + 0.0005, out.data))
     messages = []
     if batch:

@@ -3,11 +3,13 @@ default: checked against what the emulator was told to play and its fault log.""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from mocapd.drivers.base import DeviceSettings
 from mocapd.drivers.registry import get_driver
-from mocapd.emulator.motion import generated_arm
+from mocapd.emulator.motion import generated_arm, load_motion
 from tests.drivers.emulated import config_text, play, still
 
 DRIVERS = {
@@ -69,3 +71,35 @@ def test_a_configured_rate_the_stream_contradicts_is_reported() -> None:
     out = play(cfg, motion, 320)
     assert out.stats["rate_contradicted"] > 0
     assert out.stats["rate_seen_hz"] == pytest.approx(40.0, rel=0.05)
+
+
+def _real_recordings(shared: Path) -> list[Path]:
+    folder = shared / "fastrak-wrist" / "pick_and_place"
+    return [
+        shared / "ktk" / "tennis_serve_right_arm_1.csv",
+        shared / "ktk" / "tennis_serve_left_arm_1.csv",
+        shared / "cmu-bvh" / "131_01.bvh",
+        *sorted(folder.glob("*.traj"))[::10],
+    ]
+
+
+@pytest.mark.parametrize("driver", ["liberty", "fastrak"])
+def test_real_recordings_played_clean_are_measured_throughout(
+    shared_data: Path, driver: str
+) -> None:
+    """The tennis serve (13 m/s, 50 Hz), the CMU walk and FASTRAK recordings (with their
+    jumps and repeats), played at their own rates: no entry taken as corrupt or implausible."""
+    for path in _real_recordings(shared_data):
+        motion = load_motion(path)
+        n_st = min(len(motion.stations), 3 if driver == "liberty" else 1)
+        stations = tuple(range(1, n_st + 1))
+        extra = f", rate_hz: {motion.rate_hz:g}"
+        if driver == "liberty":
+            extra += ", output: [2, 4, 8, 9, 1]"
+        out = play(config_text(driver, stations, "cm", extra), motion, motion.n_frames,
+                   rate_hz=motion.rate_hz, loop=False)  # fmt: skip
+        assert len(out.frames) > motion.n_frames // 2
+        odd = [(f.seq, e.id, e.state, e.reason) for f in out.frames for e in f.stations
+               if e.state != "measured"]  # fmt: skip
+        assert not odd, (path.name, odd[:5])
+        assert out.stats["glitch"] == 0 and out.stats["corrupt"] == 0, path.name
