@@ -876,13 +876,16 @@ class FrameAssembler:
                 if np.isnan(cur[0]):  # not sent: the next one is not judged (as last_raw says)
                     last, jumped = cur, cur
                     continue
-                if state[f, j] == _MEASURED and g.beyond(cur[None], last[None], False)[0]:
-                    # A jump the next record continues was real (the sensor is there now):
-                    # only its first record is lost.
-                    if np.isnan(jumped[0]) or g.beyond(cur[None], jumped[None], False)[0]:
-                        state[f, j], reason[f, j] = _LOST, _GLITCH
-                        jumped = cur
-                        continue
+                # A jump the next record continues was real (the sensor is there now): only
+                # its first record is lost.
+                if (
+                    state[f, j] == _MEASURED
+                    and g.beyond(cur[None], last[None], False)[0]
+                    and (np.isnan(jumped[0]) or g.beyond(cur[None], jumped[None], False)[0])
+                ):
+                    state[f, j], reason[f, j] = _LOST, _GLITCH
+                    jumped = cur
+                    continue
                 last, jumped = cur, gated[j]
             keep[k], gated[j] = last, jumped
         self.gated, self.gated_any = gated, not np.isnan(gated[:, 0]).all()
