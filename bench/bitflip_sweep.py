@@ -13,8 +13,14 @@ Per flip it checks, against the frames the emulator sent (frame i is ``seq`` fir
 * wrong: an entry published ``measured`` with values not those the device sent for it
   (the clean run's decode), or under another station's number.
 
-Usage: ``python bench/bitflip_sweep.py [--frames N]``; prints one table row per
-(driver, output list, field).
+With ``--emulator``: each case instead streams ``--frames`` frames from the emulator at 1 %
+bit flips, garbage, truncation and dropped records (per record), and every entry published
+``measured`` is compared with the pose the emulator played for that frame: the distribution of
+the position and angle errors, the entries more than 5 cm or 10 degrees off, and whether any
+``seq`` came twice.
+
+Usage: ``python bench/bitflip_sweep.py [--frames N] [--case PREFIX] [--emulator]``; prints
+one table row per (driver, output list, field), or per case.
 """
 
 from __future__ import annotations
@@ -24,6 +30,8 @@ import json
 import time
 from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
 
 from mocapd.config import parse_config
 from mocapd.drivers.registry import get_driver
@@ -176,11 +184,82 @@ def sweep(c: Case, frames: int) -> list[dict[str, Any]]:
     return rows
 
 
+FAULTS = ("bitflip=0.01", "garbage=0.01", "truncate=0.01", "drop_record=0.01")
+
+
+def emulated(c: Case, frames: int, seed: int) -> dict[str, Any]:
+    """The faulty stream against the poses played (see the module docstring)."""
+    from mocapd.interp import euler_to_matrix, matrix_to_quat
+
+    cfg_text = config_text(c)
+    cfg = parse_config(cfg_text)
+    t = cfg.tracker
+    driver = get_driver(t.driver)
+    motion = generated_arm(seconds=frames / t.rate_hz + 3, rate_hz=t.rate_hz,
+                           n_stations=len(t.stations), seed=seed)  # fmt: skip
+    samples = MotionSamples(motion, t.stations, loop=True)
+    device = make_device(t.driver, t.model, t.stations, samples, 0.0, None)
+    inj = FaultInjector(parse_faults(list(FAULTS)), seed, lambda _: None)
+    now = 0.0
+    for step in driver.setup(t.device_settings()):
+        device.receive(step.send, now)
+        now += step.settle_s
+    pipe = Pipeline(cfg)
+    played: dict[int, int] = {}  # frame key -> motion sample
+    msgs = []
+    for _ in range(frames):
+        due = device.next_due()
+        assert due is not None
+        frame = device.frame(due, frozenset())
+        assert frame is not None
+        key = frame.device_frame if driver.has_frame_count and "9" in c.output else frame.index
+        played[key] = frame.motion_frame
+        out = inj.apply(frame)
+        msgs += pipe.poll(due) + pipe.feed(out.data, due + 0.0005)
+    msgs += pipe.finish(due + 60.0)
+    seqs = [m.seq for m in msgs if m.kind == "frame"]
+    got = entries([m.payload for m in msgs])
+    first_key = min(played)
+    dpos, dang, foreign = [], [], 0
+    for seq, f in got.items():
+        m = played.get(seq - seqs[0] + first_key)
+        if m is None:
+            continue
+        for j, e in enumerate(f["stations"]):
+            if e["state"] != "measured":
+                continue
+            if e["id"] != c.stations[j]:
+                foreign += 1
+            truth_p = samples.positions_cm[m][j]
+            dpos.append(float(np.linalg.norm(np.array(e["pos"]) - truth_p)))
+            q1 = matrix_to_quat(euler_to_matrix(np.array(e["euler"])))
+            q0 = samples.quaternions[m][j]
+            dang.append(float(np.degrees(2 * np.arccos(min(1.0, abs(float(q1 @ q0)))))))
+    p, a = np.array(dpos), np.array(dang)
+    return {"case": c.name, "measured": p.size, "p99_cm": np.percentile(p, 99),
+            "max_cm": p.max(), "max_deg": a.max(), "over": int(((p > 5) | (a > 10)).sum()),
+            "foreign": foreign, "seq_twice": len(seqs) - len(set(seqs)),
+            "seq_increasing": all(b > a_ for a_, b in zip(seqs, seqs[1:]))}  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=400)
     ap.add_argument("--case", action="append", help="only cases whose name starts so")
+    ap.add_argument("--emulator", action="store_true", help="the 1 %% faults run instead")
+    ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args()
+    if args.emulator:
+        print(f"{'case':20} {'measured':>8} {'p99 cm':>7} {'max cm':>7} {'max deg':>7} "
+              f"{'>5cm|10d':>8} {'foreign':>7} {'seq twice':>9} {'increasing':>10}")
+        for c in CASES:
+            if args.case and not any(c.name.startswith(p) for p in args.case):
+                continue
+            r = emulated(c, args.frames, args.seed)
+            print(f"{r['case']:20} {r['measured']:8d} {r['p99_cm']:7.3f} {r['max_cm']:7.2f} "
+                  f"{r['max_deg']:7.2f} {r['over']:8d} {r['foreign']:7d} {r['seq_twice']:9d} "
+                  f"{r['seq_increasing']!s:>10}", flush=True)  # fmt: skip
+        return
     print(f"{'case':20} {'field':10} {'flips':>5} {'lost+':>6} {'seq!':>5} {'wrong':>6}"
           f" {'hit ok':>6}")
     t0 = time.perf_counter()
