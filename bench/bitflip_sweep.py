@@ -26,6 +26,7 @@ one table row per (driver, output list, field), or per case.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import time
 from dataclasses import dataclass
@@ -239,7 +240,7 @@ def emulated(c: Case, frames: int, seed: int) -> dict[str, Any]:
     return {"case": c.name, "measured": p.size, "p99_cm": np.percentile(p, 99),
             "max_cm": p.max(), "max_deg": a.max(), "over": int(((p > 5) | (a > 10)).sum()),
             "foreign": foreign, "seq_twice": len(seqs) - len(set(seqs)),
-            "seq_increasing": all(b > a_ for a_, b in zip(seqs, seqs[1:]))}  # fmt: skip
+            "seq_increasing": all(b > a_ for a_, b in itertools.pairwise(seqs))}  # fmt: skip
 
 
 def main() -> None:
