@@ -218,19 +218,33 @@ class Gate:
         self.turn_cos = turn_cos
         self.on = math.isfinite(jump2) or turn_cos > -1.0
         self.wide_jump2 = jump2 * GATE_MARGIN**2
-        half = math.acos(turn_cos) if turn_cos > -1.0 else math.pi
+        half = math.acos(turn_cos) if turn_cos > -1.0 else math.pi / 2
+        self.half_turn = half
+        """Half the turn bound per frame (radians)."""
         self.wide_turn_cos = math.cos(half * GATE_MARGIN) if turn_cos > -1.0 else -1.0
 
-    def beyond(self, cur: FloatArray, prev: FloatArray, wide: bool) -> BoolArray:
-        """(..., 10) raw records against the ones before them: which step too far (NaN on
-        either side: not judged)."""
-        jump2, turn_cos = (self.wide_jump2, self.wide_turn_cos) if wide else (
-            self.jump2, self.turn_cos)  # fmt: skip
+    def beyond(
+        self, cur: FloatArray, prev: FloatArray, wide: bool, steps: IntArray | None = None
+    ) -> BoolArray:
+        """(F, S, 10) or (F, 10) raw records against the ones before them, ``steps`` (F,)
+        frames apart (None: one; 0: not judged): which step too far (NaN on either side:
+        not judged)."""
+        margin = GATE_MARGIN if wide else 1.0
         d = cur[..., 0:3] - prev[..., 0:3]
-        out: BoolArray = (d * d).sum(axis=-1) > jump2
-        if turn_cos > -1.0:
+        d2 = (d * d).sum(axis=-1)
+        if steps is None:
+            out: BoolArray = d2 > (self.wide_jump2 if wide else self.jump2)
+            k = None
+        else:
+            k = steps.astype(np.float64).reshape(-1, *([1] * (d2.ndim - 1)))
+            out = (d2 > self.jump2 * (margin * k) ** 2) & (k > 0)
+        if self.turn_cos > -1.0:
             dot = np.abs((_quat_of(cur) * _quat_of(prev)).sum(axis=-1))
-            out |= dot < turn_cos
+            if k is None:
+                out |= dot < (self.wide_turn_cos if wide else self.turn_cos)
+            else:
+                half = np.minimum(np.pi / 2, self.half_turn * margin * k)
+                out |= (dot < np.cos(half)) & (k > 0)
         return out
 
 
@@ -720,18 +734,25 @@ class FrameAssembler:
                 error[g_f[i], g_c[i]] = errs[i]
                 state[g_f[i], g_c[i]] = _LOST
                 reason[g_f[i], g_c[i]] = _DEVICE_ERROR
-        believed = self._gate(rawf, state, reason)
+        before = self.last_raw.copy() if self.gate.on else self.last_raw
         self._mark_stale(rawf, state, reason)
-        if believed is not None:  # the next frame is judged against the last record believed
-            cols, vals = believed
-            self.last_raw[cols] = vals
-        pos, euler, quat = self._convert(rawf)
 
         first = np.full(n_f, -1, dtype=np.int64)
         first[fidx[have[::-1]]] = have[::-1]  # the first intact item of each frame
         fc = np.where(first >= 0, it.fc[first], -1)
         ts = np.where(first >= 0, it.ts[first], -1)
+        last_seq = None if self.next_seq is None else self.next_seq - 1
         seq, time, restart = self._sequence(fc, ts, came)
+        if self.gate.on:
+            # Frames since the row before (the first: since the last frame out); 0 where the
+            # numbering starts afresh: not judged.
+            steps = np.diff(seq, prepend=seq[0] if last_seq is None else last_seq)
+            steps[restart] = 0
+            believed = self._gate(rawf, state, reason, before, steps)
+            if believed is not None:  # the next frame is judged against the last believed
+                cols, vals = believed
+                self.last_raw[cols] = vals
+        pos, euler, quat = self._convert(rawf)
         blocks: list[Block] = []
         cuts = [*np.flatnonzero(restart), n_f]
         if cuts[0] != 0:
@@ -850,43 +871,51 @@ class FrameAssembler:
         return seq, np.asarray(dev_time, dtype=np.float64), np.asarray(restart, dtype=bool)
 
     def _gate(
-        self, rawf: FloatArray, state: NDArray[np.int8], reason: NDArray[np.int8]
+        self,
+        rawf: FloatArray,
+        state: NDArray[np.int8],
+        reason: NDArray[np.int8],
+        before: FloatArray,
+        steps: IntArray,
     ) -> tuple[IntArray, FloatArray] | None:
         """Measured entries that moved or turned further from the station's previous record
-        than the gate allows become ``glitch``; the record after one is judged against the
-        last one believed. Returns the stations whose last record believed is not the call's
-        last (with those records), for ``last_raw``."""
+        than the gate allows (per frame between them: ``steps``, from ``before``, the records
+        of the last frame out) become ``glitch``; the record after one is judged against the
+        last one believed. Returns the stations judged one by one, with their last record
+        believed, for ``last_raw``."""
         g = self.gate
-        if not g.on:
-            return None
-        prev = np.concatenate([self.last_raw[None], rawf[:-1]])
-        suspect = g.beyond(rawf, prev, wide=True) & (state == _MEASURED)
+        prev = np.concatenate([before[None], rawf[:-1]])
+        suspect = g.beyond(rawf, prev, wide=True, steps=steps) & (state == _MEASURED)
         if not suspect.any():
             if self.gated_any:
                 self.gated.fill(np.nan)
                 self.gated_any = False
             return None
         cols = np.flatnonzero(suspect.any(axis=0))
-        keep = self.last_raw[cols].copy()
+        keep = before[cols].copy()
+        k_of = steps.tolist()
         gated = np.full((self.n_st, 10), np.nan)
         for k, j in enumerate(cols.tolist()):
-            last, jumped = keep[k], self.gated[j]
+            last, jumped, since = keep[k], self.gated[j], 0
             for f in range(rawf.shape[0]):
+                since = 0 if k_of[f] == 0 else since + k_of[f]  # frames since ``last``
                 cur = rawf[f, j]
                 if np.isnan(cur[0]):  # not sent: the next one is not judged (as last_raw says)
-                    last, jumped = cur, cur
+                    last, jumped, since = cur, cur, 0
                     continue
                 # A jump the next record continues was real (the sensor is there now): only
                 # its first record is lost.
                 if (
                     state[f, j] == _MEASURED
-                    and g.beyond(cur[None], last[None], False)[0]
-                    and (np.isnan(jumped[0]) or g.beyond(cur[None], jumped[None], False)[0])
-                ):
+                    and since > 0
+                    and g.beyond(cur[None], last[None], False, np.array([since]))[0]
+                    and (np.isnan(jumped[0]) or g.beyond(cur[None], jumped[None], False,
+                                                         np.array([k_of[f] or 1]))[0])
+                ):  # fmt: skip
                     state[f, j], reason[f, j] = _LOST, _GLITCH
                     jumped = cur
                     continue
-                last, jumped = cur, gated[j]
+                last, jumped, since = cur, gated[j], 0
             keep[k], gated[j] = last, jumped
         self.gated, self.gated_any = gated, not np.isnan(gated[:, 0]).all()
         return cols, keep
