@@ -481,3 +481,39 @@ def test_a_station_named_twice_in_a_frame_is_never_published_under_that_number(
                 assert tuple(b.pos[f, j]) == pytest.approx(want), (f, st)
     lost = {(int(b.seq[r]), STATIONS[c]) for r, c in zip(*np.nonzero(b.state != 0), strict=True)}
     assert lost <= {(9, hit), (9, named)}
+
+
+def gated(**kw: object) -> FrameAssembler:
+    """The assembler with the daemon's default gate at 240 Hz: 40 m/s and 20000 deg/s."""
+    return assembler(jump_per_frame=4000.0 / RATE, turn_per_frame_deg=20000.0 / RATE, **kw)
+
+
+@pytest.mark.parametrize("per_chunk", [1, 5])
+def test_the_gate_takes_a_spike_for_a_glitch_and_a_continued_jump_for_real(
+    per_chunk: int,
+) -> None:
+    frames = frames_of(40)
+    spike = frames[10][1]
+    frames[10][1] = spike._replace(position=(spike.position[0] + 60.0, *spike.position[1:]))
+    spun = frames[15][2]
+    frames[15][2] = spun._replace(euler=(spun.euler[0] + 150.0, *spun.euler[1:]))
+    for f in range(25, 40):  # station 3 is moved 80 cm for good at frame 25
+        r = frames[f][2]
+        frames[f][2] = r._replace(position=(r.position[0], r.position[1] + 80.0, r.position[2]))
+    asm = gated()
+    b = feed_frames(asm, frames, per_chunk)
+    assert b.seq.tolist() == list(range(40))
+    assert lost_entries(b, Reason.GLITCH) == {(10, 2), (15, 3), (25, 3)}
+    assert (b.state == State.MEASURED).sum() == 40 * 3 - 3
+
+
+def test_the_gate_allows_for_frames_that_never_came() -> None:
+    # 30 cm further after 10 frames that never came: 6.5 m/s over 11 periods, no glitch
+    frames = frames_of(30)
+    for f in range(20, 30):
+        frames[f] = [r._replace(position=(r.position[0] + 30.0, *r.position[1:]))
+                     for r in frames[f]]  # fmt: skip
+    b = feed_frames(gated(), frames_of(0) + [f for i, f in enumerate(frames)
+                                             if not 10 <= i < 20], 3)  # fmt: skip
+    assert (b.state[b.reason != Reason.DROPPED] == State.MEASURED).all()
+    assert not lost_entries(b, Reason.GLITCH)
