@@ -53,12 +53,19 @@ def config_text(stations: int) -> str:
     )
 
 
-def make_capture(path: Path, seconds: float, stations: int) -> None:
+def make_capture(path: Path, seconds: float, stations: int, quantise_mm: float = 0.0) -> None:
+    """``quantise_mm``: positions on a grid of that step (a trakSTAR's 0.11 mm: a sensor
+    moving slowly repeats its values), angles on 0.01 degree."""
     config = parse_config(config_text(stations))
     enc = get_driver("liberty").encoder(config.tracker.device_settings())
     motion = generated_arm(seconds=60.0, rate_hz=RATE, n_stations=stations, seed=1)
-    pos = motion.positions.tolist()
-    eul = motion.euler_deg().tolist()
+    positions, euler = motion.positions, motion.euler_deg()
+    if quantise_mm:
+        step = quantise_mm / 10.0
+        positions = np.round(positions / step) * step
+        euler = np.round(euler / 0.01) * 0.01
+    pos = positions.tolist()
+    eul = euler.tolist()
     n = int(seconds * RATE)
     rng = np.random.default_rng(7)
     drop = rng.random((n, stations)) < 0.001
@@ -92,14 +99,17 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=3600.0)
     ap.add_argument("--stations", type=int, default=16)
     ap.add_argument("--keep", action="store_true", help="keep the generated capture")
+    ap.add_argument("--quantise-mm", type=float, default=0.0,
+                    help="positions on a grid of this step (0.11: a trakSTAR)")  # fmt: skip
     args = ap.parse_args()
     tmp = Path(os.environ.get("TMPDIR", tempfile.gettempdir()))
-    cap = tmp / f"mocapd-bench-{args.seconds:g}s-{args.stations}st.mcap"
+    q = f"-q{args.quantise_mm:g}" if args.quantise_mm else ""
+    cap = tmp / f"mocapd-bench-{args.seconds:g}s-{args.stations}st{q}.mcap"
     cfg = tmp / f"mocapd-bench-{args.stations}st.yaml"
     cfg.write_text(config_text(args.stations))
     if not cap.exists():
         t = time.perf_counter()
-        make_capture(cap, args.seconds, args.stations)
+        make_capture(cap, args.seconds, args.stations, args.quantise_mm)
         print(f"generated {cap} in {time.perf_counter() - t:.1f} s")
     capture = open_capture(cap, raw_rate_hz=RATE, raw_frame_bytes=1)
     chunks = list(capture)
