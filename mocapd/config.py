@@ -216,8 +216,15 @@ class FillConfig(Section, frozen=True):
     max_delay_s: Annotated[float, _doc("hold bound: no frame waits longer", "s", "(max_gap_frames"
                                        " + lookahead_frames + 1) / rate_hz + 0.05", gt=0,
                                        le=600)] = 0.0
-    stale: Annotated[bool, _doc("bit-identical repeats count as missed updates (`stale`) and are"
-                                " filled")] = True
+    stale: Annotated[bool, _doc("opt-in, for logs whose software repeats samples (no counter):"
+                                " bit-identical repeats count as missed updates (`stale`) and are"
+                                " filled; a repeat under a counter that did not advance is always"
+                                " dropped")] = False
+    gate_speed_m_s: Annotated[float, _doc("a record further from its neighbours than this speed"
+                                          " allows is `corrupt` (twice the fastest step in real"
+                                          " recordings); 0: off", "m/s", ge=0)] = 40.0
+    gate_turn_deg_s: Annotated[float, _doc("the same for turns (twice a tennis serve's 9,000"
+                                           " deg/s); 0: off", "deg/s", ge=0)] = 20000.0
     glitch: Annotated[GlitchConfig | None, _doc("faster jumps are `glitch` and filled (off: a fast"
                                                 " move is never erased)")] = None
     # fmt: on
@@ -351,7 +358,8 @@ def _resolve(file: str, data: object) -> Config:
         raise ConfigError(file, "tracker.driver", f"unknown driver {t.driver!r} (known: "
                           f"{', '.join(names)})")  # fmt: skip
     driver = registry.get_driver(t.driver)
-    rate = t.rate_hz or float(driver.default_rate_hz)
+    model = t.model if t.model in driver.models else None
+    rate = t.rate_hz or driver.rate_hz(DeviceSettings(stations=t.stations, model=model))
     t = msgspec.structs.replace(t, name=t.name or t.driver, rate_hz=rate,
                                 stations=tuple(sorted(t.stations)))  # fmt: skip
     if problems := driver.validate(t.device_settings()):

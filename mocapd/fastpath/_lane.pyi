@@ -24,8 +24,11 @@ class Lane:
         texts: tuple[bytes, ...],
         arrays: tuple[object, ...],  # writable C-contiguous buffers (numpy arrays)
         start: bytes,
+        gate_jump2: float = ...,
+        gate_cos: float = ...,
     ) -> None: ...
     def learn(self, frame: bytes, allowed: bytes, /) -> None: ...
+    def retext(self, texts: tuple[bytes, ...], /) -> None: ...
     def feed(
         self,
         data: bytes,

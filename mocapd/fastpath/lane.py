@@ -139,8 +139,14 @@ class SteadyLane:
                     store.euler, store.quat, store.error, store.decided, policy.lost_open,
                     assembler.last_raw),
             start=framing.start,
+            gate_jump2=assembler.gate.wide_jump2,
+            gate_cos=assembler.gate.wide_turn_cos,
         )  # fmt: skip
         return cls(c, framing, assembler, store, policy, counts)
+
+    def retext(self, encoder: Encoder) -> None:
+        """Print the encoder's header texts from now on (the frames' epoch changed)."""
+        self.c.retext(encoder.steady_texts())
 
     def ready(self, held: bool = False) -> LaneState | None:
         """The assembler's state as the C half reads it, if the lane may take the next read:

@@ -40,6 +40,8 @@ from numpy.typing import NDArray
 
 from mocapd.drivers.base import Event, Record, RecordRun, Rejected, Reply, Resync, RunArrays
 from mocapd.interp import matrix_to_euler, quat_to_matrix
+from mocapd.pipeline.evidence import ACCEPT, CORRUPT, REPEAT, Anchor, Judge
+from mocapd.pipeline.ratewatch import RateWatch
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -97,6 +99,9 @@ class Block:
     button: IntArray | None = None
     """(N, S) stylus buttons of measured entries, -1 where none came; ``None``: the records
     carry none."""
+    epoch: int = 0
+    """The numbering the frames belong to: 0 from the start, one more after each restart of
+    the device counter or reopen of the port (``seq`` never goes back across one)."""
 
     @property
     def n(self) -> int:
@@ -116,6 +121,7 @@ class Block:
             error=self.error[lo:hi],
             restart=self.restart and lo == 0,
             button=None if self.button is None else self.button[lo:hi],
+            epoch=self.epoch,
         )
 
 
@@ -128,12 +134,19 @@ class AssemblerSettings:
     position_scale: float = 1.0
     """Published unit per device unit (e.g. 10 for cm on the wire, mm published)."""
     jitter_s: float = 0.005
-    stale: bool = True
+    stale: bool = False
+    """Bit-identical repeats of a station's values are `stale` (opt-in: for recordings whose
+    logging software re-inserted old samples; a sensor at rest repeats its values too)."""
     max_jump_frames: int = 1 << 20
     """A counter jump beyond this is a restart, not a gap to publish as lost frames."""
     max_speed: float = math.inf
     """Glitch threshold in published units per second (inf: off)."""
     max_angular_speed_deg_s: float = math.inf
+    jump_per_frame: float = math.inf
+    """The gate: the furthest a station's position may move from one frame to the next, in
+    device units (inf: no bound); a record beyond it is ``glitch``, filled."""
+    turn_per_frame_deg: float = math.inf
+    """The gate's bound on the turn from one frame to the next."""
 
 
 class TimingModel:
@@ -194,6 +207,57 @@ _REASON_STAT = {
 _MEASURED, _LOST = int(State.MEASURED), int(State.LOST)
 _NONE, _DROPPED, _CORRUPT = int(Reason.NONE), int(Reason.DROPPED), int(Reason.CORRUPT)
 _STALE, _DEVICE_ERROR = int(Reason.STALE), int(Reason.DEVICE_ERROR)
+_GLITCH = int(Reason.GLITCH)
+GATE_MARGIN = 0.9
+"""The steady paths decline a record beyond this part of a gate bound, and leave it to the
+general path, which alone judges (the lane's float operations may differ in the last bit)."""
+
+
+class Gate:
+    """Bounds on the step between a station's consecutive records: squared distance of the
+    positions, and the cosine of half the turn (|q . q'|); computed alike on the steady lane."""
+
+    def __init__(self, jump2: float, turn_cos: float) -> None:
+        self.jump2 = jump2
+        self.turn_cos = turn_cos
+        self.on = math.isfinite(jump2) or turn_cos > -1.0
+        self.wide_jump2 = jump2 * GATE_MARGIN**2
+        half = math.acos(turn_cos) if turn_cos > -1.0 else math.pi / 2
+        self.half_turn = half
+        """Half the turn bound per frame (radians)."""
+        self.wide_turn_cos = math.cos(half * GATE_MARGIN) if turn_cos > -1.0 else -1.0
+
+    def beyond(
+        self, cur: FloatArray, prev: FloatArray, wide: bool, steps: IntArray | None = None
+    ) -> BoolArray:
+        """(F, S, 10) or (F, 10) raw records against the ones before them, ``steps`` (F,)
+        frames apart (None: one; 0: not judged): which step too far (NaN on either side:
+        not judged)."""
+        margin = GATE_MARGIN if wide else 1.0
+        d = cur[..., 0:3] - prev[..., 0:3]
+        d2 = (d * d).sum(axis=-1)
+        if steps is None:
+            out: BoolArray = d2 > (self.wide_jump2 if wide else self.jump2)
+            k = None
+        else:
+            k = steps.astype(np.float64).reshape(-1, *([1] * (d2.ndim - 1)))
+            out = (d2 > self.jump2 * (margin * k) ** 2) & (k > 0)
+        if self.turn_cos > -1.0:
+            dot = np.abs((_quat_of(cur) * _quat_of(prev)).sum(axis=-1))
+            if k is None:
+                out |= dot < (self.wide_turn_cos if wide else self.turn_cos)
+            else:
+                half = np.minimum(np.pi / 2, self.half_turn * margin * k)
+                out |= (dot < np.cos(half)) & (k > 0)
+        return out
+
+
+def _quat_of(raw: FloatArray) -> FloatArray:
+    """The quaternion of raw records: as sent, else from the Euler angles (as the lane)."""
+    if not np.isnan(raw[..., 6]).all():
+        return raw[..., 6:10]
+    return euler_to_quat(raw[..., 3:6])
+
 
 
 class FrameAssembler:
@@ -218,9 +282,14 @@ class FrameAssembler:
             settings.max_angular_speed_deg_s
         )
         self.period = 1.0 / settings.rate_hz
+        self.judge = Judge(self.period, settings.max_jump_frames)
+        jump, turn = settings.jump_per_frame, math.radians(settings.turn_per_frame_deg)
+        self.gate = Gate(jump * jump, math.cos(turn / 2) if turn < math.pi else -1.0)
+        """The gate's bounds, and (``wide``) GATE_MARGIN of them: what the steady paths
+        decline (the lane too), so that they never take a record the gate would judge."""
         self.started = False
         """A stream was seen before: a later restart is counted."""
-        self.stats: dict[str, int] = {
+        self.stats: dict[str, int | float] = {
             "records": 0,
             "frames": 0,
             "rejected_records": 0,
@@ -236,26 +305,46 @@ class FrameAssembler:
             "corrupt": 0,
             "dropped": 0,
             "implausible_counter": 0,
+            "repeats": 0,
+            "rate_seen_hz": 0.0,
+            "rate_contradicted": 0,
         }
         self.last_raw = np.full((self.n_st, 10), np.nan)
         """Each station's record in the previous frame (pos, euler, quat as sent; NaN: none);
         updated in place, never replaced (the steady lane holds it)."""
+        self.next_seq: int | None = None
+        self.seq_floor = 0
+        """The lowest ``seq`` a new numbering may start at: past every frame numbered."""
+        self.seq_offset = 0
+        """``seq`` minus the device counter (unwrapped), changed only where the counter
+        restarts below what went out already."""
+        self.epoch = 0
         self.reset()
 
     def reset(self) -> None:
-        """Forget the stream (the port was reopened): the next frame starts afresh."""
+        """Forget the stream (the port was reopened): the next frame starts afresh (in a new
+        epoch, its ``seq`` after the last one)."""
+        if self.next_seq is not None:
+            self.seq_floor = self.next_seq
         self.pending = _Items.empty()
         """Items of the frame not yet complete."""
-        self.next_seq: int | None = None
+        self.next_seq = None
         self.last_time: float | None = None
         self.last_fc: int | None = None
         self.last_ts: int | None = None
+        self.last_st = self.last_station
+        """Station of the last intact record of the last frame out (for :mod:`evidence`)."""
         self.ts_epoch = 0
         """Multiples of 2**32 ms the device clock has wrapped."""
         self.anchor_time = 0.0
         self.anchor_seq = 0
         self.timing = TimingModel(self.period, self.s.jitter_s)
+        self.rate = RateWatch(self.s.rate_hz)
         self.last_raw.fill(np.nan)
+        self.gated = np.full((self.n_st, 10), np.nan)
+        """Each station's last record if the gate took it for a jump (the next record may
+        confirm it), else NaN."""
+        self.gated_any = False
         self.last_good_pos = np.full((self.n_st, 3), np.nan)
         self.last_good_quat = np.full((self.n_st, 4), np.nan)
         self.last_good_seq = np.zeros(self.n_st, dtype=np.int64)
@@ -380,6 +469,12 @@ class FrameAssembler:
             return None
         time, last_ts, ts_epoch = times_of
         cur = flat.reshape(k, n_st, fields.width)
+        if self.gate.on:  # a step near a gate bound is the general path's to judge
+            full = np.full((k + 1, n_st, 10), np.nan)
+            full[0] = self.last_raw
+            full[1:, :, fields.columns] = cur
+            if self.gate.beyond(full[1:], full[:-1], wide=True).any():
+                return None
         # Stale: bit-identical to the station's previous record. The decoder passes only
         # finite values, so a NaN (station not seen) in the previous record never matches.
         prev = self.last_raw[:, fields.columns]
@@ -417,8 +512,14 @@ class FrameAssembler:
         self.last_fc = (self.last_fc + k) % WRAP
         self.last_time = last_time
         self.last_ts, self.ts_epoch = last_ts, ts_epoch
+        self.last_st = self.last_station
         self.stats["records"] += k * self.n_st
         self.stats["frames"] += k
+
+    def _watch_rate(self, frames: int, clock: float) -> None:
+        self.rate.add(frames, clock)
+        self.stats["rate_seen_hz"] = round(self.rate.seen_hz, 2)
+        self.stats["rate_contradicted"] = self.rate.contradicted
 
     def _steady_times(
         self, ts: list[int | None], k: int
@@ -462,10 +563,11 @@ class FrameAssembler:
         return bool(self.pending) and t - self.pending.t[0] > self.period + self.s.jitter_s
 
     def _group(self, it: _Items, final: bool = False) -> list[Block]:
-        """Cut the item stream into frames (station order wraps, counter changes, last station)
-        and keep the unfinished last frame for the next call. ``it.bad`` (corrupt items) is
-        changed in place where a counter is implausible. ``final``: nothing more will come,
-        so every frame is closed and no counter jump can wait for its confirmation."""
+        """Cut the item stream into frames and keep the unfinished last frame for the next
+        call. Records with a counter or timestamp are placed by :mod:`evidence` (``it.bad`` is
+        set in place for the ones it takes as corrupt; repeats leave the stream); without
+        either, by station order. ``final``: nothing more will come, so every frame is closed
+        and no anomaly can wait for its confirmation."""
         if self.pending:
             it = _Items.concat([self.pending, it])
         st = it.st
@@ -476,69 +578,144 @@ class FrameAssembler:
             idx = np.flatnonzero(known)
             it, col = it.take(idx), col[idx]
             st = it.st
+        judged = self._judge(it, final)
+        if judged is None:
+            new, hold = self._by_order(st), None
+        else:
+            it, col, new, hold = judged
+            st = it.st
         n = len(it)
         if n == 0:
             self.pending = it
             return []
-        fc, hold = self._judge_counters(it, final)
-        by_order = np.empty(n, dtype=bool)
-        by_order[0] = True
-        by_order[1:] = (st[1:] <= st[:-1]) | (st[:-1] == self.last_station)
-        new = by_order.copy()
-        if fc is not None:
-            new[1:] |= (fc[1:] != fc[:-1]) & (fc[1:] >= 0) & (fc[:-1] >= 0)
         starts = np.flatnonzero(new)
-        if hold is not None:  # the frame of a jump the next record must confirm waits for it
-            # (its frame by station order: taken as corrupt, the record joins its neighbours)
-            first = np.flatnonzero(by_order[: hold + 1])[-1]
-            n_done = int(np.searchsorted(starts, first))
+        if hold is not None:  # the frame of a record that waits for the next one waits too
+            n_done = int(np.searchsorted(starts, hold, side="right")) - 1
         else:
             n_done = starts.size if final or st[-1] == self.last_station else starts.size - 1
         cut = n if n_done == starts.size else int(starts[n_done])
         self.pending = it.take(slice(cut, None))
         if n_done == 0:
             return []
+        intact = np.flatnonzero(~it.bad[:cut])
+        self.last_st = int(st[intact[-1]]) if intact.size else self.last_station
         # A frame is known complete at its last station, or when the next frame starts.
         ends = np.append(starts[1:], n)[:n_done] - 1
         closer = np.where(st[ends] == self.last_station, ends, np.minimum(ends + 1, n - 1))
         fidx = np.cumsum(new[:cut]) - 1
-        return self._blocks(it.take(slice(0, cut)), col[:cut], fidx, it.t[closer])
+        # The timing model judges when a frame's records came, not when the next frame's
+        # first record showed that it was complete (a period later when its last is lost).
+        return self._blocks(it.take(slice(0, cut)), col[:cut], fidx, it.t[closer], it.t[ends])
 
-    def _judge_counters(self, it: _Items, final: bool) -> tuple[IntArray | None, int | None]:
-        """Records whose frame counter or timestamp jumps implausibly far become corrupt.
+    def _by_order(self, st: IntArray) -> BoolArray:
+        """Frame starts by station order alone: the order wraps, or the last station came."""
+        new = np.empty(st.shape[0], dtype=bool)
+        if new.size:
+            new[0] = True
+            new[1:] = (st[1:] <= st[:-1]) | (st[:-1] == self.last_station)
+        return new
 
-        A flipped bit in a counter's high byte would otherwise start a new numbering 2**24 or
-        more ahead. A jump beyond ``max_jump_frames`` is believed (a device restart) only when
-        the next record continues from it; when the next record continues from before it, the
-        jumping record is corrupt. With no next record yet, the index of the jumping one is
-        returned so that its frame waits (``final``: it is taken as corrupt). Returns the
-        items' counters (-1 where unknown; None if records carry none) and that index.
-        """
-        hold: int | None = None
-        fc = it.intact(it.fc)
-        p_ms = self.period * 1000.0
-        ts = it.intact(it.ts)
-        for x, last, max_step in (
-            (fc, self.last_fc, self.s.max_jump_frames),
-            (ts, self.last_ts, math.ceil(self.s.max_jump_frames * p_ms) + 1),
-        ):
-            if x is None:
+    def _judge(
+        self, it: _Items, final: bool
+    ) -> tuple[_Items, IntArray, BoolArray, int | None] | None:
+        """The items judged by their counters or timestamps (:mod:`evidence`): corrupt ones
+        get ``bad``, repeats are dropped. Returns the items left, their columns, the frame
+        starts and the index of the first item that waits for its confirmation (None: none);
+        None if the records carry neither counter nor timestamp."""
+        fc_all = it.intact(it.fc)
+        ts_all = it.intact(it.ts)
+        if fc_all is None and ts_all is None:
+            return None
+        good = np.flatnonzero(~it.bad)
+        if good.size == 0:
+            return it, self._cols(it.st), self._by_order(it.st), None
+        anchor = None
+        if self.last_fc is not None or self.last_ts is not None:
+            anchor = Anchor(
+                -1 if self.last_fc is None else self.last_fc,
+                -1 if self.last_ts is None else self.last_ts,
+                self.last_st,
+                True,
+            )
+        raw = it.raw[good]
+        resent = np.zeros(good.size, dtype=bool)
+        resent[1:] = (raw[1:].view(np.int64) == raw[:-1].view(np.int64)).all(axis=1)
+        verdict, _ = self.judge.judge(
+            it.st[good],
+            None if fc_all is None else fc_all[good],
+            None if ts_all is None else ts_all[good],
+            anchor,
+            final,
+            resent,
+        )
+        out = verdict.outcome
+        hold = None if verdict.hold is None else int(good[verdict.hold])
+        nf = verdict.new_frame
+        if hold is not None:  # not judged yet: taken as they come, for the cut below
+            out[verdict.hold :] = ACCEPT
+        corrupt = good[out == CORRUPT]
+        if corrupt.size:
+            it.bad[corrupt] = True
+            self.stats["implausible_counter"] += int(corrupt.size)
+        repeats = out == REPEAT
+        new = np.zeros(len(it), dtype=bool)
+        new[good] = nf & (out == ACCEPT)
+        if repeats.any():
+            self.stats["repeats"] += int(np.count_nonzero(repeats))
+            keep = np.ones(len(it), dtype=bool)
+            keep[good[repeats]] = False
+            if hold is not None:
+                hold -= int(np.count_nonzero(~keep[:hold]))
+            idx = np.flatnonzero(keep)
+            it, new = it.take(idx), new[idx]
+        new = self._place_bad(it.st, it.bad, new)
+        if hold is not None:
+            # The waiting record starts a frame if its station does not follow the one before
+            # (the frame before is then complete); else its frame waits with it.
+            before = np.flatnonzero(~it.bad[:hold])
+            new[hold] = before.size == 0 or bool(it.st[hold] <= it.st[before[-1]])
+        return it, self._cols(it.st), new, hold
+
+    def _cols(self, st: IntArray) -> IntArray:
+        return np.asarray(self.col[st], dtype=np.int64)
+
+    def _place_bad(self, st: IntArray, bad: BoolArray, new: BoolArray) -> BoolArray:
+        """Frame starts with the corrupt items placed: one between two records of a frame is
+        in that frame; one between frames in the earlier frame if its station follows that
+        frame's last record, else in the later one (the boundary moves to it)."""
+        n = st.shape[0]
+        if n:
+            new[0] = True
+        if not bad.any():
+            return new
+        intact = ~bad
+        if not intact.any():
+            return self._by_order(st)
+        for b in np.flatnonzero(bad).tolist():
+            prev = b - 1
+            while prev >= 0 and bad[prev]:
+                prev -= 1
+            nxt = b + 1
+            while nxt < n and bad[nxt]:
+                nxt += 1
+            if prev < 0:  # before the call's first intact record: in its frame if it fits
+                if nxt < n and st[b] < st[nxt] and b + 1 == nxt:
+                    new[nxt] = False
                 continue
-            outliers, undecided = _implausible(x, last, max_step, final)
-            if undecided is not None:
-                hold = undecided if hold is None else min(hold, undecided)
-            for i in outliers:
-                if not it.bad[i]:
-                    it.bad[i] = True
-                    self.stats["implausible_counter"] += 1
-        if fc is not None and it.bad.any():
-            fc[it.bad] = -1
-        return fc, hold
+            if new[b] or (nxt < n and not new[nxt]):
+                continue  # inside a frame
+            if st[b] > st[prev] or bad[b - 1]:
+                continue  # fits after the frame's last record (or joins a corrupt one:
+                # corrupt records between two frames make at most one frame of their own)
+            new[b] = True  # a frame of its own, or the first record of the next one
+            if nxt < n and st[b] < st[nxt]:
+                new[nxt] = False
+        return new
 
     # --- frames ----------------------------------------------------------------------------
 
     def _blocks(
-        self, it: _Items, cols: IntArray, fidx: IntArray, arrival: FloatArray
+        self, it: _Items, cols: IntArray, fidx: IntArray, arrival: FloatArray, came: FloatArray
     ) -> list[Block]:
         n_f = arrival.shape[0]
         good = ~it.bad
@@ -561,18 +738,29 @@ class FrameAssembler:
                 error[g_f[i], g_c[i]] = errs[i]
                 state[g_f[i], g_c[i]] = _LOST
                 reason[g_f[i], g_c[i]] = _DEVICE_ERROR
+        before = self.last_raw.copy() if self.gate.on else self.last_raw
         self._mark_stale(rawf, state, reason)
-        pos, euler, quat = self._convert(rawf)
-        button = None
-        if have.size and (it.btn[have] >= 0).any():
-            button = np.full((n_f, self.n_st), -1, dtype=np.int64)
-            button[g_f, g_c] = it.btn[have]
 
         first = np.full(n_f, -1, dtype=np.int64)
         first[fidx[have[::-1]]] = have[::-1]  # the first intact item of each frame
         fc = np.where(first >= 0, it.fc[first], -1)
         ts = np.where(first >= 0, it.ts[first], -1)
-        seq, time, restart = self._sequence(fc, ts, arrival)
+        last_seq = None if self.next_seq is None else self.next_seq - 1
+        seq, time, restart = self._sequence(fc, ts, came)
+        if self.gate.on:
+            # Frames since the row before (the first: since the last frame out); 0 where the
+            # numbering starts afresh: not judged.
+            steps = np.diff(seq, prepend=seq[0] if last_seq is None else last_seq)
+            steps[restart] = 0
+            believed = self._gate(rawf, state, reason, before, steps)
+            if believed is not None:  # the next frame is judged against the last believed
+                cols, vals = believed
+                self.last_raw[cols] = vals
+        pos, euler, quat = self._convert(rawf)
+        button = None
+        if have.size and (it.btn[have] >= 0).any():
+            button = np.full((n_f, self.n_st), -1, dtype=np.int64)
+            button[g_f, g_c] = it.btn[have]
         blocks: list[Block] = []
         cuts = [*np.flatnonzero(restart), n_f]
         if cuts[0] != 0:
@@ -584,6 +772,9 @@ class FrameAssembler:
             rows = seq[a:b] - start
             blk = empty_block(start, int(rows[-1]) + 1, self.n_st)
             blk.restart = fresh
+            if fresh and self.started:
+                self.epoch += 1
+            blk.epoch = self.epoch
             blk.state[rows], blk.reason[rows], blk.error[rows] = state[a:b], reason[a:b], error[a:b]
             blk.pos[rows], blk.euler[rows], blk.quat[rows] = pos[a:b], euler[a:b], quat[a:b]
             if button is not None:
@@ -603,6 +794,12 @@ class FrameAssembler:
                 self.stats["restarts"] += int(self.started)
                 self.started = True
             blocks.append(blk)
+        if self.last_fc is None:
+            # The rate shown by a stream the device does not number (a counter would say
+            # what was lost; such streams never take the steady lane, so every frame is
+            # counted here): frames received, on the device clock where there is one.
+            clock = self.last_time if self.last_ts is not None else float(came[-1])
+            self._watch_rate(n_f, float(clock or 0.0))
         if self.glitch_on:
             for blk in blocks:
                 self._mark_glitches(blk)
@@ -623,7 +820,7 @@ class FrameAssembler:
         # A call whose frames are all corrupt carries no counter or timestamp: in a stream
         # that has them, the frames continue the last ones (as they would in a larger call).
         if (ts >= 0).any() or self.last_ts is not None:
-            ts = _fill_unknown(ts, self.last_ts, 0)
+            ts = _fill_unknown(ts, self.last_ts, round(self.period * 1000.0))  # a period on
             prev = np.concatenate([[self.last_ts if self.last_ts is not None else -1], ts[:-1]])
             d = (ts - prev) % WRAP
             epoch = self.ts_epoch + np.cumsum((ts < prev) & (prev >= 0)) * WRAP
@@ -661,7 +858,17 @@ class FrameAssembler:
                 cuts.insert(0, 0)
         for a, b in itertools.pairwise(cuts):
             if restart[a]:
-                first = int(base[a]) if base is not None else int(self.next_seq or 0)
+                if a:
+                    floor = int(seq[a - 1]) + 1
+                else:
+                    floor = self.seq_floor if self.next_seq is None else self.next_seq
+                if base is not None:  # the device count, moved up past what went out
+                    first = int(base[a]) + self.seq_offset
+                    if first < floor:
+                        self.seq_offset += floor - first
+                        first = floor
+                else:
+                    first = floor
             else:
                 first = int(self.next_seq or 0) - 1 + int(step[a])
             seq[a] = first
@@ -673,6 +880,56 @@ class FrameAssembler:
                 (seq - self.anchor_seq) * self.period + self.anchor_time, dtype=np.float64
             )
         return seq, np.asarray(dev_time, dtype=np.float64), np.asarray(restart, dtype=bool)
+
+    def _gate(
+        self,
+        rawf: FloatArray,
+        state: NDArray[np.int8],
+        reason: NDArray[np.int8],
+        before: FloatArray,
+        steps: IntArray,
+    ) -> tuple[IntArray, FloatArray] | None:
+        """Measured entries that moved or turned further from the station's previous record
+        than the gate allows (per frame between them: ``steps``, from ``before``, the records
+        of the last frame out) become ``glitch``; the record after one is judged against the
+        last one believed. Returns the stations judged one by one, with their last record
+        believed, for ``last_raw``."""
+        g = self.gate
+        prev = np.concatenate([before[None], rawf[:-1]])
+        suspect = g.beyond(rawf, prev, wide=True, steps=steps) & (state == _MEASURED)
+        if not suspect.any():
+            if self.gated_any:
+                self.gated.fill(np.nan)
+                self.gated_any = False
+            return None
+        cols = np.flatnonzero(suspect.any(axis=0))
+        keep = before[cols].copy()
+        k_of = steps.tolist()
+        gated = np.full((self.n_st, 10), np.nan)
+        for k, j in enumerate(cols.tolist()):
+            last, jumped, since = keep[k], self.gated[j], 0
+            for f in range(rawf.shape[0]):
+                since = 0 if k_of[f] == 0 else since + k_of[f]  # frames since ``last``
+                cur = rawf[f, j]
+                if np.isnan(cur[0]):  # not sent: the next one is not judged (as last_raw says)
+                    last, jumped, since = cur, cur, 0
+                    continue
+                # A jump the next record continues was real (the sensor is there now): only
+                # its first record is lost.
+                if (
+                    state[f, j] == _MEASURED
+                    and since > 0
+                    and g.beyond(cur[None], last[None], False, np.array([since]))[0]
+                    and (np.isnan(jumped[0]) or g.beyond(cur[None], jumped[None], False,
+                                                         np.array([k_of[f] or 1]))[0])
+                ):  # fmt: skip
+                    state[f, j], reason[f, j] = _LOST, _GLITCH
+                    jumped = cur
+                    continue
+                last, jumped, since = cur, gated[j], 0
+            keep[k], gated[j] = last, jumped
+        self.gated, self.gated_any = gated, not np.isnan(gated[:, 0]).all()
+        return cols, keep
 
     def _mark_stale(
         self, rawf: FloatArray, state: NDArray[np.int8], reason: NDArray[np.int8]
@@ -878,41 +1135,6 @@ def _fill_unknown(x: IntArray, last: int | None, step: int) -> IntArray:
         before = x[i - 1] if i else last
         x[i] = (int(before) + step) % WRAP if before is not None and before >= 0 else 0
     return x
-
-
-def _implausible(
-    x: IntArray, last: int | None, max_step: int, final: bool
-) -> tuple[list[int], int | None]:
-    """Indices of values (32-bit counters, -1: unknown) that jump more than ``max_step`` ahead
-    of the accepted value before them (or back) and that the next known value does not
-    confirm; and the index of a jump still waiting for a next value (None if there is none,
-    or if ``final``, which takes it as an outlier). Vectorised between jumps, which are rare."""
-    known = np.flatnonzero(x >= 0)
-    v = x[known]
-    outliers: list[int] = []
-    ref = -1 if last is None else last  # the accepted value before v[i]
-    i = 0
-    while i < v.size:
-        seg = v[i:]
-        prev = np.concatenate([[ref], seg[:-1]])
-        jumps = np.flatnonzero((prev >= 0) & ((seg - prev) % WRAP > max_step))
-        if jumps.size == 0:
-            break
-        k = i + int(jumps[0])
-        before = ref if k == i else int(v[k - 1])
-        if k + 1 == v.size:
-            if not final:
-                return outliers, int(known[k])
-            outliers.append(int(known[k]))
-            break
-        nxt = int(v[k + 1])
-        if (nxt - before) % WRAP > max_step and (nxt - int(v[k])) % WRAP <= max_step:
-            ref = int(v[k])  # confirmed: a restart, for _sequence to number afresh
-        else:
-            outliers.append(int(known[k]))
-            ref = before
-        i = k + 1
-    return outliers, None
 
 
 _FRAME_COUNT = attrgetter("frame_count")

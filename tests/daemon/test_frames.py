@@ -104,7 +104,21 @@ def test_a_counter_jump_back_is_a_restart_not_a_gap() -> None:
     first = asm.feed([r for f in frames_of(5) for r in f], 0.0)
     again = asm.feed([r for f in frames_of(3) for r in f], 1.0)
     assert first[0].restart and again[0].restart
-    assert again[0].seq.tolist()[:1] == [0] and asm.stats["restarts"] == 1
+    # seq never goes back: the new numbering starts after the last frame, in a new epoch
+    assert again[0].seq.tolist() == [5, 6, 7] and asm.stats["restarts"] == 1
+    assert (first[0].epoch, again[0].epoch) == (0, 1)
+
+
+def test_after_a_reopen_seq_goes_on_in_a_new_epoch() -> None:
+    asm = assembler()
+    first = join(asm.feed([r for f in frames_of(5) for r in f], 0.0))
+    asm.reset()  # the port was reopened; the device restarted its count
+    again = asm.feed([r for f in frames_of(3) for r in f], 1.0)
+    assert first.seq.tolist() == [0, 1, 2, 3, 4] and again[0].restart
+    assert again[0].seq.tolist() == [5, 6, 7] and again[0].epoch == 1
+    asm.reset()  # reopened again; the device went on counting (its 3..9 not seen)
+    later = asm.feed([r for f in frames_of(12)[10:] for r in f], 2.0)
+    assert later[0].seq.tolist() == [15, 16] and later[0].epoch == 2  # the same offset
 
 
 def test_timestamps_find_dropped_frames_when_there_is_no_counter() -> None:
@@ -198,15 +212,30 @@ def test_rejected_record_marks_its_station_corrupt_and_resyncs_are_counted() -> 
     assert asm.stats["rejected_records"] == 2 and asm.stats["rejected_bytes"] == 80
 
 
-def test_bit_identical_repeat_is_stale_unless_disabled() -> None:
+def test_bit_identical_values_with_a_running_counter_are_measured_unless_opted_in() -> None:
     frames = frames_of(10)
-    # Station 1 re-sends frame 5's values (with the running frame count), twice.
+    # Station 1 reports frame 5's values again (a sensor at rest), with the running count.
     frames[6] = [frames[5][0]._replace(frame_count=6), *frames[6][1:]]
     frames[7] = [frames[5][0]._replace(frame_count=7), *frames[7][1:]]
     b = feed_frames(assembler(), frames)
-    assert lost_entries(b, Reason.STALE) == {(6, 1), (7, 1)}
-    b = feed_frames(assembler(stale=False), frames)
     assert (b.state == State.MEASURED).all()
+    b = feed_frames(assembler(stale=True), frames)  # the opt-in for re-inserted samples
+    assert lost_entries(b, Reason.STALE) == {(6, 1), (7, 1)}
+
+
+@pytest.mark.parametrize("per_chunk", [1, 2, 7])
+@pytest.mark.parametrize("what", ["frame", "record"])
+def test_a_record_sent_again_under_its_counter_is_a_repeat_not_a_frame(
+    per_chunk: int, what: str
+) -> None:
+    frames = frames_of(12)
+    again = frames[4] if what == "frame" else frames[4][-1:]
+    frames.insert(5, list(again))  # the device re-sent frame 4 (or its last record)
+    asm = assembler()
+    b = feed_frames(asm, frames, per_chunk)
+    assert b.seq.tolist() == list(range(12))
+    assert (b.state == State.MEASURED).all()
+    assert asm.stats["repeats"] == len(again) and asm.stats["restarts"] == 0
 
 
 def test_stale_repeats_in_real_fastrak_recordings(shared_data: Path) -> None:
@@ -228,7 +257,7 @@ def test_stale_repeats_in_real_fastrak_recordings(shared_data: Path) -> None:
             Record(station=1, position=tuple(pos[f]), euler=tuple(euler[f]))  # type: ignore[arg-type]
             for f in range(m.n_frames)
         ]
-        asm = FrameAssembler(AssemblerSettings(stations=(1,), rate_hz=m.rate_hz))
+        asm = FrameAssembler(AssemblerSettings(stations=(1,), rate_hz=m.rate_hz, stale=True))
         blocks: list[Block] = []
         for f, r in enumerate(recs):  # one frame per read, at the nominal rate
             blocks += asm.feed([r], f / m.rate_hz + 0.001)
@@ -352,3 +381,139 @@ def test_a_flipped_timestamp_bit_leaves_time_and_numbering_alone() -> None:
     np.testing.assert_allclose(
         b.time, [round(f * 1000 / RATE) / 1000 for f in range(30)], atol=1e-3
     )
+
+
+@pytest.mark.parametrize("per_chunk", [1, 5])
+@pytest.mark.parametrize("fields", ["fc", "ts", "fc+ts"])
+def test_any_flipped_counter_or_timestamp_bit_costs_that_record_only(
+    per_chunk: int, fields: str
+) -> None:
+    """Every bit of the counter and of the timestamp, in every station's record: the frames
+    are numbered 0..N-1, each once, and only the record hit is not measured."""
+    fc, ts = "fc" in fields, "ts" in fields
+    for field in ("fc", "ts"):
+        if (field == "fc" and not fc) or (field == "ts" and not ts):
+            continue
+        for bit in range(32):
+            for station in STATIONS:
+                frames = frames_of(30, fc=fc, ts=ts)
+                i = STATIONS.index(station)
+                hit = frames[13][i]
+                frames[13][i] = (
+                    flipped(hit, fc_bit=bit) if field == "fc" else flipped(hit, ts_bit=bit)
+                )
+                asm = assembler(max_jump_frames=31)
+                b = feed_frames(asm, frames, per_chunk)
+                where = f"{field} bit {bit}, station {station}"
+                assert b.seq.tolist() == list(range(30)), where
+                lost = {
+                    (int(b.seq[r]), STATIONS[c])
+                    for r, c in zip(*np.nonzero(b.state != State.MEASURED), strict=True)
+                }
+                assert lost <= {(13, station)}, where
+                if ts and (field == "fc" or station == 1):
+                    np.testing.assert_allclose(
+                        b.time, [round(f * 1000 / RATE) / 1000 for f in range(30)], atol=3e-3
+                    )
+
+
+@pytest.mark.parametrize("batch", [False, True], ids=["live", "replay"])
+def test_a_device_restart_numbers_on_in_a_new_epoch_on_both_paths(batch: bool) -> None:
+    """The device counter goes back mid-stream (a reset): seq goes on after the last frame,
+    the frames after it say ``epoch`` 1, and the steady lane prints what the Python path
+    does, before and after."""
+    from mocapd.config import parse_config
+    from mocapd.emulator.motion import generated_arm
+    from mocapd.fastpath.lane import wanted as lane_built
+    from mocapd.pipeline.chain import Pipeline
+    from mocapd.pipeline.wire import decode
+
+    cfg = parse_config(
+        "tracker: {driver: liberty, units: cm, output: [2, 4, 8, 9, 1], stations: [1, 2]}\n"
+    )
+    motion = generated_arm(seconds=2.0, n_stations=2, seed=2)
+    euler = motion.euler_deg()
+    enc = Pipeline(cfg).driver.encoder(cfg.tracker.device_settings())
+    counts = [*range(100, 160), *range(0, 60)]  # the reset after device frame 159
+    chunks = [
+        (i / RATE + 0.001, b"".join(
+            enc.encode(Record(station=s, position=tuple(motion.positions[i, s - 1]),  # type: ignore[arg-type]
+                              euler=tuple(euler[i, s - 1]), timestamp_ms=round(c * 1000 / RATE),  # type: ignore[arg-type]
+                              frame_count=c))
+            for s in (1, 2)))
+        for i, c in enumerate(counts)
+    ]  # fmt: skip
+    outs, taken = [], []
+    for lane in (True, False):
+        p = Pipeline(cfg, steady_lane=lane)
+        if batch:
+            msgs = p.feed_many(chunks)
+        else:
+            msgs = [m for t, d in chunks for m in p.poll(t) + p.feed(d, t)]
+        outs.append([m.payload for m in msgs + p.finish(10.0)])
+        taken.append(p.stats["steady_lane_frames"])
+    assert outs[0] == outs[1]
+    if lane_built():
+        assert taken[0] > 100, "the lane takes the frames after the restart too"
+    frames = [decode(m) for m in outs[0]]
+    assert [f.seq for f in frames] == list(range(100, 220))
+    assert [f.epoch for f in frames] == [0] * 60 + [1] * 60
+    assert all(e.state == "measured" for f in frames for e in f.stations)
+
+
+@pytest.mark.parametrize("per_chunk", [1, 4])
+@pytest.mark.parametrize(("hit", "named"), [(2, 3), (2, 1), (3, 2), (1, 2)])
+def test_a_station_named_twice_in_a_frame_is_never_published_under_that_number(
+    per_chunk: int, hit: int, named: int
+) -> None:
+    """A flipped station number makes a frame name one station twice: neither record is
+    believed (nothing says which is right), the numbering is untouched, and no entry carries
+    another station's values."""
+    frames = frames_of(20)
+    frames[9][hit - 1] = frames[9][hit - 1]._replace(station=named)
+    frames[9].sort(key=lambda r: 0)  # the order the records came in stays
+    b = feed_frames(assembler(), frames, per_chunk)
+    assert b.seq.tolist() == list(range(20))
+    for f in range(20):
+        for j, st in enumerate(STATIONS):
+            if b.state[f, j] == State.MEASURED:
+                want = record(f, st).position
+                assert tuple(b.pos[f, j]) == pytest.approx(want), (f, st)
+    lost = {(int(b.seq[r]), STATIONS[c]) for r, c in zip(*np.nonzero(b.state != 0), strict=True)}
+    assert lost <= {(9, hit), (9, named)}
+
+
+def gated(**kw: object) -> FrameAssembler:
+    """The assembler with the daemon's default gate at 240 Hz: 40 m/s and 20000 deg/s."""
+    return assembler(jump_per_frame=4000.0 / RATE, turn_per_frame_deg=20000.0 / RATE, **kw)
+
+
+@pytest.mark.parametrize("per_chunk", [1, 5])
+def test_the_gate_takes_a_spike_for_a_glitch_and_a_continued_jump_for_real(
+    per_chunk: int,
+) -> None:
+    frames = frames_of(40)
+    spike = frames[10][1]
+    frames[10][1] = spike._replace(position=(spike.position[0] + 60.0, *spike.position[1:]))
+    spun = frames[15][2]
+    frames[15][2] = spun._replace(euler=(spun.euler[0] + 150.0, *spun.euler[1:]))
+    for f in range(25, 40):  # station 3 is moved 80 cm for good at frame 25
+        r = frames[f][2]
+        frames[f][2] = r._replace(position=(r.position[0], r.position[1] + 80.0, r.position[2]))
+    asm = gated()
+    b = feed_frames(asm, frames, per_chunk)
+    assert b.seq.tolist() == list(range(40))
+    assert lost_entries(b, Reason.GLITCH) == {(10, 2), (15, 3), (25, 3)}
+    assert (b.state == State.MEASURED).sum() == 40 * 3 - 3
+
+
+def test_the_gate_allows_for_frames_that_never_came() -> None:
+    # 30 cm further after 10 frames that never came: 6.5 m/s over 11 periods, no glitch
+    frames = frames_of(30)
+    for f in range(20, 30):
+        frames[f] = [r._replace(position=(r.position[0] + 30.0, *r.position[1:]))
+                     for r in frames[f]]  # fmt: skip
+    b = feed_frames(gated(), frames_of(0) + [f for i, f in enumerate(frames)
+                                             if not 10 <= i < 20], 3)  # fmt: skip
+    assert (b.state[b.reason != Reason.DROPPED] == State.MEASURED).all()
+    assert not lost_entries(b, Reason.GLITCH)
