@@ -122,7 +122,8 @@ class TrackerConfig(Section, frozen=True):
                                       " `usb:BUS/ADDRESS` (`run`, `record` only)")] = None
     baud: Annotated[Baud | None, _doc("serial speed", derived="the driver's")] = None
     rate_hz: Annotated[float, _doc("nominal frame rate: what the device is set to, or the rate of"
-                                   " a recording", "Hz", "the driver's", gt=0, le=10_000)] = 0.0
+                                   " a recording", "Hz", "the device's for the stations (FASTRAK:"
+                                   " 120 / stations)", gt=0, le=10_000)] = 0.0
     units: Annotated[PublishedUnit, _doc("published unit (Polhemus is set to cm or in, the daemon"
                                          " converts)")] = "cm"
     output: Annotated[tuple[Annotated[int, Meta(ge=0, le=255)], ...], _doc(

@@ -95,10 +95,16 @@ def _rows(info: mi.StructType, prefix: str) -> list[tuple[str, str, str, str, st
             t = t.type
         inner = [x for x in getattr(t, "types", (t,)) if not isinstance(x, mi.NoneType)]
         if len(inner) == 1 and isinstance(inner[0], mi.StructType):
-            rows.append((key, "`none`" if f.default is None else "", "", "section", doc))
+            if f.default is None:  # an optional section: what leaving it out means
+                rows.append((key, "`none`", "", "section", doc))
             if inner[0].cls is FillConfig:
-                rows += _interp_rows(key + ".")
+                rows.append(_interp_row(key + "."))
             rows += _rows(inner[0], key + ".")
+            continue
+        if isinstance(t, mi.DictType) and isinstance(t.value_type, mi.StructType):
+            value = f.default_factory() if f.default_factory is not msgspec.NODEFAULT else f.default
+            rows.append((key, f"`{_show(value)}`", "", "per station", doc))
+            rows += _rows(t.value_type, key + ".N.")
             continue
         value = f.default_factory() if f.default_factory is not msgspec.NODEFAULT else f.default
         default = "(required)" if f.required else extra.get("derived") or f"`{_show(value)}`"
@@ -118,22 +124,17 @@ def _field_default(f: dataclasses.Field[Any]) -> Any:
     return f.default
 
 
-def _interp_rows(prefix: str) -> list[tuple[str, str, str, str, str]]:
-    names = ", ".join(f"`{p}`" for p in PRESETS)
-    rows = [(prefix + "preset", "`none`", "", names, "the starting point of the interpolator"
-             " settings below; `paper` is exactly the paper's method, `paper-cubic` its cubic"
-             " variant (docs/interp.md)")]
-    for f, hint in _interp_fields():
-        md = f.metadata
-        rng = " ".join(
-            x for x in (f"≥ {md['min']}" if "min" in md else "", f"≤ {md['max']}" if "max" in md
-                        else "") if x
-        )  # fmt: skip
-        values = _values(mi.type_info(hint)) + (f", {rng}" if rng else "")
-        doc = md.get("doc", "interpolator setting: docs/interp.md")
-        default = f"`{_show(_field_default(f))}`"
-        rows.append((prefix + f.name, default, md.get("unit", ""), values, doc))
-    return rows
+def _interp_row(prefix: str) -> tuple[str, str, str, str, str]:
+    """One row for the interpolator's keys: each is documented, with its default and the
+    figure it rests on, in docs/interp.md (and in the JSON Schema)."""
+    keys = ["preset", *(f.name for f, _ in _interp_fields())]
+    return (
+        prefix + "{" + ", ".join(keys) + "}",
+        "see docs/interp.md",
+        "",
+        "see docs/interp.md",
+        "the interpolator's settings: `preset: paper` is exactly the paper's method",
+    )
 
 
 def table() -> str:
