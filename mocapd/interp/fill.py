@@ -113,7 +113,9 @@ def _fill(
                 vec = got.vec
                 aim = _Aim.of(batch, local, oriented, followed, got, settings)
                 # aimed entries get their rotations once their direction is known
-                rot = got.rotations() if aim is None else None
+                rot = None
+                if aim is None:
+                    rot = work.respin(batch, got, got.rotations(), oriented)
             else:
                 vec, rot = _predict(samples, batch, settings)
             work.store(batch, vec, rot, local, oriented, followed, aim)
@@ -397,7 +399,7 @@ class _Work:
         at, at_p = idx + runs.j[:, None, None], idx + parent[:, None, None]
         # take: the same gather as P[at], at a third of the cost on these small arrays
         Pc, Rc = P.take(at, axis=0), R.take(at, axis=0)
-        W = Pc
+        W, world = Pc, Rc
         if anywhere(local):
             # (rows of a fresh array set by the mask: np.where broadcasting a (G, 1, 1, 1)
             # mask costs several times as much)
@@ -416,7 +418,7 @@ class _Work:
         ends = at_p[:, :, 0]
         trusted = ~self.missing.take(ends)
         quadratic = settings.quadratic(self.skeleton.station_ids.take(runs.j))
-        return GapSamples(Pc, W, Rc, ok, local, trusted, steps, t, quadratic)
+        return GapSamples(Pc, W, Rc, ok, local, trusted, steps, t, quadratic, world)
 
     def store(
         self,
@@ -500,6 +502,27 @@ class _Work:
         table_r[2 * N] = IDENTITY  # (np.eye costs four times the copy)
         return src_r, table_r
 
+    def respin(
+        self, runs: _Runs, got: Interpolated, rot: FloatArray, oriented: BoolArray
+    ) -> FloatArray:
+        """``rot`` (G, T, 3, 3) with the rotations of the gaps on the spline (``got.spun``,
+        world axes) in the axes each gap is connected in: the parent's for ``oriented`` gaps
+        (read from the data: only where the parent is measured across the gap, the others
+        keep their construction), else the world's."""
+        if got.spun is None:
+            return rot
+        g, world = got.spun
+        turned = oriented[g]
+        if anywhere(turned):
+            at_p = runs.at_parent[g]
+            lost = np.logical_or.reduce(self.missing.take(at_p) & runs.real[g], axis=1)
+            keep = ~(turned & lost)
+            g, world, turned, at_p = g[keep], world[keep], turned[keep], at_p[keep]
+            Rp = self.R.reshape(-1, 3, 3).take(at_p[turned], axis=0)
+            world[turned] = Rp.swapaxes(-1, -2) @ world[turned]
+        rot[g] = world
+        return rot
+
     def _connect(
         self,
         runs: _Runs,
@@ -555,7 +578,8 @@ class _Work:
         for lo, hi in itertools.pairwise(cuts):
             Pp = table_p.take(src[lo:hi], axis=0)
             np.add(Pp, aim.offset(lo, hi, vec[lo:hi], Pp), out=table_p[lo:hi])
-        rot = aim.got.rotations(aim.direction.reshape(G, T, 3)).reshape(G * T, 3, 3)
+        rot = aim.got.rotations(aim.direction.reshape(G, T, 3))
+        rot = self.respin(runs, aim.got, rot, oriented).reshape(G * T, 3, 3)
         if anywhere(oriented):
             src_r, table_r = self._rotation_table(runs, src, oriented)
             for lo, hi in itertools.pairwise(cuts):

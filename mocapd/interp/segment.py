@@ -46,7 +46,7 @@ from mocapd.interp.sphere import (
     to_world,
     unwrap_phi,
 )
-from mocapd.interp.spline import spline_through
+from mocapd.interp.spline import rotations_through, spline_through
 from mocapd.interp.velocity import candidates, end_velocities
 
 FloatArray = NDArray[np.float64]
@@ -80,6 +80,9 @@ class GapSamples(NamedTuple):
     quadratic: BoolArray
     """(G,) whether the gap's direction takes the quadratic arc (``FillSettings.curve``,
     ``FillSettings.segment_curve``) instead of the cubic."""
+    world: FloatArray
+    """(G, 2, K+1, 3, 3) world rotation of the station (= A for gaps that are not local or keep
+    the transmitter's axes)."""
 
 
 class Velocities(NamedTuple):
@@ -119,6 +122,14 @@ def velocities(Y: FloatArray, valid: BoolArray, settings: FillSettings) -> Veloc
     )
 
 
+class Spun(NamedTuple):
+    """Gaps (g,) whose rotations run on the spline through both sides, and those rotations
+    (g, T, 3, 3), in world axes."""
+
+    gaps: IntArray
+    world: FloatArray
+
+
 class Interpolated(NamedTuple):
     """The gap frames of a batch: ``vec`` (G, T, 3) (local: segment vector; else position),
     ``free`` (G, T, 3) the station's own position curve (its world position on the Cartesian
@@ -132,6 +143,9 @@ class Interpolated(NamedTuple):
     twist: Twist
     angle: FloatArray
     t: FloatArray
+    spun: Spun | None
+    """World rotations on the spline of the gaps whose sensor is loose on its segment (see
+    :func:`mocapd.interp.spline.rotations_through`), None when there are none."""
 
     def rotations(self, direction: FloatArray | None = None) -> FloatArray:
         """(G, T, 3, 3) along ``direction`` (G, T, 3) (default: the interpolated one)."""
@@ -185,6 +199,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     for g, values in through:  # smooth windows: the angles through both sides instead
         curves[g, :, :3] = values
     limit = settings.short_gap_frames
+    spun: Spun | None = None
     if (
         settings.velocity_degree == "auto"
         and settings.noise_gate is not None
@@ -200,6 +215,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
             g = smooth.nonzero()[0]
             values, ok = spline_through(s.W[g], s.valid[g], s.steps[g], s.t.shape[1])
             curves[g[ok], :, 3:] = values[ok]
+            spun = _spun(s, smooth & tw.loose())
     quadratic = count_nonzero(s.quadratic)
     xyz: FloatArray | None = None
     if quadratic < G:
@@ -235,7 +251,16 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     along = per_vector(r0[:, None] + s.t * (r1 - r0)[:, None]) * dt
     free = curves[..., 3:]
     along[own] = free[own]  # (along is a fresh array)
-    return Interpolated(along, free, dt, tw, angle, s.t)
+    return Interpolated(along, free, dt, tw, angle, s.t, spun)
+
+
+def _spun(s: GapSamples, loose: BoolArray) -> Spun | None:
+    """The rotations of the ``loose`` gaps (G,) on the spline through both sides."""
+    if not anywhere(loose):
+        return None
+    g = loose.nonzero()[0]
+    R, ok = rotations_through(s.world[g], s.valid[g], s.steps[g], s.t.shape[1])
+    return Spun(g[ok], R[ok]) if anywhere(ok) else None
 
 
 def _noise_aware(
@@ -460,8 +485,15 @@ class Twist(NamedTuple):
         B = frames.swapaxes(-1, -2) @ ends
         B0, B1 = B[:, 0], B[:, 1]
         residual = rotation_log(B1 @ B0.swapaxes(-1, -2))
-        rigid = np.abs(residual).max(initial=0.0) < 1e-12
+        rigid = np.abs(residual).max(initial=0.0) < _RIGID
         return cls(axes, B0, None if rigid else residual, total, d0, normal)
+
+    def loose(self) -> BoolArray:
+        """(G,) whether the sensor is not rigid on its segment: a residual between the aligned
+        ends (roots have none: their direction is their own axis)."""
+        if self.residual is None:
+            return np.zeros(len(self.total), bool)
+        return np.asarray(np.abs(self.residual).max(axis=1) >= _RIGID, dtype=bool)
 
     def rotations(self, angle: FloatArray, d: FloatArray, t: FloatArray) -> FloatArray:
         """(G, T, 3, 3) for twist angles (G, T) about d0 and directions d (G, T, 3).
@@ -519,6 +551,11 @@ class Twist(NamedTuple):
         weights = np.empty((G, T, 3))
         weights[..., 0], weights[..., 1], weights[..., 2] = np.sin(a), 1 - np.cos(a), 1.0
         return (weights @ parts.reshape(G, 3, 9)).reshape(G, T, 3, 3)
+
+
+_RIGID = 1e-12
+"""A residual below this (radians, each component) is rounding: the sensor is rigid on its
+segment."""
 
 
 def _across(y: FloatArray, d0: FloatArray) -> FloatArray:

@@ -9,6 +9,12 @@ frames whose position samples do not look like white noise (``FillSettings.noise
 measured better. The spline is linear in the samples and its knots depend only on how many
 samples each side has and on the gap's length, so each combination has one filter (cached): a
 fill's cost is one small product per gap.
+
+Rotations of children that do not sit rigidly on their segment (marker clusters on skin, a
+loose strap: :class:`mocapd.interp.segment.Twist` finds a residual between the two aligned
+ends) run along the same spline on these gaps (:func:`rotations_through`): the direction +
+twist construction gains its lead from a sensor that turns with its segment, and without one
+it has none over the spline through the neighbours.
 """
 
 from __future__ import annotations
@@ -17,6 +23,8 @@ from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
+
+from mocapd.interp.rotations import matrix_to_quat, rotation_exp
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -77,3 +85,27 @@ def _filter(m0: int, m1: int, steps: float, T: int) -> FloatArray:
     out = np.ascontiguousarray(W[:, order])
     out.setflags(write=False)
     return out
+
+
+def rotations_through(
+    R: FloatArray, valid: BoolArray, steps: FloatArray, T: int
+) -> tuple[FloatArray, BoolArray]:
+    """Rotations (G, T, 3, 3) at the T gap frames on the spline through the rotation samples R
+    (G, 2, K+1, 3, 3) (as :func:`spline_through`), and which gaps had enough samples.
+
+    The spline runs on the rotation vectors since the start sample, ``log(R_k R_0^T)``, as
+    scipy's RotationSpline does on its rotation vectors, in world axes. They are taken from
+    quaternions whose sign is kept continuous outward from each end sample, so a vector's angle
+    grows past 180 degrees without a jump when the window turns that far (a log of each matrix
+    alone flips to the other side there)."""
+    R0 = R[:, 0, 0]
+    q = matrix_to_quat(R @ R0[:, None, None].swapaxes(-1, -2))  # w >= 0
+    flips = (q[:, :, 1:] * q[:, :, :-1]).sum(axis=-1) < 0
+    odd = np.logical_xor.accumulate(flips, axis=2)
+    q[:, :, 1:] = np.where(odd[..., None], -q[:, :, 1:], q[:, :, 1:])
+    v = q[..., 1:]
+    norm = np.sqrt((v * v).sum(axis=-1))
+    angle = 2 * np.arctan2(norm, q[..., 0])
+    rotvec = v * (angle / np.where(norm > 1e-15, norm, 1.0))[..., None]
+    values, ok = spline_through(rotvec, valid, steps, T)
+    return rotation_exp(values) @ R0[:, None], ok

@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
 
 from mocapd.emulator.motion import generated_arm
 from mocapd.interp import FillSettings, Skeleton, fill_gaps
-from mocapd.interp.spline import spline_through
+from mocapd.interp.spline import rotations_through, spline_through
+
+FloatArray = NDArray[np.float64]
 
 
 def test_filter_is_scipys_not_a_knot_spline() -> None:
@@ -56,3 +59,53 @@ def test_longer_root_gaps_keep_the_cubic() -> None:
     got = fill_gaps(m.positions, m.rotations, miss, sk, FillSettings())
     plain = fill_gaps(m.positions, m.rotations, miss, sk, FillSettings(short_gap_frames=None))
     np.testing.assert_array_equal(got.positions[:, 0], plain.positions[:, 0])
+
+
+def _turn(axis: list[float], degrees: FloatArray) -> FloatArray:
+    """Rotations (N, 3, 3) by ``degrees`` (N,) about the fixed unit ``axis`` (Rodrigues)."""
+    k = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    a = np.radians(degrees)[:, None, None]
+    turns: FloatArray = np.eye(3) + np.sin(a) * K + (1 - np.cos(a)) * (K @ K)
+    return turns
+
+
+def test_rotation_spline_follows_a_steady_turn_past_half_a_turn() -> None:
+    # a steady turn's rotation vectors since the start sample are linear in time, so the
+    # spline through them is the turn itself; the window turns 195 degrees past the start,
+    # where the matrix log alone would flip to the other side
+    K1, steps, rate = 11, 3.0, 15.0
+    R0 = _turn([0.3, -1.0, 0.5], np.array([40.0]))[0]
+    frames = np.stack([-np.arange(K1), steps + np.arange(K1)])  # (2, K1) frame offsets
+    R = _turn([1.0, 2.0, -0.5], rate * frames.reshape(-1)).reshape(2, K1, 3, 3) @ R0
+    got, ok = rotations_through(R[None], np.ones((1, 2, K1), bool), np.array([steps]), 2)
+    assert ok.all()
+    want = _turn([1.0, 2.0, -0.5], rate * np.arange(1.0, 3.0)) @ R0
+    np.testing.assert_allclose(got[0], want, atol=1e-9)
+
+
+@pytest.mark.parametrize("gap", [2, 5, 10])
+def test_loose_sensor_turns_on_the_spline_and_keeps_its_segment(gap: int) -> None:
+    # a child whose sensor turns on its own (a steady turn in world axes) while its segment
+    # swings smoothly under a turning parent: on short gaps its rotation is the spline's (the
+    # turn itself), its segment keeps its length
+    F, length = 120, 300.0
+    k = np.arange(F, dtype=np.float64)
+    Rp = _turn([0.0, 0.0, 1.0], 0.8 * k)
+    swing = np.radians(30 * np.sin(k / 15))
+    seg = length * np.stack([np.cos(swing), np.sin(swing), 0.4 * np.ones(F)], axis=-1)
+    seg *= length / np.linalg.norm(seg, axis=-1, keepdims=True)
+    positions = np.zeros((F, 2, 3))
+    positions[:, 0] = [100.0, 50.0, 20.0]
+    positions[:, 1] = positions[:, 0] + seg
+    rotations = np.empty((F, 2, 3, 3))
+    rotations[:, 0] = Rp
+    rotations[:, 1] = _turn([0.2, 1.0, 0.7], 2.5 * k)
+    miss = np.zeros((F, 2), bool)
+    s = 60
+    miss[s : s + gap, 1] = True
+    got = fill_gaps(positions, rotations, miss, Skeleton.from_parents([1, 2], {2: 1}))
+    assert got.filled[s : s + gap, 1].all()
+    np.testing.assert_allclose(got.rotations[s : s + gap, 1], rotations[s : s + gap, 1], atol=1e-9)
+    lengths = np.linalg.norm(got.positions[s : s + gap, 1] - got.positions[s : s + gap, 0], axis=-1)
+    np.testing.assert_allclose(lengths, length, atol=1e-9)
