@@ -455,7 +455,7 @@ def sweep() -> Alternatives:
     alt("anchor_frame", anchor_frame="parent", aim_frames=None)
     alt("curve", curve="quadratic")
     alt("twist_curve", twist_curve="quadratic")
-    for k in (4, 6):
+    for k in (4, 10):
         alt("context_frames", context_frames=k)
     return out
 

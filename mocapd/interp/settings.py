@@ -99,7 +99,7 @@ class FillSettings:
         ),
     )
     context_frames: int = field(
-        default=10,
+        default=6,
         metadata=_meta(
             "Measured frames read before the gap: the end-velocity fits and the spline of short"
             " smooth gaps; the daemon's look-ahead follows it.",

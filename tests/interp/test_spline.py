@@ -45,7 +45,8 @@ def test_root_position_on_smooth_motion_is_the_spline_through_its_neighbours(gap
     got = fill_gaps(
         m.positions, m.rotations, miss, Skeleton.from_parents(m.stations, m.parents), FillSettings()
     )
-    known = np.r_[s - 10 : s, s + gap : s + gap + 10]
+    c = FillSettings().context_frames
+    known = np.r_[s - c : s, s + gap : s + gap + c]
     want = CubicSpline(known, m.positions[known, 0])(np.arange(s, s + gap))
     np.testing.assert_allclose(got.positions[s : s + gap, 0], want, atol=1e-9)
 
