@@ -207,15 +207,18 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
         and s.steps.min() <= limit + 1
     ):
         # short gaps of smooth windows, or whose positions look smooth themselves: positions
-        # on the spline through the neighbours (see spline.py)
-        smooth = window_serial(vel.serial) > SMOOTH_SERIAL
+        # on the spline through the neighbours; loose sensors' rotations on it wherever the
+        # window is not noisy (see spline.py)
+        within = s.steps <= limit + 1
+        serial = window_serial(vel.serial)
+        smooth = serial > SMOOTH_SERIAL
         smooth |= window_serial(vel.serial[..., 2:]) > SMOOTH_SERIAL
-        smooth &= s.steps <= limit + 1
+        smooth &= within
         if anywhere(smooth):
             g = smooth.nonzero()[0]
             values, ok = spline_through(s.W[g], s.valid[g], s.steps[g], s.t.shape[1])
             curves[g[ok], :, 3:] = values[ok]
-            spun = _spun(s, smooth & tw.loose())
+        spun = _spun(s, within & (serial >= settings.noise_gate) & tw.loose())
     quadratic = count_nonzero(s.quadratic)
     xyz: FloatArray | None = None
     if quadratic < G:
