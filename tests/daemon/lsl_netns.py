@@ -79,7 +79,7 @@ def main(mode: str, workdir: Path) -> int:
     cfg_file = workdir / "lsl_api.cfg"
     cfg_file.write_text(LSL_CFG)
     os.environ["LSLAPICFG"] = str(cfg_file)  # read by liblsl in this process and in mocapd's
-    sys.path.insert(0, str(HERE))
+    sys.path[:0] = [str(HERE), str(HERE.parent)]  # livekit, and the truth it imports
     import numpy as np
     import pylsl
     from livekit import Emulator, Proc, mocapd_cmd
