@@ -14,7 +14,7 @@ SCRIPT = ROOT / "scripts" / "config_docs.py"
 
 
 def _generated() -> tuple[str, dict[str, object]]:
-    """The table and the schema, computed from mocapd.config in a fresh interpreter."""
+    """The README's table and the schema, computed from mocapd.config in a fresh interpreter."""
     code = (
         "import json, sys; sys.path.insert(0, sys.argv[1]); import config_docs as c;"
         " print(json.dumps([c.table(), c.json_schema()]))"
@@ -33,7 +33,25 @@ def test_the_readme_table_is_the_one_generated_from_the_schema() -> None:
         "README's configuration table differs from mocapd/config.py: run"
         " python scripts/config_docs.py"
     )
-    for key in ("tracker.rate_hz", "mqtt.tls.ca_file", "fill.glitch.max_speed_m_s"):
+    for key in ("tracker.rate_hz", "mqtt.tls.{ca_file, cert_file, key_file, insecure}"):
+        assert f"| `{key}` |" in table
+
+
+def test_the_full_table_in_docs_is_the_one_generated_from_the_schema() -> None:
+    code = (
+        "import sys; sys.path.insert(0, sys.argv[1]); import config_docs as c;"
+        " print(c.table(compact=False))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(SCRIPT.parent)], capture_output=True, text=True, check=True
+    )
+    table = out.stdout.rstrip("\n")
+    doc = (ROOT / "docs" / "configuration.md").read_text(encoding="utf-8")
+    assert f"-->\n{table}\n<!-- config-table:end -->" in doc, (
+        "docs/configuration.md's table differs from mocapd/config.py: run"
+        " python scripts/config_docs.py"
+    )
+    for key in ("mqtt.tls.ca_file", "fill.glitch.max_speed_m_s", "tracker.controls.N.stylus"):
         assert f"| `{key}` |" in table
 
 
