@@ -16,6 +16,7 @@ import contextlib
 import json
 import logging
 import math
+import select
 import signal
 import time
 from collections.abc import Callable, Sequence
@@ -210,6 +211,13 @@ class Service:
     def _poll(self) -> None:
         self._poll_timer, self._poll_at = None, math.inf
         now = time.monotonic()
+        if self._port_has_bytes():
+            # Late (a busy machine): the bytes that complete a frame or end a hold may be
+            # waiting in the port. Judging before they are read would close the frame or the
+            # hold without them, so they are read first (the loop polls its descriptors
+            # before a timer that is not yet due), and the timer comes right after.
+            self._arm_poll(now + self._poll_slack)
+            return
         self._dispatch(self.pipeline.poll(now), None)
         # Past the silence timeout the link is being reopened: nothing is due at frame rate.
         quiet = now - self._last_chunk > self.settings.silence_timeout_s
@@ -218,6 +226,17 @@ class Service:
         )
         if when is not None:
             self._arm_poll(when)
+
+    def _port_has_bytes(self) -> bool:
+        """Whether bytes wait to be read from the port (the loop reads it; not while lent)."""
+        link = self.input.link
+        if link is None or link.closed:
+            return False
+        try:
+            ready, _, _ = select.select([link.fd], [], [], 0)
+        except (OSError, ValueError):  # closed meanwhile: its reader reports that
+            return False
+        return bool(ready)
 
     def _device_reset(self) -> None:
         # A reset makes what was held or partial go out with the next feed or poll, whatever

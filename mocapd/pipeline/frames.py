@@ -232,6 +232,7 @@ class FrameAssembler:
             "corrupt": 0,
             "dropped": 0,
             "implausible_counter": 0,
+            "late_records": 0,
         }
         self.last_raw = np.full((self.n_st, 10), np.nan)
         """Each station's record in the previous frame (pos, euler, quat as sent; NaN: none);
@@ -242,6 +243,10 @@ class FrameAssembler:
         """Forget the stream (the port was reopened): the next frame starts afresh."""
         self.pending = _Items.empty()
         """Items of the frame not yet complete."""
+        self.closed_early: tuple[int, int, int] | None = None
+        """The frame :meth:`flush` closed before its last stations came: its last station,
+        frame counter and timestamp (-1: not sent), to know those stations if they still come
+        (:meth:`_drop_late`)."""
         self.next_seq: int | None = None
         self.last_time: float | None = None
         self.last_fc: int | None = None
@@ -266,7 +271,32 @@ class FrameAssembler:
             steady = self._steady_run(events[0], t)  # a live read of whole frames
             if steady is not None:
                 return steady
-        return self._group(self._items(events, t))
+        items = self._items(events, t)
+        if self.closed_early is not None and len(items):
+            items = self._drop_late(items, self.closed_early)
+            self.closed_early = None
+        return self._group(items)
+
+    def _drop_late(self, it: _Items, closed: tuple[int, int, int]) -> _Items:
+        """``it`` without its leading records that belong to the frame :meth:`flush` closed
+        early (a read delayed past the frame's deadline): stations after that frame's last,
+        in order, with its counter (or, without counters, its timestamp). That frame is
+        numbered and may be out already; taken again they would start a second frame of the
+        same ``seq``. They are counted as ``late_records``; their entries stay missing (the
+        gap policy fills them)."""
+        last_st, fc, ts = closed
+        key, value = (it.fc, fc) if fc >= 0 else (it.ts, ts)
+        if value < 0:
+            return it
+        n, prev = 0, last_st
+        for st, bad, k in zip(it.st.tolist(), it.bad.tolist(), key.tolist(), strict=True):
+            if bad or st <= prev or k != value:
+                break
+            n, prev = n + 1, st
+        if n == 0:
+            return it
+        self.stats["late_records"] += n
+        return it.take(slice(n, None))
 
     def _items(self, events: Sequence[Event], t: float | FloatArray) -> _Items:
         """The events' records and corrupt records as columns; the rest counted. Consecutive
@@ -451,6 +481,10 @@ class FrameAssembler:
         self.pending = _Items.empty()
         items.bad = items.bad.copy()
         items.t = np.full(len(items), t)
+        good = np.flatnonzero(~items.bad)
+        if int(items.st[-1]) != self.last_station and good.size:
+            i = int(good[-1])
+            self.closed_early = (int(items.st[-1]), int(items.fc[i]), int(items.ts[i]))
         return self._group(items, final=True)
 
     def overdue(self, t: float) -> bool:

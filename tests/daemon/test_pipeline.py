@@ -288,3 +288,27 @@ def test_one_read_per_frame_publishes_what_one_batch_does_with_repeats_and_error
     states_seen = {e["state"] for f in frames(a) for e in f["stations"]}
     assert {"measured", "filled"} <= states_seen
     assert one.stats["stale"] > 0 and one.stats["stale"] == many.stats["stale"]
+
+
+def test_a_frame_closed_before_its_late_stations_come_is_published_once() -> None:
+    """A read splits frame 22 and its second part comes after the frame's deadline: the poll
+    closes the frame without station 2, and the late record must not start a second frame 22
+    (it did: a restart at the same counter, giving up the frames held for the gap at 20)."""
+    p = Pipeline(parse_config(CONFIG))
+    out: list[Message] = []
+    for f in range(60):
+        t = f / 240
+        data = frame_bytes(p, f, skip=(2,) if f == 20 else ())
+        if f == 22:
+            half = len(data) // 2
+            out += p.feed(data[:half], t)
+            out += p.poll(t + 0.02)  # past the frame's deadline: station 2 is given up
+            out += p.feed(data[half:], t + 0.021)
+            continue
+        out += p.poll(t) + p.feed(data, t)
+    out += p.finish(1.0)
+    fs = frames(out)
+    assert [f["seq"] for f in fs] == list(range(60))
+    assert states(fs[22]) == ["measured", "filled"] and states(fs[20]) == ["measured", "filled"]
+    s = p.stats
+    assert s["late_records"] == 1 and s["restarts"] == 0 and s["lost"] == 0

@@ -1,0 +1,86 @@
+"""Exactly once, in order, under load, for minutes: ``tests/daemon/test_stress.py`` made long.
+
+Usage: ``.venv/bin/python bench/daemon_stress.py [--seconds 110] [--rate 1000] [--stations 4]
+[--busy 2] [--seed 5]``
+
+The device is ``tests/daemon/stresskit.py``'s player (the emulator's LIBERTY model: 2 % of
+frames dropped, records dropped and cut short, garbage, 30 % of frames split across two
+writes, the second up to 20 ms late); ``--busy`` processes spin at the daemon's priority the
+whole time. At ``--rate 1000`` (more frames a second than a LIBERTY gives, so that 100,000
+frames fit in two minutes) it prints one JSON line: frames, gaps, duplicate and missing
+``seq``, false ``lost``, measured entries that differ from what was sent, the entries' states.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from daemon_rig import Broker, mocapd, stop, workdir
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "daemon"))
+import stresskit  # noqa: E402
+from livekit import Subscriber  # noqa: E402
+
+from mocapd.pipeline.wire import decode  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=110.0)
+    ap.add_argument("--rate", type=float, default=1000.0)
+    ap.add_argument("--stations", type=int, default=4)
+    ap.add_argument("--busy", type=int, default=2, help="spinning processes (2)")
+    ap.add_argument("--seed", type=int, default=5)
+    ap.add_argument("--max-gap", type=int, default=30)
+    args = ap.parse_args()
+    with workdir() as d:
+        broker = Broker(d)
+        broker.start()
+        sub = Subscriber(broker.port, ["mocap/stress/#"]).start()
+        link, truth = d / "tracker", d / "truth.jsonl"
+        player = subprocess.Popen(
+            [sys.executable, stresskit.__file__, str(link), str(truth), f"{args.seconds:g}",
+             f"{args.rate:g}", str(args.stations), str(args.seed)],
+            stdout=subprocess.PIPE, stdin=subprocess.DEVNULL,
+        )  # fmt: skip
+        assert player.stdout is not None
+        player.stdout.readline()
+        cfg = d / "stress.yaml"
+        cfg.write_text(
+            stresskit.config_text(link, broker.port, args.rate, args.stations, args.max_gap)
+        )
+        load = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+                for _ in range(args.busy)]  # fmt: skip
+        t0 = time.monotonic()
+        daemon = mocapd("run", "-c", str(cfg), stdin=subprocess.DEVNULL,
+                        stderr=subprocess.DEVNULL)  # fmt: skip
+        try:
+            player.wait()
+        finally:
+            for p in load:
+                p.send_signal(signal.SIGKILL)
+                p.wait()
+        status = stop(daemon)
+        deadline = time.monotonic() + 20
+        while sub.payloads("/status")[-1:] != [b"offline"] and time.monotonic() < deadline:
+            time.sleep(0.1)
+        sub.stop()
+        broker.stop()
+        frames = [decode(p) for p in sub.payloads("/frames")]
+        verdict = stresskit.check(frames, truth, args.rate, args.stations, args.seed,
+                                  args.max_gap)  # fmt: skip
+        sent = len(truth.read_text().splitlines())
+    report = {"exit": status, "seconds": round(time.monotonic() - t0, 1), "sent_frames": sent,
+              "busy": args.busy, "rate": args.rate, "stations": args.stations,
+              **verdict.summary()}  # fmt: skip
+    print(json.dumps(report))
+
+
+if __name__ == "__main__":
+    main()
