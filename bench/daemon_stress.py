@@ -24,10 +24,10 @@ from pathlib import Path
 from daemon_rig import Broker, mocapd, stop, workdir
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "daemon"))
-import stresskit  # noqa: E402
-from livekit import Subscriber  # noqa: E402
+import stresskit
+from livekit import Subscriber
 
-from mocapd.pipeline.wire import decode  # noqa: E402
+from mocapd.pipeline.wire import decode
 
 
 def main() -> None:

@@ -16,12 +16,12 @@ them back (*settles*) whenever the thread parks, which it does:
 
 - on any read the lane declines (a drop, a stale repeat, garbage, a split frame): the read
   goes the Python way, as if the loop had read it;
-- when the socket does not take a write whole (a slow broker, a lost connection): paho writes
-  the rest, as after the direct path's own writes;
+- when the socket does not take a write whole (a slow broker, a lost connection): the
+  frames connection (``mqtt_frames.py``) writes the rest, as after its own writes;
 - on a read error or end of file (the device gone): the link is lost as usual;
 - at a heartbeat (at most a second; less where the silence timeout or the MQTT keep-alive
-  is short): the counters, the link's last read time (the silence check) and paho's
-  keep-alive are then never older than that;
+  is short): the counters, the link's last read time (the silence check) and the frames
+  connection's keep-alive ping are then never older than that;
 - when the loop needs the pipeline or the socket itself (``reclaim``): statistics, a device
   state change, a stop, the port closing.
 
@@ -177,7 +177,7 @@ class ReaderThread:
         assert now is not None and now[:2] == (next_seq, last_fc), "the lane lost count"
         if self._notifier.watchdog_interval_s is not None:
             self._notifier.next_ping = next_ping
-        # The rest of an unfinished write before anything else paho sends (its ping).
+        # The rest of an unfinished write before anything else goes into the socket (a ping).
         if unsent is not None:
             self._sink.finish_lent(*unsent)
         self._sink.settle_lent(sent, lat)

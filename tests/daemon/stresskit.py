@@ -15,6 +15,7 @@ with two busy processes loading the machine.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import random
@@ -154,7 +155,7 @@ def check(frames: list[Frame], truth: Path, rate: float, n_st: int, seed: int,
     seqs = [f.seq for f in frames]
     counts = Counter(seqs)
     v.duplicate_seq = sorted(s for s, c in counts.items() if c > 1)
-    v.out_of_order = sum(1 for a, b in zip(seqs, seqs[1:], strict=False) if b <= a)
+    v.out_of_order = sum(1 for a, b in itertools.pairwise(seqs) if b <= a)
     if seqs:
         v.missing_seq = sorted(set(range(min(seqs), max(seqs) + 1)) - set(counts))
     first, last = (min(seqs), max(seqs)) if seqs else (0, -1)

@@ -8,28 +8,30 @@ reader does, so if that call could block on the broker the producer would stall 
 from __future__ import annotations
 
 import asyncio
-import collections
-import contextlib
 import json
+import logging
+import os
+import re
 import signal
 import socket
-import struct
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
 
-import paho.mqtt.client as paho
 import pytest
-from livekit import Broker, Subscriber, wait_for
+from livekit import REPO, Broker, Subscriber, free_port, wait_for
 
-from mocapd.live.mqtt_sink import (
-    IN_FLIGHT,
-    MqttOptions,
-    MqttSink,
-    _DirectQos0,
-    _publish_head,
+from mocapd.live.mqtt_frames import (
+    FIXED_HEADERS_UP_TO,
+    FramesConnection,
+    FramesError,
+    connect_packet,
+    fixed_header,
+    fixed_headers,
+    publish_head,
     publish_packets,
 )
+from mocapd.live.mqtt_sink import IN_FLIGHT, MqttOptions, MqttSink, OncePer, printable
 
 
 def _frame(seq: int) -> bytes:
@@ -145,7 +147,7 @@ def test_qos0_outage_resumes_in_order(broker: Broker, subscribe: Callable[..., S
         # QoS 0 is not kept for anyone: go on until the subscriber, reconnected, gets frames.
         while not any(s >= 400 for s in _seqs(sub)) and seq < 3000:
             seq = await _produce(sink, seq, 20)
-        assert sink._fast is not None  # the new connection has the direct path again
+        assert sink.frames_connected  # the new connection has the direct path again
         seq = await _produce(sink, seq, 100)
         sink.stop()
         await asyncio.wait_for(writer, 20)
@@ -161,176 +163,137 @@ def test_qos0_outage_resumes_in_order(broker: Broker, subscribe: Callable[..., S
     assert len(got) <= sink.sent
 
 
-# -- the direct QoS 0 path: packets built here, one send per read ----------------------------
-#
-# Against paho itself on a socket this test holds the other end of (so every byte paho writes
-# can be read and compared), and against a real Mosquitto for what a subscriber gets.
+# -- the frames' own connection: MQTT 3.1.1 bytes, checked against the standard's text ------
 
 TOPIC = "mocap/lab/frames"
 
 
-def _recv_exactly(conn: socket.socket, n: int) -> bytes:
-    out = bytearray()
-    while len(out) < n:
-        chunk = conn.recv(min(n - len(out), 1 << 20))
-        if not chunk:
-            raise AssertionError(f"connection closed after {len(out)} of {n} bytes")
-        out += chunk
-    return bytes(out)
+@pytest.mark.parametrize(
+    ("remaining", "encoded"),
+    [  # MQTT 3.1.1, table 2.4: the first and last value of each length of the field
+        (0, b"\x00"), (127, b"\x7f"), (128, b"\x80\x01"), (16_383, b"\xff\x7f"),
+        (16_384, b"\x80\x80\x01"), (2_097_151, b"\xff\xff\x7f"),
+        (2_097_152, b"\x80\x80\x80\x01"), (268_435_455, b"\xff\xff\xff\x7f"),
+    ],
+)  # fmt: skip
+def test_remaining_length_as_the_standard_writes_it(remaining: int, encoded: bytes) -> None:
+    assert fixed_header(remaining) == b"\x30" + encoded
+    assert fixed_header(remaining, 0x10) == b"\x10" + encoded
+    with pytest.raises(ValueError, match="too large"):
+        fixed_header(268_435_456)
 
 
-def _recv_writing(conn: socket.socket, client: paho.Client, n: int) -> bytes:
-    """``n`` bytes, with paho writing what the socket did not take at once (a big packet)."""
-    out = bytearray()
-    while len(out) < n:
-        client.loop_write()
-        out += conn.recv(min(n - len(out), 1 << 20))
-    return bytes(out)
+def test_publish_packets_byte_by_byte() -> None:
+    # 3.3: fixed header 0x30 (QoS 0, no DUP, no RETAIN), remaining length, topic as a
+    # length-prefixed UTF-8 string, no packet identifier at QoS 0, then the payload.
+    head = publish_head("a/b")
+    assert head == b"\x00\x03a/b"
+    assert publish_packets(head, [b"xy", b""]) == (
+        b"\x30\x07\x00\x03a/bxy" + b"\x30\x05\x00\x03a/b"
+    )
+    big = b"p" * 200
+    assert publish_packets(head, [big]) == b"\x30\xcd\x01\x00\x03a/b" + big  # 205
+    for bad in ("", "a/+", "a/#"):
+        with pytest.raises(ValueError, match="not a topic"):
+            publish_head(bad)
 
 
-def _read_packet(conn: socket.socket) -> bytes:
-    """One MQTT packet, whole (fixed header, varint remaining length, the rest)."""
-    head = _recv_exactly(conn, 1)
-    length, shift = 0, 0
-    while True:
-        b = _recv_exactly(conn, 1)
-        head += b
-        length |= (b[0] & 0x7F) << shift
-        shift += 7
-        if not b[0] & 0x80:
-            return head + _recv_exactly(conn, length)
+def test_the_fixed_header_table_of_the_reader_thread() -> None:
+    table = fixed_headers()
+    assert len(table) == 3 * (FIXED_HEADERS_UP_TO + 1)
+    for n in (0, 5, 127, 128, 2400, FIXED_HEADERS_UP_TO):
+        entry = table[3 * n : 3 * n + 3]
+        assert entry[: len(fixed_header(n))] == fixed_header(n)
 
 
-@contextlib.contextmanager
-def _paho_on_a_socket(
-    protocol: int = paho.MQTTv311, rcvbuf: int | None = None
-) -> Iterator[tuple[paho.Client, socket.socket]]:
-    """A paho client "connected" to a socket of the test's (its CONNECT read, no CONNACK:
-    paho writes PUBLISH packets as soon as it has a socket), no thread, no callbacks: paho
-    writes each packet inside ``publish``."""
-    srv = socket.socket()
-    if rcvbuf is not None:  # before listen(): the accepted socket inherits it
-        srv.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
-    srv.bind(("127.0.0.1", 0))
-    srv.listen(1)
-    client = paho.Client(paho.CallbackAPIVersion.VERSION2, protocol=protocol)
-    try:
-        client.connect("127.0.0.1", srv.getsockname()[1])
-        conn, _ = srv.accept()
-        with conn:
-            conn.settimeout(5)
-            assert _read_packet(conn)[0] == 0x10  # CONNECT
-            yield client, conn
-    finally:
-        sock = client.socket()
-        if sock is not None:
-            sock.close()
-        srv.close()
+def test_connect_packet_byte_by_byte() -> None:
+    # 3.1: protocol name "MQTT", level 4, flags (user name 0x80, password 0x40, clean
+    # session 0x02), keep-alive, then client id, user name, password as strings.
+    body = b"\x00\x04MQTT\x04\xc2\x00\x1e" + b"\x00\x02id\x00\x01u\x00\x02pw"
+    assert connect_packet("id", "u", "pw", 30) == b"\x10" + bytes((len(body),)) + body
+    assert connect_packet("", None, None, 0) == b"\x10\x0c\x00\x04MQTT\x04\x02\x00\x00\x00\x00"
 
 
-def _payload(remaining: int, protocol: int) -> bytes:
-    """A payload whose PUBLISH on TOPIC has exactly this remaining length."""
-    n = remaining - 2 - len(TOPIC) - (protocol == paho.MQTTv5)
-    return bytes(i % 251 for i in range(n))
+async def _server(answer: bytes) -> tuple[asyncio.Server, int, list[bytes]]:
+    """A TCP server that reads the CONNECT and answers ``answer`` (a broker's bytes)."""
+    got: list[bytes] = []
+
+    async def serve(r: asyncio.StreamReader, w: asyncio.StreamWriter) -> None:
+        got.append(await r.read(1024))
+        w.write(answer)
+        await w.drain()
+        while await r.read(1024):  # reads everything, answers nothing more, until closed
+            pass
+        w.close()
+
+    server = await asyncio.start_server(serve, "127.0.0.1", 0)
+    return server, server.sockets[0].getsockname()[1], got
 
 
-@pytest.mark.parametrize("protocol", [paho.MQTTv311, paho.MQTTv5])
-def test_direct_packets_are_byte_identical_to_pahos(protocol: int) -> None:
-    # Every remaining-length varint width, its edges, an empty payload and a frame's size.
-    remainings = [2 + len(TOPIC) + (protocol == paho.MQTTv5), 127, 128, 2_400, 16_383, 16_384,
-                  2_097_151, 2_097_152]  # fmt: skip
-    payloads = [_payload(r, protocol) for r in remainings]
-    head = _publish_head(TOPIC, protocol)
-    with _paho_on_a_socket(protocol) as (client, conn):
-        direct = _DirectQos0.attach(client, TOPIC)
-        assert direct is not None
-        for p in payloads:
-            assert client.publish(TOPIC, p, 0).rc == paho.MQTT_ERR_SUCCESS
-            pahos = publish_packets(head, [p])
-            assert _recv_exactly(conn, len(pahos)) == pahos, len(p)
-            assert direct.write([p]) == 1  # what the sink sends (one frame: its own branch)
-            assert _recv_writing(conn, client, len(pahos)) == pahos, len(p)
-        # One read's frames in one buffer: paho's packets one after the other.
-        batch = payloads[1:4]
-        for p in batch:
-            client.publish(TOPIC, p, 0)
-        pahos = publish_packets(head, batch)
-        assert _recv_exactly(conn, len(pahos)) == pahos
-        assert direct.write(batch) == 3
-        assert _recv_writing(conn, client, len(pahos)) == pahos
+@pytest.mark.parametrize(
+    ("answer", "message"),
+    [
+        (b"\x20\x02\x00\x05", "refused: not authorized"),
+        (b"\x20\x02\x00\x04", "refused: bad user name or password"),
+        (b"\x20\x02\x00\x09", "refused: return code 9"),
+        (b"", "no CONNACK within 0.3 s"),
+    ],
+)
+def test_a_refused_or_silent_connect_says_why(answer: bytes, message: str) -> None:
+    async def scenario() -> str:
+        server, port, got = await _server(answer)
+        async with server:
+            with pytest.raises(FramesError) as err:
+                await FramesConnection.open("127.0.0.1", port, topic=TOPIC, client_id="x",
+                                            timeout_s=0.3)  # fmt: skip
+            assert got and got[0].startswith(b"\x10")
+            return str(err.value)
+
+    assert asyncio.run(scenario()) == message
 
 
-def test_aiomqtt_speaks_mqtt_311_and_paho_still_has_what_the_direct_path_reads() -> None:
-    # Not a requirement (MQTT 5 has its head too), but the version the daemon talks is this.
-    async def make() -> paho.Client:  # aiomqtt's Client wants a running loop
-        return MqttSink(MqttOptions("127.0.0.1", 1), "lab")._client()._client
+def test_nothing_listening_is_a_frames_error() -> None:
+    async def scenario() -> None:
+        with pytest.raises(FramesError):
+            await FramesConnection.open("127.0.0.1", free_port(), topic=TOPIC, client_id="x")
 
-    paho_client = asyncio.run(make())
-    assert paho_client.protocol == paho.MQTTv311 and paho_client.transport == "tcp"
-    with _paho_on_a_socket() as (client, _conn):
-        sock = client.socket()
-        assert type(sock) is socket.socket and sock.gettimeout() == 0.0
-        assert isinstance(client._out_packet, collections.deque) and not client.want_write()
-        direct = _DirectQos0.attach(client, TOPIC)
-        assert direct is not None and direct.sock is sock
+    asyncio.run(scenario())
 
 
-def test_an_entry_left_in_pahos_out_packet_goes_first_and_calls_nothing() -> None:
-    # What _DirectQos0._hand_over leaves behind: a run of bytes, written from `pos` on, before
-    # the packets paho is given later, with no on_publish call (it is no message of paho's).
-    calls: list[object] = []
-    with _paho_on_a_socket() as (client, conn):
-        client.on_publish = lambda *a: calls.append(a[2])
-        data = publish_packets(_publish_head(TOPIC, paho.MQTTv311), [b"one", b"two"])
-        entry: paho._OutPacket = {
-            "command": 0, "mid": 0, "qos": 0, "pos": 3, "to_process": len(data) - 3,
-            "packet": data, "info": None,
-        }  # fmt: skip
-        client._out_packet.append(entry)
-        assert client.want_write()
-        info = client.publish(TOPIC, b"three", 0)  # no callbacks: writes the queue now
-        assert not client.want_write() and entry["to_process"] == 0
-        expected = data[3:] + publish_packets(_publish_head(TOPIC, paho.MQTTv311), [b"three"])
-        assert _recv_exactly(conn, len(expected)) == expected
-        assert calls == [info.mid]  # paho's own message only
+def test_no_pingresp_within_the_keep_alive_closes_the_connection() -> None:
+    # A "broker" that accepts the connection and then never answers again: writes alone
+    # would not show it for a long time; the unanswered PINGREQ does within a period.
+    async def scenario() -> FramesConnection:
+        server, port, _ = await _server(b"\x20\x02\x00\x00")
+        async with server:
+            conn = await FramesConnection.open("127.0.0.1", port, topic=TOPIC, client_id="x",
+                                               keepalive_s=1)  # fmt: skip
+            await asyncio.wait_for(conn.lost.wait(), 10)
+            return conn
+
+    conn = asyncio.run(scenario())
+    assert conn.error == "no PINGRESP within 1 s"
 
 
-def test_direct_write_the_socket_takes_only_part_of_paho_writes_the_rest_in_order() -> None:
-    # A peer that does not read and a small send buffer: the socket takes part of a read's
-    # frames; paho must then write the rest, before a packet published after them.
-    head = _publish_head(TOPIC, paho.MQTTv311)
-    frames = [bytes([i]) * 40_000 for i in range(5)]
-    with _paho_on_a_socket(rcvbuf=4096) as (client, conn):
-        sock = client.socket()
-        assert isinstance(sock, socket.socket)
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
-        direct = _DirectQos0.attach(client, TOPIC)
-        assert direct is not None
-        assert direct.write(frames) == len(frames)
-        assert direct.deferred == 1 and client.want_write()
-        assert 0 < client._out_packet[0]["pos"] < len(publish_packets(head, frames))
-        client.publish(TOPIC, b"after", 0)
-        expected = publish_packets(head, [*frames, b"after"])
-        got = bytearray()
-        while len(got) < len(expected):
-            got += conn.recv(65536)
-            client.loop_write()
-        assert bytes(got) == expected and not client.want_write()
-
-
-def test_direct_write_on_a_broken_connection_lets_paho_report_it() -> None:
-    disconnects: list[object] = []
-    with _paho_on_a_socket() as (client, conn):
-        client.on_disconnect = lambda *a: disconnects.append(a[3])
-        direct = _DirectQos0.attach(client, TOPIC)
-        assert direct is not None
-        assert direct.write([b"first"]) == 1
-        conn.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
-        conn.close()  # a reset, as from a broker that died
-        time.sleep(0.1)
-        assert direct.write([b"lost", b"lost too"]) == 0
-        assert client.socket() is None and len(disconnects) == 1
-        assert direct.write([b"later"]) == 0  # a closed socket: still nothing taken
+def test_no_private_attribute_of_another_package_is_touched() -> None:
+    # What mocapd uses of a library is its public interface: no `x._y` on an object of
+    # another package (the frames have their own connection for exactly this reason), and no
+    # paho at all (aiomqtt's public interface is all the rest needs).
+    public = {"_replace", "_fields", "_asdict", "_make"}  # namedtuple's documented interface
+    own = {"self", "cls", "conn", "args"}  # objects of mocapd's own classes (args: argparse's
+    # Namespace, whose `_main` mocapd's cli sets itself)
+    pattern = re.compile(r"\b([A-Za-z_][A-Za-z0-9_]*)\.(_[a-z][A-Za-z0-9_]*)")
+    found = []
+    for path in (REPO / "mocapd").rglob("*.py"):
+        for i, line in enumerate(path.read_text().splitlines(), 1):
+            code = line.split("#")[0]
+            assert not re.match(r"\s*(import|from) paho\b", code), f"{path}:{i}: {line}"
+            if "import " in code or "``" in code or ":meth:" in code:
+                continue
+            for m in pattern.finditer(code):
+                if m.group(1) not in own and m.group(2) not in public:
+                    found.append(f"{path.relative_to(REPO)}:{i}: {line.strip()}")
+    assert found == []
 
 
 def _sink(port: int, **kw: Any) -> MqttSink:
@@ -347,7 +310,7 @@ async def _connected(sink: MqttSink) -> asyncio.Task[None]:
     writer = asyncio.create_task(sink.run())
     loop = asyncio.get_running_loop()
     await loop.run_in_executor(None, wait_for, lambda: sink.connected, 10, "a connection")
-    while sink._direct is None:  # the retained status is published first
+    while not sink.frames_connected:  # the retained status is published first
         await asyncio.sleep(0.01)
     return writer
 
@@ -361,13 +324,13 @@ def test_direct_frames_reach_a_subscriber_whole_in_order_and_counted(
     async def scenario() -> MqttSink:
         sink = _sink(broker.port)
         writer = await _connected(sink)
-        assert sink._fast is not None  # plain TCP: the direct path, not paho's publish
+        assert sink.frames_connected  # the frames' own connection, not aiomqtt's publish
         seq = 0
         for n in sizes:
             sink.publish_frames([_big_frame(s) for s in range(seq, seq + n)], time.monotonic())
             seq += n
             await asyncio.sleep(0.002)
-        assert sink.queued == 0 and sink._fast.deferred == 0
+        assert sink.queued == 0 and sink.partial_writes == 0
         await asyncio.get_running_loop().run_in_executor(
             None, wait_for, lambda: len(sub.payloads("/frames")) == seq, 10, "every frame"
         )
@@ -380,40 +343,6 @@ def test_direct_frames_reach_a_subscriber_whole_in_order_and_counted(
     assert sub.payloads("/frames") == [_big_frame(s) for s in range(total)]
     assert sink.sent == total and sink.queue_dropped == 0
     assert len(sink.take_latencies()) == total
-
-
-def test_a_frame_goes_after_what_paho_holds_then_direct_again(
-    broker: Broker, subscribe: Callable[..., Subscriber]
-) -> None:
-    sub = subscribe(["mocap/lab/#"])
-
-    async def scenario() -> MqttSink:
-        sink = _sink(broker.port)
-        writer = await _connected(sink)
-        sink.publish_frame(_frame(0))
-        # A message paho holds (aiomqtt's writer registered for it, not yet run): the next
-        # frame must not overtake it, so it takes the queue.
-        assert sink._direct is not None
-        sink._direct.publish("mocap/lab/other", b"held by paho", 0)
-        assert sink._direct.want_write()
-        sink.publish_frame(_frame(1))
-        assert sink.queued == 1
-        loop = asyncio.get_running_loop()
-        await loop.run_in_executor(None, wait_for, lambda: len(_seqs(sub)) == 2, 10, "frame 1")
-        for seq in range(2, 6):  # the direct path again once paho has written everything
-            sink.publish_frame(_frame(seq))
-            await asyncio.sleep(0.004)
-        assert sink.queued == 0
-        await loop.run_in_executor(None, wait_for, lambda: len(_seqs(sub)) == 6, 10, "frame 5")
-        sink.stop()
-        await asyncio.wait_for(writer, 10)
-        return sink
-
-    sink = asyncio.run(scenario())
-    topics = [m.topic.rsplit("/", 1)[1] for m in sub.messages]
-    topics = [t for t in topics if t in ("frames", "other")]
-    assert topics == ["frames", "other"] + ["frames"] * 5
-    assert _seqs(sub) == list(range(6)) and sink.sent == 6
 
 
 def test_a_broker_that_stops_reading_gets_every_frame_in_order_when_it_reads_again(
@@ -429,17 +358,22 @@ def test_a_broker_that_stops_reading_gets_every_frame_in_order_when_it_reads_aga
     async def scenario() -> tuple[MqttSink, int]:
         sink = _sink(broker.port, timeout_s=20.0)
         writer = await _connected(sink)
-        assert sink._fast is not None
-        sock = sink._fast.sock
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 8192)
+        lent = sink.lend_socket()
+        assert lent is not None
+        with socket.socket(fileno=os.dup(lent[0])) as sock:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 8192)
+        sink.settle_lent(0, [])
         seq = await _produce_big(sink, 0, 20)
         proc.send_signal(signal.SIGSTOP)
         try:
-            while sink._fast.deferred == 0 and seq < 5000:
+            while sink.partial_writes == 0 and seq < 5000:
                 seq = await _produce_big(sink, seq, 10, period=0.0005)
-            assert sink._fast.deferred == 1, "the socket never filled"
-            seq = await _produce_big(sink, seq, 50, period=0.0005)
-            assert sink.queued > 0 or sink._sending
+            assert sink.partial_writes >= 1, "the socket never filled"
+            # What the socket does not take waits in the connection's buffer up to its
+            # high-water mark, then in the bounded queue.
+            while not (sink.queued or sink.sending) and seq < 10_000:
+                seq = await _produce_big(sink, seq, 10, period=0.0005)
+            assert sink.queued > 0 or sink.sending
         finally:
             proc.send_signal(signal.SIGCONT)
         seq = await _produce_big(sink, seq, 100)
@@ -455,7 +389,7 @@ def test_a_broker_that_stops_reading_gets_every_frame_in_order_when_it_reads_aga
     assert got == list(range(total))
     assert sink.connects == 1 and sink.sent == total and sink.queue_dropped == 0
     # The stall's partial write (and any after the broker read again) outlives the connection:
-    assert sink._fast is None and sink.stats()["partial_writes"] >= 1
+    assert not sink.frames_connected and sink.stats()["partial_writes"] >= 1
 
 
 async def _produce_big(sink: MqttSink, start: int, count: int, period: float = 0.004) -> int:
@@ -463,3 +397,24 @@ async def _produce_big(sink: MqttSink, start: int, count: int, period: float = 0
         sink.publish_frame(_big_frame(seq), time.monotonic())
         await asyncio.sleep(period)
     return start + count
+
+
+def test_library_warnings_once_a_period_with_the_count_held_back() -> None:
+    f = OncePer(60.0)
+
+    def rec(n: int) -> logging.LogRecord:
+        return logging.LogRecord("mqtt", logging.WARNING, "", 0,
+                                 "There are %d pending publish calls.", (n,), None)  # fmt: skip
+
+    assert f.filter(rec(11))
+    assert not any(f.filter(rec(n)) for n in range(12, 200))
+    other = logging.LogRecord("mqtt", logging.WARNING, "", 0, "Message queue is full.", (), None)
+    assert f.filter(other)  # another kind of message has its own period
+    f._last[str(rec(0).msg)] -= 61.0  # a period later
+    later = rec(5)
+    assert f.filter(later) and "(188 like it in the last 60 s)" in later.getMessage()
+
+
+def test_log_text_from_outside_is_escaped() -> None:
+    assert printable("Connection refused") == "Connection refused"
+    assert printable("lab1\nERROR forged") == "lab1\\nERROR forged"

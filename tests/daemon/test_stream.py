@@ -26,13 +26,13 @@ from test_lane import assert_same_state, config, feed, stream
 
 from mocapd.config import parse_config
 from mocapd.fastpath.stream import Park, Stream
-from mocapd.live.mqtt_sink import _publish_head, publish_packets
+from mocapd.live.mqtt_frames import publish_head, publish_packets
 from mocapd.pipeline.chain import Pipeline
 from mocapd.pipeline.wire import decode
 
 needs_stream = pytest.mark.skipif(Stream is None, reason="the _lane extension is not built")
 
-HEAD = _publish_head("mocap/test/frames", 4)
+HEAD = publish_head("mocap/test/frames")
 CFG = config(extra=", max_delay_s: 30.0")  # no hold deadline on a slow machine
 PAUSED, HEARTBEAT, DECLINED, UNSENT, READ_ERROR, EOF = (
     Park.PAUSED,
