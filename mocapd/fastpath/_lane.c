@@ -375,6 +375,77 @@ typedef struct {
 
 enum { TAKE_HEADERS = -1, TAKE_DECLINED = 0 };
 
+/* The results handed to Python are struct sequences (named tuples of C): a field is read by
+ * its name on the Python side, never by its place (lane.py, stream.py). */
+static PyTypeObject TakenType, SettledType, LaneAfterType, DeclinedType, UnsentType;
+
+static PyStructSequence_Field taken_fields[] = {
+    {"payloads", "the frames' payloads, in seq order"},
+    {"last_ts", "the last frame's device timestamp (-1: none)"},
+    {"ts_epoch", "multiples of 2**32 ms the device clock has wrapped"},
+    {"last_time", "the last frame's time (s)"},
+    {NULL, NULL}};
+static PyStructSequence_Desc taken_desc = {"mocapd.fastpath._lane.Taken",
+                                           "Lane.feed(): the frames it took.", taken_fields, 4};
+
+static PyStructSequence_Field lane_after_fields[] = {
+    {"next_seq", NULL}, {"last_fc", NULL}, {"last_ts", "-1: none"}, {"ts_epoch", NULL},
+    {"last_time", NULL}, {NULL, NULL}};
+static PyStructSequence_Desc lane_after_desc = {
+    "mocapd.fastpath._lane.LaneAfter",
+    "The assembler's state the reader thread left (FrameAssembler's names).", lane_after_fields,
+    5};
+
+static PyStructSequence_Field declined_fields[] = {
+    {"data", "the read"}, {"t", "when it was read"}, {NULL, NULL}};
+static PyStructSequence_Desc declined_desc = {
+    "mocapd.fastpath._lane.Declined", "A read the lane declined: the Python path's.",
+    declined_fields, 2};
+
+static PyStructSequence_Field unsent_fields[] = {
+    {"packets", "the PUBLISH packets of the read (empty: not built, see written)"},
+    {"written", "bytes of packets the socket took (0: none of the frames went out)"},
+    {"payloads", "the frames' payloads"},
+    {"t", "when the read was read"},
+    {NULL, NULL}};
+static PyStructSequence_Desc unsent_desc = {
+    "mocapd.fastpath._lane.Unsent", "A write the socket took only in part.", unsent_fields, 4};
+
+static PyStructSequence_Field settled_fields[] = {
+    {"reason", "why the thread parked (stream.Park)"},
+    {"error", "errno of a failed read or poll"},
+    {"frames", "frames the lane took"},
+    {"sent", "frames whose packets the socket took whole"},
+    {"bytes_read", NULL},
+    {"last_read", "time of the last read (0: none)"},
+    {"latencies", "seconds from read to written, per read"},
+    {"next_ping", "the watchdog's next ping"},
+    {"lane", "LaneAfter"},
+    {"declined", "Declined | None"},
+    {"unsent", "Unsent | None"},
+    {NULL, NULL}};
+static PyStructSequence_Desc settled_desc = {
+    "mocapd.fastpath._lane.Settled", "Stream.settle(): the results of a grant.",
+    settled_fields, 11};
+
+/* A struct sequence of type ``type`` from ``n`` new references (stolen; NULL: fails). */
+static PyObject *named(PyTypeObject *type, Py_ssize_t n, PyObject **items) {
+    PyObject *r = NULL;
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (items[i] == NULL) goto fail;
+    r = PyStructSequence_New(type);
+    if (r == NULL) goto fail;
+    for (Py_ssize_t i = 0; i < n; i++) PyStructSequence_SET_ITEM(r, i, items[i]);
+    return r;
+fail:
+    for (Py_ssize_t i = 0; i < n; i++) Py_XDECREF(items[i]);
+    return NULL;
+}
+
+/* The LaneState a caller passes (lane.LaneState: next_seq, last_fc, last_ts, ts_epoch,
+ * anchor_time, anchor_seq). */
+static int parse_state(PyObject *o, void *st);
+
 /* The steady lane on one read: ``data`` as read, not yet decoded (the decoder holding nothing
  * back). Returns the number of frames taken, after writing their payloads one after the other
  * into ``out`` (``ends[f]``: where frame f's ends), their rows into the frame store and moving
@@ -526,12 +597,17 @@ static Py_ssize_t lane_take(Lane *self, const unsigned char *data, Py_ssize_t n,
     return k;
 }
 
-/* feed(data, t, next_seq, last_fc, last_ts, ts_epoch, anchor_time, anchor_seq)
- * -> (payloads, last_ts, ts_epoch, last_time) | False (a header differs from the learned
- * ones) | None (declined for another reason). last_ts -1: none. */
+static int parse_state(PyObject *o, void *out) {
+    LaneState *st = out;
+    return PyArg_ParseTuple(o, "LLLLdL;a LaneState", &st->next_seq, &st->last_fc, &st->last_ts,
+                            &st->epoch, &st->anchor_time, &st->anchor_seq);
+}
+
+/* feed(data, t, state: LaneState) -> Taken | False (a header differs from the learned ones)
+ * | None (declined for another reason). */
 static PyObject *Lane_feed(Lane *self, PyObject *const *args, Py_ssize_t nargs) {
-    if (nargs != 8) {
-        PyErr_SetString(PyExc_TypeError, "lane.feed takes 8 arguments");
+    if (nargs != 3) {
+        PyErr_SetString(PyExc_TypeError, "lane.feed takes 3 arguments");
         return NULL;
     }
     if (!PyBytes_Check(args[0])) {
@@ -544,21 +620,15 @@ static PyObject *Lane_feed(Lane *self, PyObject *const *args, Py_ssize_t nargs) 
     }
     LaneState st;
     double t = PyFloat_AsDouble(args[1]);
-    st.next_seq = PyLong_AsLongLong(args[2]);
-    st.last_fc = PyLong_AsLongLong(args[3]);
-    st.last_ts = PyLong_AsLongLong(args[4]);
-    st.epoch = PyLong_AsLongLong(args[5]);
-    st.anchor_time = PyFloat_AsDouble(args[6]);
-    st.anchor_seq = PyLong_AsLongLong(args[7]);
-    if (PyErr_Occurred()) return NULL;
+    if (PyErr_Occurred() || !parse_state(args[2], &st)) return NULL;
     Py_ssize_t ends[MAX_FRAMES];
     Py_ssize_t k = lane_take(self, (const unsigned char *)PyBytes_AS_STRING(args[0]),
                              PyBytes_GET_SIZE(args[0]), t, &st, self->out, ends);
     if (k == TAKE_HEADERS) Py_RETURN_FALSE;
     if (k == TAKE_DECLINED) Py_RETURN_NONE;
-    PyObject *payloads = payload_list(self->out, ends, k);
-    if (payloads == NULL) return NULL;
-    return Py_BuildValue("NLLd", payloads, st.last_ts, st.epoch, st.last_time);
+    PyObject *items[4] = {payload_list(self->out, ends, k), PyLong_FromLongLong(st.last_ts),
+                          PyLong_FromLongLong(st.epoch), PyFloat_FromDouble(st.last_time)};
+    return named(&TakenType, 4, items);
 }
 
 static PyMethodDef Lane_methods[] = {
@@ -567,7 +637,7 @@ static PyMethodDef Lane_methods[] = {
      "judged steady (station numbers in order, no device error), and the allowed values of "
      "each record byte."},
     {"feed", (PyCFunction)(void (*)(void))Lane_feed, METH_FASTCALL,
-     "feed(data, t, next_seq, last_fc, last_ts, ts_epoch, anchor_time, anchor_seq)"},
+     "feed(data, t, state: LaneState) -> Taken | False | None"},
     {NULL, NULL, 0, NULL},
 };
 
@@ -623,6 +693,7 @@ typedef struct {
     int sock_fd;                  /* a dup of the MQTT socket: ours until settle closes it */
     char topic_head[65600];
     Py_ssize_t topic_head_len;
+    char *fixed;                  /* mqtt_frames.fixed_headers(): 3 bytes per remaining length */
     int notify_fd;
     double watchdog_s, next_ping, heartbeat_s, granted_at;
     LaneState st;
@@ -646,18 +717,18 @@ static double monotonic_s(void) {
     return (double)ts.tv_sec + (double)ts.tv_nsec * 1e-9;
 }
 
-/* The PUBLISH packets of the payloads in self->texts: fixed header, topic head, payload. */
+#define FIXED_HEADERS_UP_TO 16383 /* mqtt_frames.FIXED_HEADERS_UP_TO */
+
+/* The PUBLISH packets of the payloads in self->texts: the fixed header that Python computed
+ * for the packet's length (mqtt_frames.fixed_headers: the framing is written there, once),
+ * the topic head, the payload. -1: a packet longer than the table (Python frames it). */
 static Py_ssize_t build_packets(Stream *self, Py_ssize_t k) {
     char *w = self->packets;
     for (Py_ssize_t f = 0; f < k; f++) {
         Py_ssize_t a = f ? self->ends[f - 1] : 0, len = self->ends[f] - a;
-        size_t remaining = (size_t)(self->topic_head_len + len);
-        *w++ = 0x30; /* PUBLISH, QoS 0 (mqtt_sink._PUBLISH_QOS0) */
-        do {
-            unsigned char b = remaining & 0x7F;
-            remaining >>= 7;
-            *w++ = (char)(remaining ? b | 0x80 : b);
-        } while (remaining);
+        Py_ssize_t remaining = self->topic_head_len + len;
+        if (remaining > FIXED_HEADERS_UP_TO) return -1;
+        put(&w, self->fixed + 3 * remaining, remaining < 0x80 ? 2 : 3);
         put(&w, self->topic_head, self->topic_head_len);
         put(&w, self->texts + a, len);
     }
@@ -706,6 +777,13 @@ static int stream_granted(Stream *self) {
         }
         self->frames += k;
         Py_ssize_t len = build_packets(self, k);
+        if (len < 0) { /* too long for the table: Python frames and writes them */
+            self->packets_len = self->packets_done = 0;
+            self->k_unsent = k;
+            self->buf_t = t;
+            self->error = 0;
+            return PARK_UNSENT;
+        }
         ssize_t w = send(self->sock_fd, self->packets, (size_t)len, MSG_DONTWAIT | MSG_NOSIGNAL);
         if (w != len) {
             self->packets_len = len;
@@ -763,6 +841,7 @@ static void Stream_dealloc(Stream *self) {
     PyMem_RawFree(self->buf);
     PyMem_RawFree(self->texts);
     PyMem_RawFree(self->packets);
+    PyMem_RawFree(self->fixed);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
@@ -775,15 +854,26 @@ static PyObject *Stream_new(PyTypeObject *type, PyObject *args, PyObject *kw) {
     return (PyObject *)self;
 }
 
-/* Stream(lane): the reader thread of one lane, started here, idle until a grant. */
+/* Stream(lane, fixed_headers): the reader thread of one lane, started here, idle until a
+ * grant; fixed_headers: mqtt_frames.fixed_headers(). */
 static int Stream_init(Stream *self, PyObject *args, PyObject *kw) {
-    static char *names[] = {"lane", NULL};
+    static char *names[] = {"lane", "fixed_headers", NULL};
     PyObject *lane;
+    Py_buffer fixed;
     if (self->started) {
         PyErr_SetString(PyExc_RuntimeError, "Stream is already initialised");
         return -1;
     }
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "O!", names, &LaneType, &lane)) return -1;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "O!y*", names, &LaneType, &lane, &fixed))
+        return -1;
+    if (fixed.len != 3 * (FIXED_HEADERS_UP_TO + 1)) {
+        PyBuffer_Release(&fixed);
+        PyErr_SetString(PyExc_ValueError, "fixed_headers: not mqtt_frames.fixed_headers()");
+        return -1;
+    }
+    self->fixed = PyMem_RawMalloc((size_t)fixed.len);
+    if (self->fixed != NULL) memcpy(self->fixed, fixed.buf, (size_t)fixed.len);
+    PyBuffer_Release(&fixed);
     Py_INCREF(lane);
     self->lane = (Lane *)lane;
     self->ctl_fd = eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
@@ -796,7 +886,7 @@ static int Stream_init(Stream *self, PyObject *args, PyObject *kw) {
         PyErr_SetFromErrno(PyExc_OSError);
         return -1;
     }
-    if (self->buf == NULL || self->texts == NULL || self->packets == NULL) {
+    if (self->buf == NULL || self->texts == NULL || self->packets == NULL || self->fixed == NULL) {
         PyErr_NoMemory();
         return -1;
     }
@@ -817,15 +907,14 @@ static int Stream_init(Stream *self, PyObject *args, PyObject *kw) {
     return 0;
 }
 
-/* grant(port_fd, sock_fd, topic_head, next_seq, last_fc, last_ts, ts_epoch, anchor_time,
- * anchor_seq, notify_fd, watchdog_s, next_ping, heartbeat_s): lend the port and the socket. */
-static PyObject *Stream_grant(Stream *self, PyObject *args) {
+/* grant(g: stream.Grant): lend the port and the socket; g's fields: port_fd, sock_fd,
+ * topic_head, state (LaneState), notify_fd, watchdog_s, next_ping, heartbeat_s. */
+static PyObject *Stream_grant(Stream *self, PyObject *g) {
     int port_fd, sock_fd, notify_fd;
     Py_buffer head;
     LaneState st = {0};
     double watchdog_s, next_ping, heartbeat_s;
-    if (!PyArg_ParseTuple(args, "iiy*LLLLdLiddd", &port_fd, &sock_fd, &head, &st.next_seq,
-                          &st.last_fc, &st.last_ts, &st.epoch, &st.anchor_time, &st.anchor_seq,
+    if (!PyArg_ParseTuple(g, "iiy*O&iddd;a Grant", &port_fd, &sock_fd, &head, parse_state, &st,
                           &notify_fd, &watchdog_s, &next_ping, &heartbeat_s))
         return NULL;
     if (head.len > (Py_ssize_t)sizeof self->topic_head) {
@@ -887,10 +976,8 @@ static PyObject *Stream_pause(Stream *self, PyObject *unused) {
     Py_RETURN_NONE;
 }
 
-/* settle() -> None (not parked) | (reason, error, frames, sent, bytes_read, last_read,
- * latencies, next_ping, (next_seq, last_fc, last_ts, ts_epoch, last_time), declined,
- * unsent): the grant's results, once parked; the port and the socket are the loop's again.
- * declined: (data, t) | None; unsent: (packets, written, payloads, t) | None. */
+/* settle() -> None (not parked) | Settled: the grant's results, once parked; the port and the
+ * socket are the loop's again. */
 static PyObject *Stream_settle(Stream *self, PyObject *unused) {
     (void)unused;
     pthread_mutex_lock(&self->mu);
@@ -917,25 +1004,29 @@ static PyObject *Stream_settle(Stream *self, PyObject *unused) {
     Py_INCREF(Py_None);
     if (self->reason == PARK_DECLINED) {
         Py_DECREF(declined);
-        declined = Py_BuildValue("(y#d)", (const char *)self->buf, self->buf_len, self->buf_t);
+        PyObject *d[2] = {PyBytes_FromStringAndSize((const char *)self->buf, self->buf_len),
+                          PyFloat_FromDouble(self->buf_t)};
+        declined = named(&DeclinedType, 2, d);
     } else if (self->reason == PARK_UNSENT) {
         Py_DECREF(unsent);
-        PyObject *payloads = payload_list(self->texts, self->ends, self->k_unsent);
-        unsent = payloads == NULL ? NULL
-                                  : Py_BuildValue("(y#nNd)", self->packets, self->packets_len,
-                                                  self->packets_done, payloads, self->buf_t);
-    }
-    if (declined == NULL || unsent == NULL) {
-        Py_DECREF(lat);
-        Py_XDECREF(declined);
-        Py_XDECREF(unsent);
-        return NULL;
+        PyObject *u[4] = {PyBytes_FromStringAndSize(self->packets, self->packets_len),
+                          PyLong_FromSsize_t(self->packets_done),
+                          payload_list(self->texts, self->ends, self->k_unsent),
+                          PyFloat_FromDouble(self->buf_t)};
+        unsent = named(&UnsentType, 4, u);
     }
     const LaneState *st = &self->st;
-    return Py_BuildValue("(iiLLKdNd(LLLLd)NN)", self->reason, self->error, self->frames,
-                         self->sent, self->bytes_read, self->last_read, lat,
-                         self->next_ping, st->next_seq, st->last_fc, st->last_ts, st->epoch,
-                         st->last_time, declined, unsent);
+    PyObject *after[5] = {PyLong_FromLongLong(st->next_seq), PyLong_FromLongLong(st->last_fc),
+                          PyLong_FromLongLong(st->last_ts), PyLong_FromLongLong(st->epoch),
+                          PyFloat_FromDouble(st->last_time)};
+    PyObject *items[11] = {
+        PyLong_FromLong(self->reason),           PyLong_FromLong(self->error),
+        PyLong_FromLongLong(self->frames),       PyLong_FromLongLong(self->sent),
+        PyLong_FromUnsignedLongLong(self->bytes_read), PyFloat_FromDouble(self->last_read),
+        lat,                                     PyFloat_FromDouble(self->next_ping),
+        named(&LaneAfterType, 5, after),         declined,
+        unsent};
+    return named(&SettledType, 11, items);
 }
 
 static PyObject *Stream_wake_fd(Stream *self, void *closure) {
@@ -944,10 +1035,8 @@ static PyObject *Stream_wake_fd(Stream *self, void *closure) {
 }
 
 static PyMethodDef Stream_methods[] = {
-    {"grant", (PyCFunction)Stream_grant, METH_VARARGS,
-     "grant(port_fd, sock_fd, topic_head, next_seq, last_fc, last_ts, ts_epoch, anchor_time, "
-     "anchor_seq, notify_fd, watchdog_s, next_ping, heartbeat_s): lend the port and the "
-     "socket to the reader thread."},
+    {"grant", (PyCFunction)Stream_grant, METH_O,
+     "grant(g: Grant): lend the port and the socket to the reader thread."},
     {"pause", (PyCFunction)Stream_pause, METH_NOARGS,
      "Park the reader thread; returns once it has."},
     {"settle", (PyCFunction)Stream_settle, METH_NOARGS,
@@ -980,8 +1069,24 @@ static struct PyModuleDef lane_module = {
 
 PyMODINIT_FUNC PyInit__lane(void) {
     if (PyType_Ready(&LaneType) < 0 || PyType_Ready(&StreamType) < 0) return NULL;
+    if (PyStructSequence_InitType2(&TakenType, &taken_desc) < 0 ||
+        PyStructSequence_InitType2(&LaneAfterType, &lane_after_desc) < 0 ||
+        PyStructSequence_InitType2(&DeclinedType, &declined_desc) < 0 ||
+        PyStructSequence_InitType2(&UnsentType, &unsent_desc) < 0 ||
+        PyStructSequence_InitType2(&SettledType, &settled_desc) < 0)
+        return NULL;
     PyObject *m = PyModule_Create(&lane_module);
     if (m == NULL) return NULL;
+    PyTypeObject *seqs[] = {&TakenType, &LaneAfterType, &DeclinedType, &UnsentType, &SettledType};
+    const char *seq_names[] = {"Taken", "LaneAfter", "Declined", "Unsent", "Settled"};
+    for (int i = 0; i < 5; i++) {
+        Py_INCREF(seqs[i]);
+        if (PyModule_AddObject(m, seq_names[i], (PyObject *)seqs[i]) < 0) {
+            Py_DECREF(seqs[i]);
+            Py_DECREF(m);
+            return NULL;
+        }
+    }
     Py_INCREF(&LaneType);
     if (PyModule_AddObject(m, "Lane", (PyObject *)&LaneType) < 0) {
         Py_DECREF(&LaneType);

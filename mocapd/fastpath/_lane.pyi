@@ -1,5 +1,10 @@
 """Types of the compiled steady lane (``_lane.c``); see ``lane.py``."""
 
+from typing import Any
+
+from mocapd.fastpath.lane import LaneState
+from mocapd.fastpath.stream import Grant
+
 class Lane:
     def __init__(
         self,
@@ -26,56 +31,82 @@ class Lane:
         start: bytes,
     ) -> None: ...
     def learn(self, frame: bytes, allowed: bytes, /) -> None: ...
-    def feed(
-        self,
-        data: bytes,
-        t: float,
-        next_seq: int,
-        last_fc: int,
-        last_ts: int,
-        ts_epoch: int,
-        anchor_time: float,
-        anchor_seq: int,
-        /,
-    ) -> tuple[list[bytes], int, int, float] | bool | None: ...
+    def feed(self, data: bytes, t: float, state: LaneState, /) -> Taken | bool | None: ...
 
-Settled = tuple[
-    int,
-    int,
-    int,
-    int,
-    int,
-    float,
-    list[float],
-    float,
-    tuple[int, int, int, int, float],
-    tuple[bytes, float] | None,
-    tuple[bytes, int, list[bytes], float] | None,
-]
-"""``Stream.settle()``: why it parked (``_lane.c``'s PARK_*), errno, frames taken, frames sent,
-bytes read, last read time, latencies, next watchdog ping, the assembler's state (next seq,
-last counter, last timestamp, epoch, last time), a declined read, an unfinished write."""
+class Taken(tuple[Any, ...]):
+    """``Lane.feed``: the frames it took."""
+
+    @property
+    def payloads(self) -> list[bytes]: ...
+    @property
+    def last_ts(self) -> int: ...
+    @property
+    def ts_epoch(self) -> int: ...
+    @property
+    def last_time(self) -> float: ...
+
+class LaneAfter(tuple[Any, ...]):
+    """The assembler's state the reader thread left (``FrameAssembler``'s names)."""
+
+    @property
+    def next_seq(self) -> int: ...
+    @property
+    def last_fc(self) -> int: ...
+    @property
+    def last_ts(self) -> int: ...
+    @property
+    def ts_epoch(self) -> int: ...
+    @property
+    def last_time(self) -> float: ...
+
+class Declined(tuple[Any, ...]):
+    @property
+    def data(self) -> bytes: ...
+    @property
+    def t(self) -> float: ...
+
+class Unsent(tuple[Any, ...]):
+    @property
+    def packets(self) -> bytes: ...
+    @property
+    def written(self) -> int: ...
+    @property
+    def payloads(self) -> list[bytes]: ...
+    @property
+    def t(self) -> float: ...
+
+class Settled(tuple[Any, ...]):
+    """``Stream.settle()``: why it parked (``stream.Park``), errno, frames taken, frames sent,
+    bytes read, last read time, latencies, next watchdog ping, the assembler's state, a
+    declined read, an unfinished write."""
+
+    @property
+    def reason(self) -> int: ...
+    @property
+    def error(self) -> int: ...
+    @property
+    def frames(self) -> int: ...
+    @property
+    def sent(self) -> int: ...
+    @property
+    def bytes_read(self) -> int: ...
+    @property
+    def last_read(self) -> float: ...
+    @property
+    def latencies(self) -> list[float]: ...
+    @property
+    def next_ping(self) -> float: ...
+    @property
+    def lane(self) -> LaneAfter: ...
+    @property
+    def declined(self) -> Declined | None: ...
+    @property
+    def unsent(self) -> Unsent | None: ...
 
 class Stream:
-    def __init__(self, lane: Lane) -> None: ...
+    def __init__(self, lane: Lane, fixed_headers: bytes) -> None: ...
     @property
     def wake_fd(self) -> int: ...
-    def grant(
-        self,
-        port_fd: int,
-        sock_fd: int,
-        topic_head: bytes,
-        next_seq: int,
-        last_fc: int,
-        last_ts: int,
-        ts_epoch: int,
-        anchor_time: float,
-        anchor_seq: int,
-        notify_fd: int,
-        watchdog_s: float,
-        next_ping: float,
-        heartbeat_s: float,
-        /,
-    ) -> None: ...
+    def grant(self, g: Grant, /) -> None: ...
     def pause(self) -> None: ...
     def settle(self) -> Settled | None: ...

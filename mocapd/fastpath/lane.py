@@ -27,6 +27,7 @@ every case, and it is what runs where the extension could not be built.
 from __future__ import annotations
 
 import os
+from typing import NamedTuple
 
 from mocapd.drivers.base import Decoder, RecordRun
 from mocapd.drivers.framing import FramedDecoder
@@ -41,9 +42,17 @@ try:
 except ImportError:  # not built (no C compiler at install): the Python path does it all
     Lane = None  # type: ignore[assignment,misc]
 
-LaneState = tuple[int, int, int, int, float, int]
-"""What the C half reads of the assembler: next seq, last frame counter, last timestamp (-1:
-none), timestamp epoch, anchor time, anchor seq."""
+class LaneState(NamedTuple):
+    """What the C half reads of the assembler (``FrameAssembler``'s attributes)."""
+
+    next_seq: int
+    last_fc: int
+    last_ts: int
+    """-1: none yet."""
+    ts_epoch: int
+    anchor_time: float
+    anchor_seq: int
+
 
 _new = tuple.__new__
 """Messages made as tuples of their type: a NamedTuple's own ``__new__`` is a Python call."""
@@ -156,7 +165,7 @@ class SteadyLane:
         ):
             return None
         last_ts = asm.last_ts
-        return (
+        return LaneState(
             seq,
             asm.last_fc,
             -1 if last_ts is None else last_ts,
@@ -189,14 +198,14 @@ class SteadyLane:
         state = self.ready(held=held)
         if state is None:
             return None
-        got = self.c.feed(data, t, *state)
+        got = self.c.feed(data, t, state)
         if not got:
             self.learning = got is False
             return None
         assert not isinstance(got, bool)
-        payloads, last_ts, ts_epoch, last_time = got
-        self.advance(len(payloads), last_ts, ts_epoch, last_time, published=not held)
-        return state[0], payloads
+        self.advance(len(got.payloads), got.last_ts, got.ts_epoch, got.last_time,
+                     published=not held)  # fmt: skip
+        return state.next_seq, got.payloads
 
     def advance(
         self, k: int, last_ts: int, ts_epoch: int, last_time: float, published: bool = True

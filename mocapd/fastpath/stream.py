@@ -39,9 +39,10 @@ from __future__ import annotations
 import asyncio
 import os
 from enum import IntEnum
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
-from mocapd.fastpath.lane import SteadyLane
+from mocapd.fastpath.lane import LaneState, SteadyLane
+from mocapd.live.mqtt_frames import fixed_headers
 from mocapd.live.mqtt_sink import MqttSink
 from mocapd.live.sdnotify import Notifier
 from mocapd.live.serial_input import SerialLink
@@ -73,6 +74,22 @@ class Park(IntEnum):
     POLL_ERROR = 7
 
 
+class Grant(NamedTuple):
+    """What the thread is lent (``Stream.grant``): the port, the socket and their context."""
+
+    port_fd: int
+    sock_fd: int
+    topic_head: bytes
+    """The PUBLISH head of the frames topic (``mqtt_frames.publish_head``)."""
+    state: LaneState
+    notify_fd: int
+    """systemd's notify socket for the watchdog (-1: none)."""
+    watchdog_s: float
+    """The watchdog's ping interval (0: none)."""
+    next_ping: float
+    heartbeat_s: float
+
+
 def wanted() -> bool:
     """Whether the daemon uses the reader thread: built, and not turned off."""
     return Stream is not None and os.environ.get(ENV, "").strip().lower() != "off"
@@ -97,7 +114,7 @@ class ReaderThread:
         self._heartbeat_s = min(
             HEARTBEAT_S, silence_timeout_s / 4, keepalive / 4 if keepalive else HEARTBEAT_S
         )
-        self._c: Stream | None = Stream(lane.c)
+        self._c: Stream | None = Stream(lane.c, fixed_headers())
         self._loop = asyncio.get_running_loop()
         self._loop.add_reader(self._c.wake_fd, self._woken)
         self._link: SerialLink | None = None
@@ -109,7 +126,7 @@ class ReaderThread:
         self.frames = 0
         """Frames the thread took."""
 
-    def lend(self, link: SerialLink, state: tuple[int, int, int, int, float, int]) -> bool:
+    def lend(self, link: SerialLink, state: LaneState) -> bool:
         """Lend the thread ``link``'s port and the sink's socket, if the sink can spare it;
         ``state``: :meth:`Pipeline.lane_state` (not ``None``), which the caller checked."""
         c = self._c
@@ -122,8 +139,8 @@ class ReaderThread:
         n = self._notifier
         interval = n.watchdog_interval_s
         link.lend(self.reclaim)
-        c.grant(link.fd, sock_fd, head, *state, n.watchdog_fd(), interval or 0.0, n.next_ping,
-                self._heartbeat_s)  # fmt: skip
+        c.grant(Grant(link.fd, sock_fd, head, state, n.watchdog_fd(), interval or 0.0,
+                      n.next_ping, self._heartbeat_s))  # fmt: skip
         self._link = link
         self.lends += 1
         return True
@@ -168,23 +185,22 @@ class ReaderThread:
     def _apply(self, link: SerialLink, got: Settled) -> None:
         """The thread's results into the Python objects; then what it left undone."""
         self._link = None
-        reason, error, frames, sent, nbytes, last_read, lat, next_ping, st, declined, unsent = got
-        next_seq, last_fc, last_ts, ts_epoch, last_time = st
-        if frames:
-            self._lane.advance(frames, last_ts, ts_epoch, last_time)
-            self.frames += frames
+        st = got.lane
+        if got.frames:
+            self._lane.advance(got.frames, st.last_ts, st.ts_epoch, st.last_time)
+            self.frames += got.frames
         now = self._lane.ready()
-        assert now is not None and now[:2] == (next_seq, last_fc), "the lane lost count"
+        assert now is not None and now[:2] == (st.next_seq, st.last_fc), "the lane lost count"
         if self._notifier.watchdog_interval_s is not None:
-            self._notifier.next_ping = next_ping
+            self._notifier.next_ping = got.next_ping
         # The rest of an unfinished write before anything else goes into the socket (a ping).
-        if unsent is not None:
-            self._sink.finish_lent(*unsent)
-        self._sink.settle_lent(sent, lat)
-        link.take_back(nbytes, last_read)
-        if reason == Park.EOF:
+        if (u := got.unsent) is not None:
+            self._sink.finish_lent(u.packets, u.written, u.payloads, u.t)
+        self._sink.settle_lent(got.sent, got.latencies)
+        link.take_back(got.bytes_read, got.last_read)
+        if got.reason == Park.EOF:
             link.lose("end of file (device gone)")
-        elif reason in (Park.READ_ERROR, Park.POLL_ERROR):
-            link.lose(f"read failed: {os.strerror(error)}")
-        elif declined is not None:
-            link.deliver(*declined)
+        elif got.reason in (Park.READ_ERROR, Park.POLL_ERROR):
+            link.lose(f"read failed: {os.strerror(got.error)}")
+        elif (d := got.declined) is not None:
+            link.deliver(d.data, d.t)

@@ -273,7 +273,10 @@ class MqttSink:
         for the next connection."""
         link = self._link
         if link is not None and link.error is None:
-            link.write(packets[written:])
+            if written:
+                link.write(packets[written:])
+            else:  # nothing went out (or the thread left the framing to us): all again
+                link.publish(payloads)
             self._count_sent(len(payloads), t_received)
             return
         taken, end = 0, 0

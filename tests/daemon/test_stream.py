@@ -19,16 +19,20 @@ import tty
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
 from test_lane import assert_same_state, config, feed, stream
 
 from mocapd.config import parse_config
-from mocapd.fastpath.stream import Park, Stream
-from mocapd.live.mqtt_frames import publish_head, publish_packets
+from mocapd.fastpath.lane import LaneState
+from mocapd.fastpath.stream import Grant, Park, Stream
+from mocapd.live.mqtt_frames import fixed_headers, publish_head, publish_packets
 from mocapd.pipeline.chain import Pipeline
 from mocapd.pipeline.wire import decode
+
+if TYPE_CHECKING:
+    from mocapd.fastpath._lane import Settled
 
 needs_stream = pytest.mark.skipif(Stream is None, reason="the _lane extension is not built")
 
@@ -75,7 +79,7 @@ class Rig:
     peer: socket.socket
     heartbeat_s: float = 30.0
     published: list[bytes] = field(default_factory=list)
-    parks: list[tuple[Any, ...]] = field(default_factory=list)
+    parks: list[Settled] = field(default_factory=list)
     taken: int = 0
     lent: bool = False
 
@@ -101,8 +105,8 @@ class Rig:
         if not self.lent and p.next_deadline(t, t + 1.0) is None:
             state = p.lane_state()
             if state is not None:
-                self.c.grant(self.port, self.sock.fileno(), HEAD, *state, -1, 0.0, 0.0,
-                             self.heartbeat_s)  # fmt: skip
+                self.c.grant(Grant(self.port, self.sock.fileno(), HEAD, state, -1, 0.0, 0.0,
+                                   self.heartbeat_s))  # fmt: skip
                 self.lent = True
 
     def _loop_path(self, data: bytes, t: float) -> None:
@@ -120,7 +124,7 @@ class Rig:
             if self._woken() is not None:
                 return
 
-    def wait_park(self) -> tuple[Any, ...]:
+    def wait_park(self) -> Settled:
         while True:
             ready, _, _ = select.select([self.c.wake_fd], [], [], 10)
             assert ready, "the thread did not park"
@@ -128,12 +132,12 @@ class Rig:
             if got is not None:
                 return got
 
-    def _woken(self) -> tuple[Any, ...] | None:
+    def _woken(self) -> Settled | None:
         """As ``ReaderThread._woken``: a wake-up left from a park settled since finds none."""
         os.read(self.c.wake_fd, 8)
         return self.settle() if self.lent else None
 
-    def settle(self) -> tuple[Any, ...] | None:
+    def settle(self) -> Settled | None:
         """What ``stream.ReaderThread._settle`` does with the thread's results (``None``: it
         has not parked)."""
         got = self.c.settle()
@@ -141,18 +145,18 @@ class Rig:
             return None
         self.lent = False
         self.parks.append(got)
-        _, _, frames, sent, _, _, _, _, st, declined, unsent = got
-        assert frames == sent + (len(unsent[2]) if unsent else 0)
+        unsent, st = got.unsent, got.lane
+        assert got.frames == got.sent + (len(unsent.payloads) if unsent else 0)
         lane = self.pipeline.steady_lane
         assert lane is not None
-        if frames:
-            lane.advance(frames, *st[2:])
-            self.taken += frames
+        if got.frames:
+            lane.advance(got.frames, st.last_ts, st.ts_epoch, st.last_time)
+            self.taken += got.frames
         assert self.pipeline.lane_state() is not None
         if unsent is not None:
-            self.published += unsent[2]
-        if declined is not None:
-            self._loop_path(*declined)
+            self.published += unsent.payloads
+        if got.declined is not None:
+            self._loop_path(got.declined.data, got.declined.t)
         return got
 
 
@@ -167,7 +171,7 @@ def rig(cfg: str = CFG, sndbuf: int | None = None, heartbeat_s: float = 30.0) ->
     if sndbuf is not None:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, sndbuf)
     sock.setblocking(False)
-    r = Rig(p, Stream(p.steady_lane.c), master, port, sock, peer, heartbeat_s)
+    r = Rig(p, Stream(p.steady_lane.c, fixed_headers()), master, port, sock, peer, heartbeat_s)
     try:
         yield r
     finally:
@@ -208,17 +212,18 @@ def test_a_write_the_socket_takes_only_in_part_parks_with_the_rest() -> None:
                 continue
             os.write(r.master, data)
             if select.select([r.c.wake_fd], [], [], 0.02)[0]:
-                reason, _, frames, sent, *_, unsent = r.wait_park()
-                if reason == UNSENT:
+                parked = r.wait_park()
+                if parked.reason == UNSENT:
                     break
                 r.lend()
         else:
             pytest.fail("the socket took every write")
+        unsent = parked.unsent
         assert unsent is not None
-        packets, written, payloads, _ = unsent
-        assert packets == publish_packets(HEAD, payloads)
+        packets, written, payloads = unsent.packets, unsent.written, unsent.payloads
+        assert packets == publish_packets(HEAD, payloads)  # the framing is Python's
         assert 0 <= written < len(packets)
-        assert frames == sent + len(payloads)
+        assert parked.frames == parked.sent + len(payloads)
         # What the socket did take is whole packets and then the start of ``packets``.
         got = b""
         while select.select([r.peer], [], [], 0.1)[0]:
@@ -250,7 +255,8 @@ def test_a_device_gone_parks_and_says_why() -> None:
     with lent_rig() as r:
         os.close(r.master)
         r.master = os.open("/dev/null", os.O_RDONLY)  # closed again by the rig
-        reason, error, *_ = r.wait_park()
+        parked = r.wait_park()
+        reason, error = parked.reason, parked.error
         # A pty whose other side closed reads as end of file here (EIO on some kernels).
         assert (reason, error) == (EOF, 0) or (reason == READ_ERROR and error != 0)
 
@@ -261,10 +267,10 @@ def test_pause_parks_at_once_and_the_lane_is_the_threads_meanwhile() -> None:
         lane = r.pipeline.steady_lane
         assert lane is not None
         with pytest.raises(RuntimeError, match="reader thread"):
-            lane.c.feed(CLEAN[10][1], 0.0, 0, 0, 0, 0, 0.0, 0)
+            lane.c.feed(CLEAN[10][1], 0.0, LaneState(0, 0, 0, 0, 0.0, 0))
         r.c.pause()
         got = r.settle()
-        assert got is not None and got[0] == PAUSED
+        assert got is not None and got.reason == PAUSED
         for _, data in CLEAN[10:20]:  # the loop's, then lent again
             r.feed(data)
         assert r.lent
@@ -273,5 +279,4 @@ def test_pause_parks_at_once_and_the_lane_is_the_threads_meanwhile() -> None:
 @needs_stream
 def test_the_heartbeat_parks_a_quiet_thread() -> None:
     with lent_rig(heartbeat_s=0.05) as r:
-        reason, *_ = r.wait_park()  # within its 10 s
-        assert reason == HEARTBEAT
+        assert r.wait_park().reason == HEARTBEAT  # within its 10 s
