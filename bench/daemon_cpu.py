@@ -1,6 +1,7 @@
 """CPU use of ``mocapd run`` at a LIBERTY's full rate: 16 stations x 240 Hz, to MQTT.
 
-Usage: ``.venv/bin/python bench/daemon_cpu.py [--seconds 60] [--stations 16] [--rate 240]``
+Usage: ``.venv/bin/python bench/daemon_cpu.py [--seconds 60] [--stations 16] [--rate 240]
+[--fault KIND=VALUE ...]`` (the emulator's faults, e.g. ``--fault drop_frame=0.01``)
 
 The emulator streams on a pty, the daemon reads it, fills and publishes to a Mosquitto of its
 own (nobody subscribed: the broker drops the frames, as for an idle deployment; the publish
@@ -24,11 +25,12 @@ def main() -> None:
     ap.add_argument("--warmup", type=float, default=5.0, help="seconds before measuring (5)")
     ap.add_argument("--stations", type=int, default=16)
     ap.add_argument("--rate", type=float, default=240.0)
+    ap.add_argument("--fault", action="append", default=[], help="emulator fault (repeatable)")
     args = ap.parse_args()
     with workdir() as d:
         broker = Broker(d)
         broker.start()
-        emu, pty = start_emulator(args.stations, args.rate)
+        emu, pty = start_emulator(args.stations, args.rate, faults=tuple(args.fault))
         cfg = write_config(d / "bench.yaml", pty, args.stations, args.rate, broker.port,
                            ", stats_interval_s: 5")  # fmt: skip
         daemon = mocapd("run", "-c", str(cfg), stderr=subprocess.PIPE, stdin=subprocess.DEVNULL)
@@ -48,6 +50,7 @@ def main() -> None:
             "stations": args.stations,
             "rate_hz": args.rate,
             "records_per_s": args.stations * args.rate,
+            "faults": args.fault,
             "window_s": round(wall, 1),
             "daemon_cpu_percent_of_one_core": round(100 * (c1 - c0) / wall, 2),
             "emulator_cpu_percent_of_one_core": round(100 * (e1 - e0) / wall, 2),

@@ -83,13 +83,15 @@ def start_subscriber(script: str, broker_port: int) -> subprocess.Popen[str]:
 
 
 def start_emulator(
-    stations: int, rate: float, seed: int = 0
+    stations: int, rate: float, seed: int = 0, faults: tuple[str, ...] = ()
 ) -> tuple[subprocess.Popen[bytes], str]:
-    """A looping emulated LIBERTY with ``stations`` sensors; returns it and its pty path."""
+    """A looping emulated LIBERTY with ``stations`` sensors (``faults``: ``--fault`` values);
+    returns it and its pty path."""
     proc = mocapd(
         "emulate", "--driver", "liberty", "--motion", "generated", "--loop",
         "--stations", ",".join(str(i) for i in range(1, stations + 1)),
         "--rate", f"{rate:g}", "--seed", str(seed),
+        *(a for f in faults for a in ("--fault", f)),
         stdout=subprocess.PIPE, stdin=subprocess.DEVNULL,
     )  # fmt: skip
     assert proc.stdout is not None

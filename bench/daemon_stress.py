@@ -25,7 +25,6 @@ from daemon_rig import Broker, mocapd, stop, workdir
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "daemon"))
 import stresskit
-from livekit import Subscriber
 
 from mocapd.pipeline.wire import decode
 
@@ -42,7 +41,12 @@ def main() -> None:
     with workdir() as d:
         broker = Broker(d)
         broker.start()
-        sub = Subscriber(broker.port, ["mocap/stress/#"]).start()
+        # mosquitto_sub, not paho in this process: on a machine this busy a Python subscriber
+        # falls behind, and the broker drops what it cannot deliver.
+        got = d / "frames.jsonl"
+        sub = subprocess.Popen(["mosquitto_sub", "-p", str(broker.port), "-k", "60",
+                                "-t", "mocap/stress/frames"], stdout=got.open("wb"))  # fmt: skip
+        time.sleep(0.5)
         link, truth = d / "tracker", d / "truth.jsonl"
         player = subprocess.Popen(
             [sys.executable, stresskit.__file__, str(link), str(truth), f"{args.seconds:g}",
@@ -66,13 +70,12 @@ def main() -> None:
             for p in load:
                 p.send_signal(signal.SIGKILL)
                 p.wait()
-        status = stop(daemon)
-        deadline = time.monotonic() + 20
-        while sub.payloads("/status")[-1:] != [b"offline"] and time.monotonic() < deadline:
-            time.sleep(0.1)
-        sub.stop()
+        status = stop(daemon)  # after the daemon's clean stop, the broker has every frame
+        time.sleep(1.0)
+        sub.terminate()
+        sub.wait()
         broker.stop()
-        frames = [decode(p) for p in sub.payloads("/frames")]
+        frames = [decode(line) for line in got.read_bytes().splitlines()]
         verdict = stresskit.check(frames, truth, args.rate, args.stations, args.seed,
                                   args.max_gap)  # fmt: skip
         sent = len(truth.read_text().splitlines())

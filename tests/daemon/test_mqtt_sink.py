@@ -297,8 +297,8 @@ def test_no_private_attribute_of_another_package_is_touched() -> None:
 
 
 def _sink(port: int, **kw: Any) -> MqttSink:
-    o = {"queue_size": 10_000, "reconnect_min_s": 0.05, "reconnect_max_s": 0.2, **kw}
-    return MqttSink(MqttOptions("127.0.0.1", port, "mocap", qos=0, **o), "lab")
+    o = {"qos": 0, "queue_size": 10_000, "reconnect_min_s": 0.05, "reconnect_max_s": 0.2, **kw}
+    return MqttSink(MqttOptions("127.0.0.1", port, "mocap", **o), "lab")
 
 
 def _big_frame(seq: int) -> bytes:
@@ -418,3 +418,44 @@ def test_library_warnings_once_a_period_with_the_count_held_back() -> None:
 def test_log_text_from_outside_is_escaped() -> None:
     assert printable("Connection refused") == "Connection refused"
     assert printable("lab1\nERROR forged") == "lab1\\nERROR forged"
+
+
+OUTAGE_S = 30.0
+
+
+def test_a_30_s_outage_is_two_lines_with_the_counts(
+    broker: Broker, caplog: pytest.LogCaptureFixture
+) -> None:
+    # QoS 1 at 240 frames a second: aiomqtt warns once a message while more than 10 wait
+    # ("There are N pending publish calls"), which flooded the journal; the sink itself says
+    # once that the broker is gone and once that it is back, with what happened meanwhile.
+    caplog.set_level(logging.INFO, logger="mocapd.live.mqtt_sink")
+
+    async def scenario() -> tuple[MqttSink, int]:
+        sink = _sink(broker.port, qos=1, queue_size=1000, reconnect_max_s=2.0, timeout_s=1.0)
+        writer = asyncio.create_task(sink.run())
+        loop = asyncio.get_running_loop()
+        await loop.run_in_executor(None, wait_for, lambda: sink.connected, 10, "a connection")
+        seq = await _produce(sink, 0, 240)
+        await loop.run_in_executor(None, broker.stop, signal.SIGKILL)
+        dropped = sink.queue_dropped
+        seq = await _produce(sink, seq, int(OUTAGE_S * 240))
+        dropped = sink.queue_dropped - dropped
+        await loop.run_in_executor(None, broker.start)
+        await loop.run_in_executor(
+            None, wait_for, lambda: sink.connects == 2 and sink.connected, 20, "the reconnect"
+        )
+        seq = await _produce(sink, seq, 240)
+        sink.stop()
+        await asyncio.wait_for(writer, 20)
+        return sink, dropped
+
+    _, dropped = asyncio.run(scenario())
+    lines = [r.getMessage() for r in caplog.records if r.name.startswith("mocapd.live.mqtt_sink")]
+    assert len(lines) <= 5, lines
+    gone = [m for m in lines if "unreachable" in m]
+    back = [m for m in lines if " back after " in m]
+    assert len(gone) == 1 and len(back) == 1, lines
+    assert re.search(r"back after (\d+\.\d) s and (\d+) failed attempts", back[0]), back[0]
+    m = re.search(r"(\d+) dropped meanwhile", back[0])
+    assert m is not None and int(m.group(1)) >= dropped > 0, (back[0], dropped)
