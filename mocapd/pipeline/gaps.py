@@ -47,6 +47,10 @@ IntArray = NDArray[np.int64]
 Interp = Callable[[FloatArray, FloatArray, NDArray[np.bool_], Skeleton, FillSettings], FillResult]
 
 
+_PREDICTED = int(State.PREDICTED)
+"""As a plain integer: an enum member in a comparison costs an attribute lookup each time."""
+
+
 def missing(state: NDArray[np.int8]) -> NDArray[np.bool_]:
     """Entries without a measurement (or fill) to use: lost, or only predicted so far."""
     return state >= State.PREDICTED
@@ -222,31 +226,35 @@ class GapPolicy:
 
     def open_runs(self, a: int, b: int) -> list[Run]:
         """Undecided missing runs that touch frames ``a..b-1``, each extended to its full extent
-        in the store (back to its first missing frame, forward to its closing frame)."""
+        in the store (back to its first missing frame, forward to its closing frame).
+
+        This runs at every feed and poll while frames are held, for every station with a gap:
+        the store's states from ``a`` on are read once, as integers, not per run."""
         st = self.store
-        rows = st.rows(a, b)
-        undecided = missing(st.state[rows]) & ~st.decided[rows]
+        miss = st.state[st.rows(a, st.end)] >= _PREDICTED
+        undecided = miss[: b - a] & ~st.decided[st.rows(a, b)]
         runs: list[Run] = []
-        for j in np.flatnonzero(undecided.any(axis=0)):
+        for j in np.flatnonzero(undecided.any(axis=0)).tolist():
             seqs = a + np.flatnonzero(undecided[:, j])
+            present = np.flatnonzero(~miss[:, j])
             k = 0
             while k < seqs.size:
                 lo = int(seqs[k])
-                hi, closed = self._run_end(int(j), lo)
-                runs.append(Run(int(j), self._run_start(int(j), lo), hi, closed))
+                after = present[np.searchsorted(present, lo - a) :]
+                hi, closed = (a + int(after[0]), True) if after.size else (st.end, False)
+                runs.append(Run(j, self._run_start(j, lo), hi, closed))
                 k = int(np.searchsorted(seqs, hi))
         return runs
 
     def _run_start(self, j: int, lo: int) -> int:
         st = self.store
-        while lo > st.start and st.state[(lo - 1) % st.cap, j] >= State.PREDICTED:
+        while lo > st.start and st.state[(lo - 1) % st.cap, j] >= _PREDICTED:
             lo -= 1
         return lo
 
     def _run_end(self, j: int, lo: int) -> tuple[int, bool]:
         st = self.store
-        rows = st.rows(lo, st.end)
-        measured = np.flatnonzero(~missing(st.state[rows, j]))
+        measured = np.flatnonzero(st.state[st.rows(lo, st.end), j] < _PREDICTED)
         if measured.size:
             return lo + int(measured[0]), True
         return st.end, False
@@ -445,7 +453,11 @@ class HoldPolicy(GapPolicy):
             deadline = float(st.arrival[run.lo % st.cap]) + self.s.max_delay_s
             late = final or t > deadline
             if run.closed:
-                ready = self.ready_end(run)
+                # ready_end walks the run's ancestors (a chain of 16 stations: 16 runs each
+                # walking up to 15 ancestors, 9 ms a call): not before its own look-ahead came,
+                # which is the least it can be.
+                soon = run.hi + 1 + self.s.lookahead_frames <= st.end
+                ready = self.ready_end(run) if soon else st.end + 1
                 if ready <= st.end and st.arrival[(ready - 1) % st.cap] <= deadline:
                     full.append(run)
                 elif final:
