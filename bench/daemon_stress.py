@@ -37,6 +37,7 @@ def main() -> None:
     ap.add_argument("--busy", type=int, default=2, help="spinning processes (2)")
     ap.add_argument("--seed", type=int, default=5)
     ap.add_argument("--max-gap", type=int, default=30)
+    ap.add_argument("--keep", type=Path, help="copy the truth and the frames here if any fail")
     args = ap.parse_args()
     with workdir() as d:
         broker = Broker(d)
@@ -79,6 +80,10 @@ def main() -> None:
         verdict = stresskit.check(frames, truth, args.rate, args.stations, args.seed,
                                   args.max_gap)  # fmt: skip
         sent = len(truth.read_text().splitlines())
+        if args.keep is not None and not verdict.ok:
+            args.keep.mkdir(parents=True, exist_ok=True)
+            for f in (truth, got):
+                (args.keep / f.name).write_bytes(f.read_bytes())
     report = {"exit": status, "seconds": round(time.monotonic() - t0, 1), "sent_frames": sent,
               "busy": args.busy, "rate": args.rate, "stations": args.stations,
               **verdict.summary()}  # fmt: skip

@@ -290,7 +290,8 @@ class FrameAssembler:
             return it
         n, prev = 0, last_st
         for st, bad, k in zip(it.st.tolist(), it.bad.tolist(), key.tolist(), strict=True):
-            if bad or st <= prev or k != value:
+            # A corrupt record among them (cut short, its counter unreadable) is late too.
+            if st <= prev or (k != value and not bad):
                 break
             n, prev = n + 1, st
         if n == 0:

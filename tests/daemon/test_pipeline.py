@@ -312,3 +312,33 @@ def test_a_frame_closed_before_its_late_stations_come_is_published_once() -> Non
     assert states(fs[22]) == ["measured", "filled"] and states(fs[20]) == ["measured", "filled"]
     s = p.stats
     assert s["late_records"] == 1 and s["restarts"] == 0 and s["lost"] == 0
+
+
+def test_late_stations_that_begin_with_a_corrupt_record_are_late_too() -> None:
+    """As above with three stations, and the late part's first record cut short: it and the
+    intact record after it belong to the frame already closed."""
+    cfg = CONFIG.replace("stations: [1, 2]", "stations: [1, 2, 3]").replace(
+        "{2: 1}", "{2: 1, 3: 2}"
+    )
+    p = Pipeline(parse_config(cfg))
+    enc = p.driver.encoder(p.device_settings)
+
+    def rec(f: int, s: int) -> bytes:
+        return enc.encode(Record(station=s, position=tuple(MOTION.positions[f, min(s, 2) - 1]),  # type: ignore[arg-type]
+                                 euler=tuple(EULER[f, min(s, 2) - 1]),  # type: ignore[arg-type]
+                                 timestamp_ms=round(f * 1000 / 240), frame_count=f))  # fmt: skip
+
+    out: list[Message] = []
+    for f in range(60):
+        t = f / 240
+        if f == 22:
+            out += p.feed(rec(f, 1), t)
+            out += p.poll(t + 0.02)  # the frame is closed with stations 2 and 3 dropped
+            out += p.feed(rec(f, 2)[:-3] + rec(f, 3), t + 0.021)  # 2 cut short, then 3
+            continue
+        out += p.poll(t) + p.feed(b"".join(rec(f, s) for s in (1, 2, 3)), t)
+    out += p.finish(1.0)
+    fs = frames(out)
+    assert [f["seq"] for f in fs] == list(range(60))
+    assert states(fs[22]) == ["measured", "filled", "filled"]
+    assert p.stats["restarts"] == 0 and p.stats["lost"] == 0
