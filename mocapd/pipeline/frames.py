@@ -482,11 +482,12 @@ class FrameAssembler:
         self.pending = _Items.empty()
         items.bad = items.bad.copy()
         items.t = np.full(len(items), t)
-        good = np.flatnonzero(~items.bad)
-        if int(items.st[-1]) != self.last_station and good.size:
-            i = int(good[-1])
-            self.closed_early = (int(items.st[-1]), int(items.fc[i]), int(items.ts[i]))
-        return self._group(items, final=True)
+        last_st = int(items.st[-1])
+        blocks = self._group(items, final=True)
+        if blocks and last_st != self.last_station:  # the frame's counter as numbered
+            fc, ts = self.last_fc, self.last_ts
+            self.closed_early = (last_st, -1 if fc is None else fc, -1 if ts is None else ts)
+        return blocks
 
     def overdue(self, t: float) -> bool:
         """A partial frame has waited a full period: its missing stations are not coming."""
