@@ -102,6 +102,8 @@ class LibertyDevice(StreamingDevice):
             self.reset_clock(now)
         elif letter == b"O":
             return self._set_output(arg)
+        elif letter in (b"X", b"Y") and _filter_parameters(arg):
+            pass  # position / attitude filter (F, FLow, FHigh, Factor): no effect on the motion
         elif letter == b"\x15":
             return self._active_stations()
         else:
@@ -165,3 +167,13 @@ class LibertyDevice(StreamingDevice):
             else:
                 parts.append(b"".join(b"%9.4f" % v for v in value))
         return b"".join(parts)
+
+
+def _filter_parameters(arg: bytes) -> bool:
+    """``X`` / ``Y`` (position / attitude filter): four numbers, as VRPN's reset sends them
+    (``X0,1,0,0``)."""
+    parts = arg.split(b",")
+    try:
+        return len(parts) == 4 and all(0.0 <= float(p) <= 1.0 for p in parts)
+    except ValueError:
+        return False

@@ -66,3 +66,23 @@ def test_each_seq_once_in_order_and_every_entry_true_under_load(
     assert verdict.out_of_order == 0, summary
     assert verdict.false_lost == [], summary
     assert verdict.wrong_measured == [], summary
+
+
+def test_the_emulator_takes_vrpns_liberty_reset() -> None:
+    """What VRPN's ``vrpn_Tracker_Liberty::reset`` sends (vrpn 893c7496, 16 stations, no
+    filtering): every command taken without an error reply, and the device streams binary."""
+    from mocapd.emulator.device import MotionSamples
+    from mocapd.emulator.models import make_device
+
+    stations = tuple(range(1, 17))
+    samples = MotionSamples(stresskit.motion(16, 240.0, 0), stations, loop=True)
+    device = make_device("liberty", None, stations, samples, 0.0, 240.0)
+    replies = [device.receive(b"\rF0\r", 0.0), device.receive(b"\x16\r", 0.0)]
+    commands = [f"O{i},2,7,8,0\r".encode() for i in range(1, 17)]
+    commands += [b"X0,1,0,0\r", b"Y0,1,0,0\r", b"F1\r", b"C\r", b"Q0\r"]
+    replies += [device.receive(c, 0.0) for c in commands]
+    assert replies[1].startswith(b"0"), replies[1]  # the status VRPN checks: a leading '0'
+    assert all(r == b"" for r in replies[2:]), replies
+    assert device.streaming
+    frame = device.frame(1.0, frozenset())
+    assert frame is not None and frame.records[0].data.startswith(b"LY")
