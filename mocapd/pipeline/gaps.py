@@ -419,7 +419,29 @@ class HoldPolicy(GapPolicy):
     fed chunk by chunk did.
     """
 
+    waits: tuple[int, float] = (-1, -math.inf)
+    """After a step that left frames held: the store's end then, and the soonest hold deadline
+    of the gaps it waits for. Until a frame comes or that deadline passes, another step would
+    decide nothing (decisions go by arrival times and deadlines only), so it returns at once:
+    the poll timer runs every period while frames are held, and a step walks every gap."""
+
+    _soonest = math.inf
+    """The soonest hold deadline met in the step under way (:meth:`_resolve`)."""
+
+    def restart(self) -> None:
+        super().restart()
+        self.waits = (-1, -math.inf)
+
     def step(self, t: float, final: bool = False) -> list[Release]:
+        st = self.store
+        if not final and st.end == self.waits[0] and t <= self.waits[1]:
+            return []
+        self._soonest = math.inf
+        out = self._step(t, final)
+        self.waits = (st.end, self._soonest) if self.sent < st.end else (-1, -math.inf)
+        return out
+
+    def _step(self, t: float, final: bool) -> list[Release]:
         st = self.store
         out: list[Release] = []
         self.apply_lost_open(self.sent, st.end)
@@ -452,6 +474,8 @@ class HoldPolicy(GapPolicy):
                 continue
             deadline = float(st.arrival[run.lo % st.cap]) + self.s.max_delay_s
             late = final or t > deadline
+            if not late:
+                self._soonest = min(self._soonest, deadline)
             if run.closed:
                 # ready_end walks the run's ancestors (a chain of 16 stations: 16 runs each
                 # walking up to 15 ancestors, 9 ms a call): not before its own look-ahead came,
