@@ -294,6 +294,20 @@ class GapPolicy:
         ``lookahead_frames`` after its closing frame ``hi``; and for a child, what the fills
         of its ancestors' gaps read where the child uses their pose (its two end frames and
         its gap: a pose the same call fills), since those fills are made with it."""
+        memo = self._reads
+        if memo is not None and (got := memo.get(run)) is not None:
+            return got
+        got = self._reads_of(run)
+        if memo is not None:
+            memo[run] = got
+        return got
+
+    _reads: dict[Run, tuple[int, int]] | None = None
+    """Within one hold step, :meth:`reads` of each run: it depends only on which entries are
+    measured, which a step does not change (a fill is not a measurement), and a step asks for
+    each run's several times (its look-ahead, the release's end, the fill's window)."""
+
+    def _reads_of(self, run: Run) -> tuple[int, int]:
         st = self.store
         c, la = self.s.context_frames, self.s.lookahead_frames
         lo, end = run.lo - 1 - c, run.hi + 1 + la
@@ -437,7 +451,11 @@ class HoldPolicy(GapPolicy):
         if not final and st.end == self.waits[0] and t <= self.waits[1]:
             return []
         self._soonest = math.inf
-        out = self._step(t, final)
+        self._reads = {}
+        try:
+            out = self._step(t, final)
+        finally:
+            self._reads = None
         self.waits = (st.end, self._soonest) if self.sent < st.end else (-1, -math.inf)
         return out
 
