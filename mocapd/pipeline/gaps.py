@@ -47,6 +47,10 @@ IntArray = NDArray[np.int64]
 Interp = Callable[[FloatArray, FloatArray, NDArray[np.bool_], Skeleton, FillSettings], FillResult]
 
 
+_PREDICTED = int(State.PREDICTED)
+"""As a plain integer: an enum member in a comparison costs an attribute lookup each time."""
+
+
 def missing(state: NDArray[np.int8]) -> NDArray[np.bool_]:
     """Entries without a measurement (or fill) to use: lost, or only predicted so far."""
     return state >= State.PREDICTED
@@ -232,31 +236,35 @@ class GapPolicy:
 
     def open_runs(self, a: int, b: int) -> list[Run]:
         """Undecided missing runs that touch frames ``a..b-1``, each extended to its full extent
-        in the store (back to its first missing frame, forward to its closing frame)."""
+        in the store (back to its first missing frame, forward to its closing frame).
+
+        This runs at every feed and poll while frames are held, for every station with a gap:
+        the store's states from ``a`` on are read once, as integers, not per run."""
         st = self.store
-        rows = st.rows(a, b)
-        undecided = missing(st.state[rows]) & ~st.decided[rows]
+        miss = st.state[st.rows(a, st.end)] >= _PREDICTED
+        undecided = miss[: b - a] & ~st.decided[st.rows(a, b)]
         runs: list[Run] = []
-        for j in np.flatnonzero(undecided.any(axis=0)):
+        for j in np.flatnonzero(undecided.any(axis=0)).tolist():
             seqs = a + np.flatnonzero(undecided[:, j])
+            present = np.flatnonzero(~miss[:, j])
             k = 0
             while k < seqs.size:
                 lo = int(seqs[k])
-                hi, closed = self._run_end(int(j), lo)
-                runs.append(Run(int(j), self._run_start(int(j), lo), hi, closed))
+                after = present[np.searchsorted(present, lo - a) :]
+                hi, closed = (a + int(after[0]), True) if after.size else (st.end, False)
+                runs.append(Run(j, self._run_start(j, lo), hi, closed))
                 k = int(np.searchsorted(seqs, hi))
         return runs
 
     def _run_start(self, j: int, lo: int) -> int:
         st = self.store
-        while lo > st.start and st.state[(lo - 1) % st.cap, j] >= State.PREDICTED:
+        while lo > st.start and st.state[(lo - 1) % st.cap, j] >= _PREDICTED:
             lo -= 1
         return lo
 
     def _run_end(self, j: int, lo: int) -> tuple[int, bool]:
         st = self.store
-        rows = st.rows(lo, st.end)
-        measured = np.flatnonzero(~missing(st.state[rows, j]))
+        measured = np.flatnonzero(st.state[st.rows(lo, st.end), j] < _PREDICTED)
         if measured.size:
             return lo + int(measured[0]), True
         return st.end, False
@@ -296,6 +304,20 @@ class GapPolicy:
         ``lookahead_frames`` after its closing frame ``hi``; and for a child, what the fills
         of its ancestors' gaps read where the child uses their pose (its two end frames and
         its gap: a pose the same call fills), since those fills are made with it."""
+        memo = self._reads
+        if memo is not None and (got := memo.get(run)) is not None:
+            return got
+        got = self._reads_of(run)
+        if memo is not None:
+            memo[run] = got
+        return got
+
+    _reads: dict[Run, tuple[int, int]] | None = None
+    """Within one hold step, :meth:`reads` of each run: it depends only on which entries are
+    measured, which a step does not change (a fill is not a measurement), and a step asks for
+    each run's several times (its look-ahead, the release's end, the fill's window)."""
+
+    def _reads_of(self, run: Run) -> tuple[int, int]:
         st = self.store
         c, la = self.s.context_frames, self.s.lookahead_frames
         lo, end = run.lo - 1 - c, run.hi + 1 + la
@@ -421,7 +443,33 @@ class HoldPolicy(GapPolicy):
     fed chunk by chunk did.
     """
 
+    waits: tuple[int, float] = (-1, -math.inf)
+    """After a step that left frames held: the store's end then, and the soonest hold deadline
+    of the gaps it waits for. Until a frame comes or that deadline passes, another step would
+    decide nothing (decisions go by arrival times and deadlines only), so it returns at once:
+    the poll timer runs every period while frames are held, and a step walks every gap."""
+
+    _soonest = math.inf
+    """The soonest hold deadline met in the step under way (:meth:`_resolve`)."""
+
+    def restart(self) -> None:
+        super().restart()
+        self.waits = (-1, -math.inf)
+
     def step(self, t: float, final: bool = False) -> list[Release]:
+        st = self.store
+        if not final and st.end == self.waits[0] and t <= self.waits[1]:
+            return []
+        self._soonest = math.inf
+        self._reads = {}
+        try:
+            out = self._step(t, final)
+        finally:
+            self._reads = None
+        self.waits = (st.end, self._soonest) if self.sent < st.end else (-1, -math.inf)
+        return out
+
+    def _step(self, t: float, final: bool) -> list[Release]:
         st = self.store
         out: list[Release] = []
         self.apply_lost_open(self.sent, st.end)
@@ -454,8 +502,14 @@ class HoldPolicy(GapPolicy):
                 continue
             deadline = float(st.arrival[run.lo % st.cap]) + self.s.max_delay_s
             late = final or t > deadline
+            if not late:
+                self._soonest = min(self._soonest, deadline)
             if run.closed:
-                ready = self.ready_end(run)
+                # ready_end walks the run's ancestors (a chain of 16 stations: 16 runs each
+                # walking up to 15 ancestors, 9 ms a call): not before its own look-ahead came,
+                # which is the least it can be.
+                soon = run.hi + 1 + self.s.lookahead_frames <= st.end
+                ready = self.ready_end(run) if soon else st.end + 1
                 if ready <= st.end and st.arrival[(ready - 1) % st.cap] <= deadline:
                     full.append(run)
                 elif final:

@@ -33,8 +33,8 @@ def config(mode: str) -> str:
 
 @pytest.mark.xfail(
     strict=True,
-    reason="product bug, reported: the partial frame is closed after one period plus jitter_s "
-    "and its late records become a second frame with the same seq (counted as a restart)",
+    reason="known limitation: the partial frame is closed after one period plus jitter_s; its "
+    "late records are counted (late_records) and their entries filled, not taken as measured",
 )
 @pytest.mark.parametrize("mode", ["hold", "predict"])
 def test_a_frame_split_across_late_reads_is_one_frame_all_measured(mode: str) -> None:
