@@ -47,7 +47,7 @@ def test_broker_restart_while_streaming(
     wait_for(lambda: len(sub.payloads("/frames")) > 200, 20, "frames before the outage")
     broker.stop(signal.SIGTERM)
     # Once the daemon has noticed the outage, 360 frames at 240 Hz: more than the queue holds.
-    wait_for(lambda: "(retrying)" in daemon.stderr, 20, "the daemon to notice the outage")
+    wait_for(lambda: "unreachable" in daemon.stderr, 20, "the daemon to notice the outage")
     time.sleep(1.5)
     broker.start()
     wait_for(lambda: sub.payloads("/status").count(b"online") >= 2, 20, "online again")
