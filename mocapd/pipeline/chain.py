@@ -243,6 +243,9 @@ class Pipeline:
         st = self.store
         piece = st.cap // 4
         for blk in blocks:
+            if int(blk.seq[0]) < st.end:  # the late rest of a frame closed early (held, or
+                self.policy.absorb(blk)  # out already); nothing after it in the block
+                continue
             if blk.restart:
                 out += self._close(block, t)
                 out += self._step(t, final=True)
@@ -403,7 +406,7 @@ class Pipeline:
         all of whose entries were dropped), at most ``max_gap_frames`` after the newest frame
         that came: past that a gap is lost anyway, and a silent device gets no invented
         frames. Records of such a frame that come later replace the prediction, published as
-        a correction (:meth:`PredictPolicy.absorb`)."""
+        a correction (:meth:`GapPolicy.absorb`)."""
         assert self.due is not None
         st = self.store
         limit = self._received_end + self.gap_settings.max_gap_frames
@@ -443,12 +446,11 @@ class Pipeline:
                 if self.due is not None:
                     self.due.restart()
             if self.due is not None:
-                self._received_end = int(blk.seq[-1]) + 1
+                self._received_end = max(self._received_end, int(blk.seq[-1]) + 1)
                 came = (blk.reason != Reason.DROPPED).any(axis=1)
                 self.due.observe(blk.seq[came], blk.arrival[came])
-            if int(blk.seq[0]) < self.store.end:  # frames published at their due time
-                assert isinstance(self.policy, PredictPolicy)
-                rest = self.policy.absorb(blk)
+            if int(blk.seq[0]) < self.store.end:  # stored already: published at their due
+                rest = self.policy.absorb(blk)  # time, or the late rest of a frame closed early
                 if rest is None:
                     out += self._step(t)
                     continue

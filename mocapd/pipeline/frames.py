@@ -260,6 +260,20 @@ def _quat_of(raw: FloatArray) -> FloatArray:
 
 
 
+@dataclass(frozen=True)
+class ClosedEarly:
+    """A frame :meth:`FrameAssembler.flush` closed before its last stations came."""
+
+    last_st: int
+    """Its last station that came."""
+    fc: int
+    """Its frame counter (-1: not sent)."""
+    ts: int
+    """Its device timestamp (-1: not sent)."""
+    seq: int
+    time: float
+
+
 class FrameAssembler:
     """Decoder events in, :class:`Block` s of complete frames out (see the module docstring)."""
 
@@ -329,10 +343,9 @@ class FrameAssembler:
             self.seq_floor = self.next_seq
         self.pending = _Items.empty()
         """Items of the frame not yet complete."""
-        self.closed_early: tuple[int, int, int] | None = None
-        """The frame :meth:`flush` closed before its last stations came: its last station,
-        frame counter and timestamp (-1: not sent), to know those stations if they still come
-        (:meth:`_drop_late`)."""
+        self.closed_early: ClosedEarly | None = None
+        """The frame :meth:`flush` closed before its last stations came, to know those
+        stations if they still come (:meth:`_take_late`)."""
         self.next_seq = None
         self.last_time: float | None = None
         self.last_fc: int | None = None
@@ -366,31 +379,61 @@ class FrameAssembler:
                 return steady
         items = self._items(events, t)
         if self.closed_early is not None and len(items):
-            items = self._drop_late(items, self.closed_early)
-            self.closed_early = None
+            closed, self.closed_early = self.closed_early, None
+            items, late = self._take_late(items, closed)
+            if late is not None:
+                return [late, *self._group(items)]
         return self._group(items)
 
-    def _drop_late(self, it: _Items, closed: tuple[int, int, int]) -> _Items:
-        """``it`` without its leading records that belong to the frame :meth:`flush` closed
-        early (a read delayed past the frame's deadline): stations after that frame's last,
-        in order, with its counter (or, without counters, its timestamp). That frame is
-        numbered and may be out already; taken again they would start a second frame of the
-        same ``seq``. They are counted as ``late_records``; their entries stay missing (the
-        gap policy fills them)."""
-        last_st, fc, ts = closed
-        key, value = (it.fc, fc) if fc >= 0 else (it.ts, ts)
+    def _take_late(self, it: _Items, closed: ClosedEarly) -> tuple[_Items, Block | None]:
+        """``it`` split into its leading records that belong to the frame :meth:`flush`
+        closed early (a read delayed past the frame's deadline: stations after that frame's
+        last, in order, with its counter or, without counters, its timestamp) and the rest.
+
+        Those records are that frame's measurements: they come back as a one-frame block of
+        that frame's ``seq`` (its other entries ``dropped``: nothing said of them), which the
+        gap policy takes into the frame it holds or corrects (:meth:`GapPolicy.absorb`);
+        taken as a frame of their own they would start a second frame of the same ``seq``.
+        They are counted as ``late_records``."""
+        key, value = (it.fc, closed.fc) if closed.fc >= 0 else (it.ts, closed.ts)
         if value < 0:
-            return it
-        n, prev = 0, last_st
+            return it, None
+        n, prev, top = 0, closed.last_st, self.col.shape[0]
         for st, bad, k in zip(it.st.tolist(), it.bad.tolist(), key.tolist(), strict=True):
             # A corrupt record among them (cut short, its counter unreadable) is late too.
-            if st <= prev or (k != value and not bad):
+            if st <= prev or st >= top or self.col[st] < 0 or (k != value and not bad):
                 break
             n, prev = n + 1, st
         if n == 0:
-            return it
+            return it, None
         self.stats["late_records"] += n
-        return it.take(slice(n, None))
+        return it.take(slice(n, None)), self._late_block(it.take(slice(0, n)), closed)
+
+    def _late_block(self, it: _Items, closed: ClosedEarly) -> Block:
+        """The late records ``it`` of frame ``closed`` as a block of that one frame: entries
+        measured (or corrupt, or a device error), converted as :meth:`_blocks` does. They
+        are not judged stale or against the gate: the record before them (the frame before
+        the closed one) is gone; the next frame is judged against them, as it would have been
+        had they come in time."""
+        blk = empty_block(closed.seq, 1, self.n_st)
+        blk.time[:], blk.arrival[:], blk.epoch = closed.time, it.t[-1], self.epoch
+        cols = self._cols(it.st)
+        good = np.flatnonzero(~it.bad)
+        g_c = cols[good]
+        blk.state[0, g_c], blk.reason[0, g_c] = _MEASURED, _NONE
+        blk.reason[0, cols[it.bad]] = _CORRUPT
+        for i in good[it.err[good] != 0].tolist():
+            if self.record_fault(it.record(i)) is not None:
+                c = cols[i]
+                blk.error[0, c], blk.state[0, c], blk.reason[0, c] = it.err[i], _LOST, _DEVICE_ERROR
+        rawf = np.full((1, self.n_st, 10), np.nan)
+        rawf[0, g_c] = it.raw[good]
+        self.last_raw[g_c] = it.raw[good]
+        blk.pos[:], blk.euler[:], blk.quat[:] = self._convert(rawf)
+        if good.size and (it.btn[good] >= 0).any():
+            blk.button = np.full((1, self.n_st), -1, dtype=np.int64)
+            blk.button[0, g_c] = it.btn[good]
+        return blk
 
     def _items(self, events: Sequence[Event], t: float | FloatArray) -> _Items:
         """The events' records and corrupt records as columns; the rest counted. Consecutive
@@ -590,8 +633,14 @@ class FrameAssembler:
         last_st = int(items.st[-1])
         blocks = self._group(items, final=True)
         if blocks and last_st != self.last_station:  # the frame's counter as numbered
-            fc, ts = self.last_fc, self.last_ts
-            self.closed_early = (last_st, -1 if fc is None else fc, -1 if ts is None else ts)
+            fc, ts, last = self.last_fc, self.last_ts, blocks[-1]
+            self.closed_early = ClosedEarly(
+                last_st,
+                -1 if fc is None else fc,
+                -1 if ts is None else ts,
+                int(last.seq[-1]),
+                float(last.time[-1]),
+            )
         return blocks
 
     def overdue(self, t: float) -> bool:

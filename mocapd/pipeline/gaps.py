@@ -226,6 +226,7 @@ class GapPolicy:
             "held_frames": 0,
             "deadline_releases": 0,
             "max_hold_s": 0.0,
+            "late_measured": 0,
         }
 
     def restart(self) -> None:
@@ -402,6 +403,47 @@ class GapPolicy:
         self.stats["predicted"] += int(np.count_nonzero(s == State.PREDICTED))
         self.stats["lost"] += int(np.count_nonzero(s == State.LOST))
 
+    # --- records that come after their frame was stored ---------------------------------------
+
+    def absorb(self, blk: Block) -> Block | None:
+        """``blk`` begins with frames the store has already: the rest of a frame closed before
+        its last stations came (``FrameAssembler.flush``), or in predict mode frames published
+        predicted at their due time before anything of them came. Its measured entries replace
+        what the store has for them, in the frames that may still change (:meth:`open_from`),
+        and count as ``late_measured``; the reasons and device errors its records gave replace
+        the store's, an entry no record of ``blk`` named keeps its own. Returns the part of
+        ``blk`` not yet stored."""
+        st = self.store
+        a = int(blk.seq[0])
+        k = min(blk.n, st.end - a)
+        lo = min(k, max(0, self.open_from() - a, st.start - a, st.end - st.cap - a))
+        if lo < k:
+            rows = st.rows(a + lo, a + k)
+            state, reason = blk.state[lo:k], blk.reason[lo:k]
+            came = state == State.MEASURED
+            said = came | (reason != Reason.DROPPED)  # a record came, intact or not
+            f, j = np.nonzero(came)
+            r, fb = rows[f], f + lo
+            st.state[r, j] = State.MEASURED
+            st.pos[r, j], st.euler[r, j] = blk.pos[fb, j], blk.euler[fb, j]
+            st.quat[r, j] = blk.quat[fb, j]
+            if blk.button is not None:
+                st.button[r, j] = blk.button[fb, j]
+                st.buttons = True
+            st.reason[rows] = np.where(said, np.where(came, Reason.NONE, reason), st.reason[rows])
+            st.error[rows] = np.where(said, blk.error[lo:k], st.error[rows])
+            st.time[rows] = blk.time[lo:k]  # the device's, or interpolated between frames
+            self.stats["late_measured"] += int(f.size)
+            self.taken(rows, came)
+        return blk.slice(k, blk.n) if k < blk.n else None
+
+    def open_from(self) -> int:
+        """The first ``seq`` whose stored entries a late measurement may still change."""
+        raise NotImplementedError
+
+    def taken(self, rows: IntArray, came: NDArray[np.bool_]) -> None:
+        """The store's frames ``rows`` took the measured entries ``came`` (:meth:`absorb`)."""
+
     # --- the interface both modes implement ---------------------------------------------------
 
     def idle(self) -> bool:
@@ -532,6 +574,12 @@ class HoldPolicy(GapPolicy):
         for upto, runs in cut.items():
             self.interpolate(runs, upto, fill_gaps, State.FILLED)
 
+    def open_from(self) -> int:
+        return self.sent  # a frame out already keeps what it had: no seq goes out twice
+
+    def taken(self, rows: IntArray, came: NDArray[np.bool_]) -> None:
+        self.waits = (-1, -math.inf)  # a gap closed or shrank: the next step decides anew
+
     def _release(self, a: int, b: int, t: float) -> Release:
         st = self.store
         held = t - st.arrival[st.rows(a, b)]
@@ -554,33 +602,20 @@ class PredictPolicy(GapPolicy):
         self.stats["late_frames"] = 0
         self.stats["due_predicted_frames"] = 0
 
-    def absorb(self, blk: Block) -> Block | None:
-        """``blk`` begins with frames already published at their due time (predicted, nothing
-        of them had come). Its measured entries replace those predictions and the frames go
-        out again as corrections; its other entries stay predicted, with the reason the
-        frame shows (corrupt, stale, ...). Returns the part of ``blk`` not yet stored."""
-        st = self.store
-        a = int(blk.seq[0])
-        k = min(blk.n, st.end - a)
-        rows = st.rows(a, a + k)
-        came = blk.state[:k] == State.MEASURED
+    def open_from(self) -> int:
+        return self.store.start  # every stored frame may be corrected
+
+    def taken(self, rows: IntArray, came: NDArray[np.bool_]) -> None:
+        """The frames of ``rows`` went out before the measured entries ``came`` came: those are
+        no longer predictions to correct, and the frames go out again as corrections."""
         f, j = np.nonzero(came)
-        r = rows[f]
-        st.state[r, j] = State.MEASURED
-        st.pos[r, j], st.euler[r, j], st.quat[r, j] = blk.pos[f, j], blk.euler[f, j], blk.quat[f, j]
-        if blk.button is not None:
-            st.button[r, j] = blk.button[f, j]
-            st.buttons = True
-        self.predicted[r, j] = False
-        st.reason[rows] = np.where(came, Reason.NONE, blk.reason[:k])
-        st.error[rows] = blk.error[:k]
-        st.time[rows] = blk.time[:k]  # the device's, or interpolated between received frames
-        arrived = came.any(axis=1)
+        self.predicted[rows[f], j] = False
+        arrived = np.asarray(came.any(axis=1), dtype=bool)
         if arrived.any():
-            lo, hi = a + int(np.argmax(arrived)), a + k - int(np.argmax(arrived[::-1]))
+            a = int(self.store.seq[rows[0]])
+            lo, hi = a + int(np.argmax(arrived)), a + arrived.size - int(np.argmax(arrived[::-1]))
             self.late.append(Release(lo, hi, correction=True))
             self.stats["late_frames"] += int(np.count_nonzero(arrived))
-        return blk.slice(k, blk.n) if k < blk.n else None
 
     def step(self, t: float, final: bool = False) -> list[Release]:
         st = self.store

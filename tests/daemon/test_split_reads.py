@@ -31,11 +31,6 @@ def config(mode: str) -> str:
     )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known limitation: the partial frame is closed after one period plus jitter_s; its "
-    "late records are counted (late_records) and their entries filled, not taken as measured",
-)
 @pytest.mark.parametrize("mode", ["hold", "predict"])
 def test_a_frame_split_across_late_reads_is_one_frame_all_measured(mode: str) -> None:
     cfg = parse_config(config(mode))
