@@ -295,7 +295,9 @@ def test_one_read_per_frame_publishes_what_one_batch_does_with_repeats_and_error
 def test_a_frame_closed_before_its_late_stations_come_is_published_once() -> None:
     """A read splits frame 22 and its second part comes after the frame's deadline: the poll
     closes the frame without station 2, and the late record must not start a second frame 22
-    (it did: a restart at the same counter, giving up the frames held for the gap at 20)."""
+    (it did: a restart at the same counter, giving up the frames held for the gap at 20). The
+    frame is still held (its own gap and the one at 20), so the late record is its station 2,
+    measured, with the values the device sent."""
     p = Pipeline(parse_config(CONFIG))
     out: list[Message] = []
     for f in range(60):
@@ -310,15 +312,48 @@ def test_a_frame_closed_before_its_late_stations_come_is_published_once() -> Non
         out += p.poll(t) + p.feed(data, t)
     out += p.finish(1.0)
     fs = frames(out)
-    assert [f["seq"] for f in fs] == list(range(60))
-    assert states(fs[22]) == ["measured", "filled"] and states(fs[20]) == ["measured", "filled"]
+    assert [f["seq"] for f in fs] == list(range(60)) == [m.seq for m in out]
+    assert states(fs[22]) == ["measured", "measured"] and states(fs[20]) == ["measured", "filled"]
+    # Published in mm from cm on the wire (float32 on the wire: 1e-4 cm).
+    np.testing.assert_allclose(
+        fs[22]["stations"][1]["pos"], MOTION.positions[22, 1] * 10, atol=1e-3
+    )
     s = p.stats
-    assert s["late_records"] == 1 and s["restarts"] == 0 and s["lost"] == 0
+    assert s["late_records"] == s["late_measured"] == 1 and s["filled"] == 1
+    assert s["restarts"] == 0 and s["lost"] == 0
+
+
+def test_late_records_of_a_frame_out_already_are_counted_not_published() -> None:
+    """Hold mode, the frame closed early and then released at the hold deadline (its gap
+    still open, so ``lost``) before its late record comes: the frame went out once and stays
+    as it went; the record is counted late, not taken as measured."""
+    p = Pipeline(parse_config(CONFIG.replace("stale: true", "stale: true, max_delay_s: 0.05")))
+    out: list[Message] = []
+    for f in range(40):
+        t = f / 240
+        data = frame_bytes(p, f)
+        if f == 22:
+            half = len(data) // 2
+            out += p.feed(data[:half], t)
+            out += p.poll(t + 0.02)  # the frame is closed without station 2, and held
+            out += p.poll(t + 0.08)  # the hold deadline: it goes out, station 2 lost
+            assert [m.seq for m in out][-1] == 22
+            out += p.feed(data[half:], t + 0.081)
+            continue
+        out += p.poll(t) + p.feed(data, t)
+    out += p.finish(1.0)
+    fs = frames(out)
+    assert [f["seq"] for f in fs] == list(range(40)) == [m.seq for m in out]
+    assert states(fs[22]) == ["measured", "lost"]
+    s = p.stats
+    assert s["late_records"] == 1 and s["late_measured"] == 0 and s["lost"] == 1
+    assert s["restarts"] == 0
 
 
 def test_late_stations_that_begin_with_a_corrupt_record_are_late_too() -> None:
     """As above with three stations, and the late part's first record cut short: it and the
-    intact record after it belong to the frame already closed."""
+    intact record after it belong to the frame already closed (still held): the intact one is
+    its station 3, measured; the one cut short is filled."""
     cfg = CONFIG.replace("stations: [1, 2]", "stations: [1, 2, 3]").replace(
         "{2: 1}", "{2: 1, 3: 2}"
     )
@@ -342,5 +377,7 @@ def test_late_stations_that_begin_with_a_corrupt_record_are_late_too() -> None:
     out += p.finish(1.0)
     fs = frames(out)
     assert [f["seq"] for f in fs] == list(range(60))
-    assert states(fs[22]) == ["measured", "filled", "filled"]
-    assert p.stats["restarts"] == 0 and p.stats["lost"] == 0
+    assert states(fs[22]) == ["measured", "filled", "measured"]  # 2 cut short: filled
+    s = p.stats
+    assert s["late_records"] == 2 and s["late_measured"] == 1
+    assert s["restarts"] == 0 and s["lost"] == 0
