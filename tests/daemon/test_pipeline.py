@@ -323,6 +323,31 @@ def test_a_frame_closed_before_its_late_stations_come_is_published_once() -> Non
     assert s["restarts"] == 0 and s["lost"] == 0
 
 
+@pytest.mark.parametrize("steady_lane", [True, False])
+def test_a_late_record_in_a_replay_batch_is_its_frame_measurement(steady_lane: bool) -> None:
+    """As above through ``feed_many`` (the late record in a batch with the next frame), with
+    and without the steady lane: the same frames, frame 22 measured once."""
+    p = Pipeline(parse_config(CONFIG), steady_lane=steady_lane)
+    out: list[Message] = []
+    for f in range(60):
+        t = f / 240
+        data = frame_bytes(p, f, skip=(2,) if f == 20 else ())
+        if f == 22:
+            half = len(data) // 2
+            out += p.feed_many([(t, data[:half])]) + p.poll(t + 0.02)
+            out += p.feed_many([(t + 0.021, data[half:]), (23 / 240, frame_bytes(p, 23))])
+        elif f != 23:
+            out += p.feed_many([(t, data)])
+    out += p.finish(1.0)
+    fs = frames(out)
+    assert [f["seq"] for f in fs] == list(range(60)) == [m.seq for m in out]
+    assert states(fs[22]) == ["measured", "measured"] and states(fs[20]) == ["measured", "filled"]
+    np.testing.assert_allclose(
+        fs[22]["stations"][1]["pos"], MOTION.positions[22, 1] * 10, atol=1e-3
+    )
+    assert p.stats["late_records"] == p.stats["late_measured"] == 1
+
+
 def test_late_records_of_a_frame_out_already_are_counted_not_published() -> None:
     """Hold mode, the frame closed early and then released at the hold deadline (its gap
     still open, so ``lost``) before its late record comes: the frame went out once and stays
