@@ -18,6 +18,10 @@ the frames before); when its gap closes, the fill of the same entries goes out a
 published predicted when it is overdue (:class:`DueClock`, driven by ``Pipeline.poll``), not
 one period later when the next frame shows it missing; if its records then come after all, they
 go out as that frame's correction (``measured`` entries), so no ``seq`` is published twice.
+
+The rest of a frame closed before its last stations came (a read later than its deadline) is
+that frame's measurements in both modes (:meth:`GapPolicy.absorb`): ``hold`` takes it into the
+frame still held (a frame out already stays as it went), ``predict`` corrects the frame.
 """
 
 from __future__ import annotations
