@@ -602,7 +602,7 @@ class PredictPolicy(GapPolicy):
         self.predicted = np.zeros_like(store.decided)
         """Entries published as predicted whose correction is still to come."""
         self.late: list[Release] = []
-        """Frames published at their due time whose records came after: corrections due."""
+        """Frames published before (some of) their records came: corrections due."""
         self.stats["late_frames"] = 0
         self.stats["due_predicted_frames"] = 0
 
