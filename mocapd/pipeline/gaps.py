@@ -184,7 +184,7 @@ class DueClock:
 
 
 @dataclass(frozen=True)
-class Run:
+class Gap:
     """Missing entries ``lo..hi-1`` of station column ``j``; ``closed``: seq ``hi`` is measured."""
 
     j: int
@@ -239,7 +239,7 @@ class GapPolicy:
 
     # --- runs --------------------------------------------------------------------------------
 
-    def open_runs(self, a: int, b: int) -> list[Run]:
+    def open_gaps(self, a: int, b: int) -> list[Gap]:
         """Undecided missing runs that touch frames ``a..b-1``, each extended to its full extent
         in the store (back to its first missing frame, forward to its closing frame).
 
@@ -248,7 +248,7 @@ class GapPolicy:
         st = self.store
         miss = st.state[st.rows(a, st.end)] >= _PREDICTED
         undecided = miss[: b - a] & ~st.decided[st.rows(a, b)]
-        runs: list[Run] = []
+        gaps: list[Gap] = []
         for j in np.flatnonzero(undecided.any(axis=0)).tolist():
             seqs = a + np.flatnonzero(undecided[:, j])
             present = np.flatnonzero(~miss[:, j])
@@ -257,11 +257,11 @@ class GapPolicy:
                 lo = int(seqs[k])
                 after = present[np.searchsorted(present, lo - a) :]
                 hi, closed = (a + int(after[0]), True) if after.size else (st.end, False)
-                runs.append(Run(j, self._run_start(j, lo), hi, closed))
+                gaps.append(Gap(j, self._gap_start(j, lo), hi, closed))
                 k = int(np.searchsorted(seqs, hi))
-        return runs
+        return gaps
 
-    def _run_start(self, j: int, lo: int) -> int:
+    def _gap_start(self, j: int, lo: int) -> int:
         st = self.store
         while lo > st.start and st.state[(lo - 1) % st.cap, j] >= _PREDICTED:
             lo -= 1
@@ -274,17 +274,17 @@ class GapPolicy:
             return lo + int(measured[0]), True
         return st.end, False
 
-    def fillable(self, run: Run) -> bool:
+    def fillable(self, gap: Gap) -> bool:
         """Not too long, and a measured frame before it to start from."""
-        return run.hi - run.lo <= self.s.max_gap_frames and run.lo > self.store.start
+        return gap.hi - gap.lo <= self.s.max_gap_frames and gap.lo > self.store.start
 
-    def settle_lost(self, run: Run) -> None:
-        """Every entry of ``run`` goes out lost; if it is still open, so do its later entries."""
+    def settle_lost(self, gap: Gap) -> None:
+        """Every entry of ``gap`` goes out lost; if it is still open, so do its later entries."""
         st = self.store
-        r = st.rows(run.lo, run.hi)
-        st.decided[r, run.j] = True
-        if not run.closed:
-            self.lost_open[run.j] = True
+        r = st.rows(gap.lo, gap.hi)
+        st.decided[r, gap.j] = True
+        if not gap.closed:
+            self.lost_open[gap.j] = True
 
     def apply_lost_open(self, a: int, b: int) -> None:
         """New frames ``a..b-1`` continue runs declared lost: settle their entries."""
@@ -297,43 +297,43 @@ class GapPolicy:
             if measured.size:
                 self.lost_open[j] = False
 
-    def ready_end(self, run: Run) -> int:
+    def ready_end(self, gap: Gap) -> int:
         """End (exclusive) of the frames a closed run's fill reads (:meth:`reads`), so a
         window reaching this far gives the same fill however many later frames a burst
         brought with it; beyond ``store.end`` while a gap it depends on is still open."""
-        return self.reads(run)[1]
+        return self.reads(gap)[1]
 
-    def reads(self, run: Run) -> tuple[int, int]:
-        """Frames ``lo..end-1`` the fill of ``run`` reads: ``context_frames`` before its last
+    def reads(self, gap: Gap) -> tuple[int, int]:
+        """Frames ``lo..end-1`` the fill of ``gap`` reads: ``context_frames`` before its last
         measured frame (``lo - 1``, which the interpolator counts back from) to
         ``lookahead_frames`` after its closing frame ``hi``; and for a child, what the fills
         of its ancestors' gaps read where the child uses their pose (its two end frames and
         its gap: a pose the same call fills), since those fills are made with it."""
         memo = self._reads
-        if memo is not None and (got := memo.get(run)) is not None:
+        if memo is not None and (got := memo.get(gap)) is not None:
             return got
-        got = self._reads_of(run)
+        got = self._reads_of(gap)
         if memo is not None:
-            memo[run] = got
+            memo[gap] = got
         return got
 
-    _reads: dict[Run, tuple[int, int]] | None = None
+    _reads: dict[Gap, tuple[int, int]] | None = None
     """Within one hold step, :meth:`reads` of each run: it depends only on which entries are
     measured, which a step does not change (a fill is not a measurement), and a step asks for
     each run's several times (its look-ahead, the release's end, the fill's window)."""
 
-    def _reads_of(self, run: Run) -> tuple[int, int]:
+    def _reads_of(self, gap: Gap) -> tuple[int, int]:
         st = self.store
         c, la = self.s.context_frames, self.s.lookahead_frames
-        lo, end = run.lo - 1 - c, run.hi + 1 + la
+        lo, end = gap.lo - 1 - c, gap.hi + 1 + la
         parent = self.s.skeleton.parent_index
-        j, a, b = run.j, max(run.lo - 1, st.start), min(run.hi, st.end - 1)
+        j, a, b = gap.j, max(gap.lo - 1, st.start), min(gap.hi, st.end - 1)
         while parent[j] >= 0 and a <= b:
             j = int(parent[j])
-            gap = np.flatnonzero(st.state[st.rows(a, b + 1), j] != State.MEASURED)
-            if gap.size == 0:
+            absent = np.flatnonzero(st.state[st.rows(a, b + 1), j] != State.MEASURED)
+            if absent.size == 0:
                 break
-            first, last = a + int(gap[0]), a + int(gap[-1])
+            first, last = a + int(absent[0]), a + int(absent[-1])
             while first > st.start and st.state[(first - 1) % st.cap, j] != State.MEASURED:
                 first -= 1
             after = np.flatnonzero(st.state[st.rows(last, st.end), j] == State.MEASURED)
@@ -346,8 +346,8 @@ class GapPolicy:
             a, b = max(first - 1, st.start), hi
         return lo, end
 
-    def window(self, runs: list[Run], upto: int) -> IntArray:
-        """Frames a fill of ``runs`` reads (:meth:`reads`), up to ``upto``, in order: each run's,
+    def window(self, gaps: list[Gap], upto: int) -> IntArray:
+        """Frames a fill of ``gaps`` reads (:meth:`reads`), up to ``upto``, in order: each run's,
         merged where they meet. One frame less before a gap, or an ancestor's gap cut short, and
         a fill alone in its call (live) would see less than the same fill in a larger call (a
         replay's batch) does. The frames between runs that are apart are left out (a replay's
@@ -359,7 +359,7 @@ class GapPolicy:
         first = max(st.start, st.end - st.cap)
         spans = sorted(
             (max(first, lo), min(upto, end))
-            for lo, end in (self.reads(r) if r.closed else (r.lo - 1 - c, upto) for r in runs)
+            for lo, end in (self.reads(r) if r.closed else (r.lo - 1 - c, upto) for r in gaps)
         )
         parts: list[IntArray] = []
         a, b = spans[0]
@@ -371,14 +371,14 @@ class GapPolicy:
         parts.append(np.arange(a, b, dtype=np.int64))
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
-    def interpolate(self, runs: list[Run], upto: int, fn: Interp, state: State) -> None:
-        """Fill (or predict) exactly the entries of ``runs`` from one window around them all.
+    def interpolate(self, gaps: list[Gap], upto: int, fn: Interp, state: State) -> None:
+        """Fill (or predict) exactly the entries of ``gaps`` from one window around them all.
 
         The interpolator reads only the context and look-ahead frames next to each gap, so one
         call for many gaps gives each the values its own window would.
         """
         st = self.store
-        seqs = self.window(runs, upto)
+        seqs = self.window(gaps, upto)
         rows = seqs % st.cap
         # Only measured entries are data: an entry filled by an earlier call is missing here
         # too, so a gap reads the same context whether its neighbour gap was filled before it
@@ -388,8 +388,8 @@ class GapPolicy:
         rot = quat_to_matrix(np.where(known[..., None], st.quat[rows], 1.0))
         pos = np.where(known[..., None], st.pos[rows], np.nan)
         res = fn(pos, rot, gap, self.s.skeleton, self.s.interp)
-        k = np.searchsorted(seqs, np.concatenate([np.arange(r.lo, min(r.hi, upto)) for r in runs]))
-        j = np.concatenate([np.full(min(r.hi, upto) - r.lo, r.j) for r in runs])
+        k = np.searchsorted(seqs, np.concatenate([np.arange(r.lo, min(r.hi, upto)) for r in gaps]))
+        j = np.concatenate([np.full(min(r.hi, upto) - r.lo, r.j) for r in gaps])
         st.decided[rows[k], j] = True
         ok = res.filled[k, j] & np.isfinite(res.positions[k, j]).all(axis=1)
         k, j = k[ok], j[ok]
@@ -538,45 +538,45 @@ class HoldPolicy(GapPolicy):
     def _resolve(self, f: int, t: float, final: bool) -> None:
         """Settle every run from frame ``f`` on that can be settled now."""
         st = self.store
-        full: list[Run] = []
+        full: list[Gap] = []
         """Gaps whose look-ahead came in time: filled together, in one call."""
-        cut: dict[int, list[Run]] = {}
+        cut: dict[int, list[Gap]] = {}
         """Gaps filled at a deadline or at the end, by the end of what they may read."""
-        for run in self.open_runs(f, st.end):
-            if not self.fillable(run):
-                self.settle_lost(run)
+        for gap in self.open_gaps(f, st.end):
+            if not self.fillable(gap):
+                self.settle_lost(gap)
                 continue
-            deadline = float(st.arrival[run.lo % st.cap]) + self.s.max_delay_s
+            deadline = float(st.arrival[gap.lo % st.cap]) + self.s.max_delay_s
             late = final or t > deadline
             if not late:
                 self._soonest = min(self._soonest, deadline)
-            if run.closed:
+            if gap.closed:
                 # ready_end walks the run's ancestors (a chain of 16 stations: 16 runs each
                 # walking up to 15 ancestors, 9 ms a call): not before its own look-ahead came,
                 # which is the least it can be.
-                soon = run.hi + 1 + self.s.lookahead_frames <= st.end
-                ready = self.ready_end(run) if soon else st.end + 1
+                soon = gap.hi + 1 + self.s.lookahead_frames <= st.end
+                ready = self.ready_end(gap) if soon else st.end + 1
                 if ready <= st.end and st.arrival[(ready - 1) % st.cap] <= deadline:
-                    full.append(run)
+                    full.append(gap)
                 elif final:
-                    cut.setdefault(st.end, []).append(run)
-                elif late and st.arrival[run.hi % st.cap] <= deadline:
+                    cut.setdefault(st.end, []).append(gap)
+                elif late and st.arrival[gap.hi % st.cap] <= deadline:
                     # At the deadline the gap had closed: fill from what had arrived by then.
-                    came = st.arrival[st.rows(run.hi, st.end)] <= deadline
-                    upto = run.hi + int(np.argmin(came)) if not came.all() else st.end
-                    cut.setdefault(upto, []).append(run)
+                    came = st.arrival[st.rows(gap.hi, st.end)] <= deadline
+                    upto = gap.hi + int(np.argmin(came)) if not came.all() else st.end
+                    cut.setdefault(upto, []).append(gap)
                     self.stats["deadline_releases"] += 1
                 elif late:
-                    self.settle_lost(run)
+                    self.settle_lost(gap)
                     self.stats["deadline_releases"] += 1
             elif late:
-                self.settle_lost(run)
+                self.settle_lost(gap)
                 self.stats["deadline_releases"] += int(not final)
         if full:
             upto = max(self.ready_end(r) for r in full)
             self.interpolate(full, upto, fill_gaps, State.FILLED)
-        for upto, runs in cut.items():
-            self.interpolate(runs, upto, fill_gaps, State.FILLED)
+        for upto, gaps in cut.items():
+            self.interpolate(gaps, upto, fill_gaps, State.FILLED)
 
     def open_from(self) -> int:
         return self.sent  # a frame out already keeps what it had: no seq goes out twice
@@ -627,22 +627,22 @@ class PredictPolicy(GapPolicy):
         self.apply_lost_open(self.sent, st.end)
         a, b = self.sent, st.end
         if a < b:
-            todo: list[Run] = []
-            for run in self.open_runs(a, b):
-                if self.fillable(run):
-                    todo.append(run)
+            todo: list[Gap] = []
+            for gap in self.open_gaps(a, b):
+                if self.fillable(gap):
+                    todo.append(gap)
                     continue
-                if run.lo > st.start and run.lo + self.s.max_gap_frames > a:
+                if gap.lo > st.start and gap.lo + self.s.max_gap_frames > a:
                     # Live, its first max_gap_frames entries went out predicted before it was
                     # known to be too long (corrected to lost below): the same here.
-                    todo.append(Run(run.j, run.lo, run.lo + self.s.max_gap_frames, False))
-                self.settle_lost(run)
+                    todo.append(Gap(gap.j, gap.lo, gap.lo + self.s.max_gap_frames, False))
+                self.settle_lost(gap)
             # Each run predicted from its own past only: its window ends where the run does (so
             # it is open there), as it was when its frames went out one by one.
-            for run in todo:
-                self.interpolate([run], min(run.hi, b), extrapolate, State.PREDICTED)
-                r = st.rows(run.lo, min(run.hi, b))
-                self.predicted[r, run.j] = st.state[r, run.j] == State.PREDICTED
+            for gap in todo:
+                self.interpolate([gap], min(gap.hi, b), extrapolate, State.PREDICTED)
+                r = st.rows(gap.lo, min(gap.hi, b))
+                self.predicted[r, gap.j] = st.state[r, gap.j] == State.PREDICTED
             self.count(a, b)
             self.sent = b
             out.append(Release(a, b))
@@ -673,34 +673,34 @@ class PredictPolicy(GapPolicy):
         st = self.store
         lo = max(st.start, st.end - st.cap + 1)
         rows = st.rows(lo, self.sent)
-        runs: list[Run] = []
+        gaps: list[Gap] = []
         for j in np.flatnonzero(self.predicted[rows].any(axis=0)):
             seqs = lo + np.flatnonzero(self.predicted[rows, j])
             k = 0
             while k < seqs.size:
                 hi, closed = self._run_end(int(j), int(seqs[k]))
-                runs.append(Run(int(j), self._run_start(int(j), int(seqs[k])), hi, closed))
+                gaps.append(Gap(int(j), self._gap_start(int(j), int(seqs[k])), hi, closed))
                 k = int(np.searchsorted(seqs, hi))
-        lost: list[Run] = []
-        fills: list[Run] = []
-        for run in runs:
-            if run.hi - run.lo > self.s.max_gap_frames or (final and not run.closed):
-                lost.append(run)
-            elif run.closed and (final or self.ready_end(run) <= st.end):
-                fills.append(run)
-        for run in lost + fills:  # predictions are never context for the fill
-            st.state[st.rows(run.lo, run.hi), run.j] = State.LOST
-        for run in lost:
-            self.settle_lost(run)
+        lost: list[Gap] = []
+        fills: list[Gap] = []
+        for gap in gaps:
+            if gap.hi - gap.lo > self.s.max_gap_frames or (final and not gap.closed):
+                lost.append(gap)
+            elif gap.closed and (final or self.ready_end(gap) <= st.end):
+                fills.append(gap)
+        for gap in lost + fills:  # predictions are never context for the fill
+            st.state[st.rows(gap.lo, gap.hi), gap.j] = State.LOST
+        for gap in lost:
+            self.settle_lost(gap)
         if fills:
             upto = min(st.end, max(self.ready_end(r) for r in fills))
             self.interpolate(fills, upto, fill_gaps, State.FILLED)
         out: list[Release] = []
-        for run in lost + fills:
-            r = st.rows(run.lo, min(run.hi, self.sent))
-            self.predicted[r, run.j] = False
-            self.stats["filled"] += int(np.count_nonzero(st.state[r, run.j] == State.FILLED))
-            out.append(Release(run.lo, min(run.hi, self.sent), correction=True))
+        for gap in lost + fills:
+            r = st.rows(gap.lo, min(gap.hi, self.sent))
+            self.predicted[r, gap.j] = False
+            self.stats["filled"] += int(np.count_nonzero(st.state[r, gap.j] == State.FILLED))
+            out.append(Release(gap.lo, min(gap.hi, self.sent), correction=True))
         return out
 
 
