@@ -3,8 +3,8 @@
 At a LIBERTY's full rate (16 stations, 240 Hz) nearly every read of the port is one such
 frame, and nothing is held. The Python path for it, decoder run -> frame assembler -> frame
 store -> encoder, costs about 0.7 M instructions a frame, mostly numpy's fixed cost per call on
-arrays of 16 rows; at 240 reads a second that alone was several times issue 4's CPU goal of 2 %
-of a core. The lane does the same work in one C call (``_lane.c``), on the read's bytes before
+arrays of 16 rows; at 240 reads a second that alone was several times the goal of 2 % of a core
+for the whole daemon. The lane does the same work in one C call (``_lane.c``), on the read's bytes before
 the decoder sees them: it judges the records as the decoder would (the decoder then holds
 nothing back, and its state does not change), checks them as ``FrameAssembler._steady_run``
 does, writes the frames into the :class:`FrameStore` as

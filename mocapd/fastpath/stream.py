@@ -1,6 +1,6 @@
 """The reader thread: steady frames from the port to the broker with no Python at all.
 
-Issue 4 asks for ``mocapd run`` at a LIBERTY's full rate (16 stations, 240 Hz) under 2 % of a
+``mocapd run`` at a LIBERTY's full rate (16 stations, 240 Hz) should cost under 2 % of a
 core. The steady lane (``lane.py``) brought a frame's own work down to a C call, but each
 frame still woke the event loop and ran its Python around that call (the port's reader, the
 pipeline, the sink, the timer bookkeeping): with the caches cold after 4 ms of idling, that
