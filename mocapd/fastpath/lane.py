@@ -4,10 +4,10 @@ At a LIBERTY's full rate (16 stations, 240 Hz) nearly every read of the port is 
 frame, and nothing is held. The Python path for it, decoder run -> frame assembler -> frame
 store -> encoder, costs about 0.7 M instructions a frame, mostly numpy's fixed cost per call on
 arrays of 16 rows; at 240 reads a second that alone was several times the goal of 2 % of a core
-for the whole daemon. The lane does the same work in one C call (``_lane.c``), on the read's bytes before
-the decoder sees them: it judges the records as the decoder would (the decoder then holds
-nothing back, and its state does not change), checks them as ``FrameAssembler._steady_run``
-does, writes the frames into the :class:`FrameStore` as
+for the whole daemon. The lane does the same work in one C call (``_lane.c``), on the read's
+bytes before the decoder sees them: it judges the records as the decoder would (the decoder
+then holds nothing back, and its state does not change), checks them as
+``FrameAssembler._steady_run`` does, writes the frames into the :class:`FrameStore` as
 ``FrameStore.append`` does, and prints the payloads as ``Encoder.encode`` does, every float
 operation as numpy does it, so its frames, stored values and payloads are the Python path's to
 the bit (``tests/daemon/test_lane.py`` feeds both the same streams and compares everything).
