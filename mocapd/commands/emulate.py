@@ -40,7 +40,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="KIND=VALUE",
-        help="drop_frame, drop_record, truncate, bitflip, garbage, stall, out_of_range, unplug "
+        help="drop_frame, drop_record, truncate, bitflip, garbage, stall, out_of_range, unplug, "
+        "reset (the device's frame counter and clock restart) "
         "= a rate (0.01) or frames (@100-104 or drop_frames=100-104[:STATION+STATION]); "
         "stall_s, garbage_max, out_of_range_frames = numbers",
     )

@@ -109,6 +109,10 @@ class DeviceModel(Protocol):
         """Let the cycles due by ``now`` pass unsent; return how many."""
         ...
 
+    def reset_clock(self, now: float) -> None:
+        """Restart the frame counter and clock from ``now`` (a device reset), still streaming."""
+        ...
+
 
 class MotionSamples:
     """The motion, resampled on the device clock, for the emulated stations.

@@ -38,6 +38,7 @@ KINDS = (
     "stall",
     "out_of_range",
     "unplug",
+    "reset",
 )
 PER_RECORD = frozenset({"drop_record", "truncate", "bitflip", "out_of_range"})
 PARAMS: dict[str, float] = {"stall_s": 0.5, "garbage_max": 64, "out_of_range_frames": 48}
@@ -115,11 +116,13 @@ def parse_faults(options: Sequence[str]) -> FaultSpec:
 @dataclass
 class Output:
     """What the runner does with one frame after the faults: write ``data``, then maybe stall
-    for ``stall_s`` seconds (holding output) or unplug."""
+    for ``stall_s`` seconds (holding output), unplug, or restart the device's frame counter and
+    clock (``reset``: a power blip or a firmware restart; it keeps streaming as set up)."""
 
     data: bytes
     stall_s: float = 0.0
     unplug: bool = False
+    reset: bool = False
 
 
 class FaultInjector:
@@ -214,6 +217,9 @@ class FaultInjector:
         if self._hits("stall", frame.index, stations):
             out.stall_s = self._spec.params["stall_s"]
             self._log({"fault": "stall", **where, "stations": stations, "seconds": out.stall_s})
+        if self._hits("reset", frame.index, stations):
+            out.reset = True
+            self._log({"fault": "reset", **where, "stations": stations})
         if self._hits("unplug", frame.index, stations):
             out.unplug = True
             self._log({"fault": "unplug", **where, "stations": stations})

@@ -171,6 +171,8 @@ def run_pty(
                 send(out.data)
                 if out.stall_s > 0:
                     hold_until = now + out.stall_s
+                if out.reset:
+                    emu.device.reset_clock(now)
                 if out.unplug:
                     close_pty(pty)
                     queue.clear()

@@ -74,6 +74,45 @@ def test_broker_restart_while_streaming(
     assert missing == list(range(missing[0], missing[0] + len(missing)))
     assert missing[-1] + 1 in seqs
     assert mqtt["connects"] == 2
+    # The operator reads one line when the broker went and one when it was back, with the
+    # counts, not a line per frame or per reconnect attempt.
+    lines = daemon.stderr.splitlines()
+    assert sum("unreachable" in line for line in lines) == 1, daemon.stderr
+    back = [line for line in lines if "back after" in line]
+    assert len(back) == 1 and "dropped meanwhile" in back[0], daemon.stderr
+    assert sum("pending publish" in line for line in lines) <= 1, daemon.stderr
+
+
+def test_a_device_reset_mid_stream_starts_a_new_epoch_and_seq_goes_on(
+    tmp_path: Path, broker: Broker, subscribe: Callable[..., Subscriber],
+    spawn: Callable[..., Proc],
+) -> None:  # fmt: skip
+    # The emulated LIBERTY restarts its frame counter and clock at its 600th streamed frame
+    # (a power blip): the counter goes back from about 600 to 0. A subscriber that keys frames
+    # by seq must never see a seq twice, and must be told that a new numbering began.
+    sub = subscribe(["mocap/e2e/#"])
+    emu = Emulator(tmp_path, "--fault", "reset=@600")
+    cfg = write_config(tmp_path / "run.yaml", emu.link, broker_port=broker.port)
+    daemon = spawn("run", "-c", str(cfg))
+    wait_for(lambda: any(f.epoch for f in frames_of(sub)), 20, "frames of a new epoch")
+    n = len(frames_of(sub))
+    wait_for(lambda: len(frames_of(sub)) > n + 240, 20, "a second of frames after the reset")
+    daemon.signal(signal.SIGTERM)
+    assert daemon.wait() == 0, daemon.stderr
+    emu.close()
+    assert [f["fault"] for f in emu.faults()] == ["reset"], emu.faults()
+
+    frames = [f for f in frames_of(sub) if not f.correction]
+    seqs = [f.seq for f in frames]
+    assert seqs == sorted(set(seqs)), "a seq published twice or out of order"
+    epochs = [f.epoch for f in frames]
+    assert epochs == sorted(epochs) and set(epochs) == {0, 1}, "one new numbering, once"
+    first_new = epochs.index(1)
+    # The frames of the first numbering all went out; the new one starts after them.
+    assert seqs[first_new] > seqs[first_new - 1]
+    after = frames[first_new:]
+    measured = sum(e.state == "measured" for f in after for e in f.stations)
+    assert measured >= 0.99 * 3 * len(after), "frames after the reset are measurements"
 
 
 def test_unplug_and_reopen(
