@@ -110,6 +110,8 @@ class Received:
     retain: bool
     t: float
     """``time.monotonic()`` when paho handed the message over."""
+    qos: int = 0
+    """The QoS it was delivered at: the lower of the publisher's and the subscription's."""
 
     def json(self) -> Any:
         return json.loads(self.payload)
@@ -147,7 +149,7 @@ class Subscriber:
         self._subscribed.set()  # the SUBACK: from now on the broker sends what is published
 
     def _on_message(self, _c: mqtt.Client, _u: Any, msg: mqtt.MQTTMessage) -> None:
-        r = Received(msg.topic, bytes(msg.payload), bool(msg.retain), time.monotonic())
+        r = Received(msg.topic, bytes(msg.payload), bool(msg.retain), time.monotonic(), msg.qos)
         with self.lock:
             self.messages.append(r)
 

@@ -109,6 +109,8 @@ def test_outage_drops_oldest_counted_and_resumes(
     assert sink.connects == 2
     status = sub.payloads("/status")
     assert status.count(b"online") >= 2 and status[-1] == b"offline"
+    # The subscription is QoS 1, so frames come at QoS 1 exactly when they were published so.
+    assert {m.qos for m in sub.on("/frames")} == {1}
 
 
 def test_qos0_outage_resumes_in_order(broker: Broker, subscribe: Callable[..., Subscriber]) -> None:
@@ -294,6 +296,28 @@ def test_no_private_attribute_of_another_package_is_touched() -> None:
                 if m.group(1) not in own and m.group(2) not in public:
                     found.append(f"{path.relative_to(REPO)}:{i}: {line.strip()}")
     assert found == []
+
+
+def test_qos1_frames_one_at_a_time_arrive_at_qos1(
+    broker: Broker, subscribe: Callable[..., Subscriber]
+) -> None:
+    # Frames slower than the broker's round trip go out one by one (no window of several):
+    # that path must publish at the configured QoS too, or a QoS 1 subscriber gets QoS 0.
+    sub = subscribe(["mocap/lab/#"], qos=1)
+
+    async def scenario() -> None:
+        sink = _sink(broker.port, qos=1)
+        writer = asyncio.create_task(sink.run())
+        loop = asyncio.get_running_loop()
+        await loop.run_in_executor(None, wait_for, lambda: sink.connected, 10, "a connection")
+        await _produce(sink, 0, 20, period=0.05)
+        await loop.run_in_executor(None, wait_for, lambda: len(_seqs(sub)) >= 20, 10, "20 frames")
+        sink.stop()
+        await asyncio.wait_for(writer, 10)
+
+    asyncio.run(scenario())
+    assert _seqs(sub)[:20] == list(range(20))
+    assert {m.qos for m in sub.on("/frames")} == {1}
 
 
 def _sink(port: int, **kw: Any) -> MqttSink:
