@@ -18,7 +18,7 @@ import sys
 import time
 from pathlib import Path as _Path
 
-sys.path.insert(0, str(_Path(__file__).resolve().parent.parent / "tests"))  # the fuzzing helpers
+sys.path.insert(0, str(_Path(__file__).resolve().parent.parent / "tests"))  # tests/fuzzing.py
 
 from fuzzing import build_stream, check_decode, standard_targets
 

@@ -7,8 +7,8 @@ Usage: ``.venv/bin/python bench/interp_instructions.py [--gap 30] [--stations 16
 measured frames each side, default settings), run under valgrind's callgrind after three
 warm-up calls, once with 10 calls and once with 10 + ``--calls``; the difference per call is
 printed for ``fill_gaps`` and for ``extrapolate``. The package measured is this script's own
-tree (as ``bench/interp_speed.py`` does), with one BLAS thread. The sessions' figures
-(``NOTES.md``) were taken this way.
+tree (as ``bench/interp_speed.py`` does), with one BLAS thread. The figures of
+``docs/benchmarks.md`` were taken this way.
 """
 
 from __future__ import annotations

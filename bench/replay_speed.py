@@ -1,6 +1,6 @@
 """Replay speed: one hour of a 16-station LIBERTY at 240 Hz, generated, replayed.
 
-Goal (issue 4): under 20 s for the hour on one core. Prints the capture size, the time spent in
+Goal: under 20 s for the hour on one core. Prints the capture size, the time spent in
 the decoder alone, the whole pipeline (decoder -> frames -> gaps -> wire), and the ``mocapd
 replay`` command writing JSONL (wall and CPU time, peak RSS), so the share of each stage is
 visible.

@@ -1,6 +1,6 @@
 """Fixtures for the daemon's live tests: a Mosquitto of our own, subscribers, mocapd processes.
 
-The helpers themselves are in ``livekit.py``, so that tests can import the types.
+The shared parts themselves are in ``livekit.py``, so that tests can import the types.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Helpers for the daemon's live tests: a Mosquitto of our own, a subscriber, processes, ptys.
+"""What the daemon's live tests share: a Mosquitto of our own, a subscriber, processes, ptys.
 
 The system Mosquitto on 1883 belongs to the machine, so each test starts its own broker on a
 free loopback port, with persistence on, so that a subscriber's session (and the QoS 1 frames
