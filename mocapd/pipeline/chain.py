@@ -148,6 +148,18 @@ class Pipeline:
             if taken is not None:
                 self._steady = True
                 return taken
+            st = self.store
+            if self.policy.sent < st.end and (
+                st.end - self.policy.sent + STEADY_MAX_FRAMES <= st.cap - st.cap // 4
+            ):
+                # Frames are held for a gap: the lane stores this read's frames as the
+                # Python path would (_process: append, then a policy step) and keeps their
+                # payloads until the policy releases them (_publish).
+                got = steady.take(data, t)
+                if got is not None:
+                    self._steady = False
+                    self._hold(*got)
+                    return self._step(t)
         self._steady = False
         events = self.decoder.feed(data)
         if steady is not None and steady.learning and len(events) == 1:

@@ -53,6 +53,9 @@ Interp = Callable[[FloatArray, FloatArray, NDArray[np.bool_], Skeleton, FillSett
 
 _PREDICTED = int(State.PREDICTED)
 """As a plain integer: an enum member in a comparison costs an attribute lookup each time."""
+_MEASURED = int(State.MEASURED)
+_FAR = 1 << 62
+"""Beyond any ``seq``: the bound of a window that reads nothing."""
 
 
 def missing(state: NDArray[np.int8]) -> NDArray[np.bool_]:
@@ -325,26 +328,50 @@ class GapPolicy:
     def _reads_of(self, gap: Gap) -> tuple[int, int]:
         st = self.store
         c, la = self.s.context_frames, self.s.lookahead_frames
-        lo, end = gap.lo - 1 - c, gap.hi + 1 + la
-        parent = self.s.skeleton.parent_index
-        j, a, b = gap.j, max(gap.lo - 1, st.start), min(gap.hi, st.end - 1)
-        while parent[j] >= 0 and a <= b:
-            j = int(parent[j])
-            absent = np.flatnonzero(st.state[st.rows(a, b + 1), j] != State.MEASURED)
-            if absent.size == 0:
-                break
-            first, last = a + int(absent[0]), a + int(absent[-1])
-            while first > st.start and st.state[(first - 1) % st.cap, j] != State.MEASURED:
-                first -= 1
-            after = np.flatnonzero(st.state[st.rows(last, st.end), j] == State.MEASURED)
-            hi = last + int(after[0]) if after.size else st.end
-            if hi - first > self.s.max_gap_frames:  # never filled (lost): nothing to wait for
-                break
-            if after.size == 0:  # the ancestor's gap is still open: not ready
-                return min(lo, first - 1 - c), max(end, st.end + 1)
-            lo, end = min(lo, first - 1 - c), max(end, hi + 1 + la)
-            a, b = max(first - 1, st.start), hi
-        return lo, end
+        up_lo, up_end = self._ancestors(gap.j, max(gap.lo - 1, st.start), min(gap.hi, st.end - 1))
+        return min(gap.lo - 1 - c, up_lo), max(gap.hi + 1 + la, up_end)
+
+    def _ancestors(self, j: int, a: int, b: int) -> tuple[int, int]:
+        """Frames ``lo..end-1`` that the fills of the gaps of ``j``'s ancestors read where
+        ``j`` uses their pose in frames ``a..b`` (:meth:`reads`): the parent's run of
+        entries that are not measured there, from its first to its closing frame, and what
+        the parent's ancestors read over that run in turn. ``(_FAR, -_FAR)``: nothing.
+
+        A dropped frame is a gap of every station of a chain, and each station's walk up the
+        chain meets the same runs as its child's: one step's walks share them
+        (:attr:`_walks`), so a chain of ``S`` stations costs ``S`` walks, not ``S²/2``."""
+        memo = self._walks
+        key = (j, a, b)
+        if memo is not None and (got := memo.get(key)) is not None:
+            return got
+        got = self._ancestors_of(j, a, b)
+        if memo is not None:
+            memo[key] = got
+        return got
+
+    def _ancestors_of(self, j: int, a: int, b: int) -> tuple[int, int]:
+        st = self.store
+        p = int(self.s.skeleton.parent_index[j])
+        if p < 0 or a > b:
+            return _FAR, -_FAR
+        absent = np.flatnonzero(st.state[st.rows(a, b + 1), p] != _MEASURED)
+        if absent.size == 0:
+            return _FAR, -_FAR
+        c, la = self.s.context_frames, self.s.lookahead_frames
+        first, last = a + int(absent[0]), a + int(absent[-1])
+        while first > st.start and st.state[(first - 1) % st.cap, p] != _MEASURED:
+            first -= 1
+        after = np.flatnonzero(st.state[st.rows(last, st.end), p] == _MEASURED)
+        hi = last + int(after[0]) if after.size else st.end
+        if hi - first > self.s.max_gap_frames:  # never filled (lost): nothing to wait for
+            return _FAR, -_FAR
+        if after.size == 0:  # the ancestor's gap is still open: not ready
+            return first - 1 - c, st.end + 1
+        up_lo, up_end = self._ancestors(p, max(first - 1, st.start), hi)
+        return min(first - 1 - c, up_lo), max(hi + 1 + la, up_end)
+
+    _walks: dict[tuple[int, int, int], tuple[int, int]] | None = None
+    """Within one hold step, :meth:`_ancestors` by station and frames (as :attr:`_reads`)."""
 
     def window(self, gaps: list[Gap], upto: int) -> IntArray:
         """Frames a fill of ``gaps`` reads (:meth:`reads`), up to ``upto``, in order: each run's,
@@ -490,13 +517,18 @@ class HoldPolicy(GapPolicy):
     """
 
     waits: tuple[int, float] = (-1, -math.inf)
-    """After a step that left frames held: the store's end then, and the soonest hold deadline
-    of the gaps it waits for. Until a frame comes or that deadline passes, another step would
-    decide nothing (decisions go by arrival times and deadlines only), so it returns at once:
-    the poll timer runs every period while frames are held, and a step walks every gap."""
+    """After a step that left frames held: the store's end at which a gap it waits for may
+    first be settled, and the soonest hold deadline of those gaps. Until that many frames have
+    come or that deadline passes, another step would decide nothing (decisions go by arrival
+    times and deadlines only), so it returns at once: the poll timer runs every period while
+    frames are held, frames come every period, and a step walks every gap."""
 
     _soonest = math.inf
     """The soonest hold deadline met in the step under way (:meth:`_resolve`)."""
+    _need = _FAR
+    """The least store end at which a gap met in the step under way may be settled: a closed
+    gap when the frames its fill reads have come (:meth:`reads`), an open one when its
+    closing frame and look-ahead may have, or when it grows too long to fill."""
 
     def restart(self) -> None:
         super().restart()
@@ -504,15 +536,15 @@ class HoldPolicy(GapPolicy):
 
     def step(self, t: float, final: bool = False) -> list[Release]:
         st = self.store
-        if not final and st.end == self.waits[0] and t <= self.waits[1]:
+        if not final and st.end < self.waits[0] and t <= self.waits[1]:
             return []
-        self._soonest = math.inf
-        self._reads = {}
+        self._soonest, self._need = math.inf, _FAR
+        self._reads, self._walks = {}, {}
         try:
             out = self._step(t, final)
         finally:
-            self._reads = None
-        self.waits = (st.end, self._soonest) if self.sent < st.end else (-1, -math.inf)
+            self._reads = self._walks = None
+        self.waits = (self._need, self._soonest) if self.sent < st.end else (-1, -math.inf)
         return out
 
     def _step(self, t: float, final: bool) -> list[Release]:
@@ -537,7 +569,7 @@ class HoldPolicy(GapPolicy):
 
     def _resolve(self, f: int, t: float, final: bool) -> None:
         """Settle every run from frame ``f`` on that can be settled now."""
-        st = self.store
+        st, la = self.store, self.s.lookahead_frames
         full: list[Gap] = []
         """Gaps whose look-ahead came in time: filled together, in one call."""
         cut: dict[int, list[Gap]] = {}
@@ -554,7 +586,7 @@ class HoldPolicy(GapPolicy):
                 # ready_end walks the run's ancestors (a chain of 16 stations: 16 runs each
                 # walking up to 15 ancestors, 9 ms a call): not before its own look-ahead came,
                 # which is the least it can be.
-                soon = gap.hi + 1 + self.s.lookahead_frames <= st.end
+                soon = gap.hi + 1 + la <= st.end
                 ready = self.ready_end(gap) if soon else st.end + 1
                 if ready <= st.end and st.arrival[(ready - 1) % st.cap] <= deadline:
                     full.append(gap)
@@ -569,9 +601,13 @@ class HoldPolicy(GapPolicy):
                 elif late:
                     self.settle_lost(gap)
                     self.stats["deadline_releases"] += 1
+                elif ready > st.end:  # else it waits for its deadline only
+                    self._need = min(self._need, ready if soon else gap.hi + 1 + la)
             elif late:
                 self.settle_lost(gap)
                 self.stats["deadline_releases"] += int(not final)
+            else:  # it may close with the next frame, or grow too long to fill
+                self._need = min(self._need, st.end + 1 + la, gap.lo + self.s.max_gap_frames + 1)
         if full:
             upto = max(self.ready_end(r) for r in full)
             self.interpolate(full, upto, fill_gaps, State.FILLED)

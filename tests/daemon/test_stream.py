@@ -81,6 +81,9 @@ class Rig:
     published: list[bytes] = field(default_factory=list)
     parks: list[Settled] = field(default_factory=list)
     taken: int = 0
+    """Frames the thread's lane took."""
+    taken_loop: int = 0
+    """Frames the lane took on the loop's path (while frames are held, the thread is not lent)."""
     lent: bool = False
 
     def feed(self, data: bytes) -> None:
@@ -111,7 +114,9 @@ class Rig:
 
     def _loop_path(self, data: bytes, t: float) -> None:
         p = self.pipeline
+        before = p.stats["steady_lane_frames"]
         self.published += [m.payload for m in p.poll(t) + p.feed(data, t)]
+        self.taken_loop += p.stats["steady_lane_frames"] - before
 
     def _outcome(self) -> None:
         """Wait until the read just written came out as packets or parked the thread."""
@@ -197,9 +202,10 @@ def test_the_thread_publishes_and_stores_what_the_loop_does(seed: int) -> None:
         assert r.published == [m.payload for m in messages]
         # Arrival times are the thread's clock's (and the longest hold, which they time).
         assert_same_state(r.pipeline, loop, ignore=("arrival", "max_hold_s"))
-        # Every read the lane takes is the thread's: the rig lends it whenever it may.
-        assert r.taken == r.pipeline.stats["steady_lane_frames"]
-        assert r.taken == loop.stats["steady_lane_frames"] > 0
+        # Every read the lane takes is the thread's, but for those that come while frames are
+        # held for a gap: the rig lends the thread whenever it may.
+        assert r.taken + r.taken_loop == r.pipeline.stats["steady_lane_frames"]
+        assert r.taken > 0
         assert DECLINED in {p[0] for p in r.parks} <= {DECLINED, PAUSED}
 
 
