@@ -29,7 +29,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import IntEnum
 from itertools import chain
 from operator import attrgetter
@@ -407,7 +407,12 @@ class FrameAssembler:
         if n == 0:
             return it, None
         self.stats["late_records"] += n
-        return it.take(slice(n, None)), self._late_block(it.take(slice(0, n)), closed)
+        rest = it.take(slice(n, None))
+        if not len(rest) and prev != self.last_station:
+            # The read ended among the frame's stations: the next may still bring some (a
+            # record cut short is known only by the bytes after it).
+            self.closed_early = replace(closed, last_st=prev)
+        return rest, self._late_block(it.take(slice(0, n)), closed)
 
     def _late_block(self, it: _Items, closed: ClosedEarly) -> Block:
         """The late records ``it`` of frame ``closed`` as a block of that one frame: entries
@@ -485,11 +490,12 @@ class FrameAssembler:
         return _Items.concat(parts)
 
     def _steady_ready(self, n: int) -> int:
-        """Frames in ``n`` records if the steady path may take them (nothing pending, whole
-        frames, a counter to follow, no glitch check), else 0."""
+        """Frames in ``n`` records if the steady path may take them (nothing pending or closed
+        early, whole frames, a counter to follow, no glitch check), else 0."""
         k = n // self.n_st
         if (
             self.pending
+            or self.closed_early is not None  # the read may end that frame (_take_late)
             or self.next_seq is None
             or self.last_fc is None
             or k * self.n_st != n

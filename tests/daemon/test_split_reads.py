@@ -72,3 +72,54 @@ def test_a_frame_split_across_late_reads_is_one_frame_all_measured(mode: str) ->
     final = {(m["seq"], e["id"]): e["state"] for m in messages for e in m["stations"]}
     assert set(final.values()) == {"measured"}, {k: v for k, v in final.items() if v != "measured"}
     assert pipe.stats["restarts"] == 0
+
+
+@pytest.mark.parametrize("cut", [10, 50, 70])
+def test_the_rest_of_a_late_frame_ending_in_a_record_cut_short_is_still_that_frame(
+    cut: int,
+) -> None:
+    """Frame 50's station 3 record is cut short (the device sent 30 of its bytes); the frame is
+    split at byte ``cut`` (inside station 1 or 2) and its rest comes after the frame's
+    deadline, alone in its read: the cut-short record is known only when frame 51's bytes come,
+    in the next read. Then station 3 of frame 50 is corrupt, and every frame after it keeps its
+    own ``seq`` and values."""
+    cfg = parse_config(config("hold"))
+    enc = get_driver("liberty").encoder(cfg.tracker.device_settings())
+
+    def position(f: int, s: int) -> tuple[float, float, float]:
+        return (10 + f / 100, float(s), 5.0)
+
+    def frame(f: int) -> bytes:
+        recs = [
+            enc.encode(Record(station=s, position=position(f, s), euler=(f / 10, 2.0, 3.0),
+                              timestamp_ms=round(f * 1000 / RATE), frame_count=f))
+            for s in STATIONS
+        ]  # fmt: skip
+        if f == SPLIT:
+            recs[-1] = recs[-1][:30]
+        return b"".join(recs)
+
+    pipe = Pipeline(cfg)
+    out = []
+    for f in range(100):
+        t = f / RATE + 0.001
+        data = frame(f)
+        if f == SPLIT:
+            out += pipe.feed(data[:cut], t)
+            out += pipe.poll(t + 0.011)  # past the deadline: the frame is closed without 2, 3
+            out += pipe.feed(data[cut:], t + 0.012)
+            continue
+        out += pipe.feed(data, t)
+        out += pipe.poll(t + 0.001)
+    out += pipe.finish(1.0)
+    messages = [json.loads(m.payload) for m in out]
+    frames = [m for m in messages if not m.get("correction")]
+    assert [m["seq"] for m in frames] == list(range(100)), "every frame once, in order"
+    assert pipe.stats["restarts"] == 0
+    for m in messages:
+        for e in m["stations"]:
+            if (m["seq"], e["id"]) == (SPLIT, 3):
+                assert e["state"] == "filled"
+                continue
+            assert e["state"] == "measured", (m["seq"], e)
+            assert e["pos"] == pytest.approx(position(m["seq"], e["id"]), abs=1e-4)
