@@ -108,8 +108,8 @@ def fields(c: Case, record_size: int) -> dict[str, list[int]]:
     """Byte offsets of each field in a record (those the format has)."""
     cfg = parse_config(config_text(c))
     if c.driver in ("liberty", "patriot"):
-        dec = get_driver(c.driver).decoder(cfg.tracker.device_settings(), runs=True)
-        o = dec.framing.layout.runs.offsets  # type: ignore[attr-defined]
+        dec = get_driver(c.driver).decoder(cfg.tracker.device_settings(), packed=True)
+        o = dec.framing.layout.packed.offsets  # type: ignore[attr-defined]
         out = {"station": [2], "command": [3], "size": [6, 7]}
         if o.frame_count is not None:
             out["counter"] = list(range(o.frame_count[0], o.frame_count[0] + o.frame_count[1]))

@@ -82,8 +82,8 @@ class Reply:
 IntColumn = NDArray[np.integer[Any]]
 
 
-class RunArrays(NamedTuple):
-    """The fields of a :class:`RecordRun` as arrays, one row per record: integer fields as
+class RecordArrays(NamedTuple):
+    """The fields of a :class:`PackedRecords` as arrays, one row per record: integer fields as
     views of the bytes in the wire's own types (no copy), values as float64."""
 
     station: IntColumn
@@ -99,36 +99,36 @@ class RunArrays(NamedTuple):
     """The stylus buttons (:attr:`Record.button`), where the output list carries them."""
 
 
-class RunLayout(Protocol):
-    """Reads the bytes of a :class:`RecordRun` (one per output list)."""
+class PackedLayout(Protocol):
+    """Reads the bytes of a :class:`PackedRecords` (one per output list)."""
 
     def records(self, data: bytes) -> list[Record]: ...
 
-    def arrays(self, data: bytes) -> RunArrays: ...
+    def arrays(self, data: bytes) -> RecordArrays: ...
 
 
-class RecordRun(NamedTuple):
+class PackedRecords(NamedTuple):
     """Whole records back to back, each of which passed every check that makes a
     :class:`Record`, kept as their bytes.
 
-    Decoders of fixed-size binary records built with ``runs=True`` emit these for such spans,
+    Decoders of fixed-size binary records built with ``packed=True`` emit these for such spans,
     so that the daemon reads a frame's records as a few arrays rather than as one Python
     object per record (which is most of the cost of a live frame). :meth:`records` gives
-    exactly the records a decoder without runs emits for the same bytes.
+    exactly the records a decoder without ``packed`` emits for the same bytes.
     """
 
     data: bytes
     n: int
-    layout: RunLayout
+    layout: PackedLayout
 
     def records(self) -> list[Record]:
         return self.layout.records(self.data)
 
-    def arrays(self) -> RunArrays:
+    def arrays(self) -> RecordArrays:
         return self.layout.arrays(self.data)
 
 
-Event = Record | Resync | Rejected | Reply | RecordRun
+Event = Record | Resync | Rejected | Reply | PackedRecords
 
 
 class Decoder(Protocol):

@@ -163,9 +163,9 @@ class FastrakDriver:
     default_rate_hz = RATE_HZ
     has_frame_count = False
 
-    def decoder(self, settings: DeviceSettings, *, runs: bool = False) -> FramedDecoder:
+    def decoder(self, settings: DeviceSettings, *, packed: bool = False) -> FramedDecoder:
         framing = FastrakFraming(settings)
-        framing.emit_runs = runs
+        framing.emit_packed = packed
         return FramedDecoder(framing)
 
     def encoder(self, settings: DeviceSettings) -> FastrakEncoder:

@@ -327,10 +327,10 @@ class FlockDriver:
     default_rate_hz = 100.0
     has_frame_count = False
 
-    def decoder(self, settings: DeviceSettings, *, runs: bool = False) -> FramedDecoder:
-        """``runs`` is accepted and has no effect: Flock words are decoded record by record
-        (their phasing bits make no fixed-size runs)."""
-        del runs
+    def decoder(self, settings: DeviceSettings, *, packed: bool = False) -> FramedDecoder:
+        """``packed`` is accepted and has no effect: Flock words are decoded record by record
+        (their phasing bits make no fixed-size packed records)."""
+        del packed
         return FramedDecoder(FlockFraming(settings))
 
     def rate_hz(self, settings: DeviceSettings) -> float:

@@ -248,9 +248,9 @@ class LibertyDriver:
         """The model's rate (LIBERTY 240 Hz, PATRIOT 60 Hz): every sensor in every frame."""
         return self.model(settings).rate_hz
 
-    def decoder(self, settings: DeviceSettings, *, runs: bool = False) -> FramedDecoder:
+    def decoder(self, settings: DeviceSettings, *, packed: bool = False) -> FramedDecoder:
         framing = LibertyFraming(self.model(settings), settings)
-        framing.emit_runs = runs
+        framing.emit_packed = packed
         return FramedDecoder(framing)
 
     def encoder(self, settings: DeviceSettings) -> LibertyEncoder:

@@ -22,7 +22,7 @@ from typing import Any, Literal, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from mocapd.drivers.base import Event, IntColumn, Record, RecordRun, RunArrays
+from mocapd.drivers.base import Event, IntColumn, PackedRecords, Record, RecordArrays
 from mocapd.drivers.framing import Accepted, Examined, Failed, float_top_byte_class
 
 RecordField = Literal[
@@ -100,7 +100,7 @@ class Header:
     pack_fmt: str
     station_expr: str
     error_expr: str
-    """Evaluated on single values (the record builder) and on whole columns (:class:`RunReader`),
+    """Evaluated on single values (the record builder) and on whole columns (:class:`PackedReader`),
     so it must be arithmetic, not a conditional expression."""
 
 
@@ -116,8 +116,8 @@ class Layout:
     payload_pattern: bytes
     build: Callable[[memoryview | bytes], list[Record]]
     """Records from a buffer of whole records, back to back (checked beforehand)."""
-    runs: RunReader
-    """The same buffer read as arrays (:class:`~mocapd.drivers.base.RecordRun`)."""
+    packed: PackedReader
+    """The same buffer read as arrays (:class:`~mocapd.drivers.base.PackedRecords`)."""
 
     @property
     def size(self) -> int:
@@ -218,7 +218,7 @@ def compile_layout(header: Header, items: Sequence[Item]) -> Layout:
         pack=pack,
         payload_pattern=b"".join(item.pattern for item in items),
         build=build,
-        runs=RunReader(header, items, pack.size, build),
+        packed=PackedReader(header, items, pack.size, build),
     )
 
 
@@ -235,7 +235,7 @@ class RecordOffsets(NamedTuple):
     """The header's bytes, which alone give a record's station and error."""
     spans: tuple[tuple[int, int], ...]
     """(byte offset, float32 count) of the values: position, Euler, quaternion, as present,
-    in that order, adjacent fields merged (:attr:`RunArrays.values` reads them so)."""
+    in that order, adjacent fields merged (:attr:`RecordArrays.values` reads them so)."""
     present: tuple[bool, bool, bool]
     timestamp: tuple[int, int] | None
     """(byte offset, width) of the timestamp, little-endian unsigned; ``None``: not sent (or
@@ -243,8 +243,8 @@ class RecordOffsets(NamedTuple):
     frame_count: tuple[int, int] | None
 
 
-class RunReader:
-    """Reads whole records of one layout as arrays (the :class:`~mocapd.drivers.base.RunLayout`
+class PackedReader:
+    """Reads whole records of one layout as arrays (the :class:`~mocapd.drivers.base.PackedLayout`
     of a run): the bytes as a (records, size) matrix, each field a column slice viewed as its
     type, the header's station and error expressions evaluated on whole columns.
 
@@ -319,7 +319,7 @@ class RunReader:
             fc,
         )
 
-    def arrays(self, data: bytes) -> RunArrays:
+    def arrays(self, data: bytes) -> RecordArrays:
         raw = np.frombuffer(data, dtype=np.uint8).reshape(-1, self.size)
         heads = [_column(raw, off, code) for off, code in self._heads]
         if len(self._spans) == 1:
@@ -337,7 +337,7 @@ class RunReader:
         if self._button is not None:
             at_b, code, bias = self._button
             button = _column(raw, at_b, code).astype(np.int64) - bias
-        return RunArrays(
+        return RecordArrays(
             station=self._station(*heads),
             error=self._error(*heads),
             values=values,
@@ -404,8 +404,8 @@ class FixedRecordFraming(ABC):
         pattern = header_pattern + layout.payload_pattern
         self._one = re.compile(pattern, re.DOTALL)
         self._run = re.compile(b"(?:" + pattern + b")+", re.DOTALL)
-        self.emit_runs = False
-        """Runs of whole records come out as one :class:`RecordRun` each (the daemon's
+        self.emit_packed = False
+        """Runs of whole records come out as one :class:`PackedRecords` each (the daemon's
         batch form) instead of as records."""
 
     @abstractmethod
@@ -429,9 +429,9 @@ class FixedRecordFraming(ABC):
         if next(self.inner_records(buf, end - self._size), None) is not None:
             end -= self._size
         if end > pos:
-            if self.emit_runs:
+            if self.emit_packed:
                 data = buf if pos == 0 and end == len(buf) else buf[pos:end]
-                out.append(RecordRun(data, (end - pos) // self._size, self.layout.runs))
+                out.append(PackedRecords(data, (end - pos) // self._size, self.layout.packed))
             else:
                 out.extend(self._build(memoryview(buf)[pos:end]))
         return end

@@ -26,9 +26,10 @@ class Driver(Protocol):
     default_rate_hz: float
     has_frame_count: bool
 
-    def decoder(self, settings: DeviceSettings, *, runs: bool = False) -> Decoder:
-        """``runs``: emit :class:`~mocapd.drivers.base.RecordRun` s for runs of whole fixed-size
-        records where the family has them (the daemon's batch form), records otherwise."""
+    def decoder(self, settings: DeviceSettings, *, packed: bool = False) -> Decoder:
+        """``packed``: emit :class:`~mocapd.drivers.base.PackedRecords` for runs of whole
+        fixed-size records where the family has them (the daemon's batch form), records
+        otherwise."""
         ...
 
     def encoder(self, settings: DeviceSettings) -> Encoder: ...

@@ -1,7 +1,7 @@
 /* The steady lane: the daemon's steady state (whole frames, all measured, nothing held) in C.
  *
  * See mocapd/fastpath/lane.py for what it is and when it runs. In short: for one read of whole
- * binary records that the decoder accepted, it does what FrameAssembler._steady_run,
+ * binary records that the decoder accepted, it does what FrameAssembler._steady_packed,
  * FrameStore.append and Encoder.encode do for such a read, to the same bits, or declines and
  * changes nothing, and the Python path takes the read. It knows nothing of devices or JSON
  * field names: the record offsets, the learned header bytes and every text come from Python.
@@ -504,7 +504,7 @@ static Py_ssize_t lane_take(Lane *self, const unsigned char *data, Py_ssize_t n,
                    (size_t)self->hsize)) return TAKE_HEADERS;
     const long long next_seq = st->next_seq, last_ts = st->last_ts;
     long long epoch = st->epoch;
-    /* Counters: each frame one after the last (frames._steady_run). */
+    /* Counters: each frame one after the last (frames._steady_packed). */
     for (Py_ssize_t f = 0; f < k; f++) {
         uint64_t want = (uint64_t)(st->last_fc + f + 1) % WRAP;
         for (Py_ssize_t s = 0; s < n_st; s++)

@@ -7,7 +7,7 @@ arrays of 16 rows; at 240 reads a second that alone was several times the goal o
 for the whole daemon. The lane does the same work in one C call (``_lane.c``), on the read's
 bytes before the decoder sees them: it judges the records as the decoder would (the decoder
 then holds nothing back, and its state does not change), checks them as
-``FrameAssembler._steady_run`` does, writes the frames into the :class:`FrameStore` as
+``FrameAssembler._steady_packed`` does, writes the frames into the :class:`FrameStore` as
 ``FrameStore.append`` does, and prints the payloads as ``Encoder.encode`` does, every float
 operation as numpy does it, so its frames, stored values and payloads are the Python path's to
 the bit (``tests/daemon/test_lane.py`` feeds both the same streams and compares everything).
@@ -29,7 +29,7 @@ from __future__ import annotations
 import os
 from typing import NamedTuple
 
-from mocapd.drivers.base import Decoder, RecordRun
+from mocapd.drivers.base import Decoder, PackedRecords
 from mocapd.drivers.framing import FramedDecoder
 from mocapd.drivers.polhemus import FixedRecordFraming, RecordOffsets
 from mocapd.pipeline.frames import RAW_SPANS, FrameAssembler
@@ -116,7 +116,7 @@ class SteadyLane:
             item.field == "button" for item in framing.layout.items
         ):  # stylus buttons are published by the Python path only
             return None
-        o: RecordOffsets = framing.layout.runs.offsets
+        o: RecordOffsets = framing.layout.packed.offsets
         has_pos, has_euler, has_quat = o.present
         if o.frame_count is None or not (has_pos and has_euler):
             return None
@@ -232,17 +232,18 @@ class SteadyLane:
             counts["frames_out"] += k
             counts["messages"] += k
 
-    def learn(self, run: RecordRun) -> None:
-        """Learn the header bytes from ``run`` (the decoded read the lane last declined for
+    def learn(self, packed: PackedRecords) -> None:
+        """Learn the header bytes from ``packed`` (the decoded read the lane last declined for
         its headers) if its first frame is one the steady path takes: the configured
         stations in order, no device error; and, the first time, the values each record
         byte may take."""
         self.learning = False
         n_st = self._n_st
-        if run.n < n_st:
+        if packed.n < n_st:
             return
-        a = run.arrays()
+        a = packed.arrays()
         if (a.station[:n_st] == self._asm.pattern[:n_st]).all() and not a.error[:n_st].any():
             if self._allowed is None:
-                self._allowed = self._framing.allowed_bytes(run.data[: self._framing.layout.size])
-            self.c.learn(run.data, self._allowed)
+                first = packed.data[: self._framing.layout.size]
+                self._allowed = self._framing.allowed_bytes(first)
+            self.c.learn(packed.data, self._allowed)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mocapd.config import CM_PER_UNIT, Config
-from mocapd.drivers.base import Decoder, Event, Record, RecordRun
+from mocapd.drivers.base import Decoder, Event, PackedRecords, Record
 from mocapd.fastpath import lane
 from mocapd.fastpath.lane import LaneState, SteadyLane
 from mocapd.interp import FillSettings, Skeleton
@@ -66,7 +66,7 @@ class Pipeline:
         t = config.tracker
         self.driver = get_driver(t.driver)
         self.device_settings = t.device_settings()
-        self.decoder: Decoder = self.driver.decoder(self.device_settings, runs=True)
+        self.decoder: Decoder = self.driver.decoder(self.device_settings, packed=True)
         device_unit = self.driver.position_unit(self.device_settings)
         cm_per = CM_PER_UNIT[t.units]
         glitch = config.fill.glitch
@@ -124,7 +124,7 @@ class Pipeline:
         self._steady = False
         """The steady lane took the last read (hold mode: nothing is then held or partial)."""
         self._held: deque[tuple[int, list[bytes]]] = deque()
-        """Payloads the lane made in :meth:`feed_many` for frames not yet published, as runs
+        """Payloads the lane made in :meth:`feed_many` for frames not yet published, in batches
         ``(first seq, payloads)`` in ``seq`` order: the policy releases those frames, and
         :meth:`_publish` sends these payloads for them rather than encoding them again."""
         self._lane = (
@@ -151,9 +151,9 @@ class Pipeline:
         self._steady = False
         events = self.decoder.feed(data)
         if steady is not None and steady.learning and len(events) == 1:
-            run = events[0]
-            if type(run) is RecordRun:
-                steady.learn(run)
+            packed = events[0]
+            if type(packed) is PackedRecords:
+                steady.learn(packed)
         out = self._after_reset(t)
         out += self._process(self.assembler.feed(events, t), t)
         return out
@@ -188,9 +188,9 @@ class Pipeline:
             counts.append(len(ev))
         steady = self._lane
         if steady is not None and steady.learning and counts[0] == 1:
-            run = events[0]
-            if type(run) is RecordRun:
-                steady.learn(run)
+            packed = events[0]
+            if type(packed) is PackedRecords:
+                steady.learn(packed)
         times = np.repeat(np.array([c[0] for c in chunks], dtype=np.float64), counts)
         return self.assembler.feed(events, times)
 
@@ -349,7 +349,7 @@ class Pipeline:
         Frames held for a gap, and a frame missing only its last stations, go out (the gap as
         lost) with the next :meth:`feed` or :meth:`poll`, since this call returns nothing.
         """
-        self.decoder = self.driver.decoder(self.device_settings, runs=True)
+        self.decoder = self.driver.decoder(self.device_settings, packed=True)
         a = self.assembler
         # A frame missing only its last stations is kept: they will not come after a reset.
         self._before_reset = a.flush(float(a.pending.t[-1])) if a.pending else []

@@ -20,7 +20,7 @@ frame: the device re-sent old values), ``glitch`` (an implausible jump, when ena
 
 Work is done per call on numpy arrays over all the records of the call, not per record, because
 a replay pushes an hour of a 16-station LIBERTY (14 million records) through here and the live
-daemon does it 240 times a second: runs of records (:class:`~mocapd.drivers.base.RecordRun`)
+daemon does it 240 times a second: packed records (:class:`~mocapd.drivers.base.PackedRecords`)
 are read as columns, and Python runs per record only for decoders that emit records (Flock).
 """
 
@@ -38,7 +38,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from mocapd.drivers.base import Event, Record, RecordRun, Rejected, Reply, Resync, RunArrays
+from mocapd.drivers.base import Event, PackedRecords, Record, RecordArrays, Rejected, Reply, Resync
 from mocapd.interp import matrix_to_euler, quat_to_matrix
 from mocapd.pipeline.evidence import ACCEPT, CORRUPT, REPEAT, Anchor, Judge
 from mocapd.pipeline.ratewatch import RateWatch
@@ -373,8 +373,8 @@ class FrameAssembler:
         """Add decoder events received at host time ``t`` (one time, or one per event)."""
         if not events:
             return []
-        if not isinstance(t, np.ndarray) and len(events) == 1 and type(events[0]) is RecordRun:
-            steady = self._steady_run(events[0], t)  # a live read of whole frames
+        if not isinstance(t, np.ndarray) and len(events) == 1 and type(events[0]) is PackedRecords:
+            steady = self._steady_packed(events[0], t)  # a live read of whole frames
             if steady is not None:
                 return steady
         items = self._items(events, t)
@@ -437,20 +437,21 @@ class FrameAssembler:
 
     def _items(self, events: Sequence[Event], t: float | FloatArray) -> _Items:
         """The events' records and corrupt records as columns; the rest counted. Consecutive
-        runs are read as one (a replay's batch is mostly runs), consecutive records too."""
+        packed records are read as one (a replay's batch is mostly such), consecutive records
+        too."""
         times = t if isinstance(t, np.ndarray) else np.full(len(events), t)
         parts: list[_Items] = []
-        runs: list[RecordRun] = []
+        packs: list[PackedRecords] = []
         recs: list[Record] = []
-        at: list[int] = []  # event index of each run or record waiting in ``runs`` / ``recs``
+        at: list[int] = []  # event index of each pack or record waiting in ``packs`` / ``recs``
 
         def take_waiting() -> None:
-            if runs:
-                counts = [r.n for r in runs]
-                data = runs[0].data if len(runs) == 1 else b"".join(r.data for r in runs)
-                arrays = runs[0].layout.arrays(data)
-                parts.append(_Items.of_run(arrays, np.repeat(times[at], counts)))
-                runs.clear()
+            if packs:
+                counts = [r.n for r in packs]
+                data = packs[0].data if len(packs) == 1 else b"".join(r.data for r in packs)
+                arrays = packs[0].layout.arrays(data)
+                parts.append(_Items.of_packed(arrays, np.repeat(times[at], counts)))
+                packs.clear()
             elif recs:
                 parts.append(_Items.of_records(recs, times[at]))
                 recs.clear()
@@ -459,13 +460,13 @@ class FrameAssembler:
         stats = self.stats
         for i, ev in enumerate(events):
             kind = type(ev)
-            if kind is RecordRun:
+            if kind is PackedRecords:
                 if recs:
                     take_waiting()
-                runs.append(ev)  # type: ignore[arg-type]
+                packs.append(ev)  # type: ignore[arg-type]
                 at.append(i)
             elif kind is Record:
-                if runs:
+                if packs:
                     take_waiting()
                 recs.append(ev)  # type: ignore[arg-type]
                 at.append(i)
@@ -499,25 +500,25 @@ class FrameAssembler:
             return 0
         return k
 
-    def _steady_run(self, run: RecordRun, t: float) -> list[Block] | None:
-        """The live steady state from a :class:`RecordRun` read at host time ``t``: the same
+    def _steady_packed(self, packed: PackedRecords, t: float) -> list[Block] | None:
+        """The live steady state from a :class:`PackedRecords` read at host time ``t``: the same
         frames as :meth:`_steady` gives for its records, from a few array operations."""
         n_st = self.n_st
-        k = self._steady_ready(run.n)
+        k = self._steady_ready(packed.n)
         if not k:
             return None
-        a = run.arrays()
+        a = packed.arrays()
         fc = self.last_fc
         assert fc is not None
         counts = a.frame_count
         if (
             counts is None
             or a.error.any()
-            or not (a.station == self.pattern[: run.n]).all()
+            or not (a.station == self.pattern[: packed.n]).all()
             or not (
                 (counts == (fc + 1) % WRAP).all()  # one frame: a read of a pty
                 if k == 1
-                else (counts == (fc + self.steps[: run.n]) % WRAP).all()
+                else (counts == (fc + self.steps[: packed.n]) % WRAP).all()
             )
         ):
             return None
@@ -1080,7 +1081,7 @@ class FrameAssembler:
 @dataclass
 class _Items:
     """Records and corrupt records not yet grouped into frames, as columns, one row each: what
-    the general path works on, whether they came as records or as runs.
+    the general path works on, whether they came as records or packed.
 
     A corrupt row (a rejected record that named its station, or one whose counter is
     implausible) has ``bad`` set; its other columns are not used.
@@ -1136,7 +1137,7 @@ class _Items:
         )
 
     @classmethod
-    def of_run(cls, a: RunArrays, t: FloatArray) -> _Items:
+    def of_packed(cls, a: RecordArrays, t: FloatArray) -> _Items:
         n = a.station.shape[0]
         raw = np.full((n, 10), np.nan)
         raw[:, _Fields.known(a.present).columns] = a.values
@@ -1295,7 +1296,7 @@ for _row, _col, _sign in ((2, 2, 1), (5, 2, 1), (4, 3, 1), (3, 3, -1)):
 
 
 class _Fields:
-    """The values a run's records carry (the output list sets them: the same in every record),
+    """The values packed records carry (the output list sets them: the same in every record),
     for the steady path: where they sit in the 10 raw columns (position, Euler, quaternion) and
     how the missing orientation form is derived, as :meth:`FrameAssembler._convert` does."""
 

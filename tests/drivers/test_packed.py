@@ -1,6 +1,6 @@
-"""Decoders built with ``runs=True``: the same records as without, and the arrays hold them.
+"""Decoders built with ``packed=True``: the same records as without, and the arrays hold them.
 
-The daemon's live and batch paths read :class:`RecordRun` s as arrays; everything else reads
+The daemon's live and batch paths read :class:`PackedRecords` as arrays; everything else reads
 records. Both must see the same stream, whatever the corruption and however the bytes were
 cut into reads.
 """
@@ -14,7 +14,7 @@ import numpy as np
 from fuzzing import build_stream, standard_targets
 from test_fuzz import over_corrupted_streams  # the same streams as the fuzz test
 
-from mocapd.drivers.base import Event, Record, RecordRun
+from mocapd.drivers.base import Event, PackedRecords, Record
 
 TARGETS = {k: v for k, v in standard_targets().items() if not k.startswith("flock")}
 
@@ -22,40 +22,40 @@ TARGETS = {k: v for k, v in standard_targets().items() if not k.startswith("floc
 def expand(events: list[Event]) -> list[Event]:
     out: list[Event] = []
     for ev in events:
-        out += ev.records() if isinstance(ev, RecordRun) else [ev]
+        out += ev.records() if isinstance(ev, PackedRecords) else [ev]
     return out
 
 
 @over_corrupted_streams(TARGETS)
-def test_runs_hold_exactly_the_records_of_a_decoder_without_them(
+def test_packed_records_hold_exactly_the_records_of_a_decoder_without_them(
     name: str, seed: int, n_records: int, p_corrupt: float, cuts: list[int]
 ) -> None:
     target = TARGETS[name]
     data = build_stream(target, random.Random(seed), n_records, p_corrupt).data
     plain = target.driver.decoder(target.settings)
-    batched = target.driver.decoder(target.settings, runs=True)
+    batched = target.driver.decoder(target.settings, packed=True)
     want: list[Event] = []
     got: list[Event] = []
-    runs: list[RecordRun] = []
+    packs: list[PackedRecords] = []
     bounds = sorted({0, len(data), *(c for c in cuts if c < len(data))})
     for a, b in pairwise(bounds):
         want += plain.feed(data[a:b])
         events = batched.feed(data[a:b])
-        runs += [ev for ev in events if isinstance(ev, RecordRun)]
+        packs += [ev for ev in events if isinstance(ev, PackedRecords)]
         got += expand(events)
     want += plain.flush()
     got += expand(batched.flush())
     assert got == want
     assert plain.pending == batched.pending == 0
-    for run in runs:
-        check_arrays(run)
+    for packed in packs:
+        check_arrays(packed)
 
 
-def check_arrays(run: RecordRun) -> None:
-    """A run's arrays are its records' fields, bit for bit."""
-    recs = run.records()
-    a = run.arrays()
-    assert len(recs) == run.n == a.station.shape[0]
+def check_arrays(packed: PackedRecords) -> None:
+    """The arrays of packed records are their' fields, bit for bit."""
+    recs = packed.records()
+    a = packed.arrays()
+    assert len(recs) == packed.n == a.station.shape[0]
     assert a.station.tolist() == [r.station for r in recs]
     assert a.error.tolist() == [r.error for r in recs]
     for name, col in (("timestamp_ms", a.timestamp_ms), ("frame_count", a.frame_count)):
@@ -69,13 +69,13 @@ def check_arrays(run: RecordRun) -> None:
     np.testing.assert_array_equal(a.values.ravel(), np.array(flat))
 
 
-def test_a_clean_read_of_whole_records_is_one_run() -> None:
+def test_a_clean_read_of_whole_records_is_one_packed_event() -> None:
     target = TARGETS["liberty-16"]
     enc = target.driver.encoder(target.settings)
     rng = random.Random(3)
     recs: list[Record] = [target.make_record(rng) for _ in range(32)]
-    events = target.driver.decoder(target.settings, runs=True).feed(
+    events = target.driver.decoder(target.settings, packed=True).feed(
         b"".join(enc.encode(r) for r in recs)
     )
-    assert [type(e) for e in events] == [RecordRun]
+    assert [type(e) for e in events] == [PackedRecords]
     assert events[0].n == 32
