@@ -3,13 +3,14 @@ are estimated, and the named presets.
 
 Every field carries its type (``Literal`` for choices), its default and
 ``metadata={"doc": ..., "min": ..., "max": ..., "unit": ...}`` (``"above"``: an exclusive
-minimum, for scales that must be positive); validation reads them
-(:func:`_check`), so a setting is declared in one place. ``docs/interp.md`` gives the measured
-reason for each default.
+minimum, for scales that must be positive); validation reads them (:func:`_fits`, and
+:func:`_said` for the message), so a setting is declared in one place. ``docs/interp.md`` gives
+the measured reason for each default.
 """
 
 from __future__ import annotations
 
+import math
 import types
 import typing
 from collections.abc import Mapping
@@ -168,9 +169,11 @@ class FillSettings:
     )
 
     def __post_init__(self) -> None:
-        problems = [p for f in fields(self) if (p := _check(f.name, getattr(self, f.name)))]
-        if problems:
-            raise ValueError("; ".join(problems))
+        for f in fields(self):  # the first value that is no member of its field's type
+            if not _fits(t := _hints()[f.name], v := getattr(self, f.name), f.metadata):
+                *head, last = _said(t, f.metadata)
+                words = f"{', '.join(head)} or {last}" if head else last
+                raise ValueError(f"{f.name}: {v!r} is not {words}")
 
     @property
     def noise_aware(self) -> bool:
@@ -305,93 +308,32 @@ gamma, each segment in its parent's frame, end tangents from one frame), ``paper
 arm does for the forearm)."""
 
 
-# --- validation from the fields' types and metadata ----------------------------------------------
+# --- validation from the fields' types and metadata: what fits, and what fits in words ------------
+_hints = cache(lambda: typing.get_type_hints(FillSettings))
 
 
-@cache
-def _hints() -> dict[str, Any]:
-    return typing.get_type_hints(FillSettings)
+def _fits(t: Any, v: object, md: Mapping[str, Any]) -> bool:
+    o, args = typing.get_origin(t), typing.get_args(t)
+    if o in (typing.Union, types.UnionType, Literal):
+        return any(type(v) is type(a) and v == a if o is Literal else _fits(a, v, md) for a in args)
+    if o is tuple:
+        return isinstance(v, tuple) and len(v) == len(args) and all(_fits(float, x, md) for x in v)
+    if o is Mapping:  # of station numbers
+        return isinstance(v, Mapping) and all(_fits(int, k, {}) and _fits(args[1], x, {})
+                                              for k, x in v.items())  # fmt: skip
+    if isinstance(v, bool) or not isinstance(v, int | float) or t is type(None):
+        return t is type(None) and v is None
+    lo, hi, gt = md.get("min", -math.inf), md.get("max", math.inf), md.get("above", -math.inf)
+    return (isinstance(v, int) or (t is float and abs(v) < math.inf)) and lo <= v <= hi and v > gt
 
 
-def _check(name: str, value: object) -> str | None:
-    """ "<name>: <problem>" when ``value`` fits none of the field's types, else None."""
-    meta = next(f.metadata for f in fields(FillSettings) if f.name == name)
-    options = _options(_hints()[name])
-    if any(_fits(t, value, meta) for t in options):
-        return None
-    said = [_describe(t, meta) for t in options]
-    if len(said) > 2:
-        said = [", ".join(said[:-1]), said[-1]]
-    return f"{name}: {value!r} is not {' or '.join(said)}"
-
-
-def _options(t: Any) -> list[Any]:
-    """The members of a union (a Literal's values each as their own member)."""
-    if typing.get_origin(t) in (typing.Union, types.UnionType):
-        return [o for a in typing.get_args(t) for o in _options(a)]
-    if typing.get_origin(t) is Literal:
-        return [Literal[v] for v in typing.get_args(t)]
-    return [t]
-
-
-def _number(v: object) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool) and bool(np.isfinite(v))
-
-
-def _in_range(v: float, meta: Mapping[str, object]) -> bool:
-    lo, above, hi = meta.get("min"), meta.get("above"), meta.get("max")
-    if isinstance(lo, int | float) and v < lo:
-        return False
-    if isinstance(above, int | float) and v <= above:
-        return False
-    return not (isinstance(hi, int | float) and v > hi)
-
-
-def _fits(t: Any, v: object, meta: Mapping[str, object]) -> bool:
-    origin = typing.get_origin(t)
-    if origin is Literal:
-        (want,) = typing.get_args(t)
-        return type(v) is type(want) and v == want
-    if t is type(None):
-        return v is None
-    if t is int:
-        return isinstance(v, int) and not isinstance(v, bool) and _in_range(v, meta)
-    if t is float:  # (an int is a float here, as in JSON and YAML)
-        return _number(v) and _in_range(float(v), meta)  # type: ignore[arg-type]
-    if origin is tuple:
-        args = typing.get_args(t)
-        return (
-            isinstance(v, tuple)
-            and len(v) == len(args)
-            and all(_fits(a, x, meta) for a, x in zip(args, v, strict=True))
-        )
-    if origin is Mapping:
-        key, val = typing.get_args(t)
-        return isinstance(v, Mapping) and all(
-            _fits(key, k, {}) and any(_fits(o, x, {}) for o in _options(val)) for k, x in v.items()
-        )
-    raise TypeError(f"no check for {t!r}")
-
-
-def _describe(t: Any, meta: Mapping[str, object]) -> str:
-    origin = typing.get_origin(t)
-    if origin is Literal:
-        return repr(typing.get_args(t)[0])
-    if t is type(None):
-        return "null"
-    if t in (int, float):
-        kind = "an integer" if t is int else "a number"
-        lo, above, hi = meta.get("min"), meta.get("above"), meta.get("max")
-        if lo is not None and hi is not None:
-            return f"{kind} in [{lo:g}, {hi:g}]"
-        if above is not None:
-            return f"{kind} > {above:g}"
-        if lo is not None:
-            return f"{kind} >= {lo:g}"
-        return kind
-    if origin is tuple:
-        n = len(typing.get_args(t))
-        return f"{n} numbers > {meta['above']:g}" if "above" in meta else f"{n} numbers"
-    if origin is Mapping:
-        return "a mapping of station numbers to 'quadratic' or 'cubic'"
-    return str(t)
+def _said(t: Any, md: Mapping[str, Any]) -> list[str]:
+    o, args = typing.get_origin(t), typing.get_args(t)
+    if o in (typing.Union, types.UnionType, Literal):
+        return [s for a in args for s in ([repr(a)] if o is Literal else _said(a, md))]
+    if o is Mapping:
+        return [f"a mapping of station numbers to {' or '.join(_said(args[1], {}))}"]
+    hi, (lo, op) = md.get("max"), (md["above"], ">") if "above" in md else (md.get("min"), ">=")
+    bound = f" in [{lo:g}, {hi:g}]" if hi is not None else f" {op} {lo:g}" if lo is not None else ""
+    what = {int: "an integer", float: "a number", type(None): "null"}.get(t, f"{len(args)} numbers")
+    return [what + bound * (t is not type(None))]
