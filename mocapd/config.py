@@ -2,10 +2,11 @@
 
 Each section is a :class:`msgspec.Struct` below; a key is one annotated field with its type, its
 range, its default and its meaning (``_doc``), and nothing else in the daemon invents a setting.
-Unknown keys are errors, so a typo (``max_gap_frame``) stops the daemon instead of silently
-leaving a default in force, and every error reads ``FILE: key.path: problem``
-(:mod:`mocapd.configerrors`). Adding a key: one field here (docs/configuration.md); the README
-table and docs/config.schema.json are generated from these classes.
+A section's ``__post_init__`` holds its checks across keys and the defaults it derives (raising
+``ValueError("key: problem")``); :func:`_resolve` what spans sections. Unknown keys are errors, so
+a typo (``max_gap_frame``) stops the daemon instead of silently leaving a default in force, and
+every error reads ``FILE: key.path: problem`` (:mod:`mocapd.configerrors`). Adding a key: one
+field here (docs/configuration.md); the README table and docs/config.schema.json are generated.
 """
 
 from __future__ import annotations
@@ -15,10 +16,11 @@ import math
 import os
 import socket
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import msgspec
 from msgspec import Meta
+from msgspec.structs import asdict, force_setattr, replace
 
 from mocapd.configerrors import ConfigError as ConfigError
 from mocapd.configerrors import convert
@@ -26,22 +28,22 @@ from mocapd.drivers.base import Alignment, DeviceSettings, Hemisphere, StationCo
 from mocapd.drivers.usb_ids import is_usb_port, usb_port_problem
 from mocapd.yamlload import load_yaml
 
+if TYPE_CHECKING:
+    from mocapd.interp import FillSettings
+
 PublishedUnit = Literal["cm", "in", "mm", "m"]
 FillMode = Literal["hold", "predict"]
 
 CM_PER_UNIT: dict[str, float] = {"cm": 1.0, "in": 2.54, "mm": 0.1, "m": 100.0}
 """Length of one published unit in centimetres (the inch is exactly 2.54 cm)."""
 
-NAME_PATTERN = r"^[^\x00-\x1f\x7f-\x9f\u2028\u2029+#/]+$"
+_PRINTABLE = r"\x00-\x1f\x7f-\x9f\u2028\u2029"
+NAME_PATTERN = rf"^[^{_PRINTABLE}+#/]+$"
 """Names that become an MQTT topic level, a client id and log text: printable, no ``+ # /``."""
-TOPIC_PATTERN = r"^[^\x00-\x1f\x7f-\x9f\u2028\u2029+#/]([^\x00-\x1f\x7f-\x9f\u2028\u2029+#]*[^\x00-\x1f\x7f-\x9f\u2028\u2029+#/])?$"  # noqa: E501
+TOPIC_PATTERN = rf"^[^{_PRINTABLE}+#/]([^{_PRINTABLE}+#]*[^{_PRINTABLE}+#/])?$"
 """A topic prefix: printable, no wildcards, no leading or trailing ``/``."""
-TEXT_PATTERN = r"^[^\x00-\x1f\x7f-\x9f\u2028\u2029]+$"
+TEXT_PATTERN = rf"^[^{_PRINTABLE}]+$"
 """Paths, hosts and user names: shown in log lines, so printable (one line each)."""
-MAX_HELD_FRAMES = 1 << 16
-"""Frames the frame store may have to keep (the hold bound at the nominal rate, the longest gap
-and the fill's context and look-ahead on both sides): 65536 frames is 4.5 minutes at 240 Hz and
-about 60 MB at 16 stations, far beyond any gap worth filling, far below the unit's MemoryMax."""
 PATTERNS = {
     NAME_PATTERN: "must be printable characters without '+', '#' or '/' (it becomes an MQTT"
     " topic level, a client id and log text)",
@@ -49,6 +51,10 @@ PATTERNS = {
     TOPIC_PATTERN: "must be an MQTT topic of printable characters, without wildcards ('+', '#')"
     " or a leading or trailing '/'",
 }
+MAX_HELD_FRAMES = 1 << 16
+"""Frames the frame store may have to keep (the hold bound at the nominal rate, the longest gap
+and the fill's context and look-ahead on both sides): 65536 frames is 4.5 minutes at 240 Hz and
+about 60 MB at 16 stations, far beyond any gap worth filling, far below the unit's MemoryMax."""
 DEFAULT_STATS_INTERVAL_S = 5.0
 """Period of the stats topic (and of systemd's STATUS=): a live view of drops, free to send."""
 DEFAULT_MAX_DELAY_SLACK_S = 0.05
@@ -69,10 +75,18 @@ Name = Annotated[str, Meta(min_length=1, max_length=128, pattern=NAME_PATTERN)]
 Baud = Annotated[int, Meta(ge=1, le=4_000_000)]
 Text = Annotated[str, Meta(min_length=1, max_length=4096, pattern=TEXT_PATTERN)]
 Speed = Annotated[float, Meta(gt=0)]
+Station = Annotated[int, Meta(ge=1, le=64)]
+Vec3 = tuple[float, float, float]
 
 
 class Section(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Base of every section: immutable, keyword-only, unknown keys rejected."""
+
+
+def _set(section: Section, **values: object) -> None:
+    """Derived defaults, set in a section's own ``__post_init__`` (the only place it may)."""
+    for key, value in values.items():
+        force_setattr(section, key, value)
 
 
 def _ordered(key: str, pair: tuple[float, float]) -> None:
@@ -80,10 +94,7 @@ def _ordered(key: str, pair: tuple[float, float]) -> None:
         raise ValueError(f"{key}: max ({pair[1]:g}) is below min ({pair[0]:g})")
 
 
-Vec3 = tuple[float, float, float]
-
-
-# The sections. fmt: off keeps one key to a line or two, so the schema reads as a table.
+# The sections: fmt: off keeps one key to a line or two, so the schema reads as a table.
 # fmt: off
 class AlignmentConfig(Section, frozen=True):
     """The output's reference frame, in the transmitter's frame."""
@@ -107,10 +118,8 @@ class ControlsConfig(Section, frozen=True):
         False)
     tip_offset: Annotated[Vec3 | None, _doc("the stylus tip in the sensor's frame: positions are"
                                             " the tip's", "tracker.units")] = None
-# fmt: on
 
 
-# fmt: off
 class TrackerConfig(Section, frozen=True):
     """The device: which driver, where, how fast, and what it sends."""
 
@@ -129,8 +138,8 @@ class TrackerConfig(Section, frozen=True):
     output: Annotated[tuple[Annotated[int, Meta(ge=0, le=255)], ...], _doc(
         "Polhemus output list; add 8, 9 (time stamp, frame count) for exact drop detection",
         min_length=1, max_length=32)] = DeviceSettings().output
-    stations: Annotated[tuple[Annotated[int, Meta(ge=1, le=64)], ...], _doc(
-        "station numbers", min_length=1, max_length=64)] = (1,)
+    stations: Annotated[tuple[Station, ...], _doc("station numbers", min_length=1,
+                                                  max_length=64)] = (1,)
     record: Annotated[Literal["pos_ang", "pos_quat"], _doc("Flock only: record format")] = "pos_ang"
     full_scale_in: Annotated[Literal[36, 72, 144], _doc("Flock only: range", "in")] = 36
     silence_timeout_s: Annotated[Seconds, _doc("no record this long: the device is lost and"
@@ -142,21 +151,24 @@ class TrackerConfig(Section, frozen=True):
     jitter_s: Annotated[float, _doc("delivery jitter tolerated before a frame counts as dropped"
                                     " (devices without counter or time stamp): one USB-serial"
                                     " packet plus scheduling noise", "s", ge=0, le=1)] = 0.005
-    controls: Annotated[dict[Annotated[int, Meta(ge=1, le=64)], ControlsConfig], _doc(
+    controls: Annotated[dict[Station, ControlsConfig], _doc(
         "device controls per station: `{1: {hemisphere: +x, stylus: true}}`")] = {}
-    # fmt: on
 
     def __post_init__(self) -> None:
-        if len(set(self.stations)) != len(self.stations):
-            raise ValueError(f"stations: lists a station twice: {list(self.stations)}")
-        for st in self.controls:
-            if st not in self.stations:
-                raise ValueError(f"controls.{st}: station {st} is not in tracker.stations"
-                                 f" {list(self.stations)}")  # fmt: skip
-        usb = self.port is not None and is_usb_port(self.port)
-        if usb and (problem := usb_port_problem(self.driver, str(self.port))) is not None:
-            raise ValueError(f"port: {problem}")
+        from mocapd.drivers import registry
+
+        if self.driver not in (names := list(registry.driver_names())):
+            raise ValueError(f"driver: unknown driver {self.driver!r} (known: {', '.join(names)})")
+        if self.port and is_usb_port(self.port) and (e := usb_port_problem(self.driver, self.port)):
+            raise ValueError(f"port: {e}")
         _ordered("reopen_backoff_s", self.reopen_backoff_s)
+        driver = registry.get_driver(self.driver)
+        model = self.model if self.model in driver.models else None
+        _set(self, name=self.name or self.driver, stations=tuple(sorted(self.stations)),
+             rate_hz=self.rate_hz or driver.rate_hz(DeviceSettings(stations=self.stations,
+                                                                   model=model)))
+        if problems := driver.validate(self.device_settings()):  # stations, controls, output...
+            raise ValueError(problems[0])  # "output: item 13 unknown"
 
     @property
     def device_units(self) -> Literal["cm", "in"]:
@@ -165,37 +177,28 @@ class TrackerConfig(Section, frozen=True):
 
     def device_settings(self) -> DeviceSettings:
         """The driver's view of this section, control lengths in the device's unit."""
-        settings = DeviceSettings(stations=self.stations, units=self.device_units,
-                                  output=self.output, record=self.record,
-                                  full_scale_in=self.full_scale_in, model=self.model)  # fmt: skip
-        if not self.controls:
-            return settings
         from mocapd.drivers.registry import get_driver
 
+        settings = DeviceSettings(stations=self.stations, units=self.device_units,
+                                  output=self.output, record=self.record,
+                                  full_scale_in=self.full_scale_in, model=self.model)
         unit = get_driver(self.driver).position_unit(settings)
         scale = CM_PER_UNIT[self.units] / CM_PER_UNIT[unit]
 
         def times(v: Vec3) -> Vec3:
             return v[0] * scale, v[1] * scale, v[2] * scale
 
-        controls = tuple(
-            (st, StationControls(
-                hemisphere=c.hemisphere, boresight=c.boresight, stylus=c.stylus,
-                tip_offset=None if c.tip_offset is None else times(c.tip_offset),
-                alignment=None if c.alignment is None else Alignment(
-                    origin=times(c.alignment.origin), angles=c.alignment.angles)))
-            for st, c in sorted(self.controls.items())
-        )  # fmt: skip
-        return dataclasses.replace(settings, controls=controls)
+        return dataclasses.replace(settings, controls=tuple((st, StationControls(**{
+            **asdict(c), "tip_offset": c.tip_offset and times(c.tip_offset),
+            "alignment": c.alignment and Alignment(times(c.alignment.origin), c.alignment.angles),
+        })) for st, c in sorted(self.controls.items())))
 
 
 class GlitchConfig(Section, frozen=True):
     """Thresholds above which a jump is implausible (a distortion spike, a hemisphere flip)."""
 
-    # fmt: off
     max_speed_m_s: Annotated[Speed, _doc("fastest plausible sensor speed", "m/s")] = math.inf
     max_angular_speed_deg_s: Annotated[Speed, _doc("fastest plausible turn", "deg/s")] = math.inf
-    # fmt: on
 
     def __post_init__(self) -> None:
         if math.isinf(self.max_speed_m_s) and math.isinf(self.max_angular_speed_deg_s):
@@ -206,7 +209,6 @@ class FillConfig(Section, frozen=True):
     """How gaps are filled and how long frames may wait for a fill. The interpolator's own keys
     (:class:`mocapd.interp.FillSettings`) sit in the same section and land in ``interp``."""
 
-    # fmt: off
     mode: Annotated[FillMode, _doc("`hold` (wait for the fill, in order) or `predict` (never wait;"
                                    " predictions, then corrections)")] = "hold"
     max_gap_frames: Annotated[int, _doc("longer gaps are never filled in part: their entries go"
@@ -228,9 +230,25 @@ class FillConfig(Section, frozen=True):
                                            " deg/s); 0: off", "deg/s", ge=0)] = 20000.0
     glitch: Annotated[GlitchConfig | None, _doc("faster jumps are `glitch` and filled (off: a fast"
                                                 " move is never erased)")] = None
-    # fmt: on
     interp: dict[str, Any] = {}
-    """The keys passed to :meth:`mocapd.interp.FillSettings.from_mapping` (not a file key)."""
+    """The interpolator's keys of the section, gathered by :func:`_prepared` (not a file key)."""
+
+
+    def __post_init__(self) -> None:
+        from mocapd.interp import FillSettings
+
+        context = FillSettings.from_mapping(self.interp).context_frames
+        _set(self, lookahead_frames=self.lookahead_frames or max(1, context))
+        self.settings()  # the interpolator's own checks of its keys
+
+    def settings(self) -> FillSettings:
+        """The interpolator's :class:`~mocapd.interp.FillSettings`: the section's interpolator
+        keys with its look-ahead and gap limit, so it reads exactly the frames the daemon waits
+        for. Raises ``ValueError("key: problem")``."""
+        from mocapd.interp import FillSettings
+
+        return FillSettings.from_mapping({**self.interp, "lookahead_frames": self.lookahead_frames,
+                                          "max_gap_frames": self.max_gap_frames})
 
 
 class TlsConfig(Section, frozen=True):
@@ -250,7 +268,6 @@ class TlsConfig(Section, frozen=True):
 class MqttConfig(Section, frozen=True):
     """The broker and what goes to it."""
 
-    # fmt: off
     host: Annotated[Text, _doc("broker")] = "127.0.0.1"
     port: Annotated[int, _doc("broker port", derived="1883, 8883 with tls", ge=1, le=65535)] = 0
     base_topic: Annotated[str, _doc("topic prefix: BASE/NAME/frames", min_length=1,
@@ -268,7 +285,6 @@ class MqttConfig(Section, frozen=True):
     stats_interval_s: Annotated[Seconds, _doc("period of the stats topic", "s")] = (
         DEFAULT_STATS_INTERVAL_S)
     reconnect_backoff_s: Annotated[Backoff, _doc("reconnect delay, doubling", "s")] = (0.5, 30.0)
-    # fmt: on
 
     def __post_init__(self) -> None:
         if self.password_file is not None and self.password_env is not None:
@@ -276,6 +292,7 @@ class MqttConfig(Section, frozen=True):
         if (self.password_file or self.password_env) and self.username is None:
             raise ValueError("username: is required when a password is given")
         _ordered("reconnect_backoff_s", self.reconnect_backoff_s)
+        _set(self, port=self.port or (8883 if self.tls else 1883))
 
     def password(self) -> str | None:
         """Read the password from its file or environment variable (never stored in YAML).
@@ -285,13 +302,10 @@ class MqttConfig(Section, frozen=True):
         """
         if self.password_file is not None:
             return Path(self.password_file).read_text(encoding="utf-8").rstrip("\r\n")
-        if self.password_env is not None:
-            try:
-                return os.environ[self.password_env]
-            except KeyError:
-                raise KeyError(f"environment variable {self.password_env} (mqtt.password_env)"
-                               " is not set") from None  # fmt: skip
-        return None
+        if self.password_env is not None and self.password_env not in os.environ:
+            raise KeyError(f"environment variable {self.password_env} (mqtt.password_env) is not"
+                           " set")
+        return None if self.password_env is None else os.environ[self.password_env]
 
 
 class JsonlConfig(Section, frozen=True):
@@ -303,26 +317,23 @@ class JsonlConfig(Section, frozen=True):
 class LslConfig(Section, frozen=True):
     """A Lab Streaming Layer outlet of the frames (mocapd/live/lsl.py): ``lsl: {}`` is enough."""
 
-    # fmt: off
     name: Annotated[Name, _doc("stream name", derived="tracker.name")] = ""
     type: Annotated[Name, _doc("stream content type, what a recorder resolves it by (the one"
                                " LSL's motion-capture apps announce)")] = "Mocap"
     source_id: Annotated[Text, _doc("stable across restarts, so an inlet reconnects by itself",
                                     derived="mocapd-NAME@HOST")] = ""
-    # fmt: on
 
 
 class Document(Section, frozen=True):
     """A configuration file, as written."""
 
-    # fmt: off
     tracker: Annotated[TrackerConfig, _doc("the device")]
     skeleton: Annotated[dict[int, int], _doc("`{child: parent}` station map; roots omitted")] = {}
-    fill: Annotated[FillConfig, _doc("gap filling")] = FillConfig()
+    fill: Annotated[FillConfig, _doc("gap filling")] = msgspec.field(default_factory=FillConfig)
     mqtt: Annotated[MqttConfig | None, _doc("the broker (no section: no MQTT)")] = None
     jsonl: Annotated[JsonlConfig | None, _doc("also write frames as JSON lines")] = None
     lsl: Annotated[LslConfig | None, _doc("a Lab Streaming Layer outlet (no section: none)")] = None
-    # fmt: on
+# fmt: on
 
 
 class Config(Document, frozen=True):
@@ -345,27 +356,15 @@ def parse_config(text: str, file: str = "<config>") -> Config:
 
 
 def _resolve(file: str, data: object) -> Config:
-    """The document checked against the schema, then the defaults that depend on other keys
-    and the checks that span sections or need the driver and the interpolator."""
-    from mocapd.drivers import registry
-    from mocapd.interp import FillSettings, Skeleton
+    """The document checked against the schema (with each section's own checks and defaults),
+    then what spans sections: the skeleton's stations, the hold bound at the tracker's rate and
+    the frame store's bound, the names that default to the tracker's."""
+    from mocapd.interp import Skeleton
 
     if data is None:
         raise ConfigError(file, "tracker.driver", "is required (the file is empty)")
-    data, interp = _split_interp(file, data, {"preset", *FillSettings.__dataclass_fields__})
-    doc = convert(file, data, Document, PATTERNS)
-    t, f = doc.tracker, doc.fill
-    if t.driver not in (names := list(registry.driver_names())):
-        raise ConfigError(file, "tracker.driver", f"unknown driver {t.driver!r} (known: "
-                          f"{', '.join(names)})")  # fmt: skip
-    driver = registry.get_driver(t.driver)
-    model = t.model if t.model in driver.models else None
-    rate = t.rate_hz or driver.rate_hz(DeviceSettings(stations=t.stations, model=model))
-    t = msgspec.structs.replace(t, name=t.name or t.driver, rate_hz=rate,
-                                stations=tuple(sorted(t.stations)))  # fmt: skip
-    if problems := driver.validate(t.device_settings()):
-        key, _, rest = problems[0].partition(": ")  # "output: item 13 unknown"
-        raise ConfigError(file, *(("tracker." + key, rest) if rest else ("tracker", key)))
+    doc = convert(file, _prepared(file, data), Document, PATTERNS)
+    t, f, mqtt, lsl = doc.tracker, doc.fill, doc.mqtt, doc.lsl
     for child, parent in doc.skeleton.items():
         for s, what in ((child, "station"), (parent, "parent")):
             if s not in t.stations:
@@ -373,67 +372,50 @@ def _resolve(file: str, data: object) -> Config:
                                   f" tracker.stations {list(t.stations)}")  # fmt: skip
     try:
         Skeleton.from_parents(t.stations, doc.skeleton)
-        context = FillSettings.from_mapping(interp).context_frames
-        lookahead = f.lookahead_frames or max(1, context)
-        FillSettings.from_mapping({**interp, "lookahead_frames": lookahead,
-                                   "max_gap_frames": f.max_gap_frames})  # fmt: skip
     except ValueError as e:
-        key, _, problem = str(e).partition(": ")
-        where = "fill." + key if problem and key in interp else "skeleton"
-        raise ConfigError(file, where, problem if where != "skeleton" else str(e)) from None
-    delay = f.max_delay_s or (f.max_gap_frames + lookahead + 1) / rate + DEFAULT_MAX_DELAY_SLACK_S
-    held = math.ceil(delay * rate) + f.max_gap_frames + 2 * (context + lookahead) + 64
+        raise ConfigError(file, "skeleton", str(e)) from None
+    rate, gap, ahead = t.rate_hz, f.max_gap_frames, f.lookahead_frames
+    delay = f.max_delay_s or (gap + ahead + 1) / rate + DEFAULT_MAX_DELAY_SLACK_S
+    held = math.ceil(delay * rate) + gap + 2 * (f.settings().context_frames + ahead) + 64
     if held > MAX_HELD_FRAMES:
         raise ConfigError(file, "fill", f"a fill would need {held} frames kept (max_delay_s at"
                           f" rate_hz, max_gap_frames, context and look-ahead), more than the"
                           f" {MAX_HELD_FRAMES} the frame store holds")  # fmt: skip
-    f = msgspec.structs.replace(f, lookahead_frames=lookahead, max_delay_s=delay, interp=interp)
-    mqtt = doc.mqtt and msgspec.structs.replace(
-        doc.mqtt,
-        port=doc.mqtt.port or (8883 if doc.mqtt.tls else 1883),
-        client_id=doc.mqtt.client_id or f"mocapd-{t.name}",
-    )
-    lsl = doc.lsl and msgspec.structs.replace(
-        doc.lsl,
-        name=doc.lsl.name or t.name,
-        source_id=doc.lsl.source_id or f"mocapd-{t.name}@{socket.gethostname()}",
-    )
-    return Config(**{**msgspec.structs.asdict(doc), "tracker": t, "fill": f, "mqtt": mqtt,
+    mqtt = mqtt and replace(mqtt, client_id=mqtt.client_id or f"mocapd-{t.name}")
+    lsl = lsl and replace(lsl, name=lsl.name or t.name, source_id=lsl.source_id
+                          or f"mocapd-{t.name}@{socket.gethostname()}")  # fmt: skip
+    return Config(**{**asdict(doc), "fill": replace(f, max_delay_s=delay), "mqtt": mqtt,
                      "lsl": lsl}, source=file)  # fmt: skip
 
 
-def _split_interp(file: str, data: object, interp_keys: set[str]) -> tuple[object, dict[str, Any]]:
+def _prepared(file: str, data: object) -> object:
     """The document with empty keys of the sections dropped (an empty key means its default,
-    ``glitch: false`` too) and the interpolator's keys moved out of ``fill``, which the
-    interpolator checks itself."""
+    ``glitch: false`` too) and the interpolator's keys of ``fill`` moved to ``fill.interp``,
+    where a null means "never", not a default."""
+    from mocapd.interp import FillSettings
+
     if not isinstance(data, dict):
-        return data, {}
+        return data
     doc: dict[Any, Any] = {"tracker": {}} | {k: {} if v is None else v for k, v in data.items()}
-    fill = doc.get("fill")
-    interp: dict[str, Any] = {}
-    if isinstance(fill, dict):  # first: a null interpolator key means "never", not its default
-        keys = interp_keys - set(FillConfig.__struct_fields__)
-        interp = {k: v for k, v in fill.items() if k in keys}
-        doc["fill"] = {k: v for k, v in fill.items() if k not in keys}
-    for name in ("tracker", "fill", "mqtt", "jsonl", "lsl"):
-        doc[name] = _drop_nulls(doc.get(name))
-    if isinstance(mqtt := doc["mqtt"], dict) and "password" in mqtt:
+    for name in {"tracker", "mqtt", "jsonl", "lsl"} & set(doc):
+        doc[name] = _drop_nulls(doc[name])
+    if isinstance(mqtt := doc.get("mqtt"), dict) and "password" in mqtt:
         raise ConfigError(file, "mqtt.password", "a password never goes in the YAML file: put it"
                           " in a file readable only by the daemon (mqtt.password_file) or in an"
                           " environment variable (mqtt.password_env)")  # fmt: skip
-    if not isinstance(fill := doc["fill"], dict):
-        return {k: v for k, v in doc.items() if v is not None}, interp
-    if "interp" in fill:
-        raise ConfigError(file, "fill.interp", "unknown key")
-    if fill.get("glitch") is True:
-        raise ConfigError(file, "fill.glitch", "needs thresholds: {max_speed_m_s: ...,"
-                          " max_angular_speed_deg_s: ...}")  # fmt: skip
-    if fill.get("glitch") is False:
-        del fill["glitch"]
-    return {k: v for k, v in doc.items() if v is not None}, interp
+    if isinstance(fill := doc.get("fill"), dict):
+        if "interp" in fill:
+            raise ConfigError(file, "fill.interp", "unknown key")
+        if fill.get("glitch") is True:
+            raise ConfigError(file, "fill.glitch", "needs thresholds: {max_speed_m_s: ...,"
+                              " max_angular_speed_deg_s: ...}")  # fmt: skip
+        keys = {"preset", *FillSettings.__dataclass_fields__} - set(FillConfig.__struct_fields__)
+        own = {k: v for k, v in fill.items() if k not in keys and (k != "glitch" or v is not False)}
+        doc["fill"] = {**_drop_nulls(own), "interp": {k: v for k, v in fill.items() if k in keys}}
+    return doc
 
 
-def _drop_nulls(v: object) -> object:
+def _drop_nulls(v: Any) -> Any:
     if isinstance(v, dict):
         return {k: _drop_nulls(x) for k, x in v.items() if x is not None}
     return v

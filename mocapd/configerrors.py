@@ -62,7 +62,7 @@ def translate(
         return ConfigError(file, _join(key, f[2]), problem)
     if not msg.startswith(("Expected `", "Invalid enum value")):  # a section's own check
         sub, sep, rest = msg.partition(": ")
-        if sep and sub.isidentifier():
+        if sep and re.fullmatch(r"\w+(\.\w+)*", sub):
             return ConfigError(file, _join(key, sub), rest)
         return ConfigError(file, key, msg)
     if m["of_key"]:

@@ -560,7 +560,4 @@ class _Block:
 def fill_settings(config: Config) -> FillSettings:
     """The interpolator's settings: the file's interp keys, with the daemon's look-ahead and gap
     limit so the interpolator reads exactly the frames the daemon waits for."""
-    m = dict(config.fill.interp)
-    m.setdefault("lookahead_frames", config.fill.lookahead_frames)
-    m.setdefault("max_gap_frames", config.fill.max_gap_frames)
-    return FillSettings.from_mapping(m)
+    return config.fill.settings()
