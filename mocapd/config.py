@@ -1,12 +1,10 @@
 """The daemon's YAML configuration: one declarative schema, read once and validated at start.
 
-Each section is a :class:`msgspec.Struct` below; a key is one annotated field with its type, its
-range, its default and its meaning (``_doc``), and nothing else in the daemon invents a setting.
-A section's ``__post_init__`` holds its checks across keys and the defaults it derives (raising
-``ValueError("key: problem")``); :func:`_resolve` what spans sections. Unknown keys are errors, so
-a typo (``max_gap_frame``) stops the daemon instead of silently leaving a default in force, and
-every error reads ``FILE: key.path: problem`` (:mod:`mocapd.configerrors`). Adding a key: one
-field here (docs/configuration.md); the README table and docs/config.schema.json are generated.
+Each section is a :class:`msgspec.Struct`; a key is one annotated field with its type, range,
+default and meaning (``_doc``); a section's ``__post_init__`` checks across its keys and derives
+its defaults, :func:`_resolve` what spans sections. Unknown keys are errors (a typo stops the
+daemon instead of leaving a default in force), and every error reads ``FILE: key.path: problem``
+(:mod:`mocapd.configerrors`). The README table and docs/config.schema.json are generated.
 """
 
 from __future__ import annotations
@@ -37,14 +35,11 @@ FillMode = Literal["hold", "predict"]
 CM_PER_UNIT: dict[str, float] = {"cm": 1.0, "in": 2.54, "mm": 0.1, "m": 100.0}
 """Length of one published unit in centimetres (the inch is exactly 2.54 cm)."""
 
-_PRINTABLE = r"\x00-\x1f\x7f-\x9f\u2028\u2029"
-NAME_PATTERN = rf"^[^{_PRINTABLE}+#/]+$"
-"""Names that become an MQTT topic level, a client id and log text: printable, no ``+ # /``."""
-TOPIC_PATTERN = rf"^[^{_PRINTABLE}+#/]([^{_PRINTABLE}+#]*[^{_PRINTABLE}+#/])?$"
-"""A topic prefix: printable, no wildcards, no leading or trailing ``/``."""
-TEXT_PATTERN = rf"^[^{_PRINTABLE}]+$"
-"""Paths, hosts and user names: shown in log lines, so printable (one line each)."""
-PATTERNS = {
+_CONTROL = r"\x00-\x1f\x7f-\x9f\u2028\u2029"
+NAME_PATTERN = rf"^[^{_CONTROL}+#/]+$"
+TOPIC_PATTERN = rf"^[^{_CONTROL}+#/]([^{_CONTROL}+#]*[^{_CONTROL}+#/])?$"
+TEXT_PATTERN = rf"^[^{_CONTROL}]+$"  # paths, hosts, user names
+PATTERNS = {  # what each asks for, in the words of an error
     NAME_PATTERN: "must be printable characters without '+', '#' or '/' (it becomes an MQTT"
     " topic level, a client id and log text)",
     TEXT_PATTERN: "must be printable characters (it is shown in log lines)",
@@ -81,12 +76,6 @@ Vec3 = tuple[float, float, float]
 
 class Section(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Base of every section: immutable, keyword-only, unknown keys rejected."""
-
-
-def _set(section: Section, **values: object) -> None:
-    """Derived defaults, set in a section's own ``__post_init__`` (the only place it may)."""
-    for key, value in values.items():
-        force_setattr(section, key, value)
 
 
 def _ordered(key: str, pair: tuple[float, float]) -> None:
@@ -164,9 +153,10 @@ class TrackerConfig(Section, frozen=True):
         _ordered("reopen_backoff_s", self.reopen_backoff_s)
         driver = registry.get_driver(self.driver)
         model = self.model if self.model in driver.models else None
-        _set(self, name=self.name or self.driver, stations=tuple(sorted(self.stations)),
-             rate_hz=self.rate_hz or driver.rate_hz(DeviceSettings(stations=self.stations,
-                                                                   model=model)))
+        rate = self.rate_hz or driver.rate_hz(DeviceSettings(stations=self.stations, model=model))
+        for key, value in (("name", self.name or self.driver), ("rate_hz", rate),
+                           ("stations", tuple(sorted(self.stations)))):  # derived defaults
+            force_setattr(self, key, value)
         if problems := driver.validate(self.device_settings()):  # stations, controls, output...
             raise ValueError(problems[0])  # "output: item 13 unknown"
 
@@ -233,18 +223,16 @@ class FillConfig(Section, frozen=True):
     interp: dict[str, Any] = {}
     """The interpolator's keys of the section, gathered by :func:`_prepared` (not a file key)."""
 
-
     def __post_init__(self) -> None:
         from mocapd.interp import FillSettings
 
         context = FillSettings.from_mapping(self.interp).context_frames
-        _set(self, lookahead_frames=self.lookahead_frames or max(1, context))
+        force_setattr(self, "lookahead_frames", self.lookahead_frames or max(1, context))
         self.settings()  # the interpolator's own checks of its keys
 
     def settings(self) -> FillSettings:
-        """The interpolator's :class:`~mocapd.interp.FillSettings`: the section's interpolator
-        keys with its look-ahead and gap limit, so it reads exactly the frames the daemon waits
-        for. Raises ``ValueError("key: problem")``."""
+        """The interpolator's settings: its keys with the look-ahead and gap limit, so it reads
+        exactly the frames the daemon waits for. Raises ``ValueError("key: problem")``."""
         from mocapd.interp import FillSettings
 
         return FillSettings.from_mapping({**self.interp, "lookahead_frames": self.lookahead_frames,
@@ -292,7 +280,7 @@ class MqttConfig(Section, frozen=True):
         if (self.password_file or self.password_env) and self.username is None:
             raise ValueError("username: is required when a password is given")
         _ordered("reconnect_backoff_s", self.reconnect_backoff_s)
-        _set(self, port=self.port or (8883 if self.tls else 1883))
+        force_setattr(self, "port", self.port or (8883 if self.tls else 1883))
 
     def password(self) -> str | None:
         """Read the password from its file or environment variable (never stored in YAML).
