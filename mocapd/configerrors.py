@@ -3,17 +3,18 @@ file, not of the library that checks it.
 
 :func:`convert` checks a document against a :mod:`msgspec` type and turns the first finding
 (``Expected `int` >= 1 - at `$.fill.max_gap_frames```) into ``fill.max_gap_frames: must be at
-least 1, not 0``, looking up the value in the document and the allowed choices in the type's
-JSON Schema. A section's own cross-key checks (``__post_init__``) raise ``ValueError("key:
-problem")`` and come out the same way.
+least 1, not 0``, looking up the value in the document and the allowed choices in the type. A
+section's own cross-key checks (``__post_init__``) raise ``ValueError("key: problem")`` and come
+out the same way.
 """
 
 from __future__ import annotations
 
-import functools
 import re
+import types
+import typing
 from collections.abc import Mapping
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
 import msgspec
 
@@ -27,6 +28,7 @@ _TYPES = {
     "array": "a list", "object": "a mapping", "null": "empty",
 }  # fmt: skip
 _WORDS = {">=": "at least", "<=": "at most", ">": "above", "<": "below"}
+_NONE = object()
 
 
 class ConfigError(ValueError):
@@ -55,8 +57,7 @@ def translate(
     m = _AT.match(text)
     assert m is not None  # the pattern matches any text
     msg, parts = m["msg"], [a or b for a, b in _PART.findall(m["path"] or "")]
-    parts = _dict_keys(data, parts, type_)
-    key = _dotted(parts)
+    key, found, value, t = _walk(data, type_, parts)
     if f := re.match(r"Object (contains unknown|missing required) field `(.*)`$", msg):
         problem = "unknown key" if f[1] == "contains unknown" else "is required"
         return ConfigError(file, _join(key, f[2]), problem)
@@ -68,11 +69,10 @@ def translate(
     if m["of_key"]:
         want = _TYPES.get(msg.removeprefix("Expected `").split("`")[0], "another type")
         return ConfigError(file, key, f"has a key that is not {want}")
-    found, value = _lookup(data, parts)
     shown = f", not {_show(value)}" if found else ""
-    node = _node(_schema(type_), parts)
-    if "enum" in node:
-        return ConfigError(file, key, f"must be one of {', '.join(map(str, node['enum']))}{shown}")
+    if choices := [c for x in _members(t) if typing.get_origin(x) is Literal for c in x.__args__]:
+        choices.sort(key=lambda c: (isinstance(c, str), c))  # as the JSON Schema lists them
+        return ConfigError(file, key, f"must be one of {', '.join(map(str, choices))}{shown}")
     if p := re.match(r"Expected `str` matching regex '(.*)'$", msg, re.S):
         words = {repr(k)[1:-1]: v for k, v in patterns.items()}.get(p[1], f"must match {p[1]}")
         return ConfigError(file, key, words + shown)
@@ -92,111 +92,62 @@ def translate(
     return ConfigError(file, key, msg + shown)
 
 
-_KEY = "="
-"""Marks a part that is a mapping's key (msgspec writes ``[...]`` for it), not a list index."""
-
-
-def _dict_keys(data: object, parts: list[str], type_: type) -> list[str]:
-    """``parts`` with each ``...`` (a value of a mapping, whose key msgspec does not name)
-    replaced by the key: the first whose entry alone still fails the schema."""
-    if "..." not in parts:
-        return parts
-    i = parts.index("...")
-    found, mapping = _lookup(data, parts[:i])
-    if not found or not isinstance(mapping, dict):
-        return parts
-    for k, v in mapping.items():
-        trial = _with(data, parts[:i], {k: v})
-        try:
-            msgspec.convert(trial, type_, strict=True)
-        except msgspec.ValidationError:
-            return [*parts[:i], _KEY + str(k), *_dict_keys(trial, parts[i + 1 :], type_)]
-    return parts
-
-
-def _with(data: object, parts: list[str], value: object) -> object:
-    """A copy of ``data`` with the item at ``parts`` (found by :func:`_lookup`) replaced."""
-    if not parts:
-        return value
-    head, rest = parts[0], parts[1:]
-    if isinstance(data, dict):
-        k = _key_in(data, head)
-        return {**data, k: _with(data[k], rest, value)}
-    assert isinstance(data, list | tuple)
-    items = list(data)
-    items[int(head)] = _with(items[int(head)], rest, value)
-    return items
-
-
-def _key_in(data: dict[Any, Any], part: str) -> object:
-    """The key of ``data`` that ``part`` names (a mapping's keys may be numbers)."""
-    name = part.removeprefix(_KEY)
-    for k in data:
-        if str(k) == name:
-            return k
-    return name
-
-
-def _dotted(parts: list[str]) -> str:
-    out = ""
+def _walk(data: object, t: Any, parts: list[str]) -> tuple[str, bool, object, Any]:
+    """Down msgspec's path ``parts``: the key in the file's words, whether ``data`` has a value
+    there, the value and its type in the schema ``t`` (None off the schema). msgspec writes a
+    mapping's value as ``[...]``; its key is the first whose entry does not fit the mapping."""
+    key, found = "", True
     for p in parts:
-        if p.startswith(_KEY):
-            out += "." + p[1:]
+        members = _members(t)
+        if p == "...":  # a mapping's value
+            d = next((x for x in members if typing.get_origin(x) is dict), None)
+            entries = data.items() if found and d and isinstance(data, dict) else {}.items()
+            bad = next((k for k, v in entries if not _fits({k: v}, d)), _NONE)
+            found, data, t = bad is not _NONE, dict(entries).get(bad), d and typing.get_args(d)[1]
+            key += f".{bad}" * found
+            continue
+        key += f"[{p}]" if p.isdigit() else f".{p}" if key else p
+        if found and isinstance(data, dict) and p in data:
+            data = data[p]
+        elif found and isinstance(data, list | tuple) and p.isdigit() and int(p) < len(data):
+            data = data[int(p)]
         else:
-            out += f"[{p}]" if p.isdigit() else "" if p == "..." else ("." if out else "") + p
-    return out
+            found, data = False, None
+        t = next((c for x in members if (c := _child(x, p)) is not None), None)
+    return key, found, data, t
+
+
+def _child(t: Any, p: str) -> Any:
+    """The type of part ``p`` (a field, an index) of ``t``, or None."""
+    if isinstance(t, type) and issubclass(t, msgspec.Struct):
+        return next((f.type for f in msgspec.structs.fields(t) if f.name == p), None)
+    if typing.get_origin(t) is not tuple or not p.isdigit():
+        return None
+    args = typing.get_args(t)
+    return args[0] if args[-1:] == (...,) else args[int(p)] if int(p) < len(args) else None
+
+
+def _members(t: Any) -> list[Any]:
+    """The members of a union, each without its ``Annotated`` constraints."""
+    while typing.get_origin(t) is typing.Annotated:
+        t = t.__origin__
+    if typing.get_origin(t) in (typing.Union, types.UnionType):
+        return [m for a in typing.get_args(t) for m in _members(a)]
+    return [t]
+
+
+def _fits(value: object, type_: Any) -> bool:
+    try:
+        msgspec.convert(value, type_, strict=True)
+    except msgspec.ValidationError:
+        return False
+    return True
 
 
 def _join(key: str, sub: str) -> str:
     return f"{key}.{sub}" if key else sub
 
 
-def _lookup(data: object, parts: list[str]) -> tuple[bool, object]:
-    for p in parts:
-        if isinstance(data, dict) and (k := _key_in(data, p)) in data:
-            data = data[k]
-        elif isinstance(data, list | tuple) and p.isdigit() and int(p) < len(data):
-            data = data[int(p)]
-        else:
-            return False, None
-    return True, data
-
-
 def _show(value: object) -> str:
     text = repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
-
-
-@functools.cache
-def _schema(type_: type) -> dict[str, Any]:
-    return msgspec.json.schema(type_)
-
-
-def _node(schema: dict[str, Any], parts: list[str]) -> dict[str, Any]:
-    """The JSON Schema node at ``parts`` (``{}`` where the path leaves the schema)."""
-    defs = schema.get("$defs", {})
-
-    def deref(n: dict[str, Any]) -> dict[str, Any]:
-        while "$ref" in n:
-            n = defs[n["$ref"].rsplit("/", 1)[1]]
-        return n
-
-    node = deref(schema)
-    for p in parts:
-        branches = [deref(b) for b in node.get("anyOf", [node])]
-        nxt: dict[str, Any] | None = None
-        for b in branches:
-            if p in b.get("properties", {}):
-                nxt = b["properties"][p]
-            elif p.isdigit() and "prefixItems" in b and int(p) < len(b["prefixItems"]):
-                nxt = b["prefixItems"][int(p)]
-            elif (p.isdigit() or p == "...") and isinstance(b.get("items"), dict):
-                nxt = b["items"]
-            elif p == "..." and isinstance(b.get("additionalProperties"), dict):
-                nxt = b["additionalProperties"]
-            if nxt is not None:
-                break
-        if nxt is None:
-            return {}
-        node = deref(nxt)
-    return node
