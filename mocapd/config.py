@@ -283,11 +283,8 @@ class MqttConfig(Section, frozen=True):
         force_setattr(self, "port", self.port or (8883 if self.tls else 1883))
 
     def password(self) -> str | None:
-        """Read the password from its file or environment variable (never stored in YAML).
-
-        Read at connect time rather than at load, so a rotated secret file is picked up on the
-        next reconnect. Raises :class:`OSError` / :class:`KeyError` naming what is missing.
-        """
+        """The password from its file or environment variable, read at each connect (a rotated
+        secret is picked up); :class:`OSError` / :class:`KeyError` name what is missing."""
         if self.password_file is not None:
             return Path(self.password_file).read_text(encoding="utf-8").rstrip("\r\n")
         if self.password_env is not None and self.password_env not in os.environ:
