@@ -10,6 +10,7 @@ out the same way.
 
 from __future__ import annotations
 
+import functools
 import re
 import types
 import typing
@@ -120,11 +121,16 @@ def _walk(data: object, t: Any, parts: list[str]) -> tuple[str, bool, object, An
 def _child(t: Any, p: str) -> Any:
     """The type of part ``p`` (a field, an index) of ``t``, or None."""
     if isinstance(t, type) and issubclass(t, msgspec.Struct):
-        return next((f.type for f in msgspec.structs.fields(t) if f.name == p), None)
+        return _field_types(t).get(p)
     if typing.get_origin(t) is not tuple or not p.isdigit():
         return None
     args = typing.get_args(t)
     return args[0] if args[-1:] == (...,) else args[int(p)] if int(p) < len(args) else None
+
+
+@functools.cache
+def _field_types(cls: type[msgspec.Struct]) -> dict[str, Any]:
+    return {f.name: f.type for f in msgspec.structs.fields(cls)}  # (resolving them takes a while)
 
 
 def _members(t: Any) -> list[Any]:
