@@ -29,9 +29,6 @@ from mocapd.yamlload import load_yaml
 if TYPE_CHECKING:
     from mocapd.interp import FillSettings
 
-PublishedUnit = Literal["cm", "in", "mm", "m"]
-FillMode = Literal["hold", "predict"]
-
 CM_PER_UNIT: dict[str, float] = {"cm": 1.0, "in": 2.54, "mm": 0.1, "m": 100.0}
 """Length of one published unit in centimetres (the inch is exactly 2.54 cm)."""
 
@@ -50,8 +47,6 @@ MAX_HELD_FRAMES = 1 << 16
 """Frames the frame store may have to keep (the hold bound at the nominal rate, the longest gap
 and the fill's context and look-ahead on both sides): 65536 frames is 4.5 minutes at 240 Hz and
 about 60 MB at 16 stations, far beyond any gap worth filling, far below the unit's MemoryMax."""
-DEFAULT_STATS_INTERVAL_S = 5.0
-"""Period of the stats topic (and of systemd's STATUS=): a live view of drops, free to send."""
 DEFAULT_MAX_DELAY_SLACK_S = 0.05
 """Added to the time a fillable gap takes at the nominal rate to give the default hold bound:
 room for delivery jitter without letting a stalled stream hold frames for long."""
@@ -122,8 +117,8 @@ class TrackerConfig(Section, frozen=True):
     rate_hz: Annotated[float, _doc("nominal frame rate: what the device is set to, or the rate of"
                                    " a recording", "Hz", "the device's for the stations (FASTRAK:"
                                    " 120 / stations)", gt=0, le=10_000)] = 0.0
-    units: Annotated[PublishedUnit, _doc("published unit (Polhemus is set to cm or in, the daemon"
-                                         " converts)")] = "cm"
+    units: Annotated[Literal["cm", "in", "mm", "m"], _doc("published unit (Polhemus is set to cm or"
+                                                          " in, the daemon converts)")] = "cm"
     output: Annotated[tuple[Annotated[int, Meta(ge=0, le=255)], ...], _doc(
         "Polhemus output list; add 8, 9 (time stamp, frame count) for exact drop detection",
         min_length=1, max_length=32)] = DeviceSettings().output
@@ -199,16 +194,17 @@ class FillConfig(Section, frozen=True):
     """How gaps are filled and how long frames may wait for a fill. The interpolator's own keys
     (:class:`mocapd.interp.FillSettings`) sit in the same section and land in ``interp``."""
 
-    mode: Annotated[FillMode, _doc("`hold` (wait for the fill, in order) or `predict` (never wait;"
-                                   " predictions, then corrections)")] = "hold"
+    mode: Annotated[Literal["hold", "predict"], _doc("`hold` (wait for the fill, in order) or"
+                                                     " `predict` (never wait; predictions, then"
+                                                     " corrections)")] = "hold"
     max_gap_frames: Annotated[int, _doc("longer gaps are never filled in part: their entries go"
                                         " out `lost`", "frames", ge=1, le=MAX_HELD_FRAMES)] = 30
     lookahead_frames: Annotated[int, _doc("measured frames after a gap's closing frame that a fill"
                                           " waits for and reads", "frames", "fill.context_frames",
                                           ge=1, le=MAX_HELD_FRAMES)] = 0
     max_delay_s: Annotated[float, _doc("hold bound: no frame waits longer", "s", "(max_gap_frames"
-                                       " + lookahead_frames + 1) / rate_hz + 0.05", gt=0,
-                                       le=600)] = 0.0
+                                       " + lookahead_frames + 1) / rate_hz"
+                                       f" + {DEFAULT_MAX_DELAY_SLACK_S:g}", gt=0, le=600)] = 0.0
     stale: Annotated[bool, _doc("opt-in, for logs whose software repeats samples (no counter):"
                                 " bit-identical repeats count as missed updates (`stale`) and are"
                                 " filled; a repeat under a counter that did not advance is always"
@@ -270,8 +266,8 @@ class MqttConfig(Section, frozen=True):
     tls: Annotated[TlsConfig | None, _doc("TLS settings (none: plain TCP)")] = None
     queue_size: Annotated[int, _doc("frames kept while the broker is away (oldest dropped,"
                                     " counted)", ge=1, le=1_000_000)] = 2400
-    stats_interval_s: Annotated[Seconds, _doc("period of the stats topic", "s")] = (
-        DEFAULT_STATS_INTERVAL_S)
+    stats_interval_s: Annotated[Seconds, _doc("period of the stats topic (and of systemd's"
+                                              " STATUS=)", "s")] = 5.0
     reconnect_backoff_s: Annotated[Backoff, _doc("reconnect delay, doubling", "s")] = (0.5, 30.0)
 
     def __post_init__(self) -> None:

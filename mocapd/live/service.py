@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
-from mocapd.config import DEFAULT_STATS_INTERVAL_S, Config, ConfigError
+from mocapd.config import Config, ConfigError, MqttConfig
 from mocapd.drivers.base import SetupStep
 from mocapd.drivers.registry import get_driver
 from mocapd.fastpath import stream
@@ -81,9 +81,7 @@ class ServiceSettings:
             rate_hz=t.rate_hz,
             silence_timeout_s=t.silence_timeout_s,
             reopen_backoff_s=t.reopen_backoff_s,
-            stats_interval_s=(
-                config.mqtt.stats_interval_s if config.mqtt else DEFAULT_STATS_INTERVAL_S
-            ),
+            stats_interval_s=(config.mqtt or MqttConfig()).stats_interval_s,  # also systemd's
             duration_s=duration_s,
         )
 
