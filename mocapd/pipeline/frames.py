@@ -696,8 +696,12 @@ class FrameAssembler:
         closer = np.where(st[ends] == self.last_station, ends, np.minimum(ends + 1, n - 1))
         fidx = np.cumsum(new[:cut]) - 1
         # The timing model judges when a frame's records came, not when the next frame's
-        # first record showed that it was complete (a period later when its last is lost).
-        return self._blocks(it.take(slice(0, cut)), col[:cut], fidx, it.t[closer], it.t[ends])
+        # first record showed that it was complete (a period later when its last is lost),
+        # nor when a corrupt record of it was known to be one (a record cut short is known by
+        # the bytes after it, which may come a read later): its last intact record's time.
+        last_intact = np.maximum.accumulate(np.where(it.bad[:cut], -1, np.arange(cut)))[ends]
+        came = np.where(last_intact >= starts[:n_done], last_intact, ends)
+        return self._blocks(it.take(slice(0, cut)), col[:cut], fidx, it.t[closer], it.t[came])
 
     def _by_order(self, st: IntArray) -> BoolArray:
         """Frame starts by station order alone: the order wraps, or the last station came."""

@@ -143,6 +143,34 @@ def test_timing_model_finds_a_drop_in_evenly_delivered_frames() -> None:
     assert lost_entries(b, Reason.DROPPED) == {(f, s) for f in (100, 101, 200) for s in STATIONS}
 
 
+def test_a_last_record_known_corrupt_a_read_later_does_not_make_its_frame_late() -> None:
+    """Without counter or timestamp, frames are found by the timing model. A record cut short
+    is known to be one only when the next read's bytes come, a period later: its frame came
+    when its intact records did, so no frame is taken for lost before it (also when the next
+    frame, missing its last record, is not complete in that read either)."""
+    frames = frames_of(100, drop=[(61, 3)], fc=False)
+    events: list[tuple[list[Event], float]] = []
+    for f, recs in enumerate(frames):
+        t = f / RATE + 0.001
+        if f in (30, 60):
+            events.append((list(recs[:-1]), t))  # station 3's bytes wait in the decoder
+        elif f in (31, 61):
+            events.append(([Rejected(20, "cut short", station=3), *recs], t))
+        else:
+            events.append((list(recs), t))
+    asm = assembler(jitter_s=0.002)
+    blocks: list[Block] = []
+    for evs, t in events:
+        blocks += asm.feed(evs, t)
+    b = join(blocks + asm.flush(1.0))
+    assert b.n == 100, "no frame taken for lost"
+    assert lost_entries(b, Reason.CORRUPT) == {(30, 3), (60, 3)}
+    assert lost_entries(b, Reason.DROPPED) == {(61, 3)}
+    measured = b.state == State.MEASURED
+    truth = np.array([[record(f, s).position for s in STATIONS] for f in range(100)])
+    assert np.array_equal(b.pos[measured], truth[measured])
+
+
 def test_timing_model_is_not_fooled_by_bursty_delivery() -> None:
     """A USB-serial adapter hands over 4 frames at a time, late by up to a few ms: no drop."""
     rng = np.random.default_rng(4)
