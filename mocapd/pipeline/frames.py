@@ -323,6 +323,7 @@ class FrameAssembler:
             "rate_seen_hz": 0.0,
             "rate_contradicted": 0,
             "late_records": 0,
+            "implausible_station": 0,
         }
         self.last_raw = np.full((self.n_st, 10), np.nan)
         """Each station's record in the previous frame (pos, euler, quat as sent; NaN: none);
@@ -673,6 +674,9 @@ class FrameAssembler:
         judged = self._judge(it, final)
         if judged is None:
             new, hold = self._by_order(st), None
+            if self.n_st > 2:  # with two, two dropped records look the same
+                hold = self._flipped_last_station(it, col, new, final)
+                st = it.st
         else:
             it, col, new, hold = judged
             st = it.st
@@ -695,13 +699,45 @@ class FrameAssembler:
         ends = np.append(starts[1:], n)[:n_done] - 1
         closer = np.where(st[ends] == self.last_station, ends, np.minimum(ends + 1, n - 1))
         fidx = np.cumsum(new[:cut]) - 1
-        # The timing model judges when a frame's records came, not when the next frame's
-        # first record showed that it was complete (a period later when its last is lost),
-        # nor when a corrupt record of it was known to be one (a record cut short is known by
-        # the bytes after it, which may come a read later): its last intact record's time.
-        last_intact = np.maximum.accumulate(np.where(it.bad[:cut], -1, np.arange(cut)))[ends]
-        came = np.where(last_intact >= starts[:n_done], last_intact, ends)
-        return self._blocks(it.take(slice(0, cut)), col[:cut], fidx, it.t[closer], it.t[came])
+        # The timing model judges when a frame began to come: not when the next frame's first
+        # record showed that it was complete (a period later when its last is lost), nor when
+        # its last record was known (a record cut short is known by the bytes after it, which
+        # may come a read later).
+        return self._blocks(
+            it.take(slice(0, cut)), col[:cut], fidx, it.t[closer], it.t[starts[:n_done]]
+        )
+
+    def _flipped_last_station(
+        self, it: _Items, col: IntArray, new: BoolArray, final: bool
+    ) -> int | None:
+        """Without counter or timestamp, a frame of one record between a frame that lacks only
+        its last station and the start of the next frame is that last station's record with a
+        damaged station number (one fault; the alternative, a frame of one record, needs the
+        frame's other stations and the last station before it all dropped), if it came in the
+        same read as the frame before (dropped records leave a period between them): it
+        becomes that station's, corrupt, in the frame before (``it``, ``col``, ``new`` in
+        place).
+
+        Returns the index of a record that waits for the next one (the frame before such a
+        record, the last of the call, waits with it), or None."""
+        n = new.shape[0]
+        last_col = self.n_st - 1
+        starts = np.flatnonzero(new)
+        # a frame start whose frame before has every station but the last, in order
+        cand = starts[starts > 0]
+        before = starts[np.searchsorted(starts, cand) - 1]
+        cand = cand[(col[cand - 1] == last_col - 1) & (cand - before == last_col) & ~it.bad[cand]
+                    & (it.t[cand] == it.t[cand - 1])]  # fmt: skip
+        if cand.size and cand[-1] == n - 1 and not final:
+            return int(cand[-1]) - 1  # the next record says whether it is a frame of one
+        lone = cand[cand + 1 < n]
+        lone = lone[new[np.minimum(lone + 1, n - 1)]]
+        if lone.size:
+            it.st, it.bad = it.st.copy(), it.bad.copy()
+            it.st[lone], it.bad[lone] = self.last_station, True
+            col[lone], new[lone] = last_col, False
+            self.stats["implausible_station"] += int(lone.size)
+        return None
 
     def _by_order(self, st: IntArray) -> BoolArray:
         """Frame starts by station order alone: the order wraps, or the last station came."""

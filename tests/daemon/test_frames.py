@@ -171,6 +171,40 @@ def test_a_last_record_known_corrupt_a_read_later_does_not_make_its_frame_late()
     assert np.array_equal(b.pos[measured], truth[measured])
 
 
+@pytest.mark.parametrize("per_chunk", [1, 4])
+@pytest.mark.parametrize("flipped_to", [1, 2])
+def test_a_damaged_station_number_without_counter_is_that_station_corrupt(
+    per_chunk: int, flipped_to: int
+) -> None:
+    """Without counter or timestamp, frame 40's station 3 record names station 1 or 2 (a
+    flipped bit): it is station 3's, corrupt, not a frame of its own whose pose is published
+    under another number, and no frame is invented."""
+    frames = frames_of(100, fc=False)
+    frames[40][2] = frames[40][2]._replace(station=flipped_to)
+    asm = assembler(jitter_s=0.002)
+    times = [(i + per_chunk - 1) / RATE + 0.001 for i in range(0, 100, per_chunk)]
+    b = feed_frames(asm, frames, per_chunk=per_chunk, times=times)
+    assert b.n == 100
+    assert lost_entries(b, Reason.CORRUPT) == {(40, 3)}
+    assert not lost_entries(b, Reason.DROPPED)
+    measured = b.state == State.MEASURED
+    truth = np.array([[record(f, s).position for s in STATIONS] for f in range(100)])
+    assert np.array_equal(b.pos[measured], truth[measured])
+    assert asm.stats["implausible_station"] == 1
+
+
+def test_a_frame_of_one_record_after_dropped_records_is_kept() -> None:
+    """The same order from records that were dropped (frame 40's station 3, frame 41's
+    stations 2 and 3) with the timing to show it: frame 41's station 1 came a period after
+    frame 40. By station order alone it is the damaged-number case, which is therefore taken
+    only for a record that came in the same read as the frame before."""
+    frames = frames_of(100, drop=[(40, 3), (41, 2), (41, 3)], fc=False)
+    asm = assembler(jitter_s=0.002)
+    b = feed_frames(asm, frames, times=[i / RATE + 0.001 for i in range(100)])
+    assert b.n == 100
+    assert lost_entries(b, Reason.DROPPED) == {(40, 3), (41, 2), (41, 3)}
+
+
 def test_timing_model_is_not_fooled_by_bursty_delivery() -> None:
     """A USB-serial adapter hands over 4 frames at a time, late by up to a few ms: no drop."""
     rng = np.random.default_rng(4)
