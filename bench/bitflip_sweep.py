@@ -16,8 +16,9 @@ Per flip it checks, against the frames the emulator sent (frame i is ``seq`` fir
 With ``--emulator``: each case instead streams ``--frames`` frames from the emulator at 1 %
 bit flips, garbage, truncation and dropped records (per record), and every entry published
 ``measured`` is compared with the pose the emulator played for that frame: the distribution of
-the position and angle errors, the entries more than 5 cm or 10 degrees off, and whether any
-``seq`` came twice.
+the position and angle errors, the entries more than 5 cm or 10 degrees off, those that carry
+another station's pose (``foreign``: within 1 cm of that station's, more than 5 cm from their
+own), and whether any ``seq`` came twice.
 
 Usage: ``python bench/bitflip_sweep.py [--frames N] [--case PREFIX] [--emulator]``; prints
 one table row per (driver, output list, field), or per case.
@@ -229,9 +230,11 @@ def emulated(c: Case, frames: int, seed: int) -> dict[str, Any]:
         for j, e in enumerate(f["stations"]):
             if e["state"] != "measured":
                 continue
-            if e["id"] != c.stations[j]:
-                foreign += 1
             truth_p = samples.positions_cm[m][j]
+            d = np.linalg.norm(np.array(e["pos"]) - samples.positions_cm[m], axis=-1)
+            # another station's pose under this number: near that one's, far from its own
+            if e["id"] != c.stations[j] or (d[j] > 5 and np.delete(d, j).min() < 1):
+                foreign += 1
             dpos.append(float(np.linalg.norm(np.array(e["pos"]) - truth_p)))
             q1 = matrix_to_quat(euler_to_matrix(np.array(e["euler"])))
             q0 = samples.quaternions[m][j]
