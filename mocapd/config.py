@@ -64,7 +64,6 @@ Backoff = tuple[Seconds, Seconds]
 Name = Annotated[str, Meta(min_length=1, max_length=128, pattern=NAME_PATTERN)]
 Baud = Annotated[int, Meta(ge=1, le=4_000_000)]
 Text = Annotated[str, Meta(min_length=1, max_length=4096, pattern=TEXT_PATTERN)]
-Speed = Annotated[float, Meta(gt=0)]
 Station = Annotated[int, Meta(ge=1, le=64)]
 Vec3 = tuple[float, float, float]
 
@@ -179,17 +178,6 @@ class TrackerConfig(Section, frozen=True):
         })) for st, c in sorted(self.controls.items())))
 
 
-class GlitchConfig(Section, frozen=True):
-    """Thresholds above which a jump is implausible (a distortion spike, a hemisphere flip)."""
-
-    max_speed_m_s: Annotated[Speed, _doc("fastest plausible sensor speed", "m/s")] = math.inf
-    max_angular_speed_deg_s: Annotated[Speed, _doc("fastest plausible turn", "deg/s")] = math.inf
-
-    def __post_init__(self) -> None:
-        if math.isinf(self.max_speed_m_s) and math.isinf(self.max_angular_speed_deg_s):
-            raise ValueError("give max_speed_m_s, max_angular_speed_deg_s or both")
-
-
 class FillConfig(Section, frozen=True):
     """How gaps are filled and how long frames may wait for a fill. The interpolator's own keys
     (:class:`mocapd.interp.FillSettings`) sit in the same section and land in ``interp``."""
@@ -214,8 +202,6 @@ class FillConfig(Section, frozen=True):
                                           " recordings); 0: off", "m/s", ge=0)] = 40.0
     gate_turn_deg_s: Annotated[float, _doc("the same for turns (twice a tennis serve's 9,000"
                                            " deg/s); 0: off", "deg/s", ge=0)] = 20000.0
-    glitch: Annotated[GlitchConfig | None, _doc("faster jumps are `glitch` and filled (off: a fast"
-                                                " move is never erased)")] = None
     interp: dict[str, Any] = {}
     """The interpolator's keys of the section, gathered by :func:`_prepared` (not a file key)."""
 
@@ -370,9 +356,9 @@ def _resolve(file: str, data: object) -> Config:
 
 
 def _prepared(file: str, data: object) -> object:
-    """The document with empty keys of the sections dropped (an empty key means its default,
-    ``glitch: false`` too) and the interpolator's keys of ``fill`` moved to ``fill.interp``,
-    where a null means "never", not a default."""
+    """The document with empty keys of the sections dropped (an empty key means its default)
+    and the interpolator's keys of ``fill`` moved to ``fill.interp``, where a null means
+    "never", not a default."""
     from mocapd.interp import FillSettings
 
     if not isinstance(data, dict):
@@ -387,11 +373,11 @@ def _prepared(file: str, data: object) -> object:
     if isinstance(fill := doc.get("fill"), dict):
         if "interp" in fill:
             raise ConfigError(file, "fill.interp", "unknown key")
-        if fill.get("glitch") is True:
-            raise ConfigError(file, "fill.glitch", "needs thresholds: {max_speed_m_s: ...,"
-                              " max_angular_speed_deg_s: ...}")  # fmt: skip
+        if "glitch" in fill:
+            raise ConfigError(file, "fill.glitch", "is fill.gate_speed_m_s and"
+                              " fill.gate_turn_deg_s (on by default)")  # fmt: skip
         keys = {"preset", *FillSettings.__dataclass_fields__} - set(FillConfig.__struct_fields__)
-        own = {k: v for k, v in fill.items() if k not in keys and (k != "glitch" or v is not False)}
+        own = {k: v for k, v in fill.items() if k not in keys}
         doc["fill"] = {**_drop_nulls(own), "interp": {k: v for k, v in fill.items() if k in keys}}
     return doc
 

@@ -69,7 +69,8 @@ def describe(config: Config) -> str:
         f"skeleton: {parents or '(no parents)'}",
         f"fill: {f.mode}, max gap {f.max_gap_frames} frames, look-ahead {f.lookahead_frames},"
         f" max delay {f.max_delay_s * 1000:.0f} ms, stale {'on' if f.stale else 'off'},"
-        f" glitch {'on' if f.glitch else 'off'}",
+        " gate " + (f"{f.gate_speed_m_s:g} m/s, {f.gate_turn_deg_s:g} deg/s"
+                    if f.gate_speed_m_s or f.gate_turn_deg_s else "off"),
     ]  # fmt: skip
     if (m := config.mqtt) is not None:
         lines.append(

@@ -14,8 +14,8 @@ the bit (``tests/daemon/test_lane.py`` feeds both the same streams and compares 
 
 It takes a read only when the Python path would take it the same way with nothing to decide:
 a hold-mode pipeline with nothing held, no frame partly assembled, no gap declared lost still
-open, no glitch check; whole frames (1 to ``STEADY_MAX_FRAMES``) of the configured stations in
-order, each record's header bytes those of a frame the Python path accepted (station and error
+open; whole frames (1 to ``STEADY_MAX_FRAMES``) of the configured stations in order, each
+record's header bytes those of a frame the Python path accepted (station and error
 are functions of the header alone) and its other bytes in the sets the decoder's own pattern
 allows (:meth:`FixedRecordFraming.allowed_bytes`), no record start inside the last record
 (the decoder would hold that one back), each frame's counter one after the last, timestamps one
@@ -106,10 +106,10 @@ class SteadyLane:
         counts: dict[str, int],
     ) -> SteadyLane | None:
         """The lane for ``decoder``'s records, or ``None`` where it cannot serve: the
-        extension missing, a glitch check on, or records it cannot read (Polhemus binary
+        extension missing, or records it cannot read (Polhemus binary
         records with a frame counter, a position and Euler angles: every LIBERTY and PATRIOT
         output list with items 2, 4 and 9)."""
-        if Lane is None or assembler.glitch_on or not isinstance(decoder, FramedDecoder):
+        if Lane is None or not isinstance(decoder, FramedDecoder):
             return None
         framing = decoder.framing
         if not isinstance(framing, FixedRecordFraming) or any(

@@ -69,7 +69,6 @@ class Pipeline:
         self.decoder: Decoder = self.driver.decoder(self.device_settings, packed=True)
         device_unit = self.driver.position_unit(self.device_settings)
         cm_per = CM_PER_UNIT[t.units]
-        glitch = config.fill.glitch
         self.assembler = FrameAssembler(
             AssemblerSettings(
                 stations=t.stations,
@@ -80,8 +79,6 @@ class Pipeline:
                 max_jump_frames=max(
                     config.fill.max_gap_frames + 1, round(t.silence_timeout_s * t.rate_hz)
                 ),
-                max_speed=(glitch.max_speed_m_s * 100.0 / cm_per) if glitch else float("inf"),
-                max_angular_speed_deg_s=glitch.max_angular_speed_deg_s if glitch else float("inf"),
                 jump_per_frame=config.fill.gate_speed_m_s * 100.0 / CM_PER_UNIT[device_unit]
                 / t.rate_hz or float("inf"),
                 turn_per_frame_deg=config.fill.gate_turn_deg_s / t.rate_hz or float("inf"),

@@ -15,8 +15,8 @@ device never sent is found in this order of trust:
 Each entry is then ``measured`` or missing (:attr:`State.LOST` until the gap policy fills it)
 with a :class:`Reason`: ``dropped`` (never arrived), ``corrupt`` (the decoder rejected a record
 that named this station), ``stale`` (bit-identical to the station's record in the previous
-frame: the device re-sent old values), ``glitch`` (an implausible jump, when enabled) or
-``device_error`` (the driver's ``record_fault``).
+frame: the device re-sent old values), ``glitch`` (a jump beyond the gate that the next record
+does not continue) or ``device_error`` (the driver's ``record_fault``).
 
 Work is done per call on numpy arrays over all the records of the call, not per record, because
 a replay pushes an hour of a 16-station LIBERTY (14 million records) through here and the live
@@ -139,9 +139,6 @@ class AssemblerSettings:
     logging software re-inserted old samples; a sensor at rest repeats its values too)."""
     max_jump_frames: int = 1 << 20
     """A counter jump beyond this is a restart, not a gap to publish as lost frames."""
-    max_speed: float = math.inf
-    """Glitch threshold in published units per second (inf: off)."""
-    max_angular_speed_deg_s: float = math.inf
     jump_per_frame: float = math.inf
     """The gate: the furthest a station's position may move from one frame to the next, in
     device units (inf: no bound); a record beyond it is ``glitch``, filled."""
@@ -292,9 +289,6 @@ class FrameAssembler:
         """Station numbers of whole frames in order, for the steady-state check."""
         self.steps = np.repeat(np.arange(1, STEADY_MAX_FRAMES + 1), self.n_st)
         """Each record's frame-counter step from the last frame, in whole frames in order."""
-        self.glitch_on = math.isfinite(settings.max_speed) or math.isfinite(
-            settings.max_angular_speed_deg_s
-        )
         self.period = 1.0 / settings.rate_hz
         self.judge = Judge(self.period, settings.max_jump_frames)
         jump, turn = settings.jump_per_frame, math.radians(settings.turn_per_frame_deg)
@@ -364,9 +358,6 @@ class FrameAssembler:
         """Each station's last record if the gate took it for a jump (the next record may
         confirm it), else NaN."""
         self.gated_any = False
-        self.last_good_pos = np.full((self.n_st, 3), np.nan)
-        self.last_good_quat = np.full((self.n_st, 4), np.nan)
-        self.last_good_seq = np.zeros(self.n_st, dtype=np.int64)
 
     # --- events ----------------------------------------------------------------------------
 
@@ -493,7 +484,7 @@ class FrameAssembler:
 
     def _steady_ready(self, n: int) -> int:
         """Frames in ``n`` records if the steady path may take them (nothing pending or closed
-        early, whole frames, a counter to follow, no glitch check), else 0."""
+        early, whole frames, a counter to follow), else 0."""
         k = n // self.n_st
         if (
             self.pending
@@ -502,7 +493,6 @@ class FrameAssembler:
             or self.last_fc is None
             or k * self.n_st != n
             or k > STEADY_MAX_FRAMES
-            or self.glitch_on
         ):
             return 0
         return k
@@ -932,9 +922,6 @@ class FrameAssembler:
             # counted here): frames received, on the device clock where there is one.
             clock = self.last_time if self.last_ts is not None else float(came[-1])
             self._watch_rate(n_f, float(clock or 0.0))
-        if self.glitch_on:
-            for blk in blocks:
-                self._mark_glitches(blk)
         for blk in blocks:
             self._count(blk)
         return blocks
@@ -1096,24 +1083,6 @@ class FrameAssembler:
         elif need_e.any():
             euler[need_e] = matrix_to_euler(quat_to_matrix(quat[need_e]))
         return pos, euler, quat
-
-    def _mark_glitches(self, b: Block) -> None:
-        """Entries whose jump from the station's last accepted entry is implausibly fast."""
-        max_v, max_w = self.s.max_speed, self.s.max_angular_speed_deg_s
-        for i in range(b.n):
-            for j in np.flatnonzero(b.state[i] == State.MEASURED):
-                last_seq = self.last_good_seq[j]
-                p, q = b.pos[i, j], b.quat[i, j]
-                if not np.isnan(self.last_good_pos[j, 0]):
-                    dt = max(1, int(b.seq[i]) - int(last_seq)) * self.period
-                    v = float(np.linalg.norm(p - self.last_good_pos[j])) / dt
-                    dot = min(1.0, abs(float(np.dot(q, self.last_good_quat[j]))))
-                    w = math.degrees(2 * math.acos(dot)) / dt
-                    if v > max_v or w > max_w:
-                        b.state[i, j], b.reason[i, j] = State.LOST, Reason.GLITCH
-                        continue
-                self.last_good_pos[j], self.last_good_quat[j] = p, q
-                self.last_good_seq[j] = b.seq[i]
 
     def _count(self, b: Block) -> None:
         self.stats["frames"] += b.n

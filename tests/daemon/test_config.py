@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import textwrap
 from pathlib import Path
 
@@ -51,7 +50,6 @@ def test_the_issue_example_loads_with_its_values_and_named_defaults(tmp_path: Pa
     assert t.stations == (1, 2, 3) and t.output == (2, 4, 8, 9, 1) and t.units == "cm"
     assert c.skeleton == {2: 1, 3: 2}
     assert c.fill.mode == "hold" and c.fill.max_gap_frames == 30 and c.fill.stale is False
-    assert c.fill.glitch is None
     assert t.silence_timeout_s == default(cfgmod.TrackerConfig, "silence_timeout_s") == 1.0
     assert t.reopen_backoff_s == default(cfgmod.TrackerConfig, "reopen_backoff_s") == (0.5, 30)
     assert c.mqtt is not None
@@ -202,21 +200,13 @@ def test_interp_settings_pass_through_and_their_errors_name_the_fill_key(tmp_pat
         assert e.key == f"fill.{key}"
 
 
-def test_glitch_detection_is_off_by_default_and_needs_a_threshold(tmp_path: Path) -> None:
-    c = load_config(
-        write(
-            tmp_path,
-            BASE.replace("max_gap_frames: 30", "max_gap_frames: 30, glitch: {max_speed_m_s: 5}"),
-        )
-    )
-    assert c.fill.glitch is not None and c.fill.glitch.max_speed_m_s == 5.0
-    assert math.isinf(c.fill.glitch.max_angular_speed_deg_s)
-    e = error_of(BASE.replace("max_gap_frames: 30", "max_gap_frames: 30, glitch: {}"), tmp_path)
-    assert e.key == "fill.glitch"
-    e = error_of(
-        BASE.replace("max_gap_frames: 30", "max_gap_frames: 30, glitch: {max_sped: 1}"), tmp_path
-    )
-    assert e.key == "fill.glitch.max_sped"
+def test_the_jump_gate_is_on_by_default_and_the_glitch_section_names_it(tmp_path: Path) -> None:
+    c = load_config(write(tmp_path, BASE))
+    assert (c.fill.gate_speed_m_s, c.fill.gate_turn_deg_s) == (40.0, 20000.0)
+    for value in ("{max_speed_m_s: 5}", "false", "true"):
+        e = error_of(BASE.replace("max_gap_frames: 30", f"max_gap_frames: 30, glitch: {value}"),
+                     tmp_path)  # fmt: skip
+        assert e.key == "fill.glitch" and "fill.gate_speed_m_s" in e.problem, value
 
 
 def test_backoff_pairs_are_checked(tmp_path: Path) -> None:
@@ -263,10 +253,6 @@ def test_empty_keys_mean_their_defaults_and_an_empty_file_says_what_it_needs(
     assert c.tracker.baud is None and c.fill.max_gap_frames == 30
     assert c.mqtt is not None and c.mqtt.port == 1883  # an empty mqtt section: the defaults
     assert load_config(write(tmp_path, BASE + "jsonl: {path: x}\n")).jsonl is not None
-    assert (
-        load_config(write(tmp_path, BASE.replace("hold,", "hold, glitch: false,"))).fill.glitch
-        is None
-    )
     e = error_of("", tmp_path)
     assert e.key == "tracker.driver" and "empty" in e.problem
     p = tmp_path / "bom.yaml"

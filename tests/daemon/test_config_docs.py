@@ -51,7 +51,7 @@ def test_the_full_table_in_docs_is_the_one_generated_from_the_schema() -> None:
         "docs/configuration.md's table differs from mocapd/config.py: run"
         " python scripts/config_docs.py"
     )
-    for key in ("mqtt.tls.ca_file", "fill.glitch.max_speed_m_s", "tracker.controls.N.stylus"):
+    for key in ("mqtt.tls.ca_file", "fill.gate_speed_m_s", "tracker.controls.N.stylus"):
         assert f"| `{key}` |" in table
 
 

@@ -1,6 +1,6 @@
 """Frame assembly and drop detection: by frame counter, by timestamp, by timing (with bursts),
 corrupt records, stale repeats (generated and the real FASTRAK recordings), device errors,
-glitches."""
+the jump gate."""
 
 from __future__ import annotations
 
@@ -344,17 +344,6 @@ def test_device_error_from_the_driver_marks_the_entry() -> None:
     assert lost_entries(b, Reason.DEVICE_ERROR) == {(3, 2)}
     assert b.error[3, 1] == 49 and int(b.error.sum()) == 49
     assert asm.stats["device_error"] == 1
-
-
-def test_glitch_detection_is_counted_when_enabled() -> None:
-    frames = frames_of(10)
-    spike = Record(station=1, position=(500.0, 0.0, 0.0), euler=(0.0, 0.0, 0.0), frame_count=6)
-    frames[6] = [spike, *frames[6][1:]]
-    b = feed_frames(assembler(), frames)
-    assert (b.state == State.MEASURED).all()  # off by default
-    asm = assembler(max_speed=1000.0)  # cm/s
-    b = feed_frames(asm, frames)
-    assert lost_entries(b, Reason.GLITCH) == {(6, 1)} and asm.stats["glitch"] == 1
 
 
 def test_a_frame_missing_its_last_station_closes_when_overdue() -> None:

@@ -258,10 +258,9 @@ def test_negative_zero_and_large_values_print_alike() -> None:
 
 @needs_lane
 def test_no_lane_where_it_cannot_serve() -> None:
-    """A glitch check, predict mode or an output list without the frame counter: the Python
-    path alone (the lane is never built or never used)."""
+    """Predict mode or an output list without the frame counter: the Python path alone (the
+    lane is never built or never used)."""
     for cfg in (
-        config(extra=", glitch: {max_speed_m_s: 20}"),
         config().replace("mode: hold", "mode: predict"),
         config(output="[2, 4, 8, 1]"),
     ):
