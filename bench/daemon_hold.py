@@ -25,8 +25,7 @@ import time
 import tty
 
 import numpy as np
-from daemon_latency import SUBSCRIBER
-from daemon_rig import Broker, mocapd, start_subscriber, stop, workdir, write_config
+from daemon_rig import SUBSCRIBER, Broker, mocapd, start_subscriber, stop, workdir, write_config
 
 from mocapd.emulator.device import MotionSamples
 from mocapd.emulator.models import make_device

@@ -1,23 +1,39 @@
-"""What the daemon benchmarks share: a Mosquitto of their own, the emulator, a config, /proc.
+"""What the daemon benchmarks share: a Mosquitto of their own, the emulator, a config, /proc,
+the device played in-process, a frame subscriber.
 
 The benchmarks run the real ``mocapd run`` as a subprocess, as a user would, and measure it
 from the outside: CPU time and RSS from ``/proc/<pid>``, latency at a subscriber. The system
 Mosquitto on 1883 is never used.
+
+For latency the benchmark is the device itself (:func:`play`): it holds the master side of a
+pty, answers the host's set-up with the emulator's LIBERTY model (sans-I/O, in this process),
+writes each frame with one ``os.write`` at its due time and notes ``time.monotonic()`` right
+after it. A reader in another process notes the same clock (CLOCK_MONOTONIC) on arrival.
 """
 
 from __future__ import annotations
 
+import json
 import os
+import select
 import shutil
 import signal
 import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
+
+from mocapd.emulator.device import MotionSamples
+from mocapd.emulator.faults import FaultInjector, parse_faults
+from mocapd.emulator.models import make_device
+from mocapd.emulator.motion import generated_arm
 
 MOSQUITTO = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
@@ -66,6 +82,45 @@ class Broker:
 
 def mocapd(*args: str, **kw: object) -> subprocess.Popen[bytes]:
     return subprocess.Popen([sys.executable, "-m", "mocapd", *args], **kw)  # type: ignore[call-overload,no-any-return]
+
+
+SUBSCRIBER = r"""
+import re, sys, time
+import paho.mqtt.client as mqtt
+seq = re.compile(rb'"seq":(\d+)')
+got = []  # kept in memory: writing to the pipe now could block and delay the reads
+def on_message(c, u, m):
+    t = time.monotonic()
+    if m.topic.endswith("/frames"):
+        got.append(f"{seq.search(m.payload).group(1).decode()} {t!r}")
+    else:
+        got.append("STATS " + m.payload.decode())
+def on_connect(c, u, f, rc, p):
+    c.subscribe([("mocap/bench/frames", 0), ("mocap/bench/stats", 0)])
+    print("READY", flush=True)
+c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2)
+c.on_message, c.on_connect = on_message, on_connect
+c.connect("127.0.0.1", int(sys.argv[1]))
+try:
+    c.loop_forever()
+except KeyboardInterrupt:
+    print("\n".join(got), flush=True)
+"""
+"""A subscriber of ``mocap/bench/frames`` and ``/stats`` (for :func:`start_subscriber`): on
+SIGINT it prints ``SEQ T_MONOTONIC`` per frame and ``STATS {json}`` per statistics message."""
+
+
+def read_subscriber(lines: str) -> tuple[dict[int, float], list[dict[str, Any]]]:
+    """The subscriber's report: ``seq`` -> first arrival, and the statistics messages."""
+    arrived: dict[int, float] = {}
+    stats = []
+    for line in lines.splitlines():
+        if line.startswith("STATS "):
+            stats.append(json.loads(line[6:]))
+        elif line:
+            seq, t = line.split()
+            arrived.setdefault(int(seq), float(t))
+    return arrived, stats
 
 
 def start_subscriber(script: str, broker_port: int) -> subprocess.Popen[str]:
@@ -144,3 +199,95 @@ def stop(proc: subprocess.Popen[bytes]) -> int:
     except subprocess.TimeoutExpired:
         proc.kill()
         return proc.wait()
+
+
+MOTION_SECONDS = 20.0
+"""The played motion loops after this; each station's position differs in every frame of it."""
+
+
+def motion_samples(stations: tuple[int, ...], rate: float) -> MotionSamples:
+    """What :func:`play` plays: the generated arm, looping, one motion station per station."""
+    motion = generated_arm(seconds=MOTION_SECONDS, rate_hz=rate, n_stations=len(stations), seed=0)
+    return MotionSamples(motion, stations, loop=True)
+
+
+@dataclass
+class Written:
+    """One frame the device streamed."""
+
+    index: int
+    """Frames streamed since ``C`` (what fault schedules count)."""
+    device_frame: int
+    """The device's frame counter (item 9; the daemon's ``seq``)."""
+    motion_frame: int
+    """The sample of :func:`motion_samples` it shows."""
+    t: float
+    """``time.monotonic()`` right after its last byte was written."""
+    faulted: bool
+    """A fault hit it (dropped, cut short, ...): the bytes written are not the frame."""
+
+
+def play(
+    master: int,
+    stations: tuple[int, ...],
+    rate: float,
+    seconds: float | None = None,
+    until: threading.Event | None = None,
+    faults: Sequence[str] = (),
+    seed: int = 0,
+) -> list[Written]:
+    """Be the device on the pty ``master`` until ``seconds`` of streaming have passed or
+    ``until`` is set; returns the frames streamed, in order.
+
+    ``faults`` are the emulator's ``--fault`` values (``unplug`` excepted); a stall stops
+    everything, command answers too, for its length, then the frames due come in a burst.
+    """
+    samples = motion_samples(stations, rate)
+    log: list[dict[str, Any]] = []
+    device = make_device("liberty", None, stations, samples, time.monotonic(), rate)
+    injector = FaultInjector(parse_faults(faults), seed, log.append)
+    written: list[Written] = []
+    end: float | None = None
+    while (end is None or time.monotonic() < end) and not (until and until.is_set()):
+        due = device.next_due()
+        now = time.monotonic()
+        timeout = 0.05 if due is None else min(0.05, max(0.0, due - now))
+        ready, _, _ = select.select([master], [], [], timeout)
+        now = time.monotonic()
+        if ready:
+            reply = device.receive(os.read(master, 4096), now)
+            if reply:
+                os.write(master, reply)
+        due = device.next_due()
+        if due is None or now < due:
+            continue
+        n = len(log)
+        out_of_range = injector.out_of_range(device.stream_index, device.stations)
+        frame = device.frame(now, out_of_range)
+        if frame is None:
+            break
+        out = injector.apply(frame)
+        if out.data:
+            os.write(master, out.data)
+        t = time.monotonic()
+        hit = len(log) > n or bool(out_of_range)
+        written.append(Written(frame.index, frame.device_frame, frame.motion_frame, t, hit))
+        if out.unplug:
+            raise SystemExit("play: the unplug fault is not supported")
+        if out.reset:
+            device.reset_clock(now)
+        if out.stall_s > 0:
+            time.sleep(out.stall_s)
+        if end is None and seconds is not None:
+            end = now + seconds
+    return written
+
+
+def held_frames(written: Sequence[Written], lookahead: int) -> set[int]:
+    """Stream indices of the frames a daemon in hold mode holds: each faulted frame and the
+    ``lookahead`` after it (a gap goes out once its closing frame and ``lookahead`` more came)."""
+    held: set[int] = set()
+    for w in written:
+        if w.faulted:
+            held.update(range(w.index, w.index + lookahead + 1))
+    return held
