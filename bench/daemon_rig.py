@@ -201,8 +201,10 @@ def stop(proc: subprocess.Popen[bytes]) -> int:
         return proc.wait()
 
 
-MOTION_SECONDS = 20.0
-"""The played motion loops after this; each station's position differs in every frame of it."""
+MOTION_SECONDS = 60.0
+"""The played motion loops after this; each station's position differs in every frame of it.
+Longer than a benchmark's window, so that no window holds the loop's seam: the jump back to the
+first pose, which the daemon takes as a glitch on some stations and holds frames to fill."""
 
 
 def motion_samples(stations: tuple[int, ...], rate: float) -> MotionSamples:
@@ -284,10 +286,13 @@ def play(
 
 
 def held_frames(written: Sequence[Written], lookahead: int) -> set[int]:
-    """Stream indices of the frames a daemon in hold mode holds: each faulted frame and the
+    """Stream indices of the frames a daemon in hold mode holds: each faulted frame and each
+    frame where the motion jumps back (its loop's seam, or a clock reset: a glitch), and the
     ``lookahead`` after it (a gap goes out once its closing frame and ``lookahead`` more came)."""
     held: set[int] = set()
+    previous = -1
     for w in written:
-        if w.faulted:
+        if w.faulted or w.motion_frame < previous:
             held.update(range(w.index, w.index + lookahead + 1))
+        previous = w.motion_frame
     return held
