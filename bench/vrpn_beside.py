@@ -15,18 +15,19 @@ The two daemons take turns, ``--pairs`` times: VRPN (``vrpn_server`` at its defa
 ``vrpn_latency_client`` as its client) and ``mocapd run`` (to a Mosquitto of its own, one
 subscriber). In each window this script is the device (``daemon_rig.play``: the emulator's
 LIBERTY model on a fresh pty, the motion and ``--fault`` values the same for both), noting
-``time.monotonic()`` right after the last byte of each frame is written. Each window starts
-once the daemon streams (VRPN's reset sleeps about 15 s) and lasts ``--seconds``.
+``time.monotonic()`` right after the last byte of each frame is written; its thread runs at
+SCHED_FIFO where allowed, so that no daemon woken by the write runs before the note. Each
+window starts once the daemon streams (VRPN's reset sleeps about 15 s) and lasts ``--seconds``.
 
 It prints, per window and per pair: daemon CPU (% of one core, from /proc/<pid>/stat) and RSS;
 latency, from a frame's last byte written to the frame at the client (CLOCK_MONOTONIC on both
 sides), p50 and p99 over the frames written in the window and not held; and mocapd's over
 VRPN's. Then the latencies of all windows pooled. For mocapd a frame is at the client when the
 subscriber has its message (matched by ``seq``, the device frame counter); for VRPN when the
-client has the report of its last station (reports matched to frames by sensor and position,
-which differs in every frame of the motion). Held: a frame a fault hit and the
-``fill.lookahead_frames`` after it, which mocapd holds until the gap is filled (VRPN never
-has the whole of a frame a fault hit).
+client has the report of its last station (a report is of the frame nearest in time with its
+sensor and position, which differs in every frame of the motion). Held: a frame a fault hit or
+where the motion jumps back, and the ``fill.lookahead_frames`` after it, which mocapd holds
+until the gap is filled (VRPN never has the whole of a frame a fault hit).
 """
 
 from __future__ import annotations
