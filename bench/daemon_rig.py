@@ -123,11 +123,26 @@ def read_subscriber(lines: str) -> tuple[dict[int, float], list[dict[str, Any]]]
     return arrived, stats
 
 
-def start_subscriber(script: str, broker_port: int) -> subprocess.Popen[str]:
-    """A subscriber process running ``script`` (given the broker's port), once it has printed
-    READY (subscribed): its stdout is a text pipe for the script's report."""
+C_SUBSCRIBER_SOURCE = Path(__file__).with_name("mqtt_latency_client.c")
+"""The same subscriber in C (what :data:`SUBSCRIBER` prints), for a client that costs no
+more than VRPN's C++ one."""
+
+
+def c_subscriber(where: Path) -> Path:
+    """:data:`C_SUBSCRIBER_SOURCE` compiled into ``where`` (again only when the source is newer)."""
+    exe = where / "mqtt_latency_client"
+    if not exe.exists() or exe.stat().st_mtime < C_SUBSCRIBER_SOURCE.stat().st_mtime:
+        subprocess.run(["gcc", "-O2", "-o", str(exe), str(C_SUBSCRIBER_SOURCE)], check=True)
+    return exe
+
+
+def start_subscriber(script: str | Path, broker_port: int) -> subprocess.Popen[str]:
+    """A subscriber process running ``script`` (Python source, or the path of an executable
+    such as :func:`c_subscriber`'s; given the broker's port), once it has printed READY
+    (subscribed): its stdout is a text pipe for the script's report."""
+    cmd = [str(script)] if isinstance(script, Path) else [sys.executable, "-c", script]
     sub = subprocess.Popen(
-        [sys.executable, "-c", script, str(broker_port)],
+        [*cmd, str(broker_port)],
         stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
     )  # fmt: skip
     assert sub.stdout is not None

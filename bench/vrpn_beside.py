@@ -1,7 +1,7 @@
 """mocapd beside VRPN's ``vrpn_server``: the same LIBERTY, read by one and then the other.
 
 Usage: ``.venv/bin/python bench/vrpn_beside.py --vrpn-git DIR [--build DIR] [--pairs 3]
-[--seconds 20] [--stations 16] [--rate 240] [--fault KIND=VALUE ...]``
+[--seconds 20] [--stations 16] [--rate 240] [--fault KIND=VALUE ...] [--client c|python]``
 
 ``DIR`` is a git directory of https://github.com/vrpn/vrpn (a clone, or the tool library's
 ``fetch`` of ``github:vrpn/vrpn``). Its HEAD is unpacked into ``--build`` (default: a temporary
@@ -13,7 +13,8 @@ repository.
 
 The two daemons take turns, ``--pairs`` times: VRPN (``vrpn_server`` at its defaults, with
 ``vrpn_latency_client`` as its client) and ``mocapd run`` (to a Mosquitto of its own, one
-subscriber). In each window this script is the device (``daemon_rig.play``: the emulator's
+subscriber: ``mqtt_latency_client.c``, compiled with gcc, so that both clients are C, or with
+``--client python`` paho in a Python process). In each window this script is the device (``daemon_rig.play``: the emulator's
 LIBERTY model on a fresh pty, the motion and ``--fault`` values the same for both), noting
 ``time.monotonic()`` right after the last byte of each frame is written; its thread runs at
 SCHED_FIFO where allowed, so that no daemon woken by the write runs before the note. Each
@@ -54,6 +55,7 @@ from daemon_rig import (
     SUBSCRIBER,
     Broker,
     Written,
+    c_subscriber,
     cpu_seconds,
     held_frames,
     mocapd,
@@ -268,11 +270,11 @@ def run_vrpn(server: Path, client: Path, d: Path, args: argparse.Namespace,
     return result, lat
 
 
-def run_mocapd(d: Path, broker: Broker, args: argparse.Namespace,
-               lookahead: int) -> tuple[dict[str, Any], list[float]]:  # fmt: skip
+def run_mocapd(d: Path, broker: Broker, args: argparse.Namespace, lookahead: int,
+               subscriber: str | Path) -> tuple[dict[str, Any], list[float]]:  # fmt: skip
     device = Device(args)
     cfg = write_config(d / "mocapd.yaml", device.path, args.stations, args.rate, broker.port)
-    sub = start_subscriber(SUBSCRIBER, broker.port)
+    sub = start_subscriber(subscriber, broker.port)
     proc = mocapd("run", "-c", str(cfg), stdin=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         time.sleep(2.0)
@@ -308,6 +310,9 @@ def main() -> None:
     ap.add_argument("--stations", type=int, default=16)
     ap.add_argument("--rate", type=float, default=240.0)
     ap.add_argument("--fault", action="append", default=[], help="emulator fault (repeatable)")
+    ap.add_argument("--client", choices=("c", "python"), default="c",
+                    help="mocapd's subscriber: C (mqtt_latency_client.c, as VRPN's client is"
+                         " C++; default) or Python (paho)")  # fmt: skip
     args = ap.parse_args()
     started = {"nproc": os.cpu_count(), "loadavg": os.getloadavg()}
     lane = importlib.util.find_spec("mocapd.fastpath._lane") is not None
@@ -317,6 +322,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="mocapd-vrpn-") as tmp:
         d = Path(tmp)
         server, client = build(args.vrpn_git.resolve(), (args.build or d / "vrpn").resolve())
+        subscriber = c_subscriber(client.parent) if args.client == "c" else SUBSCRIBER
         probe = write_config(d / "probe.yaml", "/dev/null", args.stations, args.rate, 1883)
         lookahead = load_config(probe).fill.lookahead_frames
         broker = Broker(d)
@@ -326,7 +332,7 @@ def main() -> None:
         try:
             for _ in range(args.pairs):
                 v, v_lat = run_vrpn(server, client, d, args, lookahead)
-                m, m_lat = run_mocapd(d, broker, args, lookahead)
+                m, m_lat = run_mocapd(d, broker, args, lookahead, subscriber)
                 pooled["vrpn"] += v_lat
                 pooled["mocapd"] += m_lat
                 pairs.append({"vrpn": v, "mocapd": m,
