@@ -27,12 +27,10 @@ import tty
 import numpy as np
 from daemon_rig import SUBSCRIBER, Broker, mocapd, start_subscriber, stop, workdir, write_config
 
+from mocapd.config import load_config
 from mocapd.emulator.device import MotionSamples
 from mocapd.emulator.models import make_device
 from mocapd.emulator.motion import generated_arm
-
-LOOKAHEAD = 10
-"""The daemon's default look-ahead (``fill.lookahead_frames``: the interpolator's context)."""
 
 
 def play(master: int, n_st: int, rate: float, gaps: list[int], repeats: int,
@@ -96,6 +94,7 @@ def main() -> None:
         sub = start_subscriber(SUBSCRIBER, broker.port)
         cfg = write_config(d / "bench.yaml", os.ttyname(slave), args.stations, args.rate,
                            broker.port)  # fmt: skip
+        lookahead = load_config(cfg).fill.lookahead_frames  # the default: the fill's context
         daemon = mocapd("run", "-c", str(cfg), stdin=subprocess.DEVNULL, stderr=subprocess.PIPE)
         try:
             due_at, gap_at = play(master, args.stations, args.rate, gaps, args.repeats, spacing)
@@ -112,7 +111,7 @@ def main() -> None:
             arrived.setdefault(int(seq), float(t))
     period = 1.0 / args.rate
     report: dict[str, object] = {"stations": args.stations, "rate_hz": args.rate,
-                                 "lookahead_frames": LOOKAHEAD}  # fmt: skip
+                                 "lookahead_frames": lookahead}  # fmt: skip
     held_keys: set[int] = set()
     for g in gaps:
         firsts = [f for f, n in gap_at.items() if n == g]
@@ -120,14 +119,14 @@ def main() -> None:
                   if f + i in arrived]  # fmt: skip
         first = [arrived[f] - due_at[f] for f in firsts if f in arrived]
         behind = [arrived[k] - due_at[k] for f in firsts
-                  for k in range(f + g, f + g + LOOKAHEAD + 1) if k in arrived]  # fmt: skip
-        held_keys.update(k for f in firsts for k in range(f, f + g + LOOKAHEAD + 1))
+                  for k in range(f + g, f + g + lookahead + 1) if k in arrived]  # fmt: skip
+        held_keys.update(k for f in firsts for k in range(f, f + g + lookahead + 1))
         report[f"gap_{g}"] = {
             "gaps": len(firsts),
             "first_missing_frame_ms": ms(first),
             "filled_frames_ms": ms(filled),
             "frames_held_behind_it_ms": ms(behind),
-            "lookahead_needs_ms": round((g + 1 + LOOKAHEAD) * period * 1e3, 1),
+            "lookahead_needs_ms": round((g + 1 + lookahead) * period * 1e3, 1),
         }
     free = [arrived[k] - due_at[k] for k in arrived if k in due_at and k not in held_keys]
     report["frames_not_held_ms"] = ms(free)

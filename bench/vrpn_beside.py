@@ -14,10 +14,11 @@ repository.
 The two daemons take turns, ``--pairs`` times: VRPN (``vrpn_server`` at its defaults, with
 ``vrpn_latency_client`` as its client) and ``mocapd run`` (to a Mosquitto of its own, one
 subscriber: ``mqtt_latency_client.c``, compiled with gcc, so that both clients are C, or with
-``--client python`` paho in a Python process). In each window this script is the device (``daemon_rig.play``: the emulator's
-LIBERTY model on a fresh pty, the motion and ``--fault`` values the same for both), noting
-``time.monotonic()`` right after the last byte of each frame is written; its thread runs at
-SCHED_FIFO where allowed, so that no daemon woken by the write runs before the note. Each
+``--client python`` paho in a Python process). In each window this script is the device
+(``daemon_rig.play``: the emulator's LIBERTY model on a fresh pty, the motion and ``--fault``
+values the same for both), noting ``time.monotonic()`` right after the last byte of each frame
+is written; its thread runs at SCHED_FIFO where allowed, so that no daemon woken by the write
+runs before the note. Each
 window starts once the daemon streams (VRPN's reset sleeps about 15 s) and lasts ``--seconds``.
 
 It prints, per window and per pair: daemon CPU (% of one core, from /proc/<pid>/stat) and RSS;
