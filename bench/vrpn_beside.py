@@ -18,8 +18,8 @@ subscriber: ``mqtt_latency_client.c``, compiled with gcc, so that both clients a
 (``daemon_rig.play``: the emulator's LIBERTY model on a fresh pty, the motion and ``--fault``
 values the same for both), noting ``time.monotonic()`` right after the last byte of each frame
 is written; its thread runs at SCHED_FIFO where allowed, so that no daemon woken by the write
-runs before the note. Each
-window starts once the daemon streams (VRPN's reset sleeps about 15 s) and lasts ``--seconds``.
+runs before the note. Each window starts once the daemon streams (VRPN's reset sleeps about
+15 s) and lasts ``--seconds``.
 
 It prints, per window and per pair: daemon CPU (% of one core, from /proc/<pid>/stat) and RSS;
 latency, from a frame's last byte written to the frame at the client (CLOCK_MONOTONIC on both
