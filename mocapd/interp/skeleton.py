@@ -56,3 +56,31 @@ class Skeleton:
                     depth[c] = base + k
         levels = tuple(np.flatnonzero(depth == d) for d in range(int(depth.max(initial=-1)) + 1))
         return cls(ids, parent_index, depth, levels, np.array(ids, dtype=np.intp))
+
+    def read_by(self, wanted: NDArray[np.intp], missing: NDArray[np.bool_]) -> NDArray[np.intp]:
+        """The stations (indexes, in order) that a fill of the stations ``wanted`` reads, given
+        the entries ``missing`` (F, S): each of them, and the parent of every one with an entry
+        missing (a child is filled in its parent's frame, the parent first where it is missing
+        too). A station with nothing missing is only read, so its own parent is not needed;
+        leaving the rest out of a call changes no fill and makes it cheaper (the interpolator's
+        cost grows with the stations it is given)."""
+        keep = np.zeros(len(self.stations), dtype=bool)
+        lacks: NDArray[np.bool_] = np.asarray(missing.any(axis=0), dtype=bool)
+        todo = [int(j) for j in wanted]
+        while todo:
+            j = todo.pop()
+            if not keep[j]:
+                keep[j] = True
+                p = int(self.parent_index[j])
+                if p >= 0 and lacks[j]:
+                    todo.append(p)
+        return np.flatnonzero(keep)
+
+    def part(self, cols: Sequence[int]) -> Skeleton:
+        """The skeleton of the stations at indexes ``cols``: one whose parent is not among them
+        is a root."""
+        kept = set(cols)
+        ids = self.stations
+        parents = {ids[c]: ids[int(self.parent_index[c])] for c in cols
+                   if int(self.parent_index[c]) in kept}  # fmt: skip
+        return Skeleton.from_parents([ids[c] for c in cols], parents)

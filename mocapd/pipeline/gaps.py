@@ -221,6 +221,8 @@ class GapPolicy:
     def __init__(self, store: FrameStore, settings: GapSettings) -> None:
         self.store = store
         self.s = settings
+        self._parts: dict[tuple[int, ...], Skeleton] = {}
+        """The skeletons of the station sets fills have read (:meth:`_part`)."""
         self.sent = store.end
         """Next seq to publish."""
         self.lost_open = np.zeros(store.state.shape[1], dtype=bool)
@@ -398,11 +400,20 @@ class GapPolicy:
         parts.append(np.arange(a, b, dtype=np.int64))
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
+    def _part(self, cols: IntArray) -> Skeleton:
+        key = tuple(cols.tolist())
+        got = self._parts.get(key)
+        if got is None:
+            got = self._parts[key] = self.s.skeleton.part(key)
+        return got
+
     def interpolate(self, gaps: list[Gap], upto: int, fn: Interp, state: State) -> None:
         """Fill (or predict) exactly the entries of ``gaps`` from one window around them all.
 
         The interpolator reads only the context and look-ahead frames next to each gap, so one
-        call for many gaps gives each the values its own window would.
+        call for many gaps gives each the values its own window would; and only the stations
+        their fills read (:meth:`Skeleton.read_by`), so a record lost in a chain of 16 costs
+        a fill of two stations, not of sixteen.
         """
         st = self.store
         seqs = self.window(gaps, upto)
@@ -412,18 +423,23 @@ class GapPolicy:
         # (live, one gap at a time) or in the same call (a replay's batch).
         gap = st.state[rows] != State.MEASURED
         known = ~gap
-        rot = quat_to_matrix(np.where(known[..., None], st.quat[rows], 1.0))
-        pos = np.where(known[..., None], st.pos[rows], np.nan)
-        res = fn(pos, rot, gap, self.s.skeleton, self.s.interp)
-        k = np.searchsorted(seqs, np.concatenate([np.arange(r.lo, min(r.hi, upto)) for r in gaps]))
+        sk = self.s.skeleton
         j = np.concatenate([np.full(min(r.hi, upto) - r.lo, r.j) for r in gaps])
+        cols = sk.read_by(np.unique(j), gap)
+        part = sk if cols.size == len(sk.stations) else self._part(cols)
+        gap, known, rows_c = gap[:, cols], known[:, cols], rows[:, None]
+        rot = quat_to_matrix(np.where(known[..., None], st.quat[rows_c, cols], 1.0))
+        pos = np.where(known[..., None], st.pos[rows_c, cols], np.nan)
+        res = fn(pos, rot, gap, part, self.s.interp)
+        k = np.searchsorted(seqs, np.concatenate([np.arange(r.lo, min(r.hi, upto)) for r in gaps]))
+        c = np.searchsorted(cols, j)  # the stations' columns in the call
         st.decided[rows[k], j] = True
-        ok = res.filled[k, j] & np.isfinite(res.positions[k, j]).all(axis=1)
-        k, j = k[ok], j[ok]
+        ok = res.filled[k, c] & np.isfinite(res.positions[k, c]).all(axis=1)
+        k, j, c = k[ok], j[ok], c[ok]
         r = rows[k]
         st.state[r, j] = state
-        st.pos[r, j] = res.positions[k, j]
-        R = res.rotations[k, j]  # converted once for all runs: the conversions cost per call
+        st.pos[r, j] = res.positions[k, c]
+        R = res.rotations[k, c]  # converted once for all runs: the conversions cost per call
         st.euler[r, j] = matrix_to_euler(R)
         st.quat[r, j] = matrix_to_quat(R)
 

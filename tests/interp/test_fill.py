@@ -641,3 +641,48 @@ def test_short_contexts_fill_short_root_gaps(context: int) -> None:
     )
     assert r.filled[100:102, 0].all()
     assert np.abs(r.positions[100:102, 0] - ARM.positions[100:102, 0]).max() < 0.05
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    which=st.integers(0, len(CURVES) - 1),
+    gaps=st.lists(
+        st.tuples(st.integers(0, 5), st.integers(8, 80), st.integers(1, 12)), min_size=1,
+        max_size=5,
+    ),
+    wanted=st.sets(st.integers(0, 5), min_size=1, max_size=3),
+)
+def test_a_fill_given_only_the_stations_it_reads_is_the_same(
+    which: int, gaps: list[tuple[int, int, int]], wanted: set[int]
+) -> None:
+    """The stations ``Skeleton.read_by`` names are all a fill of the wanted ones reads: given
+    only those (``Skeleton.part``), the wanted stations' fills are the same to the bit."""
+    F = 100
+    P, R = ARM.positions[:F], ARM.rotations[:F]
+    miss = np.zeros((F, len(ARM.stations)), bool)
+    for j, lo, n in gaps:
+        miss[lo : lo + n, j] = True
+    want = np.array(sorted(j for j in wanted if miss[:, j].any()), dtype=np.intp)
+    if not want.size:
+        return
+    cols = SKELETON.read_by(want, miss)
+    assert set(want) <= set(cols.tolist())
+    full = fill_gaps(P, R, miss, SKELETON, CURVES[which])
+    part = fill_gaps(P[:, cols], R[:, cols], miss[:, cols], SKELETON.part(cols.tolist()),
+                     CURVES[which])  # fmt: skip
+    at = np.searchsorted(cols, want)
+    np.testing.assert_array_equal(part.filled[:, at], full.filled[:, want])
+    np.testing.assert_array_equal(part.positions[:, at], full.positions[:, want])
+    np.testing.assert_array_equal(part.rotations[:, at], full.rotations[:, want])
+
+
+def test_read_by_takes_parents_only_of_stations_with_entries_missing() -> None:
+    """Station 3 hangs on 2, 2 on 1 (indexes 2, 1, 0). Station 3 missing, 2 measured: 2 and 3
+    (2's parent is not read). With 2 missing too: 1 as well."""
+    miss = np.zeros((10, 6), bool)
+    miss[3, 2] = True
+    assert SKELETON.read_by(np.array([2]), miss).tolist() == [1, 2]
+    miss[2:5, 1] = True
+    assert SKELETON.read_by(np.array([2]), miss).tolist() == [0, 1, 2]
+    part = SKELETON.part([0, 1, 2])
+    assert part.stations == (1, 2, 3) and part.parent_index.tolist() == [-1, 0, 1]
