@@ -62,8 +62,8 @@ class Skeleton:
         the entries ``missing`` (F, S): each of them, and the parent of every one with an entry
         missing (a child is filled in its parent's frame, the parent first where it is missing
         too). A station with nothing missing is only read, so its own parent is not needed;
-        leaving the rest out of a call changes no fill and makes it cheaper (the interpolator's
-        cost grows with the stations it is given)."""
+        leaving the rest out of a call changes no fill but for rounding, and makes it cheaper
+        (the interpolator's cost grows with the stations it is given)."""
         keep = np.zeros(len(self.stations), dtype=bool)
         lacks: NDArray[np.bool_] = np.asarray(missing.any(axis=0), dtype=bool)
         todo = [int(j) for j in wanted]

@@ -425,7 +425,8 @@ class GapPolicy:
         known = ~gap
         sk = self.s.skeleton
         j = np.concatenate([np.full(min(r.hi, upto) - r.lo, r.j) for r in gaps])
-        cols = sk.read_by(np.unique(j), gap)
+        # (not np.unique: its first call imports a numpy module, 66 ms, on the live path)
+        cols = sk.read_by(np.array(sorted({r.j for r in gaps}), dtype=np.intp), gap)
         part = sk if cols.size == len(sk.stations) else self._part(cols)
         gap, known, rows_c = gap[:, cols], known[:, cols], rows[:, None]
         rot = quat_to_matrix(np.where(known[..., None], st.quat[rows_c, cols], 1.0))

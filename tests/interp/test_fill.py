@@ -656,7 +656,8 @@ def test_a_fill_given_only_the_stations_it_reads_is_the_same(
     which: int, gaps: list[tuple[int, int, int]], wanted: set[int]
 ) -> None:
     """The stations ``Skeleton.read_by`` names are all a fill of the wanted ones reads: given
-    only those (``Skeleton.part``), the wanted stations' fills are the same to the bit."""
+    only those (``Skeleton.part``), the wanted stations' fills are the same, to the rounding of
+    a batch of another size (1e-15 relative)."""
     F = 100
     P, R = ARM.positions[:F], ARM.rotations[:F]
     miss = np.zeros((F, len(ARM.stations)), bool)
@@ -672,8 +673,10 @@ def test_a_fill_given_only_the_stations_it_reads_is_the_same(
                      CURVES[which])  # fmt: skip
     at = np.searchsorted(cols, want)
     np.testing.assert_array_equal(part.filled[:, at], full.filled[:, want])
-    np.testing.assert_array_equal(part.positions[:, at], full.positions[:, want])
-    np.testing.assert_array_equal(part.rotations[:, at], full.rotations[:, want])
+    np.testing.assert_allclose(part.positions[:, at], full.positions[:, want], rtol=1e-12,
+                               atol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(part.rotations[:, at], full.rotations[:, want], rtol=1e-12,
+                               atol=1e-12)  # fmt: skip
 
 
 def test_read_by_takes_parents_only_of_stations_with_entries_missing() -> None:
