@@ -1,7 +1,7 @@
 """The daemon's YAML configuration: one declarative schema, read once and validated at start.
 
 Each section is a :class:`msgspec.Struct`; a key is one annotated field with its type, range,
-default and meaning (``_doc``); a section's ``__post_init__`` checks across its keys and derives
+default and meaning (``doc``); a section's ``__post_init__`` checks across its keys and derives
 its defaults, :func:`_resolve` what spans sections. Unknown keys are errors (a typo stops the
 daemon instead of leaving a default in force), and every error reads ``FILE: key.path: problem``
 (:mod:`mocapd.configerrors`). The README table and docs/config.schema.json are generated.
@@ -13,7 +13,6 @@ import dataclasses
 import math
 import os
 import socket
-from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import msgspec
@@ -22,6 +21,20 @@ from msgspec.structs import asdict, force_setattr, replace
 
 from mocapd.configerrors import ConfigError as ConfigError
 from mocapd.configerrors import convert
+from mocapd.configtypes import (
+    PATTERNS,
+    TOPIC_PATTERN,
+    Backoff,
+    Baud,
+    Name,
+    Seconds,
+    Section,
+    Station,
+    Text,
+    Vec3,
+    doc,
+    ordered,
+)
 from mocapd.drivers.base import Alignment, DeviceSettings, Hemisphere, StationControls
 from mocapd.drivers.usb_ids import is_usb_port, usb_port_problem
 from mocapd.yamlload import load_yaml
@@ -32,17 +45,6 @@ if TYPE_CHECKING:
 CM_PER_UNIT: dict[str, float] = {"cm": 1.0, "in": 2.54, "mm": 0.1, "m": 100.0}
 """Length of one published unit in centimetres (the inch is exactly 2.54 cm)."""
 
-_CONTROL = r"\x00-\x1f\x7f-\x9f\u2028\u2029"
-NAME_PATTERN = rf"^[^{_CONTROL}+#/]+$"
-TOPIC_PATTERN = rf"^[^{_CONTROL}+#/]([^{_CONTROL}+#]*[^{_CONTROL}+#/])?$"
-TEXT_PATTERN = rf"^[^{_CONTROL}]+$"  # paths, hosts, user names
-PATTERNS = {  # what each asks for, in the words of an error
-    NAME_PATTERN: "must be printable characters without '+', '#' or '/' (it becomes an MQTT"
-    " topic level, a client id and log text)",
-    TEXT_PATTERN: "must be printable characters (it is shown in log lines)",
-    TOPIC_PATTERN: "must be an MQTT topic of printable characters, without wildcards ('+', '#')"
-    " or a leading or trailing '/'",
-}
 MAX_HELD_FRAMES = 1 << 16
 """Frames the frame store may have to keep (the hold bound at the nominal rate, the longest gap
 and the fill's context and look-ahead on both sides): 65536 frames is 4.5 minutes at 240 Hz and
@@ -52,90 +54,66 @@ DEFAULT_MAX_DELAY_SLACK_S = 0.05
 room for delivery jitter without letting a stalled stream hold frames for long."""
 
 
-def _doc(text: str, unit: str | None = None, derived: str | None = None, **limits: Any) -> Meta:
-    """A key's meaning, unit, range and (``derived``) how a default that depends on other keys
-    is found; the table generator and the JSON Schema read them from here."""
-    extra = {k: v for k, v in (("unit", unit), ("derived", derived)) if v is not None}
-    return Meta(description=text, extra=extra, **limits)
-
-
-Seconds = Annotated[float, Meta(gt=0, le=86400)]
-Backoff = tuple[Seconds, Seconds]
-Name = Annotated[str, Meta(min_length=1, max_length=128, pattern=NAME_PATTERN)]
-Baud = Annotated[int, Meta(ge=1, le=4_000_000)]
-Text = Annotated[str, Meta(min_length=1, max_length=4096, pattern=TEXT_PATTERN)]
-Station = Annotated[int, Meta(ge=1, le=64)]
-Vec3 = tuple[float, float, float]
-
-
-class Section(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Base of every section: immutable, keyword-only, unknown keys rejected."""
-
-
-def _ordered(key: str, pair: tuple[float, float]) -> None:
-    if pair[1] < pair[0]:
-        raise ValueError(f"{key}: max ({pair[1]:g}) is below min ({pair[0]:g})")
-
-
 # The sections: fmt: off keeps one key to a line or two, so the schema reads as a table.
 # fmt: off
 class AlignmentConfig(Section, frozen=True):
     """The output's reference frame, in the transmitter's frame."""
 
-    origin: Annotated[Vec3, _doc("origin of the reference frame", "tracker.units")] = (0.0, 0.0,
+    origin: Annotated[Vec3, doc("origin of the reference frame", "tracker.units")] = (0.0, 0.0,
                                                                                        0.0)
-    angles: Annotated[Vec3, _doc("azimuth, elevation, roll of its axes", "deg")] = (0.0, 0.0, 0.0)
+    angles: Annotated[Vec3, doc("azimuth, elevation, roll of its axes", "deg")] = (0.0, 0.0, 0.0)
 
 
 class ControlsConfig(Section, frozen=True):
     """The device controls of one station (none given: left as the device has them). Which ones
     a device has is its driver's to say (docs/usb.md, docs/drivers.md)."""
 
-    hemisphere: Annotated[Hemisphere | None, _doc("the hemisphere the sensor is in (a magnetic"
-                                                  " tracker cannot tell +x from -x), or `track`"
-                                                  " where the device follows it")] = None
-    boresight: Annotated[Vec3 | None, _doc("at the first set-up the sensor's orientation becomes"
-                                           " these azimuth, elevation, roll", "deg")] = None
-    alignment: Annotated[AlignmentConfig | None, _doc("the output's reference frame")] = None
-    stylus: Annotated[bool, _doc("publish the stylus button as `button` on measured entries")] = (
+    hemisphere: Annotated[Hemisphere | None, doc("the hemisphere the sensor is in (a magnetic"
+                                                 " tracker cannot tell +x from -x), or `track`"
+                                                 " where the device follows it")] = None
+    boresight: Annotated[Vec3 | None, doc("at the first set-up the sensor's orientation becomes"
+                                          " these azimuth, elevation, roll", "deg")] = None
+    alignment: Annotated[AlignmentConfig | None, doc("the output's reference frame")] = None
+    stylus: Annotated[bool, doc("publish the stylus button as `button` on measured entries")] = (
         False)
-    tip_offset: Annotated[Vec3 | None, _doc("the stylus tip in the sensor's frame: positions are"
-                                            " the tip's", "tracker.units")] = None
+    tip_offset: Annotated[Vec3 | None, doc("the stylus tip in the sensor's frame: positions are"
+                                           " the tip's", "tracker.units")] = None
 
 
 class TrackerConfig(Section, frozen=True):
     """The device: which driver, where, how fast, and what it sends."""
 
-    driver: Annotated[str, _doc("`liberty`, `patriot`, `fastrak`, `flock`")]
-    name: Annotated[Name, _doc("MQTT topic level: BASE/NAME/frames", derived="the driver")] = ""
-    model: Annotated[Text | None, _doc("e.g. `latus` (liberty); `fob-ert`, `motionstar`, `pcbird`"
-                                       " (flock)", derived="the driver's first")] = None
-    port: Annotated[Text | None, _doc("serial device, or a USB tracker: `usb`, `usb:VID:PID`,"
-                                      " `usb:BUS/ADDRESS` (`run`, `record` only)")] = None
-    baud: Annotated[Baud | None, _doc("serial speed", derived="the driver's")] = None
-    rate_hz: Annotated[float, _doc("nominal frame rate: what the device is set to, or the rate of"
-                                   " a recording", "Hz", "the device's for the stations (FASTRAK:"
-                                   " 120 / stations)", gt=0, le=10_000)] = 0.0
-    units: Annotated[Literal["cm", "in", "mm", "m"], _doc("published unit (Polhemus is set to cm or"
-                                                          " in, the daemon converts)")] = "cm"
-    output: Annotated[tuple[Annotated[int, Meta(ge=0, le=255)], ...], _doc(
+    driver: Annotated[str, doc("`liberty`, `patriot`, `fastrak`, `flock`")]
+    name: Annotated[Name, doc("MQTT topic level: BASE/NAME/frames", derived="the driver")] = ""
+    model: Annotated[Text | None, doc("e.g. `latus` (liberty); `fob-ert`, `motionstar`, `pcbird`"
+                                      " (flock)", derived="the driver's first")] = None
+    port: Annotated[Text | None, doc("serial device, or a USB tracker: `usb`, `usb:VID:PID`,"
+                                     " `usb:BUS/ADDRESS` (`run`, `record` only)")] = None
+    baud: Annotated[Baud | None, doc("serial speed", derived="the driver's")] = None
+    rate_hz: Annotated[float, doc("nominal frame rate: what the device is set to, or the rate of"
+                                  " a recording", "Hz", "the device's for the stations (FASTRAK:"
+                                  " 120 / stations)", gt=0, le=10_000)] = 0.0
+    units: Annotated[Literal["cm", "in", "mm", "m"], doc("published unit (Polhemus is set to cm or"
+                                                         " in, the daemon converts)")] = "cm"
+    output: Annotated[tuple[Annotated[int, Meta(ge=0, le=255)], ...], doc(
         "Polhemus output list; add 8, 9 (time stamp, frame count) for exact drop detection",
         min_length=1, max_length=32)] = DeviceSettings().output
-    stations: Annotated[tuple[Station, ...], _doc("station numbers", min_length=1,
+    stations: Annotated[tuple[Station, ...], doc("station numbers", min_length=1,
                                                   max_length=64)] = (1,)
-    record: Annotated[Literal["pos_ang", "pos_quat"], _doc("Flock only: record format")] = "pos_ang"
-    full_scale_in: Annotated[Literal[36, 72, 144], _doc("Flock only: range", "in")] = 36
-    silence_timeout_s: Annotated[Seconds, _doc("no record this long: the device is lost and"
-                                               " reopened (ten frames at 10 Hz)", "s")] = 1.0
-    setup_timeout_s: Annotated[Seconds, _doc("longest wait for a set-up reply (Flock settles in"
-                                             " 1.5 s)", "s")] = 2.0
-    reopen_backoff_s: Annotated[Backoff, _doc("reopen delay, doubling from min to max", "s")] = (
+    record: Annotated[Literal["pos_ang", "pos_quat"], doc("Flock only: record format")] = "pos_ang"
+    full_scale_in: Annotated[Literal[36, 72, 144], doc("Flock only: range", "in")] = 36
+    silence_timeout_s: Annotated[Seconds, doc("no record this long: the device is lost and"
+                                              " reopened (ten frames at 10 Hz)", "s")] = 1.0
+    setup_timeout_s: Annotated[Seconds, doc("longest wait for a set-up reply (Flock settles in"
+                                            " 1.5 s)", "s")] = 2.0
+    reopen_backoff_s: Annotated[Backoff, doc("reopen delay, doubling from min to max", "s")] = (
         0.5, 30.0)
-    jitter_s: Annotated[float, _doc("delivery jitter tolerated before a frame counts as dropped"
-                                    " (devices without counter or time stamp): one USB-serial"
-                                    " packet plus scheduling noise", "s", ge=0, le=1)] = 0.005
-    controls: Annotated[dict[Station, ControlsConfig], _doc(
-        "device controls per station: `{1: {hemisphere: +x, stylus: true}}`")] = {}
+    jitter_s: Annotated[float, doc("delivery jitter tolerated before a frame counts as dropped"
+                                   " (devices without counter or time stamp): one USB-serial"
+                                   " packet plus scheduling noise", "s", ge=0, le=1)] = 0.005
+    controls: Annotated[dict[Station, ControlsConfig], doc(
+        "device controls per station: `{1: {hemisphere: +x, stylus: true}}`")] = (
+        msgspec.field(default_factory=dict))
 
     def __post_init__(self) -> None:
         from mocapd.drivers import registry
@@ -144,7 +122,7 @@ class TrackerConfig(Section, frozen=True):
             raise ValueError(f"driver: unknown driver {self.driver!r} (known: {', '.join(names)})")
         if self.port and is_usb_port(self.port) and (e := usb_port_problem(self.driver, self.port)):
             raise ValueError(f"port: {e}")
-        _ordered("reopen_backoff_s", self.reopen_backoff_s)
+        ordered("reopen_backoff_s", self.reopen_backoff_s)
         driver = registry.get_driver(self.driver)
         model = self.model if self.model in driver.models else None
         rate = self.rate_hz or driver.rate_hz(DeviceSettings(stations=self.stations, model=model))
@@ -166,43 +144,42 @@ class TrackerConfig(Section, frozen=True):
         settings = DeviceSettings(stations=self.stations, units=self.device_units,
                                   output=self.output, record=self.record,
                                   full_scale_in=self.full_scale_in, model=self.model)
-        unit = get_driver(self.driver).position_unit(settings)
-        scale = CM_PER_UNIT[self.units] / CM_PER_UNIT[unit]
+        scale = CM_PER_UNIT[self.units] / CM_PER_UNIT[get_driver(self.driver).position_unit(
+            settings)]
 
-        def times(v: Vec3) -> Vec3:
-            return v[0] * scale, v[1] * scale, v[2] * scale
+        def controls(c: ControlsConfig) -> StationControls:
+            a = c.alignment and Alignment(c.alignment.origin, c.alignment.angles)
+            return StationControls(**{**asdict(c), "alignment": a}).scaled(scale)
 
-        return dataclasses.replace(settings, controls=tuple((st, StationControls(**{
-            **asdict(c), "tip_offset": c.tip_offset and times(c.tip_offset),
-            "alignment": c.alignment and Alignment(times(c.alignment.origin), c.alignment.angles),
-        })) for st, c in sorted(self.controls.items())))
+        return dataclasses.replace(settings, controls=tuple(
+            (st, controls(c)) for st, c in sorted(self.controls.items())))
 
 
 class FillConfig(Section, frozen=True):
     """How gaps are filled and how long frames may wait for a fill. The interpolator's own keys
     (:class:`mocapd.interp.FillSettings`) sit in the same section and land in ``interp``."""
 
-    mode: Annotated[Literal["hold", "predict"], _doc("`hold` (wait for the fill, in order) or"
-                                                     " `predict` (never wait; predictions, then"
-                                                     " corrections)")] = "hold"
-    max_gap_frames: Annotated[int, _doc("longer gaps are never filled in part: their entries go"
-                                        " out `lost`", "frames", ge=1, le=MAX_HELD_FRAMES)] = 30
-    lookahead_frames: Annotated[int, _doc("measured frames after a gap's closing frame that a fill"
-                                          " waits for and reads", "frames", "fill.context_frames",
+    mode: Annotated[Literal["hold", "predict"], doc("`hold` (wait for the fill, in order) or"
+                                                    " `predict` (never wait; predictions, then"
+                                                    " corrections)")] = "hold"
+    max_gap_frames: Annotated[int, doc("longer gaps are never filled in part: their entries go"
+                                       " out `lost`", "frames", ge=1, le=MAX_HELD_FRAMES)] = 30
+    lookahead_frames: Annotated[int, doc("measured frames after a gap's closing frame that a fill"
+                                         " waits for and reads", "frames", "fill.context_frames",
                                           ge=1, le=MAX_HELD_FRAMES)] = 0
-    max_delay_s: Annotated[float, _doc("hold bound: no frame waits longer", "s", "(max_gap_frames"
-                                       " + lookahead_frames + 1) / rate_hz"
+    max_delay_s: Annotated[float, doc("hold bound: no frame waits longer", "s", "(max_gap_frames"
+                                      " + lookahead_frames + 1) / rate_hz"
                                        f" + {DEFAULT_MAX_DELAY_SLACK_S:g}", gt=0, le=600)] = 0.0
-    stale: Annotated[bool, _doc("opt-in, for logs whose software repeats samples (no counter):"
-                                " bit-identical repeats count as missed updates (`stale`) and are"
-                                " filled; a repeat under a counter that did not advance is always"
-                                " dropped")] = False
-    gate_speed_m_s: Annotated[float, _doc("a record further from its neighbours than this speed"
-                                          " allows is `corrupt` (twice the fastest step in real"
-                                          " recordings); 0: off", "m/s", ge=0)] = 40.0
-    gate_turn_deg_s: Annotated[float, _doc("the same for turns (twice a tennis serve's 9,000"
-                                           " deg/s); 0: off", "deg/s", ge=0)] = 20000.0
-    interp: dict[str, Any] = {}
+    stale: Annotated[bool, doc("opt-in, for logs whose software repeats samples (no counter):"
+                               " bit-identical repeats count as missed updates (`stale`) and are"
+                               " filled; a repeat under a counter that did not advance is always"
+                               " dropped")] = False
+    gate_speed_m_s: Annotated[float, doc("a record further from its neighbours than this speed"
+                                         " allows is `corrupt` (twice the fastest step in real"
+                                         " recordings); 0: off", "m/s", ge=0)] = 40.0
+    gate_turn_deg_s: Annotated[float, doc("the same for turns (twice a tennis serve's 9,000"
+                                          " deg/s); 0: off", "deg/s", ge=0)] = 20000.0
+    interp: dict[str, Any] = msgspec.field(default_factory=dict)
     """The interpolator's keys of the section, gathered by :func:`_prepared` (not a file key)."""
 
     def __post_init__(self) -> None:
@@ -224,10 +201,10 @@ class FillConfig(Section, frozen=True):
 class TlsConfig(Section, frozen=True):
     """TLS towards the broker."""
 
-    ca_file: Annotated[Text | None, _doc("CA bundle", derived="the system's")] = None
-    cert_file: Annotated[Text | None, _doc("client certificate (with key_file)")] = None
-    key_file: Annotated[Text | None, _doc("client key (with cert_file)")] = None
-    insecure: Annotated[bool, _doc("skip the host-name check (test brokers only)")] = False
+    ca_file: Annotated[Text | None, doc("CA bundle", derived="the system's")] = None
+    cert_file: Annotated[Text | None, doc("client certificate (with key_file)")] = None
+    key_file: Annotated[Text | None, doc("client key (with cert_file)")] = None
+    insecure: Annotated[bool, doc("skip the host-name check (test brokers only)")] = False
 
     def __post_init__(self) -> None:
         if (self.cert_file is None) != (self.key_file is None):
@@ -238,68 +215,59 @@ class TlsConfig(Section, frozen=True):
 class MqttConfig(Section, frozen=True):
     """The broker and what goes to it."""
 
-    host: Annotated[Text, _doc("broker")] = "127.0.0.1"
-    port: Annotated[int, _doc("broker port", derived="1883, 8883 with tls", ge=1, le=65535)] = 0
-    base_topic: Annotated[str, _doc("topic prefix: BASE/NAME/frames", min_length=1,
+    host: Annotated[Text, doc("broker")] = "127.0.0.1"
+    port: Annotated[int, doc("broker port", derived="1883, 8883 with tls", ge=1, le=65535)] = 0
+    base_topic: Annotated[str, doc("topic prefix: BASE/NAME/frames", min_length=1,
                                     max_length=1024, pattern=TOPIC_PATTERN)] = "mocap"
-    qos: Annotated[Literal[0, 1, 2], _doc("QoS of frames (a late frame is worth nothing)")] = 0
-    client_id: Annotated[Name, _doc("stable client id, so the broker knows a restart",
+    qos: Annotated[Literal[0, 1, 2], doc("QoS of frames (a late frame is worth nothing)")] = 0
+    client_id: Annotated[Name, doc("stable client id, so the broker knows a restart",
                                     derived="mocapd-NAME")] = ""
-    keepalive: Annotated[int, _doc("MQTT keep-alive", "s", ge=1, le=65535)] = 30
-    username: Annotated[Text | None, _doc("broker user")] = None
-    password_file: Annotated[Text | None, _doc("file holding the password (not this one)")] = None
-    password_env: Annotated[Text | None, _doc("environment variable holding the password")] = None
-    tls: Annotated[TlsConfig | None, _doc("TLS settings (none: plain TCP)")] = None
-    queue_size: Annotated[int, _doc("frames kept while the broker is away (oldest dropped,"
-                                    " counted)", ge=1, le=1_000_000)] = 2400
-    stats_interval_s: Annotated[Seconds, _doc("period of the stats topic (and of systemd's"
-                                              " STATUS=)", "s")] = 5.0
-    reconnect_backoff_s: Annotated[Backoff, _doc("reconnect delay, doubling", "s")] = (0.5, 30.0)
+    keepalive: Annotated[int, doc("MQTT keep-alive", "s", ge=1, le=65535)] = 30
+    username: Annotated[Text | None, doc("broker user")] = None
+    password_file: Annotated[Text | None, doc("file holding the password (not this one)")] = None
+    password_env: Annotated[Text | None, doc("environment variable holding the password")] = None
+    tls: Annotated[TlsConfig | None, doc("TLS settings (none: plain TCP)")] = None
+    queue_size: Annotated[int, doc("frames kept while the broker is away (oldest dropped,"
+                                   " counted)", ge=1, le=1_000_000)] = 2400
+    stats_interval_s: Annotated[Seconds, doc("period of the stats topic (and of systemd's"
+                                             " STATUS=)", "s")] = 5.0
+    reconnect_backoff_s: Annotated[Backoff, doc("reconnect delay, doubling", "s")] = (0.5, 30.0)
 
     def __post_init__(self) -> None:
         if self.password_file is not None and self.password_env is not None:
             raise ValueError("password_env: give password_file or password_env, not both")
         if (self.password_file or self.password_env) and self.username is None:
             raise ValueError("username: is required when a password is given")
-        _ordered("reconnect_backoff_s", self.reconnect_backoff_s)
+        ordered("reconnect_backoff_s", self.reconnect_backoff_s)
         force_setattr(self, "port", self.port or (8883 if self.tls else 1883))
-
-    def password(self) -> str | None:
-        """The password from its file or environment variable, read at each connect (a rotated
-        secret is picked up); :class:`OSError` / :class:`KeyError` name what is missing."""
-        if self.password_file is not None:
-            return Path(self.password_file).read_text(encoding="utf-8").rstrip("\r\n")
-        if self.password_env is not None and self.password_env not in os.environ:
-            raise KeyError(f"environment variable {self.password_env} (mqtt.password_env) is not"
-                           " set")
-        return None if self.password_env is None else os.environ[self.password_env]
 
 
 class JsonlConfig(Section, frozen=True):
     """A JSON-lines file of the frames."""
 
-    path: Annotated[Text, _doc("append frames to this file (`-`: standard output)")]
+    path: Annotated[Text, doc("append frames to this file (`-`: standard output)")]
 
 
 class LslConfig(Section, frozen=True):
     """A Lab Streaming Layer outlet of the frames (mocapd/live/lsl.py): ``lsl: {}`` is enough."""
 
-    name: Annotated[Name, _doc("stream name", derived="tracker.name")] = ""
-    type: Annotated[Name, _doc("stream content type, what a recorder resolves it by (the one"
-                               " LSL's motion-capture apps announce)")] = "Mocap"
-    source_id: Annotated[Text, _doc("stable across restarts, so an inlet reconnects by itself",
+    name: Annotated[Name, doc("stream name", derived="tracker.name")] = ""
+    type: Annotated[Name, doc("stream content type, what a recorder resolves it by (the one"
+                              " LSL's motion-capture apps announce)")] = "Mocap"
+    source_id: Annotated[Text, doc("stable across restarts, so an inlet reconnects by itself",
                                     derived="mocapd-NAME@HOST")] = ""
 
 
 class Document(Section, frozen=True):
     """A configuration file, as written."""
 
-    tracker: Annotated[TrackerConfig, _doc("the device")]
-    skeleton: Annotated[dict[int, int], _doc("`{child: parent}` station map; roots omitted")] = {}
-    fill: Annotated[FillConfig, _doc("gap filling")] = msgspec.field(default_factory=FillConfig)
-    mqtt: Annotated[MqttConfig | None, _doc("the broker (no section: no MQTT)")] = None
-    jsonl: Annotated[JsonlConfig | None, _doc("also write frames as JSON lines")] = None
-    lsl: Annotated[LslConfig | None, _doc("a Lab Streaming Layer outlet (no section: none)")] = None
+    tracker: Annotated[TrackerConfig, doc("the device")]
+    skeleton: Annotated[dict[int, int], doc("`{child: parent}` station map; roots omitted")] = (
+        msgspec.field(default_factory=dict))
+    fill: Annotated[FillConfig, doc("gap filling")] = msgspec.field(default_factory=FillConfig)
+    mqtt: Annotated[MqttConfig | None, doc("the broker (no section: no MQTT)")] = None
+    jsonl: Annotated[JsonlConfig | None, doc("also write frames as JSON lines")] = None
+    lsl: Annotated[LslConfig | None, doc("a Lab Streaming Layer outlet (no section: none)")] = None
 # fmt: on
 
 

@@ -23,7 +23,8 @@ from typing import Any
 import msgspec
 import msgspec.inspect as mi
 
-from mocapd.config import NAME_PATTERN, TOPIC_PATTERN, Document, FillConfig
+from mocapd.config import Document, FillConfig
+from mocapd.configtypes import NAME_PATTERN, TOPIC_PATTERN
 from mocapd.drivers import registry
 from mocapd.interp import FillSettings
 from mocapd.interp.settings import PRESETS

@@ -9,7 +9,7 @@ fuzzer.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Literal, NamedTuple, Protocol
 
 import numpy as np
@@ -231,6 +231,17 @@ class StationControls:
             for name in ("hemisphere", "boresight", "alignment", "stylus", "tip_offset")
             if getattr(self, name) not in (None, False)
         ]
+
+    def scaled(self, k: float) -> StationControls:
+        """The same controls with their lengths (the tip offset, the alignment's origin) times
+        ``k``: from the configured unit to the device's."""
+
+        def times(v: Vec3) -> Vec3:
+            return v[0] * k, v[1] * k, v[2] * k
+
+        a = self.alignment
+        return replace(self, tip_offset=self.tip_offset and times(self.tip_offset),
+                       alignment=a and Alignment(times(a.origin), a.angles))  # fmt: skip
 
 
 NO_CONTROLS = StationControls()

@@ -40,11 +40,13 @@ import asyncio
 import contextlib
 import logging
 import math
+import os
 import socket
 import ssl
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import aiomqtt
 
@@ -126,7 +128,7 @@ class MqttOptions:
             base_topic=m.base_topic,
             qos=m.qos,
             username=m.username,
-            password=m.password(),
+            password=_password(m),
             tls=_tls_context(m.tls) if m.tls is not None else None,
             client_id=m.client_id or None,
             keepalive_s=m.keepalive,
@@ -134,6 +136,17 @@ class MqttOptions:
             reconnect_min_s=m.reconnect_backoff_s[0],
             reconnect_max_s=m.reconnect_backoff_s[1],
         )
+
+
+def _password(m: MqttConfig) -> str | None:
+    """The password from its file or environment variable, read when the options are made, at
+    start (a rotated secret takes effect at a restart); :class:`OSError` / :class:`KeyError`
+    name what is missing."""
+    if m.password_file is not None:
+        return Path(m.password_file).read_text(encoding="utf-8").rstrip("\r\n")
+    if m.password_env is not None and m.password_env not in os.environ:
+        raise KeyError(f"environment variable {m.password_env} (mqtt.password_env) is not set")
+    return None if m.password_env is None else os.environ[m.password_env]
 
 
 def _tls_context(t: TlsConfig) -> ssl.SSLContext:

@@ -10,6 +10,7 @@ import pytest
 
 from mocapd import config as cfgmod
 from mocapd.config import ConfigError, load_config, parse_config
+from mocapd.live.mqtt_sink import MqttOptions
 
 BASE = """\
 tracker: {name: lab1, driver: liberty, port: /dev/ttyUSB0, baud: 115200, rate_hz: 240,
@@ -119,7 +120,7 @@ def test_password_from_file_or_environment(tmp_path: Path, monkeypatch: pytest.M
             ),
         )
     )
-    assert c.mqtt is not None and c.mqtt.password() == "s3cret"
+    assert c.mqtt is not None and MqttOptions.from_config(c.mqtt).password == "s3cret"
     monkeypatch.setenv("MOCAPD_TEST_PW", "envpw")
     c = load_config(
         write(
@@ -129,7 +130,7 @@ def test_password_from_file_or_environment(tmp_path: Path, monkeypatch: pytest.M
             ),
         )
     )
-    assert c.mqtt is not None and c.mqtt.password() == "envpw"
+    assert c.mqtt is not None and MqttOptions.from_config(c.mqtt).password == "envpw"
     e = error_of(BASE.replace("base_topic: mocap", "base_topic: mocap, password_env: X"), tmp_path)
     assert e.key == "mqtt.username"
 
