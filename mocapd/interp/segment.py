@@ -200,6 +200,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
         curves[g, :, :3] = values
     limit = settings.short_gap_frames
     spun: Spun | None = None
+    stretch: tuple[IntArray, FloatArray] | None = None
     if (
         settings.velocity_degree == "auto"
         and settings.noise_gate is not None
@@ -219,6 +220,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
             values, ok = spline_through(s.W[g], s.valid[g], s.steps[g], s.t.shape[1])
             curves[g[ok], :, 3:] = values[ok]
         spun = _spun(s, within & (serial >= settings.noise_gate) & tw.loose())
+        stretch = _lengths_through(s, within & (serial >= settings.noise_gate))
     quadratic = count_nonzero(s.quadratic)
     xyz: FloatArray | None = None
     if quadratic < G:
@@ -252,9 +254,23 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
         r = np.where(s.trusted == s.trusted[:, ::-1], r, np.where(s.trusted, r, r[:, ::-1]))
     r0, r1 = r[:, 0], r[:, 1]
     along = per_vector(r0[:, None] + s.t * (r1 - r0)[:, None]) * dt
+    if stretch is not None:
+        along[stretch[0]] = stretch[1] * dt[stretch[0]]
     free = curves[..., 3:]
     along[own] = free[own]  # (along is a fresh array)
     return Interpolated(along, free, dt, tw, angle, s.t, spun)
+
+
+def _lengths_through(s: GapSamples, short: BoolArray) -> tuple[IntArray, FloatArray] | None:
+    """The segment lengths (g, T, 1) of the ``short`` children's gaps on the spline through the
+    lengths measured on both sides; a rigid segment's are constant, and so is their spline."""
+    g = (short & s.local & s.trusted.all(axis=1)).nonzero()[0]
+    if not g.size:
+        return None
+    V = s.V[g]
+    L, ok = spline_through(np.sqrt((V * V).sum(axis=-1, keepdims=True)), s.valid[g], s.steps[g],
+                           s.t.shape[1])  # fmt: skip
+    return (g[ok], L[ok]) if anywhere(ok) else None
 
 
 def _spun(s: GapSamples, loose: BoolArray) -> Spun | None:

@@ -110,3 +110,29 @@ def test_loose_sensor_turns_on_the_spline_and_keeps_its_segment(gap: int) -> Non
     np.testing.assert_allclose(got.rotations[s : s + gap, 1], rotations[s : s + gap, 1], atol=1e-9)
     lengths = np.linalg.norm(got.positions[s : s + gap, 1] - got.positions[s : s + gap, 0], axis=-1)
     np.testing.assert_allclose(lengths, length, atol=1e-9)
+
+
+@pytest.mark.parametrize("gap", [2, 5, 10])
+def test_a_stretching_segment_keeps_the_length_it_was_measured_to_follow(gap: int) -> None:
+    # a segment that is not rigid (markers on skin): its length a cubic in time, which the
+    # not-a-knot spline through the lengths on both sides reproduces exactly; a straight line
+    # between the two end lengths misses the bend (0.1-1.3 mm here)
+    F = 120
+    k = np.arange(F, dtype=np.float64)
+    length = 300.0 + 0.06 * (k - 50.0) ** 2 - 4e-4 * (k - 50.0) ** 3
+    swing = np.radians(30 * np.sin(k / 15))
+    direction = np.stack([np.cos(swing), np.sin(swing), 0.4 * np.ones(F)], axis=-1)
+    direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
+    positions = np.zeros((F, 2, 3))
+    positions[:, 0] = [100.0, 50.0, 20.0]
+    positions[:, 1] = positions[:, 0] + length[:, None] * direction
+    rotations = np.empty((F, 2, 3, 3))
+    rotations[:, 0] = _turn([0.0, 0.0, 1.0], 0.8 * k)
+    rotations[:, 1] = _turn([0.2, 1.0, 0.7], 2.5 * k)
+    miss = np.zeros((F, 2), bool)
+    s = 60
+    miss[s : s + gap, 1] = True
+    got = fill_gaps(positions, rotations, miss, Skeleton.from_parents([1, 2], {2: 1}))
+    assert got.filled[s : s + gap, 1].all()
+    filled = np.linalg.norm(got.positions[s : s + gap, 1] - got.positions[s : s + gap, 0], axis=-1)
+    np.testing.assert_allclose(filled, length[s : s + gap], atol=1e-6)
