@@ -276,12 +276,17 @@ def run_mocapd(d: Path, broker: Broker, args: argparse.Namespace, lookahead: int
     device = Device(args)
     cfg = write_config(d / "mocapd.yaml", device.path, args.stations, args.rate, broker.port)
     sub = start_subscriber(subscriber, broker.port)
-    proc = mocapd("run", "-c", str(cfg), stdin=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log = d / "mocapd.log"
+    with log.open("wb") as err:
+        proc = mocapd("run", "-c", str(cfg), stdin=subprocess.DEVNULL, stderr=err)
     try:
         time.sleep(2.0)
         wait_streaming(proc.pid, 20.0)
         result = window(proc.pid, args.seconds)
         time.sleep(0.5)
+        if proc.poll() is not None:  # a window of a daemon that is gone measures nothing
+            tail = log.read_text(errors="replace")[-2000:]
+            raise SystemExit(f"mocapd run exited with {proc.returncode} in the window:\n{tail}")
     finally:
         stop(proc)
         sub.send_signal(2)
