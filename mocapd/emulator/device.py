@@ -11,14 +11,14 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from mocapd.drivers.base import Record
+from mocapd.drivers.base import Record, SetupStep
 from mocapd.emulator.controls import SensorControls, pressed
 from mocapd.emulator.motion import Motion
 from mocapd.interp import matrix_to_euler, matrix_to_quat
@@ -112,6 +112,19 @@ class DeviceModel(Protocol):
     def reset_clock(self, now: float) -> None:
         """Restart the frame counter and clock from ``now`` (a device reset), still streaming."""
         ...
+
+
+def set_up(device: DeviceModel, steps: Iterable[SetupStep], now: float = 0.0) -> float:
+    """Play a driver's set-up conversation to ``device`` as the daemon plays it on a port, each
+    reply checked by its step and each step's settle time waited; returns the time it ends. A
+    reply its step does not accept raises :class:`AssertionError` naming the step: the device
+    model and the driver disagree about the protocol."""
+    for step in steps:
+        reply = device.receive(step.send, now)
+        if step.expect is not None and step.expect(reply) is None:
+            raise AssertionError(f"{step.description}: the device answered {reply[:80]!r}")
+        now += step.settle_s
+    return now
 
 
 class MotionSamples:

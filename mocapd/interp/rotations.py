@@ -84,38 +84,38 @@ def quat_to_matrix(q: FloatArray) -> FloatArray:
     return R
 
 
+def _outer_table() -> tuple[FloatArray, FloatArray]:
+    """``4 q q^T`` (16 entries) of the unit quaternion q of a rotation R is linear in R's nine
+    entries: (16, 9) coefficients and (16,) constants, so one product gives all of it."""
+    A, b = np.zeros((4, 4, 9)), np.zeros((4, 4))
+    b[np.diag_indices(4)] = 1.0
+    signs = ((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1))  # of m00, m11, m22 on the diagonal
+    for i, sg in enumerate(signs):
+        A[i, i, [0, 4, 8]] = sg
+    pairs = {(0, 1): (7, 5, -1), (0, 2): (2, 6, -1), (0, 3): (3, 1, -1),
+             (1, 2): (3, 1, 1), (1, 3): (2, 6, 1), (2, 3): (7, 5, 1)}  # fmt: skip
+    for (i, j), (u, v, sign) in pairs.items():  # m_u -/+ m_v
+        A[i, j, u] = A[j, i, u] = 1.0
+        A[i, j, v] = A[j, i, v] = sign
+    return A.reshape(16, 9).T.copy(), b.reshape(16)
+
+
+_OUTER, _OUTER_ONE = _outer_table()
+_DIAGONAL = np.arange(4)
+
+
 def matrix_to_quat(R: FloatArray) -> FloatArray:
     """(..., 3, 3) -> (..., 4) unit quaternion, w first, w >= 0.
 
-    Shepperd's method: each entry picks the largest of the four squared components as its pivot,
-    so no division by a small number happens for any rotation (180-degree turns included).
+    Shepperd's method: ``4 q q^T`` is linear in R's entries; its row of the largest diagonal
+    entry (the largest squared component, at least 1/4) is q times 4 q_p, so no division by a
+    small number happens for any rotation (180-degree turns included).
     """
     R = np.asarray(R, dtype=np.float64)
-    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
-    t = np.stack([m00 + m11 + m22, m00 - m11 - m22, -m00 + m11 - m22, -m00 - m11 + m22], axis=-1)
-    pivot = np.argmax(t, axis=-1)
-    s = np.sqrt(np.maximum(1.0 + np.take_along_axis(t, pivot[..., None], -1)[..., 0], _EPS)) * 2
-    d21, d02, d10 = (
-        R[..., 2, 1] - R[..., 1, 2],
-        R[..., 0, 2] - R[..., 2, 0],
-        R[..., 1, 0] - R[..., 0, 1],
-    )
-    s21, s02, s10 = (
-        R[..., 2, 1] + R[..., 1, 2],
-        R[..., 0, 2] + R[..., 2, 0],
-        R[..., 1, 0] + R[..., 0, 1],
-    )
-    cands = np.stack(
-        [
-            np.stack([s / 4, d21 / s, d02 / s, d10 / s], -1),
-            np.stack([d21 / s, s / 4, s10 / s, s02 / s], -1),
-            np.stack([d02 / s, s10 / s, s / 4, s21 / s], -1),
-            np.stack([d10 / s, s02 / s, s21 / s, s / 4], -1),
-        ],
-        axis=-2,
-    )
-    q = np.take_along_axis(cands, pivot[..., None, None], -2)[..., 0, :]
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    K = (R.reshape(*R.shape[:-2], 9) @ _OUTER + _OUTER_ONE).reshape(*R.shape[:-2], 4, 4)
+    pivot = np.argmax(K[..., _DIAGONAL, _DIAGONAL], axis=-1)
+    q = np.take_along_axis(K, pivot[..., None, None], -2)[..., 0, :]
+    q = q / np.sqrt((q * q).sum(axis=-1, keepdims=True))
     return np.asarray(np.where(q[..., :1] < 0, -q, q), dtype=np.float64)
 
 

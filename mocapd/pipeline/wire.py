@@ -80,6 +80,18 @@ def _word_table(texts: list[str], offset: int) -> U64:
     return raw.view("<u8")[:, 0].copy()
 
 
+def _int_table() -> U64:
+    """The integers 0 to 10**_INT_DIGITS - 1 right-aligned in bytes 3-7 of a word, leading zeros
+    as padding: ``_word_table`` of their texts at offset 3, made from their digits (the texts
+    are 100,000 strings: 38 ms and several MB at import)."""
+    i = np.arange(10**_INT_DIGITS)
+    raw = np.zeros((i.size, 8), dtype=np.uint8)
+    for k in range(_INT_DIGITS):  # the digit worth 10**k, in the word's byte 7 - k
+        raw[:, 7 - k] = np.where(i >= 10**k, ord("0") + (i // 10**k) % 10, 0)
+    raw[0, 7] = ord("0")
+    return raw.view("<u8")[:, 0].copy()
+
+
 def _text_words(text: str, words: int) -> U64:
     """``text`` as ``words`` little-endian 64-bit words, padded with 0 bytes."""
     raw = np.zeros(8 * words, dtype=np.uint8)
@@ -98,7 +110,7 @@ def _n_words(text: str) -> int:
 # word is _HI ^ _LO: their bytes do not overlap.
 _MIN_DEC = 3
 _CLOSE = " ,]"
-_INT_PLAIN = _word_table([f"{i:>{_INT_DIGITS}d}" for i in range(10**_INT_DIGITS)], 3)
+_INT_PLAIN = _int_table()
 _HI = _word_table([f".{i:03d}" for i in range(_GROUP)], 0)
 # The labels between the lists, '],"euler":[' and '],"quat":[', fill two cells of their own,
 # printed like numbers: their value points past the two sign sections of _INT at the label's

@@ -13,7 +13,7 @@ import pytest
 
 from mocapd.config import parse_config
 from mocapd.drivers.registry import get_driver
-from mocapd.emulator.device import MotionSamples
+from mocapd.emulator.device import MotionSamples, set_up
 from mocapd.emulator.models import make_device
 from mocapd.emulator.motion import generated_arm
 from mocapd.pipeline.chain import Pipeline
@@ -46,9 +46,7 @@ def test_published_entries_carry_the_button_when_it_is_pressed(driver: str) -> N
     motion = generated_arm(seconds=2.0, rate_hz=rate, n_stations=2, seed=3)
     device = make_device(driver, None, (1, 2), MotionSamples(motion, (1, 2), loop=False), 0.0)
     device.presses = PRESSES
-    for step in get_driver(driver).setup(settings):
-        reply = device.receive(step.send, 0.1)
-        assert step.expect is None or step.expect(reply) is not None, step.description
+    set_up(device, get_driver(driver).setup(settings), 0.1)
     messages = []
     for index in range(40):
         due = device.next_due()

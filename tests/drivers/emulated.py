@@ -12,7 +12,7 @@ import numpy as np
 
 from mocapd.config import parse_config
 from mocapd.drivers.registry import get_driver
-from mocapd.emulator.device import MotionSamples
+from mocapd.emulator.device import MotionSamples, set_up
 from mocapd.emulator.faults import FaultInjector, parse_faults
 from mocapd.emulator.models import make_device
 from mocapd.emulator.motion import Motion
@@ -67,12 +67,7 @@ def play(
     device = make_device(t.driver, t.model, t.stations, samples, 0.0, rate_hz)
     log: list[dict[str, Any]] = []
     emu = Emulation(device, FaultInjector(parse_faults(list(faults)), seed, log.append))
-    now = 0.0
-    for step in driver.setup(t.device_settings()):
-        reply = emu.receive(step.send, now)
-        if step.expect is not None:
-            assert step.expect(reply) is not None, step.description
-        now += step.settle_s
+    set_up(device, driver.setup(t.device_settings()))
     pipe = Pipeline(cfg)
     chunks: list[tuple[float, bytes]] = []
     for _ in range(frames):
