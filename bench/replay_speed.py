@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mocapd.commands.replay import BATCH_BYTES, frame_bytes
+from mocapd.commands.replay import BATCH_BYTES
 from mocapd.config import parse_config
 from mocapd.drivers.base import Record
 from mocapd.drivers.capture import CaptureWriter, open_capture
@@ -130,7 +130,7 @@ def main() -> int:
     t_dec = time.process_time() - t
     print(f"decoder alone: {t_dec:.2f} s, {n_rec} records, {n_rec / t_dec / 1e6:.2f} M records/s")
 
-    pipe = Pipeline(config, batch_frames=BATCH_BYTES // frame_bytes(config) + 1)
+    pipe = Pipeline(config, call_bytes=BATCH_BYTES)
     t = time.process_time()
     n_msg = 0
     per_batch = max(1, BATCH_BYTES // max(1, n_bytes // len(chunks)))
@@ -160,7 +160,7 @@ def main() -> int:
     print(f"  frames {s['frames']}, dropped {s['dropped']}, filled {s['filled']}, lost {s['lost']}")
 
     pipe = Pipeline(config)
-    size = frame_bytes(config)
+    size = pipe.frame_bytes
     t = time.process_time()
     reads = 0
     for tc, d in some:  # one frame's worth of bytes per read: a pty fed frame by frame

@@ -23,7 +23,6 @@ from collections.abc import Iterator
 from typing import Any, NamedTuple, TextIO
 
 from mocapd.config import Config, ConfigError, TrackerConfig, load_config, parse_config
-from mocapd.drivers.base import Record
 from mocapd.drivers.capture import (
     FROM_DEVICE,
     MARKER,
@@ -224,9 +223,9 @@ class ReplayRun:
     @classmethod
     def open(cls, path: str, config: Config) -> ReplayRun:
         """The header is read and checked now (:class:`CaptureError`), the chunks later."""
-        size = frame_bytes(config)
-        pipeline = Pipeline(config, batch_frames=BATCH_BYTES // size + 1)
-        capture = open_capture(path, raw_rate_hz=config.tracker.rate_hz, raw_frame_bytes=size)
+        pipeline = Pipeline(config, call_bytes=BATCH_BYTES)
+        capture = open_capture(path, raw_rate_hz=config.tracker.rate_hz,
+                               raw_frame_bytes=pipeline.frame_bytes)  # fmt: skip
         return cls(pipeline, capture)
 
     @property
@@ -319,27 +318,6 @@ def feed_chunk(pipeline: Pipeline, t: float, kind: int, data: bytes) -> list[Mes
     elif kind == MARKER and data.startswith(b"reopen"):
         pipeline.device_reset()
     return out
-
-
-def frame_bytes(config: Config) -> int:
-    """Bytes of one device frame of the configured stations (chunks of a raw capture)."""
-    from mocapd.drivers.registry import get_driver
-
-    enc = get_driver(config.tracker.driver).encoder(config.tracker.device_settings())
-    total = 0
-    for s in config.tracker.stations:
-        # Every field set: the encoder writes the ones the output list names.
-        record = Record(
-            station=s,
-            position=(0.0, 0.0, 0.0),
-            euler=(0.0, 0.0, 0.0),
-            quaternion=(1.0, 0.0, 0.0, 0.0),
-            timestamp_ms=0,
-            frame_count=0,
-            distortion=0,
-        )
-        total += len(enc.encode(record))
-    return total
 
 
 class Progress:

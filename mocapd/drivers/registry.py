@@ -66,3 +66,17 @@ def get_driver(name: str) -> Driver:
         return _DRIVERS[name]
     except KeyError:
         raise KeyError(f"unknown driver {name!r}; known: {', '.join(driver_names())}") from None
+
+
+def frame_bytes(driver: Driver, settings: DeviceSettings) -> int:
+    """Bytes of one frame of ``settings.stations`` as the device sends it: a record per station
+    with every field set, of which the encoder writes the ones the output list names (the
+    chunks of a raw capture; the frames one read of a port can bring)."""
+    enc = driver.encoder(settings)
+    total = 0
+    for s in settings.stations:
+        record = Record(station=s, position=(0.0, 0.0, 0.0), euler=(0.0, 0.0, 0.0),
+                        quaternion=(1.0, 0.0, 0.0, 0.0), timestamp_ms=0, frame_count=0,
+                        distortion=0, button=0)  # fmt: skip
+        total += len(enc.encode(record))
+    return total

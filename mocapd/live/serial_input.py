@@ -37,6 +37,7 @@ import serial
 from mocapd.drivers.base import SetupStep, UnexpectedReply
 from mocapd.drivers.usb_ids import is_usb_port
 from mocapd.live.sdnotify import Notifier
+from mocapd.pipeline.chain import READ_MAX_BYTES
 
 log = logging.getLogger(__name__)
 
@@ -127,7 +128,7 @@ class SerialLink:
 
     def _readable(self) -> None:
         try:
-            data = os.read(self._fd, 65536)
+            data = os.read(self._fd, READ_MAX_BYTES)
         except BlockingIOError:
             return
         except OSError as exc:

@@ -50,17 +50,23 @@ Python path takes that chunk alone, and the lane the next ones; after a shorter 
 batch doubles instead, so a stream the lane can take only now and then (1 % of the records
 dropped, reads cut across records) goes the Python way in batches, nearly as fast as without
 the lane."""
+READ_MAX_BYTES = 65536
+"""The most bytes one read of a live port brings (``mocapd.live.serial_input`` reads at most
+this): with the frame's size it bounds the frames :meth:`Pipeline.feed` may store at once."""
 
 
 class Pipeline:
     """One tracker's processing chain (see ``docs/architecture.md``)."""
 
-    def __init__(self, config: Config, *, batch_frames: int = 0, steady_lane: bool = True) -> None:
-        """``batch_frames``: frames one :meth:`feed_many` call brings at most (replay), so the
-        frame store has room for them and a batch needs one fill call, not several.
+    def __init__(
+        self, config: Config, *, call_bytes: int = READ_MAX_BYTES, steady_lane: bool = True
+    ) -> None:
+        """``call_bytes``: bytes one :meth:`feed` or :meth:`feed_many` call brings at most (a
+        live read; a replay's batch), so the frame store has room for their frames and a batch
+        needs one fill call, not several.
         ``steady_lane``: :meth:`feed` may hand steady reads to the C lane (``lane.py``; hold
         mode only, and only where it was built), which gives the same messages."""
-        from mocapd.drivers.registry import get_driver
+        from mocapd.drivers.registry import frame_bytes, get_driver
 
         self.config = config
         t = config.tracker
@@ -94,7 +100,9 @@ class Pipeline:
             context_frames=interp.context_frames,
             max_delay_s=config.fill.max_delay_s,
         )
-        capacity = store_capacity(self.gap_settings, t.rate_hz, batch_frames)
+        self.frame_bytes = frame_bytes(self.driver, self.device_settings)
+        """Bytes of one device frame (:func:`mocapd.drivers.registry.frame_bytes`)."""
+        capacity = store_capacity(self.gap_settings, t.rate_hz, call_bytes // self.frame_bytes + 1)
         self.store = FrameStore(len(t.stations), capacity)
         self.policy: GapPolicy
         self.due: DueClock | None = None

@@ -771,14 +771,13 @@ def _merge(releases: list[Release]) -> list[Release]:
     return [Release(a, b, correction=True) for a, b in merged]
 
 
-def store_capacity(settings: GapSettings, rate_hz: float, batch_frames: int = 0) -> int:
-    """Room for the longest hold plus the context a fill reads, and four times the frames one
-    call appends (``batch_frames``, replay), as a power of two of at least 4096 frames (a few
-    MB for 16 stations)."""
+def store_capacity(settings: GapSettings, rate_hz: float, call_frames: int) -> int:
+    """Room for the longest hold, the context a fill reads on both sides and the frames one
+    call can append (``call_frames``: a live read's, a replay batch's), as a power of two of
+    at least twice that (16 stations at 240 Hz, live: 1024 frames, 1.6 MB)."""
     held = math.ceil(settings.max_delay_s * rate_hz) + settings.max_gap_frames
-    need = held + 2 * (settings.context_frames + settings.lookahead_frames) + 64
-    need = max(need, 4 * batch_frames)
-    return 1 << max(12, (need * 2 - 1).bit_length())
+    need = held + 2 * (settings.context_frames + settings.lookahead_frames) + 64 + call_frames
+    return 1 << (need * 2 - 1).bit_length()
 
 
 __all__ = ["FrameStore", "GapPolicy", "HoldPolicy", "PredictPolicy", "Reason", "Release"]

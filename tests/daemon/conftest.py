@@ -48,4 +48,8 @@ def spawn() -> Iterator[Callable[..., Proc]]:
 
     yield make
     for p in procs:
+        # pytest shows a fixture's teardown output only for a test that failed: what each
+        # daemon said is then in the report
+        head = f"--- {' '.join(p.args[-3:])}: exit {p.proc.poll()}, stderr (tail):"
+        print(head, p.stderr[-4000:], sep="\n")
         p.close()

@@ -58,7 +58,7 @@ class Harness:
 
     def __post_init__(self) -> None:
         s = GapSettings(SKELETON, INTERP, MAX_GAP, LOOKAHEAD, CONTEXT, self.max_delay_s)
-        self.store = FrameStore(3, store_capacity(s, RATE))
+        self.store = FrameStore(3, store_capacity(s, RATE, call_frames=120))  # the largest push
         self.policy: GapPolicy = (HoldPolicy if self.mode == "hold" else PredictPolicy)(
             self.store, s
         )

@@ -384,7 +384,7 @@ def test_replay_progress_follows_the_file_and_batches_stay_bounded(
         fractions.append(run.fraction)
         dones.append(done)
     assert len(dones) > 5 and dones == sorted(dones) and fractions == sorted(fractions)
-    size = cmd_replay.frame_bytes(config)
+    size = run.pipeline.frame_bytes
     n_chunks = len(open_capture(path, raw_rate_hz=1, raw_frame_bytes=size).chunks)
     assert dones[-1] == run.done == n_chunks and fractions[-1] == 1.0
 

@@ -128,4 +128,6 @@ def test_predict_mode_polls_at_the_next_frames_due_time() -> None:
     for at, f in predicted[:3]:
         assert {e["state"] for e in f["stations"]} == {"predicted"}
         due = dues[f["seq"]]
-        assert due <= at < due + 0.05, (f["seq"], at - due)  # at its due time (+ load)
+        # at its due time, give or take a loaded machine's delay of the loop (tens of ms):
+        # not at the silence check (a second) that a missing timer would leave it to
+        assert due <= at < due + 0.25, (f["seq"], at - due)
