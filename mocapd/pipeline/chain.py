@@ -29,6 +29,7 @@ from mocapd.pipeline.frames import (
     Reason,
     empty_block,
 )
+from mocapd.pipeline.evidence import spike_bounds
 from mocapd.pipeline.gaps import (
     DueClock,
     FrameStore,
@@ -69,6 +70,7 @@ class Pipeline:
         self.decoder: Decoder = self.driver.decoder(self.device_settings, packed=True)
         device_unit = self.driver.position_unit(self.device_settings)
         cm_per = CM_PER_UNIT[t.units]
+        spike_pos, spike_turn = spike_bounds(t.rate_hz, CM_PER_UNIT[device_unit])
         self.assembler = FrameAssembler(
             AssemblerSettings(
                 stations=t.stations,
@@ -82,6 +84,8 @@ class Pipeline:
                 jump_per_frame=config.fill.gate_speed_m_s * 100.0 / CM_PER_UNIT[device_unit]
                 / t.rate_hz or float("inf"),
                 turn_per_frame_deg=config.fill.gate_turn_deg_s / t.rate_hz or float("inf"),
+                spike_pos=spike_pos,
+                spike_turn_deg=spike_turn,
             ),
             record_fault=self._record_fault,
         )
