@@ -5,6 +5,7 @@ was told: the motion it played and its fault log."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -54,12 +55,13 @@ def play(
     batch: bool = False,
     rate_hz: float | None = None,
     loop: bool = True,
+    damage: Callable[[int, bytes], bytes] | None = None,
 ) -> Played:
     """Set the device up with the driver's conversation, stream ``frames`` frames of
     ``motion`` (the device station ``stations[i]`` plays motion station ``i``) into a
     :class:`Pipeline`: one frame a read at its due time, or all in one ``feed_many``;
     ``rate_hz``: the device's rate, if not its own; without ``loop``, the motion plays once
-    (and fewer frames may come)."""
+    (and fewer frames may come); ``damage``: what the line makes of frame ``i``'s bytes."""
     cfg = parse_config(config)
     t = cfg.tracker
     driver = get_driver(t.driver)
@@ -75,7 +77,8 @@ def play(
         out = None if due is None else emu.tick(due)
         if due is None or out is None:
             break  # the motion ended (``loop``: False)
-        chunks.append((due + 0.0005, out.data))
+        data = out.data if damage is None else damage(len(chunks), out.data)
+        chunks.append((due + 0.0005, data))
     messages = []
     if batch:
         messages += pipe.feed_many(chunks)
