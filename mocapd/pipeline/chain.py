@@ -19,6 +19,7 @@ from mocapd.drivers.base import Decoder, Event, PackedRecords, Record
 from mocapd.fastpath import lane
 from mocapd.fastpath.lane import LaneState, SteadyLane
 from mocapd.interp import FillSettings, Skeleton
+from mocapd.pipeline.evidence import spike_bounds
 from mocapd.pipeline.frames import (
     STEADY_MAX_FRAMES,
     AssemblerSettings,
@@ -29,7 +30,6 @@ from mocapd.pipeline.frames import (
     Reason,
     empty_block,
 )
-from mocapd.pipeline.evidence import spike_bounds
 from mocapd.pipeline.gaps import (
     DueClock,
     FrameStore,
@@ -71,6 +71,9 @@ class Pipeline:
         device_unit = self.driver.position_unit(self.device_settings)
         cm_per = CM_PER_UNIT[t.units]
         spike_pos, spike_turn = spike_bounds(t.rate_hz, CM_PER_UNIT[device_unit])
+        # Spikes are judged where the jump gate is: its keys turn the value checks off.
+        spike_pos = spike_pos if config.fill.gate_speed_m_s else float("inf")
+        spike_turn = spike_turn if config.fill.gate_turn_deg_s else float("inf")
         self.assembler = FrameAssembler(
             AssemblerSettings(
                 stations=t.stations,

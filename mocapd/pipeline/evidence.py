@@ -285,10 +285,12 @@ its two periods allows (``a dt^2 / 2``) left a path no body follows."""
 SPIKE_TURN_ACCEL_DEG_S2 = 1.0e6
 """The same for turns (deg/s^2); ``a dt^2 / 2`` exceeds 180 degrees below 53 Hz, so at such
 rates no turn is judged a spike."""
-SPIKE_NOISE_CM = 0.72
+SPIKE_NOISE_CM = 2.0
 SPIKE_NOISE_DEG = 2.0
-"""Added to both bounds: four times the static noise of the noisiest supported device (Flock
-of Birds: 0.18 cm and 0.5 degrees RMS), so that noise alone never makes a spike."""
+"""Added to both bounds, for the noise of the three records: about four times a magnetic
+tracker's position noise at the far end of its range (it grows with the fourth power of the
+distance from the source: 0.1-0.2 cm RMS near it, about 0.5 cm far out) and four times the
+noisiest supported device's orientation noise (Flock of Birds, 0.5 degrees RMS)."""
 SPIKE_STEP = 2.0 / 3.0
 """A spike beyond bound B has a step from its previous record beyond this part of B (the
 midpoint is at most that step plus half the neighbours' distance, which is less than it): the

@@ -579,9 +579,10 @@ def spiky(**kw: object) -> FrameAssembler:
 
 
 def test_the_spike_bounds_are_a_body_s_acceleration_over_two_periods_plus_noise() -> None:
-    # 1000 m/s^2 * dt^2 / 2 + 0.72 cm; 1e6 deg/s^2 * dt^2 / 2 + 2 degrees
-    assert spike_bounds(240.0, 1.0) == pytest.approx((1e5 / 240**2 / 2 + 0.72, 1e6 / 240**2 / 2 + 2))
-    assert spike_bounds(60.0, 2.54)[0] == pytest.approx((1e5 / 3600 / 2 + 0.72) / 2.54)
+    # 1000 m/s^2 * dt^2 / 2 + 2 cm; 1e6 deg/s^2 * dt^2 / 2 + 2 degrees
+    want = (1e5 / 240**2 / 2 + 2.0, 1e6 / 240**2 / 2 + 2.0)
+    assert spike_bounds(240.0, 1.0) == pytest.approx(want)
+    assert spike_bounds(60.0, 2.54)[0] == pytest.approx((1e5 / 3600 / 2 + 2.0) / 2.54)
     assert spike_bounds(50.0, 1.0)[1] > 180.0  # no turn is a spike at 50 Hz and below
 
 
@@ -589,15 +590,15 @@ def test_the_spike_bounds_are_a_body_s_acceleration_over_two_periods_plus_noise(
 def test_a_record_that_leaves_both_neighbours_and_comes_back_within_the_gate_is_corrupt(
     per_chunk: int,
 ) -> None:
-    """Bounds at 240 Hz: gate 16.7 cm and 83 degrees a frame, spike 1.59 cm and 10.7 degrees
+    """Bounds at 240 Hz: gate 16.7 cm and 83 degrees a frame, spike 2.87 cm and 10.7 degrees
     from the neighbours' midpoint. The records move 1 cm a frame (2.4 m/s)."""
     frames = frames_of(40)
     hop = frames[10][1]  # 8 cm off, within the gate: a flipped bit of a float's mantissa
     frames[10][1] = hop._replace(position=(hop.position[0] + 8.0, *hop.position[1:]))
     spun = frames[15][2]  # 32 degrees, within the gate
     frames[15][2] = spun._replace(euler=(spun.euler[0] + 32.0, *spun.euler[1:]))
-    small = frames[20][0]  # 1.2 cm: within the bound (noise, or a fast reversal)
-    frames[20][0] = small._replace(position=(small.position[0], small.position[1] + 1.2,
+    small = frames[20][0]  # 2.5 cm: within the bound (noise, or a fast reversal)
+    frames[20][0] = small._replace(position=(small.position[0], small.position[1] + 2.5,
                                              small.position[2]))  # fmt: skip
     asm = spiky()
     b = feed_frames(asm, frames, per_chunk)
@@ -612,10 +613,10 @@ def test_a_record_that_leaves_both_neighbours_and_comes_back_within_the_gate_is_
 
 
 def test_a_reversal_at_a_body_s_acceleration_is_measured_a_spike_beyond_it_is_not() -> None:
-    """At 60 Hz (spike bound 14.6 cm): a sensor swung to and fro, 1 m at 30 rad/s (900 m/s^2
+    """At 60 Hz (spike bound 15.9 cm): a sensor swung to and fro, 1 m at 30 rad/s (900 m/s^2
     at each reversal, under the bound's 1000; 30 m/s, under the gate's 40), 12.2 cm from its
     neighbours' midpoint at each reversal; a stop against a surface (2 m/s to rest in one
-    period), which does not come back; and a record 16 cm off (1.1 times the bound)."""
+    period), which does not come back; and a record 17.5 cm off (1.1 times the bound)."""
     rate = 60.0
     pos, turn = spike_bounds(rate, 1.0)
     asm = FrameAssembler(AssemblerSettings(
@@ -628,7 +629,7 @@ def test_a_reversal_at_a_body_s_acceleration_is_measured_a_spike_beyond_it_is_no
         r = frames[f][1]
         frames[f][1] = r._replace(position=(0.0, 0.0, -(10.0 / 3.0) * min(f, 12)))
     hop = frames[30][2]
-    frames[30][2] = hop._replace(position=(hop.position[0], hop.position[1] + 16.0,
+    frames[30][2] = hop._replace(position=(hop.position[0], hop.position[1] + 17.5,
                                            hop.position[2]))  # fmt: skip
     b = feed_frames(asm, frames)
     assert lost_entries(b, Reason.CORRUPT) == {(30, 3)}

@@ -57,7 +57,7 @@ def test_a_flipped_bit_within_the_gate_is_corrupt_and_filled(mode: str, batch: b
         return _flip_top_mantissa_bit(data, j * size + values + at)
 
     out = play(cfg, motion, FRAMES, batch=batch, damage=damage)
-    # Within the gate (16.7 cm, 83 degrees a frame at 240 Hz), beyond the spike bound (1.6 cm,
+    # Within the gate (16.7 cm, 83 degrees a frame at 240 Hz), beyond the spike bound (2.9 cm,
     # 10.7 degrees from the neighbours' midpoint).
     assert 4.0 <= moved[(100, 1)] <= 16.0 and 16.0 <= moved[(200, 2)] <= 64.0, moved
     first = out.seqs[0]
