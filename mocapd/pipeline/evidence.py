@@ -26,6 +26,10 @@ Where the records carry a counter it numbers the frames and the timestamp must a
 (``round(dt / period) == counter step``, the steady lane's own test); with a timestamp only,
 the timestamp numbers them. Inside a frame only the first record's timestamp is read (that is
 the frame's time), as the steady lane does.
+
+Values are judged the same way (:func:`spikes`): a record further from each of its station's
+neighbours than they are from each other, and from their midpoint further than a body moves in
+two periods, left the path and came back: a flipped bit in a value, which no framing sees.
 """
 
 from __future__ import annotations

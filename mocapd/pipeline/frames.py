@@ -14,7 +14,7 @@ device never sent is found in this order of trust:
 
 Each entry is then ``measured`` or missing (:attr:`State.LOST` until the gap policy fills it)
 with a :class:`Reason`: ``dropped`` (never arrived), ``corrupt`` (the decoder rejected a record
-that named this station), ``stale`` (bit-identical to the station's record in the previous
+that named this station, or its values left both neighbours and came back: a spike), ``stale`` (bit-identical to the station's record in the previous
 frame: the device re-sent old values), ``glitch`` (a jump beyond the gate that the next record
 does not continue) or ``device_error`` (the driver's ``record_fault``).
 
