@@ -14,9 +14,10 @@ device never sent is found in this order of trust:
 
 Each entry is then ``measured`` or missing (:attr:`State.LOST` until the gap policy fills it)
 with a :class:`Reason`: ``dropped`` (never arrived), ``corrupt`` (the decoder rejected a record
-that named this station, or its values left both neighbours and came back: a spike), ``stale`` (bit-identical to the station's record in the previous
-frame: the device re-sent old values), ``glitch`` (a jump beyond the gate that the next record
-does not continue) or ``device_error`` (the driver's ``record_fault``).
+that named this station, or its values left both neighbours and came back: a spike),
+``stale`` (bit-identical to the station's record in the previous frame: the device re-sent old
+values), ``glitch`` (a jump beyond the gate that the next record does not continue) or
+``device_error`` (the driver's ``record_fault``).
 
 Work is done per call on numpy arrays over all the records of the call, not per record, because
 a replay pushes an hour of a 16-station LIBERTY (14 million records) through here and the live
