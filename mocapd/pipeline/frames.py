@@ -252,7 +252,17 @@ class Gate:
         d = cur[..., 0:3] - prev[..., 0:3]
         out: BoolArray = (d * d).sum(axis=-1) > self.suspect2
         if self.suspect_cos > -1.0:
-            out |= np.abs((_quat_of(cur) * _quat_of(prev)).sum(axis=-1)) < self.suspect_cos
+            turn = cur[..., 3:6] - prev[..., 3:6]
+            if np.isnan(turn).all():  # quaternions only
+                out |= np.abs((_quat_of(cur) * _quat_of(prev)).sum(axis=-1)) < self.suspect_cos
+                return out
+            # The turn is at most the sum of the Euler angles' changes (each is a turn about
+            # one axis): only records beyond it need their quaternions (a dozen numpy calls).
+            near = np.abs((turn + 180.0) % 360.0 - 180.0).sum(axis=-1)
+            near = near > 2.0 * math.degrees(math.acos(self.suspect_cos))
+            if near.any():
+                c, p = cur[near], prev[near]
+                out[near] |= np.abs((_quat_of(c) * _quat_of(p)).sum(axis=-1)) < self.suspect_cos
         return out
 
     def beyond(
@@ -1183,16 +1193,17 @@ class FrameAssembler:
         g = self.gate
         # A step beyond the jump gate is the gate's to judge (``glitch``), whether it comes back
         # or not.
-        sus = g.suspect(meas, prev) & ok & ~g.beyond(meas, prev, False, steps)
+        sus = g.suspect(meas, prev) & ok
         if not sus.any():
             return
         f, j = np.nonzero(sus)
+        before, cur, after = prev[f, j], meas[f, j], nxt[f, j]
         hit = spikes(
-            (prev[f, j, 0:3], meas[f, j, 0:3], nxt[f, j, 0:3]),
-            (_quat_of(prev[f, j]), _quat_of(meas[f, j]), _quat_of(nxt[f, j])),
+            (before[:, 0:3], cur[:, 0:3], after[:, 0:3]),
+            (_quat_of(before), _quat_of(cur), _quat_of(after)),
             g.spike_pos,
             g.spike_turn_deg,
-        )
+        ) & ~g.beyond(cur, before, False, steps[f])
         if hit.any():
             f, j = f[hit], j[hit]
             state[f, j], reason[f, j] = _LOST, _CORRUPT
