@@ -670,19 +670,14 @@ class FrameAssembler:
         """Close the frame under construction (its missing stations will not come)."""
         if not self.pending:
             return []
-        if self.awaiting:
-            # A whole frame waited for its look-ahead, which did not come in time: it goes out
-            # with the times it came at, unjudged for spikes; what came after it stays.
-            items, rest = self.pending.take(slice(0, self.awaiting)), self.pending.take(
-                slice(self.awaiting, None))  # fmt: skip
-            self.pending, self.awaiting = _Items.empty(), 0
-            blocks = self._group(items, final=True)
-            self.pending = rest
-            return blocks
         items = self.pending
         self.pending = _Items.empty()
         items.bad = items.bad.copy()
+        # A whole frame that waited for its look-ahead (which did not come in time) keeps the
+        # times it came at; it goes out unjudged for spikes.
+        came, self.awaiting = items.t[: self.awaiting], 0
         items.t = np.full(len(items), t)
+        items.t[: came.size] = came
         last_st = int(items.st[-1])
         blocks = self._group(items, final=True)
         if blocks and last_st != self.last_station:  # the frame's counter as numbered

@@ -652,3 +652,12 @@ def test_a_suspect_record_waits_for_the_next_one_and_goes_out_at_the_deadline() 
     assert [blk.seq.tolist() for blk in late] == [[10]]
     assert late[0].state[0, 1] == State.MEASURED and late[0].arrival[0] == 10 / RATE
     assert asm.stats["spikes"] == 0
+    # The same with the next frame's first record come (not the suspect's station): a flush
+    # (the deadline, or a reopened port) closes both frames, nothing is kept back.
+    asm = spiky()
+    for f in range(11):
+        asm.feed(frames[f], f / RATE)
+    assert asm.feed(frames[11][:1], 11 / RATE) == []
+    both = join(asm.flush(12 / RATE))
+    assert both.seq.tolist() == [10, 11] and both.arrival[0] == 10 / RATE
+    assert both.state.tolist() == [[0, 0, 0], [0, 3, 3]]  # frame 11: stations 2 and 3 dropped

@@ -32,6 +32,8 @@ class Played:
     """``seq`` of every frame message (not corrections), in order."""
     faults: list[dict[str, Any]]
     stats: dict[str, int | float]
+    published: list[Frame]
+    """Every frame message and correction, in the order they went out."""
 
 
 def config_text(
@@ -88,12 +90,12 @@ def play(
     messages += pipe.finish(chunks[-1][0] + 60.0)
     by_seq: dict[int, Frame] = {}
     seqs = []
-    for m in messages:
-        f = decode(m.payload)
+    published = [decode(m.payload) for m in messages]
+    for f in published:
         if not f.correction:
             seqs.append(f.seq)
         by_seq[f.seq] = f
-    return Played([by_seq[s] for s in dict.fromkeys(seqs)], seqs, log, pipe.stats)
+    return Played([by_seq[s] for s in dict.fromkeys(seqs)], seqs, log, pipe.stats, published)
 
 
 def still(motion: Motion, station_index: int, noise_cm: float, seed: int = 0) -> Motion:

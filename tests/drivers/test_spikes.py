@@ -75,3 +75,9 @@ def test_a_flipped_bit_within_the_gate_is_corrupt_and_filled(mode: str, batch: b
                 assert e.state == "measured", (i, j, e)
                 assert off < 1e-3 and turn < 1e-3, (i, j, off, turn)
     assert out.stats["spikes"] == 2 and out.stats["glitch"] == 0, out.stats
+    # Not even for a while: in predict mode the frame goes out with the spike predicted, and is
+    # corrected to the fill.
+    for f in out.published:
+        for i, j in moved:
+            if f.seq == first + i:
+                assert f.stations[j].state != "measured", (f.seq, f.correction, f.stations[j])
