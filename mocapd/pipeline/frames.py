@@ -14,10 +14,9 @@ device never sent is found in this order of trust:
 
 Each entry is then ``measured`` or missing (:attr:`State.LOST` until the gap policy fills it)
 with a :class:`Reason`: ``dropped`` (never arrived), ``corrupt`` (the decoder rejected a record
-that named this station, or its values left both neighbours and came back: a spike),
-``stale`` (bit-identical to the station's record in the previous frame: the device re-sent old
-values), ``glitch`` (a jump beyond the gate that the next record does not continue) or
-``device_error`` (the driver's ``record_fault``).
+that named this station), ``stale`` (bit-identical to the station's record in the previous
+frame: the device re-sent old values), ``glitch`` (a jump beyond the gate that the next record
+does not continue) or ``device_error`` (the driver's ``record_fault``).
 
 Work is done per call on numpy arrays over all the records of the call, not per record, because
 a replay pushes an hour of a 16-station LIBERTY (14 million records) through here and the live
@@ -41,7 +40,7 @@ from numpy.typing import NDArray
 
 from mocapd.drivers.base import Event, PackedRecords, Record, RecordArrays, Rejected, Reply, Resync
 from mocapd.interp import matrix_to_euler, quat_to_matrix
-from mocapd.pipeline.evidence import ACCEPT, CORRUPT, REPEAT, SPIKE_STEP, Anchor, Judge, spikes
+from mocapd.pipeline.evidence import ACCEPT, CORRUPT, REPEAT, Anchor, Judge
 from mocapd.pipeline.ratewatch import RateWatch
 
 FloatArray = NDArray[np.float64]
@@ -145,11 +144,6 @@ class AssemblerSettings:
     device units (inf: no bound); a record beyond it is ``glitch``, filled."""
     turn_per_frame_deg: float = math.inf
     """The gate's bound on the turn from one frame to the next."""
-    spike_pos: float = math.inf
-    """How far a record may leave its neighbours' midpoint, in device units (inf: no bound;
-    :func:`mocapd.pipeline.evidence.spike_bounds`); a spike beyond it is ``corrupt``."""
-    spike_turn_deg: float = math.inf
-    """The same for turns (180 or more: not judged)."""
 
 
 class TimingModel:
@@ -218,52 +212,17 @@ general path, which alone judges (the lane's float operations may differ in the 
 
 class Gate:
     """Bounds on the step between a station's consecutive records: squared distance of the
-    positions, and the cosine of half the turn (|q . q'|); computed alike on the steady lane.
+    positions, and the cosine of half the turn (|q . q'|); computed alike on the steady lane."""
 
-    With the spike bounds (:func:`mocapd.pipeline.evidence.spikes`), a step beyond
-    ``SPIKE_STEP`` of them is a *suspect*: its record may be a spike, which only the next
-    record tells, so the steady paths decline it too (``wide``)."""
-
-    def __init__(
-        self, jump2: float, turn_cos: float, spike_pos: float = math.inf,
-        spike_turn_deg: float = math.inf,
-    ) -> None:  # fmt: skip
+    def __init__(self, jump2: float, turn_cos: float) -> None:
         self.jump2 = jump2
         self.turn_cos = turn_cos
-        self.spike_pos, self.spike_turn_deg = spike_pos, spike_turn_deg
-        self.spiky = math.isfinite(spike_pos) or spike_turn_deg < 180.0
-        """Spikes are judged."""
-        self.on = math.isfinite(jump2) or turn_cos > -1.0 or self.spiky
+        self.on = math.isfinite(jump2) or turn_cos > -1.0
+        self.wide_jump2 = jump2 * GATE_MARGIN**2
         half = math.acos(turn_cos) if turn_cos > -1.0 else math.pi / 2
         self.half_turn = half
         """Half the turn bound per frame (radians)."""
-        self.suspect2 = (spike_pos * SPIKE_STEP) ** 2
-        half_suspect = math.radians(min(spike_turn_deg, 180.0) * SPIKE_STEP) / 2
-        self.suspect_cos = math.cos(half_suspect) if spike_turn_deg < 180.0 else -1.0
-        """Squared step and cosine of half the turn beyond which a record is a suspect."""
-        self.wide_jump2 = min(jump2, self.suspect2) * GATE_MARGIN**2
-        wide_half = min(half if turn_cos > -1.0 else math.inf, half_suspect if
-                        spike_turn_deg < 180.0 else math.inf)  # fmt: skip
-        self.wide_turn_cos = math.cos(wide_half * GATE_MARGIN) if wide_half < math.inf else -1.0
-
-    def suspect(self, cur: FloatArray, prev: FloatArray) -> BoolArray:
-        """(..., 10) raw records against the ones one frame before them: which may be spikes
-        (NaN on either side: not)."""
-        d = cur[..., 0:3] - prev[..., 0:3]
-        out: BoolArray = (d * d).sum(axis=-1) > self.suspect2
-        if self.suspect_cos > -1.0:
-            turn = cur[..., 3:6] - prev[..., 3:6]
-            if np.isnan(turn).all():  # quaternions only
-                out |= np.abs((_quat_of(cur) * _quat_of(prev)).sum(axis=-1)) < self.suspect_cos
-                return out
-            # The turn is at most the sum of the Euler angles' changes (each is a turn about
-            # one axis): only records beyond it need their quaternions (a dozen numpy calls).
-            near = np.abs((turn + 180.0) % 360.0 - 180.0).sum(axis=-1)
-            near = near > 2.0 * math.degrees(math.acos(self.suspect_cos))
-            if near.any():
-                c, p = cur[near], prev[near]
-                out[near] |= np.abs((_quat_of(c) * _quat_of(p)).sum(axis=-1)) < self.suspect_cos
-        return out
+        self.wide_turn_cos = math.cos(half * GATE_MARGIN) if turn_cos > -1.0 else -1.0
 
     def beyond(
         self, cur: FloatArray, prev: FloatArray, wide: bool, steps: IntArray | None = None
@@ -333,8 +292,7 @@ class FrameAssembler:
         self.period = 1.0 / settings.rate_hz
         self.judge = Judge(self.period, settings.max_jump_frames)
         jump, turn = settings.jump_per_frame, math.radians(settings.turn_per_frame_deg)
-        self.gate = Gate(jump * jump, math.cos(turn / 2) if turn < math.pi else -1.0,
-                         settings.spike_pos, settings.spike_turn_deg)  # fmt: skip
+        self.gate = Gate(jump * jump, math.cos(turn / 2) if turn < math.pi else -1.0)
         """The gate's bounds, and (``wide``) GATE_MARGIN of them: what the steady paths
         decline (the lane too), so that they never take a record the gate would judge."""
         self.started = False
@@ -355,7 +313,6 @@ class FrameAssembler:
             "corrupt": 0,
             "dropped": 0,
             "implausible_counter": 0,
-            "spikes": 0,
             "repeats": 0,
             "rate_seen_hz": 0.0,
             "rate_contradicted": 0,
@@ -381,9 +338,6 @@ class FrameAssembler:
             self.seq_floor = self.next_seq
         self.pending = _Items.empty()
         """Items of the frame not yet complete."""
-        self.awaiting = 0
-        """Items at the start of ``pending`` that are a whole frame waiting for the next
-        record of a station whose step may be a spike (:meth:`_waits_ahead`)."""
         self.closed_early: ClosedEarly | None = None
         """The frame :meth:`flush` closed before its last stations came, to know those
         stations if they still come (:meth:`_take_late`)."""
@@ -673,11 +627,7 @@ class FrameAssembler:
         items = self.pending
         self.pending = _Items.empty()
         items.bad = items.bad.copy()
-        # A whole frame that waited for its look-ahead (which did not come in time) keeps the
-        # times it came at; it goes out unjudged for spikes.
-        came, self.awaiting = items.t[: self.awaiting], 0
         items.t = np.full(len(items), t)
-        items.t[: came.size] = came
         last_st = int(items.st[-1])
         blocks = self._group(items, final=True)
         if blocks and last_st != self.last_station:  # the frame's counter as numbered
@@ -729,13 +679,7 @@ class FrameAssembler:
             n_done = int(np.searchsorted(starts, hold, side="right")) - 1
         else:
             n_done = starts.size if final or st[-1] == self.last_station else starts.size - 1
-        self.awaiting = 0
-        if n_done and self.gate.spiky and not final and self._waits_ahead(it, col, starts, n_done):
-            n_done -= 1  # a suspect record's frame waits for the station's next record
-            end = n if n_done + 1 >= starts.size else int(starts[n_done + 1])
-            self.awaiting = end - int(starts[n_done])
         cut = n if n_done == starts.size else int(starts[n_done])
-        ahead = self._ahead(it, col, starts, n_done) if n_done and self.gate.spiky else None
         self.pending = it.take(slice(cut, None))
         if n_done == 0:
             return []
@@ -750,57 +694,8 @@ class FrameAssembler:
         # its last record was known (a record cut short is known by the bytes after it, which
         # may come a read later).
         return self._blocks(
-            it.take(slice(0, cut)), col[:cut], fidx, it.t[closer], it.t[starts[:n_done]], ahead
+            it.take(slice(0, cut)), col[:cut], fidx, it.t[closer], it.t[starts[:n_done]]
         )
-
-    def _frame_rows(self, it: _Items, starts: IntArray, k: int) -> IntArray:
-        """The intact rows of frame ``k`` of ``it`` (frames starting at ``starts``)."""
-        hi = int(starts[k + 1]) if k + 1 < starts.size else len(it)
-        rows = np.arange(int(starts[k]), hi)
-        return rows[~it.bad[rows]]
-
-    def _waits_ahead(self, it: _Items, col: IntArray, starts: IntArray, n_done: int) -> bool:
-        """Whether the last frame done has a suspect record (a step that may be a spike) with
-        no record of its station after it yet: only the next one tells (``evidence.spikes``)."""
-        k = n_done - 1
-        rows = self._frame_rows(it, starts, k)
-        if rows.size == 0:
-            return False
-        prev = self.last_raw[col[rows]].copy()
-        if k:
-            before = self._frame_rows(it, starts, k - 1)
-            at = np.full(self.n_st, -1, dtype=np.int64)
-            at[col[before]] = before
-            got = at[col[rows]]
-            prev[got >= 0] = it.raw[got[got >= 0]]
-            prev[got < 0] = np.nan
-        sus = self.gate.suspect(it.raw[rows], prev)
-        if not sus.any():
-            return False
-        end = int(rows[-1]) + 1
-        later = it.st[end:][~it.bad[end:]]
-        return not np.isin(it.st[rows[sus]], later).all()
-
-    def _ahead(self, it: _Items, col: IntArray, starts: IntArray, n_done: int) -> FloatArray:
-        """Each station's record in the frame after the last one done (NaN: none yet, or that
-        frame is not the next one by its counter or timestamp): the look-ahead that judges a
-        spike in the last frame done."""
-        out = np.full((self.n_st, 10), np.nan)
-        if n_done >= starts.size:
-            return out
-        rows, last = self._frame_rows(it, starts, n_done), self._frame_rows(it, starts, n_done - 1)
-        if rows.size == 0 or last.size == 0:
-            return out
-        a, b = int(last[0]), int(rows[0])
-        if it.fc[a] >= 0 and it.fc[b] >= 0:
-            nxt = (it.fc[b] - it.fc[a]) % WRAP == 1
-        elif it.ts[a] >= 0 and it.ts[b] >= 0:
-            nxt = round(((it.ts[b] - it.ts[a]) % WRAP) / (self.period * 1000.0)) == 1
-        else:
-            nxt = True  # without either, frames come in order (a whole frame lost is rare)
-        if nxt:
-            out[col[rows]] = it.raw[rows]
-        return out
 
     def _flipped_last_station(
         self, it: _Items, col: IntArray, new: BoolArray, final: bool
@@ -942,16 +837,8 @@ class FrameAssembler:
     # --- frames ----------------------------------------------------------------------------
 
     def _blocks(
-        self,
-        it: _Items,
-        cols: IntArray,
-        fidx: IntArray,
-        arrival: FloatArray,
-        came: FloatArray,
-        ahead: FloatArray | None = None,
+        self, it: _Items, cols: IntArray, fidx: IntArray, arrival: FloatArray, came: FloatArray
     ) -> list[Block]:
-        """The frames of ``it`` as blocks; ``ahead``: each station's record in the frame after
-        them (NaN: none), the look-ahead of the spike check."""
         n_f = arrival.shape[0]
         good = ~it.bad
         have = np.flatnonzero(good)
@@ -973,21 +860,20 @@ class FrameAssembler:
                 error[g_f[i], g_c[i]] = errs[i]
                 state[g_f[i], g_c[i]] = _LOST
                 reason[g_f[i], g_c[i]] = _DEVICE_ERROR
+        before = self.last_raw.copy() if self.gate.on else self.last_raw
+        self._mark_stale(rawf, state, reason)
+
         first = np.full(n_f, -1, dtype=np.int64)
         first[fidx[have[::-1]]] = have[::-1]  # the first intact item of each frame
         fc = np.where(first >= 0, it.fc[first], -1)
         ts = np.where(first >= 0, it.ts[first], -1)
         last_seq = None if self.next_seq is None else self.next_seq - 1
         seq, time, restart = self._sequence(fc, ts, came)
-        # Frames since the row before (the first: since the last frame out); 0 where the
-        # numbering starts afresh: not judged.
-        steps = np.diff(seq, prepend=seq[0] if last_seq is None else last_seq)
-        steps[restart] = 0
-        if self.gate.spiky:
-            self._mark_spikes(rawf, state, reason, steps, ahead)
-        before = self.last_raw.copy() if self.gate.on else self.last_raw
-        self._mark_stale(rawf, state, reason)
         if self.gate.on:
+            # Frames since the row before (the first: since the last frame out); 0 where the
+            # numbering starts afresh: not judged.
+            steps = np.diff(seq, prepend=seq[0] if last_seq is None else last_seq)
+            steps[restart] = 0
             believed = self._gate(rawf, state, reason, before, steps)
             if believed is not None:  # the next frame is judged against the last believed
                 cols, vals = believed
@@ -1163,47 +1049,6 @@ class FrameAssembler:
             keep[k], gated[j] = last, jumped
         self.gated, self.gated_any = gated, not np.isnan(gated[:, 0]).all()
         return cols, keep
-
-    def _mark_spikes(
-        self,
-        rawf: FloatArray,
-        state: NDArray[np.int8],
-        reason: NDArray[np.int8],
-        steps: IntArray,
-        ahead: FloatArray | None,
-    ) -> None:
-        """Measured records that left both their neighbours (the station's records one frame
-        before and after: the previous frame out for the first, ``ahead`` for the last) and
-        came back, further than a body moves (:func:`mocapd.pipeline.evidence.spikes`), are
-        ``corrupt``, counted as ``spikes``; their values are dropped (NaN), so that nothing
-        is judged against them, as after any record that did not come."""
-        ok = state == _MEASURED
-        meas = np.where(ok[..., None], rawf, np.nan)
-        nxt_row = np.full((1, self.n_st, 10), np.nan) if ahead is None else ahead[None]
-        prev = np.concatenate([self.last_raw[None], meas[:-1]])
-        nxt = np.concatenate([meas[1:], nxt_row])
-        one = steps == 1
-        prev[~one] = np.nan
-        nxt[:-1][~one[1:]] = np.nan
-        g = self.gate
-        # A step beyond the jump gate is the gate's to judge (``glitch``), whether it comes back
-        # or not.
-        sus = g.suspect(meas, prev) & ok
-        if not sus.any():
-            return
-        f, j = np.nonzero(sus)
-        before, cur, after = prev[f, j], meas[f, j], nxt[f, j]
-        hit = spikes(
-            (before[:, 0:3], cur[:, 0:3], after[:, 0:3]),
-            (_quat_of(before), _quat_of(cur), _quat_of(after)),
-            g.spike_pos,
-            g.spike_turn_deg,
-        ) & ~g.beyond(cur, before, False, steps[f])
-        if hit.any():
-            f, j = f[hit], j[hit]
-            state[f, j], reason[f, j] = _LOST, _CORRUPT
-            rawf[f, j] = np.nan
-            self.stats["spikes"] += int(hit.sum())
 
     def _mark_stale(
         self, rawf: FloatArray, state: NDArray[np.int8], reason: NDArray[np.int8]

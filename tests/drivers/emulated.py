@@ -5,7 +5,6 @@ was told: the motion it played and its fault log."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,8 +31,6 @@ class Played:
     """``seq`` of every frame message (not corrections), in order."""
     faults: list[dict[str, Any]]
     stats: dict[str, int | float]
-    published: list[Frame]
-    """Every frame message and correction, in the order they went out."""
 
 
 def config_text(
@@ -57,13 +54,12 @@ def play(
     batch: bool = False,
     rate_hz: float | None = None,
     loop: bool = True,
-    damage: Callable[[int, bytes], bytes] | None = None,
 ) -> Played:
     """Set the device up with the driver's conversation, stream ``frames`` frames of
     ``motion`` (the device station ``stations[i]`` plays motion station ``i``) into a
     :class:`Pipeline`: one frame a read at its due time, or all in one ``feed_many``;
     ``rate_hz``: the device's rate, if not its own; without ``loop``, the motion plays once
-    (and fewer frames may come); ``damage``: what the line makes of frame ``i``'s bytes."""
+    (and fewer frames may come)."""
     cfg = parse_config(config)
     t = cfg.tracker
     driver = get_driver(t.driver)
@@ -79,8 +75,7 @@ def play(
         out = None if due is None else emu.tick(due)
         if due is None or out is None:
             break  # the motion ended (``loop``: False)
-        data = out.data if damage is None else damage(len(chunks), out.data)
-        chunks.append((due + 0.0005, data))
+        chunks.append((due + 0.0005, out.data))
     messages = []
     if batch:
         messages += pipe.feed_many(chunks)
@@ -90,12 +85,12 @@ def play(
     messages += pipe.finish(chunks[-1][0] + 60.0)
     by_seq: dict[int, Frame] = {}
     seqs = []
-    published = [decode(m.payload) for m in messages]
-    for f in published:
+    for m in messages:
+        f = decode(m.payload)
         if not f.correction:
             seqs.append(f.seq)
         by_seq[f.seq] = f
-    return Played([by_seq[s] for s in dict.fromkeys(seqs)], seqs, log, pipe.stats, published)
+    return Played([by_seq[s] for s in dict.fromkeys(seqs)], seqs, log, pipe.stats)
 
 
 def still(motion: Motion, station_index: int, noise_cm: float, seed: int = 0) -> Motion:
