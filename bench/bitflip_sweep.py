@@ -37,7 +37,7 @@ import numpy as np
 
 from mocapd.config import parse_config
 from mocapd.drivers.registry import get_driver
-from mocapd.emulator.device import MotionSamples
+from mocapd.emulator.device import MotionSamples, set_up
 from mocapd.emulator.faults import FaultInjector, parse_faults
 from mocapd.emulator.models import make_device
 from mocapd.emulator.motion import generated_arm
@@ -89,12 +89,7 @@ def capture(c: Case, frames: int) -> tuple[str, list[tuple[float, bytes]]]:
     samples = MotionSamples(motion, t.stations, loop=True)
     device = make_device(t.driver, t.model, t.stations, samples, 0.0, None)
     emu = Emulation(device, FaultInjector(parse_faults([]), 0, lambda _: None))
-    now = 0.0
-    for step in driver.setup(t.device_settings()):
-        reply = emu.receive(step.send, now)
-        if step.expect is not None:
-            assert step.expect(reply) is not None, step.description
-        now += step.settle_s
+    set_up(device, driver.setup(t.device_settings()))
     chunks = []
     for _ in range(frames):
         due = emu.next_due()
@@ -202,10 +197,7 @@ def emulated(c: Case, frames: int, seed: int) -> dict[str, Any]:
     samples = MotionSamples(motion, t.stations, loop=True)
     device = make_device(t.driver, t.model, t.stations, samples, 0.0, None)
     inj = FaultInjector(parse_faults(list(FAULTS)), seed, lambda _: None)
-    now = 0.0
-    for step in driver.setup(t.device_settings()):
-        device.receive(step.send, now)
-        now += step.settle_s
+    set_up(device, driver.setup(t.device_settings()))
     pipe = Pipeline(cfg)
     played: dict[int, int] = {}  # frame key -> motion sample
     msgs = []
