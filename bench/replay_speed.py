@@ -6,10 +6,16 @@ replay`` command writing JSONL (wall and CPU time, peak RSS), so the share of ea
 visible.
 
     .venv/bin/python bench/replay_speed.py [--seconds 3600] [--stations 16] [--keep]
+        [--quantise-mm 0.11] [--still N]
 
 The capture is generated with the drivers' encoder from ``generated_arm`` (a 60 s motion
 looped, counters and timestamps running on) with 0.1 % of station records dropped, and is
-written once to ``$TMPDIR/mocapd-bench-<seconds>s-<stations>st.mcap`` (kept with ``--keep``).
+written once to ``$TMPDIR/mocapd-bench-<seconds>s-<stations>st[-q<mm>][-still<N>].mcap`` (kept
+with ``--keep``). ``--quantise-mm`` puts positions on a grid (a trakSTAR's 0.11 mm) and angles
+on 0.01 degree. The arm's sensors move at 10-330 cm/s, 0.4-14 mm a frame, so on that grid
+alone no record repeats its station's last values; ``--still N`` holds the last N stations
+at their first pose, a sensor at rest, which then sends the same values every frame. The
+share of records that repeat their station's last values exactly is printed.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from mocapd.commands.replay import BATCH_BYTES, frame_bytes
 from mocapd.config import parse_config
@@ -31,6 +38,8 @@ from mocapd.drivers.capture import CaptureWriter, open_capture
 from mocapd.drivers.registry import get_driver
 from mocapd.emulator.motion import generated_arm
 from mocapd.pipeline.chain import Pipeline
+
+FloatArray = NDArray[np.float64]
 
 RATE = 240.0
 LAUNCHER = (
@@ -53,26 +62,46 @@ def config_text(stations: int) -> str:
     )
 
 
-def make_capture(path: Path, seconds: float, stations: int, quantise_mm: float = 0.0) -> None:
-    """``quantise_mm``: positions on a grid of that step (a trakSTAR's 0.11 mm: a sensor
-    moving slowly repeats its values), angles on 0.01 degree."""
-    config = parse_config(config_text(stations))
-    enc = get_driver("liberty").encoder(config.tracker.device_settings())
+def poses(stations: int, quantise_mm: float = 0.0, still: int = 0) -> tuple[FloatArray, FloatArray]:
+    """One loop of the motion: positions (cm) and Euler angles (degrees), (F, S, 3) each.
+    ``quantise_mm``: positions on a grid of that step, angles on 0.01 degree; ``still``: the
+    last that many stations keep their first pose."""
     motion = generated_arm(seconds=60.0, rate_hz=RATE, n_stations=stations, seed=1)
     positions, euler = motion.positions, motion.euler_deg()
+    if still:
+        positions[:, -still:] = positions[0, -still:]
+        euler[:, -still:] = euler[0, -still:]
     if quantise_mm:
         step = quantise_mm / 10.0
         positions = np.round(positions / step) * step
         euler = np.round(euler / 0.01) * 0.01
+    return positions, euler
+
+
+def repeat_share(positions: FloatArray, euler: FloatArray) -> float:
+    """The share of records whose values, as the device sends them (float32), are those of
+    the same station's record a frame before."""
+    values = np.concatenate([positions, euler], axis=2).astype(np.float32)
+    return float((values[1:] == values[:-1]).all(axis=2).mean())
+
+
+def make_capture(
+    path: Path, seconds: float, stations: int, quantise_mm: float = 0.0, still: int = 0
+) -> None:
+    """The capture of :func:`poses` looped for ``seconds``."""
+    config = parse_config(config_text(stations))
+    enc = get_driver("liberty").encoder(config.tracker.device_settings())
+    positions, euler = poses(stations, quantise_mm, still)
     pos = positions.tolist()
     eul = euler.tolist()
+    n_loop = positions.shape[0]
     n = int(seconds * RATE)
     rng = np.random.default_rng(7)
     drop = rng.random((n, stations)) < 0.001
     with CaptureWriter(path, {"driver": "liberty", "source": "bench/replay_speed.py"}) as w:
         buf: list[bytes] = []
         for f in range(n):
-            m = f % motion.n_frames
+            m = f % n_loop
             ts = int(f * 1000 / RATE)
             for j in range(stations):
                 if not drop[f, j]:
@@ -101,16 +130,21 @@ def main() -> int:
     ap.add_argument("--keep", action="store_true", help="keep the generated capture")
     ap.add_argument("--quantise-mm", type=float, default=0.0,
                     help="positions on a grid of this step (0.11: a trakSTAR)")  # fmt: skip
+    ap.add_argument("--still", type=int, default=0, metavar="N",
+                    help="the last N stations at rest")  # fmt: skip
     args = ap.parse_args()
     tmp = Path(os.environ.get("TMPDIR", tempfile.gettempdir()))
     q = f"-q{args.quantise_mm:g}" if args.quantise_mm else ""
+    q += f"-still{args.still}" if args.still else ""
     cap = tmp / f"mocapd-bench-{args.seconds:g}s-{args.stations}st{q}.mcap"
     cfg = tmp / f"mocapd-bench-{args.stations}st.yaml"
     cfg.write_text(config_text(args.stations))
     if not cap.exists():
         t = time.perf_counter()
-        make_capture(cap, args.seconds, args.stations, args.quantise_mm)
+        make_capture(cap, args.seconds, args.stations, args.quantise_mm, args.still)
         print(f"generated {cap} in {time.perf_counter() - t:.1f} s")
+    share = repeat_share(*poses(args.stations, args.quantise_mm, args.still))
+    print(f"records repeating their station's last values exactly: {100 * share:.1f} %")
     capture = open_capture(cap, raw_rate_hz=RATE, raw_frame_bytes=1)
     chunks = list(capture)
     n_bytes = sum(len(d) for _, d in chunks)
@@ -157,7 +191,10 @@ def main() -> int:
         f" {t_live / (args.seconds / 10) * 100:.1f} % of a core at {RATE:g} Hz"
     )
     s = pipe.stats
-    print(f"  frames {s['frames']}, dropped {s['dropped']}, filled {s['filled']}, lost {s['lost']}")
+    print(
+        f"  frames {s['frames']}, dropped {s['dropped']}, filled {s['filled']}, lost {s['lost']},"
+        f" stale {s['stale']}, repeats {s['repeats']}"
+    )
 
     pipe = Pipeline(config)
     size = frame_bytes(config)

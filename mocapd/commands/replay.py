@@ -298,9 +298,13 @@ class ReplayRun:
         return self._reader is not None and self._reader.truncated
 
     def summary(self) -> str:
+        """What the pass did, on one line, with the frames the compiled steady lane took (the
+        others took the Python path, which costs several times as much a frame): what a slow
+        replay is asked first."""
         s = self.pipeline.stats
         return (
-            f"replay: {s['frames_out']} frames, {s['records']} records, "
+            f"replay: {s['frames_out']} frames ({s['steady_lane_frames']} by the steady lane),"
+            f" {s['records']} records, "
             f"{s['filled']} entries filled, {s['predicted']} predicted, {s['lost']} lost "
             f"(dropped {s['dropped']}, corrupt {s['corrupt']}, stale {s['stale']}, "
             f"glitch {s['glitch']}, device error {s['device_error']}), "

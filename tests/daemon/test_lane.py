@@ -9,6 +9,7 @@ steady reads (so that equality is not the trivial one of a lane that never ran).
 from __future__ import annotations
 
 import itertools
+import json
 import os
 import shutil
 from collections.abc import Sequence
@@ -55,12 +56,13 @@ def stream(
     faults: float = True,
     scale: float = 1.0,
     reads: Sequence[int] = (1, 1, 1, 1, 2, 3, 8, 9),
+    still: Sequence[int] = (),
 ) -> list[tuple[float, bytes]]:
     """Reads of a generated arm: mostly one frame each, some of 2..9 frames, and (with
     ``faults``) stale repeats, dropped records, device errors, a corrupted header and frames
     cut across two reads (``faults`` < 1: that share of their rates); ``reads``: the frames a
     read may have. ``fc0``/``ts0`` start the counter and the timestamp (near 2**32: they
-    wrap)."""
+    wrap). The stations in ``still`` keep their first pose (a sensor at rest)."""
     rng = np.random.default_rng(seed)
     probe = Pipeline(parse_config(cfg), steady_lane=False)
     enc = probe.driver.encoder(probe.device_settings)
@@ -69,8 +71,9 @@ def stream(
     for f in range(n):
         data = b""
         for s in range(1, N_ST + 1):
-            pos = MOTION.positions[f % MOTION.positions.shape[0], s - 1] * scale
-            eul = EULER[f % EULER.shape[0], s - 1]
+            m = 0 if s in still else f % MOTION.positions.shape[0]
+            pos = MOTION.positions[m, s - 1] * scale
+            eul = EULER[m, s - 1]
             if faults and s in last and rng.random() < 0.03 * faults:
                 pos, eul = last[s]  # a stale repeat
             last[s] = (pos, eul)
@@ -194,6 +197,31 @@ def steady_frames(cfg: str, chunks: list[tuple[float, bytes]]) -> int:
     """Frames of a clean stream's reads after the second that have at most 8 frames."""
     frame = len(stream(cfg, seed=0, n=1, faults=False)[0][1])
     return sum(len(d) // frame for _, d in chunks[2:] if len(d) <= 8 * frame)
+
+
+@needs_lane
+def test_a_sensor_at_rest_is_the_lanes_and_measured() -> None:
+    """Station 2 at rest sends the same values every frame, as a quantised device does
+    (decision 020: a measurement). With stale marking off (the default) every steady read is
+    still the lane's and every entry ``measured``; and one of its records sent again after
+    the frame it belongs to (its counter not advanced: the device re-sent it) is still a
+    repeat, dropped, though its values are those of every record of that station."""
+    cfg = config(extra="")
+    clean = stream(cfg, seed=9, faults=False, reads=(1,), still=(2,))
+    rec = len(clean[0][1]) // N_ST
+    resent = (40, 120, 250)  # frame k's station 2 again, at the start of frame k + 1's read
+    chunks = [(t, clean[f - 1][1][rec : 2 * rec] + d) if f - 1 in resent else (t, d)
+              for f, (t, d) in enumerate(clean)]  # fmt: skip
+    p, msgs = check(cfg, chunks)
+    assert p.stats["repeats"] == len(resent)
+    assert p.stats["stale"] == 0
+    assert p.stats["steady_lane_frames"] == steady_frames(cfg, clean) - len(resent)
+    assert len(msgs) == len(clean)
+    states = {e["state"] for m in msgs for e in json.loads(m.payload)["stations"]}
+    assert states == {"measured"}
+    still = {tuple(e["pos"]) for m in msgs for e in json.loads(m.payload)["stations"]
+             if e["id"] == 2}  # fmt: skip
+    assert len(still) == 1
 
 
 @needs_lane

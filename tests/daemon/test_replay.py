@@ -86,6 +86,23 @@ def test_golden_replay_through_the_command() -> None:
     assert "replay: 384 frames" in r.stderr  # the summary, on stderr
 
 
+def test_the_summary_counts_the_steady_lanes_frames(monkeypatch: pytest.MonkeyPatch) -> None:
+    """With the lane turned off, none of the frames are its own; with it (where it is built),
+    some: the count a slow replay is first asked for."""
+    case = CASES["liberty-3st-hold"]
+    args = ("replay", str(G.capture_path(case)), "-c", str(GOLDEN / f"{case.name}.yaml"))
+    monkeypatch.setenv("MOCAPD_STEADY_LANE", "off")
+    r = mocapd(*args, "-o", os.devnull)
+    assert r.returncode == 0, r.stderr
+    assert "replay: 384 frames (0 by the steady lane)," in r.stderr
+    if importlib.util.find_spec("mocapd.fastpath._lane") is not None:
+        monkeypatch.delenv("MOCAPD_STEADY_LANE")
+        r = mocapd(*args, "-o", os.devnull)
+        assert r.returncode == 0, r.stderr
+        assert "replay: 384 frames (" in r.stderr
+        assert "replay: 384 frames (0 by" not in r.stderr
+
+
 def test_replay_to_mqtt_when_the_config_has_a_broker_and_no_output(
     tmp_path: Path, broker: Any, subscribe: Any
 ) -> None:
