@@ -6,14 +6,15 @@ replay`` command writing JSONL (wall and CPU time, peak RSS), so the share of ea
 visible.
 
     .venv/bin/python bench/replay_speed.py [--seconds 3600] [--stations 16] [--keep]
-        [--quantise-mm 0.11] [--still N]
+        [--quantise-mm 0.11] [--still N] [--drop 0.001]
 
 The capture is generated with the drivers' encoder from ``generated_arm`` (a 60 s motion
-looped, counters and timestamps running on) with 0.1 % of station records dropped, and is
-written once to ``$TMPDIR/mocapd-bench-<seconds>s-<stations>st[-q<mm>][-still<N>].mcap`` (kept
-with ``--keep``). ``--quantise-mm`` puts positions on a grid (a trakSTAR's 0.11 mm) and angles
-on 0.01 degree. The arm's sensors move at 10-330 cm/s, 0.4-14 mm a frame, so on that grid
-alone no record repeats its station's last values; ``--still N`` holds the last N stations
+looped, counters and timestamps running on) with a share of station records dropped (``--drop``,
+0.1 % by default), and is written once to
+``$TMPDIR/mocapd-bench-<seconds>s-<stations>st[-q<mm>][-still<N>][-drop<share>].mcap`` (kept with
+``--keep``). ``--quantise-mm`` puts positions on a grid (a trakSTAR's 0.11 mm) and angles
+on 0.01 degree. The arm's sensors move at 10-330 cm/s (1st to 90th percentile), 0.4-14 mm a
+frame, so on that grid alone no record repeats its station's last values; ``--still N`` holds the last N stations
 at their first pose, a sensor at rest, which then sends the same values every frame. The
 share of records that repeat their station's last values exactly is printed.
 """
@@ -51,6 +52,9 @@ across exec, so a child forked from this bench (which holds the whole capture) w
 least the bench's own size: the command is started from a small interpreter instead."""
 CHUNK_FRAMES = 4
 """Frames per capture chunk: a USB-serial adapter delivers a few frames per read."""
+DROP_SHARE = 0.001
+"""Station records dropped by default: each one sends a chunk (and often the next) the Python
+path's way, so this share sets how much of a replay the steady lane does."""
 
 
 def config_text(stations: int) -> str:
@@ -86,9 +90,15 @@ def repeat_share(positions: FloatArray, euler: FloatArray) -> float:
 
 
 def make_capture(
-    path: Path, seconds: float, stations: int, quantise_mm: float = 0.0, still: int = 0
+    path: Path,
+    seconds: float,
+    stations: int,
+    quantise_mm: float = 0.0,
+    still: int = 0,
+    drop_share: float = DROP_SHARE,
 ) -> None:
-    """The capture of :func:`poses` looped for ``seconds``."""
+    """The capture of :func:`poses` looped for ``seconds``, ``drop_share`` of its station
+    records dropped at random."""
     config = parse_config(config_text(stations))
     enc = get_driver("liberty").encoder(config.tracker.device_settings())
     positions, euler = poses(stations, quantise_mm, still)
@@ -97,7 +107,7 @@ def make_capture(
     n_loop = positions.shape[0]
     n = int(seconds * RATE)
     rng = np.random.default_rng(7)
-    drop = rng.random((n, stations)) < 0.001
+    drop = rng.random((n, stations)) < drop_share
     with CaptureWriter(path, {"driver": "liberty", "source": "bench/replay_speed.py"}) as w:
         buf: list[bytes] = []
         for f in range(n):
@@ -132,16 +142,19 @@ def main() -> int:
                     help="positions on a grid of this step (0.11: a trakSTAR)")  # fmt: skip
     ap.add_argument("--still", type=int, default=0, metavar="N",
                     help="the last N stations at rest")  # fmt: skip
+    ap.add_argument("--drop", type=float, default=DROP_SHARE, metavar="SHARE",
+                    help="share of station records dropped")  # fmt: skip
     args = ap.parse_args()
     tmp = Path(os.environ.get("TMPDIR", tempfile.gettempdir()))
     q = f"-q{args.quantise_mm:g}" if args.quantise_mm else ""
     q += f"-still{args.still}" if args.still else ""
+    q += f"-drop{args.drop:g}" if args.drop != DROP_SHARE else ""
     cap = tmp / f"mocapd-bench-{args.seconds:g}s-{args.stations}st{q}.mcap"
     cfg = tmp / f"mocapd-bench-{args.stations}st.yaml"
     cfg.write_text(config_text(args.stations))
     if not cap.exists():
         t = time.perf_counter()
-        make_capture(cap, args.seconds, args.stations, args.quantise_mm, args.still)
+        make_capture(cap, args.seconds, args.stations, args.quantise_mm, args.still, args.drop)
         print(f"generated {cap} in {time.perf_counter() - t:.1f} s")
     share = repeat_share(*poses(args.stations, args.quantise_mm, args.still))
     print(f"records repeating their station's last values exactly: {100 * share:.1f} %")
