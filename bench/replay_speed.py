@@ -14,9 +14,10 @@ looped, counters and timestamps running on) with a share of station records drop
 ``$TMPDIR/mocapd-bench-<seconds>s-<stations>st[-q<mm>][-still<N>][-drop<share>].mcap`` (kept with
 ``--keep``). ``--quantise-mm`` puts positions on a grid (a trakSTAR's 0.11 mm) and angles
 on 0.01 degree. The arm's sensors move at 10-330 cm/s (1st to 90th percentile), 0.4-14 mm a
-frame, so on that grid alone no record repeats its station's last values; ``--still N`` holds the last N stations
-at their first pose, a sensor at rest, which then sends the same values every frame. The
-share of records that repeat their station's last values exactly is printed.
+frame, so on that grid alone no record repeats its station's last values; ``--still N``
+holds the last N stations at their first pose, a sensor at rest, which then sends the same
+values every frame. The share of records that repeat their station's last values exactly is
+printed.
 """
 
 from __future__ import annotations
