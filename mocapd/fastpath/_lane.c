@@ -26,6 +26,7 @@
 #define LIMIT 1e11       /* wire: 10 ** (_INT_DIGITS + _FIXED) */
 #define FIXED 1000000LL  /* wire: numbers as integer counts of 1e-6 */
 #define HEAD_ROOM 32     /* bytes a frame's header may grow by through retext (",\"epoch\":N") */
+#define MAX_NO_HEADER 8  /* record starts inside a last record remembered as no header */
 
 enum { A_SEQ, A_TIME, A_ARRIVAL, A_STATE, A_REASON, A_POS, A_EULER, A_QUAT, A_ERROR, A_DECIDED,
        A_LOST_OPEN, A_LAST_RAW };
@@ -64,6 +65,13 @@ typedef struct {
     Py_ssize_t n_checked;
     Py_ssize_t *checked;
     unsigned char *allowed;
+    /* Record starts inside a read's last record that the framing judged no header at all
+     * (Lane.no_header): where in the record, and the header's bytes there. The decoder does
+     * not hold such a record back, so neither do these decline a read; a sensor at rest whose
+     * values hold the start bytes sends them in every record. */
+    Py_ssize_t no_header_at[MAX_NO_HEADER];
+    unsigned char *no_header;    /* MAX_NO_HEADER * hsize bytes */
+    int n_no_header, next_no_header;
     Py_buffer arrays[N_ARRAYS];
     int n_held;
     char *out;
@@ -240,6 +248,7 @@ static void Lane_dealloc(Lane *self) {
     Py_XDECREF(self->start);
     PyMem_Free(self->checked);
     PyMem_Free(self->allowed);
+    PyMem_Free(self->no_header);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
@@ -342,8 +351,9 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
     self->headers = PyMem_Malloc((size_t)(n_st * hsize));
     self->checked = PyMem_Malloc((size_t)size * sizeof(Py_ssize_t));
     self->allowed = PyMem_Malloc((size_t)size * 32);
+    self->no_header = PyMem_Malloc((size_t)(MAX_NO_HEADER * hsize));
     if (self->out == NULL || self->headers == NULL || self->checked == NULL ||
-        self->allowed == NULL) {
+        self->allowed == NULL || self->no_header == NULL) {
         PyErr_NoMemory();
         return -1;
     }
@@ -409,7 +419,27 @@ typedef struct {
     double anchor_time, last_time;
 } LaneState;
 
-enum { TAKE_HEADERS = -1, TAKE_DECLINED = 0 };
+enum { TAKE_START = -2, TAKE_HEADERS = -1, TAKE_DECLINED = 0 };
+
+/* The next record start inside the record at ``rec`` at or after offset ``from`` (-1: none):
+ * the positions FixedRecordFraming.inner_records searches. */
+static Py_ssize_t start_inside(const Lane *self, const unsigned char *rec, Py_ssize_t from) {
+    if (from >= self->size) return -1;
+    const unsigned char *hit = memmem(rec + from, (size_t)(self->size - from), self->start_bytes,
+                                      (size_t)self->start_len);
+    return hit == NULL ? -1 : hit - rec;
+}
+
+/* Whether the record start at offset ``at`` of ``rec`` is one Lane.no_header remembered: the
+ * same place, the same header bytes (a header is judged by its own bytes alone). */
+static int known_no_header(const Lane *self, const unsigned char *rec, Py_ssize_t at) {
+    if (at + self->hsize > self->size) return 0; /* its header is not all in: undecided */
+    for (int j = 0; j < self->n_no_header; j++)
+        if (self->no_header_at[j] == at &&
+            !memcmp(self->no_header + j * self->hsize, rec + at, (size_t)self->hsize))
+            return 1;
+    return 0;
+}
 
 /* The results handed to Python are struct sequences (named tuples of C): a field is read by
  * its name on the Python side, never by its place (lane.py, stream.py). */
@@ -485,8 +515,10 @@ static int parse_state(PyObject *o, void *st);
 /* The steady lane on one read: ``data`` as read, not yet decoded (the decoder holding nothing
  * back). Returns the number of frames taken, after writing their payloads one after the other
  * into ``out`` (``ends[f]``: where frame f's ends), their rows into the frame store and moving
- * ``st`` on; or TAKE_HEADERS (a header differs from the learned ones) or TAKE_DECLINED (any
- * other reason), having changed nothing. Touches no Python object, so the reader thread
+ * ``st`` on; or TAKE_HEADERS (a header differs from the learned ones), TAKE_START (the read
+ * passed every other check, but a record start shows inside its last record that
+ * Lane.no_header has not been told of) or TAKE_DECLINED (any other reason), having changed
+ * nothing. Touches no Python object, so the reader thread
  * (Stream) runs it without the GIL. */
 static Py_ssize_t lane_take(Lane *self, const unsigned char *data, Py_ssize_t n, double t,
                             LaneState *st, char *out, Py_ssize_t *ends) {
@@ -538,7 +570,7 @@ static Py_ssize_t lane_take(Lane *self, const unsigned char *data, Py_ssize_t n,
         if (!(fabs(time[f]) < 1e15)) return TAKE_DECLINED;
     /* Whole valid records that the decoder would emit as one run (FixedRecordFraming.run):
      * every record matches its pattern (the headers are the learned ones, which did; the
-     * other bytes are in their allowed sets), and no record start shows inside the last. */
+     * other bytes are in their allowed sets); record starts inside the last, last of all. */
     for (Py_ssize_t r = 0; r < k * n_st; r++) {
         const unsigned char *p = data + r * rec;
         for (Py_ssize_t c = 0; c < self->n_checked; c++) {
@@ -546,8 +578,6 @@ static Py_ssize_t lane_take(Lane *self, const unsigned char *data, Py_ssize_t n,
             if (!(self->allowed[32 * i + (p[i] >> 3)] & (1 << (p[i] & 7)))) return TAKE_DECLINED;
         }
     }
-    if (memmem(data + n - rec + 1, (size_t)(rec - 1), self->start_bytes, (size_t)self->start_len))
-        return TAKE_DECLINED;
     double *last_raw = self->arrays[A_LAST_RAW].buf;
     /* Values: the floats as sent; stale repeats decline (the Python path marks them). */
     double vals[MAX_FRAMES][MAX_STATIONS][MAX_WIDTH];
@@ -599,6 +629,12 @@ static Py_ssize_t lane_take(Lane *self, const unsigned char *data, Py_ssize_t n,
         put(&w, self->end, self->end_len);
         ends[f] = w - out;
     }
+    /* A record start inside the last record: the decoder holds that record back unless the
+     * start is no header (FixedRecordFraming.run), which only the framing judges (lane.py). */
+    const unsigned char *last_rec = data + n - rec;
+    for (Py_ssize_t at = start_inside(self, last_rec, 1); at >= 0;
+         at = start_inside(self, last_rec, at + 1))
+        if (!known_no_header(self, last_rec, at)) return TAKE_START;
     /* Accepted: into the frame store's rows (FrameStore.append), and the last raw values. */
     int64_t *seq = self->arrays[A_SEQ].buf;
     double *stime = self->arrays[A_TIME].buf, *arrival = self->arrays[A_ARRIVAL].buf;
@@ -642,7 +678,8 @@ static int parse_state(PyObject *o, void *out) {
 }
 
 /* feed(data, t, state: LaneState) -> Taken | False (a header differs from the learned ones)
- * | None (declined for another reason). */
+ * | True (only record starts inside the last record stood in the way: see no_header) | None
+ * (declined for another reason). */
 static PyObject *Lane_feed(Lane *self, PyObject *const *args, Py_ssize_t nargs) {
     if (nargs != 3) {
         PyErr_SetString(PyExc_TypeError, "lane.feed takes 3 arguments");
@@ -663,6 +700,7 @@ static PyObject *Lane_feed(Lane *self, PyObject *const *args, Py_ssize_t nargs) 
     Py_ssize_t k = lane_take(self, (const unsigned char *)PyBytes_AS_STRING(args[0]),
                              PyBytes_GET_SIZE(args[0]), t, &st, self->out, ends);
     if (k == TAKE_HEADERS) Py_RETURN_FALSE;
+    if (k == TAKE_START) Py_RETURN_TRUE;
     if (k == TAKE_DECLINED) Py_RETURN_NONE;
     PyObject *items[4] = {payload_list(self->out, ends, k), PyLong_FromLongLong(st.last_ts),
                           PyLong_FromLongLong(st.epoch), PyFloat_FromDouble(st.last_time)};
@@ -712,7 +750,34 @@ static PyObject *Lane_retext(Lane *self, PyObject *texts) {
     Py_RETURN_NONE;
 }
 
+/* no_header(data): the record starts inside the last record of ``data`` are no header (the
+ * framing judged them: lane.py); a later read with the same header bytes at the same place is
+ * not declined for them. The oldest remembered start makes room for a new one. */
+static PyObject *Lane_no_header(Lane *self, PyObject *data) {
+    if (!PyBytes_Check(data) || PyBytes_GET_SIZE(data) < self->size) {
+        PyErr_SetString(PyExc_TypeError, "no_header: a read of whole records (bytes)");
+        return NULL;
+    }
+    if (self->lent) {
+        PyErr_SetString(PyExc_RuntimeError, "no_header: the lane is lent to a reader thread");
+        return NULL;
+    }
+    const unsigned char *rec =
+        (const unsigned char *)PyBytes_AS_STRING(data) + PyBytes_GET_SIZE(data) - self->size;
+    for (Py_ssize_t at = start_inside(self, rec, 1); at >= 0; at = start_inside(self, rec, at + 1)) {
+        if (at + self->hsize > self->size || known_no_header(self, rec, at)) continue;
+        int j = self->n_no_header < MAX_NO_HEADER ? self->n_no_header++ : self->next_no_header;
+        self->next_no_header = (j + 1) % MAX_NO_HEADER;
+        self->no_header_at[j] = at;
+        memcpy(self->no_header + j * self->hsize, rec + at, (size_t)self->hsize);
+    }
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef Lane_methods[] = {
+    {"no_header", (PyCFunction)Lane_no_header, METH_O,
+     "no_header(data): the record starts inside the last record of data, which the framing "
+     "judged no header, do not decline a read from now on."},
     {"retext", (PyCFunction)Lane_retext, METH_O,
      "retext(texts): the steady texts again with new header texts (a new epoch)."},
     {"learn", (PyCFunction)(void (*)(void))Lane_learn, METH_FASTCALL,

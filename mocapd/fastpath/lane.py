@@ -17,11 +17,13 @@ a hold-mode pipeline with nothing held, no frame partly assembled, no gap declar
 open; whole frames (1 to ``STEADY_MAX_FRAMES``) of the configured stations in order, each
 record's header bytes those of a frame the Python path accepted (station and error
 are functions of the header alone) and its other bytes in the sets the decoder's own pattern
-allows (:meth:`FixedRecordFraming.allowed_bytes`), no record start inside the last record
-(the decoder would hold that one back), each frame's counter one after the last, timestamps one
-period apart, no stale repeat, every number printable. Anything else it declines without
-changing anything, and the read goes the Python way, which remains the reference: it handles
-every case, and it is what runs where the extension could not be built.
+allows (:meth:`FixedRecordFraming.allowed_bytes`), each frame's counter one after the last,
+timestamps one period apart, no stale repeat, every number printable, and no record start
+inside the last record that could begin a header (the decoder would hold that record back;
+the framing judges the starts, and the C half remembers those it judged no header). Anything
+else it declines without changing anything, and the read goes the Python way, which remains
+the reference: it handles every case, and it is what runs where the extension could not be
+built.
 """
 
 from __future__ import annotations
@@ -208,6 +210,11 @@ class SteadyLane:
         if state is None:
             return None
         got = self.c.feed(data, t, state)
+        if got is True:
+            if not self._holds_nothing_back(data):
+                return None
+            self.c.no_header(data)
+            got = self.c.feed(data, t, state)
         if not got:
             self.learning = got is False
             return None
@@ -215,6 +222,16 @@ class SteadyLane:
         self.advance(len(got.payloads), got.last_ts, got.ts_epoch, got.last_time,
                      published=not held)  # fmt: skip
         return state.next_seq, got.payloads
+
+    def _holds_nothing_back(self, data: bytes) -> bool:
+        """Whether the decoder, given ``data`` (a read the C half took but for the record
+        starts inside its last record), would emit it all: those starts are no header
+        (:meth:`FixedRecordFraming.inner_records` finds none there, its own test in ``run``).
+        The C half is then told of them, and takes reads with the same header bytes at the
+        same places from then on without asking again: a sensor at rest whose values hold
+        the start bytes sends them in every record."""
+        framing = self._framing
+        return next(framing.inner_records(data, len(data) - framing.layout.size), None) is None
 
     def advance(
         self, k: int, last_ts: int, ts_epoch: int, last_time: float, published: bool = True

@@ -12,6 +12,7 @@ import itertools
 import json
 import os
 import shutil
+import struct
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -222,6 +223,41 @@ def test_a_sensor_at_rest_is_the_lanes_and_measured() -> None:
     still = {tuple(e["pos"]) for m in msgs for e in json.loads(m.payload)["stations"]
              if e["id"] == 2}  # fmt: skip
     assert len(still) == 1
+
+
+def with_bytes(chunk: tuple[float, bytes], inside: bytes, frame: int) -> tuple[float, bytes]:
+    """``chunk`` (whole frames of ``frame`` bytes, output ``[2, 4, 8, 9, 1]``) with ``inside``
+    written over each frame's last record from its x position on."""
+    t, d = chunk
+    x = (N_ST - 1) * (frame // N_ST) + 8  # after the 8-byte header
+    b = bytearray(d)
+    for f in range(0, len(d), frame):
+        b[f + x : f + x + len(inside)] = inside
+    return t, bytes(b)
+
+
+@needs_lane
+def test_record_starts_inside_a_sensor_at_rest() -> None:
+    """The last station at rest with values whose bytes hold the record start ``LY``: every
+    record of the stream's last station has it. In the first half what follows is no header
+    (station 0; x 32.09): the decoder holds nothing back, and the lane takes every steady
+    read, all measured. In the second half it is a whole valid header (station 3, continuous,
+    the payload's size; x 131.35, y 3.1e-39): the decoder holds each last record back, and the
+    lane takes none. (The jump gate is off: the pose jumps between the halves.)"""
+    cfg = config(extra=", gate_speed_m_s: 0, gate_turn_deg_s: 0")
+    clean = stream(cfg, seed=9, faults=False, still=(N_ST,))
+    half = len(clean) // 2
+    no_header, header = b"LY\x00\x42", b"LY\x03\x43\x00\x00\x22\x00"
+    frame = len(clean[0][1])
+    chunks = [with_bytes(c, no_header, frame) for c in clean[:half]]
+    chunks += [with_bytes(c, header, frame) for c in clean[half:]]
+    p, msgs = check(cfg, chunks)
+    assert p.stats["steady_lane_frames"] == steady_frames(cfg, chunks[:half])
+    n_first = sum(len(d) for _, d in chunks[:half]) // frame
+    first = [e for m in msgs[:n_first] for e in json.loads(m.payload)["stations"]]
+    assert {e["state"] for e in first} == {"measured"}
+    x_mm = round(struct.unpack("<f", no_header)[0] * 10, 4)  # the device sends cm
+    assert {e["pos"][0] for e in first if e["id"] == N_ST} == {x_mm}
 
 
 @needs_lane
