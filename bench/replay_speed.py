@@ -6,18 +6,19 @@ replay`` command writing JSONL (wall and CPU time, peak RSS), so the share of ea
 visible.
 
     .venv/bin/python bench/replay_speed.py [--seconds 3600] [--stations 16] [--keep]
-        [--quantise-mm 0.11] [--still N] [--drop 0.001]
+        [--quantise-mm 0.11] [--still N [--still-x CM]] [--drop 0.001]
 
 The capture is generated with the drivers' encoder from ``generated_arm`` (a 60 s motion
 looped, counters and timestamps running on) with a share of station records dropped (``--drop``,
 0.1 % by default), and is written once to
-``$TMPDIR/mocapd-bench-<seconds>s-<stations>st[-q<mm>][-still<N>][-drop<share>].mcap`` (kept with
-``--keep``). ``--quantise-mm`` puts positions on a grid (a trakSTAR's 0.11 mm) and angles
+``$TMPDIR/mocapd-bench-<seconds>s-<stations>st[-q<mm>][-still<N>[-x<cm>]][-drop<share>].mcap``
+(kept with ``--keep``). ``--quantise-mm`` puts positions on a grid (a trakSTAR's 0.11 mm) and angles
 on 0.01 degree. The arm's sensors move at 10-330 cm/s (1st to 90th percentile), 0.4-14 mm a
 frame, so on that grid alone no record repeats its station's last values; ``--still N``
 holds the last N stations at their first pose, a sensor at rest, which then sends the same
-values every frame. The share of records that repeat their station's last values exactly is
-printed.
+values every frame; ``--still-x`` puts them at that x position (cm; 10.021801 is the float32
+``4c 59 20 41``, which holds a LIBERTY record's start ``LY``). The share of records that repeat
+their station's last values exactly is printed.
 """
 
 from __future__ import annotations
@@ -67,10 +68,12 @@ def config_text(stations: int) -> str:
     )
 
 
-def poses(stations: int, quantise_mm: float = 0.0, still: int = 0) -> tuple[FloatArray, FloatArray]:
+def poses(
+    stations: int, quantise_mm: float = 0.0, still: int = 0, still_x: float | None = None
+) -> tuple[FloatArray, FloatArray]:
     """One loop of the motion: positions (cm) and Euler angles (degrees), (F, S, 3) each.
     ``quantise_mm``: positions on a grid of that step, angles on 0.01 degree; ``still``: the
-    last that many stations keep their first pose."""
+    last that many stations keep their first pose, at x position ``still_x`` if given."""
     motion = generated_arm(seconds=60.0, rate_hz=RATE, n_stations=stations, seed=1)
     positions, euler = motion.positions, motion.euler_deg()
     if still:
@@ -80,6 +83,8 @@ def poses(stations: int, quantise_mm: float = 0.0, still: int = 0) -> tuple[Floa
         step = quantise_mm / 10.0
         positions = np.round(positions / step) * step
         euler = np.round(euler / 0.01) * 0.01
+    if still and still_x is not None:  # as given, on the grid or not
+        positions[:, -still:, 0] = still_x
     return positions, euler
 
 
@@ -97,12 +102,13 @@ def make_capture(
     quantise_mm: float = 0.0,
     still: int = 0,
     drop_share: float = DROP_SHARE,
+    still_x: float | None = None,
 ) -> None:
     """The capture of :func:`poses` looped for ``seconds``, ``drop_share`` of its station
     records dropped at random."""
     config = parse_config(config_text(stations))
     enc = get_driver("liberty").encoder(config.tracker.device_settings())
-    positions, euler = poses(stations, quantise_mm, still)
+    positions, euler = poses(stations, quantise_mm, still, still_x)
     pos = positions.tolist()
     eul = euler.tolist()
     n_loop = positions.shape[0]
@@ -143,21 +149,25 @@ def main() -> int:
                     help="positions on a grid of this step (0.11: a trakSTAR)")  # fmt: skip
     ap.add_argument("--still", type=int, default=0, metavar="N",
                     help="the last N stations at rest")  # fmt: skip
+    ap.add_argument("--still-x", type=float, default=None, metavar="CM",
+                    help="the x position of the stations at rest")  # fmt: skip
     ap.add_argument("--drop", type=float, default=DROP_SHARE, metavar="SHARE",
                     help="share of station records dropped")  # fmt: skip
     args = ap.parse_args()
     tmp = Path(os.environ.get("TMPDIR", tempfile.gettempdir()))
     q = f"-q{args.quantise_mm:g}" if args.quantise_mm else ""
     q += f"-still{args.still}" if args.still else ""
+    q += f"-x{args.still_x:g}" if args.still and args.still_x is not None else ""
     q += f"-drop{args.drop:g}" if args.drop != DROP_SHARE else ""
     cap = tmp / f"mocapd-bench-{args.seconds:g}s-{args.stations}st{q}.mcap"
     cfg = tmp / f"mocapd-bench-{args.stations}st.yaml"
     cfg.write_text(config_text(args.stations))
     if not cap.exists():
         t = time.perf_counter()
-        make_capture(cap, args.seconds, args.stations, args.quantise_mm, args.still, args.drop)
+        make_capture(cap, args.seconds, args.stations, args.quantise_mm, args.still, args.drop,
+                     args.still_x)  # fmt: skip
         print(f"generated {cap} in {time.perf_counter() - t:.1f} s")
-    share = repeat_share(*poses(args.stations, args.quantise_mm, args.still))
+    share = repeat_share(*poses(args.stations, args.quantise_mm, args.still, args.still_x))
     print(f"records repeating their station's last values exactly: {100 * share:.1f} %")
     capture = open_capture(cap, raw_rate_hz=RATE, raw_frame_bytes=1)
     chunks = list(capture)
