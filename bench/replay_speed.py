@@ -157,7 +157,7 @@ def main() -> int:
     tmp = Path(os.environ.get("TMPDIR", tempfile.gettempdir()))
     q = f"-q{args.quantise_mm:g}" if args.quantise_mm else ""
     q += f"-still{args.still}" if args.still else ""
-    q += f"-x{args.still_x:g}" if args.still and args.still_x is not None else ""
+    q += f"-x{args.still_x}" if args.still and args.still_x is not None else ""
     q += f"-drop{args.drop:g}" if args.drop != DROP_SHARE else ""
     cap = tmp / f"mocapd-bench-{args.seconds:g}s-{args.stations}st{q}.mcap"
     cfg = tmp / f"mocapd-bench-{args.stations}st.yaml"
