@@ -215,10 +215,9 @@ class SteadyLane:
                 return None
             self.c.no_header(data)
             got = self.c.feed(data, t, state)
-        if not got:
+        if got is None or isinstance(got, bool):  # True again: more starts than it remembers
             self.learning = got is False
             return None
-        assert not isinstance(got, bool)
         self.advance(len(got.payloads), got.last_ts, got.ts_epoch, got.last_time,
                      published=not held)  # fmt: skip
         return state.next_seq, got.payloads
