@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import pytest
-from test_lane import assert_same_state, config, feed, stream
+from test_lane import N_ST, assert_same_state, config, feed, stream, with_bytes
 
 from mocapd.config import parse_config
 from mocapd.fastpath.lane import LaneState
@@ -207,6 +207,26 @@ def test_the_thread_publishes_and_stores_what_the_loop_does(seed: int) -> None:
         assert r.taken + r.taken_loop == r.pipeline.stats["steady_lane_frames"]
         assert r.taken > 0
         assert DECLINED in {p[0] for p in r.parks} <= {DECLINED, PAUSED}
+
+
+@needs_stream
+def test_a_sensor_at_rest_with_a_record_start_in_its_values_parks_the_thread_once() -> None:
+    """The last station at rest, the start bytes ``LY`` and no header in each of its records
+    (``test_lane.test_record_starts_inside_a_sensor_at_rest``): the thread parks on the first
+    such read, the loop's feed has the framing judge the start and tells the lane, and the
+    thread takes every read after it (the park before is the one of every stream: the lane
+    learns the headers from that read)."""
+    clean = stream(CFG, seed=4, n=120, faults=False, reads=(1,), still=(N_ST,))
+    chunks = [with_bytes(c, b"LY\x00\x42", len(clean[0][1])) for c in clean]
+    loop, messages = feed(CFG, chunks, steady_lane=True)
+    with rig() as r:
+        for _, data in chunks:
+            r.feed(data)
+        r.reclaim()
+        assert r.published == [m.payload for m in messages]
+        assert_same_state(r.pipeline, loop, ignore=("arrival", "max_hold_s"))
+        assert [p[0] for p in r.parks] == [DECLINED, DECLINED, PAUSED]
+        assert r.taken == len(chunks) - 3  # numbering started, headers learned, start judged
 
 
 @needs_stream
