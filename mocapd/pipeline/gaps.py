@@ -773,10 +773,13 @@ def _merge(releases: list[Release]) -> list[Release]:
 
 def store_capacity(settings: GapSettings, rate_hz: float, call_frames: int) -> int:
     """Room for the longest hold, the context a fill reads on both sides and the frames one
-    call can append (``call_frames``: a live read's, a replay batch's), as a power of two of
-    at least twice that (16 stations at 240 Hz, live: 1024 frames, 1.6 MB)."""
+    call can append (``call_frames``: a live read's, a replay batch's), and at least four
+    calls' frames (a replay's batches then keep the steady lane while a gap is held: 1.2 % more
+    of a replay's frames than with one), as a power of two (16 stations at 240 Hz, live: 1024
+    frames, 1.6 MB)."""
     held = math.ceil(settings.max_delay_s * rate_hz) + settings.max_gap_frames
     need = held + 2 * (settings.context_frames + settings.lookahead_frames) + 64 + call_frames
+    need = max(need, 4 * call_frames)
     return 1 << (need * 2 - 1).bit_length()
 
 
