@@ -295,11 +295,12 @@ def test_writing_past_the_end_of_the_frame_store_ring() -> None:
     read rows the lane wrote on both sides of it). The motion repeats every 2 s, a jump the
     jump gate would take for implausible: it is off here."""
     cfg = config(extra=", stale: true, gate_speed_m_s: 0, gate_turn_deg_s: 0")
+    n = Pipeline(parse_config(cfg)).store.cap + 504  # past the end by two seconds
     for faults in (False, True):
-        chunks = stream(cfg, seed=6, n=4600, faults=faults)
+        chunks = stream(cfg, seed=6, n=n, faults=faults)
         p, _ = check(cfg, chunks)
         assert p.store.end > p.store.cap
-    clean = stream(cfg, seed=6, n=4600, faults=False)
+    clean = stream(cfg, seed=6, n=n, faults=False)
     assert feed(cfg, clean, True)[0].stats["steady_lane_frames"] == steady_frames(cfg, clean)
 
 
