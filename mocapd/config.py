@@ -144,8 +144,8 @@ class TrackerConfig(Section, frozen=True):
         settings = DeviceSettings(stations=self.stations, units=self.device_units,
                                   output=self.output, record=self.record,
                                   full_scale_in=self.full_scale_in, model=self.model)
-        scale = CM_PER_UNIT[self.units] / CM_PER_UNIT[get_driver(self.driver).position_unit(
-            settings)]
+        unit = get_driver(self.driver).position_unit(settings)
+        scale = CM_PER_UNIT[self.units] / CM_PER_UNIT[unit]
 
         def controls(c: ControlsConfig) -> StationControls:
             a = c.alignment and Alignment(c.alignment.origin, c.alignment.angles)

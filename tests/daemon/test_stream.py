@@ -190,10 +190,10 @@ def rig(cfg: str = CFG, sndbuf: int | None = None, heartbeat_s: float = 30.0) ->
         peer.close()
 
 
-@needs_stream
-@pytest.mark.parametrize("seed", range(3))
-def test_the_thread_publishes_and_stores_what_the_loop_does(seed: int) -> None:
-    chunks = stream(CFG, seed)
+@contextmanager
+def through_the_thread(chunks: list[tuple[float, bytes]]) -> Iterator[Rig]:
+    """``chunks`` through the rig's thread, which is reclaimed after the last: it published and
+    stored what the loop alone makes of them (asserted), and the rig is there to look at."""
     loop, messages = feed(CFG, chunks, steady_lane=True)
     with rig() as r:
         for _, data in chunks:
@@ -202,6 +202,14 @@ def test_the_thread_publishes_and_stores_what_the_loop_does(seed: int) -> None:
         assert r.published == [m.payload for m in messages]
         # Arrival times are the thread's clock's (and the longest hold, which they time).
         assert_same_state(r.pipeline, loop, ignore=("arrival", "max_hold_s"))
+        yield r
+
+
+@needs_stream
+@pytest.mark.parametrize("seed", range(3))
+def test_the_thread_publishes_and_stores_what_the_loop_does(seed: int) -> None:
+    chunks = stream(CFG, seed)
+    with through_the_thread(chunks) as r:
         # Every read the lane takes is the thread's, but for those that come while frames are
         # held for a gap: the rig lends the thread whenever it may.
         assert r.taken + r.taken_loop == r.pipeline.stats["steady_lane_frames"]
@@ -218,13 +226,7 @@ def test_a_sensor_at_rest_with_a_record_start_in_its_values_parks_the_thread_onc
     learns the headers from that read)."""
     clean = stream(CFG, seed=4, n=120, faults=False, reads=(1,), still=(N_ST,))
     chunks = [with_bytes(c, b"LY\x00\x42", len(clean[0][1])) for c in clean]
-    loop, messages = feed(CFG, chunks, steady_lane=True)
-    with rig() as r:
-        for _, data in chunks:
-            r.feed(data)
-        r.reclaim()
-        assert r.published == [m.payload for m in messages]
-        assert_same_state(r.pipeline, loop, ignore=("arrival", "max_hold_s"))
+    with through_the_thread(chunks) as r:
         assert [p[0] for p in r.parks] == [DECLINED, DECLINED, PAUSED]
         assert r.taken == len(chunks) - 3  # numbering started, headers learned, start judged
 

@@ -9,7 +9,7 @@ from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
 
 from mocapd.emulator.motion import generated_arm
-from mocapd.interp import FillSettings, Skeleton, fill_gaps
+from mocapd.interp import FillResult, FillSettings, Skeleton, fill_gaps
 from mocapd.interp.spline import rotations_through, spline_through
 
 FloatArray = NDArray[np.float64]
@@ -71,6 +71,36 @@ def _turn(axis: list[float], degrees: FloatArray) -> FloatArray:
     return turns
 
 
+F = 120
+"""Frames of the swinging child's motion (:func:`_swinging_child`)."""
+S = 60
+"""Its gap's first frame."""
+
+
+def _swinging_child(
+    length: FloatArray, gap: int
+) -> tuple[FloatArray, FillResult]:
+    """A child whose sensor turns on its own (a steady turn in world axes) while its segment,
+    ``length`` (F,) long, swings smoothly under a turning parent; ``gap`` frames of the child
+    from frame S missing. Returns the rotations played and the fill, which filled them all
+    (asserted)."""
+    k = np.arange(F, dtype=np.float64)
+    swing = np.radians(30 * np.sin(k / 15))
+    direction = np.stack([np.cos(swing), np.sin(swing), 0.4 * np.ones(F)], axis=-1)
+    direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
+    positions = np.zeros((F, 2, 3))
+    positions[:, 0] = [100.0, 50.0, 20.0]
+    positions[:, 1] = positions[:, 0] + length[:, None] * direction
+    rotations = np.empty((F, 2, 3, 3))
+    rotations[:, 0] = _turn([0.0, 0.0, 1.0], 0.8 * k)
+    rotations[:, 1] = _turn([0.2, 1.0, 0.7], 2.5 * k)
+    miss = np.zeros((F, 2), bool)
+    miss[S : S + gap, 1] = True
+    got = fill_gaps(positions, rotations, miss, Skeleton.from_parents([1, 2], {2: 1}))
+    assert got.filled[S : S + gap, 1].all()
+    return rotations, got
+
+
 def test_rotation_spline_follows_a_steady_turn_past_half_a_turn() -> None:
     # a steady turn's rotation vectors since the start sample are linear in time, so the
     # spline through them is the turn itself; the window turns 195 degrees past the start,
@@ -90,25 +120,10 @@ def test_loose_sensor_turns_on_the_spline_and_keeps_its_segment(gap: int) -> Non
     # a child whose sensor turns on its own (a steady turn in world axes) while its segment
     # swings smoothly under a turning parent: on short gaps its rotation is the spline's (the
     # turn itself), its segment keeps its length
-    F, length = 120, 300.0
-    k = np.arange(F, dtype=np.float64)
-    Rp = _turn([0.0, 0.0, 1.0], 0.8 * k)
-    swing = np.radians(30 * np.sin(k / 15))
-    seg = length * np.stack([np.cos(swing), np.sin(swing), 0.4 * np.ones(F)], axis=-1)
-    seg *= length / np.linalg.norm(seg, axis=-1, keepdims=True)
-    positions = np.zeros((F, 2, 3))
-    positions[:, 0] = [100.0, 50.0, 20.0]
-    positions[:, 1] = positions[:, 0] + seg
-    rotations = np.empty((F, 2, 3, 3))
-    rotations[:, 0] = Rp
-    rotations[:, 1] = _turn([0.2, 1.0, 0.7], 2.5 * k)
-    miss = np.zeros((F, 2), bool)
-    s = 60
-    miss[s : s + gap, 1] = True
-    got = fill_gaps(positions, rotations, miss, Skeleton.from_parents([1, 2], {2: 1}))
-    assert got.filled[s : s + gap, 1].all()
-    np.testing.assert_allclose(got.rotations[s : s + gap, 1], rotations[s : s + gap, 1], atol=1e-9)
-    lengths = np.linalg.norm(got.positions[s : s + gap, 1] - got.positions[s : s + gap, 0], axis=-1)
+    length = 300.0
+    rotations, got = _swinging_child(np.full(F, length), gap)
+    np.testing.assert_allclose(got.rotations[S : S + gap, 1], rotations[S : S + gap, 1], atol=1e-9)
+    lengths = np.linalg.norm(got.positions[S : S + gap, 1] - got.positions[S : S + gap, 0], axis=-1)
     np.testing.assert_allclose(lengths, length, atol=1e-9)
 
 
@@ -117,22 +132,8 @@ def test_a_stretching_segment_keeps_the_length_it_was_measured_to_follow(gap: in
     # a segment that is not rigid (markers on skin): its length a cubic in time, which the
     # not-a-knot spline through the lengths on both sides reproduces exactly; a straight line
     # between the two end lengths misses the bend (0.1-1.3 mm here)
-    F = 120
     k = np.arange(F, dtype=np.float64)
     length = 300.0 + 0.06 * (k - 50.0) ** 2 - 4e-4 * (k - 50.0) ** 3
-    swing = np.radians(30 * np.sin(k / 15))
-    direction = np.stack([np.cos(swing), np.sin(swing), 0.4 * np.ones(F)], axis=-1)
-    direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
-    positions = np.zeros((F, 2, 3))
-    positions[:, 0] = [100.0, 50.0, 20.0]
-    positions[:, 1] = positions[:, 0] + length[:, None] * direction
-    rotations = np.empty((F, 2, 3, 3))
-    rotations[:, 0] = _turn([0.0, 0.0, 1.0], 0.8 * k)
-    rotations[:, 1] = _turn([0.2, 1.0, 0.7], 2.5 * k)
-    miss = np.zeros((F, 2), bool)
-    s = 60
-    miss[s : s + gap, 1] = True
-    got = fill_gaps(positions, rotations, miss, Skeleton.from_parents([1, 2], {2: 1}))
-    assert got.filled[s : s + gap, 1].all()
-    filled = np.linalg.norm(got.positions[s : s + gap, 1] - got.positions[s : s + gap, 0], axis=-1)
-    np.testing.assert_allclose(filled, length[s : s + gap], atol=1e-6)
+    _, got = _swinging_child(length, gap)
+    filled = np.linalg.norm(got.positions[S : S + gap, 1] - got.positions[S : S + gap, 0], axis=-1)
+    np.testing.assert_allclose(filled, length[S : S + gap], atol=1e-6)
