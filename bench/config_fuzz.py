@@ -24,7 +24,7 @@ sys.path.insert(0, str(_Path(__file__).resolve().parent.parent / "tests"))  # th
 from configfuzz import check_one, document
 
 from mocapd.config import Config
-from mocapd.yamlload import MAX_BYTES
+from mocapd.config.yamlfile import MAX_BYTES
 
 
 def main() -> int:

@@ -24,7 +24,7 @@ import msgspec
 import msgspec.inspect as mi
 
 from mocapd.config import Document, FillConfig
-from mocapd.configtypes import NAME_PATTERN, TOPIC_PATTERN
+from mocapd.config.types import NAME_PATTERN, TOPIC_PATTERN
 from mocapd.drivers import registry
 from mocapd.interp import FillSettings
 from mocapd.interp.settings import PRESETS

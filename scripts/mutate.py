@@ -64,9 +64,9 @@ LIBERTY_UNITS = f"{UNITS}::test_liberty_publishes_the_true_motion_in_the_configu
 M = Mutant
 MUTANTS: list[Mutant] = [
     # --- units and the device's own unit ---------------------------------------------------
-    M("config-inch", "mocapd/config.py", '"in": 2.54', '"in": 2.5', (FLOCK_UNITS,)),
-    M("config-mm", "mocapd/config.py", '"mm": 0.1', '"mm": 1.0', (GOLDEN,)),
-    M("config-m", "mocapd/config.py", '"m": 100.0', '"m": 10.0', (LIBERTY_UNITS + "[m]",)),
+    M("config-inch", "mocapd/config/schema.py", '"in": 2.54', '"in": 2.5', (FLOCK_UNITS,)),
+    M("config-mm", "mocapd/config/schema.py", '"mm": 0.1', '"mm": 1.0', (GOLDEN,)),
+    M("config-m", "mocapd/config/schema.py", '"m": 100.0', '"m": 10.0', (LIBERTY_UNITS + "[m]",)),
     M("emulator-inch", "mocapd/emulator/device.py", "CM_PER_IN = 2.54", "CM_PER_IN = 2.5",
       (LIBERTY_UNITS + "[in]",)),
     # --- drivers ---------------------------------------------------------------------------

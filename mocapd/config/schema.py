@@ -1,28 +1,21 @@
-"""The daemon's YAML configuration: one declarative schema, read once and validated at start.
+"""The configuration's schema: one :class:`msgspec.Struct` per section of the YAML file.
 
-Each section is a :class:`msgspec.Struct`; a key is one annotated field with its type, range,
-default and meaning (``doc``); a section's ``__post_init__`` checks across its keys and derives
-its defaults, :func:`_resolve` what spans sections. Unknown keys are errors (a typo stops the
-daemon instead of leaving a default in force), and every error reads ``FILE: key.path: problem``
-(:mod:`mocapd.configerrors`). The README table and docs/config.schema.json are generated.
+A key is one annotated field with its type, range, default, unit and meaning (``doc``), so the
+schema reads as a table and the README's table and docs/config.schema.json are generated from
+it. A section's ``__post_init__`` checks across its own keys and derives its defaults; what
+spans sections is :mod:`mocapd.config.load`'s.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
-import os
-import socket
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import msgspec
 from msgspec import Meta
-from msgspec.structs import asdict, force_setattr, replace
+from msgspec.structs import asdict, force_setattr
 
-from mocapd.configerrors import ConfigError as ConfigError
-from mocapd.configerrors import convert
-from mocapd.configtypes import (
-    PATTERNS,
+from mocapd.config.types import (
     TOPIC_PATTERN,
     Backoff,
     Baud,
@@ -37,7 +30,6 @@ from mocapd.configtypes import (
 )
 from mocapd.drivers.base import Alignment, DeviceSettings, Hemisphere, StationControls
 from mocapd.drivers.usb_ids import is_usb_port, usb_port_problem
-from mocapd.yamlload import load_yaml
 
 if TYPE_CHECKING:
     from mocapd.interp import FillSettings
@@ -269,88 +261,3 @@ class Document(Section, frozen=True):
     jsonl: Annotated[JsonlConfig | None, doc("also write frames as JSON lines")] = None
     lsl: Annotated[LslConfig | None, doc("a Lab Streaming Layer outlet (no section: none)")] = None
 # fmt: on
-
-
-class Config(Document, frozen=True):
-    """The whole configuration, validated, every derived default filled in: the document's
-    sections (a new section is a field of :class:`Document` only) and where it was read from."""
-
-    source: str = "<config>"
-    """The file it was read from (for messages); not a key of the file."""
-
-
-def load_config(path: str | os.PathLike[str]) -> Config:
-    """Read and validate ``path``; raise :class:`ConfigError` on the first problem found."""
-    file = os.fspath(path)
-    return _resolve(file, load_yaml(file))
-
-
-def parse_config(text: str, file: str = "<config>") -> Config:
-    """Validate YAML ``text`` (``file`` names it in messages)."""
-    return _resolve(file, load_yaml(file, text.encode("utf-8", "surrogatepass")))
-
-
-def _resolve(file: str, data: object) -> Config:
-    """The document checked against the schema (with each section's own checks and defaults),
-    then what spans sections: the skeleton's stations, the hold bound at the tracker's rate and
-    the frame store's bound, the names that default to the tracker's."""
-    from mocapd.interp import Skeleton
-
-    if data is None:
-        raise ConfigError(file, "tracker.driver", "is required (the file is empty)")
-    doc = convert(file, _prepared(file, data), Document, PATTERNS)
-    t, f, mqtt, lsl = doc.tracker, doc.fill, doc.mqtt, doc.lsl
-    for child, parent in doc.skeleton.items():
-        for s, what in ((child, "station"), (parent, "parent")):
-            if s not in t.stations:
-                raise ConfigError(file, f"skeleton.{child}", f"{what} {s} is not in"
-                                  f" tracker.stations {list(t.stations)}")  # fmt: skip
-    try:
-        Skeleton.from_parents(t.stations, doc.skeleton)
-    except ValueError as e:
-        raise ConfigError(file, "skeleton", str(e)) from None
-    rate, gap, ahead = t.rate_hz, f.max_gap_frames, f.lookahead_frames
-    delay = f.max_delay_s or (gap + ahead + 1) / rate + DEFAULT_MAX_DELAY_SLACK_S
-    held = math.ceil(delay * rate) + gap + 2 * (f.settings().context_frames + ahead) + 64
-    if held > MAX_HELD_FRAMES:
-        raise ConfigError(file, "fill", f"a fill would need {held} frames kept (max_delay_s at"
-                          f" rate_hz, max_gap_frames, context and look-ahead), more than the"
-                          f" {MAX_HELD_FRAMES} the frame store holds")  # fmt: skip
-    mqtt = mqtt and replace(mqtt, client_id=mqtt.client_id or f"mocapd-{t.name}")
-    lsl = lsl and replace(lsl, name=lsl.name or t.name, source_id=lsl.source_id
-                          or f"mocapd-{t.name}@{socket.gethostname()}")  # fmt: skip
-    return Config(**{**asdict(doc), "fill": replace(f, max_delay_s=delay), "mqtt": mqtt,
-                     "lsl": lsl}, source=file)  # fmt: skip
-
-
-def _prepared(file: str, data: object) -> object:
-    """The document with empty keys of the sections dropped (an empty key means its default)
-    and the interpolator's keys of ``fill`` moved to ``fill.interp``, where a null means
-    "never", not a default."""
-    from mocapd.interp import FillSettings
-
-    if not isinstance(data, dict):
-        return data
-    doc: dict[Any, Any] = {"tracker": {}} | {k: {} if v is None else v for k, v in data.items()}
-    for name in {"tracker", "mqtt", "jsonl", "lsl"} & set(doc):
-        doc[name] = _drop_nulls(doc[name])
-    if isinstance(mqtt := doc.get("mqtt"), dict) and "password" in mqtt:
-        raise ConfigError(file, "mqtt.password", "a password never goes in the YAML file: put it"
-                          " in a file readable only by the daemon (mqtt.password_file) or in an"
-                          " environment variable (mqtt.password_env)")  # fmt: skip
-    if isinstance(fill := doc.get("fill"), dict):
-        if "interp" in fill:
-            raise ConfigError(file, "fill.interp", "unknown key")
-        if "glitch" in fill:
-            raise ConfigError(file, "fill.glitch", "is fill.gate_speed_m_s and"
-                              " fill.gate_turn_deg_s (on by default)")  # fmt: skip
-        keys = {"preset", *FillSettings.__dataclass_fields__} - set(FillConfig.__struct_fields__)
-        own = {k: v for k, v in fill.items() if k not in keys}
-        doc["fill"] = {**_drop_nulls(own), "interp": {k: v for k, v in fill.items() if k in keys}}
-    return doc
-
-
-def _drop_nulls(v: Any) -> Any:
-    if isinstance(v, dict):
-        return {k: _drop_nulls(x) for k, x in v.items() if x is not None}
-    return v

@@ -1,7 +1,7 @@
 """The value types of the configuration schema (:mod:`mocapd.config`): constrained strings
 with the words their errors use, seconds, stations, and how a key's meaning is attached.
 
-They are checked by :mod:`msgspec` as the document is converted; :mod:`mocapd.configerrors`
+They are checked by :mod:`msgspec` as the document is converted; :mod:`mocapd.config.errors`
 puts a pattern's finding in the words of :data:`PATTERNS`.
 """
 

@@ -5,7 +5,7 @@ value, nine aliases over nine levels stand for 387 million nodes that any walk o
 visits, and a file is read whole whatever its size. Here the file is refused before it is read
 when it is larger than :data:`MAX_BYTES`, its bytes must be UTF-8 text, a mapping may not repeat
 a key, and the document, with every alias expanded, may not exceed :data:`MAX_NODES` nodes.
-Every refusal is a :class:`~mocapd.configerrors.ConfigError` ``FILE: problem``.
+Every refusal is a :class:`~mocapd.config.errors.ConfigError` ``FILE: problem``.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from typing import Any
 
 import yaml
 
-from mocapd.configerrors import ConfigError
+from mocapd.config.errors import ConfigError
 
 MAX_BYTES = 1 << 20
 """1 MiB: a configuration of 64 stations with comments is under 10 KB."""
