@@ -161,20 +161,14 @@ class SteadyLane:
 
     def ready(self, held: bool = False) -> LaneState | None:
         """The assembler's state as the C half reads it, if the lane may take the next read:
-        no frame partly assembled or closed before its last stations came, numbering started,
-        and nothing held (the store's newest frame published), or frames held if ``held``
-        (:meth:`take`). ``None``: the next read is the Python path's."""
-        asm, store = self._asm, self._store
+        the assembler :attr:`~mocapd.pipeline.frames.FrameAssembler.steady` and nothing held
+        (the store's newest frame published), or frames held if ``held`` (:meth:`take`).
+        ``None``: the next read is the Python path's."""
+        asm = self._asm
         seq = asm.next_seq
-        if (
-            asm.pending
-            or asm.closed_early is not None  # the next read may end that frame: judged first
-            or seq is None
-            or asm.last_fc is None
-            or seq != store.end
-            or (self._policy.sent != seq and not held)
-        ):
+        if not asm.steady or seq != self._store.end or (self._policy.sent != seq and not held):
             return None
+        assert seq is not None and asm.last_fc is not None  # steady: numbering started
         last_ts = asm.last_ts
         return LaneState(
             seq,

@@ -482,20 +482,23 @@ class FrameAssembler:
         take_waiting()
         return _Items.concat(parts)
 
+    @property
+    def steady(self) -> bool:
+        """Whether the next read may be taken as steady frames, by this path or the compiled
+        lane: no frame partly assembled, none closed before its last stations came (the read
+        may end it, :meth:`_take_late`), numbering started and a counter to follow."""
+        return (
+            not self.pending
+            and self.closed_early is None
+            and self.next_seq is not None
+            and self.last_fc is not None
+        )
+
     def _steady_ready(self, n: int) -> int:
-        """Frames in ``n`` records if the steady path may take them (nothing pending or closed
-        early, whole frames, a counter to follow), else 0."""
+        """Frames in ``n`` records if the steady path may take them (:attr:`steady`, whole
+        frames, not too many), else 0."""
         k = n // self.n_st
-        if (
-            self.pending
-            or self.closed_early is not None  # the read may end that frame (_take_late)
-            or self.next_seq is None
-            or self.last_fc is None
-            or k * self.n_st != n
-            or k > STEADY_MAX_FRAMES
-        ):
-            return 0
-        return k
+        return k if self.steady and k * self.n_st == n and k <= STEADY_MAX_FRAMES else 0
 
     def _steady_packed(self, packed: PackedRecords, t: float) -> list[Block] | None:
         """The live steady state from a :class:`PackedRecords` read at host time ``t``: the same
