@@ -8,11 +8,10 @@ master side of a pty, streaming frames at their due times); the emulator's ``dro
 fault leaves out whole frames in gaps of each length of ``--gaps``, ``--repeats`` times each,
 1.5 s apart. A subscriber in another process notes when each frame arrives. For each gap
 length it reports, in ms from a frame's due time (when the device wrote it, or would have) to
-its arrival: the gap's filled
-frames, the frames held behind the gap (from its closing frame until the release), and frames
-not held, and what the look-ahead alone needs: the fill waits for the closing frame and
-``lookahead_frames`` after it, so the first missing frame cannot go out before the last of
-them is due, (gap + look-ahead) periods after it.
+its arrival: the gap's filled frames, the frames held behind the gap (from its closing frame
+until the release), and frames not held, and what the look-ahead alone needs: the fill waits
+for the closing frame and ``lookahead_frames`` after it, so the first missing frame cannot go
+out before the last of them is due, (gap + look-ahead) periods after it.
 """
 
 from __future__ import annotations
