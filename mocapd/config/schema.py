@@ -168,9 +168,11 @@ class FillConfig(Section, frozen=True):
                                " dropped")] = False
     gate_speed_m_s: Annotated[float, doc("a record further from its neighbours than this speed"
                                          " allows is `corrupt` (twice the fastest step in real"
-                                         " recordings); 0: off", "m/s", ge=0)] = 40.0
+                                         " recordings); 0: off, with the spike check of"
+                                         " positions", "m/s", ge=0)] = 40.0
     gate_turn_deg_s: Annotated[float, doc("the same for turns (twice a tennis serve's 9,000"
-                                          " deg/s); 0: off", "deg/s", ge=0)] = 20000.0
+                                          " deg/s); 0: off, with the spike check of turns",
+                                          "deg/s", ge=0)] = 20000.0
     interp: dict[str, Any] = msgspec.field(default_factory=dict)
     """The interpolator's keys of the section, gathered by :func:`_prepared` (not a file key)."""
 

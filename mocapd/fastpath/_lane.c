@@ -21,7 +21,7 @@
 #define MAX_FRAMES 8     /* frames.STEADY_MAX_FRAMES */
 #define MAX_STATIONS 64
 #define MAX_WIDTH 10     /* position 3, Euler 3, quaternion 4 */
-#define N_ARRAYS 12
+#define N_ARRAYS 13
 #define WRAP 4294967296ULL  /* frames.WRAP */
 #define LIMIT 1e11       /* wire: 10 ** (_INT_DIGITS + _FIXED) */
 #define FIXED 1000000LL  /* wire: numbers as integer counts of 1e-6 */
@@ -29,7 +29,7 @@
 #define MAX_NO_HEADER 8  /* record starts inside a last record remembered as no header */
 
 enum { A_SEQ, A_TIME, A_ARRIVAL, A_STATE, A_REASON, A_POS, A_EULER, A_QUAT, A_ERROR, A_DECIDED,
-       A_LOST_OPEN, A_LAST_RAW };
+       A_LOST_OPEN, A_LAST_RAW, A_PREV_RAW };
 
 typedef struct {
     PyObject_HEAD
@@ -42,6 +42,9 @@ typedef struct {
     int ts_width, fc_width;      /* bytes; 0: not in the records */
     int stale;                   /* stale repeats are marked (the lane then declines them) */
     double gate_jump2, gate_cos; /* frames.Gate's wide bounds: a step beyond either declines */
+    /* frames.Gate.suspects[GATE_MARGIN]: a step beyond these and as far from the motion
+     * extrapolated from the two records before declines (a suspect may be a spike) */
+    double suspect_jump2, suspect_past2, suspect_cos, suspect_past_cos;
     double scale, period;
     double mul[10], up[10];      /* per number of an entry: 10**decimals, 10**(6 - decimals) */
     int decimals[10];
@@ -124,32 +127,73 @@ static void euler_to_quat(const double *e, double *q) {
     if (q[0] < 0) for (int c = 0; c < 4; c++) q[c] *= -1.0;
 }
 
-/* frames.Gate.beyond (wide) for one record's values ``v`` (in the lane's value order) against
- * the station's previous record: ``prev`` in the same order, or NULL for ``raw`` (its 10 raw
- * columns, last_raw). A NaN on either side compares false: not judged, as in Python. */
-static int gate_beyond(const Lane *self, const double *v, const double *prev, const double *raw) {
-    double p[10];
-    if (prev == NULL) {
-        for (Py_ssize_t i = 0; i < self->width; i++) p[i] = raw[self->raw_col[i]];
-        prev = p;
-    }
+/* The station's earlier record ``prev`` in the lane's value order, or NULL for ``raw`` (its 10
+ * raw columns) in ``buf``. */
+static const double *in_order(const Lane *self, const double *prev, const double *raw,
+                              double *buf) {
+    if (prev != NULL) return prev;
+    for (Py_ssize_t i = 0; i < self->width; i++) buf[i] = raw[self->raw_col[i]];
+    return buf;
+}
+
+static void quat_of(const Lane *self, const double *v, double *q) {
+    if (self->quat_at >= 0)
+        memcpy(q, v + self->quat_at, 4 * sizeof(double));
+    else
+        euler_to_quat(v + self->euler_at, q);
+}
+
+/* Hamilton product, scalar first (frames._qmul). */
+static void qmul(const double *a, const double *b, double *out) {
+    out[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3];
+    out[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2];
+    out[2] = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1];
+    out[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0];
+}
+
+static double qdot(const double *a, const double *b) {
+    return fabs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]);
+}
+
+/* frames.Gate.declines for one record's values ``v`` (in the lane's value order) against the
+ * station's records one and two frames before: ``prev`` / ``before`` in the same order, or
+ * NULL for their raw columns ``raw_prev`` / ``raw_before`` (last_raw, prev_raw). A NaN in
+ * ``prev`` compares false: not judged, as in Python; a NaN in ``before`` only leaves the step
+ * to decide, as in Python. */
+static int gate_beyond(const Lane *self, const double *v, const double *prev,
+                       const double *before, const double *raw_prev, const double *raw_before) {
+    double pb[MAX_WIDTH], bb[MAX_WIDTH];
+    prev = in_order(self, prev, raw_prev, pb);
     double d2 = 0.0;
     for (int c = 0; c < 3; c++) {
         double d = v[c] - prev[c];
         d2 += d * d;
     }
     if (d2 > self->gate_jump2) return 1;
-    if (self->gate_cos > -1.0) {
-        double q[4], qp[4];
-        if (self->quat_at >= 0) {
-            memcpy(q, v + self->quat_at, sizeof q);
-            memcpy(qp, prev + self->quat_at, sizeof qp);
-        } else {
-            euler_to_quat(v + self->euler_at, q);
-            euler_to_quat(prev + self->euler_at, qp);
+    if (d2 > self->suspect_jump2) {
+        before = in_order(self, before, raw_before, bb);
+        double e2 = 0.0;
+        for (int c = 0; c < 3; c++) {
+            double e = v[c] - 2.0 * prev[c] + before[c];
+            e2 += e * e;
         }
-        double dot = fabs(q[0] * qp[0] + q[1] * qp[1] + q[2] * qp[2] + q[3] * qp[3]);
+        if (!(e2 <= self->suspect_past2)) return 1;
+    }
+    if (self->gate_cos > -1.0 || self->suspect_cos > -1.0) {
+        double q[4], qp[4];
+        quat_of(self, v, q);
+        quat_of(self, prev, qp);
+        double dot = qdot(q, qp);
         if (dot < self->gate_cos) return 1;
+        if (dot < self->suspect_cos) {
+            double qb[4], step[4], qe[4];
+            before = in_order(self, before, raw_before, bb);
+            quat_of(self, before, qb);
+            for (int c = 1; c < 4; c++) qb[c] = -qb[c];
+            qmul(qp, qb, step);
+            qmul(step, qp, qe); /* R_prev R_before^T R_prev */
+            if (!(qdot(q, qe) >= self->suspect_past_cos)) return 1;
+        }
     }
     return 0;
 }
@@ -257,21 +301,29 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
     PyObject *spans, *cols, *texts, *arrays, *start;
     Py_ssize_t size, hsize, n_st, ts_off, fc_off;
     int ts_width, fc_width, stale, euler_at, quat_at, pos_dec, euler_dec, quat_dec;
-    double scale, period, gate_jump2 = INFINITY, gate_cos = -1.0;
+    double scale, period, gate_jump2 = INFINITY, gate_cos = -1.0, suspect_jump2 = INFINITY,
+           suspect_past2 = INFINITY, suspect_cos = -1.0, suspect_past_cos = -1.0;
     static char *names[] = {"size", "header_size", "stations", "spans", "columns", "euler_at",
                             "quat_at", "timestamp", "timestamp_width", "frame_count",
                             "frame_count_width", "stale", "scale", "period", "position_decimals",
                             "euler_decimals", "quat_decimals", "texts", "arrays", "start",
-                            "gate_jump2", "gate_cos", NULL};
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "nnnO!O!iininipddiiiO!O!O!|dd", names, &size,
+                            "gate_jump2", "gate_cos", "suspect_jump2", "suspect_past2",
+                            "suspect_cos", "suspect_past_cos", NULL};
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "nnnO!O!iininipddiiiO!O!O!|dddddd", names, &size,
                                      &hsize, &n_st, &PyTuple_Type, &spans, &PyTuple_Type, &cols,
                                      &euler_at, &quat_at, &ts_off, &ts_width, &fc_off, &fc_width,
                                      &stale, &scale, &period, &pos_dec, &euler_dec, &quat_dec,
                                      &PyTuple_Type, &texts, &PyTuple_Type, &arrays,
-                                     &PyBytes_Type, &start, &gate_jump2, &gate_cos))
+                                     &PyBytes_Type, &start, &gate_jump2, &gate_cos,
+                                     &suspect_jump2, &suspect_past2, &suspect_cos,
+                                     &suspect_past_cos))
         return -1;
     self->gate_jump2 = gate_jump2;
     self->gate_cos = gate_cos;
+    self->suspect_jump2 = suspect_jump2;
+    self->suspect_past2 = suspect_past2;
+    self->suspect_cos = suspect_cos;
+    self->suspect_past_cos = suspect_past_cos;
     if (n_st < 1 || n_st > MAX_STATIONS || PyTuple_GET_SIZE(spans) > 3 ||
         PyTuple_GET_SIZE(cols) > MAX_WIDTH || PyTuple_GET_SIZE(arrays) != N_ARRAYS ||
         PyTuple_GET_SIZE(texts) != 6 + n_st || fc_width < 1 || fc_width > 4 || ts_width < 0 ||
@@ -336,9 +388,11 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
     /* Bytes per frame-store row (per station for the 2-D and 3-D ones), then the two
      * per-station arrays: what FrameStore, GapPolicy and FrameAssembler allocate. */
     const Py_ssize_t c = self->cap, row[N_ARRAYS] = {8, 8, 8, n_st, n_st, n_st * 24, n_st * 24,
-                                                    n_st * 32, n_st * 8, n_st, 0, 0};
+                                                    n_st * 32, n_st * 8, n_st, 0, 0, 0};
     for (int i = 0; i < N_ARRAYS; i++) {
-        Py_ssize_t want = i == A_LOST_OPEN ? n_st : i == A_LAST_RAW ? n_st * 80 : c * row[i];
+        Py_ssize_t want = i == A_LOST_OPEN                       ? n_st
+                          : i == A_LAST_RAW || i == A_PREV_RAW ? n_st * 80
+                                                               : c * row[i];
         if (self->arrays[i].len != want) {
             PyErr_Format(PyExc_ValueError, "lane: array %d has %zd bytes, not %zd", i,
                          self->arrays[i].len, want);
@@ -578,7 +632,7 @@ static Py_ssize_t lane_take(Lane *self, const unsigned char *data, Py_ssize_t n,
             if (!(self->allowed[32 * i + (p[i] >> 3)] & (1 << (p[i] & 7)))) return TAKE_DECLINED;
         }
     }
-    double *last_raw = self->arrays[A_LAST_RAW].buf;
+    double *last_raw = self->arrays[A_LAST_RAW].buf, *prev_raw = self->arrays[A_PREV_RAW].buf;
     /* Values: the floats as sent; stale repeats decline (the Python path marks them). */
     double vals[MAX_FRAMES][MAX_STATIONS][MAX_WIDTH];
     for (Py_ssize_t f = 0; f < k; f++)
@@ -589,7 +643,8 @@ static Py_ssize_t lane_take(Lane *self, const unsigned char *data, Py_ssize_t n,
             for (int i = 0; i < self->n_spans; i++)
                 for (Py_ssize_t j = 0; j < self->span_count[i]; j++)
                     v[c++] = read_f32(p + self->span_off[i] + 4 * j);
-            if (gate_beyond(self, v, f ? vals[f - 1][s] : NULL, last_raw + s * 10))
+            if (gate_beyond(self, v, f ? vals[f - 1][s] : NULL, f > 1 ? vals[f - 2][s] : NULL,
+                            last_raw + s * 10, (f ? last_raw : prev_raw) + s * 10))
                 return TAKE_DECLINED;
             if (self->stale) {
                 int same = 1;
@@ -660,8 +715,11 @@ static Py_ssize_t lane_take(Lane *self, const unsigned char *data, Py_ssize_t n,
         }
     }
     for (Py_ssize_t s = 0; s < n_st; s++)
-        for (Py_ssize_t i = 0; i < width; i++)
-            last_raw[s * 10 + self->raw_col[i]] = vals[k - 1][s][i];
+        for (Py_ssize_t i = 0; i < width; i++) {
+            double *l = last_raw + s * 10 + self->raw_col[i];
+            prev_raw[s * 10 + self->raw_col[i]] = k > 1 ? vals[k - 2][s][i] : *l;
+            *l = vals[k - 1][s][i];
+        }
     /* FrameAssembler.steady_advance, for the next read's checks. */
     st->next_seq += k;
     st->last_fc = (long long)((uint64_t)(st->last_fc + k) % WRAP);

@@ -31,6 +31,10 @@ class Lane:
         start: bytes,
         gate_jump2: float = ...,
         gate_cos: float = ...,
+        suspect_jump2: float = ...,
+        suspect_past2: float = ...,
+        suspect_cos: float = ...,
+        suspect_past_cos: float = ...,
     ) -> None: ...
     def learn(self, frame: bytes, allowed: bytes, /) -> None: ...
     def retext(self, texts: tuple[bytes, ...], /) -> None: ...

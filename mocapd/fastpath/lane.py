@@ -34,7 +34,7 @@ from typing import NamedTuple
 from mocapd.drivers.base import Decoder, PackedRecords
 from mocapd.drivers.framing import FramedDecoder
 from mocapd.drivers.polhemus import FixedRecordFraming, RecordOffsets
-from mocapd.pipeline.frames import RAW_SPANS, FrameAssembler
+from mocapd.pipeline.frames import GATE_MARGIN, RAW_SPANS, FrameAssembler
 from mocapd.pipeline.gaps import FrameStore, GapPolicy
 from mocapd.pipeline.messages import Message
 from mocapd.pipeline.wire import Encoder
@@ -127,6 +127,9 @@ class SteadyLane:
         texts = encoder.steady_texts()
         pos_dec, euler_dec, quat_dec = encoder.decimals
         ts_off, ts_width = o.timestamp or (0, 0)
+        # Spikes off: infinite steps and -1 cosines, which nothing exceeds.
+        suspect_jump2, suspect_past2, suspect_cos, suspect_past_cos = (
+            assembler.gate.suspects[GATE_MARGIN])  # fmt: skip
         c = Lane(
             size=o.size,
             header_size=o.header_size,
@@ -148,10 +151,14 @@ class SteadyLane:
             texts=texts,
             arrays=(store.seq, store.time, store.arrival, store.state, store.reason, store.pos,
                     store.euler, store.quat, store.error, store.decided, policy.lost_open,
-                    assembler.last_raw),
+                    assembler.last_raw, assembler.prev_raw),
             start=framing.start,
             gate_jump2=assembler.gate.wide_jump2,
             gate_cos=assembler.gate.wide_turn_cos,
+            suspect_jump2=suspect_jump2,
+            suspect_past2=suspect_past2,
+            suspect_cos=suspect_cos,
+            suspect_past_cos=suspect_past_cos,
         )  # fmt: skip
         return cls(c, framing, assembler, store, policy, counts)
 

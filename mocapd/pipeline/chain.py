@@ -19,6 +19,7 @@ from mocapd.drivers.base import Decoder, Event, PackedRecords, Record
 from mocapd.fastpath import lane
 from mocapd.fastpath.lane import LaneState, SteadyLane
 from mocapd.interp import FillSettings, Skeleton
+from mocapd.pipeline.evidence import spike_bounds
 from mocapd.pipeline.frames import (
     STEADY_MAX_FRAMES,
     AssemblerSettings,
@@ -75,6 +76,10 @@ class Pipeline:
         self.decoder: Decoder = self.driver.decoder(self.device_settings, packed=True)
         device_unit = self.driver.position_unit(self.device_settings)
         cm_per = CM_PER_UNIT[t.units]
+        spike_pos, spike_turn = spike_bounds(t.rate_hz, CM_PER_UNIT[device_unit])
+        # Spikes are judged where the jump gate is: its keys turn the value checks off.
+        spike_pos = spike_pos if config.fill.gate_speed_m_s else float("inf")
+        spike_turn = spike_turn if config.fill.gate_turn_deg_s else float("inf")
         self.assembler = FrameAssembler(
             AssemblerSettings(
                 stations=t.stations,
@@ -88,6 +93,8 @@ class Pipeline:
                 jump_per_frame=config.fill.gate_speed_m_s * 100.0 / CM_PER_UNIT[device_unit]
                 / t.rate_hz or float("inf"),
                 turn_per_frame_deg=config.fill.gate_turn_deg_s / t.rate_hz or float("inf"),
+                spike_pos=spike_pos,
+                spike_turn_deg=spike_turn,
             ),
             record_fault=self._record_fault,
         )

@@ -26,16 +26,22 @@ Where the records carry a counter it numbers the frames and the timestamp must a
 (``round(dt / period) == counter step``, the steady lane's own test); with a timestamp only,
 the timestamp numbers them. Inside a frame only the first record's timestamp is read (that is
 the frame's time), as the steady lane does.
+
+Values are judged the same way (:func:`spikes`): a record further from each of its station's
+neighbours than they are from each other, and from their midpoint further than a body moves in
+two periods, left the path and came back: a flipped bit in a value, which no framing sees.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
@@ -272,3 +278,72 @@ class Judge:
 def _signed(dt: Any) -> Any:
     """A difference of 32-bit values as the nearest signed step (int or array)."""
     return (dt + WRAP // 2) % WRAP - WRAP // 2
+
+
+# --- spikes: a record that leaves both its neighbours and comes back --------------------------
+
+SPIKE_ACCEL_M_S2 = 1000.0
+"""The largest acceleration a tracked body segment is taken to reach (about 100 g, above what
+throwing and striking reach): a record further from its neighbours' midpoint than this over
+its two periods allows (``a dt^2 / 2``) left a path no body follows."""
+SPIKE_TURN_ACCEL_DEG_S2 = 1.0e6
+"""The same for turns (deg/s^2); ``a dt^2 / 2`` exceeds 180 degrees below 53 Hz, so at such
+rates no turn is judged a spike."""
+SPIKE_NOISE_CM = 2.0
+SPIKE_NOISE_DEG = 2.0
+"""Added to both bounds, for the noise of the three records: about four times a magnetic
+tracker's position noise at the far end of its range (it grows with the fourth power of the
+distance from the source: 0.1-0.2 cm RMS near it, about 0.5 cm far out) and four times the
+noisiest supported device's orientation noise (Flock of Birds, 0.5 degrees RMS)."""
+SPIKE_STEP = 2.0 / 3.0
+"""A spike beyond bound B has a step from its previous record beyond this part of B (the
+midpoint is at most that step plus half the neighbours' distance, which is less than it): the
+least step whose record waits for the next one."""
+SPIKE_PAST = 0.5
+"""A record within this part of the bound B of where its two previous records put it
+(``2 prev - before``, the same step again; for turns the same turn again) is no spike, so it
+waits for nothing: smooth motion, however fast, is not suspected. The extrapolation misses the
+midpoint of the neighbours by 1.5 times the second difference of the motion, so a record damaged
+by more than B is still beyond B/2 from it unless the true motion accelerates by more than
+(B/2) / (1.5 dt^2) in that frame: at least SPIKE_ACCEL_M_S2 / 6 plus the noise allowance's
+share (550 m/s^2 at 240 Hz, 230 at 100 Hz, 190 at 60 Hz)."""
+
+
+def spike_bounds(rate_hz: float, cm_per_unit: float) -> tuple[float, float]:
+    """The spike bounds at ``rate_hz``: position (device units, ``cm_per_unit`` cm each) and
+    turn (degrees) by which a record may leave its neighbours' midpoint."""
+    dt2 = 1.0 / (rate_hz * rate_hz)
+    pos_cm = 100.0 * SPIKE_ACCEL_M_S2 * dt2 / 2.0 + SPIKE_NOISE_CM
+    return pos_cm / cm_per_unit, SPIKE_TURN_ACCEL_DEG_S2 * dt2 / 2.0 + SPIKE_NOISE_DEG
+
+
+def spikes(
+    pos: tuple[FloatArray, FloatArray, FloatArray],
+    quat: tuple[FloatArray, FloatArray, FloatArray],
+    pos_bound: float,
+    turn_bound_deg: float,
+) -> BoolArray:
+    """Which records left both neighbours and came back: ``pos`` / ``quat`` the previous,
+    current and next records' (..., 3) positions and (..., 4) quaternions, one frame apart.
+
+    A record is a spike when it is further from each neighbour than the neighbours are from
+    each other (it is not on the way from one to the other: a repeat and its catch-up, a stop
+    against a surface, a fast move are not) and further from their midpoint than the bound
+    (``a dt^2 / 2`` for constant acceleration ``a``: a real reversal stays within it). Position
+    and turn are judged apart: a flipped bit changes one of them. NaN: not judged."""
+    p, c, n = pos
+    mid = np.linalg.norm(c - (p + n) / 2.0, axis=-1)
+    away = np.minimum(np.linalg.norm(c - p, axis=-1), np.linalg.norm(c - n, axis=-1))
+    out: BoolArray = (mid > pos_bound) & (away > np.linalg.norm(n - p, axis=-1))
+    if turn_bound_deg < 180.0:
+        qp, qc, qn = quat
+        # The neighbours' midpoint turn: the normalised sum of their quaternions, same sign.
+        sign = np.where((qp * qn).sum(axis=-1) < 0.0, -1.0, 1.0)[..., None]
+        qm = qp + sign * qn
+        qm = qm / np.linalg.norm(qm, axis=-1, keepdims=True)
+        half = math.radians(turn_bound_deg) / 2.0
+        cos_mid = np.abs((qc * qm).sum(axis=-1))
+        # Angles compared as |cos| of half angles: further means a smaller cosine.
+        near = np.maximum(np.abs((qc * qp).sum(axis=-1)), np.abs((qc * qn).sum(axis=-1)))
+        out |= (cos_mid < math.cos(half)) & (near < np.abs((qp * qn).sum(axis=-1)))
+    return out

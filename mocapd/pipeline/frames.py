@@ -14,9 +14,10 @@ device never sent is found in this order of trust:
 
 Each entry is then ``measured`` or missing (:attr:`State.LOST` until the gap policy fills it)
 with a :class:`Reason`: ``dropped`` (never arrived), ``corrupt`` (the decoder rejected a record
-that named this station), ``stale`` (bit-identical to the station's record in the previous
-frame: the device re-sent old values), ``glitch`` (a jump beyond the gate that the next record
-does not continue) or ``device_error`` (the driver's ``record_fault``).
+that named this station, or its values left both neighbours and came back: a spike),
+``stale`` (bit-identical to the station's record in the previous frame: the device re-sent old
+values), ``glitch`` (a jump beyond the gate that the next record does not continue) or
+``device_error`` (the driver's ``record_fault``).
 
 Work is done per call on numpy arrays over all the records of the call, not per record, because
 a replay pushes an hour of a 16-station LIBERTY (14 million records) through here and the live
@@ -40,7 +41,16 @@ from numpy.typing import NDArray
 
 from mocapd.drivers.base import Event, PackedRecords, Record, RecordArrays, Rejected, Reply, Resync
 from mocapd.interp import matrix_to_euler, quat_to_matrix
-from mocapd.pipeline.evidence import ACCEPT, CORRUPT, REPEAT, Anchor, Judge
+from mocapd.pipeline.evidence import (
+    ACCEPT,
+    CORRUPT,
+    REPEAT,
+    SPIKE_PAST,
+    SPIKE_STEP,
+    Anchor,
+    Judge,
+    spikes,
+)
 from mocapd.pipeline.ratewatch import RateWatch
 
 FloatArray = NDArray[np.float64]
@@ -144,6 +154,11 @@ class AssemblerSettings:
     device units (inf: no bound); a record beyond it is ``glitch``, filled."""
     turn_per_frame_deg: float = math.inf
     """The gate's bound on the turn from one frame to the next."""
+    spike_pos: float = math.inf
+    """How far a record may leave its neighbours' midpoint, in device units (inf: no bound;
+    :func:`mocapd.pipeline.evidence.spike_bounds`); a spike beyond it is ``corrupt``."""
+    spike_turn_deg: float = math.inf
+    """The same for turns (180 or more: not judged)."""
 
 
 class TimingModel:
@@ -212,17 +227,77 @@ general path, which alone judges (the lane's float operations may differ in the 
 
 class Gate:
     """Bounds on the step between a station's consecutive records: squared distance of the
-    positions, and the cosine of half the turn (|q . q'|); computed alike on the steady lane."""
+    positions, and the cosine of half the turn (|q . q'|); computed alike on the steady lane.
 
-    def __init__(self, jump2: float, turn_cos: float) -> None:
+    With the spike bounds (:func:`mocapd.pipeline.evidence.spikes`), a record whose step is
+    beyond ``SPIKE_STEP`` of them and which is beyond ``SPIKE_PAST`` of them from where its two
+    previous records put it is a *suspect*: it may be a spike, which only the next record
+    tells, so the steady paths decline it too (:meth:`declines`)."""
+
+    def __init__(
+        self, jump2: float, turn_cos: float, spike_pos: float = math.inf,
+        spike_turn_deg: float = math.inf,
+    ) -> None:  # fmt: skip
         self.jump2 = jump2
         self.turn_cos = turn_cos
-        self.on = math.isfinite(jump2) or turn_cos > -1.0
-        self.wide_jump2 = jump2 * GATE_MARGIN**2
+        self.spike_pos, self.spike_turn_deg = spike_pos, spike_turn_deg
+        self.spiky = math.isfinite(spike_pos) or spike_turn_deg < 180.0
+        """Spikes are judged."""
+        self.on = math.isfinite(jump2) or turn_cos > -1.0 or self.spiky
         half = math.acos(turn_cos) if turn_cos > -1.0 else math.pi / 2
         self.half_turn = half
         """Half the turn bound per frame (radians)."""
+        self.wide_jump2 = jump2 * GATE_MARGIN**2
         self.wide_turn_cos = math.cos(half * GATE_MARGIN) if turn_cos > -1.0 else -1.0
+        turns = spike_turn_deg < 180.0
+        self.suspects = {
+            margin: (
+                (spike_pos * SPIKE_STEP * margin) ** 2,
+                (spike_pos * SPIKE_PAST * margin) ** 2,
+                math.cos(math.radians(spike_turn_deg * SPIKE_STEP * margin) / 2) if turns else -1.0,
+                math.cos(math.radians(spike_turn_deg * SPIKE_PAST * margin) / 2) if turns else -1.0,
+            )
+            for margin in (1.0, GATE_MARGIN)
+        }
+        """Per margin (1: the judge's; GATE_MARGIN: what the steady paths decline): squared
+        step, squared distance from the extrapolation, and the cosines of half the same two
+        turns, beyond which a record is a suspect."""
+
+    def suspect(
+        self, cur: FloatArray, prev: FloatArray, before: FloatArray, margin: float = 1.0
+    ) -> BoolArray:
+        """(..., 10) raw records against the station's records one frame (``prev``) and two
+        frames (``before``) before them: which may be spikes. NaN in ``prev``: not; NaN in
+        ``before`` only: by the step alone (nothing to extrapolate from)."""
+        step2, past2, step_cos, past_cos = self.suspects[margin]
+        d = cur[..., 0:3] - prev[..., 0:3]
+        out: BoolArray = (d * d).sum(axis=-1) > step2
+        if out.any():
+            e = cur[..., 0:3] - 2.0 * prev[..., 0:3] + before[..., 0:3]
+            out &= ~((e * e).sum(axis=-1) <= past2)
+        if step_cos > -1.0:
+            turn = cur[..., 3:6] - prev[..., 3:6]
+            if np.isnan(turn).all():  # quaternions only
+                near = np.ones(out.shape, dtype=bool)
+            else:
+                # The turn is at most the sum of the Euler angles' changes (each is a turn about
+                # one axis): only records beyond it need their quaternions (a dozen numpy calls).
+                near = np.abs((turn + 180.0) % 360.0 - 180.0).sum(axis=-1)
+                near = near > 2.0 * math.degrees(math.acos(step_cos))
+            if near.any():
+                qc, qp, qb = _quat_of(cur[near]), _quat_of(prev[near]), _quat_of(before[near])
+                turned = np.abs((qc * qp).sum(axis=-1)) < step_cos
+                # The turn extrapolated: R_prev R_before^T R_prev, whatever the convention.
+                qe = _qmul(_qmul(qp, qb * _CONJ), qp)
+                out[near] |= turned & ~(np.abs((qc * qe).sum(axis=-1)) >= past_cos)
+        return out
+
+    def declines(self, cur: FloatArray, prev: FloatArray, before: FloatArray) -> BoolArray:
+        """What the steady paths leave to the general path, which alone judges: a step near a
+        gate bound, or a record near being a suspect (``GATE_MARGIN`` of the bounds)."""
+        return self.beyond(cur, prev, wide=True) | (
+            self.spiky and self.suspect(cur, prev, before, GATE_MARGIN)
+        )
 
     def beyond(
         self, cur: FloatArray, prev: FloatArray, wide: bool, steps: IntArray | None = None
@@ -254,6 +329,18 @@ def _quat_of(raw: FloatArray) -> FloatArray:
     if not np.isnan(raw[..., 6]).all():
         return raw[..., 6:10]
     return euler_to_quat(raw[..., 3:6])
+
+
+_CONJ = np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def _qmul(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Products of (..., 4) quaternions, scalar first."""
+    w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
+    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
+    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2],
+                    axis=-1)  # fmt: skip
 
 
 
@@ -292,7 +379,8 @@ class FrameAssembler:
         self.period = 1.0 / settings.rate_hz
         self.judge = Judge(self.period, settings.max_jump_frames)
         jump, turn = settings.jump_per_frame, math.radians(settings.turn_per_frame_deg)
-        self.gate = Gate(jump * jump, math.cos(turn / 2) if turn < math.pi else -1.0)
+        self.gate = Gate(jump * jump, math.cos(turn / 2) if turn < math.pi else -1.0,
+                         settings.spike_pos, settings.spike_turn_deg)  # fmt: skip
         """The gate's bounds, and (``wide``) GATE_MARGIN of them: what the steady paths
         decline (the lane too), so that they never take a record the gate would judge."""
         self.started = False
@@ -313,6 +401,7 @@ class FrameAssembler:
             "corrupt": 0,
             "dropped": 0,
             "implausible_counter": 0,
+            "spikes": 0,
             "repeats": 0,
             "rate_seen_hz": 0.0,
             "rate_contradicted": 0,
@@ -322,6 +411,9 @@ class FrameAssembler:
         self.last_raw = np.full((self.n_st, 10), np.nan)
         """Each station's record in the previous frame (pos, euler, quat as sent; NaN: none);
         updated in place, never replaced (the steady lane holds it)."""
+        self.prev_raw = np.full((self.n_st, 10), np.nan)
+        """The same for the frame before it (NaN: none, or not the frame before): what a
+        record's motion is extrapolated from (:meth:`Gate.suspect`); held alike."""
         self.next_seq: int | None = None
         self.seq_floor = 0
         """The lowest ``seq`` a new numbering may start at: past every frame numbered."""
@@ -338,6 +430,9 @@ class FrameAssembler:
             self.seq_floor = self.next_seq
         self.pending = _Items.empty()
         """Items of the frame not yet complete."""
+        self.awaiting = 0
+        """Items at the start of ``pending`` that are a whole frame waiting for the next
+        record of a station whose step may be a spike (:meth:`_waits_ahead`)."""
         self.closed_early: ClosedEarly | None = None
         """The frame :meth:`flush` closed before its last stations came, to know those
         stations if they still come (:meth:`_take_late`)."""
@@ -354,6 +449,7 @@ class FrameAssembler:
         self.timing = TimingModel(self.period, self.s.jitter_s)
         self.rate = RateWatch(self.s.rate_hz)
         self.last_raw.fill(np.nan)
+        self.prev_raw.fill(np.nan)
         self.gated = np.full((self.n_st, 10), np.nan)
         """Each station's last record if the gate took it for a jump (the next record may
         confirm it), else NaN."""
@@ -544,11 +640,11 @@ class FrameAssembler:
             return None
         time, last_ts, ts_epoch = times_of
         cur = flat.reshape(k, n_st, fields.width)
-        if self.gate.on:  # a step near a gate bound is the general path's to judge
-            full = np.full((k + 1, n_st, 10), np.nan)
-            full[0] = self.last_raw
-            full[1:, :, fields.columns] = cur
-            if self.gate.beyond(full[1:], full[:-1], wide=True).any():
+        if self.gate.on:  # a step near a gate bound or a suspect: the general path's to judge
+            full = np.full((k + 2, n_st, 10), np.nan)
+            full[0], full[1] = self.prev_raw, self.last_raw
+            full[2:, :, fields.columns] = cur
+            if self.gate.declines(full[2:], full[1:-1], full[:-2]).any():
                 return None
         # Stale: bit-identical to the station's previous record. The decoder passes only
         # finite values, so a NaN (station not seen) in the previous record never matches.
@@ -556,6 +652,7 @@ class FrameAssembler:
         if k > 1:
             prev = np.concatenate([prev[None], cur[:-1]])
         same = (cur.view(np.int64) == prev.view(np.int64)).all(axis=-1)
+        self.prev_raw[:, fields.columns] = cur[-2] if k > 1 else self.last_raw[:, fields.columns]
         self.last_raw[:, fields.columns] = cur[-1]
         state = np.zeros((k, n_st), dtype=np.int8)
         reason = np.zeros((k, n_st), dtype=np.int8)
@@ -630,7 +727,11 @@ class FrameAssembler:
         items = self.pending
         self.pending = _Items.empty()
         items.bad = items.bad.copy()
+        # A whole frame that waited for its look-ahead (which did not come in time) keeps the
+        # times it came at; it goes out unjudged for spikes.
+        came, self.awaiting = items.t[: self.awaiting], 0
         items.t = np.full(len(items), t)
+        items.t[: came.size] = came
         last_st = int(items.st[-1])
         blocks = self._group(items, final=True)
         if blocks and last_st != self.last_station:  # the frame's counter as numbered
@@ -682,7 +783,13 @@ class FrameAssembler:
             n_done = int(np.searchsorted(starts, hold, side="right")) - 1
         else:
             n_done = starts.size if final or st[-1] == self.last_station else starts.size - 1
+        self.awaiting = 0
+        if n_done and self.gate.spiky and not final and self._waits_ahead(it, col, starts, n_done):
+            n_done -= 1  # a suspect record's frame waits for the station's next record
+            end = n if n_done + 1 >= starts.size else int(starts[n_done + 1])
+            self.awaiting = end - int(starts[n_done])
         cut = n if n_done == starts.size else int(starts[n_done])
+        ahead = self._ahead(it, col, starts, n_done) if n_done and self.gate.spiky else None
         self.pending = it.take(slice(cut, None))
         if n_done == 0:
             return []
@@ -697,8 +804,61 @@ class FrameAssembler:
         # its last record was known (a record cut short is known by the bytes after it, which
         # may come a read later).
         return self._blocks(
-            it.take(slice(0, cut)), col[:cut], fidx, it.t[closer], it.t[starts[:n_done]]
+            it.take(slice(0, cut)), col[:cut], fidx, it.t[closer], it.t[starts[:n_done]], ahead
         )
+
+    def _frame_rows(self, it: _Items, starts: IntArray, k: int) -> IntArray:
+        """The intact rows of frame ``k`` of ``it`` (frames starting at ``starts``)."""
+        hi = int(starts[k + 1]) if k + 1 < starts.size else len(it)
+        rows = np.arange(int(starts[k]), hi)
+        return rows[~it.bad[rows]]
+
+    def _frame_raw(self, it: _Items, col: IntArray, starts: IntArray, k: int) -> FloatArray:
+        """Each station's record in frame ``k`` of ``it`` (-1, -2: the last and the one before
+        of the frames out; NaN: none)."""
+        if k < 0:
+            return self.last_raw if k == -1 else self.prev_raw
+        rows = self._frame_rows(it, starts, k)
+        out = np.full((self.n_st, 10), np.nan)
+        out[col[rows]] = it.raw[rows]
+        return out
+
+    def _waits_ahead(self, it: _Items, col: IntArray, starts: IntArray, n_done: int) -> bool:
+        """Whether the last frame done has a suspect record (a step that may be a spike) with
+        no record of its station after it yet: only the next one tells (``evidence.spikes``)."""
+        k = n_done - 1
+        rows = self._frame_rows(it, starts, k)
+        if rows.size == 0:
+            return False
+        cols = col[rows]
+        prev, before = (self._frame_raw(it, col, starts, i)[cols] for i in (k - 1, k - 2))
+        sus = self.gate.suspect(it.raw[rows], prev, before)
+        if not sus.any():
+            return False
+        end = int(rows[-1]) + 1
+        later = it.st[end:][~it.bad[end:]]
+        return not np.isin(it.st[rows[sus]], later).all()
+
+    def _ahead(self, it: _Items, col: IntArray, starts: IntArray, n_done: int) -> FloatArray:
+        """Each station's record in the frame after the last one done (NaN: none yet, or that
+        frame is not the next one by its counter or timestamp): the look-ahead that judges a
+        spike in the last frame done."""
+        out = np.full((self.n_st, 10), np.nan)
+        if n_done >= starts.size:
+            return out
+        rows, last = self._frame_rows(it, starts, n_done), self._frame_rows(it, starts, n_done - 1)
+        if rows.size == 0 or last.size == 0:
+            return out
+        a, b = int(last[0]), int(rows[0])
+        if it.fc[a] >= 0 and it.fc[b] >= 0:
+            nxt = (it.fc[b] - it.fc[a]) % WRAP == 1
+        elif it.ts[a] >= 0 and it.ts[b] >= 0:
+            nxt = round(((it.ts[b] - it.ts[a]) % WRAP) / (self.period * 1000.0)) == 1
+        else:
+            nxt = True  # without either, frames come in order (a whole frame lost is rare)
+        if nxt:
+            out[col[rows]] = it.raw[rows]
+        return out
 
     def _flipped_last_station(
         self, it: _Items, col: IntArray, new: BoolArray, final: bool
@@ -840,8 +1000,16 @@ class FrameAssembler:
     # --- frames ----------------------------------------------------------------------------
 
     def _blocks(
-        self, it: _Items, cols: IntArray, fidx: IntArray, arrival: FloatArray, came: FloatArray
+        self,
+        it: _Items,
+        cols: IntArray,
+        fidx: IntArray,
+        arrival: FloatArray,
+        came: FloatArray,
+        ahead: FloatArray | None = None,
     ) -> list[Block]:
+        """The frames of ``it`` as blocks; ``ahead``: each station's record in the frame after
+        them (NaN: none), the look-ahead of the spike check."""
         n_f = arrival.shape[0]
         good = ~it.bad
         have = np.flatnonzero(good)
@@ -863,20 +1031,24 @@ class FrameAssembler:
                 error[g_f[i], g_c[i]] = errs[i]
                 state[g_f[i], g_c[i]] = _LOST
                 reason[g_f[i], g_c[i]] = _DEVICE_ERROR
-        before = self.last_raw.copy() if self.gate.on else self.last_raw
-        self._mark_stale(rawf, state, reason)
-
         first = np.full(n_f, -1, dtype=np.int64)
         first[fidx[have[::-1]]] = have[::-1]  # the first intact item of each frame
         fc = np.where(first >= 0, it.fc[first], -1)
         ts = np.where(first >= 0, it.ts[first], -1)
         last_seq = None if self.next_seq is None else self.next_seq - 1
         seq, time, restart = self._sequence(fc, ts, came)
+        # Frames since the row before (the first: since the last frame out); 0 where the
+        # numbering starts afresh: not judged.
+        steps = np.diff(seq, prepend=seq[0] if last_seq is None else last_seq)
+        steps[restart] = 0
+        if self.gate.spiky:
+            self._mark_spikes(rawf, state, reason, steps, ahead)
+        before = self.last_raw.copy() if self.gate.on else self.last_raw
+        # The frame before the last one out, if it is the frame before (what the next call
+        # extrapolates from).
+        self.prev_raw[...] = np.nan if steps[-1] != 1 else rawf[-2] if n_f > 1 else before
+        self._mark_stale(rawf, state, reason)
         if self.gate.on:
-            # Frames since the row before (the first: since the last frame out); 0 where the
-            # numbering starts afresh: not judged.
-            steps = np.diff(seq, prepend=seq[0] if last_seq is None else last_seq)
-            steps[restart] = 0
             believed = self._gate(rawf, state, reason, before, steps)
             if believed is not None:  # the next frame is judged against the last believed
                 cols, vals = believed
@@ -1052,6 +1224,49 @@ class FrameAssembler:
             keep[k], gated[j] = last, jumped
         self.gated, self.gated_any = gated, not np.isnan(gated[:, 0]).all()
         return cols, keep
+
+    def _mark_spikes(
+        self,
+        rawf: FloatArray,
+        state: NDArray[np.int8],
+        reason: NDArray[np.int8],
+        steps: IntArray,
+        ahead: FloatArray | None,
+    ) -> None:
+        """Measured records that left both their neighbours (the station's records one frame
+        before and after: the previous frame out for the first, ``ahead`` for the last) and
+        came back, further than a body moves (:func:`mocapd.pipeline.evidence.spikes`), are
+        ``corrupt``, counted as ``spikes``; their values are dropped (NaN), so that nothing
+        is judged against them, as after any record that did not come."""
+        ok = state == _MEASURED
+        meas = np.where(ok[..., None], rawf, np.nan)
+        nxt_row = np.full((1, self.n_st, 10), np.nan) if ahead is None else ahead[None]
+        prev = np.concatenate([self.last_raw[None], meas[:-1]])
+        twice = np.concatenate([self.prev_raw[None], self.last_raw[None], meas[:-2]])[: len(meas)]
+        nxt = np.concatenate([meas[1:], nxt_row])
+        one = steps == 1
+        prev[~one] = np.nan
+        twice[~(one & np.concatenate([[True], one[:-1]]))] = np.nan
+        nxt[:-1][~one[1:]] = np.nan
+        g = self.gate
+        # A step beyond the jump gate is the gate's to judge (``glitch``), whether it comes back
+        # or not.
+        sus = g.suspect(meas, prev, twice) & ok
+        if not sus.any():
+            return
+        f, j = np.nonzero(sus)
+        before, cur, after = prev[f, j], meas[f, j], nxt[f, j]
+        hit = spikes(
+            (before[:, 0:3], cur[:, 0:3], after[:, 0:3]),
+            (_quat_of(before), _quat_of(cur), _quat_of(after)),
+            g.spike_pos,
+            g.spike_turn_deg,
+        ) & ~g.beyond(cur, before, False, steps[f])
+        if hit.any():
+            f, j = f[hit], j[hit]
+            state[f, j], reason[f, j] = _LOST, _CORRUPT
+            rawf[f, j] = np.nan
+            self.stats["spikes"] += int(hit.sum())
 
     def _mark_stale(
         self, rawf: FloatArray, state: NDArray[np.int8], reason: NDArray[np.int8]

@@ -223,13 +223,14 @@ def test_garbage_and_bit_flips_resync_and_are_counted(
     marked = {(f.seq, e.id): e for f in frames for e in f.stations if e.state != "measured"}
     # Garbage costs nothing but a resync: the record after it is intact and measured. What
     # the framing can see (a cut record, a flipped header or terminator) is filled.
-    assert set(marked) == corrupted
+    in_float = {(f["device_frame"], f["stations"][0]) for f in undetectable}
+    assert corrupted <= set(marked) <= corrupted | in_float
     assert all(e.state == "filled" for e in marked.values()), marked
-    # A flipped bit inside a float passes every check a LIBERTY record offers.
-    for f in undetectable:
-        assert (f["device_frame"], f["stations"][0]) not in marked
+    # A flipped bit inside a float passes every check a LIBERTY record offers; only a record
+    # it moved away from both its neighbours and back, further than a body moves, is a spike.
     pipeline = _last_stats(sub)["pipeline"]
     assert isinstance(pipeline, dict)
+    assert pipeline["spikes"] == len(set(marked) - corrupted), pipeline
     garbage = sum(f["fault"] == "garbage" for f in faults)
     assert pipeline["resyncs"] >= garbage, pipeline
     # A record whose header is unreadable cannot be told from a dropped one; one with a

@@ -1,10 +1,11 @@
 """Frame assembly and drop detection: by frame counter, by timestamp, by timing (with bursts),
 corrupt records, stale repeats (generated and the real FASTRAK recordings), device errors,
-the jump gate."""
+the jump gate, spikes."""
 
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -13,6 +14,7 @@ import pytest
 
 from mocapd.drivers.base import Event, Record, Rejected, Resync
 from mocapd.interp import euler_to_matrix, matrix_to_euler, matrix_to_quat
+from mocapd.pipeline.evidence import spike_bounds
 from mocapd.pipeline.frames import (
     AssemblerSettings,
     Block,
@@ -568,3 +570,121 @@ def test_the_gate_allows_for_frames_that_never_came() -> None:
                                              if not 10 <= i < 20], 3)  # fmt: skip
     assert (b.state[b.reason != Reason.DROPPED] == State.MEASURED).all()
     assert not lost_entries(b, Reason.GLITCH)
+
+
+def spiky(**kw: object) -> FrameAssembler:
+    """The gated assembler with the daemon's spike bounds at 240 Hz, positions in cm."""
+    pos, turn = spike_bounds(RATE, 1.0)
+    return gated(spike_pos=pos, spike_turn_deg=turn, **kw)
+
+
+def test_the_spike_bounds_are_a_body_s_acceleration_over_two_periods_plus_noise() -> None:
+    # 1000 m/s^2 * dt^2 / 2 + 2 cm; 1e6 deg/s^2 * dt^2 / 2 + 2 degrees
+    want = (1e5 / 240**2 / 2 + 2.0, 1e6 / 240**2 / 2 + 2.0)
+    assert spike_bounds(240.0, 1.0) == pytest.approx(want)
+    assert spike_bounds(60.0, 2.54)[0] == pytest.approx((1e5 / 3600 / 2 + 2.0) / 2.54)
+    assert spike_bounds(50.0, 1.0)[1] > 180.0  # no turn is a spike at 50 Hz and below
+
+
+@pytest.mark.parametrize("per_chunk", [1, 5])
+def test_a_record_that_leaves_both_neighbours_and_comes_back_within_the_gate_is_corrupt(
+    per_chunk: int,
+) -> None:
+    """Bounds at 240 Hz: gate 16.7 cm and 83 degrees a frame, spike 2.87 cm and 10.7 degrees
+    from the neighbours' midpoint. The records move 1 cm a frame (2.4 m/s)."""
+    frames = frames_of(40)
+    hop = frames[10][1]  # 8 cm off, within the gate: a flipped bit of a float's mantissa
+    frames[10][1] = hop._replace(position=(hop.position[0] + 8.0, *hop.position[1:]))
+    spun = frames[15][2]  # 32 degrees, within the gate
+    frames[15][2] = spun._replace(euler=(spun.euler[0] + 32.0, *spun.euler[1:]))
+    small = frames[20][0]  # 2.5 cm: within the bound (noise, or a fast reversal)
+    frames[20][0] = small._replace(position=(small.position[0], small.position[1] + 2.5,
+                                             small.position[2]))  # fmt: skip
+    asm = spiky()
+    b = feed_frames(asm, frames, per_chunk)
+    assert b.seq.tolist() == list(range(40))
+    assert lost_entries(b, Reason.CORRUPT) == {(10, 2), (15, 3)}
+    assert asm.stats["spikes"] == 2 and asm.stats["glitch"] == 0
+    for f in range(40):
+        for j, st in enumerate(STATIONS):
+            if (f, st) not in {(10, 2), (15, 3)}:
+                assert b.state[f, j] == State.MEASURED
+                assert tuple(b.pos[f, j]) == pytest.approx(frames[f][j].position)
+
+
+def test_a_reversal_at_a_body_s_acceleration_is_measured_a_spike_beyond_it_is_not() -> None:
+    """At 60 Hz (spike bound 15.9 cm): a sensor swung to and fro, 1 m at 30 rad/s (900 m/s^2
+    at each reversal, under the bound's 1000; 30 m/s, under the gate's 40), 12.2 cm from its
+    neighbours' midpoint at each reversal; a stop against a surface (2 m/s to rest in one
+    period), which does not come back; and a record 17.5 cm off (1.1 times the bound)."""
+    rate = 60.0
+    pos, turn = spike_bounds(rate, 1.0)
+    asm = FrameAssembler(AssemblerSettings(
+        stations=STATIONS, rate_hz=rate, jump_per_frame=4000.0 / rate,
+        turn_per_frame_deg=20000.0 / rate, spike_pos=pos, spike_turn_deg=turn))  # fmt: skip
+    frames = frames_of(40)
+    for f in range(40):
+        r = frames[f][0]
+        frames[f][0] = r._replace(position=(0.0, 100.0 * math.cos(30.0 * f / rate), 0.0))
+        r = frames[f][1]
+        frames[f][1] = r._replace(position=(0.0, 0.0, -(10.0 / 3.0) * min(f, 12)))
+    hop = frames[30][2]
+    frames[30][2] = hop._replace(position=(hop.position[0], hop.position[1] + 17.5,
+                                           hop.position[2]))  # fmt: skip
+    b = feed_frames(asm, frames)
+    assert lost_entries(b, Reason.CORRUPT) == {(30, 3)}
+    assert (b.state == State.MEASURED).sum() == 40 * 3 - 1
+    assert asm.stats["spikes"] == 1 and asm.stats["glitch"] == 0
+
+
+def test_a_suspect_record_waits_for_the_next_one_and_goes_out_at_the_deadline() -> None:
+    """A step that may be a spike holds its frame until the station's next record (one period);
+    if that does not come by the partial-frame deadline, the frame goes out unjudged, with the
+    time it came at."""
+    frames = frames_of(12)
+    far = frames[10][1]
+    frames[10][1] = far._replace(position=(far.position[0] + 8.0, *far.position[1:]))
+    asm = spiky()
+    out = [asm.feed(frames[f], f / RATE) for f in range(11)]
+    assert [blk.seq.tolist() for blk in out[9]] == [[9]] and out[10] == []  # frame 10 waits
+    assert asm.awaiting == 3 and not asm.overdue(11 / RATE)
+    late = asm.flush(12 / RATE)  # its look-ahead is overdue
+    assert [blk.seq.tolist() for blk in late] == [[10]]
+    assert late[0].state[0, 1] == State.MEASURED and late[0].arrival[0] == 10 / RATE
+    assert asm.stats["spikes"] == 0
+    # The same with the next frame's first record come (not the suspect's station): a flush
+    # (the deadline, or a reopened port) closes both frames, nothing is kept back.
+    asm = spiky()
+    for f in range(11):
+        asm.feed(frames[f], f / RATE)
+    assert asm.feed(frames[11][:1], 11 / RATE) == []
+    both = join(asm.flush(12 / RATE))
+    assert both.seq.tolist() == [10, 11] and both.arrival[0] == 10 / RATE
+    assert both.state.tolist() == [[0, 0, 0], [0, 3, 3]]  # frame 11: stations 2 and 3 dropped
+
+
+def test_smooth_motion_however_fast_waits_for_nothing() -> None:
+    """Sensors on a circle at 10 m/s (4.2 cm a frame at 240 Hz, beyond the 1.9 cm step of a
+    suspect) turning at 3000 deg/s (12.5 degrees a frame, beyond the suspect's 7.1): each
+    record is where the two before it extrapolate to (0.35 cm, no turn off), so each frame
+    from the third on goes out as it comes (the second, with nothing to extrapolate from,
+    waits for the third); a record 8 cm off that path still waits and is a spike."""
+    w = 20.0  # rad/s on a 50 cm circle: 10 m/s
+    frames = frames_of(40)
+    for f in range(40):
+        for j, r in enumerate(frames[f]):
+            a = w * f / RATE + j
+            frames[f][j] = r._replace(
+                position=(50.0 * math.cos(a), 50.0 * math.sin(a), 10.0 * j),
+                euler=((12.5 * f + 170.0) % 360.0 - 180.0, 10.0 + j, -5.0),  # wraps at 180
+            )
+    hop = frames[30][1]
+    frames[30][1] = hop._replace(position=(hop.position[0], hop.position[1], 18.0))  # +8 cm
+    asm = spiky()
+    out = [asm.feed(frames[f], f / RATE) for f in range(31)]
+    assert [b.seq.tolist() for b in out[0] + out[1] + out[2]] == [[0], [1, 2]]
+    assert all([b.seq.tolist() for b in out[f]] == [[f]] for f in range(3, 30)), out
+    assert out[30] == [] and asm.awaiting == 3  # the hop waits for the station's next record
+    b = join(asm.feed(frames[31], 31 / RATE))
+    assert b.seq.tolist() == [30] and b.state[0].tolist() == [0, State.LOST, 0]
+    assert asm.stats["spikes"] == 1 and asm.stats["glitch"] == 0

@@ -13,12 +13,14 @@ import json
 import os
 import shutil
 import struct
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 
 from mocapd.commands.replay import ReplayRun
 from mocapd.config import parse_config
@@ -27,6 +29,7 @@ from mocapd.drivers.capture import CaptureWriter
 from mocapd.emulator.motion import generated_arm
 from mocapd.fastpath import lane
 from mocapd.pipeline.chain import Pipeline
+from mocapd.pipeline.frames import euler_to_quat
 from mocapd.pipeline.gaps import GapPolicy
 from mocapd.pipeline.messages import Message
 
@@ -58,12 +61,16 @@ def stream(
     scale: float = 1.0,
     reads: Sequence[int] = (1, 1, 1, 1, 2, 3, 8, 9),
     still: Sequence[int] = (),
+    hops: Mapping[tuple[int, int], Sequence[float]] = MappingProxyType({}),
+    euler: NDArray[np.float64] = EULER,
 ) -> list[tuple[float, bytes]]:
     """Reads of a generated arm: mostly one frame each, some of 2..9 frames, and (with
     ``faults``) stale repeats, dropped records, device errors, a corrupted header and frames
     cut across two reads (``faults`` < 1: that share of their rates); ``reads``: the frames a
     read may have. ``fc0``/``ts0`` start the counter and the timestamp (near 2**32: they
-    wrap). The stations in ``still`` keep their first pose (a sensor at rest)."""
+    wrap). The stations in ``still`` keep their first pose (a sensor at rest); ``hops``: cm
+    added to the position of (frame, station), as flipped bits of floats do; ``euler``: the
+    angles played, if not the arm's."""
     rng = np.random.default_rng(seed)
     probe = Pipeline(parse_config(cfg), steady_lane=False)
     enc = probe.driver.encoder(probe.device_settings)
@@ -73,16 +80,15 @@ def stream(
         data = b""
         for s in range(1, N_ST + 1):
             m = 0 if s in still else f % MOTION.positions.shape[0]
-            pos = MOTION.positions[m, s - 1] * scale
-            eul = EULER[m, s - 1]
+            pos = MOTION.positions[m, s - 1] * scale + np.asarray(hops.get((f, s), (0, 0, 0)))
+            eul = euler[m, s - 1]
             if faults and s in last and rng.random() < 0.03 * faults:
                 pos, eul = last[s]  # a stale repeat
             last[s] = (pos, eul)
             if faults and rng.random() < 0.01 * faults:
                 continue  # dropped
             error = 3 if faults and rng.random() < 0.01 * faults else 0
-            half = np.deg2rad(eul) / 2
-            quat = (float(np.cos(half[0])), 0.0, float(np.sin(half[1])), -0.5)
+            quat = tuple(euler_to_quat(np.asarray(eul, dtype=np.float64)).tolist())
             data += enc.encode(
                 Record(station=s, position=tuple(pos), euler=tuple(eul),  # type: ignore[arg-type]
                        quaternion=quat, error=error,
@@ -192,6 +198,57 @@ def test_the_lane_takes_every_steady_read() -> None:
     chunks = stream(cfg, seed=9, faults=False)
     p, _ = check(cfg, chunks)
     assert p.stats["steady_lane_frames"] == steady_frames(cfg, chunks)
+
+
+@needs_lane
+def test_fast_smooth_motion_is_the_lanes() -> None:
+    """Six times the arm's speed: steps of up to 9 cm a frame (22 m/s), beyond the step of a
+    suspect spike (1.9 cm at 240 Hz) but on the path the two records before extrapolate to
+    (within 0.35 cm): every read after the second is the lane's, as at the arm's own speed."""
+    cfg = config()
+    chunks = stream(cfg, seed=9, faults=False, scale=6.0)
+    p, _ = check(cfg, chunks)
+    assert p.stats["steady_lane_frames"] == steady_frames(cfg, chunks)
+    assert p.stats["spikes"] == 0
+
+
+@needs_lane
+def test_a_spike_on_fast_motion_leaves_the_lane_and_is_corrupt() -> None:
+    """An 8 cm hop of one record across that motion (4 cm a frame there): the lane declines
+    it, the Python path judges it a spike (the same messages and state with the lane and
+    without), and the frames around it are the lane's again."""
+    cfg = config()
+    step = (MOTION.positions[151, 1] - MOTION.positions[149, 1]) * 3.0
+    across = np.cross(step, (0.0, 0.0, 1.0))
+    assert 3.0 < np.linalg.norm(step) < 6.0
+    hop = 8.0 * across / np.linalg.norm(across)
+    chunks = stream(cfg, seed=9, faults=False, scale=6.0, hops={(150, 2): tuple(hop)})
+    p, messages = check(cfg, chunks)
+    assert p.stats["spikes"] == 1
+    frames = {m.seq: json.loads(m.payload) for m in messages if m.kind == "frame"}
+    assert [e["state"] for e in frames[150]["stations"]] == ["measured", "filled", "measured"]
+    assert p.stats["steady_lane_frames"] >= steady_frames(cfg, chunks) - 20
+
+
+@needs_lane
+def test_fast_turns_are_the_lanes_and_a_turned_record_is_a_spike() -> None:
+    """Every sensor spinning at 3000 deg/s (12.5 degrees a frame, beyond the 7.1 of a suspect
+    spike at 240 Hz, across the azimuth's wrap at 180): the lane takes every read; an
+    elevation 32 degrees off in one record leaves the lane and is a spike."""
+    spun = EULER.copy()
+    f = np.arange(spun.shape[0])[:, None]
+    spun[:, :, 0] = (12.5 * f + 170.0 + 40.0 * np.arange(N_ST)) % 360.0 - 180.0
+    spun[:, :, 1] = 20.0 * np.sin(f / 30.0)
+    cfg = config()
+    chunks = stream(cfg, seed=9, faults=False, euler=spun)
+    p, _ = check(cfg, chunks)
+    assert p.stats["steady_lane_frames"] == steady_frames(cfg, chunks)
+    assert p.stats["spikes"] == 0
+    spun[150, 1, 1] += 32.0
+    chunks = stream(cfg, seed=9, faults=False, euler=spun)
+    p, _ = check(cfg, chunks)
+    assert p.stats["spikes"] == 1
+    assert p.stats["steady_lane_frames"] == steady_frames(cfg, chunks) - 1
 
 
 def steady_frames(cfg: str, chunks: list[tuple[float, bytes]]) -> int:
@@ -317,8 +374,10 @@ def test_negative_zero_and_large_values_print_alike() -> None:
     cfg = config(units="m")
     chunks = stream(cfg, seed=2, n=120, faults=False, scale=-0.0)
     check(cfg, chunks)
-    big = stream(config(units="mm"), seed=2, n=120, faults=False, scale=30.0)
-    check(config(units="mm"), big)
+    # 30 times the motion's size is 30 times its speed: beyond the gate's and the spike
+    # check's bounds (off here), which would keep the reads off the lane.
+    off = config(units="mm", extra=", stale: true, gate_speed_m_s: 0, gate_turn_deg_s: 0")
+    check(off, stream(off, seed=2, n=120, faults=False, scale=30.0))
 
 
 @needs_lane

@@ -5,6 +5,7 @@ was told: the motion it played and its fault log."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,6 +32,8 @@ class Played:
     """``seq`` of every frame message (not corrections), in order."""
     faults: list[dict[str, Any]]
     stats: dict[str, int | float]
+    published: list[Frame]
+    """Every frame message and correction, in the order they went out."""
 
 
 def config_text(
@@ -54,12 +57,13 @@ def play(
     batch: bool = False,
     rate_hz: float | None = None,
     loop: bool = True,
+    damage: Callable[[int, bytes], bytes] | None = None,
 ) -> Played:
     """Set the device up with the driver's conversation, stream ``frames`` frames of
     ``motion`` (the device station ``stations[i]`` plays motion station ``i``) into a
     :class:`Pipeline`: one frame a read at its due time, or all in one ``feed_many``;
     ``rate_hz``: the device's rate, if not its own; without ``loop``, the motion plays once
-    (and fewer frames may come)."""
+    (and fewer frames may come); ``damage``: what the line makes of frame ``i``'s bytes."""
     cfg = parse_config(config)
     t = cfg.tracker
     driver = get_driver(t.driver)
@@ -75,7 +79,8 @@ def play(
         out = None if due is None else emu.tick(due)
         if due is None or out is None:
             break  # the motion ended (``loop``: False)
-        chunks.append((due + 0.0005, out.data))
+        data = out.data if damage is None else damage(len(chunks), out.data)
+        chunks.append((due + 0.0005, data))
     messages = []
     if batch:
         messages += pipe.feed_many(chunks)
@@ -85,12 +90,12 @@ def play(
     messages += pipe.finish(chunks[-1][0] + 60.0)
     by_seq: dict[int, Frame] = {}
     seqs = []
-    for m in messages:
-        f = decode(m.payload)
+    published = [decode(m.payload) for m in messages]
+    for f in published:
         if not f.correction:
             seqs.append(f.seq)
         by_seq[f.seq] = f
-    return Played([by_seq[s] for s in dict.fromkeys(seqs)], seqs, log, pipe.stats)
+    return Played([by_seq[s] for s in dict.fromkeys(seqs)], seqs, log, pipe.stats, published)
 
 
 def still(motion: Motion, station_index: int, noise_cm: float, seed: int = 0) -> Motion:

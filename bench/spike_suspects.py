@@ -1,0 +1,73 @@
+"""How many frames of real motion wait a period for the spike check: its suspects.
+
+Usage: ``.venv/bin/python bench/spike_suspects.py`` (reads ``../shared/data``)
+
+A record that may be a spike (``mocapd.pipeline.frames.Gate.suspect``) waits for its station's
+next record, and its frame with it, and the steady paths (the compiled lane included) leave
+its read to the Python path. For each recording, at its own rate and at 240 Hz (the same
+samples played twice as fast, or faster: a LIBERTY's rate), this prints the share of frames
+with a suspect record, by the step alone (a step beyond ``SPIKE_STEP`` of the bound) and by
+the rule (that step, and beyond ``SPIKE_PAST`` of the bound from where the two records before
+it extrapolate to), with the generated arm the emulator plays as a reference.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from mocapd.emulator.motion import Motion, generated_arm, load_motion  # noqa: E402
+from mocapd.pipeline.evidence import spike_bounds  # noqa: E402
+from mocapd.pipeline.frames import Gate  # noqa: E402
+
+DATA = Path(__file__).resolve().parent.parent.parent / "shared" / "data"
+
+
+def raw(m: Motion) -> np.ndarray:
+    """(F, S, 10) raw records: positions (cm), Euler angles (degrees), no quaternion."""
+    out = np.full((m.n_frames, len(m.stations), 10), np.nan)
+    out[..., 0:3] = m.positions
+    out[..., 3:6] = m.euler_deg()
+    return out
+
+
+def shares(m: Motion, rate: float) -> tuple[float, float]:
+    """Per cent of frames 2.. with a suspect record: by the step alone, by the rule."""
+    pos, turn = spike_bounds(rate, 1.0)
+    gate = Gate(math.inf, -1.0, pos, turn)
+    r = raw(m)
+    cur, prev, before = r[2:], r[1:-1], r[:-2]
+    by_step = gate.suspect(cur, prev, np.full_like(before, np.nan)).any(axis=1)
+    by_rule = gate.suspect(cur, prev, before).any(axis=1)
+    return 100.0 * by_step.mean(), 100.0 * by_rule.mean()
+
+
+def main() -> None:
+    sets: list[tuple[str, Motion]] = [
+        ("generated arm, 16 stations", generated_arm(seconds=20.0, rate_hz=240.0, n_stations=16, seed=0))
+    ]
+    if DATA.is_dir():
+        sets += [(p.name, load_motion(p)) for p in (
+            DATA / "cmu-bvh" / "131_01.bvh",
+            DATA / "ktk" / "tennis_serve_right_arm_1.csv",
+            DATA / "ktk" / "tennis_serve_left_arm_1.csv",
+            *sorted((DATA / "fastrak-wrist" / "pick_and_place").glob("*.traj"))[:10],
+        )]  # fmt: skip
+    else:
+        print(f"({DATA} not found: the generated arm only)")
+    print("| recording | rate | suspects by the step | by the rule | at 240 Hz: by the step | by the rule |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for name, m in sets:
+        own = shares(m, m.rate_hz)
+        fast = shares(m, 240.0)
+        print(f"| {name} | {m.rate_hz:g} | {own[0]:.2f} % | {own[1]:.2f} % | {fast[0]:.2f} % |"
+              f" {fast[1]:.2f} % |")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
