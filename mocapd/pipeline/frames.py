@@ -269,35 +269,55 @@ class Gate:
         """(..., 10) raw records against the station's records one frame (``prev``) and two
         frames (``before``) before them: which may be spikes. NaN in ``prev``: not; NaN in
         ``before`` only: by the step alone (nothing to extrapolate from)."""
-        step2, past2, step_cos, past_cos = self.suspects[margin]
-        d = cur[..., 0:3] - prev[..., 0:3]
-        out: BoolArray = (d * d).sum(axis=-1) > step2
-        if out.any():
-            e = cur[..., 0:3] - 2.0 * prev[..., 0:3] + before[..., 0:3]
-            out &= ~((e * e).sum(axis=-1) <= past2)
-        if step_cos > -1.0:
-            turn = cur[..., 3:6] - prev[..., 3:6]
-            if np.isnan(turn).all():  # quaternions only
-                near = np.ones(out.shape, dtype=bool)
-            else:
-                # The turn is at most the sum of the Euler angles' changes (each is a turn about
-                # one axis): only records beyond it need their quaternions (a dozen numpy calls).
-                near = np.abs((turn + 180.0) % 360.0 - 180.0).sum(axis=-1)
-                near = near > 2.0 * math.degrees(math.acos(step_cos))
-            if near.any():
-                qc, qp, qb = _quat_of(cur[near]), _quat_of(prev[near]), _quat_of(before[near])
-                turned = np.abs((qc * qp).sum(axis=-1)) < step_cos
-                # The turn extrapolated: R_prev R_before^T R_prev, whatever the convention.
-                qe = _qmul(_qmul(qp, qb * _CONJ), qp)
-                out[near] |= turned & ~(np.abs((qc * qe).sum(axis=-1)) >= past_cos)
-        return out
+        return self._flags(cur, prev, before, margin, gate=False)
 
     def declines(self, cur: FloatArray, prev: FloatArray, before: FloatArray) -> BoolArray:
         """What the steady paths leave to the general path, which alone judges: a step near a
-        gate bound, or a record near being a suspect (``GATE_MARGIN`` of the bounds)."""
-        return self.beyond(cur, prev, wide=True) | (
-            self.spiky and self.suspect(cur, prev, before, GATE_MARGIN)
+        gate bound (``beyond(wide=True)``), or a record near being a suspect (``GATE_MARGIN``
+        of the bounds)."""
+        return self._flags(cur, prev, before, GATE_MARGIN, gate=True)
+
+    def _flags(
+        self, cur: FloatArray, prev: FloatArray, before: FloatArray, margin: float, gate: bool
+    ) -> BoolArray:
+        """Suspects at ``margin`` of the spike bounds (if spikes are judged) and, with
+        ``gate``, steps beyond the wide gate: one pass, the quaternions only where the Euler
+        angles leave a turn possible (each angle's change is a turn about one axis, so the
+        turn is at most their sum): on most records of a steady stream, none."""
+        step2, past2, step_cos, past_cos = (
+            self.suspects[margin] if self.spiky else (math.inf, math.inf, -1.0, -1.0)
         )
+        gate_cos = self.wide_turn_cos if gate else -1.0
+        d = cur[..., 0:3] - prev[..., 0:3]
+        d2 = (d * d).sum(axis=-1)
+        out: BoolArray = d2 > (self.wide_jump2 if gate else math.inf)
+        far = d2 > step2
+        if far.any():
+            e = cur[..., 0:3] - 2.0 * prev[..., 0:3] + before[..., 0:3]
+            out |= far & ~((e * e).sum(axis=-1) <= past2)
+        least = max(gate_cos, step_cos)  # the smaller of the turns that matter
+        if least <= -1.0:
+            return out
+        turn = cur[..., 3:6] - prev[..., 3:6]
+        if np.isnan(turn).all():  # quaternions only
+            near = np.ones(out.shape, dtype=bool)
+        else:
+            near = np.abs((turn + 180.0) % 360.0 - 180.0).sum(axis=-1)
+            near = near > 2.0 * math.degrees(math.acos(least))
+        if not near.any():
+            return out
+        qc, qp = _quat_of(cur[near]), _quat_of(prev[near])
+        dot = np.abs((qc * qp).sum(axis=-1))
+        hit = dot < gate_cos
+        turned = dot < step_cos
+        if turned.any():
+            # The turn extrapolated: R_prev R_before^T R_prev, whatever the convention.
+            qb = _quat_of(before[near][turned])
+            qt = qp[turned]
+            qe = _qmul(_qmul(qt, qb * _CONJ), qt)
+            hit[turned] |= ~(np.abs((qc[turned] * qe).sum(axis=-1)) >= past_cos)
+        out[near] |= hit
+        return out
 
     def beyond(
         self, cur: FloatArray, prev: FloatArray, wide: bool, steps: IntArray | None = None
