@@ -112,12 +112,29 @@ def through_both_sides(W: FloatArray, steps: FloatArray, t: FloatArray, window: 
     samples, where an interpolating polynomial is at its best."""
     g, _, _, D = W.shape
     n = 2 * (window + 1)
-    # the coefficients' filters depend on the gap's length only (one per length, cached)
-    solve = np.stack([_interpolant(st, window) for st in steps.tolist()])  # (g, n, n)
+    solve, powers = _through_filters(tuple(steps.tolist()), t.tobytes(), t.shape, window)
     coefficients = solve @ W[:, :, : window + 1].reshape(g, n, D)
-    half = steps[:, None] / 2
-    scaled = (t * steps[:, None] - half) / (half + window)
-    return np.asarray((scaled[..., None] ** np.arange(n)) @ coefficients, dtype=np.float64)
+    return np.asarray(powers @ coefficients, dtype=np.float64)
+
+
+@lru_cache(maxsize=64)
+def _through_filters(
+    steps: tuple[float, ...], t: bytes, shape: tuple[int, ...], window: int
+) -> tuple[FloatArray, FloatArray]:
+    """For :func:`through_both_sides` on gaps of ``steps`` at the parameters ``t`` (the bytes
+    of a (g, T) float array of ``shape``): the coefficients' filters (g, n, n) (one per gap
+    length, :func:`_interpolant`) and the powers (g, T, n) of the scaled times the polynomial
+    is evaluated at. Both depend only on the gaps' shapes, which the daemon's fills repeat:
+    made once for each (read-only)."""
+    n = 2 * (window + 1)
+    solve = np.stack([_interpolant(st, window) for st in steps])  # (g, n, n)
+    st = np.array(steps)[:, None]
+    half = st / 2
+    scaled = (np.frombuffer(t).reshape(shape) * st - half) / (half + window)
+    powers = scaled[..., None] ** np.arange(n)
+    solve.setflags(write=False)
+    powers.setflags(write=False)
+    return solve, powers
 
 
 @lru_cache(maxsize=64)

@@ -190,28 +190,27 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     ends[..., 3:] = s.W[:, :, 0]
     secant = (ends[:, 1] - ends[:, 0]) / s.steps[:, None]
     ends_vel = np.where(vel.known[..., None], vel.v, secant[:, None])
+    # which gaps are short (``short_gap_frames``), and how their windows' third differences
+    # correlate: asked by the noise rules and by the spline below, made once
+    limit = settings.short_gap_frames
+    within = s.steps <= limit + 1 if limit is not None else None
+    noise = settings.noise_aware and settings.noise_gate is not None
+    serial = window_serial(vel.serial) if noise else None
     through: list[tuple[IntArray, FloatArray]] = []
     if settings.noise_aware:
-        through = _noise_aware(ends_vel, secant, tp, twist, total, s, vel, settings)
+        through = _noise_aware(ends_vel, secant, tp, twist, total, s, vel, within, serial, settings)
     curves = cubic_curve(
         ends[:, 0], ends_vel[:, 0], ends[:, 1], ends_vel[:, 1], s.steps, s.t, settings
     )
     for g, values in through:  # smooth windows: the angles through both sides instead
         curves[g, :, :3] = values
-    limit = settings.short_gap_frames
     spun: Spun | None = None
     stretch: tuple[IntArray, FloatArray] | None = None
-    if (
-        settings.velocity_degree == "auto"
-        and settings.noise_gate is not None
-        and limit
-        and s.steps.min() <= limit + 1
-    ):
+    if serial is not None and within is not None and anywhere(within):
         # short gaps of smooth windows, or whose positions look smooth themselves: positions
         # on the spline through the neighbours; loose sensors' rotations on it wherever the
         # window is not noisy (see spline.py)
-        within = s.steps <= limit + 1
-        serial = window_serial(vel.serial)
+        assert settings.noise_gate is not None  # (serial is made only with it)
         smooth = serial > SMOOTH_SERIAL
         smooth |= window_serial(vel.serial[..., 2:]) > SMOOTH_SERIAL
         smooth &= within
@@ -264,12 +263,13 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
 def _lengths_through(s: GapSamples, short: BoolArray) -> tuple[IntArray, FloatArray] | None:
     """The segment lengths (g, T, 1) of the ``short`` children's gaps on the spline through the
     lengths measured on both sides; a rigid segment's are constant, and so is their spline."""
-    g = (short & s.local & s.trusted.all(axis=1)).nonzero()[0]
+    g = (short & s.local & s.trusted[:, 0] & s.trusted[:, 1]).nonzero()[0]
     if not g.size:
         return None
     V = s.V[g]
-    L, ok = spline_through(np.sqrt((V * V).sum(axis=-1, keepdims=True)), s.valid[g], s.steps[g],
-                           s.t.shape[1])  # fmt: skip
+    # (np.add.reduce: ndarray.sum without its Python wrapper)
+    L, ok = spline_through(np.sqrt(np.add.reduce(V * V, axis=-1, keepdims=True)), s.valid[g],
+                           s.steps[g], s.t.shape[1])  # fmt: skip
     return (g[ok], L[ok]) if anywhere(ok) else None
 
 
@@ -290,6 +290,8 @@ def _noise_aware(
     total: FloatArray,
     s: GapSamples,
     vel: Velocities,
+    within: BoolArray | None,
+    serial: FloatArray | None,
     settings: FillSettings,
 ) -> list[tuple[IntArray, FloatArray]]:
     """Adjust the end velocities (G, 2, 6) in place to the noise of the samples (see
@@ -299,7 +301,9 @@ def _noise_aware(
     offset by ``total``, so that one curve runs through both sides) only on windows found
     noisy. Returns, for gaps of up to ``short_gap_frames`` frames on smooth windows, the angles
     (theta, phi, twist) at their gap frames from the polynomial through both sides (gap
-    indices, values (g, T, 3)) per window."""
+    indices, values (g, T, 3)) per window. ``within`` marks those short gaps (None without
+    ``short_gap_frames``), ``serial`` is :func:`window_serial` of the gaps (None without
+    ``noise_gate``)."""
     k = settings.noise_shrink or 0.0
 
     def adjust(channels: slice, group: int, only: BoolArray | None = None) -> None:
@@ -317,21 +321,18 @@ def _noise_aware(
 
     adjust(slice(3, 6), 2)
     through: list[tuple[IntArray, FloatArray]] = []
-    if settings.noise_gate is None:
+    if settings.noise_gate is None or serial is None:
         return through
-    serial = window_serial(vel.serial)
     among = serial < settings.noise_gate
     noisy, smooth = anywhere(among), False
-    quadratic = settings.short_gap_frames
-    if noisy and quadratic is not None and s.steps.min() <= quadratic + 1:
-        q = (among & (s.steps <= quadratic + 1)).nonzero()[0]
+    if noisy and within is not None:
+        q = (among & within).nonzero()[0]
         if q.size:  # the quadratic: both end velocities lose their mean departure from the chord
             v = ends_vel[q, :, 3:]
             chord = secant[q, 3:]
             ends_vel[q, :, 3:] = v - (0.5 * (v[:, 0] + v[:, 1]) - chord)[:, None]
-    limit = settings.short_gap_frames
-    if limit is not None and s.steps.min() <= limit + 1:
-        short = (s.steps <= limit + 1) & (serial > SMOOTH_SERIAL)
+    if within is not None:
+        short = within & (serial > SMOOTH_SERIAL)
         smooth = anywhere(short)
     if noisy:
         adjust(slice(0, 2), 0, among)
@@ -344,7 +345,9 @@ def _noise_aware(
             if s.valid.shape[2] <= w:
                 continue  # a context too short for this window
             ok = short & (window == w)
-            ok &= s.valid[:, :, : w + 1].reshape(len(ok), -1).all(axis=1)
+            if not anywhere(ok):
+                continue
+            ok &= np.logical_and.reduce(s.valid[:, :, : w + 1].reshape(len(ok), -1), axis=1)
             if anywhere(ok):
                 g = ok.nonzero()[0]
                 through.append((g, through_both_sides(angles[g], s.steps[g], s.t[g], w)))
@@ -439,9 +442,11 @@ def _transport_phase(
     num /= den
     omega = num.cumsum(axis=1)
     phase: FloatArray = omega[:, :T] - omega[:, T:] * cubic_rise(w, t)
-    if x1.min() > 1 + _ANTIPODE:
+    # (np.minimum.reduce: ndarray.min without its Python wrapper)
+    if np.minimum.reduce(x1, axis=None) > 1 + _ANTIPODE:
         return phase
-    return np.asarray(np.where((x1.min(axis=1) > 1 + _ANTIPODE)[:, None], phase, 0.0))
+    clear = np.minimum.reduce(x1, axis=1) > 1 + _ANTIPODE
+    return np.asarray(np.where(clear[:, None], phase, 0.0))
 
 
 def great_circle_angle(psi: FloatArray, gamma: FloatArray, t: FloatArray) -> FloatArray:
@@ -504,7 +509,7 @@ class Twist(NamedTuple):
         B = frames.swapaxes(-1, -2) @ ends
         B0, B1 = B[:, 0], B[:, 1]
         residual = rotation_log(B1 @ B0.swapaxes(-1, -2))
-        rigid = np.abs(residual).max(initial=0.0) < _RIGID
+        rigid = np.maximum.reduce(np.abs(residual), axis=None, initial=0.0) < _RIGID
         return cls(axes, B0, None if rigid else residual, total, d0, normal)
 
     def loose(self) -> BoolArray:

@@ -66,8 +66,10 @@ def unwrap_phi(tp: FloatArray, phi_ref: FloatArray) -> None:
     """Move phi of (theta, phi) angles (G, ..., 2), in place, to within 180 degrees of
     ``phi_ref`` (broadcasting against (G, ...))."""
     off = tp[..., 1] - phi_ref
-    if np.abs(off).max(initial=0.0) < np.pi:  # all within already (usual): the remainder costs
-        return  # five times this test, and would only round them
+    # all within already (usual): the remainder costs five times this test, and would only round
+    # them (np.maximum.reduce: ndarray.max without its Python wrapper)
+    if np.maximum.reduce(np.abs(off), axis=None, initial=0.0) < np.pi:
+        return
     tp[..., 1] = phi_ref + (off + np.pi) % (2 * np.pi) - np.pi
 
 

@@ -42,15 +42,33 @@ def spline_through(
     contiguous from the end sample), and which gaps (G,) had enough samples (the others' rows
     are zero)."""
     G, _, K1, D = Y.shape
-    count = valid.sum(axis=2)  # (G, 2)
-    ok = (count >= MIN_SIDE).all(axis=1)
+    count = np.add.reduce(valid, axis=2)  # (G, 2) (ndarray.sum without its Python wrapper)
+    filt, ok = _filters(tuple(count.ravel().tolist()), tuple(steps.tolist()), T, K1)
+    return filt @ Y.reshape(G, 2 * K1, D), ok
+
+
+@lru_cache(maxsize=256)
+def _filters(
+    counts: tuple[int, ...], steps: tuple[float, ...], T: int, K1: int
+) -> tuple[FloatArray, BoolArray]:
+    """The filters (G, T, 2 K1) of :func:`spline_through` on samples (G, 2, K1, D) of which
+    ``counts`` (2 G, each gap's sides in turn) are valid, for gaps of ``steps`` (G,), and which
+    gaps have enough samples (their rows, zero for the others). They depend only on the
+    gaps' shapes, and the daemon's fills repeat a few (one-frame gaps with their full context):
+    made once for each (read-only)."""
+    G = len(steps)
     filt = np.zeros((G, T, 2 * K1))
-    for g in ok.nonzero()[0].tolist():
-        m0, m1 = int(count[g, 0]), int(count[g, 1])
-        f = _filter(m0, m1, float(steps[g]), T)
+    ok = np.zeros(G, bool)
+    for g, (m0, m1, st) in enumerate(zip(counts[::2], counts[1::2], steps, strict=True)):
+        if m0 < MIN_SIDE or m1 < MIN_SIDE:
+            continue
+        ok[g] = True
+        f = _filter(m0, m1, st, T)
         filt[g, :, :m0] = f[:, :m0]
         filt[g, :, K1 : K1 + m1] = f[:, m0:]
-    return filt @ Y.reshape(G, 2 * K1, D), ok
+    filt.setflags(write=False)
+    ok.setflags(write=False)
+    return filt, ok
 
 
 @lru_cache(maxsize=256)
