@@ -60,16 +60,19 @@ def matrix_to_euler(R: FloatArray) -> FloatArray:
     # rows 1 and 2 of Rz(az)^T R (row 0 starts with cos(el) = h)
     r1 = -sa[..., None] * R[..., 0, :] + ca[..., None] * R[..., 1, :]
     r2 = R[..., 2, :]
-    el = np.arctan2(-r2[..., 0], h)  # h = r0[..., 0] >= 0 off the lock: stays within +-90
-    roll = np.arctan2(-r1[..., 2], r1[..., 1])
-    out = np.rad2deg(np.stack([az, el, roll], axis=-1))
+    out = np.empty((*R.shape[:-2], 3))  # filled in place: np.stack costs more
+    out[..., 0] = az
+    out[..., 1] = np.arctan2(-r2[..., 0], h)  # h = r0[..., 0] >= 0 off the lock: within +-90
+    out[..., 2] = np.arctan2(-r1[..., 2], r1[..., 1])
+    np.rad2deg(out, out=out)
     return np.asarray(np.where(out <= -180.0, out + 360.0, out), dtype=np.float64)
 
 
 def quat_to_matrix(q: FloatArray) -> FloatArray:
     """(..., 4) quaternion, w first (normalised here) -> (..., 3, 3)."""
     q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    # (np.linalg.norm's own sum, without its Python wrapper)
+    q = q / np.sqrt(np.add.reduce(q * q, axis=-1, keepdims=True))
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     R = np.empty((*q.shape[:-1], 3, 3))
     R[..., 0, 0] = 1 - 2 * (y * y + z * z)
@@ -101,7 +104,8 @@ def _outer_table() -> tuple[FloatArray, FloatArray]:
 
 
 _OUTER, _OUTER_ONE = _outer_table()
-_DIAGONAL = np.arange(4)
+_DIAGONAL = np.arange(0, 16, 5)
+"""The diagonal of a flat 4 x 4 matrix."""
 
 
 def matrix_to_quat(R: FloatArray) -> FloatArray:
@@ -112,11 +116,15 @@ def matrix_to_quat(R: FloatArray) -> FloatArray:
     small number happens for any rotation (180-degree turns included).
     """
     R = np.asarray(R, dtype=np.float64)
-    K = (R.reshape(*R.shape[:-2], 9) @ _OUTER + _OUTER_ONE).reshape(*R.shape[:-2], 4, 4)
-    pivot = np.argmax(K[..., _DIAGONAL, _DIAGONAL], axis=-1)
-    q = np.take_along_axis(K, pivot[..., None, None], -2)[..., 0, :]
-    q = q / np.sqrt((q * q).sum(axis=-1, keepdims=True))
-    return np.asarray(np.where(q[..., :1] < 0, -q, q), dtype=np.float64)
+    K = (R.reshape(-1, 9) @ _OUTER + _OUTER_ONE).reshape(-1, 4)  # the rows of each 4 q q^T
+    # each rotation's row of its largest diagonal entry, as one flat gather (take_along_axis
+    # builds index grids in Python)
+    n = len(K) // 4
+    pivot = K.reshape(n, 16).take(_DIAGONAL, axis=1).argmax(axis=1)
+    q = K.take(pivot + np.arange(0, 4 * n, 4), axis=0)
+    q = q / np.sqrt(np.add.reduce(q * q, axis=-1, keepdims=True))
+    q = np.where(q[..., :1] < 0, -q, q)
+    return np.asarray(q.reshape(*R.shape[:-2], 4), dtype=np.float64)
 
 
 def axis_angle_matrix(axis: FloatArray, angle: FloatArray) -> FloatArray:

@@ -64,17 +64,20 @@ class Skeleton:
         too). A station with nothing missing is only read, so its own parent is not needed;
         leaving the rest out of a call changes no fill but for rounding, and makes it cheaper
         (the interpolator's cost grows with the stations it is given)."""
-        keep = np.zeros(len(self.stations), dtype=bool)
-        lacks: NDArray[np.bool_] = np.asarray(missing.any(axis=0), dtype=bool)
-        todo = [int(j) for j in wanted]
+        # (Python lists and a set: the daemon asks this for a station or two per fill, where
+        # numpy's cost per call would be most of the work)
+        lacks: list[bool] = np.logical_or.reduce(missing, axis=0).tolist()
+        parent: list[int] = self.parent_index.tolist()
+        keep: set[int] = set()
+        todo: list[int] = wanted.tolist()
         while todo:
             j = todo.pop()
-            if not keep[j]:
-                keep[j] = True
-                p = int(self.parent_index[j])
+            if j not in keep:
+                keep.add(j)
+                p = parent[j]
                 if p >= 0 and lacks[j]:
                     todo.append(p)
-        return np.flatnonzero(keep)
+        return np.array(sorted(keep), dtype=np.intp)
 
     def part(self, cols: Sequence[int]) -> Skeleton:
         """The skeleton of the stations at indexes ``cols``: one whose parent is not among them

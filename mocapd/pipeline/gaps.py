@@ -421,21 +421,28 @@ class GapPolicy:
         # Only measured entries are data: an entry filled by an earlier call is missing here
         # too, so a gap reads the same context whether its neighbour gap was filled before it
         # (live, one gap at a time) or in the same call (a replay's batch).
-        gap = st.state[rows] != State.MEASURED
-        known = ~gap
+        gap = st.state[rows] != _MEASURED
         sk = self.s.skeleton
-        j = np.concatenate([np.full(min(r.hi, upto) - r.lo, r.j) for r in gaps])
+        # the entries to fill, station and seq, as Python lists (a gap or two per call, live:
+        # an array per gap costs more)
+        js: list[int] = []
+        fs: list[int] = []
+        for r in gaps:
+            hi = min(r.hi, upto)
+            js += [r.j] * (hi - r.lo)
+            fs += range(r.lo, hi)
+        j = np.array(js, dtype=np.intp)
         # (not np.unique: its first call imports a numpy module, 66 ms, on the live path)
         cols = sk.read_by(np.array(sorted({r.j for r in gaps}), dtype=np.intp), gap)
         part = sk if cols.size == len(sk.stations) else self._part(cols)
-        gap, known, rows_c = gap[:, cols], known[:, cols], rows[:, None]
-        rot = quat_to_matrix(np.where(known[..., None], st.quat[rows_c, cols], 1.0))
-        pos = np.where(known[..., None], st.pos[rows_c, cols], np.nan)
-        res = fn(pos, rot, gap, part, self.s.interp)
-        k = np.searchsorted(seqs, np.concatenate([np.arange(r.lo, min(r.hi, upto)) for r in gaps]))
-        c = np.searchsorted(cols, j)  # the stations' columns in the call
+        gap, rows_c = gap[:, cols], rows[:, None]
+        rot = quat_to_matrix(np.where(~gap[..., None], st.quat[rows_c, cols], 1.0))
+        # (the interpolator ignores the positions of missing entries: no need to blank them)
+        res = fn(st.pos[rows_c, cols], rot, gap, part, self.s.interp)
+        k = seqs.searchsorted(np.array(fs, dtype=np.int64))
+        c = cols.searchsorted(j)  # the stations' columns in the call
         st.decided[rows[k], j] = True
-        ok = res.filled[k, c] & np.isfinite(res.positions[k, c]).all(axis=1)
+        ok = res.filled[k, c] & np.logical_and.reduce(np.isfinite(res.positions[k, c]), axis=1)
         k, j, c = k[ok], j[ok], c[ok]
         r = rows[k]
         st.state[r, j] = state
