@@ -73,18 +73,24 @@ def quat_to_matrix(q: FloatArray) -> FloatArray:
     q = np.asarray(q, dtype=np.float64)
     # (np.linalg.norm's own sum, without its Python wrapper)
     q = q / np.sqrt(np.add.reduce(q * q, axis=-1, keepdims=True))
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    R = np.empty((*q.shape[:-1], 3, 3))
-    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    R[..., 0, 1] = 2 * (x * y - w * z)
-    R[..., 0, 2] = 2 * (x * z + w * y)
-    R[..., 1, 0] = 2 * (x * y + w * z)
-    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    R[..., 1, 2] = 2 * (y * z - w * x)
-    R[..., 2, 0] = 2 * (x * z - w * y)
-    R[..., 2, 1] = 2 * (y * z + w * x)
-    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
-    return R
+    # the entries three at a time (gathers of the components, each product made once):
+    # 1 - 2 (y y + z z), 1 - 2 (x x + z z), 1 - 2 (x x + y y) on the diagonal, and
+    # 2 (x y -+ w z), 2 (x z -+ w y), 2 (y z -+ w x) off it; nine assignments into a strided
+    # result and a product per entry cost three times as much
+    flat = q.reshape(-1, 4)
+    sq = flat * flat
+    diagonal = 1 - 2 * (sq.take(_SUM_A, axis=1) + sq.take(_SUM_B, axis=1))
+    pairs = flat.take(_PAIR_A, axis=1) * flat.take(_PAIR_B, axis=1)  # x y, x z, y z
+    turns = flat[:, :1] * flat.take(_TURN, axis=1)  # w z, w y, w x
+    entries = np.concatenate([diagonal, 2 * (pairs - turns), 2 * (pairs + turns)], axis=1)
+    return entries.take(_ENTRY_ORDER, axis=1).reshape(*q.shape[:-1], 3, 3)
+
+
+_SUM_A, _SUM_B = np.array([2, 1, 1]), np.array([3, 3, 2])
+_PAIR_A, _PAIR_B, _TURN = np.array([1, 1, 2]), np.array([2, 3, 3]), np.array([3, 2, 1])
+_ENTRY_ORDER = np.array([0, 3, 7, 6, 1, 5, 4, 8, 2])
+"""Row-major entries of the rotation from :func:`quat_to_matrix`'s columns: R00, R11, R22,
+then R01, R20, R12 (the differences), then R10, R02, R21 (the sums)."""
 
 
 def _outer_table() -> tuple[FloatArray, FloatArray]:
@@ -330,12 +336,13 @@ _LOG_PARTS = _log_parts()
 def rotation_exp(r: FloatArray) -> FloatArray:
     """(..., 3) rotation vector -> (..., 3, 3)."""
     angle = np.sqrt(dot(r, r))
-    axis = np.where(
-        (angle > 1e-15)[..., None],
-        r / np.where(angle > 1e-15, angle, 1.0)[..., None],
-        np.array([1.0, 0.0, 0.0]),
-    )
+    turns = angle > 1e-15
+    axis = np.where(turns[..., None], r / np.where(turns, angle, 1.0)[..., None], _E1)
     return axis_angle_matrix(axis, angle)
+
+
+_E1 = np.array([1.0, 0.0, 0.0])
+_E1.setflags(write=False)
 
 
 def orthonormalize(R: FloatArray) -> FloatArray:

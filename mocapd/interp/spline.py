@@ -118,11 +118,12 @@ def rotations_through(
     alone flips to the other side there)."""
     R0 = R[:, 0, 0]
     q = matrix_to_quat(R @ R0[:, None, None].swapaxes(-1, -2))  # w >= 0
-    flips = (q[:, :, 1:] * q[:, :, :-1]).sum(axis=-1) < 0
+    # (np.add.reduce: ndarray.sum without its Python wrapper)
+    flips = np.add.reduce(q[:, :, 1:] * q[:, :, :-1], axis=-1) < 0
     odd = np.logical_xor.accumulate(flips, axis=2)
     q[:, :, 1:] = np.where(odd[..., None], -q[:, :, 1:], q[:, :, 1:])
     v = q[..., 1:]
-    norm = np.sqrt((v * v).sum(axis=-1))
+    norm = np.sqrt(np.add.reduce(v * v, axis=-1))
     angle = 2 * np.arctan2(norm, q[..., 0])
     rotvec = v * (angle / np.where(norm > 1e-15, norm, 1.0))[..., None]
     values, ok = spline_through(rotvec, valid, steps, T)
