@@ -115,7 +115,7 @@ def _fill(
                 # aimed entries get their rotations once their direction is known
                 rot = None
                 if aim is None:
-                    rot = work.respin(batch, got, got.rotations(), oriented)
+                    rot = work.respin(batch, got, oriented)
             else:
                 vec, rot = _predict(samples, batch, settings)
             work.store(batch, vec, rot, local, oriented, followed, aim)
@@ -503,14 +503,20 @@ class _Work:
         return src_r, table_r
 
     def respin(
-        self, runs: _Runs, got: Interpolated, rot: FloatArray, oriented: BoolArray
+        self,
+        runs: _Runs,
+        got: Interpolated,
+        oriented: BoolArray,
+        direction: FloatArray | None = None,
     ) -> FloatArray:
-        """``rot`` (G, T, 3, 3) with the rotations of the gaps on the spline (``got.spun``,
-        world axes) in the axes each gap is connected in: the parent's for ``oriented`` gaps
-        (read from the data: only where the parent is measured across the gap, the others
-        keep their construction), else the world's."""
+        """The rotations (G, T, 3, 3) of the gaps: constructed along ``direction``
+        (``got.rotations``), but for the gaps on the spline (``got.spun``, world axes) in the
+        axes each gap is connected in: the parent's for ``oriented`` gaps (read from the data:
+        only where the parent is measured across the gap, the others keep their construction),
+        else the world's. When every gap is on the spline (a loose sensor's short gap, the
+        daemon's usual fill) none is constructed."""
         if got.spun is None:
-            return rot
+            return got.rotations(direction)
         g, world = got.spun
         turned = oriented[g]
         if anywhere(turned):
@@ -520,6 +526,9 @@ class _Work:
             g, world, turned, at_p = g[keep], world[keep], turned[keep], at_p[keep]
             Rp = self.R.reshape(-1, 3, 3).take(at_p[turned], axis=0)
             world[turned] = Rp.swapaxes(-1, -2) @ world[turned]
+        G, T = runs.frames.shape
+        # (g holds each gap once: all G of them overwrite every entry of a fresh array)
+        rot = got.rotations(direction) if len(g) < G else np.empty((G, T, 3, 3))
         rot[g] = world
         return rot
 
@@ -578,8 +587,8 @@ class _Work:
         for lo, hi in itertools.pairwise(cuts):
             Pp = table_p.take(src[lo:hi], axis=0)
             np.add(Pp, aim.offset(lo, hi, vec[lo:hi], Pp), out=table_p[lo:hi])
-        rot = aim.got.rotations(aim.direction.reshape(G, T, 3))
-        rot = self.respin(runs, aim.got, rot, oriented).reshape(G * T, 3, 3)
+        rot = self.respin(runs, aim.got, oriented, aim.direction.reshape(G, T, 3))
+        rot = rot.reshape(G * T, 3, 3)
         if anywhere(oriented):
             src_r, table_r = self._rotation_table(runs, src, oriented)
             for lo, hi in itertools.pairwise(cuts):
