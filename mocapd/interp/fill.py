@@ -332,7 +332,7 @@ class _Work:
         keep = keep[self.skeleton.depth[j[keep]].argsort(kind="stable")]
         j, start, end = j[keep], start[keep], end[keep]
         n = end - start - 1
-        k = np.arange(int(n.max(initial=1)))
+        k = np.arange(int(np.maximum.reduce(n, initial=1)))  # (n.max without its wrapper)
         frames = start[:, None] + 1 + np.minimum(k[None, :], n[:, None] - 1)
         parent = self.skeleton.parent_index[j]
         real = k[None, :] < n[:, None]
@@ -358,13 +358,13 @@ class _Work:
         (closed runs) the world-anchored ones that follow their parent's rotation
         (``FillSettings.aim_frames``); and which of them do so only by following."""
         if settings.anchor_frame == "parent":
-            return local, np.zeros_like(local)
+            return local, np.zeros(local.shape, bool)  # (np.zeros_like is a Python wrapper)
         # (logical_or.reduce is ndarray.any without its Python wrapper)
         lost = np.logical_or.reduce(self.missing.take(runs.at_parent) & runs.real, axis=1)
         if closed:
             followed = local & lost & settings.follows(runs.end - runs.start - 1)
         else:
-            followed = np.zeros_like(local)
+            followed = np.zeros(local.shape, bool)
         return np.asarray(local & ~lost | followed, dtype=bool), followed
 
     def samples(
@@ -381,22 +381,23 @@ class _Work:
         idx = np.maximum(np.minimum(idx, F - 1), 0)
         S = self.P.shape[1]
         P, R = self.P.reshape(-1, 3), self.R.reshape(-1, 3, 3)
-        at = idx * S + runs.j[:, None, None]
-        ok &= ~self.missing.take(at)
-        parent = runs.parent
-        at_p = idx * S + parent[:, None, None]
+        station, parent = runs.j[:, None, None], runs.parent[:, None, None]
+        rows = idx * S
+        ok &= ~self.missing.take(rows + station)
+        at_p = rows + parent
         # A local run's context needs its parent's pose, and only a measured one beyond the
         # end sample: a pose filled in this call would tie the fill to the parent's gap and so
         # to frames after this gap's look-ahead (which the daemon does not wait for).
         # (whole-array gathers: on the slice at_p[:, :, 1:] they cost twice as much)
         unmeasured = self.missing.take(at_p)
+        trusted = ~unmeasured[:, :, 0]  # the parent measured at the end samples
         unmeasured[:, :, 0] = False
         parent_ok = np.isfinite(P[:, 0].take(at_p)) & ~unmeasured
         ok &= ~local[:, None, None] | parent_ok
         ok = np.logical_and.accumulate(ok, axis=2)
         ok[:, 1, 0] = True  # an open run's end sample is a stand-in (never used as data)
-        idx = np.where(ok, idx, idx[:, :, :1]) * S
-        at, at_p = idx + runs.j[:, None, None], idx + parent[:, None, None]
+        rows = np.where(ok, rows, rows[:, :, :1])
+        at, at_p = rows + station, rows + parent
         # take: the same gather as P[at], at a third of the cost on these small arrays
         Pc, Rc = P.take(at, axis=0), R.take(at, axis=0)
         W, world = Pc, Rc
@@ -404,7 +405,8 @@ class _Work:
             # (rows of a fresh array set by the mask: np.where broadcasting a (G, 1, 1, 1)
             # mask costs several times as much)
             origin = P.take(at_p, axis=0)
-            origin[~local] = 0.0
+            if count_nonzero(local) < local.size:  # (ndarray.all's wrapper costs more)
+                origin[~local] = 0.0
             Pc = Pc - origin
             if anywhere(oriented):  # world-anchored runs keep the transmitter's axes
                 Rp = R.take(at_p, axis=0)
@@ -415,8 +417,6 @@ class _Work:
                 Rc = RpT @ Rc
         steps = (runs.end - runs.start).astype(np.float64)
         t = (runs.frames - runs.start[:, None]) / steps[:, None]
-        ends = at_p[:, :, 0]
-        trusted = ~self.missing.take(ends)
         quadratic = settings.quadratic(self.skeleton.station_ids.take(runs.j))
         return GapSamples(Pc, W, Rc, ok, local, trusted, steps, t, quadratic, world)
 
@@ -523,7 +523,8 @@ class _Work:
             at_p = runs.at_parent[g]
             lost = np.logical_or.reduce(self.missing.take(at_p) & runs.real[g], axis=1)
             keep = ~(turned & lost)
-            g, world, turned, at_p = g[keep], world[keep], turned[keep], at_p[keep]
+            if count_nonzero(keep) < keep.size:  # (usually every gap keeps its spline)
+                g, world, turned, at_p = g[keep], world[keep], turned[keep], at_p[keep]
             Rp = self.R.reshape(-1, 3, 3).take(at_p[turned], axis=0)
             world[turned] = Rp.swapaxes(-1, -2) @ world[turned]
         G, T = runs.frames.shape

@@ -210,8 +210,10 @@ class FillSettings:
 
     def quadratic(self, stations: NDArray[np.intp]) -> NDArray[np.bool_]:
         """Which of the station ids ``stations`` (G,) take the quadratic direction curve."""
-        if not self.segment_curve:
-            return np.full(stations.shape, self.curve == "quadratic")
+        if not self.segment_curve:  # (np.zeros and a fill: np.full is a Python wrapper)
+            every = np.zeros(stations.shape, bool)
+            every.fill(self.curve == "quadratic")
+            return every
         curves = [self.segment_curve.get(int(s), self.curve) for s in stations.tolist()]
         return np.array([c == "quadratic" for c in curves], dtype=bool).reshape(stations.shape)
 

@@ -206,14 +206,13 @@ def end_velocities(
     R, K1, _ = Y.shape
     bank = _bank(fits, K1 - 1)
     C = len(fits)
-    count = valid[:, 1:].sum(axis=1)
-    rows = np.arange(R)
+    count = np.add.reduce(valid[:, 1:], axis=1)  # (ndarray.sum without its Python wrapper)
     # one product per row: every fit's slope and every score anchor's miss at once
     out = bank.filters[count] @ (Y[:, 1:] - Y[:, :1])  # (R, C + C*S, D)
     known = bank.known[count]
     if not select:
         first = bank.first_ok[count]
-        v = out[rows, first] * direction[:, None]
+        v = out[np.arange(R), first] * direction[:, None]
         gain = bank.gain[count, first][:, None].repeat(len(groups), axis=1)
         none = np.zeros(gain.shape[:2])
         return EndFits(np.where(known[:, None], v, 0.0), known, none, gain, none + 1.0)
