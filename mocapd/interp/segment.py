@@ -161,7 +161,9 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     # times as much), as for the result below
     d = unit(s.V)
     own = ~s.local
-    d[own] = s.A[own][..., 0]
+    roots = anywhere(own)  # (a child's gap alone, the daemon's usual fill, has none)
+    if roots:
+        d[own] = s.A[own][..., 0]
     d0, d1 = d[:, 0, 0], d[:, 1, 0]
     frame = gap_frame(d0, d1, lambda: (d0 - d[:, 0, 1]) + (d[:, 1, 1] - d1))
     tp = to_spherical(d, frame)
@@ -256,7 +258,8 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     if stretch is not None:
         along[stretch[0]] = stretch[1] * dt[stretch[0]]
     free = curves[..., 3:]
-    along[own] = free[own]  # (along is a fresh array)
+    if roots:
+        along[own] = free[own]  # (along is a fresh array)
     return Interpolated(along, free, dt, tw, angle, s.t, spun)
 
 
@@ -517,7 +520,8 @@ class Twist(NamedTuple):
         ends (roots have none: their direction is their own axis)."""
         if self.residual is None:
             return np.zeros(len(self.total), bool)
-        return np.asarray(np.abs(self.residual).max(axis=1) >= _RIGID, dtype=bool)
+        # (np.maximum.reduce: ndarray.max without its Python wrapper)
+        return np.asarray(np.maximum.reduce(np.abs(self.residual), axis=1) >= _RIGID, dtype=bool)
 
     def rotations(self, angle: FloatArray, d: FloatArray, t: FloatArray) -> FloatArray:
         """(G, T, 3, 3) for twist angles (G, T) about d0 and directions d (G, T, 3).
