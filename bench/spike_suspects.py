@@ -21,9 +21,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from mocapd.emulator.motion import Motion, generated_arm, load_motion  # noqa: E402
-from mocapd.pipeline.evidence import spike_bounds  # noqa: E402
-from mocapd.pipeline.frames import Gate  # noqa: E402
+from mocapd.emulator.motion import Motion, generated_arm, load_motion
+from mocapd.pipeline.evidence import spike_bounds
+from mocapd.pipeline.frames import Gate
 
 DATA = Path(__file__).resolve().parent.parent.parent / "shared" / "data"
 
@@ -48,9 +48,8 @@ def shares(m: Motion, rate: float) -> tuple[float, float]:
 
 
 def main() -> None:
-    sets: list[tuple[str, Motion]] = [
-        ("generated arm, 16 stations", generated_arm(seconds=20.0, rate_hz=240.0, n_stations=16, seed=0))
-    ]
+    arm = generated_arm(seconds=20.0, rate_hz=240.0, n_stations=16, seed=0)
+    sets: list[tuple[str, Motion]] = [("generated arm, 16 stations", arm)]
     if DATA.is_dir():
         sets += [(p.name, load_motion(p)) for p in (
             DATA / "cmu-bvh" / "131_01.bvh",
@@ -60,7 +59,8 @@ def main() -> None:
         )]  # fmt: skip
     else:
         print(f"({DATA} not found: the generated arm only)")
-    print("| recording | rate | suspects by the step | by the rule | at 240 Hz: by the step | by the rule |")
+    print("| recording | rate | suspects by the step | by the rule | at 240 Hz: by the step |"
+          " by the rule |")  # fmt: skip
     print("|---|---:|---:|---:|---:|---:|")
     for name, m in sets:
         own = shares(m, m.rate_hz)
