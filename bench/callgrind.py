@@ -7,6 +7,7 @@ without the measured calls, and divides the difference.
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -19,12 +20,20 @@ def require_valgrind() -> None:
         raise SystemExit("valgrind is not installed (apt-get install valgrind)")
 
 
+REPEATABLE = {"OPENBLAS_NUM_THREADS": "1", "PYTHONHASHSEED": "0"}
+"""Callgrind counts every thread: OpenBLAS's workers spin while they wait for work, for as
+long as the scheduler lets them, which moved the count of the same script by a billion
+instructions from one run to the next; and string hashes order sets and dicts."""
+
+
 def instructions(script: str, args: list[str], env: Mapping[str, str] | None = None) -> int:
-    """Instructions Python runs for ``python -c script *args`` (callgrind's total)."""
+    """Instructions Python runs for ``python -c script *args`` (callgrind's total), with one
+    BLAS thread and a fixed hash seed, so that the same script counts the same."""
     out = subprocess.run(
         ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null",
          sys.executable, "-c", script, *args],
-        capture_output=True, text=True, check=True, env=env,
+        capture_output=True, text=True, check=True,
+        env={**(os.environ if env is None else env), **REPEATABLE},
     )  # fmt: skip
     m = re.search(r"Collected : (\d+)", out.stderr)
     if m is None:

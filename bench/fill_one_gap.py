@@ -61,8 +61,7 @@ DRIVER = SETUP + textwrap.dedent(
 
 
 def instructions(station: int, loose: bool, n: int) -> int:
-    env = {**os.environ, "PYTHONPATH": str(REPO), "OPENBLAS_NUM_THREADS": "1",
-           "PYTHONHASHSEED": "0"}  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
     return callgrind.instructions(DRIVER, [str(station), str(int(loose)), str(n)], env)
 
 

@@ -46,8 +46,7 @@ DRIVER = textwrap.dedent(
 
 
 def instructions(call: str, n: int, gap: int, stations: int) -> int:
-    env = {**os.environ, "PYTHONPATH": str(REPO), "OPENBLAS_NUM_THREADS": "1",
-           "PYTHONHASHSEED": "0"}  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
     return callgrind.instructions(DRIVER, [call, str(n), str(gap), str(stations)], env)
 
 
