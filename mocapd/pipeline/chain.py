@@ -19,7 +19,7 @@ from mocapd.drivers.base import Decoder, Event, PackedRecords, Record
 from mocapd.fastpath import lane
 from mocapd.fastpath.lane import LaneState, SteadyLane
 from mocapd.interp import FillSettings, Skeleton
-from mocapd.pipeline.evidence import spike_bounds
+from mocapd.pipeline.evidence import spike_bounds, spike_reach
 from mocapd.pipeline.frames import (
     STEADY_MAX_FRAMES,
     AssemblerSettings,
@@ -77,9 +77,12 @@ class Pipeline:
         device_unit = self.driver.position_unit(self.device_settings)
         cm_per = CM_PER_UNIT[t.units]
         spike_pos, spike_turn = spike_bounds(t.rate_hz, CM_PER_UNIT[device_unit])
+        reach_pos, reach_turn = spike_reach(t.rate_hz, CM_PER_UNIT[device_unit])
         # Spikes are judged where the jump gate is: its keys turn the value checks off.
-        spike_pos = spike_pos if config.fill.gate_speed_m_s else float("inf")
-        spike_turn = spike_turn if config.fill.gate_turn_deg_s else float("inf")
+        if not config.fill.gate_speed_m_s:
+            spike_pos = reach_pos = float("inf")
+        if not config.fill.gate_turn_deg_s:
+            spike_turn = reach_turn = float("inf")
         self.assembler = FrameAssembler(
             AssemblerSettings(
                 stations=t.stations,
@@ -95,6 +98,8 @@ class Pipeline:
                 turn_per_frame_deg=config.fill.gate_turn_deg_s / t.rate_hz or float("inf"),
                 spike_pos=spike_pos,
                 spike_turn_deg=spike_turn,
+                reach_pos=reach_pos,
+                reach_turn_deg=reach_turn,
             ),
             record_fault=self._record_fault,
         )

@@ -317,6 +317,16 @@ def spike_bounds(rate_hz: float, cm_per_unit: float) -> tuple[float, float]:
     return pos_cm / cm_per_unit, SPIKE_TURN_ACCEL_DEG_S2 * dt2 / 2.0 + SPIKE_NOISE_DEG
 
 
+def spike_reach(rate_hz: float, cm_per_unit: float) -> tuple[float, float]:
+    """How far a record may be from where its two previous records put it (``2 p - b``; for
+    turns the same turn again), position (device units) and turn (degrees): ``A dt^2`` plus
+    the noise, the extrapolation's miss at constant acceleration. What judges a suspect whose
+    next record never came (dropped, damaged, or not by the deadline)."""
+    dt2 = 1.0 / (rate_hz * rate_hz)
+    pos_cm = 100.0 * SPIKE_ACCEL_M_S2 * dt2 + SPIKE_NOISE_CM
+    return pos_cm / cm_per_unit, SPIKE_TURN_ACCEL_DEG_S2 * dt2 + SPIKE_NOISE_DEG
+
+
 def spikes(
     pos: tuple[FloatArray, FloatArray, FloatArray],
     quat: tuple[FloatArray, FloatArray, FloatArray],

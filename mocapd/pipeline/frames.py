@@ -159,6 +159,11 @@ class AssemblerSettings:
     :func:`mocapd.pipeline.evidence.spike_bounds`); a spike beyond it is ``corrupt``."""
     spike_turn_deg: float = math.inf
     """The same for turns (180 or more: not judged)."""
+    reach_pos: float = math.inf
+    """How far a suspect whose next record never came may be from where its two previous
+    records put it (:func:`mocapd.pipeline.evidence.spike_reach`; inf: not judged)."""
+    reach_turn_deg: float = math.inf
+    """The same for turns (180 or more: not judged)."""
 
 
 class TimingModel:
@@ -236,9 +241,13 @@ class Gate:
 
     def __init__(
         self, jump2: float, turn_cos: float, spike_pos: float = math.inf,
-        spike_turn_deg: float = math.inf,
+        spike_turn_deg: float = math.inf, reach: tuple[float, float] = (math.inf, math.inf),
     ) -> None:  # fmt: skip
         self.jump2 = jump2
+        self.reach2 = reach[0] ** 2
+        self.reach_cos = math.cos(math.radians(reach[1]) / 2) if reach[1] < 180.0 else -1.0
+        """Squared distance and cosine of half the turn from the extrapolation beyond which a
+        suspect without a next record is a spike."""
         self.turn_cos = turn_cos
         self.spike_pos, self.spike_turn_deg = spike_pos, spike_turn_deg
         self.spiky = math.isfinite(spike_pos) or spike_turn_deg < 180.0
@@ -270,6 +279,17 @@ class Gate:
         frames (``before``) before them: which may be spikes. NaN in ``prev``: not; NaN in
         ``before`` only: by the step alone (nothing to extrapolate from)."""
         return self._flags(cur, prev, before, margin, gate=False)
+
+    def beyond_reach(self, cur: FloatArray, prev: FloatArray, before: FloatArray) -> BoolArray:
+        """(N, 10) records further from where the station's two previous records put them
+        than a body reaches in a frame (NaN anywhere: not)."""
+        e = cur[:, 0:3] - 2.0 * prev[:, 0:3] + before[:, 0:3]
+        out: BoolArray = (e * e).sum(axis=-1) > self.reach2
+        if self.reach_cos > -1.0:
+            qp = _quat_of(prev)
+            qe = _qmul(_qmul(qp, _quat_of(before) * _CONJ), qp)
+            out |= np.abs((_quat_of(cur) * qe).sum(axis=-1)) < self.reach_cos
+        return out
 
     def declines(self, cur: FloatArray, prev: FloatArray, before: FloatArray) -> BoolArray:
         """What the steady paths leave to the general path, which alone judges: a step near a
@@ -400,7 +420,8 @@ class FrameAssembler:
         self.judge = Judge(self.period, settings.max_jump_frames)
         jump, turn = settings.jump_per_frame, math.radians(settings.turn_per_frame_deg)
         self.gate = Gate(jump * jump, math.cos(turn / 2) if turn < math.pi else -1.0,
-                         settings.spike_pos, settings.spike_turn_deg)  # fmt: skip
+                         settings.spike_pos, settings.spike_turn_deg,
+                         (settings.reach_pos, settings.reach_turn_deg))  # fmt: skip
         """The gate's bounds, and (``wide``) GATE_MARGIN of them: what the steady paths
         decline (the lane too), so that they never take a record the gate would judge."""
         self.started = False
@@ -748,7 +769,7 @@ class FrameAssembler:
         self.pending = _Items.empty()
         items.bad = items.bad.copy()
         # A whole frame that waited for its look-ahead (which did not come in time) keeps the
-        # times it came at; it goes out unjudged for spikes.
+        # times it came at; its suspects are judged by their past alone.
         came, self.awaiting = items.t[: self.awaiting], 0
         items.t = np.full(len(items), t)
         items.t[: came.size] = came
@@ -1281,7 +1302,13 @@ class FrameAssembler:
             (_quat_of(before), _quat_of(cur), _quat_of(after)),
             g.spike_pos,
             g.spike_turn_deg,
-        ) & ~g.beyond(cur, before, False, steps[f])
+        )
+        # No next record (dropped, damaged, not by the deadline): the record's past alone
+        # judges it, with a body's reach from where that past puts it.
+        alone = np.isnan(after[:, 0])
+        if alone.any():
+            hit[alone] = g.beyond_reach(cur[alone], before[alone], twice[f, j][alone])
+        hit &= ~g.beyond(cur, before, False, steps[f])
         if hit.any():
             f, j = f[hit], j[hit]
             state[f, j], reason[f, j] = _LOST, _CORRUPT

@@ -14,7 +14,7 @@ import pytest
 
 from mocapd.drivers.base import Event, Record, Rejected, Resync
 from mocapd.interp import euler_to_matrix, matrix_to_euler, matrix_to_quat
-from mocapd.pipeline.evidence import spike_bounds
+from mocapd.pipeline.evidence import spike_bounds, spike_reach
 from mocapd.pipeline.frames import (
     AssemblerSettings,
     Block,
@@ -575,7 +575,9 @@ def test_the_gate_allows_for_frames_that_never_came() -> None:
 def spiky(**kw: object) -> FrameAssembler:
     """The gated assembler with the daemon's spike bounds at 240 Hz, positions in cm."""
     pos, turn = spike_bounds(RATE, 1.0)
-    return gated(spike_pos=pos, spike_turn_deg=turn, **kw)
+    reach, reach_turn = spike_reach(RATE, 1.0)
+    return gated(spike_pos=pos, spike_turn_deg=turn, reach_pos=reach, reach_turn_deg=reach_turn,
+                 **kw)  # fmt: skip
 
 
 def test_the_spike_bounds_are_a_body_s_acceleration_over_two_periods_plus_noise() -> None:
@@ -639,8 +641,9 @@ def test_a_reversal_at_a_body_s_acceleration_is_measured_a_spike_beyond_it_is_no
 
 def test_a_suspect_record_waits_for_the_next_one_and_goes_out_at_the_deadline() -> None:
     """A step that may be a spike holds its frame until the station's next record (one period);
-    if that does not come by the partial-frame deadline, the frame goes out unjudged, with the
-    time it came at."""
+    if that does not come by the partial-frame deadline, the frame goes out with the time it
+    came at, its suspect judged by its past alone: 8 cm from where the two records before it
+    put it is beyond a body's reach in a frame (1000 m/s^2 dt^2 + 2 cm: 3.7 cm at 240 Hz)."""
     frames = frames_of(12)
     far = frames[10][1]
     frames[10][1] = far._replace(position=(far.position[0] + 8.0, *far.position[1:]))
@@ -650,8 +653,9 @@ def test_a_suspect_record_waits_for_the_next_one_and_goes_out_at_the_deadline() 
     assert asm.awaiting == 3 and not asm.overdue(11 / RATE)
     late = asm.flush(12 / RATE)  # its look-ahead is overdue
     assert [blk.seq.tolist() for blk in late] == [[10]]
-    assert late[0].state[0, 1] == State.MEASURED and late[0].arrival[0] == 10 / RATE
-    assert asm.stats["spikes"] == 0
+    assert late[0].state[0, 1] == State.LOST and late[0].reason[0, 1] == Reason.CORRUPT
+    assert late[0].state[0, 0] == State.MEASURED and late[0].arrival[0] == 10 / RATE
+    assert asm.stats["spikes"] == 1
     # The same with the next frame's first record come (not the suspect's station): a flush
     # (the deadline, or a reopened port) closes both frames, nothing is kept back.
     asm = spiky()
@@ -660,7 +664,8 @@ def test_a_suspect_record_waits_for_the_next_one_and_goes_out_at_the_deadline() 
     assert asm.feed(frames[11][:1], 11 / RATE) == []
     both = join(asm.flush(12 / RATE))
     assert both.seq.tolist() == [10, 11] and both.arrival[0] == 10 / RATE
-    assert both.state.tolist() == [[0, 0, 0], [0, 3, 3]]  # frame 11: stations 2 and 3 dropped
+    # Frame 10: the suspect judged by its past; frame 11: stations 2 and 3 dropped.
+    assert both.state.tolist() == [[0, 3, 0], [0, 3, 3]]
 
 
 def test_smooth_motion_however_fast_waits_for_nothing() -> None:
@@ -688,3 +693,25 @@ def test_smooth_motion_however_fast_waits_for_nothing() -> None:
     b = join(asm.feed(frames[31], 31 / RATE))
     assert b.seq.tolist() == [30] and b.state[0].tolist() == [0, State.LOST, 0]
     assert asm.stats["spikes"] == 1 and asm.stats["glitch"] == 0
+
+
+def test_a_suspect_whose_next_record_never_comes_is_judged_by_its_past() -> None:
+    """The next record of a suspect dropped: beyond a body's reach from where the two records
+    before it put it (3.7 cm, 19.4 degrees at 240 Hz), it is a spike; within it, measured
+    (a record 3 cm off the path: a suspect, as its step and its 1.4 cm from the path allow,
+    but within reach)."""
+    for off, state in ((8.0, State.LOST), (3.0, State.MEASURED)):
+        frames = frames_of(20, drop=[(11, 2)])
+        far = frames[10][1]
+        frames[10][1] = far._replace(position=(far.position[0] + off, *far.position[1:]))
+        asm = spiky()
+        b = feed_frames(asm, frames)
+        assert b.state[10, 1] == state, off
+        assert asm.stats["spikes"] == (state == State.LOST)
+        assert b.state[11, 1] == State.LOST and b.reason[11, 1] == Reason.DROPPED
+    # A turn: 30 degrees off the path in azimuth, its next record dropped.
+    frames = frames_of(20, drop=[(11, 3)])
+    spun = frames[10][2]
+    frames[10][2] = spun._replace(euler=(spun.euler[0] + 30.0, *spun.euler[1:]))
+    b = feed_frames(spiky(), frames)
+    assert b.state[10, 2] == State.LOST and b.reason[10, 2] == Reason.CORRUPT
