@@ -53,14 +53,14 @@ Interp = Callable[[FloatArray, FloatArray, NDArray[np.bool_], Skeleton, FillSett
 
 _PREDICTED = int(State.PREDICTED)
 """As a plain integer: an enum member in a comparison costs an attribute lookup each time."""
-_MEASURED = int(State.MEASURED)
+_MEASURED, _FILLED, _LOST = int(State.MEASURED), int(State.FILLED), int(State.LOST)
 _FAR = 1 << 62
 """Beyond any ``seq``: the bound of a window that reads nothing."""
 
 
 def missing(state: NDArray[np.int8]) -> NDArray[np.bool_]:
     """Entries without a measurement (or fill) to use: lost, or only predicted so far."""
-    return state >= State.PREDICTED
+    return state >= _PREDICTED
 
 
 class FrameStore:
@@ -251,19 +251,19 @@ class GapPolicy:
         This runs at every feed and poll while frames are held, for every station with a gap:
         the store's states from ``a`` on are read once, as integers, not per run."""
         st = self.store
-        miss = st.state[st.rows(a, st.end)] >= _PREDICTED
-        undecided = miss[: b - a] & ~st.decided[st.rows(a, b)]
+        miss = st.state[st.span(a, st.end)] >= _PREDICTED
+        undecided = miss[: b - a] & ~st.decided[st.span(a, b)]
         gaps: list[Gap] = []
-        for j in np.flatnonzero(undecided.any(axis=0)).tolist():
-            seqs = a + np.flatnonzero(undecided[:, j])
-            present = np.flatnonzero(~miss[:, j])
+        for j in undecided.any(axis=0).nonzero()[0].tolist():
+            seqs = a + undecided[:, j].nonzero()[0]
+            present = (~miss[:, j]).nonzero()[0]
             k = 0
             while k < seqs.size:
                 lo = int(seqs[k])
-                after = present[np.searchsorted(present, lo - a) :]
+                after = present[present.searchsorted(lo - a) :]
                 hi, closed = (a + int(after[0]), True) if after.size else (st.end, False)
                 gaps.append(Gap(j, self._gap_start(j, lo), hi, closed))
-                k = int(np.searchsorted(seqs, hi))
+                k = int(seqs.searchsorted(hi))
         return gaps
 
     def _gap_start(self, j: int, lo: int) -> int:
@@ -274,7 +274,7 @@ class GapPolicy:
 
     def _run_end(self, j: int, lo: int) -> tuple[int, bool]:
         st = self.store
-        measured = np.flatnonzero(st.state[st.rows(lo, st.end), j] < _PREDICTED)
+        measured = (st.state[st.rows(lo, st.end), j] < _PREDICTED).nonzero()[0]
         if measured.size:
             return lo + int(measured[0]), True
         return st.end, False
@@ -294,9 +294,9 @@ class GapPolicy:
     def apply_lost_open(self, a: int, b: int) -> None:
         """New frames ``a..b-1`` continue runs declared lost: settle their entries."""
         st = self.store
-        for j in np.flatnonzero(self.lost_open):
+        for j in self.lost_open.nonzero()[0]:
             rows = st.rows(a, b)
-            measured = np.flatnonzero(~missing(st.state[rows, j]))
+            measured = (~missing(st.state[rows, j])).nonzero()[0]
             upto = b if measured.size == 0 else a + int(measured[0])
             st.decided[st.rows(a, upto), j] = True
             if measured.size:
@@ -356,14 +356,14 @@ class GapPolicy:
         p = int(self.s.skeleton.parent_index[j])
         if p < 0 or a > b:
             return _FAR, -_FAR
-        absent = np.flatnonzero(st.state[st.rows(a, b + 1), p] != _MEASURED)
+        absent = (st.state[st.span(a, b + 1), p] != _MEASURED).nonzero()[0]
         if absent.size == 0:
             return _FAR, -_FAR
         c, la = self.s.context_frames, self.s.lookahead_frames
         first, last = a + int(absent[0]), a + int(absent[-1])
         while first > st.start and st.state[(first - 1) % st.cap, p] != _MEASURED:
             first -= 1
-        after = np.flatnonzero(st.state[st.rows(last, st.end), p] == _MEASURED)
+        after = (st.state[st.span(last, st.end), p] == _MEASURED).nonzero()[0]
         hi = last + int(after[0]) if after.size else st.end
         if hi - first > self.s.max_gap_frames:  # never filled (lost): nothing to wait for
             return _FAR, -_FAR
@@ -453,10 +453,10 @@ class GapPolicy:
 
     def count(self, a: int, b: int) -> None:
         """Count what frames ``a..b-1`` carry as they go out."""
-        s = self.store.state[self.store.rows(a, b)]
-        self.stats["filled"] += int(np.count_nonzero(s == State.FILLED))
-        self.stats["predicted"] += int(np.count_nonzero(s == State.PREDICTED))
-        self.stats["lost"] += int(np.count_nonzero(s == State.LOST))
+        s = self.store.state[self.store.span(a, b)]
+        self.stats["filled"] += int(np.count_nonzero(s == _FILLED))
+        self.stats["predicted"] += int(np.count_nonzero(s == _PREDICTED))
+        self.stats["lost"] += int(np.count_nonzero(s == _LOST))
 
     # --- records that come after their frame was stored ---------------------------------------
 
@@ -577,17 +577,17 @@ class HoldPolicy(GapPolicy):
         self.apply_lost_open(self.sent, st.end)
         while self.sent < st.end:
             a = self.sent
-            rows = st.rows(a, st.end)
+            rows = st.span(a, st.end)
             blocked = (missing(st.state[rows]) & ~st.decided[rows]).any(axis=1)
-            if not blocked.any():
+            if not np.count_nonzero(blocked):
                 out.append(self._release(a, st.end, t))
                 break
-            first = a + int(np.argmax(blocked))
+            first = a + int(blocked.argmax())
             if first > a:
                 out.append(self._release(a, first, t))
             self._resolve(first, t, final)
-            rows = st.rows(first, first + 1)
-            if (missing(st.state[rows]) & ~st.decided[rows]).any():
+            row = first % st.cap
+            if np.count_nonzero(missing(st.state[row]) & ~st.decided[row]):
                 break  # its gap must wait
         return out
 
@@ -646,7 +646,7 @@ class HoldPolicy(GapPolicy):
 
     def _release(self, a: int, b: int, t: float) -> Release:
         st = self.store
-        held = t - st.arrival[st.rows(a, b)]
+        held = t - st.arrival[st.span(a, b)]
         self.stats["max_hold_s"] = max(self.stats["max_hold_s"], float(held.max()))
         self.stats["held_frames"] += int(np.count_nonzero(held > 0))
         self.count(a, b)
@@ -734,8 +734,8 @@ class PredictPolicy(GapPolicy):
         lo = max(st.start, st.end - st.cap + 1)
         rows = st.rows(lo, self.sent)
         gaps: list[Gap] = []
-        for j in np.flatnonzero(self.predicted[rows].any(axis=0)):
-            seqs = lo + np.flatnonzero(self.predicted[rows, j])
+        for j in self.predicted[rows].any(axis=0).nonzero()[0]:
+            seqs = lo + self.predicted[rows, j].nonzero()[0]
             k = 0
             while k < seqs.size:
                 hi, closed = self._run_end(int(j), int(seqs[k]))
