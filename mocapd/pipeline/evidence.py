@@ -134,8 +134,8 @@ class Judge:
         one = (d == 1) & ~inc
         if fc is not None and ts is not None:
             # The frame's time is its first record's: compare first records.
-            starts = np.flatnonzero(np.concatenate([[True], d != 0]))
-            first_ts = ts[starts][np.cumsum(np.concatenate([[True], d != 0])) - 1]
+            begins = np.concatenate([[True], d != 0])
+            first_ts = ts[begins.nonzero()[0]][begins.cumsum() - 1]
             step = np.rint(((ts[1:] - first_ts[:-1]) % WRAP) / self.p_ms)
             one &= step == 1
         ok[1:] = ((d == 0) & inc) | one
@@ -167,7 +167,7 @@ class Judge:
         tsl = ts.tolist() if ts is not None else [-1] * n
         stl = st.tolist()
         # Records the filter does not pass, in order; record 0 is always judged.
-        todo = np.flatnonzero(~ok).tolist()
+        todo = (~ok).nonzero()[0].tolist()
         if not todo or todo[0] != 0:
             todo.insert(0, 0)
         a = anchor
@@ -183,7 +183,7 @@ class Judge:
             nxt = todo[ti] if ti < len(todo) else n
             if nxt > i:
                 assert a is not None
-                last_nf = np.flatnonzero(nf[i:nxt])
+                last_nf = nf[i:nxt].nonzero()[0]
                 fts = tsl[i + int(last_nf[-1])] if last_nf.size else a.fts
                 a = Anchor(fcl[nxt - 1], fts, stl[nxt - 1], False)
                 a_at = nxt - 1

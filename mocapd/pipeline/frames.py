@@ -552,7 +552,7 @@ class FrameAssembler:
         blk = empty_block(closed.seq, 1, self.n_st)
         blk.time[:], blk.arrival[:], blk.epoch = closed.time, it.t[-1], self.epoch
         cols = self._cols(it.st)
-        good = np.flatnonzero(~it.bad)
+        good = (~it.bad).nonzero()[0]
         g_c = cols[good]
         blk.state[0, g_c], blk.reason[0, g_c] = _MEASURED, _NONE
         blk.reason[0, cols[it.bad]] = _CORRUPT
@@ -803,7 +803,7 @@ class FrameAssembler:
         known = col >= 0
         if not known.all():
             self.stats["unexpected_station"] += int(np.count_nonzero(~known))
-            idx = np.flatnonzero(known)
+            idx = known.nonzero()[0]
             it, col = it.take(idx), col[idx]
             st = it.st
         judged = self._judge(it, final)
@@ -819,9 +819,9 @@ class FrameAssembler:
         if n == 0:
             self.pending = it
             return []
-        starts = np.flatnonzero(new)
+        starts = new.nonzero()[0]
         if hold is not None:  # the frame of a record that waits for the next one waits too
-            n_done = int(np.searchsorted(starts, hold, side="right")) - 1
+            n_done = int(starts.searchsorted(hold, side="right")) - 1
         else:
             n_done = starts.size if final or st[-1] == self.last_station else starts.size - 1
         self.awaiting = 0
@@ -834,12 +834,12 @@ class FrameAssembler:
         self.pending = it.take(slice(cut, None))
         if n_done == 0:
             return []
-        intact = np.flatnonzero(~it.bad[:cut])
+        intact = (~it.bad[:cut]).nonzero()[0]
         self.last_st = int(st[intact[-1]]) if intact.size else self.last_station
         # A frame is known complete at its last station, or when the next frame starts.
-        ends = np.append(starts[1:], n)[:n_done] - 1
+        ends = np.concatenate((starts[1:], [n]))[:n_done] - 1
         closer = np.where(st[ends] == self.last_station, ends, np.minimum(ends + 1, n - 1))
-        fidx = np.cumsum(new[:cut]) - 1
+        fidx = new[:cut].cumsum() - 1
         # The timing model judges when a frame began to come: not when the next frame's first
         # record showed that it was complete (a period later when its last is lost), nor when
         # its last record was known (a record cut short is known by the bytes after it, which
@@ -877,8 +877,8 @@ class FrameAssembler:
         if not sus.any():
             return False
         end = int(rows[-1]) + 1
-        later = it.st[end:][~it.bad[end:]]
-        return not np.isin(it.st[rows[sus]], later).all()
+        later = set(it.st[end:][~it.bad[end:]].tolist())  # a handful: no np.isin
+        return not later.issuperset(it.st[rows[sus]].tolist())
 
     def _ahead(self, it: _Items, col: IntArray, starts: IntArray, n_done: int) -> FloatArray:
         """Each station's record in the frame after the last one done (NaN: none yet, or that
@@ -916,7 +916,7 @@ class FrameAssembler:
         record, the last of the call, waits with it), or None."""
         n = new.shape[0]
         last_col = self.n_st - 1
-        starts = np.flatnonzero(new)
+        starts = new.nonzero()[0]
         # a frame start whose frame before has every station but the last, in order
         cand = starts[starts > 0]
         before = starts[np.searchsorted(starts, cand) - 1]
@@ -947,14 +947,17 @@ class FrameAssembler:
         """The items judged by their counters or timestamps (:mod:`evidence`): corrupt ones
         get ``bad``, repeats are dropped. Returns the items left, their columns, the frame
         starts and the index of the first item that waits for its confirmation (None: none);
-        None if the records carry neither counter nor timestamp."""
-        fc_all = it.intact(it.fc)
-        ts_all = it.intact(it.ts)
-        if fc_all is None and ts_all is None:
-            return None
-        good = np.flatnonzero(~it.bad)
+        None if the records carry neither counter nor timestamp (or none is intact)."""
+        good = (~it.bad).nonzero()[0]
         if good.size == 0:
-            return it, self._cols(it.st), self._by_order(it.st), None
+            return None
+        # Whether the records carry each is judged by the first intact one, as the output
+        # list is the same for all.
+        first = int(good[0])
+        fc = it.fc[good] if it.fc[first] >= 0 else None
+        ts = it.ts[good] if it.ts[first] >= 0 else None
+        if fc is None and ts is None:
+            return None
         anchor = None
         if self.last_fc is not None or self.last_ts is not None:
             anchor = Anchor(
@@ -966,14 +969,7 @@ class FrameAssembler:
         raw = it.raw[good]
         resent = np.zeros(good.size, dtype=bool)
         resent[1:] = (raw[1:].view(np.int64) == raw[:-1].view(np.int64)).all(axis=1)
-        verdict, _ = self.judge.judge(
-            it.st[good],
-            None if fc_all is None else fc_all[good],
-            None if ts_all is None else ts_all[good],
-            anchor,
-            final,
-            resent,
-        )
+        verdict, _ = self.judge.judge(it.st[good], fc, ts, anchor, final, resent)
         out = verdict.outcome
         hold = None if verdict.hold is None else int(good[verdict.hold])
         nf = verdict.new_frame
@@ -986,19 +982,19 @@ class FrameAssembler:
         repeats = out == REPEAT
         new = np.zeros(len(it), dtype=bool)
         new[good] = nf & (out == ACCEPT)
-        if repeats.any():
+        if np.count_nonzero(repeats):
             self.stats["repeats"] += int(np.count_nonzero(repeats))
             keep = np.ones(len(it), dtype=bool)
             keep[good[repeats]] = False
             if hold is not None:
                 hold -= int(np.count_nonzero(~keep[:hold]))
-            idx = np.flatnonzero(keep)
+            idx = keep.nonzero()[0]
             it, new = it.take(idx), new[idx]
         new = self._place_bad(it.st, it.bad, new)
         if hold is not None:
             # The waiting record starts a frame if its station does not follow the one before
             # (the frame before is then complete); else its frame waits with it.
-            before = np.flatnonzero(~it.bad[:hold])
+            before = (~it.bad[:hold]).nonzero()[0]
             new[hold] = before.size == 0 or bool(it.st[hold] <= it.st[before[-1]])
         return it, self._cols(it.st), new, hold
 
@@ -1012,12 +1008,12 @@ class FrameAssembler:
         n = st.shape[0]
         if n:
             new[0] = True
-        if not bad.any():
+        n_bad = np.count_nonzero(bad)
+        if not n_bad:
             return new
-        intact = ~bad
-        if not intact.any():
+        if n_bad == n:
             return self._by_order(st)
-        for b in np.flatnonzero(bad).tolist():
+        for b in bad.nonzero()[0].tolist():
             prev = b - 1
             while prev >= 0 and bad[prev]:
                 prev -= 1
@@ -1053,7 +1049,7 @@ class FrameAssembler:
         them (NaN: none), the look-ahead of the spike check."""
         n_f = arrival.shape[0]
         good = ~it.bad
-        have = np.flatnonzero(good)
+        have = good.nonzero()[0]
         self.stats["records"] += have.size
         g_f, g_c = fidx[have], cols[have]
 
@@ -1067,7 +1063,7 @@ class FrameAssembler:
         rawf[g_f, g_c] = it.raw[have]
         error = np.zeros((n_f, self.n_st), dtype=np.int64)
         errs = it.err[have]
-        for i in np.flatnonzero(errs):
+        for i in errs.nonzero()[0]:
             if self.record_fault(it.record(int(have[i]))) is not None:
                 error[g_f[i], g_c[i]] = errs[i]
                 state[g_f[i], g_c[i]] = _LOST
@@ -1080,7 +1076,7 @@ class FrameAssembler:
         seq, time, restart = self._sequence(fc, ts, came)
         # Frames since the row before (the first: since the last frame out); 0 where the
         # numbering starts afresh: not judged.
-        steps = np.diff(seq, prepend=seq[0] if last_seq is None else last_seq)
+        steps = seq - np.concatenate(([seq[0] if last_seq is None else last_seq], seq[:-1]))
         steps[restart] = 0
         if self.gate.spiky:
             self._mark_spikes(rawf, state, reason, steps, ahead)
@@ -1096,36 +1092,32 @@ class FrameAssembler:
                 self.last_raw[cols] = vals
         pos, euler, quat = self._convert(rawf)
         button = None
-        if have.size and (it.btn[have] >= 0).any():
+        if have.size and np.count_nonzero(it.btn[have] >= 0):
             button = np.full((n_f, self.n_st), -1, dtype=np.int64)
             button[g_f, g_c] = it.btn[have]
         blocks: list[Block] = []
-        cuts = [*np.flatnonzero(restart), n_f]
+        cuts = [*restart.nonzero()[0].tolist(), n_f]
         if cuts[0] != 0:
             cuts.insert(0, 0)
         for a, b in itertools.pairwise(cuts):
             fresh = bool(restart[a])
             start = int(seq[a]) if fresh else self.next_seq
             assert start is not None
-            rows = seq[a:b] - start
-            blk = empty_block(start, int(rows[-1]) + 1, self.n_st)
-            blk.restart = fresh
             if fresh and self.started:
                 self.epoch += 1
-            blk.epoch = self.epoch
-            blk.state[rows], blk.reason[rows], blk.error[rows] = state[a:b], reason[a:b], error[a:b]
-            blk.pos[rows], blk.euler[rows], blk.quat[rows] = pos[a:b], euler[a:b], quat[a:b]
-            if button is not None:
-                blk.button = np.full((blk.n, self.n_st), -1, dtype=np.int64)
-                blk.button[rows] = button[a:b]
-            # A frame that never came is noticed when the next one arrives.
-            blk.arrival[:] = arrival[a:b][np.searchsorted(rows, np.arange(blk.n))]
-            if fresh or self.last_time is None:
-                xp, fp = seq[a:b], time[a:b]
-            else:  # frames lost before the first one lie between it and the previous frame
-                xp = np.concatenate([[start - 1], seq[a:b]])
-                fp = np.concatenate([[self.last_time], time[a:b]])
-            blk.time[:] = np.interp(blk.seq, xp, fp)
+            if int(seq[b - 1]) - start == b - a - 1:  # no frame lost: views of the frames
+                blk = Block(seq[a:b], time[a:b], arrival[a:b], state[a:b], reason[a:b],
+                            pos[a:b], euler[a:b], quat[a:b], error[a:b], fresh,
+                            None if button is None else button[a:b], self.epoch)  # fmt: skip
+            else:
+                blk = self._with_lost(start, fresh, seq[a:b], time[a:b], arrival[a:b])
+                rows = seq[a:b] - start
+                blk.state[rows], blk.reason[rows] = state[a:b], reason[a:b]
+                blk.error[rows] = error[a:b]
+                blk.pos[rows], blk.euler[rows], blk.quat[rows] = pos[a:b], euler[a:b], quat[a:b]
+                if button is not None:
+                    blk.button = np.full((blk.n, self.n_st), -1, dtype=np.int64)
+                    blk.button[rows] = button[a:b]
             self.next_seq = start + blk.n
             self.last_time = float(blk.time[-1])
             if fresh:
@@ -1142,6 +1134,25 @@ class FrameAssembler:
             self._count(blk)
         return blocks
 
+    def _with_lost(
+        self, start: int, fresh: bool, seq: IntArray, time: FloatArray, arrival: FloatArray
+    ) -> Block:
+        """The block of frames ``start..seq[-1]``, of which those of ``seq`` came (at
+        ``time``, complete at ``arrival``): every entry dropped, for the caller to fill in the
+        frames that came; the times of the others interpolated, their arrival the next
+        frame's."""
+        blk = empty_block(start, int(seq[-1]) - start + 1, self.n_st)
+        blk.restart, blk.epoch = fresh, self.epoch
+        # A frame that never came is noticed when the next one arrives.
+        blk.arrival[:] = arrival[np.searchsorted(seq - start, np.arange(blk.n))]
+        if fresh or self.last_time is None:
+            xp, fp = seq, time
+        else:  # frames lost before the first one lie between it and the previous frame
+            xp = np.concatenate([[start - 1], seq])
+            fp = np.concatenate([[self.last_time], time])
+        blk.time[:] = np.interp(blk.seq, xp, fp)
+        return blk
+
     def _sequence(
         self, fc: IntArray, ts: IntArray, arrival: FloatArray
     ) -> tuple[IntArray, FloatArray, BoolArray]:
@@ -1154,17 +1165,17 @@ class FrameAssembler:
         dev_time: FloatArray | None = None
         # A call whose frames are all corrupt carries no counter or timestamp: in a stream
         # that has them, the frames continue the last ones (as they would in a larger call).
-        if (ts >= 0).any() or self.last_ts is not None:
+        if self.last_ts is not None or np.count_nonzero(ts >= 0):
             ts = _fill_unknown(ts, self.last_ts, round(self.period * 1000.0))  # a period on
             prev = np.concatenate([[self.last_ts if self.last_ts is not None else -1], ts[:-1]])
             d = (ts - prev) % WRAP
-            epoch = self.ts_epoch + np.cumsum((ts < prev) & (prev >= 0)) * WRAP
+            epoch = self.ts_epoch + ((ts < prev) & (prev >= 0)).cumsum() * WRAP
             dev_time = (epoch + ts) / 1000.0
             self.ts_epoch = int(epoch[-1])
             self.last_ts = int(ts[-1])
             ts_step = np.maximum(1, np.rint(d / (self.period * 1000.0)).astype(np.int64))
             ts_restart = (d > WRAP // 2) | (ts_step > self.s.max_jump_frames)
-        if (fc >= 0).any() or self.last_fc is not None:
+        if self.last_fc is not None or np.count_nonzero(fc >= 0):
             fc = _fill_unknown(fc, self.last_fc, 1)
             prev = np.concatenate([[self.last_fc if self.last_fc is not None else -1], fc[:-1]])
             step = (fc - prev) % WRAP
@@ -1176,19 +1187,19 @@ class FrameAssembler:
         else:
             step = np.ones(n_f, dtype=np.int64)
             # The timing model judges each delivery (frames completed at one host time).
-            firsts = np.flatnonzero(np.append(True, arrival[1:] != arrival[:-1]))
+            firsts = np.append(True, arrival[1:] != arrival[:-1]).nonzero()[0]
             ends = [*firsts.tolist()[1:], n_f]
             for i, end in zip(firsts.tolist(), ends, strict=True):
                 step[i] += self.timing.missing_before(float(arrival[i]), int(end) - int(i))
             base = None
         if self.next_seq is None:
             restart[0] = True
-        if not restart.any():  # the steady state: no per-segment work
-            seq = int(self.next_seq or 0) - 1 + np.cumsum(step)
+        if not np.count_nonzero(restart):  # the steady state: no per-segment work
+            seq = int(self.next_seq or 0) - 1 + step.cumsum()
             cuts = []
         else:
             seq = np.empty(n_f, dtype=np.int64)
-            cuts = [*np.flatnonzero(restart), n_f]
+            cuts = [*restart.nonzero()[0].tolist(), n_f]
             if cuts[0] != 0:
                 cuts.insert(0, 0)
         for a, b in itertools.pairwise(cuts):
@@ -1207,7 +1218,7 @@ class FrameAssembler:
             else:
                 first = int(self.next_seq or 0) - 1 + int(step[a])
             seq[a] = first
-            seq[a + 1 : b] = first + np.cumsum(step[a + 1 : b])
+            seq[a + 1 : b] = first + step[a + 1 : b].cumsum()
             if restart[a]:
                 self.anchor_seq, self.anchor_time = first, float(arrival[a])
         if dev_time is None:
@@ -1232,12 +1243,12 @@ class FrameAssembler:
         g = self.gate
         prev = np.concatenate([before[None], rawf[:-1]])
         suspect = g.beyond(rawf, prev, wide=True, steps=steps) & (state == _MEASURED)
-        if not suspect.any():
+        if not np.count_nonzero(suspect):
             if self.gated_any:
                 self.gated.fill(np.nan)
                 self.gated_any = False
             return None
-        cols = np.flatnonzero(suspect.any(axis=0))
+        cols = suspect.any(axis=0).nonzero()[0]
         keep = before[cols].copy()
         k_of = steps.tolist()
         gated = np.full((self.n_st, 10), np.nan)
@@ -1282,18 +1293,22 @@ class FrameAssembler:
         ok = state == _MEASURED
         meas = np.where(ok[..., None], rawf, np.nan)
         nxt_row = np.full((1, self.n_st, 10), np.nan) if ahead is None else ahead[None]
-        prev = np.concatenate([self.last_raw[None], meas[:-1]])
-        twice = np.concatenate([self.prev_raw[None], self.last_raw[None], meas[:-2]])[: len(meas)]
-        nxt = np.concatenate([meas[1:], nxt_row])
+        # Each station's records in frame order, from two frames before the first: the
+        # records two frames before, one before and one after each frame are views of it.
+        n = meas.shape[0]
+        line = np.concatenate([self.prev_raw[None], self.last_raw[None], meas, nxt_row])
+        twice, prev, nxt = line[:n], line[1 : n + 1], line[3:]
         one = steps == 1
-        prev[~one] = np.nan
-        twice[~(one & np.concatenate([[True], one[:-1]]))] = np.nan
-        nxt[:-1][~one[1:]] = np.nan
+        if np.count_nonzero(one) != n:  # frames lost between: no neighbour across them
+            twice, prev, nxt = twice.copy(), prev.copy(), nxt.copy()
+            prev[~one] = np.nan
+            twice[~(one & np.concatenate([[True], one[:-1]]))] = np.nan
+            nxt[:-1][~one[1:]] = np.nan
         g = self.gate
         # A step beyond the jump gate is the gate's to judge (``glitch``), whether it comes back
         # or not.
         sus = g.suspect(meas, prev, twice) & ok
-        if not sus.any():
+        if not np.count_nonzero(sus):
             return
         f, j = np.nonzero(sus)
         before, cur, after = prev[f, j], meas[f, j], nxt[f, j]
@@ -1339,20 +1354,21 @@ class FrameAssembler:
         have = ~np.isnan(rawf[:, :, 0])
         need_q = have & ~np.isnan(euler[..., 0]) & np.isnan(quat[..., 0])
         need_e = have & ~np.isnan(quat[..., 0]) & np.isnan(euler[..., 0])
-        if need_q.all():  # every entry measured, the list without quaternions: no masks
+        n_q, n_e = np.count_nonzero(need_q), np.count_nonzero(need_e)
+        if n_q == need_q.size:  # every entry measured, the list without quaternions: no masks
             quat[...] = euler_to_quat(euler)
-        elif need_q.any():
+        elif n_q:
             quat[need_q] = euler_to_quat(euler[need_q])
-        if need_e.all():
+        if n_e == need_e.size:
             euler[...] = matrix_to_euler(quat_to_matrix(quat))
-        elif need_e.any():
+        elif n_e:
             euler[need_e] = matrix_to_euler(quat_to_matrix(quat[need_e]))
         return pos, euler, quat
 
     def _count(self, b: Block) -> None:
         self.stats["frames"] += b.n
         lost = b.state == _LOST
-        if lost.any():
+        if np.count_nonzero(lost):
             counts = np.bincount(b.reason[lost], minlength=len(Reason)).tolist()
             for r, name in _REASON_STAT.items():
                 self.stats[name] += counts[r]
@@ -1447,14 +1463,6 @@ class _Items:
         """Rows ``idx`` (views for a slice)."""
         return _Items(*(col[idx] for col in _columns(self)))
 
-    def intact(self, col: IntArray) -> IntArray | None:
-        """A counter column with -1 for corrupt rows, or None if the records do not carry it
-        (judged by the first intact one, as the output list is the same for all)."""
-        good = np.flatnonzero(~self.bad)
-        if good.size == 0 or col[good[0]] < 0:
-            return None
-        return np.where(self.bad, -1, col)
-
     def record(self, i: int) -> Record:
         """Row ``i`` as a :class:`Record` (for the driver's ``record_fault``; no distortion)."""
         raw = self.raw[i]
@@ -1493,7 +1501,7 @@ _BUTTON = attrgetter("button")
 
 def _fill_unknown(x: IntArray, last: int | None, step: int) -> IntArray:
     """Counter values of frames that had none (all records corrupt): the previous one + step."""
-    unknown = np.flatnonzero(x < 0)
+    unknown = (x < 0).nonzero()[0]
     if unknown.size == 0:
         return x
     x = x.copy()
