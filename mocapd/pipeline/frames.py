@@ -312,25 +312,25 @@ class Gate:
         d2 = (d * d).sum(axis=-1)
         out: BoolArray = d2 > (self.wide_jump2 if gate else math.inf)
         far = d2 > step2
-        if far.any():
+        if np.count_nonzero(far):
             e = cur[..., 0:3] - 2.0 * prev[..., 0:3] + before[..., 0:3]
             out |= far & ~((e * e).sum(axis=-1) <= past2)
         least = max(gate_cos, step_cos)  # the smaller of the turns that matter
         if least <= -1.0:
             return out
         turn = cur[..., 3:6] - prev[..., 3:6]
-        if np.isnan(turn).all():  # quaternions only
+        if np.count_nonzero(np.isnan(turn)) == turn.size:  # quaternions only
             near = np.ones(out.shape, dtype=bool)
         else:
             near = np.abs((turn + 180.0) % 360.0 - 180.0).sum(axis=-1)
             near = near > 2.0 * math.degrees(math.acos(least))
-        if not near.any():
+        if not np.count_nonzero(near):
             return out
         qc, qp = _quat_of(cur[near]), _quat_of(prev[near])
         dot = np.abs((qc * qp).sum(axis=-1))
         hit = dot < gate_cos
         turned = dot < step_cos
-        if turned.any():
+        if np.count_nonzero(turned):
             # The turn extrapolated: R_prev R_before^T R_prev, whatever the convention.
             qb = _quat_of(before[near][turned])
             qt = qp[turned]
@@ -366,7 +366,8 @@ class Gate:
 
 def _quat_of(raw: FloatArray) -> FloatArray:
     """The quaternion of raw records: as sent, else from the Euler angles (as the lane)."""
-    if not np.isnan(raw[..., 6]).all():
+    w = raw[..., 6]
+    if np.count_nonzero(np.isnan(w)) != w.size:
         return raw[..., 6:10]
     return euler_to_quat(raw[..., 3:6])
 
@@ -874,7 +875,7 @@ class FrameAssembler:
         cols = col[rows]
         prev, before = (self._frame_raw(it, col, starts, i)[cols] for i in (k - 1, k - 2))
         sus = self.gate.suspect(it.raw[rows], prev, before)
-        if not sus.any():
+        if not np.count_nonzero(sus):
             return False
         end = int(rows[-1]) + 1
         later = set(it.st[end:][~it.bad[end:]].tolist())  # a handful: no np.isin
@@ -1321,10 +1322,10 @@ class FrameAssembler:
         # No next record (dropped, damaged, not by the deadline): the record's past alone
         # judges it, with a body's reach from where that past puts it.
         alone = np.isnan(after[:, 0])
-        if alone.any():
+        if np.count_nonzero(alone):
             hit[alone] = g.beyond_reach(cur[alone], before[alone], twice[f, j][alone])
         hit &= ~g.beyond(cur, before, False, steps[f])
-        if hit.any():
+        if np.count_nonzero(hit):
             f, j = f[hit], j[hit]
             state[f, j], reason[f, j] = _LOST, _CORRUPT
             rawf[f, j] = np.nan
