@@ -254,7 +254,7 @@ class GapPolicy:
         miss = st.state[st.span(a, st.end)] >= _PREDICTED
         undecided = miss[: b - a] & ~st.decided[st.span(a, b)]
         gaps: list[Gap] = []
-        for j in undecided.any(axis=0).nonzero()[0].tolist():
+        for j in np.flatnonzero(undecided.any(axis=0)).tolist():
             seqs = a + undecided[:, j].nonzero()[0]
             present = (~miss[:, j]).nonzero()[0]
             k = 0
@@ -734,7 +734,7 @@ class PredictPolicy(GapPolicy):
         lo = max(st.start, st.end - st.cap + 1)
         rows = st.rows(lo, self.sent)
         gaps: list[Gap] = []
-        for j in self.predicted[rows].any(axis=0).nonzero()[0]:
+        for j in np.flatnonzero(self.predicted[rows].any(axis=0)):
             seqs = lo + self.predicted[rows, j].nonzero()[0]
             k = 0
             while k < seqs.size:
