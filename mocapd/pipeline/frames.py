@@ -244,11 +244,11 @@ class Gate:
         spike_turn_deg: float = math.inf, reach: tuple[float, float] = (math.inf, math.inf),
     ) -> None:  # fmt: skip
         self.jump2 = jump2
+        self.turn_cos = turn_cos
         self.reach2 = reach[0] ** 2
         self.reach_cos = math.cos(math.radians(reach[1]) / 2) if reach[1] < 180.0 else -1.0
         """Squared distance and cosine of half the turn from the extrapolation beyond which a
         suspect without a next record is a spike."""
-        self.turn_cos = turn_cos
         self.spike_pos, self.spike_turn_deg = spike_pos, spike_turn_deg
         self.spiky = math.isfinite(spike_pos) or spike_turn_deg < 180.0
         """Spikes are judged."""
@@ -286,8 +286,7 @@ class Gate:
         e = cur[:, 0:3] - 2.0 * prev[:, 0:3] + before[:, 0:3]
         out: BoolArray = (e * e).sum(axis=-1) > self.reach2
         if self.reach_cos > -1.0:
-            qp = _quat_of(prev)
-            qe = _qmul(_qmul(qp, _quat_of(before) * _CONJ), qp)
+            qe = _turn_again(_quat_of(prev), _quat_of(before))
             out |= np.abs((_quat_of(cur) * qe).sum(axis=-1)) < self.reach_cos
         return out
 
@@ -331,10 +330,7 @@ class Gate:
         hit = dot < gate_cos
         turned = dot < step_cos
         if np.count_nonzero(turned):
-            # The turn extrapolated: R_prev R_before^T R_prev, whatever the convention.
-            qb = _quat_of(before[near][turned])
-            qt = qp[turned]
-            qe = _qmul(_qmul(qt, qb * _CONJ), qt)
+            qe = _turn_again(qp[turned], _quat_of(before[near][turned]))
             hit[turned] |= ~(np.abs((qc[turned] * qe).sum(axis=-1)) >= past_cos)
         out[near] |= hit
         return out
@@ -373,6 +369,12 @@ def _quat_of(raw: FloatArray) -> FloatArray:
 
 
 _CONJ = np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def _turn_again(prev: FloatArray, before: FloatArray) -> FloatArray:
+    """(..., 4) quaternions of the turn from ``before`` to ``prev`` applied once more to
+    ``prev``: R_prev R_before^T R_prev, the same whatever the product's convention."""
+    return _qmul(_qmul(prev, before * _CONJ), prev)
 
 
 def _qmul(a: FloatArray, b: FloatArray) -> FloatArray:
