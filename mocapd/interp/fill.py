@@ -6,8 +6,8 @@ parent's frame (paper steps 1-3) and connected to the parent's pose (measured, o
 at every frame (step 4); any other gap (roots, or a child whose parent is lost there too) is
 filled on its own: position with the Cartesian cubic, orientation with direction + twist of its
 own axes. All gaps are interpolated in one vectorised batch and connected down the tree; only
-when a child's gap starts or ends where its parent is itself missing must the parent go first,
-and then the skeleton is worked level by level.
+a child's gap that starts or ends where its parent is itself missing must wait for the parent's
+fill, and then the gaps go in waves (:func:`_waves`): as few batches as those waits need.
 """
 
 from __future__ import annotations
@@ -92,7 +92,7 @@ def _fill(
     closed: bool,
 ) -> FillResult:
     """All runs in one batch, unless a child's run starts (or, closed, ends) where its parent is
-    missing: then its parent must be filled first, and the work goes level by level."""
+    missing: then that parent's run must be filled first (:func:`_waves`)."""
     work = _Work.start(positions, rotations, missing, skeleton)
     runs = work.runs(settings, closed=closed)
     waits = work.missing[runs.start, runs.parent]
@@ -100,7 +100,7 @@ def _fill(
         waits |= work.missing[runs.end, runs.parent]
     batches = [runs]
     if anywhere(runs.child & waits):
-        batches = [runs.select(np.isin(runs.j, level)) for level in skeleton.levels]
+        batches = _waves(runs, closed=closed)
     for batch in batches:
         if batch.j.size:
             local = work.parent_has_pose(batch, closed=closed)
@@ -120,6 +120,36 @@ def _fill(
                 vec, rot = _predict(samples, batch, settings)
             work.store(batch, vec, rot, local, oriented, followed, aim)
     return work.result()
+
+
+def _waves(runs: _Runs, *, closed: bool) -> list[_Runs]:
+    """``runs`` in batches that respect what a run reads of its parent's fill: a run whose
+    start frame (or, closed, end frame) lies in a run of its parent reads that run's fill as
+    its end sample, so it comes in a later batch; a run that only shares frames with a run of
+    its parent is connected to that run's fill at those frames, which :meth:`_Work.store` does
+    within one batch (parents first), so it comes in the same batch or later. Each run goes in
+    the earliest batch these allow: a 16-deep chain with a frame dropped and one record cut
+    short before it takes two batches, where one per tree depth took sixteen (each batch costs
+    the interpolator's fixed cost again). Nothing else a run reads depends on other runs'
+    fills (its context beyond the end samples is measured data only, :meth:`_Work.samples`),
+    so the fills are those of working the tree depth by depth."""
+    # (Python lists: a few dozen runs, where numpy's cost per call would be most of the work)
+    j, start, end = runs.j.tolist(), runs.start.tolist(), runs.end.tolist()
+    parent, child = runs.parent.tolist(), runs.child.tolist()
+    wave: list[int] = []
+    of_station: dict[int, list[int]] = {}
+    for g in range(len(j)):  # parents' runs come first (ordered by depth)
+        w = 0
+        if child[g]:
+            s, e = start[g], end[g]
+            for h in of_station.get(parent[g], ()):
+                if start[h] < e and end[h] > s:  # its missing frames meet s..e
+                    read = start[h] < s < end[h] or (closed and start[h] < e < end[h])
+                    w = max(w, wave[h] + read)
+        wave.append(w)
+        of_station.setdefault(j[g], []).append(g)
+    waves = np.array(wave)
+    return [runs.select(waves == w) for w in range(max(wave) + 1)]
 
 
 def _predict(s: GapSamples, runs: _Runs, settings: FillSettings) -> tuple[FloatArray, FloatArray]:

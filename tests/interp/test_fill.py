@@ -689,3 +689,40 @@ def test_read_by_takes_parents_only_of_stations_with_entries_missing() -> None:
     assert SKELETON.read_by(np.array([2]), miss).tolist() == [0, 1, 2]
     part = SKELETON.part([0, 1, 2])
     assert part.stations == (1, 2, 3) and part.parent_index.tolist() == [-1, 0, 1]
+
+
+def _rigid_chain(stations: int) -> tuple[np.ndarray, np.ndarray, Skeleton]:
+    """A chain of ``stations`` segments, each 10 cm along its parent sensor's -Y axis, turning
+    as the generated arm's sensors do: every segment's length and direction in its parent's
+    frame are constant."""
+    m = generated_arm(seconds=1.0, rate_hz=240.0, n_stations=stations, seed=5)
+    R = m.rotations
+    P = np.empty_like(m.positions)
+    P[:, 0] = m.positions[:, 0]
+    for i in range(1, stations):
+        P[:, i] = P[:, i - 1] + R[:, i - 1] @ np.array([0.0, -10.0, 0.0])
+    ids = list(range(1, stations + 1))
+    return P, R, Skeleton.from_parents(ids, {i: i - 1 for i in ids[1:]})
+
+
+def test_a_chain_with_a_dropped_frame_and_a_cut_record_is_filled_in_two_waves() -> None:
+    """A frame dropped on a 16-deep chain, and a record of station 4 cut just before it: only
+    what hangs below station 4 waits for its fill (two batches, where one per depth took 16),
+    the ancestors' fills are those without the cut, and every segment keeps its length."""
+    from mocapd.interp.fill import _waves, _Work
+
+    P, R, sk = _rigid_chain(16)
+    miss = np.zeros(P.shape[:2], bool)
+    miss[120] = True  # the whole frame
+    clean = fill_gaps(P, R, miss, sk)
+    miss[119, 3] = True  # station 4's record of the frame before
+    work = _Work.start(P, R, miss, sk)
+    waves = _waves(work.runs(FillSettings(), closed=True), closed=True)
+    assert [sorted(w.j.tolist()) for w in waves] == [[0, 1, 2, 3], list(range(4, 16))]
+    r = fill_gaps(P, R, miss, sk)
+    assert r.filled[miss].all()
+    np.testing.assert_allclose(r.positions[120, :3], clean.positions[120, :3], atol=1e-9)
+    np.testing.assert_allclose(r.rotations[120, :3], clean.rotations[120, :3], atol=1e-12)
+    for i in range(1, 16):
+        np.testing.assert_allclose(_lengths(r.positions[118:122], i, i - 1), 10.0, rtol=1e-9)
+    assert np.abs(r.positions[119:121] - P[119:121]).max() < 0.05  # cm, on smooth motion
