@@ -248,6 +248,25 @@ NO_CONTROLS = StationControls()
 
 
 @dataclass(frozen=True, slots=True)
+class ValueCode:
+    """How a record's values travel on the line, so that the pipeline can tell the values one
+    flipped bit away from the one received (the formats carry no checksum:
+    :mod:`mocapd.pipeline.flips`).
+
+    ``float32``: each value is an IEEE single (Polhemus binary). Otherwise each value is a
+    signed 16-bit word times ``scales[column] / 32768`` of which bits ``low_bit`` to 15 travel
+    (Ascension's words: two low bits dropped); ``scales`` holds one entry per raw column
+    (position 3, Euler 3, quaternion 4), negative where the record negates what came."""
+
+    float32: bool
+    scales: tuple[float, ...] = ()
+    low_bit: int = 0
+
+
+FLOAT32 = ValueCode(float32=True)
+
+
+@dataclass(frozen=True, slots=True)
 class DeviceSettings:
     """What the daemon's configuration tells a driver about the device.
 

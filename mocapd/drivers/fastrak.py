@@ -23,10 +23,12 @@ import re
 from typing import Literal
 
 from mocapd.drivers.base import (
+    FLOAT32,
     DeviceSettings,
     Record,
     SetupStep,
     UnexpectedReply,
+    ValueCode,
     control_problems,
     station_problems,
 )
@@ -218,6 +220,9 @@ class FastrakDriver:
 
     def position_unit(self, settings: DeviceSettings) -> Literal["cm", "in"]:
         return settings.units
+
+    def value_code(self, settings: DeviceSettings) -> ValueCode:
+        return FLOAT32
 
     def record_fault(self, record: Record) -> str | None:
         if record.error == 0:

@@ -35,6 +35,7 @@ from mocapd.drivers.base import (
     Record,
     SetupStep,
     UnexpectedReply,
+    ValueCode,
     control_problems,
     station_problems,
 )
@@ -411,6 +412,13 @@ class FlockDriver:
 
     def position_unit(self, settings: DeviceSettings) -> Literal["cm", "in"]:
         return "in"
+
+    def value_code(self, settings: DeviceSettings) -> ValueCode:
+        """Words of which the two low bits are dropped (:func:`words_to_bytes`); the record
+        negates the quaternion's vector part (:meth:`FlockFraming._record`)."""
+        pos = (float(settings.full_scale_in),) * 3
+        return ValueCode(float32=False, scales=(*pos, 180.0, 180.0, 180.0, 1.0, -1.0, -1.0, -1.0),
+                         low_bit=2)  # fmt: skip
 
     def record_fault(self, record: Record) -> str | None:
         if record.error & SATURATED:

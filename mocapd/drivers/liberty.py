@@ -26,11 +26,13 @@ from dataclasses import dataclass
 from typing import Literal
 
 from mocapd.drivers.base import (
+    FLOAT32,
     DeviceSettings,
     Record,
     Reply,
     SetupStep,
     UnexpectedReply,
+    ValueCode,
     control_problems,
     station_problems,
 )
@@ -312,6 +314,9 @@ class LibertyDriver:
 
     def position_unit(self, settings: DeviceSettings) -> Literal["cm", "in"]:
         return settings.units
+
+    def value_code(self, settings: DeviceSettings) -> ValueCode:
+        return FLOAT32
 
     def record_fault(self, record: Record) -> str | None:
         if record.error in NO_ERROR:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Literal, Protocol
 
-from mocapd.drivers.base import Decoder, DeviceSettings, Encoder, Record, SetupStep
+from mocapd.drivers.base import Decoder, DeviceSettings, Encoder, Record, SetupStep, ValueCode
 from mocapd.drivers.fastrak import FastrakDriver
 from mocapd.drivers.flock import FlockDriver
 from mocapd.drivers.liberty import LibertyDriver
@@ -38,6 +38,10 @@ class Driver(Protocol):
     def position_unit(self, settings: DeviceSettings) -> Literal["cm", "in"]: ...
     def record_fault(self, record: Record) -> str | None: ...
     def validate(self, settings: DeviceSettings) -> list[str]: ...
+    def value_code(self, settings: DeviceSettings) -> ValueCode:
+        """How the records' values travel (what a flipped bit can make of them)."""
+        ...
+
     def rate_hz(self, settings: DeviceSettings) -> float:
         """Frames a second the device sends with ``settings`` (a frame: one record of each
         station), the default ``tracker.rate_hz``."""

@@ -45,6 +45,13 @@ typedef struct {
     /* frames.Gate.suspects[GATE_MARGIN]: a step beyond these and as far from the motion
      * extrapolated from the two records before declines (a suspect may be a spike) */
     double suspect_jump2, suspect_past2, suspect_cos, suspect_past_cos;
+    /* frames.Gate.spike_suspects[GATE_MARGIN]: below these, a suspect of the smaller bounds
+     * above declines only if one flipped bit of one float puts it flip_ratio times closer to
+     * its path and within flip_cap2 (squared) or flip_turn_cap (half a turn, radians), from
+     * further than flip_floor2 or flip_turn_floor: Gate._flipped_only at GATE_MARGIN;
+     * flip_ratio 0: never */
+    double spike_jump2, spike_past2, spike_cos, spike_past_cos;
+    double flip_floor2, flip_turn_floor, flip_cap2, flip_turn_cap, flip_ratio;
     double scale, period;
     double mul[10], up[10];      /* per number of an entry: 10**decimals, 10**(6 - decimals) */
     int decimals[10];
@@ -155,6 +162,58 @@ static double qdot(const double *a, const double *b) {
     return fabs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]);
 }
 
+/* The record ``v`` with bit ``b`` of its float ``c`` flipped, into ``w`` (width values);
+ * 0 where that makes no finite number. */
+static int flipped(const Lane *self, const double *v, int c, int b, double *w) {
+    float f = (float)v[c];
+    uint32_t u;
+    memcpy(&u, &f, 4);
+    u ^= (uint32_t)1 << b;
+    memcpy(&f, &u, 4);
+    if (!isfinite(f)) return 0;
+    memcpy(w, v, (size_t)self->width * sizeof(double));
+    w[c] = (double)f;
+    return 1;
+}
+
+/* Gate.one_flip_from at GATE_MARGIN for one record: whether one flipped bit of one of its
+ * floats puts it flip_ratio times closer to its path (``ref`` the position, ``qref`` the
+ * turn), from further than the floors. */
+static int flip_closer(const Lane *self, const double *v, const double *ref,
+                       const double *qref) {
+    double w[MAX_WIDTH];
+    double r = self->flip_ratio;
+    double dist2 = 0.0;
+    for (int c = 0; c < 3; c++) dist2 += (v[c] - ref[c]) * (v[c] - ref[c]);
+    if (dist2 > self->flip_floor2) {
+        for (int c = 0; c < 3; c++)
+            for (int b = 0; b < 32; b++) {
+                if (!flipped(self, v, c, b, w)) continue;
+                double e2 = 0.0;
+                for (int k = 0; k < 3; k++) e2 += (w[k] - ref[k]) * (w[k] - ref[k]);
+                if (e2 * r * r <= dist2 && e2 <= self->flip_cap2) return 1;
+            }
+    }
+    if (self->flip_turn_floor <= 0.0 || isnan(qref[0])) return 0;
+    double q[4];
+    quat_of(self, v, q);
+    double half = acos(fmin(1.0, qdot(q, qref)));
+    if (!(half > self->flip_turn_floor)) return 0;
+    int lo = self->quat_at >= 0 ? self->quat_at : self->euler_at;
+    int n = self->quat_at >= 0 ? 4 : 3;
+    for (int c = lo; c < lo + n; c++)
+        for (int b = 0; b < 32; b++) {
+            if (!flipped(self, v, c, b, w)) continue;
+            double qw[4];
+            quat_of(self, w, qw);
+            double norm = sqrt(qw[0] * qw[0] + qw[1] * qw[1] + qw[2] * qw[2] + qw[3] * qw[3]);
+            if (!(norm > 0.0)) continue;
+            double h = acos(fmin(1.0, qdot(qw, qref) / norm));
+            if (h * r <= half && h <= self->flip_turn_cap) return 1;
+        }
+    return 0;
+}
+
 /* frames.Gate.declines for one record's values ``v`` (in the lane's value order) against the
  * station's records one and two frames before: ``prev`` / ``before`` in the same order, or
  * NULL for their raw columns ``raw_prev`` / ``raw_before`` (last_raw, prev_raw). A NaN in
@@ -164,38 +223,39 @@ static int gate_beyond(const Lane *self, const double *v, const double *prev,
                        const double *before, const double *raw_prev, const double *raw_before) {
     double pb[MAX_WIDTH], bb[MAX_WIDTH];
     prev = in_order(self, prev, raw_prev, pb);
-    double d2 = 0.0;
+    before = in_order(self, before, raw_before, bb);
+    double d2 = 0.0, e2 = 0.0;
     for (int c = 0; c < 3; c++) {
-        double d = v[c] - prev[c];
+        double d = v[c] - prev[c], e = v[c] - 2.0 * prev[c] + before[c];
         d2 += d * d;
+        e2 += e * e;
     }
     if (d2 > self->gate_jump2) return 1;
-    if (d2 > self->suspect_jump2) {
-        before = in_order(self, before, raw_before, bb);
-        double e2 = 0.0;
-        for (int c = 0; c < 3; c++) {
-            double e = v[c] - 2.0 * prev[c] + before[c];
-            e2 += e * e;
-        }
-        if (!(e2 <= self->suspect_past2)) return 1;
-    }
+    int sus = d2 > self->suspect_jump2 && !(e2 <= self->suspect_past2);
+    double q[4] = {NAN, NAN, NAN, NAN}, qp[4] = {NAN, NAN, NAN, NAN};
+    double qe[4] = {NAN, NAN, NAN, NAN}, dot = NAN;
     if (self->gate_cos > -1.0 || self->suspect_cos > -1.0) {
-        double q[4], qp[4];
         quat_of(self, v, q);
         quat_of(self, prev, qp);
-        double dot = qdot(q, qp);
+        dot = qdot(q, qp);
         if (dot < self->gate_cos) return 1;
-        if (dot < self->suspect_cos) {
-            double qb[4], step[4], qe[4];
-            before = in_order(self, before, raw_before, bb);
-            quat_of(self, before, qb);
-            for (int c = 1; c < 4; c++) qb[c] = -qb[c];
-            qmul(qp, qb, step);
-            qmul(step, qp, qe); /* R_prev R_before^T R_prev */
-            if (!(qdot(q, qe) >= self->suspect_past_cos)) return 1;
-        }
+        double qb[4], step[4];
+        quat_of(self, before, qb);
+        for (int c = 1; c < 4; c++) qb[c] = -qb[c];
+        qmul(qp, qb, step);
+        qmul(step, qp, qe); /* R_prev R_before^T R_prev */
+        if (dot < self->suspect_cos && !(qdot(q, qe) >= self->suspect_past_cos)) sus = 1;
     }
-    return 0;
+    if (!sus) return 0;
+    if (self->flip_ratio <= 0.0) return 1;
+    /* Gate._flipped_only: a suspect of the spike bounds, or one flipped bit from its path */
+    if (d2 > self->spike_jump2 && !(e2 <= self->spike_past2)) return 1;
+    if (dot < self->spike_cos && !(qdot(q, qe) >= self->spike_past_cos)) return 1;
+    double ref[3];
+    int alone = isnan(before[0]);
+    for (int c = 0; c < 3; c++) ref[c] = alone ? prev[c] : 2.0 * prev[c] - before[c];
+    if (alone) memcpy(qe, qp, sizeof qe);
+    return flip_closer(self, v, ref, qe);
 }
 
 static const char DIGIT_PAIRS[201] =
@@ -302,21 +362,28 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
     Py_ssize_t size, hsize, n_st, ts_off, fc_off;
     int ts_width, fc_width, stale, euler_at, quat_at, pos_dec, euler_dec, quat_dec;
     double scale, period, gate_jump2 = INFINITY, gate_cos = -1.0, suspect_jump2 = INFINITY,
-           suspect_past2 = INFINITY, suspect_cos = -1.0, suspect_past_cos = -1.0;
+           suspect_past2 = INFINITY, suspect_cos = -1.0, suspect_past_cos = -1.0,
+           spike_jump2 = INFINITY, spike_past2 = INFINITY, spike_cos = -1.0,
+           spike_past_cos = -1.0, flip_floor2 = INFINITY, flip_turn_floor = 0.0,
+           flip_cap2 = 0.0, flip_turn_cap = 0.0, flip_ratio = 0.0;
     static char *names[] = {"size", "header_size", "stations", "spans", "columns", "euler_at",
                             "quat_at", "timestamp", "timestamp_width", "frame_count",
                             "frame_count_width", "stale", "scale", "period", "position_decimals",
                             "euler_decimals", "quat_decimals", "texts", "arrays", "start",
                             "gate_jump2", "gate_cos", "suspect_jump2", "suspect_past2",
-                            "suspect_cos", "suspect_past_cos", NULL};
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "nnnO!O!iininipddiiiO!O!O!|dddddd", names, &size,
+                            "suspect_cos", "suspect_past_cos", "spike_jump2", "spike_past2",
+                            "spike_cos", "spike_past_cos", "flip_floor2", "flip_turn_floor",
+                            "flip_cap2", "flip_turn_cap", "flip_ratio", NULL};
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "nnnO!O!iininipddiiiO!O!O!|ddddddddddddddd", names, &size,
                                      &hsize, &n_st, &PyTuple_Type, &spans, &PyTuple_Type, &cols,
                                      &euler_at, &quat_at, &ts_off, &ts_width, &fc_off, &fc_width,
                                      &stale, &scale, &period, &pos_dec, &euler_dec, &quat_dec,
                                      &PyTuple_Type, &texts, &PyTuple_Type, &arrays,
                                      &PyBytes_Type, &start, &gate_jump2, &gate_cos,
                                      &suspect_jump2, &suspect_past2, &suspect_cos,
-                                     &suspect_past_cos))
+                                     &suspect_past_cos, &spike_jump2, &spike_past2, &spike_cos,
+                                     &spike_past_cos, &flip_floor2, &flip_turn_floor,
+                                     &flip_cap2, &flip_turn_cap, &flip_ratio))
         return -1;
     self->gate_jump2 = gate_jump2;
     self->gate_cos = gate_cos;
@@ -324,6 +391,15 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
     self->suspect_past2 = suspect_past2;
     self->suspect_cos = suspect_cos;
     self->suspect_past_cos = suspect_past_cos;
+    self->spike_jump2 = spike_jump2;
+    self->spike_past2 = spike_past2;
+    self->spike_cos = spike_cos;
+    self->spike_past_cos = spike_past_cos;
+    self->flip_floor2 = flip_floor2;
+    self->flip_turn_floor = flip_turn_floor;
+    self->flip_cap2 = flip_cap2;
+    self->flip_turn_cap = flip_turn_cap;
+    self->flip_ratio = flip_ratio;
     if (n_st < 1 || n_st > MAX_STATIONS || PyTuple_GET_SIZE(spans) > 3 ||
         PyTuple_GET_SIZE(cols) > MAX_WIDTH || PyTuple_GET_SIZE(arrays) != N_ARRAYS ||
         PyTuple_GET_SIZE(texts) != 6 + n_st || fc_width < 1 || fc_width > 4 || ts_width < 0 ||

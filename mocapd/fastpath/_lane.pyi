@@ -35,6 +35,15 @@ class Lane:
         suspect_past2: float = ...,
         suspect_cos: float = ...,
         suspect_past_cos: float = ...,
+        spike_jump2: float = ...,
+        spike_past2: float = ...,
+        spike_cos: float = ...,
+        spike_past_cos: float = ...,
+        flip_floor2: float = ...,
+        flip_turn_floor: float = ...,
+        flip_cap2: float = ...,
+        flip_turn_cap: float = ...,
+        flip_ratio: float = ...,
     ) -> None: ...
     def learn(self, frame: bytes, allowed: bytes, /) -> None: ...
     def retext(self, texts: tuple[bytes, ...], /) -> None: ...

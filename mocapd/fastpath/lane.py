@@ -28,12 +28,15 @@ built.
 
 from __future__ import annotations
 
+import math
 import os
 from typing import NamedTuple
 
 from mocapd.drivers.base import Decoder, PackedRecords
 from mocapd.drivers.framing import FramedDecoder
 from mocapd.drivers.polhemus import FixedRecordFraming, RecordOffsets
+from mocapd.pipeline.evidence import SPIKE_PAST
+from mocapd.pipeline.flips import EXTRAPOLATED, FLIP_RATIO
 from mocapd.pipeline.frames import GATE_MARGIN, RAW_SPANS, FrameAssembler
 from mocapd.pipeline.gaps import FrameStore, GapPolicy
 from mocapd.pipeline.messages import Message
@@ -128,8 +131,16 @@ class SteadyLane:
         pos_dec, euler_dec, quat_dec = encoder.decimals
         ts_off, ts_width = o.timestamp or (0, 0)
         # Spikes off: infinite steps and -1 cosines, which nothing exceeds.
-        suspect_jump2, suspect_past2, suspect_cos, suspect_past_cos = (
-            assembler.gate.suspects[GATE_MARGIN])  # fmt: skip
+        gate = assembler.gate
+        suspect_jump2, suspect_past2, suspect_cos, suspect_past_cos = gate.suspects[GATE_MARGIN]
+        spike_jump2, spike_past2, spike_cos, spike_past_cos = gate.spike_suspects[GATE_MARGIN]
+        # Gate._flipped_only at the steady paths' margin: floors, caps (in the flips' noise
+        # bounds) and the turn's as half angles
+        floor, cap = SPIKE_PAST * GATE_MARGIN, EXTRAPOLATED / GATE_MARGIN
+        turns = math.isfinite(gate.flip_turn_deg)
+        flip_turn, flip_turn_cap = (
+            (math.radians(gate.flip_turn_deg * k) / 2 for k in (floor, cap)) if turns
+            else (0.0, 0.0))  # fmt: skip
         c = Lane(
             size=o.size,
             header_size=o.header_size,
@@ -159,6 +170,15 @@ class SteadyLane:
             suspect_past2=suspect_past2,
             suspect_cos=suspect_cos,
             suspect_past_cos=suspect_past_cos,
+            spike_jump2=spike_jump2,
+            spike_past2=spike_past2,
+            spike_cos=spike_cos,
+            spike_past_cos=spike_past_cos,
+            flip_floor2=(gate.flip_pos * floor) ** 2,
+            flip_turn_floor=flip_turn,
+            flip_cap2=(gate.flip_pos * cap) ** 2,
+            flip_turn_cap=flip_turn_cap,
+            flip_ratio=FLIP_RATIO * GATE_MARGIN if gate.code is not None else 0.0,
         )  # fmt: skip
         return cls(c, framing, assembler, store, policy, counts)
 

@@ -19,7 +19,7 @@ from mocapd.drivers.base import Decoder, Event, PackedRecords, Record
 from mocapd.fastpath import lane
 from mocapd.fastpath.lane import LaneState, SteadyLane
 from mocapd.interp import FillSettings, Skeleton
-from mocapd.pipeline.evidence import spike_bounds, spike_reach
+from mocapd.pipeline.evidence import SPIKE_NOISE_CM, SPIKE_NOISE_DEG, spike_bounds, spike_reach
 from mocapd.pipeline.frames import (
     STEADY_MAX_FRAMES,
     AssemblerSettings,
@@ -100,6 +100,9 @@ class Pipeline:
                 spike_turn_deg=spike_turn,
                 reach_pos=reach_pos,
                 reach_turn_deg=reach_turn,
+                value_code=self.driver.value_code(self.device_settings),
+                flip_pos=SPIKE_NOISE_CM / CM_PER_UNIT[device_unit],
+                flip_turn_deg=SPIKE_NOISE_DEG,
             ),
             record_fault=self._record_fault,
         )

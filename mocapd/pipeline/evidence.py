@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -327,33 +327,54 @@ def spike_reach(rate_hz: float, cm_per_unit: float) -> tuple[float, float]:
     return pos_cm / cm_per_unit, SPIKE_TURN_ACCEL_DEG_S2 * dt2 + SPIKE_NOISE_DEG
 
 
-def spikes(
-    pos: tuple[FloatArray, FloatArray, FloatArray],
-    quat: tuple[FloatArray, FloatArray, FloatArray],
-    pos_bound: float,
-    turn_bound_deg: float,
-) -> BoolArray:
-    """Which records left both neighbours and came back: ``pos`` / ``quat`` the previous,
-    current and next records' (..., 3) positions and (..., 4) quaternions, one frame apart.
+class Departure(NamedTuple):
+    """How far records left both their neighbours (:func:`departures`): ``mid`` (..., 3) and
+    ``mid_dist`` the neighbours' midpoint and the distance from it, ``left`` whether the record
+    is further from each neighbour than they are from each other; ``qm`` (..., 4), ``cos_mid``
+    and ``left_turn`` the same for turns (the midpoint turn, and the cosine of half the turn
+    from it)."""
 
-    A record is a spike when it is further from each neighbour than the neighbours are from
-    each other (it is not on the way from one to the other: a repeat and its catch-up, a stop
-    against a surface, a fast move are not) and further from their midpoint than the bound
-    (``a dt^2 / 2`` for constant acceleration ``a``: a real reversal stays within it). Position
-    and turn are judged apart: a flipped bit changes one of them. NaN: not judged."""
+    mid: FloatArray
+    mid_dist: FloatArray
+    left: BoolArray
+    qm: FloatArray | None
+    cos_mid: FloatArray | None
+    left_turn: BoolArray | None
+
+
+def departures(
+    pos: tuple[FloatArray, FloatArray, FloatArray],
+    quat: tuple[FloatArray, FloatArray, FloatArray] | None,
+) -> Departure:
+    """The departures of records from their neighbours: ``pos`` / ``quat`` the previous,
+    current and next records' (..., 3) positions and (..., 4) quaternions (None: turns not
+    judged), one frame apart. A record not on the way from one neighbour to the other (a
+    repeat and its catch-up, a stop against a surface and a fast move are) left both."""
     p, c, n = pos
-    mid = np.linalg.norm(c - (p + n) / 2.0, axis=-1)
+    mid = (p + n) / 2.0
+    mid_dist = np.linalg.norm(c - mid, axis=-1)
     away = np.minimum(np.linalg.norm(c - p, axis=-1), np.linalg.norm(c - n, axis=-1))
-    out: BoolArray = (mid > pos_bound) & (away > np.linalg.norm(n - p, axis=-1))
-    if turn_bound_deg < 180.0:
-        qp, qc, qn = quat
-        # The neighbours' midpoint turn: the normalised sum of their quaternions, same sign.
-        sign = np.where((qp * qn).sum(axis=-1) < 0.0, -1.0, 1.0)[..., None]
-        qm = qp + sign * qn
-        qm = qm / np.linalg.norm(qm, axis=-1, keepdims=True)
+    left = away > np.linalg.norm(n - p, axis=-1)
+    if quat is None:
+        return Departure(mid, mid_dist, left, None, None, None)
+    qp, qc, qn = quat
+    # The neighbours' midpoint turn: the normalised sum of their quaternions, same sign.
+    sign = np.where((qp * qn).sum(axis=-1) < 0.0, -1.0, 1.0)[..., None]
+    qm = qp + sign * qn
+    qm = qm / np.linalg.norm(qm, axis=-1, keepdims=True)
+    cos_mid = np.abs((qc * qm).sum(axis=-1))
+    # Angles compared as |cos| of half angles: further means a smaller cosine.
+    near = np.maximum(np.abs((qc * qp).sum(axis=-1)), np.abs((qc * qn).sum(axis=-1)))
+    return Departure(mid, mid_dist, left, qm, cos_mid, near < np.abs((qp * qn).sum(axis=-1)))
+
+
+def spikes(d: Departure, pos_bound: float, turn_bound_deg: float) -> BoolArray:
+    """Which records left both neighbours (``d``, :func:`departures`) and came back further
+    from their midpoint than the bound (``a dt^2 / 2`` for constant acceleration ``a``: a
+    real reversal stays within it). Position and turn are judged apart: a flipped bit changes
+    one of them. NaN: not judged."""
+    out: BoolArray = (d.mid_dist > pos_bound) & d.left
+    if turn_bound_deg < 180.0 and d.cos_mid is not None and d.left_turn is not None:
         half = math.radians(turn_bound_deg) / 2.0
-        cos_mid = np.abs((qc * qm).sum(axis=-1))
-        # Angles compared as |cos| of half angles: further means a smaller cosine.
-        near = np.maximum(np.abs((qc * qp).sum(axis=-1)), np.abs((qc * qn).sum(axis=-1)))
-        out |= (cos_mid < math.cos(half)) & (near < np.abs((qp * qn).sum(axis=-1)))
+        out |= (d.cos_mid < math.cos(half)) & d.left_turn
     return out

@@ -39,7 +39,16 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from mocapd.drivers.base import Event, PackedRecords, Record, RecordArrays, Rejected, Reply, Resync
+from mocapd.drivers.base import (
+    Event,
+    PackedRecords,
+    Record,
+    RecordArrays,
+    Rejected,
+    Reply,
+    Resync,
+    ValueCode,
+)
 from mocapd.interp import matrix_to_euler, quat_to_matrix
 from mocapd.pipeline.evidence import (
     ACCEPT,
@@ -49,8 +58,10 @@ from mocapd.pipeline.evidence import (
     SPIKE_STEP,
     Anchor,
     Judge,
+    departures,
     spikes,
 )
+from mocapd.pipeline.flips import EXTRAPOLATED, FLIP_RATIO, closer, variants
 from mocapd.pipeline.ratewatch import RateWatch
 
 FloatArray = NDArray[np.float64]
@@ -164,6 +175,14 @@ class AssemblerSettings:
     records put it (:func:`mocapd.pipeline.evidence.spike_reach`; inf: not judged)."""
     reach_turn_deg: float = math.inf
     """The same for turns (180 or more: not judged)."""
+    value_code: ValueCode | None = None
+    """How the records' values travel (the driver's); None: no record is judged by what a
+    flipped bit would make of it (:mod:`mocapd.pipeline.flips`)."""
+    flip_pos: float = math.inf
+    """The least distance from its path at which a record one flipped bit from it is a spike,
+    in device units (the noise bound, :data:`~mocapd.pipeline.evidence.SPIKE_NOISE_CM`)."""
+    flip_turn_deg: float = math.inf
+    """The same for turns."""
 
 
 class TimingModel:
@@ -237,11 +256,18 @@ class Gate:
     With the spike bounds (:func:`mocapd.pipeline.evidence.spikes`), a record whose step is
     beyond ``SPIKE_STEP`` of them and which is beyond ``SPIKE_PAST`` of them from where its two
     previous records put it is a *suspect*: it may be a spike, which only the next record
-    tells, so the steady paths decline it too (:meth:`declines`)."""
+    tells, so the steady paths decline it too (:meth:`declines`).
+
+    With ``flips`` (the noise bounds, position and turn, and the driver's
+    :class:`~mocapd.drivers.base.ValueCode`), a record further than the noise from its path
+    that one flipped bit puts back on it is a spike too (:mod:`mocapd.pipeline.flips`): the
+    suspects' bounds are then the smaller of the two, and a suspect below the spike bounds
+    must be one flipped bit from where its two previous records put it."""
 
     def __init__(
         self, jump2: float, turn_cos: float, spike_pos: float = math.inf,
         spike_turn_deg: float = math.inf, reach: tuple[float, float] = (math.inf, math.inf),
+        flips: tuple[float, float, ValueCode] | None = None,
     ) -> None:  # fmt: skip
         self.jump2 = jump2
         self.turn_cos = turn_cos
@@ -258,19 +284,28 @@ class Gate:
         """Half the turn bound per frame (radians)."""
         self.wide_jump2 = jump2 * GATE_MARGIN**2
         self.wide_turn_cos = math.cos(half * GATE_MARGIN) if turn_cos > -1.0 else -1.0
-        turns = spike_turn_deg < 180.0
-        self.suspects = {
-            margin: (
-                (spike_pos * SPIKE_STEP * margin) ** 2,
-                (spike_pos * SPIKE_PAST * margin) ** 2,
-                math.cos(math.radians(spike_turn_deg * SPIKE_STEP * margin) / 2) if turns else -1.0,
-                math.cos(math.radians(spike_turn_deg * SPIKE_PAST * margin) / 2) if turns else -1.0,
-            )
+        self.code: ValueCode | None = None
+        self.flip_pos = self.flip_turn_deg = math.inf
+        """The least distance from its path (position, turn) at which a record one flipped
+        bit from it is a spike (inf: not judged)."""
+        if flips is not None and self.spiky:
+            self.flip_pos = flips[0] if math.isfinite(spike_pos) else math.inf
+            self.flip_turn_deg = flips[1] if math.isfinite(spike_turn_deg) else math.inf
+            self.code = flips[2]
+        self.spike_suspects = {
+            margin: _suspect_bounds(spike_pos, spike_turn_deg, margin)
             for margin in (1.0, GATE_MARGIN)
         }
+        """:attr:`suspects` of the spike bounds alone."""
+        self.suspects = {
+            margin: _suspect_bounds(min(spike_pos, self.flip_pos),
+                                    min(spike_turn_deg, self.flip_turn_deg), margin)
+            for margin in (1.0, GATE_MARGIN)
+        }  # fmt: skip
         """Per margin (1: the judge's; GATE_MARGIN: what the steady paths decline): squared
         step, squared distance from the extrapolation, and the cosines of half the same two
-        turns, beyond which a record is a suspect."""
+        turns, beyond which a record is a suspect (of the spike bounds or, smaller, of the
+        flips' noise bounds)."""
 
     def suspect(
         self, cur: FloatArray, prev: FloatArray, before: FloatArray, margin: float = 1.0
@@ -309,31 +344,95 @@ class Gate:
         gate_cos = self.wide_turn_cos if gate else -1.0
         d = cur[..., 0:3] - prev[..., 0:3]
         d2 = (d * d).sum(axis=-1)
-        out: BoolArray = d2 > (self.wide_jump2 if gate else math.inf)
-        far = d2 > step2
-        if np.count_nonzero(far):
+        hits: BoolArray = d2 > (self.wide_jump2 if gate else math.inf)
+        sus = d2 > step2
+        if np.count_nonzero(sus):
             e = cur[..., 0:3] - 2.0 * prev[..., 0:3] + before[..., 0:3]
-            out |= far & ~((e * e).sum(axis=-1) <= past2)
+            sus &= ~((e * e).sum(axis=-1) <= past2)
         least = max(gate_cos, step_cos)  # the smaller of the turns that matter
-        if least <= -1.0:
-            return out
-        turn = cur[..., 3:6] - prev[..., 3:6]
-        if np.count_nonzero(np.isnan(turn)) == turn.size:  # quaternions only
-            near = np.ones(out.shape, dtype=bool)
-        else:
-            near = np.abs((turn + 180.0) % 360.0 - 180.0).sum(axis=-1)
-            near = near > 2.0 * math.degrees(math.acos(least))
-        if not np.count_nonzero(near):
-            return out
-        qc, qp = _quat_of(cur[near]), _quat_of(prev[near])
-        dot = np.abs((qc * qp).sum(axis=-1))
-        hit = dot < gate_cos
-        turned = dot < step_cos
-        if np.count_nonzero(turned):
-            qe = _turn_again(qp[turned], _quat_of(before[near][turned]))
-            hit[turned] |= ~(np.abs((qc[turned] * qe).sum(axis=-1)) >= past_cos)
-        out[near] |= hit
+        if least > -1.0:
+            turn = cur[..., 3:6] - prev[..., 3:6]
+            if np.count_nonzero(np.isnan(turn)) == turn.size:  # quaternions only
+                near = np.ones(hits.shape, dtype=bool)
+            else:
+                near = np.abs((turn + 180.0) % 360.0 - 180.0).sum(axis=-1)
+                near = near > 2.0 * math.degrees(math.acos(least))
+            if np.count_nonzero(near):
+                qc, qp = _quat_of(cur[near]), _quat_of(prev[near])
+                dot = np.abs((qc * qp).sum(axis=-1))
+                hits[near] |= dot < gate_cos
+                turned = dot < step_cos
+                if np.count_nonzero(turned):
+                    qe = _turn_again(qp[turned], _quat_of(before[near][turned]))
+                    turned[turned] = ~(np.abs((qc[turned] * qe).sum(axis=-1)) >= past_cos)
+                    sus[near] |= turned
+        if self.code is not None and np.count_nonzero(sus):
+            sus = self._flipped_only(sus, cur, prev, before, margin)
+        out: BoolArray = hits | sus
         return out
+
+    def _flipped_only(
+        self, sus: BoolArray, cur: FloatArray, prev: FloatArray, before: FloatArray,
+        margin: float,
+    ) -> BoolArray:  # fmt: skip
+        """The suspects ``sus`` at ``margin`` of the bounds: those below the spike bounds'
+        own thresholds only where one flipped bit puts them back on the path their two
+        previous records extrapolate to (with one previous record only: back at that
+        record). At GATE_MARGIN (the steady paths' declines) the flip is given that margin
+        too: the lane's float operations may differ in the last bit."""
+        i = np.flatnonzero(sus)
+        c = cur.reshape(-1, 10)[i]
+        p, b = prev.reshape(-1, 10)[i], before.reshape(-1, 10)[i]
+        step2, past2, step_cos, past_cos = self.spike_suspects[margin]
+        d = c[:, 0:3] - p[:, 0:3]
+        e = c[:, 0:3] - 2.0 * p[:, 0:3] + b[:, 0:3]
+        keep = ((d * d).sum(axis=-1) > step2) & ~((e * e).sum(axis=-1) <= past2)
+        qc, qp = _quat_of(c), _quat_of(p)
+        qe = _turn_again(qp, _quat_of(b))
+        if step_cos > -1.0:
+            keep |= (np.abs((qc * qp).sum(axis=-1)) < step_cos) & ~(
+                np.abs((qc * qe).sum(axis=-1)) >= past_cos)  # fmt: skip
+        alone = np.isnan(b[:, 0])
+        e[alone], qe[alone] = d[alone], qp[alone]
+        rest = ~keep
+        if np.count_nonzero(rest):
+            ref = c[rest, 0:3] - e[rest]
+            moved, turned = self.one_flip_from(c[rest], ref, qe[rest], SPIKE_PAST * margin,
+                                               margin, EXTRAPOLATED / margin)  # fmt: skip
+            keep[rest] = moved | turned
+        out = sus.copy()
+        out.reshape(-1)[i] = keep
+        return out
+
+    def one_flip_from(
+        self, cur: FloatArray, pos: FloatArray, quat: FloatArray, floor: float,
+        margin: float = 1.0, noise: float = 1.0,
+    ) -> tuple[BoolArray, BoolArray]:  # fmt: skip
+        """(N,) which records (N, 10) are further from their path (``pos`` (N, 3), ``quat``
+        (N, 4) unit) than ``floor`` times the flips' noise bounds, and one flipped bit of one
+        value puts ``margin`` times :data:`~mocapd.pipeline.flips.FLIP_RATIO` times closer to
+        it, within ``noise`` times those bounds: by position, and by turn
+        (:mod:`mocapd.pipeline.flips`)."""
+        code = self.code
+        assert code is not None
+        dist = np.linalg.norm(cur[:, 0:3] - pos, axis=-1)
+        v = variants(cur, code, 0, 3)
+        ratio = FLIP_RATIO * margin
+        moved = closer(dist, np.linalg.norm(v[..., 0:3] - pos[:, None], axis=-1), ratio,
+                       self.flip_pos * noise)  # fmt: skip
+        moved &= dist > self.flip_pos * floor
+        turned = np.zeros(moved.shape, dtype=bool)
+        if self.flip_turn_deg < math.inf:
+            sent = not np.isnan(cur[0, 6])
+            v = variants(cur, code, 6, 10) if sent else variants(cur, code, 3, 6)
+            q = _quat_of(v)
+            if sent:
+                q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+            half = _half_turn(_quat_of(cur), quat)
+            turned = closer(half, _half_turn(q, quat[:, None]), ratio,
+                            math.radians(self.flip_turn_deg * noise) / 2)  # fmt: skip
+            turned &= half > math.radians(self.flip_turn_deg * floor) / 2
+        return moved, turned
 
     def beyond(
         self, cur: FloatArray, prev: FloatArray, wide: bool, steps: IntArray | None = None
@@ -375,6 +474,26 @@ def _turn_again(prev: FloatArray, before: FloatArray) -> FloatArray:
     """(..., 4) quaternions of the turn from ``before`` to ``prev`` applied once more to
     ``prev``: R_prev R_before^T R_prev, the same whatever the product's convention."""
     return _qmul(_qmul(prev, before * _CONJ), prev)
+
+
+def _half_turn(q: FloatArray, ref: FloatArray) -> FloatArray:
+    """Half the angles (radians) of the turns from (..., 4) unit quaternions to ``ref``."""
+    out: FloatArray = np.arccos(np.minimum(1.0, np.abs((q * ref).sum(axis=-1))))
+    return out
+
+
+def _suspect_bounds(
+    pos: float, turn_deg: float, margin: float
+) -> tuple[float, float, float, float]:
+    """A suspect's thresholds for the bounds ``pos`` and ``turn_deg`` at ``margin`` (see
+    :attr:`Gate.suspects`)."""
+    turns = turn_deg < 180.0
+    return (
+        (pos * SPIKE_STEP * margin) ** 2,
+        (pos * SPIKE_PAST * margin) ** 2,
+        math.cos(math.radians(turn_deg * SPIKE_STEP * margin) / 2) if turns else -1.0,
+        math.cos(math.radians(turn_deg * SPIKE_PAST * margin) / 2) if turns else -1.0,
+    )
 
 
 def _qmul(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -422,9 +541,12 @@ class FrameAssembler:
         self.period = 1.0 / settings.rate_hz
         self.judge = Judge(self.period, settings.max_jump_frames)
         jump, turn = settings.jump_per_frame, math.radians(settings.turn_per_frame_deg)
+        flips = None
+        if settings.value_code is not None:
+            flips = (settings.flip_pos, settings.flip_turn_deg, settings.value_code)
         self.gate = Gate(jump * jump, math.cos(turn / 2) if turn < math.pi else -1.0,
                          settings.spike_pos, settings.spike_turn_deg,
-                         (settings.reach_pos, settings.reach_turn_deg))  # fmt: skip
+                         (settings.reach_pos, settings.reach_turn_deg), flips)  # fmt: skip
         """The gate's bounds, and (``wide``) GATE_MARGIN of them: what the steady paths
         decline (the lane too), so that they never take a record the gate would judge."""
         self.started = False
@@ -771,13 +893,11 @@ class FrameAssembler:
         items = self.pending
         self.pending = _Items.empty()
         items.bad = items.bad.copy()
-        # A whole frame that waited for its look-ahead (which did not come in time) keeps the
-        # times it came at; its suspects are judged by their past alone.
-        came, self.awaiting = items.t[: self.awaiting], 0
-        items.t = np.full(len(items), t)
-        items.t[: came.size] = came
+        # A whole frame that waited for its look-ahead (which did not come in time) is judged
+        # by its past alone; the frame under construction is known complete now.
+        self.awaiting = 0
         last_st = int(items.st[-1])
-        blocks = self._group(items, final=True)
+        blocks = self._group(items, final=True, closed_at=t)
         if blocks and last_st != self.last_station:  # the frame's counter as numbered
             fc, ts, last = self.last_fc, self.last_ts, blocks[-1]
             self.closed_early = ClosedEarly(
@@ -793,12 +913,15 @@ class FrameAssembler:
         """A partial frame has waited a full period: its missing stations are not coming."""
         return bool(self.pending) and t - self.pending.t[0] > self.period + self.s.jitter_s
 
-    def _group(self, it: _Items, final: bool = False) -> list[Block]:
+    def _group(
+        self, it: _Items, final: bool = False, closed_at: float | None = None
+    ) -> list[Block]:
         """Cut the item stream into frames and keep the unfinished last frame for the next
         call. Records with a counter or timestamp are placed by :mod:`evidence` (``it.bad`` is
         set in place for the ones it takes as corrupt; repeats leave the stream); without
         either, by station order. ``final``: nothing more will come, so every frame is closed
-        and no anomaly can wait for its confirmation."""
+        and no anomaly can wait for its confirmation; ``closed_at``: when a last frame that
+        lacks its last stations was known complete (:meth:`flush`)."""
         if self.pending:
             it = _Items.concat([self.pending, it])
         st = it.st
@@ -842,13 +965,16 @@ class FrameAssembler:
         # A frame is known complete at its last station, or when the next frame starts.
         ends = np.concatenate((starts[1:], [n]))[:n_done] - 1
         closer = np.where(st[ends] == self.last_station, ends, np.minimum(ends + 1, n - 1))
+        arrival = it.t[closer]
+        if closed_at is not None and st[cut - 1] != self.last_station:
+            arrival[-1] = max(float(arrival[-1]), closed_at)
         fidx = new[:cut].cumsum() - 1
         # The timing model judges when a frame began to come: not when the next frame's first
         # record showed that it was complete (a period later when its last is lost), nor when
         # its last record was known (a record cut short is known by the bytes after it, which
         # may come a read later).
         return self._blocks(
-            it.take(slice(0, cut)), col[:cut], fidx, it.t[closer], it.t[starts[:n_done]], ahead
+            it.take(slice(0, cut)), col[:cut], fidx, arrival, it.t[starts[:n_done]], ahead
         )
 
     def _frame_rows(self, it: _Items, starts: IntArray, k: int) -> IntArray:
@@ -1315,17 +1441,31 @@ class FrameAssembler:
             return
         f, j = np.nonzero(sus)
         before, cur, after = prev[f, j], meas[f, j], nxt[f, j]
-        hit = spikes(
+        turns = g.spike_turn_deg < 180.0 or g.flip_turn_deg < math.inf
+        d = departures(
             (before[:, 0:3], cur[:, 0:3], after[:, 0:3]),
-            (_quat_of(before), _quat_of(cur), _quat_of(after)),
-            g.spike_pos,
-            g.spike_turn_deg,
+            (_quat_of(before), _quat_of(cur), _quat_of(after)) if turns else None,
         )
+        hit = spikes(d, g.spike_pos, g.spike_turn_deg)
+        if g.code is not None:
+            qm = d.qm if d.qm is not None else np.full((len(cur), 4), np.nan)
+            moved, turned = g.one_flip_from(cur, d.mid, qm, 1.0)
+            hit |= moved & d.left
+            if d.left_turn is not None:
+                hit |= turned & d.left_turn
         # No next record (dropped, damaged, not by the deadline): the record's past alone
-        # judges it, with a body's reach from where that past puts it.
+        # judges it, with a body's reach from where that past puts it, or by a flipped bit
+        # that puts it back where that past puts it.
         alone = np.isnan(after[:, 0])
         if np.count_nonzero(alone):
-            hit[alone] = g.beyond_reach(cur[alone], before[alone], twice[f, j][alone])
+            c, b, bb = cur[alone], before[alone], twice[f, j][alone]
+            hit[alone] = g.beyond_reach(c, b, bb)
+            if g.code is not None:
+                moved, turned = g.one_flip_from(
+                    c, 2.0 * b[:, 0:3] - bb[:, 0:3], _turn_again(_quat_of(b), _quat_of(bb)), 1.0,
+                    noise=EXTRAPOLATED,
+                )
+                hit[alone] |= moved | turned
         hit &= ~g.beyond(cur, before, False, steps[f])
         if np.count_nonzero(hit):
             f, j = f[hit], j[hit]
