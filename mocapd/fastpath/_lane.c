@@ -162,15 +162,19 @@ static double qdot(const double *a, const double *b) {
     return fabs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3]);
 }
 
+/* flips._LIMITS: the largest magnitude a device sends in each raw column. */
+static const double FLIP_LIMITS[10] = {INFINITY, INFINITY, INFINITY, 180.0, 90.0, 180.0,
+                                       1.0,      1.0,      1.0,      1.0};
+
 /* The record ``v`` with bit ``b`` of its float ``c`` flipped, into ``w`` (width values);
- * 0 where that makes no finite number. */
+ * 0 where that makes no finite number, or one beyond what a device sends. */
 static int flipped(const Lane *self, const double *v, int c, int b, double *w) {
     float f = (float)v[c];
     uint32_t u;
     memcpy(&u, &f, 4);
     u ^= (uint32_t)1 << b;
     memcpy(&f, &u, 4);
-    if (!isfinite(f)) return 0;
+    if (!isfinite(f) || fabs((double)f) > FLIP_LIMITS[self->raw_col[c]]) return 0;
     memcpy(w, v, (size_t)self->width * sizeof(double));
     w[c] = (double)f;
     return 1;

@@ -39,12 +39,17 @@ as its neighbours' midpoint does (1.5 against 0.5 times the motion's second diff
 noise allowance of a record judged by its past alone, in units of the midpoint's."""
 
 _FLOAT_BITS = np.left_shift(np.uint32(1), np.arange(32, dtype=np.uint32))
+_LIMITS = np.array([np.inf] * 3 + [180.0, 90.0, 180.0] + [1.0] * 4)
+"""The largest magnitude a device sends in each raw column (azimuth, elevation, roll in
+degrees; quaternion components): a value one bit away beyond it was never sent. Angles wrap,
+so without this an exponent bit would turn any angle into one that lands anywhere on the
+circle, close to the path by chance."""
 
 
 def variants(raw: FloatArray, code: ValueCode, lo: int, hi: int) -> FloatArray:
     """(N, K, 10): each raw record of ``raw`` (N, 10) once for every value in columns
     ``lo:hi`` and every bit of it that travels, that bit flipped (K = values x bits; NaN
-    where the flipped bits make no finite number)."""
+    where the flipped bits make no finite number, or one beyond what a device sends)."""
     values = raw[:, lo:hi]
     if code.float32:
         bits = values.astype(np.float32).view(np.uint32)  # exact: the values are singles
@@ -58,6 +63,7 @@ def variants(raw: FloatArray, code: ValueCode, lo: int, hi: int) -> FloatArray:
         w = words[..., None] ^ masks
         w = np.where(w >= 0x8000, w - 0x10000, w)
         flipped = np.where(np.isnan(values)[..., None], np.nan, w * scale[:, None])
+    flipped[np.abs(flipped) > _LIMITS[lo:hi, None]] = np.nan
     n, c, b = flipped.shape
     out = np.repeat(raw[:, None, :], c * b, axis=1).reshape(n, c, b, raw.shape[1])
     for i in range(c):

@@ -1,0 +1,149 @@
+"""Records one flipped bit from their path (decision 028), checked against bits flipped with
+``struct`` and against motion built for the test."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+import pytest
+
+from mocapd.drivers.base import FLOAT32, Record, ValueCode
+from mocapd.pipeline.evidence import SPIKE_NOISE_CM, SPIKE_NOISE_DEG, spike_bounds, spike_reach
+from mocapd.pipeline.flips import variants
+from mocapd.pipeline.frames import AssemblerSettings, FrameAssembler, Reason, State
+from tests.daemon.test_frames import join, lost_entries
+
+STATIONS = (1, 2, 3)
+
+
+def _single(v: float, bit: int) -> float:
+    (u,) = struct.unpack("<I", struct.pack("<f", v))
+    (f,) = struct.unpack("<f", struct.pack("<I", u ^ (1 << bit)))
+    return float(f)
+
+
+@pytest.mark.parametrize("value", [27.2, -12.8, 0.0, 1e-3, 179.5])
+def test_the_variants_of_a_single_are_its_32_flipped_bits(value: float) -> None:
+    raw = np.full((1, 10), np.nan)
+    raw[0, 0:3] = [struct.unpack("<f", struct.pack("<f", value))[0], 1.0, 2.0]
+    got = variants(raw, FLOAT32, 0, 3)
+    assert got.shape == (1, 3 * 32, 10)
+    want = [_single(raw[0, 0], b) for b in range(32)]
+    for b, w in enumerate(want):
+        row = got[0, b]
+        if math.isfinite(w):
+            assert row[0] == w and row[1:3].tolist() == [1.0, 2.0]
+        else:
+            assert math.isnan(row[0])
+    assert np.isnan(got[0, :, 3:]).all()  # the other columns as they were
+
+
+def test_the_variants_of_an_ascension_word_are_its_14_travelling_bits() -> None:
+    """A Flock word: 16 bits, the two low ones dropped on the line; value = word * 36 / 32768
+    (inches). Word 9100 (9.998 in, the reference's example) with bit k flipped, two's
+    complement."""
+    code = ValueCode(float32=False, scales=(36.0,) * 3 + (180.0,) * 3 + (1.0,) * 4, low_bit=2)
+    raw = np.full((1, 10), np.nan)
+    raw[0, 0:3] = [9100 * 36 / 32768, -4 * 36 / 32768, 0.0]
+    got = variants(raw, code, 0, 1)
+    want = []
+    for k in range(2, 16):
+        w = (9100 ^ (1 << k)) & 0xFFFF
+        want.append((w - 0x10000 if w & 0x8000 else w) * 36 / 32768)
+    assert got[0, :, 0].tolist() == pytest.approx(want, rel=0, abs=1e-12)
+
+
+def _assembler(rate: float, flips: bool) -> FrameAssembler:
+    pos, turn = spike_bounds(rate, 1.0)
+    reach, reach_turn = spike_reach(rate, 1.0)
+    return FrameAssembler(AssemblerSettings(
+        stations=STATIONS, rate_hz=rate, jump_per_frame=4000.0 / rate,
+        turn_per_frame_deg=20000.0 / rate, spike_pos=pos, spike_turn_deg=turn, reach_pos=reach,
+        reach_turn_deg=reach_turn, value_code=FLOAT32 if flips else None,
+        flip_pos=SPIKE_NOISE_CM, flip_turn_deg=SPIKE_NOISE_DEG))  # fmt: skip
+
+
+def _single_of(v: float) -> float:
+    return float(np.float32(v))
+
+
+def _arm(n: int, rate: float) -> list[list[Record]]:
+    """Three sensors moving smoothly (0.6 m/s, 30 deg/s), no frame counter, values singles."""
+    out = []
+    for f in range(n):
+        t = f / rate
+        out.append([
+            Record(station=s, position=tuple(_single_of(x) for x in (
+                10.0 * s + 60.0 * t, 13.0 - 5.0 * s + 10.0 * math.sin(t), 20.0 + s)),
+                euler=tuple(_single_of(x) for x in (40.0 + 30.0 * t, 10.0 * s, -20.0 + 5.0 * t)))
+            for s in STATIONS
+        ])  # fmt: skip
+    return out
+
+
+def _feed(asm: FrameAssembler, frames: list[list[Record]], rate: float) -> list[object]:
+    blocks = []
+    for f, frame in enumerate(frames):
+        t = f / rate + 0.0005
+        if asm.overdue(t):
+            blocks += asm.flush(t)
+        blocks += asm.feed(frame, t)
+    blocks += asm.flush(len(frames) / rate + 1.0)
+    return blocks
+
+
+def test_a_flipped_sign_below_the_spike_bound_is_corrupt_at_40_hz() -> None:
+    """At 40 Hz the spike bounds are 33 cm and no turn: a coordinate of 11 cm whose sign bit
+    flipped (22 cm off) and an azimuth of 40 degrees sent as -40 (an 80-degree turn) are
+    measured by the spike check alone; one flipped bit puts each back on its path."""
+    rate = 40.0
+    frames = _arm(40, rate)
+    r = frames[12][0]
+    assert 10.0 < r.position[1] < 12.0
+    frames[12][0] = r._replace(position=(r.position[0], -r.position[1], r.position[2]))
+    r = frames[25][2]
+    frames[25][2] = r._replace(euler=(-r.euler[0], *r.euler[1:]))
+    without = join(_feed(_assembler(rate, False), frames, rate))  # type: ignore[arg-type]
+    assert (without.state == State.MEASURED).all()
+    asm = _assembler(rate, True)
+    b = join(_feed(asm, frames, rate))  # type: ignore[arg-type]
+    assert b.seq.tolist() == list(range(40))
+    assert lost_entries(b, Reason.CORRUPT) == {(12, 1), (25, 3)}
+    assert asm.stats["spikes"] == 2
+
+
+def test_a_one_frame_turn_that_no_flipped_bit_explains_is_measured() -> None:
+    """A tennis serve's marker triad: a roll 79.5 degrees off both neighbours for one frame
+    (-85.2, -5.89, -85.66 degrees), at 50 Hz. Its value one exponent bit away (x 16, -94.2) is
+    9 degrees from its path, beyond the noise: a real record, measured."""
+    rate = 50.0
+    frames = _arm(30, rate)
+    for f, roll in ((14, -85.2), (15, -5.89), (16, -85.66)):
+        r = frames[f][1]
+        frames[f][1] = r._replace(euler=(*r.euler[:2], _single_of(roll)))
+    for f in (13, 17):  # the neighbours' neighbours on the same roll
+        r = frames[f][1]
+        frames[f][1] = r._replace(euler=(*r.euler[:2], _single_of(-85.4)))
+    asm = _assembler(rate, True)
+    b = join(_feed(asm, frames, rate))  # type: ignore[arg-type]
+    assert (b.state == State.MEASURED).all()
+    assert asm.stats["spikes"] == 0
+
+
+def test_a_suspect_followed_by_a_cut_record_leaves_the_numbering_alone() -> None:
+    """No counter or timestamp: frame 10's station 3 a suspect (a flipped sign, it waits for
+    the station's next record) and frame 11's station 3 cut short. The partial-frame deadline
+    closes both; frame 11 came a period after frame 10, so the timing model finds no frame
+    lost between them: frames 10-19 keep their numbers."""
+    rate = 40.0
+    frames = _arm(20, rate)
+    r = frames[10][2]
+    frames[10][2] = r._replace(position=(*r.position[:2], -r.position[2]))  # 23 cm: 46 off
+    frames[11] = frames[11][:2]
+    asm = _assembler(rate, True)
+    b = join(_feed(asm, frames, rate))  # type: ignore[arg-type]
+    assert b.seq.tolist() == list(range(20))
+    assert lost_entries(b, Reason.CORRUPT) == {(10, 3)}
+    assert lost_entries(b, Reason.DROPPED) == {(11, 3)}
