@@ -8,7 +8,9 @@ its read to the Python path. For each recording, at its own rate and at 240 Hz (
 samples played twice as fast, or faster: a LIBERTY's rate), this prints the share of frames
 with a suspect record, by the step alone (a step beyond ``SPIKE_STEP`` of the bound) and by
 the rule (that step, and beyond ``SPIKE_PAST`` of the bound from where the two records before
-it extrapolate to), with the generated arm the emulator plays as a reference.
+it extrapolate to, or one flipped bit from that path: decision 028), with the generated arm
+the emulator plays as a reference. The records are the motion's values as singles, as a
+Polhemus tracker sends them.
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from mocapd.emulator.motion import Motion, generated_arm, load_motion
-from mocapd.pipeline.evidence import spike_bounds
+from mocapd.drivers.base import FLOAT32
+from mocapd.pipeline.evidence import SPIKE_NOISE_CM, SPIKE_NOISE_DEG, spike_bounds
 from mocapd.pipeline.frames import Gate
 
 DATA = Path(__file__).resolve().parent.parent.parent / "shared" / "data"
@@ -33,13 +36,13 @@ def raw(m: Motion) -> np.ndarray:
     out = np.full((m.n_frames, len(m.stations), 10), np.nan)
     out[..., 0:3] = m.positions
     out[..., 3:6] = m.euler_deg()
-    return out
+    return out.astype(np.float32).astype(np.float64)
 
 
 def shares(m: Motion, rate: float) -> tuple[float, float]:
     """Per cent of frames 2.. with a suspect record: by the step alone, by the rule."""
     pos, turn = spike_bounds(rate, 1.0)
-    gate = Gate(math.inf, -1.0, pos, turn)
+    gate = Gate(math.inf, -1.0, pos, turn, flips=(SPIKE_NOISE_CM, SPIKE_NOISE_DEG, FLOAT32))
     r = raw(m)
     cur, prev, before = r[2:], r[1:-1], r[:-2]
     by_step = gate.suspect(cur, prev, np.full_like(before, np.nan)).any(axis=1)
