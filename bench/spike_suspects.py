@@ -23,8 +23,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from mocapd.emulator.motion import Motion, generated_arm, load_motion
 from mocapd.drivers.base import FLOAT32
+from mocapd.emulator.motion import Motion, generated_arm, load_motion
 from mocapd.pipeline.evidence import SPIKE_NOISE_CM, SPIKE_NOISE_DEG, spike_bounds
 from mocapd.pipeline.frames import Gate
 
