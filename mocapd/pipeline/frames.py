@@ -936,7 +936,7 @@ class FrameAssembler:
         if judged is None:
             new, hold = self._by_order(st), None
             if self.n_st > 2:  # with two, two dropped records look the same
-                hold = self._flipped_last_station(it, col, new, final)
+                hold = self._flipped_station(it, col, new, final)
                 st = it.st
         else:
             it, col, new, hold = judged
@@ -1030,36 +1030,53 @@ class FrameAssembler:
             out[col[rows]] = it.raw[rows]
         return out
 
-    def _flipped_last_station(
+    def _flipped_station(
         self, it: _Items, col: IntArray, new: BoolArray, final: bool
     ) -> int | None:
-        """Without counter or timestamp, a frame of one record between a frame that lacks only
-        its last station and the start of the next frame is that last station's record with a
-        damaged station number (one fault; the alternative, a frame of one record, needs the
-        frame's other stations and the last station before it all dropped), if it came in the
-        same read as the frame before (dropped records leave a period between them): it
-        becomes that station's, corrupt, in the frame before (``it``, ``col``, ``new`` in
-        place).
+        """Without counter or timestamp, two frames in a row from the same read that hold the
+        configured stations between them, each once but for one named twice where another is
+        missing, in the order the missing one would complete, are one frame whose record out
+        of place is the missing station's with a damaged station number (one fault; the
+        alternative needs the rest of both frames dropped): it becomes that station's,
+        corrupt, and the two frames one (``it``, ``col``, ``new`` in place). A flipped number
+        that breaks the station order would otherwise make two frames of one, and the timing
+        model, seeing both come in one read, number every later frame one on. Records that
+        came in different reads are frames of their own (dropped records leave a period
+        between them).
 
-        Returns the index of a record that waits for the next one (the frame before such a
-        record, the last of the call, waits with it), or None."""
-        n = new.shape[0]
-        last_col = self.n_st - 1
+        Returns the index of a record that waits for the next one (the second frame ends the
+        call without its last station: what comes next says whether it is complete; the
+        first frame waits with it), or None."""
+        n, n_st = new.shape[0], self.n_st
         starts = new.nonzero()[0]
-        # a frame start whose frame before has every station but the last, in order
-        cand = starts[starts > 0]
-        before = starts[np.searchsorted(starts, cand) - 1]
-        cand = cand[(col[cand - 1] == last_col - 1) & (cand - before == last_col) & ~it.bad[cand]
-                    & (it.t[cand] == it.t[cand - 1])]  # fmt: skip
-        if cand.size and cand[-1] == n - 1 and not final:
-            return int(cand[-1]) - 1  # the next record says whether it is a frame of one
-        lone = cand[cand + 1 < n]
-        lone = lone[new[np.minimum(lone + 1, n - 1)]]
-        if lone.size:
+        if starts.size < 2:
+            return None
+        lens = np.diff(np.append(starts, n))
+        pairs = (lens[:-1] + lens[1:] == n_st).nonzero()[0]
+        if not pairs.size:  # (whole frames, the usual case: nothing to look at)
+            return None
+        want = list(range(n_st))
+        taken = -1
+        for f in pairs.tolist():
+            a, end = int(starts[f]), int(starts[f + 2]) if f + 2 < starts.size else n
+            if f <= taken or it.bad[a:end].any() or it.t[a] != it.t[end - 1]:
+                continue
+            if end == n and not final and int(col[n - 1]) != n_st - 1:
+                return a  # the next record says whether the second frame goes on
+            c: list[int] = col[a:end].tolist()
+            lacking = set(want) - set(c)
+            if len(lacking) != 1:
+                continue
+            (m,) = lacking
+            fits = [i for i in range(n_st) if [*c[:i], m, *c[i + 1 :]] == want]
+            if len(fits) != 1:
+                continue
+            hit = a + fits[0]
             it.st, it.bad = it.st.copy(), it.bad.copy()
-            it.st[lone], it.bad[lone] = self.last_station, True
-            col[lone], new[lone] = last_col, False
-            self.stats["implausible_station"] += int(lone.size)
+            it.st[hit], it.bad[hit], col[hit] = self.s.stations[m], True, m
+            new[a + 1 : end] = False
+            self.stats["implausible_station"] += 1
+            taken = f + 1
         return None
 
     def _by_order(self, st: IntArray) -> BoolArray:

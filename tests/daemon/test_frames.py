@@ -174,20 +174,21 @@ def test_a_last_record_known_corrupt_a_read_later_does_not_make_its_frame_late()
 
 
 @pytest.mark.parametrize("per_chunk", [1, 4])
-@pytest.mark.parametrize("flipped_to", [1, 2])
+@pytest.mark.parametrize(("hit", "flipped_to"), [(3, 1), (3, 2), (2, 3), (2, 1), (1, 2), (1, 3)])
 def test_a_damaged_station_number_without_counter_is_that_station_corrupt(
-    per_chunk: int, flipped_to: int
+    per_chunk: int, hit: int, flipped_to: int
 ) -> None:
-    """Without counter or timestamp, frame 40's station 3 record names station 1 or 2 (a
-    flipped bit): it is station 3's, corrupt, not a frame of its own whose pose is published
-    under another number, and no frame is invented."""
+    """Without counter or timestamp, frame 40's record of station ``hit`` names another
+    configured station (a flipped bit): it is the hit station's, corrupt, not a frame of its
+    own or a pose published under another number, and no frame is invented (every later
+    frame keeps its number)."""
     frames = frames_of(100, fc=False)
-    frames[40][2] = frames[40][2]._replace(station=flipped_to)
+    frames[40][hit - 1] = frames[40][hit - 1]._replace(station=flipped_to)
     asm = assembler(jitter_s=0.002)
     times = [(i + per_chunk - 1) / RATE + 0.001 for i in range(0, 100, per_chunk)]
     b = feed_frames(asm, frames, per_chunk=per_chunk, times=times)
     assert b.n == 100
-    assert lost_entries(b, Reason.CORRUPT) == {(40, 3)}
+    assert lost_entries(b, Reason.CORRUPT) == {(40, hit)}
     assert not lost_entries(b, Reason.DROPPED)
     measured = b.state == State.MEASURED
     truth = np.array([[record(f, s).position for s in STATIONS] for f in range(100)])
