@@ -52,6 +52,10 @@ typedef struct {
      * flip_ratio 0: never */
     double spike_jump2, spike_past2, spike_cos, spike_past_cos;
     double flip_floor2, flip_turn_floor, flip_cap2, flip_turn_cap, flip_ratio;
+    /* Gate.flip_values[GATE_MARGIN]: an orientation value (Euler angle, degrees, wrapped;
+     * quaternion component) this far off the line through its two previous values is a
+     * suspect too (Gate._values_off); 0: not looked at */
+    double flip_euler_sd, flip_quat_sd;
     double scale, period;
     double mul[10], up[10];      /* per number of an entry: 10**decimals, 10**(6 - decimals) */
     int decimals[10];
@@ -235,10 +239,11 @@ static int gate_beyond(const Lane *self, const double *v, const double *prev,
         e2 += e * e;
     }
     if (d2 > self->gate_jump2) return 1;
-    int sus = d2 > self->suspect_jump2 && !(e2 <= self->suspect_past2);
+    int sus = d2 > self->suspect_jump2 &&
+              (e2 > self->suspect_past2 || (isnan(e2) && d2 > self->spike_jump2));
     double q[4] = {NAN, NAN, NAN, NAN}, qp[4] = {NAN, NAN, NAN, NAN};
     double qe[4] = {NAN, NAN, NAN, NAN}, dot = NAN;
-    if (self->gate_cos > -1.0 || self->suspect_cos > -1.0) {
+    if (self->gate_cos > -1.0 || self->suspect_cos > -1.0 || self->flip_turn_floor > 0.0) {
         quat_of(self, v, q);
         quat_of(self, prev, qp);
         dot = qdot(q, qp);
@@ -249,6 +254,18 @@ static int gate_beyond(const Lane *self, const double *v, const double *prev,
         qmul(qp, qb, step);
         qmul(step, qp, qe); /* R_prev R_before^T R_prev */
         if (dot < self->suspect_cos && !(qdot(q, qe) >= self->suspect_past_cos)) sus = 1;
+    }
+    if (!sus && self->flip_euler_sd > 0.0) { /* Gate._values_off */
+        if (self->quat_at >= 0) {
+            for (int c = self->quat_at; c < self->quat_at + 4; c++)
+                if (fabs(v[c] - 2.0 * prev[c] + before[c]) > self->flip_quat_sd) sus = 1;
+        } else {
+            for (int c = self->euler_at; c < self->euler_at + 3; c++) {
+                double e = v[c] - 2.0 * prev[c] + before[c] + 180.0;
+                e = e - 360.0 * floor(e / 360.0) - 180.0; /* numpy's (e + 180) % 360 - 180 */
+                if (fabs(e) > self->flip_euler_sd) sus = 1;
+            }
+        }
     }
     if (!sus) return 0;
     if (self->flip_ratio <= 0.0) return 1;
@@ -369,7 +386,8 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
            suspect_past2 = INFINITY, suspect_cos = -1.0, suspect_past_cos = -1.0,
            spike_jump2 = INFINITY, spike_past2 = INFINITY, spike_cos = -1.0,
            spike_past_cos = -1.0, flip_floor2 = INFINITY, flip_turn_floor = 0.0,
-           flip_cap2 = 0.0, flip_turn_cap = 0.0, flip_ratio = 0.0;
+           flip_cap2 = 0.0, flip_turn_cap = 0.0, flip_ratio = 0.0, flip_euler_sd = 0.0,
+           flip_quat_sd = 0.0;
     static char *names[] = {"size", "header_size", "stations", "spans", "columns", "euler_at",
                             "quat_at", "timestamp", "timestamp_width", "frame_count",
                             "frame_count_width", "stale", "scale", "period", "position_decimals",
@@ -377,8 +395,9 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
                             "gate_jump2", "gate_cos", "suspect_jump2", "suspect_past2",
                             "suspect_cos", "suspect_past_cos", "spike_jump2", "spike_past2",
                             "spike_cos", "spike_past_cos", "flip_floor2", "flip_turn_floor",
-                            "flip_cap2", "flip_turn_cap", "flip_ratio", NULL};
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "nnnO!O!iininipddiiiO!O!O!|ddddddddddddddd", names, &size,
+                            "flip_cap2", "flip_turn_cap", "flip_ratio", "flip_euler_sd",
+                            "flip_quat_sd", NULL};
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "nnnO!O!iininipddiiiO!O!O!|ddddddddddddddddd", names, &size,
                                      &hsize, &n_st, &PyTuple_Type, &spans, &PyTuple_Type, &cols,
                                      &euler_at, &quat_at, &ts_off, &ts_width, &fc_off, &fc_width,
                                      &stale, &scale, &period, &pos_dec, &euler_dec, &quat_dec,
@@ -387,7 +406,8 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
                                      &suspect_jump2, &suspect_past2, &suspect_cos,
                                      &suspect_past_cos, &spike_jump2, &spike_past2, &spike_cos,
                                      &spike_past_cos, &flip_floor2, &flip_turn_floor,
-                                     &flip_cap2, &flip_turn_cap, &flip_ratio))
+                                     &flip_cap2, &flip_turn_cap, &flip_ratio, &flip_euler_sd,
+                                     &flip_quat_sd))
         return -1;
     self->gate_jump2 = gate_jump2;
     self->gate_cos = gate_cos;
@@ -402,6 +422,8 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
     self->flip_floor2 = flip_floor2;
     self->flip_turn_floor = flip_turn_floor;
     self->flip_cap2 = flip_cap2;
+    self->flip_euler_sd = flip_euler_sd;
+    self->flip_quat_sd = flip_quat_sd;
     self->flip_turn_cap = flip_turn_cap;
     self->flip_ratio = flip_ratio;
     if (n_st < 1 || n_st > MAX_STATIONS || PyTuple_GET_SIZE(spans) > 3 ||

@@ -179,6 +179,8 @@ class SteadyLane:
             flip_cap2=(gate.flip_pos * cap) ** 2,
             flip_turn_cap=flip_turn_cap,
             flip_ratio=FLIP_RATIO * GATE_MARGIN if gate.code is not None else 0.0,
+            flip_euler_sd=gate.flip_values[GATE_MARGIN][0] if turns else 0.0,
+            flip_quat_sd=gate.flip_values[GATE_MARGIN][1] if turns else 0.0,
         )  # fmt: skip
         return cls(c, framing, assembler, store, policy, counts)
 

@@ -298,14 +298,23 @@ class Gate:
         }
         """:attr:`suspects` of the spike bounds alone."""
         self.suspects = {
-            margin: _suspect_bounds(min(spike_pos, self.flip_pos),
-                                    min(spike_turn_deg, self.flip_turn_deg), margin)
+            margin: _suspect_bounds(min(spike_pos, self.flip_pos), spike_turn_deg, margin)
             for margin in (1.0, GATE_MARGIN)
-        }  # fmt: skip
+        }
         """Per margin (1: the judge's; GATE_MARGIN: what the steady paths decline): squared
         step, squared distance from the extrapolation, and the cosines of half the same two
-        turns, beyond which a record is a suspect (of the spike bounds or, smaller, of the
-        flips' noise bounds)."""
+        turns, beyond which a record is a suspect (positions: of the spike bounds or, smaller,
+        of the flips' noise bound)."""
+        self.flip_values = {
+            margin: (self.flip_turn_deg * SPIKE_PAST * margin,
+                     math.radians(self.flip_turn_deg * SPIKE_PAST * margin) / 2)
+            for margin in (1.0, GATE_MARGIN)
+        }  # fmt: skip
+        """Per margin: the second difference of an Euler angle (degrees) or of a quaternion
+        component beyond which a record may be a turn one flipped bit from its path: a flip
+        changes one value, and shows in that value's second difference; the turns'
+        quaternions are then made only for those (a fast turn steps past the noise bound
+        in every frame)."""
 
     def suspect(
         self, cur: FloatArray, prev: FloatArray, before: FloatArray, margin: float = 1.0
@@ -348,7 +357,10 @@ class Gate:
         sus = d2 > step2
         if np.count_nonzero(sus):
             e = cur[..., 0:3] - 2.0 * prev[..., 0:3] + before[..., 0:3]
-            sus &= ~((e * e).sum(axis=-1) <= past2)
+            e2 = (e * e).sum(axis=-1)
+            # With nothing to extrapolate from, the step alone decides, by the spike bound's
+            # threshold (the flips' needs a path to be one bit from).
+            sus &= (e2 > past2) | (np.isnan(e2) & (d2 > self.spike_suspects[margin][0]))
         least = max(gate_cos, step_cos)  # the smaller of the turns that matter
         if least > -1.0:
             turn = cur[..., 3:6] - prev[..., 3:6]
@@ -366,10 +378,28 @@ class Gate:
                     qe = _turn_again(qp[turned], _quat_of(before[near][turned]))
                     turned[turned] = ~(np.abs((qc[turned] * qe).sum(axis=-1)) >= past_cos)
                     sus[near] |= turned
+        if self.flip_turn_deg < math.inf:
+            sus |= self._values_off(cur, prev, before, margin)
         if self.code is not None and np.count_nonzero(sus):
             sus = self._flipped_only(sus, cur, prev, before, margin)
         out: BoolArray = hits | sus
         return out
+
+    def _values_off(
+        self, cur: FloatArray, prev: FloatArray, before: FloatArray, margin: float
+    ) -> BoolArray:
+        """Records an orientation value of which is off the line through its two previous
+        values by more than :attr:`flip_values` (the quaternion if sent, else the Euler
+        angles, wrapped)."""
+        deg, comp = self.flip_values[margin]
+        q = cur[..., 6:10]
+        if np.count_nonzero(np.isnan(q[..., 0])) != q[..., 0].size:
+            e = np.abs(q - 2.0 * prev[..., 6:10] + before[..., 6:10])
+            out: BoolArray = np.logical_or.reduce(e > comp, axis=-1)
+            return out
+        e = cur[..., 3:6] - 2.0 * prev[..., 3:6] + before[..., 3:6]
+        off: BoolArray = np.logical_or.reduce(np.abs((e + 180.0) % 360.0 - 180.0) > deg, axis=-1)
+        return off
 
     def _flipped_only(
         self, sus: BoolArray, cur: FloatArray, prev: FloatArray, before: FloatArray,
@@ -415,23 +445,27 @@ class Gate:
         (:mod:`mocapd.pipeline.flips`)."""
         code = self.code
         assert code is not None
-        dist = np.linalg.norm(cur[:, 0:3] - pos, axis=-1)
-        v = variants(cur, code, 0, 3)
         ratio = FLIP_RATIO * margin
-        moved = closer(dist, np.linalg.norm(v[..., 0:3] - pos[:, None], axis=-1), ratio,
-                       self.flip_pos * noise)  # fmt: skip
-        moved &= dist > self.flip_pos * floor
-        turned = np.zeros(moved.shape, dtype=bool)
-        if self.flip_turn_deg < math.inf:
-            sent = not np.isnan(cur[0, 6])
-            v = variants(cur, code, 6, 10) if sent else variants(cur, code, 3, 6)
+        dist = np.linalg.norm(cur[:, 0:3] - pos, axis=-1)
+        moved = dist > self.flip_pos * floor  # (the variants only of records that far off)
+        if np.count_nonzero(moved):
+            c, p, d = cur[moved], pos[moved], dist[moved]
+            v = variants(c, code, 0, 3)
+            moved[moved] = closer(d, np.linalg.norm(v[..., 0:3] - p[:, None], axis=-1), ratio,
+                                  self.flip_pos * noise)  # fmt: skip
+        if self.flip_turn_deg == math.inf:
+            return moved, np.zeros(moved.shape, dtype=bool)
+        half = _half_turn(_quat_of(cur), quat)
+        turned = half > math.radians(self.flip_turn_deg * floor) / 2
+        if np.count_nonzero(turned):
+            c, qr, h = cur[turned], quat[turned], half[turned]
+            sent = not np.isnan(c[0, 6])
+            v = variants(c, code, 6, 10) if sent else variants(c, code, 3, 6)
             q = _quat_of(v)
             if sent:
                 q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-            half = _half_turn(_quat_of(cur), quat)
-            turned = closer(half, _half_turn(q, quat[:, None]), ratio,
-                            math.radians(self.flip_turn_deg * noise) / 2)  # fmt: skip
-            turned &= half > math.radians(self.flip_turn_deg * floor) / 2
+            turned[turned] = closer(h, _half_turn(q, qr[:, None]), ratio,
+                                    math.radians(self.flip_turn_deg * noise) / 2)  # fmt: skip
         return moved, turned
 
     def beyond(
