@@ -232,6 +232,18 @@ static int gate_beyond(const Lane *self, const double *v, const double *prev,
     double pb[MAX_WIDTH], bb[MAX_WIDTH];
     prev = in_order(self, prev, raw_prev, pb);
     before = in_order(self, before, raw_before, bb);
+    if (isnan(prev[0]) && !isnan(before[0])) { /* Gate._across: the record between lost */
+        double d2b = 0.0;
+        for (int c = 0; c < 3; c++) d2b += (v[c] - before[c]) * (v[c] - before[c]);
+        if (d2b > 4.0 * self->spike_jump2) return 1;
+        if (self->spike_cos > -1.0) {
+            double q[4], qb[4];
+            quat_of(self, v, q);
+            quat_of(self, before, qb);
+            if (qdot(q, qb) < 2.0 * self->spike_cos * self->spike_cos - 1.0) return 1;
+        }
+        return 0;
+    }
     double d2 = 0.0, e2 = 0.0;
     for (int c = 0; c < 3; c++) {
         double d = v[c] - prev[c], e = v[c] - 2.0 * prev[c] + before[c];

@@ -34,7 +34,6 @@ two periods, left the path and came back: a flipped bit in a value, which no fra
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -345,13 +344,18 @@ class Departure(NamedTuple):
 def departures(
     pos: tuple[FloatArray, FloatArray, FloatArray],
     quat: tuple[FloatArray, FloatArray, FloatArray] | None,
+    across: BoolArray | None = None,
 ) -> Departure:
     """The departures of records from their neighbours: ``pos`` / ``quat`` the previous,
     current and next records' (..., 3) positions and (..., 4) quaternions (None: turns not
-    judged), one frame apart. A record not on the way from one neighbour to the other (a
-    repeat and its catch-up, a stop against a surface and a fast move are) left both."""
+    judged), one frame apart, or with ``across`` two frames before and one after (the record
+    between lost): the path's point is then two thirds of the way. A record not on the way
+    from one neighbour to the other (a repeat and its catch-up, a stop against a surface and
+    a fast move are) left both."""
     p, c, n = pos
     mid = (p + n) / 2.0
+    if across is not None:
+        mid[across] = p[across] + (n[across] - p[across]) * (2.0 / 3.0)
     mid_dist = np.linalg.norm(c - mid, axis=-1)
     away = np.minimum(np.linalg.norm(c - p, axis=-1), np.linalg.norm(c - n, axis=-1))
     left = away > np.linalg.norm(n - p, axis=-1)
@@ -361,6 +365,8 @@ def departures(
     # The neighbours' midpoint turn: the normalised sum of their quaternions, same sign.
     sign = np.where((qp * qn).sum(axis=-1) < 0.0, -1.0, 1.0)[..., None]
     qm = qp + sign * qn
+    if across is not None:  # (the normalised weighted sum: two thirds of the way)
+        qm[across] = qp[across] + 2.0 * sign[across] * qn[across]
     qm = qm / np.linalg.norm(qm, axis=-1, keepdims=True)
     cos_mid = np.abs((qc * qm).sum(axis=-1))
     # Angles compared as |cos| of half angles: further means a smaller cosine.
@@ -368,13 +374,15 @@ def departures(
     return Departure(mid, mid_dist, left, qm, cos_mid, near < np.abs((qp * qn).sum(axis=-1)))
 
 
-def spikes(d: Departure, pos_bound: float, turn_bound_deg: float) -> BoolArray:
+def spikes(
+    d: Departure, pos_bound: float | FloatArray, turn_bound_deg: float | FloatArray
+) -> BoolArray:
     """Which records left both neighbours (``d``, :func:`departures`) and came back further
     from their midpoint than the bound (``a dt^2 / 2`` for constant acceleration ``a``: a
     real reversal stays within it). Position and turn are judged apart: a flipped bit changes
     one of them. NaN: not judged."""
     out: BoolArray = (d.mid_dist > pos_bound) & d.left
-    if turn_bound_deg < 180.0 and d.cos_mid is not None and d.left_turn is not None:
-        half = math.radians(turn_bound_deg) / 2.0
-        out |= (d.cos_mid < math.cos(half)) & d.left_turn
+    if d.cos_mid is not None and d.left_turn is not None:
+        turn = np.asarray(turn_bound_deg, dtype=np.float64)  # (180 or more: not judged)
+        out |= (turn < 180.0) & (d.cos_mid < np.cos(np.radians(turn) / 2.0)) & d.left_turn
     return out

@@ -271,6 +271,7 @@ class Gate:
     ) -> None:  # fmt: skip
         self.jump2 = jump2
         self.turn_cos = turn_cos
+        self.reach = reach
         self.reach2 = reach[0] ** 2
         self.reach_cos = math.cos(math.radians(reach[1]) / 2) if reach[1] < 180.0 else -1.0
         """Squared distance and cosine of half the turn from the extrapolation beyond which a
@@ -383,6 +384,27 @@ class Gate:
         if self.code is not None and np.count_nonzero(sus):
             sus = self._flipped_only(sus, cur, prev, before, margin)
         out: BoolArray = hits | sus
+        if self.spiky:
+            out |= self._across(cur, prev, before, margin)
+        return out
+
+    def _across(
+        self, cur: FloatArray, prev: FloatArray, before: FloatArray, margin: float
+    ) -> BoolArray:
+        """Records whose station's record one frame before was lost (dropped, cut short,
+        corrupt) judged against the one two frames before: a suspect when their step from it
+        is beyond twice the spike bounds' suspect step (then judged across the lost record,
+        :meth:`FrameAssembler._mark_spikes`)."""
+        out = np.isnan(prev[..., 0]) & ~np.isnan(before[..., 0])
+        if not np.count_nonzero(out):
+            return out
+        step2, _, step_cos, _ = self.spike_suspects[margin]
+        c, b = cur[out], before[out]
+        d = c[:, 0:3] - b[:, 0:3]
+        far = (d * d).sum(axis=-1) > 4.0 * step2
+        if step_cos > -1.0:  # twice the turn: cos(2x) = 2 cos(x)^2 - 1
+            far |= np.abs((_quat_of(c) * _quat_of(b)).sum(axis=-1)) < 2.0 * step_cos**2 - 1.0
+        out[out] = far
         return out
 
     def _values_off(
@@ -1492,12 +1514,19 @@ class FrameAssembler:
             return
         f, j = np.nonzero(sus)
         before, cur, after = prev[f, j], meas[f, j], nxt[f, j]
+        # A record whose station's record one frame before was lost is judged across it:
+        # against the records two frames before and one after, where a body's reach in a frame
+        # (the path misses by a dt^2 there, twice the midpoint's) bounds it.
+        across = np.isnan(before[:, 0]) & ~np.isnan(twice[f, j][:, 0])
+        back = np.where(across[:, None], twice[f, j], before)
         turns = g.spike_turn_deg < 180.0 or g.flip_turn_deg < math.inf
         d = departures(
-            (before[:, 0:3], cur[:, 0:3], after[:, 0:3]),
-            (_quat_of(before), _quat_of(cur), _quat_of(after)) if turns else None,
+            (back[:, 0:3], cur[:, 0:3], after[:, 0:3]),
+            (_quat_of(back), _quat_of(cur), _quat_of(after)) if turns else None,
+            across,
         )
-        hit = spikes(d, g.spike_pos, g.spike_turn_deg)
+        hit = spikes(d, np.where(across, g.reach[0], g.spike_pos),
+                     np.where(across, g.reach[1], g.spike_turn_deg))  # fmt: skip
         if g.code is not None:
             qm = d.qm if d.qm is not None else np.full((len(cur), 4), np.nan)
             moved, turned = g.one_flip_from(cur, d.mid, qm, 1.0)

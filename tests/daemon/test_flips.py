@@ -147,3 +147,23 @@ def test_a_suspect_followed_by_a_cut_record_leaves_the_numbering_alone() -> None
     assert b.seq.tolist() == list(range(20))
     assert lost_entries(b, Reason.CORRUPT) == {(10, 3)}
     assert lost_entries(b, Reason.DROPPED) == {(11, 3)}
+
+
+def test_a_record_after_its_station_s_lost_record_is_judged_across_it() -> None:
+    """At 100 Hz (a Flock's rate): station 1's record of frame 20 lost (cut short), and its
+    record of frame 21 with a word bit flipped, 45.7 cm off (18 in): judged against frames 19
+    and 22 it leaves both and comes back further than a body reaches in a frame (12 cm), so
+    it is corrupt, where with no record one frame before it was published measured. The
+    same station moving on after its lost record of frame 30 is measured."""
+    rate = 100.0
+    frames = _arm(40, rate)
+    frames[20] = frames[20][1:]
+    r = frames[21][0]
+    frames[21][0] = r._replace(position=(r.position[0], r.position[1] + 45.72, r.position[2]))
+    frames[30] = frames[30][1:]
+    asm = _assembler(rate, False)
+    b = join(_feed(asm, frames, rate))  # type: ignore[arg-type]
+    assert b.seq.tolist() == list(range(40))
+    assert lost_entries(b, Reason.CORRUPT) == {(21, 1)}
+    assert lost_entries(b, Reason.DROPPED) == {(20, 1), (30, 1)}
+    assert asm.stats["spikes"] == 1
