@@ -55,6 +55,7 @@ LIBERTY = "tests/drivers/test_liberty.py"
 FASTRAK = "tests/drivers/test_fastrak.py"
 FLOCK = "tests/drivers/test_flock.py"
 FRAMES = "tests/daemon/test_frames.py"
+FLIPS = "tests/daemon/test_flips.py"
 GAPS = "tests/daemon/test_gaps.py"
 WIRE = "tests/daemon/test_wire.py"
 SINK = "tests/daemon/test_mqtt_sink.py"
@@ -111,6 +112,19 @@ MUTANTS: list[Mutant] = [
       "_HALF_RADIAN = math.pi / 180.0", (GOLDEN,)),
     M("frames-records-counter", "mocapd/pipeline/frames.py",
       'self.stats["records"] += have.size', 'self.stats["records"] += 0', (FRAMES, E2E_HOLD)),
+    M("frames-station-flip-merge", "mocapd/pipeline/frames.py",
+      "            new[a + 1 : end] = False\n", "            pass\n", (FRAMES,)),
+    M("frames-flush-time", "mocapd/pipeline/frames.py",
+      "            arrival[-1] = max(float(arrival[-1]), closed_at)",
+      "            arrival[:] = closed_at", (FLIPS, FRAMES)),
+    M("frames-judged-across", "mocapd/pipeline/frames.py",
+      "        across = np.isnan(before[:, 0]) & ~np.isnan(twice[f, j][:, 0])",
+      "        across = np.zeros(len(before), dtype=bool)", (FLIPS,)),
+    M("flips-within-the-noise", "mocapd/pipeline/flips.py",
+      "(best * ratio <= distance) & (best <= within)", "(best * ratio <= distance)", (FLIPS,)),
+    M("flips-angle-limits", "mocapd/pipeline/flips.py",
+      "    flipped[np.abs(flipped) > _LIMITS[lo:hi, None]] = np.nan\n", "", (FLIPS,)),
+    M("flips-ratio", "mocapd/pipeline/flips.py", "FLIP_RATIO = 8.0", "FLIP_RATIO = 1.0", (FLIPS,)),
     # --- gaps ------------------------------------------------------------------------------
     M("gaps-lost-counter", "mocapd/pipeline/gaps.py",
       'self.stats["lost"] += int(np.count_nonzero(s == State.LOST))',

@@ -167,3 +167,35 @@ def test_a_record_after_its_station_s_lost_record_is_judged_across_it() -> None:
     assert lost_entries(b, Reason.CORRUPT) == {(21, 1)}
     assert lost_entries(b, Reason.DROPPED) == {(20, 1), (30, 1)}
     assert asm.stats["spikes"] == 1
+
+
+def _best_flip(value: float, target: float) -> float:
+    """The distance to ``target`` of the nearest value one flipped bit from ``value``."""
+    out = math.inf
+    for b in range(32):
+        f = _single(value, b)
+        if math.isfinite(f):
+            out = min(out, abs(f - target))
+    return out
+
+
+def test_a_record_a_flipped_bit_brings_only_a_few_times_closer_is_measured() -> None:
+    """A record 4-10 cm off its path across its motion (a fast reversal, beyond the 2 cm noise
+    but within the 33 cm spike bound at 40 Hz; it leaves both neighbours), where the value one
+    bit away lands within the noise of the path but only 2 to 7 times closer than the record:
+    no flip explains it (the rule asks for 8 times), and it is measured."""
+    rate = 40.0
+    frames = _arm(40, rate)
+    path = (frames[19][1].position[2] + frames[21][1].position[2]) / 2
+    for off in np.arange(4.0, 10.0, 0.01):
+        z = _single_of(path + off)
+        best = _best_flip(z, path)
+        if best <= 0.9 * SPIKE_NOISE_CM and 2.0 <= abs(z - path) / best <= 7.0:
+            break
+    else:
+        raise AssertionError("no such offset")
+    r = frames[20][1]
+    frames[20][1] = r._replace(position=(*r.position[:2], z))
+    asm = _assembler(rate, True)
+    b = join(_feed(asm, frames, rate))  # type: ignore[arg-type]
+    assert (b.state == State.MEASURED).all()
