@@ -261,8 +261,10 @@ class Gate:
     With ``flips`` (the noise bounds, position and turn, and the driver's
     :class:`~mocapd.drivers.base.ValueCode`), a record further than the noise from its path
     that one flipped bit puts back on it is a spike too (:mod:`mocapd.pipeline.flips`): the
-    suspects' bounds are then the smaller of the two, and a suspect below the spike bounds
-    must be one flipped bit from where its two previous records put it."""
+    suspects' position bound is then the smaller of the two, a record whose orientation value
+    is off the line through its two previous values is a suspect too, and a suspect below the
+    spike bounds must be one flipped bit from where its two previous records put it. A record
+    whose previous record was lost is judged against the one before it (:meth:`_across`)."""
 
     def __init__(
         self, jump2: float, turn_cos: float, spike_pos: float = math.inf,
