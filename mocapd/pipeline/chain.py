@@ -341,7 +341,7 @@ class Pipeline:
             return []
         out = self._after_reset(t)
         if self.assembler.overdue(t):
-            out += self._process(self.assembler.flush(t), t)
+            out += self._process(self.assembler.close_overdue(t), t)
         elif not self.assembler.pending and t >= self._next_due:
             out += self._predict_overdue(t)
         out += self._step(t)

@@ -971,6 +971,21 @@ class FrameAssembler:
         """A partial frame has waited a full period: its missing stations are not coming."""
         return bool(self.pending) and t - self.pending.t[0] > self.period + self.s.jitter_s
 
+    def close_overdue(self, t: float) -> list[Block]:
+        """What :meth:`overdue` found goes out; a frame begun after a whole frame that waits
+        for its look-ahead keeps its own deadline, a period after its own first record (its
+        last record may be one cut short, which the next read's bytes show), and stays."""
+        n = self.awaiting
+        if not 0 < n < len(self.pending):
+            return self.flush(t)
+        later = self.pending.take(slice(n, None))
+        if t - later.t[0] > self.period + self.s.jitter_s:
+            return self.flush(t)
+        self.pending = self.pending.take(slice(0, n))
+        out = self.flush(t)
+        self.pending = later
+        return out
+
     def _group(
         self, it: _Items, final: bool = False, closed_at: float | None = None
     ) -> list[Block]:

@@ -9,7 +9,7 @@ import struct
 import numpy as np
 import pytest
 
-from mocapd.drivers.base import FLOAT32, Record, ValueCode
+from mocapd.drivers.base import FLOAT32, Record, Rejected, ValueCode
 from mocapd.pipeline.evidence import SPIKE_NOISE_CM, SPIKE_NOISE_DEG, spike_bounds, spike_reach
 from mocapd.pipeline.flips import variants
 from mocapd.pipeline.frames import AssemblerSettings, FrameAssembler, Reason, State
@@ -88,7 +88,7 @@ def _feed(asm: FrameAssembler, frames: list[list[Record]], rate: float) -> list[
     for f, frame in enumerate(frames):
         t = f / rate + 0.0005
         if asm.overdue(t):
-            blocks += asm.flush(t)
+            blocks += asm.close_overdue(t)
         blocks += asm.feed(frame, t)
     blocks += asm.flush(len(frames) / rate + 1.0)
     return blocks
@@ -199,3 +199,35 @@ def test_a_record_a_flipped_bit_brings_only_a_few_times_closer_is_measured() -> 
     asm = _assembler(rate, True)
     b = join(_feed(asm, frames, rate))  # type: ignore[arg-type]
     assert (b.state == State.MEASURED).all()
+
+
+def test_a_waiting_frame_s_deadline_leaves_the_next_frame_its_own() -> None:
+    """No counter or timestamp, 40 Hz. Frame 10's station 3 a suspect (its z sign flipped,
+    46 cm off: it waits for the station's next record) and frame 11's station 3 cut short,
+    which only the next read's bytes show. At frame 12's poll frame 10 is overdue and goes
+    out, judged by its past; frame 11 began a period later and stays until its own deadline,
+    so its cut record joins it: no frame is invented and the later frames keep their
+    numbers."""
+    rate = 40.0
+    frames = _arm(30, rate)
+    r = frames[10][2]
+    frames[10][2] = r._replace(position=(*r.position[:2], -r.position[2]))
+    asm = _assembler(rate, True)
+    blocks = []
+    for f, frame in enumerate(frames):
+        t = f / rate + 0.0005
+        if asm.overdue(t):
+            closed = asm.close_overdue(t)
+            if f == 12:  # frame 10 only: frame 11 waits for the rest of its records
+                assert [blk.seq.tolist() for blk in closed] == [[10]]
+                assert len(asm.pending) == 2
+            blocks += closed
+        events: list[object] = list(frame)
+        if f == 11:
+            events = events[:2]  # station 3's bytes wait in the decoder
+        elif f == 12:
+            events = [Rejected(20, "cut short", station=3), *events]
+        blocks += asm.feed(events, t)  # type: ignore[arg-type]
+    b = join(blocks + asm.flush(1.0))
+    assert b.seq.tolist() == list(range(30))
+    assert lost_entries(b, Reason.CORRUPT) == {(10, 3), (11, 3)}
