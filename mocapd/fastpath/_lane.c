@@ -222,6 +222,15 @@ static int flip_closer(const Lane *self, const double *v, const double *ref,
     return 0;
 }
 
+/* frames._turn_again: R_prev R_before^T R_prev as a quaternion, into ``qe``. */
+static void turn_again(const Lane *self, const double *qp, const double *before, double *qe) {
+    double qb[4], step[4];
+    quat_of(self, before, qb);
+    for (int c = 1; c < 4; c++) qb[c] = -qb[c];
+    qmul(qp, qb, step);
+    qmul(step, qp, qe);
+}
+
 /* frames.Gate.declines for one record's values ``v`` (in the lane's value order) against the
  * station's records one and two frames before: ``prev`` / ``before`` in the same order, or
  * NULL for their raw columns ``raw_prev`` / ``raw_before`` (last_raw, prev_raw). A NaN in
@@ -244,28 +253,30 @@ static int gate_beyond(const Lane *self, const double *v, const double *prev,
         }
         return 0;
     }
-    double d2 = 0.0, e2 = 0.0;
-    for (int c = 0; c < 3; c++) {
-        double d = v[c] - prev[c], e = v[c] - 2.0 * prev[c] + before[c];
-        d2 += d * d;
-        e2 += e * e;
-    }
+    double d2 = 0.0, e2 = 0.0; /* e2: only where a step is beyond the suspects' (else 0) */
+    for (int c = 0; c < 3; c++) d2 += (v[c] - prev[c]) * (v[c] - prev[c]);
     if (d2 > self->gate_jump2) return 1;
-    int sus = d2 > self->suspect_jump2 &&
-              (e2 > self->suspect_past2 || (isnan(e2) && d2 > self->spike_jump2));
+    int sus = 0;
+    if (d2 > self->suspect_jump2) {
+        for (int c = 0; c < 3; c++) {
+            double e = v[c] - 2.0 * prev[c] + before[c];
+            e2 += e * e;
+        }
+        sus = e2 > self->suspect_past2 || (isnan(e2) && d2 > self->spike_jump2);
+    }
     double q[4] = {NAN, NAN, NAN, NAN}, qp[4] = {NAN, NAN, NAN, NAN};
     double qe[4] = {NAN, NAN, NAN, NAN}, dot = NAN;
+    int have_qe = 0; /* qe is made only where a turn or a flip needs it */
     if (self->gate_cos > -1.0 || self->suspect_cos > -1.0 || self->flip_turn_floor > 0.0) {
         quat_of(self, v, q);
         quat_of(self, prev, qp);
         dot = qdot(q, qp);
         if (dot < self->gate_cos) return 1;
-        double qb[4], step[4];
-        quat_of(self, before, qb);
-        for (int c = 1; c < 4; c++) qb[c] = -qb[c];
-        qmul(qp, qb, step);
-        qmul(step, qp, qe); /* R_prev R_before^T R_prev */
-        if (dot < self->suspect_cos && !(qdot(q, qe) >= self->suspect_past_cos)) sus = 1;
+        if (dot < self->suspect_cos) {
+            turn_again(self, qp, before, qe);
+            have_qe = 1;
+            if (!(qdot(q, qe) >= self->suspect_past_cos)) sus = 1;
+        }
     }
     if (!sus && self->flip_euler_sd > 0.0) { /* Gate._values_off */
         if (self->quat_at >= 0) {
@@ -283,11 +294,15 @@ static int gate_beyond(const Lane *self, const double *v, const double *prev,
     if (self->flip_ratio <= 0.0) return 1;
     /* Gate._flipped_only: a suspect of the spike bounds, or one flipped bit from its path */
     if (d2 > self->spike_jump2 && !(e2 <= self->spike_past2)) return 1;
+    /* (dot below spike_cos is below suspect_cos too: qe was made) */
     if (dot < self->spike_cos && !(qdot(q, qe) >= self->spike_past_cos)) return 1;
     double ref[3];
     int alone = isnan(before[0]);
     for (int c = 0; c < 3; c++) ref[c] = alone ? prev[c] : 2.0 * prev[c] - before[c];
-    if (alone) memcpy(qe, qp, sizeof qe);
+    if (alone)
+        memcpy(qe, qp, sizeof qe);
+    else if (!have_qe && self->flip_turn_floor > 0.0)
+        turn_again(self, qp, before, qe);
     return flip_closer(self, v, ref, qe);
 }
 

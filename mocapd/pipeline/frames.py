@@ -1530,12 +1530,12 @@ class FrameAssembler:
         if not np.count_nonzero(sus):
             return
         f, j = np.nonzero(sus)
-        before, cur, after = prev[f, j], meas[f, j], nxt[f, j]
+        before, cur, after, back2 = prev[f, j], meas[f, j], nxt[f, j], twice[f, j]
         # A record whose station's record one frame before was lost is judged across it:
         # against the records two frames before and one after, where a body's reach in a frame
         # (the path misses by a dt^2 there, twice the midpoint's) bounds it.
-        across = np.isnan(before[:, 0]) & ~np.isnan(twice[f, j][:, 0])
-        back = np.where(across[:, None], twice[f, j], before)
+        across = np.isnan(before[:, 0]) & ~np.isnan(back2[:, 0])
+        back = np.where(across[:, None], back2, before)
         turns = g.spike_turn_deg < 180.0 or g.flip_turn_deg < math.inf
         d = departures(
             (back[:, 0:3], cur[:, 0:3], after[:, 0:3]),
@@ -1555,7 +1555,7 @@ class FrameAssembler:
         # that puts it back where that past puts it.
         alone = np.isnan(after[:, 0])
         if np.count_nonzero(alone):
-            c, b, bb = cur[alone], before[alone], twice[f, j][alone]
+            c, b, bb = cur[alone], before[alone], back2[alone]
             hit[alone] = g.beyond_reach(c, b, bb)
             if g.code is not None:
                 moved, turned = g.one_flip_from(
