@@ -125,6 +125,11 @@ MUTANTS: list[Mutant] = [
     M("flips-angle-limits", "mocapd/pipeline/flips.py",
       "    flipped[np.abs(flipped) > _LIMITS[lo:hi, None]] = np.nan\n", "", (FLIPS,)),
     M("flips-ratio", "mocapd/pipeline/flips.py", "FLIP_RATIO = 8.0", "FLIP_RATIO = 1.0", (FLIPS,)),
+    M("flips-off-the-way-left-only", "mocapd/pipeline/evidence.py",
+      "pos = d.left | (d.mid_dist > d.way + pos_noise)", "pos = d.left", (FLIPS,)),
+    M("flips-path-of-one-record", "mocapd/pipeline/frames.py",
+      "        out[gap] = np.where(np.isnan(before), prev, before)[gap]\n", "        pass\n",
+      (FLIPS,)),
     # --- gaps ------------------------------------------------------------------------------
     M("gaps-lost-counter", "mocapd/pipeline/gaps.py",
       'self.stats["lost"] += int(np.count_nonzero(s == _LOST))',

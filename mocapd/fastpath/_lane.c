@@ -49,9 +49,10 @@ typedef struct {
      * above declines only if one flipped bit of one float puts it flip_ratio times closer to
      * its path and within flip_cap2 (squared) or flip_turn_cap (half a turn, radians), from
      * further than flip_floor2 or flip_turn_floor: Gate._flipped_only at GATE_MARGIN;
-     * flip_ratio 0: never */
+     * flip_ratio 0: never; a record one of whose two previous records was lost is judged
+     * against the other, flip_select_ratio times closer and without the caps */
     double spike_jump2, spike_past2, spike_cos, spike_past_cos;
-    double flip_floor2, flip_turn_floor, flip_cap2, flip_turn_cap, flip_ratio;
+    double flip_floor2, flip_turn_floor, flip_cap2, flip_turn_cap, flip_ratio, flip_select_ratio;
     /* Gate.flip_values[GATE_MARGIN]: an orientation value (Euler angle, degrees, wrapped;
      * quaternion component) this far off the line through its two previous values is a
      * suspect too (Gate._values_off); 0: not looked at */
@@ -186,11 +187,14 @@ static int flipped(const Lane *self, const double *v, int c, int b, double *w) {
 
 /* Gate.one_flip_from at GATE_MARGIN for one record: whether one flipped bit of one of its
  * floats puts it flip_ratio times closer to its path (``ref`` the position, ``qref`` the
- * turn), from further than the floors. */
+ * turn), from further than the floors, within the caps; without ``capped`` (Gate._flipped_only
+ * of a path of one record) flip_select_ratio times closer, and no caps. */
 static int flip_closer(const Lane *self, const double *v, const double *ref,
-                       const double *qref) {
+                       const double *qref, int capped) {
     double w[MAX_WIDTH];
-    double r = self->flip_ratio;
+    double r = capped ? self->flip_ratio : self->flip_select_ratio;
+    double cap2 = capped ? self->flip_cap2 : INFINITY;
+    double turn_cap = capped ? self->flip_turn_cap : INFINITY;
     double dist2 = 0.0;
     for (int c = 0; c < 3; c++) dist2 += (v[c] - ref[c]) * (v[c] - ref[c]);
     if (dist2 > self->flip_floor2) {
@@ -199,7 +203,7 @@ static int flip_closer(const Lane *self, const double *v, const double *ref,
                 if (!flipped(self, v, c, b, w)) continue;
                 double e2 = 0.0;
                 for (int k = 0; k < 3; k++) e2 += (w[k] - ref[k]) * (w[k] - ref[k]);
-                if (e2 * r * r <= dist2 && e2 <= self->flip_cap2) return 1;
+                if (e2 * r * r <= dist2 && e2 <= cap2) return 1;
             }
     }
     if (self->flip_turn_floor <= 0.0 || isnan(qref[0])) return 0;
@@ -217,7 +221,7 @@ static int flip_closer(const Lane *self, const double *v, const double *ref,
             double norm = sqrt(qw[0] * qw[0] + qw[1] * qw[1] + qw[2] * qw[2] + qw[3] * qw[3]);
             if (!(norm > 0.0)) continue;
             double h = acos(fmin(1.0, qdot(qw, qref) / norm));
-            if (h * r <= half && h <= self->flip_turn_cap) return 1;
+            if (h * r <= half && h <= turn_cap) return 1;
         }
     return 0;
 }
@@ -229,6 +233,26 @@ static void turn_again(const Lane *self, const double *qp, const double *before,
     for (int c = 1; c < 4; c++) qb[c] = -qb[c];
     qmul(qp, qb, step);
     qmul(step, qp, qe);
+}
+
+/* Gate._values_off for one record: whether an orientation value is further than the flips'
+ * second difference from where the station's values one and two frames before put it (on
+ * their line, or at the one of them that came: frames._path). */
+static int values_off(const Lane *self, const double *v, const double *prev,
+                      const double *before) {
+    int quat = self->quat_at >= 0;
+    int lo = quat ? self->quat_at : self->euler_at;
+    for (int c = lo; c < lo + (quat ? 4 : 3); c++) {
+        double path = 2.0 * prev[c] - before[c];
+        if (isnan(path)) path = isnan(before[c]) ? prev[c] : before[c];
+        double e = v[c] - path;
+        if (!quat) { /* numpy's (e + 180) % 360 - 180 */
+            e += 180.0;
+            e = e - 360.0 * floor(e / 360.0) - 180.0;
+        }
+        if (fabs(e) > (quat ? self->flip_quat_sd : self->flip_euler_sd)) return 1;
+    }
+    return 0;
 }
 
 /* frames.Gate.declines for one record's values ``v`` (in the lane's value order) against the
@@ -251,7 +275,12 @@ static int gate_beyond(const Lane *self, const double *v, const double *prev,
             quat_of(self, before, qb);
             if (qdot(q, qb) < 2.0 * self->spike_cos * self->spike_cos - 1.0) return 1;
         }
-        return 0;
+        /* Gate._flipped_only of a record whose path is the one before the lost record */
+        if (!(self->flip_euler_sd > 0.0) || !values_off(self, v, prev, before)) return 0;
+        if (self->flip_ratio <= 0.0) return 1;
+        double qb[4];
+        quat_of(self, before, qb);
+        return flip_closer(self, v, before, qb, 0);
     }
     double d2 = 0.0, e2 = 0.0; /* e2: only where a step is beyond the suspects' (else 0) */
     for (int c = 0; c < 3; c++) d2 += (v[c] - prev[c]) * (v[c] - prev[c]);
@@ -278,18 +307,7 @@ static int gate_beyond(const Lane *self, const double *v, const double *prev,
             if (!(qdot(q, qe) >= self->suspect_past_cos)) sus = 1;
         }
     }
-    if (!sus && self->flip_euler_sd > 0.0) { /* Gate._values_off */
-        if (self->quat_at >= 0) {
-            for (int c = self->quat_at; c < self->quat_at + 4; c++)
-                if (fabs(v[c] - 2.0 * prev[c] + before[c]) > self->flip_quat_sd) sus = 1;
-        } else {
-            for (int c = self->euler_at; c < self->euler_at + 3; c++) {
-                double e = v[c] - 2.0 * prev[c] + before[c] + 180.0;
-                e = e - 360.0 * floor(e / 360.0) - 180.0; /* numpy's (e + 180) % 360 - 180 */
-                if (fabs(e) > self->flip_euler_sd) sus = 1;
-            }
-        }
-    }
+    if (!sus && self->flip_euler_sd > 0.0) sus = values_off(self, v, prev, before);
     if (!sus) return 0;
     if (self->flip_ratio <= 0.0) return 1;
     /* Gate._flipped_only: a suspect of the spike bounds, or one flipped bit from its path */
@@ -303,7 +321,7 @@ static int gate_beyond(const Lane *self, const double *v, const double *prev,
         memcpy(qe, qp, sizeof qe);
     else if (!have_qe && self->flip_turn_floor > 0.0)
         turn_again(self, qp, before, qe);
-    return flip_closer(self, v, ref, qe);
+    return flip_closer(self, v, ref, qe, !alone);
 }
 
 static const char DIGIT_PAIRS[201] =
@@ -413,8 +431,8 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
            suspect_past2 = INFINITY, suspect_cos = -1.0, suspect_past_cos = -1.0,
            spike_jump2 = INFINITY, spike_past2 = INFINITY, spike_cos = -1.0,
            spike_past_cos = -1.0, flip_floor2 = INFINITY, flip_turn_floor = 0.0,
-           flip_cap2 = 0.0, flip_turn_cap = 0.0, flip_ratio = 0.0, flip_euler_sd = 0.0,
-           flip_quat_sd = 0.0;
+           flip_cap2 = 0.0, flip_turn_cap = 0.0, flip_ratio = 0.0, flip_select_ratio = 0.0,
+           flip_euler_sd = 0.0, flip_quat_sd = 0.0;
     static char *names[] = {"size", "header_size", "stations", "spans", "columns", "euler_at",
                             "quat_at", "timestamp", "timestamp_width", "frame_count",
                             "frame_count_width", "stale", "scale", "period", "position_decimals",
@@ -422,9 +440,9 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
                             "gate_jump2", "gate_cos", "suspect_jump2", "suspect_past2",
                             "suspect_cos", "suspect_past_cos", "spike_jump2", "spike_past2",
                             "spike_cos", "spike_past_cos", "flip_floor2", "flip_turn_floor",
-                            "flip_cap2", "flip_turn_cap", "flip_ratio", "flip_euler_sd",
-                            "flip_quat_sd", NULL};
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "nnnO!O!iininipddiiiO!O!O!|ddddddddddddddddd", names, &size,
+                            "flip_cap2", "flip_turn_cap", "flip_ratio", "flip_select_ratio",
+                            "flip_euler_sd", "flip_quat_sd", NULL};
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "nnnO!O!iininipddiiiO!O!O!|dddddddddddddddddd", names, &size,
                                      &hsize, &n_st, &PyTuple_Type, &spans, &PyTuple_Type, &cols,
                                      &euler_at, &quat_at, &ts_off, &ts_width, &fc_off, &fc_width,
                                      &stale, &scale, &period, &pos_dec, &euler_dec, &quat_dec,
@@ -433,8 +451,8 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
                                      &suspect_jump2, &suspect_past2, &suspect_cos,
                                      &suspect_past_cos, &spike_jump2, &spike_past2, &spike_cos,
                                      &spike_past_cos, &flip_floor2, &flip_turn_floor,
-                                     &flip_cap2, &flip_turn_cap, &flip_ratio, &flip_euler_sd,
-                                     &flip_quat_sd))
+                                     &flip_cap2, &flip_turn_cap, &flip_ratio,
+                                     &flip_select_ratio, &flip_euler_sd, &flip_quat_sd))
         return -1;
     self->gate_jump2 = gate_jump2;
     self->gate_cos = gate_cos;
@@ -453,6 +471,7 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
     self->flip_quat_sd = flip_quat_sd;
     self->flip_turn_cap = flip_turn_cap;
     self->flip_ratio = flip_ratio;
+    self->flip_select_ratio = flip_select_ratio;
     if (n_st < 1 || n_st > MAX_STATIONS || PyTuple_GET_SIZE(spans) > 3 ||
         PyTuple_GET_SIZE(cols) > MAX_WIDTH || PyTuple_GET_SIZE(arrays) != N_ARRAYS ||
         PyTuple_GET_SIZE(texts) != 6 + n_st || fc_width < 1 || fc_width > 4 || ts_width < 0 ||

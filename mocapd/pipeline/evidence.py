@@ -329,16 +329,19 @@ def spike_reach(rate_hz: float, cm_per_unit: float) -> tuple[float, float]:
 class Departure(NamedTuple):
     """How far records left both their neighbours (:func:`departures`): ``mid`` (..., 3) and
     ``mid_dist`` the neighbours' midpoint and the distance from it, ``left`` whether the record
-    is further from each neighbour than they are from each other; ``qm`` (..., 4), ``cos_mid``
-    and ``left_turn`` the same for turns (the midpoint turn, and the cosine of half the turn
-    from it)."""
+    is further from each neighbour than they are from each other, ``way`` how far from the
+    midpoint a point of the way from one neighbour to the other may be; ``qm`` (..., 4),
+    ``cos_mid``, ``left_turn`` and ``way_half`` the same for turns (the midpoint turn, the
+    cosine of half the turn from it, and ``way`` as a half angle)."""
 
     mid: FloatArray
     mid_dist: FloatArray
     left: BoolArray
+    way: FloatArray
     qm: FloatArray | None
     cos_mid: FloatArray | None
     left_turn: BoolArray | None
+    way_half: FloatArray | None
 
 
 def departures(
@@ -354,16 +357,21 @@ def departures(
     a fast move are) left both."""
     p, c, n = pos
     mid = (p + n) / 2.0
+    share = np.full(mid.shape[:-1], 0.5)  # the farthest point of the way: the first neighbour
     if across is not None:
         mid[across] = p[across] + (n[across] - p[across]) * (2.0 / 3.0)
+        share[across] = 2.0 / 3.0
     mid_dist = np.linalg.norm(c - mid, axis=-1)
+    span = np.linalg.norm(n - p, axis=-1)
     away = np.minimum(np.linalg.norm(c - p, axis=-1), np.linalg.norm(c - n, axis=-1))
-    left = away > np.linalg.norm(n - p, axis=-1)
+    left = away > span
     if quat is None:
-        return Departure(mid, mid_dist, left, None, None, None)
+        return Departure(mid, mid_dist, left, share * span, None, None, None, None)
     qp, qc, qn = quat
     # The neighbours' midpoint turn: the normalised sum of their quaternions, same sign.
-    sign = np.where((qp * qn).sum(axis=-1) < 0.0, -1.0, 1.0)[..., None]
+    span_cos = (qp * qn).sum(axis=-1)
+    sign = np.where(span_cos < 0.0, -1.0, 1.0)[..., None]
+    span_cos = np.abs(span_cos)
     qm = qp + sign * qn
     if across is not None:  # (the normalised weighted sum: two thirds of the way)
         qm[across] = qp[across] + 2.0 * sign[across] * qn[across]
@@ -371,7 +379,25 @@ def departures(
     cos_mid = np.abs((qc * qm).sum(axis=-1))
     # Angles compared as |cos| of half angles: further means a smaller cosine.
     near = np.maximum(np.abs((qc * qp).sum(axis=-1)), np.abs((qc * qn).sum(axis=-1)))
-    return Departure(mid, mid_dist, left, qm, cos_mid, near < np.abs((qp * qn).sum(axis=-1)))
+    way_half = share * np.arccos(np.minimum(span_cos, 1.0))
+    return Departure(mid, mid_dist, left, share * span, qm, cos_mid, near < span_cos, way_half)
+
+
+def off_the_way(
+    d: Departure, pos_noise: float, turn_noise_deg: float
+) -> tuple[BoolArray, BoolArray | None]:
+    """Which records (``d``, :func:`departures`) are off the way between their neighbours, by
+    position and by turn: they left both, or they are further from the path's point than any
+    point of the way is (``d.way``), by more than the noise. A record on the way but off the
+    midpoint is one measured early or late (a repeat, a logger's uneven timing), and one
+    flipped bit of it may land near the midpoint by chance; a flipped bit that keeps a fast
+    move's record between its neighbours (their step larger than the flip) takes it off the
+    way all the same."""
+    pos = d.left | (d.mid_dist > d.way + pos_noise)
+    if d.cos_mid is None or d.left_turn is None or d.way_half is None:
+        return pos, None
+    half = np.arccos(np.minimum(d.cos_mid, 1.0))
+    return pos, d.left_turn | (half > d.way_half + np.radians(turn_noise_deg) / 2.0)
 
 
 def spikes(

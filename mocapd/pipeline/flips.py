@@ -38,6 +38,12 @@ EXTRAPOLATED = 3.0
 as its neighbours' midpoint does (1.5 against 0.5 times the motion's second difference): the
 noise allowance of a record judged by its past alone, in units of the midpoint's."""
 
+SELECT_RATIO = FLIP_RATIO / EXTRAPOLATED
+"""The same for a suspect (what waits for its next record to be judged) one of whose two
+previous records was lost, against the other: a path that misses by at least EXTRAPOLATED
+times the midpoint's, so a flip that the judge's ratio takes may bring it only this much
+closer."""
+
 _FLOAT_BITS = np.left_shift(np.uint32(1), np.arange(32, dtype=np.uint32))
 _LIMITS = np.array([np.inf] * 3 + [180.0, 90.0, 180.0] + [1.0] * 4)
 """The largest magnitude a device sends in each raw column (azimuth, elevation, roll in
@@ -71,10 +77,15 @@ def variants(raw: FloatArray, code: ValueCode, lo: int, hi: int) -> FloatArray:
     return out.reshape(n, c * b, raw.shape[1])
 
 
-def closer(distance: FloatArray, flipped: FloatArray, ratio: float, within: float) -> BoolArray:
+def closer(
+    distance: FloatArray,
+    flipped: FloatArray,
+    ratio: float | FloatArray,
+    within: float | FloatArray,
+) -> BoolArray:
     """(N,) whether the nearest of each record's variants is ``ratio`` times closer to the
-    path than the record, and ``within`` of it: ``distance`` (N,) the record's, ``flipped``
-    (N, K) the variants' (NaN: no such variant)."""
+    path than the record, and ``within`` of it (each one for all, or (N,)): ``distance`` (N,)
+    the record's, ``flipped`` (N, K) the variants' (NaN: no such variant)."""
     best = np.where(np.isnan(flipped), np.inf, flipped).min(axis=1)
     out: BoolArray = (best * ratio <= distance) & (best <= within)
     return out

@@ -59,9 +59,10 @@ from mocapd.pipeline.evidence import (
     Anchor,
     Judge,
     departures,
+    off_the_way,
     spikes,
 )
-from mocapd.pipeline.flips import EXTRAPOLATED, FLIP_RATIO, closer, variants
+from mocapd.pipeline.flips import EXTRAPOLATED, FLIP_RATIO, SELECT_RATIO, closer, variants
 from mocapd.pipeline.ratewatch import RateWatch
 
 FloatArray = NDArray[np.float64]
@@ -414,14 +415,16 @@ class Gate:
     ) -> BoolArray:
         """Records an orientation value of which is off the line through its two previous
         values by more than :attr:`flip_values` (the quaternion if sent, else the Euler
-        angles, wrapped)."""
+        angles, wrapped); with one of those two lost, off the one that came (a flip after a
+        lost record is as likely as anywhere, and the record after it is judged across it)."""
         deg, comp = self.flip_values[margin]
         q = cur[..., 6:10]
-        if np.count_nonzero(np.isnan(q[..., 0])) != q[..., 0].size:
-            e = np.abs(q - 2.0 * prev[..., 6:10] + before[..., 6:10])
-            out: BoolArray = np.logical_or.reduce(e > comp, axis=-1)
+        sent = np.count_nonzero(np.isnan(q[..., 0])) != q[..., 0].size
+        cols = slice(6, 10) if sent else slice(3, 6)
+        e = cur[..., cols] - _path(prev[..., cols], before[..., cols])
+        if sent:
+            out: BoolArray = np.logical_or.reduce(np.abs(e) > comp, axis=-1)
             return out
-        e = cur[..., 3:6] - 2.0 * prev[..., 3:6] + before[..., 3:6]
         off: BoolArray = np.logical_or.reduce(np.abs((e + 180.0) % 360.0 - 180.0) > deg, axis=-1)
         return off
 
@@ -430,10 +433,11 @@ class Gate:
         margin: float,
     ) -> BoolArray:  # fmt: skip
         """The suspects ``sus`` at ``margin`` of the bounds: those below the spike bounds'
-        own thresholds only where one flipped bit puts them back on the path their two
-        previous records extrapolate to (with one previous record only: back at that
-        record). At GATE_MARGIN (the steady paths' declines) the flip is given that margin
-        too: the lane's float operations may differ in the last bit."""
+        own thresholds only where one flipped bit puts them
+        :data:`~mocapd.pipeline.flips.SELECT_RATIO` times closer to the path their two
+        previous records extrapolate to (with one of those lost: back at the other, without
+        the noise's cap). At GATE_MARGIN (the steady paths' declines) the flip is given that
+        margin too: the lane's float operations may differ in the last bit."""
         i = np.flatnonzero(sus)
         c = cur.reshape(-1, 10)[i]
         p, b = prev.reshape(-1, 10)[i], before.reshape(-1, 10)[i]
@@ -448,11 +452,21 @@ class Gate:
                 np.abs((qc * qe).sum(axis=-1)) >= past_cos)  # fmt: skip
         alone = np.isnan(b[:, 0])
         e[alone], qe[alone] = d[alone], qp[alone]
+        gone = np.isnan(p[:, 0]) & ~alone  # the record between lost: the one before it
+        if np.count_nonzero(gone):
+            e[gone], qe[gone] = c[gone, 0:3] - b[gone, 0:3], _quat_of(b[gone])
+        # One record is no path: it misses by the motion's whole step, which no noise bounds,
+        # so the flip need only bring it SELECT_RATIO times closer, without a cap (the next
+        # record's judge, against the midpoint, holds it to the rule). Such records follow a
+        # lost one, whose frame waits for its fill anyway.
+        one = alone | gone
+        cap = np.where(one, np.inf, EXTRAPOLATED / margin)
+        ratio = np.where(one, SELECT_RATIO, FLIP_RATIO)
         rest = ~keep
         if np.count_nonzero(rest):
             ref = c[rest, 0:3] - e[rest]
             moved, turned = self.one_flip_from(c[rest], ref, qe[rest], SPIKE_PAST * margin,
-                                               margin, EXTRAPOLATED / margin)  # fmt: skip
+                                               margin, cap[rest], ratio[rest])  # fmt: skip
             keep[rest] = moved | turned
         out = sus.copy()
         out.reshape(-1)[i] = keep
@@ -460,23 +474,26 @@ class Gate:
 
     def one_flip_from(
         self, cur: FloatArray, pos: FloatArray, quat: FloatArray, floor: float,
-        margin: float = 1.0, noise: float = 1.0,
+        margin: float = 1.0, noise: float | FloatArray = 1.0,
+        ratio: float | FloatArray = FLIP_RATIO,
     ) -> tuple[BoolArray, BoolArray]:  # fmt: skip
         """(N,) which records (N, 10) are further from their path (``pos`` (N, 3), ``quat``
         (N, 4) unit) than ``floor`` times the flips' noise bounds, and one flipped bit of one
-        value puts ``margin`` times :data:`~mocapd.pipeline.flips.FLIP_RATIO` times closer to
-        it, within ``noise`` times those bounds: by position, and by turn
+        value puts ``margin`` times ``ratio`` times closer to it, within ``noise`` times those
+        bounds (each one for all, or one per record): by position, and by turn
         (:mod:`mocapd.pipeline.flips`)."""
         code = self.code
         assert code is not None
-        ratio = FLIP_RATIO * margin
+        n = cur.shape[:1]
+        times = np.broadcast_to(np.asarray(ratio, dtype=np.float64) * margin, n)
+        cap = np.broadcast_to(np.asarray(noise, dtype=np.float64), n)
         dist = np.linalg.norm(cur[:, 0:3] - pos, axis=-1)
         moved = dist > self.flip_pos * floor  # (the variants only of records that far off)
         if np.count_nonzero(moved):
             c, p, d = cur[moved], pos[moved], dist[moved]
             v = variants(c, code, 0, 3)
-            moved[moved] = closer(d, np.linalg.norm(v[..., 0:3] - p[:, None], axis=-1), ratio,
-                                  self.flip_pos * noise)  # fmt: skip
+            moved[moved] = closer(d, np.linalg.norm(v[..., 0:3] - p[:, None], axis=-1),
+                                  times[moved], self.flip_pos * cap[moved])  # fmt: skip
         if self.flip_turn_deg == math.inf:
             return moved, np.zeros(moved.shape, dtype=bool)
         half = _half_turn(_quat_of(cur), quat)
@@ -488,8 +505,8 @@ class Gate:
             q = _quat_of(v)
             if sent:
                 q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-            turned[turned] = closer(h, _half_turn(q, qr[:, None]), ratio,
-                                    math.radians(self.flip_turn_deg * noise) / 2)  # fmt: skip
+            turned[turned] = closer(h, _half_turn(q, qr[:, None]), times[turned],
+                                    np.radians(self.flip_turn_deg * cap[turned]) / 2)  # fmt: skip
         return moved, turned
 
     def beyond(
@@ -515,6 +532,16 @@ class Gate:
                 half = np.minimum(np.pi / 2, self.half_turn * margin * k)
                 out |= (dot < np.cos(half)) & (k > 0)
         return out
+
+
+def _path(prev: FloatArray, before: FloatArray) -> FloatArray:
+    """Where a station's values one (``prev``) and two (``before``) frames back put its next:
+    on their line, or at the one of them that came (NaN in the other)."""
+    out = 2.0 * prev - before
+    gap = np.isnan(out)
+    if np.count_nonzero(gap):
+        out[gap] = np.where(np.isnan(before), prev, before)[gap]
+    return out
 
 
 def _quat_of(raw: FloatArray) -> FloatArray:
@@ -1547,9 +1574,10 @@ class FrameAssembler:
         if g.code is not None:
             qm = d.qm if d.qm is not None else np.full((len(cur), 4), np.nan)
             moved, turned = g.one_flip_from(cur, d.mid, qm, 1.0)
-            hit |= moved & d.left
-            if d.left_turn is not None:
-                hit |= turned & d.left_turn
+            off, off_turn = off_the_way(d, g.flip_pos, g.flip_turn_deg)
+            hit |= moved & off
+            if off_turn is not None:
+                hit |= turned & off_turn
         # No next record (dropped, damaged, not by the deadline): the record's past alone
         # judges it, with a body's reach from where that past puts it, or by a flipped bit
         # that puts it back where that past puts it.

@@ -231,3 +231,47 @@ def test_a_waiting_frame_s_deadline_leaves_the_next_frame_its_own() -> None:
     b = join(blocks + asm.flush(1.0))
     assert b.seq.tolist() == list(range(30))
     assert lost_entries(b, Reason.CORRUPT) == {(10, 3), (11, 3)}
+
+
+def test_a_flipped_bit_on_a_fast_move_that_stays_between_its_neighbours_is_corrupt() -> None:
+    """At 100 Hz station 1 moves 5 cm a frame along x. Frame 20's z (21 cm) has its top
+    mantissa bit flipped (8 cm up): the record is nearer its previous neighbour (9.4 cm) than
+    the neighbours are to each other (10 cm), so it did not leave both, but it is further from
+    their midpoint than half their step and the noise (8 against 7 cm), and one flipped bit
+    puts it back on the path: corrupt. The same fast move without the flip is measured."""
+    rate = 100.0
+    frames = _arm(40, rate)
+    for f, frame in enumerate(frames):
+        r = frame[0]
+        frame[0] = r._replace(position=(_single_of(10.0 + 500.0 * f / rate), *r.position[1:]))
+    clean = join(_feed(_assembler(rate, True), frames, rate))  # type: ignore[arg-type]
+    assert (clean.state == State.MEASURED).all()
+    r = frames[20][0]
+    assert r.position[2] == 21.0 and _single(21.0, 22) == 29.0
+    frames[20][0] = r._replace(position=(*r.position[:2], 29.0))
+    asm = _assembler(rate, True)
+    b = join(_feed(asm, frames, rate))  # type: ignore[arg-type]
+    assert b.seq.tolist() == list(range(40))
+    assert lost_entries(b, Reason.CORRUPT) == {(20, 1)}
+    assert asm.stats["spikes"] == 1
+
+
+def test_a_flipped_angle_next_to_a_lost_record_is_corrupt() -> None:
+    """At 40 Hz (no turn bound): station 2's record of frame 10 is lost, and its azimuth of
+    frame 11 comes with its lowest exponent bit flipped (twice the angle, 48 degrees off): its
+    path is the record before the lost one, and one flipped bit puts it back there. The same
+    for frame 16's after the lost record of frame 14 (its path the record of frame 15 alone).
+    Both are corrupt; the records around them measured."""
+    rate = 40.0
+    frames = _arm(40, rate)
+    for lost, hit in ((10, 11), (14, 16)):
+        frames[lost] = [frames[lost][0], frames[lost][2]]
+        r = frames[hit][1]
+        az = r.euler[0]
+        assert 32.0 < az < 64.0 and _single(az, 23) == 2 * az
+        frames[hit][1] = r._replace(euler=(_single(az, 23), *r.euler[1:]))
+    asm = _assembler(rate, True)
+    b = join(_feed(asm, frames, rate))  # type: ignore[arg-type]
+    assert b.seq.tolist() == list(range(40))
+    assert lost_entries(b, Reason.CORRUPT) == {(11, 2), (16, 2)}
+    assert lost_entries(b, Reason.DROPPED) == {(10, 2), (14, 2)}

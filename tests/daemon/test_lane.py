@@ -63,6 +63,7 @@ def stream(
     still: Sequence[int] = (),
     hops: Mapping[tuple[int, int], Sequence[float]] = MappingProxyType({}),
     euler: NDArray[np.float64] = EULER,
+    drops: frozenset[tuple[int, int]] = frozenset(),
 ) -> list[tuple[float, bytes]]:
     """Reads of a generated arm: mostly one frame each, some of 2..9 frames, and (with
     ``faults``) stale repeats, dropped records, device errors, a corrupted header and frames
@@ -70,7 +71,7 @@ def stream(
     read may have. ``fc0``/``ts0`` start the counter and the timestamp (near 2**32: they
     wrap). The stations in ``still`` keep their first pose (a sensor at rest); ``hops``: cm
     added to the position of (frame, station), as flipped bits of floats do; ``euler``: the
-    angles played, if not the arm's."""
+    angles played, if not the arm's; ``drops``: the (frame, station) records left out."""
     rng = np.random.default_rng(seed)
     probe = Pipeline(parse_config(cfg), steady_lane=False)
     enc = probe.driver.encoder(probe.device_settings)
@@ -85,7 +86,7 @@ def stream(
             if faults and s in last and rng.random() < 0.03 * faults:
                 pos, eul = last[s]  # a stale repeat
             last[s] = (pos, eul)
-            if faults and rng.random() < 0.01 * faults:
+            if (f, s) in drops or (faults and rng.random() < 0.01 * faults):
                 continue  # dropped
             error = 3 if faults and rng.random() < 0.01 * faults else 0
             quat = tuple(euler_to_quat(np.asarray(eul, dtype=np.float64)).tolist())
@@ -251,6 +252,31 @@ def test_fast_turns_are_the_lanes_and_a_turned_record_is_a_spike() -> None:
     assert p.stats["steady_lane_frames"] == steady_frames(cfg, chunks) - 1
 
 
+@needs_lane
+def test_a_flipped_angle_next_to_a_lost_record_leaves_the_lane_and_is_corrupt() -> None:
+    """Station 2's records of frames 100 and 200 lost, and the azimuths of its records of
+    frames 101 and 202 with the mantissa bit flipped that moves them 3-6 degrees (below the
+    spike bounds at 240 Hz): the path of each is the one record of the two before it that
+    came. The lane declines both, the Python path judges them corrupt (the same messages and
+    state with the lane and without)."""
+    flipped = EULER.copy()
+    for f in (101, 202):
+        az = float(np.float32(flipped[f, 1, 0]))
+        (u,) = struct.unpack("<I", struct.pack("<f", az))
+        options = [struct.unpack("<f", struct.pack("<I", u ^ (1 << b)))[0] for b in range(23)]
+        flipped[f, 1, 0] = next(v for v in options if 3.0 < abs(v - az) < 6.0)
+    cfg = config()
+    drops = frozenset({(100, 2), (200, 2)})
+    chunks = stream(cfg, seed=9, faults=False, euler=flipped, drops=drops)
+    p, messages = check(cfg, chunks)
+    frames = {m.seq: json.loads(m.payload) for m in messages if m.kind == "frame"}
+    odd = {(seq, e["id"]): e["state"] for seq, f in frames.items() for e in f["stations"]
+           if e["state"] != "measured"}  # fmt: skip
+    assert odd == {(100, 2): "filled", (101, 2): "filled", (200, 2): "filled",
+                   (202, 2): "filled"}  # fmt: skip
+    assert p.stats["spikes"] == 2
+
+
 def steady_frames(cfg: str, chunks: list[tuple[float, bytes]]) -> int:
     """Frames of a clean stream's reads after the second that have at most 8 frames."""
     frame = len(stream(cfg, seed=0, n=1, faults=False)[0][1])
@@ -263,7 +289,9 @@ def test_a_sensor_at_rest_is_the_lanes_and_measured() -> None:
     (decision 020: a measurement). With stale marking off (the default) every steady read is
     still the lane's and every entry ``measured``; and one of its records sent again after
     the frame it belongs to (its counter not advanced: the device re-sent it) is still a
-    repeat, dropped, though its values are those of every record of that station."""
+    repeat, dropped, though its values are those of every record of that station. (The
+    stream's second frame, decided at the third read, has one record before each of its own:
+    station 3's 1-degree step, one flipped bit from that record, waits for its next.)"""
     cfg = config(extra="")
     clean = stream(cfg, seed=9, faults=False, reads=(1,), still=(2,))
     rec = len(clean[0][1]) // N_ST
@@ -273,7 +301,7 @@ def test_a_sensor_at_rest_is_the_lanes_and_measured() -> None:
     p, msgs = check(cfg, chunks)
     assert p.stats["repeats"] == len(resent)
     assert p.stats["stale"] == 0
-    assert p.stats["steady_lane_frames"] == steady_frames(cfg, clean) - len(resent)
+    assert p.stats["steady_lane_frames"] == steady_frames(cfg, clean) - len(resent) - 1
     assert len(msgs) == len(clean)
     states = {e["state"] for m in msgs for e in json.loads(m.payload)["stations"]}
     assert states == {"measured"}
