@@ -40,13 +40,14 @@ def raw(m: Motion) -> np.ndarray:
 
 
 def shares(m: Motion, rate: float) -> tuple[float, float]:
-    """Per cent of frames 2.. with a suspect record: by the step alone, by the rule."""
+    """Per cent of frames 3.. with a suspect record: by the step alone, by the rule."""
     pos, turn = spike_bounds(rate, 1.0)
     gate = Gate(math.inf, -1.0, pos, turn, flips=(SPIKE_NOISE_CM, SPIKE_NOISE_DEG, FLOAT32))
     r = raw(m)
-    cur, prev, before = r[2:], r[1:-1], r[:-2]
-    by_step = gate.suspect(cur, prev, np.full_like(before, np.nan)).any(axis=1)
-    by_rule = gate.suspect(cur, prev, before).any(axis=1)
+    cur, prev, before, third = r[3:], r[2:-1], r[1:-2], r[:-3]
+    none = np.full_like(before, np.nan)
+    by_step = gate.suspect(cur, prev, none, none).any(axis=1)
+    by_rule = gate.suspect(cur, prev, before, third).any(axis=1)
     return 100.0 * by_step.mean(), 100.0 * by_rule.mean()
 
 

@@ -127,9 +127,10 @@ MUTANTS: list[Mutant] = [
     M("flips-ratio", "mocapd/pipeline/flips.py", "FLIP_RATIO = 8.0", "FLIP_RATIO = 1.0", (FLIPS,)),
     M("flips-off-the-way-left-only", "mocapd/pipeline/evidence.py",
       "pos = d.left | (d.mid_dist > d.way + pos_noise)", "pos = d.left", (FLIPS,)),
-    M("flips-path-of-one-record", "mocapd/pipeline/frames.py",
-      "        out[gap] = np.where(np.isnan(before), prev, before)[gap]\n", "        pass\n",
-      (FLIPS,)),
+    M("flips-line-past-a-lost-record", "mocapd/pipeline/frames.py",
+      "out[by_b] = 3.0 * before[by_b] - 2.0 * third[by_b]", "out[by_b] = np.nan", (FLIPS,)),
+    M("flips-line-past-a-record-lost-before", "mocapd/pipeline/frames.py",
+      "out[by_p] = 1.5 * prev[by_p] - 0.5 * third[by_p]", "out[by_p] = np.nan", (FLIPS,)),
     # --- gaps ------------------------------------------------------------------------------
     M("gaps-lost-counter", "mocapd/pipeline/gaps.py",
       'self.stats["lost"] += int(np.count_nonzero(s == _LOST))',

@@ -21,7 +21,7 @@
 #define MAX_FRAMES 8     /* frames.STEADY_MAX_FRAMES */
 #define MAX_STATIONS 64
 #define MAX_WIDTH 10     /* position 3, Euler 3, quaternion 4 */
-#define N_ARRAYS 13
+#define N_ARRAYS 14
 #define WRAP 4294967296ULL  /* frames.WRAP */
 #define LIMIT 1e11       /* wire: 10 ** (_INT_DIGITS + _FIXED) */
 #define FIXED 1000000LL  /* wire: numbers as integer counts of 1e-6 */
@@ -29,7 +29,7 @@
 #define MAX_NO_HEADER 8  /* record starts inside a last record remembered as no header */
 
 enum { A_SEQ, A_TIME, A_ARRIVAL, A_STATE, A_REASON, A_POS, A_EULER, A_QUAT, A_ERROR, A_DECIDED,
-       A_LOST_OPEN, A_LAST_RAW, A_PREV_RAW };
+       A_LOST_OPEN, A_LAST_RAW, A_PREV_RAW, A_THIRD_RAW };
 
 typedef struct {
     PyObject_HEAD
@@ -49,10 +49,10 @@ typedef struct {
      * above declines only if one flipped bit of one float puts it flip_ratio times closer to
      * its path and within flip_cap2 (squared) or flip_turn_cap (half a turn, radians), from
      * further than flip_floor2 or flip_turn_floor: Gate._flipped_only at GATE_MARGIN;
-     * flip_ratio 0: never; a record one of whose two previous records was lost is judged
-     * against the other, flip_select_ratio times closer and without the caps */
+     * flip_ratio 0: never; against a line that misses m times as much (frames._line), the
+     * ratio over m and the caps times m */
     double spike_jump2, spike_past2, spike_cos, spike_past_cos;
-    double flip_floor2, flip_turn_floor, flip_cap2, flip_turn_cap, flip_ratio, flip_select_ratio;
+    double flip_floor2, flip_turn_floor, flip_cap2, flip_turn_cap, flip_ratio;
     /* Gate.flip_values[GATE_MARGIN]: an orientation value (Euler angle, degrees, wrapped;
      * quaternion component) this far off the line through its two previous values is a
      * suspect too (Gate._values_off); 0: not looked at */
@@ -187,14 +187,14 @@ static int flipped(const Lane *self, const double *v, int c, int b, double *w) {
 
 /* Gate.one_flip_from at GATE_MARGIN for one record: whether one flipped bit of one of its
  * floats puts it flip_ratio times closer to its path (``ref`` the position, ``qref`` the
- * turn), from further than the floors, within the caps; without ``capped`` (Gate._flipped_only
- * of a path of one record) flip_select_ratio times closer, and no caps. */
+ * turn), from further than the floors, within the caps; against a path that misses
+ * ``misses`` times as much (frames._line), the ratio over that and the caps times it. */
 static int flip_closer(const Lane *self, const double *v, const double *ref,
-                       const double *qref, int capped) {
+                       const double *qref, double misses) {
     double w[MAX_WIDTH];
-    double r = capped ? self->flip_ratio : self->flip_select_ratio;
-    double cap2 = capped ? self->flip_cap2 : INFINITY;
-    double turn_cap = capped ? self->flip_turn_cap : INFINITY;
+    double r = self->flip_ratio / misses;
+    double cap2 = self->flip_cap2 * misses * misses;
+    double turn_cap = self->flip_turn_cap * misses;
     double dist2 = 0.0;
     for (int c = 0; c < 3; c++) dist2 += (v[c] - ref[c]) * (v[c] - ref[c]);
     if (dist2 > self->flip_floor2) {
@@ -235,36 +235,76 @@ static void turn_again(const Lane *self, const double *qp, const double *before,
     qmul(step, qp, qe);
 }
 
+/* frames._line for one value: where the station's values one, two and three frames before
+ * (``prev``, ``before``, ``third``) put it, into ``path``, and how many times the
+ * two-record extrapolation's miss that misses (NAN path: fewer than two of the three). */
+static double line_at(double prev, double before, double third, double *path) {
+    *path = 2.0 * prev - before;
+    if (!isnan(*path)) return 1.0;
+    if (isnan(before)) {
+        *path = 1.5 * prev - 0.5 * third;
+        return isnan(*path) ? 1.0 : 1.5;
+    }
+    *path = 3.0 * before - 2.0 * third;
+    return isnan(*path) ? 1.0 : 3.0;
+}
+
 /* Gate._values_off for one record: whether an orientation value is further than the flips'
- * second difference from where the station's values one and two frames before put it (on
- * their line, or at the one of them that came: frames._path). */
+ * second difference (times how much more the line misses) from the line of the station's
+ * values before it (line_at). */
 static int values_off(const Lane *self, const double *v, const double *prev,
-                      const double *before) {
+                      const double *before, const double *third) {
     int quat = self->quat_at >= 0;
     int lo = quat ? self->quat_at : self->euler_at;
     for (int c = lo; c < lo + (quat ? 4 : 3); c++) {
-        double path = 2.0 * prev[c] - before[c];
-        if (isnan(path)) path = isnan(before[c]) ? prev[c] : before[c];
+        double path;
+        double m = line_at(prev[c], before[c], third[c], &path);
         double e = v[c] - path;
         if (!quat) { /* numpy's (e + 180) % 360 - 180 */
             e += 180.0;
             e = e - 360.0 * floor(e / 360.0) - 180.0;
         }
-        if (fabs(e) > (quat ? self->flip_quat_sd : self->flip_euler_sd)) return 1;
+        if (fabs(e) > (quat ? self->flip_quat_sd : self->flip_euler_sd) * m) return 1;
     }
     return 0;
 }
 
+/* frames._turn_line: half the turn from ``third`` to ``qp`` once more after ``qp``
+ * (``by_prev``), or the turn from ``third`` to ``qb`` twice more after ``qb``. */
+static void turn_line(const Lane *self, const double *q, const double *third, int by_prev,
+                      double *out) {
+    double qt[4], step[4];
+    quat_of(self, third, qt);
+    for (int c = 1; c < 4; c++) qt[c] = -qt[c];
+    qmul(q, qt, step);
+    if (by_prev) {
+        double sign = step[0] < 0.0 ? -1.0 : 1.0;
+        for (int c = 0; c < 4; c++) step[c] *= sign;
+        step[0] += 1.0;
+        double n = sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2] +
+                        step[3] * step[3]);
+        for (int c = 0; c < 4; c++) step[c] /= n;
+        qmul(step, q, out);
+    } else {
+        double once[4];
+        qmul(step, q, once);
+        qmul(step, once, out);
+    }
+}
+
 /* frames.Gate.declines for one record's values ``v`` (in the lane's value order) against the
- * station's records one and two frames before: ``prev`` / ``before`` in the same order, or
- * NULL for their raw columns ``raw_prev`` / ``raw_before`` (last_raw, prev_raw). A NaN in
- * ``prev`` compares false: not judged, as in Python; a NaN in ``before`` only leaves the step
- * to decide, as in Python. */
+ * station's records one, two and three frames before: ``prev`` / ``before`` / ``third`` in the
+ * same order, or NULL for their raw columns ``raw_prev`` / ``raw_before`` / ``raw_third``
+ * (last_raw, prev_raw, third_raw). A NaN in ``prev`` compares false: not judged by the step,
+ * as in Python; a NaN in ``before`` only leaves the step to decide, as in Python; a flip is
+ * judged by the line through two of the three. */
 static int gate_beyond(const Lane *self, const double *v, const double *prev,
-                       const double *before, const double *raw_prev, const double *raw_before) {
-    double pb[MAX_WIDTH], bb[MAX_WIDTH];
+                       const double *before, const double *third, const double *raw_prev,
+                       const double *raw_before, const double *raw_third) {
+    double pb[MAX_WIDTH], bb[MAX_WIDTH], tb[MAX_WIDTH];
     prev = in_order(self, prev, raw_prev, pb);
     before = in_order(self, before, raw_before, bb);
+    third = in_order(self, third, raw_third, tb);
     if (isnan(prev[0]) && !isnan(before[0])) { /* Gate._across: the record between lost */
         double d2b = 0.0;
         for (int c = 0; c < 3; c++) d2b += (v[c] - before[c]) * (v[c] - before[c]);
@@ -275,12 +315,14 @@ static int gate_beyond(const Lane *self, const double *v, const double *prev,
             quat_of(self, before, qb);
             if (qdot(q, qb) < 2.0 * self->spike_cos * self->spike_cos - 1.0) return 1;
         }
-        /* Gate._flipped_only of a record whose path is the one before the lost record */
-        if (!(self->flip_euler_sd > 0.0) || !values_off(self, v, prev, before)) return 0;
+        /* Gate._flipped_only by the line through the records two and three frames before */
+        if (!(self->flip_euler_sd > 0.0) || !values_off(self, v, prev, before, third)) return 0;
         if (self->flip_ratio <= 0.0) return 1;
-        double qb[4];
+        double ref[3], qb[4], qe[4];
+        for (int c = 0; c < 3; c++) ref[c] = 3.0 * before[c] - 2.0 * third[c];
         quat_of(self, before, qb);
-        return flip_closer(self, v, before, qb, 0);
+        turn_line(self, qb, third, 0, qe);
+        return flip_closer(self, v, ref, qe, 3.0);
     }
     double d2 = 0.0, e2 = 0.0; /* e2: only where a step is beyond the suspects' (else 0) */
     for (int c = 0; c < 3; c++) d2 += (v[c] - prev[c]) * (v[c] - prev[c]);
@@ -307,7 +349,7 @@ static int gate_beyond(const Lane *self, const double *v, const double *prev,
             if (!(qdot(q, qe) >= self->suspect_past_cos)) sus = 1;
         }
     }
-    if (!sus && self->flip_euler_sd > 0.0) sus = values_off(self, v, prev, before);
+    if (!sus && self->flip_euler_sd > 0.0) sus = values_off(self, v, prev, before, third);
     if (!sus) return 0;
     if (self->flip_ratio <= 0.0) return 1;
     /* Gate._flipped_only: a suspect of the spike bounds, or one flipped bit from its path */
@@ -315,13 +357,17 @@ static int gate_beyond(const Lane *self, const double *v, const double *prev,
     /* (dot below spike_cos is below suspect_cos too: qe was made) */
     if (dot < self->spike_cos && !(qdot(q, qe) >= self->spike_past_cos)) return 1;
     double ref[3];
-    int alone = isnan(before[0]);
-    for (int c = 0; c < 3; c++) ref[c] = alone ? prev[c] : 2.0 * prev[c] - before[c];
-    if (alone)
+    double m = 1.0;
+    for (int c = 0; c < 3; c++) m = line_at(prev[c], before[c], third[c], &ref[c]);
+    if (!isnan(before[0])) {
+        if (!have_qe && self->flip_turn_floor > 0.0) turn_again(self, qp, before, qe);
+    } else if (!isnan(ref[0])) { /* the record two frames before lost: through the third */
+        if (self->flip_turn_floor > 0.0) turn_line(self, qp, third, 1, qe);
+    } else { /* only the record before: back at it */
+        memcpy(ref, prev, sizeof ref);
         memcpy(qe, qp, sizeof qe);
-    else if (!have_qe && self->flip_turn_floor > 0.0)
-        turn_again(self, qp, before, qe);
-    return flip_closer(self, v, ref, qe, !alone);
+    }
+    return flip_closer(self, v, ref, qe, m);
 }
 
 static const char DIGIT_PAIRS[201] =
@@ -431,8 +477,8 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
            suspect_past2 = INFINITY, suspect_cos = -1.0, suspect_past_cos = -1.0,
            spike_jump2 = INFINITY, spike_past2 = INFINITY, spike_cos = -1.0,
            spike_past_cos = -1.0, flip_floor2 = INFINITY, flip_turn_floor = 0.0,
-           flip_cap2 = 0.0, flip_turn_cap = 0.0, flip_ratio = 0.0, flip_select_ratio = 0.0,
-           flip_euler_sd = 0.0, flip_quat_sd = 0.0;
+           flip_cap2 = 0.0, flip_turn_cap = 0.0, flip_ratio = 0.0, flip_euler_sd = 0.0,
+           flip_quat_sd = 0.0;
     static char *names[] = {"size", "header_size", "stations", "spans", "columns", "euler_at",
                             "quat_at", "timestamp", "timestamp_width", "frame_count",
                             "frame_count_width", "stale", "scale", "period", "position_decimals",
@@ -440,9 +486,9 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
                             "gate_jump2", "gate_cos", "suspect_jump2", "suspect_past2",
                             "suspect_cos", "suspect_past_cos", "spike_jump2", "spike_past2",
                             "spike_cos", "spike_past_cos", "flip_floor2", "flip_turn_floor",
-                            "flip_cap2", "flip_turn_cap", "flip_ratio", "flip_select_ratio",
-                            "flip_euler_sd", "flip_quat_sd", NULL};
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "nnnO!O!iininipddiiiO!O!O!|dddddddddddddddddd", names, &size,
+                            "flip_cap2", "flip_turn_cap", "flip_ratio", "flip_euler_sd",
+                            "flip_quat_sd", NULL};
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "nnnO!O!iininipddiiiO!O!O!|ddddddddddddddddd", names, &size,
                                      &hsize, &n_st, &PyTuple_Type, &spans, &PyTuple_Type, &cols,
                                      &euler_at, &quat_at, &ts_off, &ts_width, &fc_off, &fc_width,
                                      &stale, &scale, &period, &pos_dec, &euler_dec, &quat_dec,
@@ -451,8 +497,8 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
                                      &suspect_jump2, &suspect_past2, &suspect_cos,
                                      &suspect_past_cos, &spike_jump2, &spike_past2, &spike_cos,
                                      &spike_past_cos, &flip_floor2, &flip_turn_floor,
-                                     &flip_cap2, &flip_turn_cap, &flip_ratio,
-                                     &flip_select_ratio, &flip_euler_sd, &flip_quat_sd))
+                                     &flip_cap2, &flip_turn_cap, &flip_ratio, &flip_euler_sd,
+                                     &flip_quat_sd))
         return -1;
     self->gate_jump2 = gate_jump2;
     self->gate_cos = gate_cos;
@@ -471,7 +517,6 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
     self->flip_quat_sd = flip_quat_sd;
     self->flip_turn_cap = flip_turn_cap;
     self->flip_ratio = flip_ratio;
-    self->flip_select_ratio = flip_select_ratio;
     if (n_st < 1 || n_st > MAX_STATIONS || PyTuple_GET_SIZE(spans) > 3 ||
         PyTuple_GET_SIZE(cols) > MAX_WIDTH || PyTuple_GET_SIZE(arrays) != N_ARRAYS ||
         PyTuple_GET_SIZE(texts) != 6 + n_st || fc_width < 1 || fc_width > 4 || ts_width < 0 ||
@@ -539,7 +584,7 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
                                                     n_st * 32, n_st * 8, n_st, 0, 0, 0};
     for (int i = 0; i < N_ARRAYS; i++) {
         Py_ssize_t want = i == A_LOST_OPEN                       ? n_st
-                          : i == A_LAST_RAW || i == A_PREV_RAW ? n_st * 80
+                          : i == A_LAST_RAW || i == A_PREV_RAW || i == A_THIRD_RAW ? n_st * 80
                                                                : c * row[i];
         if (self->arrays[i].len != want) {
             PyErr_Format(PyExc_ValueError, "lane: array %d has %zd bytes, not %zd", i,
@@ -781,6 +826,7 @@ static Py_ssize_t lane_take(Lane *self, const unsigned char *data, Py_ssize_t n,
         }
     }
     double *last_raw = self->arrays[A_LAST_RAW].buf, *prev_raw = self->arrays[A_PREV_RAW].buf;
+    double *third_raw = self->arrays[A_THIRD_RAW].buf;
     /* Values: the floats as sent; stale repeats decline (the Python path marks them). */
     double vals[MAX_FRAMES][MAX_STATIONS][MAX_WIDTH];
     for (Py_ssize_t f = 0; f < k; f++)
@@ -792,7 +838,9 @@ static Py_ssize_t lane_take(Lane *self, const unsigned char *data, Py_ssize_t n,
                 for (Py_ssize_t j = 0; j < self->span_count[i]; j++)
                     v[c++] = read_f32(p + self->span_off[i] + 4 * j);
             if (gate_beyond(self, v, f ? vals[f - 1][s] : NULL, f > 1 ? vals[f - 2][s] : NULL,
-                            last_raw + s * 10, (f ? last_raw : prev_raw) + s * 10))
+                            f > 2 ? vals[f - 3][s] : NULL, last_raw + s * 10,
+                            (f ? last_raw : prev_raw) + s * 10,
+                            (f > 1 ? last_raw : f ? prev_raw : third_raw) + s * 10))
                 return TAKE_DECLINED;
             if (self->stale) {
                 int same = 1;
@@ -865,7 +913,9 @@ static Py_ssize_t lane_take(Lane *self, const unsigned char *data, Py_ssize_t n,
     for (Py_ssize_t s = 0; s < n_st; s++)
         for (Py_ssize_t i = 0; i < width; i++) {
             double *l = last_raw + s * 10 + self->raw_col[i];
-            prev_raw[s * 10 + self->raw_col[i]] = k > 1 ? vals[k - 2][s][i] : *l;
+            double *b = prev_raw + s * 10 + self->raw_col[i];
+            third_raw[s * 10 + self->raw_col[i]] = k > 2 ? vals[k - 3][s][i] : k > 1 ? *l : *b;
+            *b = k > 1 ? vals[k - 2][s][i] : *l;
             *l = vals[k - 1][s][i];
         }
     /* FrameAssembler.steady_advance, for the next read's checks. */

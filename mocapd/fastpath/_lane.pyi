@@ -44,7 +44,6 @@ class Lane:
         flip_cap2: float = ...,
         flip_turn_cap: float = ...,
         flip_ratio: float = ...,
-        flip_select_ratio: float = ...,
         flip_euler_sd: float = ...,
         flip_quat_sd: float = ...,
     ) -> None: ...

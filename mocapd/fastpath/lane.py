@@ -36,7 +36,7 @@ from mocapd.drivers.base import Decoder, PackedRecords
 from mocapd.drivers.framing import FramedDecoder
 from mocapd.drivers.polhemus import FixedRecordFraming, RecordOffsets
 from mocapd.pipeline.evidence import SPIKE_PAST
-from mocapd.pipeline.flips import EXTRAPOLATED, FLIP_RATIO, SELECT_RATIO
+from mocapd.pipeline.flips import EXTRAPOLATED, FLIP_RATIO
 from mocapd.pipeline.frames import GATE_MARGIN, RAW_SPANS, FrameAssembler
 from mocapd.pipeline.gaps import FrameStore, GapPolicy
 from mocapd.pipeline.messages import Message
@@ -162,7 +162,7 @@ class SteadyLane:
             texts=texts,
             arrays=(store.seq, store.time, store.arrival, store.state, store.reason, store.pos,
                     store.euler, store.quat, store.error, store.decided, policy.lost_open,
-                    assembler.last_raw, assembler.prev_raw),
+                    assembler.last_raw, assembler.prev_raw, assembler.third_raw),
             start=framing.start,
             gate_jump2=assembler.gate.wide_jump2,
             gate_cos=assembler.gate.wide_turn_cos,
@@ -179,7 +179,6 @@ class SteadyLane:
             flip_cap2=(gate.flip_pos * cap) ** 2,
             flip_turn_cap=flip_turn_cap,
             flip_ratio=FLIP_RATIO * GATE_MARGIN if gate.code is not None else 0.0,
-            flip_select_ratio=SELECT_RATIO * GATE_MARGIN,
             flip_euler_sd=gate.flip_values[GATE_MARGIN][0] if turns else 0.0,
             flip_quat_sd=gate.flip_values[GATE_MARGIN][1] if turns else 0.0,
         )  # fmt: skip

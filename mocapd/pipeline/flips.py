@@ -38,12 +38,6 @@ EXTRAPOLATED = 3.0
 as its neighbours' midpoint does (1.5 against 0.5 times the motion's second difference): the
 noise allowance of a record judged by its past alone, in units of the midpoint's."""
 
-SELECT_RATIO = FLIP_RATIO / EXTRAPOLATED
-"""The same for a suspect (what waits for its next record to be judged) one of whose two
-previous records was lost, against the other: a path that misses by at least EXTRAPOLATED
-times the midpoint's, so a flip that the judge's ratio takes may bring it only this much
-closer."""
-
 _FLOAT_BITS = np.left_shift(np.uint32(1), np.arange(32, dtype=np.uint32))
 _LIMITS = np.array([np.inf] * 3 + [180.0, 90.0, 180.0] + [1.0] * 4)
 """The largest magnitude a device sends in each raw column (azimuth, elevation, roll in

@@ -62,7 +62,7 @@ from mocapd.pipeline.evidence import (
     off_the_way,
     spikes,
 )
-from mocapd.pipeline.flips import EXTRAPOLATED, FLIP_RATIO, SELECT_RATIO, closer, variants
+from mocapd.pipeline.flips import EXTRAPOLATED, FLIP_RATIO, closer, variants
 from mocapd.pipeline.ratewatch import RateWatch
 
 FloatArray = NDArray[np.float64]
@@ -321,12 +321,14 @@ class Gate:
         in every frame)."""
 
     def suspect(
-        self, cur: FloatArray, prev: FloatArray, before: FloatArray, margin: float = 1.0
-    ) -> BoolArray:
-        """(..., 10) raw records against the station's records one frame (``prev``) and two
-        frames (``before``) before them: which may be spikes. NaN in ``prev``: not; NaN in
-        ``before`` only: by the step alone (nothing to extrapolate from)."""
-        return self._flags(cur, prev, before, margin, gate=False)
+        self, cur: FloatArray, prev: FloatArray, before: FloatArray, third: FloatArray,
+        margin: float = 1.0,
+    ) -> BoolArray:  # fmt: skip
+        """(..., 10) raw records against the station's records one frame (``prev``), two
+        (``before``) and three (``third``) frames before them: which may be spikes. NaN in
+        ``prev``: not by the step; NaN in ``before`` only: by the step alone (nothing to
+        extrapolate from); a flip by the line through the two of the three that came."""
+        return self._flags(cur, prev, before, third, margin, gate=False)
 
     def beyond_reach(self, cur: FloatArray, prev: FloatArray, before: FloatArray) -> BoolArray:
         """(N, 10) records further from where the station's two previous records put them
@@ -338,15 +340,18 @@ class Gate:
             out |= np.abs((_quat_of(cur) * qe).sum(axis=-1)) < self.reach_cos
         return out
 
-    def declines(self, cur: FloatArray, prev: FloatArray, before: FloatArray) -> BoolArray:
+    def declines(
+        self, cur: FloatArray, prev: FloatArray, before: FloatArray, third: FloatArray
+    ) -> BoolArray:
         """What the steady paths leave to the general path, which alone judges: a step near a
         gate bound (``beyond(wide=True)``), or a record near being a suspect (``GATE_MARGIN``
         of the bounds)."""
-        return self._flags(cur, prev, before, GATE_MARGIN, gate=True)
+        return self._flags(cur, prev, before, third, GATE_MARGIN, gate=True)
 
     def _flags(
-        self, cur: FloatArray, prev: FloatArray, before: FloatArray, margin: float, gate: bool
-    ) -> BoolArray:
+        self, cur: FloatArray, prev: FloatArray, before: FloatArray, third: FloatArray,
+        margin: float, gate: bool,
+    ) -> BoolArray:  # fmt: skip
         """Suspects at ``margin`` of the spike bounds (if spikes are judged) and, with
         ``gate``, steps beyond the wide gate: one pass, the quaternions only where the Euler
         angles leave a turn possible (each angle's change is a turn about one axis, so the
@@ -383,9 +388,9 @@ class Gate:
                     turned[turned] = ~(np.abs((qc[turned] * qe).sum(axis=-1)) >= past_cos)
                     sus[near] |= turned
         if self.flip_turn_deg < math.inf:
-            sus |= self._values_off(cur, prev, before, margin)
+            sus |= self._values_off(cur, prev, before, third, margin)
         if self.code is not None and np.count_nonzero(sus):
-            sus = self._flipped_only(sus, cur, prev, before, margin)
+            sus = self._flipped_only(sus, cur, prev, before, third, margin)
         out: BoolArray = hits | sus
         if self.spiky:
             out |= self._across(cur, prev, before, margin)
@@ -411,33 +416,38 @@ class Gate:
         return out
 
     def _values_off(
-        self, cur: FloatArray, prev: FloatArray, before: FloatArray, margin: float
-    ) -> BoolArray:
+        self, cur: FloatArray, prev: FloatArray, before: FloatArray, third: FloatArray,
+        margin: float,
+    ) -> BoolArray:  # fmt: skip
         """Records an orientation value of which is off the line through its two previous
         values by more than :attr:`flip_values` (the quaternion if sent, else the Euler
-        angles, wrapped); with one of those two lost, off the one that came (a flip after a
-        lost record is as likely as anywhere, and the record after it is judged across it)."""
+        angles, wrapped); with one of those two lost, off the line through the other and the
+        value three frames back by as many times that as the line misses more
+        (:func:`_line`): a flip next to a lost record is as likely as anywhere."""
         deg, comp = self.flip_values[margin]
         q = cur[..., 6:10]
         sent = np.count_nonzero(np.isnan(q[..., 0])) != q[..., 0].size
         cols = slice(6, 10) if sent else slice(3, 6)
-        e = cur[..., cols] - _path(prev[..., cols], before[..., cols])
-        if sent:
-            out: BoolArray = np.logical_or.reduce(np.abs(e) > comp, axis=-1)
-            return out
-        off: BoolArray = np.logical_or.reduce(np.abs((e + 180.0) % 360.0 - 180.0) > deg, axis=-1)
+        path, misses = _line(prev[..., cols], before[..., cols], third[..., cols])
+        e = cur[..., cols] - path
+        if not sent:
+            e = (e + 180.0) % 360.0 - 180.0
+        off: BoolArray = np.logical_or.reduce(
+            np.abs(e) > (comp if sent else deg) * misses[..., None], axis=-1
+        )
         return off
 
     def _flipped_only(
         self, sus: BoolArray, cur: FloatArray, prev: FloatArray, before: FloatArray,
-        margin: float,
+        third: FloatArray, margin: float,
     ) -> BoolArray:  # fmt: skip
         """The suspects ``sus`` at ``margin`` of the bounds: those below the spike bounds'
-        own thresholds only where one flipped bit puts them
-        :data:`~mocapd.pipeline.flips.SELECT_RATIO` times closer to the path their two
-        previous records extrapolate to (with one of those lost: back at the other, without
-        the noise's cap). At GATE_MARGIN (the steady paths' declines) the flip is given that
-        margin too: the lane's float operations may differ in the last bit."""
+        own thresholds only where one flipped bit puts them back on the path their two
+        previous records extrapolate to (with one of those lost: the line through the other
+        and the record three frames back, with a noise cap and a ratio scaled by how much
+        more it misses, :func:`_line`; with only the previous record: back at it). At
+        GATE_MARGIN (the steady paths' declines) the flip is given that margin too: the
+        lane's float operations may differ in the last bit."""
         i = np.flatnonzero(sus)
         c = cur.reshape(-1, 10)[i]
         p, b = prev.reshape(-1, 10)[i], before.reshape(-1, 10)[i]
@@ -450,23 +460,18 @@ class Gate:
         if step_cos > -1.0:
             keep |= (np.abs((qc * qp).sum(axis=-1)) < step_cos) & ~(
                 np.abs((qc * qe).sum(axis=-1)) >= past_cos)  # fmt: skip
-        alone = np.isnan(b[:, 0])
-        e[alone], qe[alone] = d[alone], qp[alone]
-        gone = np.isnan(p[:, 0]) & ~alone  # the record between lost: the one before it
-        if np.count_nonzero(gone):
-            e[gone], qe[gone] = c[gone, 0:3] - b[gone, 0:3], _quat_of(b[gone])
-        # One record is no path: it misses by the motion's whole step, which no noise bounds,
-        # so the flip need only bring it SELECT_RATIO times closer, without a cap (the next
-        # record's judge, against the midpoint, holds it to the rule). Such records follow a
-        # lost one, whose frame waits for its fill anyway.
-        one = alone | gone
-        cap = np.where(one, np.inf, EXTRAPOLATED / margin)
-        ratio = np.where(one, SELECT_RATIO, FLIP_RATIO)
+        ref, misses = _line(p[:, 0:3], b[:, 0:3], third.reshape(-1, 10)[i, 0:3])
+        far = ~np.isnan(b[:, 0]) & np.isnan(p[:, 0]) | np.isnan(b[:, 0]) & ~np.isnan(ref[:, 0])
+        if np.count_nonzero(far):  # one of the two lost: the line through the record before
+            qe[far] = _turn_line(qp[far], _quat_of(b[far]), _quat_of(third.reshape(-1, 10)[i][far]))
+        alone = np.isnan(b[:, 0]) & np.isnan(ref[:, 0])  # only the previous record: back at it
+        ref[alone], qe[alone] = p[alone, 0:3], qp[alone]
         rest = ~keep
         if np.count_nonzero(rest):
-            ref = c[rest, 0:3] - e[rest]
-            moved, turned = self.one_flip_from(c[rest], ref, qe[rest], SPIKE_PAST * margin,
-                                               margin, cap[rest], ratio[rest])  # fmt: skip
+            m = misses[rest]
+            moved, turned = self.one_flip_from(c[rest], ref[rest], qe[rest], SPIKE_PAST * margin,
+                                               margin, EXTRAPOLATED / margin * m,
+                                               FLIP_RATIO / m)  # fmt: skip
             keep[rest] = moved | turned
         out = sus.copy()
         out.reshape(-1)[i] = keep
@@ -534,13 +539,46 @@ class Gate:
         return out
 
 
-def _path(prev: FloatArray, before: FloatArray) -> FloatArray:
-    """Where a station's values one (``prev``) and two (``before``) frames back put its next:
-    on their line, or at the one of them that came (NaN in the other)."""
+def _line(
+    prev: FloatArray, before: FloatArray, third: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Where a station's values one (``prev``), two (``before``) and three (``third``) frames
+    back put its next (..., C), and how many times the two-record extrapolation's miss that
+    misses (...,): on the line through the previous two (``2 p - b``, 1), or with one of them
+    lost through the other and the third (``1.5 p - 0.5 t``, 1.5; ``3 b - 2 t``, 3: a line
+    through frames k1 and k2 misses a steady acceleration's k-th by (k - k1)(k - k2) / 2 of
+    its second difference); NaN where fewer than two of the three came (the first: both
+    after it)."""
     out = 2.0 * prev - before
-    gap = np.isnan(out)
+    misses = np.ones(out.shape[:-1])
+    gap = np.isnan(out[..., 0])
     if np.count_nonzero(gap):
-        out[gap] = np.where(np.isnan(before), prev, before)[gap]
+        no_b = np.isnan(before[..., 0])
+        by_p, by_b = gap & no_b, gap & ~no_b
+        out[by_p] = 1.5 * prev[by_p] - 0.5 * third[by_p]
+        out[by_b] = 3.0 * before[by_b] - 2.0 * third[by_b]
+        misses[by_p], misses[by_b] = 1.5, 3.0
+        misses[np.isnan(out[..., 0])] = 1.0
+    return out, misses
+
+
+def _turn_line(prev: FloatArray, before: FloatArray, third: FloatArray) -> FloatArray:
+    """(N, 4) the turns of :func:`_line` for records one of whose two previous records was
+    lost (``prev`` or ``before`` NaN): half the turn from ``third`` to ``prev`` once more
+    after ``prev``, or the turn from ``third`` to ``before`` twice more after ``before``
+    (NaN without ``third``)."""
+    out = np.full(prev.shape, np.nan)
+    by_p = ~np.isnan(prev[:, 0])
+    if np.count_nonzero(by_p):  # the square root of the two frames' turn, scalar part >= 0
+        step = _qmul(prev[by_p], third[by_p] * _CONJ)
+        step *= np.where(step[:, :1] < 0.0, -1.0, 1.0)
+        step[:, 0] += 1.0
+        step /= np.linalg.norm(step, axis=-1, keepdims=True)
+        out[by_p] = _qmul(step, prev[by_p])
+    by_b = ~by_p
+    if np.count_nonzero(by_b):
+        step = _qmul(before[by_b], third[by_b] * _CONJ)
+        out[by_b] = _qmul(step, _qmul(step, before[by_b]))
     return out
 
 
@@ -665,6 +703,9 @@ class FrameAssembler:
         self.prev_raw = np.full((self.n_st, 10), np.nan)
         """The same for the frame before it (NaN: none, or not the frame before): what a
         record's motion is extrapolated from (:meth:`Gate.suspect`); held alike."""
+        self.third_raw = np.full((self.n_st, 10), np.nan)
+        """The same for the frame before that: the line a flip is judged by where one of the
+        two after it was lost (:func:`_line`); held alike."""
         self.next_seq: int | None = None
         self.seq_floor = 0
         """The lowest ``seq`` a new numbering may start at: past every frame numbered."""
@@ -701,6 +742,7 @@ class FrameAssembler:
         self.rate = RateWatch(self.s.rate_hz)
         self.last_raw.fill(np.nan)
         self.prev_raw.fill(np.nan)
+        self.third_raw.fill(np.nan)
         self.gated = np.full((self.n_st, 10), np.nan)
         """Each station's last record if the gate took it for a jump (the next record may
         confirm it), else NaN."""
@@ -892,10 +934,10 @@ class FrameAssembler:
         time, last_ts, ts_epoch = times_of
         cur = flat.reshape(k, n_st, fields.width)
         if self.gate.on:  # a step near a gate bound or a suspect: the general path's to judge
-            full = np.full((k + 2, n_st, 10), np.nan)
-            full[0], full[1] = self.prev_raw, self.last_raw
-            full[2:, :, fields.columns] = cur
-            if self.gate.declines(full[2:], full[1:-1], full[:-2]).any():
+            full = np.full((k + 3, n_st, 10), np.nan)
+            full[0], full[1], full[2] = self.third_raw, self.prev_raw, self.last_raw
+            full[3:, :, fields.columns] = cur
+            if self.gate.declines(full[3:], full[2:-1], full[1:-2], full[:-3]).any():
                 return None
         # Stale: bit-identical to the station's previous record. The decoder passes only
         # finite values, so a NaN (station not seen) in the previous record never matches.
@@ -903,8 +945,11 @@ class FrameAssembler:
         if k > 1:
             prev = np.concatenate([prev[None], cur[:-1]])
         same = (cur.view(np.int64) == prev.view(np.int64)).all(axis=-1)
-        self.prev_raw[:, fields.columns] = cur[-2] if k > 1 else self.last_raw[:, fields.columns]
-        self.last_raw[:, fields.columns] = cur[-1]
+        c = fields.columns
+        older = self.last_raw if k > 1 else self.prev_raw
+        self.third_raw[:, c] = cur[-3] if k > 2 else older[:, c]
+        self.prev_raw[:, c] = cur[-2] if k > 1 else self.last_raw[:, c]
+        self.last_raw[:, c] = cur[-1]
         state = np.zeros((k, n_st), dtype=np.int8)
         reason = np.zeros((k, n_st), dtype=np.int8)
         if self.s.stale and same.any():
@@ -1084,10 +1129,10 @@ class FrameAssembler:
         return rows[~it.bad[rows]]
 
     def _frame_raw(self, it: _Items, col: IntArray, starts: IntArray, k: int) -> FloatArray:
-        """Each station's record in frame ``k`` of ``it`` (-1, -2: the last and the one before
-        of the frames out; NaN: none)."""
+        """Each station's record in frame ``k`` of ``it`` (-1, -2, -3: the last, the one before
+        and the one before that of the frames out; NaN: none)."""
         if k < 0:
-            return self.last_raw if k == -1 else self.prev_raw
+            return (self.last_raw, self.prev_raw, self.third_raw)[-1 - k]
         rows = self._frame_rows(it, starts, k)
         out = np.full((self.n_st, 10), np.nan)
         out[col[rows]] = it.raw[rows]
@@ -1101,8 +1146,8 @@ class FrameAssembler:
         if rows.size == 0:
             return False
         cols = col[rows]
-        prev, before = (self._frame_raw(it, col, starts, i)[cols] for i in (k - 1, k - 2))
-        sus = self.gate.suspect(it.raw[rows], prev, before)
+        prev, before, third = (self._frame_raw(it, col, starts, k - i)[cols] for i in (1, 2, 3))
+        sus = self.gate.suspect(it.raw[rows], prev, before, third)
         if not np.count_nonzero(sus):
             return False
         end = int(rows[-1]) + 1
@@ -1327,8 +1372,12 @@ class FrameAssembler:
         if self.gate.spiky:
             self._mark_spikes(rawf, state, reason, steps, ahead)
         before = self.last_raw.copy() if self.gate.on else self.last_raw
-        # The frame before the last one out, if it is the frame before (what the next call
-        # extrapolates from).
+        # The two frames before the last one out, where they are the frames before (what the
+        # next call extrapolates from).
+        if steps[-1] != 1 or (n_f > 1 and steps[-2] != 1):
+            self.third_raw[...] = np.nan
+        else:
+            self.third_raw[...] = rawf[-3] if n_f > 2 else before if n_f > 1 else self.prev_raw
         self.prev_raw[...] = np.nan if steps[-1] != 1 else rawf[-2] if n_f > 1 else before
         self._mark_stale(rawf, state, reason)
         if self.gate.on:
@@ -1539,21 +1588,25 @@ class FrameAssembler:
         ok = state == _MEASURED
         meas = np.where(ok[..., None], rawf, np.nan)
         nxt_row = np.full((1, self.n_st, 10), np.nan) if ahead is None else ahead[None]
-        # Each station's records in frame order, from two frames before the first: the
-        # records two frames before, one before and one after each frame are views of it.
+        # Each station's records in frame order, from three frames before the first: the
+        # records three and two frames before, one before and one after each frame are views
+        # of it.
         n = meas.shape[0]
-        line = np.concatenate([self.prev_raw[None], self.last_raw[None], meas, nxt_row])
-        twice, prev, nxt = line[:n], line[1 : n + 1], line[3:]
+        line = np.concatenate([self.third_raw[None], self.prev_raw[None], self.last_raw[None],
+                               meas, nxt_row])  # fmt: skip
+        thrice, twice, prev, nxt = line[:n], line[1 : n + 1], line[2 : n + 2], line[4:]
         one = steps == 1
         if np.count_nonzero(one) != n:  # frames lost between: no neighbour across them
-            twice, prev, nxt = twice.copy(), prev.copy(), nxt.copy()
+            thrice, twice, prev, nxt = thrice.copy(), twice.copy(), prev.copy(), nxt.copy()
             prev[~one] = np.nan
-            twice[~(one & np.concatenate([[True], one[:-1]]))] = np.nan
+            two = one & np.concatenate([[True], one[:-1]])
+            twice[~two] = np.nan
+            thrice[~(two & np.concatenate([[True, True], one])[:n])] = np.nan
             nxt[:-1][~one[1:]] = np.nan
         g = self.gate
         # A step beyond the jump gate is the gate's to judge (``glitch``), whether it comes back
         # or not.
-        sus = g.suspect(meas, prev, twice) & ok
+        sus = g.suspect(meas, prev, twice, thrice) & ok
         if not np.count_nonzero(sus):
             return
         f, j = np.nonzero(sus)

@@ -289,9 +289,7 @@ def test_a_sensor_at_rest_is_the_lanes_and_measured() -> None:
     (decision 020: a measurement). With stale marking off (the default) every steady read is
     still the lane's and every entry ``measured``; and one of its records sent again after
     the frame it belongs to (its counter not advanced: the device re-sent it) is still a
-    repeat, dropped, though its values are those of every record of that station. (The
-    stream's second frame, decided at the third read, has one record before each of its own:
-    station 3's 1-degree step, one flipped bit from that record, waits for its next.)"""
+    repeat, dropped, though its values are those of every record of that station."""
     cfg = config(extra="")
     clean = stream(cfg, seed=9, faults=False, reads=(1,), still=(2,))
     rec = len(clean[0][1]) // N_ST
@@ -301,7 +299,7 @@ def test_a_sensor_at_rest_is_the_lanes_and_measured() -> None:
     p, msgs = check(cfg, chunks)
     assert p.stats["repeats"] == len(resent)
     assert p.stats["stale"] == 0
-    assert p.stats["steady_lane_frames"] == steady_frames(cfg, clean) - len(resent) - 1
+    assert p.stats["steady_lane_frames"] == steady_frames(cfg, clean) - len(resent)
     assert len(msgs) == len(clean)
     states = {e["state"] for m in msgs for e in json.loads(m.payload)["stations"]}
     assert states == {"measured"}
