@@ -129,6 +129,8 @@ MUTANTS: list[Mutant] = [
       "pos = d.left | (d.mid_dist > d.way + pos_noise)", "pos = d.left", (FLIPS,)),
     M("flips-line-past-a-lost-record", "mocapd/pipeline/frames.py",
       "out[by_b] = 3.0 * before[by_b] - 2.0 * third[by_b]", "out[by_b] = np.nan", (FLIPS,)),
+    M("flips-turn-on-the-parabola", "mocapd/pipeline/frames.py",
+      "nxt[curve] = _qmul(change, last[curve])", "nxt[curve] = last[curve]", (FLIPS,)),
     M("flips-line-past-a-record-lost-before", "mocapd/pipeline/frames.py",
       "out[by_p] = 1.5 * prev[by_p] - 0.5 * third[by_p]", "out[by_p] = np.nan", (FLIPS,)),
     # --- gaps ------------------------------------------------------------------------------

@@ -240,7 +240,10 @@ static void turn_again(const Lane *self, const double *qp, const double *before,
  * two-record extrapolation's miss that misses (NAN path: fewer than two of the three). */
 static double line_at(double prev, double before, double third, double *path) {
     *path = 2.0 * prev - before;
-    if (!isnan(*path)) return 1.0;
+    if (!isnan(*path)) {
+        if (!isnan(third)) *path = 3.0 * prev - 3.0 * before + third;
+        return 1.0;
+    }
     if (isnan(before)) {
         *path = 1.5 * prev - 0.5 * third;
         return isnan(*path) ? 1.0 : 1.5;
@@ -269,25 +272,36 @@ static int values_off(const Lane *self, const double *v, const double *prev,
     return 0;
 }
 
-/* frames._turn_line: half the turn from ``third`` to ``qp`` once more after ``qp``
- * (``by_prev``), or the turn from ``third`` to ``qb`` twice more after ``qb``. */
-static void turn_line(const Lane *self, const double *q, const double *third, int by_prev,
-                      double *out) {
-    double qt[4], step[4];
-    quat_of(self, third, qt);
-    for (int c = 1; c < 4; c++) qt[c] = -qt[c];
-    qmul(q, qt, step);
-    if (by_prev) {
+/* frames._turn_line for one record, into ``out``: from its station's quaternions one, two and
+ * three frames before (``qp``, ``qb``, ``qt``; NaN: lost), the turn its path takes. */
+static void turn_line(const double *qp, const double *qb, const double *qt, double *out) {
+    double ct[4] = {qt[0], -qt[1], -qt[2], -qt[3]}, step[4];
+    if (!isnan(qp[0]) && !isnan(qb[0])) {
+        double cb[4] = {qb[0], -qb[1], -qb[2], -qb[3]}, last[4];
+        qmul(qp, cb, last);
+        if (!isnan(qt[0])) { /* the turn's own change, once more */
+            double since[4], change[4];
+            qmul(qb, ct, since);
+            for (int c = 1; c < 4; c++) since[c] = -since[c];
+            qmul(last, since, change);
+            qmul(change, last, step);
+        } else {
+            memcpy(step, last, sizeof step);
+        }
+        qmul(step, qp, out);
+    } else if (!isnan(qp[0])) { /* the square root of the two frames' turn, scalar part >= 0 */
+        qmul(qp, ct, step);
         double sign = step[0] < 0.0 ? -1.0 : 1.0;
         for (int c = 0; c < 4; c++) step[c] *= sign;
         step[0] += 1.0;
         double n = sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2] +
                         step[3] * step[3]);
         for (int c = 0; c < 4; c++) step[c] /= n;
-        qmul(step, q, out);
+        qmul(step, qp, out);
     } else {
         double once[4];
-        qmul(step, q, once);
+        qmul(qb, ct, step);
+        qmul(step, qb, once);
         qmul(step, once, out);
     }
 }
@@ -318,10 +332,11 @@ static int gate_beyond(const Lane *self, const double *v, const double *prev,
         /* Gate._flipped_only by the line through the records two and three frames before */
         if (!(self->flip_euler_sd > 0.0) || !values_off(self, v, prev, before, third)) return 0;
         if (self->flip_ratio <= 0.0) return 1;
-        double ref[3], qb[4], qe[4];
+        double ref[3], qb[4], qt[4], qe[4], none[4] = {NAN, NAN, NAN, NAN};
         for (int c = 0; c < 3; c++) ref[c] = 3.0 * before[c] - 2.0 * third[c];
         quat_of(self, before, qb);
-        turn_line(self, qb, third, 0, qe);
+        quat_of(self, third, qt);
+        turn_line(none, qb, qt, qe);
         return flip_closer(self, v, ref, qe, 3.0);
     }
     double d2 = 0.0, e2 = 0.0; /* e2: only where a step is beyond the suspects' (else 0) */
@@ -337,7 +352,6 @@ static int gate_beyond(const Lane *self, const double *v, const double *prev,
     }
     double q[4] = {NAN, NAN, NAN, NAN}, qp[4] = {NAN, NAN, NAN, NAN};
     double qe[4] = {NAN, NAN, NAN, NAN}, dot = NAN;
-    int have_qe = 0; /* qe is made only where a turn or a flip needs it */
     if (self->gate_cos > -1.0 || self->suspect_cos > -1.0 || self->flip_turn_floor > 0.0) {
         quat_of(self, v, q);
         quat_of(self, prev, qp);
@@ -345,7 +359,6 @@ static int gate_beyond(const Lane *self, const double *v, const double *prev,
         if (dot < self->gate_cos) return 1;
         if (dot < self->suspect_cos) {
             turn_again(self, qp, before, qe);
-            have_qe = 1;
             if (!(qdot(q, qe) >= self->suspect_past_cos)) sus = 1;
         }
     }
@@ -359,13 +372,14 @@ static int gate_beyond(const Lane *self, const double *v, const double *prev,
     double ref[3];
     double m = 1.0;
     for (int c = 0; c < 3; c++) m = line_at(prev[c], before[c], third[c], &ref[c]);
-    if (!isnan(before[0])) {
-        if (!have_qe && self->flip_turn_floor > 0.0) turn_again(self, qp, before, qe);
-    } else if (!isnan(ref[0])) { /* the record two frames before lost: through the third */
-        if (self->flip_turn_floor > 0.0) turn_line(self, qp, third, 1, qe);
-    } else { /* only the record before: back at it */
+    if (isnan(before[0]) && isnan(ref[0])) { /* only the record before: back at it */
         memcpy(ref, prev, sizeof ref);
         memcpy(qe, qp, sizeof qe);
+    } else if (self->flip_turn_floor > 0.0) {
+        double qb[4], qt[4];
+        quat_of(self, before, qb);
+        quat_of(self, third, qt);
+        turn_line(qp, qb, qt, qe);
     }
     return flip_closer(self, v, ref, qe, m);
 }

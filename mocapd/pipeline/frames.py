@@ -460,10 +460,9 @@ class Gate:
         if step_cos > -1.0:
             keep |= (np.abs((qc * qp).sum(axis=-1)) < step_cos) & ~(
                 np.abs((qc * qe).sum(axis=-1)) >= past_cos)  # fmt: skip
-        ref, misses = _line(p[:, 0:3], b[:, 0:3], third.reshape(-1, 10)[i, 0:3])
-        far = ~np.isnan(b[:, 0]) & np.isnan(p[:, 0]) | np.isnan(b[:, 0]) & ~np.isnan(ref[:, 0])
-        if np.count_nonzero(far):  # one of the two lost: the line through the record before
-            qe[far] = _turn_line(qp[far], _quat_of(b[far]), _quat_of(third.reshape(-1, 10)[i][far]))
+        t = third.reshape(-1, 10)[i]
+        ref, misses = _line(p[:, 0:3], b[:, 0:3], t[:, 0:3])
+        qe = _turn_line(qp, _quat_of(b), _quat_of(t))
         alone = np.isnan(b[:, 0]) & np.isnan(ref[:, 0])  # only the previous record: back at it
         ref[alone], qe[alone] = p[alone, 0:3], qp[alone]
         rest = ~keep
@@ -543,14 +542,18 @@ def _line(
     prev: FloatArray, before: FloatArray, third: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
     """Where a station's values one (``prev``), two (``before``) and three (``third``) frames
-    back put its next (..., C), and how many times the two-record extrapolation's miss that
-    misses (...,): on the line through the previous two (``2 p - b``, 1), or with one of them
-    lost through the other and the third (``1.5 p - 0.5 t``, 1.5; ``3 b - 2 t``, 3: a line
-    through frames k1 and k2 misses a steady acceleration's k-th by (k - k1)(k - k2) / 2 of
-    its second difference); NaN where fewer than two of the three came (the first: both
-    after it)."""
+    back put its next (..., C), the path a flip is judged by, and how many times the
+    two-record extrapolation's miss that misses (...,): with all three, on the parabola through
+    them (``3 p - 3 b + t``: a steady acceleration goes on, as a fast turn's does; 1); with the
+    previous two only, on their line (``2 p - b``, 1); with one of them lost, on the line
+    through the other and the third (``1.5 p - 0.5 t``, 1.5; ``3 b - 2 t``, 3: a line through
+    frames k1 and k2 misses a steady acceleration's k-th by (k - k1)(k - k2) / 2 of its second
+    difference); NaN where fewer than two of the three came (the first: both after it)."""
     out = 2.0 * prev - before
     misses = np.ones(out.shape[:-1])
+    curve = ~np.isnan(out[..., 0]) & ~np.isnan(third[..., 0])
+    if np.count_nonzero(curve):
+        out[curve] = 3.0 * prev[curve] - 3.0 * before[curve] + third[curve]
     gap = np.isnan(out[..., 0])
     if np.count_nonzero(gap):
         no_b = np.isnan(before[..., 0])
@@ -563,19 +566,31 @@ def _line(
 
 
 def _turn_line(prev: FloatArray, before: FloatArray, third: FloatArray) -> FloatArray:
-    """(N, 4) the turns of :func:`_line` for records one of whose two previous records was
-    lost (``prev`` or ``before`` NaN): half the turn from ``third`` to ``prev`` once more
-    after ``prev``, or the turn from ``third`` to ``before`` twice more after ``before``
-    (NaN without ``third``)."""
+    """(N, 4) the turns of :func:`_line` from the (N, 4) quaternions of the records one, two
+    and three frames back (NaN: lost): the last turn once more, changed as it changed since the
+    turn before; the turn from ``before`` to ``prev`` once more; half the turn from ``third``
+    to ``prev``; the turn from ``third`` to ``before`` twice; NaN with fewer than two."""
+    p, b, t = ~np.isnan(prev[:, 0]), ~np.isnan(before[:, 0]), ~np.isnan(third[:, 0])
     out = np.full(prev.shape, np.nan)
-    by_p = ~np.isnan(prev[:, 0])
+    both = p & b
+    if np.count_nonzero(both):
+        last = _qmul(prev[both], before[both] * _CONJ)
+        nxt = last
+        curve = t[both]
+        if np.count_nonzero(curve):  # the turn's own change, once more
+            since = _qmul(before[both][curve], third[both][curve] * _CONJ)
+            change = _qmul(last[curve], since * _CONJ)
+            nxt = last.copy()
+            nxt[curve] = _qmul(change, last[curve])
+        out[both] = _qmul(nxt, prev[both])
+    by_p = p & ~b & t
     if np.count_nonzero(by_p):  # the square root of the two frames' turn, scalar part >= 0
         step = _qmul(prev[by_p], third[by_p] * _CONJ)
         step *= np.where(step[:, :1] < 0.0, -1.0, 1.0)
         step[:, 0] += 1.0
         step /= np.linalg.norm(step, axis=-1, keepdims=True)
         out[by_p] = _qmul(step, prev[by_p])
-    by_b = ~by_p
+    by_b = ~p & b & t
     if np.count_nonzero(by_b):
         step = _qmul(before[by_b], third[by_b] * _CONJ)
         out[by_b] = _qmul(step, _qmul(step, before[by_b]))

@@ -123,7 +123,7 @@ def test_a_one_frame_turn_that_no_flipped_bit_explains_is_measured() -> None:
     for f, roll in ((14, -85.2), (15, -5.89), (16, -85.66)):
         r = frames[f][1]
         frames[f][1] = r._replace(euler=(*r.euler[:2], _single_of(roll)))
-    for f in (13, 17):  # the neighbours' neighbours on the same roll
+    for f in (12, 13, 17, 18):  # the neighbours' neighbours on the same roll
         r = frames[f][1]
         frames[f][1] = r._replace(euler=(*r.euler[:2], _single_of(-85.4)))
     asm = _assembler(rate, True)
@@ -275,3 +275,26 @@ def test_a_flipped_angle_next_to_a_lost_record_is_corrupt() -> None:
     assert b.seq.tolist() == list(range(40))
     assert lost_entries(b, Reason.CORRUPT) == {(11, 2), (16, 2)}
     assert lost_entries(b, Reason.DROPPED) == {(10, 2), (14, 2)}
+
+
+def test_a_flipped_angle_in_an_accelerating_turn_is_corrupt() -> None:
+    """At 40 Hz station 2's elevation, 4 degrees, speeds up by 3 degrees a frame each frame from
+    frame 16 (4 + 1.5 (f - 16)^2). Frame 20's (28 degrees) comes with its lowest exponent bit
+    flipped (14): the line through the two records before it misses the true 28 by 3 degrees,
+    so the value one bit away is only 3.7 times closer to it than the record; on the parabola
+    through the three records before it lies exactly, and the neighbours' midpoint misses it
+    by 1.5 degrees: corrupt. The same turn without the flip is measured."""
+    rate = 40.0
+    frames = _arm(24, rate)
+    for f in range(24):
+        r = frames[f][1]
+        frames[f][1] = r._replace(euler=(r.euler[0], 4.0 + 1.5 * max(0, f - 16) ** 2, r.euler[2]))
+    clean = join(_feed(_assembler(rate, True), frames, rate))  # type: ignore[arg-type]
+    assert (clean.state == State.MEASURED).all()
+    r = frames[20][1]
+    assert r.euler[1] == 28.0 and _single(28.0, 23) == 14.0
+    frames[20][1] = r._replace(euler=(r.euler[0], 14.0, r.euler[2]))
+    asm = _assembler(rate, True)
+    b = join(_feed(asm, frames, rate))  # type: ignore[arg-type]
+    assert b.seq.tolist() == list(range(24))
+    assert lost_entries(b, Reason.CORRUPT) == {(20, 2)}
