@@ -120,6 +120,8 @@ MUTANTS: list[Mutant] = [
     M("frames-judged-across", "mocapd/pipeline/frames.py",
       "        across = np.isnan(before[:, 0]) & ~np.isnan(twice[f, j][:, 0])",
       "        across = np.zeros(len(before), dtype=bool)", (FLIPS,)),
+    M("frames-end-of-input-no-lost-neighbour", "mocapd/pipeline/frames.py",
+      "                hit[alone] &= f[alone] != n - 1\n", "                pass\n", (FRAMES,)),
     M("flips-within-the-noise", "mocapd/pipeline/flips.py",
       "(best * ratio <= distance) & (best <= within)", "(best * ratio <= distance)", (FLIPS,)),
     M("flips-angle-limits", "mocapd/pipeline/flips.py",

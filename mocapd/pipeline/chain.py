@@ -371,7 +371,7 @@ class Pipeline:
         The decoder decides first on the bytes it held back, so a record cut short at the end
         of a capture is counted as rejected rather than silently forgotten."""
         out = self._process(self.assembler.feed(self.decoder.flush(), t), t)
-        out += self._process(self.assembler.flush(t), t)
+        out += self._process(self.assembler.flush(t, ended=True), t)
         out += self._step(t, final=True)
         return out
 
@@ -384,7 +384,7 @@ class Pipeline:
         self.decoder = self.driver.decoder(self.device_settings, packed=True)
         a = self.assembler
         # A frame missing only its last stations is kept: they will not come after a reset.
-        self._before_reset = a.flush(float(a.pending.t[-1])) if a.pending else []
+        self._before_reset = a.flush(float(a.pending.t[-1]), ended=True) if a.pending else []
         a.reset()
         self._reset_pending = True
         self._out["device_resets"] += 1

@@ -1031,8 +1031,10 @@ class FrameAssembler:
             prev = c
         return np.array(dev), prev, epoch
 
-    def flush(self, t: float) -> list[Block]:
-        """Close the frame under construction (its missing stations will not come)."""
+    def flush(self, t: float, ended: bool = False) -> list[Block]:
+        """Close the frame under construction (its missing stations will not come);
+        ``ended``: the input ended (the end of a capture, the port reopened), so its last
+        records have no next one because nothing more came, not because one was lost."""
         if not self.pending:
             return []
         items = self.pending
@@ -1042,7 +1044,7 @@ class FrameAssembler:
         # by its past alone; the frame under construction is known complete now.
         self.awaiting = 0
         last_st = int(items.st[-1])
-        blocks = self._group(items, final=True, closed_at=t)
+        blocks = self._group(items, final=True, closed_at=t, ended=ended)
         if blocks and last_st != self.last_station:  # the frame's counter as numbered
             fc, ts, last = self.last_fc, self.last_ts, blocks[-1]
             self.closed_early = ClosedEarly(
@@ -1074,14 +1076,16 @@ class FrameAssembler:
         return out
 
     def _group(
-        self, it: _Items, final: bool = False, closed_at: float | None = None
-    ) -> list[Block]:
+        self, it: _Items, final: bool = False, closed_at: float | None = None,
+        ended: bool = False,
+    ) -> list[Block]:  # fmt: skip
         """Cut the item stream into frames and keep the unfinished last frame for the next
         call. Records with a counter or timestamp are placed by :mod:`evidence` (``it.bad`` is
         set in place for the ones it takes as corrupt; repeats leave the stream); without
         either, by station order. ``final``: nothing more will come, so every frame is closed
         and no anomaly can wait for its confirmation; ``closed_at``: when a last frame that
-        lacks its last stations was known complete (:meth:`flush`)."""
+        lacks its last stations was known complete (:meth:`flush`); ``ended``: see
+        :meth:`flush`."""
         if self.pending:
             it = _Items.concat([self.pending, it])
         st = it.st
@@ -1134,8 +1138,9 @@ class FrameAssembler:
         # its last record was known (a record cut short is known by the bytes after it, which
         # may come a read later).
         return self._blocks(
-            it.take(slice(0, cut)), col[:cut], fidx, arrival, it.t[starts[:n_done]], ahead
-        )
+            it.take(slice(0, cut)), col[:cut], fidx, arrival, it.t[starts[:n_done]], ahead,
+            ended and cut == n,
+        )  # fmt: skip
 
     def _frame_rows(self, it: _Items, starts: IntArray, k: int) -> IntArray:
         """The intact rows of frame ``k`` of ``it`` (frames starting at ``starts``)."""
@@ -1350,9 +1355,11 @@ class FrameAssembler:
         arrival: FloatArray,
         came: FloatArray,
         ahead: FloatArray | None = None,
+        ended: bool = False,
     ) -> list[Block]:
         """The frames of ``it`` as blocks; ``ahead``: each station's record in the frame after
-        them (NaN: none), the look-ahead of the spike check."""
+        them (NaN: none), the look-ahead of the spike check; ``ended``: nothing came after
+        the last of them (:meth:`flush`)."""
         n_f = arrival.shape[0]
         good = ~it.bad
         have = good.nonzero()[0]
@@ -1385,7 +1392,7 @@ class FrameAssembler:
         steps = seq - np.concatenate(([seq[0] if last_seq is None else last_seq], seq[:-1]))
         steps[restart] = 0
         if self.gate.spiky:
-            self._mark_spikes(rawf, state, reason, steps, ahead)
+            self._mark_spikes(rawf, state, reason, steps, ahead, ended)
         before = self.last_raw.copy() if self.gate.on else self.last_raw
         # The two frames before the last one out, where they are the frames before (what the
         # next call extrapolates from).
@@ -1594,6 +1601,7 @@ class FrameAssembler:
         reason: NDArray[np.int8],
         steps: IntArray,
         ahead: FloatArray | None,
+        ended: bool = False,
     ) -> None:
         """Measured records that left both their neighbours (the station's records one frame
         before and after: the previous frame out for the first, ``ahead`` for the last) and
@@ -1648,11 +1656,14 @@ class FrameAssembler:
                 hit |= turned & off_turn
         # No next record (dropped, damaged, not by the deadline): the record's past alone
         # judges it, with a body's reach from where that past puts it, or by a flipped bit
-        # that puts it back where that past puts it.
+        # that puts it back where that past puts it. A lost next record is a fault near it;
+        # the end of the input is none: there only a flipped bit judges the last frame's.
         alone = np.isnan(after[:, 0])
         if np.count_nonzero(alone):
             c, b, bb = cur[alone], before[alone], back2[alone]
             hit[alone] = g.beyond_reach(c, b, bb)
+            if ended:
+                hit[alone] &= f[alone] != n - 1
             if g.code is not None:
                 moved, turned = g.one_flip_from(
                     c, 2.0 * b[:, 0:3] - bb[:, 0:3], _turn_again(_quat_of(b), _quat_of(bb)), 1.0,

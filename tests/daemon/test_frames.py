@@ -669,6 +669,22 @@ def test_a_suspect_record_waits_for_the_next_one_and_goes_out_at_the_deadline() 
     assert both.state.tolist() == [[0, 3, 0], [0, 3, 3]]
 
 
+def test_a_last_record_beyond_reach_at_the_end_of_the_input_is_measured() -> None:
+    """The same record 8 cm off the path as the last of the input (a capture's end, a port
+    reopened): nothing came after it because nothing more came, not because a record near it
+    was lost, and no flipped bit puts it back on the path: measured. At the deadline, with
+    the input going on, it is a spike (above)."""
+    frames = frames_of(11)
+    far = frames[10][1]
+    frames[10][1] = far._replace(position=(far.position[0] + 8.0, *far.position[1:]))
+    asm = spiky()
+    for f in range(11):
+        asm.feed(frames[f], f / RATE)
+    last = join(asm.flush(12 / RATE, ended=True))
+    assert last.seq.tolist() == [10] and (last.state == State.MEASURED).all()
+    assert asm.stats["spikes"] == 0
+
+
 def test_smooth_motion_however_fast_waits_for_nothing() -> None:
     """Sensors on a circle at 10 m/s (4.2 cm a frame at 240 Hz, beyond the 1.9 cm step of a
     suspect) turning at 3000 deg/s (12.5 degrees a frame, beyond the suspect's 7.1): each

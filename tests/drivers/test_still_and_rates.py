@@ -80,6 +80,7 @@ def _real_recordings(shared: Path) -> list[Path]:
         shared / "ktk" / "tennis_serve_left_arm_1.csv",
         shared / "cmu-bvh" / "131_01.bvh",
         *sorted(folder.glob("*.traj"))[::10],
+        folder / "user1_spray_can1.traj",  # its last frame 17 cm from where its past puts it
     ]
 
 
