@@ -146,35 +146,38 @@ def sweep(c: Case, frames: int) -> list[dict[str, Any]]:
     rows = []
     for name, offsets in fields(c, size).items():
         lost = wrong = seq_bad = flips = hit_ok = 0
-        for byte in offsets:
-            for bit in range(8):
-                k = (byte * 8 + bit) % n_st  # the station hit turns with the bit
-                data = bytearray(chunks[HIT][1])
-                data[k * size + byte] ^= 1 << bit
-                damaged = [*chunks[:HIT], (chunks[HIT][0], bytes(data)), *chunks[HIT + 1 :]]
-                seqs, got = run(cfg, damaged)
-                flips += 1
-                if seqs != list(range(first, first + frames)):
-                    seq_bad += 1
-                for i in range(frames):
-                    f = got.get(first + i)
-                    ref = clean[first + i]
-                    for j, st in enumerate(c.stations):
-                        if f is None:
-                            lost += 1
-                            continue
-                        e = f["stations"][j]
-                        if e["id"] != st:
+        hits = (
+            [(byte, bit, k) for byte in offsets for bit in range(8) for k in range(n_st)]
+            if name == "station"  # every station's number, onto every other configured one
+            else [(byte, bit, (byte * 8 + bit) % n_st) for byte in offsets for bit in range(8)]
+        )  # (else the station hit turns with the bit)
+        for byte, bit, k in hits:
+            data = bytearray(chunks[HIT][1])
+            data[k * size + byte] ^= 1 << bit
+            damaged = [*chunks[:HIT], (chunks[HIT][0], bytes(data)), *chunks[HIT + 1 :]]
+            seqs, got = run(cfg, damaged)
+            flips += 1
+            if seqs != list(range(first, first + frames)):
+                seq_bad += 1
+            for i in range(frames):
+                f = got.get(first + i)
+                ref = clean[first + i]
+                for j, st in enumerate(c.stations):
+                    if f is None:
+                        lost += 1
+                        continue
+                    e = f["stations"][j]
+                    if e["id"] != st:
+                        wrong += 1
+                    if i == HIT and j == k:
+                        hit_ok += e["state"] == "measured"
+                        if e["state"] == "measured" and e["pos"] != ref["stations"][j]["pos"]:
                             wrong += 1
-                        if i == HIT and j == k:
-                            hit_ok += e["state"] == "measured"
-                            if e["state"] == "measured" and e["pos"] != ref["stations"][j]["pos"]:
-                                wrong += 1
-                            continue
-                        if e["state"] != "measured":
-                            lost += 1
-                        elif e["pos"] != ref["stations"][j]["pos"]:
-                            wrong += 1
+                        continue
+                    if e["state"] != "measured":
+                        lost += 1
+                    elif e["pos"] != ref["stations"][j]["pos"]:
+                        wrong += 1
         rows.append({"case": c.name, "field": name, "flips": flips, "lost_beyond_hit": lost,
                      "seq_broken": seq_bad, "wrong_measured": wrong,
                      "hit_still_measured": hit_ok})  # fmt: skip

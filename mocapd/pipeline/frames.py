@@ -1098,7 +1098,7 @@ class FrameAssembler:
             st = it.st
         judged = self._judge(it, final)
         if judged is None:
-            new, hold = self._by_order(st), None
+            new, hold = self._by_intact_order(st, it.bad), None
             if self.n_st > 2:  # with two, two dropped records look the same
                 hold = self._flipped_station(it, col, new, final)
                 st = it.st
@@ -1244,6 +1244,18 @@ class FrameAssembler:
             taken = f + 1
         return None
 
+    def _by_intact_order(self, st: IntArray, bad: BoolArray) -> BoolArray:
+        """Frame starts by the station order of the intact records, the corrupt ones placed
+        among them (:meth:`_place_bad`): the station number of a record cut short or refused
+        may be the damaged part (a 3 for a 2 before the real 3 made a frame of its own, and
+        every later frame's number one on)."""
+        if not np.count_nonzero(bad):
+            return self._by_order(st)
+        new = np.zeros(st.shape[0], dtype=bool)
+        good = ~bad
+        new[good] = self._by_order(st[good])
+        return self._place_bad(st, bad, new)
+
     def _by_order(self, st: IntArray) -> BoolArray:
         """Frame starts by station order alone: the order wraps, or the last station came."""
         new = np.empty(st.shape[0], dtype=bool)
@@ -1284,8 +1296,15 @@ class FrameAssembler:
         out = verdict.outcome
         hold = None if verdict.hold is None else int(good[verdict.hold])
         nf = verdict.new_frame
+        key = fc if fc is not None else ts
+        if self.n_st > 2 and key is not None:  # with two, a flip and a re-sent record look alike
+            judged = len(good) if verdict.hold is None else verdict.hold
+            wait = self._flipped_station_numbered(it, good, key, out, nf, judged, final)
+            if wait is not None:
+                hold = int(good[wait])
+                out[wait:] = ACCEPT
         if hold is not None:  # not judged yet: taken as they come, for the cut below
-            out[verdict.hold :] = ACCEPT
+            out[good.searchsorted(hold) :] = ACCEPT
         corrupt = good[out == CORRUPT]
         if corrupt.size:
             it.bad[corrupt] = True
@@ -1308,6 +1327,59 @@ class FrameAssembler:
             before = (~it.bad[:hold]).nonzero()[0]
             new[hold] = before.size == 0 or bool(it.st[hold] <= it.st[before[-1]])
         return it, self._cols(it.st), new, hold
+
+    def _flipped_station_numbered(
+        self, it: _Items, good: IntArray, key: IntArray, out: NDArray[np.int8], nf: BoolArray,
+        judged: int, final: bool,
+    ) -> int | None:  # fmt: skip
+        """With a counter or timestamp: the records of one frame (``key``, each intact record's
+        counter, else timestamp) that hold the configured stations each once but for one
+        named twice where another is missing, in the order the missing one would complete,
+        are that frame, whose record out of place is the missing station's with a damaged
+        station number, as :meth:`_flipped_station` finds without them. The judge took the
+        later of the two for a repeat of the earlier, or (where the damaged one came first)
+        the records after it for repeats: it becomes the missing station's, corrupt, and the
+        others that frame's (``out``, ``nf`` per intact record, ``it`` in place). A device
+        re-sending a record sends it bit for bit: two such stay the judge's. Only the first
+        ``judged`` intact records are looked at (the rest wait for their confirmation).
+
+        Returns the intact record from which all wait (None: none): the start of the last
+        frame looked at, if it names a station twice and what comes next may complete it
+        (the judge would drop the repeat before its frame is whole)."""
+        n_st = self.n_st
+        if not key.size:
+            return None
+        starts = np.concatenate(([0], (key[1:] != key[:-1]).nonzero()[0] + 1))
+        lens = np.diff(np.append(starts, key.size))
+        last = int(starts[-1])
+        if not final and lens[-1] <= n_st:  # the last frame may go on in the next read
+            open_st = it.st[good[last:]]
+            if np.unique(open_st).size < open_st.size:
+                return last
+        runs = starts[(lens == n_st) & (starts + n_st <= judged)]
+        if not runs.size:  # (whole frames, the usual case: only a flip makes one)
+            return None
+        want = list(range(n_st))
+        for a in runs.tolist():
+            rows = good[a : a + n_st]
+            c: list[int] = self.col[it.st[rows]].tolist()
+            lacking = set(want) - set(c)
+            if len(lacking) != 1:
+                continue
+            (m,) = lacking
+            fits = [i for i in range(n_st) if [*c[:i], m, *c[i + 1 :]] == want]
+            if len(fits) != 1:
+                continue
+            i = fits[0]
+            j = c.index(c[i]) if c.index(c[i]) != i else c.index(c[i], i + 1)
+            if (it.raw[rows[i]].view(np.int64) == it.raw[rows[j]].view(np.int64)).all():
+                continue
+            it.st, it.bad = it.st.copy(), it.bad.copy()
+            it.st[rows[i]], it.bad[rows[i]] = self.s.stations[m], True
+            out[a : a + n_st] = ACCEPT
+            nf[a + 1 : a + n_st] = False
+            self.stats["implausible_station"] += 1
+        return None
 
     def _cols(self, st: IntArray) -> IntArray:
         return np.asarray(self.col[st], dtype=np.int64)
@@ -1347,6 +1419,20 @@ class FrameAssembler:
 
     # --- frames ----------------------------------------------------------------------------
 
+    def _mark_corrupt(
+        self, state: NDArray[np.int8], reason: NDArray[np.int8], f: IntArray, c: IntArray
+    ) -> None:
+        """The entries of corrupt records (frame ``f``, column ``c``) marked so, but where the
+        station's intact record of that frame came: the corrupt one's station number was the
+        damaged part, and it is the frame's one station that has no record, if it has one."""
+        taken = state[f, c] == _MEASURED
+        reason[f[~taken], c[~taken]] = _CORRUPT
+        for k in taken.nonzero()[0].tolist():
+            row = int(f[k])
+            missing = ((state[row] != _MEASURED) & (reason[row] == _DROPPED)).nonzero()[0]
+            if missing.size == 1:
+                reason[row, missing[0]] = _CORRUPT
+
     def _blocks(
         self,
         it: _Items,
@@ -1371,7 +1457,7 @@ class FrameAssembler:
         state[g_f, g_c] = _MEASURED
         reason[g_f, g_c] = _NONE
         if have.size < good.size:
-            reason[fidx[~good], cols[~good]] = _CORRUPT
+            self._mark_corrupt(state, reason, fidx[~good], cols[~good])
         rawf = np.full((n_f, self.n_st, 10), np.nan)
         rawf[g_f, g_c] = it.raw[have]
         error = np.zeros((n_f, self.n_st), dtype=np.int64)

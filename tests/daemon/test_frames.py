@@ -196,6 +196,29 @@ def test_a_damaged_station_number_without_counter_is_that_station_corrupt(
     assert asm.stats["implausible_station"] == 1
 
 
+@pytest.mark.parametrize("per_chunk", [1, 4])
+@pytest.mark.parametrize(("hit", "flipped_to"), [(3, 1), (3, 2), (2, 3), (2, 1), (1, 2), (1, 3)])
+def test_a_damaged_station_number_with_counter_is_that_station_corrupt(
+    per_chunk: int, hit: int, flipped_to: int
+) -> None:
+    """With a frame counter, frame 40's record of station ``hit`` names another configured
+    station: the frame holds every station once but ``hit``, and ``flipped_to`` twice. The
+    record where ``hit`` belongs is ``hit``'s, corrupt; ``flipped_to``'s own record stays
+    measured (not taken for a repeat of the damaged one), the frames keep their numbers."""
+    frames = frames_of(100)
+    frames[40][hit - 1] = frames[40][hit - 1]._replace(station=flipped_to)
+    asm = assembler()
+    b = feed_frames(asm, frames, per_chunk=per_chunk)
+    assert b.seq.tolist() == list(range(100))
+    assert lost_entries(b, Reason.CORRUPT) == {(40, hit)}
+    assert not lost_entries(b, Reason.DROPPED)
+    measured = b.state == State.MEASURED
+    assert measured.sum() == 100 * len(STATIONS) - 1
+    truth = np.array([[record(f, s).position for s in STATIONS] for f in range(100)])
+    assert np.array_equal(b.pos[measured], truth[measured])
+    assert asm.stats["implausible_station"] == 1 and asm.stats["repeats"] == 0
+
+
 def test_a_frame_of_one_record_after_dropped_records_is_kept() -> None:
     """The same order from records that were dropped (frame 40's station 3, frame 41's
     stations 2 and 3) with the timing to show it: frame 41's station 1 came a period after
