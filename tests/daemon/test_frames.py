@@ -300,6 +300,32 @@ def test_rejected_record_marks_its_station_corrupt_and_resyncs_are_counted() -> 
     assert asm.stats["rejected_records"] == 2 and asm.stats["rejected_bytes"] == 80
 
 
+@pytest.mark.parametrize("per_chunk", [1, 4])
+def test_a_cut_record_that_names_the_next_station_makes_no_frame_of_its_own(
+    per_chunk: int,
+) -> None:
+    """Without counter or timestamp, frame 40's record of station 2 cut short with its station
+    number damaged too (it reads 3), before station 3's own record: one frame, station 2's
+    entry corrupt, station 3's measured, and every later frame keeps its number (a frame of
+    its own there had numbered all later ones one on)."""
+    frames = frames_of(100, fc=False)
+    events: list[list[Event]] = []
+    for f, recs in enumerate(frames):
+        if f == 40:
+            events.append([recs[0], Rejected(20, "cut short", station=3), recs[2]])
+        else:
+            events.append(list(recs))
+    asm = assembler(jitter_s=0.002)
+    times = [(i + per_chunk - 1) / RATE + 0.001 for i in range(0, 100, per_chunk)]
+    b = feed_frames(asm, events, per_chunk=per_chunk, times=times)  # type: ignore[arg-type]
+    assert b.seq.tolist() == list(range(100))
+    assert lost_entries(b, Reason.CORRUPT) == {(40, 2)}
+    assert not lost_entries(b, Reason.DROPPED)
+    measured = b.state == State.MEASURED
+    truth = np.array([[record(f, s).position for s in STATIONS] for f in range(100)])
+    assert np.array_equal(b.pos[measured], truth[measured])
+
+
 def test_bit_identical_values_with_a_running_counter_are_measured_unless_opted_in() -> None:
     frames = frames_of(10)
     # Station 1 reports frame 5's values again (a sensor at rest), with the running count.
