@@ -135,7 +135,7 @@ MUTANTS: list[Mutant] = [
       "    flipped[np.abs(flipped) > _LIMITS[lo:hi, None]] = np.nan\n", "", (FLIPS,)),
     M("flips-ratio", "mocapd/pipeline/flips.py", "FLIP_RATIO = 8.0", "FLIP_RATIO = 1.0", (FLIPS,)),
     M("flips-off-the-way-left-only", "mocapd/pipeline/evidence.py",
-      "pos = d.left | (d.mid_dist > d.way + pos_noise)", "pos = d.left", (FLIPS,)),
+      "pos = d.left | (d.way > pos_noise)", "pos = d.left", (FLIPS,)),
     M("flips-line-past-a-lost-record", "mocapd/pipeline/frames.py",
       "out[by_b] = 3.0 * before[by_b] - 2.0 * third[by_b]", "out[by_b] = np.nan", (FLIPS,)),
     M("flips-turn-on-the-parabola", "mocapd/pipeline/frames.py",

@@ -329,10 +329,11 @@ def spike_reach(rate_hz: float, cm_per_unit: float) -> tuple[float, float]:
 class Departure(NamedTuple):
     """How far records left both their neighbours (:func:`departures`): ``mid`` (..., 3) and
     ``mid_dist`` the neighbours' midpoint and the distance from it, ``left`` whether the record
-    is further from each neighbour than they are from each other, ``way`` how far from the
-    midpoint a point of the way from one neighbour to the other may be; ``qm`` (..., 4),
+    is further from each neighbour than they are from each other, ``way`` how far it is from
+    the way from one neighbour to the other (the segment between them); ``qm`` (..., 4),
     ``cos_mid``, ``left_turn`` and ``way_half`` the same for turns (the midpoint turn, the
-    cosine of half the turn from it, and ``way`` as a half angle)."""
+    cosine of half the turn from it, and ``way_half`` the largest half angle from the midpoint
+    turn of a turn on the way)."""
 
     mid: FloatArray
     mid_dist: FloatArray
@@ -365,8 +366,12 @@ def departures(
     span = np.linalg.norm(n - p, axis=-1)
     away = np.minimum(np.linalg.norm(c - p, axis=-1), np.linalg.norm(c - n, axis=-1))
     left = away > span
+    # the distance from the way itself: the segment between the neighbours
+    pn = n - p
+    along = ((c - p) * pn).sum(axis=-1) / np.maximum((pn * pn).sum(axis=-1), 1e-300)
+    off = np.linalg.norm(c - (p + np.clip(along, 0.0, 1.0)[..., None] * pn), axis=-1)
     if quat is None:
-        return Departure(mid, mid_dist, left, share * span, None, None, None, None)
+        return Departure(mid, mid_dist, left, off, None, None, None, None)
     qp, qc, qn = quat
     # The neighbours' midpoint turn: the normalised sum of their quaternions, same sign.
     span_cos = (qp * qn).sum(axis=-1)
@@ -380,20 +385,21 @@ def departures(
     # Angles compared as |cos| of half angles: further means a smaller cosine.
     near = np.maximum(np.abs((qc * qp).sum(axis=-1)), np.abs((qc * qn).sum(axis=-1)))
     way_half = share * np.arccos(np.minimum(span_cos, 1.0))
-    return Departure(mid, mid_dist, left, share * span, qm, cos_mid, near < span_cos, way_half)
+    return Departure(mid, mid_dist, left, off, qm, cos_mid, near < span_cos, way_half)
 
 
 def off_the_way(
     d: Departure, pos_noise: float, turn_noise_deg: float
 ) -> tuple[BoolArray, BoolArray | None]:
     """Which records (``d``, :func:`departures`) are off the way between their neighbours, by
-    position and by turn: they left both, or they are further from the path's point than any
-    point of the way is (``d.way``), by more than the noise. A record on the way but off the
-    midpoint is one measured early or late (a repeat, a logger's uneven timing), and one
-    flipped bit of it may land near the midpoint by chance; a flipped bit that keeps a fast
-    move's record between its neighbours (their step larger than the flip) takes it off the
-    way all the same."""
-    pos = d.left | (d.mid_dist > d.way + pos_noise)
+    position and by turn: they left both, or they are further from the way than the noise
+    (positions: from the segment between the neighbours; turns, in half angles: from the
+    midpoint turn by more than any turn on the way is). A record on the way but off the
+    midpoint is one measured early or late (a repeat and its catch-up, a logger's uneven
+    timing), and one flipped bit of it may land near the midpoint by chance; a flipped bit
+    that keeps a fast move's record between its neighbours (their step larger than the flip)
+    takes it off the way all the same."""
+    pos = d.left | (d.way > pos_noise)
     if d.cos_mid is None or d.left_turn is None or d.way_half is None:
         return pos, None
     half = np.arccos(np.minimum(d.cos_mid, 1.0))
