@@ -1247,8 +1247,8 @@ class FrameAssembler:
     def _by_intact_order(self, st: IntArray, bad: BoolArray) -> BoolArray:
         """Frame starts by the station order of the intact records, the corrupt ones placed
         among them (:meth:`_place_bad`): the station number of a record cut short or refused
-        may be the damaged part (a 3 for a 2 before the real 3 made a frame of its own, and
-        every later frame's number one on)."""
+        may be the damaged part (a 3 for a 2 before the real 3 would make a frame of its own,
+        and the timing model number every later frame one on)."""
         if not np.count_nonzero(bad):
             return self._by_order(st)
         new = np.zeros(st.shape[0], dtype=bool)
@@ -1336,11 +1336,12 @@ class FrameAssembler:
         counter, else timestamp) that hold the configured stations each once but for one
         named twice where another is missing, in the order the missing one would complete,
         are that frame, whose record out of place is the missing station's with a damaged
-        station number, as :meth:`_flipped_station` finds without them. The judge took the
-        later of the two for a repeat of the earlier, or (where the damaged one came first)
-        the records after it for repeats: it becomes the missing station's, corrupt, and the
-        others that frame's (``out``, ``nf`` per intact record, ``it`` in place). A device
-        re-sending a record sends it bit for bit: two such stay the judge's. Only the first
+        station number, as :meth:`_flipped_station` finds without them. The judge takes the
+        later of the two for a repeat of the earlier, or (where the damaged one comes first)
+        the records after it for repeats; instead the damaged one becomes the missing
+        station's, corrupt, and the others that frame's (``out``, ``nf`` per intact record,
+        ``it`` in place). A device re-sending a record sends it bit for bit: two such stay the
+        judge's. Only the first
         ``judged`` intact records are looked at (the rest wait for their confirmation).
 
         Returns the intact record from which all wait (None: none): the start of the last

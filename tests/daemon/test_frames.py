@@ -307,7 +307,7 @@ def test_a_cut_record_that_names_the_next_station_makes_no_frame_of_its_own(
     """Without counter or timestamp, frame 40's record of station 2 cut short with its station
     number damaged too (it reads 3), before station 3's own record: one frame, station 2's
     entry corrupt, station 3's measured, and every later frame keeps its number (a frame of
-    its own there had numbered all later ones one on)."""
+    its own there would number all later ones one on)."""
     frames = frames_of(100, fc=False)
     events: list[list[Event]] = []
     for f, recs in enumerate(frames):
