@@ -118,7 +118,7 @@ MUTANTS: list[Mutant] = [
       "            arrival[-1] = max(float(arrival[-1]), closed_at)",
       "            arrival[:] = closed_at", (FLIPS, FRAMES)),
     M("frames-judged-across", "mocapd/pipeline/frames.py",
-      "        across = np.isnan(before[:, 0]) & ~np.isnan(twice[f, j][:, 0])",
+      "        across = np.isnan(before[:, 0]) & ~np.isnan(back2[:, 0])",
       "        across = np.zeros(len(before), dtype=bool)", (FLIPS,)),
     M("frames-station-flip-numbered", "mocapd/pipeline/frames.py",
       "        if self.n_st > 2 and key is not None:", "        if False:", (FRAMES,)),

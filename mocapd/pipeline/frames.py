@@ -1300,7 +1300,7 @@ class FrameAssembler:
         if self.n_st > 2 and key is not None:  # with two, a flip and a re-sent record look alike
             judged = len(good) if verdict.hold is None else verdict.hold
             wait = self._flipped_station_numbered(it, good, key, out, nf, judged, final)
-            if wait is not None:
+            if wait is not None and wait < judged:  # (the judge's own wait may come first)
                 hold = int(good[wait])
                 out[wait:] = ACCEPT
         if hold is not None:  # not judged yet: taken as they come, for the cut below
