@@ -442,10 +442,10 @@ class Gate:
         third: FloatArray, margin: float,
     ) -> BoolArray:  # fmt: skip
         """The suspects ``sus`` at ``margin`` of the bounds: those below the spike bounds'
-        own thresholds only where one flipped bit puts them back on the path their two
-        previous records extrapolate to (with one of those lost: the line through the other
-        and the record three frames back, with a noise cap and a ratio scaled by how much
-        more it misses, :func:`_line`; with only the previous record: back at it). At
+        own thresholds only where one flipped bit puts them back on the path their previous
+        records put them on (:func:`_line`, :func:`_turn_line`: with a noise cap and a ratio
+        scaled by how much more a line past a lost record misses; with only the previous
+        record: back at it). At
         GATE_MARGIN (the steady paths' declines) the flip is given that margin too: the
         lane's float operations may differ in the last bit."""
         i = np.flatnonzero(sus)
@@ -455,21 +455,20 @@ class Gate:
         d = c[:, 0:3] - p[:, 0:3]
         e = c[:, 0:3] - 2.0 * p[:, 0:3] + b[:, 0:3]
         keep = ((d * d).sum(axis=-1) > step2) & ~((e * e).sum(axis=-1) <= past2)
-        qc, qp = _quat_of(c), _quat_of(p)
-        qe = _turn_again(qp, _quat_of(b))
+        qc, qp, qb = _quat_of(c), _quat_of(p), _quat_of(b)
         if step_cos > -1.0:
             keep |= (np.abs((qc * qp).sum(axis=-1)) < step_cos) & ~(
-                np.abs((qc * qe).sum(axis=-1)) >= past_cos)  # fmt: skip
-        t = third.reshape(-1, 10)[i]
-        ref, misses = _line(p[:, 0:3], b[:, 0:3], t[:, 0:3])
-        qe = _turn_line(qp, _quat_of(b), _quat_of(t))
-        alone = np.isnan(b[:, 0]) & np.isnan(ref[:, 0])  # only the previous record: back at it
-        ref[alone], qe[alone] = p[alone, 0:3], qp[alone]
+                np.abs((qc * _turn_again(qp, qb)).sum(axis=-1)) >= past_cos)  # fmt: skip
         rest = ~keep
         if np.count_nonzero(rest):
-            m = misses[rest]
-            moved, turned = self.one_flip_from(c[rest], ref[rest], qe[rest], SPIKE_PAST * margin,
-                                               margin, EXTRAPOLATED / margin * m,
+            p, b, qp = p[rest], b[rest], qp[rest]
+            t = third.reshape(-1, 10)[i[rest]]
+            ref, m = _line(p[:, 0:3], b[:, 0:3], t[:, 0:3])
+            qe = _turn_line(qp, qb[rest], _quat_of(t))
+            alone = np.isnan(b[:, 0]) & np.isnan(ref[:, 0])  # only the previous record: at it
+            ref[alone], qe[alone] = p[alone, 0:3], qp[alone]
+            moved, turned = self.one_flip_from(c[rest], ref, qe, SPIKE_PAST * margin, margin,
+                                               EXTRAPOLATED / margin * m,
                                                FLIP_RATIO / m)  # fmt: skip
             keep[rest] = moved | turned
         out = sus.copy()
@@ -536,6 +535,20 @@ class Gate:
                 half = np.minimum(np.pi / 2, self.half_turn * margin * k)
                 out |= (dot < np.cos(half)) & (k > 0)
         return out
+
+
+def _out_of_place(c: list[int], n_st: int) -> tuple[int, int] | None:
+    """For the columns ``c`` of ``n_st`` records that hold every column once but one named
+    twice where another is missing, in the order the missing one would complete: the
+    position of the record out of place and the missing column it stands for (None for any
+    other ``c``)."""
+    want = list(range(n_st))
+    lacking = set(want) - set(c)
+    if len(lacking) != 1:
+        return None
+    (m,) = lacking
+    fits = [i for i in range(n_st) if [*c[:i], m, *c[i + 1 :]] == want]
+    return (fits[0], m) if len(fits) == 1 else None
 
 
 def _line(
@@ -1220,7 +1233,6 @@ class FrameAssembler:
         pairs = (lens[:-1] + lens[1:] == n_st).nonzero()[0]
         if not pairs.size:  # (whole frames, the usual case: nothing to look at)
             return None
-        want = list(range(n_st))
         taken = -1
         for f in pairs.tolist():
             a, end = int(starts[f]), int(starts[f + 2]) if f + 2 < starts.size else n
@@ -1228,15 +1240,11 @@ class FrameAssembler:
                 continue
             if end == n and not final and int(col[n - 1]) != n_st - 1:
                 return a  # the next record says whether the second frame goes on
-            c: list[int] = col[a:end].tolist()
-            lacking = set(want) - set(c)
-            if len(lacking) != 1:
+            found = _out_of_place(col[a:end].tolist(), n_st)
+            if found is None:
                 continue
-            (m,) = lacking
-            fits = [i for i in range(n_st) if [*c[:i], m, *c[i + 1 :]] == want]
-            if len(fits) != 1:
-                continue
-            hit = a + fits[0]
+            i, m = found
+            hit = a + i
             it.st, it.bad = it.st.copy(), it.bad.copy()
             it.st[hit], it.bad[hit], col[hit] = self.s.stations[m], True, m
             new[a + 1 : end] = False
@@ -1360,19 +1368,14 @@ class FrameAssembler:
         runs = starts[(lens == n_st) & (starts + n_st <= judged)]
         if not runs.size:  # (whole frames, the usual case: only a flip makes one)
             return None
-        want = list(range(n_st))
         for a in runs.tolist():
             rows = good[a : a + n_st]
             c: list[int] = self.col[it.st[rows]].tolist()
-            lacking = set(want) - set(c)
-            if len(lacking) != 1:
+            found = _out_of_place(c, n_st)
+            if found is None:
                 continue
-            (m,) = lacking
-            fits = [i for i in range(n_st) if [*c[:i], m, *c[i + 1 :]] == want]
-            if len(fits) != 1:
-                continue
-            i = fits[0]
-            j = c.index(c[i]) if c.index(c[i]) != i else c.index(c[i], i + 1)
+            i, m = found
+            j = next(k for k in range(n_st) if k != i and c[k] == c[i])  # the same name
             if (it.raw[rows[i]].view(np.int64) == it.raw[rows[j]].view(np.int64)).all():
                 continue
             it.st, it.bad = it.st.copy(), it.bad.copy()
