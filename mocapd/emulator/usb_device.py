@@ -7,9 +7,9 @@ ioctls libusb makes come here. What the host writes to the OUT endpoint goes to 
 the emulator sends fills the host's reads of the IN endpoint, as the device's bulk endpoint
 would (a read with nothing to send stays in flight, as a device that NAKs).
 
-* An unplug fault closes the emulator's pty: the device is then gone (every request fails
-  with ENODEV, in-flight reads end with it) until the emulator reopens the pty at its link
-  (``--reopen-after``), when it is back at the same bus and address.
+* An unplug fault closes the emulator's pty: the device is then gone (reads in flight end
+  with -ESHUTDOWN, then every request fails with ENODEV) until the emulator reopens the pty at
+  its link (``--reopen-after``), when it is back on the bus at the next address.
 * ``--pid`` plays the device at another product ID, e.g. a LIBERTY HS still at its
   pre-firmware ID 0f44:ff21.
 
@@ -150,6 +150,9 @@ class FakeTracker:
         """IN URBs waiting for bytes from the device."""
         self.done: deque[tuple[Urb, int]] = deque()
         """URBs completed (with their status), in order, for the host to reap."""
+        self.left: dict[str, deque[tuple[Urb, int]]] = {}
+        """By node: the URBs of a handle whose device was pulled out, for that handle alone to
+        reap (usbfs's reap after disconnect)."""
         self.pending: deque[bytes] = deque()
         """What the device sent that no read has taken yet, one transfer per pty read."""
         self.held = 0
@@ -168,18 +171,25 @@ class FakeTracker:
             self.held = 0
 
     def unplug(self) -> None:
-        """The device is gone: what was in flight or not yet reaped goes with it. The host's
-        reaps fail with ENODEV, from which libusb ends every transfer of the handle itself;
-        nothing of the old handle may come back to a new one (its URBs' addresses may be
-        those of the new handle's)."""
+        """The device is gone. As usbfs does on a disconnect, the reads in flight complete with
+        -ESHUTDOWN and the old handle can still reap them and those done before, then every
+        request fails with ENODEV. libusb learns of a disconnect only from the node's poll
+        (POLLERR), which umockdev's node never gives: a transfer left in flight would keep
+        its thread in libusb for ever. Nothing of the old handle comes back to a new one (its
+        URBs' addresses may be those of the new handle's)."""
         with self.lock:
             self.gone = True
             if self.fd is not None:
                 with contextlib.suppress(OSError):
                     os.close(self.fd)
             self.fd = None
+            for urb in self.reads:
+                urb.data.update(ACTUAL_AT, struct.pack("=i", 0))
+                self.done.append((urb, -errno.ESHUTDOWN))
             self.reads.clear()
-            self.done.clear()
+            if self.done:
+                self.left[self.devnode] = self.done
+            self.done = deque()
 
     def device_sent(self, data: bytes) -> None:
         with self.lock:
@@ -220,10 +230,12 @@ class FakeTracker:
     def handle(self, client: Any) -> bool:
         request = client.get_request()
         arg = client.get_arg()
-        if self.gone or client.get_devnode() != self.devnode:
+        node = client.get_devnode()
+        if request in (REAPURB, REAPURBNDELAY):
+            self._reap(client, arg, node)
+        elif not self._here(node):
             client.complete(-1, errno.ENODEV)
-            return True
-        if request == GET_CAPABILITIES:
+        elif request == GET_CAPABILITIES:
             caps = CAP_ZERO_PACKET | CAP_BULK_CONTINUATION | CAP_NO_PACKET_SIZE_LIM
             arg.resolve(0, 4).update(0, struct.pack("=I", caps | CAP_REAP_AFTER_DISCONNECT))
             client.complete(0, 0)
@@ -237,16 +249,19 @@ class FakeTracker:
         ):
             client.complete(0, 0)
         elif request == SUBMITURB:
-            self._submit(client, arg)
-        elif request in (REAPURB, REAPURBNDELAY):
-            self._reap(client, arg)
+            self._submit(client, arg, node)
         elif request == DISCARDURB:
-            self._discard(client, arg)
+            self._discard(client, arg, node)
         else:
             return False
         return True
 
-    def _submit(self, client: Any, arg: Any) -> None:
+    def _here(self, node: str) -> bool:
+        """Whether a handle opened on ``node`` has the device. A request that changes what is
+        in flight asks again under :attr:`lock`: an unplug may come while it is read."""
+        return not self.gone and node == self.devnode
+
+    def _submit(self, client: Any, arg: Any, node: str) -> None:
         data = arg.resolve(0, URB_SIZE)
         _type, endpoint, _status, _flags, _ptr, length, _actual = URB_HEAD.unpack(
             _bytes(data)[: URB_HEAD.size]
@@ -255,46 +270,65 @@ class FakeTracker:
         out = b"" if endpoint & 0x80 or buffer is None else _bytes(buffer)[:length]
         urb = Urb(data, buffer, endpoint, length, out)
         with self.lock:
-            if endpoint == self.model.in_ep:
+            if not self._here(node):
+                answer = errno.ENODEV
+            elif endpoint == self.model.in_ep:
+                answer = 0
                 self.reads.append(urb)
                 self._fill()
             elif endpoint == self.model.out_ep:
+                answer = 0
                 if out and self.fd is not None:
                     with contextlib.suppress(OSError):
                         os.write(self.fd, out)
                 data.update(ACTUAL_AT, struct.pack("=i", len(out)))
                 self.done.append((urb, 0))
             else:
-                client.complete(-1, errno.EINVAL)
-                return
-        client.complete(0, 0)
+                answer = errno.EINVAL
+        client.complete(-1 if answer else 0, answer)
 
-    def _reap(self, client: Any, arg: Any) -> None:
-        with self.lock:
-            item = self.done.popleft() if self.done else None
-        if item is None:
+    def _reap(self, client: Any, arg: Any, node: str) -> None:
+        item = self._reaped(node)
+        if item is None and self._here(node):  # nothing done yet: the device may still send
             time.sleep(IDLE_POLL_S)
-            with self.lock:
-                item = self.done.popleft() if self.done else None
+            item = self._reaped(node)
         if item is None:
-            client.complete(-1, errno.ENODEV if self.gone else errno.EAGAIN)
+            client.complete(-1, errno.EAGAIN if self._here(node) else errno.ENODEV)
             return
         urb, status = item
         urb.data.update(STATUS_AT, struct.pack("=i", status))
         arg.resolve(0, 8).set_ptr(0, urb.data)
         client.complete(0, 0)
 
-    def _discard(self, client: Any, arg: Any) -> None:
+    def _reaped(self, node: str) -> tuple[Urb, int] | None:
+        """The next URB done for a handle on ``node``: of the device now, or of the device
+        pulled out under it."""
+        with self.lock:
+            if self._here(node):
+                return self.done.popleft() if self.done else None
+            left = self.left.get(node)
+            if not left:
+                return None
+            item = left.popleft()
+            if not left:
+                del self.left[node]
+            return item
+
+    def _discard(self, client: Any, arg: Any, node: str) -> None:
         (addr,) = struct.unpack("=Q", _bytes(arg)[:8])
         with self.lock:
-            for urb in self.reads:
-                if urb.addr == addr:
-                    self.reads.remove(urb)
-                    urb.data.update(ACTUAL_AT, struct.pack("=i", 0))
-                    self.done.append((urb, -errno.ENOENT))
-                    client.complete(0, 0)
-                    return
-        client.complete(-1, errno.EINVAL)
+            if not self._here(node):
+                answer = errno.ENODEV  # it ended with the device: reapable (see unplug)
+            else:
+                answer = errno.EINVAL
+                for urb in self.reads:
+                    if urb.addr == addr:
+                        self.reads.remove(urb)
+                        urb.data.update(ACTUAL_AT, struct.pack("=i", 0))
+                        self.done.append((urb, -errno.ENOENT))
+                        answer = 0
+                        break
+        client.complete(-1 if answer else 0, answer)
 
 
 def open_pty(link: str) -> int:

@@ -161,6 +161,15 @@ class UsbLink:
     # -- the thread that owns the handle ---------------------------------------------------
 
     def _run(self) -> None:
+        """Read until stopped or lost, then release the handle: only this thread touches it
+        once started, so a close that cannot wait for a read stuck in libusb never frees the
+        handle (and its file descriptor, which the next open may be given) under that read."""
+        try:
+            self._read()
+        finally:
+            self._release()
+
+    def _read(self) -> None:
         dev, in_ep = self._dev, self._model.in_ep
         timeout_error = self._usb.core.USBTimeoutError
         usb_error = self._usb.core.USBError
@@ -228,13 +237,17 @@ class UsbLink:
         self._stop.set()
         if threading.current_thread() is not self._thread:
             self._thread.join(timeout=2 * READ_TIMEOUT_MS / 1000 + WRITE_TIMEOUT_MS / 1000)
+            if self._thread.is_alive():
+                log.warning(
+                    "%s: a read is still inside libusb; the handle is released when it returns",
+                    self.settings.path,
+                )
         while True:  # writes never done: their waiters learn the link closed
             try:
                 _, done = self._writes.get_nowait()
             except queue.Empty:
                 break
             _settle(done, SerialError(f"{self.settings.path}: the link closed"))
-        self._release()
 
     def _release(self) -> None:
         with contextlib.suppress(self._usb.core.USBError):
