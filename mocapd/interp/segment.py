@@ -46,7 +46,7 @@ from mocapd.interp.sphere import (
     to_world,
     unwrap_phi,
 )
-from mocapd.interp.spline import rotations_through, spline_through
+from mocapd.interp.spline import MIN_SIDE, rotations_through, spline_through
 from mocapd.interp.velocity import candidates, end_velocities
 
 FloatArray = NDArray[np.float64]
@@ -198,8 +198,16 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     within = s.steps <= limit + 1 if limit is not None else None
     noise = settings.noise_aware and settings.noise_gate is not None
     serial = window_serial(vel.serial) if noise else None
+    straight: BoolArray | None = None  # short gaps of noisy windows
+    if serial is not None and within is not None:
+        assert settings.noise_gate is not None  # (serial is made only with it)
+        straight = within & (serial < settings.noise_gate)
     through: list[tuple[IntArray, FloatArray]] = []
     if settings.noise_aware:
+        ends_vel[..., 3:] = position_rates(
+            ends_vel[..., 3:], secant[:, 3:], vel.jitter[..., 2], vel.gain[..., 2, :], s.steps,
+            straight, settings,
+        )  # fmt: skip
         through = _noise_aware(ends_vel, secant, tp, twist, total, s, vel, within, serial, settings)
     curves = cubic_curve(
         ends[:, 0], ends_vel[:, 0], ends[:, 1], ends_vel[:, 1], s.steps, s.t, settings
@@ -209,16 +217,18 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     spun: Spun | None = None
     stretch: tuple[IntArray, FloatArray] | None = None
     if serial is not None and within is not None and anywhere(within):
-        # short gaps of smooth windows, or whose positions look smooth themselves: positions
-        # on the spline through the neighbours; loose sensors' rotations on it wherever the
-        # window is not noisy (see spline.py)
+        # short gaps: positions on the spline through the neighbours where it predicts the
+        # samples beside the gap better than the cubic does; loose sensors' rotations on it
+        # wherever the window is not noisy (see spline.py)
         assert settings.noise_gate is not None  # (serial is made only with it)
-        smooth = serial > SMOOTH_SERIAL
-        smooth |= window_serial(vel.serial[..., 2:]) > SMOOTH_SERIAL
-        smooth &= within
-        if anywhere(smooth):
-            g = smooth.nonzero()[0]
+        # (a local gap's own position curve is read only where it is aimed)
+        missing = (s.steps - 1).astype(np.intp)
+        asked = within & (~s.local | (settings.aim_weight(missing) > 0))
+        if anywhere(asked):
+            g = asked.nonzero()[0]
             values, ok = spline_through(s.W[g], s.valid[g], s.steps[g], s.t.shape[1])
+            noisy = None if straight is None else straight[g]
+            ok = ok & spline_predicts_better(s.W[g], s.valid[g], s.steps[g], noisy, settings)
             curves[g[ok], :, 3:] = values[ok]
         spun = _spun(s, within & (serial >= settings.noise_gate) & tw.loose())
         stretch = _lengths_through(s, within & (serial >= settings.noise_gate))
@@ -285,6 +295,100 @@ def _spun(s: GapSamples, loose: BoolArray) -> Spun | None:
     return Spun(g[ok], R[ok]) if anywhere(ok) else None
 
 
+def position_rates(
+    v: FloatArray,
+    chord: FloatArray,
+    jitter: FloatArray,
+    gain: FloatArray,
+    steps: FloatArray,
+    straight: BoolArray | None,
+    settings: FillSettings,
+) -> FloatArray:
+    """The end velocities (G, 2, 3) of the position cubic from the fitted ones ``v`` (the
+    chord where no fit): shrunk towards the ``chord`` (G, 3) by the samples' ``jitter`` (G, 2)
+    through the fits' ``gain`` (G, 2, 2) (:func:`mocapd.interp.noise.noise_aware_velocities`),
+    and on the ``straight`` gaps (short gaps of noisy windows) less their common departure from
+    the chord: the quadratic through both end samples."""
+    v = noise_aware_velocities(steps, v, chord, jitter, gain, settings.noise_shrink or 0.0)
+    if straight is not None and anywhere(straight):
+        q = straight.nonzero()[0]
+        v[q] -= (0.5 * (v[q, 0] + v[q, 1]) - chord[q])[:, None]
+    return v
+
+
+LEFT_OUT = ((0, 1), (0, 2), (1, 1), (1, 2))
+"""(side, j): the variants of a gap that :func:`spline_predicts_better` fills again, each with
+the j samples nearest the gap on that side left out."""
+
+
+def spline_predicts_better(
+    W: FloatArray, valid: BoolArray, steps: FloatArray, straight: BoolArray | None,
+    settings: FillSettings,
+) -> BoolArray:  # fmt: skip
+    """Whether (g,) the spline through both sides predicts the measured positions beside each
+    gap better than the cubic from the fitted end rates (:func:`position_rates`), by leaving
+    them out: each gap is filled again by both with the end sample, then the end sample and
+    the one beyond it, of one side left out (:data:`LEFT_OUT`), and each curve is scored by
+    its summed squared miss of what was left out. Noise-free smooth motion favours the spline,
+    white noise the cubic's averaged rates, and the samples decide, with no threshold; the
+    variants' gaps are longer than the gap, which favours the cubic near the length where the
+    two are level. ``W`` (g, 2, K+1, 3), ``valid`` (g, 2, K+1) and ``steps`` (g,) as in
+    :class:`GapSamples`; ``straight`` (g,) as for :func:`position_rates`, kept for each
+    variant (its window is the gap's). A variant with too few samples left on its side scores
+    nothing; a gap with no variant scored, or a tie, keeps the cubic."""
+    g, _, K1, _ = W.shape
+    left_out = [(side, j) for side, j in LEFT_OUT if K1 - j >= MIN_SIDE]
+    n = len(left_out)
+    if not n:
+        return np.zeros(g, bool)
+    Wv = np.repeat(W[None], n, axis=0)  # (variant, g, 2, K+1, 3)
+    vv = np.repeat(valid[None], n, axis=0)
+    sv = np.empty((n, g))
+    truth = np.empty((n, g, 2, 3))
+    at = np.empty((n, g, 2), np.intp)  # the left-out samples' frames in the variant's gap
+    for i, (side, j) in enumerate(left_out):
+        Wv[i, :, side, : K1 - j] = W[:, side, j:]
+        Wv[i, :, side, K1 - j :] = W[:, side, j : j + 1]  # (invalid samples repeat the end)
+        vv[i, :, side, : K1 - j] = valid[:, side, j:]
+        vv[i, :, side, K1 - j :] = False
+        sv[i] = steps + j
+        out = np.minimum(np.arange(2), j - 1)  # indices left out (one left out: it twice)
+        truth[i] = W[:, side][:, out]
+        at[i] = (j - out)[None] if side == 0 else steps[:, None] + out
+    m = n * g
+    Y, seen = Wv.reshape(m, 2, K1, 3), vv.reshape(m, 2, K1)
+    steps_v, frames, left = sv.reshape(m), at.reshape(m, 2), truth.reshape(m, 2, 3)
+    spline, ok = spline_through(Y, seen, steps_v, int(steps_v.max()) - 1)
+    spline = spline[np.arange(m)[:, None], frames - 1]
+    context = max(settings.context_frames, settings.after_frames)
+    fits = end_velocities(
+        Y.reshape(2 * m, K1, 3),
+        seen.reshape(2 * m, K1),
+        _SIDE_SIGN[None].repeat(m, axis=0).reshape(-1),
+        candidates(context, settings.velocity_degree),
+        (3,),
+        settings.velocity_degree == "auto",
+    )
+    secant = (Y[:, 1, 0] - Y[:, 0, 0]) / steps_v[:, None]
+    v = np.where(fits.known.reshape(m, 2, 1), fits.v.reshape(m, 2, 3), secant[:, None])
+    if settings.noise_aware:
+        v = position_rates(
+            v, secant, fits.jitter.reshape(m, 2), fits.gain.reshape(m, 2, 2), steps_v,
+            None if straight is None else np.tile(straight, n), settings,
+        )  # fmt: skip
+    t = frames / steps_v[:, None]
+    cubic = cubic_curve(Y[:, 0, 0], v[:, 0], Y[:, 1, 0], v[:, 1], steps_v, t, settings)
+    scored = ok & seen[:, 0, 0] & seen[:, 1, 0]  # (the variant's end samples measured)
+
+    def miss(P: FloatArray) -> FloatArray:
+        d = (P - left).reshape(m, 6)
+        summed = np.where(scored, np.add.reduce(d * d, axis=1), 0.0).reshape(n, g)
+        total: FloatArray = np.add.reduce(summed, axis=0)
+        return total
+
+    return np.asarray(miss(spline) < miss(cubic), dtype=bool)
+
+
 def _noise_aware(
     ends_vel: FloatArray,
     secant: FloatArray,
@@ -297,14 +401,13 @@ def _noise_aware(
     serial: FloatArray | None,
     settings: FillSettings,
 ) -> list[tuple[IntArray, FloatArray]]:
-    """Adjust the end velocities (G, 2, 6) in place to the noise of the samples (see
-    :mod:`mocapd.interp.noise`): the positions' always (on noisy windows' gaps of up to
-    ``short_gap_frames`` frames without their common departure from the chord), the direction
-    angles' (``tp``) and the twist's (``twist``, each side since its end frame: after the gap
-    offset by ``total``, so that one curve runs through both sides) only on windows found
-    noisy. Returns, for gaps of up to ``short_gap_frames`` frames on smooth windows, the angles
-    (theta, phi, twist) at their gap frames from the polynomial through both sides (gap
-    indices, values (g, T, 3)) per window. ``within`` marks those short gaps (None without
+    """Adjust the angles' end velocities (G, 2, 6) in place to the noise of the samples (see
+    :mod:`mocapd.interp.noise`; the positions': :func:`position_rates`): the direction angles'
+    (``tp``) and the twist's (``twist``, each side since its end frame: after the gap offset by
+    ``total``, so that one curve runs through both sides) only on windows found noisy. Returns,
+    for gaps of up to ``short_gap_frames`` frames on smooth windows, the angles (theta, phi,
+    twist) at their gap frames from the polynomial through both sides (gap indices, values
+    (g, T, 3)) per window. ``within`` marks those short gaps (None without
     ``short_gap_frames``), ``serial`` is :func:`window_serial` of the gaps (None without
     ``noise_gate``)."""
     k = settings.noise_shrink or 0.0
@@ -322,18 +425,11 @@ def _noise_aware(
             k,
         )
 
-    adjust(slice(3, 6), 2)
     through: list[tuple[IntArray, FloatArray]] = []
     if settings.noise_gate is None or serial is None:
         return through
     among = serial < settings.noise_gate
     noisy, smooth = anywhere(among), False
-    if noisy and within is not None:
-        q = (among & within).nonzero()[0]
-        if q.size:  # the quadratic: both end velocities lose their mean departure from the chord
-            v = ends_vel[q, :, 3:]
-            chord = secant[q, 3:]
-            ends_vel[q, :, 3:] = v - (0.5 * (v[:, 0] + v[:, 1]) - chord)[:, None]
     if within is not None:
         short = within & (serial > SMOOTH_SERIAL)
         smooth = anywhere(short)

@@ -333,8 +333,10 @@ def _jittery_turn(seed: int, frames: int) -> tuple[np.ndarray, ...]:
 def test_short_root_gaps_on_jittery_turns_are_filled_by_the_noise(gap: int) -> None:
     # the window is found noisy: the angles' end velocities adjusted to the noise must bring
     # the orientation error clearly below the plain fits' (noise_gate null); positions run
-    # from and to the end samples (a fill meets the measurements), within 1 % of the straight
-    # line between them, the best curve through them on this constant-velocity motion
+    # from and to the end samples (a fill meets the measurements), within 2 % of the straight
+    # line between them, the best curve through them on this constant-velocity motion (the
+    # samples left out beside a gap pick the quadratic on nearly every gap; one where the
+    # noise happens to favour the spline costs a little)
     truth_P, P, truth_R, R = _jittery_turn(6, 3000)
     miss = np.zeros((len(P), 1), bool)
     starts = np.arange(30, len(P) - 30, 25)
@@ -355,16 +357,18 @@ def test_short_root_gaps_on_jittery_turns_are_filled_by_the_noise(gap: int) -> N
     for s in starts:
         t = (np.arange(1, gap + 1) / (gap + 1))[:, None, None]
         line[s : s + gap] = (1 - t) * P[s - 1] + t * P[s + gap]
-    assert rmse(default.positions) < 1.01 * rmse(line)
-    assert rmse(default.positions) <= rmse(plain.positions)
+    assert rmse(default.positions) < 1.02 * rmse(line)
+    assert rmse(default.positions) <= 1.02 * rmse(plain.positions)
 
 
 @pytest.mark.parametrize("gap", [2, 5, 10, 11])
 def test_short_root_gaps_on_jittery_motion_fill_positions_on_the_quadratic(gap: int) -> None:
     # on windows found noisy, gaps of up to short_gap_frames run positions on a quadratic in
     # the frame through both end samples (third differences zero from end sample to end
-    # sample), no worse than the cubic on this constant-velocity motion under white noise;
-    # longer gaps keep the cubic
+    # sample) wherever it predicts the samples left out beside the gap better than the
+    # spline: under white noise, on nearly every gap, no worse than the cubic on this
+    # constant-velocity motion (within 1 %: the rare gap the spline takes); longer gaps keep
+    # the cubic
     truth_P, P, _, R = _jittery_turn(6, 3000)
     miss = np.zeros((len(P), 1), bool)
     starts = np.arange(30, len(P) - 30, 25 + gap)
@@ -374,9 +378,10 @@ def test_short_root_gaps_on_jittery_motion_fill_positions_on_the_quadratic(gap: 
     on = fill_gaps(P, R, miss, sk, FillSettings())
     off = fill_gaps(P, R, miss, sk, FillSettings(short_gap_frames=None))
 
-    def third(r: FillResult) -> float:
-        run = [r.positions[s - 1 : s + gap + 1, 0]]
-        return max(float(np.abs(np.diff(q, 3, axis=0)).max()) for q in run for s in starts)
+    def straight(r: FillResult) -> float:
+        """The share of the gaps on the quadratic."""
+        runs = [r.positions[s - 1 : s + gap + 1, 0] for s in starts]
+        return float(np.mean([np.abs(np.diff(q, 3, axis=0)).max() < 1e-9 for q in runs]))
 
     def rmse(r: FillResult) -> float:
         return float(np.sqrt(np.mean((r.positions[miss] - truth_P[miss]) ** 2)))
@@ -384,9 +389,9 @@ def test_short_root_gaps_on_jittery_motion_fill_positions_on_the_quadratic(gap: 
     if gap > (FillSettings().short_gap_frames or 0):
         np.testing.assert_array_equal(on.positions, off.positions)
         return
-    assert third(on) < 1e-9
+    assert straight(on) > 0.95
     assert not np.array_equal(on.positions, off.positions)
-    assert rmse(on) <= rmse(off)
+    assert rmse(on) <= 1.01 * rmse(off)
 
 
 def test_noise_gate_leaves_smooth_motion_untouched_but_its_short_gaps() -> None:

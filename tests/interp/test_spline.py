@@ -77,9 +77,7 @@ S = 60
 """Its gap's first frame."""
 
 
-def _swinging_child(
-    length: FloatArray, gap: int
-) -> tuple[FloatArray, FillResult]:
+def _swinging_child(length: FloatArray, gap: int) -> tuple[FloatArray, FillResult]:
     """A child whose sensor turns on its own (a steady turn in world axes) while its segment,
     ``length`` (F,) long, swings smoothly under a turning parent; ``gap`` frames of the child
     from frame S missing. Returns the rotations played and the fill, which filled them all
@@ -137,3 +135,53 @@ def test_a_stretching_segment_keeps_the_length_it_was_measured_to_follow(gap: in
     _, got = _swinging_child(length, gap)
     filled = np.linalg.norm(got.positions[S : S + gap, 1] - got.positions[S : S + gap, 0], axis=-1)
     np.testing.assert_allclose(filled, length[S : S + gap], atol=1e-6)
+
+
+def _root_with_constant_orientation(kind: str) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """A root's true and measured positions (F, 1, 3) and its rotations (F, 1, 3, 3), which do
+    not change: ``smooth``, a Lissajous curve sampled at about 30 frames a cycle with 0.2 mm of
+    noise; ``noisy``, a straight line at constant speed with 1 mm of white noise. Only the
+    positions can tell the two apart."""
+    rng = np.random.default_rng(3)
+    k = np.arange(3000, dtype=np.float64)
+    if kind == "smooth":
+        w = 0.2
+        truth = np.stack(
+            [20 * np.sin(w * k), 15 * np.cos(0.77 * w * k + 1), 10 * np.sin(0.54 * w * k)], -1
+        )
+        noise = 0.02
+    else:
+        truth = np.array([10.0, -5.0, 3.0]) + k[:, None] * np.array([0.3, 0.1, -0.2])
+        noise = 0.1
+    truth = truth[:, None]
+    R = np.broadcast_to(np.eye(3), (len(k), 1, 3, 3)).copy()
+    return truth, truth + rng.normal(scale=noise, size=truth.shape), R
+
+
+@pytest.mark.parametrize("kind", ["smooth", "noisy"])
+@pytest.mark.parametrize("gap", [2, 5])
+def test_short_root_gaps_take_the_curve_that_predicts_the_samples_left_out(
+    kind: str, gap: int
+) -> None:
+    # the spline through the neighbours (scipy's, through the same context) wins on the smooth
+    # curve, the cubic from the fitted end rates on the noisy line; leaving the samples beside
+    # each gap out picks, gap by gap, the one that predicts them better: within 3 % of the
+    # better of the two, on each
+    truth, P, R = _root_with_constant_orientation(kind)
+    miss = np.zeros((len(P), 1), bool)
+    starts = np.arange(30, len(P) - 30, 25 + gap)
+    for s in starts:
+        miss[s : s + gap] = True
+    sk = Skeleton.from_parents((1,), {})
+
+    def rmse(Q: FloatArray) -> float:
+        return float(np.sqrt(np.mean((Q[miss] - truth[miss]) ** 2)))
+
+    chosen = rmse(fill_gaps(P, R, miss, sk, FillSettings()).positions)
+    cubic = rmse(fill_gaps(P, R, miss, sk, FillSettings(short_gap_frames=None)).positions)
+    c = FillSettings().context_frames
+    spline = P.copy()
+    for s in starts:
+        known = np.r_[s - c : s, s + gap : s + gap + c]
+        spline[s : s + gap, 0] = CubicSpline(known, P[known, 0])(np.arange(s, s + gap))
+    assert chosen <= 1.03 * min(cubic, rmse(spline))
