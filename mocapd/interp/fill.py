@@ -245,6 +245,8 @@ class _Aim(NamedTuple):
     ) -> _Aim | None:
         anchored = local & (~oriented | followed)  # world-anchored (followed ones included)
         w = settings.aim_weight(runs.end - runs.start - 1) * anchored  # (exact: w >= 0)
+        if got.aimed is not None:  # short gaps whose left-out samples chose the aim
+            w[got.aimed] = 1.0
         aimed = w > 0
         if not anywhere(aimed):
             return None
@@ -448,7 +450,8 @@ class _Work:
         steps = (runs.end - runs.start).astype(np.float64)
         t = (runs.frames - runs.start[:, None]) / steps[:, None]
         quadratic = settings.quadratic(self.skeleton.station_ids.take(runs.j))
-        return GapSamples(Pc, W, Rc, ok, local, trusted, steps, t, quadratic, world)
+        anchored = np.asarray(local & ~oriented, dtype=bool)
+        return GapSamples(Pc, W, Rc, ok, local, trusted, steps, t, quadratic, world, anchored)
 
     def store(
         self,

@@ -10,7 +10,7 @@ direction + twist scheme on its own axes).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -52,6 +52,7 @@ from mocapd.interp.velocity import candidates, end_velocities
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.intp]
+_Scalar = TypeVar("_Scalar", bound=np.generic)
 
 # channels of the velocity estimate: (theta, phi) of the direction, twist about it, vector
 _GROUPS = (2, 1, 3)
@@ -83,6 +84,9 @@ class GapSamples(NamedTuple):
     world: FloatArray
     """(G, 2, K+1, 3, 3) world rotation of the station (= A for gaps that are not local or keep
     the transmitter's axes)."""
+    anchored: BoolArray
+    """(G,) whether the gap is a child in the transmitter's axes at its parent's position
+    (world-anchored: V = W - the parent's position)."""
 
 
 class Velocities(NamedTuple):
@@ -146,6 +150,9 @@ class Interpolated(NamedTuple):
     spun: Spun | None
     """World rotations on the spline of the gaps whose sensor is loose on its segment (see
     :func:`mocapd.interp.spline.rotations_through`), None when there are none."""
+    aimed: IntArray | None
+    """The world-anchored children's short gaps whose segment points at their own position
+    curve (:func:`aim_predicts_better`), None when there are none."""
 
     def rotations(self, direction: FloatArray | None = None) -> FloatArray:
         """(G, T, 3, 3) along ``direction`` (G, T, 3) (default: the interpolated one)."""
@@ -153,8 +160,12 @@ class Interpolated(NamedTuple):
         return self.twist.rotations(self.angle, d, self.t)
 
 
-def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
-    """The batch's gap frames (see :class:`Interpolated`)."""
+def interpolate(
+    s: GapSamples, settings: FillSettings, *, spline: BoolArray | None = None
+) -> Interpolated:
+    """The batch's gap frames (see :class:`Interpolated`). ``spline`` (G,): the batch is the
+    variants :func:`aim_predicts_better` scores, and these are the short gaps whose positions
+    take the spline (their gaps' choice); their own aim is not asked."""
     G = s.V.shape[0]
     # the segment's direction, or the sensor axis Ax for gaps that are not local: rows of a
     # fresh array set by the mask (np.where broadcasting a (G, 1, 1, 1) mask costs several
@@ -216,6 +227,7 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
         curves[g, :, :3] = values
     spun: Spun | None = None
     stretch: tuple[IntArray, FloatArray] | None = None
+    splined = np.zeros(G, bool)  # the gaps whose positions took the spline
     if serial is not None and within is not None and anywhere(within):
         # short gaps: positions on the spline through the neighbours where it predicts the
         # samples beside the gap better than the cubic does; loose sensors' rotations on it
@@ -223,13 +235,17 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
         assert settings.noise_gate is not None  # (serial is made only with it)
         # (a local gap's own position curve is read only where it is aimed)
         missing = (s.steps - 1).astype(np.intp)
-        asked = within & (~s.local | (settings.aim_weight(missing) > 0))
+        asked = within & (~s.local | s.anchored | (settings.aim_weight(missing) > 0))
         if anywhere(asked):
             g = asked.nonzero()[0]
             values, ok = spline_through(s.W[g], s.valid[g], s.steps[g], s.t.shape[1])
             noisy = None if straight is None else straight[g]
-            ok = ok & spline_predicts_better(s.W[g], s.valid[g], s.steps[g], noisy, settings)
+            if spline is None:
+                ok = ok & spline_predicts_better(s.W[g], s.valid[g], s.steps[g], noisy, settings)
+            else:
+                ok = ok & spline[g]
             curves[g[ok], :, 3:] = values[ok]
+            splined[g[ok]] = True
         spun = _spun(s, within & (serial >= settings.noise_gate) & tw.loose())
         stretch = _lengths_through(s, within & (serial >= settings.noise_gate))
     quadratic = count_nonzero(s.quadratic)
@@ -270,7 +286,14 @@ def interpolate(s: GapSamples, settings: FillSettings) -> Interpolated:
     free = curves[..., 3:]
     if roots:
         along[own] = free[own]  # (along is a fresh array)
-    return Interpolated(along, free, dt, tw, angle, s.t, spun)
+    aimed: IntArray | None = None
+    if spline is None and serial is not None and within is not None and settings.aim_frames:
+        near = within & s.anchored
+        if anywhere(near):
+            g = near.nonzero()[0]
+            g = g[aim_predicts_better(s, g, splined[g], settings)]
+            aimed = g if g.size else None
+    return Interpolated(along, free, dt, tw, angle, s.t, spun, aimed)
 
 
 def _lengths_through(s: GapSamples, short: BoolArray) -> tuple[IntArray, FloatArray] | None:
@@ -317,8 +340,117 @@ def position_rates(
 
 
 LEFT_OUT = ((0, 1), (0, 2), (1, 1), (1, 2))
-"""(side, j): the variants of a gap that :func:`spline_predicts_better` fills again, each with
-the j samples nearest the gap on that side left out."""
+"""(side, j): the variants of a gap that :func:`spline_predicts_better` and
+:func:`aim_predicts_better` fill again, each with the j samples nearest the gap on that side
+left out."""
+
+
+class LeftOut(NamedTuple):
+    """The variants of g gaps with samples left out (:data:`LEFT_OUT`, those that leave at
+    least ``MIN_SIDE`` samples on their side): n per gap, m = n g rows, variant-major."""
+
+    left_out: tuple[tuple[int, int], ...]
+    g: int
+    valid: BoolArray
+    """(m, 2, K+1) the variants' usable samples."""
+    steps: FloatArray
+    """(m,) the variants' frame steps (the gap's plus j)."""
+    frames: IntArray
+    """(m, 2) the left-out samples' frames in the variant's gap, 1-based (one sample left out:
+    it twice)."""
+    out: IntArray
+    """(n, 2) the left-out samples' indices on their side, in the same order."""
+
+    @classmethod
+    def of(cls, valid: BoolArray, steps: FloatArray) -> LeftOut | None:
+        g, _, K1 = valid.shape
+        left_out = tuple((side, j) for side, j in LEFT_OUT if K1 - j >= MIN_SIDE)
+        if not left_out:
+            return None
+        n = len(left_out)
+        out = np.minimum(np.arange(2)[None], np.array([j for _, j in left_out])[:, None] - 1)
+        frames = np.empty((n, g, 2), np.intp)
+        sv = np.empty((n, g))
+        for i, (side, j) in enumerate(left_out):
+            sv[i] = steps + j
+            frames[i] = (j - out[i])[None] if side == 0 else steps[:, None] + out[i]
+        self = cls(left_out, g, valid, sv.reshape(-1), frames.reshape(-1, 2), out)
+        seen = self.shift(valid)
+        for i, (side, j) in enumerate(left_out):
+            seen[i * g : (i + 1) * g, side, K1 - j :] = False
+        return self._replace(valid=seen)
+
+    def shift(self, X: NDArray[_Scalar]) -> NDArray[_Scalar]:
+        """The variants (m, 2, K+1, ...) of per-sample X (g, 2, K+1, ...): on its side, the
+        samples beyond those left out move up to the end, the freed places repeat the new end
+        sample (as invalid samples do)."""
+        K1 = X.shape[2]
+        Y = np.repeat(X[None], len(self.left_out), axis=0)
+        for i, (side, j) in enumerate(self.left_out):
+            Y[i, :, side, : K1 - j] = X[:, side, j:]
+            Y[i, :, side, K1 - j :] = X[:, side, j : j + 1]
+        return Y.reshape(-1, *X.shape[1:])
+
+    def left(self, X: FloatArray) -> FloatArray:
+        """The left-out samples (m, 2, ...) of per-sample X (g, 2, K+1, ...)."""
+        parts = [X[:, side][:, self.out[i]] for i, (side, _) in enumerate(self.left_out)]
+        return np.concatenate(parts, axis=0)
+
+    def at_frames(self, Y: FloatArray) -> FloatArray:
+        """Per-frame values Y (m, T, ...) of the variants at their left-out samples' frames."""
+        return Y[np.arange(len(self.frames))[:, None], self.frames - 1]
+
+    def trusted(self, trusted: BoolArray) -> BoolArray:
+        """The variants' ``GapSamples.trusted`` (m, 2) from the gaps' (g, 2): a new end sample
+        is valid only with its parent measured there (``_Work.samples``)."""
+        out = np.tile(trusted, (len(self.left_out), 1))
+        for i, (side, _) in enumerate(self.left_out):
+            out[i * self.g : (i + 1) * self.g, side] = True
+        return out
+
+    def scored(self, ok: BoolArray) -> BoolArray:
+        """Which variants (m,) count: ``ok`` ones whose end samples are measured."""
+        return np.asarray(ok & self.valid[:, 0, 0] & self.valid[:, 1, 0], dtype=bool)
+
+    def summed(self, miss: FloatArray, scored: BoolArray) -> FloatArray:
+        """Per gap (g,): the squared misses (m, 2, D) of the scored variants, summed."""
+        d = np.add.reduce((miss * miss).reshape(len(miss), -1), axis=1)
+        total: FloatArray = np.add.reduce(np.where(scored, d, 0.0).reshape(-1, self.g), axis=0)
+        return total
+
+
+def aim_predicts_better(
+    s: GapSamples, g: IntArray, splined: BoolArray, settings: FillSettings
+) -> BoolArray:
+    """Whether (g,) the world-anchored children's short gaps ``g`` predict the samples beside
+    them better with their segment pointed at their own position curve (the aim of
+    ``FillSettings.aim_frames``, full) than by the construction in the transmitter's axes: the
+    batch of their variants with samples left out (:class:`LeftOut`) is filled by both, and
+    each scored by its summed squared miss of what was left out, as the positions' spline is
+    chosen (:func:`spline_predicts_better`). A chain whose segments stretch (marker clusters on
+    skin) is better followed by its own curves; a rigid one by the construction, which keeps
+    its length. ``splined`` (g,): which of them run their positions on the spline; their
+    variants do too. A tie, or no variant scored, keeps the construction."""
+    lo = LeftOut.of(s.valid[g], s.steps[g])
+    if lo is None:
+        return np.zeros(len(g), bool)
+    m = len(lo.frames)
+    T = int(lo.steps.max()) - 1
+    t = np.minimum(np.arange(1, T + 1)[None], lo.steps[:, None] - 1) / lo.steps[:, None]
+    variants = GapSamples(
+        lo.shift(s.V[g]), lo.shift(s.W[g]), lo.shift(s.A[g]), lo.valid,
+        np.tile(s.local[g], len(lo.left_out)), lo.trusted(s.trusted[g]), lo.steps, t,
+        np.tile(s.quadratic[g], len(lo.left_out)), lo.shift(s.world[g]),
+        np.ones(m, bool),
+    )  # fmt: skip
+    got = interpolate(variants, settings, spline=np.tile(splined, len(lo.left_out)))
+    V, W = lo.left(s.V[g]), lo.left(s.W[g])
+    origin = W - V  # the parent's measured position there
+    vec, free = lo.at_frames(got.vec), lo.at_frames(got.free)
+    length = np.sqrt(np.add.reduce(vec * vec, axis=-1, keepdims=True))
+    aimed = origin + length * unit(free - origin)
+    scored = lo.scored(np.ones(m, bool))
+    return np.asarray(lo.summed(aimed - W, scored) < lo.summed(vec - V, scored), dtype=bool)
 
 
 def spline_predicts_better(
@@ -336,57 +468,35 @@ def spline_predicts_better(
     :class:`GapSamples`; ``straight`` (g,) as for :func:`position_rates`, kept for each
     variant (its window is the gap's). A variant with too few samples left on its side scores
     nothing; a gap with no variant scored, or a tie, keeps the cubic."""
-    g, _, K1, _ = W.shape
-    left_out = [(side, j) for side, j in LEFT_OUT if K1 - j >= MIN_SIDE]
-    n = len(left_out)
-    if not n:
-        return np.zeros(g, bool)
-    Wv = np.repeat(W[None], n, axis=0)  # (variant, g, 2, K+1, 3)
-    vv = np.repeat(valid[None], n, axis=0)
-    sv = np.empty((n, g))
-    truth = np.empty((n, g, 2, 3))
-    at = np.empty((n, g, 2), np.intp)  # the left-out samples' frames in the variant's gap
-    for i, (side, j) in enumerate(left_out):
-        Wv[i, :, side, : K1 - j] = W[:, side, j:]
-        Wv[i, :, side, K1 - j :] = W[:, side, j : j + 1]  # (invalid samples repeat the end)
-        vv[i, :, side, : K1 - j] = valid[:, side, j:]
-        vv[i, :, side, K1 - j :] = False
-        sv[i] = steps + j
-        out = np.minimum(np.arange(2), j - 1)  # indices left out (one left out: it twice)
-        truth[i] = W[:, side][:, out]
-        at[i] = (j - out)[None] if side == 0 else steps[:, None] + out
-    m = n * g
-    Y, seen = Wv.reshape(m, 2, K1, 3), vv.reshape(m, 2, K1)
-    steps_v, frames, left = sv.reshape(m), at.reshape(m, 2), truth.reshape(m, 2, 3)
-    spline, ok = spline_through(Y, seen, steps_v, int(steps_v.max()) - 1)
-    spline = spline[np.arange(m)[:, None], frames - 1]
+    lo = LeftOut.of(valid, steps)
+    if lo is None:
+        return np.zeros(len(W), bool)
+    m, K1 = len(lo.frames), W.shape[2]
+    Y = lo.shift(W)
+    spline, ok = spline_through(Y, lo.valid, lo.steps, int(lo.steps.max()) - 1)
     context = max(settings.context_frames, settings.after_frames)
     fits = end_velocities(
         Y.reshape(2 * m, K1, 3),
-        seen.reshape(2 * m, K1),
+        lo.valid.reshape(2 * m, K1),
         _SIDE_SIGN[None].repeat(m, axis=0).reshape(-1),
         candidates(context, settings.velocity_degree),
         (3,),
         settings.velocity_degree == "auto",
     )
-    secant = (Y[:, 1, 0] - Y[:, 0, 0]) / steps_v[:, None]
+    secant = (Y[:, 1, 0] - Y[:, 0, 0]) / lo.steps[:, None]
     v = np.where(fits.known.reshape(m, 2, 1), fits.v.reshape(m, 2, 3), secant[:, None])
     if settings.noise_aware:
         v = position_rates(
-            v, secant, fits.jitter.reshape(m, 2), fits.gain.reshape(m, 2, 2), steps_v,
-            None if straight is None else np.tile(straight, n), settings,
+            v, secant, fits.jitter.reshape(m, 2), fits.gain.reshape(m, 2, 2), lo.steps,
+            None if straight is None else np.tile(straight, len(lo.left_out)), settings,
         )  # fmt: skip
-    t = frames / steps_v[:, None]
-    cubic = cubic_curve(Y[:, 0, 0], v[:, 0], Y[:, 1, 0], v[:, 1], steps_v, t, settings)
-    scored = ok & seen[:, 0, 0] & seen[:, 1, 0]  # (the variant's end samples measured)
-
-    def miss(P: FloatArray) -> FloatArray:
-        d = (P - left).reshape(m, 6)
-        summed = np.where(scored, np.add.reduce(d * d, axis=1), 0.0).reshape(n, g)
-        total: FloatArray = np.add.reduce(summed, axis=0)
-        return total
-
-    return np.asarray(miss(spline) < miss(cubic), dtype=bool)
+    t = lo.frames / lo.steps[:, None]
+    cubic = cubic_curve(Y[:, 0, 0], v[:, 0], Y[:, 1, 0], v[:, 1], lo.steps, t, settings)
+    left, scored = lo.left(W), lo.scored(ok)
+    return np.asarray(
+        lo.summed(lo.at_frames(spline) - left, scored) < lo.summed(cubic - left, scored),
+        dtype=bool,
+    )
 
 
 def _noise_aware(

@@ -7,8 +7,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from recordings import recordings
 
-from mocapd.emulator.motion import Motion, generated_arm, load_motion
+from mocapd.emulator.motion import Motion, generated_arm
 from mocapd.interp import FillSettings, Skeleton, fill_gaps
 
 DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
@@ -87,15 +88,7 @@ def test_smooth_fill_edge_steps_are_the_motions_own() -> None:
 
 
 def _real(name: str) -> list[Motion]:
-    if not (DATA / "README.md").is_file():
-        pytest.skip(f"real data not found at {DATA} (../shared/data beside the checkout)")
-    if name == "fastrak-wrist":
-        files = sorted((DATA / name / "pick_and_place").glob("*.traj"))[:12]
-    elif name == "cmu-bvh":
-        files = [DATA / name / "131_01.bvh"]
-    else:
-        files = sorted((DATA / name).glob("*.csv"))
-    return [load_motion(f) for f in files]
+    return recordings(DATA, name)
 
 
 @pytest.mark.parametrize("name", ["cmu-bvh", "fastrak-wrist", "ktk"])
@@ -127,3 +120,4 @@ def test_real_fill_edge_steps_are_no_larger_than_the_measured_ones_beside(name: 
     assert len(ratios) > 30
     assert max(ratios) < 2.0, f"largest edge step {max(ratios):.2f}x the measured ones beside"
     assert np.median(ratios) < 1.0
+

@@ -627,9 +627,11 @@ def test_followed_children_follow_filled_parents_of_any_kind() -> None:
     assert np.abs(r.rotations[100:116, 1] - paper.rotations[100:116, 1]).max() > 1e-6
 
 
-def test_short_gaps_are_not_aimed() -> None:
+def test_short_gaps_of_a_rigid_chain_are_not_aimed() -> None:
+    # 10 frames: half of aim_frames, weight 0; on the rigid arm the construction predicts the
+    # samples left out beside the gap better than the children's own curves (decision 018)
     miss = np.zeros(ARM.positions.shape[:2], bool)
-    miss[100:110, 1:3] = True  # 10 frames: half of aim_frames, weight 0
+    miss[100:110, 1:3] = True
     r = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON)
     plain = fill_gaps(ARM.positions, ARM.rotations, miss, SKELETON, FillSettings(aim_frames=None))
     np.testing.assert_array_equal(r.positions, plain.positions)
