@@ -288,7 +288,7 @@ def interpolate(
         along[own] = free[own]  # (along is a fresh array)
     aimed: IntArray | None = None
     if spline is None and serial is not None and within is not None and settings.aim_frames:
-        near = within & s.anchored
+        near = within & s.anchored & tw.loose()  # (a rigid sensor's construction leads)
         if anywhere(near):
             g = near.nonzero()[0]
             g = g[aim_predicts_better(s, g, splined[g], settings)]
@@ -429,8 +429,10 @@ def aim_predicts_better(
     each scored by its summed squared miss of what was left out, as the positions' spline is
     chosen (:func:`spline_predicts_better`). A chain whose segments stretch (marker clusters on
     skin) is better followed by its own curves; a rigid one by the construction, which keeps
-    its length. ``splined`` (g,): which of them run their positions on the spline; their
-    variants do too. A tie, or no variant scored, keeps the construction."""
+    its length; only loose sensors' gaps are asked (``Twist.loose``: a sensor that turns with
+    its segment gives the construction its lead, as for the rotations' spline). ``splined``
+    (g,): which of them run their positions on the spline; their variants do too. A tie, or no
+    variant scored, keeps the construction."""
     lo = LeftOut.of(s.valid[g], s.steps[g])
     if lo is None:
         return np.zeros(len(g), bool)
