@@ -246,7 +246,8 @@ def interpolate(
                 ok = ok & spline[g]
             curves[g[ok], :, 3:] = values[ok]
             splined[g[ok]] = True
-        spun = _spun(s, within & (serial >= settings.noise_gate) & tw.loose())
+        if spline is None:  # (the variants' rotations are not read)
+            spun = _spun(s, within & (serial >= settings.noise_gate) & tw.loose())
         stretch = _lengths_through(s, within & (serial >= settings.noise_gate))
     quadratic = count_nonzero(s.quadratic)
     xyz: FloatArray | None = None
@@ -261,7 +262,8 @@ def interpolate(
     if settings.twist_curve == "cubic":
         angle = curves[..., 2]
         # a quadratic direction stays on the great circle through d0: it encloses no area
-        if xyz is not None:
+        # (the variants of aim_predicts_better read no rotation)
+        if xyz is not None and spline is None:
             phase = _transport_phase(xyz, d1, frame, s.t, settings.cubic_weights())
             angle = angle + (phase if not quadratic else np.where(s.quadratic[:, None], 0, phase))
     else:
