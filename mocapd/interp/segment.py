@@ -233,9 +233,11 @@ def interpolate(
         # samples beside the gap better than the cubic does; loose sensors' rotations on it
         # wherever the window is not noisy (see spline.py)
         assert settings.noise_gate is not None  # (serial is made only with it)
-        # (a local gap's own position curve is read only where it is aimed)
+        # (a local gap's own position curve is read only where it is or may be aimed; the
+        # variants of aim_predicts_better are all asked)
         missing = (s.steps - 1).astype(np.intp)
-        asked = within & (~s.local | s.anchored | (settings.aim_weight(missing) > 0))
+        aimable = s.anchored if spline is not None else s.anchored & tw.loose()
+        asked = within & (~s.local | aimable | (settings.aim_weight(missing) > 0))
         if anywhere(asked):
             g = asked.nonzero()[0]
             values, ok = spline_through(s.W[g], s.valid[g], s.steps[g], s.t.shape[1])
@@ -291,7 +293,7 @@ def interpolate(
     aimed: IntArray | None = None
     if spline is None and serial is not None and within is not None and settings.aim_frames:
         near = within & s.anchored & tw.loose()  # (a rigid sensor's construction leads)
-        if anywhere(near):
+        if anywhere(near):  # (then the positions' choice above was made: splined is known)
             g = near.nonzero()[0]
             g = g[aim_predicts_better(s, g, splined[g], settings)]
             aimed = g if g.size else None
