@@ -13,6 +13,7 @@ import shutil
 import subprocess
 import sys
 from collections.abc import Mapping
+from pathlib import Path
 
 
 def require_valgrind() -> None:
@@ -26,14 +27,22 @@ long as the scheduler lets them, which moved the count of the same script by a b
 instructions from one run to the next; and string hashes order sets and dicts."""
 
 
+TREE = str(Path(__file__).resolve().parent.parent)
+"""The checkout these benchmarks belong to: the package they count is its own."""
+
+
 def instructions(script: str, args: list[str], env: Mapping[str, str] | None = None) -> int:
     """Instructions Python runs for ``python -c script *args`` (callgrind's total), with one
-    BLAS thread and a fixed hash seed, so that the same script counts the same."""
+    BLAS thread and a fixed hash seed, so that the same script counts the same. The package
+    imported is this checkout's (:data:`TREE` first on the path; ``-P``: not the current
+    directory's, which ``-c`` would put first)."""
+    base = os.environ if env is None else env
+    path = os.pathsep.join(p for p in (TREE, base.get("PYTHONPATH", "")) if p)
     out = subprocess.run(
         ["valgrind", "--tool=callgrind", "--callgrind-out-file=/dev/null",
-         sys.executable, "-c", script, *args],
+         sys.executable, "-P", "-c", script, *args],
         capture_output=True, text=True, check=True,
-        env={**(os.environ if env is None else env), **REPEATABLE},
+        env={**base, **REPEATABLE, "PYTHONPATH": path},
     )  # fmt: skip
     m = re.search(r"Collected : (\d+)", out.stderr)
     if m is None:
