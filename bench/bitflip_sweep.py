@@ -249,8 +249,10 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args()
     if args.emulator:
-        print(f"{'case':20} {'measured':>8} {'p99 cm':>7} {'max cm':>7} {'max deg':>7} "
-              f"{'>5cm|10d':>8} {'foreign':>7} {'seq twice':>9} {'increasing':>10}")
+        print(
+            f"{'case':20} {'measured':>8} {'p99 cm':>7} {'max cm':>7} {'max deg':>7} "
+            f"{'>5cm|10d':>8} {'foreign':>7} {'seq twice':>9} {'increasing':>10}"
+        )
         for c in CASES:
             if args.case and not any(c.name.startswith(p) for p in args.case):
                 continue
@@ -259,8 +261,9 @@ def main() -> None:
                   f"{r['max_deg']:7.2f} {r['over']:8d} {r['foreign']:7d} {r['seq_twice']:9d} "
                   f"{r['seq_increasing']!s:>10}", flush=True)  # fmt: skip
         return
-    print(f"{'case':20} {'field':10} {'flips':>5} {'lost+':>6} {'seq!':>5} {'wrong':>6}"
-          f" {'hit ok':>6}")
+    print(
+        f"{'case':20} {'field':10} {'flips':>5} {'lost+':>6} {'seq!':>5} {'wrong':>6} {'hit ok':>6}"
+    )
     t0 = time.perf_counter()
     for c in CASES:
         if args.case and not any(c.name.startswith(p) for p in args.case):
@@ -269,10 +272,12 @@ def main() -> None:
             print(f"{r['case']:20} {r['field']:10} {r['flips']:5d} {r['lost_beyond_hit']:6d} "
                   f"{r['seq_broken']:5d} {r['wrong_measured']:6d} {r['hit_still_measured']:6d}",
                   flush=True)  # fmt: skip
-    print(f"# {time.perf_counter() - t0:.1f} s; lost+: entries lost beyond the record hit; "
-          "seq!: runs whose seq was not each frame once in order; wrong: entries published "
-          "measured with values the device did not send for them or under another number; "
-          "hit ok: flips the hit record survived as measured (a flip no check can see)")
+    print(
+        f"# {time.perf_counter() - t0:.1f} s; lost+: entries lost beyond the record hit; "
+        "seq!: runs whose seq was not each frame once in order; wrong: entries published "
+        "measured with values the device did not send for them or under another number; "
+        "hit ok: flips the hit record survived as measured (a flip no check can see)"
+    )
 
 
 if __name__ == "__main__":

@@ -47,6 +47,7 @@ try:
 except ImportError:  # not built (no C compiler at install): the Python path does it all
     Lane = None  # type: ignore[assignment,misc]
 
+
 class LaneState(NamedTuple):
     """What the C half reads of the assembler (``FrameAssembler``'s attributes)."""
 

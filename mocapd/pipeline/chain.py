@@ -93,8 +93,11 @@ class Pipeline:
                 max_jump_frames=max(
                     config.fill.max_gap_frames + 1, round(t.silence_timeout_s * t.rate_hz)
                 ),
-                jump_per_frame=config.fill.gate_speed_m_s * 100.0 / CM_PER_UNIT[device_unit]
-                / t.rate_hz or float("inf"),
+                jump_per_frame=config.fill.gate_speed_m_s
+                * 100.0
+                / CM_PER_UNIT[device_unit]
+                / t.rate_hz
+                or float("inf"),
                 turn_per_frame_deg=config.fill.gate_turn_deg_s / t.rate_hz or float("inf"),
                 spike_pos=spike_pos,
                 spike_turn_deg=spike_turn,

@@ -208,8 +208,11 @@ class Judge:
                 new_frame[i] = starts or carry
                 carry = False
             i += 1
-            if result != ACCEPT and i < n and (not todo or ti + 1 >= len(todo) or
-                                                todo[ti + 1] != i):
+            if (
+                result != ACCEPT
+                and i < n
+                and (not todo or ti + 1 >= len(todo) or todo[ti + 1] != i)
+            ):
                 todo.insert(ti + 1, i)  # judged against the anchor, not the dropped record
             ti += 1
         return Verdict(outcome, new_frame, hold), a
@@ -273,6 +276,7 @@ class Judge:
         if follows_a:
             return CORRUPT, a_i, False
         return (ACCEPT, a_i, True) if plausible else (CORRUPT, a_i, False)
+
 
 def _signed(dt: Any) -> Any:
     """A difference of 32-bit values as the nearest signed step (int or array)."""

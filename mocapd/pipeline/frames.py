@@ -551,9 +551,7 @@ def _out_of_place(c: list[int], n_st: int) -> tuple[int, int] | None:
     return (fits[0], m) if len(fits) == 1 else None
 
 
-def _line(
-    prev: FloatArray, before: FloatArray, third: FloatArray
-) -> tuple[FloatArray, FloatArray]:
+def _line(prev: FloatArray, before: FloatArray, third: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Where a station's values one (``prev``), two (``before``) and three (``third``) frames
     back put its next (..., C), the path a flip is judged by, and how many times the
     two-record extrapolation's miss that misses (...,): with all three, on the parabola through
@@ -654,7 +652,6 @@ def _qmul(a: FloatArray, b: FloatArray) -> FloatArray:
     return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
                      w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2],
                     axis=-1)  # fmt: skip
-
 
 
 @dataclass(frozen=True)
@@ -1756,7 +1753,10 @@ class FrameAssembler:
                 hit[alone] &= f[alone] != n - 1
             if g.code is not None:
                 moved, turned = g.one_flip_from(
-                    c, 2.0 * b[:, 0:3] - bb[:, 0:3], _turn_again(_quat_of(b), _quat_of(bb)), 1.0,
+                    c,
+                    2.0 * b[:, 0:3] - bb[:, 0:3],
+                    _turn_again(_quat_of(b), _quat_of(bb)),
+                    1.0,
                     noise=EXTRAPOLATED,
                 )
                 hit[alone] |= moved | turned

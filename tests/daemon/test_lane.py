@@ -40,9 +40,7 @@ MOTION = generated_arm(seconds=2.0, n_stations=N_ST, seed=7)
 EULER = MOTION.euler_deg()
 
 
-def config(
-    output: str = "[2, 4, 8, 9, 1]", units: str = "mm", extra: str = ", stale: true"
-) -> str:
+def config(output: str = "[2, 4, 8, 9, 1]", units: str = "mm", extra: str = ", stale: true") -> str:
     ids = list(range(1, N_ST + 1))
     return (
         f"tracker: {{driver: liberty, rate_hz: 240, units: {units}, output: {output},"

@@ -120,4 +120,3 @@ def test_real_fill_edge_steps_are_no_larger_than_the_measured_ones_beside(name: 
     assert len(ratios) > 30
     assert max(ratios) < 2.0, f"largest edge step {max(ratios):.2f}x the measured ones beside"
     assert np.median(ratios) < 1.0
-

@@ -654,7 +654,8 @@ def test_short_contexts_fill_short_root_gaps(context: int) -> None:
 @given(
     which=st.integers(0, len(CURVES) - 1),
     gaps=st.lists(
-        st.tuples(st.integers(0, 5), st.integers(8, 80), st.integers(1, 12)), min_size=1,
+        st.tuples(st.integers(0, 5), st.integers(8, 80), st.integers(1, 12)),
+        min_size=1,
         max_size=5,
     ),
     wanted=st.sets(st.integers(0, 5), min_size=1, max_size=3),
