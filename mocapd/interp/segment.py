@@ -102,8 +102,11 @@ class Velocities(NamedTuple):
     serial: FloatArray
 
 
-def velocities(Y: FloatArray, valid: BoolArray, settings: FillSettings) -> Velocities:
-    """Velocities of the channels Y (G, 2, K+1, 6) at both ends of each gap (forward time)."""
+def velocities(
+    Y: FloatArray, valid: BoolArray, settings: FillSettings, groups: tuple[int, ...] = _GROUPS
+) -> Velocities:
+    """Velocities of the channels Y (G, 2, K+1, D) at both ends of each gap (forward time), in
+    channel ``groups`` (default: the direction, twist and position of :func:`interpolate`)."""
     G, _, K1, D = Y.shape
     direction = _SIDE_SIGN[None].repeat(G, axis=0).reshape(-1)  # broadcast_to is slower
     context = max(settings.context_frames, settings.after_frames)
@@ -113,10 +116,10 @@ def velocities(Y: FloatArray, valid: BoolArray, settings: FillSettings) -> Veloc
         valid.reshape(2 * G, K1),
         direction,
         fits,
-        _GROUPS,
+        groups,
         settings.velocity_degree == "auto",
     )
-    n = len(_GROUPS)
+    n = len(groups)
     return Velocities(
         got.v.reshape(G, 2, D),
         got.known.reshape(G, 2),
@@ -213,6 +216,7 @@ def interpolate(
     if serial is not None and within is not None:
         assert settings.noise_gate is not None  # (serial is made only with it)
         straight = within & (serial < settings.noise_gate)
+    loose = tw.loose()  # (one reduction: asked by the short gaps' rules below)
     through: list[tuple[IntArray, FloatArray]] = []
     if settings.noise_aware:
         ends_vel[..., 3:] = position_rates(
@@ -232,11 +236,11 @@ def interpolate(
         # short gaps: positions on the spline through the neighbours where it predicts the
         # samples beside the gap better than the cubic does; loose sensors' rotations on it
         # wherever the window is not noisy (see spline.py)
-        assert settings.noise_gate is not None  # (serial is made only with it)
+        assert settings.noise_gate is not None  # (serial is made only with it, as above)
         # (a local gap's own position curve is read only where it is or may be aimed; the
         # variants of aim_predicts_better are all asked)
         missing = (s.steps - 1).astype(np.intp)
-        aimable = s.anchored if spline is not None else s.anchored & tw.loose()
+        aimable = s.anchored if spline is not None else s.anchored & loose
         asked = within & (~s.local | aimable | (settings.aim_weight(missing) > 0))
         if anywhere(asked):
             g = asked.nonzero()[0]
@@ -249,7 +253,7 @@ def interpolate(
             curves[g[ok], :, 3:] = values[ok]
             splined[g[ok]] = True
         if spline is None:  # (the variants' rotations are not read)
-            spun = _spun(s, within & (serial >= settings.noise_gate) & tw.loose())
+            spun = _spun(s, within & (serial >= settings.noise_gate) & loose)
         stretch = _lengths_through(s, within & (serial >= settings.noise_gate))
     quadratic = count_nonzero(s.quadratic)
     xyz: FloatArray | None = None
@@ -292,7 +296,7 @@ def interpolate(
         along[own] = free[own]  # (along is a fresh array)
     aimed: IntArray | None = None
     if spline is None and serial is not None and within is not None and settings.aim_frames:
-        near = within & s.anchored & tw.loose()  # (a rigid sensor's construction leads)
+        near = within & s.anchored & loose  # (a rigid sensor's construction leads)
         if anywhere(near):  # (then the positions' choice above was made: splined is known)
             g = near.nonzero()[0]
             g = g[aim_predicts_better(s, g, splined[g], settings)]
@@ -477,23 +481,14 @@ def spline_predicts_better(
     lo = LeftOut.of(valid, steps)
     if lo is None:
         return np.zeros(len(W), bool)
-    m, K1 = len(lo.frames), W.shape[2]
     Y = lo.shift(W)
     spline, ok = spline_through(Y, lo.valid, lo.steps, int(lo.steps.max()) - 1)
-    context = max(settings.context_frames, settings.after_frames)
-    fits = end_velocities(
-        Y.reshape(2 * m, K1, 3),
-        lo.valid.reshape(2 * m, K1),
-        _SIDE_SIGN[None].repeat(m, axis=0).reshape(-1),
-        candidates(context, settings.velocity_degree),
-        (3,),
-        settings.velocity_degree == "auto",
-    )
+    fits = velocities(Y, lo.valid, settings, (3,))
     secant = (Y[:, 1, 0] - Y[:, 0, 0]) / lo.steps[:, None]
-    v = np.where(fits.known.reshape(m, 2, 1), fits.v.reshape(m, 2, 3), secant[:, None])
+    v = np.where(fits.known[..., None], fits.v, secant[:, None])
     if settings.noise_aware:
         v = position_rates(
-            v, secant, fits.jitter.reshape(m, 2), fits.gain.reshape(m, 2, 2), lo.steps,
+            v, secant, fits.jitter[..., 0], fits.gain[..., 0, :], lo.steps,
             None if straight is None else np.tile(straight, len(lo.left_out)), settings,
         )  # fmt: skip
     t = lo.frames / lo.steps[:, None]
