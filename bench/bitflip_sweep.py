@@ -2,8 +2,8 @@
 time, and count what the daemon loses beyond the record hit.
 
 For each driver and output list, a clean capture is made with the emulator (the device model
-set up by the driver's own conversation, no faults). Then, for each field and each bit, one
-record (frame ``HIT``, a station that turns with the bit) gets that bit flipped, and the bytes go
+set up by the driver's own conversation, no faults). Then, for each field, each bit and each
+station, one record (frame ``HIT``, that station's) gets that bit flipped, and the bytes go
 through a hold-mode :class:`~mocapd.pipeline.chain.Pipeline`, one frame a read as from a port.
 Per flip it checks, against the frames the emulator sent (frame i is ``seq`` first + i):
 
@@ -146,11 +146,9 @@ def sweep(c: Case, frames: int) -> list[dict[str, Any]]:
     rows = []
     for name, offsets in fields(c, size).items():
         lost = wrong = seq_bad = flips = hit_ok = 0
-        hits = (
-            [(byte, bit, k) for byte in offsets for bit in range(8) for k in range(n_st)]
-            if name == "station"  # every station's number, onto every other configured one
-            else [(byte, bit, (byte * 8 + bit) % n_st) for byte in offsets for bit in range(8)]
-        )  # (else the station hit turns with the bit)
+        # every bit on every station: the first record's timestamp is its frame's time, a
+        # station's number may land on every other configured one
+        hits = [(byte, bit, k) for byte in offsets for bit in range(8) for k in range(n_st)]
         for byte, bit, k in hits:
             data = bytearray(chunks[HIT][1])
             data[k * size + byte] ^= 1 << bit

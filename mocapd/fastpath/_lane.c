@@ -58,6 +58,8 @@ typedef struct {
      * suspect too (Gate._values_off); 0: not looked at */
     double flip_euler_sd, flip_quat_sd;
     double scale, period;
+    double ts_grid;              /* evidence.TS_GRID: a step of the timestamps further than this
+                                  * (periods) from one period declines */
     double mul[10], up[10];      /* per number of an entry: 10**decimals, 10**(6 - decimals) */
     int decimals[10];
     unsigned char *headers;      /* learned: n_st * hsize bytes */
@@ -252,6 +254,22 @@ static double line_at(double prev, double before, double third, double *path) {
     return isnan(*path) ? 1.0 : 3.0;
 }
 
+/* Gate._moved_off for one record: with flips judged and one of the station's previous two
+ * records lost, whether it is further from the line through the other and the third
+ * (line_at) than suspect_past2 allows, times as much as that line misses more. */
+static int moved_off(const Lane *self, const double *v, const double *prev,
+                     const double *before, const double *third) {
+    if (!(self->flip_ratio > 0.0) || isnan(third[0]) || !(isnan(prev[0]) || isnan(before[0])))
+        return 0;
+    double e2 = 0.0, m = 1.0;
+    for (int c = 0; c < 3; c++) {
+        double path;
+        m = line_at(prev[c], before[c], third[c], &path);
+        e2 += (v[c] - path) * (v[c] - path);
+    }
+    return e2 > self->suspect_past2 * m * m;
+}
+
 /* Gate._values_off for one record: whether an orientation value is further than the flips'
  * second difference (times how much more the line misses) from the line of the station's
  * values before it (line_at). */
@@ -330,7 +348,9 @@ static int gate_beyond(const Lane *self, const double *v, const double *prev,
             if (qdot(q, qb) < 2.0 * self->spike_cos * self->spike_cos - 1.0) return 1;
         }
         /* Gate._flipped_only by the line through the records two and three frames before */
-        if (!(self->flip_euler_sd > 0.0) || !values_off(self, v, prev, before, third)) return 0;
+        if (!moved_off(self, v, prev, before, third) &&
+            !(self->flip_euler_sd > 0.0 && values_off(self, v, prev, before, third)))
+            return 0;
         if (self->flip_ratio <= 0.0) return 1;
         double ref[3], qb[4], qt[4], qe[4], none[4] = {NAN, NAN, NAN, NAN};
         for (int c = 0; c < 3; c++) ref[c] = 3.0 * before[c] - 2.0 * third[c];
@@ -348,7 +368,8 @@ static int gate_beyond(const Lane *self, const double *v, const double *prev,
             double e = v[c] - 2.0 * prev[c] + before[c];
             e2 += e * e;
         }
-        sus = e2 > self->suspect_past2 || (isnan(e2) && d2 > self->spike_jump2);
+        sus = e2 > self->suspect_past2 ||
+              (isnan(e2) && (d2 > self->spike_jump2 || moved_off(self, v, prev, before, third)));
     }
     double q[4] = {NAN, NAN, NAN, NAN}, qp[4] = {NAN, NAN, NAN, NAN};
     double qe[4] = {NAN, NAN, NAN, NAN}, dot = NAN;
@@ -492,7 +513,7 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
            spike_jump2 = INFINITY, spike_past2 = INFINITY, spike_cos = -1.0,
            spike_past_cos = -1.0, flip_floor2 = INFINITY, flip_turn_floor = 0.0,
            flip_cap2 = 0.0, flip_turn_cap = 0.0, flip_ratio = 0.0, flip_euler_sd = 0.0,
-           flip_quat_sd = 0.0;
+           flip_quat_sd = 0.0, ts_grid = 0.0;
     static char *names[] = {"size", "header_size", "stations", "spans", "columns", "euler_at",
                             "quat_at", "timestamp", "timestamp_width", "frame_count",
                             "frame_count_width", "stale", "scale", "period", "position_decimals",
@@ -501,8 +522,8 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
                             "suspect_cos", "suspect_past_cos", "spike_jump2", "spike_past2",
                             "spike_cos", "spike_past_cos", "flip_floor2", "flip_turn_floor",
                             "flip_cap2", "flip_turn_cap", "flip_ratio", "flip_euler_sd",
-                            "flip_quat_sd", NULL};
-    if (!PyArg_ParseTupleAndKeywords(args, kw, "nnnO!O!iininipddiiiO!O!O!|ddddddddddddddddd", names, &size,
+                            "flip_quat_sd", "timestamp_grid", NULL};
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "nnnO!O!iininipddiiiO!O!O!|dddddddddddddddddd", names, &size,
                                      &hsize, &n_st, &PyTuple_Type, &spans, &PyTuple_Type, &cols,
                                      &euler_at, &quat_at, &ts_off, &ts_width, &fc_off, &fc_width,
                                      &stale, &scale, &period, &pos_dec, &euler_dec, &quat_dec,
@@ -512,7 +533,7 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
                                      &suspect_past_cos, &spike_jump2, &spike_past2, &spike_cos,
                                      &spike_past_cos, &flip_floor2, &flip_turn_floor,
                                      &flip_cap2, &flip_turn_cap, &flip_ratio, &flip_euler_sd,
-                                     &flip_quat_sd))
+                                     &flip_quat_sd, &ts_grid))
         return -1;
     self->gate_jump2 = gate_jump2;
     self->gate_cos = gate_cos;
@@ -561,6 +582,7 @@ static int Lane_init(Lane *self, PyObject *args, PyObject *kw) {
     self->stale = stale;
     self->scale = scale;
     self->period = period;
+    self->ts_grid = ts_grid;
     for (int c = 0; c < 10; c++) {
         int d = c < 3 ? pos_dec : c < 6 ? euler_dec : quat_dec;
         self->decimals[c] = d;
@@ -821,7 +843,7 @@ static Py_ssize_t lane_take(Lane *self, const unsigned char *data, Py_ssize_t n,
                                                self->ts_width);
             long long step = (c - prev) % (long long)WRAP;
             if (step < 0) step += (long long)WRAP;
-            if (nearbyint((double)step / p_ms) != 1.0) return TAKE_DECLINED;
+            if (fabs((double)step / p_ms - 1.0) > self->ts_grid) return TAKE_DECLINED;
             if (c < prev) epoch += (long long)WRAP;
             time[f] = (double)(epoch + c) / 1000.0;
             prev = c;

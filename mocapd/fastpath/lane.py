@@ -13,17 +13,17 @@ operation as numpy does it, so its frames, stored values and payloads are the Py
 the bit (``tests/daemon/test_lane.py`` feeds both the same streams and compares everything).
 
 It takes a read only when the Python path would take it the same way with nothing to decide:
-a hold-mode pipeline with nothing held, no frame partly assembled, no gap declared lost still
-open; whole frames (1 to ``STEADY_MAX_FRAMES``) of the configured stations in order, each
-record's header bytes those of a frame the Python path accepted (station and error
-are functions of the header alone) and its other bytes in the sets the decoder's own pattern
+a hold-mode pipeline with nothing held, no frame partly assembled, no gap declared lost
+still open; whole frames (1 to ``STEADY_MAX_FRAMES``) of the configured stations in order,
+each record's header bytes those of a frame the Python path accepted (station and error are
+functions of the header alone) and its other bytes in the sets the decoder's own pattern
 allows (:meth:`FixedRecordFraming.allowed_bytes`), each frame's counter one after the last,
-timestamps one period apart, no stale repeat, every number printable, and no record start
-inside the last record that could begin a header (the decoder would hold that record back;
-the framing judges the starts, and the C half remembers those it judged no header). Anything
-else it declines without changing anything, and the read goes the Python way, which remains
-the reference: it handles every case, and it is what runs where the extension could not be
-built.
+timestamps one period apart (to within ``evidence.TS_GRID``), no stale repeat, every number
+printable, and no record start inside the last record that could begin a header (the decoder
+would hold that record back; the framing judges the starts, and the C half remembers those
+it judged no header). Anything else it declines without changing anything, and the read goes
+the Python way, which remains the reference: it handles every case, and it is what runs
+where the extension could not be built.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from typing import NamedTuple
 from mocapd.drivers.base import Decoder, PackedRecords
 from mocapd.drivers.framing import FramedDecoder
 from mocapd.drivers.polhemus import FixedRecordFraming, RecordOffsets
-from mocapd.pipeline.evidence import SPIKE_PAST
+from mocapd.pipeline.evidence import SPIKE_PAST, TS_GRID
 from mocapd.pipeline.flips import EXTRAPOLATED, FLIP_RATIO
 from mocapd.pipeline.frames import GATE_MARGIN, RAW_SPANS, FrameAssembler
 from mocapd.pipeline.gaps import FrameStore, GapPolicy
@@ -182,6 +182,7 @@ class SteadyLane:
             flip_ratio=FLIP_RATIO * GATE_MARGIN if gate.code is not None else 0.0,
             flip_euler_sd=gate.flip_values[GATE_MARGIN][0] if turns else 0.0,
             flip_quat_sd=gate.flip_values[GATE_MARGIN][1] if turns else 0.0,
+            timestamp_grid=TS_GRID,
         )  # fmt: skip
         return cls(c, framing, assembler, store, policy, counts)
 

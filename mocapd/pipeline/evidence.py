@@ -23,9 +23,11 @@ happens on an anomaly); at the end of the input a plausible step forward is take
 else is corrupt.
 
 Where the records carry a counter it numbers the frames and the timestamp must agree with it
-(``round(dt / period) == counter step``, the steady lane's own test); with a timestamp only,
-the timestamp numbers them. Inside a frame only the first record's timestamp is read (that is
-the frame's time), as the steady lane does.
+(``dt / period`` within :data:`TS_GRID` of the counter step, the steady lane's own test); with
+a timestamp only, the timestamp numbers them, and a frame's timestamp more than
+:data:`TS_GRID` of a period off a whole number of periods from the frame before is an
+anomaly. Inside a frame only the first record's timestamp is read (that is the frame's time),
+as the steady lane does.
 
 Values are judged the same way (:func:`spikes`): a record further from each of its station's
 neighbours than they are from each other, and from their midpoint further than a body moves in
@@ -46,6 +48,14 @@ BoolArray = NDArray[np.bool_]
 
 WRAP = 2**32
 """Frame counters and timestamps are 32-bit on the wire."""
+
+TS_GRID = 1.0 / 3.0
+"""How far, in periods, a frame's timestamp may be from a whole number of periods after the
+frame before it. The device's clock counts whole milliseconds, so a real step misses by at
+most 1 ms: a quarter of the shortest period (240 Hz). A step half a period off is numbered
+one way against the frame before and the other way against the frame after: one flipped bit
+there (8 ms at 60 Hz) would number a frame twice over, invent a frame between, and shift
+every frame after it. A third of a period keeps both away from that half."""
 
 ACCEPT, CORRUPT, REPEAT = 0, 1, 2
 """Outcome of each intact record."""
@@ -102,15 +112,16 @@ class Judge:
         else:
             if a.fts < 0:
                 return _FORWARD, 1, True
-            d = round(_signed(ts - a.fts) / self.p_ms)
-            if d < 0:
-                return _BAD, 0, True
+            x = _signed(ts - a.fts) / self.p_ms
+            d = round(x)
+            if d < 0 or (d > 0 and abs(x - d) > TS_GRID):  # back, or off the period's grid
+                return _BAD, max(d, 0), True
         if d == 0:
             return (_NORMAL if st > a.st and not a.closed else _DUP), 0, True
         if d > self.max_jump:
             return _BAD, d, True
         agrees = not (has_fc and has_ts and a.fts >= 0) or (
-            round(((ts - a.fts) % WRAP) / self.p_ms) == d
+            abs(((ts - a.fts) % WRAP) / self.p_ms - d) <= TS_GRID
         )
         return (_NORMAL if d == 1 and st <= a.st else _FORWARD), d, agrees
 
@@ -128,15 +139,17 @@ class Judge:
             d = (fc[1:] - fc[:-1]) % WRAP
         else:
             assert ts is not None
-            d = np.rint(_signed(ts[1:] - ts[:-1]) / self.p_ms).astype(np.int64)
+            x = _signed(ts[1:] - ts[:-1]) / self.p_ms
+            d = np.rint(x).astype(np.int64)
         inc = st[1:] > st[:-1]
         one = (d == 1) & ~inc
-        if fc is not None and ts is not None:
+        if fc is None:
+            one &= np.abs(x - 1.0) <= TS_GRID
+        elif ts is not None:
             # The frame's time is its first record's: compare first records.
             begins = np.concatenate([[True], d != 0])
             first_ts = ts[begins.nonzero()[0]][begins.cumsum() - 1]
-            step = np.rint(((ts[1:] - first_ts[:-1]) % WRAP) / self.p_ms)
-            one &= step == 1
+            one &= np.abs(((ts[1:] - first_ts[:-1]) % WRAP) / self.p_ms - 1.0) <= TS_GRID
         ok[1:] = ((d == 0) & inc) | one
         nf[1:] = d != 0
         return ok, nf
@@ -420,5 +433,7 @@ def spikes(
     out: BoolArray = (d.mid_dist > pos_bound) & d.left
     if d.cos_mid is not None and d.left_turn is not None:
         turn = np.asarray(turn_bound_deg, dtype=np.float64)  # (180 or more: not judged)
-        out |= (turn < 180.0) & (d.cos_mid < np.cos(np.radians(turn) / 2.0)) & d.left_turn
+        judged = turn < 180.0
+        bound = np.cos(np.radians(np.where(judged, turn, 0.0)) / 2.0)
+        out |= judged & (d.cos_mid < bound) & d.left_turn
     return out

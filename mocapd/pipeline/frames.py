@@ -56,6 +56,7 @@ from mocapd.pipeline.evidence import (
     REPEAT,
     SPIKE_PAST,
     SPIKE_STEP,
+    TS_GRID,
     Anchor,
     Judge,
     departures,
@@ -364,12 +365,16 @@ class Gate:
         d2 = (d * d).sum(axis=-1)
         hits: BoolArray = d2 > (self.wide_jump2 if gate else math.inf)
         sus = d2 > step2
+        # Off the line through the two of the three records before that came, where one of
+        # the previous two was lost (the flips' path).
+        off = self._moved_off(cur, prev, before, third, past2)
         if np.count_nonzero(sus):
             e = cur[..., 0:3] - 2.0 * prev[..., 0:3] + before[..., 0:3]
             e2 = (e * e).sum(axis=-1)
             # With nothing to extrapolate from, the step alone decides, by the spike bound's
             # threshold (the flips' needs a path to be one bit from).
-            sus &= (e2 > past2) | (np.isnan(e2) & (d2 > self.spike_suspects[margin][0]))
+            sus &= (e2 > past2) | (np.isnan(e2) & ((d2 > self.spike_suspects[margin][0]) | off))
+        sus |= off & np.isnan(d2)  # the record before lost: no step to judge
         least = max(gate_cos, step_cos)  # the smaller of the turns that matter
         if least > -1.0:
             turn = cur[..., 3:6] - prev[..., 3:6]
@@ -436,6 +441,24 @@ class Gate:
             np.abs(e) > (comp if sent else deg) * misses[..., None], axis=-1
         )
         return off
+
+    def _moved_off(
+        self, cur: FloatArray, prev: FloatArray, before: FloatArray, third: FloatArray,
+        past2: float,
+    ) -> BoolArray:  # fmt: skip
+        """With flips judged: records one of whose station's previous two records was lost,
+        further from the line through the other and the one three frames back
+        (:func:`_line`) than a suspect's ``past2`` (squared) from its extrapolation, times
+        as much as that line misses more: a record next to a lost one is judged as one next
+        to records that came, and a flipped bit there is as likely as anywhere (the same for
+        orientation values: :meth:`_values_off`)."""
+        out = (np.isnan(prev[..., 0]) | np.isnan(before[..., 0])) & ~np.isnan(third[..., 0])
+        if self.code is None or not math.isfinite(self.flip_pos) or not np.count_nonzero(out):
+            return np.zeros(out.shape, dtype=bool)
+        path, misses = _line(prev[out][:, 0:3], before[out][:, 0:3], third[out][:, 0:3])
+        e = cur[out][:, 0:3] - path
+        out[out] = (e * e).sum(axis=-1) > past2 * misses**2
+        return out
 
     def _flipped_only(
         self, sus: BoolArray, cur: FloatArray, prev: FloatArray, before: FloatArray,
@@ -748,8 +771,10 @@ class FrameAssembler:
         self.pending = _Items.empty()
         """Items of the frame not yet complete."""
         self.awaiting = 0
-        """Items at the start of ``pending`` that are a whole frame waiting for the next
-        record of a station whose step may be a spike (:meth:`_waits_ahead`)."""
+        """Items at the start of ``pending`` that are whole frames waiting for the next
+        records of a station whose step may be a spike (:meth:`_held`)."""
+        self.awaiting_periods = 1
+        """How many periods after its first record the first of them waits."""
         self.closed_early: ClosedEarly | None = None
         """The frame :meth:`flush` closed before its last stations came, to know those
         stations if they still come (:meth:`_take_late`)."""
@@ -1033,7 +1058,7 @@ class FrameAssembler:
         prev, epoch, dev = self.last_ts, self.ts_epoch, []
         for c in ts:
             assert c is not None
-            if round(((c - prev) % WRAP) / p_ms) != 1:
+            if abs(((c - prev) % WRAP) / p_ms - 1.0) > TS_GRID:
                 return None
             if c < prev:
                 epoch += WRAP
@@ -1067,8 +1092,12 @@ class FrameAssembler:
         return blocks
 
     def overdue(self, t: float) -> bool:
-        """A partial frame has waited a full period: its missing stations are not coming."""
-        return bool(self.pending) and t - self.pending.t[0] > self.period + self.s.jitter_s
+        """A partial frame has waited a full period (whole frames waiting for their
+        look-ahead: the periods they need): its missing stations are not coming."""
+        periods = self.awaiting_periods if self.awaiting else 1
+        return (
+            bool(self.pending) and t - self.pending.t[0] > self.period * periods + self.s.jitter_s
+        )
 
     def close_overdue(self, t: float) -> list[Block]:
         """What :meth:`overdue` found goes out; a frame begun after a whole frame that waits
@@ -1125,10 +1154,13 @@ class FrameAssembler:
         else:
             n_done = starts.size if final or st[-1] == self.last_station else starts.size - 1
         self.awaiting = 0
-        if n_done and self.gate.spiky and not final and self._waits_ahead(it, col, starts, n_done):
-            n_done -= 1  # a suspect record's frame waits for the station's next record
-            end = n if n_done + 1 >= starts.size else int(starts[n_done + 1])
-            self.awaiting = end - int(starts[n_done])
+        if n_done and self.gate.spiky and not final:
+            held, periods = self._held(it, col, starts, n_done)
+            if held:  # a suspect record's frame waits for the station's next records
+                end = n if n_done >= starts.size else int(starts[n_done])
+                n_done -= held
+                self.awaiting = end - int(starts[n_done])
+                self.awaiting_periods = periods
         cut = n if n_done == starts.size else int(starts[n_done])
         ahead = self._ahead(it, col, starts, n_done) if n_done and self.gate.spiky else None
         self.pending = it.take(slice(cut, None))
@@ -1168,41 +1200,69 @@ class FrameAssembler:
         out[col[rows]] = it.raw[rows]
         return out
 
-    def _waits_ahead(self, it: _Items, col: IntArray, starts: IntArray, n_done: int) -> bool:
-        """Whether the last frame done has a suspect record (a step that may be a spike) with
-        no record of its station after it yet: only the next one tells (``evidence.spikes``)."""
-        k = n_done - 1
+    def _held(self, it: _Items, col: IntArray, starts: IntArray, n_done: int) -> tuple[int, int]:
+        """How many of the last frames done wait (0, 1 or 2), and how many periods the first
+        of them waits from its first record: a frame with a suspect record (a step that may
+        be a spike) waits for its station's next record, which alone tells; where that next
+        record does not show it a spike, for the one after it too (:meth:`_judge_spikes`)."""
+        for held in (2, 1):
+            k = n_done - held
+            if k < 0:
+                continue
+            needs = self._needs(it, col, starts, k)
+            if not needs:
+                continue
+            end = int(starts[k + 1]) if k + 1 < starts.size else len(it)
+            rest = it.st[end:][~it.bad[end:]].tolist()  # a handful: no np.isin
+            if any(rest.count(s) < m for s, m in needs.items()):
+                return held, max(needs.values())
+        return 0, 0
+
+    def _needs(self, it: _Items, col: IntArray, starts: IntArray, k: int) -> dict[int, int]:
+        """Per station with a suspect record in frame ``k`` of ``it``, how many of its
+        records after it judge it: one, or two where the next does not show it a spike."""
         rows = self._frame_rows(it, starts, k)
         if rows.size == 0:
-            return False
+            return {}
         cols = col[rows]
         prev, before, third = (self._frame_raw(it, col, starts, k - i)[cols] for i in (1, 2, 3))
-        sus = self.gate.suspect(it.raw[rows], prev, before, third)
+        cur = it.raw[rows]
+        sus = self.gate.suspect(cur, prev, before, third)
         if not np.count_nonzero(sus):
-            return False
-        end = int(rows[-1]) + 1
-        later = set(it.st[end:][~it.bad[end:]].tolist())  # a handful: no np.isin
-        return not later.issuperset(it.st[rows[sus]].tolist())
+            return {}
+        needs = dict.fromkeys(it.st[rows[sus]].tolist(), 1)
+        if k + 1 < starts.size:
+            p, nxt = prev[sus], self._frame_raw(it, col, starts, k + 1)[cols[sus]]
+            across = np.isnan(p[:, 0]) & ~np.isnan(before[sus][:, 0])
+            back = np.where(across[:, None], before[sus], p)
+            two = ~np.isnan(nxt[:, 0]) & ~np.isnan(back[:, 0])
+            two[two] = ~self._spiked(back[two], cur[sus][two], nxt[two], across[two])
+            needs.update(dict.fromkeys(it.st[rows[sus][two]].tolist(), 2))
+        return needs
 
     def _ahead(self, it: _Items, col: IntArray, starts: IntArray, n_done: int) -> FloatArray:
-        """Each station's record in the frame after the last one done (NaN: none yet, or that
-        frame is not the next one by its counter or timestamp): the look-ahead that judges a
-        spike in the last frame done."""
-        out = np.full((self.n_st, 10), np.nan)
-        if n_done >= starts.size:
-            return out
-        rows, last = self._frame_rows(it, starts, n_done), self._frame_rows(it, starts, n_done - 1)
-        if rows.size == 0 or last.size == 0:
-            return out
-        a, b = int(last[0]), int(rows[0])
-        if it.fc[a] >= 0 and it.fc[b] >= 0:
-            nxt = (it.fc[b] - it.fc[a]) % WRAP == 1
-        elif it.ts[a] >= 0 and it.ts[b] >= 0:
-            nxt = round(((it.ts[b] - it.ts[a]) % WRAP) / (self.period * 1000.0)) == 1
-        else:
-            nxt = True  # without either, frames come in order (a whole frame lost is rare)
-        if nxt:
-            out[col[rows]] = it.raw[rows]
+        """(2, S, 10) each station's record in the two frames after the last one done (NaN:
+        none yet, or that frame is not the next one by its counter or timestamp): the
+        look-ahead that judges a spike in the last frames done."""
+        out = np.full((2, self.n_st, 10), np.nan)
+        for i in range(2):
+            k = n_done + i
+            if k >= starts.size:
+                break
+            rows, last = self._frame_rows(it, starts, k), self._frame_rows(it, starts, k - 1)
+            if rows.size == 0 or last.size == 0:
+                break
+            a, b = int(last[0]), int(rows[0])
+            if it.fc[a] >= 0 and it.fc[b] >= 0:
+                nxt = (it.fc[b] - it.fc[a]) % WRAP == 1
+            elif it.ts[a] >= 0 and it.ts[b] >= 0:
+                step = ((it.ts[b] - it.ts[a]) % WRAP) / (self.period * 1000.0)
+                nxt = abs(step - 1.0) <= TS_GRID
+            else:
+                nxt = True  # without either, frames come in order (a whole frame lost is rare)
+            if not nxt:
+                break
+            out[i, col[rows]] = it.raw[rows]
         return out
 
     def _flipped_station(
@@ -1691,28 +1751,33 @@ class FrameAssembler:
         ended: bool = False,
     ) -> None:
         """Measured records that left both their neighbours (the station's records one frame
-        before and after: the previous frame out for the first, ``ahead`` for the last) and
-        came back, further than a body moves (:func:`mocapd.pipeline.evidence.spikes`), are
-        ``corrupt``, counted as ``spikes``; their values are dropped (NaN), so that nothing
-        is judged against them, as after any record that did not come."""
+        before and after: the previous frame out for the first, ``ahead`` (2, S, 10), the two
+        frames after, for the last) and came back, further than a body moves
+        (:func:`mocapd.pipeline.evidence.spikes`), are ``corrupt``, counted as ``spikes``;
+        their values are dropped (NaN), so that nothing is judged against them, as after any
+        record that did not come."""
         ok = state == _MEASURED
         meas = np.where(ok[..., None], rawf, np.nan)
-        nxt_row = np.full((1, self.n_st, 10), np.nan) if ahead is None else ahead[None]
+        nxt_rows = np.full((2, self.n_st, 10), np.nan) if ahead is None else ahead
         # Each station's records in frame order, from three frames before the first: the
-        # records three and two frames before, one before and one after each frame are views
-        # of it.
+        # records three and two frames before, one before and one and two after each frame
+        # are views of it.
         n = meas.shape[0]
         line = np.concatenate([self.third_raw[None], self.prev_raw[None], self.last_raw[None],
-                               meas, nxt_row])  # fmt: skip
-        thrice, twice, prev, nxt = line[:n], line[1 : n + 1], line[2 : n + 2], line[4:]
+                               meas, nxt_rows])  # fmt: skip
+        thrice, twice, prev = line[:n], line[1 : n + 1], line[2 : n + 2]
+        nxt, nxt2 = line[4 : n + 4], line[5 : n + 5]
         one = steps == 1
         if np.count_nonzero(one) != n:  # frames lost between: no neighbour across them
-            thrice, twice, prev, nxt = thrice.copy(), twice.copy(), prev.copy(), nxt.copy()
+            thrice, twice, prev = thrice.copy(), twice.copy(), prev.copy()
+            nxt, nxt2 = nxt.copy(), nxt2.copy()
             prev[~one] = np.nan
             two = one & np.concatenate([[True], one[:-1]])
             twice[~two] = np.nan
             thrice[~(two & np.concatenate([[True, True], one])[:n])] = np.nan
             nxt[:-1][~one[1:]] = np.nan
+            nxt2[:-1][~one[1:]] = np.nan
+            nxt2[:-2][~one[2:]] = np.nan
         g = self.gate
         # A step beyond the jump gate is the gate's to judge (``glitch``), whether it comes back
         # or not.
@@ -1720,12 +1785,85 @@ class FrameAssembler:
         if not np.count_nonzero(sus):
             return
         f, j = np.nonzero(sus)
-        before, cur, after, back2 = prev[f, j], meas[f, j], nxt[f, j], twice[f, j]
-        # A record whose station's record one frame before was lost is judged across it:
-        # against the records two frames before and one after, where a body's reach in a frame
-        # (the path misses by a dt^2 there, twice the midpoint's) bounds it.
+        hit = self._judge_spikes(
+            meas[f, j], prev[f, j], twice[f, j], nxt[f, j], nxt2[f, j], ended & (f == n - 1)
+        )
+        hit &= ~g.beyond(meas[f, j], prev[f, j], False, steps[f])
+        marked = np.zeros(ok.shape, dtype=bool)
+        marked[f[hit], j[hit]] = True
+        # The record after a spike in these frames, judged across it as after any record
+        # lost (else its own frames judge it so): it may be damaged too.
+        k = hit & (f + 1 < n)
+        if np.count_nonzero(k):
+            f2, j2 = f[k] + 1, j[k]
+            p, pp = prev[f[k], j[k]], twice[f[k], j[k]]
+            cur = meas[f2, j2]
+            lost = np.full_like(cur, np.nan)
+            again = g.suspect(cur, lost, p, pp) & ~marked[f2, j2]
+            if np.count_nonzero(again):
+                f2, j2, p, cur = f2[again], j2[again], p[again], cur[again]
+                lost = lost[again]
+                h = self._judge_spikes(
+                    cur, lost, p, nxt[f2, j2], nxt2[f2, j2], ended & (f2 == n - 1)
+                )
+                marked[f2[h], j2[h]] = True
+        if np.count_nonzero(marked):
+            state[marked], reason[marked] = _LOST, _CORRUPT
+            rawf[marked] = np.nan
+            self.stats["spikes"] += int(np.count_nonzero(marked))
+
+    def _judge_spikes(
+        self, cur: FloatArray, before: FloatArray, back2: FloatArray, after: FloatArray,
+        after2: FloatArray, last: BoolArray,
+    ) -> BoolArray:  # fmt: skip
+        """(M,) which suspects ``cur`` (M, 10) are spikes, by the station's records one and
+        two frames before and after them (NaN: lost); ``last``: the input's last records,
+        whose next record never came because nothing more did.
+
+        - By their neighbours (:meth:`_spiked`); a record whose record one frame before was
+          lost, across it: against the records two frames before and one after, where a
+          body's reach in a frame (the path misses by a dt^2 there, twice the midpoint's)
+          bounds it.
+        - Where the next record does not show them spikes, across it too, against the one
+          after: a damaged next record (a flipped bit, perhaps under the noise) is no
+          neighbour to judge by, and one flipped bit in each of two records in a row is as
+          likely as two in one.
+        - No next record (dropped, damaged, not by the deadline): the record's past alone,
+          with a body's reach from where that past puts it, or by a flipped bit that puts it
+          back where that past puts it. A lost next record is a fault near it; the end of the
+          input is none: there only a flipped bit judges."""
+        g = self.gate
         across = np.isnan(before[:, 0]) & ~np.isnan(back2[:, 0])
         back = np.where(across[:, None], back2, before)
+        hit = self._spiked(back, cur, after, across)
+        beyond = ~hit & ~across & ~np.isnan(before[:, 0]) & ~np.isnan(after2[:, 0])
+        if np.count_nonzero(beyond):  # across the next: the path's point a third of the way
+            ones = np.ones(int(np.count_nonzero(beyond)), dtype=bool)
+            hit[beyond] = self._spiked(after2[beyond], cur[beyond], before[beyond], ones)
+        alone = np.isnan(after[:, 0])
+        if np.count_nonzero(alone):
+            c, b, bb = cur[alone], before[alone], back2[alone]
+            hit[alone] = g.beyond_reach(c, b, bb) & ~last[alone]
+            if g.code is not None:
+                moved, turned = g.one_flip_from(
+                    c,
+                    2.0 * b[:, 0:3] - bb[:, 0:3],
+                    _turn_again(_quat_of(b), _quat_of(bb)),
+                    1.0,
+                    noise=EXTRAPOLATED,
+                )
+                hit[alone] |= moved | turned
+        return hit
+
+    def _spiked(
+        self, back: FloatArray, cur: FloatArray, after: FloatArray, across: BoolArray
+    ) -> BoolArray:
+        """(M,) which records ``cur`` (M, 10) are spikes between their neighbours ``back``
+        and ``after`` (one frame before and after; with ``across``, two frames before):
+        further from the path between them than a body moves
+        (:func:`~mocapd.pipeline.evidence.spikes`), or off the way and one flipped bit from
+        it (:meth:`Gate.one_flip_from`)."""
+        g = self.gate
         turns = g.spike_turn_deg < 180.0 or g.flip_turn_deg < math.inf
         d = departures(
             (back[:, 0:3], cur[:, 0:3], after[:, 0:3]),
@@ -1741,31 +1879,7 @@ class FrameAssembler:
             hit |= moved & off
             if off_turn is not None:
                 hit |= turned & off_turn
-        # No next record (dropped, damaged, not by the deadline): the record's past alone
-        # judges it, with a body's reach from where that past puts it, or by a flipped bit
-        # that puts it back where that past puts it. A lost next record is a fault near it;
-        # the end of the input is none: there only a flipped bit judges the last frame's.
-        alone = np.isnan(after[:, 0])
-        if np.count_nonzero(alone):
-            c, b, bb = cur[alone], before[alone], back2[alone]
-            hit[alone] = g.beyond_reach(c, b, bb)
-            if ended:
-                hit[alone] &= f[alone] != n - 1
-            if g.code is not None:
-                moved, turned = g.one_flip_from(
-                    c,
-                    2.0 * b[:, 0:3] - bb[:, 0:3],
-                    _turn_again(_quat_of(b), _quat_of(bb)),
-                    1.0,
-                    noise=EXTRAPOLATED,
-                )
-                hit[alone] |= moved | turned
-        hit &= ~g.beyond(cur, before, False, steps[f])
-        if np.count_nonzero(hit):
-            f, j = f[hit], j[hit]
-            state[f, j], reason[f, j] = _LOST, _CORRUPT
-            rawf[f, j] = np.nan
-            self.stats["spikes"] += int(hit.sum())
+        return hit
 
     def _mark_stale(
         self, rawf: FloatArray, state: NDArray[np.int8], reason: NDArray[np.int8]

@@ -298,3 +298,53 @@ def test_a_flipped_angle_in_an_accelerating_turn_is_corrupt() -> None:
     b = join(_feed(asm, frames, rate))  # type: ignore[arg-type]
     assert b.seq.tolist() == list(range(24))
     assert lost_entries(b, Reason.CORRUPT) == {(20, 2)}
+
+
+@pytest.mark.parametrize("per_read", [1, 40], ids=["live", "replay"])
+@pytest.mark.parametrize("rate", [240.0, 60.0])
+def test_two_damaged_records_in_a_row_are_both_corrupt(rate: float, per_read: int) -> None:
+    """Station 2's z (22 cm) comes with the same mantissa bit flipped in two records in a row,
+    30 cm in frames 20 and 21, as a line fault that hits one byte of a burst twice. Frame
+    20's record is nearer its damaged next record than that one is to the record before: it
+    has not left both neighbours, and one flipped bit puts it 4 cm from their midpoint, no
+    closer than it is. Judged across its next record, against the records before it and two
+    after, one flipped bit puts each of the two back on its path: both corrupt, every other
+    entry measured, live (a frame a read: the first waits for the third) and replayed (all
+    in one read)."""
+    frames = _arm(40, rate)
+    for f in (20, 21):
+        r = frames[f][1]
+        assert r.position[2] == 22.0
+        frames[f][1] = r._replace(position=(*r.position[:2], _single(22.0, 22)))
+    assert [frames[f][1].position[2] for f in (20, 21)] == [30.0, 30.0]
+    asm = _assembler(rate, True)
+    blocks = []
+    for k in range(0, 40, per_read):
+        t = (k + per_read - 1) / rate + 0.0005
+        if asm.overdue(t):
+            blocks += asm.close_overdue(t)
+        blocks += asm.feed([r for f in frames[k : k + per_read] for r in f], t)
+    b = join(blocks + asm.flush(41 / rate))
+    assert b.seq.tolist() == list(range(40))
+    assert lost_entries(b, Reason.CORRUPT) == {(20, 2), (21, 2)}
+    assert (b.state == State.MEASURED).sum() == 40 * 3 - 2
+
+
+def test_a_damaged_record_whose_next_is_damaged_under_the_noise_is_corrupt() -> None:
+    """At 60 Hz (spike bound 15.9 cm) station 2's z comes 4 cm off in frame 20 (one flipped
+    mantissa bit: 18 for 22), and frame 21's x 1.5 cm off, under the 2 cm noise bound: no
+    check can tell that one, but it moves the neighbours' midpoint 0.75 cm, so that one
+    flipped bit puts frame 20's record only 5 times closer to it. Judged across frame 21's,
+    against the record two frames on, frame 20's is corrupt; frame 21's is measured, as its
+    damage cannot be seen."""
+    rate = 60.0
+    frames = _arm(40, rate)
+    r = frames[20][1]
+    frames[20][1] = r._replace(position=(*r.position[:2], _single(22.0, 21)))
+    r = frames[21][1]
+    frames[21][1] = r._replace(position=(_single_of(r.position[0] + 1.5), *r.position[1:]))
+    asm = _assembler(rate, True)
+    b = join(_feed(asm, frames, rate))  # type: ignore[arg-type]
+    assert b.seq.tolist() == list(range(40))
+    assert lost_entries(b, Reason.CORRUPT) == {(20, 2)}
+    assert asm.stats["spikes"] == 1

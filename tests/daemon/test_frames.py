@@ -520,6 +520,48 @@ def test_any_flipped_counter_or_timestamp_bit_costs_that_record_only(
                     )
 
 
+@pytest.mark.parametrize("per_chunk", [1, 5])
+@pytest.mark.parametrize("rate", [60.0, 240.0])
+def test_a_timestamp_flipped_by_about_half_a_period_invents_no_frame(
+    rate: float, per_chunk: int
+) -> None:
+    """Timestamps alone number the frames (a PATRIOT's list 2,4,8,1). A record whose
+    timestamp lands near half a period off (at 60 Hz, bit 3: 8 ms of 16.7) rounds to the next
+    frame against the frame before and to its own against the frame after: taken at its word
+    it numbers a frame between that never was, and every frame after it one late. Every bit
+    of every station's timestamp: the frames are numbered 0..N-1, each once, and only the
+    record hit is not measured, in frames 11 to 16 (steps of 16 and 17 ms at 60 Hz, either
+    way of each bit)."""
+    n = 30
+
+    def frame(f: int) -> list[Record]:
+        return [
+            Record(station=st, position=(f * 0.1 + st, 2.0 * st, -float(f)),
+                   euler=(f * 0.01, 10.0 + st, -5.0), timestamp_ms=round(f * 1000 / rate))
+            for st in STATIONS
+        ]  # fmt: skip
+
+    for at, bit, i in itertools.product(range(11, 17), range(32), range(len(STATIONS))):
+        station = STATIONS[i]
+        frames = [frame(f) for f in range(n)]
+        hit = frames[at][i]
+        assert hit.timestamp_ms is not None
+        frames[at][i] = hit._replace(timestamp_ms=hit.timestamp_ms ^ (1 << bit))
+        asm = FrameAssembler(AssemblerSettings(stations=STATIONS, rate_hz=rate, max_jump_frames=31))
+        blocks: list[Block] = []
+        for k in range(0, n, per_chunk):
+            recs = [r for f in frames[k : k + per_chunk] for r in f]
+            blocks += asm.feed(recs, (k + per_chunk) / rate)
+        b = join(blocks + asm.flush(n / rate + 1.0))
+        where = f"frame {at}, bit {bit}, station {station}"
+        assert b.seq.tolist() == list(range(n)), where
+        lost = {
+            (int(b.seq[r]), STATIONS[c])
+            for r, c in zip(*np.nonzero(b.state != State.MEASURED), strict=True)
+        }
+        assert lost <= {(at, station)}, where
+
+
 @pytest.mark.parametrize("batch", [False, True], ids=["live", "replay"])
 def test_a_device_restart_numbers_on_in_a_new_epoch_on_both_paths(batch: bool) -> None:
     """The device counter goes back mid-stream (a reset): seq goes on after the last frame,
@@ -738,8 +780,9 @@ def test_smooth_motion_however_fast_waits_for_nothing() -> None:
     """Sensors on a circle at 10 m/s (4.2 cm a frame at 240 Hz, beyond the 1.9 cm step of a
     suspect) turning at 3000 deg/s (12.5 degrees a frame, beyond the suspect's 7.1): each
     record is where the two before it extrapolate to (0.35 cm, no turn off), so each frame
-    from the third on goes out as it comes (the second, with nothing to extrapolate from,
-    waits for the third); a record 8 cm off that path still waits and is a spike."""
+    from the fourth on goes out as it comes (the second, with nothing to extrapolate from,
+    waits for the third, which does not show it a spike, and for the fourth); a record 8 cm
+    off that path still waits and is a spike."""
     w = 20.0  # rad/s on a 50 cm circle: 10 m/s
     frames = frames_of(40)
     for f in range(40):
@@ -753,8 +796,8 @@ def test_smooth_motion_however_fast_waits_for_nothing() -> None:
     frames[30][1] = hop._replace(position=(hop.position[0], hop.position[1], 18.0))  # +8 cm
     asm = spiky()
     out = [asm.feed(frames[f], f / RATE) for f in range(31)]
-    assert [b.seq.tolist() for b in out[0] + out[1] + out[2]] == [[0], [1, 2]]
-    assert all([b.seq.tolist() for b in out[f]] == [[f]] for f in range(3, 30)), out
+    assert [b.seq.tolist() for b in out[0] + out[1] + out[2] + out[3]] == [[0], [1, 2, 3]]
+    assert all([b.seq.tolist() for b in out[f]] == [[f]] for f in range(4, 30)), out
     assert out[30] == [] and asm.awaiting == 3  # the hop waits for the station's next record
     b = join(asm.feed(frames[31], 31 / RATE))
     assert b.seq.tolist() == [30] and b.state[0].tolist() == [0, State.LOST, 0]

@@ -104,3 +104,27 @@ def test_real_recordings_played_clean_are_measured_throughout(
                if e.state != "measured"]  # fmt: skip
         assert not odd, (path.name, odd[:5])
         assert out.stats["glitch"] == 0 and out.stats["corrupt"] == 0, path.name
+
+
+@pytest.mark.parametrize("driver", ["liberty", "fastrak"])
+def test_real_recordings_with_records_dropped_lose_only_those(
+    shared_data: Path, driver: str
+) -> None:
+    """The same recordings with 3 % of their records dropped on the line (no byte damaged):
+    the records next to a lost one are judged by the line through the two of the three
+    before them that came, and none of them is taken as corrupt; the entries not measured
+    are those dropped."""
+    for path in _real_recordings(shared_data):
+        motion = load_motion(path)
+        n_st = min(len(motion.stations), 3 if driver == "liberty" else 1)
+        stations = tuple(range(1, n_st + 1))
+        extra = f", rate_hz: {motion.rate_hz:g}"
+        if driver == "liberty":
+            extra += ", output: [2, 4, 8, 9, 1]"
+        out = play(config_text(driver, stations, "cm", extra), motion, motion.n_frames,
+                   faults=("drop_record=0.03",), rate_hz=motion.rate_hz, loop=False)  # fmt: skip
+        assert out.faults, path.name
+        assert out.stats["corrupt"] == 0 and out.stats["glitch"] == 0, path.name
+        odd = [(f.seq, e.id, e.reason) for f in out.frames for e in f.stations
+               if e.state != "measured" and e.reason != "dropped"]  # fmt: skip
+        assert not odd, (path.name, odd[:5])
