@@ -18,7 +18,8 @@ bit flips, garbage, truncation and dropped records (per record), and every entry
 ``measured`` is compared with the pose the emulator played for that frame: the distribution of
 the position and angle errors, the entries more than 5 cm or 10 degrees off, those that carry
 another station's pose (``foreign``: within 1 cm of that station's, more than 5 cm from their
-own), and whether any ``seq`` came twice.
+own), those that carry their station's pose of the frame before or after (``shifted``: a frame
+invented or lost from the numbering), and whether any ``seq`` came twice.
 
 Usage: ``python bench/bitflip_sweep.py [--frames N] [--case PREFIX] [--emulator]``; prints
 one table row per (driver, output list, field), or per case.
@@ -215,7 +216,8 @@ def emulated(c: Case, frames: int, seed: int) -> dict[str, Any]:
     seqs = [m.seq for m in msgs if m.kind == "frame"]
     got = entries([m.payload for m in msgs])
     first_key = min(played)
-    dpos, dang, foreign = [], [], 0
+    dpos, dang, foreign, shifted = [], [], 0, 0
+    n_motion = samples.positions_cm.shape[0]
     for seq, f in got.items():
         m = played.get(seq - seqs[0] + first_key)
         if m is None:
@@ -228,6 +230,13 @@ def emulated(c: Case, frames: int, seed: int) -> dict[str, Any]:
             # another station's pose under this number: near that one's, far from its own
             if e["id"] != c.stations[j] or (d[j] > 5 and np.delete(d, j).min() < 1):
                 foreign += 1
+            # the pose of the frame before or after under this frame's number
+            if d[j] > 0.05 and any(
+                np.linalg.norm(np.array(e["pos"]) - samples.positions_cm[(m + k) % n_motion][j])
+                < 0.01
+                for k in (-1, 1)
+            ):
+                shifted += 1
             dpos.append(float(np.linalg.norm(np.array(e["pos"]) - truth_p)))
             q1 = matrix_to_quat(euler_to_matrix(np.array(e["euler"])))
             q0 = samples.quaternions[m][j]
@@ -235,7 +244,7 @@ def emulated(c: Case, frames: int, seed: int) -> dict[str, Any]:
     p, a = np.array(dpos), np.array(dang)
     return {"case": c.name, "measured": p.size, "p99_cm": np.percentile(p, 99),
             "max_cm": p.max(), "max_deg": a.max(), "over": int(((p > 5) | (a > 10)).sum()),
-            "foreign": foreign, "seq_twice": len(seqs) - len(set(seqs)),
+            "foreign": foreign, "shifted": shifted, "seq_twice": len(seqs) - len(set(seqs)),
             "seq_increasing": all(b > a_ for a_, b in itertools.pairwise(seqs))}  # fmt: skip
 
 
@@ -249,14 +258,15 @@ def main() -> None:
     if args.emulator:
         print(
             f"{'case':20} {'measured':>8} {'p99 cm':>7} {'max cm':>7} {'max deg':>7} "
-            f"{'>5cm|10d':>8} {'foreign':>7} {'seq twice':>9} {'increasing':>10}"
+            f"{'>5cm|10d':>8} {'foreign':>7} {'shifted':>7} {'seq twice':>9} {'increasing':>10}"
         )
         for c in CASES:
             if args.case and not any(c.name.startswith(p) for p in args.case):
                 continue
             r = emulated(c, args.frames, args.seed)
             print(f"{r['case']:20} {r['measured']:8d} {r['p99_cm']:7.3f} {r['max_cm']:7.2f} "
-                  f"{r['max_deg']:7.2f} {r['over']:8d} {r['foreign']:7d} {r['seq_twice']:9d} "
+                  f"{r['max_deg']:7.2f} {r['over']:8d} {r['foreign']:7d} {r['shifted']:7d} "
+                  f"{r['seq_twice']:9d} "
                   f"{r['seq_increasing']!s:>10}", flush=True)  # fmt: skip
         return
     print(
