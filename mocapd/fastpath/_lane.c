@@ -58,7 +58,7 @@ typedef struct {
      * suspect too (Gate._values_off); 0: not looked at */
     double flip_euler_sd, flip_quat_sd;
     double scale, period;
-    double ts_grid;              /* evidence.TS_GRID: a step of the timestamps further than this
+    double ts_grid;              /* Judge.grid: a step of the timestamps further than this
                                   * (periods) from one period declines */
     double mul[10], up[10];      /* per number of an entry: 10**decimals, 10**(6 - decimals) */
     int decimals[10];

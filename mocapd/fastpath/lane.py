@@ -18,7 +18,7 @@ still open; whole frames (1 to ``STEADY_MAX_FRAMES``) of the configured stations
 each record's header bytes those of a frame the Python path accepted (station and error are
 functions of the header alone) and its other bytes in the sets the decoder's own pattern
 allows (:meth:`FixedRecordFraming.allowed_bytes`), each frame's counter one after the last,
-timestamps one period apart (to within ``evidence.TS_GRID``), no stale repeat, every number
+timestamps one period apart (to within ``Judge.grid``), no stale repeat, every number
 printable, and no record start inside the last record that could begin a header (the decoder
 would hold that record back; the framing judges the starts, and the C half remembers those
 it judged no header). Anything else it declines without changing anything, and the read goes
@@ -35,7 +35,7 @@ from typing import NamedTuple
 from mocapd.drivers.base import Decoder, PackedRecords
 from mocapd.drivers.framing import FramedDecoder
 from mocapd.drivers.polhemus import FixedRecordFraming, RecordOffsets
-from mocapd.pipeline.evidence import SPIKE_PAST, TS_GRID
+from mocapd.pipeline.evidence import SPIKE_PAST
 from mocapd.pipeline.flips import EXTRAPOLATED, FLIP_RATIO
 from mocapd.pipeline.frames import GATE_MARGIN, RAW_SPANS, FrameAssembler
 from mocapd.pipeline.gaps import FrameStore, GapPolicy
@@ -182,7 +182,7 @@ class SteadyLane:
             flip_ratio=FLIP_RATIO * GATE_MARGIN if gate.code is not None else 0.0,
             flip_euler_sd=gate.flip_values[GATE_MARGIN][0] if turns else 0.0,
             flip_quat_sd=gate.flip_values[GATE_MARGIN][1] if turns else 0.0,
-            timestamp_grid=TS_GRID,
+            timestamp_grid=assembler.judge.grid,
         )  # fmt: skip
         return cls(c, framing, assembler, store, policy, counts)
 

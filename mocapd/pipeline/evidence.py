@@ -23,11 +23,10 @@ happens on an anomaly); at the end of the input a plausible step forward is take
 else is corrupt.
 
 Where the records carry a counter it numbers the frames and the timestamp must agree with it
-(``dt / period`` within :data:`TS_GRID` of the counter step, the steady lane's own test); with
-a timestamp only, the timestamp numbers them, and a frame's timestamp more than
-:data:`TS_GRID` of a period off a whole number of periods from the frame before is an
-anomaly. Inside a frame only the first record's timestamp is read (that is the frame's time),
-as the steady lane does.
+(``dt / period`` within :func:`timestamp_grid` of the counter step, the steady lane's own
+test); with a timestamp only, the timestamp numbers them, and a frame's timestamp further off
+a whole number of periods from the frame before is an anomaly. Inside a frame only the first
+record's timestamp is read (that is the frame's time), as the steady lane does.
 
 Values are judged the same way (:func:`spikes`): a record further from each of its station's
 neighbours than they are from each other, and from their midpoint further than a body moves in
@@ -51,11 +50,24 @@ WRAP = 2**32
 
 TS_GRID = 1.0 / 3.0
 """How far, in periods, a frame's timestamp may be from a whole number of periods after the
-frame before it. The device's clock counts whole milliseconds, so a real step misses by at
-most 1 ms: a quarter of the shortest period (240 Hz). A step half a period off is numbered
-one way against the frame before and the other way against the frame after: one flipped bit
-there (8 ms at 60 Hz) would number a frame twice over, invent a frame between, and shift
-every frame after it. A third of a period keeps both away from that half."""
+frame before it (:func:`timestamp_grid`). A step half a period off is numbered one way
+against the frame before and the other way against the frame after: one flipped bit there
+(8 ms at 60 Hz) would number a frame twice over, invent a frame between, and shift every
+frame after it. A third of a period keeps real steps, which miss by at most the clock's
+resolution, and that half apart."""
+TS_RESOLUTION_MS = 1.0
+"""The devices' clock counts whole milliseconds: a real step misses a whole number of
+periods by up to 1 ms (a quarter of a period at 240 Hz, half of one at 500 Hz)."""
+
+
+def timestamp_grid(period_s: float) -> float:
+    """How far, in periods, a real timestamp step may miss a whole number of periods:
+    :data:`TS_GRID`, or the clock's resolution where that is more (faster than 333 Hz), and
+    never beyond half a period (there, from 500 Hz, every step rounds to a frame count, as
+    it would without the grid: the clock cannot tell a flip of half a period from its own
+    rounding)."""
+    return min(0.5, max(TS_GRID, TS_RESOLUTION_MS / (period_s * 1000.0)))
+
 
 ACCEPT, CORRUPT, REPEAT = 0, 1, 2
 """Outcome of each intact record."""
@@ -99,6 +111,8 @@ class Judge:
     def __init__(self, period_s: float, max_jump: int) -> None:
         self.p_ms = period_s * 1000.0
         self.max_jump = max_jump
+        self.grid = timestamp_grid(period_s)
+        """How far (periods) a timestamp step may miss a whole number of periods."""
 
     def _rel(
         self, a: Anchor, fc: int, ts: int, st: int, has_fc: bool, has_ts: bool
@@ -114,14 +128,14 @@ class Judge:
                 return _FORWARD, 1, True
             x = _signed(ts - a.fts) / self.p_ms
             d = round(x)
-            if d < 0 or (d > 0 and abs(x - d) > TS_GRID):  # back, or off the period's grid
+            if d < 0 or (d > 0 and abs(x - d) > self.grid):  # back, or off the period's grid
                 return _BAD, max(d, 0), True
         if d == 0:
             return (_NORMAL if st > a.st and not a.closed else _DUP), 0, True
         if d > self.max_jump:
             return _BAD, d, True
         agrees = not (has_fc and has_ts and a.fts >= 0) or (
-            abs(((ts - a.fts) % WRAP) / self.p_ms - d) <= TS_GRID
+            abs(((ts - a.fts) % WRAP) / self.p_ms - d) <= self.grid
         )
         return (_NORMAL if d == 1 and st <= a.st else _FORWARD), d, agrees
 
@@ -144,12 +158,12 @@ class Judge:
         inc = st[1:] > st[:-1]
         one = (d == 1) & ~inc
         if fc is None:
-            one &= np.abs(x - 1.0) <= TS_GRID
+            one &= np.abs(x - 1.0) <= self.grid
         elif ts is not None:
             # The frame's time is its first record's: compare first records.
             begins = np.concatenate([[True], d != 0])
             first_ts = ts[begins.nonzero()[0]][begins.cumsum() - 1]
-            one &= np.abs(((ts[1:] - first_ts[:-1]) % WRAP) / self.p_ms - 1.0) <= TS_GRID
+            one &= np.abs(((ts[1:] - first_ts[:-1]) % WRAP) / self.p_ms - 1.0) <= self.grid
         ok[1:] = ((d == 0) & inc) | one
         nf[1:] = d != 0
         return ok, nf

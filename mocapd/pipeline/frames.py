@@ -56,7 +56,6 @@ from mocapd.pipeline.evidence import (
     REPEAT,
     SPIKE_PAST,
     SPIKE_STEP,
-    TS_GRID,
     Anchor,
     Judge,
     departures,
@@ -1058,7 +1057,7 @@ class FrameAssembler:
         prev, epoch, dev = self.last_ts, self.ts_epoch, []
         for c in ts:
             assert c is not None
-            if abs(((c - prev) % WRAP) / p_ms - 1.0) > TS_GRID:
+            if abs(((c - prev) % WRAP) / p_ms - 1.0) > self.judge.grid:
                 return None
             if c < prev:
                 epoch += WRAP
@@ -1204,7 +1203,8 @@ class FrameAssembler:
         """How many of the last frames done wait (0, 1 or 2), and how many periods the first
         of them waits from its first record: a frame with a suspect record (a step that may
         be a spike) waits for its station's next record, which alone tells; where that next
-        record does not show it a spike, for the one after it too (:meth:`_judge_spikes`)."""
+        record does not tell (:meth:`_unsure`), for the one after it too
+        (:meth:`_judge_spikes`)."""
         for held in (2, 1):
             k = n_done - held
             if k < 0:
@@ -1220,7 +1220,7 @@ class FrameAssembler:
 
     def _needs(self, it: _Items, col: IntArray, starts: IntArray, k: int) -> dict[int, int]:
         """Per station with a suspect record in frame ``k`` of ``it``, how many of its
-        records after it judge it: one, or two where the next does not show it a spike."""
+        records after it judge it: one, or two where the next does not tell (:meth:`_unsure`)."""
         rows = self._frame_rows(it, starts, k)
         if rows.size == 0:
             return {}
@@ -1235,8 +1235,12 @@ class FrameAssembler:
             p, nxt = prev[sus], self._frame_raw(it, col, starts, k + 1)[cols[sus]]
             across = np.isnan(p[:, 0]) & ~np.isnan(before[sus][:, 0])
             back = np.where(across[:, None], before[sus], p)
-            two = ~np.isnan(nxt[:, 0]) & ~np.isnan(back[:, 0])
-            two[two] = ~self._spiked(back[two], cur[sus][two], nxt[two], across[two])
+            two = ~np.isnan(nxt[:, 0]) & ~np.isnan(back[:, 0]) & ~across
+            if np.count_nonzero(two):
+                c, b2 = cur[sus][two], before[sus][two]
+                two[two] = ~self._spiked(back[two], c, nxt[two], across[two]) & self._unsure(
+                    back[two], c, nxt[two], b2
+                )
             needs.update(dict.fromkeys(it.st[rows[sus][two]].tolist(), 2))
         return needs
 
@@ -1257,7 +1261,7 @@ class FrameAssembler:
                 nxt = (it.fc[b] - it.fc[a]) % WRAP == 1
             elif it.ts[a] >= 0 and it.ts[b] >= 0:
                 step = ((it.ts[b] - it.ts[a]) % WRAP) / (self.period * 1000.0)
-                nxt = abs(step - 1.0) <= TS_GRID
+                nxt = abs(step - 1.0) <= self.judge.grid
             else:
                 nxt = True  # without either, frames come in order (a whole frame lost is rare)
             if not nxt:
@@ -1824,10 +1828,10 @@ class FrameAssembler:
           lost, across it: against the records two frames before and one after, where a
           body's reach in a frame (the path misses by a dt^2 there, twice the midpoint's)
           bounds it.
-        - Where the next record does not show them spikes, across it too, against the one
-          after: a damaged next record (a flipped bit, perhaps under the noise) is no
-          neighbour to judge by, and one flipped bit in each of two records in a row is as
-          likely as two in one.
+        - Where that does not show them spikes and the next record does not tell
+          (:meth:`_unsure`), across it too, against the one after: a damaged next record (a
+          flipped bit, perhaps under the noise) is no neighbour to judge by, and one flipped
+          bit in each of two records in a row is as likely as two in one.
         - No next record (dropped, damaged, not by the deadline): the record's past alone,
           with a body's reach from where that past puts it, or by a flipped bit that puts it
           back where that past puts it. A lost next record is a fault near it; the end of the
@@ -1837,6 +1841,8 @@ class FrameAssembler:
         back = np.where(across[:, None], back2, before)
         hit = self._spiked(back, cur, after, across)
         beyond = ~hit & ~across & ~np.isnan(before[:, 0]) & ~np.isnan(after2[:, 0])
+        if np.count_nonzero(beyond):
+            beyond[beyond] = self._unsure(before[beyond], cur[beyond], after[beyond], back2[beyond])
         if np.count_nonzero(beyond):  # across the next: the path's point a third of the way
             ones = np.ones(int(np.count_nonzero(beyond)), dtype=bool)
             hit[beyond] = self._spiked(after2[beyond], cur[beyond], before[beyond], ones)
@@ -1854,6 +1860,33 @@ class FrameAssembler:
                 )
                 hit[alone] |= moved | turned
         return hit
+
+    def _unsure(
+        self, back: FloatArray, cur: FloatArray, after: FloatArray, back2: FloatArray
+    ) -> BoolArray:
+        """(M,) which suspects ``cur`` (M, 10), their neighbours ``back`` and ``after`` (one
+        frame before and after), their next record does not tell: it is a suspect too, judged
+        across them (from ``back`` and ``back2``, as if they were lost), or one flipped bit
+        puts them within the noise of the path between the neighbours, closer than they are,
+        but not :data:`~mocapd.pipeline.flips.FLIP_RATIO` times closer (a next record damaged
+        below the noise moves that path)."""
+        g = self.gate
+        lost = np.full_like(cur, np.nan)
+        out: BoolArray = g.suspect(after, lost, back, back2)
+        if g.code is None or np.count_nonzero(out) == out.size:
+            return out
+        turns = g.spike_turn_deg < 180.0 or g.flip_turn_deg < math.inf
+        d = departures(
+            (back[:, 0:3], cur[:, 0:3], after[:, 0:3]),
+            (_quat_of(back), _quat_of(cur), _quat_of(after)) if turns else None,
+        )
+        qm = d.qm if d.qm is not None else np.full((len(cur), 4), np.nan)
+        moved, turned = g.one_flip_from(cur, d.mid, qm, 1.0, ratio=1.0)
+        off, off_turn = off_the_way(d, g.flip_pos, g.flip_turn_deg)
+        out |= moved & off
+        if off_turn is not None:
+            out |= turned & off_turn
+        return out
 
     def _spiked(
         self, back: FloatArray, cur: FloatArray, after: FloatArray, across: BoolArray

@@ -520,6 +520,35 @@ def test_any_flipped_counter_or_timestamp_bit_costs_that_record_only(
                     )
 
 
+@pytest.mark.parametrize("fc", [False, True], ids=["ts", "fc+ts"])
+@pytest.mark.parametrize("rate", [60.0, 120.0, 240.0, 480.0, 1000.0])
+def test_whole_millisecond_timestamps_at_any_rate_are_on_the_grid(rate: float, fc: bool) -> None:
+    """The device's clock counts whole milliseconds: at 480 Hz its steps are 2 and 3 ms of a
+    2.08 ms period (0.48 of a period off), at 1000 Hz exactly one. A stream with or without
+    the frame counter, whose records and frames are dropped here and there (a frame's first
+    record among them), is numbered 0..N-1 at every rate, and only what was dropped is not
+    measured."""
+    n = 400
+    gone = {(100, 2), (101, 2), (200, 1), (200, 2), (200, 3), (300, 1), (301, 1), (302, 3)}
+    frames = [
+        [Record(station=st, position=(f * 0.01 + st, 2.0 * st, -0.01 * f),
+                euler=(f * 0.01, 10.0 + st, -5.0), timestamp_ms=round(f * 1000 / rate),
+                frame_count=f if fc else None) for st in STATIONS if (f, st) not in gone]
+        for f in range(n)
+    ]  # fmt: skip
+    asm = FrameAssembler(AssemblerSettings(stations=STATIONS, rate_hz=rate))
+    blocks: list[Block] = []
+    for f in range(0, n, 3):
+        blocks += asm.feed([r for fr in frames[f : f + 3] for r in fr], (f + 3) / rate)
+    b = join(blocks + asm.flush(n / rate + 1.0))
+    assert b.seq.tolist() == list(range(n))
+    lost = {
+        (int(b.seq[r]), STATIONS[c])
+        for r, c in zip(*np.nonzero(b.state != State.MEASURED), strict=True)
+    }
+    assert lost == gone
+
+
 @pytest.mark.parametrize("per_chunk", [1, 5])
 @pytest.mark.parametrize("rate", [60.0, 240.0])
 def test_a_timestamp_flipped_by_about_half_a_period_invents_no_frame(

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import serial
 from fuzzing import f32
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from mocapd.drivers.base import DeviceSettings, Record, SetupStep, UnexpectedReply
@@ -406,7 +406,36 @@ def test_bad_emulate_options_fail_before_a_pty_is_made(
     assert message in err
 
 
+def _cut_then_garbage(log: list[dict[str, Any]]) -> set[tuple[int, int]]:
+    """(device frame, station) of the records cut short with garbage right after them."""
+    kept: dict[int, list[int]] = {}
+    for e in log:
+        if e["fault"] == "drop_frame":
+            kept[e["frame"]] = []
+        elif e["fault"] == "drop_record":
+            kept[e["frame"]] = [s for s in kept.get(e["frame"], list(STATIONS))
+                                if s not in e["stations"]]  # fmt: skip
+    out = set()
+    for e in log:
+        if e["fault"] != "truncate":
+            continue
+        (s,) = e["stations"]
+        order = kept.get(e["frame"], list(STATIONS))
+        i = order.index(s)
+        # the garbage right after it: in its frame, or at the start of the next
+        if i + 1 < len(order):
+            at = {(e["frame"], order[i + 1])}
+        else:
+            nxt = kept.get(e["frame"] + 1, list(STATIONS))
+            at = {(e["frame"], None), (e["frame"] + 1, nxt[0] if nxt else None)}
+        if any(g["fault"] == "garbage" and (g["frame"], (g["stations"] or [None])[0]) in at
+               for g in log):  # fmt: skip
+            out.add((e["device_frame"], s))
+    return out
+
+
 @settings(max_examples=25, deadline=None)
+@example(seed=115200, drop_frame=0.25, drop_record=0.25, truncate=0.25, garbage=0.25)
 @given(
     seed=st.integers(0, 2**32),
     drop_frame=st.floats(0, 0.3),
@@ -438,4 +467,8 @@ def test_what_the_decoder_recovers_is_exactly_what_the_fault_log_did_not_take(
         if e["fault"] in ("drop_frame", "drop_record", "truncate")
         for s in e["stations"]
     }
-    assert got == sent - lost
+    # A record cut short and followed at once by garbage can be made whole by it: its bytes
+    # are a valid record to any decoder (the frame assembly judges its counter and values).
+    mixed = _cut_then_garbage(log)
+    assert (got & sent) - mixed == sent - lost - mixed
+    assert len(got - sent) <= len(mixed), sorted(got - sent)
