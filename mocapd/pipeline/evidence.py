@@ -63,10 +63,11 @@ periods by up to 1 ms (a quarter of a period at 240 Hz, half of one at 500 Hz)."
 def timestamp_grid(period_s: float) -> float:
     """How far, in periods, a real timestamp step may miss a whole number of periods:
     :data:`TS_GRID`, or the clock's resolution where that is more (faster than 333 Hz), and
-    never beyond half a period (there, from 500 Hz, every step rounds to a frame count, as
-    it would without the grid: the clock cannot tell a flip of half a period from its own
-    rounding)."""
-    return min(0.5, max(TS_GRID, TS_RESOLUTION_MS / (period_s * 1000.0)))
+    always under half a period (from 500 Hz every step but one of exactly half a period off
+    rounds to a frame count, as it would without the grid: the clock cannot tell a flip of
+    half a period from its own rounding; one exactly half a period off is an anomaly, for
+    the judge and the steady paths alike)."""
+    return min(0.5 - 1e-9, max(TS_GRID, TS_RESOLUTION_MS / (period_s * 1000.0)))
 
 
 ACCEPT, CORRUPT, REPEAT = 0, 1, 2

@@ -1864,12 +1864,13 @@ class FrameAssembler:
     def _unsure(
         self, back: FloatArray, cur: FloatArray, after: FloatArray, back2: FloatArray
     ) -> BoolArray:
-        """(M,) which suspects ``cur`` (M, 10), their neighbours ``back`` and ``after`` (one
-        frame before and after), their next record does not tell: it is a suspect too, judged
-        across them (from ``back`` and ``back2``, as if they were lost), or one flipped bit
-        puts them within the noise of the path between the neighbours, closer than they are,
-        but not :data:`~mocapd.pipeline.flips.FLIP_RATIO` times closer (a next record damaged
-        below the noise moves that path)."""
+        """(M,) for which suspects ``cur`` (M, 10) the next record ``after`` does not tell
+        (``back``, ``back2``: the records one and two frames before): that record is a
+        suspect too, judged across the suspect from ``back`` and ``back2`` as if the suspect
+        were lost; or one flipped bit puts the suspect within the noise of the path between
+        ``back`` and ``after``, closer than it is, but not
+        :data:`~mocapd.pipeline.flips.FLIP_RATIO` times closer (a next record damaged below
+        the noise moves that path)."""
         g = self.gate
         lost = np.full_like(cur, np.nan)
         out: BoolArray = g.suspect(after, lost, back, back2)
