@@ -57,6 +57,7 @@ from mocapd.pipeline.evidence import (
     SPIKE_PAST,
     SPIKE_STEP,
     Anchor,
+    Departure,
     Judge,
     departures,
     off_the_way,
@@ -1232,15 +1233,13 @@ class FrameAssembler:
             return {}
         needs = dict.fromkeys(it.st[rows[sus]].tolist(), 1)
         if k + 1 < starts.size:
-            p, nxt = prev[sus], self._frame_raw(it, col, starts, k + 1)[cols[sus]]
-            across = np.isnan(p[:, 0]) & ~np.isnan(before[sus][:, 0])
-            back = np.where(across[:, None], before[sus], p)
-            two = ~np.isnan(nxt[:, 0]) & ~np.isnan(back[:, 0]) & ~across
+            c, p, b = cur[sus], prev[sus], before[sus]
+            nxt = self._frame_raw(it, col, starts, k + 1)[cols[sus]]
+            two = ~np.isnan(nxt[:, 0]) & ~np.isnan(p[:, 0])
             if np.count_nonzero(two):
-                c, b2 = cur[sus][two], before[sus][two]
-                two[two] = ~self._spiked(back[two], c, nxt[two], across[two]) & self._unsure(
-                    back[two], c, nxt[two], b2
-                )
+                c, p, b, nxt = c[two], p[two], b[two], nxt[two]
+                no = np.zeros(len(c), dtype=bool)
+                two[two] = self._second_look(c, p, b, nxt, self._spiked(p, c, nxt, no))
             needs.update(dict.fromkeys(it.st[rows[sus][two]].tolist(), 2))
         return needs
 
@@ -1840,9 +1839,7 @@ class FrameAssembler:
         across = np.isnan(before[:, 0]) & ~np.isnan(back2[:, 0])
         back = np.where(across[:, None], back2, before)
         hit = self._spiked(back, cur, after, across)
-        beyond = ~hit & ~across & ~np.isnan(before[:, 0]) & ~np.isnan(after2[:, 0])
-        if np.count_nonzero(beyond):
-            beyond[beyond] = self._unsure(before[beyond], cur[beyond], after[beyond], back2[beyond])
+        beyond = self._second_look(cur, before, back2, after, hit) & ~np.isnan(after2[:, 0])
         if np.count_nonzero(beyond):  # across the next: the path's point a third of the way
             ones = np.ones(int(np.count_nonzero(beyond)), dtype=bool)
             hit[beyond] = self._spiked(after2[beyond], cur[beyond], before[beyond], ones)
@@ -1861,6 +1858,19 @@ class FrameAssembler:
                 hit[alone] |= moved | turned
         return hit
 
+    def _second_look(
+        self, cur: FloatArray, before: FloatArray, back2: FloatArray, after: FloatArray,
+        hit: BoolArray,
+    ) -> BoolArray:  # fmt: skip
+        """(M,) which suspects ``cur`` (M, 10), with their records one and two frames before
+        and the next one (NaN: lost), are judged again across the next (:meth:`_judge_spikes`)
+        and so wait for the record after it (:meth:`_needs`): those not spikes (``hit``)
+        between two neighbours that came, whose next record does not tell (:meth:`_unsure`)."""
+        out = ~hit & ~np.isnan(before[:, 0]) & ~np.isnan(after[:, 0])
+        if np.count_nonzero(out):
+            out[out] = self._unsure(before[out], cur[out], after[out], back2[out])
+        return out
+
     def _unsure(
         self, back: FloatArray, cur: FloatArray, after: FloatArray, back2: FloatArray
     ) -> BoolArray:
@@ -1876,17 +1886,8 @@ class FrameAssembler:
         out: BoolArray = g.suspect(after, lost, back, back2)
         if g.code is None or np.count_nonzero(out) == out.size:
             return out
-        turns = g.spike_turn_deg < 180.0 or g.flip_turn_deg < math.inf
-        d = departures(
-            (back[:, 0:3], cur[:, 0:3], after[:, 0:3]),
-            (_quat_of(back), _quat_of(cur), _quat_of(after)) if turns else None,
-        )
-        qm = d.qm if d.qm is not None else np.full((len(cur), 4), np.nan)
-        moved, turned = g.one_flip_from(cur, d.mid, qm, 1.0, ratio=1.0)
-        off, off_turn = off_the_way(d, g.flip_pos, g.flip_turn_deg)
-        out |= moved & off
-        if off_turn is not None:
-            out |= turned & off_turn
+        d = self._departures(back, cur, after, None)
+        out |= self._flipped_off(d, cur, 1.0)
         return out
 
     def _spiked(
@@ -1898,22 +1899,39 @@ class FrameAssembler:
         (:func:`~mocapd.pipeline.evidence.spikes`), or off the way and one flipped bit from
         it (:meth:`Gate.one_flip_from`)."""
         g = self.gate
+        d = self._departures(back, cur, after, across)
+        hit = spikes(d, np.where(across, g.reach[0], g.spike_pos),
+                     np.where(across, g.reach[1], g.spike_turn_deg))  # fmt: skip
+        if g.code is not None:
+            hit |= self._flipped_off(d, cur, FLIP_RATIO)
+        return hit
+
+    def _departures(
+        self, back: FloatArray, cur: FloatArray, after: FloatArray, across: BoolArray | None
+    ) -> Departure:
+        """How records ``cur`` (M, 10) left their neighbours ``back`` and ``after``
+        (:func:`~mocapd.pipeline.evidence.departures`; turns only where the gate judges
+        them)."""
+        g = self.gate
         turns = g.spike_turn_deg < 180.0 or g.flip_turn_deg < math.inf
-        d = departures(
+        return departures(
             (back[:, 0:3], cur[:, 0:3], after[:, 0:3]),
             (_quat_of(back), _quat_of(cur), _quat_of(after)) if turns else None,
             across,
         )
-        hit = spikes(d, np.where(across, g.reach[0], g.spike_pos),
-                     np.where(across, g.reach[1], g.spike_turn_deg))  # fmt: skip
-        if g.code is not None:
-            qm = d.qm if d.qm is not None else np.full((len(cur), 4), np.nan)
-            moved, turned = g.one_flip_from(cur, d.mid, qm, 1.0)
-            off, off_turn = off_the_way(d, g.flip_pos, g.flip_turn_deg)
-            hit |= moved & off
-            if off_turn is not None:
-                hit |= turned & off_turn
-        return hit
+
+    def _flipped_off(self, d: Departure, cur: FloatArray, ratio: float) -> BoolArray:
+        """(M,) which records ``cur`` are off the way between their neighbours (``d``) and
+        one flipped bit from the path between them, ``ratio`` times closer and within the
+        noise, by position or by turn (:meth:`Gate.one_flip_from`)."""
+        g = self.gate
+        qm = d.qm if d.qm is not None else np.full((len(cur), 4), np.nan)
+        moved, turned = g.one_flip_from(cur, d.mid, qm, 1.0, ratio=ratio)
+        off, off_turn = off_the_way(d, g.flip_pos, g.flip_turn_deg)
+        out: BoolArray = moved & off
+        if off_turn is not None:
+            out |= turned & off_turn
+        return out
 
     def _mark_stale(
         self, rawf: FloatArray, state: NDArray[np.int8], reason: NDArray[np.int8]

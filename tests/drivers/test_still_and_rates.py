@@ -9,8 +9,8 @@ import pytest
 
 from mocapd.drivers.base import DeviceSettings
 from mocapd.drivers.registry import get_driver
-from mocapd.emulator.motion import generated_arm, load_motion
-from tests.drivers.emulated import config_text, play, still
+from mocapd.emulator.motion import Motion, generated_arm, load_motion
+from tests.drivers.emulated import Played, config_text, play, still
 
 DRIVERS = {
     # driver: (stations, extra tracker settings, resolution-scale noise in cm)
@@ -84,6 +84,20 @@ def _real_recordings(shared: Path) -> list[Path]:
     ]
 
 
+def _play_real(path: Path, driver: str, faults: tuple[str, ...] = ()) -> tuple[Motion, Played]:
+    """A real recording played once at its own rate by ``driver`` (LIBERTY: its first three
+    sensors, with counter and timestamp; FASTRAK: the first), in cm, with ``faults``."""
+    motion = load_motion(path)
+    n_st = min(len(motion.stations), 3 if driver == "liberty" else 1)
+    stations = tuple(range(1, n_st + 1))
+    extra = f", rate_hz: {motion.rate_hz:g}"
+    if driver == "liberty":
+        extra += ", output: [2, 4, 8, 9, 1]"
+    out = play(config_text(driver, stations, "cm", extra), motion, motion.n_frames,
+               faults=faults, rate_hz=motion.rate_hz, loop=False)  # fmt: skip
+    return motion, out
+
+
 @pytest.mark.parametrize("driver", ["liberty", "fastrak"])
 def test_real_recordings_played_clean_are_measured_throughout(
     shared_data: Path, driver: str
@@ -91,14 +105,7 @@ def test_real_recordings_played_clean_are_measured_throughout(
     """The tennis serve (13 m/s, 50 Hz), the CMU walk and FASTRAK recordings (with their
     jumps and repeats), played at their own rates: no entry taken as corrupt or implausible."""
     for path in _real_recordings(shared_data):
-        motion = load_motion(path)
-        n_st = min(len(motion.stations), 3 if driver == "liberty" else 1)
-        stations = tuple(range(1, n_st + 1))
-        extra = f", rate_hz: {motion.rate_hz:g}"
-        if driver == "liberty":
-            extra += ", output: [2, 4, 8, 9, 1]"
-        out = play(config_text(driver, stations, "cm", extra), motion, motion.n_frames,
-                   rate_hz=motion.rate_hz, loop=False)  # fmt: skip
+        motion, out = _play_real(path, driver)
         assert len(out.frames) > motion.n_frames // 2
         odd = [(f.seq, e.id, e.state, e.reason) for f in out.frames for e in f.stations
                if e.state != "measured"]  # fmt: skip
@@ -115,14 +122,7 @@ def test_real_recordings_with_records_dropped_lose_only_those(
     before them that came, and none of them is taken as corrupt; the entries not measured
     are those dropped."""
     for path in _real_recordings(shared_data):
-        motion = load_motion(path)
-        n_st = min(len(motion.stations), 3 if driver == "liberty" else 1)
-        stations = tuple(range(1, n_st + 1))
-        extra = f", rate_hz: {motion.rate_hz:g}"
-        if driver == "liberty":
-            extra += ", output: [2, 4, 8, 9, 1]"
-        out = play(config_text(driver, stations, "cm", extra), motion, motion.n_frames,
-                   faults=("drop_record=0.03",), rate_hz=motion.rate_hz, loop=False)  # fmt: skip
+        _, out = _play_real(path, driver, ("drop_record=0.03",))
         assert out.faults, path.name
         assert out.stats["corrupt"] == 0 and out.stats["glitch"] == 0, path.name
         odd = [(f.seq, e.id, e.reason) for f in out.frames for e in f.stations
