@@ -164,11 +164,17 @@ class Interpolated(NamedTuple):
 
 
 def interpolate(
-    s: GapSamples, settings: FillSettings, *, spline: BoolArray | None = None
+    s: GapSamples,
+    settings: FillSettings,
+    *,
+    spline: BoolArray | None = None,
+    turns: bool = False,
 ) -> Interpolated:
     """The batch's gap frames (see :class:`Interpolated`). ``spline`` (G,): the batch is the
-    variants :func:`aim_predicts_better` scores, and these are the short gaps whose positions
-    take the spline (their gaps' choice); their own aim is not asked."""
+    variants that :func:`aim_predicts_better` or :func:`spin_predicts_better` scores, and these
+    are the short gaps whose positions take the spline (their gaps' choice); their own aim and
+    spline of rotations are not asked, and their rotations are constructed in full only with
+    ``turns`` (the aim's variants read none)."""
     G = s.V.shape[0]
     # the segment's direction, or the sensor axis Ax for gaps that are not local: rows of a
     # fresh array set by the mask (np.where broadcasting a (G, 1, 1, 1) mask costs several
@@ -252,9 +258,19 @@ def interpolate(
                 ok = ok & spline[g]
             curves[g[ok], :, 3:] = values[ok]
             splined[g[ok]] = True
-        if spline is None:  # (the variants' rotations are not read)
-            spun = _spun(s, within & (serial >= settings.noise_gate) & loose)
-        stretch = _lengths_through(s, within & (serial >= settings.noise_gate))
+        smooth = within & (serial >= settings.noise_gate)
+        if spline is None:
+            # rotations on the spline: two signs favour it, a smooth window and a sensor
+            # loose on its segment (a root has none); with both it is taken, with one it is
+            # taken where it predicts the rotations left out beside the gap better than the
+            # construction, with neither the construction stays (decision 019)
+            taken = smooth & loose
+            asked = (smooth & ~s.local) | (within & loose & ~smooth)
+            if anywhere(asked):
+                g = asked.nonzero()[0]
+                taken[g[spin_predicts_better(s, g, settings)]] = True
+            spun = _spun(s, taken.nonzero()[0])
+        stretch = _lengths_through(s, smooth)
     quadratic = count_nonzero(s.quadratic)
     xyz: FloatArray | None = None
     if quadratic < G:
@@ -269,7 +285,7 @@ def interpolate(
         angle = curves[..., 2]
         # a quadratic direction stays on the great circle through d0: it encloses no area
         # (the variants of aim_predicts_better read no rotation)
-        if xyz is not None and spline is None:
+        if xyz is not None and (spline is None or turns):
             phase = _transport_phase(xyz, d1, frame, s.t, settings.cubic_weights())
             angle = angle + (phase if not quadratic else np.where(s.quadratic[:, None], 0, phase))
     else:
@@ -317,11 +333,10 @@ def _lengths_through(s: GapSamples, short: BoolArray) -> tuple[IntArray, FloatAr
     return (g[ok], L[ok]) if anywhere(ok) else None
 
 
-def _spun(s: GapSamples, loose: BoolArray) -> Spun | None:
-    """The rotations of the ``loose`` gaps (G,) on the spline through both sides."""
-    if not anywhere(loose):
+def _spun(s: GapSamples, g: IntArray) -> Spun | None:
+    """The rotations of the gaps ``g`` on the spline through both sides."""
+    if not g.size:
         return None
-    g = loose.nonzero()[0]
     R, ok = rotations_through(s.world[g], s.valid[g], s.steps[g], s.t.shape[1])
     return Spun(g[ok], R[ok]) if anywhere(ok) else None
 
@@ -461,6 +476,36 @@ def aim_predicts_better(
     aimed = origin + length * unit(free - origin)
     scored = lo.scored(np.ones(m, bool))
     return np.asarray(lo.summed(aimed - W, scored) < lo.summed(vec - V, scored), dtype=bool)
+
+
+def spin_predicts_better(s: GapSamples, g: IntArray, settings: FillSettings) -> BoolArray:
+    """Whether (g,) the short gaps ``g`` predict the rotations beside them better on the spline
+    through both sides (:func:`mocapd.interp.spline.rotations_through`) than by the direction +
+    twist construction: the batch of their variants with samples left out (:class:`LeftOut`)
+    is filled by both, and each scored by its summed squared miss (the rotation matrices'
+    difference, whose norm grows with the angle between them) of what was left out, as the
+    positions' spline is chosen (:func:`spline_predicts_better`). A sensor that turns with its
+    segment, or a root whose end rates are well fitted, keeps the construction's lead; a marker
+    cluster on skin, or a fast turn at a low rate, shows the spline's. A tie, or no variant
+    scored, keeps the construction."""
+    lo = LeftOut.of(s.valid[g], s.steps[g])
+    if lo is None:
+        return np.zeros(len(g), bool)
+    m = len(lo.frames)
+    T = int(lo.steps.max()) - 1
+    t = np.minimum(np.arange(1, T + 1)[None], lo.steps[:, None] - 1) / lo.steps[:, None]
+    n = len(lo.left_out)
+    variants = GapSamples(
+        lo.shift(s.V[g]), lo.shift(s.W[g]), lo.shift(s.A[g]), lo.valid,
+        np.tile(s.local[g], n), lo.trusted(s.trusted[g]), lo.steps, t,
+        np.tile(s.quadratic[g], n), lo.shift(s.world[g]), np.tile(s.anchored[g], n),
+    )  # fmt: skip
+    got = interpolate(variants, settings, spline=np.zeros(m, bool), turns=True)
+    built = lo.at_frames(got.rotations())
+    R, ok = rotations_through(variants.world, lo.valid, lo.steps, T)
+    scored = lo.scored(ok)
+    spun = lo.summed(lo.at_frames(R) - lo.left(s.world[g]), scored)
+    return np.asarray(spun < lo.summed(built - lo.left(s.A[g]), scored), dtype=bool)
 
 
 def spline_predicts_better(

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
+from scipy.spatial.transform import Rotation, RotationSpline
 
 from mocapd.emulator.motion import generated_arm
 from mocapd.interp import FillResult, FillSettings, Skeleton, fill_gaps
@@ -185,3 +186,58 @@ def test_short_root_gaps_take_the_curve_that_predicts_the_samples_left_out(
         known = np.r_[s - c : s, s + gap : s + gap + c]
         spline[s : s + gap, 0] = CubicSpline(known, P[known, 0])(np.arange(s, s + gap))
     assert chosen <= 1.03 * min(cubic, rmse(spline))
+
+
+def _root_turning(kind: str) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """A root's true and measured rotations (F, 1, 3, 3), and its measured positions (F, 1,
+    3), which move as it turns: ``fast``, its rotation vector on a Lissajous curve at about 30
+    frames a cycle (a turn fast for the rate, as a serve at 50 Hz) with 0.05 degrees of noise,
+    its positions those of the smooth curve above; ``noisy``, a steady turn with 1 degree of
+    white noise, its positions the noisy line."""
+    rng = np.random.default_rng(5)
+    k = np.arange(3000, dtype=np.float64)
+    if kind == "fast":
+        w = 0.2
+        truth = Rotation.from_rotvec(
+            np.stack(
+                [1.2 * np.sin(w * k), 0.9 * np.cos(0.77 * w * k + 1), 0.7 * np.sin(0.54 * w * k)],
+                -1,
+            )
+        )
+        noise = np.radians(0.05)
+    else:
+        truth = Rotation.from_rotvec(np.outer(k, [0.02, -0.01, 0.015]))
+        noise = np.radians(1.0)
+    measured = Rotation.from_rotvec(rng.normal(scale=noise, size=(len(k), 3))) * truth
+    _, P, _ = _root_with_constant_orientation("smooth" if kind == "fast" else "noisy")
+    return truth.as_matrix()[:, None], measured.as_matrix()[:, None], P
+
+
+@pytest.mark.parametrize("gap", [2, 5, 10])
+def test_short_root_gaps_turn_on_the_curve_that_predicts_the_rotations_left_out(gap: int) -> None:
+    # against scipy's RotationSpline through the same context: on the fast turn the fill is
+    # within 10 % of it (the construction alone is 14-43 % behind), on the noisy steady turn,
+    # whose samples the spline follows, it stays under 0.6 of the spline's error (0.28-0.57)
+    errors = {}
+    for kind in ("fast", "noisy"):
+        truth, R, P = _root_turning(kind)
+        miss = np.zeros((len(R), 1), bool)
+        starts = np.arange(30, len(R) - 30, 25 + gap)
+        for s in starts:
+            miss[s : s + gap] = True
+        got = fill_gaps(P, R, miss, Skeleton.from_parents((1,), {}), FillSettings()).rotations
+        c = FillSettings().context_frames
+        spline = R.copy()
+        for s in starts:
+            known = np.r_[s - c : s, s + gap : s + gap + c]
+            rs = RotationSpline(known, Rotation.from_matrix(R[known, 0]))
+            spline[s : s + gap, 0] = rs(np.arange(s, s + gap)).as_matrix()
+        errors[kind] = (_mean_angle(got[miss], truth[miss]), _mean_angle(spline[miss], truth[miss]))
+    assert errors["fast"][0] <= 1.1 * errors["fast"][1]
+    assert errors["noisy"][0] <= 0.6 * errors["noisy"][1]
+
+
+def _mean_angle(A: FloatArray, B: FloatArray) -> float:
+    """Mean angle (degrees) between rotations A and B (n, 3, 3)."""
+    cos = (np.trace(np.einsum("nji,njk->nik", A, B), axis1=1, axis2=2) - 1) / 2
+    return float(np.degrees(np.arccos(np.clip(cos, -1, 1))).mean())
