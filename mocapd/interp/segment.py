@@ -265,7 +265,7 @@ def interpolate(
             # taken where it predicts the rotations left out beside the gap better than the
             # construction, with neither the construction stays (decision 019)
             taken = smooth & loose
-            asked = (smooth & ~s.local) | (within & loose & ~smooth)
+            asked = (smooth | (within & loose)) & ~taken
             if anywhere(asked):
                 g = asked.nonzero()[0]
                 taken[g[spin_predicts_better(s, g, settings)]] = True
