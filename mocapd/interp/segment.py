@@ -423,6 +423,17 @@ class LeftOut(NamedTuple):
         """Per-frame values Y (m, T, ...) of the variants at their left-out samples' frames."""
         return Y[np.arange(len(self.frames))[:, None], self.frames - 1]
 
+    def samples(self, s: GapSamples, g: IntArray) -> GapSamples:
+        """The variants of the gaps ``g`` of ``s`` as a batch of their own."""
+        n = len(self.left_out)
+        T = int(self.steps.max()) - 1
+        t = np.minimum(np.arange(1, T + 1)[None], self.steps[:, None] - 1) / self.steps[:, None]
+        return GapSamples(
+            self.shift(s.V[g]), self.shift(s.W[g]), self.shift(s.A[g]), self.valid,
+            np.tile(s.local[g], n), self.trusted(s.trusted[g]), self.steps, t,
+            np.tile(s.quadratic[g], n), self.shift(s.world[g]), np.tile(s.anchored[g], n),
+        )  # fmt: skip
+
     def trusted(self, trusted: BoolArray) -> BoolArray:
         """The variants' ``GapSamples.trusted`` (m, 2) from the gaps' (g, 2): a new end sample
         is valid only with its parent measured there (``_Work.samples``)."""
@@ -460,15 +471,7 @@ def aim_predicts_better(
     if lo is None:
         return np.zeros(len(g), bool)
     m = len(lo.frames)
-    T = int(lo.steps.max()) - 1
-    t = np.minimum(np.arange(1, T + 1)[None], lo.steps[:, None] - 1) / lo.steps[:, None]
-    variants = GapSamples(
-        lo.shift(s.V[g]), lo.shift(s.W[g]), lo.shift(s.A[g]), lo.valid,
-        np.tile(s.local[g], len(lo.left_out)), lo.trusted(s.trusted[g]), lo.steps, t,
-        np.tile(s.quadratic[g], len(lo.left_out)), lo.shift(s.world[g]),
-        np.ones(m, bool),
-    )  # fmt: skip
-    got = interpolate(variants, settings, spline=np.tile(splined, len(lo.left_out)))
+    got = interpolate(lo.samples(s, g), settings, spline=np.tile(splined, len(lo.left_out)))
     V, W = lo.left(s.V[g]), lo.left(s.W[g])
     origin = W - V  # the parent's measured position there
     vec, free = lo.at_frames(got.vec), lo.at_frames(got.free)
@@ -491,18 +494,10 @@ def spin_predicts_better(s: GapSamples, g: IntArray, settings: FillSettings) -> 
     lo = LeftOut.of(s.valid[g], s.steps[g])
     if lo is None:
         return np.zeros(len(g), bool)
-    m = len(lo.frames)
-    T = int(lo.steps.max()) - 1
-    t = np.minimum(np.arange(1, T + 1)[None], lo.steps[:, None] - 1) / lo.steps[:, None]
-    n = len(lo.left_out)
-    variants = GapSamples(
-        lo.shift(s.V[g]), lo.shift(s.W[g]), lo.shift(s.A[g]), lo.valid,
-        np.tile(s.local[g], n), lo.trusted(s.trusted[g]), lo.steps, t,
-        np.tile(s.quadratic[g], n), lo.shift(s.world[g]), np.tile(s.anchored[g], n),
-    )  # fmt: skip
-    got = interpolate(variants, settings, spline=np.zeros(m, bool), turns=True)
+    variants = lo.samples(s, g)
+    got = interpolate(variants, settings, spline=np.zeros(len(lo.frames), bool), turns=True)
     built = lo.at_frames(got.rotations())
-    R, ok = rotations_through(variants.world, lo.valid, lo.steps, T)
+    R, ok = rotations_through(variants.world, lo.valid, lo.steps, variants.t.shape[1])
     scored = lo.scored(ok)
     spun = lo.summed(lo.at_frames(R) - lo.left(s.world[g]), scored)
     return np.asarray(spun < lo.summed(built - lo.left(s.A[g]), scored), dtype=bool)
