@@ -58,6 +58,14 @@ FRAMES = "tests/daemon/test_frames.py"
 FLIPS = "tests/daemon/test_flips.py"
 GAPS = "tests/daemon/test_gaps.py"
 WIRE = "tests/daemon/test_wire.py"
+SPLINE_POSITIONS = (
+    "tests/interp/test_spline.py::"
+    "test_short_root_gaps_take_the_curve_that_predicts_the_samples_left_out"
+)
+SPLINE_ROTATIONS = (
+    "tests/interp/test_spline.py::"
+    "test_short_root_gaps_turn_on_the_curve_that_predicts_the_rotations_left_out"
+)
 SINK = "tests/daemon/test_mqtt_sink.py"
 FLOCK_UNITS = f"{UNITS}::test_flock_inches_become_true_centimetres"
 LIBERTY_UNITS = f"{UNITS}::test_liberty_publishes_the_true_motion_in_the_configured_unit"
@@ -199,6 +207,18 @@ MUTANTS: list[Mutant] = [
     M("sink-frames-qos", "mocapd/live/mqtt_sink.py",
       "await client.publish(self.frames_topic, items[0].payload, qos=qos)",
       "await client.publish(self.frames_topic, items[0].payload, qos=0)", (SINK,)),
+    # --- gap filling: the choices by the samples left out ----------------------------------
+    M("interp-positions-choice-inverted", "mocapd/interp/segment.py",
+      "lo.summed(lo.at_frames(spline) - left, scored) < lo.summed(cubic - left, scored)",
+      "lo.summed(lo.at_frames(spline) - left, scored) > lo.summed(cubic - left, scored)",
+      (SPLINE_POSITIONS,)),
+    M("interp-rotations-choice-inverted", "mocapd/interp/segment.py",
+      "return np.asarray(spun < lo.summed(built - lo.left(s.A[g]), scored), dtype=bool)",
+      "return np.asarray(spun > lo.summed(built - lo.left(s.A[g]), scored), dtype=bool)",
+      (SPLINE_ROTATIONS,)),
+    M("interp-roots-rotations-not-asked", "mocapd/interp/segment.py",
+      "asked = (smooth | (within & loose)) & ~taken", "asked = within & loose & ~taken",
+      (SPLINE_ROTATIONS,)),
 ]  # fmt: skip
 
 EQUIVALENT: dict[str, str] = {}
