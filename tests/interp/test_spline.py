@@ -8,6 +8,7 @@ import pytest
 from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation, RotationSpline
+from truth import rotation_angle_deg
 
 from mocapd.emulator.motion import generated_arm
 from mocapd.interp import FillResult, FillSettings, Skeleton, fill_gaps
@@ -232,12 +233,9 @@ def test_short_root_gaps_turn_on_the_curve_that_predicts_the_rotations_left_out(
             known = np.r_[s - c : s, s + gap : s + gap + c]
             rs = RotationSpline(known, Rotation.from_matrix(R[known, 0]))
             spline[s : s + gap, 0] = rs(np.arange(s, s + gap)).as_matrix()
-        errors[kind] = (_mean_angle(got[miss], truth[miss]), _mean_angle(spline[miss], truth[miss]))
+        errors[kind] = (
+            float(rotation_angle_deg(got[miss], truth[miss]).mean()),
+            float(rotation_angle_deg(spline[miss], truth[miss]).mean()),
+        )
     assert errors["fast"][0] <= 1.1 * errors["fast"][1]
     assert errors["noisy"][0] <= 0.6 * errors["noisy"][1]
-
-
-def _mean_angle(A: FloatArray, B: FloatArray) -> float:
-    """Mean angle (degrees) between rotations A and B (n, 3, 3)."""
-    cos = (np.trace(np.einsum("nji,njk->nik", A, B), axis1=1, axis2=2) - 1) / 2
-    return float(np.degrees(np.arccos(np.clip(cos, -1, 1))).mean())
