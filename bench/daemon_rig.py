@@ -302,12 +302,13 @@ def play(
 
 def held_frames(written: Sequence[Written], lookahead: int) -> set[int]:
     """Stream indices of the frames a daemon in hold mode holds: each faulted frame and each
-    frame where the motion jumps back (its loop's seam, or a clock reset: a glitch), and the
-    ``lookahead`` after it (a gap goes out once its closing frame and ``lookahead`` more came)."""
+    frame where the motion jumps back (its loop's seam, or a clock reset: a glitch), the frame
+    after it (the gap's closing frame) and the ``lookahead`` after that. A gap is filled when
+    the last of these comes, and that frame goes out after the fill, with the gap's frames."""
     held: set[int] = set()
     previous = -1
     for w in written:
         if w.faulted or w.motion_frame < previous:
-            held.update(range(w.index, w.index + lookahead + 1))
+            held.update(range(w.index, w.index + lookahead + 2))
         previous = w.motion_frame
     return held
