@@ -43,32 +43,26 @@ def spline_through(
     are zero)."""
     G, _, K1, D = Y.shape
     count = np.add.reduce(valid, axis=2)  # (G, 2) (ndarray.sum without its Python wrapper)
-    filt, ok = _filters(tuple(count.ravel().tolist()), tuple(steps.tolist()), T, K1)
+    ok = np.logical_and.reduce(count >= MIN_SIDE, axis=1)
+    sides = zip(count.tolist(), steps.tolist(), strict=True)
+    filt = np.array([_padded(m0, m1, st, T, K1) for (m0, m1), st in sides])
     return filt @ Y.reshape(G, 2 * K1, D), ok
 
 
 @lru_cache(maxsize=256)
-def _filters(
-    counts: tuple[int, ...], steps: tuple[float, ...], T: int, K1: int
-) -> tuple[FloatArray, BoolArray]:
-    """The filters (G, T, 2 K1) of :func:`spline_through` on samples (G, 2, K1, D) of which
-    ``counts`` (2 G, each gap's sides in turn) are valid, for gaps of ``steps`` (G,), and which
-    gaps have enough samples (their rows, zero for the others). They depend only on the
-    gaps' shapes, and the daemon's fills repeat a few (one-frame gaps with their full context):
-    made once for each (read-only)."""
-    G = len(steps)
-    filt = np.zeros((G, T, 2 * K1))
-    ok = np.zeros(G, bool)
-    for g, (m0, m1, st) in enumerate(zip(counts[::2], counts[1::2], steps, strict=True)):
-        if m0 < MIN_SIDE or m1 < MIN_SIDE:
-            continue
-        ok[g] = True
-        f = _filter(m0, m1, st, T)
-        filt[g, :, :m0] = f[:, :m0]
-        filt[g, :, K1 : K1 + m1] = f[:, m0:]
+def _padded(m0: int, m1: int, steps: float, T: int, K1: int) -> FloatArray:
+    """The filter (T, 2 K1) of one gap of :func:`spline_through` on samples (2, K1, D) of which
+    ``m0`` and ``m1`` are valid; zero where a side has too few. It depends only on the gap's
+    shape, and the daemon's fills repeat a few (one-frame gaps with their full context): made
+    once for each (read-only). Cached by gap, not by batch: a batch of variants rarely comes
+    twice, and its filters would hold memory that a gap's are made again from."""
+    filt = np.zeros((T, 2 * K1))
+    if m0 >= MIN_SIDE and m1 >= MIN_SIDE:
+        f = _filter(m0, m1, steps, T)
+        filt[:, :m0] = f[:, :m0]
+        filt[:, K1 : K1 + m1] = f[:, m0:]
     filt.setflags(write=False)
-    ok.setflags(write=False)
-    return filt, ok
+    return filt
 
 
 @lru_cache(maxsize=256)

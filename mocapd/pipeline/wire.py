@@ -65,6 +65,9 @@ _CHUNK = 128
 """Frames encoded per pass of a large batch (a replay): the working arrays (about 2 MB for 16
 stations) stay in the CPU cache; one pass over 4096 frames would stream them through memory
 again and again. 64 to 256 encode a replay equally fast."""
+_FIRST_CAPACITY = 8
+"""Frames the working arrays hold at first: what a live read brings, with a gap's held frames
+(160 kB for 16 stations)."""
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -80,16 +83,23 @@ def _word_table(texts: list[str], offset: int) -> U64:
     return raw.view("<u8")[:, 0].copy()
 
 
-def _int_table() -> U64:
+def _int_table(*extra: int) -> U64:
     """The integers 0 to 10**_INT_DIGITS - 1 right-aligned in bytes 3-7 of a word, leading zeros
     as padding: ``_word_table`` of their texts at offset 3, made from their digits (the texts
-    are 100,000 strings: 38 ms and several MB at import)."""
-    i = np.arange(10**_INT_DIGITS)
-    raw = np.zeros((i.size, 8), dtype=np.uint8)
+    are 100,000 strings: 38 ms and several MB at import); then the same with a minus sign
+    before the digits, then the words ``extra``. One table, made in place: it is the largest
+    thing the encoder keeps (1.6 MB)."""
+    n = 10**_INT_DIGITS
+    i = np.arange(n)
+    table = np.empty(2 * n + len(extra), dtype="<u8")
+    raw = table[:n].view(np.uint8).reshape(n, 8)
+    raw[:] = 0
     for k in range(_INT_DIGITS):  # the digit worth 10**k, in the word's byte 7 - k
         raw[:, 7 - k] = np.where(i >= 10**k, ord("0") + (i // 10**k) % 10, 0)
     raw[0, 7] = ord("0")
-    return raw.view("<u8")[:, 0].copy()
+    np.bitwise_or(table[:n], np.uint64(ord("-") << 16), out=table[n : 2 * n])
+    table[2 * n :] = extra
+    return table
 
 
 def _text_words(text: str, words: int) -> U64:
@@ -110,7 +120,6 @@ def _n_words(text: str) -> int:
 # word is _HI ^ _LO: their bytes do not overlap.
 _MIN_DEC = 3
 _CLOSE = " ,]"
-_INT_PLAIN = _int_table()
 _HI = _word_table([f".{i:03d}" for i in range(_GROUP)], 0)
 # The labels between the lists, '],"euler":[' and '],"quat":[', fill two cells of their own,
 # printed like numbers: their value points past the two sign sections of _INT at the label's
@@ -118,9 +127,7 @@ _HI = _word_table([f".{i:03d}" for i in range(_GROUP)], 0)
 # share one stride and are written by the same calls.
 _LABELS = ('],"euler":[', '],"quat":[')
 _LABEL_WORDS = [_text_words(t, 2) for t in _LABELS]
-_INT = np.concatenate(
-    [_INT_PLAIN, _INT_PLAIN | np.uint64(ord("-") << 16), [w[0] for w in _LABEL_WORDS]]
-)
+_INT = _int_table(*(int(w[0]) for w in _LABEL_WORDS))
 _LO = np.concatenate(
     [
         _word_table([f"{f'{i:03d}'[: d - _MIN_DEC]:<3}{close}" for i in range(_GROUP)], 4)
@@ -152,9 +159,9 @@ class Encoder:
 
     A batch costs a fixed number of numpy calls whatever its size: a live frame pays their
     overhead, a replay their per-element cost. For both, every call works on contiguous arrays
-    of one shape, kept from call to call (``[:n]`` of 128 frames, which a replay's batches are
-    cut into): no allocation, no broadcasting, and the arrays stay in the CPU cache. So an
-    encoder is not reentrant (the pipeline owns one).
+    of one shape, kept from call to call (``[:n]`` of up to 128 frames, which a replay's
+    batches are cut into): no allocation, no broadcasting, and the arrays stay in the CPU
+    cache. So an encoder is not reentrant (the pipeline owns one).
     """
 
     def __init__(self, stations: Sequence[int], units: str) -> None:
@@ -179,19 +186,7 @@ class Encoder:
         for k, c in enumerate(_LABEL_CELLS):
             self._blank[c] = (2 * 10**_INT_DIGITS + k) * 10.0**_FIXED
             lo_offset[c] = _LO.size - len(_LABEL_CELLS) + k
-        shape = (_CHUNK, n_s, _CELLS)
-        self._scale = np.broadcast_to(scale, shape).copy()
-        self._up = np.broadcast_to(up, shape).copy()
-        self._limit = np.broadcast_to(limit, shape).copy()
-        self._lo_offset = np.broadcast_to(lo_offset, shape).copy()
-        labels = np.broadcast_to(self._blank[list(_LABEL_CELLS)], (_CHUNK, n_s, 2))
-        self._euler_label, self._quat_label = labels[:, :, :1].copy(), labels[:, :, 1:].copy()
-        self._work: dict[int, _Work] = {}
-        self._sign = np.empty(shape)
-        self._int = np.empty(shape, dtype=np.int64)
-        self._hi = np.empty(shape, dtype=np.int64)
-        self._lo = np.empty(shape, dtype=np.int64)
-        self._tmp = np.empty(shape, dtype=np.int64)
+        self._cells = (scale, up, limit, lo_offset)
         # Prefixes per (station, state, reason); '},' closes the entry before.
         texts = [
             [_prefix_text(j, sid, code) for code in range(len(State) * len(Reason))]
@@ -207,11 +202,8 @@ class Encoder:
         # All measured and no error codes (the steady state): a narrower prefix (fewer padding
         # bytes to delete), and rows kept with their prefixes and ends in place.
         self._p_steady = max((_n_words(row[0]) for row in texts), default=0)
-        width = self._p_steady + 2 * _CELLS
-        self._steady = np.empty((_CHUNK, n_s * width + 1), dtype=np.uint64)
-        self._steady[:, -1] = self._end
-        steady_ent = self._steady[:, :-1].reshape(_CHUNK, n_s, width)
-        steady_ent[:, :, : self._p_steady] = self._prefix[:, 0, 0, : self._p_steady]
+        self._work: dict[int, _Work] = {}
+        self._allocate(_FIRST_CAPACITY)
         self.epoch = 0
         self._heads = self._head_formats()
 
@@ -369,8 +361,38 @@ class Encoder:
         body = ent[:, :, p : p + 2 * _CELLS]
         return rows, body[:, :, 0::2], body[:, :, 1::2], dead
 
+    def _allocate(self, capacity: int) -> None:
+        """The kept arrays, for batches of up to ``capacity`` frames. A live daemon encodes a
+        frame or a few at a time and keeps them small (a replay's take 2 MB for 16 stations);
+        :meth:`_make_work` grows them, by doubling, up to :data:`_CHUNK`."""
+        n_s = len(self.stations)
+        shape = (capacity, n_s, _CELLS)
+        scale, up, limit, lo_offset = self._cells
+        self._scale = np.broadcast_to(scale, shape).copy()
+        self._up = np.broadcast_to(up, shape).copy()
+        self._limit = np.broadcast_to(limit, shape).copy()
+        self._lo_offset = np.broadcast_to(lo_offset, shape).copy()
+        labels = np.broadcast_to(self._blank[list(_LABEL_CELLS)], (capacity, n_s, 2))
+        self._euler_label, self._quat_label = labels[:, :, :1].copy(), labels[:, :, 1:].copy()
+        self._sign = np.empty(shape)
+        self._int = np.empty(shape, dtype=np.int64)
+        self._hi = np.empty(shape, dtype=np.int64)
+        self._lo = np.empty(shape, dtype=np.int64)
+        self._tmp = np.empty(shape, dtype=np.int64)
+        width = self._p_steady + 2 * _CELLS
+        self._steady = np.empty((capacity, n_s * width + 1), dtype=np.uint64)
+        self._steady[:, -1] = self._end
+        steady_ent = self._steady[:, :-1].reshape(capacity, n_s, width)
+        steady_ent[:, :, : self._p_steady] = self._prefix[:, 0, 0, : self._p_steady]
+        self._work.clear()  # views of the arrays replaced
+
     def _make_work(self, n: int) -> _Work:
         """The views of the kept arrays for batches of ``n`` frames (made once per ``n``)."""
+        if n > len(self._steady):
+            capacity = len(self._steady)
+            while capacity < n:
+                capacity *= 2
+            self._allocate(min(capacity, _CHUNK))
         p = self._p_steady
         rows = self._steady[:n]
         body = rows[:, :-1].reshape(n, len(self.stations), p + 2 * _CELLS)[:, :, p:]

@@ -230,7 +230,7 @@ def frame(b: Batch, i: int) -> Batch:
 
 
 @pytest.mark.parametrize("units", ["cm", "mm", "m"])
-@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 6, 7, 8, 300, 700])
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 6, 7, 8, 9, 20, 300, 700])
 def test_a_batch_encodes_as_its_frames_one_by_one_and_as_the_rules_say(units: str, n: int) -> None:
     """A replay (large batches) must publish byte for byte what the live daemon (one frame, or a
     few, a call) published, and both what the documented rules print."""
