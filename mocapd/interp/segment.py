@@ -155,7 +155,7 @@ class Interpolated(NamedTuple):
     :func:`mocapd.interp.spline.rotations_through`), None when there are none."""
     aimed: IntArray | None
     """The world-anchored children's short gaps whose segment points at their own position
-    curve (:func:`aim_predicts_better`), None when there are none."""
+    curve (:func:`left_out_choices`), None when there are none."""
 
     def rotations(self, direction: FloatArray | None = None) -> FloatArray:
         """(G, T, 3, 3) along ``direction`` (G, T, 3) (default: the interpolated one)."""
@@ -171,10 +171,10 @@ def interpolate(
     turns: bool = False,
 ) -> Interpolated:
     """The batch's gap frames (see :class:`Interpolated`). ``spline`` (G,): the batch is the
-    variants that :func:`aim_predicts_better` or :func:`spin_predicts_better` scores, and these
-    are the short gaps whose positions take the spline (their gaps' choice); their own aim and
-    spline of rotations are not asked, and their rotations are constructed in full only with
-    ``turns`` (the aim's variants read none)."""
+    variants that :func:`left_out_choices` scores, and these are the short gaps whose
+    positions take the spline (their gaps' choice); their own aim and spline of rotations are
+    not asked, and their rotations are constructed in full only with ``turns`` (variants
+    whose rotations are not asked read none)."""
     G = s.V.shape[0]
     # the segment's direction, or the sensor axis Ax for gaps that are not local: rows of a
     # fresh array set by the mask (np.where broadcasting a (G, 1, 1, 1) mask costs several
@@ -236,6 +236,7 @@ def interpolate(
     for g, values in through:  # smooth windows: the angles through both sides instead
         curves[g, :, :3] = values
     spun: Spun | None = None
+    aimed: IntArray | None = None
     stretch: tuple[IntArray, FloatArray] | None = None
     splined = np.zeros(G, bool)  # the gaps whose positions took the spline
     if serial is not None and within is not None and anywhere(within):
@@ -244,7 +245,7 @@ def interpolate(
         # wherever the window is not noisy (see spline.py)
         assert settings.noise_gate is not None  # (serial is made only with it, as above)
         # (a local gap's own position curve is read only where it is or may be aimed; the
-        # variants of aim_predicts_better are all asked)
+        # variants of left_out_choices are all asked)
         missing = (s.steps - 1).astype(np.intp)
         aimable = s.anchored if spline is not None else s.anchored & loose
         asked = within & (~s.local | aimable | (settings.aim_weight(missing) > 0))
@@ -266,10 +267,15 @@ def interpolate(
             # construction, with neither the construction stays (decision 019)
             taken = smooth & loose
             asked = (smooth | (within & loose)) & ~taken
-            if anywhere(asked):
-                g = asked.nonzero()[0]
-                taken[g[spin_predicts_better(s, g, settings)]] = True
-            spun = _spun(s, taken.nonzero()[0])
+            # world-anchored loose children's short gaps: their segment is pointed at their own
+            # position curve where that predicts better (a rigid sensor's construction leads);
+            # both questions are answered by one batch of variants (the positions' choice is
+            # made: splined is known)
+            near = within & s.anchored & loose & bool(settings.aim_frames)
+            choices = left_out_choices(s, asked, near, splined, settings)
+            spun = _spun(s, (taken | choices.spin).nonzero()[0])
+            if anywhere(choices.aim):
+                aimed = choices.aim.nonzero()[0]
         stretch = _lengths_through(s, smooth)
     quadratic = count_nonzero(s.quadratic)
     xyz: FloatArray | None = None
@@ -284,7 +290,7 @@ def interpolate(
     if settings.twist_curve == "cubic":
         angle = curves[..., 2]
         # a quadratic direction stays on the great circle through d0: it encloses no area
-        # (the variants of aim_predicts_better read no rotation)
+        # (variants whose rotations are not asked read none)
         if xyz is not None and (spline is None or turns):
             phase = _transport_phase(xyz, d1, frame, s.t, settings.cubic_weights())
             angle = angle + (phase if not quadratic else np.where(s.quadratic[:, None], 0, phase))
@@ -310,13 +316,6 @@ def interpolate(
     free = curves[..., 3:]
     if roots:
         along[own] = free[own]  # (along is a fresh array)
-    aimed: IntArray | None = None
-    if spline is None and serial is not None and within is not None and settings.aim_frames:
-        near = within & s.anchored & loose  # (a rigid sensor's construction leads)
-        if anywhere(near):  # (then the positions' choice above was made: splined is known)
-            g = near.nonzero()[0]
-            g = g[aim_predicts_better(s, g, splined[g], settings)]
-            aimed = g if g.size else None
     return Interpolated(along, free, dt, tw, angle, s.t, spun, aimed)
 
 
@@ -364,7 +363,7 @@ def position_rates(
 
 LEFT_OUT = ((0, 1), (0, 2), (1, 1), (1, 2))
 """(side, j): the variants of a gap that :func:`spline_predicts_better` and
-:func:`aim_predicts_better` fill again, each with the j samples nearest the gap on that side
+:func:`left_out_choices` fill again, each with the j samples nearest the gap on that side
 left out."""
 
 
@@ -453,54 +452,58 @@ class LeftOut(NamedTuple):
         return total
 
 
-def aim_predicts_better(
-    s: GapSamples, g: IntArray, splined: BoolArray, settings: FillSettings
-) -> BoolArray:
-    """Whether (g,) the world-anchored children's short gaps ``g`` predict the samples beside
-    them better with their segment pointed at their own position curve (the aim of
-    ``FillSettings.aim_frames``, full) than by the construction in the transmitter's axes: the
-    batch of their variants with samples left out (:class:`LeftOut`) is filled by both, and
-    each scored by its summed squared miss of what was left out, as the positions' spline is
-    chosen (:func:`spline_predicts_better`). A chain whose segments stretch (marker clusters on
-    skin) is better followed by its own curves; a rigid one by the construction, which keeps
-    its length; only loose sensors' gaps are asked (``Twist.loose``: a sensor that turns with
-    its segment gives the construction its lead, as for the rotations' spline). ``splined``
-    (g,): which of them run their positions on the spline; their variants do too. A tie, or no
-    variant scored, keeps the construction."""
-    lo = LeftOut.of(s.valid[g], s.steps[g])
-    if lo is None:
-        return np.zeros(len(g), bool)
-    m = len(lo.frames)
-    got = interpolate(lo.samples(s, g), settings, spline=np.tile(splined, len(lo.left_out)))
-    V, W = lo.left(s.V[g]), lo.left(s.W[g])
-    origin = W - V  # the parent's measured position there
-    vec, free = lo.at_frames(got.vec), lo.at_frames(got.free)
-    length = np.sqrt(np.add.reduce(vec * vec, axis=-1, keepdims=True))
-    aimed = origin + length * unit(free - origin)
-    scored = lo.scored(np.ones(m, bool))
-    return np.asarray(lo.summed(aimed - W, scored) < lo.summed(vec - V, scored), dtype=bool)
+class Choices(NamedTuple):
+    """What the samples left out chose, per gap of a batch (G,)."""
+
+    spin: BoolArray
+    """Rotations on the spline through both sides (``spline.rotations_through``)."""
+    aim: BoolArray
+    """The segment pointed at the station's own position curve (``FillSettings.aim_frames``)."""
 
 
-def spin_predicts_better(s: GapSamples, g: IntArray, settings: FillSettings) -> BoolArray:
-    """Whether (g,) the short gaps ``g`` predict the rotations beside them better on the spline
-    through both sides (:func:`mocapd.interp.spline.rotations_through`) than by the direction +
-    twist construction: the batch of their variants with samples left out (:class:`LeftOut`)
-    is filled by both, and each scored by its summed squared miss (the rotation matrices'
-    difference, whose norm grows with the angle between them) of what was left out, as the
-    positions' spline is chosen (:func:`spline_predicts_better`). A sensor that turns with its
-    segment, or a root whose end rates are well fitted, keeps the construction's lead; a marker
-    cluster on skin, or a fast turn at a low rate, shows the spline's. A tie, or no variant
-    scored, keeps the construction."""
-    lo = LeftOut.of(s.valid[g], s.steps[g])
+def left_out_choices(
+    s: GapSamples, spin: BoolArray, aim: BoolArray, splined: BoolArray, settings: FillSettings
+) -> Choices:
+    """Where (G,) the short gaps asked predict the samples beside them better by the other
+    curve than by the direction + twist construction: the rotations of the ``spin`` gaps on the
+    spline through both sides, the segments of the ``aim`` gaps (world-anchored children)
+    pointed at their own position curve (the aim of ``FillSettings.aim_frames``, full).
+
+    The variants of the gaps asked, with samples left out (:class:`LeftOut`), are filled in one
+    batch, each scored by its summed squared miss of what was left out (rotations: the
+    matrices' difference, whose norm grows with the angle between them), as the positions'
+    spline is chosen (:func:`spline_predicts_better`). ``splined`` (G,): the gaps whose
+    positions run on the spline; their variants' do too. A tie, or no variant scored, keeps
+    the construction.
+
+    A sensor that turns with its segment, or a root whose end rates are well fitted, keeps the
+    construction's lead; a marker cluster on skin, or a fast turn at a low rate, shows the
+    spline's. A chain whose segments stretch is better followed by its own curves; a rigid one
+    by the construction, which keeps its length: only loose sensors' gaps are aimed
+    (``Twist.loose``)."""
+    chose = Choices(np.zeros_like(spin), np.zeros_like(aim))
+    g = (spin | aim).nonzero()[0]
+    lo = LeftOut.of(s.valid[g], s.steps[g]) if g.size else None
     if lo is None:
-        return np.zeros(len(g), bool)
+        return chose
     variants = lo.samples(s, g)
-    got = interpolate(variants, settings, spline=np.zeros(len(lo.frames), bool), turns=True)
-    built = lo.at_frames(got.rotations())
-    R, ok = rotations_through(variants.world, lo.valid, lo.steps, variants.t.shape[1])
-    scored = lo.scored(ok)
-    spun = lo.summed(lo.at_frames(R) - lo.left(s.world[g]), scored)
-    return np.asarray(spun < lo.summed(built - lo.left(s.A[g]), scored), dtype=bool)
+    turns = anywhere(spin)
+    got = interpolate(variants, settings, spline=np.tile(splined[g], len(lo.left_out)), turns=turns)
+    if turns:
+        built = lo.at_frames(got.rotations())
+        R, ok = rotations_through(variants.world, lo.valid, lo.steps, variants.t.shape[1])
+        scored = lo.scored(ok)
+        on_spline = lo.summed(lo.at_frames(R) - lo.left(s.world[g]), scored)
+        chose.spin[g] = spin[g] & (on_spline < lo.summed(built - lo.left(s.A[g]), scored))
+    if anywhere(aim):
+        V, W = lo.left(s.V[g]), lo.left(s.W[g])
+        origin = W - V  # the parent's measured position there
+        vec, free = lo.at_frames(got.vec), lo.at_frames(got.free)
+        length = np.sqrt(np.add.reduce(vec * vec, axis=-1, keepdims=True))
+        aimed = origin + length * unit(free - origin)
+        scored = lo.scored(np.ones(len(lo.frames), bool))
+        chose.aim[g] = aim[g] & (lo.summed(aimed - W, scored) < lo.summed(vec - V, scored))
+    return chose
 
 
 def spline_predicts_better(
