@@ -1,12 +1,15 @@
 """Memory of ``mocapd run`` over a long run at full rate, with the broker down for a while.
 
-Usage: ``.venv/bin/python bench/daemon_memory.py [--seconds 1800] [--outage 300] [--stations 16]``
+Usage: ``.venv/bin/python bench/daemon_memory.py [--seconds 1800] [--outage 300] [--stations 16]
+[--fault KIND=VALUE ...]``
 
 The emulator streams 16 stations at 240 Hz; the daemon publishes to a Mosquitto of the
 benchmark's own, which is stopped for ``--outage`` seconds in the middle of the run (the
 daemon keeps reading and queues at most ``mqtt.queue_size`` frames). RSS is read from
 /proc/<pid>/statm every ``--every`` seconds. Goals: peak under 100 MB, and flat: the RSS at the
-end is not above the RSS after the warm-up by more than the queue can explain.
+end is not above the RSS after the warm-up by more than the queue can explain. ``--fault``: the
+emulator's faults (repeatable), for the memory a damaged stream's fills keep; ``--outage 0``:
+the broker stays up.
 """
 
 from __future__ import annotations
@@ -27,13 +30,14 @@ def main() -> None:
     ap.add_argument("--every", type=float, default=1.0, help="sampling period (1 s)")
     ap.add_argument("--stations", type=int, default=16)
     ap.add_argument("--rate", type=float, default=240.0)
+    ap.add_argument("--fault", action="append", default=[], help="emulator fault (repeatable)")
     args = ap.parse_args()
     outage_from = (args.seconds - args.outage) / 2
     samples: list[tuple[float, float, str]] = []
     with workdir() as d:
         broker = Broker(d)
         broker.start()
-        emu, pty = start_emulator(args.stations, args.rate)
+        emu, pty = start_emulator(args.stations, args.rate, faults=tuple(args.fault))
         cfg = write_config(d / "bench.yaml", pty, args.stations, args.rate, broker.port,
                            ", reconnect_backoff_s: [0.5, 5]")  # fmt: skip
         daemon = mocapd("run", "-c", str(cfg), stdin=subprocess.DEVNULL,
@@ -66,6 +70,7 @@ def main() -> None:
         "stations": args.stations,
         "rate_hz": args.rate,
         "run_s": args.seconds,
+        "faults": args.fault,
         "broker_down_s": [round(outage_from, 1), round(outage_from + args.outage, 1)],
         "exit_status": status,
         "rss_mb": {

@@ -112,29 +112,27 @@ def through_both_sides(W: FloatArray, steps: FloatArray, t: FloatArray, window: 
     samples, where an interpolating polynomial is at its best."""
     g, _, _, D = W.shape
     n = 2 * (window + 1)
-    solve, powers = _through_filters(tuple(steps.tolist()), t.tobytes(), t.shape, window)
+    gaps = zip(steps.tolist(), t, strict=True)
+    parts = [_through_filter(st, row.tobytes(), window) for st, row in gaps]
+    solve = np.array([p[0] for p in parts])  # (g, n, n)
+    powers = np.array([p[1] for p in parts])  # (g, T, n)
     coefficients = solve @ W[:, :, : window + 1].reshape(g, n, D)
     return np.asarray(powers @ coefficients, dtype=np.float64)
 
 
-@lru_cache(maxsize=64)
-def _through_filters(
-    steps: tuple[float, ...], t: bytes, shape: tuple[int, ...], window: int
-) -> tuple[FloatArray, FloatArray]:
-    """For :func:`through_both_sides` on gaps of ``steps`` at the parameters ``t`` (the bytes
-    of a (g, T) float array of ``shape``): the coefficients' filters (g, n, n) (one per gap
-    length, :func:`_interpolant`) and the powers (g, T, n) of the scaled times the polynomial
-    is evaluated at. Both depend only on the gaps' shapes, which the daemon's fills repeat:
-    made once for each (read-only)."""
+@lru_cache(maxsize=256)
+def _through_filter(steps: float, t: bytes, window: int) -> tuple[FloatArray, FloatArray]:
+    """For one gap of :func:`through_both_sides`, of ``steps`` at the parameters ``t`` (the
+    bytes of its (T,) row): the coefficients' filter (n, n) (:func:`_interpolant`) and the
+    powers (T, n) of the scaled times the polynomial is evaluated at. Both depend only on the
+    gap's shape, which the daemon's fills repeat: made once for each (read-only). Cached by
+    gap, not by batch: a batch of variants rarely comes twice."""
     n = 2 * (window + 1)
-    solve = np.stack([_interpolant(st, window) for st in steps])  # (g, n, n)
-    st = np.array(steps)[:, None]
-    half = st / 2
-    scaled = (np.frombuffer(t).reshape(shape) * st - half) / (half + window)
-    powers = scaled[..., None] ** np.arange(n)
-    solve.setflags(write=False)
+    half = steps / 2
+    scaled = (np.frombuffer(t) * steps - half) / (half + window)
+    powers = scaled[:, None] ** np.arange(n)
     powers.setflags(write=False)
-    return solve, powers
+    return _interpolant(steps, window), powers
 
 
 @lru_cache(maxsize=64)
