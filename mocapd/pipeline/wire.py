@@ -86,19 +86,18 @@ def _word_table(texts: list[str], offset: int) -> U64:
 def _int_table(*extra: int) -> U64:
     """The integers 0 to 10**_INT_DIGITS - 1 right-aligned in bytes 3-7 of a word, leading zeros
     as padding: ``_word_table`` of their texts at offset 3, made from their digits (the texts
-    are 100,000 strings: 38 ms and several MB at import); then the same with a minus sign
-    before the digits, then the words ``extra``. One table, made in place: it is the largest
-    thing the encoder keeps (1.6 MB)."""
+    are 100,000 strings: 38 ms and several MB at import), then the words ``extra``. A minus
+    sign goes into byte 2 by :data:`_MINUS`. One table, made in place: it is the largest thing
+    the encoder keeps (0.8 MB)."""
     n = 10**_INT_DIGITS
     i = np.arange(n)
-    table = np.empty(2 * n + len(extra), dtype="<u8")
+    table = np.empty(n + len(extra), dtype="<u8")
     raw = table[:n].view(np.uint8).reshape(n, 8)
     raw[:] = 0
     for k in range(_INT_DIGITS):  # the digit worth 10**k, in the word's byte 7 - k
         raw[:, 7 - k] = np.where(i >= 10**k, ord("0") + (i // 10**k) % 10, 0)
     raw[0, 7] = ord("0")
-    np.bitwise_or(table[:n], np.uint64(ord("-") << 16), out=table[n : 2 * n])
-    table[2 * n :] = extra
+    table[n:] = extra
     return table
 
 
@@ -113,8 +112,8 @@ def _n_words(text: str) -> int:
     return -(-len(text) // 8)
 
 
-# A number is printed into a cell of two words, [0 0 sign i i i i i][. f f f g g g close]: sign
-# and integer digits (right-aligned) from _INT (a section per sign), the first three fraction
+# A number is printed into a cell of two words, [0 0 sign i i i i i][. f f f g g g close]: the
+# integer digits (right-aligned) from _INT, the sign OR-ed in (_MINUS), the first three fraction
 # digits from _HI, the others and the character after the number (',' or ']' or none) from a
 # section of _LO chosen per column by its decimals (3 to 6) and its place in its list. The second
 # word is _HI ^ _LO: their bytes do not overlap.
@@ -122,7 +121,7 @@ _MIN_DEC = 3
 _CLOSE = " ,]"
 _HI = _word_table([f".{i:03d}" for i in range(_GROUP)], 0)
 # The labels between the lists, '],"euler":[' and '],"quat":[', fill two cells of their own,
-# printed like numbers: their value points past the two sign sections of _INT at the label's
+# printed like numbers: their value points past the integers of _INT at the label's
 # first word, and their _LO entry is the second word xor _HI[0]. So all 12 cells of an entry
 # share one stride and are written by the same calls.
 _LABELS = ('],"euler":[', '],"quat":[')
@@ -136,8 +135,8 @@ _LO = np.concatenate(
     ]
     + [np.array([w[1] ^ _HI[0] for w in _LABEL_WORDS])]
 )
-_NEGATIVE = 10.0**_INT_DIGITS * 10**_FIXED
-"""Added to a negative number's magnitude: its integer digits then come from the minus section."""
+_MINUS = np.uint64(ord("-") << 16)
+"""A negative number's sign, OR-ed into its _INT word: the byte before the integer digits."""
 _COLON = np.uint64(ord(":"))
 _ERROR_LABEL = _text_words(',"error"', 1)[0]
 _BUTTON_LABEL = _text_words(',"button', 1)[0]
@@ -184,7 +183,7 @@ class Encoder:
         for c, d, cl in zip(numbers, decimals, close, strict=True):
             lo_offset[c] = ((d - _MIN_DEC) * len(_CLOSE) + cl) * _GROUP
         for k, c in enumerate(_LABEL_CELLS):
-            self._blank[c] = (2 * 10**_INT_DIGITS + k) * 10.0**_FIXED
+            self._blank[c] = (10**_INT_DIGITS + k) * 10.0**_FIXED
             lo_offset[c] = _LO.size - len(_LABEL_CELLS) + k
         self._cells = (scale, up, limit, lo_offset)
         # Prefixes per (station, state, reason); '},' closes the entry before.
@@ -280,9 +279,8 @@ class Encoder:
             bad = ~np.all(ok, axis=2)
             y[bad] = self._blank
             neg[bad] = False
-        np.multiply(neg, _NEGATIVE, out=w.sign)  # cheaper than np.add(..., where=neg)
-        y += w.sign
-        # Table indices: integer digits (with the sign), then the fraction digits by three.
+        np.multiply(neg, _MINUS, out=w.minus)  # the sign bytes, OR-ed in after the digits
+        # Table indices: integer digits, then the fraction digits by three.
         ip, hi, lo = w.ip, w.hi, w.lo
         lo[...] = y  # exact: integers below 2**53
         # x - (x // d) * d, not x % d: numpy's int64 remainder has no fast path for a scalar
@@ -308,6 +306,7 @@ class Encoder:
         # ndarray.take with mode="clip": no bounds checks (the indices are in range by
         # construction) and none of np.take's Python-level dispatch.
         _INT.take(ip, out=first, mode="clip")
+        np.bitwise_or(first, w.minus, out=first)
         cell = _HI.take(hi, mode="clip")
         cell ^= _LO.take(lo, mode="clip")
         second[...] = cell
@@ -374,7 +373,7 @@ class Encoder:
         self._lo_offset = np.broadcast_to(lo_offset, shape).copy()
         labels = np.broadcast_to(self._blank[list(_LABEL_CELLS)], (capacity, n_s, 2))
         self._euler_label, self._quat_label = labels[:, :, :1].copy(), labels[:, :, 1:].copy()
-        self._sign = np.empty(shape)
+        self._minus = np.empty(shape, dtype=np.uint64)
         self._int = np.empty(shape, dtype=np.int64)
         self._hi = np.empty(shape, dtype=np.int64)
         self._lo = np.empty(shape, dtype=np.int64)
@@ -402,7 +401,7 @@ class Encoder:
             self._scale[:n],
             self._up[:n],
             self._limit[:n],
-            self._sign[:n],
+            self._minus[:n],
             self._int[:n],
             self._hi[:n],
             self._lo[:n],
@@ -425,7 +424,7 @@ class _Work:
     scale: FloatArray
     up: FloatArray
     limit: FloatArray
-    sign: FloatArray
+    minus: U64
     ip: IntArray
     hi: IntArray
     lo: IntArray
