@@ -28,8 +28,10 @@ VRPN's. Then the latencies of all windows pooled. For mocapd a frame is at the c
 subscriber has its message (matched by ``seq``, the device frame counter); for VRPN when the
 client has the report of its last station (a report is of the frame nearest in time with its
 sensor and position, which differs in every frame of the motion). Held: a frame a fault hit or
-where the motion jumps back, and the ``fill.lookahead_frames`` after it, which mocapd holds
-until the gap is filled (VRPN never has the whole of a frame a fault hit).
+where the motion jumps back, the frame after it (the gap's closing frame) and the
+``fill.lookahead_frames`` after that, which mocapd holds until the gap is filled; the last of
+them completes the look-ahead and goes out after the fill (VRPN never has the whole of a frame
+a fault hit).
 """
 
 from __future__ import annotations
