@@ -114,8 +114,8 @@ def through_both_sides(W: FloatArray, steps: FloatArray, t: FloatArray, window: 
     n = 2 * (window + 1)
     gaps = zip(steps.tolist(), t, strict=True)
     parts = [_through_filter(st, row.tobytes(), window) for st, row in gaps]
-    solve = np.array([p[0] for p in parts])  # (g, n, n)
-    powers = np.array([p[1] for p in parts])  # (g, T, n)
+    solve = np.array([p[0] for p in parts]).reshape(g, n, n)  # (reshape: g may be 0)
+    powers = np.array([p[1] for p in parts]).reshape(g, t.shape[1], n)
     coefficients = solve @ W[:, :, : window + 1].reshape(g, n, D)
     return np.asarray(powers @ coefficients, dtype=np.float64)
 

@@ -46,7 +46,7 @@ def spline_through(
     ok = np.logical_and.reduce(count >= MIN_SIDE, axis=1)
     sides = zip(count.tolist(), steps.tolist(), strict=True)
     filt = np.array([_padded(m0, m1, st, T, K1) for (m0, m1), st in sides])
-    return filt @ Y.reshape(G, 2 * K1, D), ok
+    return filt.reshape(G, T, 2 * K1) @ Y.reshape(G, 2 * K1, D), ok  # (reshape: G may be 0)
 
 
 @lru_cache(maxsize=256)
